@@ -1,0 +1,69 @@
+cmake_minimum_required(VERSION 3.18)
+project(reds_service LANGUAGES CXX C VERSION 0.1.0)
+
+# REDS-as-a-service: a subtask-aware visual reward model library (model/),
+# a MuJoCo task suite (sim/), a gRPC reward server (server/) and clients
+# (client/). See README.md.
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "Build type" FORCE)
+endif()
+
+option(REDS_BUILD_TESTS "Build the GoogleTest suites" ON)
+option(REDS_BUILD_BENCHMARKS "Build the benchmark executables" ON)
+option(REDS_BUILD_SIM "Build the MuJoCo task suite" ON)
+option(REDS_BUILD_SERVER "Build the gRPC server and clients" ON)
+
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM)
+  set(CMAKE_CXX_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+  set(CMAKE_C_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+endif()
+
+add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+
+find_package(Torch REQUIRED)
+find_package(absl CONFIG REQUIRED)
+find_package(OpenCV REQUIRED core imgproc imgcodecs videoio)
+find_package(Eigen3 REQUIRED)
+find_package(glog CONFIG REQUIRED)
+find_package(nlohmann_json REQUIRED)
+find_package(OpenSSL REQUIRED)
+find_package(Threads REQUIRED)
+
+if(REDS_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  include(GoogleTest)
+endif()
+if(REDS_BUILD_BENCHMARKS)
+  find_package(benchmark REQUIRED)
+endif()
+
+# reds_add_test(NAME SOURCES... LIBS ...): one GoogleTest executable whose
+# tests are registered with CTest one by one.
+function(reds_add_test name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gmock GTest::gtest_main)
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60
+                       PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2;REDS_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+endfunction()
+
+add_subdirectory(model)
+if(REDS_BUILD_SIM)
+  add_subdirectory(sim)
+endif()
+if(REDS_BUILD_SERVER)
+  add_subdirectory(proto)
+  add_subdirectory(server)
+  add_subdirectory(client)
+endif()
+if(REDS_BUILD_TESTS)
+  add_subdirectory(tests)
+endif()

@@ -1,0 +1,136 @@
+#include "model/artefact.h"
+
+#include <filesystem>
+#include <system_error>
+
+#include "absl/strings/str_cat.h"
+#include "model/file_util.h"
+#include "model/status_macros.h"
+
+namespace reds {
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr char kFormatName[] = "reds-model";
+
+nlohmann::json TaskToJson(const TaskInfo& task) {
+  return {{"name", task.name},
+          {"instructions", task.instructions},
+          {"advance_thresholds", task.advance_thresholds},
+          {"failure_thresholds", task.failure_thresholds},
+          {"max_expert_reward", task.max_expert_reward}};
+}
+
+}  // namespace
+
+nlohmann::json ManifestToJson(const ModelManifest& manifest) {
+  nlohmann::json tasks = nlohmann::json::array();
+  for (const TaskInfo& task : manifest.tasks) tasks.push_back(TaskToJson(task));
+  return {{"format", kFormatName},
+          {"format_version", manifest.format_version},
+          {"created", manifest.created},
+          {"architecture", ToJson(manifest.architecture)},
+          {"inference", ToJson(manifest.inference)},
+          {"tasks", tasks},
+          {"max_expert_reward", manifest.max_expert_reward},
+          {"data_digest", manifest.data_digest},
+          {"training", manifest.training},
+          {"metrics", manifest.metrics}};
+}
+
+absl::StatusOr<ModelManifest> ManifestFromJson(const nlohmann::json& json) {
+  ModelManifest m;
+  try {
+    if (!json.is_object() || json.value("format", "") != kFormatName) {
+      return absl::InvalidArgumentError("manifest: not a reds-model manifest");
+    }
+    m.format_version = json.at("format_version").get<int>();
+    if (m.format_version != kModelFormatVersion) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("manifest: unsupported model format version ", m.format_version,
+                       " (this build reads version ", kModelFormatVersion, ")"));
+    }
+    m.created = json.value("created", "");
+    ASSIGN_OR_RETURN(m.architecture, ArchitectureOptionsFromJson(json.at("architecture")));
+    ASSIGN_OR_RETURN(m.inference, InferenceOptionsFromJson(json.value("inference", nlohmann::json::object())));
+    for (const auto& t : json.at("tasks")) {
+      TaskInfo task;
+      task.name = t.at("name").get<std::string>();
+      task.instructions = t.at("instructions").get<std::vector<std::string>>();
+      task.advance_thresholds = t.value("advance_thresholds", std::vector<double>{});
+      task.failure_thresholds = t.value("failure_thresholds", std::vector<double>{});
+      task.max_expert_reward = t.value("max_expert_reward", 1.0);
+      const size_t m_sub = task.instructions.size();
+      if (task.name.empty() || m_sub == 0) {
+        return absl::InvalidArgumentError("manifest: a task needs a name and instructions");
+      }
+      for (const std::string& s : task.instructions) {
+        if (s.empty()) return absl::InvalidArgumentError("manifest: empty instruction in task " + task.name);
+      }
+      if ((!task.advance_thresholds.empty() && task.advance_thresholds.size() != m_sub) ||
+          (!task.failure_thresholds.empty() && task.failure_thresholds.size() != m_sub)) {
+        return absl::InvalidArgumentError("manifest: thresholds of task " + task.name +
+                                          " do not match its subtasks");
+      }
+      m.tasks.push_back(std::move(task));
+    }
+    m.max_expert_reward = json.value("max_expert_reward", 1.0);
+    m.data_digest = json.value("data_digest", "");
+    m.training = json.value("training", nlohmann::json::object());
+    m.metrics = json.value("metrics", nlohmann::json::object());
+  } catch (const nlohmann::json::exception& e) {
+    return absl::InvalidArgumentError(absl::StrCat("manifest: ", e.what()));
+  }
+  return m;
+}
+
+absl::Status WriteManifestWithFiles(const ModelManifest& manifest,
+                                    const std::vector<std::string>& files,
+                                    const std::string& dir) {
+  nlohmann::json json = ManifestToJson(manifest);
+  nlohmann::json entries = nlohmann::json::object();
+  for (const std::string& name : files) {
+    const std::string path = (fs::path(dir) / name).string();
+    std::error_code ec;
+    const auto size = fs::file_size(path, ec);
+    if (ec) return absl::InternalError(absl::StrCat("cannot stat model file ", name));
+    ASSIGN_OR_RETURN(std::string digest, Sha256File(path));
+    entries[name] = {{"bytes", size}, {"sha256", digest}};
+  }
+  json["files"] = entries;
+  return WriteFileAtomic((fs::path(dir) / "manifest.json").string(), json.dump(2) + "\n");
+}
+
+absl::StatusOr<ModelManifest> ReadModelManifest(const std::string& dir) {
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) return absl::NotFoundError("model folder does not exist");
+  const std::string manifest_path = (fs::path(dir) / "manifest.json").string();
+  if (!fs::exists(manifest_path, ec)) return absl::NotFoundError("model folder has no manifest.json");
+  ASSIGN_OR_RETURN(std::string text, ReadFile(manifest_path));
+  nlohmann::json json = nlohmann::json::parse(text, nullptr, /*allow_exceptions=*/false);
+  if (json.is_discarded()) return absl::DataLossError("model manifest.json is truncated or not JSON");
+  ASSIGN_OR_RETURN(ModelManifest manifest, ManifestFromJson(json));
+  if (!json.contains("files") || !json["files"].is_object() || json["files"].empty()) {
+    return absl::InvalidArgumentError("manifest: no files listed");
+  }
+  for (const auto& [name, entry] : json["files"].items()) {
+    const std::string path = (fs::path(dir) / name).string();
+    if (!fs::exists(path, ec)) return absl::DataLossError(absl::StrCat("model file ", name, " is missing"));
+    try {
+      const auto size = fs::file_size(path, ec);
+      if (ec || size != entry.at("bytes").get<uint64_t>()) {
+        return absl::DataLossError(absl::StrCat("model file ", name, " has the wrong size (truncated?)"));
+      }
+      ASSIGN_OR_RETURN(std::string digest, Sha256File(path));
+      if (digest != entry.at("sha256").get<std::string>()) {
+        return absl::DataLossError(absl::StrCat("model file ", name, " fails its checksum"));
+      }
+    } catch (const nlohmann::json::exception& e) {
+      return absl::InvalidArgumentError(absl::StrCat("manifest: files: ", e.what()));
+    }
+  }
+  return manifest;
+}
+
+}  // namespace reds

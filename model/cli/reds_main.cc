@@ -1,0 +1,441 @@
+// `reds`: train, score, evaluate and relabel REDS reward models from the
+// command line. Flags fill the model library's option structs; the library
+// itself reads no flags.
+//
+//   reds train   --data DIR --out MODEL_DIR [options]
+//   reds score   --model MODEL_DIR --episode DATASET/EPISODE_ID --csv OUT.csv --plot OUT.png
+//   reds relabel --model MODEL_DIR --data DIR --out DIR
+//   reds eval    --model MODEL_DIR --data DIR
+//   reds epic    --pred A.csv --truth B.csv
+//   reds synth   --out DIR [--episodes N --suboptimal --seed S]
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <map>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/reflection.h"
+#include "absl/flags/usage.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
+#include "absl/strings/strip.h"
+#include "glog/logging.h"
+#include "model/dataset.h"
+#include "model/evaluation.h"
+#include "model/metrics.h"
+#include "model/plot.h"
+#include "model/reward_model.h"
+#include "model/status_macros.h"
+#include "model/synthetic.h"
+#include "model/trainer.h"
+
+// Shared.
+ABSL_FLAG(std::string, data, "", "Dataset folder (see docs/DATASET_FORMAT.md).");
+ABSL_FLAG(std::string, out, "", "Output folder (model for train; dataset for relabel, synth).");
+ABSL_FLAG(std::string, model, "", "Model artefact folder.");
+ABSL_FLAG(bool, monotonic, false, "Use the monotonic subtask cursor instead of per-window argmax.");
+ABSL_FLAG(uint64_t, seed, 0, "Random seed (training, data generation).");
+ABSL_FLAG(int, threads, 0, "Intra-op threads for LibTorch (0 = all cores).");
+
+// train: presets and architecture.
+ABSL_FLAG(std::string, preset, "paper",
+          "Defaults to start from: paper (3 layers, 8 heads, lr 1e-4, 500 warm-up steps, losses "
+          "summed), reference (1 layer, 4 heads, lr 5e-5, betas 0.9/0.98, 10% warm-up, losses "
+          "alternated), or quick (reference network, 600 steps, shared canonical pool of 64: a "
+          "few minutes on 2 cores). Flags given explicitly override the preset.");
+ABSL_FLAG(std::string, cameras, "", "Comma-separated cameras to use (default: the data's).");
+ABSL_FLAG(int, window, 4, "Frames per state K.");
+ABSL_FLAG(std::string, encoder, "conv", "Frame encoder: conv (trained end to end) or torchscript.");
+ABSL_FLAG(std::string, encoder_path, "", "TorchScript frame encoder file (encoder=torchscript).");
+ABSL_FLAG(int, encoder_input_size, 224, "Input size of the TorchScript encoder.");
+ABSL_FLAG(std::string, encoder_pooling, "tokens", "Token encoder output: tokens, cls or mean.");
+ABSL_FLAG(std::string, conv_channels, "16,32,64,64", "Channels of the stride-2 conv layers.");
+ABSL_FLAG(int, embed_dim, 512, "Width of the temporal model and subtask embeddings.");
+ABSL_FLAG(int, layers, 3, "Transformer layers.");
+ABSL_FLAG(int, heads, 8, "Attention heads.");
+ABSL_FLAG(double, dropout, 0.1, "Dropout.");
+ABSL_FLAG(bool, use_transformer, true, "Ablation: false replaces the transformer by an MLP.");
+ABSL_FLAG(bool, use_subtask_embedding, true, "Ablation: false drops the subtask embedding.");
+// train: optimisation and losses.
+ABSL_FLAG(int, steps, 5000, "Training steps.");
+ABSL_FLAG(int, batch, 32, "Batch size.");
+ABSL_FLAG(double, lr, 1e-4, "Peak learning rate.");
+ABSL_FLAG(double, beta2, 0.999, "AdamW beta2.");
+ABSL_FLAG(double, weight_decay, 0.02, "AdamW weight decay.");
+ABSL_FLAG(int, warmup, 500, "Linear warm-up steps.");
+ABSL_FLAG(double, warmup_fraction, 0.0, "Warm-up as a fraction of steps (overrides --warmup).");
+ABSL_FLAG(std::string, reward_loss, "epic", "epic, or regression (ablation).");
+ABSL_FLAG(int, epic_samples, 8, "Canonical samples per batch element.");
+ABSL_FLAG(int, canonical_pool, 0, "0: fresh canonical windows per element; N: a shared pool of N.");
+ABSL_FLAG(bool, progressive, true, "Progressive (L_reg) hinge on expert episodes.");
+ABSL_FLAG(double, epsilon, 0.05, "Progressive margin.");
+ABSL_FLAG(bool, contrastive, true, "Supervised contrastive term.");
+ABSL_FLAG(double, temperature, 0.1, "Contrastive temperature.");
+ABSL_FLAG(std::string, schedule, "sum", "sum (paper) or alternate (reference).");
+ABSL_FLAG(bool, failures, true, "Train on failure phases when the data has them.");
+ABSL_FLAG(int, shift_pad, 3, "Random-shift augmentation in pixels (0 = off).");
+ABSL_FLAG(double, color_jitter, 0.1, "Colour jitter strength (0 = off).");
+ABSL_FLAG(bool, tube, false, "Same augmentation for all frames of a window.");
+ABSL_FLAG(double, val_fraction, 0.1, "Fraction of episodes held out for validation.");
+ABSL_FLAG(int, eval_every, 250, "Validate every N steps.");
+ABSL_FLAG(int, patience, 0, "Early stopping after N validations without gain (0 = off).");
+ABSL_FLAG(int, log_every, 50, "Progress line every N steps.");
+ABSL_FLAG(std::string, init_model, "", "Fine-tune from this model folder.");
+ABSL_FLAG(double, eta, 0.01, "Inference margin favouring earlier subtasks.");
+// score / epic.
+ABSL_FLAG(std::string, episode, "", "Episode folder inside a dataset (DATASET/EPISODE_ID).");
+ABSL_FLAG(std::string, csv, "", "CSV output: step, reward, normalised, subtask, true subtask, similarities.");
+ABSL_FLAG(std::string, plot, "", "PNG output: reward over the episode, subtasks shaded.");
+ABSL_FLAG(std::string, pred, "", "File with one predicted reward per line.");
+ABSL_FLAG(std::string, truth, "", "File with one true reward per line.");
+// synth.
+ABSL_FLAG(int, episodes, 20, "Episodes to generate.");
+ABSL_FLAG(bool, suboptimal, false, "Generate perturbed (suboptimal) episodes.");
+ABSL_FLAG(int, size, 64, "Frame size of generated data.");
+ABSL_FLAG(bool, two_cameras, false, "Generate a wrist camera too.");
+
+namespace reds {
+namespace {
+
+struct Command {
+  const char* name;
+  const char* summary;
+  std::vector<const char*> flags;
+};
+
+const std::vector<Command>& Commands() {
+  static const auto* commands = new std::vector<Command>{
+      {"train", "Train a model on a segmented dataset and write the artefact.",
+       {"data", "out", "preset", "steps", "batch", "lr", "beta2", "weight_decay", "warmup",
+        "warmup_fraction", "cameras", "window", "encoder", "encoder_path", "encoder_input_size",
+        "encoder_pooling", "conv_channels", "embed_dim", "layers", "heads", "dropout",
+        "use_transformer", "use_subtask_embedding", "reward_loss", "epic_samples",
+        "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
+        "failures", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
+        "log_every", "init_model", "eta", "seed", "threads"}},
+      {"score", "Score one episode: per-step CSV and a reward plot.",
+       {"model", "episode", "csv", "plot", "monotonic", "threads"}},
+      {"relabel", "Relabel the rollouts of a dataset with the model's cursor.",
+       {"model", "data", "out", "threads"}},
+      {"eval", "EPIC distance and subtask precision, expert vs non-expert.",
+       {"model", "data", "monotonic", "threads"}},
+      {"epic", "EPIC distance between two reward columns (one number per line).",
+       {"pred", "truth"}},
+      {"synth", "Write a dataset of the procedural synthetic_push task.",
+       {"out", "episodes", "suboptimal", "seed", "size", "two_cameras"}},
+  };
+  return *commands;
+}
+
+std::string Usage() {
+  std::string out = "usage: reds <command> [flags]\n\ncommands:\n";
+  for (const Command& c : Commands()) absl::StrAppendFormat(&out, "  %-8s %s\n", c.name, c.summary);
+  out += "\n`reds <command> --help` lists the command's flags.\n";
+  return out;
+}
+
+std::string CommandHelp(const Command& command) {
+  std::string out = absl::StrCat("usage: reds ", command.name, " [flags]\n", command.summary, "\n\nflags:\n");
+  for (const char* name : command.flags) {
+    const absl::CommandLineFlag* flag = absl::FindCommandLineFlag(name);
+    if (flag == nullptr) continue;
+    absl::StrAppendFormat(&out, "  --%s (default: \"%s\")\n      %s\n", name, flag->DefaultValue(),
+                          flag->Help());
+  }
+  return out;
+}
+
+// Names of the flags given on the command line (so presets yield to them).
+std::set<std::string>& GivenFlags() {
+  static auto* given = new std::set<std::string>();
+  return *given;
+}
+
+void RecordGivenFlag(std::string arg) {
+  if (arg.rfind("--", 0) != 0) return;
+  arg = arg.substr(2);
+  arg = arg.substr(0, arg.find('='));
+  GivenFlags().insert(arg);
+  if (arg.rfind("no", 0) == 0) GivenFlags().insert(arg.substr(2));
+}
+
+bool Given(const char* name) { return GivenFlags().count(name) > 0; }
+
+absl::Status Require(const std::vector<std::pair<const char*, std::string>>& values) {
+  for (const auto& [name, value] : values) {
+    if (value.empty()) return absl::InvalidArgumentError(absl::StrCat("--", name, " is required"));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::vector<int>> ParseInts(const std::string& text) {
+  std::vector<int> out;
+  for (absl::string_view part : absl::StrSplit(text, ',', absl::SkipEmpty())) {
+    int v;
+    if (!absl::SimpleAtoi(part, &v)) return absl::InvalidArgumentError(absl::StrCat("not an integer: ", part));
+    out.push_back(v);
+  }
+  return out;
+}
+
+absl::Status RunTrain() {
+  RETURN_IF_ERROR(Require({{"data", absl::GetFlag(FLAGS_data)}, {"out", absl::GetFlag(FLAGS_out)}}));
+  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
+  if (data->num_episodes() == 0) return absl::InvalidArgumentError("the dataset has no episodes");
+  ArchitectureOptions arch;
+  TrainOptions train;
+  InferenceOptions inference;
+  const std::string preset = absl::GetFlag(FLAGS_preset);
+  if (preset == "reference" || preset == "quick") {
+    arch.layers = 1;
+    arch.heads = 4;
+    train.lr = 5e-5;
+    train.beta2 = 0.98;
+    train.warmup_fraction = 0.1;
+    train.schedule = "alternate";
+  } else if (preset != "paper") {
+    return absl::InvalidArgumentError("--preset must be paper, reference or quick");
+  }
+  if (preset == "quick") {
+    train.steps = 600;
+    train.lr = 3e-4;
+    train.canonical_pool = 64;
+    train.schedule = "sum";
+    train.eval_every = 200;
+  }
+  // The data decides cameras and frame size unless told otherwise.
+  const EpisodeInfo& first = data->episode(0).info();
+  arch.frame_size = first.height;
+  arch.cameras = first.cameras;
+  if (Given("cameras")) {
+    arch.cameras = absl::StrSplit(absl::GetFlag(FLAGS_cameras), ',', absl::SkipEmpty());
+  }
+  arch.window = absl::GetFlag(FLAGS_window);
+  arch.encoder = absl::GetFlag(FLAGS_encoder);
+  arch.encoder_path = absl::GetFlag(FLAGS_encoder_path);
+  arch.encoder_input_size = absl::GetFlag(FLAGS_encoder_input_size);
+  arch.encoder_pooling = absl::GetFlag(FLAGS_encoder_pooling);
+  ASSIGN_OR_RETURN(arch.conv_channels, ParseInts(absl::GetFlag(FLAGS_conv_channels)));
+  arch.embed_dim = absl::GetFlag(FLAGS_embed_dim);
+  arch.text_dim = arch.embed_dim;
+  if (Given("layers")) arch.layers = absl::GetFlag(FLAGS_layers);
+  if (Given("heads")) arch.heads = absl::GetFlag(FLAGS_heads);
+  arch.dropout = absl::GetFlag(FLAGS_dropout);
+  arch.use_transformer = absl::GetFlag(FLAGS_use_transformer);
+  arch.use_subtask_embedding = absl::GetFlag(FLAGS_use_subtask_embedding);
+
+  if (Given("steps")) train.steps = absl::GetFlag(FLAGS_steps);
+  train.batch_size = absl::GetFlag(FLAGS_batch);
+  if (Given("lr")) train.lr = absl::GetFlag(FLAGS_lr);
+  if (Given("beta2")) train.beta2 = absl::GetFlag(FLAGS_beta2);
+  train.weight_decay = absl::GetFlag(FLAGS_weight_decay);
+  if (Given("warmup")) {
+    train.warmup_steps = absl::GetFlag(FLAGS_warmup);
+    train.warmup_fraction = 0;
+  }
+  if (Given("warmup_fraction")) train.warmup_fraction = absl::GetFlag(FLAGS_warmup_fraction);
+  train.reward_loss = absl::GetFlag(FLAGS_reward_loss);
+  train.epic_samples = absl::GetFlag(FLAGS_epic_samples);
+  if (Given("canonical_pool")) train.canonical_pool = absl::GetFlag(FLAGS_canonical_pool);
+  train.use_progressive = absl::GetFlag(FLAGS_progressive);
+  train.progressive_epsilon = absl::GetFlag(FLAGS_epsilon);
+  train.use_contrastive = absl::GetFlag(FLAGS_contrastive);
+  train.temperature = absl::GetFlag(FLAGS_temperature);
+  if (Given("schedule")) train.schedule = absl::GetFlag(FLAGS_schedule);
+  train.use_failures = absl::GetFlag(FLAGS_failures);
+  train.shift_pad = absl::GetFlag(FLAGS_shift_pad);
+  train.color_jitter = absl::GetFlag(FLAGS_color_jitter);
+  train.tube_augmentation = absl::GetFlag(FLAGS_tube);
+  train.val_fraction = absl::GetFlag(FLAGS_val_fraction);
+  if (Given("eval_every")) train.eval_every = absl::GetFlag(FLAGS_eval_every);
+  train.patience = absl::GetFlag(FLAGS_patience);
+  train.log_every = absl::GetFlag(FLAGS_log_every);
+  train.init_model = absl::GetFlag(FLAGS_init_model);
+  train.seed = absl::GetFlag(FLAGS_seed);
+  train.threads = absl::GetFlag(FLAGS_threads);
+  inference.eta = absl::GetFlag(FLAGS_eta);
+
+  LOG(INFO) << "training " << train.steps << " steps on " << data->num_episodes() << " episodes ("
+            << preset << " preset)";
+  ASSIGN_OR_RETURN(TrainResult result, Train(*data, arch, train, inference, absl::GetFlag(FLAGS_out)));
+  std::cout << "wrote model " << absl::GetFlag(FLAGS_out) << " after " << result.steps_run
+            << " steps" << (result.stopped_early ? " (stopped early)" : "") << "\n";
+  if (!result.metrics.empty()) std::cout << "validation: " << result.metrics.dump() << "\n";
+  return absl::OkStatus();
+}
+
+// DATASET/EPISODE_ID -> the dataset and the episode's index.
+absl::StatusOr<std::pair<std::unique_ptr<Dataset>, int>> OpenEpisode(const std::string& path) {
+  std::filesystem::path p = std::filesystem::path(path).lexically_normal();
+  if (p.filename().empty()) p = p.parent_path();
+  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(p.parent_path().string()));
+  for (int i = 0; i < data->num_episodes(); ++i) {
+    if (data->episode(i).info().id == p.filename().string()) return std::make_pair(std::move(data), i);
+  }
+  return absl::NotFoundError(absl::StrCat("no episode ", p.filename().string(), " in ", p.parent_path().string()));
+}
+
+absl::Status RunScore() {
+  RETURN_IF_ERROR(Require({{"model", absl::GetFlag(FLAGS_model)}, {"episode", absl::GetFlag(FLAGS_episode)}}));
+  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, RewardModel::Load(absl::GetFlag(FLAGS_model)));
+  ASSIGN_OR_RETURN(auto opened, OpenEpisode(absl::GetFlag(FLAGS_episode)));
+  const Episode& episode = opened.first->episode(opened.second);
+  const EpisodeInfo& info = episode.info();
+  ASSIGN_OR_RETURN(std::vector<StepScore> steps,
+                   ScoreDatasetEpisode(*model, episode, absl::GetFlag(FLAGS_monotonic)));
+  const int m = info.num_subtasks();
+  std::string csv = "step,reward,normalized_reward,subtask,true_subtask";
+  for (int j = 0; j < m; ++j) absl::StrAppend(&csv, ",similarity_", j);
+  csv += "\n";
+  for (size_t t = 0; t < steps.size(); ++t) {
+    const StepScore& s = steps[t];
+    absl::StrAppendFormat(&csv, "%d,%.6f,%.6f,%d,%d", t, s.reward, s.normalized_reward, s.subtask,
+                          info.labels[t]);
+    for (double v : s.similarity) absl::StrAppendFormat(&csv, ",%.6f", v);
+    csv += "\n";
+  }
+  if (!absl::GetFlag(FLAGS_csv).empty()) {
+    std::ofstream f(absl::GetFlag(FLAGS_csv));
+    f << csv;
+    if (!f) return absl::InternalError("cannot write " + absl::GetFlag(FLAGS_csv));
+  } else {
+    std::cout << csv;
+  }
+  if (!absl::GetFlag(FLAGS_plot).empty()) {
+    RewardPlotData plot;
+    plot.title = absl::StrCat(info.task, " / ", info.id, " (", EpisodeSourceName(info.source), ")");
+    plot.subtask_names = info.instructions;
+    for (const StepScore& s : steps) {
+      plot.reward.push_back(s.reward);
+      plot.inferred_subtask.push_back(s.subtask);
+    }
+    plot.true_subtask = info.labels;
+    plot.failed_from = info.failed_from;
+    RETURN_IF_ERROR(WriteRewardPlot(plot, absl::GetFlag(FLAGS_plot)));
+    std::cerr << "wrote " << absl::GetFlag(FLAGS_plot) << "\n";
+  }
+  return absl::OkStatus();
+}
+
+absl::Status RunEval() {
+  RETURN_IF_ERROR(Require({{"model", absl::GetFlag(FLAGS_model)}, {"data", absl::GetFlag(FLAGS_data)}}));
+  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, RewardModel::Load(absl::GetFlag(FLAGS_model)));
+  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
+  ASSIGN_OR_RETURN(std::vector<EvalRow> rows, Evaluate(*model, *data, absl::GetFlag(FLAGS_monotonic)));
+  std::cout << FormatEvalTable(rows);
+  return absl::OkStatus();
+}
+
+absl::Status RunRelabel() {
+  RETURN_IF_ERROR(Require({{"model", absl::GetFlag(FLAGS_model)}, {"data", absl::GetFlag(FLAGS_data)},
+                           {"out", absl::GetFlag(FLAGS_out)}}));
+  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, RewardModel::Load(absl::GetFlag(FLAGS_model)));
+  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
+  RETURN_IF_ERROR(RelabelDataset(*model, *data, absl::GetFlag(FLAGS_out)));
+  std::cout << "relabelled " << data->num_episodes() << " episodes into " << absl::GetFlag(FLAGS_out) << "\n";
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::vector<double>> ReadColumn(const std::string& path) {
+  std::ifstream f(path);
+  if (!f) return absl::NotFoundError("cannot open " + path);
+  std::vector<double> out;
+  std::string line;
+  int number = 0;
+  while (std::getline(f, line)) {
+    ++number;
+    absl::string_view text = absl::StripAsciiWhitespace(line);
+    if (text.empty()) continue;
+    double v;
+    if (!absl::SimpleAtod(text, &v)) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ":", number, ": not a number: ", text));
+    }
+    out.push_back(v);
+  }
+  return out;
+}
+
+absl::Status RunEpic() {
+  RETURN_IF_ERROR(Require({{"pred", absl::GetFlag(FLAGS_pred)}, {"truth", absl::GetFlag(FLAGS_truth)}}));
+  ASSIGN_OR_RETURN(std::vector<double> pred, ReadColumn(absl::GetFlag(FLAGS_pred)));
+  ASSIGN_OR_RETURN(std::vector<double> truth, ReadColumn(absl::GetFlag(FLAGS_truth)));
+  ASSIGN_OR_RETURN(double d, EpicDistance(pred, truth));
+  std::cout << absl::StrFormat("%.6f\n", d);
+  return absl::OkStatus();
+}
+
+absl::Status RunSynth() {
+  RETURN_IF_ERROR(Require({{"out", absl::GetFlag(FLAGS_out)}}));
+  SyntheticOptions options;
+  options.episodes = absl::GetFlag(FLAGS_episodes);
+  options.suboptimal = absl::GetFlag(FLAGS_suboptimal);
+  options.seed = absl::GetFlag(FLAGS_seed);
+  options.frame_size = absl::GetFlag(FLAGS_size);
+  options.two_cameras = absl::GetFlag(FLAGS_two_cameras);
+  if (options.episodes < 1) return absl::InvalidArgumentError("--episodes must be >= 1");
+  RETURN_IF_ERROR(WriteSyntheticDataset(absl::GetFlag(FLAGS_out), options));
+  std::cout << "wrote " << options.episodes << (options.suboptimal ? " suboptimal" : " expert")
+            << " episodes to " << absl::GetFlag(FLAGS_out) << "\n";
+  return absl::OkStatus();
+}
+
+int Main(int argc, char** argv) {
+  if (argc < 2 || std::string(argv[1]) == "--help" || std::string(argv[1]) == "-h" ||
+      std::string(argv[1]) == "help") {
+    std::cout << Usage();
+    return argc < 2 ? 2 : 0;
+  }
+  const std::string name = argv[1];
+  const Command* command = nullptr;
+  for (const Command& c : Commands()) {
+    if (name == c.name) command = &c;
+  }
+  if (command == nullptr) {
+    std::cerr << "unknown command '" << name << "'\n\n" << Usage();
+    return 2;
+  }
+  std::vector<char*> args = {argv[0]};
+  for (int i = 2; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a == "--help" || a == "-h" || a == "--helpfull") {
+      std::cout << CommandHelp(*command);
+      return 0;
+    }
+    RecordGivenFlag(a);
+    args.push_back(argv[i]);
+  }
+  absl::SetProgramUsageMessage(Usage());
+  std::vector<char*> rest = absl::ParseCommandLine(static_cast<int>(args.size()), args.data());
+  if (rest.size() > 1) {
+    std::cerr << "unexpected argument '" << rest[1] << "'\n";
+    return 2;
+  }
+  FLAGS_logtostderr = true;
+  google::InitGoogleLogging(argv[0]);
+  absl::Status status;
+  if (name == "train") status = RunTrain();
+  else if (name == "score") status = RunScore();
+  else if (name == "relabel") status = RunRelabel();
+  else if (name == "eval") status = RunEval();
+  else if (name == "epic") status = RunEpic();
+  else if (name == "synth") status = RunSynth();
+  if (!status.ok()) {
+    std::cerr << "reds " << name << ": " << status.message() << " ["
+              << absl::StatusCodeToString(status.code()) << "]\n";
+    return status.code() == absl::StatusCode::kInvalidArgument ? 2 : 1;
+  }
+  return 0;
+}
+
+}  // namespace
+}  // namespace reds
+
+int main(int argc, char** argv) { return reds::Main(argc, argv); }

@@ -1,0 +1,32 @@
+// File helpers shared by datasets and model artefacts: SHA-256 digests and
+// atomic writes (write aside, fsync, rename). Thread-safe.
+#ifndef REDS_MODEL_FILE_UTIL_H_
+#define REDS_MODEL_FILE_UTIL_H_
+
+#include <string>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+
+namespace reds {
+
+// Lower-case hex SHA-256 of a byte string / of a file's contents
+// (NOT_FOUND if the file does not exist).
+std::string Sha256Hex(const std::string& bytes);
+absl::StatusOr<std::string> Sha256File(const std::string& path);
+
+absl::StatusOr<std::string> ReadFile(const std::string& path);
+// Writes `path.tmp-<random>`, fsyncs it and renames it over `path`.
+absl::Status WriteFileAtomic(const std::string& path, const std::string& contents);
+
+// Creates a fresh empty folder next to `final_dir` (same parent, so rename is
+// atomic) and returns its path.
+absl::StatusOr<std::string> MakeStagingDir(const std::string& final_dir);
+// Moves a fully written staging folder to `final_dir`. If `final_dir` exists
+// it is renamed aside first and removed after the swap, so at every moment
+// one complete version is in place.
+absl::Status CommitStagingDir(const std::string& staging_dir, const std::string& final_dir);
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_FILE_UTIL_H_

@@ -1,0 +1,34 @@
+// Internal: between the trainer, the artefact folder and the inference
+// object. Includes torch; only model/*.cc and tests include it.
+#ifndef REDS_MODEL_INTERNAL_MODEL_IO_H_
+#define REDS_MODEL_INTERNAL_MODEL_IO_H_
+
+#include <memory>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "model/internal/networks.h"
+#include "model/reward_model.h"
+
+namespace reds {
+
+// Writes weights (and a TorchScript encoder's file) plus the manifest into a
+// staging folder and renames it to `dir` atomically. For a TorchScript
+// encoder, `encoder_source` is the file to copy (the manifest then names the
+// copy, "encoder.pt").
+absl::Status SaveModel(RedsNet& net, ModelManifest manifest, const std::string& dir,
+                       const std::string& encoder_source = "");
+
+// Reads and verifies an artefact, rebuilds the network and loads its weights.
+absl::StatusOr<RedsNet> LoadNet(const std::string& dir, ModelManifest* manifest);
+
+// Wraps a network (switched to eval mode) as an immutable RewardModel. The
+// network must not be modified afterwards.
+std::shared_ptr<const RewardModel> MakeRewardModel(RedsNet net, ModelManifest manifest);
+
+// The RewardModel's network (for the trainer's validation and tests).
+RedsNet NetworkOf(const RewardModel& model);
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_INTERNAL_MODEL_IO_H_

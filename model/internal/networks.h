@@ -1,0 +1,162 @@
+// Internal: the REDS networks in LibTorch (REDS_SPEC.md "Architecture").
+// Only model/*.cc and tests include this header (it pulls in torch).
+//
+// RedsNet = frame encoder E_v (+ projection and camera tokens), causal
+// transformer over the window, subtask adapter on hashed text embeddings and
+// the reward head. Not thread-safe for training; forward in eval mode under
+// torch::InferenceMode may run concurrently.
+#ifndef REDS_MODEL_INTERNAL_NETWORKS_H_
+#define REDS_MODEL_INTERNAL_NETWORKS_H_
+
+#include <torch/torch.h>
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "model/options.h"
+#include "opencv2/core.hpp"
+
+namespace reds {
+
+// Offline text encoder: signed feature hashing of word unigrams, word bigrams
+// and character trigrams, L2-normalised. Any instruction gets an embedding;
+// instructions sharing words get similar ones. Deterministic across runs and
+// machines (FNV-1a). Returns (dim).
+std::vector<float> HashTextEmbedding(const std::string& text, int dim);
+// (m, dim) for m instructions.
+torch::Tensor HashTextEmbeddings(const std::vector<std::string>& texts, int dim);
+
+// Frame encoder interface: (N, 3, S, S) floats in [0, 1] -> (N, tokens, width).
+class FrameEncoderImpl : public torch::nn::Module {
+ public:
+  virtual torch::Tensor forward(const torch::Tensor& frames) = 0;
+  virtual int tokens() const = 0;
+  virtual int width() const = 0;
+  // A frozen encoder has no trainable parameters (a pre-trained one).
+  virtual bool frozen() const = 0;
+};
+
+// The embedded default: stride-2 3x3 convolutions with ReLU, flattened.
+class ConvEncoderImpl : public FrameEncoderImpl {
+ public:
+  ConvEncoderImpl(int frame_size, const std::vector<int>& channels);
+  torch::Tensor forward(const torch::Tensor& frames) override;
+  int tokens() const override { return 1; }
+  int width() const override { return width_; }
+  bool frozen() const override { return false; }
+
+ private:
+  torch::nn::Sequential net_{nullptr};
+  int width_ = 0;
+};
+
+// A frozen pre-trained encoder exported to TorchScript (e.g. a CLIP ViT-B/16
+// image tower). Frames are resized (bicubic) to `input_size` and normalised
+// (CLIP mean/std) before the call. Its output (N, D) or (N, tokens, D) is
+// probed once at load with a dummy batch.
+class TorchScriptEncoderImpl : public FrameEncoderImpl {
+ public:
+  static absl::StatusOr<std::shared_ptr<TorchScriptEncoderImpl>> Load(const std::string& path,
+                                                                      int input_size,
+                                                                      const std::string& norm);
+  torch::Tensor forward(const torch::Tensor& frames) override;
+  int tokens() const override { return tokens_; }
+  int width() const override { return width_; }
+  bool frozen() const override { return true; }
+
+ private:
+  TorchScriptEncoderImpl() = default;
+  std::shared_ptr<torch::jit::Module> module_;
+  int input_size_ = 224;
+  bool clip_norm_ = true;
+  int tokens_ = 1;
+  int width_ = 0;
+};
+
+// Fixed sin-cos position embeddings. 1-D: (length, dim). 2-D on a g x g grid:
+// (g*g, dim), half the channels for rows, half for columns.
+torch::Tensor SinCos1D(int length, int dim);
+torch::Tensor SinCos2D(int grid, int dim);
+
+// Pre-LayerNorm GPT block with an explicit attention mask.
+class CausalBlockImpl : public torch::nn::Module {
+ public:
+  CausalBlockImpl(int dim, int heads, int ff_mult, double dropout);
+  // x: (B, L, D); allowed: (B, L, L) bool, true where query i may attend key j.
+  torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& allowed);
+
+ private:
+  int heads_;
+  torch::nn::LayerNorm ln1_{nullptr}, ln2_{nullptr};
+  torch::nn::Linear qkv_{nullptr}, proj_{nullptr}, fc1_{nullptr}, fc2_{nullptr};
+  torch::nn::Dropout drop_{nullptr};
+};
+TORCH_MODULE(CausalBlock);
+
+// The whole reward model.
+class RedsNetImpl : public torch::nn::Module {
+ public:
+  RedsNetImpl(const ArchitectureOptions& options, std::shared_ptr<FrameEncoderImpl> encoder);
+
+  const ArchitectureOptions& options() const { return options_; }
+  FrameEncoderImpl& encoder() { return *encoder_; }
+
+  // Frames -> per-frame tokens for the temporal model, before camera and
+  // position embeddings: (N, 3, S, S) in [0, 1] -> (N, D).
+  torch::Tensor EncodeFrames(const torch::Tensor& frames);
+
+  // Temporal model over windows of frame tokens.
+  // tokens: (B, K, C, D) frame tokens of K steps x C cameras;
+  // pad: (B, K) bool, true for left-padding steps.
+  // Returns (B, K*C, D), the output at every position.
+  torch::Tensor Temporal(const torch::Tensor& tokens, const torch::Tensor& pad);
+
+  // Subtask embeddings z from text embeddings: (M, text_dim) -> (M, D).
+  torch::Tensor SubtaskEmbeddings(const torch::Tensor& text);
+
+  // Video representation v_t = last position: (B, L, D) -> (B, D).
+  static torch::Tensor LastStep(const torch::Tensor& temporal) {
+    return temporal.select(1, temporal.size(1) - 1);
+  }
+  // Reward head: temporal (B, L, D), z (B, D) -> (B).
+  torch::Tensor Reward(const torch::Tensor& temporal, const torch::Tensor& z);
+  // Similarity (cos + 1) / 2: v (B, D), z (M, D) -> (B, M).
+  static torch::Tensor Similarity(const torch::Tensor& v, const torch::Tensor& z);
+
+  // Trainable parameters (excludes a frozen encoder's).
+  std::vector<torch::Tensor> TrainableParameters();
+
+ private:
+  ArchitectureOptions options_;
+  std::shared_ptr<FrameEncoderImpl> encoder_;
+  torch::nn::Linear project_{nullptr};
+  torch::Tensor patch_pos_;   // (tokens-1, width) 2-D positions, or undefined
+  torch::Tensor camera_emb_;  // (C, D) learned
+  torch::Tensor time_pos_;    // (K, D) fixed
+  torch::nn::ModuleList blocks_{nullptr};
+  torch::nn::Sequential frame_mlp_{nullptr};  // ablation: no transformer
+  torch::nn::LayerNorm ln_f_{nullptr};
+  torch::Tensor adapter_w_;   // () scalar, a = sigmoid(w)
+  torch::nn::Sequential adapter_mlp_{nullptr};
+  torch::nn::Sequential head_{nullptr};
+};
+TORCH_MODULE(RedsNet);
+
+// Builds the network for `options` (loading a TorchScript encoder from
+// `encoder_path_override` if non-empty, else options.encoder_path).
+absl::StatusOr<RedsNet> BuildRedsNet(const ArchitectureOptions& options,
+                                     const std::string& encoder_path_override = "");
+
+// RGB uint8 frames (CV_8UC3, size S x S) -> (N, 3, S, S) float in [0, 1].
+torch::Tensor FramesToTensor(const std::vector<cv::Mat>& frames);
+
+// Saves / loads the trainable state (parameters and buffers, excluding a
+// TorchScript encoder, which is stored as its own file).
+absl::Status SaveWeights(RedsNet& net, const std::string& path);
+absl::Status LoadWeights(RedsNet& net, const std::string& path);
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_INTERNAL_NETWORKS_H_

@@ -1,0 +1,38 @@
+// Reward-model evaluation metrics: the EPIC (Pearson) distance between two
+// reward sequences and subtask-identification precision. Pure functions,
+// thread-safe.
+#ifndef REDS_MODEL_METRICS_H_
+#define REDS_MODEL_METRICS_H_
+
+#include <vector>
+
+#include "absl/status/statusor.h"
+
+namespace reds {
+
+// Pearson correlation rho(a, b) = cov / (sd_a * sd_b + 1e-10), clamped to
+// [-1, 1]. INVALID_ARGUMENT if the sizes differ or are < 2.
+absl::StatusOr<double> PearsonCorrelation(const std::vector<double>& a,
+                                          const std::vector<double>& b);
+
+// EPIC distance of two state-only rewards evaluated on the same states:
+// D = sqrt((1 - rho) / 2) in [0, 1]. Canonicalising a state-only reward
+// subtracts a constant, which leaves rho unchanged. D(aR + b, R) = 0 for
+// a > 0; D(-R, R) = 1. Same errors as PearsonCorrelation.
+absl::StatusOr<double> EpicDistance(const std::vector<double>& predicted,
+                                    const std::vector<double>& truth);
+
+// Ground-truth reward of the segmentation: label + 1, or -1 in a failure
+// phase.
+double GroundTruthReward(int label, bool failed);
+
+// Fraction of positions where predicted[i] == truth[i], over positions whose
+// truth is >= 0 (unlabelled ones are skipped). 0 positions -> 0.
+double SubtaskPrecision(const std::vector<int>& predicted, const std::vector<int>& truth);
+
+// Linear-interpolated percentile (q in [0, 100]) of `values`; NaN if empty.
+double Percentile(std::vector<double> values, double q);
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_METRICS_H_

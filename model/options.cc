@@ -1,0 +1,129 @@
+#include "model/options.h"
+
+#include <string>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+
+namespace reds {
+
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
+    ArchitectureOptions, frame_size, cameras, window, encoder, encoder_path, encoder_input_size,
+    encoder_normalisation, encoder_pooling, conv_channels, embed_dim, layers, heads, ff_mult,
+    dropout, use_transformer, text_dim, adapter_hidden, adapter_init, use_subtask_embedding,
+    head_hidden)
+
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
+    TrainOptions, steps, batch_size, lr, beta1, beta2, weight_decay, warmup_steps,
+    warmup_fraction, grad_clip, reward_loss, epic_samples, canonical_pool, use_progressive,
+    progressive_epsilon, progressive_max_offset, progressive_sum, use_contrastive, temperature,
+    schedule, use_failures, shift_pad, color_jitter, tube_augmentation, val_fraction, eval_every,
+    patience, seed, threads, log_every, init_model)
+
+NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(InferenceOptions, eta, advance_percentile,
+                                                failure_percentile)
+
+nlohmann::json ToJson(const ArchitectureOptions& options) { return options; }
+nlohmann::json ToJson(const TrainOptions& options) { return options; }
+nlohmann::json ToJson(const InferenceOptions& options) { return options; }
+
+namespace {
+
+absl::Status Invalid(const std::string& what) {
+  return absl::InvalidArgumentError(absl::StrCat("invalid option: ", what));
+}
+
+}  // namespace
+
+absl::Status Validate(const ArchitectureOptions& o) {
+  if (o.frame_size < 8 || o.frame_size > 1024) return Invalid("frame_size must be in [8, 1024]");
+  if (o.cameras.empty()) return Invalid("at least one camera is needed");
+  for (size_t i = 0; i < o.cameras.size(); ++i) {
+    if (o.cameras[i].empty()) return Invalid("empty camera name");
+    for (size_t j = 0; j < i; ++j) {
+      if (o.cameras[i] == o.cameras[j]) return Invalid("duplicate camera " + o.cameras[i]);
+    }
+  }
+  if (o.window < 1 || o.window > 64) return Invalid("window must be in [1, 64]");
+  if (o.encoder != "conv" && o.encoder != "torchscript") {
+    return Invalid("encoder must be conv or torchscript, not " + o.encoder);
+  }
+  if (o.encoder == "torchscript" && o.encoder_path.empty()) {
+    return Invalid("encoder torchscript needs encoder_path");
+  }
+  if (o.encoder_normalisation != "clip" && o.encoder_normalisation != "none") {
+    return Invalid("encoder_normalisation must be clip or none");
+  }
+  if (o.encoder_pooling != "tokens" && o.encoder_pooling != "cls" && o.encoder_pooling != "mean") {
+    return Invalid("encoder_pooling must be tokens, cls or mean");
+  }
+  if (o.encoder == "conv") {
+    if (o.conv_channels.empty()) return Invalid("conv_channels is empty");
+    int size = o.frame_size;
+    for (int c : o.conv_channels) {
+      if (c < 1) return Invalid("conv_channels must be positive");
+      size = (size + 1) / 2;
+    }
+    if (size < 1) return Invalid("too many conv layers for the frame size");
+  }
+  if (o.embed_dim < 2 || o.heads < 1 || o.embed_dim % o.heads != 0) {
+    return Invalid("embed_dim must be a positive multiple of heads");
+  }
+  if (o.embed_dim % 2 != 0) return Invalid("embed_dim must be even (sin-cos positions)");
+  if (o.layers < 0 || o.ff_mult < 1) return Invalid("layers >= 0 and ff_mult >= 1");
+  if (o.dropout < 0 || o.dropout >= 1) return Invalid("dropout must be in [0, 1)");
+  if (o.text_dim != o.embed_dim) return Invalid("text_dim must equal embed_dim");
+  if (o.adapter_hidden < 1 || o.head_hidden < 1) return Invalid("hidden sizes must be positive");
+  return absl::OkStatus();
+}
+
+absl::Status Validate(const TrainOptions& o) {
+  if (o.steps < 0) return Invalid("steps must be >= 0");
+  if (o.batch_size < 2) return Invalid("batch_size must be >= 2");
+  if (!(o.lr > 0)) return Invalid("lr must be > 0");
+  if (o.beta1 < 0 || o.beta1 >= 1 || o.beta2 < 0 || o.beta2 >= 1) return Invalid("betas in [0, 1)");
+  if (o.weight_decay < 0) return Invalid("weight_decay must be >= 0");
+  if (o.warmup_steps < 0 || o.warmup_fraction < 0 || o.warmup_fraction > 1) {
+    return Invalid("warm-up must be >= 0 (fraction <= 1)");
+  }
+  if (o.reward_loss != "epic" && o.reward_loss != "regression") {
+    return Invalid("reward_loss must be epic or regression");
+  }
+  if (o.epic_samples < 1) return Invalid("epic_samples must be >= 1");
+  if (o.canonical_pool < 0) return Invalid("canonical_pool must be >= 0");
+  if (o.progressive_max_offset < 1) return Invalid("progressive_max_offset must be >= 1");
+  if (!(o.temperature > 0)) return Invalid("temperature must be > 0");
+  if (o.schedule != "sum" && o.schedule != "alternate") {
+    return Invalid("schedule must be sum or alternate");
+  }
+  if (o.shift_pad < 0 || o.color_jitter < 0 || o.color_jitter >= 1) {
+    return Invalid("shift_pad >= 0 and color_jitter in [0, 1)");
+  }
+  if (o.val_fraction < 0 || o.val_fraction >= 1) return Invalid("val_fraction in [0, 1)");
+  if (o.eval_every < 1 || o.log_every < 1) return Invalid("eval_every and log_every >= 1");
+  if (o.patience < 0 || o.threads < 0) return Invalid("patience and threads >= 0");
+  return absl::OkStatus();
+}
+
+absl::StatusOr<ArchitectureOptions> ArchitectureOptionsFromJson(const nlohmann::json& json) {
+  try {
+    ArchitectureOptions options = json.get<ArchitectureOptions>();
+    absl::Status status = Validate(options);
+    if (!status.ok()) return status;
+    return options;
+  } catch (const nlohmann::json::exception& e) {
+    return Invalid(absl::StrCat("architecture: ", e.what()));
+  }
+}
+
+absl::StatusOr<InferenceOptions> InferenceOptionsFromJson(const nlohmann::json& json) {
+  try {
+    InferenceOptions options = json.get<InferenceOptions>();
+    if (options.eta < 0) return Invalid("eta must be >= 0");
+    return options;
+  } catch (const nlohmann::json::exception& e) {
+    return Invalid(absl::StrCat("inference: ", e.what()));
+  }
+}
+
+}  // namespace reds

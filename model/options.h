@@ -1,0 +1,118 @@
+// Every hyperparameter of REDS (see ../shared/REDS_SPEC.md) in three option
+// structs: the architecture (stored with a model), training, and inference.
+// Defaults follow the paper; "reference" notes give the values of the public
+// reference scripts, reachable through `reds train` flags. Plain data,
+// thread-compatible. JSON conversion lives in options.cc.
+#ifndef REDS_MODEL_OPTIONS_H_
+#define REDS_MODEL_OPTIONS_H_
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "nlohmann/json.hpp"
+
+namespace reds {
+
+// The network's shape. Saved in the model manifest; a loaded model is rebuilt
+// from it.
+struct ArchitectureOptions {
+  int frame_size = 64;                   // square RGB frames fed to the encoder
+  std::vector<std::string> cameras = {"front"};
+  int window = 4;                        // K frames per state
+
+  // Frame encoder E_v. "conv": the embedded default, a CNN trained end to end.
+  // "torchscript": a frozen pre-trained encoder loaded from
+  // `encoder_path` (a TorchScript module mapping (N, 3, S, S) floats, already
+  // normalised as `encoder_normalisation` says, to (N, D) or (N, tokens, D)).
+  std::string encoder = "conv";
+  std::string encoder_path;              // only for "torchscript"
+  int encoder_input_size = 224;          // resize frames to this (torchscript)
+  std::string encoder_normalisation = "clip";  // "clip" | "none" (torchscript)
+  // Token handling of a token encoder: "tokens" keeps all tokens (reference;
+  // 2-D sin-cos positions on the patch tokens), "cls" the first, "mean" the
+  // average (cheap pooled variants).
+  std::string encoder_pooling = "tokens";
+  std::vector<int> conv_channels = {16, 32, 64, 64};  // stride-2 3x3 convs
+
+  // Temporal model: causal GPT-style transformer (paper: 3 layers, 8 heads;
+  // reference: 1 layer, 4 heads).
+  int embed_dim = 512;
+  int layers = 3;
+  int heads = 8;
+  int ff_mult = 4;
+  double dropout = 0.1;
+  bool use_transformer = true;           // ablation: false = per-frame MLP
+
+  // Subtask embedding: offline hashed n-gram text encoder + residual adapter
+  // z = a * e + (1 - a) * MLP(e), a = sigmoid(w).
+  int text_dim = 512;                    // must equal embed_dim (residual)
+  int adapter_hidden = 1024;
+  double adapter_init = 4.0;             // initial w
+  bool use_subtask_embedding = true;     // ablation: false = z is a zero vector
+
+  int head_hidden = 512;                 // reward head: 2-layer MLP
+};
+
+struct TrainOptions {
+  int steps = 5000;
+  int batch_size = 32;
+  double lr = 1e-4;                      // reference 5e-5
+  double beta1 = 0.9;
+  double beta2 = 0.999;                  // reference 0.98
+  double weight_decay = 0.02;
+  int warmup_steps = 500;                // reference: 10% of steps (warmup_fraction)
+  double warmup_fraction = 0.0;          // > 0 overrides warmup_steps
+  double grad_clip = 1.0;
+
+  // Losses.
+  std::string reward_loss = "epic";      // "epic" | "regression" (ablation)
+  int epic_samples = 8;                  // canonical samples per element
+  // 0: fresh canonical windows for every element (reference estimator).
+  // N > 0: each element draws its samples from one shared pool of N windows
+  // per step (far cheaper, documented in docs/TRAINING.md).
+  int canonical_pool = 0;
+  bool use_progressive = true;
+  double progressive_epsilon = 0.05;     // the paper's ablation text: 0.5
+  int progressive_max_offset = 19;       // j ~ U{1..19}
+  bool progressive_sum = true;           // reference sums over the batch
+  bool use_contrastive = true;
+  double temperature = 0.1;
+  std::string schedule = "sum";          // "sum" | "alternate" (reference)
+  bool use_failures = true;              // train on failure phases if present
+
+  // Augmentation.
+  int shift_pad = 3;                     // random shift in pixels (0 = off)
+  double color_jitter = 0.1;             // brightness/contrast/saturation range
+  bool tube_augmentation = false;        // same augmentation for a whole window
+
+  // Validation and early stopping.
+  double val_fraction = 0.1;             // of episodes, at least one if > 0
+  int eval_every = 250;
+  int patience = 0;                      // evaluations without improvement; 0 = off
+
+  uint64_t seed = 0;
+  int threads = 0;                       // 0 = all cores
+  int log_every = 50;
+  std::string init_model;                // fine-tune from this model folder
+};
+
+struct InferenceOptions {
+  double eta = 0.01;                     // margin favouring earlier subtasks
+  double advance_percentile = 75.0;      // thresholds T_k stored after training
+  double failure_percentile = 5.0;       // failure thresholds F_k
+};
+
+nlohmann::json ToJson(const ArchitectureOptions& options);
+nlohmann::json ToJson(const TrainOptions& options);
+nlohmann::json ToJson(const InferenceOptions& options);
+// INVALID_ARGUMENT for wrong types or values out of range.
+absl::StatusOr<ArchitectureOptions> ArchitectureOptionsFromJson(const nlohmann::json& json);
+absl::StatusOr<InferenceOptions> InferenceOptionsFromJson(const nlohmann::json& json);
+absl::Status Validate(const ArchitectureOptions& options);
+absl::Status Validate(const TrainOptions& options);
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_OPTIONS_H_

@@ -1,0 +1,45 @@
+// Pictures for people: the reward of an episode over time with the subtasks
+// shaded, drawn with OpenCV and written as PNG. Thread-safe (no shared state).
+#ifndef REDS_MODEL_PLOT_H_
+#define REDS_MODEL_PLOT_H_
+
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "opencv2/core.hpp"
+
+namespace reds {
+
+struct RewardPlotData {
+  std::string title;
+  std::vector<std::string> subtask_names;  // legend, one per subtask (m)
+  std::vector<double> reward;              // (T) the curve
+  // (T) ground-truth subtask per step (shaded bands), or empty / -1 = none.
+  std::vector<int> true_subtask;
+  // (T) inferred subtask per step (a thin strip under the curve), or empty.
+  std::vector<int> inferred_subtask;
+  int failed_from = -1;  // hatched from this step on, -1 if none
+};
+
+// Draws the plot (BGR, CV_8UC3, width x height pixels).
+cv::Mat DrawRewardPlot(const RewardPlotData& data, int width = 900, int height = 420);
+
+// Draws and writes a PNG. INVALID_ARGUMENT for empty data or mismatched sizes;
+// INTERNAL if the file cannot be written.
+absl::Status WriteRewardPlot(const RewardPlotData& data, const std::string& png_path);
+// The same at a chosen size; also INVALID_ARGUMENT if width < kMinPlotWidth
+// or height < kMinPlotHeight.
+inline constexpr int kMinPlotWidth = 240;
+inline constexpr int kMinPlotHeight = 160;
+absl::Status WriteRewardPlot(const RewardPlotData& data, const std::string& png_path, int width,
+                             int height);
+
+// The light colour (BGR) of ground-truth subtask `subtask`'s band; the palette
+// repeats after a handful of subtasks. The inferred strip uses a stronger
+// shade of the same hue.
+cv::Scalar SubtaskBandColor(int subtask);
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_PLOT_H_

@@ -1,0 +1,68 @@
+// Subtask cursor and automatic relabelling (see relabel.h).
+#include "model/relabel.h"
+
+#include <algorithm>
+#include <utility>
+#include <vector>
+
+#include <glog/logging.h>
+
+namespace reds {
+
+SubtaskCursor::SubtaskCursor(int num_subtasks, CursorOptions options)
+    : num_subtasks_(num_subtasks), options_(std::move(options)) {
+  CHECK_GE(num_subtasks_, 1) << "a cursor needs at least one subtask";
+  CHECK(options_.advance_thresholds.empty() ||
+        static_cast<int>(options_.advance_thresholds.size()) == num_subtasks_)
+      << "advance_thresholds must be empty or have one entry per subtask";
+  CHECK(options_.failure_thresholds.empty() ||
+        static_cast<int>(options_.failure_thresholds.size()) == num_subtasks_)
+      << "failure_thresholds must be empty or have one entry per subtask";
+}
+
+int SubtaskCursor::Update(const std::vector<double>& scores) {
+  CHECK_EQ(static_cast<int>(scores.size()), num_subtasks_)
+      << "one score per subtask expected";
+  // A failed cursor is frozen for the rest of the episode.
+  if (failed_) return cursor_;
+
+  // Advance at most one subtask per step: only the next one is considered,
+  // however high a later subtask scores.
+  const int nxt = std::min(cursor_ + 1, num_subtasks_ - 1);
+  if (nxt != cursor_ && scores[nxt] > scores[cursor_] &&
+      (options_.advance_thresholds.empty() ||
+       scores[nxt] > options_.advance_thresholds[nxt])) {
+    cursor_ = nxt;
+  }
+
+  // Failure is judged on the subtask the cursor holds after this step's
+  // advance: a step that moves on to the next subtask is progress, not failure.
+  if (!options_.failure_thresholds.empty() &&
+      scores[cursor_] < options_.failure_thresholds[cursor_]) {
+    failed_ = true;
+  }
+  return cursor_;
+}
+
+void SubtaskCursor::Reset() {
+  cursor_ = 0;
+  failed_ = false;
+}
+
+RelabelResult RelabelScores(const std::vector<std::vector<double>>& scores,
+                            const CursorOptions& options) {
+  RelabelResult result;
+  if (scores.empty()) return result;
+  SubtaskCursor cursor(static_cast<int>(scores.front().size()), options);
+  result.labels.reserve(scores.size());
+  for (size_t t = 0; t < scores.size(); ++t) {
+    // Store the cursor itself (cumulative subtask index), not whether it moved.
+    result.labels.push_back(cursor.Update(scores[t]));
+    if (cursor.failed() && result.failed_from < 0) {
+      result.failed_from = static_cast<int>(t);
+    }
+  }
+  return result;
+}
+
+}  // namespace reds

@@ -1,0 +1,467 @@
+// RewardModel implementation: batched scoring of windows and stream steps on
+// a loaded RedsNet, plus loading and saving of artefacts.
+#include "model/reward_model.h"
+
+#include <algorithm>
+#include <chrono>
+#include <deque>
+#include <filesystem>
+#include <optional>
+#include <system_error>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "glog/logging.h"
+#include "model/artefact.h"
+#include "model/file_util.h"
+#include "model/internal/model_io.h"
+#include "model/internal/networks.h"
+#include "model/relabel.h"
+#include "model/status_macros.h"
+
+namespace reds {
+namespace fs = std::filesystem;
+
+namespace {
+
+double MsSince(std::chrono::steady_clock::time_point start) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start)
+      .count();
+}
+
+CursorOptions CursorOptionsOf(const Subtasks& subtasks) {
+  CursorOptions options;
+  options.advance_thresholds = subtasks.advance_thresholds();
+  options.failure_thresholds = subtasks.failure_thresholds();
+  return options;
+}
+
+class SubtasksImpl : public Subtasks {
+ public:
+  SubtasksImpl(std::vector<std::string> instructions, torch::Tensor z)
+      : instructions_(std::move(instructions)), z_(std::move(z)) {}
+  const std::vector<std::string>& instructions() const override { return instructions_; }
+  const std::vector<double>& advance_thresholds() const override { return advance_; }
+  const std::vector<double>& failure_thresholds() const override { return failure_; }
+  double max_expert_reward() const override { return max_reward_; }
+  const torch::Tensor& z() const { return z_; }  // (m, D)
+
+  std::vector<double> advance_;
+  std::vector<double> failure_;
+  double max_reward_ = 1.0;
+
+ private:
+  std::vector<std::string> instructions_;
+  torch::Tensor z_;
+};
+
+}  // namespace
+
+// Per-session state: the frame tokens of the last K steps.
+struct StreamSession::State {
+  std::deque<torch::Tensor> steps;  // each (C, D), oldest first, at most K
+  torch::Tensor first;              // (C, D) tokens of step 0 (left padding)
+  std::optional<SubtaskCursor> cursor;
+};
+
+class RewardModelImpl : public RewardModel {
+ public:
+  RewardModelImpl(RedsNet net, ModelManifest manifest)
+      : net_(std::move(net)), manifest_(std::move(manifest)) {
+    net_->eval();
+    for (const TaskInfo& task : manifest_.tasks) {
+      auto subtasks = BuildSubtasks(task.instructions);
+      subtasks->advance_ = task.advance_thresholds;
+      subtasks->failure_ = task.failure_thresholds;
+      subtasks->max_reward_ = task.max_expert_reward > 0 ? task.max_expert_reward : 1.0;
+      task_subtasks_.emplace_back(task.name, std::move(subtasks));
+    }
+  }
+
+  const ModelManifest& manifest() const override { return manifest_; }
+
+  absl::StatusOr<std::shared_ptr<const Subtasks>> TaskSubtasks(
+      const std::string& task) const override {
+    for (const auto& [name, subtasks] : task_subtasks_) {
+      if (name == task) return subtasks;
+    }
+    return absl::NotFoundError(absl::StrCat("the model knows no task '", task, "'"));
+  }
+
+  absl::StatusOr<std::shared_ptr<const Subtasks>> MakeSubtasks(
+      const std::vector<std::string>& instructions) const override {
+    if (instructions.empty()) return absl::InvalidArgumentError("no subtask instructions given");
+    for (size_t i = 0; i < instructions.size(); ++i) {
+      if (instructions[i].empty()) {
+        return absl::InvalidArgumentError(absl::StrCat("subtask instruction ", i, " is empty"));
+      }
+    }
+    for (const auto& [name, subtasks] : task_subtasks_) {
+      if (subtasks->instructions() == instructions) return subtasks;
+    }
+    try {
+      std::shared_ptr<SubtasksImpl> subtasks = BuildSubtasks(instructions);
+      subtasks->max_reward_ = manifest_.max_expert_reward > 0 ? manifest_.max_expert_reward : 1.0;
+      return std::shared_ptr<const Subtasks>(std::move(subtasks));
+    } catch (const c10::Error& e) {
+      return absl::InternalError(absl::StrCat("subtask embedding failed: ", e.what_without_backtrace()));
+    }
+  }
+
+  absl::Status ValidateFrames(const StepFrames& frames) const override {
+    const auto& arch = manifest_.architecture;
+    if (frames.size() != arch.cameras.size()) {
+      return absl::InvalidArgumentError(absl::StrCat("expected frames of ", arch.cameras.size(),
+                                                     " camera(s), got ", frames.size()));
+    }
+    for (size_t c = 0; c < frames.size(); ++c) {
+      const cv::Mat& m = frames[c];
+      if (m.empty()) {
+        return absl::InvalidArgumentError(absl::StrCat("camera '", arch.cameras[c], "': empty frame"));
+      }
+      if (m.type() != CV_8UC3) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "camera '", arch.cameras[c], "': frame must be 8-bit RGB with 3 channels, got ",
+            m.channels(), " channel(s)"));
+      }
+      if (m.rows != arch.frame_size || m.cols != arch.frame_size) {
+        return absl::InvalidArgumentError(absl::StrFormat(
+            "camera '%s': frame is %dx%d, the model needs %dx%d", arch.cameras[c], m.cols, m.rows,
+            arch.frame_size, arch.frame_size));
+      }
+    }
+    return absl::OkStatus();
+  }
+
+  absl::StatusOr<std::vector<StepScore>> ScoreEpisode(const std::vector<StepFrames>& frames,
+                                                      const Subtasks& subtasks, int batch_size,
+                                                      ScoreTiming* timing,
+                                                      const SessionOptions& options) const override {
+    if (frames.empty()) return absl::InvalidArgumentError("episode has no steps");
+    for (size_t t = 0; t < frames.size(); ++t) {
+      absl::Status s = ValidateFrames(frames[t]);
+      if (!s.ok()) return absl::InvalidArgumentError(absl::StrCat("step ", t, ": ", s.message()));
+    }
+    const auto& impl = static_cast<const SubtasksImpl&>(subtasks);
+    batch_size = std::max(1, batch_size);
+    const int64_t t_count = static_cast<int64_t>(frames.size());
+    const int64_t c = num_cameras();
+    const int64_t k = window();
+    try {
+      torch::InferenceMode guard;
+      // 1. Encode every frame once: (T, C, D).
+      auto start = std::chrono::steady_clock::now();
+      std::vector<torch::Tensor> chunks;
+      std::vector<cv::Mat> batch;
+      for (int64_t t = 0; t < t_count; ++t) {
+        for (const cv::Mat& m : frames[static_cast<size_t>(t)]) batch.push_back(m);
+        if (static_cast<int>(batch.size()) >= batch_size * c || t + 1 == t_count) {
+          chunks.push_back(net_->EncodeFrames(FramesToTensor(batch)));
+          batch.clear();
+        }
+      }
+      torch::Tensor tokens = torch::cat(chunks, 0).view({t_count, c, -1});
+      const double encode_ms = MsSince(start);
+      start = std::chrono::steady_clock::now();
+      // 2. Windows ending at every step, in batches.
+      std::optional<SubtaskCursor> cursor;
+      if (options.monotonic) cursor.emplace(subtasks.size(), CursorOptionsOf(subtasks));
+      std::vector<StepScore> out;
+      out.reserve(static_cast<size_t>(t_count));
+      for (int64_t begin = 0; begin < t_count; begin += batch_size) {
+        const int64_t end = std::min<int64_t>(t_count, begin + batch_size);
+        const int64_t b = end - begin;
+        torch::Tensor index = torch::empty({b, k}, torch::kInt64);
+        torch::Tensor pad = torch::empty({b, k}, torch::kBool);
+        auto index_a = index.accessor<int64_t, 2>();
+        auto pad_a = pad.accessor<bool, 2>();
+        for (int64_t i = 0; i < b; ++i) {
+          for (int64_t j = 0; j < k; ++j) {
+            const int64_t step = begin + i - (k - 1) + j;
+            index_a[i][j] = std::max<int64_t>(0, step);
+            pad_a[i][j] = step < 0;
+          }
+        }
+        torch::Tensor windows = tokens.index_select(0, index.flatten()).view({b, k, c, -1});
+        torch::Tensor temporal = net_->Temporal(windows, pad);
+        std::vector<StepScore> scores =
+            Finish(temporal, impl, [&cursor](int64_t, StepScore& s) {
+              if (cursor.has_value()) {
+                s.subtask = cursor->Update(s.score);
+                s.failed = cursor->failed();
+              }
+            });
+        for (auto& s : scores) out.push_back(std::move(s));
+      }
+      if (timing != nullptr) {
+        timing->encode_ms += encode_ms;
+        timing->temporal_ms += MsSince(start);
+        timing->frames_encoded += static_cast<int>(t_count * c);
+        timing->windows += static_cast<int>(t_count);
+      }
+      return out;
+    } catch (const c10::Error& e) {
+      return absl::InternalError(absl::StrCat("scoring failed: ", e.what_without_backtrace()));
+    }
+  }
+
+  absl::Status ScoreStreamSteps(const std::vector<StreamStep>& steps,
+                                std::vector<absl::StatusOr<StepScore>>* results,
+                                ScoreTiming* timing) const override {
+    results->assign(steps.size(), absl::UnknownError("not scored"));
+    std::vector<size_t> valid;
+    std::vector<cv::Mat> frames;
+    for (size_t i = 0; i < steps.size(); ++i) {
+      const StreamStep& step = steps[i];
+      if (step.session == nullptr || step.frames == nullptr) {
+        (*results)[i] = absl::InvalidArgumentError("null session or frames");
+        continue;
+      }
+      if (&step.session->model() != this) {
+        (*results)[i] = absl::InvalidArgumentError("session belongs to another model");
+        continue;
+      }
+      absl::Status s = ValidateFrames(*step.frames);
+      if (!s.ok()) {
+        (*results)[i] = s;
+        continue;
+      }
+      valid.push_back(i);
+      for (const cv::Mat& m : *step.frames) frames.push_back(m);
+    }
+    if (valid.empty()) return absl::OkStatus();
+    const int64_t c = num_cameras();
+    const int64_t k = window();
+    try {
+      torch::InferenceMode guard;
+      auto start = std::chrono::steady_clock::now();
+      torch::Tensor tokens = net_->EncodeFrames(FramesToTensor(frames));  // (n*C, D)
+      const int64_t d = tokens.size(1);
+      tokens = tokens.view({static_cast<int64_t>(valid.size()), c, d});
+      const double encode_ms = MsSince(start);
+      start = std::chrono::steady_clock::now();
+      // Append each session's new step and assemble its window.
+      const int64_t b = static_cast<int64_t>(valid.size());
+      std::vector<torch::Tensor> windows;
+      torch::Tensor pad = torch::zeros({b, k}, torch::kBool);
+      auto pad_a = pad.accessor<bool, 2>();
+      std::vector<StreamSession*> sessions;
+      for (int64_t i = 0; i < b; ++i) {
+        StreamSession* session = steps[valid[static_cast<size_t>(i)]].session;
+        sessions.push_back(session);
+        StreamSession::State& state = session->state();
+        torch::Tensor step_tokens = tokens[i].clone();  // (C, D)
+        if (state.steps.empty() && session->steps() == 0) state.first = step_tokens;
+        state.steps.push_back(step_tokens);
+        while (static_cast<int64_t>(state.steps.size()) > k) state.steps.pop_front();
+        const int64_t missing = k - static_cast<int64_t>(state.steps.size());
+        std::vector<torch::Tensor> parts;
+        for (int64_t j = 0; j < missing; ++j) {
+          parts.push_back(state.first);
+          pad_a[i][j] = true;
+        }
+        for (const auto& s : state.steps) parts.push_back(s);
+        windows.push_back(torch::stack(parts, 0));  // (K, C, D)
+      }
+      torch::Tensor temporal = net_->Temporal(torch::stack(windows, 0), pad);
+      // All sessions of one call may use different subtask sets: score each
+      // group of sessions sharing a set together.
+      std::vector<StepScore> scores(static_cast<size_t>(b));
+      std::vector<bool> done(static_cast<size_t>(b), false);
+      for (int64_t i = 0; i < b; ++i) {
+        if (done[static_cast<size_t>(i)]) continue;
+        const Subtasks* set = &sessions[static_cast<size_t>(i)]->subtasks();
+        std::vector<int64_t> group;
+        std::vector<StreamSession*> group_sessions;
+        for (int64_t j = i; j < b; ++j) {
+          if (!done[static_cast<size_t>(j)] && &sessions[static_cast<size_t>(j)]->subtasks() == set) {
+            group.push_back(j);
+            group_sessions.push_back(sessions[static_cast<size_t>(j)]);
+            done[static_cast<size_t>(j)] = true;
+          }
+        }
+        torch::Tensor rows = temporal.index_select(0, torch::tensor(group, torch::kInt64));
+        std::vector<StepScore> group_scores =
+            Finish(rows, static_cast<const SubtasksImpl&>(*set), [&group_sessions](int64_t g, StepScore& s) {
+              auto& cursor = group_sessions[static_cast<size_t>(g)]->state().cursor;
+              if (cursor.has_value()) {
+                s.subtask = cursor->Update(s.score);
+                s.failed = cursor->failed();
+              }
+            });
+        for (size_t g = 0; g < group.size(); ++g) {
+          scores[static_cast<size_t>(group[g])] = std::move(group_scores[g]);
+        }
+      }
+      for (int64_t i = 0; i < b; ++i) {
+        sessions[static_cast<size_t>(i)]->steps_++;
+        (*results)[valid[static_cast<size_t>(i)]] = std::move(scores[static_cast<size_t>(i)]);
+      }
+      if (timing != nullptr) {
+        timing->encode_ms += encode_ms;
+        timing->temporal_ms += MsSince(start);
+        timing->frames_encoded += static_cast<int>(frames.size());
+        timing->windows += static_cast<int>(b);
+      }
+    } catch (const c10::Error& e) {
+      return absl::InternalError(absl::StrCat("scoring failed: ", e.what_without_backtrace()));
+    }
+    return absl::OkStatus();
+  }
+
+  RedsNet net() const { return net_; }
+
+ private:
+  std::shared_ptr<SubtasksImpl> BuildSubtasks(const std::vector<std::string>& instructions) const {
+    torch::InferenceMode guard;
+    torch::Tensor text = HashTextEmbeddings(instructions, manifest_.architecture.text_dim);
+    torch::Tensor z = net_->SubtaskEmbeddings(text).contiguous();  // (m, D)
+    return std::make_shared<SubtasksImpl>(instructions, z);
+  }
+
+  // Similarities, subtask choice (argmax with margin, which `choose` may
+  // override, e.g. with a cursor) and rewards for temporal outputs (B, L, D)
+  // sharing one subtask set.
+  template <typename Choose>
+  std::vector<StepScore> Finish(const torch::Tensor& temporal, const SubtasksImpl& subtasks,
+                                const Choose& choose) const {
+    const int64_t b = temporal.size(0);
+    const int m = subtasks.size();
+    const double eta = manifest_.inference.eta;
+    torch::Tensor sim = RedsNetImpl::Similarity(RedsNetImpl::LastStep(temporal), subtasks.z())
+                            .contiguous();  // (B, m)
+    auto sim_a = sim.accessor<float, 2>();
+    std::vector<StepScore> out(static_cast<size_t>(b));
+    std::vector<int64_t> chosen(static_cast<size_t>(b));
+    for (int64_t i = 0; i < b; ++i) {
+      StepScore& s = out[static_cast<size_t>(i)];
+      s.similarity.resize(static_cast<size_t>(m));
+      s.score.resize(static_cast<size_t>(m));
+      int best = 0;
+      for (int j = 0; j < m; ++j) {
+        s.similarity[static_cast<size_t>(j)] = sim_a[i][j];
+        s.score[static_cast<size_t>(j)] = sim_a[i][j] + eta * (m - 1 - j);
+        if (s.score[static_cast<size_t>(j)] > s.score[static_cast<size_t>(best)]) best = j;
+      }
+      s.subtask = best;
+      choose(i, s);
+      chosen[static_cast<size_t>(i)] = s.subtask;
+    }
+    torch::Tensor z = subtasks.z().index_select(0, torch::tensor(chosen, torch::kInt64));
+    torch::Tensor reward = net_->Reward(temporal, z).contiguous();  // (B)
+    auto reward_a = reward.accessor<float, 1>();
+    for (int64_t i = 0; i < b; ++i) {
+      StepScore& s = out[static_cast<size_t>(i)];
+      s.reward = reward_a[i];
+      s.normalized_reward = s.reward / subtasks.max_expert_reward();
+    }
+    return out;
+  }
+
+  mutable RedsNet net_;  // forward in eval mode does not modify it
+  ModelManifest manifest_;
+  std::vector<std::pair<std::string, std::shared_ptr<SubtasksImpl>>> task_subtasks_;
+};
+
+// ---------------------------------------------------------------------------
+// StreamSession.
+
+StreamSession::StreamSession(std::shared_ptr<const RewardModel> model,
+                             std::shared_ptr<const Subtasks> subtasks, SessionOptions options)
+    : model_(std::move(model)),
+      subtasks_(std::move(subtasks)),
+      options_(options),
+      state_(std::make_unique<State>()) {
+  Reset();
+}
+
+StreamSession::~StreamSession() = default;
+
+std::unique_ptr<StreamSession> StreamSession::Create(std::shared_ptr<const RewardModel> model,
+                                                     std::shared_ptr<const Subtasks> subtasks,
+                                                     SessionOptions options) {
+  CHECK(model != nullptr && subtasks != nullptr);
+  return std::unique_ptr<StreamSession>(
+      new StreamSession(std::move(model), std::move(subtasks), options));
+}
+
+void StreamSession::Reset() {
+  state_->steps.clear();
+  state_->first = torch::Tensor();
+  state_->cursor.reset();
+  if (options_.monotonic) state_->cursor.emplace(subtasks_->size(), CursorOptionsOf(*subtasks_));
+  steps_ = 0;
+}
+
+absl::StatusOr<StepScore> StreamSession::Step(const StepFrames& frames) {
+  std::vector<RewardModel::StreamStep> steps = {{this, &frames}};
+  std::vector<absl::StatusOr<StepScore>> results;
+  RETURN_IF_ERROR(model_->ScoreStreamSteps(steps, &results));
+  return std::move(results[0]);
+}
+
+// ---------------------------------------------------------------------------
+// Loading and saving.
+
+std::shared_ptr<const RewardModel> MakeRewardModel(RedsNet net, ModelManifest manifest) {
+  return std::make_shared<RewardModelImpl>(std::move(net), std::move(manifest));
+}
+
+RedsNet NetworkOf(const RewardModel& model) {
+  return static_cast<const RewardModelImpl&>(model).net();
+}
+
+absl::Status SaveModel(RedsNet& net, ModelManifest manifest, const std::string& dir,
+                       const std::string& encoder_source) {
+  ASSIGN_OR_RETURN(std::string staging, MakeStagingDir(dir));
+  std::vector<std::string> files = {"weights.pt"};
+  absl::Status status = SaveWeights(net, (fs::path(staging) / "weights.pt").string());
+  if (status.ok() && manifest.architecture.encoder == "torchscript") {
+    std::error_code ec;
+    const std::string source =
+        encoder_source.empty() ? manifest.architecture.encoder_path : encoder_source;
+    fs::copy_file(source, fs::path(staging) / "encoder.pt", fs::copy_options::overwrite_existing, ec);
+    if (ec) status = absl::InternalError("cannot copy the TorchScript encoder into the model");
+    manifest.architecture.encoder_path = "encoder.pt";
+    files.push_back("encoder.pt");
+  }
+  if (status.ok()) status = WriteManifestWithFiles(manifest, files, staging);
+  if (status.ok()) status = CommitStagingDir(staging, dir);
+  if (!status.ok()) {
+    std::error_code ec;
+    fs::remove_all(staging, ec);
+  }
+  return status;
+}
+
+absl::StatusOr<RedsNet> LoadNet(const std::string& dir, ModelManifest* manifest) {
+  ASSIGN_OR_RETURN(*manifest, ReadModelManifest(dir));
+  std::string encoder_path;
+  if (manifest->architecture.encoder == "torchscript") {
+    fs::path p(manifest->architecture.encoder_path);
+    if (p.is_relative()) p = fs::path(dir) / p;
+    encoder_path = p.string();
+  }
+  auto net = BuildRedsNet(manifest->architecture, encoder_path);
+  if (!net.ok()) {
+    return absl::DataLossError(absl::StrCat("model cannot be rebuilt: ", net.status().message()));
+  }
+  RETURN_IF_ERROR(LoadWeights(*net, (fs::path(dir) / "weights.pt").string()));
+  (*net)->eval();
+  return *net;
+}
+
+absl::StatusOr<std::shared_ptr<const RewardModel>> RewardModel::Load(const std::string& dir) {
+  ModelManifest manifest;
+  ASSIGN_OR_RETURN(RedsNet net, LoadNet(dir, &manifest));
+  return MakeRewardModel(std::move(net), std::move(manifest));
+}
+
+absl::Status WriteInitialModel(const ModelManifest& manifest, uint64_t seed,
+                               const std::string& dir) {
+  torch::manual_seed(seed);
+  ASSIGN_OR_RETURN(RedsNet net, BuildRedsNet(manifest.architecture));
+  return SaveModel(net, manifest, dir);
+}
+
+}  // namespace reds

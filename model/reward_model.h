@@ -1,0 +1,178 @@
+// Inference with a trained REDS model: start here. A RewardModel is loaded
+// from a model artefact folder (see artefact.h / docs/MODEL_FORMAT.md), is
+// immutable after loading and is shared (shared_ptr<const RewardModel>) by
+// every request and session that uses it. A StreamSession holds the per-
+// episode state (recent frame embeddings, optional monotonic subtask cursor)
+// so that each new step encodes only its new frames.
+//
+// Thread safety: RewardModel is thread-safe (all methods const, no mutable
+// state). A StreamSession is not synchronised: one caller at a time.
+//
+// This header does not include LibTorch.
+#ifndef REDS_MODEL_REWARD_MODEL_H_
+#define REDS_MODEL_REWARD_MODEL_H_
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "model/options.h"
+#include "nlohmann/json.hpp"
+#include "opencv2/core.hpp"
+
+namespace reds {
+
+// What a trained model knows about one task of its training data.
+struct TaskInfo {
+  std::string name;
+  std::vector<std::string> instructions;     // (m)
+  std::vector<double> advance_thresholds;    // (m) T_k, percentile of s_k
+  std::vector<double> failure_thresholds;    // (m) F_k
+  double max_expert_reward = 1.0;            // normalisation constant
+};
+
+// The manifest of a model artefact (manifest.json).
+struct ModelManifest {
+  int format_version = 1;
+  std::string created;                       // ISO-8601 UTC
+  ArchitectureOptions architecture;
+  InferenceOptions inference;
+  std::vector<TaskInfo> tasks;
+  double max_expert_reward = 1.0;            // over all tasks
+  std::string data_digest;                   // Dataset::digest() of the training data
+  nlohmann::json training = nlohmann::json::object();  // train options, steps run
+  nlohmann::json metrics = nlohmann::json::object();   // final validation metrics
+};
+
+// One step's frames: one RGB image (CV_8UC3, R-G-B order, frame_size x
+// frame_size) per camera, in the model's camera order.
+using StepFrames = std::vector<cv::Mat>;
+
+// Precomputed subtask embeddings z_0..z_{m-1} for a list of instructions,
+// plus the thresholds and normalisation constant when they are known.
+class Subtasks {
+ public:
+  virtual ~Subtasks() = default;
+  virtual const std::vector<std::string>& instructions() const = 0;
+  int size() const { return static_cast<int>(instructions().size()); }
+  // Empty when the instructions are not a task of the training data.
+  virtual const std::vector<double>& advance_thresholds() const = 0;
+  virtual const std::vector<double>& failure_thresholds() const = 0;
+  virtual double max_expert_reward() const = 0;
+};
+
+struct StepScore {
+  int subtask = 0;                 // inferred subtask i_hat (or the cursor)
+  double reward = 0.0;             // raw f(v, z_i_hat)
+  double normalized_reward = 0.0;  // reward / max expert reward
+  std::vector<double> similarity;  // (m) (cos(v_t, z_i) + 1) / 2
+  std::vector<double> score;       // (m) similarity + eta * (m - 1 - i)
+  bool failed = false;             // cursor sessions: failure detected
+};
+
+// Timings of one batched call, for the server's breakdown.
+struct ScoreTiming {
+  double encode_ms = 0.0;    // frame encoder on the new frames
+  double temporal_ms = 0.0;  // transformer, similarity and reward head
+  int frames_encoded = 0;
+  int windows = 0;
+};
+
+struct SessionOptions {
+  // Monotonic cursor: the subtask only advances, one at a time, when the next
+  // subtask wins and clears its threshold (REDS_SPEC.md "Inference").
+  bool monotonic = false;
+};
+
+class StreamSession;
+
+class RewardModel {
+ public:
+  // Loads and verifies an artefact folder (format version, checksums).
+  // NOT_FOUND if missing; DATA_LOSS for truncated or corrupt files;
+  // FAILED_PRECONDITION for an unsupported format version; INVALID_ARGUMENT
+  // for a malformed manifest.
+  static absl::StatusOr<std::shared_ptr<const RewardModel>> Load(const std::string& dir);
+
+  virtual ~RewardModel() = default;
+  virtual const ModelManifest& manifest() const = 0;
+  const ArchitectureOptions& architecture() const { return manifest().architecture; }
+  int window() const { return architecture().window; }
+  int num_cameras() const { return static_cast<int>(architecture().cameras.size()); }
+
+  // Subtasks of a task of the training data (with its thresholds), NOT_FOUND
+  // for an unknown task.
+  virtual absl::StatusOr<std::shared_ptr<const Subtasks>> TaskSubtasks(
+      const std::string& task) const = 0;
+  // Subtasks from instructions (any text; a known task's thresholds are used
+  // when the instructions match it exactly). INVALID_ARGUMENT if empty or an
+  // instruction is empty.
+  virtual absl::StatusOr<std::shared_ptr<const Subtasks>> MakeSubtasks(
+      const std::vector<std::string>& instructions) const = 0;
+
+  // Scores the window of steps ending at every step of an episode
+  // (frames[t] = step t), in batches of `batch_size` windows. Steps before
+  // the first are padded by repeating the first frame. With
+  // options.monotonic the subtask of each step comes from a cursor run over
+  // the episode (exactly what a monotonic StreamSession returns); otherwise
+  // from the per-window argmax. INVALID_ARGUMENT for a wrong camera count or
+  // frame size (naming the step).
+  virtual absl::StatusOr<std::vector<StepScore>> ScoreEpisode(
+      const std::vector<StepFrames>& frames, const Subtasks& subtasks,
+      int batch_size = 64, ScoreTiming* timing = nullptr,
+      const SessionOptions& options = SessionOptions()) const = 0;
+
+  // One stream step for many sessions at once: encodes each item's new
+  // frames in one encoder batch, then scores every session's window in one
+  // transformer batch. Sessions must come from this model and be distinct.
+  // Per-item problems (bad frames) are reported in results[i] and do not
+  // affect the other items; the returned status is for the call as a whole.
+  struct StreamStep {
+    StreamSession* session = nullptr;
+    const StepFrames* frames = nullptr;
+  };
+  virtual absl::Status ScoreStreamSteps(const std::vector<StreamStep>& steps,
+                                        std::vector<absl::StatusOr<StepScore>>* results,
+                                        ScoreTiming* timing = nullptr) const = 0;
+
+  // Checks one step's frames against the model (camera count, size, type).
+  virtual absl::Status ValidateFrames(const StepFrames& frames) const = 0;
+};
+
+// Per-episode state of a Score stream.
+class StreamSession {
+ public:
+  static std::unique_ptr<StreamSession> Create(std::shared_ptr<const RewardModel> model,
+                                               std::shared_ptr<const Subtasks> subtasks,
+                                               SessionOptions options = {});
+  ~StreamSession();
+
+  // Scores the next step (a batch of one through ScoreStreamSteps).
+  absl::StatusOr<StepScore> Step(const StepFrames& frames);
+  // Forgets the episode (frame cache and cursor): the next step is step 0.
+  void Reset();
+  int steps() const { return steps_; }
+  const RewardModel& model() const { return *model_; }
+  const Subtasks& subtasks() const { return *subtasks_; }
+  const SessionOptions& options() const { return options_; }
+
+  // Internal state, used by the model implementation only.
+  struct State;
+  State& state() { return *state_; }
+
+ private:
+  StreamSession(std::shared_ptr<const RewardModel> model, std::shared_ptr<const Subtasks> subtasks,
+                SessionOptions options);
+  friend class RewardModelImpl;
+  std::shared_ptr<const RewardModel> model_;
+  std::shared_ptr<const Subtasks> subtasks_;
+  SessionOptions options_;
+  std::unique_ptr<State> state_;
+  int steps_ = 0;
+};
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_REWARD_MODEL_H_

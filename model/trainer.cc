@@ -1,0 +1,625 @@
+// REDS training loop (REDS_SPEC.md "Training objective"): window sampling,
+// augmentation, the three losses, AdamW with warm-up and cosine decay,
+// validation with early stopping, thresholds and normalisation, and the
+// artefact.
+#include "model/trainer.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <ctime>
+#include <filesystem>
+#include <random>
+#include <thread>
+#include <unordered_map>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "glog/logging.h"
+#include "model/evaluation.h"
+#include "model/internal/losses.h"
+#include "model/internal/model_io.h"
+#include "model/internal/networks.h"
+#include "model/metrics.h"
+#include "model/status_macros.h"
+#include "opencv2/imgproc.hpp"
+
+namespace reds {
+namespace {
+
+// A window of the training data: the K steps ending at `step` of `episode`.
+struct Sample {
+  int episode = 0;
+  int step = 0;
+};
+
+// What the trainer knows of each training episode.
+struct EpisodeEntry {
+  const Episode* episode = nullptr;
+  std::vector<int> camera_index;  // model camera c -> the episode's camera index
+  int task = 0;                   // index into the task table
+};
+
+struct TaskEntry {
+  std::string name;
+  std::vector<std::string> instructions;
+  int first_global = 0;  // global subtask id of subtask 0
+};
+
+std::string NowIso8601() {
+  std::time_t now = std::time(nullptr);
+  char buf[32];
+  std::strftime(buf, sizeof(buf), "%Y-%m-%dT%H:%M:%SZ", std::gmtime(&now));
+  return buf;
+}
+
+// Collects the windows of one training step, encodes each distinct frame
+// instance once and hands back the windows' frame tokens.
+class WindowBatch {
+ public:
+  WindowBatch(const std::vector<EpisodeEntry>& episodes, const ArchitectureOptions& arch,
+              const TrainOptions& train, std::mt19937_64* rng)
+      : episodes_(episodes), arch_(arch), train_(train), rng_(rng) {}
+
+  // Adds a window; returns its index.
+  int Add(const Sample& sample) {
+    const int w = static_cast<int>(windows_.size());
+    windows_.push_back(sample);
+    // With tube augmentation the window is its own augmentation group, so its
+    // frames are distinct instances; otherwise frames are shared by windows.
+    const int group = train_.tube_augmentation ? w : -1;
+    for (int j = 0; j < arch_.window; ++j) {
+      const int step = std::max(0, sample.step - (arch_.window - 1) + j);
+      for (size_t c = 0; c < arch_.cameras.size(); ++c) {
+        const uint64_t key = (static_cast<uint64_t>(sample.episode) << 44) |
+                             (static_cast<uint64_t>(c) << 40) |
+                             (static_cast<uint64_t>(step) << 20) |
+                             static_cast<uint64_t>(group + 1);
+        auto it = frame_index_.find(key);
+        if (it == frame_index_.end()) {
+          it = frame_index_.emplace(key, static_cast<int>(frames_.size())).first;
+          frames_.push_back({sample.episode, static_cast<int>(c), step, group});
+        }
+        index_.push_back(it->second);
+      }
+    }
+    return w;
+  }
+
+  int size() const { return static_cast<int>(windows_.size()); }
+  int distinct_frames() const { return static_cast<int>(frames_.size()); }
+  const std::vector<Sample>& samples() const { return windows_; }
+
+  // Returns (W, K, C, D) tokens and fills (W, K) padding flags.
+  absl::StatusOr<torch::Tensor> Encode(RedsNet& net, torch::Tensor* pad) {
+    std::vector<cv::Mat> images;
+    images.reserve(frames_.size());
+    for (const FrameRef& f : frames_) {
+      const EpisodeEntry& e = episodes_[static_cast<size_t>(f.episode)];
+      ASSIGN_OR_RETURN(cv::Mat m, e.episode->LoadFrame(e.camera_index[static_cast<size_t>(f.camera)], f.step));
+      images.push_back(std::move(m));
+    }
+    torch::Tensor pixels = Augment(FramesToTensor(images));          // (N, 3, S, S)
+    torch::Tensor tokens = net->EncodeFrames(pixels);                // (N, D)
+    const int64_t w = size(), k = arch_.window, c = static_cast<int64_t>(arch_.cameras.size());
+    torch::Tensor index = torch::tensor(index_, torch::kInt64);
+    *pad = torch::zeros({w, k}, torch::kBool);
+    auto pad_a = pad->accessor<bool, 2>();
+    for (int64_t i = 0; i < w; ++i) {
+      for (int64_t j = 0; j < k; ++j) pad_a[i][j] = windows_[static_cast<size_t>(i)].step - (k - 1) + j < 0;
+    }
+    return tokens.index_select(0, index).view({w, k, c, -1});
+  }
+
+ private:
+  struct FrameRef {
+    int episode, camera, step, group;
+  };
+
+  // Random shift (replicate-pad then crop) and colour jitter; one draw per
+  // frame instance, or per window with tube augmentation.
+  torch::Tensor Augment(const torch::Tensor& x) {
+    if (train_.shift_pad <= 0 && train_.color_jitter <= 0) return x;
+    const int64_t n = x.size(0), s = x.size(2);
+    std::unordered_map<int, std::array<float, 5>> group_params;
+    std::vector<std::array<float, 5>> params(static_cast<size_t>(n));
+    std::uniform_int_distribution<int> shift(0, 2 * train_.shift_pad);
+    std::uniform_real_distribution<float> jitter(1.0f - static_cast<float>(train_.color_jitter),
+                                                 1.0f + static_cast<float>(train_.color_jitter));
+    auto draw = [&]() {
+      return std::array<float, 5>{static_cast<float>(shift(*rng_)), static_cast<float>(shift(*rng_)),
+                                  jitter(*rng_), jitter(*rng_), jitter(*rng_)};
+    };
+    for (int64_t i = 0; i < n; ++i) {
+      const int group = frames_[static_cast<size_t>(i)].group;
+      if (group >= 0) {
+        auto it = group_params.find(group);
+        if (it == group_params.end()) it = group_params.emplace(group, draw()).first;
+        params[static_cast<size_t>(i)] = it->second;
+      } else {
+        params[static_cast<size_t>(i)] = draw();
+      }
+    }
+    torch::Tensor y = x;
+    if (train_.shift_pad > 0) {
+      const int64_t p = train_.shift_pad;
+      torch::Tensor padded = torch::nn::functional::pad(
+          x, torch::nn::functional::PadFuncOptions({p, p, p, p}).mode(torch::kReplicate));
+      std::vector<torch::Tensor> crops;
+      crops.reserve(static_cast<size_t>(n));
+      for (int64_t i = 0; i < n; ++i) {
+        const auto& q = params[static_cast<size_t>(i)];
+        crops.push_back(padded[i].narrow(1, static_cast<int64_t>(q[1]), s).narrow(2, static_cast<int64_t>(q[0]), s));
+      }
+      y = torch::stack(crops, 0);
+    }
+    if (train_.color_jitter > 0) {
+      torch::Tensor b = torch::empty({n, 1, 1, 1}), c = torch::empty({n, 1, 1, 1}),
+                    sat = torch::empty({n, 1, 1, 1});
+      for (int64_t i = 0; i < n; ++i) {
+        b[i].fill_(params[static_cast<size_t>(i)][2]);
+        c[i].fill_(params[static_cast<size_t>(i)][3]);
+        sat[i].fill_(params[static_cast<size_t>(i)][4]);
+      }
+      y = y * b;
+      torch::Tensor mean = y.mean({1, 2, 3}, /*keepdim=*/true);
+      y = (y - mean) * c + mean;
+      torch::Tensor gray = (y.select(1, 0) * 0.299 + y.select(1, 1) * 0.587 + y.select(1, 2) * 0.114)
+                               .unsqueeze(1);
+      y = (gray + (y - gray) * sat).clamp(0, 1);
+    }
+    return y;
+  }
+
+  const std::vector<EpisodeEntry>& episodes_;
+  const ArchitectureOptions& arch_;
+  const TrainOptions& train_;
+  std::mt19937_64* rng_;
+  std::vector<Sample> windows_;
+  std::vector<FrameRef> frames_;
+  std::unordered_map<uint64_t, int> frame_index_;
+  std::vector<int64_t> index_;  // (W * K * C) into frames_
+};
+
+// Snapshot of all parameters and buffers, for keeping the best model.
+std::vector<torch::Tensor> Snapshot(RedsNet& net) {
+  torch::NoGradGuard no_grad;
+  std::vector<torch::Tensor> out;
+  for (auto& p : net->parameters()) out.push_back(p.detach().clone());
+  for (auto& b : net->buffers()) out.push_back(b.detach().clone());
+  return out;
+}
+
+void Restore(RedsNet& net, const std::vector<torch::Tensor>& snapshot) {
+  torch::NoGradGuard no_grad;
+  size_t i = 0;
+  for (auto& p : net->parameters()) p.copy_(snapshot[i++]);
+  for (auto& b : net->buffers()) b.copy_(snapshot[i++]);
+}
+
+double LearningRate(const TrainOptions& o, int step) {
+  const int warmup = o.warmup_fraction > 0 ? static_cast<int>(o.warmup_fraction * o.steps)
+                                           : std::min(o.warmup_steps, o.steps);
+  if (warmup > 0 && step < warmup) return o.lr * (step + 1) / warmup;
+  const double progress =
+      o.steps > warmup ? static_cast<double>(step - warmup) / (o.steps - warmup) : 1.0;
+  return o.lr * 0.5 * (1.0 + std::cos(M_PI * std::min(1.0, progress)));
+}
+
+class Trainer {
+ public:
+  Trainer(const Dataset& data, ArchitectureOptions arch, TrainOptions train,
+          InferenceOptions inference)
+      : data_(data), arch_(std::move(arch)), train_(std::move(train)),
+        inference_(std::move(inference)), rng_(train_.seed) {}
+
+  absl::StatusOr<TrainResult> Run(const std::string& out_dir, const ProgressCallback& progress,
+                                  const std::function<bool()>& cancel) {
+    RETURN_IF_ERROR(Validate(train_));
+    torch::manual_seed(train_.seed);
+    const int threads = train_.threads > 0 ? train_.threads
+                                           : std::max(1u, std::thread::hardware_concurrency());
+    torch::set_num_threads(threads);
+    std::string encoder_source;
+    if (!train_.init_model.empty()) {
+      ModelManifest base;
+      auto loaded = LoadNet(train_.init_model, &base);
+      if (!loaded.ok()) {
+        return absl::Status(loaded.status().code(),
+                            absl::StrCat("cannot fine-tune from the given model: ",
+                                         loaded.status().message()));
+      }
+      net_ = *loaded;
+      arch_ = base.architecture;
+      if (arch_.encoder == "torchscript") {
+        encoder_source = (std::filesystem::path(train_.init_model) / arch_.encoder_path).string();
+        arch_.encoder_path = encoder_source;
+      }
+    } else {
+      ASSIGN_OR_RETURN(net_, BuildRedsNet(arch_));
+      if (arch_.encoder == "torchscript") encoder_source = arch_.encoder_path;
+    }
+    RETURN_IF_ERROR(IndexData());
+    net_->train();
+
+    std::vector<torch::Tensor> params = net_->TrainableParameters();
+    torch::optim::AdamW optimizer(
+        params, torch::optim::AdamWOptions(train_.lr)
+                    .betas({train_.beta1, train_.beta2})
+                    .weight_decay(train_.weight_decay));
+    torch::Tensor text = HashTextEmbeddings(all_instructions_, arch_.text_dim);  // (M, text_dim)
+
+    TrainResult result;
+    double best_val = std::numeric_limits<double>::infinity();
+    std::vector<torch::Tensor> best;
+    int evals_without_gain = 0;
+    auto start = std::chrono::steady_clock::now();
+    auto interval_start = start;
+    int interval_steps = 0;
+    for (int step = 0; step < train_.steps; ++step) {
+      if (cancel && cancel()) return absl::CancelledError("training cancelled");
+      const double lr = LearningRate(train_, step);
+      for (auto& group : optimizer.param_groups()) {
+        static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
+      }
+      TrainProgress p;
+      try {
+        ASSIGN_OR_RETURN(p, Step(text, &optimizer, params));
+      } catch (const c10::Error& e) {
+        return absl::InternalError(absl::StrCat("training step ", step, " failed: ",
+                                                e.what_without_backtrace()));
+      }
+      ++interval_steps;
+      result.steps_run = step + 1;
+      p.step = step + 1;
+      p.total_steps = train_.steps;
+      p.lr = lr;
+      const bool log_now = (step + 1) % train_.log_every == 0 || step + 1 == train_.steps;
+      const bool eval_now = !val_.empty() && ((step + 1) % train_.eval_every == 0 || step + 1 == train_.steps);
+      if (eval_now) {
+        ASSIGN_OR_RETURN(std::vector<EvalRow> rows, RunValidation());
+        const EvalRow& all = rows.back();
+        p.validated = true;
+        p.val_epic = all.epic;
+        p.val_precision = all.precision;
+        if (all.epic < best_val - 1e-6) {
+          best_val = all.epic;
+          best = Snapshot(net_);
+          result.best_step = step + 1;
+          evals_without_gain = 0;
+        } else if (train_.patience > 0 && ++evals_without_gain >= train_.patience) {
+          result.stopped_early = true;
+        }
+      }
+      if (log_now || eval_now || result.stopped_early) {
+        const auto now = std::chrono::steady_clock::now();
+        const double secs = std::chrono::duration<double>(now - interval_start).count();
+        p.steps_per_second = secs > 0 ? interval_steps / secs : 0.0;
+        p.eta_seconds = p.steps_per_second > 0 ? (train_.steps - step - 1) / p.steps_per_second : 0.0;
+        interval_start = now;
+        interval_steps = 0;
+        if (progress) progress(p);
+      }
+      if (result.stopped_early) break;
+    }
+    if (!best.empty()) Restore(net_, best);
+    net_->eval();
+
+    // Thresholds and normalisation on the expert data, then the artefact.
+    ModelManifest manifest;
+    manifest.created = NowIso8601();
+    manifest.architecture = arch_;
+    manifest.inference = inference_;
+    manifest.data_digest = data_.digest();
+    nlohmann::json train_json = ToJson(train_);
+    train_json["steps_run"] = result.steps_run;
+    train_json["stopped_early"] = result.stopped_early;
+    train_json["best_step"] = result.best_step;
+    train_json["seconds"] =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    manifest.training = train_json;
+    for (const TaskEntry& task : tasks_) {
+      TaskInfo info;
+      info.name = task.name;
+      info.instructions = task.instructions;
+      manifest.tasks.push_back(info);
+    }
+    RETURN_IF_ERROR(Calibrate(&manifest));
+    if (!val_.empty()) {
+      std::shared_ptr<const RewardModel> model = MakeRewardModel(net_, manifest);
+      ASSIGN_OR_RETURN(std::vector<EvalRow> rows, EvaluateEpisodes(*model, val_));
+      nlohmann::json metrics = nlohmann::json::object();
+      for (const EvalRow& row : rows) {
+        metrics[row.split] = {{"episodes", row.episodes}, {"frames", row.frames},
+                              {"epic", row.epic}, {"precision", row.precision}};
+      }
+      manifest.metrics = {{"validation", metrics}};
+      result.metrics = manifest.metrics;
+    }
+    RETURN_IF_ERROR(SaveModel(net_, manifest, out_dir, encoder_source));
+    return result;
+  }
+
+ private:
+  absl::Status IndexData() {
+    if (data_.num_episodes() == 0) return absl::InvalidArgumentError("the dataset has no episodes");
+    std::vector<int> order(static_cast<size_t>(data_.num_episodes()));
+    for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
+    // Validation split: a seeded shuffle of the episodes.
+    std::mt19937_64 split_rng(train_.seed ^ 0x5eedULL);
+    std::shuffle(order.begin(), order.end(), split_rng);
+    int n_val = 0;
+    if (train_.val_fraction > 0 && data_.num_episodes() > 1) {
+      n_val = std::max(1, static_cast<int>(std::lround(train_.val_fraction * data_.num_episodes())));
+      n_val = std::min(n_val, data_.num_episodes() - 1);
+    }
+    for (size_t rank = 0; rank < order.size(); ++rank) {
+      const Episode& episode = data_.episode(order[rank]);
+      const EpisodeInfo& info = episode.info();
+      if (info.height != arch_.frame_size || info.width != arch_.frame_size) {
+        return absl::InvalidArgumentError(absl::StrFormat(
+            "episode %s has %dx%d frames, the model is built for %dx%d", info.id, info.width,
+            info.height, arch_.frame_size, arch_.frame_size));
+      }
+      EpisodeEntry entry;
+      entry.episode = &episode;
+      for (const std::string& camera : arch_.cameras) {
+        auto it = std::find(info.cameras.begin(), info.cameras.end(), camera);
+        if (it == info.cameras.end()) {
+          return absl::InvalidArgumentError(
+              absl::StrCat("episode ", info.id, " has no camera '", camera, "'"));
+        }
+        entry.camera_index.push_back(static_cast<int>(it - info.cameras.begin()));
+      }
+      entry.task = -1;
+      for (size_t t = 0; t < tasks_.size(); ++t) {
+        if (tasks_[t].name == info.task) {
+          if (tasks_[t].instructions != info.instructions) {
+            return absl::InvalidArgumentError(absl::StrCat(
+                "episode ", info.id, " gives task ", info.task, " other instructions than earlier episodes"));
+          }
+          entry.task = static_cast<int>(t);
+        }
+      }
+      if (entry.task < 0) {
+        entry.task = static_cast<int>(tasks_.size());
+        tasks_.push_back({info.task, info.instructions, static_cast<int>(all_instructions_.size())});
+        for (const auto& s : info.instructions) all_instructions_.push_back(s);
+      }
+      if (static_cast<int>(rank) < n_val) {
+        val_.push_back(&episode);
+        continue;
+      }
+      const int e = static_cast<int>(train_episodes_.size());
+      train_episodes_.push_back(entry);
+      for (int t = 0; t < info.num_steps; ++t) {
+        if (info.labels[static_cast<size_t>(t)] < 0) continue;
+        if (info.failed_at(t) && !train_.use_failures) continue;
+        samples_.push_back({e, t});
+      }
+    }
+    if (samples_.empty()) return absl::InvalidArgumentError("the training split has no labelled steps");
+    LOG(INFO) << "training on " << train_episodes_.size() << " episodes (" << samples_.size()
+              << " labelled steps, " << tasks_.size() << " task(s)); validating on " << val_.size();
+    return absl::OkStatus();
+  }
+
+  const EpisodeInfo& InfoOf(const Sample& s) const {
+    return train_episodes_[static_cast<size_t>(s.episode)].episode->info();
+  }
+  int GlobalSubtask(const Sample& s) const {
+    const EpisodeEntry& e = train_episodes_[static_cast<size_t>(s.episode)];
+    return tasks_[static_cast<size_t>(e.task)].first_global + InfoOf(s).labels[static_cast<size_t>(s.step)];
+  }
+  bool Failed(const Sample& s) const { return InfoOf(s).failed_at(s.step); }
+  float TrueReward(const Sample& s) const {
+    return static_cast<float>(GroundTruthReward(InfoOf(s).labels[static_cast<size_t>(s.step)], Failed(s)));
+  }
+  Sample Draw() {
+    std::uniform_int_distribution<size_t> pick(0, samples_.size() - 1);
+    return samples_[pick(rng_)];
+  }
+
+  absl::StatusOr<TrainProgress> Step(const torch::Tensor& text, torch::optim::AdamW* optimizer,
+                                     std::vector<torch::Tensor>& params) {
+    TrainProgress p;
+    bool run_reward = true, run_contrastive = train_.use_contrastive;
+    if (train_.schedule == "alternate" && train_.use_contrastive) {
+      const bool pick_reward = std::bernoulli_distribution(0.5)(rng_);
+      run_reward = pick_reward;
+      run_contrastive = !pick_reward;
+    }
+    const int b = train_.batch_size;
+    const int s = train_.epic_samples;
+    WindowBatch batch(train_episodes_, arch_, train_, &rng_);
+    std::vector<Sample> anchors;
+    for (int i = 0; i < b; ++i) {
+      anchors.push_back(Draw());
+      batch.Add(anchors.back());
+    }
+    // Progressive partners of expert anchors.
+    std::vector<std::pair<int, int>> progressive;  // (anchor window, partner window)
+    if (run_reward && train_.use_progressive) {
+      std::uniform_int_distribution<int> offset(1, train_.progressive_max_offset);
+      for (int i = 0; i < b; ++i) {
+        const Sample& a = anchors[static_cast<size_t>(i)];
+        const EpisodeInfo& info = InfoOf(a);
+        if (info.source != EpisodeSource::kExpert || Failed(a)) continue;
+        const int later = std::min(a.step + offset(rng_), info.num_steps - 1);
+        if (info.labels[static_cast<size_t>(later)] < 0) continue;
+        progressive.emplace_back(i, batch.Add({a.episode, later}));
+      }
+    }
+    // Canonical samples.
+    std::vector<int> canonical;  // (B * S) window indices
+    if (run_reward && train_.reward_loss == "epic") {
+      std::vector<int> pool;
+      for (int i = 0; i < train_.canonical_pool; ++i) pool.push_back(batch.Add(Draw()));
+      std::uniform_int_distribution<size_t> pick_pool(0, pool.empty() ? 0 : pool.size() - 1);
+      for (int i = 0; i < b * s; ++i) {
+        canonical.push_back(pool.empty() ? batch.Add(Draw()) : pool[pick_pool(rng_)]);
+      }
+    }
+    const std::vector<Sample>& all = batch.samples();
+    torch::Tensor pad;
+    ASSIGN_OR_RETURN(torch::Tensor tokens, batch.Encode(net_, &pad));
+    torch::Tensor temporal = net_->Temporal(tokens, pad);                  // (W, L, D)
+    torch::Tensor z_all = net_->SubtaskEmbeddings(text);                  // (M, D)
+    std::vector<int64_t> gid;
+    std::vector<float> truth;
+    for (const Sample& w : all) {
+      gid.push_back(GlobalSubtask(w));
+      truth.push_back(TrueReward(w));
+    }
+    torch::Tensor gid_t = torch::tensor(gid, torch::kInt64);
+    torch::Tensor truth_t = torch::tensor(truth);
+    torch::Tensor z = z_all.index_select(0, gid_t);                        // (W, D)
+    torch::Tensor loss = torch::zeros({});
+    if (run_reward) {
+      torch::Tensor reward = net_->Reward(temporal, z);                    // (W)
+      torch::Tensor anchor_idx = torch::arange(b, torch::kInt64);
+      if (train_.reward_loss == "epic") {
+        torch::Tensor canon_idx = torch::tensor(std::vector<int64_t>(canonical.begin(), canonical.end()));
+        torch::Tensor epic = EpicLoss(reward.index_select(0, anchor_idx),
+                                      reward.index_select(0, canon_idx).view({b, s}),
+                                      truth_t.index_select(0, anchor_idx),
+                                      truth_t.index_select(0, canon_idx).view({b, s}));
+        p.epic = epic.item<double>();
+        loss = loss + epic;
+      } else {
+        torch::Tensor mse = torch::mse_loss(reward.index_select(0, anchor_idx),
+                                            truth_t.index_select(0, anchor_idx));
+        p.epic = mse.item<double>();
+        loss = loss + mse;
+      }
+      if (!progressive.empty()) {
+        std::vector<int64_t> early, late;
+        for (const auto& [anchor, partner] : progressive) {
+          early.push_back(anchor);
+          late.push_back(partner);
+        }
+        torch::Tensor prog = ProgressiveLoss(reward.index_select(0, torch::tensor(early)),
+                                             reward.index_select(0, torch::tensor(late)),
+                                             train_.progressive_epsilon, train_.progressive_sum);
+        p.progressive = prog.item<double>();
+        loss = loss + prog;
+      }
+    }
+    if (run_contrastive) {
+      torch::Tensor v = RedsNetImpl::LastStep(temporal);                   // (W, D)
+      std::vector<int64_t> ok_idx, fail_idx;
+      for (int i = 0; i < b; ++i) (Failed(all[static_cast<size_t>(i)]) ? fail_idx : ok_idx).push_back(i);
+      torch::Tensor cont = torch::zeros({});
+      if (ok_idx.size() >= 2) {
+        torch::Tensor idx = torch::tensor(ok_idx);
+        torch::Tensor labels = gid_t.index_select(0, idx);
+        cont = cont + SupConLoss(torch::cat({v.index_select(0, idx), z.index_select(0, idx)}, 0),
+                                 torch::cat({labels, labels}, 0), train_.temperature);
+      }
+      if (!fail_idx.empty()) {
+        // Failure term: failed windows form classes of their own, apart from
+        // the text embedding of the subtask they failed in.
+        const int64_t m_total = z_all.size(0);
+        torch::Tensor idx = torch::tensor(fail_idx);
+        torch::Tensor labels = gid_t.index_select(0, idx);
+        cont = cont + SupConLoss(torch::cat({v.index_select(0, idx), z.index_select(0, idx)}, 0),
+                                 torch::cat({labels + m_total, labels}, 0), train_.temperature);
+      }
+      p.contrastive = cont.item<double>();
+      loss = loss + cont;
+    }
+    optimizer->zero_grad();
+    if (loss.requires_grad()) {
+      loss.backward();
+      torch::nn::utils::clip_grad_norm_(params, train_.grad_clip);
+      optimizer->step();
+    }
+    p.loss = loss.item<double>();
+    return p;
+  }
+
+  absl::StatusOr<std::vector<EvalRow>> RunValidation() {
+    net_->eval();
+    ModelManifest manifest;
+    manifest.architecture = arch_;
+    manifest.inference = inference_;
+    std::shared_ptr<const RewardModel> model = MakeRewardModel(net_, manifest);
+    auto rows = EvaluateEpisodes(*model, val_);
+    net_->train();
+    return rows;
+  }
+
+  // Per-subtask thresholds (percentiles of the scores of expert frames with
+  // that label) and the largest reward on the expert data.
+  absl::Status Calibrate(ModelManifest* manifest) {
+    std::shared_ptr<const RewardModel> model = MakeRewardModel(net_, *manifest);
+    double global_max = -std::numeric_limits<double>::infinity();
+    for (TaskInfo& task : manifest->tasks) {
+      const size_t m = task.instructions.size();
+      std::vector<std::vector<double>> scores(m);
+      double task_max = -std::numeric_limits<double>::infinity();
+      ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, model->TaskSubtasks(task.name));
+      for (int e = 0; e < data_.num_episodes(); ++e) {
+        const Episode& episode = data_.episode(e);
+        const EpisodeInfo& info = episode.info();
+        if (info.task != task.name || info.source != EpisodeSource::kExpert) continue;
+        ASSIGN_OR_RETURN(std::vector<StepScore> steps, ScoreDatasetEpisode(*model, episode));
+        for (size_t t = 0; t < steps.size(); ++t) {
+          task_max = std::max(task_max, steps[t].reward);
+          const int label = info.labels[t];
+          if (label >= 0 && !info.failed_at(static_cast<int>(t))) {
+            scores[static_cast<size_t>(label)].push_back(steps[t].score[static_cast<size_t>(label)]);
+          }
+        }
+      }
+      task.advance_thresholds.assign(m, 0.0);
+      task.failure_thresholds.assign(m, 0.0);
+      for (size_t k = 0; k < m; ++k) {
+        if (scores[k].empty()) continue;  // 0: no constraint learned
+        task.advance_thresholds[k] = Percentile(scores[k], inference_.advance_percentile);
+        task.failure_thresholds[k] = Percentile(scores[k], inference_.failure_percentile);
+      }
+      task.max_expert_reward = task_max > 1e-6 ? task_max : 1.0;
+      global_max = std::max(global_max, task_max);
+    }
+    manifest->max_expert_reward = global_max > 1e-6 ? global_max : 1.0;
+    return absl::OkStatus();
+  }
+
+  const Dataset& data_;
+  ArchitectureOptions arch_;
+  TrainOptions train_;
+  InferenceOptions inference_;
+  std::mt19937_64 rng_;
+  RedsNet net_{nullptr};
+  std::vector<EpisodeEntry> train_episodes_;
+  std::vector<const Episode*> val_;
+  std::vector<Sample> samples_;
+  std::vector<TaskEntry> tasks_;
+  std::vector<std::string> all_instructions_;
+};
+
+}  // namespace
+
+ProgressCallback LogProgress() {
+  return [](const TrainProgress& p) {
+    std::string line = absl::StrFormat(
+        "step %d/%d  loss %.4f  epic %.4f  prog %.4f  cont %.4f  lr %.2e  %.2f steps/s  ETA %.0fs",
+        p.step, p.total_steps, p.loss, p.epic, p.progressive, p.contrastive, p.lr,
+        p.steps_per_second, p.eta_seconds);
+    if (p.validated) {
+      absl::StrAppendFormat(&line, "  | val epic %.4f precision %.3f", p.val_epic, p.val_precision);
+    }
+    LOG(INFO) << line;
+  };
+}
+
+absl::StatusOr<TrainResult> Train(const Dataset& data, const ArchitectureOptions& arch,
+                                  const TrainOptions& train, const InferenceOptions& inference,
+                                  const std::string& out_dir, const ProgressCallback& progress,
+                                  const std::function<bool()>& cancel) {
+  Trainer trainer(data, arch, train, inference);
+  return trainer.Run(out_dir, progress, cancel);
+}
+
+}  // namespace reds

@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Installs every Debian package the project needs to build, test and run.
+# Idempotent: packages already present are skipped by apt. This is the one
+# place that lists the project's system dependencies.
+set -euo pipefail
+
+PACKAGES=(
+  # Toolchain
+  build-essential cmake ninja-build ccache pkg-config git
+  # Neural networks (LibTorch CPU) and a fast BLAS for it
+  libtorch-dev libopenblas0-openmp
+  # RPC
+  libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
+  libabsl-dev grpc-proto
+  # Math, images, logging, JSON, HTTP (metrics), checksums
+  libeigen3-dev libopencv-dev libgoogle-glog-dev libgflags-dev
+  nlohmann-json3-dev libcpp-httplib-dev libssl-dev
+  # Tests and benchmarks
+  libgtest-dev libgmock-dev libbenchmark-dev
+  # Simulation and headless rendering
+  libmujoco-dev libqhull-dev libosmesa6-dev libegl-dev libegl-mesa0 libgl1-mesa-dri
+)
+
+SUDO=""
+if [ "$(id -u)" != "0" ]; then SUDO="sudo"; fi
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
+    missing+=("$p")
+  fi
+done
+
+if [ ${#missing[@]} -eq 0 ]; then
+  echo "install-deps: all ${#PACKAGES[@]} packages present"
+  exit 0
+fi
+
+echo "install-deps: installing ${#missing[@]} packages: ${missing[*]}"
+export DEBIAN_FRONTEND=noninteractive
+$SUDO apt-get update -q
+$SUDO apt-get install -y -q --no-install-recommends "${missing[@]}"
+echo "install-deps: done"

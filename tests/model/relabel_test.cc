@@ -1,0 +1,199 @@
+// Tests for model/relabel.h on hand-built similarity sequences.
+#include "model/relabel.h"
+
+#include <vector>
+
+#include "gtest/gtest.h"
+
+namespace reds {
+namespace {
+
+using Scores = std::vector<std::vector<double>>;
+
+TEST(SubtaskCursorTest, StartsAtZero) {
+  SubtaskCursor cursor(3, CursorOptions{});
+  EXPECT_EQ(cursor.subtask(), 0);
+  EXPECT_FALSE(cursor.failed());
+}
+
+TEST(SubtaskCursorTest, AdvancesOneStepAtATimeWithoutSkipping) {
+  SubtaskCursor cursor(3, CursorOptions{});
+  // Subtask 2 scores highest, but the next subtask (1) does not beat the
+  // current one (0): no move, and certainly no jump to 2.
+  EXPECT_EQ(cursor.Update({0.5, 0.1, 0.9}), 0);
+  // Subtask 1 beats 0 and subtask 2 is even higher: move to 1 only.
+  EXPECT_EQ(cursor.Update({0.1, 0.2, 0.9}), 1);
+  EXPECT_EQ(cursor.subtask(), 1);
+  // Now 2 beats 1.
+  EXPECT_EQ(cursor.Update({0.1, 0.2, 0.9}), 2);
+}
+
+TEST(SubtaskCursorTest, TieDoesNotAdvance) {
+  SubtaskCursor cursor(2, CursorOptions{});
+  EXPECT_EQ(cursor.Update({0.4, 0.4}), 0);
+}
+
+TEST(SubtaskCursorTest, ThresholdBlocksAnAdvance) {
+  CursorOptions options;
+  options.advance_thresholds = {0.0, 0.6, 0.6};
+  SubtaskCursor cursor(3, options);
+  // s_1 = 0.5 beats s_0 = 0.1 but not T_1 = 0.6.
+  EXPECT_EQ(cursor.Update({0.1, 0.5, 0.0}), 0);
+  // Equal to the threshold is not above it.
+  EXPECT_EQ(cursor.Update({0.1, 0.6, 0.0}), 0);
+  EXPECT_EQ(cursor.Update({0.1, 0.7, 0.0}), 1);
+  // s_2 = 0.55 beats s_1 = 0.3 but not T_2.
+  EXPECT_EQ(cursor.Update({0.0, 0.3, 0.55}), 1);
+  EXPECT_EQ(cursor.Update({0.0, 0.3, 0.65}), 2);
+}
+
+TEST(SubtaskCursorTest, NeverGoesBack) {
+  SubtaskCursor cursor(3, CursorOptions{});
+  EXPECT_EQ(cursor.Update({0.0, 1.0, 0.0}), 1);
+  // Subtask 0 now scores far higher: the cursor stays on 1.
+  EXPECT_EQ(cursor.Update({1.0, 0.0, 0.0}), 1);
+  EXPECT_EQ(cursor.Update({0.0, 0.0, 1.0}), 2);
+  EXPECT_EQ(cursor.Update({1.0, 0.5, 0.0}), 2);
+  EXPECT_EQ(cursor.Update({1.0, 1.0, -1.0}), 2);
+}
+
+TEST(SubtaskCursorTest, StaysAtLastSubtask) {
+  SubtaskCursor cursor(2, CursorOptions{});
+  EXPECT_EQ(cursor.Update({0.0, 1.0}), 1);
+  // nxt = min(1 + 1, m - 1) = 1: nowhere further to go.
+  for (int i = 0; i < 5; ++i) EXPECT_EQ(cursor.Update({0.0, 5.0}), 1);
+  EXPECT_FALSE(cursor.failed());
+}
+
+TEST(SubtaskCursorTest, FailureFreezesTheCursor) {
+  CursorOptions options;
+  options.failure_thresholds = {0.2, 0.2, 0.2};
+  SubtaskCursor cursor(3, options);
+  EXPECT_EQ(cursor.Update({0.5, 0.1, 0.0}), 0);
+  EXPECT_FALSE(cursor.failed());
+  EXPECT_EQ(cursor.Update({0.1, 0.6, 0.0}), 1);
+  EXPECT_FALSE(cursor.failed());
+  // s_1 = 0.1 < F_1 = 0.2: failed on subtask 1.
+  EXPECT_EQ(cursor.Update({0.0, 0.1, 0.05}), 1);
+  EXPECT_TRUE(cursor.failed());
+  // Frozen: even a clear advance signal does not move it, and it stays failed
+  // when the score recovers.
+  EXPECT_EQ(cursor.Update({0.0, 0.3, 0.9}), 1);
+  EXPECT_TRUE(cursor.failed());
+  EXPECT_EQ(cursor.Update({0.0, 0.9, 0.0}), 1);
+  EXPECT_TRUE(cursor.failed());
+}
+
+TEST(SubtaskCursorTest, AdvancingStepIsJudgedOnTheNewSubtask) {
+  CursorOptions options;
+  options.failure_thresholds = {0.2, 0.2};
+  SubtaskCursor cursor(2, options);
+  // s_0 = 0.1 is below F_0, but the cursor moves to 1 in this step and
+  // s_1 = 0.5 clears F_1: progress, not failure.
+  EXPECT_EQ(cursor.Update({0.1, 0.5}), 1);
+  EXPECT_FALSE(cursor.failed());
+}
+
+TEST(SubtaskCursorTest, NoFailureThresholdsNeverFails) {
+  SubtaskCursor cursor(2, CursorOptions{});
+  for (int i = 0; i < 4; ++i) cursor.Update({-100.0, -200.0});
+  EXPECT_FALSE(cursor.failed());
+  EXPECT_EQ(cursor.subtask(), 0);
+}
+
+TEST(SubtaskCursorTest, ResetStartsOver) {
+  CursorOptions options;
+  options.failure_thresholds = {0.0, 0.0};
+  SubtaskCursor cursor(2, options);
+  cursor.Update({0.0, 1.0});
+  cursor.Update({0.0, -1.0});
+  ASSERT_EQ(cursor.subtask(), 1);
+  ASSERT_TRUE(cursor.failed());
+  cursor.Reset();
+  EXPECT_EQ(cursor.subtask(), 0);
+  EXPECT_FALSE(cursor.failed());
+  EXPECT_EQ(cursor.Update({0.0, 1.0}), 1);
+}
+
+TEST(SubtaskCursorTest, SingleSubtask) {
+  SubtaskCursor cursor(1, CursorOptions{});
+  EXPECT_EQ(cursor.Update({0.3}), 0);
+  EXPECT_EQ(cursor.Update({9.0}), 0);
+  EXPECT_FALSE(cursor.failed());
+
+  CursorOptions options;
+  options.advance_thresholds = {0.5};
+  options.failure_thresholds = {0.1};
+  SubtaskCursor failing(1, options);
+  EXPECT_EQ(failing.Update({0.3}), 0);
+  EXPECT_FALSE(failing.failed());
+  EXPECT_EQ(failing.Update({0.05}), 0);
+  EXPECT_TRUE(failing.failed());
+}
+
+TEST(RelabelScoresTest, LabelsAreCumulativeSubtaskIndices) {
+  // Advances at steps 2 and 4 and holds in between. The reference script's
+  // defect (storing 0/1 "advanced" flags) would give {0, 0, 1, 0, 1, 0}.
+  const Scores scores = {
+      {0.9, 0.1, 0.0},  // 0
+      {0.8, 0.2, 0.1},  // 0
+      {0.2, 0.7, 0.1},  // -> 1
+      {0.1, 0.6, 0.2},  // 1
+      {0.0, 0.3, 0.8},  // -> 2
+      {0.0, 0.2, 0.9},  // 2
+  };
+  const RelabelResult result = RelabelScores(scores, CursorOptions{});
+  EXPECT_EQ(result.labels, (std::vector<int>{0, 0, 1, 1, 2, 2}));
+  EXPECT_EQ(result.failed_from, -1);
+  // Steps after an advance keep the higher index.
+  EXPECT_EQ(result.labels[3], 1);
+  EXPECT_EQ(result.labels[5], 2);
+}
+
+TEST(RelabelScoresTest, ThresholdsDelayTheLabels) {
+  const Scores scores = {
+      {0.5, 0.55, 0.0},  // 0.55 > 0.5 but not > T_1 = 0.6
+      {0.4, 0.65, 0.0},  // -> 1
+      {0.1, 0.6, 0.7},   // 0.7 not > T_2 = 0.8
+      {0.1, 0.5, 0.85},  // -> 2
+  };
+  CursorOptions options;
+  options.advance_thresholds = {0.0, 0.6, 0.8};
+  EXPECT_EQ(RelabelScores(scores, options).labels, (std::vector<int>{0, 1, 1, 2}));
+  // Without thresholds the same scores advance earlier.
+  EXPECT_EQ(RelabelScores(scores, CursorOptions{}).labels, (std::vector<int>{1, 1, 2, 2}));
+}
+
+TEST(RelabelScoresTest, FailureMarksTheRestOfTheEpisode) {
+  const Scores scores = {
+      {0.9, 0.1, 0.0},  // 0
+      {0.2, 0.8, 0.0},  // -> 1
+      {0.1, 0.1, 0.0},  // s_1 = 0.1 < F_1 = 0.3: failed from here
+      {0.0, 0.1, 0.9},  // frozen at 1
+      {0.0, 0.9, 0.95},
+  };
+  CursorOptions options;
+  options.failure_thresholds = {0.3, 0.3, 0.3};
+  const RelabelResult result = RelabelScores(scores, options);
+  EXPECT_EQ(result.labels, (std::vector<int>{0, 1, 1, 1, 1}));
+  EXPECT_EQ(result.failed_from, 2);
+}
+
+TEST(RelabelScoresTest, FailureAtTheFirstStep) {
+  CursorOptions options;
+  options.failure_thresholds = {0.5, 0.5};
+  const RelabelResult result = RelabelScores({{0.1, 0.0}, {0.0, 1.0}}, options);
+  EXPECT_EQ(result.labels, (std::vector<int>{0, 0}));
+  EXPECT_EQ(result.failed_from, 0);
+}
+
+TEST(RelabelScoresTest, SingleSubtaskAndEmptyEpisode) {
+  EXPECT_EQ(RelabelScores({{0.1}, {0.9}, {0.2}}, CursorOptions{}).labels,
+            (std::vector<int>{0, 0, 0}));
+  const RelabelResult empty = RelabelScores({}, CursorOptions{});
+  EXPECT_TRUE(empty.labels.empty());
+  EXPECT_EQ(empty.failed_from, -1);
+}
+
+}  // namespace
+}  // namespace reds
