@@ -1,0 +1,8 @@
+# reds_client: a thin C++ client of the reward server (channel, deadlines,
+# unary calls, a blocking Score stream wrapper).
+find_package(gRPC CONFIG REQUIRED)
+add_library(reds_client reward_client.cc)
+target_include_directories(reds_client PUBLIC ${PROJECT_SOURCE_DIR})
+target_include_directories(reds_client SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(reds_client PUBLIC reds_proto gRPC::grpc++ absl::status absl::statusor
+  absl::time ${OpenCV_LIBS})

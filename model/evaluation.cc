@@ -147,9 +147,7 @@ absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
     if (info.source != EpisodeSource::kExpert) {
       ASSIGN_OR_RETURN(std::vector<StepScore> steps, ScoreDatasetEpisode(model, episode));
       ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, info));
-      CursorOptions options;
-      options.advance_thresholds = subtasks->advance_thresholds();
-      options.failure_thresholds = subtasks->failure_thresholds();
+      const CursorOptions options = model.CursorOptionsFor(*subtasks);
       std::vector<std::vector<double>> scores;
       for (const StepScore& s : steps) scores.push_back(s.score);
       RelabelResult relabelled = RelabelScores(scores, options);

@@ -10,8 +10,8 @@ torch::Tensor PearsonDistance(const torch::Tensor& a, const torch::Tensor& b) {
   torch::Tensor bc = b - b.mean();
   // Population moments, as the EPIC definition uses.
   torch::Tensor cov = (ac * bc).mean();
-  torch::Tensor sd_a = ac.pow(2).mean().sqrt();
-  torch::Tensor sd_b = bc.pow(2).mean().sqrt();
+  torch::Tensor sd_a = ac.pow(2).mean().clamp_min(1e-20).sqrt();  // finite grad at sd 0
+  torch::Tensor sd_b = bc.pow(2).mean().clamp_min(1e-20).sqrt();  // finite grad at sd 0
   torch::Tensor rho = (cov / (sd_a * sd_b + 1e-10)).clamp_max(1.0);
   // The clamp keeps sqrt's argument non-negative; its gradient at 0 is
   // avoided by a tiny floor.

@@ -38,8 +38,8 @@ std::vector<std::string> Words(const std::string& text) {
   std::vector<std::string> words;
   std::string current;
   for (unsigned char c : text) {
-    if (std::isalnum(c)) {
-      current.push_back(static_cast<char>(std::tolower(c)));
+    if (c >= 0x80 || std::isalnum(c)) {  // UTF-8 bytes are word characters
+      current.push_back(static_cast<char>(c >= 0x80 ? c : std::tolower(c)));
     } else if (!current.empty()) {
       words.push_back(current);
       current.clear();
@@ -376,10 +376,26 @@ absl::Status SaveWeights(RedsNet& net, const std::string& path) {
 }
 
 absl::Status LoadWeights(RedsNet& net, const std::string& path) {
+  // Module::load replaces tensors with whatever the file holds, so a file of
+  // another architecture would "load": compare every shape afterwards.
+  std::vector<std::pair<std::string, std::vector<int64_t>>> expected;
+  for (const auto& p : net->named_parameters()) expected.emplace_back(p.key(), p.value().sizes().vec());
+  for (const auto& b : net->named_buffers()) expected.emplace_back(b.key(), b.value().sizes().vec());
   try {
     torch::serialize::InputArchive archive;
     archive.load_from(path);
     net->load(archive);
+    size_t i = 0;
+    for (const auto& p : net->named_parameters()) {
+      if (p.value().sizes().vec() != expected[i++].second) {
+        return absl::DataLossError(absl::StrCat("model weights do not fit the architecture (", p.key(), ")"));
+      }
+    }
+    for (const auto& b : net->named_buffers()) {
+      if (b.value().sizes().vec() != expected[i++].second) {
+        return absl::DataLossError(absl::StrCat("model weights do not fit the architecture (", b.key(), ")"));
+      }
+    }
   } catch (const c10::Error& e) {
     return absl::DataLossError(
         absl::StrCat("cannot read model weights: ", e.what_without_backtrace()));

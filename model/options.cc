@@ -21,7 +21,7 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     patience, seed, threads, log_every, init_model)
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(InferenceOptions, eta, advance_percentile,
-                                                failure_percentile)
+                                                failure_percentile, failure_patience)
 
 nlohmann::json ToJson(const ArchitectureOptions& options) { return options; }
 nlohmann::json ToJson(const TrainOptions& options) { return options; }

@@ -100,8 +100,10 @@ struct TrainOptions {
 
 struct InferenceOptions {
   double eta = 0.01;                     // margin favouring earlier subtasks
-  double advance_percentile = 75.0;      // thresholds T_k stored after training
+  double advance_percentile = 75.0;      // thresholds T_k stored after training (spec)
   double failure_percentile = 5.0;       // failure thresholds F_k
+  // Consecutive low-score steps before a cursor declares failure.
+  int failure_patience = 4;
 };
 
 nlohmann::json ToJson(const ArchitectureOptions& options);

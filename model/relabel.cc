@@ -24,6 +24,7 @@ int SubtaskCursor::Update(const std::vector<double>& scores) {
   CHECK_EQ(static_cast<int>(scores.size()), num_subtasks_)
       << "one score per subtask expected";
   // A failed cursor is frozen for the rest of the episode.
+  const int step = steps_++;
   if (failed_) return cursor_;
 
   // Advance at most one subtask per step: only the next one is considered,
@@ -37,9 +38,14 @@ int SubtaskCursor::Update(const std::vector<double>& scores) {
 
   // Failure is judged on the subtask the cursor holds after this step's
   // advance: a step that moves on to the next subtask is progress, not failure.
+  const int next = std::min(cursor_ + 1, num_subtasks_ - 1);
+  const bool next_winning = next != cursor_ && scores[next] > scores[cursor_];
   if (!options_.failure_thresholds.empty() &&
-      scores[cursor_] < options_.failure_thresholds[cursor_]) {
-    failed_ = true;
+      scores[cursor_] < options_.failure_thresholds[cursor_] && !next_winning) {
+    if (below_since_ < 0) below_since_ = step;
+    if (step - below_since_ + 1 >= std::max(1, options_.failure_patience)) failed_ = true;
+  } else {
+    below_since_ = -1;
   }
   return cursor_;
 }
@@ -47,6 +53,8 @@ int SubtaskCursor::Update(const std::vector<double>& scores) {
 void SubtaskCursor::Reset() {
   cursor_ = 0;
   failed_ = false;
+  steps_ = 0;
+  below_since_ = -1;
 }
 
 RelabelResult RelabelScores(const std::vector<std::vector<double>>& scores,
@@ -58,9 +66,7 @@ RelabelResult RelabelScores(const std::vector<std::vector<double>>& scores,
   for (size_t t = 0; t < scores.size(); ++t) {
     // Store the cursor itself (cumulative subtask index), not whether it moved.
     result.labels.push_back(cursor.Update(scores[t]));
-    if (cursor.failed() && result.failed_from < 0) {
-      result.failed_from = static_cast<int>(t);
-    }
+    if (cursor.failed() && result.failed_from < 0) result.failed_from = cursor.failed_from();
   }
   return result;
 }

@@ -14,9 +14,11 @@ struct CursorOptions {
   // moves to k only when s_k > T_k.
   std::vector<double> advance_thresholds;
   // F_k: per-subtask failure threshold (size m), or empty to never fail. When
-  // the score of the current subtask drops below F_k the cursor is failed and
-  // stays so.
+  // the score of the current subtask stays below F_k for `failure_patience`
+  // consecutive steps, while the next subtask is not winning (that is a
+  // transition, not a failure), the cursor is failed and stays so.
   std::vector<double> failure_thresholds;
+  int failure_patience = 1;
 };
 
 // The monotonic cursor: starts at subtask 0; at each step, with
@@ -29,6 +31,9 @@ class SubtaskCursor {
   int Update(const std::vector<double>& scores);
   int subtask() const { return cursor_; }
   bool failed() const { return failed_; }
+  // Index (0-based count of Update calls) of the first step of the run of
+  // low scores that failed the cursor; -1 while not failed.
+  int failed_from() const { return failed_ ? below_since_ : -1; }
   void Reset();
 
  private:
@@ -36,6 +41,8 @@ class SubtaskCursor {
   CursorOptions options_;
   int cursor_ = 0;
   bool failed_ = false;
+  int steps_ = 0;         // Update calls so far
+  int below_since_ = -1;  // first step of the current run of low scores
 };
 
 struct RelabelResult {

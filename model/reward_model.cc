@@ -29,13 +29,6 @@ double MsSince(std::chrono::steady_clock::time_point start) {
       .count();
 }
 
-CursorOptions CursorOptionsOf(const Subtasks& subtasks) {
-  CursorOptions options;
-  options.advance_thresholds = subtasks.advance_thresholds();
-  options.failure_thresholds = subtasks.failure_thresholds();
-  return options;
-}
-
 class SubtasksImpl : public Subtasks {
  public:
   SubtasksImpl(std::vector<std::string> instructions, torch::Tensor z)
@@ -165,7 +158,7 @@ class RewardModelImpl : public RewardModel {
       start = std::chrono::steady_clock::now();
       // 2. Windows ending at every step, in batches.
       std::optional<SubtaskCursor> cursor;
-      if (options.monotonic) cursor.emplace(subtasks.size(), CursorOptionsOf(subtasks));
+      if (options.monotonic) cursor.emplace(subtasks.size(), CursorOptionsFor(subtasks));
       std::vector<StepScore> out;
       out.reserve(static_cast<size_t>(t_count));
       for (int64_t begin = 0; begin < t_count; begin += batch_size) {
@@ -363,6 +356,14 @@ class RewardModelImpl : public RewardModel {
   std::vector<std::pair<std::string, std::shared_ptr<SubtasksImpl>>> task_subtasks_;
 };
 
+CursorOptions RewardModel::CursorOptionsFor(const Subtasks& subtasks) const {
+  CursorOptions options;
+  options.advance_thresholds = subtasks.advance_thresholds();
+  options.failure_thresholds = subtasks.failure_thresholds();
+  options.failure_patience = manifest().inference.failure_patience;
+  return options;
+}
+
 // ---------------------------------------------------------------------------
 // StreamSession.
 
@@ -389,7 +390,9 @@ void StreamSession::Reset() {
   state_->steps.clear();
   state_->first = torch::Tensor();
   state_->cursor.reset();
-  if (options_.monotonic) state_->cursor.emplace(subtasks_->size(), CursorOptionsOf(*subtasks_));
+  if (options_.monotonic) {
+    state_->cursor.emplace(subtasks_->size(), model_->CursorOptionsFor(*subtasks_));
+  }
   steps_ = 0;
 }
 
@@ -403,8 +406,14 @@ absl::StatusOr<StepScore> StreamSession::Step(const StepFrames& frames) {
 // ---------------------------------------------------------------------------
 // Loading and saving.
 
-std::shared_ptr<const RewardModel> MakeRewardModel(RedsNet net, ModelManifest manifest) {
-  return std::make_shared<RewardModelImpl>(std::move(net), std::move(manifest));
+absl::StatusOr<std::shared_ptr<const RewardModel>> MakeRewardModel(RedsNet net,
+                                                                   ModelManifest manifest) {
+  try {
+    return std::shared_ptr<const RewardModel>(
+        std::make_shared<RewardModelImpl>(std::move(net), std::move(manifest)));
+  } catch (const c10::Error& e) {
+    return absl::InternalError(absl::StrCat("model does not run: ", e.what_without_backtrace()));
+  }
 }
 
 RedsNet NetworkOf(const RewardModel& model) {

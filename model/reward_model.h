@@ -19,6 +19,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "model/options.h"
+#include "model/relabel.h"
 #include "nlohmann/json.hpp"
 #include "opencv2/core.hpp"
 
@@ -139,6 +140,10 @@ class RewardModel {
 
   // Checks one step's frames against the model (camera count, size, type).
   virtual absl::Status ValidateFrames(const StepFrames& frames) const = 0;
+
+  // The monotonic cursor's settings for a subtask set: its thresholds and
+  // the model's failure patience.
+  CursorOptions CursorOptionsFor(const Subtasks& subtasks) const;
 };
 
 // Per-episode state of a Score stream.

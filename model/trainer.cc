@@ -90,8 +90,10 @@ class WindowBatch {
   int distinct_frames() const { return static_cast<int>(frames_.size()); }
   const std::vector<Sample>& samples() const { return windows_; }
 
-  // Returns (W, K, C, D) tokens and fills (W, K) padding flags.
-  absl::StatusOr<torch::Tensor> Encode(RedsNet& net, torch::Tensor* pad) {
+  // Returns (W, K, C, D) tokens and fills (W, K) padding flags; adds the
+  // time spent loading and augmenting frames to *data_ms.
+  absl::StatusOr<torch::Tensor> Encode(RedsNet& net, torch::Tensor* pad, double* data_ms) {
+    const auto start = std::chrono::steady_clock::now();
     std::vector<cv::Mat> images;
     images.reserve(frames_.size());
     for (const FrameRef& f : frames_) {
@@ -99,7 +101,9 @@ class WindowBatch {
       ASSIGN_OR_RETURN(cv::Mat m, e.episode->LoadFrame(e.camera_index[static_cast<size_t>(f.camera)], f.step));
       images.push_back(std::move(m));
     }
-    torch::Tensor pixels = Augment(FramesToTensor(images));          // (N, 3, S, S)
+    Augment(&images);
+    torch::Tensor pixels = FramesToTensor(images);                   // (N, 3, S, S)
+    *data_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
     torch::Tensor tokens = net->EncodeFrames(pixels);                // (N, D)
     const int64_t w = size(), k = arch_.window, c = static_cast<int64_t>(arch_.cameras.size());
     torch::Tensor index = torch::tensor(index_, torch::kInt64);
@@ -116,13 +120,12 @@ class WindowBatch {
     int episode, camera, step, group;
   };
 
-  // Random shift (replicate-pad then crop) and colour jitter; one draw per
-  // frame instance, or per window with tube augmentation.
-  torch::Tensor Augment(const torch::Tensor& x) {
-    if (train_.shift_pad <= 0 && train_.color_jitter <= 0) return x;
-    const int64_t n = x.size(0), s = x.size(2);
+  // Random shift (replicate-pad, then crop back) and colour jitter
+  // (brightness, contrast, saturation) on the uint8 frames, with OpenCV; one
+  // draw per frame instance, or per window with tube augmentation.
+  void Augment(std::vector<cv::Mat>* images) {
+    if (train_.shift_pad <= 0 && train_.color_jitter <= 0) return;
     std::unordered_map<int, std::array<float, 5>> group_params;
-    std::vector<std::array<float, 5>> params(static_cast<size_t>(n));
     std::uniform_int_distribution<int> shift(0, 2 * train_.shift_pad);
     std::uniform_real_distribution<float> jitter(1.0f - static_cast<float>(train_.color_jitter),
                                                  1.0f + static_cast<float>(train_.color_jitter));
@@ -130,45 +133,34 @@ class WindowBatch {
       return std::array<float, 5>{static_cast<float>(shift(*rng_)), static_cast<float>(shift(*rng_)),
                                   jitter(*rng_), jitter(*rng_), jitter(*rng_)};
     };
-    for (int64_t i = 0; i < n; ++i) {
-      const int group = frames_[static_cast<size_t>(i)].group;
+    const int p = train_.shift_pad;
+    cv::Mat padded, f, gray, gray3;
+    for (size_t i = 0; i < images->size(); ++i) {
+      const int group = frames_[i].group;
+      std::array<float, 5> q;
       if (group >= 0) {
         auto it = group_params.find(group);
         if (it == group_params.end()) it = group_params.emplace(group, draw()).first;
-        params[static_cast<size_t>(i)] = it->second;
+        q = it->second;
       } else {
-        params[static_cast<size_t>(i)] = draw();
+        q = draw();
+      }
+      cv::Mat& image = (*images)[i];
+      if (p > 0) {
+        cv::copyMakeBorder(image, padded, p, p, p, p, cv::BORDER_REPLICATE);
+        image = padded(cv::Rect(static_cast<int>(q[0]), static_cast<int>(q[1]), image.cols, image.rows)).clone();
+      }
+      if (train_.color_jitter > 0) {
+        image.convertTo(f, CV_32FC3, q[2] / 255.0);                       // brightness
+        const cv::Scalar mean = cv::mean(f);
+        const double m = (mean[0] + mean[1] + mean[2]) / 3.0;
+        f.convertTo(f, -1, q[3], m * (1.0 - q[3]));                       // contrast
+        cv::cvtColor(f, gray, cv::COLOR_RGB2GRAY);
+        cv::cvtColor(gray, gray3, cv::COLOR_GRAY2RGB);
+        cv::addWeighted(f, q[4], gray3, 1.0 - q[4], 0.0, f);              // saturation
+        f.convertTo(image, CV_8UC3, 255.0);                               // saturates to [0, 255]
       }
     }
-    torch::Tensor y = x;
-    if (train_.shift_pad > 0) {
-      const int64_t p = train_.shift_pad;
-      torch::Tensor padded = torch::nn::functional::pad(
-          x, torch::nn::functional::PadFuncOptions({p, p, p, p}).mode(torch::kReplicate));
-      std::vector<torch::Tensor> crops;
-      crops.reserve(static_cast<size_t>(n));
-      for (int64_t i = 0; i < n; ++i) {
-        const auto& q = params[static_cast<size_t>(i)];
-        crops.push_back(padded[i].narrow(1, static_cast<int64_t>(q[1]), s).narrow(2, static_cast<int64_t>(q[0]), s));
-      }
-      y = torch::stack(crops, 0);
-    }
-    if (train_.color_jitter > 0) {
-      torch::Tensor b = torch::empty({n, 1, 1, 1}), c = torch::empty({n, 1, 1, 1}),
-                    sat = torch::empty({n, 1, 1, 1});
-      for (int64_t i = 0; i < n; ++i) {
-        b[i].fill_(params[static_cast<size_t>(i)][2]);
-        c[i].fill_(params[static_cast<size_t>(i)][3]);
-        sat[i].fill_(params[static_cast<size_t>(i)][4]);
-      }
-      y = y * b;
-      torch::Tensor mean = y.mean({1, 2, 3}, /*keepdim=*/true);
-      y = (y - mean) * c + mean;
-      torch::Tensor gray = (y.select(1, 0) * 0.299 + y.select(1, 1) * 0.587 + y.select(1, 2) * 0.114)
-                               .unsqueeze(1);
-      y = (gray + (y - gray) * sat).clamp(0, 1);
-    }
-    return y;
   }
 
   const std::vector<EpisodeEntry>& episodes_;
@@ -326,7 +318,7 @@ class Trainer {
     }
     RETURN_IF_ERROR(Calibrate(&manifest));
     if (!val_.empty()) {
-      std::shared_ptr<const RewardModel> model = MakeRewardModel(net_, manifest);
+      ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, MakeRewardModel(net_, manifest));
       ASSIGN_OR_RETURN(std::vector<EvalRow> rows, EvaluateEpisodes(*model, val_));
       nlohmann::json metrics = nlohmann::json::object();
       for (const EvalRow& row : rows) {
@@ -461,8 +453,11 @@ class Trainer {
       }
     }
     const std::vector<Sample>& all = batch.samples();
+    p.windows = batch.size();
+    p.frames = batch.distinct_frames();
+    const auto forward_start = std::chrono::steady_clock::now();
     torch::Tensor pad;
-    ASSIGN_OR_RETURN(torch::Tensor tokens, batch.Encode(net_, &pad));
+    ASSIGN_OR_RETURN(torch::Tensor tokens, batch.Encode(net_, &pad, &p.data_ms));
     torch::Tensor temporal = net_->Temporal(tokens, pad);                  // (W, L, D)
     torch::Tensor z_all = net_->SubtaskEmbeddings(text);                  // (M, D)
     std::vector<int64_t> gid;
@@ -528,6 +523,8 @@ class Trainer {
       p.contrastive = cont.item<double>();
       loss = loss + cont;
     }
+    const auto backward_start = std::chrono::steady_clock::now();
+    p.forward_ms = std::chrono::duration<double, std::milli>(backward_start - forward_start).count() - p.data_ms;
     optimizer->zero_grad();
     if (loss.requires_grad()) {
       loss.backward();
@@ -535,6 +532,7 @@ class Trainer {
       optimizer->step();
     }
     p.loss = loss.item<double>();
+    p.backward_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - backward_start).count();
     return p;
   }
 
@@ -543,8 +541,9 @@ class Trainer {
     ModelManifest manifest;
     manifest.architecture = arch_;
     manifest.inference = inference_;
-    std::shared_ptr<const RewardModel> model = MakeRewardModel(net_, manifest);
-    auto rows = EvaluateEpisodes(*model, val_);
+    auto model = MakeRewardModel(net_, manifest);
+    if (!model.ok()) return model.status();
+    auto rows = EvaluateEpisodes(**model, val_);
     net_->train();
     return rows;
   }
@@ -552,7 +551,7 @@ class Trainer {
   // Per-subtask thresholds (percentiles of the scores of expert frames with
   // that label) and the largest reward on the expert data.
   absl::Status Calibrate(ModelManifest* manifest) {
-    std::shared_ptr<const RewardModel> model = MakeRewardModel(net_, *manifest);
+    ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, MakeRewardModel(net_, *manifest));
     double global_max = -std::numeric_limits<double>::infinity();
     for (TaskInfo& task : manifest->tasks) {
       const size_t m = task.instructions.size();
@@ -604,9 +603,11 @@ class Trainer {
 ProgressCallback LogProgress() {
   return [](const TrainProgress& p) {
     std::string line = absl::StrFormat(
-        "step %d/%d  loss %.4f  epic %.4f  prog %.4f  cont %.4f  lr %.2e  %.2f steps/s  ETA %.0fs",
+        "step %d/%d  loss %.4f  epic %.4f  prog %.4f  cont %.4f  lr %.2e  %.2f steps/s  ETA %.0fs"
+        "  (%d windows, %d frames: data %.0f ms, fwd %.0f ms, bwd %.0f ms)",
         p.step, p.total_steps, p.loss, p.epic, p.progressive, p.contrastive, p.lr,
-        p.steps_per_second, p.eta_seconds);
+        p.steps_per_second, p.eta_seconds, p.windows, p.frames, p.data_ms, p.forward_ms,
+        p.backward_ms);
     if (p.validated) {
       absl::StrAppendFormat(&line, "  | val epic %.4f precision %.3f", p.val_epic, p.val_precision);
     }

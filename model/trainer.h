@@ -25,6 +25,13 @@ struct TrainProgress {
   double progressive = 0.0;
   double contrastive = 0.0;
   double steps_per_second = 0.0;
+  // Where this step's time went (milliseconds): loading and augmenting
+  // frames, the forward pass (encoder included), backward and update.
+  double data_ms = 0.0;
+  double forward_ms = 0.0;
+  double backward_ms = 0.0;
+  int windows = 0;            // windows in this step's batch
+  int frames = 0;             // distinct frame instances encoded
   double eta_seconds = 0.0;
   // Set on validation steps.
   bool validated = false;

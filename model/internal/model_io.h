@@ -23,8 +23,10 @@ absl::Status SaveModel(RedsNet& net, ModelManifest manifest, const std::string& 
 absl::StatusOr<RedsNet> LoadNet(const std::string& dir, ModelManifest* manifest);
 
 // Wraps a network (switched to eval mode) as an immutable RewardModel. The
-// network must not be modified afterwards.
-std::shared_ptr<const RewardModel> MakeRewardModel(RedsNet net, ModelManifest manifest);
+// network must not be modified afterwards. INTERNAL if the network fails on
+// the manifest's tasks.
+absl::StatusOr<std::shared_ptr<const RewardModel>> MakeRewardModel(RedsNet net,
+                                                                   ModelManifest manifest);
 
 // The RewardModel's network (for the trainer's validation and tests).
 RedsNet NetworkOf(const RewardModel& model);

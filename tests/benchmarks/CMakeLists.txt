@@ -1,0 +1,5 @@
+# Benchmark executables (not tests): run by hand, results in docs/BENCHMARKS.md.
+# sim_benchmark and server_benchmark are registered next to their tests
+# (tests/sim, tests/server).
+add_executable(model_benchmark model_benchmark.cc)
+target_link_libraries(model_benchmark PRIVATE reds_model ${TORCH_LIBRARIES})

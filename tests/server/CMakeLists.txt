@@ -1,0 +1,17 @@
+# Server tests: the framework-free core (fake loader), frame conversion, and
+# the whole server over 127.0.0.1 with tiny models.
+reds_add_test(server_core_test SOURCES server_core_test.cc LIBS reds_server_core)
+reds_add_test(version_registry_test SOURCES version_registry_test.cc LIBS reds_server_core)
+reds_add_test(frames_test SOURCES frames_test.cc LIBS reds_server_frames reds_client)
+reds_add_test(reward_server_test SOURCES reward_server_test.cc
+              LIBS reds_server reds_client cpp-httplib)
+target_compile_definitions(reward_server_test PRIVATE
+  CPPHTTPLIB_OPENSSL_SUPPORT CPPHTTPLIB_ZLIB_SUPPORT CPPHTTPLIB_BROTLI_SUPPORT)
+
+# The load generator (not a test): docs/SERVER.md "Benchmark".
+if(REDS_BUILD_BENCHMARKS)
+  add_executable(server_benchmark ${PROJECT_SOURCE_DIR}/tests/benchmarks/server_benchmark.cc)
+  target_include_directories(server_benchmark PRIVATE ${PROJECT_SOURCE_DIR})
+  target_link_libraries(server_benchmark PRIVATE reds_server reds_client
+    absl::flags absl::flags_parse)
+endif()

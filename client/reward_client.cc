@@ -1,0 +1,188 @@
+#include "client/reward_client.h"
+
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "opencv2/imgcodecs.hpp"
+#include "opencv2/imgproc.hpp"
+
+namespace reds {
+
+absl::Status FromGrpcStatus(const grpc::Status& status) {
+  if (status.ok()) return absl::OkStatus();
+  return absl::Status(static_cast<absl::StatusCode>(static_cast<int>(status.error_code())),
+                      status.error_message());
+}
+
+v1::Frame RawFrame(const cv::Mat& rgb, const std::string& camera) {
+  v1::Frame frame;
+  frame.set_camera(camera);
+  v1::RawImage* raw = frame.mutable_raw();
+  raw->set_height(rgb.rows);
+  raw->set_width(rgb.cols);
+  raw->set_channels(rgb.channels());
+  cv::Mat contiguous = rgb.isContinuous() ? rgb : rgb.clone();
+  raw->set_data(reinterpret_cast<const char*>(contiguous.data),
+                contiguous.total() * contiguous.elemSize());
+  return frame;
+}
+
+v1::Frame PngFrame(const cv::Mat& rgb, const std::string& camera) {
+  v1::Frame frame;
+  frame.set_camera(camera);
+  cv::Mat bgr;
+  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+  std::vector<unsigned char> bytes;
+  cv::imencode(".png", bgr, bytes);
+  frame.set_encoded(std::string(bytes.begin(), bytes.end()));
+  return frame;
+}
+
+ScoreStream::~ScoreStream() {
+  if (!finished_ && context_ != nullptr) {
+    context_->TryCancel();
+    FinishNow().IgnoreError();
+  }
+}
+
+absl::Status ScoreStream::FinishNow() {
+  if (!finished_) {
+    final_status_ = FromGrpcStatus(stream_->Finish());
+    finished_ = true;
+  }
+  return final_status_;
+}
+
+absl::StatusOr<v1::ScoreResponse> ScoreStream::Exchange(const v1::ScoreRequest& request) {
+  if (finished_) return final_status_.ok() ? absl::FailedPreconditionError("stream closed") : final_status_;
+  v1::ScoreResponse response;
+  if (!stream_->Write(request) || !stream_->Read(&response)) {
+    absl::Status status = FinishNow();
+    return status.ok() ? absl::AbortedError("the server ended the stream") : status;
+  }
+  return response;
+}
+
+absl::StatusOr<v1::StepResult> ScoreStream::Step(const v1::StepFrames& frames) {
+  v1::ScoreRequest request;
+  request.mutable_step()->set_step_index(next_step_);
+  *request.mutable_step()->mutable_frames() = frames;
+  absl::StatusOr<v1::ScoreResponse> response = Exchange(request);
+  if (!response.ok()) return response.status();
+  if (response->has_error()) {
+    return absl::Status(static_cast<absl::StatusCode>(response->error().code()),
+                        response->error().message());
+  }
+  if (!response->has_step()) return absl::InternalError("expected a step reply");
+  ++next_step_;
+  return response->step();
+}
+
+absl::Status ScoreStream::Reset() {
+  v1::ScoreRequest request;
+  request.mutable_reset();
+  absl::StatusOr<v1::ScoreResponse> response = Exchange(request);
+  if (!response.ok()) return response.status();
+  if (!response->has_reset()) return absl::InternalError("expected a reset reply");
+  next_step_ = 0;
+  return absl::OkStatus();
+}
+
+absl::Status ScoreStream::Close() {
+  if (finished_) return final_status_;
+  stream_->WritesDone();
+  v1::ScoreResponse extra;
+  while (stream_->Read(&extra)) {
+  }
+  return FinishNow();
+}
+
+RewardClient::RewardClient(std::shared_ptr<grpc::Channel> channel, ClientOptions options)
+    : options_(options),
+      channel_(std::move(channel)),
+      reward_(v1::RewardService::NewStub(channel_)),
+      models_(v1::ModelService::NewStub(channel_)) {}
+
+std::unique_ptr<RewardClient> RewardClient::Connect(const std::string& address,
+                                                    ClientOptions options) {
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(options.max_message_bytes);
+  args.SetMaxSendMessageSize(options.max_message_bytes);
+  auto channel = grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args);
+  return std::unique_ptr<RewardClient>(new RewardClient(std::move(channel), options));
+}
+
+absl::Status RewardClient::WaitForReady(absl::Duration timeout) {
+  const auto deadline = absl::ToChronoTime(absl::Now() + timeout);
+  if (!channel_->WaitForConnected(deadline)) {
+    return absl::DeadlineExceededError("server not reachable");
+  }
+  return absl::OkStatus();
+}
+
+void RewardClient::SetDeadline(grpc::ClientContext* context, absl::Duration deadline) const {
+  context->set_deadline(absl::ToChronoTime(absl::Now() + deadline));
+}
+
+absl::StatusOr<v1::ListModelsResponse> RewardClient::ListModels() {
+  grpc::ClientContext context;
+  SetDeadline(&context, options_.deadline);
+  v1::ListModelsResponse response;
+  absl::Status status = FromGrpcStatus(models_->ListModels(&context, {}, &response));
+  if (!status.ok()) return status;
+  return response;
+}
+
+absl::StatusOr<v1::ModelStatus> RewardClient::GetModel(const std::string& name) {
+  grpc::ClientContext context;
+  SetDeadline(&context, options_.deadline);
+  v1::GetModelRequest request;
+  request.set_name(name);
+  v1::ModelStatus response;
+  absl::Status status = FromGrpcStatus(models_->GetModel(&context, request, &response));
+  if (!status.ok()) return status;
+  return response;
+}
+
+absl::StatusOr<v1::ScoreEpisodeResponse> RewardClient::ScoreEpisode(
+    const v1::ScoreEpisodeRequest& request) {
+  grpc::ClientContext context;
+  SetDeadline(&context, options_.deadline);
+  v1::ScoreEpisodeResponse response;
+  absl::Status status = FromGrpcStatus(reward_->ScoreEpisode(&context, request, &response));
+  if (!status.ok()) return status;
+  return response;
+}
+
+absl::StatusOr<v1::InferSubtaskResponse> RewardClient::InferSubtask(
+    const v1::InferSubtaskRequest& request) {
+  grpc::ClientContext context;
+  SetDeadline(&context, options_.deadline);
+  v1::InferSubtaskResponse response;
+  absl::Status status = FromGrpcStatus(reward_->InferSubtask(&context, request, &response));
+  if (!status.ok()) return status;
+  return response;
+}
+
+std::unique_ptr<ScoreStream> RewardClient::OpenRawScoreStream() {
+  std::unique_ptr<ScoreStream> stream(new ScoreStream());
+  stream->context_ = std::make_unique<grpc::ClientContext>();
+  SetDeadline(stream->context_.get(), options_.stream_deadline);
+  stream->stream_ = reward_->Score(stream->context_.get());
+  return stream;
+}
+
+absl::StatusOr<std::unique_ptr<ScoreStream>> RewardClient::OpenScoreStream(
+    const v1::SessionStart& start) {
+  std::unique_ptr<ScoreStream> stream = OpenRawScoreStream();
+  v1::ScoreRequest request;
+  *request.mutable_start() = start;
+  absl::StatusOr<v1::ScoreResponse> response = stream->Exchange(request);
+  if (!response.ok()) return response.status();
+  if (!response->has_started()) return absl::InternalError("expected SessionStarted");
+  stream->started_ = response->started();
+  return stream;
+}
+
+}  // namespace reds

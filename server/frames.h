@@ -1,0 +1,54 @@
+// Conversion of API frames (reds.v1.Frame: raw RGB or PNG/JPEG bytes) into
+// the model's StepFrames (CV_8UC3 RGB, frame_size x frame_size, model camera
+// order), with the checks that give every malformed frame its own
+// INVALID_ARGUMENT message (wrong shape, wrong byte count, undecodable,
+// missing / unknown / repeated camera) and RESOURCE_EXHAUSTED for a frame
+// over the size limit. Raw frames are wrapped without copying: the returned
+// Mats alias the request, which must outlive them.
+//
+// Thread safety: thread-safe (no shared state).
+#ifndef REDS_SERVER_FRAMES_H_
+#define REDS_SERVER_FRAMES_H_
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "google/protobuf/repeated_field.h"
+#include "model/reward_model.h"
+#include "reds/v1/reward.pb.h"
+
+namespace reds {
+
+// How a request's cameras map onto the model's.
+struct CameraLayout {
+  std::vector<std::string> names;  // the request's camera order (positional frames)
+  std::vector<int> model_index;    // names[i] is model camera model_index[i]
+  int frame_size = 0;
+  int64_t max_frame_bytes = 0;     // per frame (raw or encoded); 0 = no limit
+};
+
+// `requested` must be exactly the model's cameras in any order (empty: the
+// model's). INVALID_ARGUMENT names the unknown, repeated or missing camera.
+absl::StatusOr<CameraLayout> MakeCameraLayout(
+    const google::protobuf::RepeatedPtrField<std::string>& requested,
+    const std::vector<std::string>& model_cameras, int frame_size, int64_t max_frame_bytes);
+
+// One frame to an RGB Mat of frame_size x frame_size.
+absl::StatusOr<cv::Mat> DecodeFrame(const v1::Frame& frame, const std::string& camera,
+                                    int frame_size, int64_t max_frame_bytes);
+
+// One step's frames into `out` (model camera order). Messages name the camera
+// (and, through `what`, e.g. "step 3", the step).
+absl::Status ConvertStep(const v1::StepFrames& frames, const CameraLayout& layout,
+                         const std::string& what, StepFrames* out);
+
+// Width and height from a PNG or JPEG header without decoding; false if the
+// bytes are neither.
+bool PeekImageSize(const std::string& bytes, int* width, int* height);
+
+}  // namespace reds
+
+#endif  // REDS_SERVER_FRAMES_H_

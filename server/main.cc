@@ -1,0 +1,113 @@
+// reds-server: serves a REDS model repository over gRPC. `reds-server
+// --help` lists every flag; the defaults serve ./models on 127.0.0.1:50051
+// with metrics on 127.0.0.1:9464. SIGTERM / SIGINT drain gracefully.
+#include <csignal>
+#include <cstdlib>
+#include <iostream>
+#include <thread>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/flags/usage_config.h"
+#include "absl/strings/match.h"
+#include "absl/time/clock.h"
+#include "glog/logging.h"
+#include "server/reward_server.h"
+
+ABSL_FLAG(std::string, repository, "./models",
+          "Model repository folder: <repository>/<model>/<version>/ artefact folders "
+          "(numeric versions), optional <repository>/<model>/labels.json {\"stable\": 3}.");
+ABSL_FLAG(std::string, address, "127.0.0.1:50051",
+          "gRPC listen address host:port (port 0 picks a free port). Use 0.0.0.0:PORT only "
+          "behind a trusted network: the server has no authentication.");
+ABSL_FLAG(std::string, metrics_address, "127.0.0.1:9464",
+          "HTTP address for Prometheus /metrics and /healthz; empty disables it.");
+ABSL_FLAG(std::string, version_policy, "latest:1",
+          "Versions to load per model: latest, latest:N, all, or specific:V1,V2.");
+ABSL_FLAG(absl::Duration, poll_interval, absl::Seconds(2),
+          "How often the repository is scanned for new or removed versions; 0 disables polling.");
+ABSL_FLAG(int, max_load_attempts, 3, "Load attempts per version (one per poll) before it stays FAILED.");
+ABSL_FLAG(int, max_sessions, 256, "Open Score streams at most; more get RESOURCE_EXHAUSTED.");
+ABSL_FLAG(absl::Duration, idle_timeout, absl::Seconds(60),
+          "A Score session without a message for this long is ended with FAILED_PRECONDITION; "
+          "0 disables expiry.");
+ABSL_FLAG(int, max_batch_size, 32, "Most stream steps per model batch.");
+ABSL_FLAG(absl::Duration, max_queue_delay, absl::Microseconds(500),
+          "Longest a step waits for other sessions' steps to fill a batch (never when every "
+          "active session's step is already queued, e.g. with one stream).");
+ABSL_FLAG(int, max_queue, 1024, "Stream steps waiting for the model at most; more get RESOURCE_EXHAUSTED.");
+ABSL_FLAG(int, unary_threads, 2, "Worker threads for ScoreEpisode and InferSubtask.");
+ABSL_FLAG(int, max_unary_queue, 64, "Unary calls waiting for a worker at most; more get RESOURCE_EXHAUSTED.");
+ABSL_FLAG(int64_t, max_message_bytes, 16 << 20,
+          "Largest request message (bytes); larger ones get RESOURCE_EXHAUSTED.");
+ABSL_FLAG(int64_t, max_frame_bytes, 4 << 20,
+          "Largest single frame, raw or encoded (bytes); larger ones get RESOURCE_EXHAUSTED.");
+ABSL_FLAG(int, episode_batch, 64, "Default windows per model batch in ScoreEpisode.");
+ABSL_FLAG(absl::Duration, grace_period, absl::Seconds(10),
+          "On SIGTERM/SIGINT: how long open sessions may continue before they are ended.");
+ABSL_FLAG(bool, reflection, true, "Serve gRPC server reflection (v1alpha).");
+
+namespace {
+// Async-signal-safe: the handler only sets a flag that main() polls.
+volatile std::sig_atomic_t g_stop = 0;
+void OnSignal(int) { g_stop = 1; }
+}  // namespace
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage(
+      "Serves REDS reward models from a versioned repository over gRPC "
+      "(reds.v1.RewardService, reds.v1.ModelService, grpc.health.v1, reflection) with "
+      "Prometheus metrics over HTTP.\nUsage: reds-server --repository=DIR [flags]");
+  // --help lists the flags of this file (the server's flags).
+  absl::FlagsUsageConfig usage;
+  usage.contains_help_flags = [](absl::string_view path) {
+    return absl::EndsWith(path, "server/main.cc");
+  };
+  absl::SetFlagsUsageConfig(usage);
+  absl::ParseCommandLine(argc, argv);
+  google::InitGoogleLogging(argv[0]);
+  FLAGS_logtostderr = true;
+
+  reds::ServerOptions options;
+  options.address = absl::GetFlag(FLAGS_address);
+  options.metrics_address = absl::GetFlag(FLAGS_metrics_address);
+  options.registry.root = absl::GetFlag(FLAGS_repository);
+  absl::StatusOr<reds::VersionPolicy> policy =
+      reds::ParseVersionPolicy(absl::GetFlag(FLAGS_version_policy));
+  if (!policy.ok()) {
+    std::cerr << "reds-server: " << policy.status() << "\n";
+    return 2;
+  }
+  options.registry.policy = *policy;
+  options.registry.poll_interval = absl::GetFlag(FLAGS_poll_interval);
+  options.registry.max_load_attempts = absl::GetFlag(FLAGS_max_load_attempts);
+  options.sessions.max_sessions = absl::GetFlag(FLAGS_max_sessions);
+  options.sessions.idle_timeout = absl::GetFlag(FLAGS_idle_timeout);
+  options.batcher.max_batch_size = absl::GetFlag(FLAGS_max_batch_size);
+  options.batcher.max_queue_delay = absl::GetFlag(FLAGS_max_queue_delay);
+  options.batcher.max_queued = absl::GetFlag(FLAGS_max_queue);
+  options.unary_threads = absl::GetFlag(FLAGS_unary_threads);
+  options.max_unary_queue = absl::GetFlag(FLAGS_max_unary_queue);
+  options.max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
+  options.max_frame_bytes = absl::GetFlag(FLAGS_max_frame_bytes);
+  options.default_episode_batch = absl::GetFlag(FLAGS_episode_batch);
+  options.grace_period = absl::GetFlag(FLAGS_grace_period);
+  options.reflection = absl::GetFlag(FLAGS_reflection);
+
+  // Installed before loading, so a SIGTERM during start-up also drains.
+  std::signal(SIGTERM, OnSignal);
+  std::signal(SIGINT, OnSignal);
+  absl::StatusOr<std::unique_ptr<reds::RewardServer>> server =
+      reds::RewardServer::Start(options);
+  if (!server.ok()) {
+    std::cerr << "reds-server: " << server.status() << "\n";
+    return 1;
+  }
+  // The signal handler only notifies; the drain runs on this thread.
+  while (g_stop == 0) absl::SleepFor(absl::Milliseconds(100));
+  LOG(INFO) << "signal received: shutting down";
+  (*server)->Shutdown();
+  LOG(INFO) << "stopped";
+  return 0;
+}

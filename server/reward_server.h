@@ -1,0 +1,75 @@
+// The REDS reward server: start here. RewardServer serves a model
+// repository (<root>/<model>/<version>/ artefact folders, see
+// version_registry.h) over gRPC — reds.v1.RewardService (Score stream,
+// ScoreEpisode, InferSubtask) and reds.v1.ModelService — plus
+// grpc.health.v1.Health (per service, NOT_SERVING while draining), server
+// reflection (v1alpha) and Prometheus metrics over HTTP (/metrics).
+// Shutdown() drains: new sessions and calls get UNAVAILABLE, open sessions
+// may finish within the grace period, then the rest are ended.
+//
+// Thread safety: thread-safe. Options are read once, at Start.
+#ifndef REDS_SERVER_REWARD_SERVER_H_
+#define REDS_SERVER_REWARD_SERVER_H_
+
+#include <memory>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "absl/time/time.h"
+#include "server/batcher.h"
+#include "server/session_manager.h"
+#include "server/version_registry.h"
+
+namespace reds {
+
+class MetricsRegistry;
+
+struct ServerOptions {
+  std::string address = "127.0.0.1:50051";      // host:port; port 0 = pick one
+  std::string metrics_address = "127.0.0.1:9464";  // empty = no HTTP endpoint; port 0 = pick
+  RegistryOptions registry;                     // root, version policy, polling
+  BatcherOptions batcher;
+  SessionManagerOptions sessions;
+  int unary_threads = 2;          // ScoreEpisode / InferSubtask workers
+  int max_unary_queue = 64;       // waiting unary calls before RESOURCE_EXHAUSTED
+  int64_t max_message_bytes = 16 << 20;  // gRPC receive limit (RESOURCE_EXHAUSTED)
+  int64_t max_frame_bytes = 4 << 20;     // one frame, raw or encoded
+  int default_episode_batch = 64;
+  absl::Duration grace_period = absl::Seconds(10);
+  bool reflection = true;
+};
+
+class RewardServer {
+ public:
+  // Loads the repository (every version the policy selects; failures are
+  // reported per version, not here) and starts serving. INVALID_ARGUMENT /
+  // NOT_FOUND for bad options or a missing repository; UNAVAILABLE if a port
+  // cannot be bound. `loader` defaults to the REDS model loader.
+  static absl::StatusOr<std::unique_ptr<RewardServer>> Start(
+      ServerOptions options, std::unique_ptr<ServableLoader> loader = nullptr);
+  ~RewardServer();  // Shutdown() with a zero grace period if still running
+
+  int port() const;          // the bound gRPC port
+  int metrics_port() const;  // the bound HTTP port, 0 if none
+  VersionRegistry& registry();
+  MetricsRegistry& metrics();
+  SessionManager& sessions();
+
+  // Graceful shutdown: health NOT_SERVING, refuse new work, wait up to
+  // `grace` for open sessions, end the others with UNAVAILABLE, stop.
+  // Idempotent; blocks until stopped.
+  void Shutdown(absl::Duration grace);
+  void Shutdown();  // with options.grace_period
+  // Blocks until Shutdown() finished.
+  void Wait();
+
+  struct Impl;
+
+ private:
+  explicit RewardServer(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace reds
+
+#endif  // REDS_SERVER_REWARD_SERVER_H_

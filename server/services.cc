@@ -1,0 +1,709 @@
+#include "server/services.h"
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "glog/logging.h"
+#include "model/status_macros.h"
+#include "server/frames.h"
+#include "server/model_servable.h"
+#include "server/status_util.h"
+
+namespace reds {
+namespace {
+
+int64_t NowNs() { return absl::GetCurrentTimeNanos(); }
+
+const char* CodeName(int code) {
+  static const char* kNames[] = {"OK",        "CANCELLED",          "UNKNOWN",
+                                 "INVALID_ARGUMENT", "DEADLINE_EXCEEDED", "NOT_FOUND",
+                                 "ALREADY_EXISTS", "PERMISSION_DENIED", "RESOURCE_EXHAUSTED",
+                                 "FAILED_PRECONDITION", "ABORTED",     "OUT_OF_RANGE",
+                                 "UNIMPLEMENTED", "INTERNAL",         "UNAVAILABLE",
+                                 "DATA_LOSS",  "UNAUTHENTICATED"};
+  return code >= 0 && code <= 16 ? kNames[code] : "UNKNOWN";
+}
+
+// A resolved model for one request.
+struct ResolvedModel {
+  ServableHandle handle;
+  const RewardServable* servable = nullptr;
+  std::shared_ptr<const RewardModel> model;
+};
+
+absl::StatusOr<ResolvedModel> ResolveModel(const ServiceCore& core, const v1::ModelSpec& spec) {
+  if (spec.name().empty()) return absl::InvalidArgumentError("model.name is empty");
+  const int64_t version =
+      spec.version_choice_case() == v1::ModelSpec::kVersion ? spec.version() : 0;
+  if (spec.version_choice_case() == v1::ModelSpec::kVersion && version <= 0) {
+    return absl::InvalidArgumentError("model.version must be > 0");
+  }
+  const std::string label =
+      spec.version_choice_case() == v1::ModelSpec::kLabel ? spec.label() : std::string();
+  if (spec.version_choice_case() == v1::ModelSpec::kLabel && label.empty()) {
+    return absl::InvalidArgumentError("model.label is empty");
+  }
+  ResolvedModel out;
+  ASSIGN_OR_RETURN(out.handle, core.registry->Resolve(spec.name(), version, label));
+  out.servable = dynamic_cast<const RewardServable*>(out.handle.servable.get());
+  if (out.servable == nullptr) return absl::InternalError("servable is not a reward model");
+  out.model = out.servable->model();
+  return out;
+}
+
+absl::StatusOr<std::shared_ptr<const Subtasks>> ResolveSubtasks(const RewardServable& servable,
+                                                                const v1::TaskSpec& task) {
+  std::vector<std::string> instructions(task.instructions().begin(), task.instructions().end());
+  return servable.GetSubtasks(task.task(), instructions);
+}
+
+void FillStepResult(const StepScore& score, const Subtasks& subtasks, v1::RewardKind kind,
+                    int64_t step_index, int64_t version, v1::StepResult* out) {
+  out->set_step_index(step_index);
+  out->set_raw_reward(score.reward);
+  out->set_normalized_reward(score.normalized_reward);
+  out->set_reward(kind == v1::REWARD_KIND_RAW ? score.reward : score.normalized_reward);
+  out->set_subtask(score.subtask);
+  if (score.subtask >= 0 && score.subtask < subtasks.size()) {
+    out->set_subtask_instruction(subtasks.instructions()[static_cast<size_t>(score.subtask)]);
+  }
+  out->mutable_similarity()->Assign(score.similarity.begin(), score.similarity.end());
+  out->mutable_score()->Assign(score.score.begin(), score.score.end());
+  out->set_failed(score.failed);
+  out->set_model_version(version);
+}
+
+absl::Status CheckDeadline(const grpc::CallbackServerContext* context) {
+  if (context->IsCancelled()) return absl::CancelledError("the call was cancelled");
+  if (context->deadline() < std::chrono::system_clock::now()) {
+    return absl::DeadlineExceededError("deadline exceeded before the work started");
+  }
+  return absl::OkStatus();
+}
+
+// Timing of the model batch a step ran in.
+struct BatchStats {
+  int64_t start_ns = 0;
+  int64_t end_ns = 0;
+  int size = 0;
+  int frames_encoded = 0;
+};
+
+class ScoreReactor;
+
+struct StepItem : public BatchItem {
+  ScoreReactor* reactor = nullptr;
+  StreamSession* stream = nullptr;
+  StepFrames frames;  // (cameras) aliases the reactor's request
+};
+
+// ---------------------------------------------------------------------------
+// Score: one stream = one session. States: reading (a read is outstanding),
+// handling (a message is being handled on this thread), scoring (a step is
+// in the batcher), writing (a reply is outstanding). Exactly one at a time;
+// End() from other threads finishes at the next safe point.
+class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::ScoreResponse>,
+                           public ManagedSession {
+ public:
+  ScoreReactor(ServiceCore* core, grpc::CallbackServerContext* context)
+      : core_(core), context_(context) {
+    core_->metrics->requests->Get({"Score"})->Increment();
+    last_active_ns_.store(NowNs());
+    absl::Status added = core_->sessions->Add(this);
+    if (!added.ok()) {
+      core_->metrics->RecordError("Score", static_cast<int>(added.code()));
+      state_ = State::kFinished;
+      Finish(ToGrpcStatus(added));
+      return;
+    }
+    registered_ = true;
+    core_->metrics->sessions_total->Increment();
+    core_->metrics->active_sessions->Add(1);
+    state_ = State::kReading;
+    StartRead(&request_);
+  }
+
+  // --- gRPC reactions ---
+  void OnReadDone(bool ok) override {
+    const int64_t received = NowNs();
+    {
+      absl::MutexLock lock(&mu_);
+      if (state_ == State::kFinished) return;  // End() already finished
+      if (!ok) {
+        // Half-close or cancellation: the episode is over.
+        state_ = State::kFinished;
+      } else {
+        state_ = State::kHandling;
+      }
+    }
+    last_active_ns_.store(received);
+    if (!ok) {
+      Finish(grpc::Status::OK);
+      return;
+    }
+    received_ns_ = received;
+    switch (request_.kind_case()) {
+      case v1::ScoreRequest::kStart:
+        HandleStart();
+        break;
+      case v1::ScoreRequest::kStep:
+        HandleStep();
+        break;
+      case v1::ScoreRequest::kReset:
+        HandleReset();
+        break;
+      default:
+        FinishWith(absl::InvalidArgumentError(
+            "empty ScoreRequest: set one of start, step or reset"));
+    }
+  }
+
+  void OnWriteDone(bool ok) override {
+    last_active_ns_.store(NowNs());
+    std::optional<absl::Status> end;
+    {
+      absl::MutexLock lock(&mu_);
+      if (state_ == State::kFinished) return;
+      if (!ok) {
+        end = absl::CancelledError("the client went away");
+      } else if (pending_end_.has_value()) {
+        end = pending_end_;
+      }
+      if (end.has_value()) {
+        state_ = State::kFinished;
+      } else {
+        state_ = State::kReading;
+      }
+    }
+    if (end.has_value()) {
+      RecordEnd(*end);
+      Finish(ToGrpcStatus(*end));
+    } else {
+      StartRead(&request_);
+    }
+  }
+
+  void OnDone() override {
+    if (registered_) {
+      core_->sessions->Remove(this);
+      core_->metrics->active_sessions->Add(-1);
+    }
+    if (group_ != nullptr) core_->batcher->RemoveSession(group_);
+    Unref();
+  }
+
+  // --- ManagedSession ---
+  void End(const absl::Status& why) override {
+    bool finish_now = false;
+    {
+      absl::MutexLock lock(&mu_);
+      if (state_ == State::kFinished || pending_end_.has_value()) return;
+      if (why.code() == absl::StatusCode::kFailedPrecondition) {
+        core_->metrics->sessions_expired->Increment();
+      }
+      if (state_ == State::kReading) {
+        state_ = State::kFinished;
+        finish_now = true;
+      } else {
+        pending_end_ = why;  // finished at the next safe point
+      }
+    }
+    if (finish_now) {
+      RecordEnd(why);
+      Finish(ToGrpcStatus(why));
+    }
+  }
+  void Ref() override { refs_.fetch_add(1); }
+  void Unref() override {
+    if (refs_.fetch_sub(1) == 1) delete this;
+  }
+  int64_t last_active_ns() const override { return last_active_ns_.load(); }
+  bool busy() const override {
+    absl::MutexLock lock(&mu_);
+    return state_ != State::kReading || pending_end_.has_value();
+  }
+
+  // Called on the batcher's thread with the step's score.
+  void OnScored(absl::StatusOr<StepScore> score, const BatchStats& batch, int64_t enqueued_ns) {
+    response_.Clear();
+    if (score.ok()) {
+      v1::StepResult* step = response_.mutable_step();
+      FillStepResult(*score, *subtasks_, reward_kind_, expected_step_, version_, step);
+      ++expected_step_;
+      v1::ServerTiming* timing = step->mutable_timing();
+      const int64_t queue_us = (batch.start_ns - enqueued_ns) / 1000;
+      const int64_t compute_us = (batch.end_ns - batch.start_ns) / 1000;
+      timing->set_queue_us(queue_us);
+      timing->set_decode_us(decode_us_);
+      timing->set_compute_us(compute_us);
+      timing->set_batch_size(batch.size);
+      timing->set_frames_encoded(batch.frames_encoded);
+      const int64_t total_us = (NowNs() - received_ns_) / 1000;
+      timing->set_total_us(total_us);
+      timing->set_other_us(std::max<int64_t>(0, total_us - queue_us - decode_us_ - compute_us));
+      core_->metrics->steps->Increment();
+      core_->metrics->step_latency->Observe(static_cast<double>(total_us) * 1e-6);
+      core_->metrics->queue_delay->Observe(static_cast<double>(queue_us) * 1e-6);
+    } else {
+      SetError(score.status());
+    }
+    Write();
+    Unref();  // the batcher's reference
+  }
+
+ private:
+  enum class State { kReading, kHandling, kScoring, kWriting, kFinished };
+
+  void HandleStart() {
+    if (session_ != nullptr) {
+      FinishWith(absl::FailedPreconditionError(
+          "the session is already open: send a reset to start a new episode"));
+      return;
+    }
+    const v1::SessionStart& start = request_.start();
+    absl::StatusOr<ResolvedModel> resolved = ResolveModel(*core_, start.model());
+    if (!resolved.ok()) {
+      FinishWith(resolved.status());
+      return;
+    }
+    const RewardModel& model = *resolved->model;
+    absl::StatusOr<CameraLayout> layout =
+        MakeCameraLayout(start.cameras(), model.architecture().cameras,
+                         model.architecture().frame_size, core_->options.max_frame_bytes);
+    if (!layout.ok()) {
+      FinishWith(layout.status());
+      return;
+    }
+    absl::StatusOr<std::shared_ptr<const Subtasks>> subtasks =
+        ResolveSubtasks(*resolved->servable, start.task());
+    if (!subtasks.ok()) {
+      FinishWith(subtasks.status());
+      return;
+    }
+    if (start.options().reward_kind() != v1::REWARD_KIND_NORMALIZED &&
+        start.options().reward_kind() != v1::REWARD_KIND_RAW) {
+      FinishWith(absl::InvalidArgumentError("options.reward_kind is not a known RewardKind"));
+      return;
+    }
+    layout_ = std::move(*layout);
+    subtasks_ = *subtasks;
+    model_ = resolved->model;
+    version_ = resolved->handle.version;
+    reward_kind_ = start.options().reward_kind();
+    SessionOptions options;
+    options.monotonic = start.options().monotonic();
+    session_ = StreamSession::Create(model_, subtasks_, options);
+    group_ = model_.get();
+    core_->batcher->AddSession(group_);
+    const uint64_t id = core_->next_session_id.fetch_add(1);
+
+    response_.Clear();
+    v1::SessionStarted* started = response_.mutable_started();
+    started->set_model_name(resolved->handle.model);
+    started->set_model_version(version_);
+    for (const std::string& c : layout_.names) started->add_cameras(c);
+    for (const std::string& s : subtasks_->instructions()) started->add_instructions(s);
+    started->set_frame_size(model.architecture().frame_size);
+    started->set_window(model.window());
+    started->set_session_id(absl::StrCat("s", id));
+    started->set_idle_timeout_ms(absl::ToInt64Milliseconds(core_->sessions->options().idle_timeout));
+    Write();
+  }
+
+  void HandleStep() {
+    if (session_ == nullptr) {
+      FinishWith(absl::FailedPreconditionError(
+          "step before the session was opened: the first message must be a SessionStart"));
+      return;
+    }
+    const v1::StepRequest& step = request_.step();
+    if (step.step_index() != expected_step_) {
+      FinishWith(absl::InvalidArgumentError(absl::StrCat("step_index ", step.step_index(),
+                                                         " out of order: expected ",
+                                                         expected_step_)));
+      return;
+    }
+    auto item = std::make_unique<StepItem>();
+    const int64_t decode_start = NowNs();
+    absl::Status converted = ConvertStep(step.frames(), layout_,
+                                         absl::StrCat("step ", step.step_index()), &item->frames);
+    decode_us_ = (NowNs() - decode_start) / 1000;
+    if (!converted.ok()) {
+      response_.Clear();
+      SetError(converted);
+      Write();
+      return;
+    }
+    item->group = group_;
+    item->session = session_.get();
+    item->reactor = this;
+    item->stream = session_.get();
+    {
+      absl::MutexLock lock(&mu_);
+      state_ = State::kScoring;
+    }
+    Ref();  // released in OnScored
+    std::unique_ptr<BatchItem> base = std::move(item);
+    absl::Status submitted = core_->batcher->Submit(base);
+    if (!submitted.ok()) {
+      Unref();
+      {
+        absl::MutexLock lock(&mu_);
+        state_ = State::kHandling;
+      }
+      response_.Clear();
+      SetError(submitted);
+      Write();
+    }
+  }
+
+  void HandleReset() {
+    if (session_ == nullptr) {
+      FinishWith(absl::FailedPreconditionError(
+          "reset before the session was opened: the first message must be a SessionStart"));
+      return;
+    }
+    session_->Reset();
+    expected_step_ = 0;
+    response_.Clear();
+    response_.mutable_reset();
+    Write();
+  }
+
+  void SetError(const absl::Status& status) {
+    core_->metrics->RecordError("Score", static_cast<int>(status.code()));
+    v1::StreamError* error = response_.mutable_error();
+    error->set_code(static_cast<int>(status.code()));
+    error->set_message(ScrubPaths(std::string(status.message())));
+    error->set_step_index(request_.has_step() ? request_.step().step_index() : 0);
+  }
+
+  // Starts the write of response_ unless the session is being ended.
+  void Write() {
+    std::optional<absl::Status> end;
+    {
+      absl::MutexLock lock(&mu_);
+      if (state_ == State::kFinished) return;
+      if (pending_end_.has_value()) {
+        end = pending_end_;
+        state_ = State::kFinished;
+      } else {
+        state_ = State::kWriting;
+      }
+    }
+    if (end.has_value()) {
+      RecordEnd(*end);
+      Finish(ToGrpcStatus(*end));
+      return;
+    }
+    StartWrite(&response_);
+  }
+
+  // Finishes the stream from the handling state.
+  void FinishWith(const absl::Status& status) {
+    {
+      absl::MutexLock lock(&mu_);
+      if (state_ == State::kFinished) return;
+      state_ = State::kFinished;
+    }
+    RecordEnd(status);
+    Finish(ToGrpcStatus(status));
+  }
+
+  void RecordEnd(const absl::Status& status) {
+    if (!status.ok()) core_->metrics->RecordError("Score", static_cast<int>(status.code()));
+  }
+
+  ServiceCore* const core_;
+  grpc::CallbackServerContext* const context_;
+  std::atomic<int> refs_{1};  // gRPC's, released in OnDone
+  std::atomic<int64_t> last_active_ns_{0};
+  bool registered_ = false;
+
+  mutable absl::Mutex mu_;
+  State state_ ABSL_GUARDED_BY(mu_) = State::kReading;
+  std::optional<absl::Status> pending_end_ ABSL_GUARDED_BY(mu_);
+
+  // Touched only by the thread in the handling / scoring state.
+  v1::ScoreRequest request_;
+  v1::ScoreResponse response_;
+  CameraLayout layout_;
+  std::shared_ptr<const RewardModel> model_;  // pins the version
+  std::shared_ptr<const Subtasks> subtasks_;
+  std::unique_ptr<StreamSession> session_;
+  const void* group_ = nullptr;
+  int64_t version_ = 0;
+  v1::RewardKind reward_kind_ = v1::REWARD_KIND_NORMALIZED;
+  int64_t expected_step_ = 0;
+  int64_t received_ns_ = 0;
+  int64_t decode_us_ = 0;
+};
+
+// ---------------------------------------------------------------------------
+// Unary work (runs on the worker pool).
+
+absl::Status DoScoreEpisode(const ServiceCore& core, const grpc::CallbackServerContext* context,
+                            const v1::ScoreEpisodeRequest& request,
+                            v1::ScoreEpisodeResponse* response) {
+  RETURN_IF_ERROR(CheckDeadline(context));
+  if (request.episodes().empty()) return absl::InvalidArgumentError("no episodes");
+  if (request.batch_size() < 0) return absl::InvalidArgumentError("batch_size must be >= 0");
+  ASSIGN_OR_RETURN(ResolvedModel resolved, ResolveModel(core, request.model()));
+  const RewardModel& model = *resolved.model;
+  ASSIGN_OR_RETURN(CameraLayout layout,
+                   MakeCameraLayout(request.cameras(), model.architecture().cameras,
+                                    model.architecture().frame_size, core.options.max_frame_bytes));
+  ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks,
+                   ResolveSubtasks(*resolved.servable, request.task()));
+  const int batch = request.batch_size() > 0 ? request.batch_size() : core.options.default_episode_batch;
+  response->set_model_name(resolved.handle.model);
+  response->set_model_version(resolved.handle.version);
+  for (const std::string& s : subtasks->instructions()) response->add_instructions(s);
+  int64_t compute_ns = 0;
+  for (int e = 0; e < request.episodes_size(); ++e) {
+    RETURN_IF_ERROR(CheckDeadline(context));
+    const v1::Episode& episode = request.episodes(e);
+    if (episode.steps().empty()) {
+      return absl::InvalidArgumentError(absl::StrCat("episode ", e, " has no steps"));
+    }
+    std::vector<StepFrames> frames(static_cast<size_t>(episode.steps_size()));
+    for (int t = 0; t < episode.steps_size(); ++t) {
+      RETURN_IF_ERROR(ConvertStep(episode.steps(t), layout,
+                                  absl::StrCat("episode ", e, " step ", t),
+                                  &frames[static_cast<size_t>(t)]));
+    }
+    const int64_t start = NowNs();
+    std::vector<StepScore> scores;
+    if (request.options().monotonic()) {
+      SessionOptions options;
+      options.monotonic = true;
+      std::unique_ptr<StreamSession> session =
+          StreamSession::Create(resolved.model, subtasks, options);
+      for (size_t t = 0; t < frames.size(); ++t) {
+        ASSIGN_OR_RETURN(StepScore s, session->Step(frames[t]));
+        scores.push_back(std::move(s));
+      }
+    } else {
+      ASSIGN_OR_RETURN(scores, model.ScoreEpisode(frames, *subtasks, batch));
+    }
+    compute_ns += NowNs() - start;
+    v1::EpisodeScores* out = response->add_episodes();
+    for (size_t t = 0; t < scores.size(); ++t) {
+      FillStepResult(scores[t], *subtasks, request.options().reward_kind(),
+                     static_cast<int64_t>(t), resolved.handle.version, out->add_steps());
+    }
+  }
+  response->set_compute_us(compute_ns / 1000);
+  return absl::OkStatus();
+}
+
+absl::Status DoInferSubtask(const ServiceCore& core, const grpc::CallbackServerContext* context,
+                            const v1::InferSubtaskRequest& request,
+                            v1::InferSubtaskResponse* response) {
+  RETURN_IF_ERROR(CheckDeadline(context));
+  ASSIGN_OR_RETURN(ResolvedModel resolved, ResolveModel(core, request.model()));
+  const RewardModel& model = *resolved.model;
+  if (request.frames().empty() || request.frames_size() > model.window()) {
+    return absl::InvalidArgumentError(absl::StrCat("frames: give 1 to ", model.window(),
+                                                   " steps (the model's window), got ",
+                                                   request.frames_size()));
+  }
+  ASSIGN_OR_RETURN(CameraLayout layout,
+                   MakeCameraLayout(request.cameras(), model.architecture().cameras,
+                                    model.architecture().frame_size, core.options.max_frame_bytes));
+  ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks,
+                   ResolveSubtasks(*resolved.servable, request.task()));
+  std::vector<StepFrames> frames(static_cast<size_t>(request.frames_size()));
+  for (int t = 0; t < request.frames_size(); ++t) {
+    RETURN_IF_ERROR(ConvertStep(request.frames(t), layout, absl::StrCat("frames[", t, "]"),
+                                &frames[static_cast<size_t>(t)]));
+  }
+  ASSIGN_OR_RETURN(std::vector<StepScore> scores, model.ScoreEpisode(frames, *subtasks));
+  if (scores.empty()) return absl::InternalError("the model returned no scores");
+  const StepScore& last = scores.back();
+  response->set_model_name(resolved.handle.model);
+  response->set_model_version(resolved.handle.version);
+  response->set_subtask(last.subtask);
+  if (last.subtask >= 0 && last.subtask < subtasks->size()) {
+    response->set_subtask_instruction(subtasks->instructions()[static_cast<size_t>(last.subtask)]);
+  }
+  for (const std::string& s : subtasks->instructions()) response->add_instructions(s);
+  response->mutable_similarity()->Assign(last.similarity.begin(), last.similarity.end());
+  response->mutable_score()->Assign(last.score.begin(), last.score.end());
+  response->set_raw_reward(last.reward);
+  response->set_normalized_reward(last.normalized_reward);
+  return absl::OkStatus();
+}
+
+// Runs `work` on the pool and finishes the unary reactor with its status.
+template <typename Work>
+grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, grpc::CallbackServerContext* context,
+                                   const char* method, Work work) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  core->metrics->requests->Get({method})->Increment();
+  const int64_t start = NowNs();
+  auto finish = [core, reactor, method, start](const absl::Status& status) {
+    if (!status.ok()) core->metrics->RecordError(method, static_cast<int>(status.code()));
+    core->metrics->latency->Get({method})->Observe(static_cast<double>(NowNs() - start) * 1e-9);
+    reactor->Finish(ToGrpcStatus(status));
+  };
+  if (core->sessions->draining()) {
+    finish(absl::UnavailableError("server is shutting down"));
+    return reactor;
+  }
+  absl::Status scheduled = core->pool->Schedule([work, finish]() { finish(work()); });
+  if (!scheduled.ok()) finish(scheduled);
+  return reactor;
+}
+
+void FillModelStatus(const ModelInfo& info, v1::ModelStatus* out) {
+  out->set_name(info.name);
+  out->set_default_version(info.default_version);
+  for (const auto& [label, version] : info.labels) (*out->mutable_labels())[label] = version;
+  for (const VersionInfo& v : info.versions) {
+    v1::VersionStatus* vs = out->add_versions();
+    vs->set_version(v.version);
+    switch (v.state) {
+      case VersionState::kLoading:
+        vs->set_state(v1::VERSION_STATE_LOADING);
+        break;
+      case VersionState::kReady:
+        vs->set_state(v1::VERSION_STATE_READY);
+        break;
+      case VersionState::kFailed:
+        vs->set_state(v1::VERSION_STATE_FAILED);
+        break;
+      case VersionState::kUnloaded:
+        vs->set_state(v1::VERSION_STATE_UNLOADED);
+        break;
+    }
+    vs->set_error(v.error);
+    vs->set_load_attempts(v.load_attempts);
+    vs->set_manifest_json(v.description);
+  }
+}
+
+}  // namespace
+
+ServerMetrics::ServerMetrics(MetricsRegistry* r) : registry(r) {
+  const std::vector<double> latency_bounds =
+      MetricsRegistry::ExponentialBounds(25e-6, 2.0, 18);  // 25 us .. 3.3 s
+  requests = r->AddCounter("reds_requests_total",
+                           "RPCs started (Score: streams opened), by method.", {"method"});
+  errors = r->AddCounter("reds_request_errors_total",
+                         "Errors answered (statuses and in-stream errors), by method and code.",
+                         {"method", "code"});
+  latency = r->AddHistogram("reds_request_latency_seconds",
+                            "Server-side latency of unary RPCs, by method.", {"method"},
+                            latency_bounds);
+  step_latency = r->AddHistogram("reds_step_latency_seconds",
+                                 "Server-side latency of Score stream steps (read to reply).", {},
+                                 latency_bounds)
+                     ->Get({});
+  queue_delay = r->AddHistogram("reds_queue_delay_seconds",
+                                "Time Score steps waited in the batcher queue.", {},
+                                latency_bounds)
+                    ->Get({});
+  batch_size = r->AddHistogram("reds_batch_size", "Steps per model batch.", {},
+                               {1, 2, 4, 8, 16, 32, 64, 128, 256})
+                   ->Get({});
+  steps = r->AddCounter("reds_stream_steps_total", "Score stream steps scored.")->Get({});
+  frames_encoded = r->AddCounter("reds_frames_encoded_total",
+                                 "Frames the frame encoder ran on (stream steps).")
+                       ->Get({});
+  active_sessions = r->AddGauge("reds_active_sessions", "Open Score streams.")->Get({});
+  sessions_total = r->AddCounter("reds_sessions_total", "Score streams accepted.")->Get({});
+  sessions_expired = r->AddCounter("reds_sessions_expired_total",
+                                   "Score sessions ended by the idle timeout.")
+                         ->Get({});
+  versions = r->AddGauge("reds_model_versions", "Model versions by state.", {"model", "state"});
+  active_sessions->Set(0);
+}
+
+void ServerMetrics::RecordError(const char* method, int code) {
+  errors->Get({method, CodeName(code)})->Increment();
+}
+
+void ServiceCore::RunBatch(std::vector<std::unique_ptr<BatchItem>>& batch) {
+  std::vector<RewardModel::StreamStep> steps;
+  steps.reserve(batch.size());
+  for (auto& base : batch) {
+    auto* item = static_cast<StepItem*>(base.get());
+    steps.push_back({item->stream, &item->frames});
+  }
+  const RewardModel& model = static_cast<StepItem*>(batch.front().get())->stream->model();
+  std::vector<absl::StatusOr<StepScore>> results;
+  ScoreTiming timing;
+  BatchStats stats;
+  stats.start_ns = NowNs();
+  absl::Status status = model.ScoreStreamSteps(steps, &results, &timing);
+  stats.end_ns = NowNs();
+  stats.size = static_cast<int>(batch.size());
+  stats.frames_encoded = timing.frames_encoded;
+  metrics->batch_size->Observe(static_cast<double>(batch.size()));
+  metrics->frames_encoded->Increment(timing.frames_encoded);
+  if (status.ok() && results.size() != batch.size()) {
+    status = absl::InternalError("the model returned a wrong number of results");
+  }
+  for (size_t i = 0; i < batch.size(); ++i) {
+    auto* item = static_cast<StepItem*>(batch[i].get());
+    item->reactor->OnScored(status.ok() ? std::move(results[i]) : absl::StatusOr<StepScore>(status),
+                            stats, item->enqueued_ns);
+  }
+}
+
+grpc::ServerBidiReactor<v1::ScoreRequest, v1::ScoreResponse>* RewardServiceImpl::Score(
+    grpc::CallbackServerContext* context) {
+  return new ScoreReactor(core_, context);
+}
+
+grpc::ServerUnaryReactor* RewardServiceImpl::ScoreEpisode(grpc::CallbackServerContext* context,
+                                                          const v1::ScoreEpisodeRequest* request,
+                                                          v1::ScoreEpisodeResponse* response) {
+  ServiceCore* core = core_;
+  return RunUnary(core_, context, "ScoreEpisode", [core, context, request, response]() {
+    return DoScoreEpisode(*core, context, *request, response);
+  });
+}
+
+grpc::ServerUnaryReactor* RewardServiceImpl::InferSubtask(grpc::CallbackServerContext* context,
+                                                          const v1::InferSubtaskRequest* request,
+                                                          v1::InferSubtaskResponse* response) {
+  ServiceCore* core = core_;
+  return RunUnary(core_, context, "InferSubtask", [core, context, request, response]() {
+    return DoInferSubtask(*core, context, *request, response);
+  });
+}
+
+grpc::ServerUnaryReactor* ModelServiceImpl::ListModels(grpc::CallbackServerContext* context,
+                                                       const v1::ListModelsRequest* request,
+                                                       v1::ListModelsResponse* response) {
+  core_->metrics->requests->Get({"ListModels"})->Increment();
+  for (const ModelInfo& info : core_->registry->ListModels()) {
+    FillModelStatus(info, response->add_models());
+  }
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  reactor->Finish(grpc::Status::OK);
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* ModelServiceImpl::GetModel(grpc::CallbackServerContext* context,
+                                                     const v1::GetModelRequest* request,
+                                                     v1::ModelStatus* response) {
+  core_->metrics->requests->Get({"GetModel"})->Increment();
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  absl::StatusOr<ModelInfo> info = core_->registry->GetModel(request->name());
+  if (!info.ok()) {
+    core_->metrics->RecordError("GetModel", static_cast<int>(info.status().code()));
+    reactor->Finish(ToGrpcStatus(info.status()));
+    return reactor;
+  }
+  FillModelStatus(*info, response);
+  reactor->Finish(grpc::Status::OK);
+  return reactor;
+}
+
+}  // namespace reds

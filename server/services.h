@@ -1,0 +1,96 @@
+// The gRPC adapters (internal to the server; use reward_server.h): the
+// callback implementations of reds.v1.RewardService and reds.v1.ModelService
+// on top of the registry, batcher, session manager and thread pool that
+// ServiceCore bundles. Each unary handler checks its input, makes one call
+// into the core on the worker pool and converts the status once
+// (ToGrpcStatus). A Score stream is a ServerBidiReactor state machine
+// (read -> decode -> batcher -> write -> read ...) that never blocks a gRPC
+// thread.
+//
+// Thread safety: the services are thread-safe; ServiceCore's members are
+// constant after construction.
+#ifndef REDS_SERVER_SERVICES_H_
+#define REDS_SERVER_SERVICES_H_
+
+#include <atomic>
+#include <memory>
+
+#include "reds/v1/reward.grpc.pb.h"
+#include "server/batcher.h"
+#include "server/metrics.h"
+#include "server/session_manager.h"
+#include "server/thread_pool.h"
+#include "server/version_registry.h"
+
+namespace reds {
+
+// Pointers to the metrics the services update.
+struct ServerMetrics {
+  explicit ServerMetrics(MetricsRegistry* registry);
+  MetricsRegistry* registry;
+  MetricsRegistry::Family<Counter>* requests;       // {method}
+  MetricsRegistry::Family<Counter>* errors;         // {method, code}
+  MetricsRegistry::Family<Histogram>* latency;      // {method} seconds
+  Histogram* step_latency;                          // Score steps, seconds
+  Histogram* queue_delay;                           // seconds in the batcher queue
+  Histogram* batch_size;                            // steps per model batch
+  Counter* steps;                                   // Score steps answered
+  Counter* frames_encoded;                          // frames the encoder ran on
+  Gauge* active_sessions;
+  Counter* sessions_total;
+  Counter* sessions_expired;
+  MetricsRegistry::Family<Gauge>* versions;         // {model, state}
+  void RecordError(const char* method, int code);
+};
+
+struct ServiceOptions {
+  int64_t max_frame_bytes = 4 << 20;    // per frame
+  int default_episode_batch = 64;       // ScoreEpisode windows per model batch
+};
+
+struct ServiceCore {
+  ServiceOptions options;
+  VersionRegistry* registry = nullptr;
+  StepBatcher* batcher = nullptr;
+  SessionManager* sessions = nullptr;
+  ThreadPool* pool = nullptr;
+  ServerMetrics* metrics = nullptr;
+  std::atomic<uint64_t> next_session_id{1};
+
+  // The batcher's runner: one ScoreStreamSteps call for a batch of steps.
+  void RunBatch(std::vector<std::unique_ptr<BatchItem>>& batch);
+};
+
+class RewardServiceImpl final : public v1::RewardService::CallbackService {
+ public:
+  explicit RewardServiceImpl(ServiceCore* core) : core_(core) {}
+  grpc::ServerBidiReactor<v1::ScoreRequest, v1::ScoreResponse>* Score(
+      grpc::CallbackServerContext* context) override;
+  grpc::ServerUnaryReactor* ScoreEpisode(grpc::CallbackServerContext* context,
+                                         const v1::ScoreEpisodeRequest* request,
+                                         v1::ScoreEpisodeResponse* response) override;
+  grpc::ServerUnaryReactor* InferSubtask(grpc::CallbackServerContext* context,
+                                         const v1::InferSubtaskRequest* request,
+                                         v1::InferSubtaskResponse* response) override;
+
+ private:
+  ServiceCore* const core_;
+};
+
+class ModelServiceImpl final : public v1::ModelService::CallbackService {
+ public:
+  explicit ModelServiceImpl(ServiceCore* core) : core_(core) {}
+  grpc::ServerUnaryReactor* ListModels(grpc::CallbackServerContext* context,
+                                       const v1::ListModelsRequest* request,
+                                       v1::ListModelsResponse* response) override;
+  grpc::ServerUnaryReactor* GetModel(grpc::CallbackServerContext* context,
+                                     const v1::GetModelRequest* request,
+                                     v1::ModelStatus* response) override;
+
+ private:
+  ServiceCore* const core_;
+};
+
+}  // namespace reds
+
+#endif  // REDS_SERVER_SERVICES_H_

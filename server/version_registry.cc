@@ -1,0 +1,488 @@
+#include "server/version_registry.h"
+
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+#include <set>
+#include <system_error>
+
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
+#include "glog/logging.h"
+#include "nlohmann/json.hpp"
+#include "server/status_util.h"
+
+namespace reds {
+namespace fs = std::filesystem;
+
+namespace {
+
+bool IsSafeName(const std::string& name) {
+  if (name.empty() || name[0] == '.') return false;
+  for (char c : name) {
+    if (!(std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-' || c == '.')) {
+      return false;
+    }
+  }
+  return true;
+}
+
+bool ParseVersionFolder(const std::string& name, int64_t* version) {
+  if (name.empty() || name.size() > 18) return false;
+  for (char c : name) {
+    if (!std::isdigit(static_cast<unsigned char>(c))) return false;
+  }
+  return absl::SimpleAtoi(name, version) && *version > 0;
+}
+
+// The versions a policy selects from the folders on disk.
+std::set<int64_t> Desired(const VersionPolicy& policy, const std::set<int64_t>& on_disk) {
+  std::set<int64_t> out;
+  switch (policy.kind) {
+    case VersionPolicy::Kind::kAll:
+      out = on_disk;
+      break;
+    case VersionPolicy::Kind::kLatest: {
+      int n = 0;
+      for (auto it = on_disk.rbegin(); it != on_disk.rend() && n < policy.latest; ++it, ++n) {
+        out.insert(*it);
+      }
+      break;
+    }
+    case VersionPolicy::Kind::kSpecific:
+      for (int64_t v : policy.versions) {
+        if (on_disk.count(v)) out.insert(v);
+      }
+      break;
+  }
+  return out;
+}
+
+struct DiskModel {
+  std::set<int64_t> versions;
+  std::optional<std::map<std::string, int64_t>> labels;  // nullopt: keep the old labels
+};
+
+std::optional<std::map<std::string, int64_t>> ReadLabels(const fs::path& file,
+                                                         const std::string& model) {
+  std::error_code ec;
+  if (!fs::exists(file, ec)) return std::map<std::string, int64_t>{};
+  std::ifstream in(file);
+  nlohmann::json json;
+  try {
+    in >> json;
+  } catch (const nlohmann::json::exception& e) {
+    LOG(WARNING) << "model " << model << ": labels.json unreadable, labels unchanged: "
+                 << e.what();
+    return std::nullopt;
+  }
+  if (!json.is_object()) {
+    LOG(WARNING) << "model " << model << ": labels.json is not an object, labels unchanged";
+    return std::nullopt;
+  }
+  std::map<std::string, int64_t> labels;
+  for (auto it = json.begin(); it != json.end(); ++it) {
+    if (!it.value().is_number_integer() || it.value().get<int64_t>() <= 0) {
+      LOG(WARNING) << "model " << model << ": label '" << it.key()
+                   << "' is not a positive version number, ignored";
+      continue;
+    }
+    labels[it.key()] = it.value().get<int64_t>();
+  }
+  return labels;
+}
+
+absl::StatusOr<std::map<std::string, DiskModel>> ScanRoot(const std::string& root) {
+  std::map<std::string, DiskModel> out;
+  std::error_code ec;
+  fs::directory_iterator it(root, ec);
+  if (ec) return absl::UnavailableError(absl::StrCat("cannot read the repository: ", ec.message()));
+  for (const fs::directory_entry& entry : it) {
+    const std::string name = entry.path().filename().string();
+    std::error_code dir_ec;
+    if (!IsSafeName(name) || !entry.is_directory(dir_ec)) continue;
+    DiskModel model;
+    fs::directory_iterator vit(entry.path(), dir_ec);
+    if (dir_ec) continue;
+    for (const fs::directory_entry& ventry : vit) {
+      int64_t version = 0;
+      std::error_code v_ec;
+      if (ParseVersionFolder(ventry.path().filename().string(), &version) &&
+          ventry.is_directory(v_ec)) {
+        model.versions.insert(version);
+      }
+    }
+    model.labels = ReadLabels(entry.path() / "labels.json", name);
+    out.emplace(name, std::move(model));
+  }
+  return out;
+}
+
+}  // namespace
+
+absl::StatusOr<VersionPolicy> ParseVersionPolicy(const std::string& text) {
+  VersionPolicy policy;
+  if (text == "all") {
+    policy.kind = VersionPolicy::Kind::kAll;
+    return policy;
+  }
+  if (text == "latest") return policy;
+  if (absl::StartsWith(text, "latest:")) {
+    int n = 0;
+    if (!absl::SimpleAtoi(text.substr(7), &n) || n < 1) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("version policy '", text, "': latest:N needs N >= 1"));
+    }
+    policy.latest = n;
+    return policy;
+  }
+  if (absl::StartsWith(text, "specific:")) {
+    policy.kind = VersionPolicy::Kind::kSpecific;
+    for (absl::string_view part : absl::StrSplit(text.substr(9), ',', absl::SkipEmpty())) {
+      int64_t v = 0;
+      if (!absl::SimpleAtoi(part, &v) || v <= 0) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("version policy '", text, "': '", part, "' is not a version > 0"));
+      }
+      policy.versions.push_back(v);
+    }
+    if (policy.versions.empty()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("version policy '", text, "': specific: needs at least one version"));
+    }
+    return policy;
+  }
+  return absl::InvalidArgumentError(absl::StrCat(
+      "version policy '", text, "': expected latest, latest:N, all or specific:V1,V2"));
+}
+
+std::string VersionPolicyToString(const VersionPolicy& policy) {
+  switch (policy.kind) {
+    case VersionPolicy::Kind::kAll:
+      return "all";
+    case VersionPolicy::Kind::kLatest:
+      return absl::StrCat("latest:", policy.latest);
+    case VersionPolicy::Kind::kSpecific:
+      return absl::StrCat("specific:", absl::StrJoin(policy.versions, ","));
+  }
+  return "?";
+}
+
+const char* VersionStateName(VersionState state) {
+  switch (state) {
+    case VersionState::kLoading:
+      return "loading";
+    case VersionState::kReady:
+      return "ready";
+    case VersionState::kFailed:
+      return "failed";
+    case VersionState::kUnloaded:
+      return "unloaded";
+  }
+  return "?";
+}
+
+absl::StatusOr<std::unique_ptr<VersionRegistry>> VersionRegistry::Create(
+    RegistryOptions options, std::unique_ptr<ServableLoader> loader) {
+  if (options.root.empty()) return absl::InvalidArgumentError("empty repository folder");
+  if (loader == nullptr) return absl::InvalidArgumentError("no loader");
+  if (options.policy.kind == VersionPolicy::Kind::kLatest && options.policy.latest < 1) {
+    return absl::InvalidArgumentError("version policy latest:N needs N >= 1");
+  }
+  if (options.max_load_attempts < 1) options.max_load_attempts = 1;
+  std::error_code ec;
+  if (!fs::is_directory(options.root, ec)) {
+    return absl::NotFoundError(
+        absl::StrCat("repository folder ", options.root, " does not exist"));
+  }
+  return std::unique_ptr<VersionRegistry>(
+      new VersionRegistry(std::move(options), std::move(loader)));
+}
+
+VersionRegistry::VersionRegistry(RegistryOptions options, std::unique_ptr<ServableLoader> loader)
+    : options_(std::move(options)), loader_(std::move(loader)) {}
+
+VersionRegistry::~VersionRegistry() { Stop(); }
+
+absl::Status VersionRegistry::Start() {
+  absl::Status status = PollNow();
+  if (options_.poll_interval > absl::ZeroDuration()) {
+    thread_ = std::thread([this] { PollLoop(); });
+  }
+  return status;
+}
+
+void VersionRegistry::Stop() {
+  {
+    absl::MutexLock lock(&mu_);
+    stop_ = true;
+  }
+  if (thread_.joinable()) thread_.join();
+}
+
+void VersionRegistry::PollLoop() {
+  absl::MutexLock lock(&mu_);
+  while (!stop_) {
+    mu_.AwaitWithTimeout(absl::Condition(&stop_), options_.poll_interval);
+    if (stop_) break;
+    mu_.Unlock();
+    absl::Status status = PollNow();
+    if (!status.ok()) LOG(WARNING) << "repository poll: " << status;
+    mu_.Lock();
+  }
+}
+
+absl::Status VersionRegistry::PollNow() {
+  absl::MutexLock poll_lock(&poll_mu_);
+  absl::StatusOr<std::map<std::string, DiskModel>> disk = ScanRoot(options_.root);
+  if (!disk.ok()) return disk.status();
+
+  struct LoadJob {
+    std::string model;
+    int64_t version;
+  };
+  {
+    absl::MutexLock lock(&mu_);
+    // Models whose folder vanished: drop them (pinned servables stay alive).
+    for (auto it = models_.begin(); it != models_.end();) {
+      if (disk->count(it->first) == 0) {
+        LOG(INFO) << "model " << it->first << " removed from the repository";
+        it = models_.erase(it);
+      } else {
+        ++it;
+      }
+    }
+    for (auto& [name, on_disk] : *disk) {
+      Model& model = models_[name];
+      if (on_disk.labels.has_value()) model.labels = *on_disk.labels;
+      for (auto it = model.versions.begin(); it != model.versions.end();) {
+        if (on_disk.versions.count(it->first) == 0) {
+          LOG(INFO) << "model " << name << " version " << it->first << " removed";
+          it = model.versions.erase(it);
+        } else {
+          ++it;
+        }
+      }
+    }
+  }
+  // Rounds: a wanted version that fails makes the next older one wanted
+  // (latest:N counts versions that did not fail), so repeat until no new
+  // load is due. Each version is tried at most once per PollNow.
+  std::map<std::string, std::set<int64_t>> desired;
+  std::set<std::pair<std::string, int64_t>> tried;
+  for (int round = 0; round < 8; ++round) {
+    std::vector<LoadJob> jobs;
+    {
+      absl::MutexLock lock(&mu_);
+      if (stop_) break;
+      for (auto& [name, on_disk] : *disk) {
+        Model& model = models_[name];
+        auto failed = [&model](int64_t v) {
+          auto it = model.versions.find(v);
+          return it != model.versions.end() && it->second.state == VersionState::kFailed;
+        };
+        std::set<int64_t> healthy;
+        for (int64_t v : on_disk.versions) {
+          if (!failed(v)) healthy.insert(v);
+        }
+        std::set<int64_t>& want = desired[name];
+        want = Desired(options_.policy, healthy);
+        // Failed versions the policy would want get retried (bounded).
+        std::set<int64_t> candidates = want;
+        const std::set<int64_t> unfiltered = Desired(options_.policy, on_disk.versions);
+        for (int64_t v : on_disk.versions) {
+          if (!failed(v)) continue;
+          const bool eligible = options_.policy.kind == VersionPolicy::Kind::kLatest
+                                    ? (want.empty() || v > *want.begin() || unfiltered.count(v))
+                                    : unfiltered.count(v) > 0;
+          if (eligible) candidates.insert(v);
+        }
+        for (int64_t v : candidates) {
+          if (tried.count({name, v})) continue;
+          Version& version = model.versions[v];
+          const bool retry = version.state == VersionState::kFailed &&
+                             version.attempts < options_.max_load_attempts;
+          const bool fresh = version.attempts == 0 && version.state == VersionState::kLoading;
+          const bool reload = version.state == VersionState::kUnloaded;
+          if (reload) version = Version();
+          if (fresh || retry || reload) {
+            jobs.push_back({name, v});
+            tried.insert({name, v});
+          }
+        }
+      }
+    }
+    if (jobs.empty()) break;
+    // Newest first, so a new version becomes ready as early as possible.
+    std::sort(jobs.begin(), jobs.end(), [](const LoadJob& a, const LoadJob& b) {
+      return a.model != b.model ? a.model < b.model : a.version > b.version;
+    });
+    for (const LoadJob& job : jobs) {
+      {
+        absl::MutexLock lock(&mu_);
+        if (stop_) break;
+      }
+      const std::string dir =
+          (fs::path(options_.root) / job.model / std::to_string(job.version)).string();
+      LOG(INFO) << "loading model " << job.model << " version " << job.version;
+      absl::StatusOr<std::shared_ptr<const Servable>> loaded =
+          loader_->Load(job.model, job.version, dir);
+      if (loaded.ok() && *loaded == nullptr) loaded = absl::InternalError("loader returned null");
+      absl::MutexLock lock(&mu_);
+      auto model_it = models_.find(job.model);
+      if (model_it == models_.end()) continue;
+      auto version_it = model_it->second.versions.find(job.version);
+      if (version_it == model_it->second.versions.end()) continue;
+      Version& version = version_it->second;
+      ++version.attempts;
+      if (loaded.ok()) {
+        version.state = VersionState::kReady;
+        version.error.clear();
+        version.servable = *loaded;
+        version.description = version.servable->DescribeJson();
+        LOG(INFO) << "model " << job.model << " version " << job.version << " ready";
+      } else {
+        version.state = VersionState::kFailed;
+        version.error = ScrubPaths(loaded.status().ToString());
+        LOG(WARNING) << "model " << job.model << " version " << job.version
+                     << " failed to load (attempt " << version.attempts << "): "
+                     << loaded.status();
+      }
+    }
+  }
+  // Unload ready versions the policy no longer wants, but only once a
+  // wanted version is ready and none is still loading (load before unload).
+  absl::MutexLock lock(&mu_);
+  for (auto& [name, model] : models_) {
+    const std::set<int64_t>& want = desired[name];
+    bool any_ready = false;
+    bool any_loading = false;
+    for (int64_t v : want) {
+      auto it = model.versions.find(v);
+      if (it == model.versions.end()) continue;
+      any_ready |= it->second.state == VersionState::kReady;
+      any_loading |= it->second.state == VersionState::kLoading;
+    }
+    if (!any_ready || any_loading) continue;
+    for (auto it = model.versions.begin(); it != model.versions.end();) {
+      if (want.count(it->first) == 0 && it->second.state == VersionState::kReady) {
+        LOG(INFO) << "unloading model " << name << " version " << it->first;
+        if (!options_.list_unloaded) {
+          it = model.versions.erase(it);
+          continue;
+        }
+        it->second.state = VersionState::kUnloaded;
+        it->second.servable.reset();
+      }
+      ++it;
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<ServableHandle> VersionRegistry::Resolve(const std::string& model_name,
+                                                        int64_t version,
+                                                        const std::string& label) const {
+  if (version > 0 && !label.empty()) {
+    return absl::InvalidArgumentError("give a version or a label, not both");
+  }
+  if (version < 0) return absl::InvalidArgumentError("version must be > 0");
+  absl::MutexLock lock(&mu_);
+  auto model_it = models_.find(model_name);
+  if (model_it == models_.end() || model_it->second.versions.empty()) {
+    return absl::NotFoundError(absl::StrCat("model '", model_name, "' not found"));
+  }
+  const Model& model = model_it->second;
+  if (!label.empty()) {
+    auto label_it = model.labels.find(label);
+    if (label_it == model.labels.end()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("model '", model_name, "' has no label '", label, "'"));
+    }
+    auto it = model.versions.find(label_it->second);
+    if (it == model.versions.end() || it->second.state != VersionState::kReady) {
+      return absl::FailedPreconditionError(absl::StrCat("label '", label, "' of model '",
+                                                        model_name, "' names version ",
+                                                        label_it->second,
+                                                        ", which is not ready"));
+    }
+    return ServableHandle{model_name, it->first, it->second.servable};
+  }
+  if (version > 0) {
+    auto it = model.versions.find(version);
+    if (it == model.versions.end() || it->second.state == VersionState::kUnloaded) {
+      return absl::NotFoundError(
+          absl::StrCat("model '", model_name, "' has no version ", version, " loaded"));
+    }
+    switch (it->second.state) {
+      case VersionState::kReady:
+        return ServableHandle{model_name, version, it->second.servable};
+      case VersionState::kLoading:
+        return absl::UnavailableError(
+            absl::StrCat("model '", model_name, "' version ", version, " is still loading"));
+      default:
+        return absl::FailedPreconditionError(absl::StrCat(
+            "model '", model_name, "' version ", version, " failed to load: ", it->second.error));
+    }
+  }
+  bool loading = false;
+  for (auto it = model.versions.rbegin(); it != model.versions.rend(); ++it) {
+    if (it->second.state == VersionState::kReady) {
+      return ServableHandle{model_name, it->first, it->second.servable};
+    }
+    loading |= it->second.state == VersionState::kLoading;
+  }
+  if (loading) {
+    return absl::UnavailableError(
+        absl::StrCat("model '", model_name, "' has no ready version yet (loading)"));
+  }
+  return absl::FailedPreconditionError(
+      absl::StrCat("model '", model_name, "' has no ready version (every version failed)"));
+}
+
+ModelInfo VersionRegistry::InfoLocked(const std::string& name, const Model& model) const {
+  ModelInfo info;
+  info.name = name;
+  info.labels = model.labels;
+  for (const auto& [v, version] : model.versions) {
+    VersionInfo vi;
+    vi.version = v;
+    vi.state = version.state;
+    vi.error = version.error;
+    vi.load_attempts = version.attempts;
+    if (version.state == VersionState::kReady) {
+      vi.description = version.description;
+      info.default_version = v;
+    }
+    info.versions.push_back(std::move(vi));
+  }
+  return info;
+}
+
+std::vector<ModelInfo> VersionRegistry::ListModels() const {
+  absl::MutexLock lock(&mu_);
+  std::vector<ModelInfo> out;
+  for (const auto& [name, model] : models_) out.push_back(InfoLocked(name, model));
+  return out;
+}
+
+absl::StatusOr<ModelInfo> VersionRegistry::GetModel(const std::string& name) const {
+  absl::MutexLock lock(&mu_);
+  auto it = models_.find(name);
+  if (it == models_.end()) return absl::NotFoundError(absl::StrCat("model '", name, "' not found"));
+  return InfoLocked(name, it->second);
+}
+
+int VersionRegistry::ReadyVersionCount() const {
+  absl::MutexLock lock(&mu_);
+  int n = 0;
+  for (const auto& [name, model] : models_) {
+    for (const auto& [v, version] : model.versions) n += version.state == VersionState::kReady;
+  }
+  return n;
+}
+
+}  // namespace reds

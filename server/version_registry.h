@@ -1,0 +1,157 @@
+// The versioned model repository, independent of the ML framework and of
+// gRPC: it scans a folder <root>/<model>/<version>/ (numeric version
+// folders), loads the versions a VersionPolicy selects through a
+// ServableLoader in a background thread, and hands out shared pointers to
+// ready versions. A version is served only once its loader (load + warm-up)
+// succeeded; a new version is loaded before the version it replaces is
+// unloaded; a version that fails to load is reported as FAILED (with the
+// reason) while the others keep serving. Labels ("stable", "canary") name
+// versions through <root>/<model>/labels.json ({"stable": 3}), re-read on
+// every poll.
+//
+// Thread safety: all public methods are thread-safe. The loader is called
+// from the registry's thread (or the caller of PollNow) without locks held.
+#ifndef REDS_SERVER_VERSION_REGISTRY_H_
+#define REDS_SERVER_VERSION_REGISTRY_H_
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "absl/time/time.h"
+
+namespace reds {
+
+// A loaded, immutable model version. The server's implementation wraps a
+// shared_ptr<const RewardModel>; tests use fakes.
+class Servable {
+ public:
+  virtual ~Servable() = default;
+  // A JSON description (the manifest) for ModelService; may be empty.
+  virtual std::string DescribeJson() const { return ""; }
+};
+
+// Loads one version folder (and warms it up). Called without locks held,
+// possibly for several versions one after the other; must be thread-safe.
+class ServableLoader {
+ public:
+  virtual ~ServableLoader() = default;
+  virtual absl::StatusOr<std::shared_ptr<const Servable>> Load(const std::string& model,
+                                                               int64_t version,
+                                                               const std::string& dir) = 0;
+};
+
+// Which versions of a model are loaded.
+struct VersionPolicy {
+  enum class Kind { kLatest, kAll, kSpecific };
+  Kind kind = Kind::kLatest;
+  int latest = 1;                  // kLatest: the N highest version numbers
+  std::vector<int64_t> versions;   // kSpecific: exactly these
+};
+// "latest" (= latest:1), "latest:N", "all", "specific:1,3". INVALID_ARGUMENT otherwise.
+absl::StatusOr<VersionPolicy> ParseVersionPolicy(const std::string& text);
+std::string VersionPolicyToString(const VersionPolicy& policy);
+
+enum class VersionState { kLoading, kReady, kFailed, kUnloaded };
+const char* VersionStateName(VersionState state);  // "loading", ...
+
+struct VersionInfo {
+  int64_t version = 0;
+  VersionState state = VersionState::kLoading;
+  std::string error;       // FAILED: the load error (paths scrubbed)
+  int load_attempts = 0;
+  std::string description;  // Servable::DescribeJson() (READY)
+};
+
+struct ModelInfo {
+  std::string name;
+  std::vector<VersionInfo> versions;      // ascending
+  std::map<std::string, int64_t> labels;  // label -> version
+  int64_t default_version = 0;            // latest ready; 0 = none
+};
+
+// A ready version, pinned for as long as the handle lives.
+struct ServableHandle {
+  std::string model;
+  int64_t version = 0;
+  std::shared_ptr<const Servable> servable;
+};
+
+struct RegistryOptions {
+  std::string root;                     // the repository folder
+  VersionPolicy policy;
+  // 0 or negative: no background polling (PollNow only; used by tests).
+  absl::Duration poll_interval = absl::Seconds(2);
+  // Loads per version before it stays FAILED (one per poll).
+  int max_load_attempts = 3;
+  // Keep UNLOADED versions listed (ModelService shows what was unloaded).
+  bool list_unloaded = true;
+};
+
+class VersionRegistry {
+ public:
+  // INVALID_ARGUMENT for an empty root or a bad policy; NOT_FOUND if the
+  // root folder does not exist.
+  static absl::StatusOr<std::unique_ptr<VersionRegistry>> Create(
+      RegistryOptions options, std::unique_ptr<ServableLoader> loader);
+  ~VersionRegistry();  // Stops the thread; pinned servables stay alive.
+
+  // Scans and loads synchronously once (the initial load), then starts the
+  // background poll thread when poll_interval > 0. Never fails for a bad
+  // version (that version is FAILED); errors only for an unreadable root.
+  absl::Status Start();
+  // One synchronous scan + load + unload round (what the thread does).
+  absl::Status PollNow();
+  void Stop();
+
+  // The version a request asks for. version > 0 and a non-empty label are
+  // exclusive (INVALID_ARGUMENT if both). Errors: NOT_FOUND (unknown model
+  // or version), INVALID_ARGUMENT (unknown label), FAILED_PRECONDITION (the
+  // label's version is not ready; the version failed; no version ready and
+  // none loading), UNAVAILABLE (the version, or every version, is still
+  // loading; retry).
+  absl::StatusOr<ServableHandle> Resolve(const std::string& model, int64_t version,
+                                         const std::string& label) const;
+
+  std::vector<ModelInfo> ListModels() const;
+  absl::StatusOr<ModelInfo> GetModel(const std::string& name) const;  // NOT_FOUND
+  int ReadyVersionCount() const;
+
+ private:
+  struct Version {
+    VersionState state = VersionState::kLoading;
+    std::string error;
+    int attempts = 0;
+    std::shared_ptr<const Servable> servable;
+    std::string description;
+  };
+  struct Model {
+    std::map<int64_t, Version> versions;
+    std::map<std::string, int64_t> labels;
+  };
+
+  VersionRegistry(RegistryOptions options, std::unique_ptr<ServableLoader> loader);
+  void PollLoop();
+  ModelInfo InfoLocked(const std::string& name, const Model& model) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+
+  const RegistryOptions options_;
+  const std::unique_ptr<ServableLoader> loader_;
+  absl::Mutex poll_mu_;  // serialises PollNow rounds (held while loading)
+
+  mutable absl::Mutex mu_;
+  std::map<std::string, Model> models_ ABSL_GUARDED_BY(mu_);
+  bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  std::thread thread_;
+};
+
+}  // namespace reds
+
+#endif  // REDS_SERVER_VERSION_REGISTRY_H_

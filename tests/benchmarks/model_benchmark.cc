@@ -1,0 +1,232 @@
+// Model-library benchmark (not a test): training steps per second, scored
+// windows per second at batch 1 / 32 / 256, stream steps per second, each
+// beside what this machine allows, measured in the same run:
+//   - matrix-multiply FLOP/s (torch::mm, fp32, the same thread count) for the
+//     model's FLOPs;
+//   - memory bandwidth (a triad over arrays far larger than the caches) for
+//     the weight bytes a batch-1 window must read.
+// Prints a Markdown table (docs/BENCHMARKS.md has the command and results).
+//
+//   model_benchmark [--threads N] [--preset paper|reference] [--seconds S]
+#include <torch/torch.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "absl/strings/str_format.h"
+#include "glog/logging.h"
+#include "model/artefact.h"
+#include "model/dataset.h"
+#include "model/internal/model_io.h"
+#include "model/internal/networks.h"
+#include "model/reward_model.h"
+#include "model/synthetic.h"
+#include "model/trainer.h"
+
+namespace reds {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Seconds(Clock::time_point start) {
+  return std::chrono::duration<double>(Clock::now() - start).count();
+}
+
+// Runs `fn` repeatedly for at least `seconds` (after one warm-up call) and
+// returns calls per second.
+template <typename Fn>
+double Rate(double seconds, Fn fn) {
+  fn();
+  int calls = 0;
+  const auto start = Clock::now();
+  do {
+    fn();
+    ++calls;
+  } while (Seconds(start) < seconds);
+  return calls / Seconds(start);
+}
+
+double MatmulFlops(int n, double seconds) {
+  torch::Tensor a = torch::rand({n, n}), b = torch::rand({n, n});
+  const double rate = Rate(seconds, [&] { torch::mm(a, b); });
+  return rate * 2.0 * n * n * n;
+}
+
+double TriadBandwidth(double seconds) {
+  const int64_t n = 32 << 20;  // 3 x 128 MiB
+  torch::Tensor a = torch::empty({n}), b = torch::rand({n}), c = torch::rand({n});
+  const double rate = Rate(seconds, [&] { torch::add_out(a, b, c, 3.0); });
+  return rate * 3.0 * n * sizeof(float);
+}
+
+// Forward FLOPs of the network, counted from the architecture (multiply-adds
+// x 2; element-wise work ignored).
+struct Flops {
+  double encoder_per_frame = 0;   // conv layers + projection
+  double temporal_per_window = 0; // transformer over K*C tokens + head
+  int64_t parameters = 0;
+  int64_t temporal_parameters = 0;  // weights read per window (all but the encoder)
+};
+
+Flops CountFlops(const ArchitectureOptions& a, RedsNet& net) {
+  Flops f;
+  int in = 3, size = a.frame_size;
+  for (int c : a.conv_channels) {
+    size = (size + 1) / 2;
+    f.encoder_per_frame += 2.0 * size * size * c * in * 9;
+    in = c;
+  }
+  const double d = a.embed_dim;
+  f.encoder_per_frame += 2.0 * in * size * size * d;
+  const double l = a.window * a.cameras.size();
+  const double per_layer = 2.0 * l * (4 * d * d + 2 * a.ff_mult * d * d) + 2.0 * 2 * l * l * d;
+  f.temporal_per_window = a.layers * per_layer + 2.0 * ((l * d + d) * a.head_hidden + a.head_hidden);
+  for (const auto& p : net->named_parameters()) {
+    f.parameters += p.value().numel();
+    if (p.key().rfind("encoder.", 0) != 0 && p.key().rfind("project.", 0) != 0) {
+      f.temporal_parameters += p.value().numel();
+    }
+  }
+  return f;
+}
+
+std::vector<StepFrames> RandomEpisode(const ArchitectureOptions& a, int steps) {
+  std::vector<StepFrames> frames(static_cast<size_t>(steps));
+  cv::RNG rng(1);
+  for (auto& step : frames) {
+    for (size_t c = 0; c < a.cameras.size(); ++c) {
+      cv::Mat m(a.frame_size, a.frame_size, CV_8UC3);
+      rng.fill(m, cv::RNG::UNIFORM, 0, 255);
+      step.push_back(m);
+    }
+  }
+  return frames;
+}
+
+int Main(int argc, char** argv) {
+  int threads = 2;
+  std::string preset = "paper";
+  double seconds = 3.0;
+  for (int i = 1; i + 1 < argc; i += 2) {
+    if (!std::strcmp(argv[i], "--threads")) threads = std::atoi(argv[i + 1]);
+    if (!std::strcmp(argv[i], "--preset")) preset = argv[i + 1];
+    if (!std::strcmp(argv[i], "--seconds")) seconds = std::atof(argv[i + 1]);
+  }
+  torch::set_num_threads(threads);
+  FLAGS_logtostderr = true;
+  google::InitGoogleLogging(argv[0]);
+
+  ArchitectureOptions arch;
+  if (preset == "reference") {
+    arch.layers = 1;
+    arch.heads = 4;
+  }
+  const std::string tmp = (std::filesystem::temp_directory_path() /
+                           absl::StrFormat("reds_model_benchmark_%d", getpid())).string();
+  std::filesystem::create_directories(tmp);
+  ModelManifest manifest;
+  manifest.architecture = arch;
+  manifest.tasks.push_back({"synthetic_push", SyntheticInstructions(), {}, {}, 1.0});
+  CHECK(WriteInitialModel(manifest, 1, tmp + "/model").ok());
+  auto model = *RewardModel::Load(tmp + "/model");
+  RedsNet net = NetworkOf(*model);
+  const Flops flops = CountFlops(arch, net);
+  auto subtasks = *model->TaskSubtasks("synthetic_push");
+
+  std::printf("# model_benchmark: preset %s, %d thread(s), 64x64 frames, 1 camera\n\n",
+              preset.c_str(), threads);
+  std::printf("parameters: %.2f M (temporal model and head: %.2f M); forward FLOPs: encoder %.1f M/frame, "
+              "temporal+head %.1f M/window\n\n",
+              flops.parameters / 1e6, flops.temporal_parameters / 1e6, flops.encoder_per_frame / 1e6,
+              flops.temporal_per_window / 1e6);
+
+  // Machine limits, measured now.
+  const double mm512 = MatmulFlops(512, seconds / 2);
+  const double mm1024 = MatmulFlops(1024, seconds / 2);
+  const double peak = std::max(mm512, mm1024);
+  const double bandwidth = TriadBandwidth(seconds / 2);
+  std::printf("| machine | measured |\n|---|---|\n");
+  std::printf("| fp32 matmul 512^3 | %.1f GFLOP/s |\n| fp32 matmul 1024^3 | %.1f GFLOP/s |\n", mm512 / 1e9, mm1024 / 1e9);
+  std::printf("| memory bandwidth (triad) | %.1f GB/s |\n\n", bandwidth / 1e9);
+
+  std::printf("| workload | rate | achieved | machine | ratio |\n|---|---|---|---|---|\n");
+  // Scoring episodes: each frame encoded once, one window per step.
+  const std::vector<StepFrames> episode = RandomEpisode(arch, 256);
+  for (int batch : {1, 32, 256}) {
+    const int steps = batch == 1 ? 32 : 256;
+    std::vector<StepFrames> part(episode.begin(), episode.begin() + steps);
+    const double calls = Rate(seconds, [&] { CHECK(model->ScoreEpisode(part, *subtasks, batch).ok()); });
+    const double windows = calls * steps;
+    const double achieved = windows * (flops.temporal_per_window + flops.encoder_per_frame);
+    std::printf("| ScoreEpisode, batch %d | %.0f windows/s | %.2f GFLOP/s | %.1f GFLOP/s peak | %.2f |\n",
+                batch, windows, achieved / 1e9, peak / 1e9, achieved / peak);
+    if (batch == 1) {
+      const double bytes = windows * flops.temporal_parameters * 4.0;
+      std::printf("| ScoreEpisode, batch 1, weight bytes | %.0f windows/s | %.2f GB/s | %.1f GB/s triad | %.2f |\n",
+                  windows, bytes / 1e9, bandwidth / 1e9, bytes / bandwidth);
+    }
+  }
+  // Stream steps: one session, and 32 sessions stepped together.
+  {
+    auto session = StreamSession::Create(model, subtasks);
+    size_t t = 0;
+    const double rate = Rate(seconds, [&] {
+      CHECK(session->Step(episode[t++ % episode.size()]).ok());
+    });
+    const double achieved = rate * (flops.temporal_per_window + flops.encoder_per_frame);
+    std::printf("| stream, 1 session | %.0f steps/s | %.2f GFLOP/s | %.1f GFLOP/s peak | %.2f |\n", rate,
+                achieved / 1e9, peak / 1e9, achieved / peak);
+    const double bytes = rate * flops.parameters * 4.0;
+    std::printf("| stream, 1 session, weight bytes | %.0f steps/s | %.2f GB/s | %.1f GB/s triad | %.2f |\n",
+                rate, bytes / 1e9, bandwidth / 1e9, bytes / bandwidth);
+    std::vector<std::unique_ptr<StreamSession>> sessions;
+    for (int i = 0; i < 32; ++i) sessions.push_back(StreamSession::Create(model, subtasks));
+    std::vector<RewardModel::StreamStep> steps;
+    for (int i = 0; i < 32; ++i) steps.push_back({sessions[static_cast<size_t>(i)].get(), &episode[static_cast<size_t>(i)]});
+    std::vector<absl::StatusOr<StepScore>> results;
+    const double calls = Rate(seconds, [&] { CHECK(model->ScoreStreamSteps(steps, &results).ok()); });
+    const double achieved32 = calls * 32 * (flops.temporal_per_window + flops.encoder_per_frame);
+    std::printf("| stream, 32 sessions batched | %.0f steps/s | %.2f GFLOP/s | %.1f GFLOP/s peak | %.2f |\n",
+                calls * 32, achieved32 / 1e9, peak / 1e9, achieved32 / peak);
+  }
+  // Training steps at batch 32 on a synthetic dataset.
+  {
+    SyntheticOptions data_options;
+    data_options.episodes = 12;
+    CHECK(WriteSyntheticDataset(tmp + "/data", data_options).ok());
+    auto data = *Dataset::Open(tmp + "/data");
+    for (int pool : {0, 64}) {
+      TrainOptions train;
+      train.steps = 12;
+      train.batch_size = 32;
+      train.canonical_pool = pool;
+      train.val_fraction = 0;
+      train.log_every = 6;
+      train.threads = threads;
+      double rate = 0, windows = 0, frames = 0;
+      auto progress = [&](const TrainProgress& p) {
+        rate = p.steps_per_second;  // the last interval (after warm-up)
+        windows = p.windows;
+        frames = p.frames;
+      };
+      CHECK(Train(*data, arch, train, InferenceOptions(), tmp + "/trained", progress).ok());
+      // Forward + backward ~ 3x forward.
+      const double achieved = rate * 3.0 * (windows * flops.temporal_per_window + frames * flops.encoder_per_frame);
+      std::printf("| training, batch 32, canonical %s (%.0f windows, %.0f frames/step) | %.2f steps/s | %.2f GFLOP/s | %.1f GFLOP/s peak | %.2f |\n",
+                  pool == 0 ? "per element" : "pool 64", windows, frames, rate, achieved / 1e9, peak / 1e9,
+                  achieved / peak);
+    }
+  }
+  std::filesystem::remove_all(tmp);
+  return 0;
+}
+
+}  // namespace
+}  // namespace reds
+
+int main(int argc, char** argv) { return reds::Main(argc, argv); }

@@ -1,0 +1,61 @@
+// Environment steps per second of the MuJoCo task suite: physics (10 x 2 ms
+// per step) plus the scripted expert plus rendering of the chosen cameras.
+// Run: taskset -c 0 build-sim/tests/sim/sim_benchmark (see docs/SIM.md).
+#include <string>
+#include <vector>
+
+#include <benchmark/benchmark.h>
+
+#include "sim/sim.h"
+
+namespace reds {
+namespace {
+
+// Args: camera set (0 none, 1 front, 2 front+wrist), image size, shadows.
+void BM_SimStep(benchmark::State& state) {
+  SimOptions options;
+  const int cameras = static_cast<int>(state.range(0));
+  options.cameras = cameras == 0 ? std::vector<std::string>{}
+                    : cameras == 1 ? std::vector<std::string>{"front"}
+                                   : std::vector<std::string>{"front", "wrist"};
+  options.image_size = static_cast<int>(state.range(1));
+  options.shadows = state.range(2) != 0;
+  auto env = SimEnvironment::Create("drawer_open", options);
+  if (!env.ok()) {
+    state.SkipWithError(env.status().ToString().c_str());
+    return;
+  }
+  uint64_t seed = 0;
+  auto obs = (*env)->Reset(seed);
+  auto policy = MakeSimPolicy(**env, SimPolicyKind::kExpert, seed);
+  for (auto _ : state) {
+    if (obs->done) {
+      obs = (*env)->Reset(++seed);
+      policy = MakeSimPolicy(**env, SimPolicyKind::kExpert, seed);
+    }
+    obs = (*env)->Step(policy->Act(*obs));
+    if (!obs.ok()) {
+      state.SkipWithError(obs.status().ToString().c_str());
+      return;
+    }
+    benchmark::DoNotOptimize(obs->frames);
+  }
+  state.SetItemsProcessed(state.iterations());
+  state.counters["steps_per_s"] =
+      benchmark::Counter(static_cast<double>(state.iterations()), benchmark::Counter::kIsRate);
+}
+BENCHMARK(BM_SimStep)
+    ->ArgNames({"cameras", "size", "shadows"})
+    ->Args({0, 64, 1})
+    ->Args({1, 64, 1})
+    ->Args({1, 64, 0})
+    ->Args({2, 64, 1})
+    ->Args({1, 224, 1})
+    ->Args({2, 224, 1})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+
+}  // namespace
+}  // namespace reds
+
+BENCHMARK_MAIN();

@@ -1,0 +1,311 @@
+// Tests for model/evaluation.h: Evaluate's expert / non-expert split and
+// frame counts (checked against the metrics computed by hand from the
+// per-episode scores), RelabelDataset and FormatEvalTable.
+#include "model/evaluation.h"
+
+#include <algorithm>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "absl/strings/str_split.h"
+#include "glog/logging.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "model/artefact.h"
+#include "model/internal/model_io.h"
+#include "model/metrics.h"
+#include "model/relabel.h"
+#include "model/trainer.h"
+#include "tests/model/testing_util.h"
+
+namespace reds {
+namespace {
+
+namespace fs = std::filesystem;
+using testutil::ColourDataOptions;
+using testutil::FreshTempDir;
+using testutil::TinyArchitecture;
+using testutil::TinyManifest;
+using ::testing::HasSubstr;
+
+std::unique_ptr<Dataset> OpenOrDie(const std::string& dir) {
+  auto data = Dataset::Open(dir);
+  CHECK(data.ok()) << data.status();
+  return std::move(*data);
+}
+
+std::shared_ptr<const RewardModel> LoadOrDie(const std::string& dir) {
+  auto model = RewardModel::Load(dir);
+  CHECK(model.ok()) << model.status();
+  return *model;
+}
+
+// Two cameras; 3 experts (20 steps), 2 labelled rollouts (15 steps; the first
+// has its first 5 steps unlabelled, the second fails from step 10) and one
+// rollout without any label.
+std::string WriteMixedData() {
+  const std::string dir = (fs::path(FreshTempDir("eval_data")) / "data").string();
+  auto writer = DatasetWriter::Create(dir);
+  CHECK(writer.ok());
+  ColourDataOptions o;
+  o.cameras = {"front", "wrist"};
+  o.steps = 20;
+  for (int i = 0; i < 3; ++i) {
+    auto e = testutil::MakeColourEpisode(o, i);
+    CHECK((*writer)->Add(e.info, e.frames).ok());
+  }
+  o.steps = 15;
+  o.source = EpisodeSource::kRollout;
+  o.seed = 5;
+  for (int i = 0; i < 3; ++i) {
+    if (i == 1) o.failed_from = 10;
+    auto e = testutil::MakeColourEpisode(o, i);
+    if (i == 0) std::fill(e.info.labels.begin(), e.info.labels.begin() + 5, kUnlabelled);
+    if (i == 2) std::fill(e.info.labels.begin(), e.info.labels.end(), kUnlabelled);
+    auto added = (*writer)->Add(e.info, e.frames);
+    CHECK(added.ok()) << added.status();
+    o.failed_from = -1;
+  }
+  return dir;
+}
+
+// A briefly trained single-camera ("front") model, so relabelling really
+// moves through the subtasks.
+std::string TrainedModel() {
+  static std::string* dir = nullptr;
+  if (dir != nullptr) return *dir;
+  const std::string root = FreshTempDir("eval_model");
+  const std::string data_dir = (fs::path(root) / "data").string();
+  ColourDataOptions o;
+  o.episodes = 8;
+  o.steps = 18;
+  o.seed = 3;
+  CHECK(testutil::WriteColourDataset(data_dir, o).ok());
+  auto data = OpenOrDie(data_dir);
+  TrainOptions t;
+  t.steps = 80;
+  t.batch_size = 12;
+  t.lr = 3e-3;
+  t.warmup_steps = 10;
+  t.epic_samples = 4;
+  t.canonical_pool = 24;
+  t.val_fraction = 0;
+  t.shift_pad = 1;
+  t.color_jitter = 0.05;
+  t.threads = 2;
+  const std::string out = (fs::path(root) / "model").string();
+  auto result = Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr);
+  CHECK(result.ok()) << result.status();
+  dir = new std::string(out);
+  return *dir;
+}
+
+std::string InitialModel() {
+  const std::string dir = (fs::path(FreshTempDir("eval_init")) / "model").string();
+  CHECK(WriteInitialModel(TinyManifest(), 4, dir).ok());
+  return dir;
+}
+
+struct Expected {
+  int episodes = 0;
+  std::vector<double> predicted, truth;
+  std::vector<int> predicted_subtask, true_subtask;
+};
+
+// The metrics of EvaluateEpisodes recomputed from ScoreDatasetEpisode.
+void Accumulate(const RewardModel& model, const Episode& episode, bool monotonic, Expected* out) {
+  const EpisodeInfo& info = episode.info();
+  auto scores = ScoreDatasetEpisode(model, episode, monotonic);
+  ASSERT_TRUE(scores.ok()) << scores.status();
+  out->episodes++;
+  for (int t = 0; t < info.num_steps; ++t) {
+    const int label = info.labels[static_cast<size_t>(t)];
+    if (label < 0) continue;
+    out->predicted.push_back((*scores)[static_cast<size_t>(t)].reward);
+    out->truth.push_back(GroundTruthReward(label, info.failed_at(t)));
+    out->predicted_subtask.push_back((*scores)[static_cast<size_t>(t)].subtask);
+    out->true_subtask.push_back(info.failed_at(t) ? kUnlabelled : label);
+  }
+}
+
+void ExpectRow(const EvalRow& row, const std::string& split, const Expected& e) {
+  EXPECT_EQ(row.split, split);
+  EXPECT_EQ(row.episodes, e.episodes) << split;
+  EXPECT_EQ(row.frames, static_cast<int>(e.truth.size())) << split;
+  auto epic = EpicDistance(e.predicted, e.truth);
+  ASSERT_TRUE(epic.ok());
+  EXPECT_NEAR(row.epic, *epic, 1e-9) << split;
+  EXPECT_NEAR(row.precision, SubtaskPrecision(e.predicted_subtask, e.true_subtask), 1e-12) << split;
+}
+
+class EvaluationTest : public ::testing::TestWithParam<bool> {};
+
+TEST_P(EvaluationTest, SplitsExpertAndNonExpertAndCountsLabelledFrames) {
+  const bool monotonic = GetParam();
+  auto data = OpenOrDie(WriteMixedData());
+  auto model = LoadOrDie(InitialModel());
+  auto rows = Evaluate(*model, *data, monotonic);
+  ASSERT_TRUE(rows.ok()) << rows.status();
+  ASSERT_EQ(rows->size(), 3u);
+  // 3 x 20 expert frames; rollouts: 15 - 5 unlabelled + 15 (failure phase
+  // included for EPIC); the unlabelled rollout is skipped.
+  EXPECT_EQ((*rows)[0].frames, 60);
+  EXPECT_EQ((*rows)[1].frames, 25);
+  EXPECT_EQ((*rows)[2].frames, 85);
+  Expected expert, other, all;
+  for (int i = 0; i < data->num_episodes(); ++i) {
+    const Episode& episode = data->episode(i);
+    const auto& labels = episode.info().labels;
+    if (std::none_of(labels.begin(), labels.end(), [](int l) { return l >= 0; })) continue;
+    Accumulate(*model, episode, monotonic,
+               episode.info().source == EpisodeSource::kExpert ? &expert : &other);
+    Accumulate(*model, episode, monotonic, &all);
+  }
+  ExpectRow((*rows)[0], "expert", expert);
+  ExpectRow((*rows)[1], "non-expert", other);
+  ExpectRow((*rows)[2], "all", all);
+  EXPECT_EQ((*rows)[0].episodes, 3);
+  EXPECT_EQ((*rows)[1].episodes, 2);
+  // Failed frames are not counted for precision: 10 + 10 rollout frames.
+  int counted = 0;
+  for (int s : other.true_subtask) counted += s >= 0;
+  EXPECT_EQ(counted, 20);
+}
+
+INSTANTIATE_TEST_SUITE_P(ArgmaxAndCursor, EvaluationTest, ::testing::Bool());
+
+TEST(EvaluationErrorsTest, MissingCameraIsInvalidArgument) {
+  auto data = OpenOrDie(WriteMixedData());
+  const std::string dir = (fs::path(FreshTempDir("eval_cam")) / "model").string();
+  ASSERT_TRUE(WriteInitialModel(TinyManifest(TinyArchitecture(16, {"front", "top"})), 1, dir).ok());
+  auto model = LoadOrDie(dir);
+  EXPECT_EQ(Evaluate(*model, *data).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(ScoreDatasetEpisode(*model, data->episode(0)).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  const std::string out = (fs::path(FreshTempDir("eval_cam_out")) / "relabelled").string();
+  EXPECT_EQ(RelabelDataset(*model, *data, out).code(), absl::StatusCode::kInvalidArgument);
+}
+
+// The trained model re-saved without failure thresholds (see
+// MonotonicCursorTest below for why they would stop every cursor at 0).
+std::string TrainedModelWithoutFailureThresholds() {
+  auto model = LoadOrDie(TrainedModel());
+  ModelManifest manifest = model->manifest();
+  for (TaskInfo& task : manifest.tasks) task.failure_thresholds.clear();
+  const std::string dir = (fs::path(FreshTempDir("no_failure")) / "model").string();
+  RedsNet net = NetworkOf(*model);
+  CHECK(SaveModel(net, manifest, dir).ok());
+  return dir;
+}
+
+TEST(RelabelDatasetTest, RelabelsRolloutsCumulativelyAndCopiesEverythingElse) {
+  auto model = LoadOrDie(TrainedModelWithoutFailureThresholds());
+  auto data = OpenOrDie(WriteMixedData());
+  const std::string out = (fs::path(FreshTempDir("relabel")) / "relabelled").string();
+  ASSERT_TRUE(RelabelDataset(*model, *data, out).ok());
+  auto relabelled = Dataset::Open(out);
+  ASSERT_TRUE(relabelled.ok()) << relabelled.status();
+  ASSERT_EQ((*relabelled)->num_episodes(), data->num_episodes());
+  auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
+  int max_label = 0;
+  for (int i = 0; i < data->num_episodes(); ++i) {
+    const Episode& in = data->episode(i);
+    const Episode& got = (*relabelled)->episode(i);
+    const EpisodeInfo& a = in.info();
+    const EpisodeInfo& b = got.info();
+    EXPECT_EQ(b.task, a.task);
+    EXPECT_EQ(b.instructions, a.instructions);
+    EXPECT_EQ(b.cameras, a.cameras);
+    EXPECT_EQ(b.num_steps, a.num_steps);
+    EXPECT_EQ(b.success, a.success);
+    if (a.source == EpisodeSource::kExpert) {
+      EXPECT_EQ(b.source, EpisodeSource::kExpert) << i;
+      EXPECT_EQ(b.labels, a.labels) << i;
+      EXPECT_EQ(b.failed_from, a.failed_from) << i;
+    } else {
+      EXPECT_EQ(b.source, EpisodeSource::kRelabelled) << i;
+      ASSERT_EQ(b.labels.size(), static_cast<size_t>(a.num_steps));
+      for (size_t t = 0; t < b.labels.size(); ++t) {
+        EXPECT_GE(b.labels[t], 0) << i << " " << t;
+        EXPECT_LT(b.labels[t], 3) << i << " " << t;
+        if (t > 0) EXPECT_GE(b.labels[t], b.labels[t - 1]) << "episode " << i << " step " << t;
+        max_label = std::max(max_label, b.labels[t]);
+      }
+      // Exactly the cursor over the model's scores with the task thresholds.
+      auto scores = ScoreDatasetEpisode(*model, in);
+      ASSERT_TRUE(scores.ok());
+      std::vector<std::vector<double>> per_step;
+      for (const StepScore& s : *scores) per_step.push_back(s.score);
+      const CursorOptions cursor = model->CursorOptionsFor(*subtasks);
+      RelabelResult expected = RelabelScores(per_step, cursor);
+      EXPECT_EQ(b.labels, expected.labels) << i;
+      EXPECT_EQ(b.failed_from, expected.failed_from) << i;
+    }
+    // Every camera's pixels are copied unchanged (the model uses only one).
+    for (int c = 0; c < static_cast<int>(a.cameras.size()); ++c) {
+      for (int t = 0; t < a.num_steps; ++t) {
+        auto fa = in.LoadFrame(c, t);
+        auto fb = got.LoadFrame(c, t);
+        ASSERT_TRUE(fa.ok() && fb.ok());
+        ASSERT_EQ(fa->size(), fb->size());
+        EXPECT_EQ(cv::norm(*fa, *fb, cv::NORM_INF), 0.0) << i << " camera " << c << " step " << t;
+      }
+    }
+  }
+  // Cumulative subtask indices, not 0/1 "advanced" flags: with m = 3 a
+  // rollout that goes through all three colours reaches label 2.
+  EXPECT_EQ(max_label, 2);
+}
+
+// The calibrated thresholds must let the monotonic cursor follow expert
+// episodes of the training task: the model identifies every subtask of these
+// episodes with the argmax rule, so a cursor that fails or stalls on them is
+// miscalibrated.
+TEST(MonotonicCursorTest, FollowsExpertEpisodesOfTheTrainingTaskWithoutFailing) {
+  auto model = LoadOrDie(TrainedModel());
+  ColourDataOptions o;
+  o.episodes = 4;
+  // The advance threshold is the 75th percentile of a subtask's expert
+  // scores (REDS_SPEC.md), so a subtask must last long enough for a few of its
+  // frames to clear it: 20 steps per subtask here.
+  o.steps = 60;
+  o.seed = 3;  // the training distribution
+  const std::string dir = (fs::path(FreshTempDir("cursor")) / "data").string();
+  ASSERT_TRUE(testutil::WriteColourDataset(dir, o).ok());
+  auto data = OpenOrDie(dir);
+  auto argmax = Evaluate(*model, *data, /*monotonic=*/false);
+  ASSERT_TRUE(argmax.ok());
+  ASSERT_GE((*argmax)[0].precision, 0.95) << "the model itself is not good enough for this test";
+  for (int i = 0; i < data->num_episodes(); ++i) {
+    auto scores = ScoreDatasetEpisode(*model, data->episode(i), /*monotonic=*/true);
+    ASSERT_TRUE(scores.ok());
+    int failed_at = -1;
+    for (size_t t = 0; t < scores->size(); ++t) {
+      if ((*scores)[t].failed && failed_at < 0) failed_at = static_cast<int>(t);
+    }
+    EXPECT_EQ(failed_at, -1) << "expert episode " << i << " failed at step " << failed_at;
+    EXPECT_EQ(scores->back().subtask, 2) << "expert episode " << i;
+  }
+}
+
+TEST(FormatEvalTableTest, PrintsEveryRow) {
+  std::vector<EvalRow> rows = {{"expert", 3, 60, 0.1234, 0.95},
+                               {"non-expert", 0, 0, 0.0, 0.0},
+                               {"all", 3, 60, 0.1234, 0.95}};
+  const std::string table = FormatEvalTable(rows);
+  std::vector<std::string> lines = absl::StrSplit(table, '\n', absl::SkipEmpty());
+  ASSERT_EQ(lines.size(), 4u) << table;
+  EXPECT_THAT(lines[0], HasSubstr("split"));
+  EXPECT_THAT(lines[0], HasSubstr("EPIC"));
+  EXPECT_THAT(lines[1], HasSubstr("expert"));
+  EXPECT_THAT(lines[1], HasSubstr("0.1234"));
+  EXPECT_THAT(lines[1], HasSubstr("95.0%"));
+  EXPECT_THAT(lines[1], HasSubstr("60"));
+  EXPECT_THAT(lines[2], HasSubstr("non-expert"));
+  EXPECT_THAT(lines[2], HasSubstr("-"));
+  EXPECT_THAT(lines[3], HasSubstr("all"));
+}
+
+}  // namespace
+}  // namespace reds

@@ -1,0 +1,193 @@
+// Shared helpers for the LibTorch model tests (losses, networks, reward model,
+// trainer, evaluation): a tiny architecture that trains in seconds, fresh
+// temporary folders, and small "colour" datasets whose subtasks are trivially
+// learnable (each subtask paints the frame in its own dominant colour, plus
+// per-pixel noise). Header-only; does not include torch. Not thread-safe
+// (tests call it from the main thread).
+#ifndef REDS_TESTS_MODEL_TESTING_UTIL_H_
+#define REDS_TESTS_MODEL_TESTING_UTIL_H_
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <filesystem>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/strings/str_cat.h"
+#include "gtest/gtest.h"
+#include "model/dataset.h"
+#include "model/options.h"
+#include "model/reward_model.h"
+#include "opencv2/core.hpp"
+
+namespace reds {
+namespace testutil {
+
+// A network small enough to train in a few seconds on 2 cores:
+// 16x16 frames -> convs {8, 16} -> 16 x 4 x 4 = 256 -> 32-wide tokens.
+inline ArchitectureOptions TinyArchitecture(int frame_size = 16,
+                                            std::vector<std::string> cameras = {"front"}) {
+  ArchitectureOptions a;
+  a.frame_size = frame_size;
+  a.cameras = std::move(cameras);
+  a.window = 4;
+  a.encoder = "conv";
+  a.conv_channels = {8, 16};
+  a.embed_dim = 32;
+  a.text_dim = 32;
+  a.layers = 1;
+  a.heads = 2;
+  a.ff_mult = 2;
+  a.adapter_hidden = 32;
+  a.head_hidden = 32;
+  a.dropout = 0.0;
+  return a;
+}
+
+// A fresh, empty folder under ::testing::TempDir(), unique per process and
+// call. Not removed automatically (TempDir is cleaned by the test runner).
+inline std::string FreshTempDir(const std::string& name) {
+  static int counter = 0;
+  static const uint64_t salt = std::random_device{}();
+  std::filesystem::path dir =
+      std::filesystem::path(::testing::TempDir()) /
+      absl::StrCat("reds_mtest_", name, "_", ::getpid(), "_", salt % 100000, "_", counter++);
+  std::filesystem::remove_all(dir);
+  std::filesystem::create_directories(dir);
+  return dir.string();
+}
+
+// The colour task: subtask k paints the frame kBaseColour[k]; a failure phase
+// paints it grey.
+inline const std::vector<std::string>& ColourInstructions() {
+  static const auto* instructions = new std::vector<std::string>{
+      "a robot arm reaching the red cube.", "a robot arm pushing the green block.",
+      "a robot arm holding the blue ball at the goal."};
+  return *instructions;
+}
+inline constexpr char kColourTask[] = "colour_task";
+
+// One RGB frame (CV_8UC3, R-G-B) of subtask `label` (or grey when `failed`),
+// with uniform per-pixel noise in [-noise, noise]. A second camera ("wrist",
+// camera index 1) sees the same colour mirrored into the other channels so
+// cameras differ.
+inline cv::Mat ColourFrame(int label, bool failed, int size, int camera, int noise,
+                           std::mt19937_64* rng) {
+  static const int kBase[3][3] = {{200, 40, 40}, {40, 200, 40}, {40, 40, 200}};
+  int base[3] = {90, 90, 90};
+  if (!failed) {
+    for (int ch = 0; ch < 3; ++ch) base[ch] = kBase[label % 3][(ch + camera) % 3];
+  }
+  cv::Mat m(size, size, CV_8UC3);
+  std::uniform_int_distribution<int> jitter(-noise, noise);
+  for (int r = 0; r < size; ++r) {
+    for (int c = 0; c < size; ++c) {
+      cv::Vec3b& px = m.at<cv::Vec3b>(r, c);
+      for (int ch = 0; ch < 3; ++ch) px[ch] = cv::saturate_cast<uchar>(base[ch] + jitter(*rng));
+    }
+  }
+  return m;
+}
+
+struct ColourDataOptions {
+  int episodes = 12;
+  int steps = 20;
+  int frame_size = 16;
+  uint64_t seed = 1;
+  std::vector<std::string> cameras = {"front"};
+  EpisodeSource source = EpisodeSource::kExpert;
+  // Failure phase from this step on (every episode), -1 for none.
+  int failed_from = -1;
+  int noise = 30;
+  std::string task = kColourTask;
+  std::vector<std::string> instructions = ColourInstructions();
+};
+
+struct ColourEpisode {
+  EpisodeInfo info;
+  std::vector<std::vector<cv::Mat>> frames;  // [camera][step]
+};
+
+// Episode `index` of a colour dataset: three segments with random boundaries
+// (every subtask lasts >= 3 steps when steps >= 9), labels non-decreasing.
+inline ColourEpisode MakeColourEpisode(const ColourDataOptions& o, int index) {
+  std::mt19937_64 rng(o.seed * 1000003ULL + static_cast<uint64_t>(index));
+  const int m = static_cast<int>(o.instructions.size());
+  ColourEpisode e;
+  e.info.task = o.task;
+  e.info.instructions = o.instructions;
+  e.info.cameras = o.cameras;
+  e.info.num_steps = o.steps;
+  e.info.height = o.frame_size;
+  e.info.width = o.frame_size;
+  e.info.source = o.source;
+  e.info.failed_from = o.failed_from;
+  e.info.success = o.failed_from < 0;
+  // Boundaries b_1 < ... < b_{m-1}: subtask k covers [b_k, b_{k+1}).
+  std::vector<int> starts = {0};
+  const int seg = std::max(1, o.steps / m);
+  for (int k = 1; k < m; ++k) {
+    std::uniform_int_distribution<int> wobble(-seg / 4, seg / 4);
+    starts.push_back(std::clamp(k * seg + wobble(rng), starts.back() + 1, o.steps - (m - k)));
+  }
+  for (int t = 0; t < o.steps; ++t) {
+    int label = 0;
+    for (int k = 0; k < m; ++k) {
+      if (t >= starts[static_cast<size_t>(k)]) label = k;
+    }
+    e.info.labels.push_back(label);
+  }
+  e.frames.resize(o.cameras.size());
+  for (size_t c = 0; c < o.cameras.size(); ++c) {
+    for (int t = 0; t < o.steps; ++t) {
+      e.frames[c].push_back(ColourFrame(e.info.labels[static_cast<size_t>(t)], e.info.failed_at(t),
+                                        o.frame_size, static_cast<int>(c), o.noise, &rng));
+    }
+  }
+  return e;
+}
+
+// Writes (appends) o.episodes colour episodes to `dir`.
+inline absl::Status WriteColourDataset(const std::string& dir, const ColourDataOptions& o) {
+  auto writer = DatasetWriter::Create(dir);
+  if (!writer.ok()) return writer.status();
+  for (int i = 0; i < o.episodes; ++i) {
+    ColourEpisode e = MakeColourEpisode(o, i);
+    auto added = (*writer)->Add(e.info, e.frames);
+    if (!added.ok()) return added.status();
+  }
+  return absl::OkStatus();
+}
+
+// frames[camera][step] -> steps[step][camera].
+inline std::vector<StepFrames> ToSteps(const std::vector<std::vector<cv::Mat>>& frames) {
+  std::vector<StepFrames> steps(frames.empty() ? 0 : frames[0].size());
+  for (const auto& camera : frames) {
+    for (size_t t = 0; t < camera.size(); ++t) steps[t].push_back(camera[t]);
+  }
+  return steps;
+}
+
+// The manifest of an untrained tiny model knowing the colour task.
+inline ModelManifest TinyManifest(const ArchitectureOptions& arch = TinyArchitecture()) {
+  ModelManifest manifest;
+  manifest.architecture = arch;
+  TaskInfo task;
+  task.name = kColourTask;
+  task.instructions = ColourInstructions();
+  task.advance_thresholds = {0.0, 0.0, 0.0};
+  task.failure_thresholds = {0.0, 0.0, 0.0};
+  task.max_expert_reward = 2.0;
+  manifest.tasks.push_back(task);
+  manifest.max_expert_reward = 2.0;
+  return manifest;
+}
+
+}  // namespace testutil
+}  // namespace reds
+
+#endif  // REDS_TESTS_MODEL_TESTING_UTIL_H_

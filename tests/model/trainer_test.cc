@@ -1,0 +1,387 @@
+// Tests for model/trainer.h: a trivially learnable colour task is learned to
+// full subtask precision on held-out episodes; determinism per seed;
+// fine-tuning; option and data checks; every loss / schedule / augmentation
+// variant runs; the manifest; progress reporting and cancellation.
+#include "model/trainer.h"
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "glog/logging.h"
+#include "gtest/gtest.h"
+#include "model/artefact.h"
+#include "model/evaluation.h"
+#include "model/reward_model.h"
+#include "tests/model/testing_util.h"
+
+namespace reds {
+namespace {
+
+namespace fs = std::filesystem;
+using testutil::ColourDataOptions;
+using testutil::FreshTempDir;
+using testutil::TinyArchitecture;
+
+std::unique_ptr<Dataset> OpenOrDie(const std::string& dir) {
+  auto data = Dataset::Open(dir);
+  CHECK(data.ok()) << data.status();
+  return std::move(*data);
+}
+
+std::string WriteData(const std::string& name, const ColourDataOptions& o) {
+  const std::string dir = (fs::path(FreshTempDir(name)) / "data").string();
+  absl::Status s = testutil::WriteColourDataset(dir, o);
+  CHECK(s.ok()) << s;
+  return dir;
+}
+
+// A few fast steps; tests that need learning override what they need.
+TrainOptions QuickOptions(int steps) {
+  TrainOptions t;
+  t.steps = steps;
+  t.batch_size = 8;
+  t.lr = 3e-3;
+  t.warmup_steps = 2;
+  t.epic_samples = 4;
+  t.val_fraction = 0;
+  t.shift_pad = 1;
+  t.color_jitter = 0.05;
+  t.threads = 2;
+  t.log_every = 1000;
+  t.seed = 1;
+  return t;
+}
+
+std::string OutDir(const std::string& name) { return (fs::path(FreshTempDir(name)) / "model").string(); }
+
+std::vector<StepScore> ScoreFirstEpisode(const std::string& model_dir, const Dataset& data) {
+  auto model = RewardModel::Load(model_dir);
+  CHECK(model.ok()) << model.status();
+  auto scores = ScoreDatasetEpisode(**model, data.episode(0));
+  CHECK(scores.ok()) << scores.status();
+  return *scores;
+}
+
+class TrainerTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    ColourDataOptions o;
+    o.episodes = 12;
+    o.steps = 20;
+    o.seed = 1;
+    train_dir_ = new std::string(WriteData("train", o));
+  }
+  static void TearDownTestSuite() {
+    delete train_dir_;
+    train_dir_ = nullptr;
+  }
+  static std::string* train_dir_;
+};
+std::string* TrainerTest::train_dir_ = nullptr;
+
+TEST_F(TrainerTest, LearnsTheColourTaskToFullPrecisionOnHeldOutEpisodes) {
+  auto data = OpenOrDie(*train_dir_);
+  ColourDataOptions held;
+  held.episodes = 8;
+  held.seed = 12345;  // different episodes, boundaries and noise
+  auto test_data = OpenOrDie(WriteData("held_out", held));
+  TrainOptions t = QuickOptions(250);
+  t.batch_size = 16;
+  t.warmup_steps = 20;
+  const std::string out = OutDir("learn");
+  const auto start = std::chrono::steady_clock::now();
+  auto result = Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr);
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  ASSERT_TRUE(result.ok()) << result.status();
+  LOG(INFO) << "250 training steps took " << seconds << " s";
+  EXPECT_EQ(result->steps_run, 250);
+  auto model = RewardModel::Load(out);
+  ASSERT_TRUE(model.ok()) << model.status();
+  auto rows = Evaluate(**model, *test_data);
+  ASSERT_TRUE(rows.ok()) << rows.status();
+  LOG(INFO) << "\n" << FormatEvalTable(*rows);
+  ASSERT_EQ(rows->size(), 3u);
+  const EvalRow& expert = (*rows)[0];
+  EXPECT_EQ(expert.split, "expert");
+  EXPECT_EQ(expert.episodes, 8);
+  EXPECT_EQ(expert.frames, 8 * 20);
+  EXPECT_EQ(expert.precision, 1.0);
+  EXPECT_LT(expert.epic, 0.2);
+}
+
+TEST_F(TrainerTest, ManifestHasThresholdsNormalisationAndDigest) {
+  auto data = OpenOrDie(*train_dir_);
+  const std::string out = OutDir("manifest");
+  auto result = Train(*data, TinyArchitecture(), QuickOptions(4), InferenceOptions(), out, nullptr);
+  ASSERT_TRUE(result.ok()) << result.status();
+  auto manifest = ReadModelManifest(out);
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  EXPECT_EQ(manifest->format_version, kModelFormatVersion);
+  EXPECT_EQ(manifest->data_digest, data->digest());
+  EXPECT_FALSE(manifest->data_digest.empty());
+  EXPECT_GT(manifest->max_expert_reward, 0.0);
+  ASSERT_EQ(manifest->tasks.size(), 1u);
+  const TaskInfo& task = manifest->tasks[0];
+  EXPECT_EQ(task.name, testutil::kColourTask);
+  EXPECT_EQ(task.instructions, testutil::ColourInstructions());
+  EXPECT_EQ(task.advance_thresholds.size(), 3u);
+  EXPECT_EQ(task.failure_thresholds.size(), 3u);
+  for (size_t k = 0; k < 3; ++k) {
+    // Percentiles of scores in [0, 1 + 2 * eta]; advance (75th) >= failure (5th).
+    EXPECT_GT(task.advance_thresholds[k], 0.0) << k;
+    EXPECT_GE(task.advance_thresholds[k], task.failure_thresholds[k]) << k;
+  }
+  EXPECT_GT(task.max_expert_reward, 0.0);
+  EXPECT_EQ(manifest->training.at("steps_run").get<int>(), 4);
+  EXPECT_EQ(manifest->architecture.embed_dim, 32);
+}
+
+TEST_F(TrainerTest, SameSeedIsBitIdenticalAndAnotherSeedDiffers) {
+  auto data = OpenOrDie(*train_dir_);
+  std::vector<std::vector<StepScore>> runs;
+  for (uint64_t seed : {7, 7, 8}) {
+    TrainOptions t = QuickOptions(4);
+    t.seed = seed;
+    const std::string out = OutDir(absl::StrCat("seed", seed));
+    ASSERT_TRUE(Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr).ok());
+    runs.push_back(ScoreFirstEpisode(out, *data));
+  }
+  ASSERT_EQ(runs[0].size(), runs[1].size());
+  for (size_t i = 0; i < runs[0].size(); ++i) {
+    EXPECT_EQ(runs[0][i].reward, runs[1][i].reward) << i;
+    EXPECT_EQ(runs[0][i].similarity, runs[1][i].similarity) << i;
+  }
+  EXPECT_NE(runs[0][0].reward, runs[2][0].reward);
+}
+
+TEST_F(TrainerTest, FineTunesFromAnExistingModelKeepingItsArchitecture) {
+  auto data = OpenOrDie(*train_dir_);
+  const std::string base = OutDir("base");
+  ASSERT_TRUE(Train(*data, TinyArchitecture(), QuickOptions(3), InferenceOptions(), base, nullptr).ok());
+  ArchitectureOptions other = TinyArchitecture();
+  other.embed_dim = other.text_dim = 64;
+  other.layers = 2;
+  TrainOptions t = QuickOptions(3);
+  t.init_model = base;
+  const std::string tuned = OutDir("tuned");
+  auto result = Train(*data, other, t, InferenceOptions(), tuned, nullptr);
+  ASSERT_TRUE(result.ok()) << result.status();
+  auto manifest = ReadModelManifest(tuned);
+  ASSERT_TRUE(manifest.ok());
+  EXPECT_EQ(manifest->architecture.embed_dim, 32);
+  EXPECT_EQ(manifest->architecture.layers, 1);
+  // Training went on from the base weights: the scores moved.
+  const auto before = ScoreFirstEpisode(base, *data);
+  const auto after = ScoreFirstEpisode(tuned, *data);
+  EXPECT_NE(before[0].reward, after[0].reward);
+  // A missing base model is reported with its own code.
+  t.init_model = base + "_missing";
+  EXPECT_EQ(Train(*data, other, t, InferenceOptions(), OutDir("tuned2"), nullptr).status().code(),
+            absl::StatusCode::kNotFound);
+}
+
+TEST_F(TrainerTest, BadOptionsAreInvalidArgumentAndWriteNothing) {
+  auto data = OpenOrDie(*train_dir_);
+  const std::string out = OutDir("bad");
+  auto expect_invalid = [&](const ArchitectureOptions& arch, const TrainOptions& t, const std::string& what) {
+    auto result = Train(*data, arch, t, InferenceOptions(), out, nullptr);
+    EXPECT_EQ(result.status().code(), absl::StatusCode::kInvalidArgument) << what << ": " << result.status();
+    EXPECT_FALSE(fs::exists(out)) << what;
+  };
+  TrainOptions t = QuickOptions(2);
+  t.batch_size = 1;
+  expect_invalid(TinyArchitecture(), t, "batch_size 1");
+  t = QuickOptions(2);
+  t.schedule = "foo";
+  expect_invalid(TinyArchitecture(), t, "schedule foo");
+  t = QuickOptions(2);
+  t.reward_loss = "bar";
+  expect_invalid(TinyArchitecture(), t, "reward_loss bar");
+  t = QuickOptions(2);
+  t.lr = 0;
+  expect_invalid(TinyArchitecture(), t, "lr 0");
+  ArchitectureOptions arch = TinyArchitecture();
+  arch.text_dim = 16;
+  expect_invalid(arch, QuickOptions(2), "text_dim != embed_dim");
+  expect_invalid(TinyArchitecture(16, {"front", "wrist"}), QuickOptions(2), "camera the data lacks");
+  expect_invalid(TinyArchitecture(32), QuickOptions(2), "frame size 32 on 16x16 data");
+}
+
+TEST(TrainerDataTest, EmptyDatasetIsInvalidArgument) {
+  const std::string dir = (fs::path(FreshTempDir("empty")) / "data").string();
+  ASSERT_TRUE(DatasetWriter::Create(dir).ok());
+  auto data = OpenOrDie(dir);
+  EXPECT_EQ(Train(*data, TinyArchitecture(), QuickOptions(2), InferenceOptions(), OutDir("empty_out"), nullptr)
+                .status()
+                .code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+// ---------------------------------------------------------------------------
+// Variants: every option combination below must run and give a loadable
+// model.
+
+struct Variant {
+  std::string name;
+  std::function<void(TrainOptions*)> apply;
+};
+
+class TrainerVariantTest : public ::testing::TestWithParam<Variant> {
+ protected:
+  // Experts, rollouts that fail from step 12 and relabelled rollouts, with
+  // two cameras (the model uses both).
+  static void SetUpTestSuite() {
+    const std::string dir = (fs::path(FreshTempDir("mixed")) / "data").string();
+    ColourDataOptions o;
+    o.episodes = 3;
+    o.steps = 16;
+    o.cameras = {"front", "wrist"};
+    CHECK(testutil::WriteColourDataset(dir, o).ok());
+    o.seed = 2;
+    o.source = EpisodeSource::kRollout;
+    o.failed_from = 12;
+    CHECK(testutil::WriteColourDataset(dir, o).ok());
+    o.seed = 3;
+    o.source = EpisodeSource::kRelabelled;
+    o.failed_from = 10;
+    CHECK(testutil::WriteColourDataset(dir, o).ok());
+    dir_ = new std::string(dir);
+  }
+  static void TearDownTestSuite() {
+    delete dir_;
+    dir_ = nullptr;
+  }
+  static std::string* dir_;
+};
+std::string* TrainerVariantTest::dir_ = nullptr;
+
+TEST_P(TrainerVariantTest, Runs) {
+  auto data = OpenOrDie(*dir_);
+  TrainOptions t = QuickOptions(8);
+  t.log_every = 1;
+  GetParam().apply(&t);
+  std::vector<TrainProgress> progress;
+  const std::string out = OutDir(GetParam().name);
+  auto result = Train(*data, TinyArchitecture(16, {"front", "wrist"}), t, InferenceOptions(), out,
+                      [&](const TrainProgress& p) { progress.push_back(p); });
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->steps_run, 8);
+  ASSERT_EQ(progress.size(), 8u);
+  for (const TrainProgress& p : progress) EXPECT_TRUE(std::isfinite(p.loss)) << p.step;
+  auto model = RewardModel::Load(out);
+  ASSERT_TRUE(model.ok()) << model.status();
+  if (t.schedule == "alternate") {
+    // Each step runs exactly one of the two terms.
+    bool saw_reward = false, saw_contrastive = false;
+    for (const TrainProgress& p : progress) {
+      EXPECT_TRUE((p.epic == 0.0) != (p.contrastive == 0.0)) << "step " << p.step;
+      saw_reward |= p.epic != 0.0;
+      saw_contrastive |= p.contrastive != 0.0;
+    }
+    EXPECT_TRUE(saw_reward);
+    EXPECT_TRUE(saw_contrastive);
+  } else {
+    for (const TrainProgress& p : progress) {
+      EXPECT_GT(p.epic, 0.0) << p.step;
+      EXPECT_GT(p.contrastive, 0.0) << p.step;
+    }
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    All, TrainerVariantTest,
+    ::testing::Values(
+        Variant{"sum", [](TrainOptions*) {}},
+        Variant{"alternate", [](TrainOptions* t) { t->schedule = "alternate"; }},
+        Variant{"regression", [](TrainOptions* t) { t->reward_loss = "regression"; }},
+        Variant{"pool", [](TrainOptions* t) { t->canonical_pool = 16; }},
+        Variant{"tube", [](TrainOptions* t) {
+                  t->tube_augmentation = true;
+                  t->shift_pad = 2;
+                  t->color_jitter = 0.2;
+                }},
+        Variant{"no_failures", [](TrainOptions* t) { t->use_failures = false; }},
+        Variant{"mean_progressive", [](TrainOptions* t) {
+                  t->progressive_sum = false;
+                  t->progressive_epsilon = 0.5;
+                }},
+        Variant{"no_augmentation", [](TrainOptions* t) {
+                  t->shift_pad = 0;
+                  t->color_jitter = 0;
+                }}),
+    [](const ::testing::TestParamInfo<Variant>& info) { return info.param.name; });
+
+TEST(TrainerAblationTest, ArchitectureAblationsTrain) {
+  const std::string dir = (fs::path(FreshTempDir("ablation")) / "data").string();
+  ColourDataOptions o;
+  o.episodes = 3;
+  o.steps = 12;
+  ASSERT_TRUE(testutil::WriteColourDataset(dir, o).ok());
+  auto data = OpenOrDie(dir);
+  for (int variant = 0; variant < 2; ++variant) {
+    ArchitectureOptions arch = TinyArchitecture();
+    if (variant == 0) arch.use_transformer = false;
+    if (variant == 1) arch.use_subtask_embedding = false;
+    const std::string out = OutDir(absl::StrCat("ablation", variant));
+    auto result = Train(*data, arch, QuickOptions(3), InferenceOptions(), out, nullptr);
+    ASSERT_TRUE(result.ok()) << variant << ": " << result.status();
+    EXPECT_TRUE(RewardModel::Load(out).ok()) << variant;
+  }
+}
+
+// ---------------------------------------------------------------------------
+// Progress and cancellation.
+
+TEST_F(TrainerTest, ProgressReportsEveryStepWithTheLearningRateSchedule) {
+  auto data = OpenOrDie(*train_dir_);
+  TrainOptions t = QuickOptions(6);
+  t.log_every = 1;
+  t.lr = 1e-3;
+  t.warmup_steps = 2;
+  t.val_fraction = 0.25;
+  t.eval_every = 3;
+  std::vector<TrainProgress> seen;
+  auto result = Train(*data, TinyArchitecture(), t, InferenceOptions(), OutDir("progress"),
+                      [&](const TrainProgress& p) { seen.push_back(p); });
+  ASSERT_TRUE(result.ok()) << result.status();
+  ASSERT_EQ(seen.size(), 6u);
+  for (size_t i = 0; i < seen.size(); ++i) {
+    EXPECT_EQ(seen[i].step, static_cast<int>(i) + 1);
+    EXPECT_EQ(seen[i].total_steps, 6);
+    EXPECT_TRUE(std::isfinite(seen[i].loss));
+    EXPECT_EQ(seen[i].validated, (i + 1) % 3 == 0) << i;
+  }
+  // Linear warm-up over 2 steps, then cosine decay over the remaining 4:
+  // lr(s) = 1e-3 * (s + 1) / 2 for s < 2, else 1e-3 * (1 + cos(pi (s - 2) / 4)) / 2.
+  const double pi = std::acos(-1.0);
+  for (int s = 0; s < 6; ++s) {
+    const double expected = s < 2 ? 1e-3 * (s + 1) / 2 : 1e-3 * 0.5 * (1 + std::cos(pi * (s - 2) / 4.0));
+    EXPECT_NEAR(seen[static_cast<size_t>(s)].lr, expected, 1e-12) << s;
+  }
+  EXPECT_GE(seen[5].val_precision, 0.0);
+  EXPECT_LE(seen[5].val_precision, 1.0);
+  EXPECT_TRUE(result->metrics.contains("validation"));
+}
+
+TEST_F(TrainerTest, CancelStopsWithCancelledAndWritesNothing) {
+  auto data = OpenOrDie(*train_dir_);
+  int polls = 0;
+  const std::string out = OutDir("cancel");
+  int last_step = 0;
+  TrainOptions t = QuickOptions(50);
+  t.log_every = 1;
+  auto result = Train(*data, TinyArchitecture(), t, InferenceOptions(), out,
+                      [&](const TrainProgress& p) { last_step = p.step; },
+                      [&]() { return ++polls > 3; });
+  EXPECT_EQ(result.status().code(), absl::StatusCode::kCancelled);
+  EXPECT_EQ(last_step, 3);
+  EXPECT_FALSE(fs::exists(out));
+}
+
+}  // namespace
+}  // namespace reds

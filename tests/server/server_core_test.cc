@@ -1,0 +1,343 @@
+// Tests of the framework-free serving core: batcher, session manager,
+// Prometheus metrics text, status conversion.
+#include <atomic>
+#include <map>
+#include <regex>
+#include <set>
+#include <sstream>
+#include <thread>
+
+#include "absl/synchronization/mutex.h"
+#include "absl/synchronization/notification.h"
+#include "gtest/gtest.h"
+#include "server/batcher.h"
+#include "server/metrics.h"
+#include "server/session_manager.h"
+#include "server/status_util.h"
+
+namespace reds {
+namespace {
+
+// ------------------------------- batcher ----------------------------------
+
+struct Recorder {
+  absl::Mutex mu;
+  std::vector<std::vector<const void*>> batches;  // sessions per batch
+  std::vector<std::vector<int64_t>> waits_ns;
+  absl::Duration work = absl::ZeroDuration();
+  void Run(std::vector<std::unique_ptr<BatchItem>>& batch) {
+    const int64_t now = absl::GetCurrentTimeNanos();
+    std::vector<const void*> sessions;
+    std::vector<int64_t> waits;
+    const void* group = batch.front()->group;
+    for (auto& item : batch) {
+      EXPECT_EQ(item->group, group);
+      sessions.push_back(item->session);
+      waits.push_back(now - item->enqueued_ns);
+    }
+    if (work > absl::ZeroDuration()) absl::SleepFor(work);
+    absl::MutexLock lock(&mu);
+    batches.push_back(sessions);
+    waits_ns.push_back(waits);
+  }
+  size_t items() {
+    absl::MutexLock lock(&mu);
+    size_t n = 0;
+    for (auto& b : batches) n += b.size();
+    return n;
+  }
+};
+
+std::unique_ptr<BatchItem> Item(const void* group, const void* session) {
+  auto item = std::make_unique<BatchItem>();
+  item->group = group;
+  item->session = session;
+  return item;
+}
+
+TEST(BatcherTest, SingleSessionRunsWithoutWaiting) {
+  Recorder rec;
+  BatcherOptions options;
+  options.max_queue_delay = absl::Milliseconds(200);  // would be visible if used
+  StepBatcher batcher(options, [&](auto& b) { rec.Run(b); });
+  int group = 0, session = 0;
+  batcher.AddSession(&group);
+  for (int i = 0; i < 20; ++i) {
+    auto item = Item(&group, &session);
+    ASSERT_TRUE(batcher.Submit(item).ok());
+    while (rec.items() < static_cast<size_t>(i + 1)) absl::SleepFor(absl::Microseconds(20));
+  }
+  batcher.Stop();
+  ASSERT_EQ(rec.batches.size(), 20u);
+  for (auto& waits : rec.waits_ns) EXPECT_LT(waits[0], 50'000'000) << "waited for the delay";
+}
+
+TEST(BatcherTest, NeverTwoStepsOfOneSessionInABatch) {
+  Recorder rec;
+  rec.work = absl::Milliseconds(2);
+  BatcherOptions options;
+  options.max_batch_size = 8;
+  StepBatcher batcher(options, [&](auto& b) { rec.Run(b); });
+  int group = 0;
+  int sessions[3];
+  for (int i = 0; i < 3; ++i) batcher.AddSession(&group);
+  // Queue several steps of each session at once.
+  for (int round = 0; round < 4; ++round) {
+    for (int s = 0; s < 3; ++s) {
+      auto item = Item(&group, &sessions[s]);
+      ASSERT_TRUE(batcher.Submit(item).ok());
+    }
+  }
+  batcher.Stop();  // runs everything queued
+  EXPECT_EQ(rec.items(), 12u);
+  for (auto& batch : rec.batches) {
+    std::set<const void*> distinct(batch.begin(), batch.end());
+    EXPECT_EQ(distinct.size(), batch.size());
+  }
+}
+
+TEST(BatcherTest, BatchesManySessionsAndKeepsGroupsApart) {
+  Recorder rec;
+  BatcherOptions options;
+  options.max_batch_size = 16;
+  options.max_queue_delay = absl::Milliseconds(50);
+  StepBatcher batcher(options, [&](auto& b) { rec.Run(b); });
+  int group_a = 0, group_b = 0;
+  int sessions[16];
+  for (int i = 0; i < 8; ++i) batcher.AddSession(&group_a);
+  for (int i = 0; i < 8; ++i) batcher.AddSession(&group_b);
+  for (int i = 0; i < 16; ++i) {
+    auto item = Item(i % 2 ? &group_a : &group_b, &sessions[i]);
+    ASSERT_TRUE(batcher.Submit(item).ok());
+  }
+  batcher.Stop();
+  EXPECT_EQ(rec.items(), 16u);
+  // Every batch holds one group (checked in Run); with all items queued
+  // within the delay, each group runs as one batch of 8.
+  ASSERT_EQ(rec.batches.size(), 2u);
+  EXPECT_EQ(rec.batches[0].size(), 8u);
+  EXPECT_EQ(rec.batches[1].size(), 8u);
+}
+
+TEST(BatcherTest, WaitsAtMostTheQueueDelayForMissingSessions) {
+  Recorder rec;
+  BatcherOptions options;
+  options.max_queue_delay = absl::Milliseconds(30);
+  StepBatcher batcher(options, [&](auto& b) { rec.Run(b); });
+  int group = 0, session = 0;
+  for (int i = 0; i < 4; ++i) batcher.AddSession(&group);  // 3 never send
+  auto item = Item(&group, &session);
+  const absl::Time start = absl::Now();
+  ASSERT_TRUE(batcher.Submit(item).ok());
+  while (rec.items() < 1) absl::SleepFor(absl::Microseconds(100));
+  const absl::Duration took = absl::Now() - start;
+  EXPECT_GE(took, absl::Milliseconds(25));
+  EXPECT_LT(took, absl::Seconds(2));
+}
+
+TEST(BatcherTest, FullQueueIsResourceExhaustedAndStoppedIsUnavailable) {
+  absl::Notification release;
+  BatcherOptions options;
+  options.max_queued = 2;
+  options.max_batch_size = 1;
+  std::atomic<int> ran{0};
+  StepBatcher batcher(options, [&](auto& b) {
+    release.WaitForNotification();
+    ran.fetch_add(static_cast<int>(b.size()));
+  });
+  int group = 0;
+  int sessions[4];
+  auto first = Item(&group, &sessions[0]);
+  ASSERT_TRUE(batcher.Submit(first).ok());
+  // Wait until the worker has taken it (blocked in the runner).
+  while (batcher.queued() > 0) absl::SleepFor(absl::Microseconds(100));
+  auto second = Item(&group, &sessions[1]);
+  auto third = Item(&group, &sessions[2]);
+  auto fourth = Item(&group, &sessions[3]);
+  ASSERT_TRUE(batcher.Submit(second).ok());
+  ASSERT_TRUE(batcher.Submit(third).ok());
+  absl::Status full = batcher.Submit(fourth);
+  EXPECT_EQ(full.code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_NE(fourth, nullptr) << "a refused item stays with the caller";
+  release.Notify();
+  batcher.Stop();
+  EXPECT_EQ(ran.load(), 3);
+  EXPECT_EQ(batcher.Submit(fourth).code(), absl::StatusCode::kUnavailable);
+}
+
+// ---------------------------- session manager -----------------------------
+
+class FakeSession : public ManagedSession {
+ public:
+  void End(const absl::Status& why) override {
+    absl::MutexLock lock(&mu_);
+    ended_ = why;
+    ++end_calls_;
+  }
+  void Ref() override { refs_.fetch_add(1); }
+  void Unref() override { refs_.fetch_sub(1); }
+  int64_t last_active_ns() const override { return last_.load(); }
+  bool busy() const override {
+    absl::MutexLock lock(&mu_);
+    return busy_ || ended_.has_value();
+  }
+  std::optional<absl::Status> ended() {
+    absl::MutexLock lock(&mu_);
+    return ended_;
+  }
+  void set_busy(bool b) {
+    absl::MutexLock lock(&mu_);
+    busy_ = b;
+  }
+  std::atomic<int64_t> last_{absl::GetCurrentTimeNanos()};
+  std::atomic<int> refs_{0};
+
+ private:
+  mutable absl::Mutex mu_;
+  std::optional<absl::Status> ended_;
+  int end_calls_ = 0;
+  bool busy_ = false;
+};
+
+TEST(SessionManagerTest, LimitIsResourceExhaustedAndDrainingIsUnavailable) {
+  SessionManagerOptions options;
+  options.max_sessions = 2;
+  options.idle_timeout = absl::ZeroDuration();
+  SessionManager manager(options);
+  FakeSession a, b, c;
+  ASSERT_TRUE(manager.Add(&a).ok());
+  ASSERT_TRUE(manager.Add(&b).ok());
+  EXPECT_EQ(manager.Add(&c).code(), absl::StatusCode::kResourceExhausted);
+  manager.Remove(&a);
+  EXPECT_TRUE(manager.Add(&c).ok());
+  manager.StartDraining();
+  manager.Remove(&c);
+  EXPECT_EQ(manager.Add(&a).code(), absl::StatusCode::kUnavailable);
+  EXPECT_FALSE(manager.WaitUntilEmpty(absl::Milliseconds(10)));
+  manager.EndAll(absl::UnavailableError("bye"));
+  EXPECT_EQ(b.ended()->code(), absl::StatusCode::kUnavailable);
+  manager.Remove(&b);
+  EXPECT_TRUE(manager.WaitUntilEmpty(absl::Milliseconds(10)));
+}
+
+TEST(SessionManagerTest, ExpiresIdleSessionsButNotBusyOnes) {
+  SessionManagerOptions options;
+  options.idle_timeout = absl::Milliseconds(50);
+  SessionManager manager(options);
+  FakeSession idle, busy, active;
+  busy.set_busy(true);
+  ASSERT_TRUE(manager.Add(&idle).ok());
+  ASSERT_TRUE(manager.Add(&busy).ok());
+  ASSERT_TRUE(manager.Add(&active).ok());
+  const absl::Time deadline = absl::Now() + absl::Seconds(3);
+  while (absl::Now() < deadline && !idle.ended().has_value()) {
+    active.last_.store(absl::GetCurrentTimeNanos());
+    absl::SleepFor(absl::Milliseconds(5));
+  }
+  ASSERT_TRUE(idle.ended().has_value());
+  EXPECT_EQ(idle.ended()->code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_NE(idle.ended()->message().find("idle"), std::string::npos);
+  EXPECT_FALSE(busy.ended().has_value());
+  EXPECT_FALSE(active.ended().has_value());
+  EXPECT_EQ(manager.expired_total(), 1);
+  EXPECT_EQ(idle.refs_.load(), 0) << "references taken for End are released";
+}
+
+// -------------------------------- metrics ---------------------------------
+
+// Parses the text format into sample -> value and checks every line is
+// either a comment (# HELP / # TYPE) or `name{labels} value`.
+std::map<std::string, double> ParseExposition(const std::string& text) {
+  std::map<std::string, double> out;
+  const std::regex sample(
+      R"(^([a-zA-Z_:][a-zA-Z0-9_:]*)(\{([a-zA-Z_][a-zA-Z0-9_]*="([^"\\]|\\.)*",?)*\})? ([-+0-9.eE]+|\+Inf|NaN)$)");
+  const std::regex comment(R"(^# (HELP|TYPE) [a-zA-Z_:][a-zA-Z0-9_:]*( .*)?$)");
+  std::istringstream in(text);
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.empty()) continue;
+    if (line[0] == '#') {
+      EXPECT_TRUE(std::regex_match(line, comment)) << line;
+      continue;
+    }
+    std::smatch m;
+    EXPECT_TRUE(std::regex_match(line, m, sample)) << line;
+    const size_t space = line.rfind(' ');
+    out[line.substr(0, space)] = std::stod(line.substr(space + 1));
+  }
+  return out;
+}
+
+TEST(MetricsTest, RendersTheTextFormat) {
+  MetricsRegistry registry;
+  auto* requests = registry.AddCounter("reds_requests_total", "Requests.", {"method"});
+  requests->Get({"Score"})->Increment();
+  requests->Get({"Score"})->Increment(2);
+  requests->Get({"ScoreEpisode"})->Increment();
+  auto* weird = registry.AddCounter("reds_weird_total", "Quotes.", {"v"});
+  weird->Get({"a\"b\\c\nd"})->Increment();
+  auto* sessions = registry.AddGauge("reds_active_sessions", "Open streams.");
+  sessions->Get({})->Set(5);
+  auto* latency = registry.AddHistogram("reds_latency_seconds", "Latency.", {}, {0.001, 0.01, 0.1});
+  Histogram* h = latency->Get({});
+  h->Observe(0.0005);
+  h->Observe(0.005);
+  h->Observe(0.05);
+  h->Observe(5.0);
+  int collected = 0;
+  registry.AddCollector([&] { sessions->Get({})->Set(++collected + 10); });
+  const std::string text = registry.Render();
+  auto samples = ParseExposition(text);
+  EXPECT_EQ(samples["reds_requests_total{method=\"Score\"}"], 3);
+  EXPECT_EQ(samples["reds_requests_total{method=\"ScoreEpisode\"}"], 1);
+  EXPECT_EQ(samples["reds_active_sessions"], 11);
+  EXPECT_EQ(samples["reds_latency_seconds_bucket{le=\"0.001\"}"], 1);
+  EXPECT_EQ(samples["reds_latency_seconds_bucket{le=\"0.01\"}"], 2);
+  EXPECT_EQ(samples["reds_latency_seconds_bucket{le=\"0.1\"}"], 3);
+  EXPECT_EQ(samples["reds_latency_seconds_bucket{le=\"+Inf\"}"], 4);
+  EXPECT_EQ(samples["reds_latency_seconds_count"], 4);
+  EXPECT_NEAR(samples["reds_latency_seconds_sum"], 5.0555, 1e-9);
+  EXPECT_NE(text.find("# TYPE reds_latency_seconds histogram"), std::string::npos);
+  EXPECT_NE(text.find("# TYPE reds_requests_total counter"), std::string::npos);
+  EXPECT_NE(text.find("reds_weird_total{v=\"a\\\"b\\\\c\\nd\"} 1"), std::string::npos) << text;
+}
+
+TEST(MetricsTest, ConcurrentUpdatesAreNotLost) {
+  MetricsRegistry registry;
+  Counter* c = registry.AddCounter("c_total", "c")->Get({});
+  Histogram* h = registry.AddHistogram("h", "h", {}, {1.0})->Get({});
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 4; ++t) {
+    threads.emplace_back([&] {
+      for (int i = 0; i < 10000; ++i) {
+        c->Increment();
+        h->Observe(0.5);
+      }
+    });
+  }
+  for (auto& t : threads) t.join();
+  EXPECT_EQ(c->value(), 40000);
+  EXPECT_EQ(h->count(), 40000u);
+  EXPECT_EQ(h->CumulativeCounts()[0], 40000u);
+}
+
+// ----------------------------- status helpers -----------------------------
+
+TEST(StatusUtilTest, ScrubsAbsolutePathsAndKeepsTheCode) {
+  EXPECT_EQ(ScrubPaths("cannot open /srv/models/m/3/weights.pt: no such file"),
+            "cannot open weights.pt: no such file");
+  EXPECT_EQ(ScrubPaths("bad file '/a/b/manifest.json'"), "bad file 'manifest.json'");
+  EXPECT_EQ(ScrubPaths("ratio 1/2 stays"), "ratio 1/2 stays");
+  grpc::Status s = ToGrpcStatus(absl::DataLossError("checksum of /x/y/z.pt"));
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::DATA_LOSS);
+  EXPECT_EQ(s.error_message(), "checksum of z.pt");
+  EXPECT_EQ(ToGrpcStatus(absl::ResourceExhaustedError("x")).error_code(),
+            grpc::StatusCode::RESOURCE_EXHAUSTED);
+  EXPECT_EQ(ToGrpcStatus(absl::FailedPreconditionError("x")).error_code(),
+            grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_TRUE(ToGrpcStatus(absl::OkStatus()).ok());
+  EXPECT_EQ(FromGrpcCode(grpc::StatusCode::UNAVAILABLE), absl::StatusCode::kUnavailable);
+}
+
+}  // namespace
+}  // namespace reds
