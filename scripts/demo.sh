@@ -1,38 +1,66 @@
 #!/usr/bin/env bash
 # The main job, end to end on the embedded default (a conv encoder trained
-# from scratch, hashed-text subtask embeddings): install dependencies, build,
-# make demonstration data, train a REDS model, evaluate it on held-out expert
-# and suboptimal episodes, and plot the reward of one episode of each.
+# from scratch, hashed-text subtask embeddings):
+#   1. install dependencies and build;
+#   2. make demonstration data in the MuJoCo task suite (drawer_open: grab the
+#      handle, pull the drawer to the target, hold it), expert and suboptimal;
+#   3. train a REDS model (progress, losses, ETA are printed);
+#   4. evaluate it on held-out expert and suboptimal episodes (EPIC distance,
+#      subtask precision) and plot the reward of one episode of each;
+#   5. serve it with reds-server and stream a held-out episode through
+#      reds-client, step by step.
 #
-# Environment knobs: OUT (output folder, default demo-out), STEPS (training
-# steps, default 400), SKIP_INSTALL=1, SKIP_BUILD=1.
+# Environment knobs: OUT (default demo-out), TASK (default drawer_open),
+# STEPS (training steps, default 600), SKIP_INSTALL=1, SKIP_BUILD=1.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-demo-out}
-STEPS=${STEPS:-400}
+TASK=${TASK:-drawer_open}
+STEPS=${STEPS:-600}
 [ "${SKIP_INSTALL:-0}" = 1 ] || bash scripts/install-deps.sh
 [ "${SKIP_BUILD:-0}" = 1 ] || bash scripts/build.sh
-REDS=build/model/reds
+BIN=build
+REDS=$BIN/model/reds
+SIM=$BIN/sim/reds-sim
 
 rm -rf "$OUT"
 mkdir -p "$OUT"
-echo "== demonstration data (synthetic_push: reach, push, hold)"
-$REDS synth --out "$OUT/train" --episodes 40 --seed 1
-$REDS synth --out "$OUT/train" --episodes 10 --seed 10000 --suboptimal
-$REDS synth --out "$OUT/test" --episodes 10 --seed 20000
-$REDS synth --out "$OUT/test" --episodes 10 --seed 30000 --suboptimal
+echo "== 1/5 demonstration data: $TASK"
+$SIM generate --task "$TASK" --episodes 30 --policy expert --seed 1 --out "$OUT/train" 2>/dev/null
+$SIM generate --task "$TASK" --episodes 10 --policy suboptimal --seed 1000 --out "$OUT/train" 2>/dev/null
+$SIM generate --task "$TASK" --episodes 6 --policy expert --seed 5000 --out "$OUT/test" 2>/dev/null
+$SIM generate --task "$TASK" --episodes 6 --policy suboptimal --seed 6000 --out "$OUT/test" 2>/dev/null
+$SIM render --task "$TASK" --seed 5000 --video "$OUT/episode.mp4" --sheet "$OUT/episode.png" 2>/dev/null
 
-echo "== training ($STEPS steps, quick preset)"
-$REDS train --data "$OUT/train" --out "$OUT/model" --preset quick --steps "$STEPS" --log_every 25
+echo "== 2/5 training ($STEPS steps, quick preset, front camera)"
+$REDS train --data "$OUT/train" --out "$OUT/models/$TASK/1" --preset quick --steps "$STEPS" \
+  --cameras front --log_every 25
 
-echo "== evaluation on held-out episodes"
-$REDS eval --model "$OUT/model" --data "$OUT/test" | tee "$OUT/eval.txt"
+echo "== 3/5 evaluation on held-out episodes"
+$REDS eval --model "$OUT/models/$TASK/1" --data "$OUT/test" | tee "$OUT/eval.txt"
 echo "-- with the monotonic subtask cursor"
-$REDS eval --model "$OUT/model" --data "$OUT/test" --monotonic | tee -a "$OUT/eval.txt"
+$REDS eval --model "$OUT/models/$TASK/1" --data "$OUT/test" --monotonic | tee -a "$OUT/eval.txt"
 
-echo "== reward plots"
-$REDS score --model "$OUT/model" --episode "$OUT/test/ep_000000" \
+echo "== 4/5 reward plots"
+$REDS score --model "$OUT/models/$TASK/1" --episode "$OUT/test/ep_000000" \
   --csv "$OUT/expert.csv" --plot "$OUT/expert.png"
-$REDS score --model "$OUT/model" --episode "$OUT/test/ep_000010" \
+$REDS score --model "$OUT/models/$TASK/1" --episode "$OUT/test/ep_000006" \
   --csv "$OUT/suboptimal.csv" --plot "$OUT/suboptimal.png"
-echo "done: $OUT/eval.txt, $OUT/expert.png, $OUT/suboptimal.png"
+
+echo "== 5/5 serving: reds-server on $OUT/models, one episode streamed by reds-client"
+PORT=${PORT:-50151}
+$BIN/server/reds-server --repository "$OUT/models" --address "127.0.0.1:$PORT" \
+  --metrics_address "" > "$OUT/server.log" 2>&1 &
+SERVER_PID=$!
+trap 'kill $SERVER_PID 2>/dev/null || true' EXIT
+for _ in $(seq 1 100); do
+  $BIN/client/reds-client list --server "127.0.0.1:$PORT" 2>/dev/null | grep -q READY && break
+  sleep 0.3
+done
+$BIN/client/reds-client list --server "127.0.0.1:$PORT"
+$BIN/client/reds-client score --server "127.0.0.1:$PORT" --model "$TASK" \
+  --episode "$OUT/test/ep_000000" --csv "$OUT/streamed.csv"
+kill -TERM $SERVER_PID
+wait $SERVER_PID 2>/dev/null || true
+trap - EXIT
+echo "done: $OUT/eval.txt, $OUT/expert.png, $OUT/suboptimal.png, $OUT/episode.mp4, $OUT/streamed.csv"

@@ -50,7 +50,7 @@ ABSL_FLAG(std::string, preset, "paper",
           "Defaults to start from: paper (3 layers, 8 heads, lr 1e-4, 500 warm-up steps, losses "
           "summed), reference (1 layer, 4 heads, lr 5e-5, betas 0.9/0.98, 10% warm-up, losses "
           "alternated), or quick (reference network, 600 steps, shared canonical pool of 64: a "
-          "few minutes on 2 cores). Flags given explicitly override the preset.");
+          "few minutes on 2 cores, alternating schedule). Flags given explicitly override the preset.");
 ABSL_FLAG(std::string, cameras, "", "Comma-separated cameras to use (default: the data's).");
 ABSL_FLAG(int, window, 4, "Frames per state K.");
 ABSL_FLAG(std::string, encoder, "conv", "Frame encoder: conv (trained end to end) or torchscript.");
@@ -205,10 +205,13 @@ absl::Status RunTrain() {
     return absl::InvalidArgumentError("--preset must be paper, reference or quick");
   }
   if (preset == "quick") {
+    // The reference's alternating schedule: with "sum", the batch-summed
+    // progressive term dominates the global-norm clip and the contrastive
+    // term (subtask identification) barely learns in a short run
+    // (docs/TRAINING.md).
     train.steps = 600;
     train.lr = 3e-4;
     train.canonical_pool = 64;
-    train.schedule = "sum";
     train.eval_every = 200;
   }
   // The data decides cameras and frame size unless told otherwise.

@@ -8,6 +8,11 @@ reds_add_test(reward_server_test SOURCES reward_server_test.cc
 target_compile_definitions(reward_server_test PRIVATE
   CPPHTTPLIB_OPENSSL_SUPPORT CPPHTTPLIB_ZLIB_SUPPORT CPPHTTPLIB_BROTLI_SUPPORT)
 
+# The reds-client command line against an in-process server (runs the binary).
+reds_add_test(reds_client_test SOURCES reds_client_test.cc LIBS reds_server reds_client)
+target_compile_definitions(reds_client_test PRIVATE REDS_CLIENT_BIN="$<TARGET_FILE:reds-client>")
+add_dependencies(reds_client_test reds-client)
+
 # The load generator (not a test): docs/SERVER.md "Benchmark".
 if(REDS_BUILD_BENCHMARKS)
   add_executable(server_benchmark ${PROJECT_SOURCE_DIR}/tests/benchmarks/server_benchmark.cc)

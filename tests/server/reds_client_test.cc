@@ -1,0 +1,304 @@
+// Integration tests of the reds-client command line: a real RewardServer on
+// 127.0.0.1 (tiny untrained model, in-process) and a tiny dataset written
+// with DatasetWriter; the built reds-client binary runs as a subprocess.
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "gtest/gtest.h"
+#include "model/dataset.h"
+#include "model/reward_model.h"
+#include "server/reward_server.h"
+#include "tests/server/server_test_util.h"
+
+#ifndef REDS_CLIENT_BIN
+#error "REDS_CLIENT_BIN (the path of the reds-client binary) must be defined"
+#endif
+
+namespace reds {
+namespace {
+namespace fs = std::filesystem;
+using testing_util::RandomEpisode;
+using testing_util::TinyManifest;
+using testing_util::WriteVersion;
+
+constexpr int kSize = 16;
+constexpr int kSteps = 6;
+
+struct RunResult {
+  int exit_code = -1;
+  std::string output;  // stdout and stderr
+};
+
+// Runs `args` through the shell (stderr merged into stdout).
+RunResult RunClient(const std::string& args) {
+  const std::string command = absl::StrCat(REDS_CLIENT_BIN, " ", args, " 2>&1");
+  RunResult result;
+  FILE* pipe = ::popen(command.c_str(), "r");
+  if (pipe == nullptr) return result;
+  char buffer[4096];
+  size_t n;
+  while ((n = fread(buffer, 1, sizeof(buffer), pipe)) > 0) result.output.append(buffer, n);
+  const int status = ::pclose(pipe);
+  result.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return result;
+}
+
+int CountLinesStartingWith(const std::string& text, const std::string& prefix) {
+  int count = 0;
+  for (absl::string_view line : absl::StrSplit(text, '\n')) {
+    if (absl::StartsWith(line, prefix)) ++count;
+  }
+  return count;
+}
+
+struct CsvTable {
+  std::vector<std::string> header;
+  std::vector<std::vector<double>> rows;
+};
+
+CsvTable ReadCsv(const std::string& path) {
+  CsvTable table;
+  std::ifstream in(path);
+  std::string line;
+  if (!std::getline(in, line)) return table;
+  table.header = absl::StrSplit(line, ',');
+  while (std::getline(in, line)) {
+    if (line.empty()) continue;
+    std::vector<double> row;
+    for (absl::string_view cell : absl::StrSplit(line, ',')) {
+      double v = 0;
+      EXPECT_TRUE(absl::SimpleAtod(cell, &v)) << "cell " << cell;
+      row.push_back(v);
+    }
+    table.rows.push_back(row);
+  }
+  return table;
+}
+
+class RedsClientTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    root_ = (fs::path(::testing::TempDir()) /
+             ("reds_client_" + std::to_string(::getpid()) + "_" +
+              ::testing::UnitTest::GetInstance()->current_test_info()->name()))
+                .string();
+    fs::remove_all(root_);
+    fs::create_directories(root_);
+    models_ = root_ + "/models";
+    WriteVersion(models_, "tiny", 1, /*seed=*/1);
+
+    // One episode of the model's task, cameras in the reverse of the model's
+    // order (the client must map them by name).
+    const ModelManifest manifest = TinyManifest(kSize);
+    EpisodeInfo info;
+    info.task = manifest.tasks[0].name;
+    info.instructions = manifest.tasks[0].instructions;
+    info.cameras = {"wrist", "front"};
+    info.num_steps = kSteps;
+    info.height = kSize;
+    info.width = kSize;
+    info.labels = {0, 0, 1, 1, 2, 2};
+    info.success = true;
+    std::vector<StepFrames> steps = RandomEpisode(kSteps, 2, kSize, /*seed=*/7);
+    std::vector<std::vector<cv::Mat>> frames(2);  // [camera][step]
+    for (const StepFrames& step : steps) {
+      frames[0].push_back(step[0]);
+      frames[1].push_back(step[1]);
+    }
+    dataset_ = root_ + "/data";
+    auto writer = DatasetWriter::Create(dataset_);
+    ASSERT_TRUE(writer.ok()) << writer.status();
+    auto id = (*writer)->Add(info, frames);
+    ASSERT_TRUE(id.ok()) << id.status();
+    episode_ = dataset_ + "/" + *id;
+    labels_ = info.labels;
+
+    ServerOptions options;
+    options.address = "127.0.0.1:0";
+    options.metrics_address = "";
+    options.registry.root = models_;
+    options.registry.poll_interval = absl::ZeroDuration();
+    options.sessions.idle_timeout = absl::Seconds(30);
+    options.grace_period = absl::Seconds(1);
+    auto server = RewardServer::Start(options);
+    ASSERT_TRUE(server.ok()) << server.status();
+    server_ = std::move(*server);
+    address_ = "127.0.0.1:" + std::to_string(server_->port());
+  }
+
+  void TearDown() override {
+    server_.reset();
+    fs::remove_all(root_);
+  }
+
+  std::string Common() const { return absl::StrCat("--server ", address_, " --deadline_ms 20000"); }
+
+  // The model library's scores of the dataset episode's frames (read back
+  // from the dataset, in the model's camera order).
+  std::vector<StepScore> LibraryScores(bool monotonic) {
+    auto model = RewardModel::Load(models_ + "/tiny/1");
+    EXPECT_TRUE(model.ok()) << model.status();
+    auto dataset = Dataset::Open(dataset_);
+    EXPECT_TRUE(dataset.ok()) << dataset.status();
+    const Episode& episode = (*dataset)->episode(0);
+    std::vector<StepFrames> frames;
+    for (int t = 0; t < kSteps; ++t) {
+      StepFrames step;
+      for (const std::string& camera : (*model)->architecture().cameras) {
+        const auto& names = episode.info().cameras;
+        const int c = static_cast<int>(std::find(names.begin(), names.end(), camera) - names.begin());
+        auto frame = episode.LoadFrame(c, t);
+        EXPECT_TRUE(frame.ok()) << frame.status();
+        step.push_back(*frame);
+      }
+      frames.push_back(step);
+    }
+    auto subtasks = (*model)->TaskSubtasks("stack");
+    EXPECT_TRUE(subtasks.ok()) << subtasks.status();
+    SessionOptions options;
+    options.monotonic = monotonic;
+    auto scores = (*model)->ScoreEpisode(frames, **subtasks, 64, nullptr, options);
+    EXPECT_TRUE(scores.ok()) << scores.status();
+    return scores.ok() ? *scores : std::vector<StepScore>{};
+  }
+
+  // Checks a CSV written by reds-client against the library's scores;
+  // `raw`: the reward column holds the raw reward.
+  void ExpectCsvMatchesLibrary(const std::string& csv, bool monotonic, bool raw) {
+    const CsvTable table = ReadCsv(csv);
+    const std::vector<std::string> want_header = {"step",    "reward",       "raw_reward",
+                                                  "normalized_reward", "subtask", "true_subtask",
+                                                  "similarity_0", "similarity_1", "similarity_2"};
+    EXPECT_EQ(table.header, want_header);
+    const std::vector<StepScore> want = LibraryScores(monotonic);
+    ASSERT_EQ(table.rows.size(), want.size());
+    ASSERT_EQ(want.size(), static_cast<size_t>(kSteps));
+    for (size_t t = 0; t < want.size(); ++t) {
+      const std::vector<double>& row = table.rows[t];
+      ASSERT_EQ(row.size(), want_header.size()) << "row " << t;
+      EXPECT_EQ(row[0], static_cast<double>(t));
+      EXPECT_NEAR(row[1], raw ? want[t].reward : want[t].normalized_reward, 1e-4) << "step " << t;
+      EXPECT_NEAR(row[2], want[t].reward, 1e-4) << "step " << t;
+      EXPECT_NEAR(row[3], want[t].normalized_reward, 1e-4) << "step " << t;
+      EXPECT_EQ(row[4], want[t].subtask) << "step " << t;
+      EXPECT_EQ(row[5], labels_[t]) << "step " << t;
+      for (size_t k = 0; k < 3; ++k) {
+        EXPECT_NEAR(row[6 + k], want[t].similarity[k], 1e-4) << "step " << t << " subtask " << k;
+      }
+    }
+  }
+
+  std::string root_, models_, dataset_, episode_, address_;
+  std::vector<int> labels_;
+  std::unique_ptr<RewardServer> server_;
+};
+
+TEST_F(RedsClientTest, ScorePrintsOneLinePerStepAndSummary) {
+  const RunResult r = RunClient(absl::StrCat("score ", Common(), " --model tiny --episode ", episode_));
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(CountLinesStartingWith(r.output, "step "), kSteps) << r.output;
+  EXPECT_NE(r.output.find("version 1"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("server "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("summary: steps 6"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("round trip: p50"), std::string::npos) << r.output;
+}
+
+TEST_F(RedsClientTest, ScoreCsvEqualsLibraryScoreEpisode) {
+  const std::string csv = root_ + "/out.csv";
+  const RunResult r = RunClient(
+      absl::StrCat("score ", Common(), " --model tiny --episode ", episode_, " --csv ", csv));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(CountLinesStartingWith(r.output, "step "), 0) << r.output;  // rows go to the CSV
+  EXPECT_NE(r.output.find("summary: steps 6"), std::string::npos) << r.output;
+  ExpectCsvMatchesLibrary(csv, /*monotonic=*/false, /*raw=*/false);
+}
+
+TEST_F(RedsClientTest, ScorePngMonotonicRawCsvEqualsLibrary) {
+  const std::string csv = root_ + "/out.csv";
+  const RunResult r = RunClient(absl::StrCat("score ", Common(), " --model tiny --version 1",
+                                             " --episode ", episode_,
+                                             " --png --monotonic --raw --csv ", csv));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  ExpectCsvMatchesLibrary(csv, /*monotonic=*/true, /*raw=*/true);
+}
+
+TEST_F(RedsClientTest, EpisodeCsvEqualsLibraryScoreEpisode) {
+  const std::string csv = root_ + "/out.csv";
+  const RunResult r = RunClient(
+      absl::StrCat("episode ", Common(), " --model tiny --episode ", episode_, " --csv ", csv));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("summary: steps 6"), std::string::npos) << r.output;
+  ExpectCsvMatchesLibrary(csv, /*monotonic=*/false, /*raw=*/false);
+}
+
+TEST_F(RedsClientTest, EpisodePrintsOneLinePerStep) {
+  const RunResult r = RunClient(absl::StrCat("episode ", Common(), " --model tiny --episode ", episode_));
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(CountLinesStartingWith(r.output, "step "), kSteps) << r.output;
+}
+
+TEST_F(RedsClientTest, ListShowsModelReady) {
+  const RunResult r = RunClient(absl::StrCat("list ", Common()));
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("model tiny"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("version 1  READY"), std::string::npos) << r.output;
+}
+
+TEST_F(RedsClientTest, UnknownModelExitsOneWithNotFound) {
+  for (const char* command : {"score", "episode"}) {
+    const RunResult r =
+        RunClient(absl::StrCat(command, " ", Common(), " --model nosuch --episode ", episode_));
+    EXPECT_EQ(r.exit_code, 1) << command << ": " << r.output;
+    EXPECT_NE(r.output.find("NOT_FOUND"), std::string::npos) << command << ": " << r.output;
+  }
+}
+
+TEST_F(RedsClientTest, UnreachableServerExitsOneWithUnavailable) {
+  server_.reset();
+  const RunResult r = RunClient(absl::StrCat("list --server ", address_, " --deadline_ms 3000"));
+  EXPECT_EQ(r.exit_code, 1) << r.output;
+  EXPECT_NE(r.output.find("UNAVAILABLE"), std::string::npos) << r.output;
+}
+
+TEST_F(RedsClientTest, BadUsageExitsTwo) {
+  EXPECT_EQ(RunClient(absl::StrCat("score ", Common(), " --model tiny")).exit_code, 2);  // no --episode
+  EXPECT_EQ(RunClient(absl::StrCat("score ", Common(), " --episode ", episode_)).exit_code, 2);
+  EXPECT_EQ(RunClient(absl::StrCat("score ", Common(), " --model tiny --version 1 --label stable",
+                                   " --episode ", episode_))
+                .exit_code,
+            2);
+  EXPECT_EQ(RunClient(absl::StrCat("score ", Common(), " --model tiny --episode ", dataset_,
+                                   "/ep_999999"))
+                .exit_code,
+            2);
+  EXPECT_EQ(RunClient(absl::StrCat("frobnicate ", Common())).exit_code, 2);
+  EXPECT_EQ(RunClient("").exit_code, 2);
+  EXPECT_EQ(RunClient(absl::StrCat("list ", Common(), " --no_such_flag")).exit_code, 2);
+  EXPECT_EQ(RunClient(absl::StrCat("list ", Common(), " --version=abc")).exit_code, 2);
+}
+
+TEST_F(RedsClientTest, HelpDocumentsEveryFlagAndExitsZero) {
+  const RunResult r = RunClient("--help");
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  for (const char* flag : {"--server", "--model", "--version", "--label", "--episode", "--task",
+                           "--monotonic", "--raw", "--png", "--csv", "--deadline_ms"}) {
+    EXPECT_NE(r.output.find(flag), std::string::npos) << flag;
+  }
+  for (const char* command : {"score", "episode", "list"}) {
+    EXPECT_NE(r.output.find(absl::StrCat("reds-client ", command)), std::string::npos) << command;
+  }
+}
+
+}  // namespace
+}  // namespace reds
