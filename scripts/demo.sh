@@ -11,12 +11,13 @@
 #      reds-client, step by step.
 #
 # Environment knobs: OUT (default demo-out), TASK (default drawer_open),
-# STEPS (training steps, default 600), SKIP_INSTALL=1, SKIP_BUILD=1.
+# STEPS (training steps, default 3000: ~7 minutes on 2 cores), SKIP_INSTALL=1,
+# SKIP_BUILD=1.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-demo-out}
 TASK=${TASK:-drawer_open}
-STEPS=${STEPS:-600}
+STEPS=${STEPS:-3000}
 [ "${SKIP_INSTALL:-0}" = 1 ] || bash scripts/install-deps.sh
 [ "${SKIP_BUILD:-0}" = 1 ] || bash scripts/build.sh
 BIN=build

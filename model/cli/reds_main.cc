@@ -49,8 +49,8 @@ ABSL_FLAG(int, threads, 0, "Intra-op threads for LibTorch (0 = all cores).");
 ABSL_FLAG(std::string, preset, "paper",
           "Defaults to start from: paper (3 layers, 8 heads, lr 1e-4, 500 warm-up steps, losses "
           "summed), reference (1 layer, 4 heads, lr 5e-5, betas 0.9/0.98, 10% warm-up, losses "
-          "alternated), or quick (reference network, 600 steps, shared canonical pool of 64: a "
-          "few minutes on 2 cores, alternating schedule). Flags given explicitly override the preset.");
+          "alternated), or quick (reference network, 3000 steps, lr 3e-4, shared canonical pool of 64: a "
+          "~7 minutes on 2 cores for one 64x64 camera, alternating schedule). Flags given explicitly override the preset.");
 ABSL_FLAG(std::string, cameras, "", "Comma-separated cameras to use (default: the data's).");
 ABSL_FLAG(int, window, 4, "Frames per state K.");
 ABSL_FLAG(std::string, encoder, "conv", "Frame encoder: conv (trained end to end) or torchscript.");
@@ -209,10 +209,10 @@ absl::Status RunTrain() {
     // progressive term dominates the global-norm clip and the contrastive
     // term (subtask identification) barely learns in a short run
     // (docs/TRAINING.md).
-    train.steps = 600;
+    train.steps = 3000;
     train.lr = 3e-4;
     train.canonical_pool = 64;
-    train.eval_every = 200;
+    train.eval_every = 500;
   }
   // The data decides cameras and frame size unless told otherwise.
   const EpisodeInfo& first = data->episode(0).info();
