@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <unistd.h>
 #include <fstream>
 #include <iostream>
 #include <map>
@@ -133,13 +134,17 @@ absl::Status Generate() {
     const double rate = (i + 1) / std::max(elapsed, 1e-9);
     const int width = 30;
     const int filled = (i + 1) * width / episodes;
-    std::fprintf(stderr, "\r%s %s [%s%s] %d/%d episodes  %.2f ep/s  ETA %s  success %d%%   ",
-                 task.c_str(), SimPolicyKindName(kind), std::string(filled, '#').c_str(),
-                 std::string(width - filled, '.').c_str(), i + 1, episodes, rate,
-                 FormatDuration((episodes - i - 1) / rate).c_str(), 100 * successes / (i + 1));
+    // A redrawn bar on a terminal; one line per tenth of the run in a log.
+    const bool tty = isatty(STDERR_FILENO) != 0;
+    if (!tty && (i + 1) % std::max(1, episodes / 10) != 0 && i + 1 != episodes) continue;
+    std::fprintf(stderr, "%s%s %s [%s%s] %d/%d episodes  %.2f ep/s  ETA %s  success %d%%%s",
+                 tty ? "\r" : "", task.c_str(), SimPolicyKindName(kind),
+                 std::string(filled, '#').c_str(), std::string(width - filled, '.').c_str(), i + 1,
+                 episodes, rate, FormatDuration((episodes - i - 1) / rate).c_str(),
+                 100 * successes / (i + 1), tty ? "   " : "\n");
     std::fflush(stderr);
   }
-  std::fprintf(stderr, "\n");
+  if (isatty(STDERR_FILENO)) std::fprintf(stderr, "\n");
   std::vector<std::string> histogram;
   for (const auto& [label, count] : final_labels) histogram.push_back(absl::StrCat(label, ":", count));
   std::cout << absl::StrFormat("wrote %d %s episodes of %s to %s (success %d/%d; final subtask %s)\n",
