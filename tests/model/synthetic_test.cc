@@ -8,6 +8,7 @@
 #include <random>
 #include <set>
 #include <string>
+#include <unistd.h>
 
 #include "absl/strings/str_cat.h"
 #include "gtest/gtest.h"
@@ -227,9 +228,16 @@ TEST(SyntheticTest, BadOptionsAreInvalidArgument) {
 }
 
 // Writes a contact sheet to $REDS_SYNTHETIC_DUMP (for eyeballing; off in CI).
-TEST(SyntheticTest, OptionalDump) {
-  const char* out = std::getenv("REDS_SYNTHETIC_DUMP");
-  if (out == nullptr) GTEST_SKIP() << "set REDS_SYNTHETIC_DUMP to write a contact sheet";
+// Writes a contact sheet of expert and suboptimal episodes (both cameras,
+// labels drawn on each cell) and checks that it reads back whole. Set
+// REDS_SYNTHETIC_DUMP=/path/prefix to keep the pictures for a person to look at.
+TEST(SyntheticTest, ContactSheetWritesReadablePng) {
+  const char* dump = std::getenv("REDS_SYNTHETIC_DUMP");
+  const std::string out =
+      dump != nullptr ? std::string(dump)
+                      : (std::filesystem::temp_directory_path() /
+                         absl::StrCat("reds_synthetic_sheet_", getpid()))
+                            .string();
   SyntheticOptions options;
   options.two_cameras = true;
   for (bool sub : {false, true}) {
@@ -253,7 +261,14 @@ TEST(SyntheticTest, OptionalDump) {
     cv::Mat sheet, bgr;
     cv::vconcat(rows, sheet);
     cv::cvtColor(sheet, bgr, cv::COLOR_RGB2BGR);
-    cv::imwrite(absl::StrCat(out, sub ? "_suboptimal.png" : "_expert.png"), bgr);
+    const std::string path = absl::StrCat(out, sub ? "_suboptimal.png" : "_expert.png");
+    ASSERT_TRUE(cv::imwrite(path, bgr)) << path;
+    cv::Mat back = cv::imread(path, cv::IMREAD_COLOR);
+    ASSERT_FALSE(back.empty()) << path;
+    EXPECT_EQ(back.size(), bgr.size());
+    EXPECT_EQ(back.rows, 6 * 128);
+    EXPECT_EQ(back.cols, 9 * 64);
+    if (dump == nullptr) std::filesystem::remove(path);
   }
 }
 
