@@ -188,12 +188,15 @@ absl::StatusOr<std::vector<int>> ParseInts(const std::string& text) {
 
 absl::Status RunTrain() {
   RETURN_IF_ERROR(Require({{"data", absl::GetFlag(FLAGS_data)}, {"out", absl::GetFlag(FLAGS_out)}}));
+  const std::string preset = absl::GetFlag(FLAGS_preset);
+  if (preset != "paper" && preset != "reference" && preset != "quick") {
+    return absl::InvalidArgumentError("--preset must be paper, reference or quick");
+  }
   ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
   if (data->num_episodes() == 0) return absl::InvalidArgumentError("the dataset has no episodes");
   ArchitectureOptions arch;
   TrainOptions train;
   InferenceOptions inference;
-  const std::string preset = absl::GetFlag(FLAGS_preset);
   if (preset == "reference" || preset == "quick") {
     arch.layers = 1;
     arch.heads = 4;
@@ -201,8 +204,6 @@ absl::Status RunTrain() {
     train.beta2 = 0.98;
     train.warmup_fraction = 0.1;
     train.schedule = "alternate";
-  } else if (preset != "paper") {
-    return absl::InvalidArgumentError("--preset must be paper, reference or quick");
   }
   if (preset == "quick") {
     // The reference's alternating schedule: with "sum", the batch-summed

@@ -9,3 +9,6 @@ reds_add_test(networks_test SOURCES networks_test.cc LIBS reds_model ${TORCH_LIB
 reds_add_test(reward_model_test SOURCES reward_model_test.cc LIBS reds_model ${TORCH_LIBRARIES})
 reds_add_test(trainer_test SOURCES trainer_test.cc LIBS reds_model ${TORCH_LIBRARIES})
 reds_add_test(evaluation_test SOURCES evaluation_test.cc LIBS reds_model ${TORCH_LIBRARIES})
+reds_add_test(cli_test SOURCES cli_test.cc LIBS absl::strings)
+target_compile_definitions(cli_test PRIVATE REDS_BIN="$<TARGET_FILE:reds>")
+add_dependencies(cli_test reds)

@@ -1,0 +1,153 @@
+// Runs the built `reds` binary as a user would: every subcommand's normal
+// path on a tiny synthetic dataset, and its usage errors.
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+
+namespace reds {
+namespace {
+
+namespace fs = std::filesystem;
+using ::testing::HasSubstr;
+
+struct CliRun {
+  int code = -1;
+  std::string output;  // stdout and stderr
+};
+
+CliRun Reds(const std::string& args) {
+  const std::string command = absl::StrCat(REDS_BIN, " ", args, " 2>&1");
+  CliRun run;
+  FILE* pipe = popen(command.c_str(), "r");
+  if (pipe == nullptr) return run;
+  char buffer[4096];
+  size_t n;
+  while ((n = fread(buffer, 1, sizeof(buffer), pipe)) > 0) run.output.append(buffer, n);
+  const int status = pclose(pipe);
+  run.code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return run;
+}
+
+std::string TempDir() {
+  static const std::string* dir = [] {
+    auto* d = new std::string(
+        (fs::temp_directory_path() / absl::StrCat("reds_cli_test_", getpid())).string());
+    fs::remove_all(*d);
+    fs::create_directories(*d);
+    return d;
+  }();
+  return *dir;
+}
+
+std::string WriteLines(const std::string& name, const std::vector<double>& values) {
+  const std::string path = (fs::path(TempDir()) / name).string();
+  std::ofstream f(path);
+  for (double v : values) f << v << "\n";
+  return path;
+}
+
+std::vector<std::string> Lines(const std::string& path) {
+  std::ifstream f(path);
+  std::vector<std::string> out;
+  std::string line;
+  while (std::getline(f, line)) out.push_back(line);
+  return out;
+}
+
+TEST(RedsCliTest, EpicOfAnAffineCopyIsZeroAndOfTheNegationIsOne) {
+  const std::string truth = WriteLines("truth.txt", {1, 2, 3, 5, 8});
+  const std::string affine = WriteLines("affine.txt", {3, 5, 7, 11, 17});  // 2x + 1
+  const std::string negated = WriteLines("negated.txt", {-1, -2, -3, -5, -8});
+  CliRun a = Reds(absl::StrCat("epic --pred ", affine, " --truth ", truth));
+  ASSERT_EQ(a.code, 0) << a.output;
+  EXPECT_NEAR(std::stod(a.output), 0.0, 1e-4);
+  CliRun b = Reds(absl::StrCat("epic --pred ", negated, " --truth ", truth));
+  ASSERT_EQ(b.code, 0) << b.output;
+  EXPECT_NEAR(std::stod(b.output), 1.0, 1e-6);
+}
+
+TEST(RedsCliTest, EpicRejectsColumnsOfDifferentLength) {
+  const std::string a = WriteLines("three.txt", {1, 2, 3});
+  const std::string b = WriteLines("two.txt", {1, 2});
+  CliRun run = Reds(absl::StrCat("epic --pred ", a, " --truth ", b));
+  EXPECT_EQ(run.code, 2) << run.output;
+  EXPECT_THAT(run.output, HasSubstr("INVALID_ARGUMENT"));
+}
+
+TEST(RedsCliTest, SynthTrainEvalScoreRelabel) {
+  const std::string dir = TempDir();
+  const std::string data = dir + "/data", model = dir + "/model";
+  ASSERT_EQ(Reds(absl::StrCat("synth --out ", data, " --episodes 4 --size 32 --seed 1")).code, 0);
+  ASSERT_EQ(Reds(absl::StrCat("synth --out ", data, " --episodes 2 --size 32 --seed 50 --suboptimal")).code, 0);
+  CliRun train = Reds(absl::StrCat("train --data ", data, " --out ", model,
+                                " --preset quick --steps 4 --batch 4 --epic_samples 2 --canonical_pool 4"
+                                " --embed_dim 32 --layers 1 --heads 2 --conv_channels 8,16 --log_every 2"
+                                " --eval_every 4 --threads 1"));
+  ASSERT_EQ(train.code, 0) << train.output;
+  EXPECT_THAT(train.output, HasSubstr("step 4/4"));
+  EXPECT_THAT(train.output, HasSubstr("ETA"));
+  EXPECT_TRUE(fs::exists(model + "/manifest.json"));
+
+  CliRun eval = Reds(absl::StrCat("eval --model ", model, " --data ", data));
+  ASSERT_EQ(eval.code, 0) << eval.output;
+  EXPECT_THAT(eval.output, HasSubstr("expert"));
+  EXPECT_THAT(eval.output, HasSubstr("non-expert"));
+  EXPECT_THAT(eval.output, HasSubstr("precision"));
+
+  const std::string csv = dir + "/ep.csv", png = dir + "/ep.png";
+  CliRun score = Reds(absl::StrCat("score --model ", model, " --episode ", data, "/ep_000000 --csv ", csv,
+                                " --plot ", png));
+  ASSERT_EQ(score.code, 0) << score.output;
+  const std::vector<std::string> rows = Lines(csv);
+  ASSERT_GE(rows.size(), 2u);
+  EXPECT_THAT(rows[0], HasSubstr("step,reward,normalized_reward,subtask,true_subtask,similarity_0"));
+  const std::vector<std::string> cells = absl::StrSplit(rows[1], ',');
+  EXPECT_EQ(cells.size(), 5u + 3u);  // 3 subtasks
+  EXPECT_GT(fs::file_size(png), 1000u);
+
+  CliRun relabel = Reds(absl::StrCat("relabel --model ", model, " --data ", data, " --out ", dir, "/relabelled"));
+  ASSERT_EQ(relabel.code, 0) << relabel.output;
+  EXPECT_TRUE(fs::exists(dir + "/relabelled/manifest.json"));
+}
+
+TEST(RedsCliTest, UsageErrorsExitTwoWithAMessage) {
+  CliRun missing = Reds("train --out /nonexistent-reds-out");
+  EXPECT_EQ(missing.code, 2);
+  EXPECT_THAT(missing.output, HasSubstr("--data is required"));
+  CliRun unknown = Reds("frobnicate");
+  EXPECT_EQ(unknown.code, 2);
+  EXPECT_THAT(unknown.output, HasSubstr("unknown command"));
+  CliRun preset = Reds(absl::StrCat("train --data ", TempDir(), "/data --out ", TempDir(), "/x --preset fast"));
+  EXPECT_EQ(preset.code, 2) << preset.output;
+  EXPECT_THAT(preset.output, HasSubstr("--preset must be"));
+  CliRun help = Reds("score --help");
+  EXPECT_EQ(help.code, 0);
+  EXPECT_THAT(help.output, HasSubstr("--episode"));
+  EXPECT_THAT(help.output, HasSubstr("--plot"));
+}
+
+TEST(RedsCliTest, MissingModelIsNotFound) {
+  CliRun run = Reds(absl::StrCat("eval --model ", TempDir(), "/no-such-model --data ", TempDir()));
+  EXPECT_EQ(run.code, 1) << run.output;
+  EXPECT_THAT(run.output, HasSubstr("NOT_FOUND"));
+}
+
+// Removes the test's folder when the process ends.
+class CleanUp : public ::testing::Environment {
+ public:
+  void TearDown() override { fs::remove_all(TempDir()); }
+};
+const auto* const kCleanUp = ::testing::AddGlobalTestEnvironment(new CleanUp);
+
+}  // namespace
+}  // namespace reds
