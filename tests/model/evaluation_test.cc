@@ -25,21 +25,11 @@ namespace {
 namespace fs = std::filesystem;
 using testutil::ColourDataOptions;
 using testutil::FreshTempDir;
+using testutil::OpenOrDie;
+using testutil::LoadOrDie;
 using testutil::TinyArchitecture;
 using testutil::TinyManifest;
 using ::testing::HasSubstr;
-
-std::unique_ptr<Dataset> OpenOrDie(const std::string& dir) {
-  auto data = Dataset::Open(dir);
-  CHECK(data.ok()) << data.status();
-  return std::move(*data);
-}
-
-std::shared_ptr<const RewardModel> LoadOrDie(const std::string& dir) {
-  auto model = RewardModel::Load(dir);
-  CHECK(model.ok()) << model.status();
-  return *model;
-}
 
 // Two cameras; 3 experts (20 steps), 2 labelled rollouts (15 steps; the first
 // has its first 5 steps unlabelled, the second fails from step 10) and one

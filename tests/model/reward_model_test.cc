@@ -33,17 +33,12 @@ namespace {
 namespace fs = std::filesystem;
 using testutil::ColourDataOptions;
 using testutil::FreshTempDir;
+using testutil::LoadOrDie;
 using testutil::MakeColourEpisode;
 using testutil::TinyArchitecture;
 using testutil::TinyManifest;
 using testutil::ToSteps;
 using ::testing::HasSubstr;
-
-std::shared_ptr<const RewardModel> LoadOrDie(const std::string& dir) {
-  auto model = RewardModel::Load(dir);
-  CHECK(model.ok()) << model.status();
-  return *model;
-}
 
 std::string WriteModel(const ModelManifest& manifest, uint64_t seed, const std::string& name) {
   const std::string dir = (fs::path(FreshTempDir(name)) / "model").string();

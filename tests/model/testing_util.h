@@ -18,6 +18,7 @@
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
+#include "glog/logging.h"
 #include "gtest/gtest.h"
 #include "model/dataset.h"
 #include "model/options.h"
@@ -50,6 +51,18 @@ inline ArchitectureOptions TinyArchitecture(int frame_size = 16,
 
 // A fresh, empty folder under ::testing::TempDir(), unique per process and
 // call. Not removed automatically (TempDir is cleaned by the test runner).
+// Opens a dataset / loads a model a test has just written, or aborts.
+inline std::unique_ptr<Dataset> OpenOrDie(const std::string& dir) {
+  auto data = Dataset::Open(dir);
+  CHECK(data.ok()) << data.status();
+  return std::move(*data);
+}
+inline std::shared_ptr<const RewardModel> LoadOrDie(const std::string& dir) {
+  auto model = RewardModel::Load(dir);
+  CHECK(model.ok()) << model.status();
+  return *model;
+}
+
 inline std::string FreshTempDir(const std::string& name) {
   static int counter = 0;
   static const uint64_t salt = std::random_device{}();

@@ -25,13 +25,8 @@ namespace {
 namespace fs = std::filesystem;
 using testutil::ColourDataOptions;
 using testutil::FreshTempDir;
+using testutil::OpenOrDie;
 using testutil::TinyArchitecture;
-
-std::unique_ptr<Dataset> OpenOrDie(const std::string& dir) {
-  auto data = Dataset::Open(dir);
-  CHECK(data.ok()) << data.status();
-  return std::move(*data);
-}
 
 std::string WriteData(const std::string& name, const ColourDataOptions& o) {
   const std::string dir = (fs::path(FreshTempDir(name)) / "data").string();
