@@ -63,6 +63,17 @@ EvalRow Finish(const std::string& split, const Accumulator& a) {
   return row;
 }
 
+// The model's view of frames already loaded for every camera of an episode:
+// frames[c][t] -> steps[t][model camera].
+std::vector<StepFrames> ModelSteps(const std::vector<std::vector<cv::Mat>>& frames,
+                                   const std::vector<int>& cameras, int num_steps) {
+  std::vector<StepFrames> steps(static_cast<size_t>(num_steps));
+  for (int t = 0; t < num_steps; ++t) {
+    for (int c : cameras) steps[static_cast<size_t>(t)].push_back(frames[static_cast<size_t>(c)][static_cast<size_t>(t)]);
+  }
+  return steps;
+}
+
 }  // namespace
 
 absl::StatusOr<std::vector<StepScore>> ScoreDatasetEpisode(const RewardModel& model,
@@ -145,8 +156,10 @@ absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
       }
     }
     if (info.source != EpisodeSource::kExpert) {
-      ASSIGN_OR_RETURN(std::vector<StepScore> steps, ScoreDatasetEpisode(model, episode));
+      ASSIGN_OR_RETURN(std::vector<int> cameras, CameraIndices(model, info));
       ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, info));
+      ASSIGN_OR_RETURN(std::vector<StepScore> steps,
+                       model.ScoreEpisode(ModelSteps(frames, cameras, info.num_steps), *subtasks));
       const CursorOptions options = model.CursorOptionsFor(*subtasks);
       std::vector<std::vector<double>> scores;
       for (const StepScore& s : steps) scores.push_back(s.score);

@@ -105,6 +105,16 @@ absl::Status Validate(const TrainOptions& o) {
   return absl::OkStatus();
 }
 
+absl::Status Validate(const InferenceOptions& o) {
+  if (o.eta < 0) return Invalid("eta must be >= 0");
+  if (o.advance_percentile < 0 || o.advance_percentile > 100 || o.failure_percentile < 0 ||
+      o.failure_percentile > 100) {
+    return Invalid("percentiles must be in [0, 100]");
+  }
+  if (o.failure_patience < 1) return Invalid("failure_patience must be >= 1");
+  return absl::OkStatus();
+}
+
 absl::StatusOr<ArchitectureOptions> ArchitectureOptionsFromJson(const nlohmann::json& json) {
   try {
     ArchitectureOptions options = json.get<ArchitectureOptions>();
@@ -119,7 +129,8 @@ absl::StatusOr<ArchitectureOptions> ArchitectureOptionsFromJson(const nlohmann::
 absl::StatusOr<InferenceOptions> InferenceOptionsFromJson(const nlohmann::json& json) {
   try {
     InferenceOptions options = json.get<InferenceOptions>();
-    if (options.eta < 0) return Invalid("eta must be >= 0");
+    absl::Status status = Validate(options);
+    if (!status.ok()) return status;
     return options;
   } catch (const nlohmann::json::exception& e) {
     return Invalid(absl::StrCat("inference: ", e.what()));

@@ -114,6 +114,7 @@ absl::StatusOr<ArchitectureOptions> ArchitectureOptionsFromJson(const nlohmann::
 absl::StatusOr<InferenceOptions> InferenceOptionsFromJson(const nlohmann::json& json);
 absl::Status Validate(const ArchitectureOptions& options);
 absl::Status Validate(const TrainOptions& options);
+absl::Status Validate(const InferenceOptions& options);
 
 }  // namespace reds
 

@@ -134,7 +134,7 @@ class WindowBatch {
                                   jitter(*rng_), jitter(*rng_), jitter(*rng_)};
     };
     const int p = train_.shift_pad;
-    cv::Mat padded, f, gray, gray3;
+    cv::Mat f, gray, gray3;
     for (size_t i = 0; i < images->size(); ++i) {
       const int group = frames_[i].group;
       std::array<float, 5> q;
@@ -147,8 +147,9 @@ class WindowBatch {
       }
       cv::Mat& image = (*images)[i];
       if (p > 0) {
+        cv::Mat padded;  // fresh per frame: `image` keeps a view into it
         cv::copyMakeBorder(image, padded, p, p, p, p, cv::BORDER_REPLICATE);
-        image = padded(cv::Rect(static_cast<int>(q[0]), static_cast<int>(q[1]), image.cols, image.rows)).clone();
+        image = padded(cv::Rect(static_cast<int>(q[0]), static_cast<int>(q[1]), image.cols, image.rows));
       }
       if (train_.color_jitter > 0) {
         image.convertTo(f, CV_32FC3, q[2] / 255.0);                       // brightness
@@ -208,6 +209,7 @@ class Trainer {
   absl::StatusOr<TrainResult> Run(const std::string& out_dir, const ProgressCallback& progress,
                                   const std::function<bool()>& cancel) {
     RETURN_IF_ERROR(Validate(train_));
+    RETURN_IF_ERROR(Validate(inference_));
     torch::manual_seed(train_.seed);
     const int threads = train_.threads > 0 ? train_.threads
                                            : std::max(1u, std::thread::hardware_concurrency());

@@ -90,6 +90,11 @@ ABSL_FLAG(int, patience, 0, "Early stopping after N validations without gain (0 
 ABSL_FLAG(int, log_every, 50, "Progress line every N steps.");
 ABSL_FLAG(std::string, init_model, "", "Fine-tune from this model folder.");
 ABSL_FLAG(double, eta, 0.01, "Inference margin favouring earlier subtasks.");
+ABSL_FLAG(double, advance_percentile, 75.0,
+          "Cursor advance threshold T_k: this percentile of s_k over expert frames labelled k.");
+ABSL_FLAG(double, failure_percentile, 5.0,
+          "Cursor failure threshold F_k: this percentile of s_k over expert frames labelled k.");
+ABSL_FLAG(int, failure_patience, 4, "Consecutive steps below F_k before a cursor fails.");
 // score / epic.
 ABSL_FLAG(std::string, episode, "", "Episode folder inside a dataset (DATASET/EPISODE_ID).");
 ABSL_FLAG(std::string, csv, "", "CSV output: step, reward, normalised, subtask, true subtask, similarities.");
@@ -120,7 +125,8 @@ const std::vector<Command>& Commands() {
         "use_transformer", "use_subtask_embedding", "reward_loss", "epic_samples",
         "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
         "failures", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
-        "log_every", "init_model", "eta", "seed", "threads"}},
+        "log_every", "init_model", "eta", "advance_percentile", "failure_percentile",
+        "failure_patience", "seed", "threads"}},
       {"score", "Score one episode: per-step CSV and a reward plot.",
        {"model", "episode", "csv", "plot", "monotonic", "threads"}},
       {"relabel", "Relabel the rollouts of a dataset with the model's cursor.",
@@ -266,6 +272,9 @@ absl::Status RunTrain() {
   train.seed = absl::GetFlag(FLAGS_seed);
   train.threads = absl::GetFlag(FLAGS_threads);
   inference.eta = absl::GetFlag(FLAGS_eta);
+  inference.advance_percentile = absl::GetFlag(FLAGS_advance_percentile);
+  inference.failure_percentile = absl::GetFlag(FLAGS_failure_percentile);
+  inference.failure_patience = absl::GetFlag(FLAGS_failure_patience);
 
   LOG(INFO) << "training " << train.steps << " steps on " << data->num_episodes() << " episodes ("
             << preset << " preset)";

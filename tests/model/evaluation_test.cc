@@ -65,29 +65,15 @@ std::string WriteMixedData() {
 std::string TrainedModel() {
   static std::string* dir = nullptr;
   if (dir != nullptr) return *dir;
-  const std::string root = FreshTempDir("eval_model");
-  const std::string data_dir = (fs::path(root) / "data").string();
   ColourDataOptions o;
   o.episodes = 8;
   o.steps = 18;
   o.seed = 3;
-  CHECK(testutil::WriteColourDataset(data_dir, o).ok());
-  auto data = OpenOrDie(data_dir);
-  TrainOptions t;
-  t.steps = 80;
-  t.batch_size = 12;
-  t.lr = 3e-3;
+  TrainOptions t = testutil::ColourTrainOptions(80);
   t.warmup_steps = 10;
-  t.epic_samples = 4;
-  t.canonical_pool = 24;
-  t.val_fraction = 0;
   t.shift_pad = 1;
   t.color_jitter = 0.05;
-  t.threads = 2;
-  const std::string out = (fs::path(root) / "model").string();
-  auto result = Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr);
-  CHECK(result.ok()) << result.status();
-  dir = new std::string(out);
+  dir = new std::string(testutil::TrainColourModel(FreshTempDir("eval_model"), o, t));
   return *dir;
 }
 
@@ -177,8 +163,8 @@ TEST(EvaluationErrorsTest, MissingCameraIsInvalidArgument) {
   EXPECT_EQ(RelabelDataset(*model, *data, out).code(), absl::StatusCode::kInvalidArgument);
 }
 
-// The trained model re-saved without failure thresholds (see
-// MonotonicCursorTest below for why they would stop every cursor at 0).
+// The trained model re-saved without failure thresholds, so that relabelling
+// tests see the advance rule alone.
 std::string TrainedModelWithoutFailureThresholds() {
   auto model = LoadOrDie(TrainedModel());
   ModelManifest manifest = model->manifest();

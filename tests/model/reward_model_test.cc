@@ -303,35 +303,18 @@ TEST_F(RewardModelTest, BadFramesInAStreamStepAreInvalidAndDoNotAdvance) {
 
 // A briefly trained model, so that subtasks really change along an episode.
 std::string TrainedModel() {
-  const std::string root = FreshTempDir("trained");
-  const std::string data_dir = (fs::path(root) / "data").string();
   ColourDataOptions o;
   o.episodes = 6;
   o.steps = 18;
-  CHECK(testutil::WriteColourDataset(data_dir, o).ok());
-  auto data = Dataset::Open(data_dir);
-  CHECK(data.ok());
-  TrainOptions train;
-  train.steps = 60;
-  train.batch_size = 12;
-  train.lr = 3e-3;
+  TrainOptions train = testutil::ColourTrainOptions(60);
   train.warmup_steps = 5;
-  train.epic_samples = 4;
-  train.canonical_pool = 24;
-  train.val_fraction = 0;
   train.shift_pad = 0;
   train.color_jitter = 0;
-  train.threads = 2;
-  const std::string out = (fs::path(root) / "model").string();
-  auto result = Train(**data, TinyArchitecture(), train, InferenceOptions(), out, nullptr);
-  CHECK(result.ok()) << result.status();
-  return out;
+  return testutil::TrainColourModel(FreshTempDir("trained"), o, train);
 }
 
-// The trained model re-saved without failure thresholds: with the stored
-// 5th-percentile F_k the cursor fails at the first subtask boundary of most
-// episodes (see evaluation_test's MonotonicCursorTest), which would hide
-// whether the cursor advances at all.
+// The trained model re-saved without failure thresholds, so that cursor tests
+// see the advance rule alone (failure has tests of its own in relabel_test).
 std::string TrainedModelWithoutFailureThresholds() {
   auto model = LoadOrDie(TrainedModel());
   ModelManifest manifest = model->manifest();

@@ -23,6 +23,7 @@
 #include "model/dataset.h"
 #include "model/options.h"
 #include "model/reward_model.h"
+#include "model/trainer.h"
 #include "opencv2/core.hpp"
 
 namespace reds {
@@ -198,6 +199,32 @@ inline ModelManifest TinyManifest(const ArchitectureOptions& arch = TinyArchitec
   manifest.tasks.push_back(task);
   manifest.max_expert_reward = 2.0;
   return manifest;
+}
+
+// Training settings that learn the colour task in well under a minute.
+inline TrainOptions ColourTrainOptions(int steps) {
+  TrainOptions t;
+  t.steps = steps;
+  t.batch_size = 12;
+  t.lr = 3e-3;
+  t.epic_samples = 4;
+  t.canonical_pool = 24;
+  t.val_fraction = 0;
+  t.threads = 2;
+  return t;
+}
+
+// Writes a colour dataset under `root`/data, trains a TinyArchitecture model
+// on it into `root`/model and returns the model folder.
+inline std::string TrainColourModel(const std::string& root, const ColourDataOptions& data_options,
+                                    const TrainOptions& train) {
+  const std::string data_dir = (std::filesystem::path(root) / "data").string();
+  CHECK(WriteColourDataset(data_dir, data_options).ok());
+  auto data = OpenOrDie(data_dir);
+  const std::string out = (std::filesystem::path(root) / "model").string();
+  auto result = Train(*data, TinyArchitecture(), train, InferenceOptions(), out, nullptr);
+  CHECK(result.ok()) << result.status();
+  return out;
 }
 
 }  // namespace testutil
