@@ -1,7 +1,11 @@
 #!/usr/bin/env bash
-# Installs every Debian package the project needs to build, test and run.
-# Idempotent: packages already present are skipped by apt. This is the one
-# place that lists the project's system dependencies.
+# Installs every Debian package the project needs to build, test and run, on a
+# minimal Debian 12 (checked in a pristine container by
+# scripts/check-fresh-machine.sh, which CI runs). Idempotent: packages already
+# present are skipped. This is the one place that lists the project's system
+# dependencies.
+#   scripts/install-deps.sh                    # build, test, run
+#   scripts/install-deps.sh --container-tools  # only Podman and debootstrap (fresh-machine check, images)
 set -euo pipefail
 
 PACKAGES=(
@@ -18,8 +22,17 @@ PACKAGES=(
   # Tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev
   # Simulation and headless rendering
-  libmujoco-dev libqhull-dev libosmesa6-dev libegl-dev libegl-mesa0 libgl1-mesa-dri
+  # (libopengl-dev: libOpenGL.so, which CMake's FindOpenGL requires even for EGL)
+  libmujoco-dev libqhull-dev libosmesa6-dev libegl-dev libopengl-dev libegl-mesa0 libgl1-mesa-dri
 )
+# Rootful Podman with runc, and debootstrap to make base images offline.
+CONTAINER_TOOLS=(podman buildah runc debootstrap)
+
+case "${1:-}" in
+  "") ;;
+  --container-tools) PACKAGES=("${CONTAINER_TOOLS[@]}") ;;
+  *) echo "usage: install-deps.sh [--container-tools]" >&2; exit 2 ;;
+esac
 
 SUDO=""
 if [ "$(id -u)" != "0" ]; then SUDO="sudo"; fi
