@@ -4,10 +4,13 @@ add_library(reds_core
   dataset.cc
   options.cc
   artefact.cc
+  calibration.cc
   file_util.cc
   metrics.cc
   plot.cc
   relabel.cc
+  runtime.cc
+  sampling.cc
   synthetic.cc
 )
 target_include_directories(reds_core PUBLIC ${PROJECT_SOURCE_DIR})

@@ -14,11 +14,24 @@ namespace {
 
 constexpr char kFormatName[] = "reds-model";
 
+// [{"percentile": q, "thresholds": [...]}, ...]
+nlohmann::json PercentilesToJson(const std::vector<std::pair<double, std::vector<double>>>& table) {
+  nlohmann::json out = nlohmann::json::array();
+  for (const auto& [q, values] : table) out.push_back({{"percentile", q}, {"thresholds", values}});
+  return out;
+}
+
 nlohmann::json TaskToJson(const TaskInfo& task) {
   return {{"name", task.name},
           {"instructions", task.instructions},
           {"advance_thresholds", task.advance_thresholds},
           {"failure_thresholds", task.failure_thresholds},
+          {"failure_patience", task.failure_patience},
+          {"advance_percentile", task.advance_percentile},
+          {"failure_percentile", task.failure_percentile},
+          {"score_percentiles", PercentilesToJson(task.score_percentiles)},
+          {"reward_offset", task.reward_offset},
+          {"reward_scale", task.reward_scale},
           {"max_expert_reward", task.max_expert_reward}};
 }
 
@@ -33,6 +46,8 @@ nlohmann::json ManifestToJson(const ModelManifest& manifest) {
           {"architecture", ToJson(manifest.architecture)},
           {"inference", ToJson(manifest.inference)},
           {"tasks", tasks},
+          {"reward_offset", manifest.reward_offset},
+          {"reward_scale", manifest.reward_scale},
           {"max_expert_reward", manifest.max_expert_reward},
           {"data_digest", manifest.data_digest},
           {"training", manifest.training},
@@ -61,7 +76,25 @@ absl::StatusOr<ModelManifest> ManifestFromJson(const nlohmann::json& json) {
       task.advance_thresholds = t.value("advance_thresholds", std::vector<double>{});
       task.failure_thresholds = t.value("failure_thresholds", std::vector<double>{});
       task.max_expert_reward = t.value("max_expert_reward", 1.0);
+      // Manifests before the offset existed divided by the expert maximum.
+      task.reward_offset = t.value("reward_offset", 0.0);
+      task.reward_scale = t.value("reward_scale", task.max_expert_reward);
+      task.failure_patience = t.value("failure_patience", 0);
+      task.advance_percentile = t.value("advance_percentile", 0.0);
+      task.failure_percentile = t.value("failure_percentile", 0.0);
       const size_t m_sub = task.instructions.size();
+      for (const auto& row : t.value("score_percentiles", nlohmann::json::array())) {
+        auto values = row.at("thresholds").get<std::vector<double>>();
+        if (values.size() != m_sub) {
+          return absl::InvalidArgumentError("manifest: score percentiles of task " + task.name +
+                                            " do not match its subtasks");
+        }
+        task.score_percentiles.emplace_back(row.at("percentile").get<double>(), std::move(values));
+      }
+      if (!(task.reward_scale > 0) || task.failure_patience < 0) {
+        return absl::InvalidArgumentError("manifest: task " + task.name +
+                                          " needs reward_scale > 0 and failure_patience >= 0");
+      }
       if (task.name.empty() || m_sub == 0) {
         return absl::InvalidArgumentError("manifest: a task needs a name and instructions");
       }
@@ -76,6 +109,9 @@ absl::StatusOr<ModelManifest> ManifestFromJson(const nlohmann::json& json) {
       m.tasks.push_back(std::move(task));
     }
     m.max_expert_reward = json.value("max_expert_reward", 1.0);
+    m.reward_offset = json.value("reward_offset", 0.0);
+    m.reward_scale = json.value("reward_scale", m.max_expert_reward);
+    if (!(m.reward_scale > 0)) return absl::InvalidArgumentError("manifest: reward_scale must be > 0");
     m.data_digest = json.value("data_digest", "");
     m.training = json.value("training", nlohmann::json::object());
     m.metrics = json.value("metrics", nlohmann::json::object());

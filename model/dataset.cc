@@ -6,6 +6,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <list>
@@ -73,6 +74,20 @@ std::string EpisodeName(const EpisodeInfo& info) {
 
 // ---------------------------------------------------------------- JSON ----
 
+// The shortest decimal that reads back as `value`, as a double: JSON then
+// holds 0.25 or 1.37 rather than float noise such as 1.3700000047683716,
+// and parsing it and narrowing to float gives `value` again.
+double ShortestFloatAsDouble(float value) {
+  for (int digits = 1; digits < 9; ++digits) {
+    double parsed = 0;
+    if (absl::SimpleAtod(absl::StrFormat("%.*g", digits, value), &parsed) &&
+        static_cast<float>(parsed) == value) {
+      return parsed;
+    }
+  }
+  return static_cast<double>(value);  // exact; always reads back
+}
+
 json EpisodeInfoToJson(const EpisodeInfo& info) {
   json j;
   j["id"] = info.id;
@@ -86,6 +101,13 @@ json EpisodeInfoToJson(const EpisodeInfo& info) {
   j["failed_from"] = info.failed_from;
   j["success"] = info.success;
   j["source"] = EpisodeSourceName(info.source);
+  // Optional: absent (not empty) without one, so older files rewrite to the
+  // same bytes.
+  if (!info.dense_reward.empty()) {
+    json rewards = json::array();
+    for (float r : info.dense_reward) rewards.push_back(ShortestFloatAsDouble(r));
+    j["dense_reward"] = std::move(rewards);
+  }
   return j;
 }
 
@@ -154,6 +176,14 @@ absl::StatusOr<EpisodeInfo> EpisodeInfoFromJson(const json& j, const std::string
     return absl::InvalidArgumentError(absl::StrCat(where, ": ", parsed.status().message()));
   }
   info.source = *parsed;
+  auto dense = j.find("dense_reward");  // optional
+  if (dense != j.end()) {
+    if (!dense->is_array()) return FieldError(where, "dense_reward", "a list of numbers");
+    for (const json& e : *dense) {
+      if (!e.is_number()) return FieldError(where, "dense_reward", "a list of numbers");
+      info.dense_reward.push_back(static_cast<float>(e.get<double>()));
+    }
+  }
   return info;
 }
 
@@ -541,7 +571,7 @@ bool operator==(const EpisodeInfo& a, const EpisodeInfo& b) {
   return a.id == b.id && a.task == b.task && a.instructions == b.instructions &&
          a.cameras == b.cameras && a.num_steps == b.num_steps && a.height == b.height &&
          a.width == b.width && a.labels == b.labels && a.failed_from == b.failed_from &&
-         a.success == b.success && a.source == b.source;
+         a.success == b.success && a.source == b.source && a.dense_reward == b.dense_reward;
 }
 
 absl::Status ValidateEpisodeInfo(const EpisodeInfo& info) {
@@ -589,6 +619,18 @@ absl::Status ValidateEpisodeInfo(const EpisodeInfo& info) {
   if (info.failed_from < -1 || info.failed_from >= info.num_steps) {
     return bad(absl::StrCat("failed_from = ", info.failed_from, " out of range [-1, ",
                             info.num_steps, ")"));
+  }
+  if (!info.dense_reward.empty()) {
+    if (static_cast<int>(info.dense_reward.size()) != info.num_steps) {
+      return bad(absl::StrCat(info.dense_reward.size(), " dense rewards for num_steps = ",
+                              info.num_steps, " (give one per step or none)"));
+    }
+    for (int t = 0; t < info.num_steps; ++t) {
+      if (!std::isfinite(info.dense_reward[t])) {
+        return bad(absl::StrCat("step ", t, ": dense reward ", info.dense_reward[t],
+                                " is not finite"));
+      }
+    }
   }
   return absl::OkStatus();
 }

@@ -45,6 +45,10 @@ struct EpisodeInfo {
   int failed_from = -1;
   bool success = false;
   EpisodeSource source = EpisodeSource::kExpert;
+  // (T) hand-engineered dense reward per step, or empty when the source has
+  // none (e.g. the staged distance reward of the MuJoCo suite, docs/SIM.md).
+  // Every value finite.
+  std::vector<float> dense_reward;
 
   int num_subtasks() const { return static_cast<int>(instructions.size()); }
   bool failed_at(int step) const { return failed_from >= 0 && step >= failed_from; }

@@ -1,6 +1,7 @@
 #include "model/evaluation.h"
 
 #include <algorithm>
+#include <cmath>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -48,19 +49,37 @@ absl::StatusOr<std::shared_ptr<const Subtasks>> SubtasksFor(const RewardModel& m
 
 struct Accumulator {
   int episodes = 0;
-  std::vector<double> predicted, truth;
+  std::vector<double> predicted, truth, truth_failure;
+  std::vector<double> dense_predicted, dense_truth;
   std::vector<int> predicted_subtask, true_subtask;
+  int64_t later = 0;
+  FailureDetection cursor, paper;
 };
+
+double EpicOrNaN(const std::vector<double>& a, const std::vector<double>& b) {
+  auto epic = EpicDistance(a, b);
+  return epic.ok() ? *epic : std::nan("");
+}
 
 EvalRow Finish(const std::string& split, const Accumulator& a) {
   EvalRow row;
   row.split = split;
   row.episodes = a.episodes;
   row.frames = static_cast<int>(a.truth.size());
-  auto epic = EpicDistance(a.predicted, a.truth);
-  row.epic = epic.ok() ? *epic : std::nan("");
+  row.epic = EpicOrNaN(a.predicted, a.truth);
+  row.epic_failure = EpicOrNaN(a.predicted, a.truth_failure);
+  row.epic_dense = EpicOrNaN(a.dense_predicted, a.dense_truth);
+  row.dense_frames = static_cast<int>(a.dense_truth.size());
   row.precision = SubtaskPrecision(a.predicted_subtask, a.true_subtask);
+  row.later_share = a.truth.empty() ? 0.0 : static_cast<double>(a.later) / static_cast<double>(a.truth.size());
+  row.cursor_detection = a.cursor;
+  row.paper_detection = a.paper;
   return row;
+}
+
+void AddDetection(const RelabelResult& detected, const EpisodeInfo& info, FailureDetection* out) {
+  out->frames.Add(detected.failed_from, info.failed_from, info.num_steps);
+  out->episodes.Add(detected.failed_from >= 0 ? 0 : -1, info.failed_from >= 0 ? 0 : -1, 1);
 }
 
 // The model's view of frames already loaded for every camera of an episode:
@@ -86,6 +105,16 @@ absl::StatusOr<std::vector<StepScore>> ScoreDatasetEpisode(const RewardModel& mo
   return model.ScoreEpisode(frames, *subtasks, 64, nullptr, options);
 }
 
+std::optional<CursorOptions> PaperCursorOptions(const Subtasks& subtasks) {
+  std::vector<double> p75 = subtasks.ThresholdsAt(75.0);
+  if (p75.empty()) return std::nullopt;
+  CursorOptions options;
+  options.advance_thresholds = p75;
+  options.failure_thresholds = p75;
+  options.failure_patience = 1;
+  return options;
+}
+
 absl::StatusOr<std::vector<EvalRow>> EvaluateEpisodes(const RewardModel& model,
                                                       const std::vector<const Episode*>& episodes,
                                                       bool monotonic) {
@@ -101,17 +130,35 @@ absl::StatusOr<std::vector<EvalRow>> EvaluateEpisodes(const RewardModel& model,
     options.monotonic = monotonic;
     ASSIGN_OR_RETURN(std::vector<StepScore> steps,
                      model.ScoreEpisode(frames, *subtasks, 64, nullptr, options));
+    // Failure detection runs the cursor over the per-step scores, whichever
+    // rule chose the subtasks above (the scores do not depend on it).
+    std::vector<std::vector<double>> scores;
+    for (const StepScore& s : steps) scores.push_back(s.score);
+    const RelabelResult by_cursor = RelabelScores(scores, model.CursorOptionsFor(*subtasks));
+    const std::optional<CursorOptions> paper = PaperCursorOptions(*subtasks);
+    std::optional<RelabelResult> by_paper;
+    if (paper.has_value()) by_paper = RelabelScores(scores, *paper);
+    const bool has_dense = static_cast<int>(info.dense_reward.size()) == info.num_steps;
     Accumulator& split = info.source == EpisodeSource::kExpert ? expert : other;
     for (Accumulator* a : {&split, &all}) {
       a->episodes++;
+      AddDetection(by_cursor, info, &a->cursor);
+      if (by_paper.has_value()) AddDetection(*by_paper, info, &a->paper);
       for (int t = 0; t < info.num_steps; ++t) {
         const int label = info.labels[static_cast<size_t>(t)];
         if (label < 0) continue;
         const bool failed = info.failed_at(t);
-        a->predicted.push_back(steps[static_cast<size_t>(t)].reward);
-        a->truth.push_back(GroundTruthReward(label, failed));
+        const StepScore& s = steps[static_cast<size_t>(t)];
+        a->predicted.push_back(s.reward);
+        a->truth.push_back(GroundTruthReward(label, false));
+        a->truth_failure.push_back(GroundTruthReward(label, failed));
+        if (has_dense) {
+          a->dense_predicted.push_back(s.reward);
+          a->dense_truth.push_back(info.dense_reward[static_cast<size_t>(t)]);
+        }
+        if (s.subtask > label) a->later++;
         // Identification precision counts the frames with a subtask to find.
-        a->predicted_subtask.push_back(steps[static_cast<size_t>(t)].subtask);
+        a->predicted_subtask.push_back(s.subtask);
         a->true_subtask.push_back(failed ? kUnlabelled : label);
       }
     }
@@ -127,16 +174,70 @@ absl::StatusOr<std::vector<EvalRow>> Evaluate(const RewardModel& model, const Da
   return EvaluateEpisodes(model, episodes, monotonic);
 }
 
+namespace {
+
+std::string Number(double v, const char* format = "%.3f") {
+  return std::isnan(v) ? std::string("-") : absl::StrFormat(format, v);
+}
+
+std::string Percent(double v) { return std::isnan(v) ? std::string("-") : absl::StrFormat("%.1f%%", 100.0 * v); }
+
+std::string Detection(const FailureDetection& d) {
+  if (d.frames.true_positive + d.frames.false_positive + d.frames.false_negative +
+          d.frames.true_negative == 0) {
+    return "- | - | - | -";
+  }
+  return absl::StrCat(Percent(d.frames.precision()), " | ", Percent(d.frames.recall()), " | ",
+                      Number(d.frames.f1(), "%.2f"), " | ", Number(d.episodes.f1(), "%.2f"));
+}
+
+}  // namespace
+
 std::string FormatEvalTable(const std::vector<EvalRow>& rows) {
-  std::string out = absl::StrFormat("%-12s %9s %8s %10s %10s\n", "split", "episodes", "frames",
-                                    "EPIC", "precision");
+  std::string out =
+      "| split | episodes | frames | EPIC labels | EPIC failure -1 | EPIC dense | precision | "
+      "later subtask |\n|---|---|---|---|---|---|---|---|\n";
   for (const EvalRow& r : rows) {
     if (r.frames == 0) {
-      absl::StrAppendFormat(&out, "%-12s %9d %8d %10s %10s\n", r.split, r.episodes, r.frames, "-", "-");
-    } else {
-      absl::StrAppendFormat(&out, "%-12s %9d %8d %10.4f %9.1f%%\n", r.split, r.episodes, r.frames,
-                            r.epic, 100.0 * r.precision);
+      absl::StrAppendFormat(&out, "| %s | %d | 0 | - | - | - | - | - |\n", r.split, r.episodes);
+      continue;
     }
+    absl::StrAppendFormat(&out, "| %s | %d | %d | %s | %s | %s | %s | %s |\n", r.split, r.episodes,
+                          r.frames, Number(r.epic), Number(r.epic_failure), Number(r.epic_dense),
+                          Percent(r.precision), Percent(r.later_share));
+  }
+  out += "\nfailure detection (per frame: precision | recall | F1; per episode: F1)\n\n"
+         "| split | cursor P | cursor R | cursor F1 | cursor episode F1 | paper P | paper R | "
+         "paper F1 | paper episode F1 |\n|---|---|---|---|---|---|---|---|---|\n";
+  for (const EvalRow& r : rows) {
+    absl::StrAppendFormat(&out, "| %s | %s | %s |\n", r.split, Detection(r.cursor_detection),
+                          Detection(r.paper_detection));
+  }
+  return out;
+}
+
+nlohmann::json EvalRowsToJson(const std::vector<EvalRow>& rows) {
+  auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+  auto detection = [&num](const FailureDetection& d) {
+    return nlohmann::json{{"frame_precision", num(d.frames.precision())},
+                          {"frame_recall", num(d.frames.recall())},
+                          {"frame_f1", d.frames.f1()},
+                          {"episode_precision", num(d.episodes.precision())},
+                          {"episode_recall", num(d.episodes.recall())},
+                          {"episode_f1", d.episodes.f1()}};
+  };
+  nlohmann::json out = nlohmann::json::object();
+  for (const EvalRow& r : rows) {
+    out[r.split] = {{"episodes", r.episodes},
+                    {"frames", r.frames},
+                    {"epic_labels", num(r.epic)},
+                    {"epic_failure", num(r.epic_failure)},
+                    {"epic_dense", num(r.epic_dense)},
+                    {"dense_frames", r.dense_frames},
+                    {"precision", num(r.precision)},
+                    {"later_share", num(r.later_share)},
+                    {"cursor_detection", detection(r.cursor_detection)},
+                    {"paper_detection", detection(r.paper_detection)}};
   }
   return out;
 }

@@ -17,11 +17,11 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     TrainOptions, steps, batch_size, lr, beta1, beta2, weight_decay, warmup_steps,
     warmup_fraction, grad_clip, reward_loss, epic_samples, canonical_pool, use_progressive,
     progressive_epsilon, progressive_max_offset, progressive_sum, use_contrastive, temperature,
-    schedule, use_failures, shift_pad, color_jitter, tube_augmentation, val_fraction, eval_every,
+    schedule, use_failures, failure_reward, failure_ranking, shift_pad, color_jitter, tube_augmentation, val_fraction, eval_every,
     patience, seed, threads, log_every, init_model)
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(InferenceOptions, eta, advance_percentile,
-                                                failure_percentile, failure_patience)
+                                                failure_percentile, failure_patience, calibration)
 
 nlohmann::json ToJson(const ArchitectureOptions& options) { return options; }
 nlohmann::json ToJson(const TrainOptions& options) { return options; }
@@ -93,6 +93,10 @@ absl::Status Validate(const TrainOptions& o) {
   if (o.canonical_pool < 0) return Invalid("canonical_pool must be >= 0");
   if (o.progressive_max_offset < 1) return Invalid("progressive_max_offset must be >= 1");
   if (!(o.temperature > 0)) return Invalid("temperature must be > 0");
+  if (o.failure_reward != "minus_one" && o.failure_reward != "honest") {
+    return Invalid("failure_reward must be minus_one or honest");
+  }
+  if (!(o.failure_ranking >= 0)) return Invalid("failure_ranking must be >= 0");
   if (o.schedule != "sum" && o.schedule != "alternate") {
     return Invalid("schedule must be sum or alternate");
   }
@@ -112,6 +116,9 @@ absl::Status Validate(const InferenceOptions& o) {
     return Invalid("percentiles must be in [0, 100]");
   }
   if (o.failure_patience < 1) return Invalid("failure_patience must be >= 1");
+  if (o.calibration != "validation" && o.calibration != "fixed") {
+    return Invalid("calibration must be validation or fixed");
+  }
   return absl::OkStatus();
 }
 

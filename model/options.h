@@ -81,6 +81,14 @@ struct TrainOptions {
   double temperature = 0.1;
   std::string schedule = "sum";          // "sum" | "alternate" (reference)
   bool use_failures = true;              // train on failure phases if present
+  // Target reward of a window in a failure phase: "minus_one" (-1, the
+  // reference's convention) or "honest" (label + 1: the state's own
+  // progress; the failure is taught by the contrastive failure class).
+  std::string failure_reward = "minus_one";
+  // Weight of the failure ranking term (0 = off): a failed window, paired
+  // with every subtask of its task, scores below a window of the same
+  // episode before its failure, by a margin of progressive_epsilon.
+  double failure_ranking = 0.0;
 
   // Augmentation.
   int shift_pad = 3;                     // random shift in pixels (0 = off)
@@ -104,6 +112,11 @@ struct InferenceOptions {
   double failure_percentile = 5.0;       // failure thresholds F_k
   // Consecutive low-score steps before a cursor declares failure.
   int failure_patience = 4;
+  // "validation": after training, choose the advance and failure percentiles
+  // and the patience per task on the validation split (calibration.h), the
+  // values above being the fallback; "fixed": use them as given (the
+  // paper's rule: 75 / 75 / 1).
+  std::string calibration = "validation";
 };
 
 nlohmann::json ToJson(const ArchitectureOptions& options);

@@ -34,6 +34,10 @@ int SubtaskCursor::Update(const std::vector<double>& scores) {
       (options_.advance_thresholds.empty() ||
        scores[nxt] > options_.advance_thresholds[nxt])) {
     cursor_ = nxt;
+    // A run of low scores belongs to the subtask it was seen in: the new
+    // subtask starts with a clean slate, so a failure can never be dated
+    // before the advance that preceded it.
+    below_since_ = -1;
   }
 
   // Failure is judged on the subtask the cursor holds after this step's

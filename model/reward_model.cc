@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <deque>
 #include <filesystem>
 #include <optional>
@@ -37,11 +38,24 @@ class SubtasksImpl : public Subtasks {
   const std::vector<double>& advance_thresholds() const override { return advance_; }
   const std::vector<double>& failure_thresholds() const override { return failure_; }
   double max_expert_reward() const override { return max_reward_; }
+  double reward_offset() const override { return offset_; }
+  double reward_scale() const override { return scale_; }
+  int failure_patience() const override { return patience_; }
+  std::vector<double> ThresholdsAt(double percentile) const override {
+    for (const auto& [q, values] : percentiles_) {
+      if (std::abs(q - percentile) < 1e-9) return values;
+    }
+    return {};
+  }
   const torch::Tensor& z() const { return z_; }  // (m, D)
 
   std::vector<double> advance_;
   std::vector<double> failure_;
+  std::vector<std::pair<double, std::vector<double>>> percentiles_;
   double max_reward_ = 1.0;
+  double offset_ = 0.0;
+  double scale_ = 1.0;
+  int patience_ = 0;
 
  private:
   std::vector<std::string> instructions_;
@@ -66,7 +80,11 @@ class RewardModelImpl : public RewardModel {
       auto subtasks = BuildSubtasks(task.instructions);
       subtasks->advance_ = task.advance_thresholds;
       subtasks->failure_ = task.failure_thresholds;
-      subtasks->max_reward_ = task.max_expert_reward > 0 ? task.max_expert_reward : 1.0;
+      subtasks->max_reward_ = task.max_expert_reward;
+      subtasks->offset_ = task.reward_offset;
+      subtasks->scale_ = task.reward_scale > 0 ? task.reward_scale : 1.0;
+      subtasks->patience_ = task.failure_patience;
+      subtasks->percentiles_ = task.score_percentiles;
       task_subtasks_.emplace_back(task.name, std::move(subtasks));
     }
   }
@@ -94,7 +112,9 @@ class RewardModelImpl : public RewardModel {
     }
     try {
       std::shared_ptr<SubtasksImpl> subtasks = BuildSubtasks(instructions);
-      subtasks->max_reward_ = manifest_.max_expert_reward > 0 ? manifest_.max_expert_reward : 1.0;
+      subtasks->max_reward_ = manifest_.max_expert_reward;
+      subtasks->offset_ = manifest_.reward_offset;
+      subtasks->scale_ = manifest_.reward_scale > 0 ? manifest_.reward_scale : 1.0;
       return std::shared_ptr<const Subtasks>(std::move(subtasks));
     } catch (const c10::Error& e) {
       return absl::InternalError(absl::StrCat("subtask embedding failed: ", e.what_without_backtrace()));
@@ -346,7 +366,7 @@ class RewardModelImpl : public RewardModel {
     for (int64_t i = 0; i < b; ++i) {
       StepScore& s = out[static_cast<size_t>(i)];
       s.reward = reward_a[i];
-      s.normalized_reward = s.reward / subtasks.max_expert_reward();
+      s.normalized_reward = (s.reward - subtasks.reward_offset()) / subtasks.reward_scale();
     }
     return out;
   }
@@ -360,7 +380,8 @@ CursorOptions RewardModel::CursorOptionsFor(const Subtasks& subtasks) const {
   CursorOptions options;
   options.advance_thresholds = subtasks.advance_thresholds();
   options.failure_thresholds = subtasks.failure_thresholds();
-  options.failure_patience = manifest().inference.failure_patience;
+  options.failure_patience = subtasks.failure_patience() > 0 ? subtasks.failure_patience()
+                                                             : manifest().inference.failure_patience;
   return options;
 }
 

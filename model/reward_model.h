@@ -31,7 +31,22 @@ struct TaskInfo {
   std::vector<std::string> instructions;     // (m)
   std::vector<double> advance_thresholds;    // (m) T_k, percentile of s_k
   std::vector<double> failure_thresholds;    // (m) F_k
-  double max_expert_reward = 1.0;            // normalisation constant
+  // Consecutive low steps before the cursor fails; 0 = the model's
+  // InferenceOptions::failure_patience.
+  int failure_patience = 0;
+  // The percentiles the calibration chose (informational; the thresholds
+  // above are what the cursor uses).
+  double advance_percentile = 0.0;
+  double failure_percentile = 0.0;
+  // Score percentiles per subtask over the calibration experts:
+  // (percentile, (m) thresholds) pairs, for cursor rules other than the
+  // calibrated one (e.g. the paper's 75th percentile). May be empty.
+  std::vector<std::pair<double, std::vector<double>>> score_percentiles;
+  // Normalisation: normalized = (reward - reward_offset) / reward_scale, so
+  // that expert episodes start near 0 and reach 1 (calibration.h).
+  double reward_offset = 0.0;
+  double reward_scale = 1.0;
+  double max_expert_reward = 1.0;            // largest raw expert reward seen
 };
 
 // The manifest of a model artefact (manifest.json).
@@ -41,6 +56,10 @@ struct ModelManifest {
   ArchitectureOptions architecture;
   InferenceOptions inference;
   std::vector<TaskInfo> tasks;
+  // Normalisation for instructions that are not a training task (over all
+  // tasks' experts).
+  double reward_offset = 0.0;
+  double reward_scale = 1.0;
   double max_expert_reward = 1.0;            // over all tasks
   std::string data_digest;                   // Dataset::digest() of the training data
   nlohmann::json training = nlohmann::json::object();  // train options, steps run
@@ -62,12 +81,19 @@ class Subtasks {
   virtual const std::vector<double>& advance_thresholds() const = 0;
   virtual const std::vector<double>& failure_thresholds() const = 0;
   virtual double max_expert_reward() const = 0;
+  // normalized_reward = (reward - reward_offset()) / reward_scale().
+  virtual double reward_offset() const = 0;
+  virtual double reward_scale() const = 0;  // > 0
+  // Failure patience of this task's calibrated cursor; 0 = the model's.
+  virtual int failure_patience() const = 0;
+  // Thresholds at a stored score percentile (see TaskInfo), or empty.
+  virtual std::vector<double> ThresholdsAt(double percentile) const = 0;
 };
 
 struct StepScore {
   int subtask = 0;                 // inferred subtask i_hat (or the cursor)
   double reward = 0.0;             // raw f(v, z_i_hat)
-  double normalized_reward = 0.0;  // reward / max expert reward
+  double normalized_reward = 0.0;  // (reward - offset) / scale, see TaskInfo
   std::vector<double> similarity;  // (m) (cos(v_t, z_i) + 1) / 2
   std::vector<double> score;       // (m) similarity + eta * (m - 1 - i)
   bool failed = false;             // cursor sessions: failure detected

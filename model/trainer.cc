@@ -17,7 +17,9 @@
 #include "absl/strings/str_format.h"
 #include "glog/logging.h"
 #include "model/evaluation.h"
+#include "model/calibration.h"
 #include "model/internal/losses.h"
+#include "model/internal/sampling.h"
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
 #include "model/metrics.h"
@@ -43,7 +45,7 @@ struct EpisodeEntry {
 struct TaskEntry {
   std::string name;
   std::vector<std::string> instructions;
-  int first_global = 0;  // global subtask id of subtask 0
+  std::vector<int> classes;  // (m) subtask -> distinct-instruction class
 };
 
 std::string NowIso8601() {
@@ -309,6 +311,9 @@ class Trainer {
     train_json["steps_run"] = result.steps_run;
     train_json["stopped_early"] = result.stopped_early;
     train_json["best_step"] = result.best_step;
+    train_json["contrastive_classes"] = all_instructions_.size();
+    train_json["train_episodes"] = train_episodes_.size();
+    train_json["validation_episodes"] = val_.size();
     train_json["seconds"] =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     manifest.training = train_json;
@@ -337,18 +342,13 @@ class Trainer {
  private:
   absl::Status IndexData() {
     if (data_.num_episodes() == 0) return absl::InvalidArgumentError("the dataset has no episodes");
-    std::vector<int> order(static_cast<size_t>(data_.num_episodes()));
-    for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
-    // Validation split: a seeded shuffle of the episodes.
-    std::mt19937_64 split_rng(train_.seed ^ 0x5eedULL);
-    std::shuffle(order.begin(), order.end(), split_rng);
-    int n_val = 0;
-    if (train_.val_fraction > 0 && data_.num_episodes() > 1) {
-      n_val = std::max(1, static_cast<int>(std::lround(train_.val_fraction * data_.num_episodes())));
-      n_val = std::min(n_val, data_.num_episodes() - 1);
-    }
-    for (size_t rank = 0; rank < order.size(); ++rank) {
-      const Episode& episode = data_.episode(order[rank]);
+    // Validation split: a seeded shuffle, stratified by source.
+    std::vector<EpisodeSource> sources;
+    for (int i = 0; i < data_.num_episodes(); ++i) sources.push_back(data_.episode(i).info().source);
+    const std::vector<int> val_index = ValidationSplit(sources, train_.val_fraction, train_.seed);
+    std::vector<std::vector<std::string>> task_instructions;
+    for (int index = 0; index < data_.num_episodes(); ++index) {
+      const Episode& episode = data_.episode(index);
       const EpisodeInfo& info = episode.info();
       if (info.height != arch_.frame_size || info.width != arch_.frame_size) {
         return absl::InvalidArgumentError(absl::StrFormat(
@@ -377,10 +377,10 @@ class Trainer {
       }
       if (entry.task < 0) {
         entry.task = static_cast<int>(tasks_.size());
-        tasks_.push_back({info.task, info.instructions, static_cast<int>(all_instructions_.size())});
-        for (const auto& s : info.instructions) all_instructions_.push_back(s);
+        tasks_.push_back({info.task, info.instructions, {}});
+        task_instructions.push_back(info.instructions);
       }
-      if (static_cast<int>(rank) < n_val) {
+      if (std::binary_search(val_index.begin(), val_index.end(), index)) {
         val_.push_back(&episode);
         continue;
       }
@@ -393,6 +393,10 @@ class Trainer {
       }
     }
     if (samples_.empty()) return absl::InvalidArgumentError("the training split has no labelled steps");
+    // Contrastive classes and embedding rows: one per distinct instruction.
+    SubtaskClasses classes = BuildSubtaskClasses(task_instructions);
+    all_instructions_ = std::move(classes.instructions);
+    for (size_t t = 0; t < tasks_.size(); ++t) tasks_[t].classes = std::move(classes.classes[t]);
     LOG(INFO) << "training on " << train_episodes_.size() << " episodes (" << samples_.size()
               << " labelled steps, " << tasks_.size() << " task(s)); validating on " << val_.size();
     return absl::OkStatus();
@@ -401,13 +405,15 @@ class Trainer {
   const EpisodeInfo& InfoOf(const Sample& s) const {
     return train_episodes_[static_cast<size_t>(s.episode)].episode->info();
   }
-  int GlobalSubtask(const Sample& s) const {
+  // The contrastive class (= embedding row) of the window's subtask: its
+  // distinct instruction.
+  int SubtaskClass(const Sample& s) const {
     const EpisodeEntry& e = train_episodes_[static_cast<size_t>(s.episode)];
-    return tasks_[static_cast<size_t>(e.task)].first_global + InfoOf(s).labels[static_cast<size_t>(s.step)];
+    return tasks_[static_cast<size_t>(e.task)].classes[static_cast<size_t>(InfoOf(s).labels[static_cast<size_t>(s.step)])];
   }
   bool Failed(const Sample& s) const { return InfoOf(s).failed_at(s.step); }
   float TrueReward(const Sample& s) const {
-    return static_cast<float>(GroundTruthReward(InfoOf(s).labels[static_cast<size_t>(s.step)], Failed(s)));
+    return TrainingTargetReward(InfoOf(s), s.step, train_.failure_reward == "minus_one");
   }
   Sample Draw() {
     std::uniform_int_distribution<size_t> pick(0, samples_.size() - 1);
@@ -439,9 +445,23 @@ class Trainer {
         const Sample& a = anchors[static_cast<size_t>(i)];
         const EpisodeInfo& info = InfoOf(a);
         if (info.source != EpisodeSource::kExpert || Failed(a)) continue;
-        const int later = std::min(a.step + offset(rng_), info.num_steps - 1);
-        if (info.labels[static_cast<size_t>(later)] < 0) continue;
+        const int later = ProgressivePartnerStep(info, a.step, offset(rng_));
+        if (later < 0) continue;
         progressive.emplace_back(i, batch.Add({a.episode, later}));
+      }
+    }
+    // Failure ranking: each failed anchor against a window of its episode
+    // from the 20 steps before the failure.
+    std::vector<std::pair<int, int>> ranking;  // (failed anchor, earlier window)
+    if (run_reward && train_.failure_ranking > 0) {
+      for (int i = 0; i < b; ++i) {
+        const Sample& a = anchors[static_cast<size_t>(i)];
+        const EpisodeInfo& info = InfoOf(a);
+        if (!Failed(a) || info.failed_from < 1) continue;
+        std::uniform_int_distribution<int> before(std::max(0, info.failed_from - 20), info.failed_from - 1);
+        const int step = before(rng_);
+        if (info.labels[static_cast<size_t>(step)] < 0) continue;
+        ranking.emplace_back(i, batch.Add({a.episode, step}));
       }
     }
     // Canonical samples.
@@ -465,7 +485,7 @@ class Trainer {
     std::vector<int64_t> gid;
     std::vector<float> truth;
     for (const Sample& w : all) {
-      gid.push_back(GlobalSubtask(w));
+      gid.push_back(SubtaskClass(w));
       truth.push_back(TrueReward(w));
     }
     torch::Tensor gid_t = torch::tensor(gid, torch::kInt64);
@@ -500,6 +520,25 @@ class Trainer {
                                              train_.progressive_epsilon, train_.progressive_sum);
         p.progressive = prog.item<double>();
         loss = loss + prog;
+      }
+      if (!ranking.empty()) {
+        // Every subtask of the failed window's task, so that whichever
+        // subtask inference picks for it, its reward was trained.
+        std::vector<int64_t> rows, classes, earlier;
+        for (const auto& [anchor, before] : ranking) {
+          const EpisodeEntry& e = train_episodes_[static_cast<size_t>(all[static_cast<size_t>(anchor)].episode)];
+          for (int c : tasks_[static_cast<size_t>(e.task)].classes) {
+            rows.push_back(anchor);
+            classes.push_back(c);
+            earlier.push_back(before);
+          }
+        }
+        torch::Tensor failed_reward = net_->Reward(temporal.index_select(0, torch::tensor(rows)),
+                                                   z_all.index_select(0, torch::tensor(classes)));  // (R)
+        torch::Tensor earlier_reward = reward.index_select(0, torch::tensor(earlier));              // (R)
+        torch::Tensor rank = torch::relu(train_.progressive_epsilon + failed_reward - earlier_reward).mean();
+        p.failure_ranking = rank.item<double>();
+        loss = loss + train_.failure_ranking * rank;
       }
     }
     if (run_contrastive) {
@@ -550,40 +589,92 @@ class Trainer {
     return rows;
   }
 
-  // Per-subtask thresholds (percentiles of the scores of expert frames with
-  // that label) and the largest reward on the expert data.
+  // One episode scored by the model, with its ground truth.
+  absl::StatusOr<ScoredEpisode> ScoreForCalibration(const RewardModel& model, const Episode& episode) {
+    ASSIGN_OR_RETURN(std::vector<StepScore> steps, ScoreDatasetEpisode(model, episode));
+    ScoredEpisode out;
+    const EpisodeInfo& info = episode.info();
+    for (const StepScore& step : steps) {
+      out.scores.push_back(step.score);
+      out.rewards.push_back(step.reward);
+    }
+    out.labels = info.labels;
+    out.failed_from = info.failed_from;
+    out.expert = info.source == EpisodeSource::kExpert;
+    return out;
+  }
+
+  // Cursor thresholds, patience and reward normalisation per task: the
+  // thresholds are percentiles over the expert episodes of the training
+  // split; the percentiles and patience are chosen on the validation split
+  // (calibration.h). Validation episodes never set a threshold. Writes what
+  // was chosen and measured into manifest->training["calibration"].
   absl::Status Calibrate(ModelManifest* manifest) {
     ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, MakeRewardModel(net_, *manifest));
-    double global_max = -std::numeric_limits<double>::infinity();
+    CursorCalibrationOptions options;
+    options.choose = inference_.calibration == "validation";
+    options.advance_percentile = inference_.advance_percentile;
+    options.failure_percentile = inference_.failure_percentile;
+    options.failure_patience = inference_.failure_patience;
+    std::vector<double> table = options.advance_grid;
+    table.insert(table.end(), options.failure_grid.begin(), options.failure_grid.end());
+    table.push_back(inference_.advance_percentile);
+    table.push_back(inference_.failure_percentile);
+    std::sort(table.begin(), table.end());
+    table.erase(std::unique(table.begin(), table.end()), table.end());
+
+    std::vector<ScoredEpisode> all_fit;
+    nlohmann::json report = nlohmann::json::object();
     for (TaskInfo& task : manifest->tasks) {
-      const size_t m = task.instructions.size();
-      std::vector<std::vector<double>> scores(m);
-      double task_max = -std::numeric_limits<double>::infinity();
-      ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, model->TaskSubtasks(task.name));
-      for (int e = 0; e < data_.num_episodes(); ++e) {
-        const Episode& episode = data_.episode(e);
-        const EpisodeInfo& info = episode.info();
+      const int m = static_cast<int>(task.instructions.size());
+      std::vector<ScoredEpisode> fit, select;
+      for (const EpisodeEntry& e : train_episodes_) {
+        const EpisodeInfo& info = e.episode->info();
         if (info.task != task.name || info.source != EpisodeSource::kExpert) continue;
-        ASSIGN_OR_RETURN(std::vector<StepScore> steps, ScoreDatasetEpisode(*model, episode));
-        for (size_t t = 0; t < steps.size(); ++t) {
-          task_max = std::max(task_max, steps[t].reward);
-          const int label = info.labels[t];
-          if (label >= 0 && !info.failed_at(static_cast<int>(t))) {
-            scores[static_cast<size_t>(label)].push_back(steps[t].score[static_cast<size_t>(label)]);
-          }
-        }
+        ASSIGN_OR_RETURN(ScoredEpisode scored, ScoreForCalibration(*model, *e.episode));
+        fit.push_back(std::move(scored));
       }
-      task.advance_thresholds.assign(m, 0.0);
-      task.failure_thresholds.assign(m, 0.0);
-      for (size_t k = 0; k < m; ++k) {
-        if (scores[k].empty()) continue;  // 0: no constraint learned
-        task.advance_thresholds[k] = Percentile(scores[k], inference_.advance_percentile);
-        task.failure_thresholds[k] = Percentile(scores[k], inference_.failure_percentile);
+      for (const Episode* episode : val_) {
+        if (episode->info().task != task.name) continue;
+        ASSIGN_OR_RETURN(ScoredEpisode scored, ScoreForCalibration(*model, *episode));
+        select.push_back(std::move(scored));
       }
-      task.max_expert_reward = task_max > 1e-6 ? task_max : 1.0;
-      global_max = std::max(global_max, task_max);
+      const CursorCalibration cal = CalibrateCursor(fit, select, m, options);
+      task.advance_thresholds = cal.cursor.advance_thresholds;
+      task.failure_thresholds = cal.cursor.failure_thresholds;
+      task.failure_patience = cal.failure_patience;
+      task.advance_percentile = cal.advance_percentile;
+      task.failure_percentile = cal.failure_percentile;
+      task.score_percentiles.clear();
+      for (double q : table) task.score_percentiles.emplace_back(q, ScoreThresholds(fit, m, q));
+      const RewardNormalization norm = FitRewardNormalization(fit);
+      task.reward_offset = norm.offset;
+      task.reward_scale = norm.scale;
+      double task_max = -std::numeric_limits<double>::infinity();
+      for (const ScoredEpisode& e : fit) {
+        for (double r : e.rewards) task_max = std::max(task_max, r);
+      }
+      task.max_expert_reward = std::isfinite(task_max) ? task_max : 0.0;
+      int select_failed = 0;
+      for (const ScoredEpisode& e : select) select_failed += e.failed_from >= 0 ? 1 : 0;
+      auto finite_or_null = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+      report[task.name] = {{"fit_expert_episodes", fit.size()},
+                           {"select_episodes", select.size()},
+                           {"select_failed_episodes", select_failed},
+                           {"advance_percentile", cal.advance_percentile},
+                           {"failure_percentile", cal.failure_percentile},
+                           {"failure_patience", cal.failure_patience},
+                           {"select_expert_cursor_precision", finite_or_null(cal.expert_precision)},
+                           {"select_failure_f1", finite_or_null(cal.failure_f1)}};
+      for (auto& e : fit) all_fit.push_back(std::move(e));
     }
-    manifest->max_expert_reward = global_max > 1e-6 ? global_max : 1.0;
+    const RewardNormalization norm = FitRewardNormalization(all_fit);
+    manifest->reward_offset = norm.offset;
+    manifest->reward_scale = norm.scale;
+    double global_max = -std::numeric_limits<double>::infinity();
+    for (const TaskInfo& task : manifest->tasks) global_max = std::max(global_max, task.max_expert_reward);
+    manifest->max_expert_reward = std::isfinite(global_max) ? global_max : 0.0;
+    manifest->training["calibration"] = report;
     return absl::OkStatus();
   }
 
@@ -605,9 +696,9 @@ class Trainer {
 ProgressCallback LogProgress() {
   return [](const TrainProgress& p) {
     std::string line = absl::StrFormat(
-        "step %d/%d  loss %.4f  epic %.4f  prog %.4f  cont %.4f  lr %.2e  %.2f steps/s  ETA %.0fs"
-        "  (%d windows, %d frames: data %.0f ms, fwd %.0f ms, bwd %.0f ms)",
-        p.step, p.total_steps, p.loss, p.epic, p.progressive, p.contrastive, p.lr,
+        "step %d/%d  loss %.4f  epic %.4f  prog %.4f  cont %.4f  rank %.4f  lr %.2e  %.2f steps/s"
+        "  ETA %.0fs  (%d windows, %d frames: data %.0f ms, fwd %.0f ms, bwd %.0f ms)",
+        p.step, p.total_steps, p.loss, p.epic, p.progressive, p.contrastive, p.failure_ranking, p.lr,
         p.steps_per_second, p.eta_seconds, p.windows, p.frames, p.data_ms, p.forward_ms,
         p.backward_ms);
     if (p.validated) {

@@ -11,6 +11,8 @@ set -euo pipefail
 PACKAGES=(
   # Toolchain
   build-essential cmake ninja-build ccache pkg-config git
+  # Experiment runner (scripts/experiment.sh: JSON to markdown)
+  jq
   # Neural networks (LibTorch CPU) and a fast BLAS for it
   libtorch-dev libopenblas0-openmp
   # RPC

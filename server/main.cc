@@ -13,6 +13,7 @@
 #include "absl/strings/match.h"
 #include "absl/time/clock.h"
 #include "glog/logging.h"
+#include "model/runtime.h"
 #include "server/reward_server.h"
 
 ABSL_FLAG(std::string, repository, "./models",
@@ -67,6 +68,7 @@ int main(int argc, char** argv) {
   absl::SetFlagsUsageConfig(usage);
   absl::ParseCommandLine(argc, argv);
   google::InitGoogleLogging(argv[0]);
+  reds::TuneAllocatorForTensors();
   FLAGS_logtostderr = true;
 
   reds::ServerOptions options;

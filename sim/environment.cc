@@ -317,6 +317,7 @@ absl::StatusOr<SimObservation> SimEnvironment::Impl::Observe() {
   obs.completed = task->Completed(m, data);
   obs.subtask = std::min(obs.completed, task->info().num_subtasks() - 1);
   obs.success = obs.completed >= task->num_predicates();
+  obs.dense_reward = task->DenseReward(m, data);
   obs.frames.reserve(cameras.size());
   for (const mjvCamera& camera : cameras) {
     ASSIGN_OR_RETURN(cv::Mat frame, renderer->Render(m, data, camera, tweaks));

@@ -252,6 +252,7 @@ absl::StatusOr<SimEpisode> RunSimEpisode(SimEnvironment& env, SimPolicyKind kind
     for (size_t c = 0; c < o.frames.size(); ++c) episode.frames[c].push_back(std::move(o.frames[c]));
     episode.states.push_back(o.state);
     episode.honest_labels.push_back(o.subtask);
+    episode.info.dense_reward.push_back(static_cast<float>(o.dense_reward));
   };
   int latched = 0;
   std::vector<int> labels;

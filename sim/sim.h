@@ -98,6 +98,10 @@ struct SimObservation {
   int completed = 0;    // subtasks whose predicates hold now (honest, may go back)
   int subtask = 0;      // ongoing subtask = min(completed, m - 1)
   bool success = false; // every predicate of the task holds now
+  // Hand-engineered staged reward of the current state, in [0, m]: the number
+  // of subtasks completed now (honest) plus the progress within the ongoing
+  // one, from distances and joint values (formulas in docs/SIM.md).
+  double dense_reward = 0;
   bool done = false;    // max_steps reached
   int step = 0;         // Step calls since Reset
 };
@@ -162,7 +166,9 @@ std::unique_ptr<SimPolicy> MakeSimPolicy(const SimEnvironment& env, SimPolicyKin
 
 // One recorded episode, ready for DatasetWriter::Add(info, frames).
 struct SimEpisode {
-  EpisodeInfo info;  // labels: latched for experts, honest for rollouts
+  // labels: latched for experts, honest for rollouts; dense_reward: one
+  // SimObservation::dense_reward per frame (never latched).
+  EpisodeInfo info;
   std::vector<std::vector<cv::Mat>> frames;  // [camera][step], max_steps + 1 frames
   std::vector<std::vector<double>> states;   // [step] low-dimensional state
   std::vector<std::array<double, 4>> actions;  // [step] max_steps actions

@@ -8,3 +8,9 @@ endif()
 if(REDS_BUILD_BENCHMARKS)
   add_subdirectory(benchmarks)
 endif()
+if(REDS_BUILD_SIM)
+  # The experiment runner (scripts/experiment.sh) in its reduced mode.
+  add_test(NAME experiment_runner_reduced
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/experiment_test.sh ${CMAKE_BINARY_DIR})
+  set_tests_properties(experiment_runner_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
+endif()

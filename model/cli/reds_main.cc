@@ -33,6 +33,7 @@
 #include "model/metrics.h"
 #include "model/plot.h"
 #include "model/reward_model.h"
+#include "model/runtime.h"
 #include "model/status_macros.h"
 #include "model/synthetic.h"
 #include "model/trainer.h"
@@ -81,6 +82,16 @@ ABSL_FLAG(bool, contrastive, true, "Supervised contrastive term.");
 ABSL_FLAG(double, temperature, 0.1, "Contrastive temperature.");
 ABSL_FLAG(std::string, schedule, "sum", "sum (paper) or alternate (reference).");
 ABSL_FLAG(bool, failures, true, "Train on failure phases when the data has them.");
+ABSL_FLAG(std::string, failure_reward, "minus_one",
+          "Target reward in a failure phase: minus_one (-1, the reference) or honest (label + 1).");
+ABSL_FLAG(double, failure_ranking, 0.0,
+          "Weight of the failure ranking term (a failed window, with every subtask, below a window "
+          "before its failure); 0 = off.");
+ABSL_FLAG(std::string, calibration, "validation",
+          "Cursor calibration: validation (choose percentiles and patience per task on the "
+          "validation split), fixed (use the percentile and patience flags), or paper (fixed "
+          "75/75/1).");
+ABSL_FLAG(std::string, json, "", "eval: also write the table as JSON to this file.");
 ABSL_FLAG(int, shift_pad, 3, "Random-shift augmentation in pixels (0 = off).");
 ABSL_FLAG(double, color_jitter, 0.1, "Colour jitter strength (0 = off).");
 ABSL_FLAG(bool, tube, false, "Same augmentation for all frames of a window.");
@@ -124,15 +135,15 @@ const std::vector<Command>& Commands() {
         "encoder_pooling", "conv_channels", "embed_dim", "layers", "heads", "dropout",
         "use_transformer", "use_subtask_embedding", "reward_loss", "epic_samples",
         "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
-        "failures", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
+        "failures", "failure_reward", "failure_ranking", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
         "log_every", "init_model", "eta", "advance_percentile", "failure_percentile",
-        "failure_patience", "seed", "threads"}},
+        "failure_patience", "calibration", "seed", "threads"}},
       {"score", "Score one episode: per-step CSV and a reward plot.",
        {"model", "episode", "csv", "plot", "monotonic", "threads"}},
       {"relabel", "Relabel the rollouts of a dataset with the model's cursor.",
        {"model", "data", "out", "threads"}},
       {"eval", "EPIC distance and subtask precision, expert vs non-expert.",
-       {"model", "data", "monotonic", "threads"}},
+       {"model", "data", "monotonic", "json", "threads"}},
       {"epic", "EPIC distance between two reward columns (one number per line).",
        {"pred", "truth"}},
       {"synth", "Write a dataset of the procedural synthetic_push task.",
@@ -261,6 +272,8 @@ absl::Status RunTrain() {
   train.temperature = absl::GetFlag(FLAGS_temperature);
   if (Given("schedule")) train.schedule = absl::GetFlag(FLAGS_schedule);
   train.use_failures = absl::GetFlag(FLAGS_failures);
+  train.failure_reward = absl::GetFlag(FLAGS_failure_reward);
+  train.failure_ranking = absl::GetFlag(FLAGS_failure_ranking);
   train.shift_pad = absl::GetFlag(FLAGS_shift_pad);
   train.color_jitter = absl::GetFlag(FLAGS_color_jitter);
   train.tube_augmentation = absl::GetFlag(FLAGS_tube);
@@ -275,6 +288,19 @@ absl::Status RunTrain() {
   inference.advance_percentile = absl::GetFlag(FLAGS_advance_percentile);
   inference.failure_percentile = absl::GetFlag(FLAGS_failure_percentile);
   inference.failure_patience = absl::GetFlag(FLAGS_failure_patience);
+  const std::string calibration = absl::GetFlag(FLAGS_calibration);
+  if (calibration == "paper") {
+    // REDS_SPEC.md: one threshold (75th percentile) to advance and to fail,
+    // a failure at the first step below it.
+    inference.calibration = "fixed";
+    inference.advance_percentile = 75.0;
+    inference.failure_percentile = 75.0;
+    inference.failure_patience = 1;
+  } else if (calibration == "validation" || calibration == "fixed") {
+    inference.calibration = calibration;
+  } else {
+    return absl::InvalidArgumentError("--calibration must be validation, fixed or paper");
+  }
 
   LOG(INFO) << "training " << train.steps << " steps on " << data->num_episodes() << " episodes ("
             << preset << " preset)";
@@ -344,6 +370,13 @@ absl::Status RunEval() {
   ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
   ASSIGN_OR_RETURN(std::vector<EvalRow> rows, Evaluate(*model, *data, absl::GetFlag(FLAGS_monotonic)));
   std::cout << FormatEvalTable(rows);
+  if (!absl::GetFlag(FLAGS_json).empty()) {
+    nlohmann::json json = EvalRowsToJson(rows);
+    json["monotonic"] = absl::GetFlag(FLAGS_monotonic);
+    std::ofstream f(absl::GetFlag(FLAGS_json));
+    f << json.dump(2) << "\n";
+    if (!f) return absl::InternalError("cannot write " + absl::GetFlag(FLAGS_json));
+  }
   return absl::OkStatus();
 }
 
@@ -433,6 +466,7 @@ int Main(int argc, char** argv) {
   }
   FLAGS_logtostderr = true;
   google::InitGoogleLogging(argv[0]);
+  TuneAllocatorForTensors();
   absl::Status status;
   if (name == "train") status = RunTrain();
   else if (name == "score") status = RunScore();

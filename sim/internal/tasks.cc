@@ -89,6 +89,34 @@ Vector2d RandomDirection(std::mt19937_64& rng) {
 
 constexpr double kReachTol = 0.008;  // waypoint reached (m)
 
+// Building blocks of the staged dense rewards (docs/SIM.md, "Dense reward").
+// Each task's reward is Completed() plus a progress term in [0, 1] for the
+// ongoing subtask, chosen so that it meets the next stage's value where the
+// predicate switches (continuous for an expert, except small steps up).
+
+// Length scale of the reach terms (m): 0.2 leaves a few percent of progress
+// at the usual start distance of 0.3-0.45 m.
+constexpr double kReachScale = 0.2;
+
+// 1 when `excess` (distance beyond a predicate's radius) is <= 0, falling
+// smoothly towards 0 with distance.
+double Closeness(double excess, double scale = kReachScale) {
+  return 1.0 - std::tanh(std::max(excess, 0.0) / scale);
+}
+
+// How much of the way from `from` to `to` the value `x` has covered, clamped
+// to [0, 1] (1 for an empty way).
+double Fraction(double x, double from, double to) {
+  const double way = to - from;
+  if (std::abs(way) < 1e-9) return 1.0;
+  return std::clamp((x - from) / way, 0.0, 1.0);
+}
+
+// Stage index plus in-stage progress.
+double Staged(int stage, double progress) {
+  return static_cast<double>(stage) + std::clamp(progress, 0.0, 1.0);
+}
+
 // ----------------------------------------------------------------------------
 // Articulated objects: drawer (slide), door (hinge), window (slide).
 
@@ -142,6 +170,23 @@ class ArticulatedTask : public SimTask {
     return std::abs(q - goal_) < spec_.tol ? 2 : 1;
   }
   int num_predicates() const override { return 2; }
+
+  // Reach the approach point, bring the joint from its start distance to the
+  // goal down to the goal tolerance, then the closeness of the joint to the
+  // goal.
+  double DenseReward(const mjModel* m, const mjData* d) const override {
+    const int stage = Completed(m, d);
+    const double q = d->qpos[qpos_];
+    if (stage == 0) {
+      const double distance = (Tcp(common_, d) - Approach(d, q)).norm();
+      return Staged(0, Closeness(distance - spec_.grab_radius));
+    }
+    if (stage == 1) {
+      // Distance-based, so that overshooting the goal lowers it too.
+      return Staged(1, Fraction(std::abs(q - goal_), std::abs(init_ - goal_), spec_.tol));
+    }
+    return Staged(2, 1.0 - std::abs(q - goal_) / spec_.tol);
+  }
 
   void State(const mjModel* m, const mjData* d, std::vector<double>* state) const override {
     state->push_back(d->qpos[qpos_]);
@@ -335,13 +380,28 @@ class ButtonTask : public SimTask {
   Vector3d Top(const mjData* d) const { return SitePos(d, site_); }
 
   int Completed(const mjModel* m, const mjData* d) const override {
-    if (Depth(d) > 0.015) return 2;
+    if (Depth(d) > kPressedDepth) return 2;
     const Vector3d tcp = Tcp(common_, d);
     const bool above = (tcp.head<2>() - rest_top_.head<2>()).norm() < 0.02 &&
                        tcp.z() < rest_top_.z() + scene::kFingerHalfZ + 0.02;
     return above ? 1 : 0;
   }
   int num_predicates() const override { return 2; }
+
+  // Reach the region above the button top (the first predicate), then press
+  // it the predicate's depth; 2 once pressed.
+  double DenseReward(const mjModel* m, const mjData* d) const override {
+    const int stage = Completed(m, d);
+    if (stage == 0) {
+      const Vector3d tcp = Tcp(common_, d);
+      const double side = (tcp.head<2>() - rest_top_.head<2>()).norm() - 0.02;
+      const double high = tcp.z() - (rest_top_.z() + scene::kFingerHalfZ + 0.02);
+      const double excess = std::hypot(std::max(side, 0.0), std::max(high, 0.0));
+      return Staged(0, Closeness(excess));
+    }
+    if (stage == 1) return Staged(1, Fraction(Depth(d), 0.0, kPressedDepth));
+    return 2.0;
+  }
 
   void State(const mjModel* m, const mjData* d, std::vector<double>* state) const override {
     state->push_back(Depth(d));
@@ -352,6 +412,7 @@ class ButtonTask : public SimTask {
   std::unique_ptr<SimExpert> MakeExpert() const override;
 
  private:
+  static constexpr double kPressedDepth = 0.015;
   int base_mocap_ = -1, qpos_ = -1, site_ = -1;
   Vector3d rest_top_ = Vector3d::Zero();
 };
@@ -422,6 +483,7 @@ class PushTask : public SimTask {
     q[0] = cube.x(), q[1] = cube.y(), q[2] = scene::kCubeHalf;
     q[3] = std::cos(yaw / 2), q[4] = 0, q[5] = 0, q[6] = std::sin(yaw / 2);
     goal_ = goal;
+    start_distance_ = (goal - cube).norm();
     SetMocap(d, common_.target_mocap, Vector3d(goal.x(), goal.y(), 0.004));
   }
 
@@ -430,10 +492,23 @@ class PushTask : public SimTask {
 
   int Completed(const mjModel* m, const mjData* d) const override {
     const Vector3d cube = Cube(d);
-    if (!Near(Tcp(common_, d), cube, 0.05)) return 0;
-    return (cube.head<2>() - goal_).norm() < 0.03 ? 2 : 1;
+    if (!Near(Tcp(common_, d), cube, kGrabRadius)) return 0;
+    return (cube.head<2>() - goal_).norm() < kGoalTol ? 2 : 1;
   }
   int num_predicates() const override { return 2; }
+
+  // Reach the cube, slide it from its start distance to the edge of the goal
+  // tolerance, then the closeness of the cube to the goal.
+  double DenseReward(const mjModel* m, const mjData* d) const override {
+    const int stage = Completed(m, d);
+    const Vector3d cube = Cube(d);
+    const double to_goal = (cube.head<2>() - goal_).norm();
+    if (stage == 0) {
+      return Staged(0, Closeness((Tcp(common_, d) - cube).norm() - kGrabRadius));
+    }
+    if (stage == 1) return Staged(1, Fraction(to_goal, start_distance_, kGoalTol));
+    return Staged(2, 1.0 - to_goal / kGoalTol);
+  }
 
   void State(const mjModel* m, const mjData* d, std::vector<double>* state) const override {
     Vector3d cube = Cube(d);
@@ -445,8 +520,11 @@ class PushTask : public SimTask {
   std::unique_ptr<SimExpert> MakeExpert() const override;
 
  private:
+  static constexpr double kGrabRadius = 0.05;  // TCP to cube centre
+  static constexpr double kGoalTol = 0.03;     // cube to goal (xy)
   int body_ = -1, qpos_ = -1;
   Vector2d goal_ = Vector2d::Zero();
+  double start_distance_ = 0;  // cube to goal (xy) at Reset
 };
 
 class PushExpert : public SimExpert {
@@ -535,6 +613,7 @@ class PegTask : public SimTask {
     SetMocap(d, hole_mocap_, Vector3d(hole.x(), hole.y(), 0));
     SetMocap(d, common_.target_mocap, Vector3d(0, 0, -0.5));  // the hole is the target
     peg_z0_ = scene::kPegHalfZ;
+    start_offset_ = (peg - hole).norm();
   }
 
   Vector3d Peg(const mjData* d) const { return BodyPos(d, body_); }
@@ -544,21 +623,51 @@ class PegTask : public SimTask {
 
   bool Grasped(const mjData* d) const {
     const double opening = FingerOpening(common_, d);
-    return Near(Tcp(common_, d), GraspPoint(d), 0.025) && opening > 0.006 && opening < 0.016;
+    return Near(Tcp(common_, d), GraspPoint(d), kGraspRadius) && opening > kEmptyOpening &&
+           opening < kClosedOpening;
   }
   bool Inserted(const mjData* d) const {
     const Vector3d hole = Hole(d);
-    return (Peg(d).head<2>() - hole.head<2>()).norm() < 0.012 && Bottom(d).z() < hole.z() - 0.015;
+    return (Peg(d).head<2>() - hole.head<2>()).norm() < kAxisTol &&
+           Bottom(d).z() < hole.z() - kInsertDepth;
   }
 
   int Completed(const mjModel* m, const mjData* d) const override {
     if (Inserted(d)) return 3;
     if (!Grasped(d)) return 0;
-    const bool lifted = Peg(d).z() > peg_z0_ + 0.05 ||
+    const bool lifted = Peg(d).z() > peg_z0_ + kLift ||
                         (Peg(d).head<2>() - Hole(d).head<2>()).norm() < 0.03;
     return lifted ? 2 : 1;
   }
   int num_predicates() const override { return 3; }
+
+  // Reach the grasp point (half) and close the fingers (half, weighted by
+  // the reach), lift the peg 0.05, carry it over the hole and lower it to
+  // the insertion depth, then the closeness to the hole axis and the depth.
+  double DenseReward(const mjModel* m, const mjData* d) const override {
+    const int stage = Completed(m, d);
+    const Vector3d hole = Hole(d);
+    const double offset = (Peg(d).head<2>() - hole.head<2>()).norm();
+    const double below_rim = hole.z() - Bottom(d).z();
+    if (stage == 0) {
+      const double reach =
+          Closeness((Tcp(common_, d) - GraspPoint(d)).norm() - kGraspRadius);
+      const double closed = Fraction(FingerOpening(common_, d), scene::kFingerOpen, kClosedOpening);
+      return Staged(0, reach * (0.5 + 0.5 * closed));
+    }
+    if (stage == 1) return Staged(1, Fraction(Peg(d).z(), peg_z0_, peg_z0_ + kLift));
+    if (stage == 2) {
+      // Lowering counts once the peg is over the hole (the gate), from 6 cm
+      // above the rim down to the insertion depth.
+      const double over = Fraction(offset, start_offset_, kAxisTol);
+      const double gate = Closeness(offset - kAxisTol, 0.01);
+      const double lower = Fraction(below_rim, -0.06, kInsertDepth);
+      return Staged(2, 0.7 * over + 0.3 * gate * lower);
+    }
+    const double centred = std::clamp(1.0 - offset / kAxisTol, 0.0, 1.0);
+    const double deeper = Fraction(below_rim, kInsertDepth, 2 * kInsertDepth);
+    return Staged(3, 0.5 * centred + 0.5 * deeper);
+  }
 
   void State(const mjModel* m, const mjData* d, std::vector<double>* state) const override {
     Vector3d peg = Peg(d);
@@ -571,9 +680,18 @@ class PegTask : public SimTask {
   std::unique_ptr<SimExpert> MakeExpert() const override;
 
  private:
+  static constexpr double kGraspRadius = 0.025;    // TCP to the grasp point
+  static constexpr double kClosedOpening = 0.016;  // finger opening below this: closed on the peg,
+  // unless below this too: closed on nothing. A squeezed peg leaves ~0.0057;
+  // with 0.006 the honest grasp flickered off mid-carry in 12 of 50 experts.
+  static constexpr double kEmptyOpening = 0.003;
+  static constexpr double kLift = 0.05;          // lifted this far
+  static constexpr double kAxisTol = 0.012;      // peg centre to hole axis (xy)
+  static constexpr double kInsertDepth = 0.015;  // peg bottom below the rim
   int body_ = -1, qpos_ = -1, grasp_site_ = -1, bottom_site_ = -1, hole_site_ = -1;
   int hole_mocap_ = -1;
   double peg_z0_ = 0;
+  double start_offset_ = 0;  // peg to hole axis (xy) at Reset
 };
 
 class PegExpert : public SimExpert {

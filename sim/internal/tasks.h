@@ -74,6 +74,9 @@ class SimTask {
   // The task is solved when Completed() == num_predicates() (m - 1 for tasks
   // whose last subtask is "hold", m otherwise).
   virtual int num_predicates() const = 0;
+  // The staged dense reward of the current state, in [0, m]: Completed() plus
+  // the progress in [0, 1] within the ongoing subtask (see docs/SIM.md).
+  virtual double DenseReward(const mjModel* m, const mjData* d) const = 0;
   // Appends the task-specific state (after the common TCP + opening).
   virtual void State(const mjModel* m, const mjData* d, std::vector<double>* state) const = 0;
   virtual std::unique_ptr<SimExpert> MakeExpert() const = 0;

@@ -47,7 +47,7 @@ ABSL_FLAG(std::string, scene_file, "", "MJCF file replacing the task's built-in 
 ABSL_FLAG(std::string, video, "", "render: output video (.mp4, mp4v codec)");
 ABSL_FLAG(std::string, sheet, "", "render: output contact sheet (.png)");
 ABSL_FLAG(int, sheet_frames, 16, "render: frames on the contact sheet");
-ABSL_FLAG(bool, trace, false, "eval: print state, action and labels of every step");
+ABSL_FLAG(bool, trace, false, "eval: print state, action, labels and dense reward of every step");
 
 namespace reds {
 namespace {
@@ -170,6 +170,7 @@ absl::Status Eval() {
   for (const std::string& name : names) {
     ASSIGN_OR_RETURN(auto env, SimEnvironment::Create(name, options));
     int successes = 0;
+    double final_dense = 0;  // sum over episodes
     std::map<int, int> max_labels;
     std::map<std::string, std::pair<int, int>> modes;  // mode -> (episodes, successes)
     std::vector<uint64_t> failed;
@@ -177,9 +178,9 @@ absl::Status Eval() {
       ASSIGN_OR_RETURN(SimEpisode episode, RunSimEpisode(*env, kind, seed + i));
       if (absl::GetFlag(FLAGS_trace)) {
         for (int t = 0; t < episode.info.num_steps; ++t) {
-          std::string line = absl::StrFormat("%s seed %d t=%3d label %d honest %d state [%s]", name,
-                                             seed + i, t, episode.info.labels[t],
-                                             episode.honest_labels[t],
+          std::string line = absl::StrFormat("%s seed %d t=%3d label %d honest %d dense %.3f "
+                                             "state [%s]", name, seed + i, t, episode.info.labels[t],
+                                             episode.honest_labels[t], episode.info.dense_reward[t],
                                              absl::StrJoin(episode.states[t], " ", [](std::string* o, double v) {
                                                absl::StrAppend(o, absl::StrFormat("%.3f", v));
                                              }));
@@ -191,6 +192,7 @@ absl::Status Eval() {
         }
       }
       successes += episode.info.success;
+      final_dense += episode.info.dense_reward.back();
       max_labels[*std::max_element(episode.info.labels.begin(), episode.info.labels.end())]++;
       modes[episode.mode].first++;
       modes[episode.mode].second += episode.info.success;
@@ -200,9 +202,12 @@ absl::Status Eval() {
     for (const auto& [label, count] : max_labels) histogram.push_back(absl::StrCat(label, ":", count));
     for (const auto& [mode, c] : modes) mode_text.push_back(absl::StrCat(mode, " ", c.second, "/", c.first));
     for (size_t i = 0; i < std::min<size_t>(failed.size(), 10); ++i) failed_text.push_back(absl::StrCat(failed[i]));
-    std::cout << absl::StrFormat("%-13s %s success %2d/%d  max subtask {%s}  modes {%s}  failed seeds {%s}\n",
+    std::cout << absl::StrFormat("%-13s %s success %2d/%d  max subtask {%s}  final dense reward "
+                                 "%.2f  modes {%s}  failed seeds {%s}\n",
                                  name, SimPolicyKindName(kind), successes, episodes,
-                                 absl::StrJoin(histogram, " "), absl::StrJoin(mode_text, ", "),
+                                 absl::StrJoin(histogram, " "),
+                                 episodes > 0 ? final_dense / episodes : 0.0,
+                                 absl::StrJoin(mode_text, ", "),
                                  absl::StrJoin(failed_text, " "));
   }
   return absl::OkStatus();
@@ -233,9 +238,14 @@ cv::Mat Panel(const SimEpisode& episode, const SimTaskInfo& task, int t) {
   static const cv::Scalar kColours[] = {cv::Scalar(60, 60, 220), cv::Scalar(40, 180, 240),
                                         cv::Scalar(60, 200, 60), cv::Scalar(220, 160, 60)};
   cv::rectangle(panel, cv::Rect(0, row.rows, panel.cols, 6), kColours[label % 4], cv::FILLED);
-  PutLabel(panel, absl::StrFormat("t=%d subtask %d/%d%s", t, label, task.num_subtasks() - 1,
-                                  episode.info.failed_at(t) ? " FAILED" : ""),
-           cv::Point(6, row.rows + 28), 0.6);
+  const std::string text = absl::StrFormat("t=%d subtask %d/%d dense %.2f%s", t, label,
+                                           task.num_subtasks() - 1, episode.info.dense_reward[t],
+                                           episode.info.failed_at(t) ? " FAILED" : "");
+  // Shrunk to fit one camera's width.
+  int baseline = 0;
+  const int width = cv::getTextSize(text, cv::FONT_HERSHEY_SIMPLEX, 0.6, 1, &baseline).width;
+  const double scale = std::min(0.6, 0.6 * (panel.cols - 12) / std::max(width, 1));
+  PutLabel(panel, text, cv::Point(6, row.rows + 28), scale);
   return panel;
 }
 

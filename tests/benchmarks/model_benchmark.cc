@@ -26,6 +26,7 @@
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
 #include "model/reward_model.h"
+#include "model/runtime.h"
 #include "model/synthetic.h"
 #include "model/trainer.h"
 
@@ -108,11 +109,73 @@ std::vector<StepFrames> RandomEpisode(const ArchitectureOptions& a, int steps) {
   return frames;
 }
 
+// One and two cameras side by side, same run: a stream step, ScoreEpisode at
+// batch 32 and training (batch 32, canonical pool 64: the quick preset's
+// estimator) on a two-camera synthetic dataset. Two cameras double the
+// frames per step and the transformer's tokens; they should cost at most
+// about twice one camera.
+void CameraRows(const std::string& preset, double seconds, const std::string& tmp) {
+  SyntheticOptions data_options;
+  data_options.episodes = 12;
+  data_options.two_cameras = true;
+  CHECK(WriteSyntheticDataset(tmp + "/data2", data_options).ok());
+  auto data = *Dataset::Open(tmp + "/data2");
+  std::printf("\n| cameras | stream, 1 session | ScoreEpisode, batch 32 | training, batch 32, pool 64 | frames/step (training) |\n"
+              "|---|---|---|---|---|\n");
+  double base_stream = 0, base_score = 0, base_train = 0;
+  for (const std::vector<std::string>& cameras :
+       {std::vector<std::string>{"front"}, std::vector<std::string>{"front", "wrist"}}) {
+    ArchitectureOptions arch;
+    if (preset == "reference") {
+      arch.layers = 1;
+      arch.heads = 4;
+    }
+    arch.cameras = cameras;
+    ModelManifest manifest;
+    manifest.architecture = arch;
+    manifest.tasks.push_back({"synthetic_push", SyntheticInstructions(), {}, {}, 0, 0, 0, {}});
+    const std::string dir = tmp + "/model_c" + std::to_string(cameras.size());
+    CHECK(WriteInitialModel(manifest, 1, dir).ok());
+    auto model = *RewardModel::Load(dir);
+    auto subtasks = *model->TaskSubtasks("synthetic_push");
+    const std::vector<StepFrames> episode = RandomEpisode(arch, 64);
+    auto session = StreamSession::Create(model, subtasks);
+    size_t t = 0;
+    const double stream = Rate(seconds, [&] { CHECK(session->Step(episode[t++ % episode.size()]).ok()); });
+    const double calls = Rate(seconds, [&] { CHECK(model->ScoreEpisode(episode, *subtasks, 32).ok()); });
+    const double score = calls * static_cast<double>(episode.size());
+    TrainOptions train;
+    train.steps = 40;
+    train.batch_size = 32;
+    train.canonical_pool = 64;
+    train.val_fraction = 0;
+    train.log_every = 20;
+    train.threads = torch::get_num_threads();
+    double rate = 0, frames = 0;
+    auto progress = [&](const TrainProgress& p) {
+      rate = p.steps_per_second;  // steps 21-40, after warm-up
+      frames = p.frames;
+    };
+    CHECK(Train(*data, arch, train, InferenceOptions(), tmp + "/trained_c", progress).ok());
+    if (cameras.size() == 1) {
+      base_stream = stream;
+      base_score = score;
+      base_train = rate;
+      std::printf("| 1 | %.0f steps/s | %.0f windows/s | %.2f steps/s | %.0f |\n", stream, score, rate, frames);
+    } else {
+      std::printf("| 2 | %.0f steps/s (%.2fx the time) | %.0f windows/s (%.2fx) | %.2f steps/s (%.2fx) | %.0f |\n",
+                  stream, base_stream / stream, score, base_score / score, rate, base_train / rate, frames);
+    }
+  }
+}
+
 int Main(int argc, char** argv) {
   int threads = 2;
   std::string preset = "paper";
   double seconds = 3.0;
+  bool no_tune = false;
   for (int i = 1; i + 1 < argc; i += 2) {
+    if (!std::strcmp(argv[i], "--no_tune_allocator")) no_tune = std::atoi(argv[i + 1]) != 0;
     if (!std::strcmp(argv[i], "--threads")) threads = std::atoi(argv[i + 1]);
     if (!std::strcmp(argv[i], "--preset")) preset = argv[i + 1];
     if (!std::strcmp(argv[i], "--seconds")) seconds = std::atof(argv[i + 1]);
@@ -120,6 +183,8 @@ int Main(int argc, char** argv) {
   torch::set_num_threads(threads);
   FLAGS_logtostderr = true;
   google::InitGoogleLogging(argv[0]);
+  // Measured with and without: see the "Cameras" rows and docs/BENCHMARKS.md.
+  if (!no_tune) TuneAllocatorForTensors();
 
   ArchitectureOptions arch;
   if (preset == "reference") {
@@ -131,7 +196,7 @@ int Main(int argc, char** argv) {
   std::filesystem::create_directories(tmp);
   ModelManifest manifest;
   manifest.architecture = arch;
-  manifest.tasks.push_back({"synthetic_push", SyntheticInstructions(), {}, {}, 1.0});
+  manifest.tasks.push_back({"synthetic_push", SyntheticInstructions(), {}, {}, 0, 0, 0, {}});
   CHECK(WriteInitialModel(manifest, 1, tmp + "/model").ok());
   auto model = *RewardModel::Load(tmp + "/model");
   RedsNet net = NetworkOf(*model);
@@ -222,6 +287,7 @@ int Main(int argc, char** argv) {
                   achieved / peak);
     }
   }
+  CameraRows(preset, seconds, tmp);
   std::filesystem::remove_all(tmp);
   return 0;
 }

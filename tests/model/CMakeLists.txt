@@ -1,6 +1,8 @@
 reds_add_test(dataset_test SOURCES dataset_test.cc LIBS reds_core)
 reds_add_test(metrics_test SOURCES metrics_test.cc LIBS reds_core)
 reds_add_test(relabel_test SOURCES relabel_test.cc LIBS reds_core)
+reds_add_test(calibration_test SOURCES calibration_test.cc LIBS reds_core)
+reds_add_test(sampling_test SOURCES sampling_test.cc LIBS reds_core)
 reds_add_test(file_util_test SOURCES file_util_test.cc LIBS reds_core)
 reds_add_test(plot_test SOURCES plot_test.cc LIBS reds_core)
 reds_add_test(synthetic_test SOURCES synthetic_test.cc LIBS reds_core)

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cmath>
+#include <limits>
 #include <unistd.h>
 
 #include <filesystem>
@@ -43,6 +45,7 @@ std::string TestRoot() {
     ::testing::AddGlobalTestEnvironment(new RemoveTestRoot);
 using json = nlohmann::json;
 using ::testing::HasSubstr;
+using ::testing::Not;
 
 std::string FreshDir(const std::string& name) {
   static std::mt19937_64 rng(std::random_device{}());
@@ -224,6 +227,39 @@ TEST_F(ValidateTest, FailedFromOutOfRangeFails) {
   EXPECT_FALSE(info_.failed_at(2));
 }
 
+TEST_F(ValidateTest, DenseRewardIsEmptyOrOnePerStep) {
+  ASSERT_TRUE(info_.dense_reward.empty());
+  EXPECT_TRUE(ValidateEpisodeInfo(info_).ok());
+  info_.dense_reward = {0.0f, 0.5f, 1.5f, 2.0f};
+  EXPECT_TRUE(ValidateEpisodeInfo(info_).ok());
+  info_.dense_reward = {0.0f, 0.5f, 1.5f};
+  ExpectInvalid("3 dense rewards for num_steps = 4");
+  info_.dense_reward = {0.0f, 0.5f, 1.5f, 2.0f, 2.0f};
+  ExpectInvalid("5 dense rewards for num_steps = 4");
+}
+
+TEST_F(ValidateTest, NonFiniteDenseRewardFailsNamingTheStep) {
+  info_.dense_reward = {0.0f, 0.5f, std::nanf(""), 2.0f};
+  ExpectInvalid("step 2: dense reward nan");
+  info_.dense_reward = {std::numeric_limits<float>::infinity(), 0.5f, 1.0f, 2.0f};
+  ExpectInvalid("step 0: dense reward inf");
+  // Negative values are fine: the field holds any finite reward.
+  info_.dense_reward = {-3.0f, 0.5f, 1.0f, 2.0f};
+  EXPECT_TRUE(ValidateEpisodeInfo(info_).ok());
+}
+
+TEST(EpisodeInfoTest, EqualityComparesTheDenseReward) {
+  EpisodeInfo a = MakeInfo();
+  EpisodeInfo b = a;
+  EXPECT_TRUE(a == b);
+  b.dense_reward = {0.0f, 1.0f, 2.0f, 3.0f};
+  EXPECT_TRUE(a != b);
+  a.dense_reward = b.dense_reward;
+  EXPECT_TRUE(a == b);
+  a.dense_reward[3] = 2.5f;
+  EXPECT_TRUE(a != b);
+}
+
 // ---------------------------------------------------------- round trip ----
 
 TEST(DatasetTest, RoundTripKeepsInfoAndPixels) {
@@ -270,6 +306,77 @@ TEST(DatasetTest, RoundTripKeepsInfoAndPixels) {
   }
   EXPECT_EQ((*ds)->FindEpisode("ep_999999"), -1);
   EXPECT_EQ((*ds)->digest().size(), 64u);
+}
+
+TEST(DatasetTest, DenseRewardRoundTripsExactlyAsShortDecimals) {
+  const std::string dir = FreshDir("dense_reward");
+  auto writer = DatasetWriter::Create(dir);
+  ASSERT_TRUE(writer.ok()) << writer.status();
+  EpisodeInfo info = MakeInfo(6);
+  // Values with float noise (none is exact in binary except 0 and 2.5).
+  info.dense_reward = {0.0f, 0.1f, 1.37f, 2.5f, 2.9999998f, 1.0e-7f};
+  auto id = (*writer)->Add(info, MakeFrames(info, 7));
+  ASSERT_TRUE(id.ok()) << id.status();
+  info.id = *id;
+
+  auto ds = Dataset::Open(dir);
+  ASSERT_TRUE(ds.ok()) << ds.status();
+  const EpisodeInfo& read = (*ds)->episode(0).info();
+  EXPECT_EQ(read.dense_reward, info.dense_reward);
+  EXPECT_TRUE(read == info);
+  // Stored as the shortest decimals that read back as the same floats.
+  const std::string text = *ReadFile(dir + "/ep_000000/episode.json");
+  EXPECT_THAT(text, HasSubstr("\"dense_reward\""));
+  const json stored = json::parse(text)["dense_reward"];
+  ASSERT_EQ(stored.size(), 6u);
+  EXPECT_EQ(stored[1].dump(), "0.1");
+  EXPECT_EQ(stored[2].dump(), "1.37");
+  EXPECT_EQ(stored[3].dump(), "2.5");
+}
+
+TEST(DatasetTest, EpisodeWithoutDenseRewardHasNoKeyAndOldFilesRewriteByteIdentical) {
+  // An episode.json as written before the field existed.
+  const json old_meta = {{"id", "ep_000000"},
+                         {"task", "toy"},
+                         {"instructions", {"reach", "grasp", "lift"}},
+                         {"cameras", {"front", "wrist"}},
+                         {"num_steps", 4},
+                         {"height", 6},
+                         {"width", 8},
+                         {"labels", {0, 0, 1, 2}},
+                         {"failed_from", -1},
+                         {"success", true},
+                         {"source", "expert"}};
+  const std::string old_text = old_meta.dump(2) + "\n";
+  const std::string dir = FreshDir("old_meta");
+  {
+    auto writer = DatasetWriter::Create(dir);
+    ASSERT_TRUE(writer.ok()) << writer.status();
+    EpisodeInfo info = MakeInfo();
+    ASSERT_TRUE((*writer)->Add(info, MakeFrames(info, 3)).ok());
+  }
+  ASSERT_TRUE(WriteFileAtomic(dir + "/ep_000000/episode.json", old_text).ok());
+  auto ds = Dataset::Open(dir);
+  ASSERT_TRUE(ds.ok()) << ds.status();
+  const Episode& episode = (*ds)->episode(0);
+  EXPECT_TRUE(episode.info().dense_reward.empty());
+
+  // Rewriting it (as relabelling or copying does) gives the same bytes.
+  const std::string copy = FreshDir("old_meta_copy");
+  auto writer = DatasetWriter::Create(copy);
+  ASSERT_TRUE(writer.ok()) << writer.status();
+  std::vector<std::vector<cv::Mat>> frames(2);
+  for (int c = 0; c < 2; ++c) {
+    for (int t = 0; t < 4; ++t) {
+      auto f = episode.LoadFrame(c, t);
+      ASSERT_TRUE(f.ok()) << f.status();
+      frames[c].push_back(*f);
+    }
+  }
+  ASSERT_TRUE((*writer)->Add(episode.info(), frames).ok());
+  const std::string rewritten = *ReadFile(copy + "/ep_000000/episode.json");
+  EXPECT_EQ(rewritten, old_text);
+  EXPECT_THAT(rewritten, Not(HasSubstr("dense_reward")));
 }
 
 TEST(DatasetTest, FilesOnDiskAreRgbPngsInBgrOrder) {
@@ -606,6 +713,37 @@ TEST_F(EpisodeJsonTest, FailedFromOutOfRange) {
 TEST_F(EpisodeJsonTest, UnknownSource) {
   meta_["source"] = "teleop";
   ExpectInvalid({"teleop"});
+}
+
+TEST_F(EpisodeJsonTest, DenseRewardPresentOpens) {
+  meta_["dense_reward"] = {0, 0.5, 1.25, 3};  // integers are numbers too
+  ASSERT_TRUE(OpenEdited().ok());
+  auto ds = Dataset::Open(dir_);
+  ASSERT_TRUE(ds.ok());
+  EXPECT_EQ((*ds)->episode(1).info().dense_reward, std::vector<float>({0.0f, 0.5f, 1.25f, 3.0f}));
+  EXPECT_TRUE((*ds)->episode(0).info().dense_reward.empty());
+}
+
+TEST_F(EpisodeJsonTest, DenseRewardCountMismatch) {
+  meta_["dense_reward"] = {0.0, 0.5, 1.0};
+  ExpectInvalid({"3 dense rewards for num_steps = 4"});
+  meta_["dense_reward"] = json::array();  // an empty list counts as none
+  EXPECT_TRUE(OpenEdited().ok());
+}
+
+TEST_F(EpisodeJsonTest, DenseRewardWrongType) {
+  meta_["dense_reward"] = {0.0, "half", 1.0, 2.0};
+  ExpectInvalid({"dense_reward", "a list of numbers"});
+  meta_["dense_reward"] = 1.0;
+  ExpectInvalid({"dense_reward", "a list of numbers"});
+  // JSON has no NaN: a writer that emits NaN gives null.
+  meta_["dense_reward"] = {0.0, nullptr, 1.0, 2.0};
+  ExpectInvalid({"dense_reward"});
+}
+
+TEST_F(EpisodeJsonTest, DenseRewardOutOfFloatRangeIsNotFinite) {
+  meta_["dense_reward"] = {0.0, 0.5, 1e300, 2.0};
+  ExpectInvalid({"step 2", "not finite"});
 }
 
 TEST_F(EpisodeJsonTest, MoreStepsThanFramesIsDataLoss) {

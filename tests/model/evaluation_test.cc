@@ -4,6 +4,7 @@
 #include "model/evaluation.h"
 
 #include <algorithm>
+#include <cmath>
 #include <filesystem>
 #include <string>
 #include <vector>
@@ -85,8 +86,10 @@ std::string InitialModel() {
 
 struct Expected {
   int episodes = 0;
-  std::vector<double> predicted, truth;
+  std::vector<double> predicted, truth, truth_failure;
   std::vector<int> predicted_subtask, true_subtask;
+  int later = 0;
+  DetectionCounts frames, episodes_detected;
 };
 
 // The metrics of EvaluateEpisodes recomputed from ScoreDatasetEpisode.
@@ -99,10 +102,19 @@ void Accumulate(const RewardModel& model, const Episode& episode, bool monotonic
     const int label = info.labels[static_cast<size_t>(t)];
     if (label < 0) continue;
     out->predicted.push_back((*scores)[static_cast<size_t>(t)].reward);
-    out->truth.push_back(GroundTruthReward(label, info.failed_at(t)));
+    out->truth.push_back(label + 1.0);
+    out->truth_failure.push_back(info.failed_at(t) ? -1.0 : label + 1.0);
+    out->later += (*scores)[static_cast<size_t>(t)].subtask > label ? 1 : 0;
     out->predicted_subtask.push_back((*scores)[static_cast<size_t>(t)].subtask);
     out->true_subtask.push_back(info.failed_at(t) ? kUnlabelled : label);
   }
+  // Failure detection: the model's cursor over the same scores.
+  std::vector<std::vector<double>> per_step;
+  for (const StepScore& s : *scores) per_step.push_back(s.score);
+  auto subtasks = *model.TaskSubtasks(info.task);
+  const RelabelResult detected = RelabelScores(per_step, model.CursorOptionsFor(*subtasks));
+  out->frames.Add(detected.failed_from, info.failed_from, info.num_steps);
+  out->episodes_detected.Add(detected.failed_from >= 0 ? 0 : -1, info.failed_from >= 0 ? 0 : -1, 1);
 }
 
 void ExpectRow(const EvalRow& row, const std::string& split, const Expected& e) {
@@ -112,6 +124,18 @@ void ExpectRow(const EvalRow& row, const std::string& split, const Expected& e) 
   auto epic = EpicDistance(e.predicted, e.truth);
   ASSERT_TRUE(epic.ok());
   EXPECT_NEAR(row.epic, *epic, 1e-9) << split;
+  auto epic_failure = EpicDistance(e.predicted, e.truth_failure);
+  ASSERT_TRUE(epic_failure.ok());
+  EXPECT_NEAR(row.epic_failure, *epic_failure, 1e-9) << split;
+  // The colour data has no dense reward.
+  EXPECT_TRUE(std::isnan(row.epic_dense)) << split;
+  EXPECT_EQ(row.dense_frames, 0) << split;
+  EXPECT_NEAR(row.later_share, static_cast<double>(e.later) / e.truth.size(), 1e-12) << split;
+  EXPECT_EQ(row.cursor_detection.frames.true_positive, e.frames.true_positive) << split;
+  EXPECT_EQ(row.cursor_detection.frames.false_positive, e.frames.false_positive) << split;
+  EXPECT_EQ(row.cursor_detection.frames.false_negative, e.frames.false_negative) << split;
+  EXPECT_EQ(row.cursor_detection.episodes.true_positive, e.episodes_detected.true_positive) << split;
+  EXPECT_EQ(row.cursor_detection.episodes.false_positive, e.episodes_detected.false_positive) << split;
   EXPECT_NEAR(row.precision, SubtaskPrecision(e.predicted_subtask, e.true_subtask), 1e-12) << split;
 }
 
@@ -205,7 +229,9 @@ TEST(RelabelDatasetTest, RelabelsRolloutsCumulativelyAndCopiesEverythingElse) {
       for (size_t t = 0; t < b.labels.size(); ++t) {
         EXPECT_GE(b.labels[t], 0) << i << " " << t;
         EXPECT_LT(b.labels[t], 3) << i << " " << t;
-        if (t > 0) EXPECT_GE(b.labels[t], b.labels[t - 1]) << "episode " << i << " step " << t;
+        if (t > 0) {
+          EXPECT_GE(b.labels[t], b.labels[t - 1]) << "episode " << i << " step " << t;
+        }
         max_label = std::max(max_label, b.labels[t]);
       }
       // Exactly the cursor over the model's scores with the task thresholds.
@@ -265,22 +291,48 @@ TEST(MonotonicCursorTest, FollowsExpertEpisodesOfTheTrainingTaskWithoutFailing) 
   }
 }
 
-TEST(FormatEvalTableTest, PrintsEveryRow) {
-  std::vector<EvalRow> rows = {{"expert", 3, 60, 0.1234, 0.95},
-                               {"non-expert", 0, 0, 0.0, 0.0},
-                               {"all", 3, 60, 0.1234, 0.95}};
-  const std::string table = FormatEvalTable(rows);
+TEST(FormatEvalTableTest, PrintsEveryRowAndColumn) {
+  EvalRow expert;
+  expert.split = "expert";
+  expert.episodes = 3;
+  expert.frames = 60;
+  expert.epic = 0.1234;
+  expert.epic_failure = 0.4321;
+  expert.epic_dense = std::nan("");
+  expert.precision = 0.95;
+  expert.later_share = 0.025;
+  expert.cursor_detection.frames.Add(/*detected_from=*/5, /*failed_from=*/10, 20);
+  EvalRow empty;
+  empty.split = "non-expert";
+  EvalRow all = expert;
+  all.split = "all";
+  const std::string table = FormatEvalTable({expert, empty, all});
   std::vector<std::string> lines = absl::StrSplit(table, '\n', absl::SkipEmpty());
-  ASSERT_EQ(lines.size(), 4u) << table;
-  EXPECT_THAT(lines[0], HasSubstr("split"));
-  EXPECT_THAT(lines[0], HasSubstr("EPIC"));
-  EXPECT_THAT(lines[1], HasSubstr("expert"));
-  EXPECT_THAT(lines[1], HasSubstr("0.1234"));
-  EXPECT_THAT(lines[1], HasSubstr("95.0%"));
-  EXPECT_THAT(lines[1], HasSubstr("60"));
-  EXPECT_THAT(lines[2], HasSubstr("non-expert"));
-  EXPECT_THAT(lines[2], HasSubstr("-"));
-  EXPECT_THAT(lines[3], HasSubstr("all"));
+  // Header, rule, 3 rows; a caption; header, rule, 3 rows.
+  ASSERT_EQ(lines.size(), 11u) << table;
+  EXPECT_THAT(lines[0], HasSubstr("EPIC labels"));
+  EXPECT_THAT(lines[0], HasSubstr("EPIC failure -1"));
+  EXPECT_THAT(lines[0], HasSubstr("EPIC dense"));
+  EXPECT_THAT(lines[0], HasSubstr("later subtask"));
+  EXPECT_THAT(lines[2], HasSubstr("| expert | 3 | 60 | 0.123 | 0.432 | - | 95.0% | 2.5% |"));
+  EXPECT_THAT(lines[3], HasSubstr("| non-expert | 0 | 0 | - |"));
+  EXPECT_THAT(lines[4], HasSubstr("| all |"));
+  EXPECT_THAT(lines[6], HasSubstr("cursor F1"));
+  // 15 frames flagged (from step 5), 10 truly failed (from step 10), all 10 caught.
+  EXPECT_THAT(lines[8], HasSubstr("| expert | 66.7% | 100.0% | 0.80 |"));
+  EXPECT_THAT(lines[8], HasSubstr("| - | - | - | - |"));  // no paper rule stored
+}
+
+TEST(EvalRowsToJsonTest, NamesEveryMetricAndWritesNaNAsNull) {
+  EvalRow row;
+  row.split = "expert";
+  row.frames = 4;
+  row.epic = 0.5;
+  row.epic_dense = std::nan("");
+  const nlohmann::json json = EvalRowsToJson({row});
+  EXPECT_EQ(json["expert"]["epic_labels"].get<double>(), 0.5);
+  EXPECT_TRUE(json["expert"]["epic_dense"].is_null());
+  EXPECT_TRUE(json["expert"]["cursor_detection"].contains("frame_f1"));
 }
 
 }  // namespace

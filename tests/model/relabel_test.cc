@@ -94,6 +94,23 @@ TEST(SubtaskCursorTest, AdvancingStepIsJudgedOnTheNewSubtask) {
   EXPECT_FALSE(cursor.failed());
 }
 
+TEST(SubtaskCursorTest, AdvanceResetsTheRunOfLowScores) {
+  CursorOptions options;
+  options.failure_thresholds = {0.3, 0.3, 0.3};
+  options.failure_patience = 2;
+  SubtaskCursor cursor(3, options);
+  // Step 0: s_0 low, the next subtask not winning: a run of low scores starts.
+  EXPECT_EQ(cursor.Update({0.1, 0.05, 0.0}), 0);
+  // Step 1: the cursor advances to 1, whose score is low too. That is the
+  // first low step of subtask 1, not the second of a run begun in subtask 0.
+  EXPECT_EQ(cursor.Update({0.1, 0.2, 0.0}), 1);
+  EXPECT_FALSE(cursor.failed());
+  // Step 2: the second low step in subtask 1 fails it, dated at step 1.
+  EXPECT_EQ(cursor.Update({0.0, 0.2, 0.0}), 1);
+  EXPECT_TRUE(cursor.failed());
+  EXPECT_EQ(cursor.failed_from(), 1);
+}
+
 TEST(SubtaskCursorTest, NoFailureThresholdsNeverFails) {
   SubtaskCursor cursor(2, CursorOptions{});
   for (int i = 0; i < 4; ++i) cursor.Update({-100.0, -200.0});

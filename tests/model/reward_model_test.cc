@@ -162,13 +162,15 @@ TEST_F(RewardModelTest, NormalisedRewardAndTimings) {
   auto model = LoadOrDie(*dir_);
   auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
   EXPECT_EQ(subtasks->max_expert_reward(), 2.0);
+  EXPECT_EQ(subtasks->reward_offset(), 0.5);
+  EXPECT_EQ(subtasks->reward_scale(), 1.5);
   const auto frames = EpisodeFrames(2, 10);
   ScoreTiming timing;
   auto scores = model->ScoreEpisode(frames, *subtasks, 4, &timing);
   ASSERT_TRUE(scores.ok()) << scores.status();
   ASSERT_EQ(scores->size(), 10u);
   for (const StepScore& s : *scores) {
-    EXPECT_DOUBLE_EQ(s.normalized_reward, s.reward / 2.0);
+    EXPECT_DOUBLE_EQ(s.normalized_reward, (s.reward - 0.5) / 1.5);
     ASSERT_EQ(s.similarity.size(), 3u);
     // score_i = similarity_i + eta * (m - 1 - i), eta = 0.01.
     for (int i = 0; i < 3; ++i) EXPECT_NEAR(s.score[i], s.similarity[i] + 0.01 * (2 - i), 1e-12);
@@ -390,6 +392,9 @@ TEST_F(RewardModelTest, MakeSubtasksForUnseenAndKnownInstructions) {
   EXPECT_EQ((*unseen)->size(), 2);
   EXPECT_TRUE((*unseen)->advance_thresholds().empty());
   EXPECT_EQ((*unseen)->max_expert_reward(), 2.0);
+  // Unseen instructions use the normalisation over all tasks.
+  EXPECT_EQ((*unseen)->reward_offset(), -1.0);
+  EXPECT_EQ((*unseen)->reward_scale(), 4.0);
   auto scores = model->ScoreEpisode(EpisodeFrames(0, 5), **unseen);
   ASSERT_TRUE(scores.ok());
   EXPECT_EQ((*scores)[0].similarity.size(), 2u);

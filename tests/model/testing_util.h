@@ -196,8 +196,12 @@ inline ModelManifest TinyManifest(const ArchitectureOptions& arch = TinyArchitec
   task.advance_thresholds = {0.0, 0.0, 0.0};
   task.failure_thresholds = {0.0, 0.0, 0.0};
   task.max_expert_reward = 2.0;
+  task.reward_offset = 0.5;
+  task.reward_scale = 1.5;
   manifest.tasks.push_back(task);
   manifest.max_expert_reward = 2.0;
+  manifest.reward_offset = -1.0;
+  manifest.reward_scale = 4.0;
   return manifest;
 }
 

@@ -127,13 +127,68 @@ TEST_F(TrainerTest, ManifestHasThresholdsNormalisationAndDigest) {
   EXPECT_EQ(task.advance_thresholds.size(), 3u);
   EXPECT_EQ(task.failure_thresholds.size(), 3u);
   for (size_t k = 0; k < 3; ++k) {
-    // Percentiles of scores in [0, 1 + 2 * eta]; advance (75th) >= failure (5th).
+    // Percentiles of scores in [0, 1 + 2 * eta].
     EXPECT_GT(task.advance_thresholds[k], 0.0) << k;
-    EXPECT_GE(task.advance_thresholds[k], task.failure_thresholds[k]) << k;
+    EXPECT_LE(task.advance_thresholds[k], 1.02 + 1e-9) << k;
+    EXPECT_GE(task.failure_thresholds[k], 0.0) << k;
+    EXPECT_LE(task.failure_thresholds[k], 1.02 + 1e-9) << k;
   }
   EXPECT_GT(task.max_expert_reward, 0.0);
   EXPECT_EQ(manifest->training.at("steps_run").get<int>(), 4);
   EXPECT_EQ(manifest->architecture.embed_dim, 32);
+}
+
+TEST_F(TrainerTest, CalibratesOnTheTrainingSplitOnly) {
+  auto data = OpenOrDie(*train_dir_);
+  TrainOptions t = QuickOptions(4);
+  t.val_fraction = 0.25;  // 3 of the 12 experts
+  const std::string out = OutDir("calibration_split");
+  ASSERT_TRUE(Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr).ok());
+  auto manifest = ReadModelManifest(out);
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  const nlohmann::json& cal = manifest->training.at("calibration").at(testutil::kColourTask);
+  // Thresholds from the 9 training experts; the rule chosen on the 3 held out.
+  EXPECT_EQ(cal.at("fit_expert_episodes").get<int>(), 9);
+  EXPECT_EQ(cal.at("select_episodes").get<int>(), 3);
+  EXPECT_EQ(manifest->training.at("validation_episodes").get<int>(), 3);
+  const TaskInfo& task = manifest->tasks[0];
+  EXPECT_EQ(task.advance_percentile, cal.at("advance_percentile").get<double>());
+  EXPECT_GE(task.failure_patience, 1);
+  EXPECT_FALSE(task.score_percentiles.empty());
+  // Experts start near 0 and reach 1 after normalisation.
+  EXPECT_GT(task.reward_scale, 0.0);
+  EXPECT_NEAR((task.max_expert_reward - task.reward_offset) / task.reward_scale, 1.0, 1e-9);
+}
+
+TEST(TrainerMultiTaskTest, TasksSharingAnInstructionShareItsClass) {
+  // Two tasks whose first subtask has the same instruction (and, in the
+  // colour data, the same frames): 3 + 3 subtasks, 5 distinct instructions.
+  const std::string dir = (fs::path(FreshTempDir("multitask")) / "data").string();
+  ColourDataOptions a;
+  a.episodes = 6;
+  a.task = "colour_a";
+  a.instructions = {"touch the red patch.", "turn it green.", "turn it blue."};
+  ASSERT_TRUE(testutil::WriteColourDataset(dir, a).ok());
+  ColourDataOptions b = a;
+  b.seed = 2;
+  b.task = "colour_b";
+  b.instructions = {"touch the red patch.", "make it green.", "make it blue."};
+  ASSERT_TRUE(testutil::WriteColourDataset(dir, b).ok());
+  auto data = OpenOrDie(dir);
+  const std::string out = OutDir("multitask_model");
+  ASSERT_TRUE(Train(*data, TinyArchitecture(), QuickOptions(30), InferenceOptions(), out, nullptr).ok());
+  auto model = testutil::LoadOrDie(out);
+  EXPECT_EQ(model->manifest().training.at("contrastive_classes").get<int>(), 5);
+  ASSERT_EQ(model->manifest().tasks.size(), 2u);
+  auto za = model->TaskSubtasks("colour_a");
+  auto zb = model->TaskSubtasks("colour_b");
+  ASSERT_TRUE(za.ok() && zb.ok());
+  // The same instruction scores the same frames identically in both tasks.
+  auto sa = ScoreDatasetEpisode(*model, data->episode(0));
+  ASSERT_TRUE(sa.ok());
+  auto sb = model->ScoreEpisode(testutil::ToSteps(testutil::MakeColourEpisode(a, 0).frames), **zb);
+  ASSERT_TRUE(sb.ok());
+  EXPECT_NEAR((*sa)[0].similarity[0], (*sb)[0].similarity[0], 1e-6);
 }
 
 TEST_F(TrainerTest, SameSeedIsBitIdenticalAndAnotherSeedDiffers) {
@@ -270,6 +325,10 @@ TEST_P(TrainerVariantTest, Runs) {
   for (const TrainProgress& p : progress) EXPECT_TRUE(std::isfinite(p.loss)) << p.step;
   auto model = RewardModel::Load(out);
   ASSERT_TRUE(model.ok()) << model.status();
+  bool ranked = false;
+  for (const TrainProgress& p : progress) ranked |= p.failure_ranking > 0.0;
+  // The ranking term runs only when asked for, and then on failed anchors.
+  EXPECT_EQ(ranked, t.failure_ranking > 0.0);
   if (t.schedule == "alternate") {
     // Each step runs exactly one of the two terms.
     bool saw_reward = false, saw_contrastive = false;
@@ -301,6 +360,11 @@ INSTANTIATE_TEST_SUITE_P(
                   t->color_jitter = 0.2;
                 }},
         Variant{"no_failures", [](TrainOptions* t) { t->use_failures = false; }},
+        Variant{"honest_failures", [](TrainOptions* t) { t->failure_reward = "honest"; }},
+        Variant{"failure_ranking", [](TrainOptions* t) {
+                  t->failure_ranking = 1.0;
+                  t->batch_size = 16;
+                }},
         Variant{"mean_progressive", [](TrainOptions* t) {
                   t->progressive_sum = false;
                   t->progressive_epsilon = 0.5;

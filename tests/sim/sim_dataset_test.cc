@@ -47,6 +47,8 @@ TEST(SimDatasetTest, ExpertAndRolloutEpisodesRoundTripThroughDatasetWriter) {
     const EpisodeInfo& info = episode.info();
     EXPECT_EQ(info.task, "door_open");
     EXPECT_EQ(info.labels, episodes[i].info.labels);
+    EXPECT_EQ(info.dense_reward, episodes[i].info.dense_reward);
+    EXPECT_EQ(static_cast<int>(info.dense_reward.size()), info.num_steps);
     EXPECT_EQ(info.cameras, options.cameras);
     EXPECT_EQ(info.source, i < 2 ? EpisodeSource::kExpert : EpisodeSource::kRollout);
     for (int camera = 0; camera < 2; ++camera) {
@@ -78,6 +80,9 @@ TEST(SimToolTest, GenerateWritesADatasetThatOpens) {
   auto front = Dataset::Open(dir + "_front");
   ASSERT_TRUE(front.ok()) << front.status();
   EXPECT_EQ((*front)->episode(0).info().source, EpisodeSource::kExpert);
+  const EpisodeInfo& expert = (*front)->episode(0).info();
+  ASSERT_EQ(static_cast<int>(expert.dense_reward.size()), expert.num_steps);
+  EXPECT_GT(expert.dense_reward.back(), expert.dense_reward.front());
   // Errors give a non-zero exit status.
   EXPECT_NE(RunCommand(tool + " generate --task nope --episodes 1 --out " + dir), 0);
   EXPECT_NE(RunCommand(tool + " generate --task push --episodes 1 --size 7 --out " + dir), 0);

@@ -35,11 +35,16 @@ TEST_P(SimTaskPolicyTest, ExpertSucceedsOnAtLeast95PercentOf20Seeds) {
     EXPECT_TRUE(std::is_sorted(info.labels.begin(), info.labels.end()))
         << "expert labels must not decrease, seed " << seed;
     EXPECT_EQ(info.labels.back(), m - 1) << "seed " << seed;
+    // The honest predicates agree with the latched labels: an expert never
+    // undoes a subtask (the peg grasp once flickered off mid-carry).
+    EXPECT_EQ(episode->honest_labels, info.labels) << "seed " << seed;
     // Every subtask appears: the segmentation has m segments.
     EXPECT_EQ(std::set<int>(info.labels.begin(), info.labels.end()).size(),
               static_cast<size_t>(m))
         << "seed " << seed;
-    if (info.success) EXPECT_EQ(info.failed_from, -1);
+    if (info.success) {
+      EXPECT_EQ(info.failed_from, -1);
+    }
   }
   EXPECT_GE(successes, 19) << GetParam();
 }

@@ -1,0 +1,94 @@
+// Calibration of a trained model's subtask cursor and reward normalisation
+// from scored episodes: the per-subtask advance and failure thresholds, the
+// failure patience, and the affine map that normalises rewards. Pure
+// functions of per-step scores, independent of the network (no LibTorch);
+// thread-safe.
+//
+// The rule (docs/TRAINING.md, "After training"): thresholds are percentiles
+// of s_k over the expert frames labelled k of the *fit* episodes (the
+// training split); which percentiles and which patience is chosen on the
+// *select* episodes (the validation split, held out from training): the
+// advance percentile that makes the monotonic cursor follow the expert
+// labels best, then the failure percentile and patience that detect the
+// labelled failures best (per-frame F1 of "in failure").
+#ifndef REDS_MODEL_CALIBRATION_H_
+#define REDS_MODEL_CALIBRATION_H_
+
+#include <cstdint>
+#include <vector>
+
+#include "model/relabel.h"
+
+namespace reds {
+
+// One episode as the model scored it, with its ground truth.
+struct ScoredEpisode {
+  std::vector<std::vector<double>> scores;  // (T, m) per-step subtask scores s_i
+  std::vector<double> rewards;              // (T) raw reward of the inferred subtask
+  std::vector<int> labels;                  // (T) subtask labels, -1 = unlabelled
+  int failed_from = -1;                     // first failed step, -1 = none
+  bool expert = false;
+};
+
+// Percentiles the calibration may choose from, and how thresholds are set.
+struct CursorCalibrationOptions {
+  // "validation": choose percentiles and patience on the select episodes;
+  // "fixed": use advance_percentile / failure_percentile / failure_patience
+  // as given (the paper's rule is fixed 75 / 75 / 1).
+  bool choose = true;
+  double advance_percentile = 75.0;
+  double failure_percentile = 5.0;
+  int failure_patience = 4;
+  std::vector<double> advance_grid = {2, 5, 10, 25, 50, 75};
+  std::vector<double> failure_grid = {1, 2, 5, 10, 25, 50, 75};
+  std::vector<int> patience_grid = {1, 2, 4, 8, 16};
+};
+
+struct CursorCalibration {
+  double advance_percentile = 75.0;
+  double failure_percentile = 5.0;
+  int failure_patience = 4;
+  CursorOptions cursor;               // the thresholds at those percentiles
+  // Measured on the select episodes with the chosen rule (NaN when they
+  // hold no expert frame / no failure to detect).
+  double expert_precision = 0.0;      // monotonic cursor vs expert labels
+  double failure_f1 = 0.0;            // per-frame "in failure"
+};
+
+// Thresholds of subtask k at percentile q of s_k over the expert frames
+// labelled k (not in a failure phase) of `episodes`; 0 where no frame has
+// that label. `num_subtasks` = m.
+std::vector<double> ScoreThresholds(const std::vector<ScoredEpisode>& episodes, int num_subtasks,
+                                    double percentile);
+
+// The calibration described above. With no select episodes, `fit` serves
+// for both.
+CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
+                                  const std::vector<ScoredEpisode>& select, int num_subtasks,
+                                  const CursorCalibrationOptions& options);
+
+// Per-frame detection counts of "in failure" (truth: step >= failed_from).
+struct DetectionCounts {
+  int64_t true_positive = 0, false_positive = 0, false_negative = 0, true_negative = 0;
+  void Add(int detected_from, int failed_from, int num_steps);
+  double precision() const;  // NaN when nothing was detected
+  double recall() const;     // NaN when nothing was to detect
+  double f1() const;         // 0 when precision or recall is 0 or NaN
+};
+
+// Reward normalisation: normalised = (reward - offset) / scale, chosen so
+// that expert episodes of the fit set start near 0 and reach 1: offset = the
+// mean raw reward of their first steps, scale = (largest raw reward on them)
+// - offset. EPIC ignores offsets and positive scales, so a raw reward may sit
+// anywhere, negative included; this map is always defined: when that
+// difference is not clearly positive (< 1e-6 relative), scale falls back to
+// the standard deviation of the expert rewards, and to 1 for a constant one.
+struct RewardNormalization {
+  double offset = 0.0;
+  double scale = 1.0;
+};
+RewardNormalization FitRewardNormalization(const std::vector<ScoredEpisode>& experts);
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_CALIBRATION_H_

@@ -1,0 +1,24 @@
+// Process-wide runtime settings (see runtime.h).
+#include "model/runtime.h"
+
+#include <malloc.h>
+
+#include <cstdlib>
+
+namespace reds {
+
+bool TuneAllocatorForTensors() {
+  bool ok = true;
+  if (std::getenv("MALLOC_MMAP_THRESHOLD_") == nullptr) {
+    ok &= mallopt(M_MMAP_THRESHOLD, 32 << 20) == 1;
+  }
+  if (std::getenv("MALLOC_TRIM_THRESHOLD_") == nullptr) {
+    ok &= mallopt(M_TRIM_THRESHOLD, 1 << 30) == 1;
+  }
+  if (std::getenv("MALLOC_TOP_PAD_") == nullptr) {
+    ok &= mallopt(M_TOP_PAD, 256 << 20) == 1;
+  }
+  return ok;
+}
+
+}  // namespace reds

@@ -1,0 +1,62 @@
+// Training-sample helpers (see internal/sampling.h).
+#include "model/internal/sampling.h"
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+#include <unordered_map>
+
+namespace reds {
+
+SubtaskClasses BuildSubtaskClasses(const std::vector<std::vector<std::string>>& task_instructions) {
+  SubtaskClasses out;
+  std::unordered_map<std::string, int> index;
+  for (const auto& instructions : task_instructions) {
+    std::vector<int> classes;
+    for (const std::string& text : instructions) {
+      auto it = index.find(text);
+      if (it == index.end()) {
+        it = index.emplace(text, static_cast<int>(out.instructions.size())).first;
+        out.instructions.push_back(text);
+      }
+      classes.push_back(it->second);
+    }
+    out.classes.push_back(std::move(classes));
+  }
+  return out;
+}
+
+int ProgressivePartnerStep(const EpisodeInfo& info, int step, int offset) {
+  const int later = std::min(step + std::max(1, offset), info.num_steps - 1);
+  if (later <= step) return -1;
+  if (info.labels[static_cast<size_t>(later)] < 0 || info.failed_at(later)) return -1;
+  return later;
+}
+
+std::vector<int> ValidationSplit(const std::vector<EpisodeSource>& sources, double fraction,
+                                 uint64_t seed) {
+  std::vector<int> out;
+  const int n = static_cast<int>(sources.size());
+  if (fraction <= 0 || n < 2) return out;
+  std::vector<int> expert, other;
+  for (int i = 0; i < n; ++i) (sources[static_cast<size_t>(i)] == EpisodeSource::kExpert ? expert : other).push_back(i);
+  std::mt19937_64 rng(seed ^ 0x5eedULL);
+  for (std::vector<int>* group : {&expert, &other}) {
+    std::shuffle(group->begin(), group->end(), rng);
+    if (group->size() < 2) continue;
+    int take = std::max(1, static_cast<int>(std::lround(fraction * static_cast<double>(group->size()))));
+    take = std::min(take, static_cast<int>(group->size()) - 1);
+    out.insert(out.end(), group->begin(), group->begin() + take);
+  }
+  if (static_cast<int>(out.size()) >= n) out.resize(static_cast<size_t>(n - 1));
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+float TrainingTargetReward(const EpisodeInfo& info, int step, bool failure_minus_one) {
+  const int label = info.labels[static_cast<size_t>(step)];
+  if (failure_minus_one && info.failed_at(step)) return -1.0f;
+  return static_cast<float>(label + 1);
+}
+
+}  // namespace reds

@@ -1,0 +1,243 @@
+#!/usr/bin/env bash
+# The experiment runner: for each task and replicate it generates MuJoCo data
+# (training, validation and test seeds disjoint, asserted), trains a model,
+# evaluates it (EPIC against three ground truths, precision, failure
+# detection; argmax and monotonic cursor), optionally runs the iterative
+# relabel loop and the visual-variant test, and writes markdown tables plus
+# the reward plots of one expert and one failed test episode per task.
+#
+#   scripts/experiment.sh --tasks push,peg_insert --split validation   # choose settings here
+#   scripts/experiment.sh --tasks push,peg_insert --split test         # then report once
+#
+# Flags (defaults in brackets):
+#   --tasks LIST        comma-separated suite tasks [drawer_open,push,peg_insert,door_open]
+#   --replicates N      replicates per task, each with its own seeds [1]
+#   --split S           evaluate on "validation" or "test" seeds [test]
+#   --expert N --suboptimal N   training episodes [30, 10]
+#   --eval N            evaluation episodes per policy [8]
+#   --steps N           training steps [3000]; --cameras LIST [front]
+#   --train_flags "..." extra `reds train` flags (e.g. "--failure_reward honest")
+#   --loop N            relabel loop: N unlabelled rollouts, M0 -> M1 [0 = off]
+#   --variants          also train and test on data with every visual variant
+#   --reduced           a tiny run for CI (2 tasks' worth of nothing: few episodes and steps)
+#   --out DIR           [experiment-out]
+# Output: DIR/results.md (tables), DIR/<task>/r<R>/... (data, models, eval JSON,
+# plots), DIR/log.txt. Needs the build (scripts/build.sh) and jq.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+TASKS=drawer_open,push,peg_insert,door_open
+REPLICATES=1
+SPLIT=test
+N_EXPERT=30
+N_SUBOPT=10
+N_EVAL=8
+STEPS=3000
+CAMERAS=front
+TRAIN_FLAGS=""
+LOOP=0
+VARIANTS=0
+OUT=experiment-out
+REDUCED=0
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --tasks) TASKS=$2; shift 2 ;;
+    --replicates) REPLICATES=$2; shift 2 ;;
+    --split) SPLIT=$2; shift 2 ;;
+    --expert) N_EXPERT=$2; shift 2 ;;
+    --suboptimal) N_SUBOPT=$2; shift 2 ;;
+    --eval) N_EVAL=$2; shift 2 ;;
+    --steps) STEPS=$2; shift 2 ;;
+    --cameras) CAMERAS=$2; shift 2 ;;
+    --train_flags) TRAIN_FLAGS=$2; shift 2 ;;
+    --loop) LOOP=$2; shift 2 ;;
+    --variants) VARIANTS=1; shift ;;
+    --reduced) REDUCED=1; shift ;;
+    --out) OUT=$2; shift 2 ;;
+    -h|--help) sed -n '2,26p' "$0"; exit 0 ;;
+    *) echo "experiment: unknown flag $1" >&2; exit 2 ;;
+  esac
+done
+case "$SPLIT" in validation|test) ;; *) echo "experiment: --split must be validation or test" >&2; exit 2 ;; esac
+if [ "$REDUCED" = 1 ]; then
+  N_EXPERT=4; N_SUBOPT=2; N_EVAL=2; STEPS=${STEPS_REDUCED:-30}
+  [ "$LOOP" = 0 ] || LOOP=2
+fi
+BIN=${BUILD_DIR:-build}
+REDS=$BIN/model/reds
+SIM=$BIN/sim/reds-sim
+command -v jq >/dev/null || { echo "experiment: jq is missing (scripts/install-deps.sh)" >&2; exit 1; }
+[ -x "$REDS" ] && [ -x "$SIM" ] || { echo "experiment: build first (scripts/build.sh)" >&2; exit 1; }
+mkdir -p "$OUT"
+LOG=$OUT/log.txt
+: > "$LOG"
+START=$(date +%s)
+
+# Seeds: replicate r uses the block [100000 r, 100000 (r + 1)); inside it each
+# role has its own range. Ranges must not overlap (checked below).
+declare -A FIRST
+role_seed() {  # role_seed REPLICATE ROLE
+  local base=$((100000 * $1 + 1))
+  case "$2" in
+    train_expert) echo $((base)) ;;
+    train_subopt) echo $((base + 10000)) ;;
+    val_expert) echo $((base + 20000)) ;;
+    val_subopt) echo $((base + 30000)) ;;
+    test_expert) echo $((base + 40000)) ;;
+    test_subopt) echo $((base + 50000)) ;;
+    loop_rollouts) echo $((base + 60000)) ;;
+  esac
+}
+check_disjoint() {  # every (start, count) pair of a replicate is disjoint from the others
+  local r=$1; shift
+  local ranges=()
+  for role in train_expert:$N_EXPERT train_subopt:$N_SUBOPT val_expert:$N_EVAL val_subopt:$N_EVAL \
+              test_expert:$N_EVAL test_subopt:$N_EVAL loop_rollouts:$LOOP; do
+    local name=${role%%:*} count=${role##*:}
+    ranges+=("$(role_seed "$r" "$name") $count $name")
+  done
+  for a in "${ranges[@]}"; do
+    for b in "${ranges[@]}"; do
+      read -r sa ca na <<<"$a"; read -r sb cb nb <<<"$b"
+      [ "$na" = "$nb" ] && continue
+      if [ "$ca" -gt 0 ] && [ "$cb" -gt 0 ] && [ "$sa" -lt $((sb + cb)) ] && [ "$sb" -lt $((sa + ca)) ]; then
+        echo "experiment: seed ranges $na and $nb overlap" >&2; exit 1
+      fi
+    done
+  done
+}
+
+gen() {  # gen TASK POLICY SEED COUNT DIR [extra flags]
+  [ "$4" -gt 0 ] || return 0
+  $SIM generate --task "$1" --policy "$2" --seed "$3" --episodes "$4" --out "$5" \
+    --cameras front,wrist "${@:6}" >>"$LOG" 2>&1
+}
+
+# eval_json MODEL DATA OUT.json [--monotonic]
+eval_json() { $REDS eval --model "$1" --data "$2" --json "$3" "${@:4}" >>"$LOG" 2>&1; }
+
+train() {  # train DATA OUT [extra flags]
+  # shellcheck disable=SC2086
+  $REDS train --data "$1" --out "$2" --preset quick --steps "$STEPS" --cameras "$CAMERAS" \
+    --log_every 500 $TRAIN_FLAGS "${@:3}" >>"$LOG" 2>&1
+}
+
+ROWS=$OUT/rows.jsonl
+: > "$ROWS"
+record() {  # record TASK REPLICATE VARIANT EVAL.json MONO.json [SECONDS]
+  jq -c --arg task "$1" --arg r "$2" --arg variant "$3" --argjson seconds "${6:-0}" \
+    --slurpfile mono "$5" '{task: $task, replicate: ($r | tonumber), variant: $variant,
+      seconds: $seconds, argmax: ., monotonic: $mono[0]}' "$4" >> "$ROWS"
+}
+
+IFS=, read -r -a TASK_LIST <<<"$TASKS"
+for task in "${TASK_LIST[@]}"; do
+  for ((r = 0; r < REPLICATES; ++r)); do
+    check_disjoint "$r"
+    dir=$OUT/$task/r$r
+    rm -rf "$dir"; mkdir -p "$dir"
+    e_seed=$(role_seed "$r" "${SPLIT/validation/val}_expert")
+    s_seed=$(role_seed "$r" "${SPLIT/validation/val}_subopt")
+    echo "== $task r$r: data ($N_EXPERT + $N_SUBOPT training, $N_EVAL + $N_EVAL $SPLIT)" | tee -a "$LOG"
+    gen "$task" expert "$(role_seed "$r" train_expert)" "$N_EXPERT" "$dir/train"
+    gen "$task" suboptimal "$(role_seed "$r" train_subopt)" "$N_SUBOPT" "$dir/train"
+    gen "$task" expert "$e_seed" "$N_EVAL" "$dir/eval"
+    gen "$task" suboptimal "$s_seed" "$N_EVAL" "$dir/eval"
+    echo "== $task r$r: training M0 ($STEPS steps, cameras $CAMERAS)" | tee -a "$LOG"
+    t0=$(date +%s)
+    train "$dir/train" "$dir/m0"
+    secs=$(( $(date +%s) - t0 ))
+    eval_json "$dir/m0" "$dir/eval" "$dir/m0.json"
+    eval_json "$dir/m0" "$dir/eval" "$dir/m0_mono.json" --monotonic
+    record "$task" "$r" "M0" "$dir/m0.json" "$dir/m0_mono.json" "$secs"
+    # Reward plots: the first expert and the first failed evaluation episode.
+    $REDS score --model "$dir/m0" --episode "$dir/eval/ep_000000" --csv "$dir/expert.csv" \
+      --plot "$OUT/${task}_r${r}_expert.png" >>"$LOG" 2>&1
+    failed=$(jq -r 'select(.source != "expert" and .failed_from >= 0) | input_filename' \
+      "$dir"/eval/ep_*/episode.json | awk 'NR == 1')
+    if [ -n "$failed" ]; then
+      $REDS score --model "$dir/m0" --episode "$(dirname "$failed")" --csv "$dir/failed.csv" \
+        --plot "$OUT/${task}_r${r}_failed.png" >>"$LOG" 2>&1
+    fi
+    if [ "$LOOP" -gt 0 ]; then
+      echo "== $task r$r: relabel loop ($LOOP unlabelled rollouts)" | tee -a "$LOG"
+      gen "$task" suboptimal "$(role_seed "$r" loop_rollouts)" "$LOOP" "$dir/rollouts"
+      # Relabelling quality on the rollouts (their true labels are known to the suite).
+      eval_json "$dir/m0" "$dir/rollouts" "$dir/relabel_m0.json" --monotonic
+      cp -r "$dir/train" "$dir/train_m1"
+      $REDS relabel --model "$dir/m0" --data "$dir/rollouts" --out "$dir/train_m1" >>"$LOG" 2>&1
+      t0=$(date +%s)
+      train "$dir/train_m1" "$dir/m1" --init_model "$dir/m0"
+      secs=$(( $(date +%s) - t0 ))
+      eval_json "$dir/m1" "$dir/eval" "$dir/m1.json"
+      eval_json "$dir/m1" "$dir/eval" "$dir/m1_mono.json" --monotonic
+      record "$task" "$r" "M1" "$dir/m1.json" "$dir/m1_mono.json" "$secs"
+      jq -c --arg task "$task" --arg r "$r" '{task: $task, replicate: ($r | tonumber), relabel: .}' \
+        "$dir/relabel_m0.json" >> "$OUT/relabel.jsonl"
+    fi
+    if [ "$VARIANTS" = 1 ]; then
+      echo "== $task r$r: visual variants" | tee -a "$LOG"
+      gen "$task" expert "$(role_seed "$r" train_expert)" "$N_EXPERT" "$dir/train_var" --variants all
+      gen "$task" suboptimal "$(role_seed "$r" train_subopt)" "$N_SUBOPT" "$dir/train_var" --variants all
+      gen "$task" expert "$e_seed" "$N_EVAL" "$dir/eval_var" --variants all
+      gen "$task" suboptimal "$s_seed" "$N_EVAL" "$dir/eval_var" --variants all
+      # The plain model on varied pixels, and a model trained with variants.
+      eval_json "$dir/m0" "$dir/eval_var" "$dir/m0_var.json"
+      eval_json "$dir/m0" "$dir/eval_var" "$dir/m0_var_mono.json" --monotonic
+      record "$task" "$r" "M0 on variants" "$dir/m0_var.json" "$dir/m0_var_mono.json"
+      t0=$(date +%s)
+      train "$dir/train_var" "$dir/mvar"
+      secs=$(( $(date +%s) - t0 ))
+      eval_json "$dir/mvar" "$dir/eval_var" "$dir/mvar.json"
+      eval_json "$dir/mvar" "$dir/eval_var" "$dir/mvar_mono.json" --monotonic
+      record "$task" "$r" "trained with variants, on variants" "$dir/mvar.json" "$dir/mvar_mono.json" "$secs"
+    fi
+  done
+done
+
+# Tables: mean (and spread over replicates when there are several).
+fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
+     def p: if . == null then "-" else ((. * 1000 | round) / 10 | tostring) + "%" end;
+     def agg(f): [.[] | f] | if length == 0 or any(. == null) then null else add / length end;
+     def spread(f): [.[] | f] | if length < 2 or any(. == null) then "" else
+       " ±" + (((max - min) / 2) * 1000 | round / 1000 | tostring) end;'
+{
+  echo "# Experiment ($SPLIT seeds)"
+  echo
+  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP")$( [ "$VARIANTS" = 1 ] && echo " --variants")\`"
+  echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
+  echo
+  echo "## Reward and subtasks (mean over replicates, ± half the range)"
+  echo
+  echo "| task | model | expert EPIC labels | expert EPIC dense | expert precision | monotonic expert precision | subopt. EPIC labels | subopt. EPIC dense | subopt. EPIC failure -1 | subopt. precision | subopt. later subtask | train s |"
+  echo "|---|---|---|---|---|---|---|---|---|---|---|---|"
+  jq -rs "$fmt"'group_by([.task, .variant]) | .[] |
+    "| \(.[0].task) | \(.[0].variant) | \(agg(.argmax.expert.epic_labels) | f)\(spread(.argmax.expert.epic_labels))" +
+    " | \(agg(.argmax.expert.epic_dense) | f) | \(agg(.argmax.expert.precision) | p) | \(agg(.monotonic.expert.precision) | p)" +
+    " | \(agg(.argmax["non-expert"].epic_labels) | f)\(spread(.argmax["non-expert"].epic_labels)) | \(agg(.argmax["non-expert"].epic_dense) | f)" +
+    " | \(agg(.argmax["non-expert"].epic_failure) | f) | \(agg(.argmax["non-expert"].precision) | p)" +
+    " | \(agg(.argmax["non-expert"].later_share) | p) | \(agg(.seconds) | round) |"' "$ROWS"
+  echo
+  echo "## Failure detection on the evaluation episodes (all splits; per frame P / R / F1, per episode F1)"
+  echo
+  echo "| task | model | calibrated cursor P | R | F1 | episode F1 | paper rule P | R | F1 | episode F1 |"
+  echo "|---|---|---|---|---|---|---|---|---|---|"
+  jq -rs "$fmt"'group_by([.task, .variant]) | .[] |
+    "| \(.[0].task) | \(.[0].variant) | \(agg(.argmax.all.cursor_detection.frame_precision) | p) | \(agg(.argmax.all.cursor_detection.frame_recall) | p)" +
+    " | \(agg(.argmax.all.cursor_detection.frame_f1) | f) | \(agg(.argmax.all.cursor_detection.episode_f1) | f)" +
+    " | \(agg(.argmax.all.paper_detection.frame_precision) | p) | \(agg(.argmax.all.paper_detection.frame_recall) | p)" +
+    " | \(agg(.argmax.all.paper_detection.frame_f1) | f) | \(agg(.argmax.all.paper_detection.episode_f1) | f) |"' "$ROWS"
+  if [ -s "$OUT/relabel.jsonl" ]; then
+    echo
+    echo "## Relabelling the loop's unlabelled rollouts with M0 (against the suite's true labels)"
+    echo
+    echo "| task | rollouts | cursor precision (subtask) | failure P | R | F1 | episode F1 |"
+    echo "|---|---|---|---|---|---|---|"
+    jq -rs "$fmt"'group_by(.task) | .[] |
+      "| \(.[0].task) | \(agg(.relabel["non-expert"].episodes)) | \(agg(.relabel["non-expert"].precision) | p)" +
+      " | \(agg(.relabel["non-expert"].cursor_detection.frame_precision) | p) | \(agg(.relabel["non-expert"].cursor_detection.frame_recall) | p)" +
+      " | \(agg(.relabel["non-expert"].cursor_detection.frame_f1) | f) | \(agg(.relabel["non-expert"].cursor_detection.episode_f1) | f) |"' "$OUT/relabel.jsonl"
+  fi
+  echo
+  echo "Plots: $(cd "$OUT" && ls ./*.png 2>/dev/null | tr '\n' ' ')"
+} > "$OUT/results.md"
+cat "$OUT/results.md"

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# The experiment runner in its reduced mode (a few episodes, 30 steps, one
+# relabel round): it must produce every table and the plots, and refuse seed
+# ranges that overlap. Usage: experiment_test.sh BUILD_DIR
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+BUILD_DIR=${1:?usage: experiment_test.sh BUILD_DIR}
+OUT=$(mktemp -d)
+trap 'rm -rf "$OUT"' EXIT
+fail() { echo "FAIL: $*"; exit 1; }
+
+# Overlapping seed ranges are refused before any data is made.
+if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tasks push --expert 20000 --out "$OUT/overlap" >"$OUT/overlap.log" 2>&1; then
+  fail "overlapping seed ranges were accepted"
+fi
+grep -q "overlap" "$OUT/overlap.log" || fail "no overlap message: $(cat "$OUT/overlap.log")"
+[ ! -d "$OUT/overlap/push" ] || fail "data was made despite overlapping seeds"
+
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --out "$OUT/run" >"$OUT/run.log" 2>&1 \
+  || { tail -n 40 "$OUT/run.log"; tail -n 40 "$OUT/run/log.txt" 2>/dev/null; fail "the runner failed"; }
+results=$OUT/run/results.md
+[ -s "$results" ] || fail "no results.md"
+grep -q "^| push | M0 | [0-9.]* | [0-9.]* |" "$results" || fail "no M0 row with numbers: $(cat "$results")"
+grep -q "^| push | M1 |" "$results" || fail "no M1 (relabel loop) row"
+grep -q "Failure detection" "$results" || fail "no failure-detection table"
+grep -q "^## Relabelling" "$results" || fail "no relabelling table"
+for png in push_r0_expert.png push_r0_failed.png; do
+  [ -s "$OUT/run/$png" ] || fail "missing plot $png"
+done
+echo "PASS"
