@@ -91,10 +91,21 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
         out.advance_percentile = a;
       }
     }
-    // 2. The failure rule: per-frame F1 of "in failure" over every select
-    // episode (experts count their false alarms). Needs failures to detect.
+    // 2. The failure rule. First as few expert episodes (select and fit)
+    // with a false alarm as possible: a relabeller that fails expert-like
+    // episodes teaches the model that success is failure, and a handful of
+    // validation rollouts would otherwise pick a rule that fires on
+    // experts. Then the best per-frame F1 of "in failure" over the select
+    // episodes. Needs failures to detect.
     if (HasFailures(judge)) {
       const std::vector<double> advance = ScoreThresholds(fit, m, out.advance_percentile);
+      std::vector<ScoredEpisode> experts;
+      for (const auto* set : {&judge, &fit}) {
+        for (const ScoredEpisode& e : *set) {
+          if (e.expert) experts.push_back(e);
+        }
+      }
+      int best_alarms = std::numeric_limits<int>::max();
       double best_f1 = -1.0;
       for (double f : options.failure_grid) {
         const std::vector<double> failure = ScoreThresholds(fit, m, f);
@@ -103,8 +114,11 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
           cursor.advance_thresholds = advance;
           cursor.failure_thresholds = failure;
           cursor.failure_patience = patience;
+          int alarms = 0;
+          for (const ScoredEpisode& e : experts) alarms += RelabelScores(e.scores, cursor).failed_from >= 0;
           const double f1 = DetectFailures(judge, cursor).f1();
-          if (f1 > best_f1) {
+          if (alarms < best_alarms || (alarms == best_alarms && f1 > best_f1)) {
+            best_alarms = alarms;
             best_f1 = f1;
             out.failure_percentile = f;
             out.failure_patience = patience;
@@ -116,9 +130,7 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
   out.cursor.advance_thresholds = ScoreThresholds(fit, m, out.advance_percentile);
   out.cursor.failure_thresholds = ScoreThresholds(fit, m, out.failure_percentile);
   out.cursor.failure_patience = out.failure_patience;
-  CursorOptions advance_only = out.cursor;
-  advance_only.failure_thresholds.clear();
-  out.expert_precision = ExpertCursorPrecision(judge, advance_only);
+  out.expert_precision = ExpertCursorPrecision(judge, out.cursor);
   out.failure_f1 = HasFailures(judge) ? DetectFailures(judge, out.cursor).f1() : kNaN;
   return out;
 }

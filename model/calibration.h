@@ -9,8 +9,9 @@
 // training split); which percentiles and which patience is chosen on the
 // *select* episodes (the validation split, held out from training): the
 // advance percentile that makes the monotonic cursor follow the expert
-// labels best, then the failure percentile and patience that detect the
-// labelled failures best (per-frame F1 of "in failure").
+// labels best, then the failure percentile and patience that raise a false
+// alarm on the fewest expert episodes (select and fit) and, among those,
+// detect the labelled failures best (per-frame F1 of "in failure").
 #ifndef REDS_MODEL_CALIBRATION_H_
 #define REDS_MODEL_CALIBRATION_H_
 
@@ -51,7 +52,7 @@ struct CursorCalibration {
   CursorOptions cursor;               // the thresholds at those percentiles
   // Measured on the select episodes with the chosen rule (NaN when they
   // hold no expert frame / no failure to detect).
-  double expert_precision = 0.0;      // monotonic cursor vs expert labels
+  double expert_precision = 0.0;      // monotonic cursor (full rule) vs expert labels
   double failure_f1 = 0.0;            // per-frame "in failure"
 };
 

@@ -17,6 +17,7 @@
 #include "absl/strings/str_format.h"
 #include "glog/logging.h"
 #include "model/evaluation.h"
+#include "model/artefact.h"
 #include "model/calibration.h"
 #include "model/internal/losses.h"
 #include "model/internal/sampling.h"
@@ -278,8 +279,14 @@ class Trainer {
         p.validated = true;
         p.val_epic = all.epic;
         p.val_precision = all.precision;
-        if (all.epic < best_val - 1e-6) {
-          best_val = all.epic;
+        // Model selection on both halves of the job: the reward's EPIC
+        // distance (honest labels) and subtask identification. EPIC alone
+        // barely moves once the reward is learnt (0.310 vs 0.318 on push)
+        // while precision still climbs (0.62 -> 0.87), and picked the early,
+        // half-identifying weights.
+        const double selection = all.epic + (1.0 - all.precision);
+        if (selection < best_val - 1e-6) {
+          best_val = selection;
           best = Snapshot(net_);
           result.best_step = step + 1;
           evals_without_gain = 0;
@@ -337,6 +344,31 @@ class Trainer {
     }
     RETURN_IF_ERROR(SaveModel(net_, manifest, out_dir, encoder_source));
     return result;
+  }
+
+  // Loads `model_dir`, rebuilds its training/validation split of `data`
+  // (same seed and fraction) and calibrates anew with inference_.
+  absl::StatusOr<nlohmann::json> Recalibrate(const std::string& model_dir, const std::string& out_dir) {
+    ModelManifest manifest;
+    ASSIGN_OR_RETURN(net_, LoadNet(model_dir, &manifest));
+    arch_ = manifest.architecture;
+    std::string encoder_source;
+    if (arch_.encoder == "torchscript") {
+      encoder_source = (std::filesystem::path(model_dir) / arch_.encoder_path).string();
+    }
+    if (manifest.data_digest != data_.digest()) {
+      return absl::FailedPreconditionError(
+          "the dataset is not the model's training data (digest differs): calibration must see "
+          "the same training/validation split");
+    }
+    RETURN_IF_ERROR(IndexData());
+    net_->eval();
+    const double eta = manifest.inference.eta;
+    manifest.inference = inference_;
+    manifest.inference.eta = eta;  // the margin is part of the trained model
+    RETURN_IF_ERROR(Calibrate(&manifest));
+    RETURN_IF_ERROR(SaveModel(net_, manifest, out_dir, encoder_source));
+    return manifest.training.at("calibration");
   }
 
  private:
@@ -692,6 +724,24 @@ class Trainer {
 };
 
 }  // namespace
+
+absl::StatusOr<nlohmann::json> Recalibrate(const Dataset& data, const std::string& model_dir,
+                                           const InferenceOptions& inference,
+                                           const std::string& out_dir) {
+  RETURN_IF_ERROR(Validate(inference));
+  ModelManifest manifest;
+  ASSIGN_OR_RETURN(manifest, ReadModelManifest(model_dir));
+  TrainOptions train;
+  train.seed = manifest.training.value("seed", uint64_t{0});
+  train.val_fraction = manifest.training.value("val_fraction", 0.1);
+  train.use_failures = manifest.training.value("use_failures", true);
+  Trainer trainer(data, manifest.architecture, train, inference);
+  try {
+    return trainer.Recalibrate(model_dir, out_dir);
+  } catch (const c10::Error& e) {
+    return absl::InternalError(absl::StrCat("calibration failed: ", e.what_without_backtrace()));
+  }
+}
 
 ProgressCallback LogProgress() {
   return [](const TrainProgress& p) {

@@ -62,6 +62,17 @@ absl::StatusOr<TrainResult> Train(const Dataset& data, const ArchitectureOptions
                                   const ProgressCallback& progress = LogProgress(),
                                   const std::function<bool()>& cancel = nullptr);
 
+// Calibrates a trained model anew (cursor thresholds, percentiles, patience,
+// normalisation; see calibration.h) with `inference`'s rule, on the same
+// training/validation split of its training data `data`, and writes the
+// result as a new artefact at `out_dir` (weights unchanged). Returns what the
+// calibration chose and measured. FAILED_PRECONDITION when `data` is not the
+// model's training data (its digest differs); errors of loading as
+// RewardModel::Load.
+absl::StatusOr<nlohmann::json> Recalibrate(const Dataset& data, const std::string& model_dir,
+                                           const InferenceOptions& inference,
+                                           const std::string& out_dir);
+
 }  // namespace reds
 
 #endif  // REDS_MODEL_TRAINER_H_

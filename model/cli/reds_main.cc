@@ -7,6 +7,7 @@
 //   reds relabel --model MODEL_DIR --data DIR --out DIR
 //   reds eval    --model MODEL_DIR --data DIR
 //   reds epic    --pred A.csv --truth B.csv
+//   reds calibrate --model MODEL_DIR --data TRAINING_DATA --out NEW_MODEL_DIR [--calibration paper]
 //   reds synth   --out DIR [--episodes N --suboptimal --seed S]
 #include <cstdio>
 #include <filesystem>
@@ -138,6 +139,9 @@ const std::vector<Command>& Commands() {
         "failures", "failure_reward", "failure_ranking", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
         "log_every", "init_model", "eta", "advance_percentile", "failure_percentile",
         "failure_patience", "calibration", "seed", "threads"}},
+      {"calibrate", "Calibrate a trained model's cursor anew on its training data; writes a new model.",
+       {"model", "data", "out", "calibration", "advance_percentile", "failure_percentile",
+        "failure_patience", "threads"}},
       {"score", "Score one episode: per-step CSV and a reward plot.",
        {"model", "episode", "csv", "plot", "monotonic", "threads"}},
       {"relabel", "Relabel the rollouts of a dataset with the model's cursor.",
@@ -201,6 +205,39 @@ absl::StatusOr<std::vector<int>> ParseInts(const std::string& text) {
     out.push_back(v);
   }
   return out;
+}
+
+// --calibration and the percentile / patience flags into `inference`.
+absl::Status ApplyCalibrationFlag(InferenceOptions* inference) {
+  inference->advance_percentile = absl::GetFlag(FLAGS_advance_percentile);
+  inference->failure_percentile = absl::GetFlag(FLAGS_failure_percentile);
+  inference->failure_patience = absl::GetFlag(FLAGS_failure_patience);
+  const std::string calibration = absl::GetFlag(FLAGS_calibration);
+  if (calibration == "paper") {
+    // REDS_SPEC.md: one threshold (75th percentile) to advance and to fail,
+    // a failure at the first step below it.
+    inference->calibration = "fixed";
+    inference->advance_percentile = 75.0;
+    inference->failure_percentile = 75.0;
+    inference->failure_patience = 1;
+  } else if (calibration == "validation" || calibration == "fixed") {
+    inference->calibration = calibration;
+  } else {
+    return absl::InvalidArgumentError("--calibration must be validation, fixed or paper");
+  }
+  return absl::OkStatus();
+}
+
+absl::Status RunCalibrate() {
+  RETURN_IF_ERROR(Require({{"model", absl::GetFlag(FLAGS_model)}, {"data", absl::GetFlag(FLAGS_data)},
+                           {"out", absl::GetFlag(FLAGS_out)}}));
+  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
+  InferenceOptions inference;
+  RETURN_IF_ERROR(ApplyCalibrationFlag(&inference));
+  ASSIGN_OR_RETURN(nlohmann::json report,
+                   Recalibrate(*data, absl::GetFlag(FLAGS_model), inference, absl::GetFlag(FLAGS_out)));
+  std::cout << "wrote model " << absl::GetFlag(FLAGS_out) << "\ncalibration: " << report.dump() << "\n";
+  return absl::OkStatus();
 }
 
 absl::Status RunTrain() {
@@ -285,22 +322,7 @@ absl::Status RunTrain() {
   train.seed = absl::GetFlag(FLAGS_seed);
   train.threads = absl::GetFlag(FLAGS_threads);
   inference.eta = absl::GetFlag(FLAGS_eta);
-  inference.advance_percentile = absl::GetFlag(FLAGS_advance_percentile);
-  inference.failure_percentile = absl::GetFlag(FLAGS_failure_percentile);
-  inference.failure_patience = absl::GetFlag(FLAGS_failure_patience);
-  const std::string calibration = absl::GetFlag(FLAGS_calibration);
-  if (calibration == "paper") {
-    // REDS_SPEC.md: one threshold (75th percentile) to advance and to fail,
-    // a failure at the first step below it.
-    inference.calibration = "fixed";
-    inference.advance_percentile = 75.0;
-    inference.failure_percentile = 75.0;
-    inference.failure_patience = 1;
-  } else if (calibration == "validation" || calibration == "fixed") {
-    inference.calibration = calibration;
-  } else {
-    return absl::InvalidArgumentError("--calibration must be validation, fixed or paper");
-  }
+  RETURN_IF_ERROR(ApplyCalibrationFlag(&inference));
 
   LOG(INFO) << "training " << train.steps << " steps on " << data->num_episodes() << " episodes ("
             << preset << " preset)";
@@ -470,6 +492,7 @@ int Main(int argc, char** argv) {
   absl::Status status;
   if (name == "train") status = RunTrain();
   else if (name == "score") status = RunScore();
+  else if (name == "calibrate") status = RunCalibrate();
   else if (name == "relabel") status = RunRelabel();
   else if (name == "eval") status = RunEval();
   else if (name == "epic") status = RunEpic();

@@ -98,6 +98,22 @@ TEST(CalibrateCursorTest, ChoosesAFailureRuleThatFindsTheFailures) {
   EXPECT_NEAR(RelabelScores(select[2].scores, cal.cursor).failed_from, 25, 1);
 }
 
+TEST(CalibrateCursorTest, NoFailureRuleThatFiresOnExperts) {
+  // One validation rollout fails softly (scores sag to 0.45, inside the
+  // experts' own range at the end of subtask 0): the rule that would catch
+  // it also fails experts, so the calibration prefers one that stays silent
+  // on every expert over the higher F1.
+  ScoredEpisode soft = Failing(40, 15);
+  for (size_t t = 15; t < soft.scores.size(); ++t) soft.scores[t] = {0.45, 0.2};
+  const std::vector<ScoredEpisode> fit = {Expert(40, 20), Expert(40, 20)};
+  const std::vector<ScoredEpisode> select = {Expert(40, 20), soft};
+  const CursorCalibration cal = CalibrateCursor(fit, select, 2, CursorCalibrationOptions());
+  for (const ScoredEpisode& e : {fit[0], select[0]}) {
+    EXPECT_EQ(RelabelScores(e.scores, cal.cursor).failed_from, -1);
+  }
+  EXPECT_GE(cal.expert_precision, 0.95);
+}
+
 TEST(CalibrateCursorTest, ThePapersRuleFailsExperts) {
   // 75 / 75 / 1: a quarter of every expert subtask is below its threshold,
   // so the first low step fails the expert.

@@ -160,6 +160,42 @@ TEST_F(TrainerTest, CalibratesOnTheTrainingSplitOnly) {
   EXPECT_NEAR((task.max_expert_reward - task.reward_offset) / task.reward_scale, 1.0, 1e-9);
 }
 
+TEST_F(TrainerTest, RecalibrateRewritesTheRuleAndKeepsTheWeights) {
+  auto data = OpenOrDie(*train_dir_);
+  TrainOptions t = QuickOptions(4);
+  t.val_fraction = 0.25;
+  const std::string out = OutDir("recalibrate_src");
+  ASSERT_TRUE(Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr).ok());
+  InferenceOptions paper;
+  paper.calibration = "fixed";
+  paper.advance_percentile = 75;
+  paper.failure_percentile = 75;
+  paper.failure_patience = 1;
+  const std::string again = OutDir("recalibrated");
+  auto report = Recalibrate(*data, out, paper, again);
+  ASSERT_TRUE(report.ok()) << report.status();
+  EXPECT_EQ(report->at(testutil::kColourTask).at("fit_expert_episodes").get<int>(), 9);
+  auto manifest = ReadModelManifest(again);
+  ASSERT_TRUE(manifest.ok());
+  const TaskInfo& task = manifest->tasks[0];
+  EXPECT_EQ(task.advance_percentile, 75);
+  EXPECT_EQ(task.failure_percentile, 75);
+  EXPECT_EQ(task.failure_patience, 1);
+  EXPECT_EQ(task.advance_thresholds, task.failure_thresholds);
+  // Same weights: identical rewards.
+  const auto a = ScoreFirstEpisode(out, *data);
+  const auto b = ScoreFirstEpisode(again, *data);
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i) EXPECT_EQ(a[i].reward, b[i].reward) << i;
+  // Other data than the model's: a different split, refused.
+  ColourDataOptions other;
+  other.episodes = 4;
+  other.seed = 77;
+  auto other_data = OpenOrDie(WriteData("recalibrate_other", other));
+  EXPECT_EQ(Recalibrate(*other_data, out, paper, OutDir("recalibrated_other")).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+}
+
 TEST(TrainerMultiTaskTest, TasksSharingAnInstructionShareItsClass) {
   // Two tasks whose first subtask has the same instruction (and, in the
   // colour data, the same frames): 3 + 3 subtasks, 5 distinct instructions.
