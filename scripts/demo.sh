@@ -11,8 +11,8 @@
 #      reds-client, step by step.
 #
 # Environment knobs: OUT (default demo-out), TASK (default drawer_open),
-# STEPS (training steps, default 3000: ~7 minutes on 2 cores), SKIP_INSTALL=1,
-# SKIP_BUILD=1.
+# STEPS (training steps, default 3000: ~14 minutes on 2 cores with two
+# cameras), CAMERAS (default front,wrist), SKIP_INSTALL=1, SKIP_BUILD=1.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-demo-out}
@@ -43,9 +43,12 @@ $SIM generate --task "$TASK" --episodes 6 --policy suboptimal --seed 6000 --out 
 $SIM render --task "$TASK" --seed 5000 --video "$OUT/episode.mp4" --sheet "$OUT/episode.png" 2>/dev/null
 phase_done "1 demonstration data (sim)"
 
-echo "== 2/5 training ($STEPS steps, quick preset, front camera)"
+# Cameras: front and wrist (CAMERAS=front for one), the set chosen on
+# validation seeds (docs/RESULTS.md, "Cameras").
+CAMERAS=${CAMERAS:-front,wrist}
+echo "== 2/5 training ($STEPS steps, quick preset, cameras $CAMERAS)"
 $REDS train --data "$OUT/train" --out "$OUT/models/$TASK/1" --preset quick --steps "$STEPS" \
-  --cameras front --log_every 25
+  --cameras "$CAMERAS" --log_every 25
 phase_done "2 training"
 
 echo "== 3/5 evaluation on held-out episodes"

@@ -15,7 +15,7 @@
 #   --split S           evaluate on "validation" or "test" seeds [test]
 #   --expert N --suboptimal N   training episodes [30, 10]
 #   --eval N            evaluation episodes per policy [8]
-#   --steps N           training steps [3000]; --cameras LIST [front]
+#   --steps N           training steps [3000]; --cameras LIST [front,wrist]
 #   --train_flags "..." extra `reds train` flags (e.g. "--failure_reward honest")
 #   --loop N            relabel loop: N unlabelled rollouts, M0 -> M1 [0 = off]
 #   --variants          also train and test on data with every visual variant
@@ -32,7 +32,7 @@ N_EXPERT=30
 N_SUBOPT=10
 N_EVAL=8
 STEPS=3000
-CAMERAS=front
+CAMERAS=front,wrist
 TRAIN_FLAGS=""
 LOOP=0
 VARIANTS=0
