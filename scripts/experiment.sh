@@ -121,6 +121,23 @@ train() {  # train DATA OUT [extra flags]
     --log_every 500 $TRAIN_FLAGS "${@:3}" >>"$LOG" 2>&1
 }
 
+# evaluate TASK R VARIANT MODEL DATA NAME [SECONDS]: argmax and monotonic
+# evaluation of MODEL on DATA, recorded as one row.
+evaluate() {
+  eval_json "$4" "$5" "$(dirname "$4")/$6.json"
+  eval_json "$4" "$5" "$(dirname "$4")/$6_mono.json" --monotonic
+  record "$1" "$2" "$3" "$(dirname "$4")/$6.json" "$(dirname "$4")/$6_mono.json" "${7:-0}"
+}
+
+# train_and_evaluate TASK R VARIANT TRAIN_DATA MODEL EVAL_DATA [train flags]
+train_and_evaluate() {
+  local t0 secs
+  t0=$(date +%s)
+  train "$4" "$5" "${@:7}"
+  secs=$(( $(date +%s) - t0 ))
+  evaluate "$1" "$2" "$3" "$5" "$6" "$(basename "$5")" "$secs"
+}
+
 ROWS=$OUT/rows.jsonl
 : > "$ROWS"
 record() {  # record TASK REPLICATE VARIANT EVAL.json MONO.json [SECONDS]
@@ -143,12 +160,7 @@ for task in "${TASK_LIST[@]}"; do
     gen "$task" expert "$e_seed" "$N_EVAL" "$dir/eval"
     gen "$task" suboptimal "$s_seed" "$N_EVAL" "$dir/eval"
     echo "== $task r$r: training M0 ($STEPS steps, cameras $CAMERAS)" | tee -a "$LOG"
-    t0=$(date +%s)
-    train "$dir/train" "$dir/m0"
-    secs=$(( $(date +%s) - t0 ))
-    eval_json "$dir/m0" "$dir/eval" "$dir/m0.json"
-    eval_json "$dir/m0" "$dir/eval" "$dir/m0_mono.json" --monotonic
-    record "$task" "$r" "M0" "$dir/m0.json" "$dir/m0_mono.json" "$secs"
+    train_and_evaluate "$task" "$r" "M0" "$dir/train" "$dir/m0" "$dir/eval"
     # Reward plots: the first expert and the first failed evaluation episode.
     $REDS score --model "$dir/m0" --episode "$dir/eval/ep_000000" --csv "$dir/expert.csv" \
       --plot "$OUT/${task}_r${r}_expert.png" >>"$LOG" 2>&1
@@ -165,12 +177,7 @@ for task in "${TASK_LIST[@]}"; do
       eval_json "$dir/m0" "$dir/rollouts" "$dir/relabel_m0.json" --monotonic
       cp -r "$dir/train" "$dir/train_m1"
       $REDS relabel --model "$dir/m0" --data "$dir/rollouts" --out "$dir/train_m1" >>"$LOG" 2>&1
-      t0=$(date +%s)
-      train "$dir/train_m1" "$dir/m1" --init_model "$dir/m0"
-      secs=$(( $(date +%s) - t0 ))
-      eval_json "$dir/m1" "$dir/eval" "$dir/m1.json"
-      eval_json "$dir/m1" "$dir/eval" "$dir/m1_mono.json" --monotonic
-      record "$task" "$r" "M1" "$dir/m1.json" "$dir/m1_mono.json" "$secs"
+      train_and_evaluate "$task" "$r" "M1" "$dir/train_m1" "$dir/m1" "$dir/eval" --init_model "$dir/m0"
       jq -c --arg task "$task" --arg r "$r" '{task: $task, replicate: ($r | tonumber), relabel: .}' \
         "$dir/relabel_m0.json" >> "$OUT/relabel.jsonl"
     fi
@@ -181,15 +188,8 @@ for task in "${TASK_LIST[@]}"; do
       gen "$task" expert "$e_seed" "$N_EVAL" "$dir/eval_var" --variants all
       gen "$task" suboptimal "$s_seed" "$N_EVAL" "$dir/eval_var" --variants all
       # The plain model on varied pixels, and a model trained with variants.
-      eval_json "$dir/m0" "$dir/eval_var" "$dir/m0_var.json"
-      eval_json "$dir/m0" "$dir/eval_var" "$dir/m0_var_mono.json" --monotonic
-      record "$task" "$r" "M0 on variants" "$dir/m0_var.json" "$dir/m0_var_mono.json"
-      t0=$(date +%s)
-      train "$dir/train_var" "$dir/mvar"
-      secs=$(( $(date +%s) - t0 ))
-      eval_json "$dir/mvar" "$dir/eval_var" "$dir/mvar.json"
-      eval_json "$dir/mvar" "$dir/eval_var" "$dir/mvar_mono.json" --monotonic
-      record "$task" "$r" "trained with variants, on variants" "$dir/mvar.json" "$dir/mvar_mono.json" "$secs"
+      evaluate "$task" "$r" "M0 on variants" "$dir/m0" "$dir/eval_var" m0_var
+      train_and_evaluate "$task" "$r" "trained with variants, on variants" "$dir/train_var" "$dir/mvar" "$dir/eval_var"
     fi
   done
 done
