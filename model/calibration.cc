@@ -29,13 +29,16 @@ double ExpertCursorPrecision(const std::vector<ScoredEpisode>& episodes,
   return frames == 0 ? kNaN : static_cast<double>(correct) / static_cast<double>(frames);
 }
 
+// Per-frame detection counts over `episodes`; adds to *expert_alarms (when
+// given) the number of expert episodes the rule failed.
 DetectionCounts DetectFailures(const std::vector<ScoredEpisode>& episodes,
-                               const CursorOptions& cursor) {
+                               const CursorOptions& cursor, int* expert_alarms = nullptr) {
   DetectionCounts counts;
   for (const ScoredEpisode& e : episodes) {
     if (e.scores.empty()) continue;
     const RelabelResult r = RelabelScores(e.scores, cursor);
     counts.Add(r.failed_from, e.failed_from, static_cast<int>(e.scores.size()));
+    if (expert_alarms != nullptr && e.expert && r.failed_from >= 0) ++*expert_alarms;
   }
   return counts;
 }
@@ -99,12 +102,6 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
     // episodes. Needs failures to detect.
     if (HasFailures(judge)) {
       const std::vector<double> advance = ScoreThresholds(fit, m, out.advance_percentile);
-      std::vector<ScoredEpisode> experts;
-      for (const auto* set : {&judge, &fit}) {
-        for (const ScoredEpisode& e : *set) {
-          if (e.expert) experts.push_back(e);
-        }
-      }
       int best_alarms = std::numeric_limits<int>::max();
       double best_f1 = -1.0;
       for (double f : options.failure_grid) {
@@ -115,8 +112,9 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
           cursor.failure_thresholds = failure;
           cursor.failure_patience = patience;
           int alarms = 0;
-          for (const ScoredEpisode& e : experts) alarms += RelabelScores(e.scores, cursor).failed_from >= 0;
-          const double f1 = DetectFailures(judge, cursor).f1();
+          const double f1 = DetectFailures(judge, cursor, &alarms).f1();
+          // Alarms on the fit experts too, unless they are the judge set.
+          if (&judge != &fit) DetectFailures(fit, cursor, &alarms);
           if (alarms < best_alarms || (alarms == best_alarms && f1 > best_f1)) {
             best_alarms = alarms;
             best_f1 = f1;

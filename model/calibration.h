@@ -33,9 +33,10 @@ struct ScoredEpisode {
 
 // Percentiles the calibration may choose from, and how thresholds are set.
 struct CursorCalibrationOptions {
-  // "validation": choose percentiles and patience on the select episodes;
-  // "fixed": use advance_percentile / failure_percentile / failure_patience
-  // as given (the paper's rule is fixed 75 / 75 / 1).
+  // true: choose percentiles and patience on the select episodes (the
+  // trainer's "validation" calibration); false: use advance_percentile /
+  // failure_percentile / failure_patience as given ("fixed"; the paper's rule
+  // is 75 / 75 / 1).
   bool choose = true;
   double advance_percentile = 75.0;
   double failure_percentile = 5.0;

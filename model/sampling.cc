@@ -6,6 +6,8 @@
 #include <random>
 #include <unordered_map>
 
+#include "model/metrics.h"
+
 namespace reds {
 
 SubtaskClasses BuildSubtaskClasses(const std::vector<std::vector<std::string>>& task_instructions) {
@@ -48,15 +50,13 @@ std::vector<int> ValidationSplit(const std::vector<EpisodeSource>& sources, doub
     take = std::min(take, static_cast<int>(group->size()) - 1);
     out.insert(out.end(), group->begin(), group->begin() + take);
   }
-  if (static_cast<int>(out.size()) >= n) out.resize(static_cast<size_t>(n - 1));
   std::sort(out.begin(), out.end());
   return out;
 }
 
 float TrainingTargetReward(const EpisodeInfo& info, int step, bool failure_minus_one) {
-  const int label = info.labels[static_cast<size_t>(step)];
-  if (failure_minus_one && info.failed_at(step)) return -1.0f;
-  return static_cast<float>(label + 1);
+  return static_cast<float>(GroundTruthReward(info.labels[static_cast<size_t>(step)],
+                                              failure_minus_one && info.failed_at(step)));
 }
 
 }  // namespace reds

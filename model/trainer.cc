@@ -214,9 +214,7 @@ class Trainer {
     RETURN_IF_ERROR(Validate(train_));
     RETURN_IF_ERROR(Validate(inference_));
     torch::manual_seed(train_.seed);
-    const int threads = train_.threads > 0 ? train_.threads
-                                           : std::max(1u, std::thread::hardware_concurrency());
-    torch::set_num_threads(threads);
+    SetThreads();
     std::string encoder_source;
     if (!train_.init_model.empty()) {
       ModelManifest base;
@@ -349,6 +347,7 @@ class Trainer {
   // Loads `model_dir`, rebuilds its training/validation split of `data`
   // (same seed and fraction) and calibrates anew with inference_.
   absl::StatusOr<nlohmann::json> Recalibrate(const std::string& model_dir, const std::string& out_dir) {
+    SetThreads();
     ModelManifest manifest;
     ASSIGN_OR_RETURN(net_, LoadNet(model_dir, &manifest));
     arch_ = manifest.architecture;
@@ -372,6 +371,13 @@ class Trainer {
   }
 
  private:
+  // LibTorch's intra-op threads: TrainOptions::threads, 0 = every core.
+  void SetThreads() const {
+    const int threads = train_.threads > 0 ? train_.threads
+                                           : std::max(1u, std::thread::hardware_concurrency());
+    torch::set_num_threads(threads);
+  }
+
   absl::Status IndexData() {
     if (data_.num_episodes() == 0) return absl::InvalidArgumentError("the dataset has no episodes");
     // Validation split: a seeded shuffle, stratified by source.

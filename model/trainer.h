@@ -68,7 +68,7 @@ absl::StatusOr<TrainResult> Train(const Dataset& data, const ArchitectureOptions
 // result as a new artefact at `out_dir` (weights unchanged). Returns what the
 // calibration chose and measured. FAILED_PRECONDITION when `data` is not the
 // model's training data (its digest differs); errors of loading as
-// RewardModel::Load.
+// RewardModel::Load. Uses every core.
 absl::StatusOr<nlohmann::json> Recalibrate(const Dataset& data, const std::string& model_dir,
                                            const InferenceOptions& inference,
                                            const std::string& out_dir);

@@ -19,7 +19,8 @@
 #   --train_flags "..." extra `reds train` flags (e.g. "--failure_reward honest")
 #   --loop N            relabel loop: N unlabelled rollouts, M0 -> M1 [0 = off]
 #   --variants          also train and test on data with every visual variant
-#   --reduced           a tiny run for CI (2 tasks' worth of nothing: few episodes and steps)
+#   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
+#                       30 steps (STEPS_REDUCED), a loop of 2 rollouts
 #   --out DIR           [experiment-out]
 # Output: DIR/results.md (tables), DIR/<task>/r<R>/... (data, models, eval JSON,
 # plots), DIR/log.txt. Needs the build (scripts/build.sh) and jq.

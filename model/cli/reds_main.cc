@@ -141,7 +141,7 @@ const std::vector<Command>& Commands() {
         "failure_patience", "calibration", "seed", "threads"}},
       {"calibrate", "Calibrate a trained model's cursor anew on its training data; writes a new model.",
        {"model", "data", "out", "calibration", "advance_percentile", "failure_percentile",
-        "failure_patience", "threads"}},
+        "failure_patience"}},
       {"score", "Score one episode: per-step CSV and a reward plot.",
        {"model", "episode", "csv", "plot", "monotonic", "threads"}},
       {"relabel", "Relabel the rollouts of a dataset with the model's cursor.",

@@ -32,8 +32,8 @@ int ProgressivePartnerStep(const EpisodeInfo& info, int step, int offset);
 
 // Indices of the validation episodes: a seeded shuffle, stratified by
 // source, so that `fraction` of the expert and of the other episodes are held
-// out (at least one of a group of two or more when fraction > 0; never the
-// last training episode of the whole set).
+// out (at least one of a group of two or more when fraction > 0, and never a
+// whole group, so every group keeps a training episode).
 std::vector<int> ValidationSplit(const std::vector<EpisodeSource>& sources, double fraction,
                                  uint64_t seed);
 

@@ -43,6 +43,16 @@ ScoredEpisode Failing(int steps, int fail_at) {
   return e;
 }
 
+// The paper's fixed rule: 75th percentile to advance and to fail, patience 1.
+CursorCalibrationOptions PaperRule() {
+  CursorCalibrationOptions options;
+  options.choose = false;
+  options.advance_percentile = 75;
+  options.failure_percentile = 75;
+  options.failure_patience = 1;
+  return options;
+}
+
 TEST(ScoreThresholdsTest, PercentileOfTheLabelledExpertFramesOnly) {
   ScoredEpisode e;
   e.expert = true;
@@ -59,12 +69,7 @@ TEST(ScoreThresholdsTest, PercentileOfTheLabelledExpertFramesOnly) {
 
 TEST(CalibrateCursorTest, FixedRuleUsesTheGivenPercentiles) {
   const std::vector<ScoredEpisode> fit = {Expert(40, 20), Expert(40, 20)};
-  CursorCalibrationOptions options;
-  options.choose = false;
-  options.advance_percentile = 75;
-  options.failure_percentile = 75;
-  options.failure_patience = 1;
-  const CursorCalibration cal = CalibrateCursor(fit, {}, 2, options);
+  const CursorCalibration cal = CalibrateCursor(fit, {}, 2, PaperRule());
   EXPECT_EQ(cal.advance_percentile, 75);
   EXPECT_EQ(cal.failure_patience, 1);
   EXPECT_EQ(cal.cursor.advance_thresholds, ScoreThresholds(fit, 2, 75));
@@ -99,31 +104,31 @@ TEST(CalibrateCursorTest, ChoosesAFailureRuleThatFindsTheFailures) {
 }
 
 TEST(CalibrateCursorTest, NoFailureRuleThatFiresOnExperts) {
-  // One validation rollout fails softly (scores sag to 0.45, inside the
-  // experts' own range at the end of subtask 0): the rule that would catch
-  // it also fails experts, so the calibration prefers one that stays silent
-  // on every expert over the higher F1.
+  // A training expert sags (s_0 at 0.55 for 18 steps, the next subtask not
+  // winning) and a validation rollout fails softly (s_0 at 0.6 from step 15
+  // on). Every rule that catches the soft failure (F_0 > 0.6, patience <= 16)
+  // also fails the sagging expert, so the best-F1 rule would fail an expert.
+  // The calibration must stay silent on every expert instead, and say that it
+  // catches nothing on the validation rollouts.
+  ScoredEpisode sagging = Expert(40, 20);
+  for (int t = 2; t < 20; ++t) sagging.scores[static_cast<size_t>(t)] = {0.55, 0.2};
   ScoredEpisode soft = Failing(40, 15);
-  for (size_t t = 15; t < soft.scores.size(); ++t) soft.scores[t] = {0.45, 0.2};
-  const std::vector<ScoredEpisode> fit = {Expert(40, 20), Expert(40, 20)};
+  for (size_t t = 15; t < soft.scores.size(); ++t) soft.scores[t] = {0.6, 0.2};
+  const std::vector<ScoredEpisode> fit = {Expert(40, 20), Expert(40, 20), sagging};
   const std::vector<ScoredEpisode> select = {Expert(40, 20), soft};
   const CursorCalibration cal = CalibrateCursor(fit, select, 2, CursorCalibrationOptions());
-  for (const ScoredEpisode& e : {fit[0], select[0]}) {
+  for (const ScoredEpisode& e : {fit[0], sagging, select[0]}) {
     EXPECT_EQ(RelabelScores(e.scores, cal.cursor).failed_from, -1);
   }
-  EXPECT_GE(cal.expert_precision, 0.95);
+  EXPECT_EQ(RelabelScores(soft.scores, cal.cursor).failed_from, -1);
+  EXPECT_EQ(cal.failure_f1, 0.0);
 }
 
 TEST(CalibrateCursorTest, ThePapersRuleFailsExperts) {
   // 75 / 75 / 1: a quarter of every expert subtask is below its threshold,
   // so the first low step fails the expert.
   const std::vector<ScoredEpisode> fit = {Expert(40, 20), Expert(40, 20)};
-  CursorCalibrationOptions paper;
-  paper.choose = false;
-  paper.advance_percentile = 75;
-  paper.failure_percentile = 75;
-  paper.failure_patience = 1;
-  const CursorCalibration cal = CalibrateCursor(fit, {}, 2, paper);
+  const CursorCalibration cal = CalibrateCursor(fit, {}, 2, PaperRule());
   EXPECT_GE(RelabelScores(fit[0].scores, cal.cursor).failed_from, 0);
 }
 

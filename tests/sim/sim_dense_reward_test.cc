@@ -120,26 +120,8 @@ TEST(SimDenseRewardRegressionTest, UndoingWorkLowersTheReward) {
   EXPECT_GE(fell, 5);
 }
 
-TEST(SimDenseRewardStepTest, ObservationsCarryTheRewardOfRunSimEpisode) {
-  SimOptions options = NoCameras();
-  options.max_steps = 80;
-  auto env = SimEnvironment::Create("peg_insert", options);
-  ASSERT_TRUE(env.ok());
-  auto episode = RunSimEpisode(**env, SimPolicyKind::kExpert, 4);
-  ASSERT_TRUE(episode.ok());
-  auto obs = (*env)->Reset(4);
-  ASSERT_TRUE(obs.ok());
-  EXPECT_EQ(static_cast<float>(obs->dense_reward), episode->info.dense_reward[0]);
-  auto policy = MakeSimPolicy(**env, SimPolicyKind::kExpert, 4);
-  for (int t = 0; t < options.max_steps; ++t) {
-    obs = (*env)->Step(policy->Act(*obs));
-    ASSERT_TRUE(obs.ok());
-    ASSERT_EQ(static_cast<float>(obs->dense_reward), episode->info.dense_reward[t + 1]) << t;
-    // Stage index (subtasks completed now, honestly) plus progress in [0, 1].
-    EXPECT_GE(obs->dense_reward, obs->completed) << t;
-    EXPECT_LE(obs->dense_reward, obs->completed + 1) << t;
-  }
-}
+// That observations carry the recorded dense reward step by step is checked
+// in sim_policy_test (StepByStepPolicyMatchesRunSimEpisode).
 
 }  // namespace
 }  // namespace reds

@@ -108,24 +108,39 @@ TEST(SimSuboptimalTest, FailuresComeInVariedWaysAndLabelsCanGoBack) {
   EXPECT_GE(went_back, 3);
 }
 
+// Driving the environment step by step with the policy reproduces the
+// recorded episode: actions, states, and the dense reward of every frame
+// (stage index = subtasks completed now, plus progress in [0, 1]).
 TEST(SimPolicyTest, StepByStepPolicyMatchesRunSimEpisode) {
-  SimOptions options = NoCameras();
-  options.max_steps = 60;
-  auto env = SimEnvironment::Create("button_press", options);
-  ASSERT_TRUE(env.ok());
-  auto episode = RunSimEpisode(**env, SimPolicyKind::kExpert, 9);
-  ASSERT_TRUE(episode.ok());
-  auto obs = (*env)->Reset(9);
-  ASSERT_TRUE(obs.ok());
-  auto policy = MakeSimPolicy(**env, SimPolicyKind::kExpert, 9);
-  EXPECT_EQ(policy->mode(), "expert");
-  for (int t = 0; t < options.max_steps; ++t) {
-    auto action = policy->Act(*obs);
-    EXPECT_EQ(action, episode->actions[t]) << t;
-    obs = (*env)->Step(action);
+  struct Case {
+    const char* task;
+    uint64_t seed;
+    int steps;
+  };
+  for (const Case& c : {Case{"button_press", 9, 60}, Case{"peg_insert", 4, 80}}) {
+    SCOPED_TRACE(c.task);
+    SimOptions options = NoCameras();
+    options.max_steps = c.steps;
+    auto env = SimEnvironment::Create(c.task, options);
+    ASSERT_TRUE(env.ok());
+    auto episode = RunSimEpisode(**env, SimPolicyKind::kExpert, c.seed);
+    ASSERT_TRUE(episode.ok());
+    auto obs = (*env)->Reset(c.seed);
     ASSERT_TRUE(obs.ok());
+    EXPECT_EQ(static_cast<float>(obs->dense_reward), episode->info.dense_reward[0]);
+    auto policy = MakeSimPolicy(**env, SimPolicyKind::kExpert, c.seed);
+    EXPECT_EQ(policy->mode(), "expert");
+    for (int t = 0; t < options.max_steps; ++t) {
+      auto action = policy->Act(*obs);
+      EXPECT_EQ(action, episode->actions[t]) << t;
+      obs = (*env)->Step(action);
+      ASSERT_TRUE(obs.ok());
+      ASSERT_EQ(static_cast<float>(obs->dense_reward), episode->info.dense_reward[t + 1]) << t;
+      EXPECT_GE(obs->dense_reward, obs->completed) << t;
+      EXPECT_LE(obs->dense_reward, obs->completed + 1) << t;
+    }
+    EXPECT_EQ(obs->state, episode->states.back());
   }
-  EXPECT_EQ(obs->state, episode->states.back());
 }
 
 }  // namespace
