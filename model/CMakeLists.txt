@@ -7,6 +7,7 @@ add_library(reds_core
   calibration.cc
   file_util.cc
   metrics.cc
+  names.cc
   plot.cc
   relabel.cc
   runtime.cc

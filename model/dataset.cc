@@ -10,6 +10,7 @@
 #include <filesystem>
 #include <fstream>
 #include <list>
+#include <map>
 #include <set>
 #include <utility>
 
@@ -24,6 +25,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/synchronization/mutex.h"
 #include "model/file_util.h"
+#include "model/names.h"
 #include "model/status_macros.h"
 #include "opencv2/imgcodecs.hpp"
 #include "opencv2/imgproc.hpp"
@@ -45,16 +47,6 @@ std::string FramePath(const std::string& episode_dir, const std::string& camera,
 }
 
 // Safe single path component: [A-Za-z0-9_.-]+, not starting with '.'.
-bool IsSafeName(const std::string& name) {
-  if (name.empty() || name[0] == '.') return false;
-  for (char c : name) {
-    bool ok = (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') ||
-              c == '_' || c == '-' || c == '.';
-    if (!ok) return false;
-  }
-  return true;
-}
-
 // The number of an id "ep_NNNNNN", or -1 for any other name.
 int64_t IdNumber(const std::string& id) {
   if (id.rfind(kIdPrefix, 0) != 0) return -1;
@@ -491,6 +483,71 @@ absl::Status WriteEpisodeFiles(const std::string& staging, const EpisodeInfo& in
                          EpisodeInfoToJson(info).dump(2) + "\n");
 }
 
+class MergedEpisode : public Episode {
+ public:
+  MergedEpisode(const Episode* inner, std::string id) : inner_(inner), info_(inner->info()) {
+    info_.id = std::move(id);
+  }
+  const EpisodeInfo& info() const override { return info_; }
+  absl::StatusOr<cv::Mat> LoadFrame(int camera, int step) const override {
+    return inner_->LoadFrame(camera, step);
+  }
+
+ private:
+  const Episode* const inner_;
+  EpisodeInfo info_;
+};
+
+class MergedDataset : public Dataset {
+ public:
+  explicit MergedDataset(std::vector<std::unique_ptr<Dataset>> parts) : parts_(std::move(parts)) {
+    std::string digests;
+    for (size_t p = 0; p < parts_.size(); ++p) {
+      if (p > 0) dir_ += "+";
+      dir_ += parts_[p]->dir();
+      digests += parts_[p]->digest();
+      for (int i = 0; i < parts_[p]->num_episodes(); ++i) {
+        const Episode& e = parts_[p]->episode(i);
+        std::string id = absl::StrCat(p, ".", e.info().id);
+        by_id_[id] = static_cast<int>(episodes_.size());
+        episodes_.push_back(std::make_unique<MergedEpisode>(&e, std::move(id)));
+      }
+    }
+    digest_ = Sha256Hex(digests);
+  }
+  const std::string& dir() const override { return dir_; }
+  int num_episodes() const override { return static_cast<int>(episodes_.size()); }
+  const Episode& episode(int index) const override {
+    CHECK_GE(index, 0);
+    CHECK_LT(index, num_episodes());
+    return *episodes_[index];
+  }
+  const std::string& digest() const override { return digest_; }
+  int FindEpisode(const std::string& id) const override {
+    auto it = by_id_.find(id);
+    return it == by_id_.end() ? -1 : it->second;
+  }
+  FrameCacheStats frame_cache_stats() const override {
+    FrameCacheStats total;
+    for (const auto& part : parts_) {
+      const FrameCacheStats s = part->frame_cache_stats();
+      total.capacity_bytes += s.capacity_bytes;
+      total.bytes += s.bytes;
+      total.entries += s.entries;
+      total.hits += s.hits;
+      total.misses += s.misses;
+    }
+    return total;
+  }
+
+ private:
+  const std::vector<std::unique_ptr<Dataset>> parts_;
+  std::vector<std::unique_ptr<MergedEpisode>> episodes_;
+  std::map<std::string, int> by_id_;
+  std::string dir_;
+  std::string digest_;
+};
+
 class DatasetWriterImpl : public DatasetWriter {
  public:
   DatasetWriterImpl(std::string dir, std::vector<std::string> ids, int64_t next_number)
@@ -544,6 +601,15 @@ class DatasetWriterImpl : public DatasetWriter {
 };
 
 }  // namespace
+
+absl::StatusOr<std::unique_ptr<Dataset>> MergeDatasets(std::vector<std::unique_ptr<Dataset>> parts) {
+  if (parts.empty()) return absl::InvalidArgumentError("no datasets to merge");
+  for (const auto& part : parts) {
+    if (part == nullptr) return absl::InvalidArgumentError("a dataset to merge is null");
+  }
+  if (parts.size() == 1) return std::move(parts[0]);
+  return std::unique_ptr<Dataset>(new MergedDataset(std::move(parts)));
+}
 
 // ------------------------------------------------------------ public API ----
 

@@ -118,6 +118,13 @@ class Dataset {
   virtual FrameCacheStats frame_cache_stats() const = 0;
 };
 
+// One dataset made of several opened ones, in order (e.g. demonstrations
+// plus relabelled rollouts, trained on together). Episode ids become
+// "<i>.<id>" (i = the part's position) so they stay distinct; frames are read
+// from the parts, which the view owns. The digest covers every part's digest
+// in order. INVALID_ARGUMENT for no parts; one part is returned unchanged.
+absl::StatusOr<std::unique_ptr<Dataset>> MergeDatasets(std::vector<std::unique_ptr<Dataset>> parts);
+
 // Writes a dataset folder episode by episode. Each episode is written into a
 // temporary folder and renamed into place; the manifest is rewritten
 // atomically after every episode, so a crash leaves a valid dataset holding

@@ -245,9 +245,21 @@ nlohmann::json EvalRowsToJson(const std::vector<EvalRow>& rows) {
 absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
                             const std::string& out_dir) {
   ASSIGN_OR_RETURN(std::unique_ptr<DatasetWriter> writer, DatasetWriter::Create(out_dir));
+  RelabelOptions options;
+  options.writer = writer.get();
+  return RelabelEpisodes(model, data, options).status();
+}
+
+absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
+    const RewardModel& model, const Dataset& data, const RelabelOptions& options) {
+  std::vector<RelabelledEpisodeReport> reports;
   for (int i = 0; i < data.num_episodes(); ++i) {
+    if (options.cancel && options.cancel()) return absl::CancelledError("relabelling cancelled");
     const Episode& episode = data.episode(i);
     EpisodeInfo info = episode.info();
+    RelabelledEpisodeReport report;
+    report.id = info.id;
+    report.source = info.source;
     // Every camera of the episode is copied, not only the model's.
     std::vector<std::vector<cv::Mat>> frames(info.cameras.size());
     for (size_t c = 0; c < info.cameras.size(); ++c) {
@@ -261,19 +273,26 @@ absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
       ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, info));
       ASSIGN_OR_RETURN(std::vector<StepScore> steps,
                        model.ScoreEpisode(ModelSteps(frames, cameras, info.num_steps), *subtasks));
-      const CursorOptions options = model.CursorOptionsFor(*subtasks);
+      const CursorOptions cursor = model.CursorOptionsFor(*subtasks);
       std::vector<std::vector<double>> scores;
       for (const StepScore& s : steps) scores.push_back(s.score);
-      RelabelResult relabelled = RelabelScores(scores, options);
+      RelabelResult relabelled = RelabelScores(scores, cursor);
       info.labels = relabelled.labels;
       info.failed_from = relabelled.failed_from;
       info.source = EpisodeSource::kRelabelled;
+      report.relabelled = true;
     }
-    info.id.clear();
-    auto added = writer->Add(info, frames);
-    if (!added.ok()) return added.status();
+    report.labels = info.labels;
+    report.failed_from = info.failed_from;
+    if (options.writer != nullptr) {
+      info.id.clear();
+      auto added = options.writer->Add(info, frames);
+      if (!added.ok()) return added.status();
+    }
+    reports.push_back(std::move(report));
+    if (options.progress) options.progress(i + 1, data.num_episodes());
   }
-  return absl::OkStatus();
+  return reports;
 }
 
 }  // namespace reds

@@ -6,6 +6,7 @@
 #define REDS_MODEL_EVALUATION_H_
 
 #include <optional>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -79,6 +80,28 @@ absl::StatusOr<std::vector<StepScore>> ScoreDatasetEpisode(const RewardModel& mo
 // unchanged.
 absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
                             const std::string& out_dir);
+
+// What relabelling did to one episode.
+struct RelabelledEpisodeReport {
+  std::string id;                 // the episode in the input dataset
+  EpisodeSource source = EpisodeSource::kExpert;  // its source there
+  bool relabelled = false;        // false for experts (carried over unchanged)
+  std::vector<int> labels;        // the labels written (experts: their own)
+  int failed_from = -1;
+};
+
+struct RelabelOptions {
+  DatasetWriter* writer = nullptr;  // where the episodes go; null: labels only
+  // Called after every episode with (done, total); optional.
+  std::function<void(int, int)> progress;
+  // Polled between episodes: CANCELLED when it returns true; optional.
+  std::function<bool()> cancel;
+};
+
+// RelabelDataset with a report per episode, progress, cancellation and an
+// optional writer (the server writes into an upload's staging folder).
+absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
+    const RewardModel& model, const Dataset& data, const RelabelOptions& options);
 
 }  // namespace reds
 

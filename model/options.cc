@@ -35,6 +35,49 @@ absl::Status Invalid(const std::string& what) {
 
 }  // namespace
 
+absl::Status ApplyPreset(const std::string& preset, ArchitectureOptions* arch, TrainOptions* train) {
+  if (preset != "paper" && preset != "reference" && preset != "quick") {
+    return absl::InvalidArgumentError(
+        absl::StrCat("preset '", preset, "' is not one of paper, reference, quick"));
+  }
+  if (preset == "reference" || preset == "quick") {
+    arch->layers = 1;
+    arch->heads = 4;
+    train->lr = 5e-5;
+    train->beta2 = 0.98;
+    train->warmup_fraction = 0.1;
+    train->schedule = "alternate";
+  }
+  if (preset == "quick") {
+    // The reference's alternating schedule: with "sum", the batch-summed
+    // progressive term dominates the global-norm clip and the contrastive
+    // term (subtask identification) barely learns in a short run
+    // (docs/TRAINING.md).
+    train->steps = 3000;
+    train->lr = 3e-4;
+    train->canonical_pool = 64;
+    train->eval_every = 500;
+  }
+  return absl::OkStatus();
+}
+
+absl::Status ApplyCalibrationRule(const std::string& rule, InferenceOptions* inference) {
+  if (rule == "paper") {
+    // REDS_SPEC.md: one threshold (75th percentile) to advance and to fail,
+    // a failure at the first step below it.
+    inference->calibration = "fixed";
+    inference->advance_percentile = 75.0;
+    inference->failure_percentile = 75.0;
+    inference->failure_patience = 1;
+  } else if (rule == "validation" || rule == "fixed") {
+    inference->calibration = rule;
+  } else {
+    return absl::InvalidArgumentError(
+        absl::StrCat("calibration '", rule, "' is not one of validation, fixed, paper"));
+  }
+  return absl::OkStatus();
+}
+
 absl::Status Validate(const ArchitectureOptions& o) {
   if (o.frame_size < 8 || o.frame_size > 1024) return Invalid("frame_size must be in [8, 1024]");
   if (o.cameras.empty()) return Invalid("at least one camera is needed");

@@ -119,6 +119,19 @@ struct InferenceOptions {
   std::string calibration = "validation";
 };
 
+// The named settings of `reds train --preset` and of the Train RPC:
+// "paper" (the struct defaults), "reference" (the public reference scripts:
+// 1 layer, 4 heads, lr 5e-5, beta2 0.98, 10 % warm-up, alternating schedule)
+// and "quick" (reference, 3000 steps, lr 3e-4, a canonical pool of 64,
+// validation every 500 steps). INVALID_ARGUMENT for another name.
+absl::Status ApplyPreset(const std::string& preset, ArchitectureOptions* arch, TrainOptions* train);
+
+// The calibration rule of a trained model: "validation" (chosen on the
+// validation split), "fixed" (the percentiles and patience as given) or
+// "paper" (fixed 75 / 75 / patience 1, REDS_SPEC.md). INVALID_ARGUMENT
+// otherwise.
+absl::Status ApplyCalibrationRule(const std::string& rule, InferenceOptions* inference);
+
 nlohmann::json ToJson(const ArchitectureOptions& options);
 nlohmann::json ToJson(const TrainOptions& options);
 nlohmann::json ToJson(const InferenceOptions& options);

@@ -4,6 +4,7 @@ find_package(gRPC CONFIG REQUIRED)
 
 add_library(reds_server_core
   batcher.cc
+  job_manager.cc
   metrics.cc
   session_manager.cc
   status_util.cc
@@ -12,7 +13,7 @@ add_library(reds_server_core
 )
 target_include_directories(reds_server_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(reds_server_core PUBLIC
-  gRPC::grpc++ absl::status absl::statusor absl::strings absl::str_format
+  reds_core gRPC::grpc++ absl::status absl::statusor absl::strings absl::str_format
   absl::synchronization absl::time glog::glog nlohmann_json::nlohmann_json Threads::Threads)
 
 # The frame conversion alone (no model library needed), for unit tests.
@@ -24,6 +25,9 @@ target_link_libraries(reds_server_frames PUBLIC reds_proto absl::status absl::st
 
 # reds_server: the gRPC services and RewardServer on top of the model library.
 add_library(reds_server
+  dataset_store.cc
+  lifecycle.cc
+  lifecycle_services.cc
   model_servable.cc
   reward_server.cc
   services.cc

@@ -48,6 +48,14 @@ ABSL_FLAG(int, episode_batch, 64, "Default windows per model batch in ScoreEpiso
 ABSL_FLAG(absl::Duration, grace_period, absl::Seconds(10),
           "On SIGTERM/SIGINT: how long open sessions may continue before they are ended.");
 ABSL_FLAG(bool, reflection, true, "Serve gRPC server reflection (v1alpha).");
+ABSL_FLAG(std::string, data_root, "",
+          "Folder of uploaded datasets (reds.v1.DatasetService) and job records (<data_root>/.jobs); "
+          "enables Train and Relabel jobs (reds.v1.JobService). Empty: no lifecycle services.");
+ABSL_FLAG(int, max_jobs, 1, "Train / Relabel jobs running at once; the others queue.");
+ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOURCE_EXHAUSTED.");
+ABSL_FLAG(int, train_threads, 1,
+          "LibTorch threads of one training job (scoring keeps the others: keep the sum of "
+          "max_jobs x train_threads below the core count).");
 
 namespace {
 // Async-signal-safe: the handler only sets a flag that main() polls.
@@ -96,6 +104,10 @@ int main(int argc, char** argv) {
   options.default_episode_batch = absl::GetFlag(FLAGS_episode_batch);
   options.grace_period = absl::GetFlag(FLAGS_grace_period);
   options.reflection = absl::GetFlag(FLAGS_reflection);
+  options.data_root = absl::GetFlag(FLAGS_data_root);
+  options.max_jobs = absl::GetFlag(FLAGS_max_jobs);
+  options.max_queued_jobs = absl::GetFlag(FLAGS_max_queued_jobs);
+  options.train_threads = absl::GetFlag(FLAGS_train_threads);
 
   // Installed before loading, so a SIGTERM during start-up also drains.
   std::signal(SIGTERM, OnSignal);

@@ -12,6 +12,10 @@
 #include "model/status_macros.h"
 #include "server/metrics.h"
 #include "server/model_servable.h"
+#include "server/dataset_store.h"
+#include "server/job_manager.h"
+#include "server/lifecycle.h"
+#include "server/lifecycle_services.h"
 #include "server/services.h"
 
 namespace reds {
@@ -30,7 +34,12 @@ absl::Status SplitHostPort(const std::string& address, std::string* host, int* p
   return absl::OkStatus();
 }
 
-const char* const kServices[] = {"", "reds.v1.RewardService", "reds.v1.ModelService"};
+const char* const kServices[] = {"",
+                                 "reds.v1.RewardService",
+                                 "reds.v1.ModelService",
+                                 "reds.v1.ModelAdminService",
+                                 "reds.v1.DatasetService",
+                                 "reds.v1.JobService"};
 
 }  // namespace
 
@@ -45,6 +54,12 @@ struct RewardServer::Impl {
   ServiceCore core;
   std::unique_ptr<RewardServiceImpl> reward_service;
   std::unique_ptr<ModelServiceImpl> model_service;
+  std::unique_ptr<DatasetStore> datasets;
+  std::unique_ptr<JobManager> jobs;
+  std::unique_ptr<Lifecycle> lifecycle;
+  std::unique_ptr<ModelAdminServiceImpl> admin_service;
+  std::unique_ptr<DatasetServiceImpl> dataset_service;
+  std::unique_ptr<JobServiceImpl> job_service;
   std::unique_ptr<grpc::Server> server;
   int port = 0;
   std::unique_ptr<httplib::Server> http;
@@ -102,6 +117,26 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
     }
   });
 
+  if (!options.data_root.empty()) {
+    ASSIGN_OR_RETURN(impl->datasets, DatasetStore::Open(options.data_root));
+    JobManagerOptions job_options;
+    job_options.dir = options.data_root + "/.jobs";
+    job_options.max_jobs = options.max_jobs;
+    job_options.max_queued = options.max_queued_jobs;
+    ASSIGN_OR_RETURN(impl->jobs, JobManager::Create(job_options));
+    LifecycleOptions lifecycle_options;
+    lifecycle_options.repository = options.registry.root;
+    lifecycle_options.train_threads = options.train_threads;
+    impl->lifecycle = std::make_unique<Lifecycle>(lifecycle_options, impl->registry.get(),
+                                                  impl->datasets.get(), impl->jobs.get());
+    impl->lifecycle->CleanUpStaging();
+    impl->core.datasets = impl->datasets.get();
+    impl->core.jobs = impl->jobs.get();
+    impl->core.lifecycle = impl->lifecycle.get();
+  }
+  impl->admin_service = std::make_unique<ModelAdminServiceImpl>(&impl->core);
+  impl->dataset_service = std::make_unique<DatasetServiceImpl>(&impl->core);
+  impl->job_service = std::make_unique<JobServiceImpl>(&impl->core);
   impl->reward_service = std::make_unique<RewardServiceImpl>(&impl->core);
   impl->model_service = std::make_unique<ModelServiceImpl>(&impl->core);
   grpc::EnableDefaultHealthCheckService(true);
@@ -112,6 +147,9 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
   builder.SetMaxSendMessageSize(static_cast<int>(options.max_message_bytes));
   builder.RegisterService(impl->reward_service.get());
   builder.RegisterService(impl->model_service.get());
+  builder.RegisterService(impl->admin_service.get());
+  builder.RegisterService(impl->dataset_service.get());
+  builder.RegisterService(impl->job_service.get());
   impl->server = builder.BuildAndStart();
   if (impl->server == nullptr || impl->port == 0) {
     return absl::UnavailableError(absl::StrCat("cannot listen on ", options.address));
@@ -180,6 +218,9 @@ void RewardServer::Shutdown(absl::Duration grace) {
   }
   impl_->server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
   impl_->server->Wait();
+  // Running jobs are cancelled (they end FAILED "server shut down"; nothing
+  // partial is published) before the registry they publish into stops.
+  if (impl_->jobs != nullptr) impl_->jobs->Stop();
   impl_->batcher->Stop();
   impl_->pool->Stop();
   impl_->registry->Stop();

@@ -3,7 +3,9 @@
 // version_registry.h) over gRPC — reds.v1.RewardService (Score stream,
 // ScoreEpisode, InferSubtask) and reds.v1.ModelService — plus
 // grpc.health.v1.Health (per service, NOT_SERVING while draining), server
-// reflection (v1alpha) and Prometheus metrics over HTTP (/metrics).
+// reflection (v1alpha) and Prometheus metrics over HTTP (/metrics); with a
+// data root also the lifecycle: reds.v1.DatasetService, reds.v1.JobService
+// (Train, Relabel) and reds.v1.ModelAdminService (labels).
 // Shutdown() drains: new sessions and calls get UNAVAILABLE, open sessions
 // may finish within the grace period, then the rest are ended.
 //
@@ -37,6 +39,13 @@ struct ServerOptions {
   int default_episode_batch = 64;
   absl::Duration grace_period = absl::Seconds(10);
   bool reflection = true;
+  // The model lifecycle (DatasetService, JobService): datasets under
+  // data_root, job records under <data_root>/.jobs. Empty: off (the services
+  // answer FAILED_PRECONDITION).
+  std::string data_root;
+  int max_jobs = 1;               // jobs running at once
+  int max_queued_jobs = 16;       // waiting jobs before RESOURCE_EXHAUSTED
+  int train_threads = 1;          // LibTorch threads of one training job
 };
 
 class RewardServer {

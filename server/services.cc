@@ -538,26 +538,7 @@ absl::Status DoInferSubtask(const ServiceCore& core, const grpc::CallbackServerC
   return absl::OkStatus();
 }
 
-// Runs `work` on the pool and finishes the unary reactor with its status.
-template <typename Work>
-grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, grpc::CallbackServerContext* context,
-                                   const char* method, Work work) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  core->metrics->requests->Get({method})->Increment();
-  const int64_t start = NowNs();
-  auto finish = [core, reactor, method, start](const absl::Status& status) {
-    if (!status.ok()) core->metrics->RecordError(method, static_cast<int>(status.code()));
-    core->metrics->latency->Get({method})->Observe(static_cast<double>(NowNs() - start) * 1e-9);
-    reactor->Finish(ToGrpcStatus(status));
-  };
-  if (core->sessions->draining()) {
-    finish(absl::UnavailableError("server is shutting down"));
-    return reactor;
-  }
-  absl::Status scheduled = core->pool->Schedule([work, finish]() { finish(work()); });
-  if (!scheduled.ok()) finish(scheduled);
-  return reactor;
-}
+}  // namespace
 
 void FillModelStatus(const ModelInfo& info, v1::ModelStatus* out) {
   out->set_name(info.name);
@@ -580,13 +561,12 @@ void FillModelStatus(const ModelInfo& info, v1::ModelStatus* out) {
         vs->set_state(v1::VERSION_STATE_UNLOADED);
         break;
     }
-    vs->set_error(v.error);
+    vs->set_error(ScrubPaths(v.error));
     vs->set_load_attempts(v.load_attempts);
     vs->set_manifest_json(v.description);
   }
 }
 
-}  // namespace
 
 ServerMetrics::ServerMetrics(MetricsRegistry* r) : registry(r) {
   const std::vector<double> latency_bounds =

@@ -16,9 +16,11 @@
 #include <memory>
 
 #include "reds/v1/reward.grpc.pb.h"
+#include "absl/time/clock.h"
 #include "server/batcher.h"
 #include "server/metrics.h"
 #include "server/session_manager.h"
+#include "server/status_util.h"
 #include "server/thread_pool.h"
 #include "server/version_registry.h"
 
@@ -48,6 +50,10 @@ struct ServiceOptions {
   int default_episode_batch = 64;       // ScoreEpisode windows per model batch
 };
 
+class DatasetStore;
+class JobManager;
+class Lifecycle;
+
 struct ServiceCore {
   ServiceOptions options;
   VersionRegistry* registry = nullptr;
@@ -55,11 +61,42 @@ struct ServiceCore {
   SessionManager* sessions = nullptr;
   ThreadPool* pool = nullptr;
   ServerMetrics* metrics = nullptr;
+  // The lifecycle (datasets, jobs); null when the server runs without a
+  // --data_root (the lifecycle services are then not registered).
+  DatasetStore* datasets = nullptr;
+  JobManager* jobs = nullptr;
+  Lifecycle* lifecycle = nullptr;
   std::atomic<uint64_t> next_session_id{1};
 
   // The batcher's runner: one ScoreStreamSteps call for a batch of steps.
   void RunBatch(std::vector<std::unique_ptr<BatchItem>>& batch);
 };
+
+// Runs `work` (returning absl::Status) on the worker pool and finishes the
+// unary reactor with its status, counted in the method's metrics. During a
+// drain every unary call gets UNAVAILABLE.
+template <typename Work>
+grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, grpc::CallbackServerContext* context,
+                                   const char* method, Work work) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  core->metrics->requests->Get({method})->Increment();
+  const int64_t start = absl::GetCurrentTimeNanos();
+  auto finish = [core, reactor, method, start](const absl::Status& status) {
+    if (!status.ok()) core->metrics->RecordError(method, static_cast<int>(status.code()));
+    core->metrics->latency->Get({method})->Observe(
+        static_cast<double>(absl::GetCurrentTimeNanos() - start) * 1e-9);
+    reactor->Finish(ToGrpcStatus(status));
+  };
+  if (core->sessions->draining()) {
+    finish(absl::UnavailableError("server is shutting down"));
+    return reactor;
+  }
+  absl::Status scheduled = core->pool->Schedule([work, finish]() { finish(work()); });
+  if (!scheduled.ok()) finish(scheduled);
+  return reactor;
+}
+
+void FillModelStatus(const ModelInfo& info, v1::ModelStatus* out);
 
 class RewardServiceImpl final : public v1::RewardService::CallbackService {
  public:

@@ -7,28 +7,21 @@
 #include <system_error>
 
 #include "absl/strings/match.h"
+#include "absl/time/clock.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "glog/logging.h"
+#include "model/file_util.h"
+#include "model/names.h"
+#include "model/status_macros.h"
 #include "nlohmann/json.hpp"
-#include "server/status_util.h"
 
 namespace reds {
 namespace fs = std::filesystem;
 
 namespace {
-
-bool IsSafeName(const std::string& name) {
-  if (name.empty() || name[0] == '.') return false;
-  for (char c : name) {
-    if (!(std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-' || c == '.')) {
-      return false;
-    }
-  }
-  return true;
-}
 
 bool ParseVersionFolder(const std::string& name, int64_t* version) {
   if (name.empty() || name.size() > 18) return false;
@@ -237,6 +230,11 @@ void VersionRegistry::PollLoop() {
 
 absl::Status VersionRegistry::PollNow() {
   absl::MutexLock poll_lock(&poll_mu_);
+  int64_t labels_generation = 0;
+  {
+    absl::MutexLock lock(&mu_);
+    labels_generation = labels_generation_;
+  }
   absl::StatusOr<std::map<std::string, DiskModel>> disk = ScanRoot(options_.root);
   if (!disk.ok()) return disk.status();
 
@@ -257,7 +255,9 @@ absl::Status VersionRegistry::PollNow() {
     }
     for (auto& [name, on_disk] : *disk) {
       Model& model = models_[name];
-      if (on_disk.labels.has_value()) model.labels = *on_disk.labels;
+      if (on_disk.labels.has_value() && labels_generation == labels_generation_) {
+        model.labels = *on_disk.labels;
+      }
       for (auto it = model.versions.begin(); it != model.versions.end();) {
         if (on_disk.versions.count(it->first) == 0) {
           LOG(INFO) << "model " << name << " version " << it->first << " removed";
@@ -346,7 +346,7 @@ absl::Status VersionRegistry::PollNow() {
         LOG(INFO) << "model " << job.model << " version " << job.version << " ready";
       } else {
         version.state = VersionState::kFailed;
-        version.error = ScrubPaths(loaded.status().ToString());
+        version.error = loaded.status().ToString();  // scrubbed by the adapter
         LOG(WARNING) << "model " << job.model << " version " << job.version
                      << " failed to load (attempt " << version.attempts << "): "
                      << loaded.status();
@@ -460,6 +460,102 @@ ModelInfo VersionRegistry::InfoLocked(const std::string& name, const Model& mode
     info.versions.push_back(std::move(vi));
   }
   return info;
+}
+
+absl::StatusOr<ModelInfo> VersionRegistry::SetLabel(const std::string& model_name,
+                                                   const std::string& label, int64_t version,
+                                                   const std::string& who) {
+  RETURN_IF_ERROR(ValidateName("label", label));
+  absl::MutexLock write_lock(&label_write_mu_);
+  std::map<std::string, int64_t> labels;
+  int64_t previous = 0;
+  {
+    absl::MutexLock lock(&mu_);
+    auto it = models_.find(model_name);
+    if (it == models_.end()) {
+      return absl::NotFoundError(
+          absl::StrCat("model '", QuoteForMessage(model_name), "' not found"));
+    }
+    auto v = it->second.versions.find(version);
+    if (v == it->second.versions.end()) {
+      return absl::NotFoundError(absl::StrCat("model '", model_name, "' has no version ", version));
+    }
+    if (v->second.state != VersionState::kReady) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("model '", model_name, "' version ", version, " is ",
+                       VersionStateName(v->second.state), ", not ready: a label may only name a "
+                       "ready version"));
+    }
+    labels = it->second.labels;
+    auto old = labels.find(label);
+    if (old != labels.end()) previous = old->second;
+  }
+  labels[label] = version;
+  RETURN_IF_ERROR(WriteLabels(model_name, labels));
+  AppendAudit(model_name, who, "set_label", label, version, previous);
+  absl::MutexLock lock(&mu_);
+  ++labels_generation_;
+  auto it = models_.find(model_name);
+  if (it == models_.end()) return absl::NotFoundError(absl::StrCat("model '", model_name, "' removed"));
+  it->second.labels = labels;
+  return InfoLocked(model_name, it->second);
+}
+
+absl::StatusOr<ModelInfo> VersionRegistry::DeleteLabel(const std::string& model_name,
+                                                      const std::string& label,
+                                                      const std::string& who) {
+  RETURN_IF_ERROR(ValidateName("label", label));
+  absl::MutexLock write_lock(&label_write_mu_);
+  std::map<std::string, int64_t> labels;
+  int64_t previous = 0;
+  {
+    absl::MutexLock lock(&mu_);
+    auto it = models_.find(model_name);
+    if (it == models_.end()) {
+      return absl::NotFoundError(
+          absl::StrCat("model '", QuoteForMessage(model_name), "' not found"));
+    }
+    labels = it->second.labels;
+    auto old = labels.find(label);
+    if (old == labels.end()) {
+      return absl::NotFoundError(
+          absl::StrCat("model '", model_name, "' has no label '", label, "'"));
+    }
+    previous = old->second;
+    labels.erase(old);
+  }
+  RETURN_IF_ERROR(WriteLabels(model_name, labels));
+  AppendAudit(model_name, who, "delete_label", label, 0, previous);
+  absl::MutexLock lock(&mu_);
+  ++labels_generation_;
+  auto it = models_.find(model_name);
+  if (it == models_.end()) return absl::NotFoundError(absl::StrCat("model '", model_name, "' removed"));
+  it->second.labels = labels;
+  return InfoLocked(model_name, it->second);
+}
+
+absl::Status VersionRegistry::WriteLabels(const std::string& model,
+                                          const std::map<std::string, int64_t>& labels) const {
+  nlohmann::json json = nlohmann::json::object();
+  for (const auto& [label, version] : labels) json[label] = version;
+  return WriteFileAtomic((fs::path(options_.root) / model / "labels.json").string(),
+                         json.dump(2) + "\n");
+}
+
+void VersionRegistry::AppendAudit(const std::string& model, const std::string& who,
+                                  const std::string& action, const std::string& label,
+                                  int64_t version, int64_t previous) const {
+  nlohmann::json entry = {{"time", absl::FormatTime(absl::RFC3339_sec, absl::Now(), absl::UTCTimeZone())},
+                          {"who", who.empty() ? "anonymous" : who},
+                          {"action", action},
+                          {"label", label}};
+  if (version > 0) entry["version"] = version;
+  if (previous > 0) entry["previous"] = previous;
+  const fs::path file = fs::path(options_.root) / model / "audit.log";
+  std::ofstream out(file, std::ios::app);
+  out << entry.dump() << "\n";
+  out.flush();
+  if (!out) LOG(WARNING) << "model " << model << ": cannot append to the audit log";
 }
 
 std::vector<ModelInfo> VersionRegistry::ListModels() const {

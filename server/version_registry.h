@@ -65,7 +65,7 @@ const char* VersionStateName(VersionState state);  // "loading", ...
 struct VersionInfo {
   int64_t version = 0;
   VersionState state = VersionState::kLoading;
-  std::string error;       // FAILED: the load error (paths scrubbed)
+  std::string error;       // FAILED: the load error (may hold paths: scrub before sending)
   int load_attempts = 0;
   std::string description;  // Servable::DescribeJson() (READY)
 };
@@ -120,6 +120,18 @@ class VersionRegistry {
   absl::StatusOr<ServableHandle> Resolve(const std::string& model, int64_t version,
                                          const std::string& label) const;
 
+  // Points `label` of `model` at `version`, which must be READY
+  // (FAILED_PRECONDITION otherwise; NOT_FOUND for an unknown model or
+  // version; INVALID_ARGUMENT for a bad label name). labels.json is rewritten
+  // atomically and the change appended to <root>/<model>/audit.log (one JSON
+  // object per line: time, who, action, label, version, previous). Returns
+  // the model afterwards.
+  absl::StatusOr<ModelInfo> SetLabel(const std::string& model, const std::string& label,
+                                     int64_t version, const std::string& who);
+  // Removes a label (NOT_FOUND if the model has no such label).
+  absl::StatusOr<ModelInfo> DeleteLabel(const std::string& model, const std::string& label,
+                                        const std::string& who);
+
   std::vector<ModelInfo> ListModels() const;
   absl::StatusOr<ModelInfo> GetModel(const std::string& name) const;  // NOT_FOUND
   int ReadyVersionCount() const;
@@ -139,16 +151,24 @@ class VersionRegistry {
 
   VersionRegistry(RegistryOptions options, std::unique_ptr<ServableLoader> loader);
   void PollLoop();
+  absl::Status WriteLabels(const std::string& model,
+                           const std::map<std::string, int64_t>& labels) const;
+  void AppendAudit(const std::string& model, const std::string& who, const std::string& action,
+                   const std::string& label, int64_t version, int64_t previous) const;
   ModelInfo InfoLocked(const std::string& name, const Model& model) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   const RegistryOptions options_;
   const std::unique_ptr<ServableLoader> loader_;
   absl::Mutex poll_mu_;  // serialises PollNow rounds (held while loading)
+  absl::Mutex label_write_mu_;  // serialises label writers (never held while loading)
 
   mutable absl::Mutex mu_;
   std::map<std::string, Model> models_ ABSL_GUARDED_BY(mu_);
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  // Bumped by every label write: a poll that read labels.json before a write
+  // does not put the old labels back.
+  int64_t labels_generation_ ABSL_GUARDED_BY(mu_) = 0;
   std::thread thread_;
 };
 

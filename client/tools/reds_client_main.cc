@@ -4,6 +4,8 @@
 //   reds-client score   --model NAME --episode DATASET_DIR/EPISODE_ID  (a Score stream, step by step)
 //   reds-client episode --model NAME --episode DATASET_DIR/EPISODE_ID  (one ScoreEpisode call)
 //   reds-client list                                                   (models, versions, states, labels)
+//   reds-client upload | datasets | train | jobs | watch | cancel | relabel | label | unlabel
+//                                                  (the lifecycle: tools/lifecycle_commands.h)
 // Exit codes: 0 ok, 1 RPC error (the gRPC code name and message are printed),
 // 2 bad usage (unknown command or flag, bad flag value, unreadable episode,
 // episode cameras that do not match the model, unwritable CSV file).
@@ -35,6 +37,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/time/time.h"
 #include "client/reward_client.h"
+#include "client/tools/lifecycle_commands.h"
 #include "model/dataset.h"
 #include "nlohmann/json.hpp"
 #include "opencv2/core.hpp"
@@ -89,11 +92,12 @@ constexpr char kUsage[] =
 // ------------------------------ flag parsing ------------------------------
 
 bool IsOurFlag(const absl::CommandLineFlag& flag) {
-  return absl::EndsWith(flag.Filename(), kThisFile);
+  return absl::EndsWith(flag.Filename(), kThisFile) ||
+         absl::EndsWith(flag.Filename(), "lifecycle_commands.cc");
 }
 
 void PrintHelp(std::ostream& out) {
-  out << kUsage << "\nFlags:\n";
+  out << kUsage << kLifecycleUsage << "\nFlags:\n";
   std::vector<const absl::CommandLineFlag*> flags;
   for (const auto& [name, flag] : absl::GetAllFlags()) {
     if (IsOurFlag(*flag)) flags.push_back(flag);
@@ -557,11 +561,23 @@ int Main(int argc, char** argv) {
     case ParseResult::kOk:
       break;
   }
-  if (args.empty()) return UsageError("missing command: score, episode or list");
+  if (args.empty()) return UsageError("missing command: score, episode, list, or a lifecycle command (--help)");
   if (args.size() > 1) return UsageError(absl::StrCat("unexpected argument ", args[1]));
   if (args[0] == "score") return RunScore();
   if (args[0] == "episode") return RunEpisode();
   if (args[0] == "list") return RunList();
+  if (IsLifecycleCommand(args[0])) {
+    if (absl::GetFlag(FLAGS_deadline_ms) <= 0) return UsageError("--deadline_ms must be > 0");
+    CliContext context;
+    context.server = absl::GetFlag(FLAGS_server);
+    context.model = absl::GetFlag(FLAGS_model);
+    context.version = absl::GetFlag(FLAGS_version);
+    context.label = absl::GetFlag(FLAGS_label);
+    context.png = absl::GetFlag(FLAGS_png);
+    context.options = MakeClientOptions(1);
+    context.options.stream_deadline = absl::Hours(72);  // uploads and watched jobs
+    return RunLifecycleCommand(args[0], context);
+  }
   if (args[0] == "help") {
     PrintHelp(std::cout);
     return kExitOk;

@@ -212,20 +212,7 @@ absl::Status ApplyCalibrationFlag(InferenceOptions* inference) {
   inference->advance_percentile = absl::GetFlag(FLAGS_advance_percentile);
   inference->failure_percentile = absl::GetFlag(FLAGS_failure_percentile);
   inference->failure_patience = absl::GetFlag(FLAGS_failure_patience);
-  const std::string calibration = absl::GetFlag(FLAGS_calibration);
-  if (calibration == "paper") {
-    // REDS_SPEC.md: one threshold (75th percentile) to advance and to fail,
-    // a failure at the first step below it.
-    inference->calibration = "fixed";
-    inference->advance_percentile = 75.0;
-    inference->failure_percentile = 75.0;
-    inference->failure_patience = 1;
-  } else if (calibration == "validation" || calibration == "fixed") {
-    inference->calibration = calibration;
-  } else {
-    return absl::InvalidArgumentError("--calibration must be validation, fixed or paper");
-  }
-  return absl::OkStatus();
+  return ApplyCalibrationRule(absl::GetFlag(FLAGS_calibration), inference);
 }
 
 absl::Status RunCalibrate() {
@@ -243,32 +230,14 @@ absl::Status RunCalibrate() {
 absl::Status RunTrain() {
   RETURN_IF_ERROR(Require({{"data", absl::GetFlag(FLAGS_data)}, {"out", absl::GetFlag(FLAGS_out)}}));
   const std::string preset = absl::GetFlag(FLAGS_preset);
-  if (preset != "paper" && preset != "reference" && preset != "quick") {
-    return absl::InvalidArgumentError("--preset must be paper, reference or quick");
-  }
-  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
-  if (data->num_episodes() == 0) return absl::InvalidArgumentError("the dataset has no episodes");
   ArchitectureOptions arch;
   TrainOptions train;
   InferenceOptions inference;
-  if (preset == "reference" || preset == "quick") {
-    arch.layers = 1;
-    arch.heads = 4;
-    train.lr = 5e-5;
-    train.beta2 = 0.98;
-    train.warmup_fraction = 0.1;
-    train.schedule = "alternate";
+  if (absl::Status s = ApplyPreset(preset, &arch, &train); !s.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat("--preset: ", s.message()));
   }
-  if (preset == "quick") {
-    // The reference's alternating schedule: with "sum", the batch-summed
-    // progressive term dominates the global-norm clip and the contrastive
-    // term (subtask identification) barely learns in a short run
-    // (docs/TRAINING.md).
-    train.steps = 3000;
-    train.lr = 3e-4;
-    train.canonical_pool = 64;
-    train.eval_every = 500;
-  }
+  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
+  if (data->num_episodes() == 0) return absl::InvalidArgumentError("the dataset has no episodes");
   // The data decides cameras and frame size unless told otherwise.
   const EpisodeInfo& first = data->episode(0).info();
   arch.frame_size = first.height;

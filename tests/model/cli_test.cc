@@ -129,7 +129,7 @@ TEST(RedsCliTest, UsageErrorsExitTwoWithAMessage) {
   EXPECT_THAT(unknown.output, HasSubstr("unknown command"));
   CliRun preset = Reds(absl::StrCat("train --data ", TempDir(), "/data --out ", TempDir(), "/x --preset fast"));
   EXPECT_EQ(preset.code, 2) << preset.output;
-  EXPECT_THAT(preset.output, HasSubstr("--preset must be"));
+  EXPECT_THAT(preset.output, HasSubstr("--preset: preset 'fast' is not one of paper, reference, quick"));
   CliRun help = Reds("score --help");
   EXPECT_EQ(help.code, 0);
   EXPECT_THAT(help.output, HasSubstr("--episode"));

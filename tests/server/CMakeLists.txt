@@ -20,3 +20,6 @@ if(REDS_BUILD_BENCHMARKS)
   target_link_libraries(server_benchmark PRIVATE reds_server reds_client
     absl::flags absl::flags_parse)
 endif()
+
+# The model lifecycle over RPC (upload, Train / Relabel jobs, labels, restart).
+reds_add_test(lifecycle_test SOURCES lifecycle_test.cc LIBS reds_server reds_client)

@@ -15,8 +15,10 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "model/dataset.h"
+#include "model/synthetic.h"
 #include "model/reward_model.h"
 #include "server/reward_server.h"
 #include "tests/server/server_test_util.h"
@@ -31,6 +33,7 @@ namespace fs = std::filesystem;
 using testing_util::RandomEpisode;
 using testing_util::TinyManifest;
 using testing_util::WriteVersion;
+using ::testing::HasSubstr;
 
 constexpr int kSize = 16;
 constexpr int kSteps = 6;
@@ -131,6 +134,7 @@ class RedsClientTest : public ::testing::Test {
     options.registry.poll_interval = absl::ZeroDuration();
     options.sessions.idle_timeout = absl::Seconds(30);
     options.grace_period = absl::Seconds(1);
+    options.data_root = root_ + "/server_data";
     auto server = RewardServer::Start(options);
     ASSERT_TRUE(server.ok()) << server.status();
     server_ = std::move(*server);
@@ -288,14 +292,73 @@ TEST_F(RedsClientTest, BadUsageExitsTwo) {
   EXPECT_EQ(RunClient(absl::StrCat("list ", Common(), " --version=abc")).exit_code, 2);
 }
 
+TEST_F(RedsClientTest, TheLifecycleFromTheCommandLine) {
+  SyntheticOptions synthetic;
+  synthetic.frame_size = kSize;
+  synthetic.max_steps = 36;
+  synthetic.episodes = 4;
+  const std::string local = root_ + "/local_demos";
+  ASSERT_TRUE(WriteSyntheticDataset(local, synthetic).ok());
+  synthetic.suboptimal = true;
+  synthetic.episodes = 2;
+  synthetic.seed = 50;
+  ASSERT_TRUE(WriteSyntheticDataset(local, synthetic).ok());
+
+  RunResult upload = RunClient(absl::StrCat("upload ", Common(), " --data ", local, " --dataset demos"));
+  ASSERT_EQ(upload.exit_code, 0) << upload.output;
+  EXPECT_THAT(upload.output, HasSubstr("dataset demos: 6 episodes"));
+  RunResult datasets = RunClient(absl::StrCat("datasets ", Common()));
+  ASSERT_EQ(datasets.exit_code, 0) << datasets.output;
+  EXPECT_THAT(datasets.output, HasSubstr("demos  6 episodes (expert=4, rollout=2)"));
+
+  RunResult train = RunClient(absl::StrCat("train ", Common(), " --model synth --datasets demos --steps 6 --batch 4"));
+  ASSERT_EQ(train.exit_code, 0) << train.output;
+  EXPECT_THAT(train.output, HasSubstr("step 6/6"));
+  EXPECT_THAT(train.output, HasSubstr("val EPIC"));
+  EXPECT_THAT(train.output, HasSubstr("SUCCEEDED: published model synth version 1"));
+
+  RunResult relabel = RunClient(absl::StrCat("relabel ", Common(),
+                                             " --model synth --version 1 --dataset demos --output_dataset demos_m0"));
+  ASSERT_EQ(relabel.exit_code, 0) << relabel.output;
+  EXPECT_THAT(relabel.output, HasSubstr("wrote dataset demos_m0"));
+  EXPECT_EQ(CountLinesStartingWith(relabel.output, "  ep_"), 2) << relabel.output;  // the two rollouts
+
+  RunResult jobs = RunClient(absl::StrCat("jobs ", Common()));
+  ASSERT_EQ(jobs.exit_code, 0) << jobs.output;
+  EXPECT_EQ(CountLinesStartingWith(jobs.output, "job-"), 2) << jobs.output;
+  EXPECT_THAT(jobs.output, HasSubstr("-> version 1"));
+
+  RunResult label = RunClient(absl::StrCat("label ", Common(), " --model synth --label stable --version 1"));
+  ASSERT_EQ(label.exit_code, 0) << label.output;
+  EXPECT_THAT(label.output, HasSubstr("labels: stable=1"));
+  RunResult bad_label = RunClient(absl::StrCat("label ", Common(), " --model synth --label stable --version 5"));
+  EXPECT_EQ(bad_label.exit_code, 1) << bad_label.output;
+  EXPECT_THAT(bad_label.output, HasSubstr("NOT_FOUND"));
+  RunResult unlabel = RunClient(absl::StrCat("unlabel ", Common(), " --model synth --label stable"));
+  ASSERT_EQ(unlabel.exit_code, 0) << unlabel.output;
+  EXPECT_THAT(unlabel.output, HasSubstr("labels: -"));
+
+  RunResult bad_train = RunClient(absl::StrCat("train ", Common(), " --model synth --datasets demos --preset fastest"));
+  EXPECT_EQ(bad_train.exit_code, 1) << bad_train.output;
+  EXPECT_THAT(bad_train.output, HasSubstr("INVALID_ARGUMENT"));
+  RunResult cancel = RunClient(absl::StrCat("cancel ", Common(), " --job job-999999"));
+  EXPECT_EQ(cancel.exit_code, 1) << cancel.output;
+  EXPECT_THAT(cancel.output, HasSubstr("NOT_FOUND"));
+  RunResult usage = RunClient(absl::StrCat("train ", Common(), " --model synth"));
+  EXPECT_EQ(usage.exit_code, 2) << usage.output;
+}
+
 TEST_F(RedsClientTest, HelpDocumentsEveryFlagAndExitsZero) {
   const RunResult r = RunClient("--help");
   EXPECT_EQ(r.exit_code, 0) << r.output;
   for (const char* flag : {"--server", "--model", "--version", "--label", "--episode", "--task",
-                           "--monotonic", "--raw", "--png", "--csv", "--deadline_ms"}) {
+                           "--monotonic", "--raw", "--png", "--csv", "--deadline_ms", "--dataset",
+                           "--data", "--datasets", "--preset", "--steps", "--base_version",
+                           "--output_dataset", "--job", "--no_wait"}) {
     EXPECT_NE(r.output.find(flag), std::string::npos) << flag;
   }
-  for (const char* command : {"score", "episode", "list"}) {
+  for (const char* command : {"score", "episode", "list", "upload", "datasets", "train", "relabel",
+                              "jobs", "watch", "cancel", "label", "unlabel"}) {
     EXPECT_NE(r.output.find(absl::StrCat("reds-client ", command)), std::string::npos) << command;
   }
 }

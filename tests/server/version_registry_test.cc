@@ -160,7 +160,7 @@ TEST_F(VersionRegistryTest, NewVersionLoadsBeforeOldUnloadsAndPinnedHandlesSurvi
   EXPECT_EQ(static_cast<const FakeServable&>(*old_handle->servable).version, 1);
 }
 
-TEST_F(VersionRegistryTest, FailedNewVersionKeepsOldServingAndReportsReasonWithoutPaths) {
+TEST_F(VersionRegistryTest, FailedNewVersionKeepsOldServingAndReportsReason) {
   AddVersion("m", 1);
   AddVersion("other", 1);
   auto registry = Make("latest:1", /*attempts=*/2);
@@ -177,7 +177,8 @@ TEST_F(VersionRegistryTest, FailedNewVersionKeepsOldServingAndReportsReasonWitho
   const VersionInfo& v2 = info->versions.back();
   EXPECT_EQ(v2.state, VersionState::kFailed);
   EXPECT_NE(v2.error.find("checksum mismatch"), std::string::npos) << v2.error;
-  EXPECT_EQ(v2.error.find(root_.string()), std::string::npos) << v2.error;
+  // The registry keeps the full reason; the gRPC adapter scrubs server paths
+  // (RewardServerTest checks what ModelService sends).
   EXPECT_EQ(v2.load_attempts, 1);
   // Bounded retries: one more attempt, then it stays failed.
   ASSERT_TRUE(registry->PollNow().ok());

@@ -1,0 +1,169 @@
+// Long-running work of the server (training, relabelling) as jobs: a queue,
+// a fixed number of executor threads of its own (never RPC threads),
+// progress that watchers subscribe to, cancellation, and records persisted
+// as one JSON file per job, written atomically on every state change and at
+// most every few seconds while running. After a restart (or a crash) the
+// records are read back; a job that was queued or running is FAILED ("server
+// restarted before the job finished"): what it would have published was
+// written atomically, so no partial result is ever visible. Knows nothing of
+// gRPC or of the model; the work is a callback.
+//
+// Thread safety: thread-safe. Subscriber callbacks run with the manager's
+// lock held and must not call back into it (they may start an asynchronous
+// write).
+#ifndef REDS_SERVER_JOB_MANAGER_H_
+#define REDS_SERVER_JOB_MANAGER_H_
+
+#include <atomic>
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "absl/time/time.h"
+#include "nlohmann/json.hpp"
+
+namespace reds {
+
+enum class JobState { kQueued, kRunning, kSucceeded, kFailed, kCancelled };
+const char* JobStateName(JobState state);  // "queued", ...
+bool IsFinal(JobState state);
+
+struct JobProgress {
+  int step = 0;
+  int total_steps = 0;
+  double loss = 0, epic = 0, progressive = 0, contrastive = 0, failure_ranking = 0;
+  double steps_per_second = 0;
+  double eta_seconds = 0;
+  bool validated = false;     // the last validation (below) exists
+  int validated_step = 0;
+  double val_epic = 0, val_precision = 0;
+  int episodes_done = 0, episodes_total = 0;  // relabel jobs
+};
+
+// What a finished job produced.
+struct JobOutcome {
+  int64_t published_version = 0;  // train: the new version
+  std::string output_dataset;     // relabel: the dataset written, if any
+  nlohmann::json result;          // metrics, per-episode labels, ...
+};
+
+// What is submitted.
+struct JobSpec {
+  std::string kind;                    // "train" | "relabel"
+  std::string model;
+  std::vector<std::string> datasets;
+  int64_t model_version = 0;           // relabel: the labelling version; train: base
+  std::string output_dataset;
+  nlohmann::json request;              // the request as submitted (for the record)
+};
+
+struct JobRecord {
+  std::string id;                      // "job-000001", ...
+  JobSpec spec;
+  JobState state = JobState::kQueued;
+  std::string error;
+  int64_t created_ms = 0, started_ms = 0, finished_ms = 0;  // Unix milliseconds
+  JobProgress progress;
+  JobOutcome outcome;
+  int64_t revision = 0;                // bumped by every change
+};
+nlohmann::json JobRecordToJson(const JobRecord& record);
+absl::StatusOr<JobRecord> JobRecordFromJson(const nlohmann::json& json);
+
+// Handed to the work: progress reporting and the cancellation flag.
+class JobContext {
+ public:
+  virtual ~JobContext() = default;
+  virtual const std::string& job_id() const = 0;
+  virtual bool cancelled() const = 0;
+  virtual void Report(const JobProgress& progress) = 0;
+};
+
+// The work of a job; runs on an executor thread. CANCELLED (when
+// context.cancelled()) ends the job CANCELLED, any other error FAILED.
+using JobWork = std::function<absl::StatusOr<JobOutcome>(JobContext& context)>;
+
+struct JobManagerOptions {
+  std::string dir;                     // job records (created if needed)
+  int max_jobs = 1;                    // jobs running at once
+  int max_queued = 16;                 // waiting jobs before RESOURCE_EXHAUSTED
+  absl::Duration persist_interval = absl::Seconds(5);  // progress writes while running
+};
+
+class JobManager {
+ public:
+  // Reads the records in options.dir (jobs that did not finish become
+  // FAILED) and starts the executor threads.
+  static absl::StatusOr<std::unique_ptr<JobManager>> Create(JobManagerOptions options);
+  ~JobManager();  // Stop()
+
+  // Queues a job and returns its record (QUEUED). RESOURCE_EXHAUSTED when
+  // max_queued jobs wait; UNAVAILABLE after Stop. The work is destroyed as
+  // soon as the job ends, releasing what it captured (e.g. dataset pins).
+  // `id` from NewJobId() (to name the job in pins before it exists) or
+  // empty for a fresh one.
+  absl::StatusOr<JobRecord> Submit(JobSpec spec, JobWork work, std::string id = "");
+  std::string NewJobId();
+
+  absl::StatusOr<JobRecord> Get(const std::string& id) const;  // NOT_FOUND
+  std::vector<JobRecord> List() const;                          // newest first
+  // A queued job ends CANCELLED at once; a running job is asked to stop and
+  // ends when its work returns. FAILED_PRECONDITION for a finished job.
+  absl::StatusOr<JobRecord> Cancel(const std::string& id);
+
+  // Calls `callback` with the record now and after every change until the
+  // job ends (the last call has a final state) or Unsubscribe. Returns a
+  // token for Unsubscribe; NOT_FOUND for an unknown job.
+  using Subscriber = std::function<void(const JobRecord&)>;
+  absl::StatusOr<int64_t> Subscribe(const std::string& id, Subscriber callback);
+  // After it returns the callback is not running and never runs again.
+  void Unsubscribe(int64_t token);
+
+  // Ends the executor: queued jobs FAILED ("server shut down"), running ones
+  // asked to cancel and waited for (they end FAILED "server shut down").
+  // Idempotent.
+  void Stop();
+
+ private:
+  struct Job {
+    JobRecord record;
+    JobWork work;
+    std::atomic<bool> cancel{false};
+    absl::Time last_persist;
+  };
+  class Context;
+
+  explicit JobManager(JobManagerOptions options) : options_(std::move(options)) {}
+  absl::Status Load();
+  void Loop();
+  void Run(Job* job);
+  void ChangedLocked(Job* job, bool persist) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void PersistLocked(const JobRecord& record) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  static int64_t NowMs();
+
+  const JobManagerOptions options_;
+  mutable absl::Mutex mu_;
+  std::map<std::string, std::unique_ptr<Job>> jobs_ ABSL_GUARDED_BY(mu_);
+  std::deque<Job*> queue_ ABSL_GUARDED_BY(mu_);
+  int64_t next_number_ ABSL_GUARDED_BY(mu_) = 1;
+  bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  struct Subscription {
+    std::string job;
+    Subscriber callback;
+  };
+  std::map<int64_t, Subscription> subscribers_ ABSL_GUARDED_BY(mu_);
+  int64_t next_token_ ABSL_GUARDED_BY(mu_) = 1;
+  std::vector<std::thread> threads_;
+};
+
+}  // namespace reds
+
+#endif  // REDS_SERVER_JOB_MANAGER_H_

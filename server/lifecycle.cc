@@ -1,0 +1,293 @@
+#include "server/lifecycle.h"
+
+#include <filesystem>
+#include <memory>
+#include <system_error>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "glog/logging.h"
+#include "model/evaluation.h"
+#include "model/names.h"
+#include "model/status_macros.h"
+#include "model/trainer.h"
+#include "server/model_servable.h"
+
+namespace reds {
+namespace fs = std::filesystem;
+
+namespace {
+
+bool ParseVersion(const std::string& name, int64_t* version) {
+  if (name.empty() || name.size() > 18) return false;
+  for (char c : name) {
+    if (c < '0' || c > '9') return false;
+  }
+  return absl::SimpleAtoi(name, version) && *version > 0;
+}
+
+absl::StatusOr<std::shared_ptr<Dataset>> OpenDatasets(const DatasetStore& store,
+                                                      const std::vector<std::string>& names) {
+  std::vector<std::unique_ptr<Dataset>> parts;
+  for (const std::string& name : names) {
+    absl::StatusOr<std::unique_ptr<Dataset>> part = Dataset::Open(store.PathOf(name));
+    if (!part.ok()) {
+      return absl::Status(part.status().code(),
+                          absl::StrCat("dataset '", name, "': ", part.status().message()));
+    }
+    parts.push_back(*std::move(part));
+  }
+  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> merged, MergeDatasets(std::move(parts)));
+  return std::shared_ptr<Dataset>(std::move(merged));
+}
+
+JobProgress FromTrainProgress(const TrainProgress& p) {
+  JobProgress out;
+  out.step = p.step;
+  out.total_steps = p.total_steps;
+  out.loss = p.loss;
+  out.epic = p.epic;
+  out.progressive = p.progressive;
+  out.contrastive = p.contrastive;
+  out.failure_ranking = p.failure_ranking;
+  out.steps_per_second = p.steps_per_second;
+  out.eta_seconds = p.eta_seconds;
+  out.validated = p.validated;
+  if (p.validated) {
+    out.validated_step = p.step;
+    out.val_epic = p.val_epic;
+    out.val_precision = p.val_precision;
+  }
+  return out;
+}
+
+nlohmann::json TrainRequestToJson(const TrainJobRequest& r) {
+  nlohmann::json j = {{"model", r.model}, {"datasets", r.datasets}, {"preset", r.preset},
+                      {"base_version", r.base_version}};
+  auto put = [&j](const char* name, const auto& value) {
+    if (value.has_value()) j["options"][name] = *value;
+  };
+  put("steps", r.steps);
+  put("batch_size", r.batch_size);
+  put("eval_every", r.eval_every);
+  put("patience", r.patience);
+  put("canonical_pool", r.canonical_pool);
+  put("shift_pad", r.shift_pad);
+  put("window", r.window);
+  put("lr", r.lr);
+  put("failure_ranking", r.failure_ranking);
+  put("val_fraction", r.val_fraction);
+  put("color_jitter", r.color_jitter);
+  put("seed", r.seed);
+  put("failure_reward", r.failure_reward);
+  put("calibration", r.calibration);
+  put("schedule", r.schedule);
+  if (!r.cameras.empty()) j["options"]["cameras"] = r.cameras;
+  return j;
+}
+
+}  // namespace
+
+Lifecycle::Lifecycle(LifecycleOptions options, VersionRegistry* registry, DatasetStore* datasets,
+                     JobManager* jobs)
+    : options_(std::move(options)), registry_(registry), datasets_(datasets), jobs_(jobs) {}
+
+void Lifecycle::CleanUpStaging() const {
+  std::error_code ec;
+  for (fs::directory_iterator m(options_.repository, ec), end; !ec && m != end; m.increment(ec)) {
+    std::error_code dir_ec;
+    if (!IsSafeName(m->path().filename().string()) || !m->is_directory(dir_ec)) continue;
+    for (fs::directory_iterator v(m->path(), dir_ec); !dir_ec && v != end; v.increment(dir_ec)) {
+      const std::string name = v->path().filename().string();
+      const size_t at = name.find(".staging-");
+      int64_t version = 0;
+      if (at != std::string::npos && ParseVersion(name.substr(0, at), &version)) {
+        LOG(INFO) << "removing an unfinished version of model " << m->path().filename() << ": "
+                  << name;
+        std::error_code rm_ec;
+        fs::remove_all(v->path(), rm_ec);
+      }
+    }
+  }
+}
+
+int64_t Lifecycle::ReserveVersion(const std::string& model) {
+  absl::MutexLock lock(&mu_);
+  int64_t next = 1;
+  std::error_code ec;
+  for (fs::directory_iterator it(fs::path(options_.repository) / model, ec), end;
+       !ec && it != end; it.increment(ec)) {
+    int64_t version = 0;
+    if (ParseVersion(it->path().filename().string(), &version)) next = std::max(next, version + 1);
+  }
+  std::set<int64_t>& reserved = reserved_[model];
+  if (!reserved.empty()) next = std::max(next, *reserved.rbegin() + 1);
+  reserved.insert(next);
+  return next;
+}
+
+void Lifecycle::ReleaseVersion(const std::string& model, int64_t version) {
+  absl::MutexLock lock(&mu_);
+  reserved_[model].erase(version);
+}
+
+absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Dataset& data,
+                                            ArchitectureOptions* arch, TrainOptions* train,
+                                            InferenceOptions* inference) const {
+  RETURN_IF_ERROR(ApplyPreset(r.preset.empty() ? "quick" : r.preset, arch, train));
+  if (data.num_episodes() == 0) return absl::InvalidArgumentError("the datasets hold no episodes");
+  const EpisodeInfo& first = data.episode(0).info();
+  arch->frame_size = first.height;
+  arch->cameras = r.cameras.empty() ? first.cameras : r.cameras;
+  if (r.window) arch->window = *r.window;
+  if (r.steps) train->steps = *r.steps;
+  if (r.batch_size) train->batch_size = *r.batch_size;
+  if (r.eval_every) train->eval_every = *r.eval_every;
+  if (r.patience) train->patience = *r.patience;
+  if (r.canonical_pool) train->canonical_pool = *r.canonical_pool;
+  if (r.shift_pad) train->shift_pad = *r.shift_pad;
+  if (r.lr) train->lr = *r.lr;
+  if (r.failure_ranking) train->failure_ranking = *r.failure_ranking;
+  if (r.val_fraction) train->val_fraction = *r.val_fraction;
+  if (r.color_jitter) train->color_jitter = *r.color_jitter;
+  if (r.seed) train->seed = *r.seed;
+  if (r.failure_reward) train->failure_reward = *r.failure_reward;
+  if (r.schedule) train->schedule = *r.schedule;
+  RETURN_IF_ERROR(ApplyCalibrationRule(r.calibration.value_or("validation"), inference));
+  train->threads = options_.train_threads;
+  // Progress often enough for a watcher's progress bar.
+  train->log_every = std::max(1, std::min(train->log_every, std::max(1, train->steps / 100)));
+  if (r.base_version > 0) {
+    train->init_model =
+        (fs::path(options_.repository) / r.model / std::to_string(r.base_version)).string();
+  }
+  RETURN_IF_ERROR(Validate(*arch));
+  RETURN_IF_ERROR(Validate(*train));
+  RETURN_IF_ERROR(Validate(*inference));
+  for (const std::string& camera : arch->cameras) {
+    if (std::find(first.cameras.begin(), first.cameras.end(), camera) == first.cameras.end()) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "camera '", QuoteForMessage(camera), "' is not in the data (episode ", first.id, ")"));
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<JobRecord> Lifecycle::SubmitTrain(const TrainJobRequest& request) {
+  RETURN_IF_ERROR(ValidateName("model", request.model));
+  if (request.datasets.empty()) return absl::InvalidArgumentError("a Train request names no dataset");
+  if (request.base_version < 0) return absl::InvalidArgumentError("base_version must be >= 0");
+  if (request.base_version > 0) {
+    std::error_code ec;
+    const fs::path base =
+        fs::path(options_.repository) / request.model / std::to_string(request.base_version);
+    if (!fs::is_directory(base, ec)) {
+      return absl::NotFoundError(absl::StrCat("model '", request.model, "' has no version ",
+                                              request.base_version, " to fine-tune from"));
+    }
+  }
+  const std::string id = jobs_->NewJobId();
+  ASSIGN_OR_RETURN(std::shared_ptr<DatasetStore::Pins> pins, datasets_->Pin(request.datasets, id));
+  ASSIGN_OR_RETURN(std::shared_ptr<Dataset> data, OpenDatasets(*datasets_, request.datasets));
+  ArchitectureOptions arch;
+  TrainOptions train;
+  InferenceOptions inference;
+  RETURN_IF_ERROR(ResolveTrainOptions(request, *data, &arch, &train, &inference));
+
+  JobSpec spec;
+  spec.kind = "train";
+  spec.model = request.model;
+  spec.datasets = request.datasets;
+  spec.model_version = request.base_version;
+  spec.request = TrainRequestToJson(request);
+  const std::string model = request.model;
+  JobWork work = [this, pins, data, arch, train, inference, model](
+                     JobContext& context) -> absl::StatusOr<JobOutcome> {
+    const int64_t version = ReserveVersion(model);
+    const std::string out_dir =
+        (fs::path(options_.repository) / model / std::to_string(version)).string();
+    LOG(INFO) << "job " << context.job_id() << ": training model " << model << " version "
+              << version << " (" << train.steps << " steps, " << data->num_episodes()
+              << " episodes)";
+    absl::StatusOr<TrainResult> result =
+        Train(*data, arch, train, inference, out_dir,
+              [&context](const TrainProgress& p) { context.Report(FromTrainProgress(p)); },
+              [&context] { return context.cancelled(); });
+    ReleaseVersion(model, version);
+    if (!result.ok()) return result.status();
+    // Load it now so the job ends with the version served (or its load error).
+    absl::Status polled = registry_->PollNow();
+    if (!polled.ok()) LOG(WARNING) << "repository poll after publishing: " << polled;
+    JobOutcome outcome;
+    outcome.published_version = version;
+    outcome.result = {{"metrics", result->metrics},
+                      {"steps_run", result->steps_run},
+                      {"best_step", result->best_step},
+                      {"stopped_early", result->stopped_early}};
+    return outcome;
+  };
+  return jobs_->Submit(std::move(spec), std::move(work), id);
+}
+
+absl::StatusOr<JobRecord> Lifecycle::SubmitRelabel(const RelabelJobRequest& request) {
+  RETURN_IF_ERROR(ValidateName("model", request.model));
+  ASSIGN_OR_RETURN(ServableHandle handle,
+                   registry_->Resolve(request.model, request.version, request.label));
+  const auto* servable = dynamic_cast<const RewardServable*>(handle.servable.get());
+  if (servable == nullptr) return absl::InternalError("servable is not a reward model");
+  std::shared_ptr<const RewardModel> model = servable->model();
+  const std::string id = jobs_->NewJobId();
+  ASSIGN_OR_RETURN(std::shared_ptr<DatasetStore::Pins> pins, datasets_->Pin({request.dataset}, id));
+  ASSIGN_OR_RETURN(std::shared_ptr<Dataset> data, OpenDatasets(*datasets_, {request.dataset}));
+  std::shared_ptr<DatasetStore::Upload> upload;
+  if (!request.output_dataset.empty()) {
+    ASSIGN_OR_RETURN(std::unique_ptr<DatasetStore::Upload> reserved,
+                     datasets_->BeginUpload(request.output_dataset));
+    upload = std::move(reserved);
+  }
+  JobSpec spec;
+  spec.kind = "relabel";
+  spec.model = request.model;
+  spec.datasets = {request.dataset};
+  spec.model_version = handle.version;
+  spec.output_dataset = request.output_dataset;
+  spec.request = {{"model", request.model},   {"version", request.version},
+                  {"label", request.label},   {"dataset", request.dataset},
+                  {"output_dataset", request.output_dataset}};
+  JobWork work = [pins, data, model, upload](JobContext& context) -> absl::StatusOr<JobOutcome> {
+    RelabelOptions options;
+    options.writer = upload ? &upload->writer() : nullptr;
+    options.cancel = [&context] { return context.cancelled(); };
+    options.progress = [&context](int done, int total) {
+      JobProgress p;
+      p.episodes_done = done;
+      p.episodes_total = total;
+      context.Report(p);
+    };
+    ASSIGN_OR_RETURN(std::vector<RelabelledEpisodeReport> reports,
+                     RelabelEpisodes(*model, *data, options));
+    JobOutcome outcome;
+    if (upload) {
+      RETURN_IF_ERROR(upload->Commit());
+      outcome.output_dataset = upload->name();
+    }
+    nlohmann::json episodes = nlohmann::json::array();
+    int relabelled = 0, failed = 0;
+    for (const RelabelledEpisodeReport& r : reports) {
+      episodes.push_back({{"id", r.id},
+                          {"source", EpisodeSourceName(r.source)},
+                          {"relabelled", r.relabelled},
+                          {"labels", r.labels},
+                          {"failed_from", r.failed_from}});
+      relabelled += r.relabelled;
+      failed += r.relabelled && r.failed_from >= 0;
+    }
+    outcome.result = {{"episodes", episodes},
+                      {"relabelled", relabelled},
+                      {"failed", failed}};
+    return outcome;
+  };
+  return jobs_->Submit(std::move(spec), std::move(work), id);
+}
+
+}  // namespace reds

@@ -1,0 +1,94 @@
+// The model lifecycle behind the Train and Relabel RPCs, without gRPC:
+// requests become jobs (job_manager.h) that read uploaded datasets
+// (dataset_store.h, pinned while the job is queued or running), train with
+// the model library and publish the next version of a model into the
+// repository atomically (the registry then loads it), or relabel a dataset
+// with a served version's stored thresholds, optionally into a new dataset.
+//
+// Thread safety: thread-safe (the state is in the registry, store and job
+// manager, and in the version reservations guarded here).
+#ifndef REDS_SERVER_LIFECYCLE_H_
+#define REDS_SERVER_LIFECYCLE_H_
+
+#include <cstdint>
+#include <map>
+#include <optional>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "model/options.h"
+#include "server/dataset_store.h"
+#include "server/job_manager.h"
+#include "server/version_registry.h"
+
+namespace reds {
+
+// A Train request: a preset and the options that override it.
+struct TrainJobRequest {
+  std::string model;
+  std::vector<std::string> datasets;
+  std::string preset = "quick";
+  std::optional<int> steps, batch_size, eval_every, patience, canonical_pool, shift_pad, window;
+  std::optional<double> lr, failure_ranking, val_fraction, color_jitter;
+  std::optional<uint64_t> seed;
+  std::vector<std::string> cameras;  // empty: the data's
+  std::optional<std::string> failure_reward, calibration, schedule;
+  int64_t base_version = 0;          // fine-tune from this version; 0 = from scratch
+};
+
+struct RelabelJobRequest {
+  std::string model;
+  int64_t version = 0;               // or a label; neither = the default version
+  std::string label;
+  std::string dataset;
+  std::string output_dataset;        // empty: labels only (in the job's result)
+};
+
+struct LifecycleOptions {
+  std::string repository;            // the registry's root
+  int train_threads = 1;             // LibTorch threads of a training job
+};
+
+class Lifecycle {
+ public:
+  Lifecycle(LifecycleOptions options, VersionRegistry* registry, DatasetStore* datasets,
+            JobManager* jobs);
+
+  // Removes leftover staging folders of versions that a killed server was
+  // writing (<repository>/<model>/<N>.staging-*): never visible, never loaded.
+  void CleanUpStaging() const;
+
+  // Checks the request (names, datasets exist, options valid, base version
+  // exists), pins the datasets and queues the job. INVALID_ARGUMENT,
+  // NOT_FOUND, RESOURCE_EXHAUSTED (queue full) or UNAVAILABLE (stopping).
+  absl::StatusOr<JobRecord> SubmitTrain(const TrainJobRequest& request);
+  // Resolves the version now (so the job labels with the version the caller
+  // saw; errors as VersionRegistry::Resolve), pins the dataset, reserves the
+  // output name (ALREADY_EXISTS) and queues the job.
+  absl::StatusOr<JobRecord> SubmitRelabel(const RelabelJobRequest& request);
+
+  // The options a Train request resolves to (for checks and tests).
+  absl::Status ResolveTrainOptions(const TrainJobRequest& request, const Dataset& data,
+                                   ArchitectureOptions* arch, TrainOptions* train,
+                                   InferenceOptions* inference) const;
+
+ private:
+  // The next free version number of `model` (disk and reservations), kept
+  // reserved until ReleaseVersion.
+  int64_t ReserveVersion(const std::string& model);
+  void ReleaseVersion(const std::string& model, int64_t version);
+
+  const LifecycleOptions options_;
+  VersionRegistry* const registry_;
+  DatasetStore* const datasets_;
+  JobManager* const jobs_;
+  absl::Mutex mu_;
+  std::map<std::string, std::set<int64_t>> reserved_ ABSL_GUARDED_BY(mu_);
+};
+
+}  // namespace reds
+
+#endif  // REDS_SERVER_LIFECYCLE_H_

@@ -1,0 +1,416 @@
+// The model lifecycle over RPC on a real RewardServer (127.0.0.1) with a data
+// root: dataset upload (atomic, validated), Train and Relabel jobs (watch,
+// cancel, bad options, publication of the next version), fine-tuning from a
+// base version, labels (persisted, audited), and job records after a
+// restart. Small synthetic data (16 x 16 frames) and a few training steps.
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/synchronization/notification.h"
+#include "absl/time/clock.h"
+#include "client/lifecycle_client.h"
+#include "client/reward_client.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "model/synthetic.h"
+#include "nlohmann/json.hpp"
+#include "server/job_manager.h"
+#include "server/reward_server.h"
+
+namespace reds {
+namespace {
+namespace fs = std::filesystem;
+using ::testing::HasSubstr;
+
+constexpr int kSize = 16;
+
+v1::EpisodeHeader Header(const EpisodeInfo& info) {
+  v1::EpisodeHeader h;
+  h.set_task(info.task);
+  for (const auto& x : info.instructions) h.add_instructions(x);
+  for (const auto& c : info.cameras) h.add_cameras(c);
+  h.set_num_steps(info.num_steps);
+  for (int l : info.labels) h.add_labels(l);
+  if (info.failed_from >= 0) h.set_failed_from(info.failed_from);
+  h.set_success(info.success);
+  h.set_source(EpisodeSourceName(info.source));
+  for (float d : info.dense_reward) h.add_dense_reward(d);
+  return h;
+}
+
+std::vector<v1::StepFrames> Steps(const SyntheticEpisode& episode) {
+  std::vector<v1::StepFrames> steps(static_cast<size_t>(episode.info.num_steps));
+  for (int t = 0; t < episode.info.num_steps; ++t) {
+    for (size_t c = 0; c < episode.frames.size(); ++c) {
+      *steps[t].add_frames() = RawFrame(episode.frames[c][t], episode.info.cameras[c]);
+    }
+  }
+  return steps;
+}
+
+SyntheticEpisode Episode(bool suboptimal, uint64_t seed) {
+  SyntheticOptions options;
+  options.frame_size = kSize;
+  options.max_steps = 36;
+  options.suboptimal = suboptimal;
+  return MakeSyntheticEpisode(options, seed);
+}
+
+class LifecycleTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    base_ = (fs::path(::testing::TempDir()) /
+             ("reds_lifecycle_" + std::to_string(::getpid()) + "_" +
+              ::testing::UnitTest::GetInstance()->current_test_info()->name()))
+                .string();
+    fs::remove_all(base_);
+    fs::create_directories(base_ + "/models");
+    StartServer();
+  }
+  void TearDown() override {
+    lifecycle_.reset();
+    client_.reset();
+    server_.reset();
+    fs::remove_all(base_);
+  }
+
+  void StartServer() {
+    ServerOptions options;
+    options.address = "127.0.0.1:0";
+    options.metrics_address = "";
+    options.registry.root = base_ + "/models";
+    options.registry.poll_interval = absl::ZeroDuration();
+    options.registry.policy.kind = VersionPolicy::Kind::kAll;
+    options.data_root = base_ + "/data";
+    options.grace_period = absl::Seconds(1);
+    auto server = RewardServer::Start(options);
+    ASSERT_TRUE(server.ok()) << server.status();
+    server_ = std::move(*server);
+    ClientOptions client_options;
+    client_options.deadline = absl::Seconds(30);
+    client_options.stream_deadline = absl::Seconds(300);
+    client_ = RewardClient::Connect(absl::StrCat("127.0.0.1:", server_->port()), client_options);
+    lifecycle_ = LifecycleClient::Create(client_->channel(), client_options);
+  }
+
+  void Restart() {
+    lifecycle_.reset();
+    client_.reset();
+    server_.reset();
+    StartServer();
+  }
+
+  // Uploads `experts` expert and `failures` suboptimal synthetic episodes.
+  absl::StatusOr<v1::DatasetSummary> Upload(const std::string& name, int experts, int failures,
+                                            uint64_t seed = 1) {
+    auto upload = lifecycle_->BeginUpload(name);
+    if (!upload.ok()) return upload.status();
+    for (int i = 0; i < experts + failures; ++i) {
+      SyntheticEpisode e = Episode(i >= experts, seed + i);
+      absl::Status s = (*upload)->AddEpisode(Header(e.info), Steps(e));
+      if (!s.ok()) return s;
+    }
+    return (*upload)->Commit();
+  }
+
+  v1::TrainRequest TrainRequest(const std::string& model, std::vector<std::string> datasets,
+                                int steps) {
+    v1::TrainRequest r;
+    r.set_model(model);
+    for (const auto& d : datasets) r.add_datasets(d);
+    r.mutable_options()->set_preset("quick");
+    r.mutable_options()->set_steps(steps);
+    r.mutable_options()->set_batch_size(4);
+    r.mutable_options()->set_eval_every(steps / 2 > 0 ? steps / 2 : 1);
+    r.mutable_options()->set_val_fraction(0.25);
+    return r;
+  }
+
+  std::vector<std::string> DataFolders() const {
+    std::vector<std::string> out;
+    for (const auto& e : fs::directory_iterator(base_ + "/data")) {
+      out.push_back(e.path().filename().string());
+    }
+    std::sort(out.begin(), out.end());
+    return out;
+  }
+
+  std::string base_;
+  std::unique_ptr<RewardServer> server_;
+  std::unique_ptr<RewardClient> client_;
+  std::unique_ptr<LifecycleClient> lifecycle_;
+};
+
+TEST_F(LifecycleTest, UploadStoresTheDatasetWholeAndSummarisesIt) {
+  auto summary = Upload("demos", 3, 1);
+  ASSERT_TRUE(summary.ok()) << summary.status();
+  EXPECT_EQ(summary->name(), "demos");
+  EXPECT_EQ(summary->episodes(), 4);
+  EXPECT_EQ(summary->frame_size(), kSize);
+  EXPECT_THAT(summary->tasks(), ::testing::ElementsAre("synthetic_push"));
+  EXPECT_EQ(summary->sources().at("expert"), 3);
+  EXPECT_GT(summary->bytes(), 0);
+  auto listed = lifecycle_->ListDatasets();
+  ASSERT_TRUE(listed.ok()) << listed.status();
+  ASSERT_EQ(listed->datasets_size(), 1);
+  EXPECT_EQ(listed->datasets(0).steps(), summary->steps());
+  auto opened = Dataset::Open(base_ + "/data/demos");
+  ASSERT_TRUE(opened.ok()) << opened.status();
+  EXPECT_EQ((*opened)->num_episodes(), 4);
+  // Immutable: the same name again is refused.
+  EXPECT_EQ(Upload("demos", 1, 0).status().code(), absl::StatusCode::kAlreadyExists);
+}
+
+TEST_F(LifecycleTest, AnUploadWithoutCommitOrWithABadEpisodeLeavesNothing) {
+  {
+    auto upload = lifecycle_->BeginUpload("partial");
+    ASSERT_TRUE(upload.ok());
+    SyntheticEpisode e = Episode(false, 3);
+    ASSERT_TRUE((*upload)->AddEpisode(Header(e.info), Steps(e)).ok());
+    absl::Status aborted = (*upload)->Abort();  // half-close without UploadCommit
+    EXPECT_EQ(aborted.code(), absl::StatusCode::kInvalidArgument) << aborted;
+    EXPECT_THAT(aborted.message(), HasSubstr("without UploadCommit"));
+  }
+  {
+    auto upload = lifecycle_->BeginUpload("cancelled");
+    ASSERT_TRUE(upload.ok());
+    SyntheticEpisode e = Episode(false, 4);
+    ASSERT_TRUE((*upload)->AddEpisode(Header(e.info), Steps(e)).ok());
+    // Destroyed here: the stream is cancelled.
+  }
+  {
+    auto upload = lifecycle_->BeginUpload("bad");
+    ASSERT_TRUE(upload.ok());
+    SyntheticEpisode good = Episode(false, 5);
+    ASSERT_TRUE((*upload)->AddEpisode(Header(good.info), Steps(good)).ok());
+    SyntheticEpisode e = Episode(false, 6);
+    v1::EpisodeHeader header = Header(e.info);
+    header.mutable_labels()->RemoveLast();  // one label short
+    absl::Status s = (*upload)->AddEpisode(header, Steps(e));
+    if (s.ok()) s = (*upload)->Commit().status();
+    EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
+    EXPECT_THAT(s.message(), HasSubstr("episode 1"));
+  }
+  for (int i = 0; i < 100 && !DataFolders().empty() && DataFolders() != std::vector<std::string>{".jobs"}; ++i) {
+    absl::SleepFor(absl::Milliseconds(20));  // the cancelled stream ends asynchronously
+  }
+  EXPECT_EQ(DataFolders(), std::vector<std::string>{".jobs"});
+  EXPECT_EQ(lifecycle_->ListDatasets()->datasets_size(), 0);
+}
+
+TEST_F(LifecycleTest, NamesThatCouldEscapeTheirFolderAreRefused) {
+  for (const std::string& name : {std::string(".."), std::string("a/b"), std::string("x\0y", 3),
+                                  std::string(300, 'n'), std::string(".hidden"), std::string()}) {
+    absl::Status s = Upload(name, 1, 0).status();
+    EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << name.size() << " " << s;
+    EXPECT_LT(s.message().size(), 400u) << "the message must not echo a long name whole";
+    v1::TrainRequest r = TrainRequest(name, {"demos"}, 2);
+    EXPECT_EQ(lifecycle_->Train(r).status().code(), absl::StatusCode::kInvalidArgument);
+  }
+  EXPECT_EQ(DataFolders(), std::vector<std::string>{".jobs"});
+}
+
+TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
+  ASSERT_TRUE(Upload("demos", 4, 2).ok());
+  ASSERT_TRUE(Upload("rollouts", 0, 3, /*seed=*/100).ok());
+
+  // Train M0; watch it to the end.
+  auto job = lifecycle_->Train(TrainRequest("synth", {"demos"}, 12));
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_THAT(job->state(), ::testing::AnyOf(v1::JOB_STATE_QUEUED, v1::JOB_STATE_RUNNING));
+  std::vector<int> steps_seen;
+  auto final_job = lifecycle_->WatchJob(job->id(), [&](const v1::Job& j) {
+    if (j.progress().step() > 0) steps_seen.push_back(j.progress().step());
+  });
+  ASSERT_TRUE(final_job.ok()) << final_job.status();
+  ASSERT_EQ(final_job->state(), v1::JOB_STATE_SUCCEEDED) << final_job->error();
+  EXPECT_EQ(final_job->published_version(), 1);
+  EXPECT_FALSE(steps_seen.empty());
+  EXPECT_EQ(steps_seen.back(), 12);
+  EXPECT_TRUE(final_job->progress().validated());
+  EXPECT_THAT(final_job->result_json(), HasSubstr("steps_run"));
+  auto model = client_->GetModel("synth");
+  ASSERT_TRUE(model.ok()) << model.status();
+  EXPECT_EQ(model->default_version(), 1);
+
+  // Relabel the rollouts with M0 into a new dataset.
+  v1::RelabelRequest relabel;
+  relabel.mutable_model()->set_name("synth");
+  relabel.mutable_model()->set_version(1);
+  relabel.set_dataset("rollouts");
+  relabel.set_output_dataset("rollouts_m0");
+  auto relabel_job = lifecycle_->Relabel(relabel);
+  ASSERT_TRUE(relabel_job.ok()) << relabel_job.status();
+  auto relabelled = lifecycle_->WatchJob(relabel_job->id());
+  ASSERT_TRUE(relabelled.ok()) << relabelled.status();
+  ASSERT_EQ(relabelled->state(), v1::JOB_STATE_SUCCEEDED) << relabelled->error();
+  EXPECT_EQ(relabelled->model_version(), 1);
+  ASSERT_EQ(relabelled->episodes_size(), 3);
+  for (const v1::RelabelledEpisode& e : relabelled->episodes()) {
+    EXPECT_TRUE(e.relabelled());
+    EXPECT_GT(e.labels_size(), 0);
+  }
+  auto out = lifecycle_->GetDataset("rollouts_m0");
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ(out->episodes(), 3);
+  EXPECT_EQ(out->sources().at("relabelled"), 3);
+
+  // Fine-tune M0 on demonstrations + relabelled rollouts: version 2.
+  v1::TrainRequest fine = TrainRequest("synth", {"demos", "rollouts_m0"}, 6);
+  fine.set_base_version(1);
+  auto m1 = lifecycle_->Train(fine);
+  ASSERT_TRUE(m1.ok()) << m1.status();
+  auto m1_final = lifecycle_->WatchJob(m1->id());
+  ASSERT_TRUE(m1_final.ok());
+  ASSERT_EQ(m1_final->state(), v1::JOB_STATE_SUCCEEDED) << m1_final->error();
+  EXPECT_EQ(m1_final->published_version(), 2);
+  EXPECT_EQ(m1_final->model_version(), 1);
+
+  // Labels: stable -> 1, canary -> 2, persisted and audited.
+  ASSERT_TRUE(lifecycle_->SetLabel("synth", "stable", 1).ok());
+  auto labelled = lifecycle_->SetLabel("synth", "canary", 2);
+  ASSERT_TRUE(labelled.ok()) << labelled.status();
+  EXPECT_EQ(labelled->labels().at("stable"), 1);
+  EXPECT_EQ(labelled->labels().at("canary"), 2);
+  EXPECT_EQ(lifecycle_->SetLabel("synth", "x", 99).status().code(), absl::StatusCode::kNotFound);
+  // Promote: stable moves to 2, the canary label goes.
+  ASSERT_TRUE(lifecycle_->SetLabel("synth", "stable", 2).ok());
+  ASSERT_TRUE(lifecycle_->DeleteLabel("synth", "canary").ok());
+  EXPECT_EQ(lifecycle_->DeleteLabel("synth", "canary").status().code(), absl::StatusCode::kNotFound);
+  std::ifstream labels_file(base_ + "/models/synth/labels.json");
+  nlohmann::json labels = nlohmann::json::parse(labels_file);
+  EXPECT_EQ(labels, nlohmann::json({{"stable", 2}}));
+  std::ifstream audit(base_ + "/models/synth/audit.log");
+  std::string line;
+  int entries = 0;
+  while (std::getline(audit, line)) ++entries;
+  EXPECT_EQ(entries, 4);
+
+  // Datasets in use cannot be deleted; others can.
+  auto listed = lifecycle_->ListJobs();
+  ASSERT_TRUE(listed.ok());
+  EXPECT_EQ(listed->jobs_size(), 3);
+  EXPECT_TRUE(lifecycle_->DeleteDataset("rollouts").ok());
+  EXPECT_EQ(lifecycle_->DeleteDataset("rollouts").code(), absl::StatusCode::kNotFound);
+
+  // After a restart: labels, versions and finished jobs are still there.
+  Restart();
+  auto after = client_->GetModel("synth");
+  ASSERT_TRUE(after.ok()) << after.status();
+  EXPECT_EQ(after->labels().at("stable"), 2);
+  auto jobs = lifecycle_->ListJobs();
+  ASSERT_TRUE(jobs.ok());
+  ASSERT_EQ(jobs->jobs_size(), 3);
+  for (const v1::Job& j : jobs->jobs()) EXPECT_EQ(j.state(), v1::JOB_STATE_SUCCEEDED);
+}
+
+TEST_F(LifecycleTest, ACancelledJobAndAJobWithBadOptionsPublishNothing) {
+  ASSERT_TRUE(Upload("demos", 3, 1).ok());
+  v1::TrainRequest bad = TrainRequest("synth", {"demos"}, 10);
+  bad.mutable_options()->set_preset("fastest");
+  EXPECT_EQ(lifecycle_->Train(bad).status().code(), absl::StatusCode::kInvalidArgument);
+  v1::TrainRequest bad_lr = TrainRequest("synth", {"demos"}, 10);
+  bad_lr.mutable_options()->set_lr(-1);
+  EXPECT_EQ(lifecycle_->Train(bad_lr).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(lifecycle_->Train(TrainRequest("synth", {"nope"}, 10)).status().code(),
+            absl::StatusCode::kNotFound);
+  v1::TrainRequest no_base = TrainRequest("synth", {"demos"}, 10);
+  no_base.set_base_version(7);
+  EXPECT_EQ(lifecycle_->Train(no_base).status().code(), absl::StatusCode::kNotFound);
+
+  auto job = lifecycle_->Train(TrainRequest("synth", {"demos"}, 100000));
+  ASSERT_TRUE(job.ok()) << job.status();
+  // While it runs, its dataset cannot be deleted.
+  absl::Status in_use = lifecycle_->DeleteDataset("demos");
+  EXPECT_EQ(in_use.code(), absl::StatusCode::kFailedPrecondition) << in_use;
+  EXPECT_THAT(in_use.message(), HasSubstr(job->id()));
+  for (int i = 0; i < 500; ++i) {
+    auto now = lifecycle_->GetJob(job->id());
+    if (now.ok() && now->progress().step() > 0) break;
+    absl::SleepFor(absl::Milliseconds(20));
+  }
+  auto cancelled = lifecycle_->CancelJob(job->id());
+  ASSERT_TRUE(cancelled.ok()) << cancelled.status();
+  auto final_job = lifecycle_->WatchJob(job->id());
+  ASSERT_TRUE(final_job.ok());
+  EXPECT_EQ(final_job->state(), v1::JOB_STATE_CANCELLED);
+  EXPECT_EQ(final_job->published_version(), 0);
+  EXPECT_EQ(lifecycle_->CancelJob(job->id()).status().code(), absl::StatusCode::kFailedPrecondition);
+  // Nothing in the model folder: no version, no staging folder.
+  std::error_code ec;
+  EXPECT_TRUE(!fs::exists(base_ + "/models/synth", ec) || fs::is_empty(base_ + "/models/synth", ec));
+  EXPECT_TRUE(lifecycle_->DeleteDataset("demos").ok());
+  EXPECT_EQ(lifecycle_->GetJob("job-999999").status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST(JobManagerTest, AJobThatWasRunningWhenTheServerDiedIsFailedAfterARestart) {
+  const std::string dir = (fs::path(::testing::TempDir()) /
+                           ("reds_jobs_" + std::to_string(::getpid()))).string();
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  JobRecord running;
+  running.id = "job-000007";
+  running.spec.kind = "train";
+  running.spec.model = "m";
+  running.state = JobState::kRunning;
+  std::ofstream(dir + "/job-000007.json") << JobRecordToJson(running).dump();
+  JobManagerOptions options;
+  options.dir = dir;
+  auto manager = JobManager::Create(options);
+  ASSERT_TRUE(manager.ok()) << manager.status();
+  auto record = (*manager)->Get("job-000007");
+  ASSERT_TRUE(record.ok());
+  EXPECT_EQ(record->state, JobState::kFailed);
+  EXPECT_THAT(record->error, HasSubstr("server restarted"));
+  // New ids continue after the highest one on disk.
+  auto next = (*manager)->Submit(JobSpec{"train", "m", {}, 0, "", {}},
+                                 [](JobContext&) -> absl::StatusOr<JobOutcome> { return JobOutcome(); });
+  ASSERT_TRUE(next.ok());
+  EXPECT_EQ(next->id, "job-000008");
+  manager->reset();
+  fs::remove_all(dir);
+}
+
+TEST(JobManagerTest, JobsQueueBehindMaxJobsAndAQueuedJobCancelsAtOnce) {
+  const std::string dir = (fs::path(::testing::TempDir()) /
+                           ("reds_jobs_q_" + std::to_string(::getpid()))).string();
+  fs::remove_all(dir);
+  JobManagerOptions options;
+  options.dir = dir;
+  options.max_jobs = 1;
+  auto manager = JobManager::Create(options);
+  ASSERT_TRUE(manager.ok());
+  absl::Notification release;
+  auto first = (*manager)->Submit(JobSpec{"train", "m", {}, 0, "", {}},
+                                  [&release](JobContext& c) -> absl::StatusOr<JobOutcome> {
+                                    while (!release.HasBeenNotified() && !c.cancelled()) {
+                                      absl::SleepFor(absl::Milliseconds(5));
+                                    }
+                                    return JobOutcome();
+                                  });
+  auto second = (*manager)->Submit(JobSpec{"train", "m", {}, 0, "", {}},
+                                   [](JobContext&) -> absl::StatusOr<JobOutcome> { return JobOutcome(); });
+  ASSERT_TRUE(first.ok() && second.ok());
+  for (int i = 0; i < 200 && (*manager)->Get(first->id)->state != JobState::kRunning; ++i) {
+    absl::SleepFor(absl::Milliseconds(5));
+  }
+  EXPECT_EQ((*manager)->Get(first->id)->state, JobState::kRunning);
+  EXPECT_EQ((*manager)->Get(second->id)->state, JobState::kQueued);
+  auto cancelled = (*manager)->Cancel(second->id);
+  ASSERT_TRUE(cancelled.ok());
+  EXPECT_EQ(cancelled->state, JobState::kCancelled);
+  release.Notify();
+  for (int i = 0; i < 200 && (*manager)->Get(first->id)->state != JobState::kSucceeded; ++i) {
+    absl::SleepFor(absl::Milliseconds(5));
+  }
+  EXPECT_EQ((*manager)->Get(first->id)->state, JobState::kSucceeded);
+  manager->reset();
+  fs::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace reds
