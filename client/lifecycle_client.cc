@@ -159,6 +159,29 @@ absl::StatusOr<v1::ModelStatus> LifecycleClient::DeleteLabel(const std::string& 
   REDS_UNARY(admin_, DeleteLabel, request, v1::ModelStatus);
 }
 
+absl::StatusOr<v1::ModelStatus> LifecycleClient::StartCanary(const std::string& model,
+                                                             int64_t version, double share) {
+  v1::StartCanaryRequest request;
+  request.set_model(model);
+  request.set_version(version);
+  request.set_share(share);
+  REDS_UNARY(admin_, StartCanary, request, v1::ModelStatus);
+}
+
+absl::StatusOr<v1::ModelStatus> LifecycleClient::Promote(const std::string& model) {
+  v1::PromoteRequest request;
+  request.set_model(model);
+  REDS_UNARY(admin_, Promote, request, v1::ModelStatus);
+}
+
+absl::StatusOr<v1::ModelStatus> LifecycleClient::Rollback(const std::string& model,
+                                                          const std::string& label) {
+  v1::RollbackRequest request;
+  request.set_model(model);
+  request.set_label(label);
+  REDS_UNARY(admin_, Rollback, request, v1::ModelStatus);
+}
+
 #undef REDS_UNARY
 
 absl::StatusOr<v1::Job> LifecycleClient::WatchJob(

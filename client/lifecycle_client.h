@@ -78,6 +78,11 @@ class LifecycleClient {
   absl::StatusOr<v1::ModelStatus> SetLabel(const std::string& model, const std::string& label,
                                            int64_t version);
   absl::StatusOr<v1::ModelStatus> DeleteLabel(const std::string& model, const std::string& label);
+  // Rollouts: a canary split, then promote or roll back.
+  absl::StatusOr<v1::ModelStatus> StartCanary(const std::string& model, int64_t version,
+                                              double share);
+  absl::StatusOr<v1::ModelStatus> Promote(const std::string& model);
+  absl::StatusOr<v1::ModelStatus> Rollback(const std::string& model, const std::string& label = "");
 
  private:
   LifecycleClient(std::shared_ptr<grpc::Channel> channel, ClientOptions options);

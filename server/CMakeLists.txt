@@ -13,7 +13,7 @@ add_library(reds_server_core
 )
 target_include_directories(reds_server_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(reds_server_core PUBLIC
-  reds_core gRPC::grpc++ absl::status absl::statusor absl::strings absl::str_format
+  reds_core gRPC::grpc++ absl::random_random absl::status absl::statusor absl::strings absl::str_format
   absl::synchronization absl::time glog::glog nlohmann_json::nlohmann_json Threads::Threads)
 
 # The frame conversion alone (no model library needed), for unit tests.

@@ -556,4 +556,45 @@ grpc::ServerUnaryReactor* ModelAdminServiceImpl::DeleteLabel(grpc::CallbackServe
   });
 }
 
+// One rollout change through the registry on the worker pool.
+template <typename Change>
+grpc::ServerUnaryReactor* RolloutCall(ServiceCore* core, grpc::CallbackServerContext* context,
+                                      const char* method, v1::ModelStatus* response,
+                                      Change change) {
+  const std::string who = Who(context);
+  return RunUnary(core, context, method, [core, response, who, change]() -> absl::Status {
+    ASSIGN_OR_RETURN(ModelInfo info, change(*core->registry, who));
+    FillModelStatus(info, response);
+    return absl::OkStatus();
+  });
+}
+
+grpc::ServerUnaryReactor* ModelAdminServiceImpl::StartCanary(grpc::CallbackServerContext* context,
+                                                             const v1::StartCanaryRequest* request,
+                                                             v1::ModelStatus* response) {
+  return RolloutCall(core_, context, "StartCanary", response,
+                     [request](VersionRegistry& registry, const std::string& who) {
+                       return registry.StartCanary(request->model(), request->version(),
+                                                   request->share(), who);
+                     });
+}
+
+grpc::ServerUnaryReactor* ModelAdminServiceImpl::Promote(grpc::CallbackServerContext* context,
+                                                         const v1::PromoteRequest* request,
+                                                         v1::ModelStatus* response) {
+  return RolloutCall(core_, context, "Promote", response,
+                     [request](VersionRegistry& registry, const std::string& who) {
+                       return registry.Promote(request->model(), who);
+                     });
+}
+
+grpc::ServerUnaryReactor* ModelAdminServiceImpl::Rollback(grpc::CallbackServerContext* context,
+                                                          const v1::RollbackRequest* request,
+                                                          v1::ModelStatus* response) {
+  return RolloutCall(core_, context, "Rollback", response,
+                     [request](VersionRegistry& registry, const std::string& who) {
+                       return registry.Rollback(request->model(), request->label(), who);
+                     });
+}
+
 }  // namespace reds

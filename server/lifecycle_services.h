@@ -66,6 +66,15 @@ class ModelAdminServiceImpl final : public v1::ModelAdminService::CallbackServic
   grpc::ServerUnaryReactor* DeleteLabel(grpc::CallbackServerContext* context,
                                         const v1::DeleteLabelRequest* request,
                                         v1::ModelStatus* response) override;
+  grpc::ServerUnaryReactor* StartCanary(grpc::CallbackServerContext* context,
+                                        const v1::StartCanaryRequest* request,
+                                        v1::ModelStatus* response) override;
+  grpc::ServerUnaryReactor* Promote(grpc::CallbackServerContext* context,
+                                    const v1::PromoteRequest* request,
+                                    v1::ModelStatus* response) override;
+  grpc::ServerUnaryReactor* Rollback(grpc::CallbackServerContext* context,
+                                     const v1::RollbackRequest* request,
+                                     v1::ModelStatus* response) override;
 
  private:
   ServiceCore* const core_;

@@ -34,7 +34,8 @@ struct ResolvedModel {
   std::shared_ptr<const RewardModel> model;
 };
 
-absl::StatusOr<ResolvedModel> ResolveModel(const ServiceCore& core, const v1::ModelSpec& spec) {
+absl::StatusOr<ResolvedModel> ResolveModel(const ServiceCore& core, const v1::ModelSpec& spec,
+                                           uint64_t routing_key = 0) {
   if (spec.name().empty()) return absl::InvalidArgumentError("model.name is empty");
   const int64_t version =
       spec.version_choice_case() == v1::ModelSpec::kVersion ? spec.version() : 0;
@@ -47,7 +48,7 @@ absl::StatusOr<ResolvedModel> ResolveModel(const ServiceCore& core, const v1::Mo
     return absl::InvalidArgumentError("model.label is empty");
   }
   ResolvedModel out;
-  ASSIGN_OR_RETURN(out.handle, core.registry->Resolve(spec.name(), version, label));
+  ASSIGN_OR_RETURN(out.handle, core.registry->Resolve(spec.name(), version, label, routing_key));
   out.servable = dynamic_cast<const RewardServable*>(out.handle.servable.get());
   if (out.servable == nullptr) return absl::InternalError("servable is not a reward model");
   out.model = out.servable->model();
@@ -264,7 +265,11 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
       return;
     }
     const v1::SessionStart& start = request_.start();
-    absl::StatusOr<ResolvedModel> resolved = ResolveModel(*core_, start.model());
+    const uint64_t id = core_->next_session_id.fetch_add(1);
+    const uint64_t routing_key = start.routing_key().empty()
+                                     ? id
+                                     : std::hash<std::string>()(start.routing_key()) | 1;
+    absl::StatusOr<ResolvedModel> resolved = ResolveModel(*core_, start.model(), routing_key);
     if (!resolved.ok()) {
       FinishWith(resolved.status());
       return;
@@ -298,7 +303,9 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
     session_ = StreamSession::Create(model_, subtasks_, options);
     group_ = model_.get();
     core_->batcher->AddSession(group_);
-    const uint64_t id = core_->next_session_id.fetch_add(1);
+    core_->metrics->sessions_by_version
+        ->Get({resolved->handle.model, std::to_string(version_)})
+        ->Increment();
 
     response_.Clear();
     v1::SessionStarted* started = response_.mutable_started();
@@ -544,6 +551,10 @@ void FillModelStatus(const ModelInfo& info, v1::ModelStatus* out) {
   out->set_name(info.name);
   out->set_default_version(info.default_version);
   for (const auto& [label, version] : info.labels) (*out->mutable_labels())[label] = version;
+  out->set_canary_share(info.rollout.canary_share);
+  for (const auto& [label, version] : info.rollout.previous) {
+    (*out->mutable_previous_labels())[label] = version;
+  }
   for (const VersionInfo& v : info.versions) {
     v1::VersionStatus* vs = out->add_versions();
     vs->set_version(v.version);
@@ -596,6 +607,10 @@ ServerMetrics::ServerMetrics(MetricsRegistry* r) : registry(r) {
                        ->Get({});
   active_sessions = r->AddGauge("reds_active_sessions", "Open Score streams.")->Get({});
   sessions_total = r->AddCounter("reds_sessions_total", "Score streams accepted.")->Get({});
+  sessions_by_version = r->AddCounter(
+      "reds_sessions_by_version_total",
+      "Score sessions opened, by the model version they were pinned to (canary splits).",
+      {"model", "version"});
   sessions_expired = r->AddCounter("reds_sessions_expired_total",
                                    "Score sessions ended by the idle timeout.")
                          ->Get({});

@@ -40,6 +40,7 @@ struct ServerMetrics {
   Counter* frames_encoded;                          // frames the encoder ran on
   Gauge* active_sessions;
   Counter* sessions_total;
+  MetricsRegistry::Family<Counter>* sessions_by_version;  // {model, version}
   Counter* sessions_expired;
   MetricsRegistry::Family<Gauge>* versions;         // {model, state}
   void RecordError(const char* method, int code);

@@ -6,6 +6,7 @@
 #include <set>
 #include <system_error>
 
+#include "absl/random/distributions.h"
 #include "absl/strings/match.h"
 #include "absl/time/clock.h"
 #include "absl/strings/numbers.h"
@@ -57,7 +58,41 @@ std::set<int64_t> Desired(const VersionPolicy& policy, const std::set<int64_t>& 
 struct DiskModel {
   std::set<int64_t> versions;
   std::optional<std::map<std::string, int64_t>> labels;  // nullopt: keep the old labels
+  std::optional<RolloutInfo> rollout;                     // nullopt: keep the old state
 };
+
+std::optional<RolloutInfo> ReadRollout(const fs::path& file, const std::string& model) {
+  std::error_code ec;
+  if (!fs::exists(file, ec)) return RolloutInfo{};
+  std::ifstream in(file);
+  nlohmann::json json = nlohmann::json::parse(in, nullptr, /*allow_exceptions=*/false);
+  if (json.is_discarded() || !json.is_object()) {
+    LOG(WARNING) << "model " << model << ": rollout.json unreadable, rollout unchanged";
+    return std::nullopt;
+  }
+  RolloutInfo rollout;
+  const nlohmann::json share = json.value("canary_share", nlohmann::json(0.0));
+  if (share.is_number() && share.get<double>() > 0 && share.get<double>() < 1) {
+    rollout.canary_share = share.get<double>();
+  }
+  const nlohmann::json previous = json.value("previous", nlohmann::json::object());
+  if (previous.is_object()) {
+    for (auto it = previous.begin(); it != previous.end(); ++it) {
+      if (it.value().is_number_integer() && it.value().get<int64_t>() > 0) {
+        rollout.previous[it.key()] = it.value().get<int64_t>();
+      }
+    }
+  }
+  return rollout;
+}
+
+// splitmix64: consecutive session ids spread uniformly.
+uint64_t Mix(uint64_t x) {
+  x += 0x9e3779b97f4a7c15ULL;
+  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
+  return x ^ (x >> 31);
+}
 
 std::optional<std::map<std::string, int64_t>> ReadLabels(const fs::path& file,
                                                          const std::string& model) {
@@ -109,6 +144,7 @@ absl::StatusOr<std::map<std::string, DiskModel>> ScanRoot(const std::string& roo
       }
     }
     model.labels = ReadLabels(entry.path() / "labels.json", name);
+    model.rollout = ReadRollout(entry.path() / "rollout.json", name);
     out.emplace(name, std::move(model));
   }
   return out;
@@ -255,8 +291,9 @@ absl::Status VersionRegistry::PollNow() {
     }
     for (auto& [name, on_disk] : *disk) {
       Model& model = models_[name];
-      if (on_disk.labels.has_value() && labels_generation == labels_generation_) {
-        model.labels = *on_disk.labels;
+      if (labels_generation == labels_generation_) {
+        if (on_disk.labels.has_value()) model.labels = *on_disk.labels;
+        if (on_disk.rollout.has_value()) model.rollout = *on_disk.rollout;
       }
       for (auto it = model.versions.begin(); it != model.versions.end();) {
         if (on_disk.versions.count(it->first) == 0) {
@@ -385,7 +422,9 @@ absl::Status VersionRegistry::PollNow() {
 
 absl::StatusOr<ServableHandle> VersionRegistry::Resolve(const std::string& model_name,
                                                         int64_t version,
-                                                        const std::string& label) const {
+                                                        const std::string& label_in,
+                                                        uint64_t routing_key) const {
+  std::string label = label_in;
   if (version > 0 && !label.empty()) {
     return absl::InvalidArgumentError("give a version or a label, not both");
   }
@@ -396,6 +435,25 @@ absl::StatusOr<ServableHandle> VersionRegistry::Resolve(const std::string& model
     return absl::NotFoundError(absl::StrCat("model '", model_name, "' not found"));
   }
   const Model& model = model_it->second;
+  if (model.rollout.canary_share > 0 && version <= 0 && (label.empty() || label == kStableLabel)) {
+    // The canary split: route by the key, fall back to the side that is ready.
+    auto stable = model.labels.find(kStableLabel);
+    auto canary = model.labels.find(kCanaryLabel);
+    auto ready = [&model](std::map<std::string, int64_t>::const_iterator it) {
+      if (it == model.labels.end()) return false;
+      auto v = model.versions.find(it->second);
+      return v != model.versions.end() && v->second.state == VersionState::kReady;
+    };
+    if (routing_key == 0) routing_key = absl::Uniform<uint64_t>(bitgen_);
+    const bool to_canary =
+        static_cast<double>(Mix(routing_key) % 1000000) < model.rollout.canary_share * 1e6;
+    auto chosen = to_canary ? canary : stable;
+    if (!ready(chosen)) chosen = to_canary ? stable : canary;
+    if (ready(chosen)) {
+      auto v = model.versions.find(chosen->second);
+      return ServableHandle{model_name, v->first, v->second.servable};
+    }
+  }
   if (!label.empty()) {
     auto label_it = model.labels.find(label);
     if (label_it == model.labels.end()) {
@@ -447,6 +505,7 @@ ModelInfo VersionRegistry::InfoLocked(const std::string& name, const Model& mode
   ModelInfo info;
   info.name = name;
   info.labels = model.labels;
+  info.rollout = model.rollout;
   for (const auto& [v, version] : model.versions) {
     VersionInfo vi;
     vi.version = v;
@@ -462,13 +521,15 @@ ModelInfo VersionRegistry::InfoLocked(const std::string& name, const Model& mode
   return info;
 }
 
-absl::StatusOr<ModelInfo> VersionRegistry::SetLabel(const std::string& model_name,
-                                                   const std::string& label, int64_t version,
-                                                   const std::string& who) {
-  RETURN_IF_ERROR(ValidateName("label", label));
+absl::StatusOr<ModelInfo> VersionRegistry::ChangeRollout(const std::string& model_name,
+                                                        const std::string& who,
+                                                        const std::string& action,
+                                                        const RolloutChange& change) {
   absl::MutexLock write_lock(&label_write_mu_);
   std::map<std::string, int64_t> labels;
-  int64_t previous = 0;
+  RolloutInfo rollout;
+  RolloutInfo old_rollout;
+  nlohmann::json audit = nlohmann::json::object();
   {
     absl::MutexLock lock(&mu_);
     auto it = models_.find(model_name);
@@ -476,81 +537,199 @@ absl::StatusOr<ModelInfo> VersionRegistry::SetLabel(const std::string& model_nam
       return absl::NotFoundError(
           absl::StrCat("model '", QuoteForMessage(model_name), "' not found"));
     }
-    auto v = it->second.versions.find(version);
-    if (v == it->second.versions.end()) {
-      return absl::NotFoundError(absl::StrCat("model '", model_name, "' has no version ", version));
-    }
-    if (v->second.state != VersionState::kReady) {
-      return absl::FailedPreconditionError(
-          absl::StrCat("model '", model_name, "' version ", version, " is ",
-                       VersionStateName(v->second.state), ", not ready: a label may only name a "
-                       "ready version"));
-    }
     labels = it->second.labels;
-    auto old = labels.find(label);
-    if (old != labels.end()) previous = old->second;
+    rollout = it->second.rollout;
+    old_rollout = rollout;
+    RETURN_IF_ERROR(change(it->second, &labels, &rollout, &audit));
   }
-  labels[label] = version;
-  RETURN_IF_ERROR(WriteLabels(model_name, labels));
-  AppendAudit(model_name, who, "set_label", label, version, previous);
+  const fs::path dir = fs::path(options_.root) / model_name;
+  nlohmann::json labels_json = nlohmann::json::object();
+  for (const auto& [label, version] : labels) labels_json[label] = version;
+  nlohmann::json previous = nlohmann::json::object();
+  for (const auto& [label, version] : rollout.previous) previous[label] = version;
+  const nlohmann::json rollout_json = {{"canary_share", rollout.canary_share}, {"previous", previous}};
+  auto write_labels = [&] {
+    return WriteFileAtomic((dir / "labels.json").string(), labels_json.dump(2) + "\n");
+  };
+  auto write_rollout = [&] {
+    return WriteFileAtomic((dir / "rollout.json").string(), rollout_json.dump(2) + "\n");
+  };
+  const bool split_ends = old_rollout.canary_share > 0 && rollout.canary_share == 0;
+  if (split_ends) {
+    RETURN_IF_ERROR(write_rollout());
+    RETURN_IF_ERROR(write_labels());
+  } else {
+    RETURN_IF_ERROR(write_labels());
+    RETURN_IF_ERROR(write_rollout());
+  }
+  audit["time"] = absl::FormatTime(absl::RFC3339_sec, absl::Now(), absl::UTCTimeZone());
+  audit["who"] = who.empty() ? "anonymous" : who;
+  audit["action"] = action;
+  AppendAudit(model_name, audit);
   absl::MutexLock lock(&mu_);
   ++labels_generation_;
   auto it = models_.find(model_name);
   if (it == models_.end()) return absl::NotFoundError(absl::StrCat("model '", model_name, "' removed"));
   it->second.labels = labels;
+  it->second.rollout = rollout;
   return InfoLocked(model_name, it->second);
+}
+
+absl::StatusOr<ModelInfo> VersionRegistry::SetLabel(const std::string& model_name,
+                                                   const std::string& label, int64_t version,
+                                                   const std::string& who) {
+  RETURN_IF_ERROR(ValidateName("label", label));
+  return ChangeRollout(model_name, who, "set_label",
+                       [&](const Model& model, std::map<std::string, int64_t>* labels,
+                           RolloutInfo* rollout, nlohmann::json* audit) -> absl::Status {
+    RETURN_IF_ERROR(ReadyVersion(model_name, model, version));
+    auto old = labels->find(label);
+    if (old != labels->end() && old->second != version) rollout->previous[label] = old->second;
+    (*audit)["label"] = label;
+    (*audit)["version"] = version;
+    if (old != labels->end()) (*audit)["previous"] = old->second;
+    (*labels)[label] = version;
+    return absl::OkStatus();
+  });
 }
 
 absl::StatusOr<ModelInfo> VersionRegistry::DeleteLabel(const std::string& model_name,
                                                       const std::string& label,
                                                       const std::string& who) {
   RETURN_IF_ERROR(ValidateName("label", label));
-  absl::MutexLock write_lock(&label_write_mu_);
-  std::map<std::string, int64_t> labels;
-  int64_t previous = 0;
-  {
-    absl::MutexLock lock(&mu_);
-    auto it = models_.find(model_name);
-    if (it == models_.end()) {
-      return absl::NotFoundError(
-          absl::StrCat("model '", QuoteForMessage(model_name), "' not found"));
+  return ChangeRollout(model_name, who, "delete_label",
+                       [&](const Model&, std::map<std::string, int64_t>* labels,
+                           RolloutInfo* rollout, nlohmann::json* audit) -> absl::Status {
+    auto old = labels->find(label);
+    if (old == labels->end()) {
+      return absl::NotFoundError(absl::StrCat("model '", model_name, "' has no label '", label, "'"));
     }
-    labels = it->second.labels;
-    auto old = labels.find(label);
-    if (old == labels.end()) {
-      return absl::NotFoundError(
-          absl::StrCat("model '", model_name, "' has no label '", label, "'"));
+    if (rollout->canary_share > 0 && (label == kStableLabel || label == kCanaryLabel)) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "label '", label, "' is part of the canary split of model '", model_name,
+          "': promote or roll back first"));
     }
-    previous = old->second;
-    labels.erase(old);
+    (*audit)["label"] = label;
+    (*audit)["previous"] = old->second;
+    rollout->previous[label] = old->second;
+    labels->erase(old);
+    return absl::OkStatus();
+  });
+}
+
+absl::StatusOr<ModelInfo> VersionRegistry::StartCanary(const std::string& model_name,
+                                                      int64_t version, double share,
+                                                      const std::string& who) {
+  if (!(share > 0 && share < 1)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("canary share ", share, " is not in (0, 1)"));
   }
-  RETURN_IF_ERROR(WriteLabels(model_name, labels));
-  AppendAudit(model_name, who, "delete_label", label, 0, previous);
-  absl::MutexLock lock(&mu_);
-  ++labels_generation_;
-  auto it = models_.find(model_name);
-  if (it == models_.end()) return absl::NotFoundError(absl::StrCat("model '", model_name, "' removed"));
-  it->second.labels = labels;
-  return InfoLocked(model_name, it->second);
+  return ChangeRollout(model_name, who, "start_canary",
+                       [&](const Model& model, std::map<std::string, int64_t>* labels,
+                           RolloutInfo* rollout, nlohmann::json* audit) -> absl::Status {
+    auto stable = labels->find(kStableLabel);
+    if (stable == labels->end()) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "model '", model_name, "' has no 'stable' label: label the version in service first"));
+    }
+    RETURN_IF_ERROR(ReadyVersion(model_name, model, stable->second));
+    RETURN_IF_ERROR(ReadyVersion(model_name, model, version));
+    if (stable->second == version) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("version ", version, " is already the stable version"));
+    }
+    auto old = labels->find(kCanaryLabel);
+    if (old != labels->end() && old->second != version) rollout->previous[kCanaryLabel] = old->second;
+    (*labels)[kCanaryLabel] = version;
+    rollout->canary_share = share;
+    (*audit)["version"] = version;
+    (*audit)["stable"] = stable->second;
+    (*audit)["share"] = share;
+    return absl::OkStatus();
+  });
 }
 
-absl::Status VersionRegistry::WriteLabels(const std::string& model,
-                                          const std::map<std::string, int64_t>& labels) const {
-  nlohmann::json json = nlohmann::json::object();
-  for (const auto& [label, version] : labels) json[label] = version;
-  return WriteFileAtomic((fs::path(options_.root) / model / "labels.json").string(),
-                         json.dump(2) + "\n");
+absl::StatusOr<ModelInfo> VersionRegistry::Promote(const std::string& model_name,
+                                                  const std::string& who) {
+  return ChangeRollout(model_name, who, "promote",
+                       [&](const Model& model, std::map<std::string, int64_t>* labels,
+                           RolloutInfo* rollout, nlohmann::json* audit) -> absl::Status {
+    auto canary = labels->find(kCanaryLabel);
+    if (rollout->canary_share <= 0 || canary == labels->end()) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("model '", model_name, "' has no canary split to promote"));
+    }
+    RETURN_IF_ERROR(ReadyVersion(model_name, model, canary->second));
+    const int64_t version = canary->second;
+    auto stable = labels->find(kStableLabel);
+    if (stable != labels->end()) {
+      rollout->previous[kStableLabel] = stable->second;
+      (*audit)["previous"] = stable->second;
+    }
+    (*labels)[kStableLabel] = version;
+    rollout->previous[kCanaryLabel] = version;
+    labels->erase(kCanaryLabel);
+    rollout->canary_share = 0;
+    (*audit)["version"] = version;
+    return absl::OkStatus();
+  });
 }
 
-void VersionRegistry::AppendAudit(const std::string& model, const std::string& who,
-                                  const std::string& action, const std::string& label,
-                                  int64_t version, int64_t previous) const {
-  nlohmann::json entry = {{"time", absl::FormatTime(absl::RFC3339_sec, absl::Now(), absl::UTCTimeZone())},
-                          {"who", who.empty() ? "anonymous" : who},
-                          {"action", action},
-                          {"label", label}};
-  if (version > 0) entry["version"] = version;
-  if (previous > 0) entry["previous"] = previous;
+absl::StatusOr<ModelInfo> VersionRegistry::Rollback(const std::string& model_name,
+                                                   const std::string& label_in,
+                                                   const std::string& who) {
+  const std::string label = label_in.empty() ? kStableLabel : label_in;
+  RETURN_IF_ERROR(ValidateName("label", label));
+  return ChangeRollout(model_name, who, "rollback",
+                       [&](const Model& model, std::map<std::string, int64_t>* labels,
+                           RolloutInfo* rollout, nlohmann::json* audit) -> absl::Status {
+    if (rollout->canary_share > 0) {
+      auto canary = labels->find(kCanaryLabel);
+      if (canary != labels->end()) {
+        rollout->previous[kCanaryLabel] = canary->second;
+        (*audit)["canary"] = canary->second;
+        labels->erase(canary);
+      }
+      rollout->canary_share = 0;
+      (*audit)["ended_split"] = true;
+      return absl::OkStatus();
+    }
+    auto previous = rollout->previous.find(label);
+    if (previous == rollout->previous.end()) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "label '", label, "' of model '", model_name, "' has no earlier version to roll back to"));
+    }
+    RETURN_IF_ERROR(ReadyVersion(model_name, model, previous->second));
+    const int64_t target = previous->second;
+    auto current = labels->find(label);
+    if (current != labels->end()) {
+      rollout->previous[label] = current->second;
+      (*audit)["from"] = current->second;
+    } else {
+      rollout->previous.erase(label);
+    }
+    (*labels)[label] = target;
+    (*audit)["label"] = label;
+    (*audit)["version"] = target;
+    return absl::OkStatus();
+  });
+}
+
+absl::Status VersionRegistry::ReadyVersion(const std::string& model_name, const Model& model,
+                                           int64_t version) {
+  auto v = model.versions.find(version);
+  if (v == model.versions.end()) {
+    return absl::NotFoundError(absl::StrCat("model '", model_name, "' has no version ", version));
+  }
+  if (v->second.state != VersionState::kReady) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "model '", model_name, "' version ", version, " is ", VersionStateName(v->second.state),
+        ", not ready: a label may only name a ready version"));
+  }
+  return absl::OkStatus();
+}
+
+void VersionRegistry::AppendAudit(const std::string& model, const nlohmann::json& entry) const {
   const fs::path file = fs::path(options_.root) / model / "audit.log";
   std::ofstream out(file, std::ios::app);
   out << entry.dump() << "\n";

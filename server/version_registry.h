@@ -15,6 +15,7 @@
 #define REDS_SERVER_VERSION_REGISTRY_H_
 
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <memory>
 #include <optional>
@@ -24,8 +25,10 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/random/random.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
+#include "nlohmann/json.hpp"
 
 namespace reds {
 
@@ -70,12 +73,25 @@ struct VersionInfo {
   std::string description;  // Servable::DescribeJson() (READY)
 };
 
+// A model's rollout state beyond its labels: a canary split sends a share of
+// the new sessions that ask for the default or "stable" version to the
+// "canary" label's version (by a hash of the session's routing key).
+// Persisted in <root>/<model>/rollout.json.
+struct RolloutInfo {
+  double canary_share = 0;                  // 0 = no split
+  std::map<std::string, int64_t> previous;  // label -> the version it named before
+};
+
 struct ModelInfo {
   std::string name;
   std::vector<VersionInfo> versions;      // ascending
   std::map<std::string, int64_t> labels;  // label -> version
   int64_t default_version = 0;            // latest ready; 0 = none
+  RolloutInfo rollout;
 };
+
+inline constexpr char kStableLabel[] = "stable";
+inline constexpr char kCanaryLabel[] = "canary";
 
 // A ready version, pinned for as long as the handle lives.
 struct ServableHandle {
@@ -117,8 +133,14 @@ class VersionRegistry {
   // label's version is not ready; the version failed; no version ready and
   // none loading), UNAVAILABLE (the version, or every version, is still
   // loading; retry).
+  //
+  // With a canary split active, a request for no version or for "stable" is
+  // routed: the canary's version when (splitmix64(routing_key) mod 10^6) <
+  // share x 10^6, else stable's; routing_key 0 = a random draw (unary calls).
+  // A routed side that is not ready falls back to the other one.
   absl::StatusOr<ServableHandle> Resolve(const std::string& model, int64_t version,
-                                         const std::string& label) const;
+                                         const std::string& label,
+                                         uint64_t routing_key = 0) const;
 
   // Points `label` of `model` at `version`, which must be READY
   // (FAILED_PRECONDITION otherwise; NOT_FOUND for an unknown model or
@@ -131,6 +153,19 @@ class VersionRegistry {
   // Removes a label (NOT_FOUND if the model has no such label).
   absl::StatusOr<ModelInfo> DeleteLabel(const std::string& model, const std::string& label,
                                         const std::string& who);
+  // Starts (or changes) a canary split: label "canary" -> `version` (READY),
+  // share in (0, 1). FAILED_PRECONDITION without a ready "stable" label or
+  // when `version` is stable's; INVALID_ARGUMENT for a share out of range.
+  absl::StatusOr<ModelInfo> StartCanary(const std::string& model, int64_t version, double share,
+                                        const std::string& who);
+  // Ends the split with the canary as the new stable (FAILED_PRECONDITION
+  // without a split): stable -> canary's version, the canary label removed.
+  absl::StatusOr<ModelInfo> Promote(const std::string& model, const std::string& who);
+  // With a split: ends it, stable unchanged, the canary label removed.
+  // Without one: `label` (default "stable") goes back to the version it named
+  // before its last change (FAILED_PRECONDITION if none or not ready).
+  absl::StatusOr<ModelInfo> Rollback(const std::string& model, const std::string& label,
+                                     const std::string& who);
 
   std::vector<ModelInfo> ListModels() const;
   absl::StatusOr<ModelInfo> GetModel(const std::string& name) const;  // NOT_FOUND
@@ -147,14 +182,25 @@ class VersionRegistry {
   struct Model {
     std::map<int64_t, Version> versions;
     std::map<std::string, int64_t> labels;
+    RolloutInfo rollout;
   };
 
   VersionRegistry(RegistryOptions options, std::unique_ptr<ServableLoader> loader);
   void PollLoop();
-  absl::Status WriteLabels(const std::string& model,
-                           const std::map<std::string, int64_t>& labels) const;
-  void AppendAudit(const std::string& model, const std::string& who, const std::string& action,
-                   const std::string& label, int64_t version, int64_t previous) const;
+  struct Model;
+  // One rollout change: `change` edits a copy of the model's labels and
+  // rollout (under the lock, may refuse); the result is written to disk
+  // (labels.json and rollout.json, each atomically; a split is written after
+  // its labels when it starts and before them when it ends, so a crash in
+  // between never leaves a split without its labels), audited, and applied.
+  using RolloutChange = std::function<absl::Status(const Model& model,
+                                                   std::map<std::string, int64_t>* labels,
+                                                   RolloutInfo* rollout, nlohmann::json* audit)>;
+  absl::StatusOr<ModelInfo> ChangeRollout(const std::string& model, const std::string& who,
+                                          const std::string& action, const RolloutChange& change);
+  void AppendAudit(const std::string& model, const nlohmann::json& entry) const;
+  static absl::Status ReadyVersion(const std::string& model_name, const Model& model,
+                                   int64_t version);
   ModelInfo InfoLocked(const std::string& name, const Model& model) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
@@ -165,6 +211,7 @@ class VersionRegistry {
 
   mutable absl::Mutex mu_;
   std::map<std::string, Model> models_ ABSL_GUARDED_BY(mu_);
+  mutable absl::BitGen bitgen_ ABSL_GUARDED_BY(mu_);  // routing of unary calls
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
   // Bumped by every label write: a poll that read labels.json before a write
   // does not put the old labels back.

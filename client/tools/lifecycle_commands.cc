@@ -28,6 +28,7 @@ ABSL_FLAG(std::string, calibration, "", "train: validation, fixed or paper; empt
 ABSL_FLAG(int64_t, base_version, 0, "train: fine-tune from this version of --model; 0 = from scratch.");
 ABSL_FLAG(std::string, output_dataset, "", "relabel: write the relabelled episodes as this new dataset.");
 ABSL_FLAG(std::string, job, "", "watch, cancel: the job id (job-NNNNNN).");
+ABSL_FLAG(double, share, 0.1, "canary: the share of new sessions sent to the canary version.");
 ABSL_FLAG(bool, no_wait, false, "train, relabel: print the job id and return without watching.");
 
 namespace reds {
@@ -245,8 +246,11 @@ void PrintLabels(const v1::ModelStatus& model) {
   std::map<std::string, int64_t> labels(model.labels().begin(), model.labels().end());
   std::vector<std::string> text;
   for (const auto& [name, v] : labels) text.push_back(absl::StrCat(name, "=", v));
-  std::cout << "model " << model.name() << " labels: " << (text.empty() ? "-" : absl::StrJoin(text, ", "))
-            << "\n";
+  std::cout << "model " << model.name() << " labels: " << (text.empty() ? "-" : absl::StrJoin(text, ", "));
+  if (model.canary_share() > 0) {
+    std::cout << absl::StrFormat("  canary split: %.1f%% of new sessions", 100.0 * model.canary_share());
+  }
+  std::cout << "\n";
 }
 
 }  // namespace
@@ -264,11 +268,16 @@ const char kLifecycleUsage[] =
     "      Relabels a dataset's rollouts with the version's cursor (a job); optionally writes NEW.\n"
     "  reds-client jobs | reds-client watch --job ID | reds-client cancel --job ID\n"
     "  reds-client label --model NAME --label L --version N | reds-client unlabel --model NAME --label L\n"
-    "      Points a label (e.g. stable, canary) at a READY version, or removes it.\n";
+    "      Points a label (e.g. stable, canary) at a READY version, or removes it.\n"
+    "  reds-client canary --model NAME --version N [--share 0.1] | promote --model NAME |\n"
+    "  reds-client rollback --model NAME [--label L]\n"
+    "      A canary rollout: N gets the share of new default / stable sessions; promote makes it\n"
+    "      stable; rollback ends the split (or moves --label back to its previous version).\n";
 
 bool IsLifecycleCommand(const std::string& c) {
   return c == "upload" || c == "datasets" || c == "delete-dataset" || c == "train" || c == "jobs" ||
-         c == "watch" || c == "cancel" || c == "relabel" || c == "label" || c == "unlabel";
+         c == "watch" || c == "cancel" || c == "relabel" || c == "label" || c == "unlabel" ||
+         c == "canary" || c == "promote" || c == "rollback";
 }
 
 int RunLifecycleCommand(const std::string& command, const CliContext& cli) {
@@ -308,6 +317,21 @@ int RunLifecycleCommand(const std::string& command, const CliContext& cli) {
     if (cli.model.empty() || cli.label.empty()) return Usage("unlabel needs --model NAME --label L");
     absl::StatusOr<v1::ModelStatus> model = client->DeleteLabel(cli.model, cli.label);
     if (!model.ok()) return Rpc("DeleteLabel", model.status());
+    PrintLabels(*model);
+    return kOk;
+  }
+  if (command == "canary" || command == "promote" || command == "rollback") {
+    if (cli.model.empty()) return Usage(absl::StrCat(command, " needs --model NAME"));
+    absl::StatusOr<v1::ModelStatus> model;
+    if (command == "canary") {
+      if (cli.version <= 0) return Usage("canary needs --version N");
+      model = client->StartCanary(cli.model, cli.version, absl::GetFlag(FLAGS_share));
+    } else if (command == "promote") {
+      model = client->Promote(cli.model);
+    } else {
+      model = client->Rollback(cli.model, cli.label);
+    }
+    if (!model.ok()) return Rpc(command, model.status());
     PrintLabels(*model);
     return kOk;
   }

@@ -20,6 +20,7 @@
 #include "nlohmann/json.hpp"
 #include "server/job_manager.h"
 #include "server/reward_server.h"
+#include "tests/server/server_test_util.h"
 
 namespace reds {
 namespace {
@@ -345,6 +346,60 @@ TEST_F(LifecycleTest, ACancelledJobAndAJobWithBadOptionsPublishNothing) {
   EXPECT_TRUE(!fs::exists(base_ + "/models/synth", ec) || fs::is_empty(base_ + "/models/synth", ec));
   EXPECT_TRUE(lifecycle_->DeleteDataset("demos").ok());
   EXPECT_EQ(lifecycle_->GetJob("job-999999").status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(LifecycleTest, ACanaryAtTenPercentOverAThousandSessionsThenPromoteAndRollBack) {
+  testing_util::WriteVersion(base_ + "/models", "tiny", 1, /*seed=*/1);
+  testing_util::WriteVersion(base_ + "/models", "tiny", 2, /*seed=*/2);
+  ASSERT_TRUE(server_->registry().PollNow().ok());
+  ASSERT_TRUE(lifecycle_->SetLabel("tiny", "stable", 1).ok());
+  auto split = lifecycle_->StartCanary("tiny", 2, 0.1);
+  ASSERT_TRUE(split.ok()) << split.status();
+  EXPECT_DOUBLE_EQ(split->canary_share(), 0.1);
+  auto versions_of = [this](int sessions, const std::string& routing_key) {
+    std::map<int64_t, int> count;
+    for (int i = 0; i < sessions; ++i) {
+      v1::SessionStart start = testing_util::Start("tiny");
+      start.set_routing_key(routing_key);
+      auto stream = client_->OpenScoreStream(start);
+      EXPECT_TRUE(stream.ok()) << stream.status();
+      if (!stream.ok()) break;
+      ++count[(*stream)->started().model_version()];
+      EXPECT_TRUE((*stream)->Close().ok());
+    }
+    return count;
+  };
+  std::map<int64_t, int> count = versions_of(1000, "");
+  EXPECT_EQ(count[1] + count[2], 1000);
+  EXPECT_NEAR(count[2] / 1000.0, 0.1, 0.03) << count[2] << " canary sessions";
+  // One routing key (e.g. a robot) always gets the same version.
+  std::map<int64_t, int> sticky = versions_of(20, "robot-7");
+  EXPECT_EQ(sticky.size(), 1u);
+  // A session keeps its version for its whole life, even across a promotion.
+  auto pinned = client_->OpenScoreStream(testing_util::Start("tiny", 1));
+  ASSERT_TRUE(pinned.ok());
+  auto promoted = lifecycle_->Promote("tiny");
+  ASSERT_TRUE(promoted.ok()) << promoted.status();
+  EXPECT_EQ(promoted->labels().at("stable"), 2);
+  EXPECT_EQ(promoted->labels().count("canary"), 0u);
+  EXPECT_EQ(promoted->canary_share(), 0);
+  auto step = (*pinned)->Step(testing_util::ToProto(
+      testing_util::RandomEpisode(1, 2, 16, 3)[0], {"front", "wrist"}, false));
+  ASSERT_TRUE(step.ok()) << step.status();
+  EXPECT_EQ(step->model_version(), 1);
+  // Roll back: stable names version 1 again, persisted across a restart.
+  ASSERT_TRUE(lifecycle_->Rollback("tiny").ok());
+  pinned->reset();
+  Restart();
+  auto model = client_->GetModel("tiny");
+  ASSERT_TRUE(model.ok());
+  EXPECT_EQ(model->labels().at("stable"), 1);
+  EXPECT_EQ(model->previous_labels().at("stable"), 2);
+  v1::SessionStart stable = testing_util::Start("tiny");
+  stable.mutable_model()->set_label("stable");
+  auto stream = client_->OpenScoreStream(stable);
+  ASSERT_TRUE(stream.ok());
+  EXPECT_EQ((*stream)->started().model_version(), 1);
 }
 
 TEST(JobManagerTest, AJobThatWasRunningWhenTheServerDiedIsFailedAfterARestart) {

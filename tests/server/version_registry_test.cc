@@ -10,6 +10,7 @@
 
 #include "absl/synchronization/mutex.h"
 #include "gtest/gtest.h"
+#include "nlohmann/json.hpp"
 
 namespace reds {
 namespace {
@@ -282,6 +283,92 @@ TEST_F(VersionRegistryTest, ConcurrentResolveDuringPolls) {
   // Load-before-unload: a reader never finds the model without a ready version.
   EXPECT_EQ(failures.load(), 0);
   EXPECT_EQ(registry->Resolve("m", 0, "")->version, 20);
+}
+
+TEST_F(VersionRegistryTest, CanarySplitRoutesItsShareAndEachKeyStaysOnOneSide) {
+  AddVersion("m", 1);
+  AddVersion("m", 2);
+  auto registry = Make("all");
+  ASSERT_TRUE(registry->Start().ok());
+  // No stable label yet: no split.
+  EXPECT_EQ(registry->StartCanary("m", 2, 0.1, "t").status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  ASSERT_TRUE(registry->SetLabel("m", "stable", 1, "t").ok());
+  EXPECT_EQ(registry->StartCanary("m", 2, 1.5, "t").status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(registry->StartCanary("m", 1, 0.1, "t").status().code(),
+            absl::StatusCode::kFailedPrecondition);  // already stable
+  auto started = registry->StartCanary("m", 2, 0.1, "t");
+  ASSERT_TRUE(started.ok()) << started.status();
+  EXPECT_EQ(started->labels.at("canary"), 2);
+  EXPECT_DOUBLE_EQ(started->rollout.canary_share, 0.1);
+  int canary = 0;
+  for (uint64_t key = 1; key <= 1000; ++key) {
+    auto handle = registry->Resolve("m", 0, "", key);
+    ASSERT_TRUE(handle.ok());
+    canary += handle->version == 2;
+    // The same key always lands on the same side, default or "stable".
+    EXPECT_EQ(registry->Resolve("m", 0, "stable", key)->version, handle->version);
+  }
+  EXPECT_NEAR(canary / 1000.0, 0.1, 0.03);
+  // Explicit versions and other labels are not routed.
+  EXPECT_EQ(registry->Resolve("m", 1, "", 7)->version, 1);
+  EXPECT_EQ(registry->Resolve("m", 0, "canary", 7)->version, 2);
+  // While the split runs, its labels cannot be deleted.
+  EXPECT_EQ(registry->DeleteLabel("m", "canary", "t").status().code(),
+            absl::StatusCode::kFailedPrecondition);
+
+  // The split survives a restart (labels.json + rollout.json).
+  registry.reset();
+  registry = Make("all");
+  ASSERT_TRUE(registry->Start().ok());
+  EXPECT_DOUBLE_EQ(registry->GetModel("m")->rollout.canary_share, 0.1);
+
+  // Promote: stable -> 2, no canary label, no split; rollback moves stable back to 1.
+  auto promoted = registry->Promote("m", "t");
+  ASSERT_TRUE(promoted.ok()) << promoted.status();
+  EXPECT_EQ(promoted->labels, (std::map<std::string, int64_t>{{"stable", 2}}));
+  EXPECT_EQ(promoted->rollout.canary_share, 0);
+  for (uint64_t key = 1; key <= 50; ++key) EXPECT_EQ(registry->Resolve("m", 0, "stable", key)->version, 2);
+  EXPECT_EQ(registry->Promote("m", "t").status().code(), absl::StatusCode::kFailedPrecondition);
+  auto rolled = registry->Rollback("m", "", "t");
+  ASSERT_TRUE(rolled.ok()) << rolled.status();
+  EXPECT_EQ(rolled->labels.at("stable"), 1);
+
+  // Rollback during a split ends it and keeps stable.
+  ASSERT_TRUE(registry->StartCanary("m", 2, 0.5, "t").ok());
+  auto ended = registry->Rollback("m", "", "t");
+  ASSERT_TRUE(ended.ok());
+  EXPECT_EQ(ended->labels, (std::map<std::string, int64_t>{{"stable", 1}}));
+  EXPECT_EQ(ended->rollout.canary_share, 0);
+  for (uint64_t key = 1; key <= 50; ++key) EXPECT_EQ(registry->Resolve("m", 0, "", key)->version, 2)
+      << "no split: the default is the latest ready version again";
+
+  // Every change is in the audit log, one JSON object per line.
+  std::ifstream audit(root_ / "m" / "audit.log");
+  std::string line;
+  std::vector<std::string> actions;
+  while (std::getline(audit, line)) actions.push_back(nlohmann::json::parse(line).at("action"));
+  EXPECT_EQ(actions, (std::vector<std::string>{"set_label", "start_canary", "promote", "rollback",
+                                               "start_canary", "rollback"}));
+}
+
+TEST_F(VersionRegistryTest, ALabelNamesOnlyAReadyVersion) {
+  AddVersion("m", 1);
+  AddVersion("m", 2, /*broken=*/true);
+  auto registry = Make("all");
+  ASSERT_TRUE(registry->Start().ok());
+  EXPECT_EQ(registry->SetLabel("m", "stable", 2, "t").status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ(registry->SetLabel("m", "stable", 3, "t").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(registry->SetLabel("nope", "stable", 1, "t").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(registry->SetLabel("m", "../x", 1, "t").status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_FALSE(fs::exists(root_ / "m" / "labels.json"));
+  ASSERT_TRUE(registry->SetLabel("m", "stable", 1, "t").ok());
+  // A poll re-reads the file and keeps the label.
+  ASSERT_TRUE(registry->PollNow().ok());
+  EXPECT_EQ(registry->GetModel("m")->labels.at("stable"), 1);
 }
 
 }  // namespace
