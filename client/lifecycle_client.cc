@@ -72,7 +72,7 @@ std::unique_ptr<LifecycleClient> LifecycleClient::Create(std::shared_ptr<grpc::C
 }
 
 void LifecycleClient::SetDeadline(grpc::ClientContext* context, absl::Duration deadline) const {
-  context->set_deadline(absl::ToChronoTime(absl::Now() + deadline));
+  PrepareContext(context, options_, deadline);
 }
 
 absl::StatusOr<std::unique_ptr<DatasetUpload>> LifecycleClient::BeginUpload(

@@ -104,13 +104,35 @@ RewardClient::RewardClient(std::shared_ptr<grpc::Channel> channel, ClientOptions
       reward_(v1::RewardService::NewStub(channel_)),
       models_(v1::ModelService::NewStub(channel_)) {}
 
-std::unique_ptr<RewardClient> RewardClient::Connect(const std::string& address,
-                                                    ClientOptions options) {
+std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, const ClientOptions& options) {
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(options.max_message_bytes);
   args.SetMaxSendMessageSize(options.max_message_bytes);
-  auto channel = grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args);
-  return std::unique_ptr<RewardClient>(new RewardClient(std::move(channel), options));
+  std::shared_ptr<grpc::ChannelCredentials> credentials = grpc::InsecureChannelCredentials();
+  if (options.use_tls || !options.tls_root_certs.empty()) {
+    grpc::SslCredentialsOptions ssl;
+    ssl.pem_root_certs = options.tls_root_certs;
+    ssl.pem_cert_chain = options.tls_client_cert;
+    ssl.pem_private_key = options.tls_client_key;
+    credentials = grpc::SslCredentials(ssl);
+    if (!options.tls_server_name.empty()) {
+      args.SetSslTargetNameOverride(options.tls_server_name);
+    }
+  }
+  return grpc::CreateCustomChannel(address, credentials, args);
+}
+
+void PrepareContext(grpc::ClientContext* context, const ClientOptions& options,
+                    absl::Duration deadline) {
+  context->set_deadline(absl::ToChronoTime(absl::Now() + deadline));
+  if (!options.access_token.empty()) {
+    context->AddMetadata("authorization", "Bearer " + options.access_token);
+  }
+}
+
+std::unique_ptr<RewardClient> RewardClient::Connect(const std::string& address,
+                                                    ClientOptions options) {
+  return std::unique_ptr<RewardClient>(new RewardClient(MakeChannel(address, options), options));
 }
 
 absl::Status RewardClient::WaitForReady(absl::Duration timeout) {
@@ -122,7 +144,7 @@ absl::Status RewardClient::WaitForReady(absl::Duration timeout) {
 }
 
 void RewardClient::SetDeadline(grpc::ClientContext* context, absl::Duration deadline) const {
-  context->set_deadline(absl::ToChronoTime(absl::Now() + deadline));
+  PrepareContext(context, options_, deadline);
 }
 
 absl::StatusOr<v1::ListModelsResponse> RewardClient::ListModels() {

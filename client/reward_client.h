@@ -23,7 +23,21 @@ struct ClientOptions {
   absl::Duration deadline = absl::Seconds(30);         // each unary call
   absl::Duration stream_deadline = absl::Hours(24);    // a whole Score stream
   int max_message_bytes = 16 << 20;                    // send and receive
+  // TLS: on when use_tls or root certificates are given (PEM text; empty
+  // roots = the system's). A client certificate and key for mutual TLS.
+  bool use_tls = false;
+  std::string tls_root_certs;
+  std::string tls_client_cert, tls_client_key;
+  std::string tls_server_name;  // expected name in the server's certificate (override)
+  // Sent as "authorization: Bearer <token>" on every call; empty = none.
+  std::string access_token;
 };
+
+// The channel the options describe (insecure, TLS or mutual TLS).
+std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, const ClientOptions& options);
+// Deadline and access token of one call.
+void PrepareContext(grpc::ClientContext* context, const ClientOptions& options,
+                    absl::Duration deadline);
 
 // The absl status of a finished gRPC call.
 absl::Status FromGrpcStatus(const grpc::Status& status);
@@ -69,7 +83,7 @@ class ScoreStream {
 
 class RewardClient {
  public:
-  // Creates the channel (insecure; connects lazily).
+  // Creates the channel (MakeChannel; connects lazily).
   static std::unique_ptr<RewardClient> Connect(const std::string& address,
                                                ClientOptions options = {});
   // Waits until the channel is connected; DEADLINE_EXCEEDED otherwise.

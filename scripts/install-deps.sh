@@ -21,8 +21,8 @@ PACKAGES=(
   # Math, images, logging, JSON, HTTP (metrics), checksums
   libeigen3-dev libopencv-dev libgoogle-glog-dev libgflags-dev
   nlohmann-json3-dev libcpp-httplib-dev libssl-dev
-  # Tests and benchmarks
-  libgtest-dev libgmock-dev libbenchmark-dev
+  # Tests and benchmarks (openssl: the TLS tests make their certificates)
+  libgtest-dev libgmock-dev libbenchmark-dev openssl
   # Simulation and headless rendering
   # (libopengl-dev: libOpenGL.so, which CMake's FindOpenGL requires even for EGL)
   libmujoco-dev libqhull-dev libosmesa6-dev libegl-dev libopengl-dev libegl-mesa0 libgl1-mesa-dri

@@ -3,6 +3,7 @@
 find_package(gRPC CONFIG REQUIRED)
 
 add_library(reds_server_core
+  auth.cc
   batcher.cc
   job_manager.cc
   metrics.cc

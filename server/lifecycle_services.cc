@@ -115,9 +115,9 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
   UploadReactor(ServiceCore* core, grpc::CallbackServerContext* context,
                 v1::DatasetSummary* response)
       : core_(core), response_(response), start_ns_(absl::GetCurrentTimeNanos()) {
-    (void)context;
     core_->metrics->requests->Get({"UploadEpisodes"})->Increment();
-    absl::Status enabled = LifecycleEnabled(*core_);
+    absl::Status enabled = Authorize(*core_, context, Scope::kAdmin).status();
+    if (enabled.ok()) enabled = LifecycleEnabled(*core_);
     if (!enabled.ok()) {
       End(enabled);
     } else if (core_->sessions->draining()) {
@@ -303,9 +303,11 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
 // written waits in `pending_` (older ones are dropped), one write at a time.
 class WatchReactor : public grpc::ServerWriteReactor<v1::Job> {
  public:
-  WatchReactor(ServiceCore* core, const std::string& id) : core_(core) {
+  WatchReactor(ServiceCore* core, grpc::CallbackServerContext* context, const std::string& id)
+      : core_(core) {
     core_->metrics->requests->Get({"WatchJob"})->Increment();
-    absl::Status enabled = LifecycleEnabled(*core_);
+    absl::Status enabled = Authorize(*core_, context, Scope::kAdmin).status();
+    if (enabled.ok()) enabled = LifecycleEnabled(*core_);
     if (!enabled.ok()) {
       FinishWith(enabled);
       return;
@@ -406,9 +408,12 @@ TrainJobRequest FromProto(const v1::TrainRequest& r) {
   return out;
 }
 
-// Who made a change, for the audit log: the peer (tokens name callers once
-// they exist).
-std::string Who(const grpc::CallbackServerContext* context) { return context->peer(); }
+// Who made a change, for the audit log: the token's caller name (or the peer
+// address on a server without tokens). Only used after RunUnary authorised.
+std::string Who(const ServiceCore& core, const grpc::CallbackServerContext* context) {
+  absl::StatusOr<Caller> caller = Authorize(core, context, Scope::kAdmin);
+  return caller.ok() ? caller->name : context->peer();
+}
 
 }  // namespace
 
@@ -423,7 +428,7 @@ grpc::ServerUnaryReactor* DatasetServiceImpl::ListDatasets(grpc::CallbackServerC
                                                            const v1::ListDatasetsRequest*,
                                                            v1::ListDatasetsResponse* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "ListDatasets", [core, response]() -> absl::Status {
+  return RunUnary(core, context, "ListDatasets", Scope::kAdmin, [core, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     for (const DatasetSummaryInfo& s : core->datasets->List()) FillSummary(s, response->add_datasets());
     return absl::OkStatus();
@@ -434,7 +439,7 @@ grpc::ServerUnaryReactor* DatasetServiceImpl::GetDataset(grpc::CallbackServerCon
                                                          const v1::GetDatasetRequest* request,
                                                          v1::DatasetSummary* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "GetDataset", [core, request, response]() -> absl::Status {
+  return RunUnary(core, context, "GetDataset", Scope::kAdmin, [core, request, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     ASSIGN_OR_RETURN(DatasetSummaryInfo summary, core->datasets->Get(request->name()));
     FillSummary(summary, response);
@@ -446,7 +451,7 @@ grpc::ServerUnaryReactor* DatasetServiceImpl::DeleteDataset(grpc::CallbackServer
                                                             const v1::DeleteDatasetRequest* request,
                                                             v1::DeleteDatasetResponse*) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "DeleteDataset", [core, request]() -> absl::Status {
+  return RunUnary(core, context, "DeleteDataset", Scope::kAdmin, [core, request]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     return core->datasets->Delete(request->name());
   });
@@ -457,7 +462,7 @@ grpc::ServerUnaryReactor* DatasetServiceImpl::DeleteDataset(grpc::CallbackServer
 grpc::ServerUnaryReactor* JobServiceImpl::Train(grpc::CallbackServerContext* context,
                                                 const v1::TrainRequest* request, v1::Job* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "Train", [core, request, response]() -> absl::Status {
+  return RunUnary(core, context, "Train", Scope::kAdmin, [core, request, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     ASSIGN_OR_RETURN(JobRecord record, core->lifecycle->SubmitTrain(FromProto(*request)));
     FillJob(record, false, response);
@@ -469,7 +474,7 @@ grpc::ServerUnaryReactor* JobServiceImpl::Relabel(grpc::CallbackServerContext* c
                                                   const v1::RelabelRequest* request,
                                                   v1::Job* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "Relabel", [core, request, response]() -> absl::Status {
+  return RunUnary(core, context, "Relabel", Scope::kAdmin, [core, request, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     RelabelJobRequest r;
     r.model = request->model().name();
@@ -492,7 +497,7 @@ grpc::ServerUnaryReactor* JobServiceImpl::Relabel(grpc::CallbackServerContext* c
 grpc::ServerUnaryReactor* JobServiceImpl::GetJob(grpc::CallbackServerContext* context,
                                                  const v1::GetJobRequest* request, v1::Job* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "GetJob", [core, request, response]() -> absl::Status {
+  return RunUnary(core, context, "GetJob", Scope::kAdmin, [core, request, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     ASSIGN_OR_RETURN(JobRecord record, core->jobs->Get(request->id()));
     FillJob(record, true, response);
@@ -504,23 +509,23 @@ grpc::ServerUnaryReactor* JobServiceImpl::ListJobs(grpc::CallbackServerContext* 
                                                    const v1::ListJobsRequest*,
                                                    v1::ListJobsResponse* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "ListJobs", [core, response]() -> absl::Status {
+  return RunUnary(core, context, "ListJobs", Scope::kAdmin, [core, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     for (const JobRecord& record : core->jobs->List()) FillJob(record, false, response->add_jobs());
     return absl::OkStatus();
   });
 }
 
-grpc::ServerWriteReactor<v1::Job>* JobServiceImpl::WatchJob(grpc::CallbackServerContext*,
+grpc::ServerWriteReactor<v1::Job>* JobServiceImpl::WatchJob(grpc::CallbackServerContext* context,
                                                             const v1::WatchJobRequest* request) {
-  return new WatchReactor(core_, request->id());
+  return new WatchReactor(core_, context, request->id());
 }
 
 grpc::ServerUnaryReactor* JobServiceImpl::CancelJob(grpc::CallbackServerContext* context,
                                                     const v1::CancelJobRequest* request,
                                                     v1::Job* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "CancelJob", [core, request, response]() -> absl::Status {
+  return RunUnary(core, context, "CancelJob", Scope::kAdmin, [core, request, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     ASSIGN_OR_RETURN(JobRecord record, core->jobs->Cancel(request->id()));
     FillJob(record, false, response);
@@ -534,8 +539,8 @@ grpc::ServerUnaryReactor* ModelAdminServiceImpl::SetLabel(grpc::CallbackServerCo
                                                           const v1::SetLabelRequest* request,
                                                           v1::ModelStatus* response) {
   ServiceCore* core = core_;
-  const std::string who = Who(context);
-  return RunUnary(core, context, "SetLabel", [core, request, response, who]() -> absl::Status {
+  const std::string who = Who(*core, context);
+  return RunUnary(core, context, "SetLabel", Scope::kAdmin, [core, request, response, who]() -> absl::Status {
     ASSIGN_OR_RETURN(ModelInfo info, core->registry->SetLabel(request->model(), request->label(),
                                                               request->version(), who));
     FillModelStatus(info, response);
@@ -547,8 +552,8 @@ grpc::ServerUnaryReactor* ModelAdminServiceImpl::DeleteLabel(grpc::CallbackServe
                                                              const v1::DeleteLabelRequest* request,
                                                              v1::ModelStatus* response) {
   ServiceCore* core = core_;
-  const std::string who = Who(context);
-  return RunUnary(core, context, "DeleteLabel", [core, request, response, who]() -> absl::Status {
+  const std::string who = Who(*core, context);
+  return RunUnary(core, context, "DeleteLabel", Scope::kAdmin, [core, request, response, who]() -> absl::Status {
     ASSIGN_OR_RETURN(ModelInfo info,
                      core->registry->DeleteLabel(request->model(), request->label(), who));
     FillModelStatus(info, response);
@@ -561,8 +566,8 @@ template <typename Change>
 grpc::ServerUnaryReactor* RolloutCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                       const char* method, v1::ModelStatus* response,
                                       Change change) {
-  const std::string who = Who(context);
-  return RunUnary(core, context, method, [core, response, who, change]() -> absl::Status {
+  const std::string who = Who(*core, context);
+  return RunUnary(core, context, method, Scope::kAdmin, [core, response, who, change]() -> absl::Status {
     ASSIGN_OR_RETURN(ModelInfo info, change(*core->registry, who));
     FillModelStatus(info, response);
     return absl::OkStatus();

@@ -14,14 +14,15 @@
 #include "absl/time/clock.h"
 #include "glog/logging.h"
 #include "model/runtime.h"
+#include "server/auth.h"
 #include "server/reward_server.h"
 
 ABSL_FLAG(std::string, repository, "./models",
           "Model repository folder: <repository>/<model>/<version>/ artefact folders "
           "(numeric versions), optional <repository>/<model>/labels.json {\"stable\": 3}.");
 ABSL_FLAG(std::string, address, "127.0.0.1:50051",
-          "gRPC listen address host:port (port 0 picks a free port). Use 0.0.0.0:PORT only "
-          "behind a trusted network: the server has no authentication.");
+          "gRPC listen address host:port (port 0 picks a free port). A non-loopback address "
+          "needs --tokens (and should have TLS) or --insecure.");
 ABSL_FLAG(std::string, metrics_address, "127.0.0.1:9464",
           "HTTP address for Prometheus /metrics and /healthz; empty disables it.");
 ABSL_FLAG(std::string, version_policy, "latest:1",
@@ -51,6 +52,17 @@ ABSL_FLAG(bool, reflection, true, "Serve gRPC server reflection (v1alpha).");
 ABSL_FLAG(std::string, data_root, "",
           "Folder of uploaded datasets (reds.v1.DatasetService) and job records (<data_root>/.jobs); "
           "enables Train and Relabel jobs (reds.v1.JobService). Empty: no lifecycle services.");
+ABSL_FLAG(std::string, tls_cert, "", "PEM certificate chain of the server: serve TLS (with --tls_key).");
+ABSL_FLAG(std::string, tls_key, "", "PEM private key of --tls_cert.");
+ABSL_FLAG(std::string, tls_client_ca, "",
+          "PEM CA bundle: clients must present a certificate it signed (mutual TLS).");
+ABSL_FLAG(std::string, tokens, "",
+          "Access token file: lines NAME SCOPE SHA256_HEX (scope score or admin; re-read on change). "
+          "Calls need \"authorization: Bearer <token>\"; health checks stay open.");
+ABSL_FLAG(bool, insecure, false,
+          "Allow a non-loopback --address without --tokens (a trusted network only).");
+ABSL_FLAG(std::string, hash_token, "",
+          "Print the SHA-256 of this token (the token file's third field) and exit.");
 ABSL_FLAG(int, max_jobs, 1, "Train / Relabel jobs running at once; the others queue.");
 ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(int, train_threads, 1,
@@ -75,6 +87,10 @@ int main(int argc, char** argv) {
   };
   absl::SetFlagsUsageConfig(usage);
   absl::ParseCommandLine(argc, argv);
+  if (!absl::GetFlag(FLAGS_hash_token).empty()) {
+    std::cout << reds::TokenDigest(absl::GetFlag(FLAGS_hash_token)) << "\n";
+    return 0;
+  }
   google::InitGoogleLogging(argv[0]);
   reds::TuneAllocatorForTensors();
   FLAGS_logtostderr = true;
@@ -105,6 +121,11 @@ int main(int argc, char** argv) {
   options.grace_period = absl::GetFlag(FLAGS_grace_period);
   options.reflection = absl::GetFlag(FLAGS_reflection);
   options.data_root = absl::GetFlag(FLAGS_data_root);
+  options.tls_cert_file = absl::GetFlag(FLAGS_tls_cert);
+  options.tls_key_file = absl::GetFlag(FLAGS_tls_key);
+  options.tls_client_ca_file = absl::GetFlag(FLAGS_tls_client_ca);
+  options.tokens_file = absl::GetFlag(FLAGS_tokens);
+  options.insecure = absl::GetFlag(FLAGS_insecure);
   options.max_jobs = absl::GetFlag(FLAGS_max_jobs);
   options.max_queued_jobs = absl::GetFlag(FLAGS_max_queued_jobs);
   options.train_threads = absl::GetFlag(FLAGS_train_threads);

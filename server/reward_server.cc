@@ -12,6 +12,9 @@
 #include "model/status_macros.h"
 #include "server/metrics.h"
 #include "server/model_servable.h"
+#include "absl/strings/match.h"
+#include "model/file_util.h"
+#include "server/auth.h"
 #include "server/dataset_store.h"
 #include "server/job_manager.h"
 #include "server/lifecycle.h"
@@ -54,6 +57,7 @@ struct RewardServer::Impl {
   ServiceCore core;
   std::unique_ptr<RewardServiceImpl> reward_service;
   std::unique_ptr<ModelServiceImpl> model_service;
+  std::unique_ptr<TokenAuthorizer> auth;
   std::unique_ptr<DatasetStore> datasets;
   std::unique_ptr<JobManager> jobs;
   std::unique_ptr<Lifecycle> lifecycle;
@@ -87,10 +91,42 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
   int grpc_port = 0;
   RETURN_IF_ERROR(SplitHostPort(options.address, &grpc_host, &grpc_port));
   if (loader == nullptr) loader = std::make_unique<RewardModelLoader>();
+  const bool loopback = grpc_host == "127.0.0.1" || grpc_host == "localhost" || grpc_host == "::1" ||
+                        absl::StartsWith(grpc_host, "127.");
+  if (!loopback && options.tokens_file.empty() && !options.insecure) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "refusing to listen on ", options.address,
+        " without access tokens: give --tokens FILE (and TLS), or --insecure on a trusted network"));
+  }
+  if (options.tls_cert_file.empty() != options.tls_key_file.empty()) {
+    return absl::InvalidArgumentError("TLS needs both --tls_cert and --tls_key");
+  }
+  if (!options.tls_client_ca_file.empty() && options.tls_cert_file.empty()) {
+    return absl::InvalidArgumentError("--tls_client_ca needs --tls_cert and --tls_key");
+  }
+  std::shared_ptr<grpc::ServerCredentials> credentials = grpc::InsecureServerCredentials();
+  if (!options.tls_cert_file.empty()) {
+    grpc::SslServerCredentialsOptions ssl(
+        options.tls_client_ca_file.empty()
+            ? GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE
+            : GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY);
+    grpc::SslServerCredentialsOptions::PemKeyCertPair pair;
+    ASSIGN_OR_RETURN(pair.cert_chain, ReadFile(options.tls_cert_file));
+    ASSIGN_OR_RETURN(pair.private_key, ReadFile(options.tls_key_file));
+    ssl.pem_key_cert_pairs.push_back(std::move(pair));
+    if (!options.tls_client_ca_file.empty()) {
+      ASSIGN_OR_RETURN(ssl.pem_root_certs, ReadFile(options.tls_client_ca_file));
+    }
+    credentials = grpc::SslServerCredentials(ssl);
+  }
 
   auto impl = std::make_unique<Impl>();
   impl->options = options;
   impl->metrics = std::make_unique<ServerMetrics>(&impl->metrics_registry);
+  if (!options.tokens_file.empty()) {
+    ASSIGN_OR_RETURN(impl->auth, TokenAuthorizer::FromFile(options.tokens_file));
+    impl->core.auth = impl->auth.get();
+  }
   ASSIGN_OR_RETURN(impl->registry, VersionRegistry::Create(options.registry, std::move(loader)));
   RETURN_IF_ERROR(impl->registry->Start());
   impl->sessions = std::make_unique<SessionManager>(options.sessions);
@@ -142,7 +178,7 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
   grpc::EnableDefaultHealthCheckService(true);
   if (options.reflection) grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(options.address, grpc::InsecureServerCredentials(), &impl->port);
+  builder.AddListeningPort(options.address, credentials, &impl->port);
   builder.SetMaxReceiveMessageSize(static_cast<int>(options.max_message_bytes));
   builder.SetMaxSendMessageSize(static_cast<int>(options.max_message_bytes));
   builder.RegisterService(impl->reward_service.get());

@@ -46,6 +46,14 @@ struct ServerOptions {
   int max_jobs = 1;               // jobs running at once
   int max_queued_jobs = 16;       // waiting jobs before RESOURCE_EXHAUSTED
   int train_threads = 1;          // LibTorch threads of one training job
+  // Transport and access (docs/SERVER.md, "Security"). TLS when cert and key
+  // are given (PEM files); with a client CA, clients must present a
+  // certificate it signed (mTLS).
+  std::string tls_cert_file, tls_key_file, tls_client_ca_file;
+  std::string tokens_file;        // access tokens (server/auth.h); empty: none
+  // Without tokens the server only listens on loopback addresses unless this
+  // is set (e.g. inside a container behind a trusted network).
+  bool insecure = false;
 };
 
 class RewardServer {

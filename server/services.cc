@@ -113,7 +113,8 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
       : core_(core), context_(context) {
     core_->metrics->requests->Get({"Score"})->Increment();
     last_active_ns_.store(NowNs());
-    absl::Status added = core_->sessions->Add(this);
+    absl::Status added = Authorize(*core_, context, Scope::kScore).status();
+    if (added.ok()) added = core_->sessions->Add(this);
     if (!added.ok()) {
       core_->metrics->RecordError("Score", static_cast<int>(added.code()));
       state_ = State::kFinished;
@@ -547,6 +548,16 @@ absl::Status DoInferSubtask(const ServiceCore& core, const grpc::CallbackServerC
 
 }  // namespace
 
+absl::StatusOr<Caller> Authorize(const ServiceCore& core, const grpc::CallbackServerContext* context,
+                                 Scope scope) {
+  if (core.auth == nullptr) return Caller{context->peer(), Scope::kAdmin};
+  const auto& metadata = context->client_metadata();
+  auto it = metadata.find("authorization");
+  const absl::string_view value =
+      it == metadata.end() ? absl::string_view() : absl::string_view(it->second.data(), it->second.size());
+  return core.auth->Authorize(value, scope);
+}
+
 void FillModelStatus(const ModelInfo& info, v1::ModelStatus* out) {
   out->set_name(info.name);
   out->set_default_version(info.default_version);
@@ -659,7 +670,7 @@ grpc::ServerUnaryReactor* RewardServiceImpl::ScoreEpisode(grpc::CallbackServerCo
                                                           const v1::ScoreEpisodeRequest* request,
                                                           v1::ScoreEpisodeResponse* response) {
   ServiceCore* core = core_;
-  return RunUnary(core_, context, "ScoreEpisode", [core, context, request, response]() {
+  return RunUnary(core_, context, "ScoreEpisode", Scope::kScore, [core, context, request, response]() {
     return DoScoreEpisode(*core, context, *request, response);
   });
 }
@@ -668,7 +679,7 @@ grpc::ServerUnaryReactor* RewardServiceImpl::InferSubtask(grpc::CallbackServerCo
                                                           const v1::InferSubtaskRequest* request,
                                                           v1::InferSubtaskResponse* response) {
   ServiceCore* core = core_;
-  return RunUnary(core_, context, "InferSubtask", [core, context, request, response]() {
+  return RunUnary(core_, context, "InferSubtask", Scope::kScore, [core, context, request, response]() {
     return DoInferSubtask(*core, context, *request, response);
   });
 }
@@ -677,10 +688,15 @@ grpc::ServerUnaryReactor* ModelServiceImpl::ListModels(grpc::CallbackServerConte
                                                        const v1::ListModelsRequest* request,
                                                        v1::ListModelsResponse* response) {
   core_->metrics->requests->Get({"ListModels"})->Increment();
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (absl::StatusOr<Caller> caller = Authorize(*core_, context, Scope::kScore); !caller.ok()) {
+    core_->metrics->RecordError("ListModels", static_cast<int>(caller.status().code()));
+    reactor->Finish(ToGrpcStatus(caller.status()));
+    return reactor;
+  }
   for (const ModelInfo& info : core_->registry->ListModels()) {
     FillModelStatus(info, response->add_models());
   }
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   reactor->Finish(grpc::Status::OK);
   return reactor;
 }
@@ -690,6 +706,11 @@ grpc::ServerUnaryReactor* ModelServiceImpl::GetModel(grpc::CallbackServerContext
                                                      v1::ModelStatus* response) {
   core_->metrics->requests->Get({"GetModel"})->Increment();
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (absl::StatusOr<Caller> caller = Authorize(*core_, context, Scope::kScore); !caller.ok()) {
+    core_->metrics->RecordError("GetModel", static_cast<int>(caller.status().code()));
+    reactor->Finish(ToGrpcStatus(caller.status()));
+    return reactor;
+  }
   absl::StatusOr<ModelInfo> info = core_->registry->GetModel(request->name());
   if (!info.ok()) {
     core_->metrics->RecordError("GetModel", static_cast<int>(info.status().code()));

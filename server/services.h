@@ -17,6 +17,7 @@
 
 #include "reds/v1/reward.grpc.pb.h"
 #include "absl/time/clock.h"
+#include "server/auth.h"
 #include "server/batcher.h"
 #include "server/metrics.h"
 #include "server/session_manager.h"
@@ -64,6 +65,8 @@ struct ServiceCore {
   ServerMetrics* metrics = nullptr;
   // The lifecycle (datasets, jobs); null when the server runs without a
   // --data_root (the lifecycle services are then not registered).
+  // Access tokens; null = every call is allowed (loopback or --insecure).
+  TokenAuthorizer* auth = nullptr;
   DatasetStore* datasets = nullptr;
   JobManager* jobs = nullptr;
   Lifecycle* lifecycle = nullptr;
@@ -73,12 +76,19 @@ struct ServiceCore {
   void RunBatch(std::vector<std::unique_ptr<BatchItem>>& batch);
 };
 
+// The caller of a call that needs `scope` (UNAUTHENTICATED / PERMISSION_DENIED
+// with tokens; without tokens everyone is allowed and named by their peer
+// address). The one place where calls are authorised.
+absl::StatusOr<Caller> Authorize(const ServiceCore& core, const grpc::CallbackServerContext* context,
+                                 Scope scope);
+
 // Runs `work` (returning absl::Status) on the worker pool and finishes the
-// unary reactor with its status, counted in the method's metrics. During a
-// drain every unary call gets UNAVAILABLE.
+// unary reactor with its status, counted in the method's metrics. The call
+// is authorised for `scope` first. During a drain every unary call gets
+// UNAVAILABLE.
 template <typename Work>
 grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, grpc::CallbackServerContext* context,
-                                   const char* method, Work work) {
+                                   const char* method, Scope scope, Work work) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   core->metrics->requests->Get({method})->Increment();
   const int64_t start = absl::GetCurrentTimeNanos();
@@ -88,6 +98,10 @@ grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, grpc::CallbackServerContex
         static_cast<double>(absl::GetCurrentTimeNanos() - start) * 1e-9);
     reactor->Finish(ToGrpcStatus(status));
   };
+  if (absl::StatusOr<Caller> caller = Authorize(*core, context, scope); !caller.ok()) {
+    finish(caller.status());
+    return reactor;
+  }
   if (core->sessions->draining()) {
     finish(absl::UnavailableError("server is shutting down"));
     return reactor;

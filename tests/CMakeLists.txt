@@ -14,3 +14,11 @@ if(REDS_BUILD_SIM)
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/experiment_test.sh ${CMAKE_BINARY_DIR})
   set_tests_properties(experiment_runner_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
 endif()
+if(REDS_BUILD_SIM AND REDS_BUILD_SERVER)
+  # The lifecycle from the command line against a TLS + token server
+  # (scripts/lifecycle.sh --reduced): upload, train, relabel, fine-tune,
+  # canary, promote, roll back, SIGKILL during training and restart.
+  add_test(NAME lifecycle_cli_reduced
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/lifecycle_test.sh ${CMAKE_BINARY_DIR})
+  set_tests_properties(lifecycle_cli_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
+endif()

@@ -16,7 +16,10 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cctype>
 #include <cstdio>
+#include <cstdlib>
+#include <iterator>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -61,6 +64,13 @@ ABSL_FLAG(bool, png, false, "Send frames as PNG bytes instead of raw RGB.");
 ABSL_FLAG(std::string, csv, "", "Write one CSV row per step to this file (step, reward, "
           "raw_reward, normalized_reward, subtask, true_subtask, similarity_0..) instead of "
           "printing a line per step. The summary is still printed.");
+ABSL_FLAG(std::string, tls_ca, "", "PEM CA bundle that signed the server's certificate: connect with TLS.");
+ABSL_FLAG(bool, tls, false, "Connect with TLS using the system's root certificates.");
+ABSL_FLAG(std::string, tls_cert, "", "PEM client certificate for mutual TLS (with --tls_key).");
+ABSL_FLAG(std::string, tls_key, "", "PEM private key of --tls_cert.");
+ABSL_FLAG(std::string, tls_server_name, "", "Expected server name in its certificate (override).");
+ABSL_FLAG(std::string, token_file, "",
+          "File holding the access token (sent as \"authorization: Bearer ...\"); or set REDS_TOKEN.");
 ABSL_FLAG(int64_t, deadline_ms, 10000, "Deadline of each call in milliseconds: list and "
           "episode calls; a score stream gets this much per step (and for its start).");
 
@@ -86,7 +96,8 @@ constexpr char kUsage[] =
     "  reds-client list\n"
     "      Lists the models, their versions with state (READY, LOADING, FAILED + reason,\n"
     "      UNLOADED) and labels.\n"
-    "Every command takes --server (default 127.0.0.1:50051) and --deadline_ms.\n"
+    "Every command takes --server (default 127.0.0.1:50051), --deadline_ms, and for a secured\n"
+    "server --tls_ca CA.pem [--tls_cert C --tls_key K] and --token_file F (or $REDS_TOKEN).\n"
     "Exit codes: 0 ok, 1 RPC error (gRPC code name and message printed), 2 bad usage.\n";
 
 // ------------------------------ flag parsing ------------------------------
@@ -186,8 +197,38 @@ int RpcError(const std::string& what, const absl::Status& status) {
   return kExitRpc;
 }
 
+// TLS files and the token into `options`; false (after printing why) if a
+// file cannot be read.
+bool AddSecurity(ClientOptions* options) {
+  auto read = [](const std::string& path, std::string* out) {
+    std::ifstream in(path, std::ios::binary);
+    if (!in) {
+      std::cerr << "reds-client: cannot read " << path << "\n";
+      return false;
+    }
+    out->assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+    return true;
+  };
+  options->use_tls = absl::GetFlag(FLAGS_tls);
+  if (!absl::GetFlag(FLAGS_tls_ca).empty() && !read(absl::GetFlag(FLAGS_tls_ca), &options->tls_root_certs)) return false;
+  if (!absl::GetFlag(FLAGS_tls_cert).empty() && !read(absl::GetFlag(FLAGS_tls_cert), &options->tls_client_cert)) return false;
+  if (!absl::GetFlag(FLAGS_tls_key).empty() && !read(absl::GetFlag(FLAGS_tls_key), &options->tls_client_key)) return false;
+  options->use_tls |= !options->tls_client_cert.empty();
+  options->tls_server_name = absl::GetFlag(FLAGS_tls_server_name);
+  if (!absl::GetFlag(FLAGS_token_file).empty()) {
+    if (!read(absl::GetFlag(FLAGS_token_file), &options->access_token)) return false;
+  } else if (const char* env = std::getenv("REDS_TOKEN"); env != nullptr) {
+    options->access_token = env;
+  }
+  while (!options->access_token.empty() && std::isspace(static_cast<unsigned char>(options->access_token.back()))) {
+    options->access_token.pop_back();
+  }
+  return true;
+}
+
 ClientOptions MakeClientOptions(int64_t steps) {
   ClientOptions options;
+  if (!AddSecurity(&options)) std::exit(kExitUsage);
   const absl::Duration per_call = absl::Milliseconds(absl::GetFlag(FLAGS_deadline_ms));
   options.deadline = per_call;
   options.stream_deadline = per_call * (steps + 1);

@@ -1,0 +1,261 @@
+// Transport and access of the server: bearer tokens with scopes on every RPC
+// (no token, bad token, wrong scope, right scope), the token file re-read on
+// change, health checks open, the refusal to listen on a non-loopback
+// address without tokens, and TLS / mutual TLS with certificates the test
+// makes with the `openssl` command.
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "client/lifecycle_client.h"
+#include "client/reward_client.h"
+#include "gmock/gmock.h"
+#include "grpcpp/impl/codegen/client_unary_call.h"
+#include "gtest/gtest.h"
+#include "server/auth.h"
+#include "server/reward_server.h"
+#include "tests/server/server_test_util.h"
+
+namespace reds {
+namespace {
+namespace fs = std::filesystem;
+
+constexpr char kScoreToken[] = "score-token-123";
+constexpr char kAdminToken[] = "admin-token-456";
+
+std::string ReadAll(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+}
+
+// The HealthCheckResponse.status (1 SERVING) or -code, without a token.
+int HealthStatus(grpc::Channel* channel) {
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(5));
+  grpc::internal::RpcMethod method("/grpc.health.v1.Health/Check", grpc::internal::RpcMethod::NORMAL_RPC);
+  grpc::Slice empty("");
+  grpc::ByteBuffer request(&empty, 1), response;
+  grpc::Status status = grpc::internal::BlockingUnaryCall<grpc::ByteBuffer, grpc::ByteBuffer>(
+      channel, method, &context, request, &response);
+  if (!status.ok()) return -static_cast<int>(status.error_code());
+  std::vector<grpc::Slice> slices;
+  (void)response.Dump(&slices);
+  std::string bytes;
+  for (auto& s : slices) bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
+  return bytes.size() >= 2 && bytes[0] == 0x08 ? bytes[1] : 0;
+}
+
+class SecurityTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = (fs::path(::testing::TempDir()) /
+            ("reds_security_" + std::to_string(::getpid()) + "_" +
+             ::testing::UnitTest::GetInstance()->current_test_info()->name()))
+               .string();
+    fs::remove_all(dir_);
+    fs::create_directories(dir_ + "/models");
+    testing_util::WriteVersion(dir_ + "/models", "tiny", 1, 1);
+    tokens_ = dir_ + "/tokens.txt";
+    std::ofstream(tokens_) << "# name scope sha256\n"
+                           << "scorer score " << TokenDigest(kScoreToken) << "\n"
+                           << "ops admin " << TokenDigest(kAdminToken) << "\n";
+  }
+  void TearDown() override {
+    server_.reset();
+    fs::remove_all(dir_);
+  }
+
+  ServerOptions Options() {
+    ServerOptions options;
+    options.address = "127.0.0.1:0";
+    options.metrics_address = "";
+    options.registry.root = dir_ + "/models";
+    options.registry.poll_interval = absl::ZeroDuration();
+    options.data_root = dir_ + "/data";
+    options.grace_period = absl::Seconds(1);
+    return options;
+  }
+  void StartServer(const ServerOptions& options) {
+    auto server = RewardServer::Start(options);
+    ASSERT_TRUE(server.ok()) << server.status();
+    server_ = std::move(*server);
+  }
+  std::string Address() const { return absl::StrCat("127.0.0.1:", server_->port()); }
+
+  // Makes a CA, a server certificate for 127.0.0.1 and a client certificate.
+  void MakeCertificates() {
+    const std::string d = dir_;
+    const std::string key = "-newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes";
+    const std::string script = absl::StrCat(
+        "cd ", d, " && ( set -e; ",
+        "openssl req -x509 ", key, " -keyout ca.key -out ca.pem -days 2 -subj /CN=reds-test-ca && ",
+        "openssl req ", key, " -keyout server.key -out server.csr -subj /CN=localhost && ",
+        "printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\\n' > san.ext && ",
+        "openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem "
+        "-days 2 -extfile san.ext && ",
+        "openssl req ", key, " -keyout client.key -out client.csr -subj /CN=robot && ",
+        "openssl x509 -req -in client.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out client.pem -days 2",
+        " ) > openssl.log 2>&1");
+    ASSERT_EQ(std::system(script.c_str()), 0) << ReadAll(d + "/openssl.log");
+  }
+
+  std::string dir_;
+  std::string tokens_;
+  std::unique_ptr<RewardServer> server_;
+};
+
+// Every RPC, called with `options`; returns its status code.
+std::map<std::string, absl::StatusCode> CallEveryRpc(const std::string& address,
+                                                     const ClientOptions& options) {
+  auto client = RewardClient::Connect(address, options);
+  auto lifecycle = LifecycleClient::Create(client->channel(), options);
+  std::map<std::string, absl::StatusCode> codes;
+  auto code = [](const auto& result) { return result.status().code(); };
+  codes["ListModels"] = code(client->ListModels());
+  codes["GetModel"] = code(client->GetModel("tiny"));
+  v1::ScoreEpisodeRequest episode;
+  episode.mutable_model()->set_name("tiny");
+  auto* steps = episode.add_episodes();
+  *steps->add_steps() = testing_util::ToProto(testing_util::RandomEpisode(1, 2, 16, 1)[0],
+                                              {"front", "wrist"}, false);
+  codes["ScoreEpisode"] = code(client->ScoreEpisode(episode));
+  v1::InferSubtaskRequest infer;
+  infer.mutable_model()->set_name("tiny");
+  *infer.add_frames() = steps->steps(0);
+  codes["InferSubtask"] = code(client->InferSubtask(infer));
+  codes["Score"] = code(client->OpenScoreStream(testing_util::Start("tiny")));
+  codes["SetLabel"] = code(lifecycle->SetLabel("tiny", "stable", 1));
+  codes["DeleteLabel"] = code(lifecycle->DeleteLabel("tiny", "nope"));
+  codes["StartCanary"] = code(lifecycle->StartCanary("tiny", 1, 0.1));
+  codes["Promote"] = code(lifecycle->Promote("tiny"));
+  codes["Rollback"] = code(lifecycle->Rollback("tiny"));
+  auto upload = lifecycle->BeginUpload("d");
+  codes["UploadEpisodes"] = upload.ok() ? (*upload)->Commit().status().code() : upload.status().code();
+  codes["ListDatasets"] = code(lifecycle->ListDatasets());
+  codes["GetDataset"] = code(lifecycle->GetDataset("d"));
+  codes["DeleteDataset"] = lifecycle->DeleteDataset("d").code();
+  v1::TrainRequest train;
+  train.set_model("tiny");
+  train.add_datasets("d");
+  codes["Train"] = code(lifecycle->Train(train));
+  v1::RelabelRequest relabel;
+  relabel.mutable_model()->set_name("tiny");
+  relabel.set_dataset("d");
+  codes["Relabel"] = code(lifecycle->Relabel(relabel));
+  codes["GetJob"] = code(lifecycle->GetJob("job-000001"));
+  codes["ListJobs"] = code(lifecycle->ListJobs());
+  codes["WatchJob"] = code(lifecycle->WatchJob("job-000001"));
+  codes["CancelJob"] = code(lifecycle->CancelJob("job-000001"));
+  return codes;
+}
+
+const std::vector<std::string> kScoreRpcs = {"ListModels", "GetModel", "ScoreEpisode",
+                                             "InferSubtask", "Score"};
+
+TEST_F(SecurityTest, EveryRpcChecksTheTokenAndItsScope) {
+  ServerOptions options = Options();
+  options.tokens_file = tokens_;
+  StartServer(options);
+  ClientOptions client;
+  client.deadline = absl::Seconds(10);
+  client.stream_deadline = absl::Seconds(10);
+  const std::map<std::string, absl::StatusCode> none = CallEveryRpc(Address(), client);
+  EXPECT_EQ(none.size(), 20u);
+  for (const auto& [rpc, c] : none) EXPECT_EQ(c, absl::StatusCode::kUnauthenticated) << rpc << " without a token";
+  client.access_token = "wrong";
+  for (const auto& [rpc, c] : CallEveryRpc(Address(), client)) {
+    EXPECT_EQ(c, absl::StatusCode::kUnauthenticated) << rpc << " with a bad token";
+  }
+  client.access_token = kScoreToken;
+  for (const auto& [rpc, c] : CallEveryRpc(Address(), client)) {
+    const bool score_rpc = std::count(kScoreRpcs.begin(), kScoreRpcs.end(), rpc) > 0;
+    if (score_rpc) {
+      EXPECT_NE(c, absl::StatusCode::kUnauthenticated) << rpc;
+      EXPECT_NE(c, absl::StatusCode::kPermissionDenied) << rpc;
+    } else {
+      EXPECT_EQ(c, absl::StatusCode::kPermissionDenied) << rpc << " with a score token";
+    }
+  }
+  client.access_token = kAdminToken;
+  for (const auto& [rpc, c] : CallEveryRpc(Address(), client)) {
+    EXPECT_NE(c, absl::StatusCode::kUnauthenticated) << rpc;
+    EXPECT_NE(c, absl::StatusCode::kPermissionDenied) << rpc;
+  }
+  // The label change above was made by "ops" (the audit log names the token's caller).
+  EXPECT_THAT(ReadAll(dir_ + "/models/tiny/audit.log"), ::testing::HasSubstr("\"who\":\"ops\""));
+  EXPECT_THAT(ReadAll(dir_ + "/models/tiny/audit.log"), ::testing::Not(::testing::HasSubstr(kAdminToken)));
+  // Health stays open.
+  auto plain = RewardClient::Connect(Address());
+  EXPECT_EQ(HealthStatus(plain->channel().get()), 1);
+}
+
+TEST_F(SecurityTest, TheTokenFileIsReReadWhenItChanges) {
+  ServerOptions options = Options();
+  options.tokens_file = tokens_;
+  StartServer(options);
+  ClientOptions client;
+  client.access_token = "new-token";
+  auto c = RewardClient::Connect(Address(), client);
+  EXPECT_EQ(c->ListModels().status().code(), absl::StatusCode::kUnauthenticated);
+  absl::SleepFor(absl::Milliseconds(1100));  // the file is checked at most once per second
+  std::ofstream(tokens_, std::ios::app) << "newcomer score " << TokenDigest("new-token") << "\n";
+  absl::SleepFor(absl::Milliseconds(1100));
+  EXPECT_TRUE(c->ListModels().ok());
+}
+
+TEST_F(SecurityTest, ANonLoopbackAddressNeedsTokensOrInsecure) {
+  ServerOptions options = Options();
+  options.address = "0.0.0.0:0";
+  auto refused = RewardServer::Start(options);
+  EXPECT_EQ(refused.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(refused.status().message(), ::testing::HasSubstr("--tokens"));
+  options.insecure = true;
+  auto allowed = RewardServer::Start(options);
+  EXPECT_TRUE(allowed.ok()) << allowed.status();
+  allowed->reset();
+  options.insecure = false;
+  options.tokens_file = tokens_;
+  auto with_tokens = RewardServer::Start(options);
+  EXPECT_TRUE(with_tokens.ok()) << with_tokens.status();
+  // A token file with a plain token instead of its digest is refused.
+  std::ofstream(tokens_) << "ops admin not-a-digest\n";
+  with_tokens->reset();
+  EXPECT_EQ(RewardServer::Start(options).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(SecurityTest, TlsAndMutualTls) {
+  MakeCertificates();
+  ServerOptions options = Options();
+  options.tls_cert_file = dir_ + "/server.pem";
+  options.tls_key_file = dir_ + "/server.key";
+  StartServer(options);
+  ClientOptions tls;
+  tls.deadline = absl::Seconds(5);
+  tls.tls_root_certs = ReadAll(dir_ + "/ca.pem");
+  EXPECT_TRUE(RewardClient::Connect(Address(), tls)->ListModels().ok());
+  ClientOptions plain;
+  plain.deadline = absl::Seconds(3);
+  EXPECT_EQ(RewardClient::Connect(Address(), plain)->ListModels().status().code(),
+            absl::StatusCode::kUnavailable);
+  server_.reset();
+
+  options.tls_client_ca_file = dir_ + "/ca.pem";
+  StartServer(options);
+  EXPECT_EQ(RewardClient::Connect(Address(), tls)->ListModels().status().code(),
+            absl::StatusCode::kUnavailable)
+      << "without a client certificate";
+  ClientOptions mtls = tls;
+  mtls.tls_client_cert = ReadAll(dir_ + "/client.pem");
+  mtls.tls_client_key = ReadAll(dir_ + "/client.key");
+  EXPECT_TRUE(RewardClient::Connect(Address(), mtls)->ListModels().ok());
+  EXPECT_TRUE(RewardClient::Connect(Address(), mtls)->OpenScoreStream(testing_util::Start("tiny")).ok());
+}
+
+}  // namespace
+}  // namespace reds
