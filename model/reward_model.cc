@@ -3,6 +3,7 @@
 #include "model/reward_model.h"
 
 #include <algorithm>
+#include <thread>
 #include <chrono>
 #include <cmath>
 #include <deque>
@@ -492,6 +493,11 @@ absl::Status WriteInitialModel(const ModelManifest& manifest, uint64_t seed,
   torch::manual_seed(seed);
   ASSIGN_OR_RETURN(RedsNet net, BuildRedsNet(manifest.architecture));
   return SaveModel(net, manifest, dir);
+}
+
+void SetComputeThreadsForThisThread(int threads) {
+  torch::set_num_threads(threads > 0 ? threads
+                                     : static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
 }
 
 }  // namespace reds

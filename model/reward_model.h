@@ -204,6 +204,11 @@ class StreamSession {
   int steps_ = 0;
 };
 
+// LibTorch intra-op threads of the calling thread's model calls from now on
+// (0 = every core). The server sets it on its scoring threads so that a
+// training job's own setting (TrainOptions::threads) does not leak into them.
+void SetComputeThreadsForThisThread(int threads);
+
 }  // namespace reds
 
 #endif  // REDS_MODEL_REWARD_MODEL_H_

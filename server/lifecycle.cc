@@ -10,6 +10,7 @@
 #include "model/evaluation.h"
 #include "model/names.h"
 #include "model/status_macros.h"
+#include "model/reward_model.h"
 #include "model/trainer.h"
 #include "server/model_servable.h"
 
@@ -254,7 +255,9 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitRelabel(const RelabelJobRequest& requ
   spec.request = {{"model", request.model},   {"version", request.version},
                   {"label", request.label},   {"dataset", request.dataset},
                   {"output_dataset", request.output_dataset}};
-  JobWork work = [pins, data, model, upload](JobContext& context) -> absl::StatusOr<JobOutcome> {
+  const int threads = options_.train_threads;
+  JobWork work = [pins, data, model, upload, threads](JobContext& context) -> absl::StatusOr<JobOutcome> {
+    SetComputeThreadsForThisThread(threads);  // the job's budget, not the scoring threads'
     RelabelOptions options;
     options.writer = upload ? &upload->writer() : nullptr;
     options.cancel = [&context] { return context.cancelled(); };

@@ -64,6 +64,8 @@ ABSL_FLAG(bool, insecure, false,
 ABSL_FLAG(std::string, hash_token, "",
           "Print the SHA-256 of this token (the token file's third field) and exit.");
 ABSL_FLAG(int, max_jobs, 1, "Train / Relabel jobs running at once; the others queue.");
+ABSL_FLAG(int, score_threads, 0,
+          "LibTorch threads of each scoring thread (batcher, unary workers); 0 = every core.");
 ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(int, train_threads, 1,
           "LibTorch threads of one training job (scoring keeps the others: keep the sum of "
@@ -129,6 +131,7 @@ int main(int argc, char** argv) {
   options.max_jobs = absl::GetFlag(FLAGS_max_jobs);
   options.max_queued_jobs = absl::GetFlag(FLAGS_max_queued_jobs);
   options.train_threads = absl::GetFlag(FLAGS_train_threads);
+  options.score_threads = absl::GetFlag(FLAGS_score_threads);
 
   // Installed before loading, so a SIGTERM during start-up also drains.
   std::signal(SIGTERM, OnSignal);

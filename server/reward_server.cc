@@ -137,6 +137,7 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
       [raw](std::vector<std::unique_ptr<BatchItem>>& batch) { raw->core.RunBatch(batch); });
   impl->core.options.max_frame_bytes = options.max_frame_bytes;
   impl->core.options.default_episode_batch = options.default_episode_batch;
+  impl->core.options.score_threads = options.score_threads;
   impl->core.registry = impl->registry.get();
   impl->core.batcher = impl->batcher.get();
   impl->core.sessions = impl->sessions.get();

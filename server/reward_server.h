@@ -45,7 +45,8 @@ struct ServerOptions {
   std::string data_root;
   int max_jobs = 1;               // jobs running at once
   int max_queued_jobs = 16;       // waiting jobs before RESOURCE_EXHAUSTED
-  int train_threads = 1;          // LibTorch threads of one training job
+  int train_threads = 1;          // LibTorch threads of one training / relabel job
+  int score_threads = 0;          // LibTorch threads of each scoring thread; 0 = every core
   // Transport and access (docs/SERVER.md, "Security"). TLS when cert and key
   // are given (PEM files); with a client CA, clients must present a
   // certificate it signed (mTLS).

@@ -457,6 +457,7 @@ absl::Status DoScoreEpisode(const ServiceCore& core, const grpc::CallbackServerC
                             const v1::ScoreEpisodeRequest& request,
                             v1::ScoreEpisodeResponse* response) {
   RETURN_IF_ERROR(CheckDeadline(context));
+  UseScoreThreads(core.options);
   if (request.episodes().empty()) return absl::InvalidArgumentError("no episodes");
   if (request.batch_size() < 0) return absl::InvalidArgumentError("batch_size must be >= 0");
   ASSIGN_OR_RETURN(ResolvedModel resolved, ResolveModel(core, request.model()));
@@ -512,6 +513,7 @@ absl::Status DoInferSubtask(const ServiceCore& core, const grpc::CallbackServerC
                             const v1::InferSubtaskRequest& request,
                             v1::InferSubtaskResponse* response) {
   RETURN_IF_ERROR(CheckDeadline(context));
+  UseScoreThreads(core.options);
   ASSIGN_OR_RETURN(ResolvedModel resolved, ResolveModel(core, request.model()));
   const RewardModel& model = *resolved.model;
   if (request.frames().empty() || request.frames_size() > model.window()) {
@@ -633,7 +635,15 @@ void ServerMetrics::RecordError(const char* method, int code) {
   errors->Get({method, CodeName(code)})->Increment();
 }
 
+void UseScoreThreads(const ServiceOptions& options) {
+  thread_local bool done = false;
+  if (done) return;
+  done = true;
+  SetComputeThreadsForThisThread(options.score_threads);
+}
+
 void ServiceCore::RunBatch(std::vector<std::unique_ptr<BatchItem>>& batch) {
+  UseScoreThreads(options);
   std::vector<RewardModel::StreamStep> steps;
   steps.reserve(batch.size());
   for (auto& base : batch) {

@@ -50,7 +50,12 @@ struct ServerMetrics {
 struct ServiceOptions {
   int64_t max_frame_bytes = 4 << 20;    // per frame
   int default_episode_batch = 64;       // ScoreEpisode windows per model batch
+  int score_threads = 0;                // LibTorch threads per scoring thread; 0 = every core
 };
+
+// Pins the calling scoring thread's LibTorch threads to options.score_threads
+// (once per thread).
+void UseScoreThreads(const ServiceOptions& options);
 
 class DatasetStore;
 class JobManager;

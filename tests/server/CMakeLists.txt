@@ -19,6 +19,12 @@ if(REDS_BUILD_BENCHMARKS)
   target_include_directories(server_benchmark PRIVATE ${PROJECT_SOURCE_DIR})
   target_link_libraries(server_benchmark PRIVATE reds_server reds_client
     absl::flags absl::flags_parse)
+  # Score latency beside a running Train job (docs/BENCHMARKS.md).
+  add_executable(train_interference_benchmark
+    ${PROJECT_SOURCE_DIR}/tests/benchmarks/train_interference_benchmark.cc)
+  target_include_directories(train_interference_benchmark PRIVATE ${PROJECT_SOURCE_DIR})
+  target_link_libraries(train_interference_benchmark PRIVATE reds_server reds_client
+    absl::flags absl::flags_parse)
 endif()
 
 # The model lifecycle over RPC (upload, Train / Relabel jobs, labels, restart).
