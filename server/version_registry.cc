@@ -32,8 +32,9 @@ bool ParseVersionFolder(const std::string& name, int64_t* version) {
   return absl::SimpleAtoi(name, version) && *version > 0;
 }
 
-// The versions a policy selects from the folders on disk.
-std::set<int64_t> Desired(const VersionPolicy& policy, const std::set<int64_t>& on_disk) {
+}  // namespace
+
+std::set<int64_t> DesiredVersions(const VersionPolicy& policy, const std::set<int64_t>& on_disk) {
   std::set<int64_t> out;
   switch (policy.kind) {
     case VersionPolicy::Kind::kAll:
@@ -54,6 +55,26 @@ std::set<int64_t> Desired(const VersionPolicy& policy, const std::set<int64_t>& 
   }
   return out;
 }
+
+std::set<int64_t> VersionsToUnload(const std::set<int64_t>& wanted,
+                                   const std::map<int64_t, VersionState>& states) {
+  bool any_ready = false;
+  bool any_loading = false;
+  for (int64_t v : wanted) {
+    auto it = states.find(v);
+    if (it == states.end()) continue;
+    any_ready |= it->second == VersionState::kReady;
+    any_loading |= it->second == VersionState::kLoading;
+  }
+  std::set<int64_t> out;
+  if (!any_ready || any_loading) return out;
+  for (const auto& [v, state] : states) {
+    if (wanted.count(v) == 0 && state == VersionState::kReady) out.insert(v);
+  }
+  return out;
+}
+
+namespace {
 
 struct DiskModel {
   std::set<int64_t> versions;
@@ -326,10 +347,10 @@ absl::Status VersionRegistry::PollNow() {
           if (!failed(v)) healthy.insert(v);
         }
         std::set<int64_t>& want = desired[name];
-        want = Desired(options_.policy, healthy);
+        want = DesiredVersions(options_.policy, healthy);
         // Failed versions the policy would want get retried (bounded).
         std::set<int64_t> candidates = want;
-        const std::set<int64_t> unfiltered = Desired(options_.policy, on_disk.versions);
+        const std::set<int64_t> unfiltered = DesiredVersions(options_.policy, on_disk.versions);
         for (int64_t v : on_disk.versions) {
           if (!failed(v)) continue;
           const bool eligible = options_.policy.kind == VersionPolicy::Kind::kLatest
@@ -390,31 +411,21 @@ absl::Status VersionRegistry::PollNow() {
       }
     }
   }
-  // Unload ready versions the policy no longer wants, but only once a
-  // wanted version is ready and none is still loading (load before unload).
+  // Unload ready versions the policy no longer wants (VersionsToUnload:
+  // only once a wanted version is ready and none is still loading).
   absl::MutexLock lock(&mu_);
   for (auto& [name, model] : models_) {
-    const std::set<int64_t>& want = desired[name];
-    bool any_ready = false;
-    bool any_loading = false;
-    for (int64_t v : want) {
-      auto it = model.versions.find(v);
-      if (it == model.versions.end()) continue;
-      any_ready |= it->second.state == VersionState::kReady;
-      any_loading |= it->second.state == VersionState::kLoading;
-    }
-    if (!any_ready || any_loading) continue;
-    for (auto it = model.versions.begin(); it != model.versions.end();) {
-      if (want.count(it->first) == 0 && it->second.state == VersionState::kReady) {
-        LOG(INFO) << "unloading model " << name << " version " << it->first;
-        if (!options_.list_unloaded) {
-          it = model.versions.erase(it);
-          continue;
-        }
-        it->second.state = VersionState::kUnloaded;
-        it->second.servable.reset();
+    std::map<int64_t, VersionState> states;
+    for (const auto& [v, version] : model.versions) states[v] = version.state;
+    for (int64_t v : VersionsToUnload(desired[name], states)) {
+      LOG(INFO) << "unloading model " << name << " version " << v;
+      if (!options_.list_unloaded) {
+        model.versions.erase(v);
+        continue;
       }
-      ++it;
+      Version& version = model.versions[v];
+      version.state = VersionState::kUnloaded;
+      version.servable.reset();
     }
   }
   return absl::OkStatus();

@@ -19,6 +19,7 @@
 #include <map>
 #include <memory>
 #include <optional>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
@@ -64,6 +65,15 @@ std::string VersionPolicyToString(const VersionPolicy& policy);
 
 enum class VersionState { kLoading, kReady, kFailed, kUnloaded };
 const char* VersionStateName(VersionState state);  // "loading", ...
+
+// The registry's decisions as pure functions (tested alone):
+// the versions `policy` wants among `on_disk` (the registry passes the
+// versions that did not fail, so latest:N counts healthy versions) ...
+std::set<int64_t> DesiredVersions(const VersionPolicy& policy, const std::set<int64_t>& on_disk);
+// ... and the ready versions to unload: those not wanted, but only once a
+// wanted version is ready and none is still loading (load before unload).
+std::set<int64_t> VersionsToUnload(const std::set<int64_t>& wanted,
+                                   const std::map<int64_t, VersionState>& states);
 
 struct VersionInfo {
   int64_t version = 0;

@@ -371,5 +371,29 @@ TEST_F(VersionRegistryTest, ALabelNamesOnlyAReadyVersion) {
   EXPECT_EQ(registry->GetModel("m")->labels.at("stable"), 1);
 }
 
+TEST(VersionPolicyDecisionTest, DesiredVersionsFollowThePolicy) {
+  const std::set<int64_t> disk = {1, 2, 5, 9};
+  EXPECT_EQ(DesiredVersions(*ParseVersionPolicy("latest"), disk), (std::set<int64_t>{9}));
+  EXPECT_EQ(DesiredVersions(*ParseVersionPolicy("latest:2"), disk), (std::set<int64_t>{5, 9}));
+  EXPECT_EQ(DesiredVersions(*ParseVersionPolicy("all"), disk), disk);
+  EXPECT_EQ(DesiredVersions(*ParseVersionPolicy("specific:2,3"), disk), (std::set<int64_t>{2}));
+  EXPECT_TRUE(DesiredVersions(*ParseVersionPolicy("latest"), {}).empty());
+}
+
+TEST(VersionPolicyDecisionTest, UnloadOnlyOnceAWantedVersionIsReadyAndNoneLoads) {
+  using S = VersionState;
+  // The new version 2 is still loading: keep 1.
+  EXPECT_TRUE(VersionsToUnload({2}, {{1, S::kReady}, {2, S::kLoading}}).empty());
+  // 2 is ready: unload 1.
+  EXPECT_EQ(VersionsToUnload({2}, {{1, S::kReady}, {2, S::kReady}}), (std::set<int64_t>{1}));
+  // 2 failed: nothing wanted is ready, keep 1 serving.
+  EXPECT_TRUE(VersionsToUnload({2}, {{1, S::kReady}, {2, S::kFailed}}).empty());
+  // latest:2 with 3 ready and 2 still loading: wait for 2 as well.
+  EXPECT_TRUE(VersionsToUnload({2, 3}, {{1, S::kReady}, {2, S::kLoading}, {3, S::kReady}}).empty());
+  // Only ready versions are unloaded (failed and unloaded ones stay as they are).
+  EXPECT_EQ(VersionsToUnload({3}, {{1, S::kFailed}, {2, S::kReady}, {3, S::kReady}, {4, S::kUnloaded}}),
+            (std::set<int64_t>{2}));
+}
+
 }  // namespace
 }  // namespace reds
