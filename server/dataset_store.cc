@@ -45,7 +45,8 @@ absl::StatusOr<std::unique_ptr<DatasetStore>> DatasetStore::Open(const std::stri
   if (ec) return absl::InternalError(absl::StrCat("cannot create the data root: ", ec.message()));
   for (fs::directory_iterator it(root, ec), end; !ec && it != end; it.increment(ec)) {
     const std::string name = it->path().filename().string();
-    if (name.rfind(kUploadPrefix, 0) == 0 || name.rfind(".deleting-", 0) == 0) {
+    if (name.rfind(kUploadPrefix, 0) == 0 || name.rfind(".deleting-", 0) == 0 ||
+        name.rfind(".scratch-", 0) == 0) {
       LOG(INFO) << "removing an unfinished upload or delete: " << name;
       std::error_code rm_ec;
       fs::remove_all(it->path(), rm_ec);
@@ -56,6 +57,15 @@ absl::StatusOr<std::unique_ptr<DatasetStore>> DatasetStore::Open(const std::stri
 }
 
 DatasetStore::~DatasetStore() = default;
+
+absl::StatusOr<std::string> DatasetStore::MakeScratchDir() {
+  const fs::path dir = fs::path(root_) / absl::StrCat(".scratch-", RandomTag());
+  std::error_code ec;
+  if (!fs::create_directory(dir, ec) || ec) {
+    return absl::InternalError(absl::StrCat("cannot create a scratch folder: ", ec.message()));
+  }
+  return dir.string();
+}
 
 std::string DatasetStore::PathOf(const std::string& name) const {
   return (fs::path(root_) / name).string();

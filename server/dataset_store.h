@@ -92,6 +92,11 @@ class DatasetStore {
   absl::StatusOr<std::shared_ptr<Pins>> Pin(const std::vector<std::string>& names,
                                             const std::string& holder);
 
+  // A fresh hidden folder under the root for transient data (e.g. the inline
+  // episodes of a Relabel job); the caller removes it, start-up removes
+  // leftovers.
+  absl::StatusOr<std::string> MakeScratchDir();
+
   // The folder of a committed dataset (no check).
   std::string PathOf(const std::string& name) const;
 

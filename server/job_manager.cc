@@ -296,9 +296,16 @@ void JobManager::Run(Job* job) {
   } catch (const std::exception& e) {
     outcome = absl::InternalError(absl::StrCat("the job failed: ", e.what()));
   }
+  // The work's captures (dataset pins, uploads, scratch folders) go before the
+  // job is seen to end, without the lock: a watcher that sees the final state
+  // can delete the datasets at once.
   JobWork done = nullptr;
+  {
+    absl::MutexLock lock(&mu_);
+    done.swap(job->work);
+  }
+  done = nullptr;
   absl::MutexLock lock(&mu_);
-  done.swap(job->work);  // released below, outside the record update
   job->record.finished_ms = NowMs();
   if (outcome.ok()) {
     job->record.state = JobState::kSucceeded;
@@ -317,9 +324,6 @@ void JobManager::Run(Job* job) {
             << job->record.spec.model << ") " << JobStateName(job->record.state)
             << (job->record.error.empty() ? "" : ": ") << job->record.error;
   ChangedLocked(job, true);
-  mu_.Unlock();
-  done = nullptr;  // the work's captures (pins, uploads) go without the lock
-  mu_.Lock();
 }
 
 absl::StatusOr<JobRecord> JobManager::Get(const std::string& id) const {

@@ -231,6 +231,17 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitTrain(const TrainJobRequest& request)
 }
 
 absl::StatusOr<JobRecord> Lifecycle::SubmitRelabel(const RelabelJobRequest& request) {
+  // Inline episodes: a scratch folder owned from here on (removed on any
+  // error below, or when the job ends).
+  std::shared_ptr<const std::string> scratch;
+  if (!request.inline_dir.empty()) {
+    scratch = std::shared_ptr<const std::string>(new std::string(request.inline_dir),
+                                                 [](const std::string* dir) {
+                                                   std::error_code ec;
+                                                   fs::remove_all(*dir, ec);
+                                                   delete dir;
+                                                 });
+  }
   RETURN_IF_ERROR(ValidateName("model", request.model));
   ASSIGN_OR_RETURN(ServableHandle handle,
                    registry_->Resolve(request.model, request.version, request.label));
@@ -238,8 +249,21 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitRelabel(const RelabelJobRequest& requ
   if (servable == nullptr) return absl::InternalError("servable is not a reward model");
   std::shared_ptr<const RewardModel> model = servable->model();
   const std::string id = jobs_->NewJobId();
-  ASSIGN_OR_RETURN(std::shared_ptr<DatasetStore::Pins> pins, datasets_->Pin({request.dataset}, id));
-  ASSIGN_OR_RETURN(std::shared_ptr<Dataset> data, OpenDatasets(*datasets_, {request.dataset}));
+  if (!request.dataset.empty() && scratch != nullptr) {
+    return absl::InvalidArgumentError("give a dataset or inline episodes, not both");
+  }
+  if (request.dataset.empty() && scratch == nullptr) {
+    return absl::InvalidArgumentError("a Relabel request names no dataset and has no episodes");
+  }
+  std::shared_ptr<DatasetStore::Pins> pins;
+  std::shared_ptr<Dataset> data;
+  if (scratch != nullptr) {
+    ASSIGN_OR_RETURN(std::unique_ptr<Dataset> opened, Dataset::Open(*scratch));
+    data = std::move(opened);
+  } else {
+    ASSIGN_OR_RETURN(pins, datasets_->Pin({request.dataset}, id));
+    ASSIGN_OR_RETURN(data, OpenDatasets(*datasets_, {request.dataset}));
+  }
   std::shared_ptr<DatasetStore::Upload> upload;
   if (!request.output_dataset.empty()) {
     ASSIGN_OR_RETURN(std::unique_ptr<DatasetStore::Upload> reserved,
@@ -249,14 +273,16 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitRelabel(const RelabelJobRequest& requ
   JobSpec spec;
   spec.kind = "relabel";
   spec.model = request.model;
-  spec.datasets = {request.dataset};
+  if (!request.dataset.empty()) spec.datasets = {request.dataset};
   spec.model_version = handle.version;
   spec.output_dataset = request.output_dataset;
   spec.request = {{"model", request.model},   {"version", request.version},
                   {"label", request.label},   {"dataset", request.dataset},
-                  {"output_dataset", request.output_dataset}};
+                  {"output_dataset", request.output_dataset},
+                  {"inline_episodes", scratch != nullptr ? data->num_episodes() : 0}};
   const int threads = options_.train_threads;
-  JobWork work = [pins, data, model, upload, threads](JobContext& context) -> absl::StatusOr<JobOutcome> {
+  JobWork work = [pins, data, model, upload, threads, scratch](
+                     JobContext& context) -> absl::StatusOr<JobOutcome> {
     SetComputeThreadsForThisThread(threads);  // the job's budget, not the scoring threads'
     RelabelOptions options;
     options.writer = upload ? &upload->writer() : nullptr;

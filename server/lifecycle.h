@@ -44,6 +44,9 @@ struct RelabelJobRequest {
   int64_t version = 0;               // or a label; neither = the default version
   std::string label;
   std::string dataset;
+  // Instead of `dataset`: a scratch dataset folder (DatasetStore::
+  // MakeScratchDir) the job takes over and removes when it ends.
+  std::string inline_dir;
   std::string output_dataset;        // empty: labels only (in the job's result)
 };
 

@@ -1,5 +1,6 @@
 #include "server/lifecycle_services.h"
 
+#include <filesystem>
 #include <memory>
 #include <optional>
 #include <string>
@@ -106,87 +107,19 @@ absl::Status LifecycleEnabled(const ServiceCore& core) {
   return absl::OkStatus();
 }
 
-// ---------------------------------------------------------------------------
-// UploadEpisodes: messages are handled one at a time on the worker pool (the
-// next read starts when the previous message is done), so decoding and
-// writing never run on a gRPC thread.
-class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> {
+// Builds episodes from headers and steps (an upload stream, or the inline
+// episodes of a Relabel request) with the model library's checks, into a
+// DatasetWriter: the header is validated before any frame arrives, the
+// first frame fixes the (square) frame size, and the episode is written
+// when its last step arrived.
+class EpisodeAssembler {
  public:
-  UploadReactor(ServiceCore* core, grpc::CallbackServerContext* context,
-                v1::DatasetSummary* response)
-      : core_(core), response_(response), start_ns_(absl::GetCurrentTimeNanos()) {
-    core_->metrics->requests->Get({"UploadEpisodes"})->Increment();
-    absl::Status enabled = Authorize(*core_, context, Scope::kAdmin).status();
-    if (enabled.ok()) enabled = LifecycleEnabled(*core_);
-    if (!enabled.ok()) {
-      End(enabled);
-    } else if (core_->sessions->draining()) {
-      End(absl::UnavailableError("server is shutting down"));
-    } else {
-      StartRead(&request_);
-    }
-  }
-
-  void OnReadDone(bool ok) override {
-    if (!ok) {
-      End(absl::InvalidArgumentError(
-          "the upload ended without UploadCommit: nothing was stored"));
-      return;
-    }
-    auto message = std::make_shared<v1::UploadEpisodesRequest>(std::move(request_));
-    request_.Clear();
-    absl::Status scheduled = core_->pool->Schedule([this, message] {
-      absl::Status status = Handle(*message);
-      if (!status.ok()) {
-        End(status);
-      } else if (committed_) {
-        End(absl::OkStatus());
-      } else {
-        StartRead(&request_);
-      }
-    });
-    if (!scheduled.ok()) End(scheduled);
-  }
-
-  void OnDone() override { delete this; }
-
- private:
-  absl::Status Handle(const v1::UploadEpisodesRequest& message) {
-    switch (message.kind_case()) {
-      case v1::UploadEpisodesRequest::kStart: {
-        if (upload_ != nullptr) return absl::InvalidArgumentError("a second UploadStart");
-        ASSIGN_OR_RETURN(upload_, core_->datasets->BeginUpload(message.start().dataset()));
-        return absl::OkStatus();
-      }
-      case v1::UploadEpisodesRequest::kEpisode:
-        RETURN_IF_ERROR(NeedStart());
-        RETURN_IF_ERROR(NoOpenEpisode("the next EpisodeHeader"));
-        return BeginEpisode(message.episode());
-      case v1::UploadEpisodesRequest::kStep:
-        RETURN_IF_ERROR(NeedStart());
-        return AddStep(message.step());
-      case v1::UploadEpisodesRequest::kCommit: {
-        RETURN_IF_ERROR(NeedStart());
-        RETURN_IF_ERROR(NoOpenEpisode("UploadCommit"));
-        const std::string name = upload_->name();
-        absl::Status committed = upload_->Commit();
-        upload_.reset();
-        RETURN_IF_ERROR(committed);
-        ASSIGN_OR_RETURN(DatasetSummaryInfo summary, core_->datasets->Get(name));
-        FillSummary(summary, response_);
-        committed_ = true;
-        LOG(INFO) << "dataset " << name << " uploaded: " << summary.episodes << " episodes, "
-                  << summary.steps << " steps";
-        return absl::OkStatus();
-      }
-      default:
-        return absl::InvalidArgumentError("an UploadEpisodesRequest with nothing set");
-    }
-  }
-
-  absl::Status NeedStart() const {
-    if (upload_ == nullptr) return absl::InvalidArgumentError("UploadStart must come first");
-    return absl::OkStatus();
+  EpisodeAssembler(DatasetWriter* writer, int64_t max_frame_bytes)
+      : writer_(writer), max_frame_bytes_(max_frame_bytes) {}
+  int episodes_done() const { return episodes_done_; }
+  void Clear() {
+    episode_.reset();
+    frames_.clear();
   }
 
   absl::Status NoOpenEpisode(const char* what) const {
@@ -198,7 +131,7 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
     return absl::OkStatus();
   }
 
-  absl::Status BeginEpisode(const v1::EpisodeHeader& h) {
+  absl::Status Begin(const v1::EpisodeHeader& h) {
     EpisodeInfo info;
     info.task = h.task();
     info.instructions.assign(h.instructions().begin(), h.instructions().end());
@@ -259,13 +192,13 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
       google::protobuf::RepeatedPtrField<std::string> names(episode_->cameras.begin(),
                                                             episode_->cameras.end());
       ASSIGN_OR_RETURN(layout_, MakeCameraLayout(names, episode_->cameras, height,
-                                                 core_->options.max_frame_bytes));
+                                                 max_frame_bytes_));
     }
     StepFrames converted;
     RETURN_IF_ERROR(ConvertStep(step, layout_, what, &converted));
     for (size_t c = 0; c < converted.size(); ++c) frames_[c].push_back(converted[c].clone());
     if (static_cast<int>(frames_[0].size()) < episode_->num_steps) return absl::OkStatus();
-    absl::StatusOr<std::string> added = upload_->writer().Add(*episode_, frames_);
+    absl::StatusOr<std::string> added = writer_->Add(*episode_, frames_);
     if (!added.ok()) {
       return absl::Status(added.status().code(),
                           absl::StrCat("episode ", episodes_done_, ": ", added.status().message()));
@@ -276,10 +209,103 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
     return absl::OkStatus();
   }
 
+ private:
+  DatasetWriter* const writer_;
+  const int64_t max_frame_bytes_;
+  std::optional<EpisodeInfo> episode_;
+  std::vector<std::vector<cv::Mat>> frames_;  // [camera][step] of the open episode
+  CameraLayout layout_;
+  int episodes_done_ = 0;
+};
+
+// ---------------------------------------------------------------------------
+// UploadEpisodes: messages are handled one at a time on the worker pool (the
+// next read starts when the previous message is done), so decoding and
+// writing never run on a gRPC thread.
+class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> {
+ public:
+  UploadReactor(ServiceCore* core, grpc::CallbackServerContext* context,
+                v1::DatasetSummary* response)
+      : core_(core), response_(response), start_ns_(absl::GetCurrentTimeNanos()) {
+    core_->metrics->requests->Get({"UploadEpisodes"})->Increment();
+    absl::Status enabled = Authorize(*core_, context, Scope::kAdmin).status();
+    if (enabled.ok()) enabled = LifecycleEnabled(*core_);
+    if (!enabled.ok()) {
+      End(enabled);
+    } else if (core_->sessions->draining()) {
+      End(absl::UnavailableError("server is shutting down"));
+    } else {
+      StartRead(&request_);
+    }
+  }
+
+  void OnReadDone(bool ok) override {
+    if (!ok) {
+      End(absl::InvalidArgumentError(
+          "the upload ended without UploadCommit: nothing was stored"));
+      return;
+    }
+    auto message = std::make_shared<v1::UploadEpisodesRequest>(std::move(request_));
+    request_.Clear();
+    absl::Status scheduled = core_->pool->Schedule([this, message] {
+      absl::Status status = Handle(*message);
+      if (!status.ok()) {
+        End(status);
+      } else if (committed_) {
+        End(absl::OkStatus());
+      } else {
+        StartRead(&request_);
+      }
+    });
+    if (!scheduled.ok()) End(scheduled);
+  }
+
+  void OnDone() override { delete this; }
+
+ private:
+  absl::Status Handle(const v1::UploadEpisodesRequest& message) {
+    switch (message.kind_case()) {
+      case v1::UploadEpisodesRequest::kStart: {
+        if (upload_ != nullptr) return absl::InvalidArgumentError("a second UploadStart");
+        ASSIGN_OR_RETURN(upload_, core_->datasets->BeginUpload(message.start().dataset()));
+        assembler_.emplace(&upload_->writer(), core_->options.max_frame_bytes);
+        return absl::OkStatus();
+      }
+      case v1::UploadEpisodesRequest::kEpisode:
+        RETURN_IF_ERROR(NeedStart());
+        RETURN_IF_ERROR(assembler_->NoOpenEpisode("the next EpisodeHeader"));
+        return assembler_->Begin(message.episode());
+      case v1::UploadEpisodesRequest::kStep:
+        RETURN_IF_ERROR(NeedStart());
+        return assembler_->AddStep(message.step());
+      case v1::UploadEpisodesRequest::kCommit: {
+        RETURN_IF_ERROR(NeedStart());
+        RETURN_IF_ERROR(assembler_->NoOpenEpisode("UploadCommit"));
+        const std::string name = upload_->name();
+        absl::Status committed = upload_->Commit();
+        upload_.reset();
+        RETURN_IF_ERROR(committed);
+        ASSIGN_OR_RETURN(DatasetSummaryInfo summary, core_->datasets->Get(name));
+        FillSummary(summary, response_);
+        committed_ = true;
+        LOG(INFO) << "dataset " << name << " uploaded: " << summary.episodes << " episodes, "
+                  << summary.steps << " steps";
+        return absl::OkStatus();
+      }
+      default:
+        return absl::InvalidArgumentError("an UploadEpisodesRequest with nothing set");
+    }
+  }
+
+  absl::Status NeedStart() const {
+    if (upload_ == nullptr) return absl::InvalidArgumentError("UploadStart must come first");
+    return absl::OkStatus();
+  }
+
   // Finishes the call; an unfinished upload is removed first.
   void End(const absl::Status& status) {
+    assembler_.reset();
     upload_.reset();
-    frames_.clear();
     if (!status.ok()) core_->metrics->RecordError("UploadEpisodes", static_cast<int>(status.code()));
     core_->metrics->latency->Get({"UploadEpisodes"})
         ->Observe(static_cast<double>(absl::GetCurrentTimeNanos() - start_ns_) * 1e-9);
@@ -291,10 +317,7 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
   const int64_t start_ns_;
   v1::UploadEpisodesRequest request_;
   std::unique_ptr<DatasetStore::Upload> upload_;
-  std::optional<EpisodeInfo> episode_;
-  std::vector<std::vector<cv::Mat>> frames_;  // [camera][step] of the open episode
-  CameraLayout layout_;
-  int episodes_done_ = 0;
+  std::optional<EpisodeAssembler> assembler_;  // writes into upload_
   bool committed_ = false;
 };
 
@@ -381,6 +404,23 @@ class WatchReactor : public grpc::ServerWriteReactor<v1::Job> {
   std::optional<v1::Job> pending_ ABSL_GUARDED_BY(mu_);
   v1::Job current_;
 };
+
+// The inline episodes of a Relabel request into a dataset folder.
+absl::Status WriteInline(const v1::RelabelRequest& request, const std::string& dir,
+                         int64_t max_frame_bytes) {
+  ASSIGN_OR_RETURN(std::unique_ptr<DatasetWriter> writer, DatasetWriter::Create(dir));
+  EpisodeAssembler assembler(writer.get(), max_frame_bytes);
+  for (const v1::InlineEpisode& episode : request.episodes()) {
+    RETURN_IF_ERROR(assembler.Begin(episode.header()));
+    if (episode.steps_size() != episode.header().num_steps()) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "episode ", assembler.episodes_done(), ": ", episode.steps_size(), " steps for num_steps ",
+          episode.header().num_steps()));
+    }
+    for (const v1::StepFrames& step : episode.steps()) RETURN_IF_ERROR(assembler.AddStep(step));
+  }
+  return absl::OkStatus();
+}
 
 TrainJobRequest FromProto(const v1::TrainRequest& r) {
   TrainJobRequest out;
@@ -488,6 +528,16 @@ grpc::ServerUnaryReactor* JobServiceImpl::Relabel(grpc::CallbackServerContext* c
     }
     r.dataset = request->dataset();
     r.output_dataset = request->output_dataset();
+    if (request->episodes_size() > 0) {
+      if (!r.dataset.empty()) return absl::InvalidArgumentError("give a dataset or inline episodes, not both");
+      ASSIGN_OR_RETURN(r.inline_dir, core->datasets->MakeScratchDir());
+      absl::Status written = WriteInline(*request, r.inline_dir, core->options.max_frame_bytes);
+      if (!written.ok()) {
+        std::error_code ec;
+        std::filesystem::remove_all(r.inline_dir, ec);
+        return written;
+      }
+    }
     ASSIGN_OR_RETURN(JobRecord record, core->lifecycle->SubmitRelabel(r));
     FillJob(record, false, response);
     return absl::OkStatus();

@@ -61,6 +61,29 @@ absl::StatusOr<std::shared_ptr<const Subtasks>> ResolveSubtasks(const RewardServ
   return servable.GetSubtasks(task.task(), instructions);
 }
 
+// What every scoring request names, resolved once: the version, the camera
+// mapping and the subtasks (the shared preamble of Score, ScoreEpisode and
+// InferSubtask).
+struct ResolvedRequest {
+  ResolvedModel resolved;
+  CameraLayout layout;
+  std::shared_ptr<const Subtasks> subtasks;
+};
+
+absl::StatusOr<ResolvedRequest> ResolveRequest(
+    const ServiceCore& core, const v1::ModelSpec& spec,
+    const google::protobuf::RepeatedPtrField<std::string>& cameras, const v1::TaskSpec& task,
+    uint64_t routing_key = 0) {
+  ResolvedRequest out;
+  ASSIGN_OR_RETURN(out.resolved, ResolveModel(core, spec, routing_key));
+  const RewardModel& model = *out.resolved.model;
+  ASSIGN_OR_RETURN(out.layout, MakeCameraLayout(cameras, model.architecture().cameras,
+                                                model.architecture().frame_size,
+                                                core.options.max_frame_bytes));
+  ASSIGN_OR_RETURN(out.subtasks, ResolveSubtasks(*out.resolved.servable, task));
+  return out;
+}
+
 void FillStepResult(const StepScore& score, const Subtasks& subtasks, v1::RewardKind kind,
                     int64_t step_index, int64_t version, v1::StepResult* out) {
   out->set_step_index(step_index);
@@ -270,32 +293,21 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
     const uint64_t routing_key = start.routing_key().empty()
                                      ? id
                                      : std::hash<std::string>()(start.routing_key()) | 1;
-    absl::StatusOr<ResolvedModel> resolved = ResolveModel(*core_, start.model(), routing_key);
-    if (!resolved.ok()) {
-      FinishWith(resolved.status());
+    absl::StatusOr<ResolvedRequest> request =
+        ResolveRequest(*core_, start.model(), start.cameras(), start.task(), routing_key);
+    if (!request.ok()) {
+      FinishWith(request.status());
       return;
     }
+    const ResolvedModel* resolved = &request->resolved;
     const RewardModel& model = *resolved->model;
-    absl::StatusOr<CameraLayout> layout =
-        MakeCameraLayout(start.cameras(), model.architecture().cameras,
-                         model.architecture().frame_size, core_->options.max_frame_bytes);
-    if (!layout.ok()) {
-      FinishWith(layout.status());
-      return;
-    }
-    absl::StatusOr<std::shared_ptr<const Subtasks>> subtasks =
-        ResolveSubtasks(*resolved->servable, start.task());
-    if (!subtasks.ok()) {
-      FinishWith(subtasks.status());
-      return;
-    }
     if (start.options().reward_kind() != v1::REWARD_KIND_NORMALIZED &&
         start.options().reward_kind() != v1::REWARD_KIND_RAW) {
       FinishWith(absl::InvalidArgumentError("options.reward_kind is not a known RewardKind"));
       return;
     }
-    layout_ = std::move(*layout);
-    subtasks_ = *subtasks;
+    layout_ = std::move(request->layout);
+    subtasks_ = request->subtasks;
     model_ = resolved->model;
     version_ = resolved->handle.version;
     reward_kind_ = start.options().reward_kind();
@@ -460,13 +472,12 @@ absl::Status DoScoreEpisode(const ServiceCore& core, const grpc::CallbackServerC
   UseScoreThreads(core.options);
   if (request.episodes().empty()) return absl::InvalidArgumentError("no episodes");
   if (request.batch_size() < 0) return absl::InvalidArgumentError("batch_size must be >= 0");
-  ASSIGN_OR_RETURN(ResolvedModel resolved, ResolveModel(core, request.model()));
+  ASSIGN_OR_RETURN(ResolvedRequest r,
+                   ResolveRequest(core, request.model(), request.cameras(), request.task()));
+  const ResolvedModel& resolved = r.resolved;
   const RewardModel& model = *resolved.model;
-  ASSIGN_OR_RETURN(CameraLayout layout,
-                   MakeCameraLayout(request.cameras(), model.architecture().cameras,
-                                    model.architecture().frame_size, core.options.max_frame_bytes));
-  ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks,
-                   ResolveSubtasks(*resolved.servable, request.task()));
+  const CameraLayout& layout = r.layout;
+  const std::shared_ptr<const Subtasks>& subtasks = r.subtasks;
   const int batch = request.batch_size() > 0 ? request.batch_size() : core.options.default_episode_batch;
   response->set_model_name(resolved.handle.model);
   response->set_model_version(resolved.handle.version);
@@ -514,18 +525,17 @@ absl::Status DoInferSubtask(const ServiceCore& core, const grpc::CallbackServerC
                             v1::InferSubtaskResponse* response) {
   RETURN_IF_ERROR(CheckDeadline(context));
   UseScoreThreads(core.options);
-  ASSIGN_OR_RETURN(ResolvedModel resolved, ResolveModel(core, request.model()));
+  ASSIGN_OR_RETURN(ResolvedRequest r,
+                   ResolveRequest(core, request.model(), request.cameras(), request.task()));
+  const ResolvedModel& resolved = r.resolved;
   const RewardModel& model = *resolved.model;
+  const CameraLayout& layout = r.layout;
+  const std::shared_ptr<const Subtasks>& subtasks = r.subtasks;
   if (request.frames().empty() || request.frames_size() > model.window()) {
     return absl::InvalidArgumentError(absl::StrCat("frames: give 1 to ", model.window(),
                                                    " steps (the model's window), got ",
                                                    request.frames_size()));
   }
-  ASSIGN_OR_RETURN(CameraLayout layout,
-                   MakeCameraLayout(request.cameras(), model.architecture().cameras,
-                                    model.architecture().frame_size, core.options.max_frame_bytes));
-  ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks,
-                   ResolveSubtasks(*resolved.servable, request.task()));
   std::vector<StepFrames> frames(static_cast<size_t>(request.frames_size()));
   for (int t = 0; t < request.frames_size(); ++t) {
     RETURN_IF_ERROR(ConvertStep(request.frames(t), layout, absl::StrCat("frames[", t, "]"),

@@ -255,6 +255,29 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
     EXPECT_TRUE(e.relabelled());
     EXPECT_GT(e.labels_size(), 0);
   }
+  // The same rollout inline: the same labels, and nothing left on disk.
+  v1::RelabelRequest inline_request;
+  inline_request.mutable_model()->set_name("synth");
+  inline_request.mutable_model()->set_version(1);
+  SyntheticEpisode first_rollout = Episode(true, 100);
+  v1::InlineEpisode* inline_episode = inline_request.add_episodes();
+  *inline_episode->mutable_header() = Header(first_rollout.info);
+  for (const v1::StepFrames& step : Steps(first_rollout)) *inline_episode->add_steps() = step;
+  auto inline_job = lifecycle_->Relabel(inline_request);
+  ASSERT_TRUE(inline_job.ok()) << inline_job.status();
+  auto inline_done = lifecycle_->WatchJob(inline_job->id());
+  ASSERT_TRUE(inline_done.ok());
+  ASSERT_EQ(inline_done->state(), v1::JOB_STATE_SUCCEEDED) << inline_done->error();
+  ASSERT_EQ(inline_done->episodes_size(), 1);
+  EXPECT_EQ(std::vector<int>(inline_done->episodes(0).labels().begin(), inline_done->episodes(0).labels().end()),
+            std::vector<int>(relabelled->episodes(0).labels().begin(), relabelled->episodes(0).labels().end()));
+  EXPECT_EQ(inline_done->episodes(0).failed_from(), relabelled->episodes(0).failed_from());
+  for (const auto& e : fs::directory_iterator(base_ + "/data")) {
+    EXPECT_EQ(e.path().filename().string().rfind(".scratch-", 0), std::string::npos) << e.path();
+  }
+  inline_request.set_dataset("rollouts");
+  EXPECT_EQ(lifecycle_->Relabel(inline_request).status().code(), absl::StatusCode::kInvalidArgument);
+
   auto out = lifecycle_->GetDataset("rollouts_m0");
   ASSERT_TRUE(out.ok()) << out.status();
   EXPECT_EQ(out->episodes(), 3);
@@ -294,7 +317,7 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
   // Datasets in use cannot be deleted; others can.
   auto listed = lifecycle_->ListJobs();
   ASSERT_TRUE(listed.ok());
-  EXPECT_EQ(listed->jobs_size(), 3);
+  EXPECT_EQ(listed->jobs_size(), 4);
   EXPECT_TRUE(lifecycle_->DeleteDataset("rollouts").ok());
   EXPECT_EQ(lifecycle_->DeleteDataset("rollouts").code(), absl::StatusCode::kNotFound);
 
@@ -305,7 +328,7 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
   EXPECT_EQ(after->labels().at("stable"), 2);
   auto jobs = lifecycle_->ListJobs();
   ASSERT_TRUE(jobs.ok());
-  ASSERT_EQ(jobs->jobs_size(), 3);
+  ASSERT_EQ(jobs->jobs_size(), 4);
   for (const v1::Job& j : jobs->jobs()) EXPECT_EQ(j.state(), v1::JOB_STATE_SUCCEEDED);
 }
 
@@ -343,7 +366,11 @@ TEST_F(LifecycleTest, ACancelledJobAndAJobWithBadOptionsPublishNothing) {
   EXPECT_EQ(lifecycle_->CancelJob(job->id()).status().code(), absl::StatusCode::kFailedPrecondition);
   // Nothing in the model folder: no version, no staging folder.
   std::error_code ec;
-  EXPECT_TRUE(!fs::exists(base_ + "/models/synth", ec) || fs::is_empty(base_ + "/models/synth", ec));
+  std::vector<std::string> left;
+  for (fs::directory_iterator it(base_ + "/models/synth", ec), end; !ec && it != end; it.increment(ec)) {
+    left.push_back(it->path().filename().string());
+  }
+  EXPECT_TRUE(left.empty()) << ::testing::PrintToString(left);
   EXPECT_TRUE(lifecycle_->DeleteDataset("demos").ok());
   EXPECT_EQ(lifecycle_->GetJob("job-999999").status().code(), absl::StatusCode::kNotFound);
 }
