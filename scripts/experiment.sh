@@ -22,6 +22,8 @@
 #   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
 #                       30 steps (STEPS_REDUCED), a loop of 2 rollouts
 #   --out DIR           [experiment-out]
+#   --tables_only       only (re)write DIR/results.md from DIR/rows.jsonl and
+#                       DIR/relabel.jsonl (e.g. after merging the rows of several runs)
 # Output: DIR/results.md (tables), DIR/<task>/r<R>/... (data, models, eval JSON,
 # plots), DIR/log.txt. Needs the build (scripts/build.sh) and jq.
 set -euo pipefail
@@ -39,6 +41,7 @@ LOOP=0
 VARIANTS=0
 OUT=experiment-out
 REDUCED=0
+TABLES_ONLY=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --tasks) TASKS=$2; shift 2 ;;
@@ -53,8 +56,9 @@ while [ $# -gt 0 ]; do
     --loop) LOOP=$2; shift 2 ;;
     --variants) VARIANTS=1; shift ;;
     --reduced) REDUCED=1; shift ;;
+    --tables_only) TABLES_ONLY=1; shift ;;
     --out) OUT=$2; shift 2 ;;
-    -h|--help) sed -n '2,26p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
     *) echo "experiment: unknown flag $1" >&2; exit 2 ;;
   esac
 done
@@ -70,8 +74,10 @@ command -v jq >/dev/null || { echo "experiment: jq is missing (scripts/install-d
 [ -x "$REDS" ] && [ -x "$SIM" ] || { echo "experiment: build first (scripts/build.sh)" >&2; exit 1; }
 mkdir -p "$OUT"
 LOG=$OUT/log.txt
-: > "$LOG"
 START=$(date +%s)
+ROWS=$OUT/rows.jsonl
+if [ "$TABLES_ONLY" = 0 ]; then
+: > "$LOG"
 
 # Seeds: replicate r uses the block [100000 r, 100000 (r + 1)); inside it each
 # role has its own range. Ranges must not overlap (checked below).
@@ -139,8 +145,8 @@ train_and_evaluate() {
   evaluate "$1" "$2" "$3" "$5" "$6" "$(basename "$5")" "$secs"
 }
 
-ROWS=$OUT/rows.jsonl
 : > "$ROWS"
+rm -f "$OUT/relabel.jsonl"
 record() {  # record TASK REPLICATE VARIANT EVAL.json MONO.json [SECONDS]
   jq -c --arg task "$1" --arg r "$2" --arg variant "$3" --argjson seconds "${6:-0}" \
     --slurpfile mono "$5" '{task: $task, replicate: ($r | tonumber), variant: $variant,
@@ -195,6 +201,8 @@ for task in "${TASK_LIST[@]}"; do
   done
 done
 
+fi  # TABLES_ONLY
+
 # Tables: mean (and spread over replicates when there are several).
 fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
      def p: if . == null then "-" else ((. * 1000 | round) / 10 | tostring) + "%" end;
@@ -205,7 +213,11 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
   echo "# Experiment ($SPLIT seeds)"
   echo
   echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP")$( [ "$VARIANTS" = 1 ] && echo " --variants")\`"
-  echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
+  if [ "$TABLES_ONLY" = 0 ]; then
+    echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
+  else
+    echo "(tables from $ROWS; training seconds per row below)"
+  fi
   echo
   echo "## Reward and subtasks (mean over replicates, ± half the range)"
   echo
