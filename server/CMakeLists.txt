@@ -31,6 +31,7 @@ add_library(reds_server
   lifecycle_services.cc
   model_servable.cc
   reward_server.cc
+  scoring.cc
   services.cc
 )
 target_include_directories(reds_server PUBLIC ${PROJECT_SOURCE_DIR})

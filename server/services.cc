@@ -9,6 +9,7 @@
 #include "glog/logging.h"
 #include "model/status_macros.h"
 #include "server/frames.h"
+#include "server/scoring.h"
 #include "server/model_servable.h"
 #include "server/status_util.h"
 
@@ -27,77 +28,11 @@ const char* CodeName(int code) {
   return code >= 0 && code <= 16 ? kNames[code] : "UNKNOWN";
 }
 
-// A resolved model for one request.
-struct ResolvedModel {
-  ServableHandle handle;
-  const RewardServable* servable = nullptr;
-  std::shared_ptr<const RewardModel> model;
-};
-
-absl::StatusOr<ResolvedModel> ResolveModel(const ServiceCore& core, const v1::ModelSpec& spec,
-                                           uint64_t routing_key = 0) {
-  if (spec.name().empty()) return absl::InvalidArgumentError("model.name is empty");
-  const int64_t version =
-      spec.version_choice_case() == v1::ModelSpec::kVersion ? spec.version() : 0;
-  if (spec.version_choice_case() == v1::ModelSpec::kVersion && version <= 0) {
-    return absl::InvalidArgumentError("model.version must be > 0");
-  }
-  const std::string label =
-      spec.version_choice_case() == v1::ModelSpec::kLabel ? spec.label() : std::string();
-  if (spec.version_choice_case() == v1::ModelSpec::kLabel && label.empty()) {
-    return absl::InvalidArgumentError("model.label is empty");
-  }
-  ResolvedModel out;
-  ASSIGN_OR_RETURN(out.handle, core.registry->Resolve(spec.name(), version, label, routing_key));
-  out.servable = dynamic_cast<const RewardServable*>(out.handle.servable.get());
-  if (out.servable == nullptr) return absl::InternalError("servable is not a reward model");
-  out.model = out.servable->model();
-  return out;
-}
-
-absl::StatusOr<std::shared_ptr<const Subtasks>> ResolveSubtasks(const RewardServable& servable,
-                                                                const v1::TaskSpec& task) {
-  std::vector<std::string> instructions(task.instructions().begin(), task.instructions().end());
-  return servable.GetSubtasks(task.task(), instructions);
-}
-
-// What every scoring request names, resolved once: the version, the camera
-// mapping and the subtasks (the shared preamble of Score, ScoreEpisode and
-// InferSubtask).
-struct ResolvedRequest {
-  ResolvedModel resolved;
-  CameraLayout layout;
-  std::shared_ptr<const Subtasks> subtasks;
-};
-
+// The request's preamble with the server's limits.
 absl::StatusOr<ResolvedRequest> ResolveRequest(
     const ServiceCore& core, const v1::ModelSpec& spec,
-    const google::protobuf::RepeatedPtrField<std::string>& cameras, const v1::TaskSpec& task,
-    uint64_t routing_key = 0) {
-  ResolvedRequest out;
-  ASSIGN_OR_RETURN(out.resolved, ResolveModel(core, spec, routing_key));
-  const RewardModel& model = *out.resolved.model;
-  ASSIGN_OR_RETURN(out.layout, MakeCameraLayout(cameras, model.architecture().cameras,
-                                                model.architecture().frame_size,
-                                                core.options.max_frame_bytes));
-  ASSIGN_OR_RETURN(out.subtasks, ResolveSubtasks(*out.resolved.servable, task));
-  return out;
-}
-
-void FillStepResult(const StepScore& score, const Subtasks& subtasks, v1::RewardKind kind,
-                    int64_t step_index, int64_t version, v1::StepResult* out) {
-  out->set_step_index(step_index);
-  out->set_raw_reward(score.reward);
-  out->set_normalized_reward(score.normalized_reward);
-  out->set_reward(kind == v1::REWARD_KIND_RAW ? score.reward : score.normalized_reward);
-  out->set_subtask(score.subtask);
-  if (score.subtask >= 0 && score.subtask < subtasks.size()) {
-    out->set_subtask_instruction(subtasks.instructions()[static_cast<size_t>(score.subtask)]);
-  }
-  out->mutable_similarity()->Assign(score.similarity.begin(), score.similarity.end());
-  out->mutable_score()->Assign(score.score.begin(), score.score.end());
-  out->set_failed(score.failed);
-  out->set_model_version(version);
+    const google::protobuf::RepeatedPtrField<std::string>& cameras, const v1::TaskSpec& task) {
+  return ResolveRequest(*core.registry, spec, cameras, task, core.options.max_frame_bytes);
 }
 
 absl::Status CheckDeadline(const grpc::CallbackServerContext* context) {
@@ -256,8 +191,7 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
     response_.Clear();
     if (score.ok()) {
       v1::StepResult* step = response_.mutable_step();
-      FillStepResult(*score, *subtasks_, reward_kind_, expected_step_, version_, step);
-      ++expected_step_;
+      protocol_.Scored(*score, step);
       v1::ServerTiming* timing = step->mutable_timing();
       const int64_t queue_us = (batch.start_ns - enqueued_ns) / 1000;
       const int64_t compute_us = (batch.end_ns - batch.start_ns) / 1000;
@@ -283,73 +217,33 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
   enum class State { kReading, kHandling, kScoring, kWriting, kFinished };
 
   void HandleStart() {
-    if (session_ != nullptr) {
-      FinishWith(absl::FailedPreconditionError(
-          "the session is already open: send a reset to start a new episode"));
-      return;
-    }
-    const v1::SessionStart& start = request_.start();
     const uint64_t id = core_->next_session_id.fetch_add(1);
-    const uint64_t routing_key = start.routing_key().empty()
-                                     ? id
-                                     : std::hash<std::string>()(start.routing_key()) | 1;
-    absl::StatusOr<ResolvedRequest> request =
-        ResolveRequest(*core_, start.model(), start.cameras(), start.task(), routing_key);
-    if (!request.ok()) {
-      FinishWith(request.status());
+    response_.Clear();
+    absl::Status started = protocol_.Start(*core_->registry, request_.start(), id,
+                                           core_->options.max_frame_bytes,
+                                           core_->sessions->options().idle_timeout,
+                                           response_.mutable_started());
+    if (!started.ok()) {
+      FinishWith(started);
       return;
     }
-    const ResolvedModel* resolved = &request->resolved;
-    const RewardModel& model = *resolved->model;
-    if (start.options().reward_kind() != v1::REWARD_KIND_NORMALIZED &&
-        start.options().reward_kind() != v1::REWARD_KIND_RAW) {
-      FinishWith(absl::InvalidArgumentError("options.reward_kind is not a known RewardKind"));
-      return;
-    }
-    layout_ = std::move(request->layout);
-    subtasks_ = request->subtasks;
-    model_ = resolved->model;
-    version_ = resolved->handle.version;
-    reward_kind_ = start.options().reward_kind();
-    SessionOptions options;
-    options.monotonic = start.options().monotonic();
-    session_ = StreamSession::Create(model_, subtasks_, options);
-    group_ = model_.get();
+    group_ = protocol_.model();
     core_->batcher->AddSession(group_);
     core_->metrics->sessions_by_version
-        ->Get({resolved->handle.model, std::to_string(version_)})
+        ->Get({protocol_.model_name(), std::to_string(protocol_.version())})
         ->Increment();
-
-    response_.Clear();
-    v1::SessionStarted* started = response_.mutable_started();
-    started->set_model_name(resolved->handle.model);
-    started->set_model_version(version_);
-    for (const std::string& c : layout_.names) started->add_cameras(c);
-    for (const std::string& s : subtasks_->instructions()) started->add_instructions(s);
-    started->set_frame_size(model.architecture().frame_size);
-    started->set_window(model.window());
-    started->set_session_id(absl::StrCat("s", id));
-    started->set_idle_timeout_ms(absl::ToInt64Milliseconds(core_->sessions->options().idle_timeout));
     Write();
   }
 
   void HandleStep() {
-    if (session_ == nullptr) {
-      FinishWith(absl::FailedPreconditionError(
-          "step before the session was opened: the first message must be a SessionStart"));
-      return;
-    }
     const v1::StepRequest& step = request_.step();
-    if (step.step_index() != expected_step_) {
-      FinishWith(absl::InvalidArgumentError(absl::StrCat("step_index ", step.step_index(),
-                                                         " out of order: expected ",
-                                                         expected_step_)));
+    if (absl::Status allowed = protocol_.CheckStep(step); !allowed.ok()) {
+      FinishWith(allowed);
       return;
     }
     auto item = std::make_unique<StepItem>();
     const int64_t decode_start = NowNs();
-    absl::Status converted = ConvertStep(step.frames(), layout_,
-                                         absl::StrCat("step ", step.step_index()), &item->frames);
+    absl::Status converted = protocol_.ConvertFrames(step, &item->frames);
     decode_us_ = (NowNs() - decode_start) / 1000;
     if (!converted.ok()) {
       response_.Clear();
@@ -358,9 +252,9 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
       return;
     }
     item->group = group_;
-    item->session = session_.get();
+    item->session = protocol_.session();
     item->reactor = this;
-    item->stream = session_.get();
+    item->stream = protocol_.session();
     {
       absl::MutexLock lock(&mu_);
       state_ = State::kScoring;
@@ -381,13 +275,10 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
   }
 
   void HandleReset() {
-    if (session_ == nullptr) {
-      FinishWith(absl::FailedPreconditionError(
-          "reset before the session was opened: the first message must be a SessionStart"));
+    if (absl::Status reset = protocol_.Reset(); !reset.ok()) {
+      FinishWith(reset);
       return;
     }
-    session_->Reset();
-    expected_step_ = 0;
     response_.Clear();
     response_.mutable_reset();
     Write();
@@ -450,14 +341,8 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
   // Touched only by the thread in the handling / scoring state.
   v1::ScoreRequest request_;
   v1::ScoreResponse response_;
-  CameraLayout layout_;
-  std::shared_ptr<const RewardModel> model_;  // pins the version
-  std::shared_ptr<const Subtasks> subtasks_;
-  std::unique_ptr<StreamSession> session_;
+  ScoreProtocol protocol_;   // the session and its rules (scoring.h)
   const void* group_ = nullptr;
-  int64_t version_ = 0;
-  v1::RewardKind reward_kind_ = v1::REWARD_KIND_NORMALIZED;
-  int64_t expected_step_ = 0;
   int64_t received_ns_ = 0;
   int64_t decode_us_ = 0;
 };

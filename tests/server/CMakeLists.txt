@@ -2,6 +2,7 @@
 # the whole server over 127.0.0.1 with tiny models.
 reds_add_test(server_core_test SOURCES server_core_test.cc LIBS reds_server_core)
 reds_add_test(version_registry_test SOURCES version_registry_test.cc LIBS reds_server_core)
+reds_add_test(scoring_test SOURCES scoring_test.cc LIBS reds_server reds_client)
 reds_add_test(frames_test SOURCES frames_test.cc LIBS reds_server_frames reds_client)
 reds_add_test(reward_server_test SOURCES reward_server_test.cc
               LIBS reds_server reds_client cpp-httplib)

@@ -1,0 +1,91 @@
+// The scoring requests without gRPC: resolving what a request names (model
+// version, camera layout, subtasks: one ResolveRequest for Score,
+// ScoreEpisode and InferSubtask), the Score stream's protocol as a plain
+// state machine (ScoreProtocol: start, step order, reset, in-stream frame
+// errors vs errors that end the stream), and the conversion of a StepScore
+// into the API's StepResult. The gRPC reactor (services.cc) only moves
+// messages and drives the batcher.
+//
+// Thread safety: ResolveRequest and FillStepResult are thread-safe; a
+// ScoreProtocol is used by one thread at a time.
+#ifndef REDS_SERVER_SCORING_H_
+#define REDS_SERVER_SCORING_H_
+
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "model/reward_model.h"
+#include "reds/v1/reward.pb.h"
+#include "server/frames.h"
+#include "server/model_servable.h"
+#include "server/version_registry.h"
+
+namespace reds {
+
+struct ResolvedModel {
+  ServableHandle handle;                      // pins the version
+  const RewardServable* servable = nullptr;
+  std::shared_ptr<const RewardModel> model;
+};
+
+struct ResolvedRequest {
+  ResolvedModel resolved;
+  CameraLayout layout;
+  std::shared_ptr<const Subtasks> subtasks;
+};
+
+// INVALID_ARGUMENT for an empty name, a version <= 0 or an empty label;
+// then VersionRegistry::Resolve's errors (routing_key: canary split), the
+// camera errors of MakeCameraLayout and the task errors of GetSubtasks.
+absl::StatusOr<ResolvedRequest> ResolveRequest(
+    const VersionRegistry& registry, const v1::ModelSpec& spec,
+    const google::protobuf::RepeatedPtrField<std::string>& cameras, const v1::TaskSpec& task,
+    int64_t max_frame_bytes, uint64_t routing_key = 0);
+
+void FillStepResult(const StepScore& score, const Subtasks& subtasks, v1::RewardKind kind,
+                    int64_t step_index, int64_t version, v1::StepResult* out);
+
+// One Score stream's session state and rules.
+class ScoreProtocol {
+ public:
+  // Opens the session (resolves the model through `registry`) and fills
+  // `started`. Errors end the stream: FAILED_PRECONDITION if already open,
+  // INVALID_ARGUMENT for an unknown reward kind, and ResolveRequest's.
+  absl::Status Start(const VersionRegistry& registry, const v1::SessionStart& start,
+                     uint64_t session_id, int64_t max_frame_bytes,
+                     absl::Duration idle_timeout, v1::SessionStarted* started);
+  // Whether `step` may be scored now; errors end the stream
+  // (FAILED_PRECONDITION before the start, INVALID_ARGUMENT out of order).
+  absl::Status CheckStep(const v1::StepRequest& step) const;
+  // The step's frames in the model's camera order; errors are answered in
+  // the stream (the step is not consumed).
+  absl::Status ConvertFrames(const v1::StepRequest& step, StepFrames* out) const;
+  // The reply to the scored step (and the step counts as consumed).
+  void Scored(const StepScore& score, v1::StepResult* out);
+  // A new episode: FAILED_PRECONDITION before the start.
+  absl::Status Reset();
+
+  bool open() const { return session_ != nullptr; }
+  StreamSession* session() const { return session_.get(); }
+  const RewardModel* model() const { return model_.get(); }
+  const std::string& model_name() const { return model_name_; }
+  int64_t version() const { return version_; }
+  int64_t expected_step() const { return expected_step_; }
+
+ private:
+  CameraLayout layout_;
+  std::shared_ptr<const RewardModel> model_;  // pins the version
+  std::shared_ptr<const Subtasks> subtasks_;
+  std::unique_ptr<StreamSession> session_;
+  std::string model_name_;
+  int64_t version_ = 0;
+  v1::RewardKind reward_kind_ = v1::REWARD_KIND_NORMALIZED;
+  int64_t expected_step_ = 0;
+};
+
+}  // namespace reds
+
+#endif  // REDS_SERVER_SCORING_H_
