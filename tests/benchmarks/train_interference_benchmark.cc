@@ -119,6 +119,7 @@ int Main() {
     auto client = RewardClient::Connect(address);
     auto lifecycle = LifecycleClient::Create(client->channel());
     if (first) {
+      (void)MeasureStream(*client, steps);  // warm-up (first-use allocations, thread start)
       const Latency idle = MeasureStream(*client, steps);
       printf("| no job | %.2f | %.2f | - |\n", idle.p50 / 1000, idle.p99 / 1000);
       fflush(stdout);
@@ -174,6 +175,12 @@ int Main() {
     fflush(stdout);
     (void)lifecycle->CancelJob(job->id());
     (void)lifecycle->WatchJob(job->id());
+    // The same server with the job gone: the idle figure measured after the
+    // busy one (first-use effects would otherwise favour the busy rows).
+    const Latency after_job = MeasureStream(*client, steps);
+    printf("| no job (after it was cancelled) | %.2f | %.2f | - |\n", after_job.p50 / 1000,
+           after_job.p99 / 1000);
+    fflush(stdout);
     (*server)->Shutdown(absl::Seconds(1));
   }
   std::filesystem::remove_all(root);
