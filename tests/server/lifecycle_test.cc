@@ -19,6 +19,7 @@
 #include "model/synthetic.h"
 #include "nlohmann/json.hpp"
 #include "server/job_manager.h"
+#include "server/metrics.h"
 #include "server/reward_server.h"
 #include "tests/server/server_test_util.h"
 
@@ -399,6 +400,12 @@ TEST_F(LifecycleTest, ACanaryAtTenPercentOverAThousandSessionsThenPromoteAndRoll
   std::map<int64_t, int> count = versions_of(1000, "");
   EXPECT_EQ(count[1] + count[2], 1000);
   EXPECT_NEAR(count[2] / 1000.0, 0.1, 0.03) << count[2] << " canary sessions";
+  // /metrics counts the sessions per version.
+  const std::string metrics = server_->metrics().Render();
+  EXPECT_THAT(metrics, HasSubstr(absl::StrCat("reds_sessions_by_version_total{model=\"tiny\",version=\"2\"} ",
+                                              count[2])));
+  EXPECT_THAT(metrics, HasSubstr(absl::StrCat("reds_sessions_by_version_total{model=\"tiny\",version=\"1\"} ",
+                                              count[1])));
   // One routing key (e.g. a robot) always gets the same version.
   std::map<int64_t, int> sticky = versions_of(20, "robot-7");
   EXPECT_EQ(sticky.size(), 1u);
