@@ -260,15 +260,19 @@ absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
     RelabelledEpisodeReport report;
     report.id = info.id;
     report.source = info.source;
-    // Every camera of the episode is copied, not only the model's.
+    // Frames are needed to score a rollout or to copy the episode (every
+    // camera, not only the model's); an expert without a writer needs none.
+    const bool rollout = info.source != EpisodeSource::kExpert;
     std::vector<std::vector<cv::Mat>> frames(info.cameras.size());
-    for (size_t c = 0; c < info.cameras.size(); ++c) {
-      for (int t = 0; t < info.num_steps; ++t) {
-        ASSIGN_OR_RETURN(cv::Mat m, episode.LoadFrame(static_cast<int>(c), t));
-        frames[c].push_back(std::move(m));
+    if (rollout || options.writer != nullptr) {
+      for (size_t c = 0; c < info.cameras.size(); ++c) {
+        for (int t = 0; t < info.num_steps; ++t) {
+          ASSIGN_OR_RETURN(cv::Mat m, episode.LoadFrame(static_cast<int>(c), t));
+          frames[c].push_back(std::move(m));
+        }
       }
     }
-    if (info.source != EpisodeSource::kExpert) {
+    if (rollout) {
       ASSIGN_OR_RETURN(std::vector<int> cameras, CameraIndices(model, info));
       ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, info));
       ASSIGN_OR_RETURN(std::vector<StepScore> steps,

@@ -19,14 +19,6 @@ namespace fs = std::filesystem;
 
 namespace {
 
-bool ParseVersion(const std::string& name, int64_t* version) {
-  if (name.empty() || name.size() > 18) return false;
-  for (char c : name) {
-    if (c < '0' || c > '9') return false;
-  }
-  return absl::SimpleAtoi(name, version) && *version > 0;
-}
-
 absl::StatusOr<std::shared_ptr<Dataset>> OpenDatasets(const DatasetStore& store,
                                                       const std::vector<std::string>& names) {
   std::vector<std::unique_ptr<Dataset>> parts;
@@ -102,7 +94,7 @@ void Lifecycle::CleanUpStaging() const {
       const std::string name = v->path().filename().string();
       const size_t at = name.find(".staging-");
       int64_t version = 0;
-      if (at != std::string::npos && ParseVersion(name.substr(0, at), &version)) {
+      if (at != std::string::npos && ParseVersionFolder(name.substr(0, at), &version)) {
         LOG(INFO) << "removing an unfinished version of model " << m->path().filename() << ": "
                   << name;
         std::error_code rm_ec;
@@ -119,7 +111,7 @@ int64_t Lifecycle::ReserveVersion(const std::string& model) {
   for (fs::directory_iterator it(fs::path(options_.repository) / model, ec), end;
        !ec && it != end; it.increment(ec)) {
     int64_t version = 0;
-    if (ParseVersion(it->path().filename().string(), &version)) next = std::max(next, version + 1);
+    if (ParseVersionFolder(it->path().filename().string(), &version)) next = std::max(next, version + 1);
   }
   std::set<int64_t>& reserved = reserved_[model];
   if (!reserved.empty()) next = std::max(next, *reserved.rbegin() + 1);

@@ -24,6 +24,8 @@ namespace fs = std::filesystem;
 
 namespace {
 
+}  // namespace
+
 bool ParseVersionFolder(const std::string& name, int64_t* version) {
   if (name.empty() || name.size() > 18) return false;
   for (char c : name) {
@@ -31,6 +33,8 @@ bool ParseVersionFolder(const std::string& name, int64_t* version) {
   }
   return absl::SimpleAtoi(name, version) && *version > 0;
 }
+
+namespace {
 
 }  // namespace
 

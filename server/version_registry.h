@@ -66,6 +66,9 @@ std::string VersionPolicyToString(const VersionPolicy& policy);
 enum class VersionState { kLoading, kReady, kFailed, kUnloaded };
 const char* VersionStateName(VersionState state);  // "loading", ...
 
+// A numeric version folder name ("1", "42"; > 0, at most 18 digits).
+bool ParseVersionFolder(const std::string& name, int64_t* version);
+
 // The registry's decisions as pure functions (tested alone):
 // the versions `policy` wants among `on_disk` (the registry passes the
 // versions that did not fail, so latest:N counts healthy versions) ...

@@ -42,6 +42,7 @@
 #include "client/reward_client.h"
 #include "client/tools/lifecycle_commands.h"
 #include "model/dataset.h"
+#include "model/file_util.h"
 #include "nlohmann/json.hpp"
 #include "opencv2/core.hpp"
 
@@ -201,12 +202,12 @@ int RpcError(const std::string& what, const absl::Status& status) {
 // file cannot be read.
 bool AddSecurity(ClientOptions* options) {
   auto read = [](const std::string& path, std::string* out) {
-    std::ifstream in(path, std::ios::binary);
-    if (!in) {
-      std::cerr << "reds-client: cannot read " << path << "\n";
+    absl::StatusOr<std::string> text = ReadFile(path);
+    if (!text.ok()) {
+      std::cerr << "reds-client: cannot read " << path << ": " << text.status().message() << "\n";
       return false;
     }
-    out->assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+    *out = *std::move(text);
     return true;
   };
   options->use_tls = absl::GetFlag(FLAGS_tls);

@@ -153,23 +153,15 @@ int Main() {
       fprintf(stderr, "train: %s\n", job.status().ToString().c_str());
       return 1;
     }
-    int64_t step0 = 0;
-    for (int i = 0; i < 600; ++i) {
+    for (int i = 0; i < 600; ++i) {  // until the job reported its first steps
       auto now = lifecycle->GetJob(job->id());
-      if (now.ok() && now->progress().step() > 0) {
-        step0 = now->progress().step();
-        break;
-      }
+      if (now.ok() && now->progress().step() > 0) break;
       absl::SleepFor(absl::Milliseconds(100));
     }
-    const absl::Time t0 = absl::Now();
     const Latency busy = MeasureStream(*client, steps);
-    const double seconds = absl::ToDoubleSeconds(absl::Now() - t0);
     auto after = lifecycle->GetJob(job->id());
     // The job's own rate over its last progress interval (50 steps).
     const double train_rate = after.ok() ? after->progress().steps_per_second() : 0;
-    (void)step0;
-    (void)seconds;
     printf("| Train job running, --train_threads %d | %.2f | %.2f | %.2f |\n", threads,
            busy.p50 / 1000, busy.p99 / 1000, train_rate);
     fflush(stdout);
