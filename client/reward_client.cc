@@ -1,11 +1,12 @@
 #include "client/reward_client.h"
 
+#include <condition_variable>
+#include <mutex>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
-#include "opencv2/imgcodecs.hpp"
-#include "opencv2/imgproc.hpp"
+#include "grpcpp/generic/generic_stub.h"
 
 namespace reds {
 
@@ -13,30 +14,6 @@ absl::Status FromGrpcStatus(const grpc::Status& status) {
   if (status.ok()) return absl::OkStatus();
   return absl::Status(static_cast<absl::StatusCode>(static_cast<int>(status.error_code())),
                       status.error_message());
-}
-
-v1::Frame RawFrame(const cv::Mat& rgb, const std::string& camera) {
-  v1::Frame frame;
-  frame.set_camera(camera);
-  v1::RawImage* raw = frame.mutable_raw();
-  raw->set_height(rgb.rows);
-  raw->set_width(rgb.cols);
-  raw->set_channels(rgb.channels());
-  cv::Mat contiguous = rgb.isContinuous() ? rgb : rgb.clone();
-  raw->set_data(reinterpret_cast<const char*>(contiguous.data),
-                contiguous.total() * contiguous.elemSize());
-  return frame;
-}
-
-v1::Frame PngFrame(const cv::Mat& rgb, const std::string& camera) {
-  v1::Frame frame;
-  frame.set_camera(camera);
-  cv::Mat bgr;
-  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
-  std::vector<unsigned char> bytes;
-  cv::imencode(".png", bgr, bytes);
-  frame.set_encoded(std::string(bytes.begin(), bytes.end()));
-  return frame;
 }
 
 ScoreStream::~ScoreStream() {
@@ -119,7 +96,55 @@ std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, const Cli
       args.SetSslTargetNameOverride(options.tls_server_name);
     }
   }
+  if (!options.load_balancing.empty()) args.SetLoadBalancingPolicyName(options.load_balancing);
+  // Come back quickly after a restart (gRPC's default backoff starts at 1 s
+  // and grows to 120 s).
+  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 2000);
   return grpc::CreateCustomChannel(address, credentials, args);
+}
+
+absl::Status CheckHealth(const std::shared_ptr<grpc::Channel>& channel, const ClientOptions& options,
+                         const std::string& service) {
+  // HealthCheckRequest{service = 1} and HealthCheckResponse{status = 1} by
+  // hand: two fields do not justify generating grpc/health/v1/health.proto.
+  std::string request_bytes;
+  if (!service.empty()) {
+    if (service.size() > 127) return absl::InvalidArgumentError("service name too long");
+    request_bytes.push_back(0x0a);
+    request_bytes.push_back(static_cast<char>(service.size()));
+    request_bytes += service;
+  }
+  grpc::Slice slice(request_bytes);
+  grpc::ByteBuffer request(&slice, 1), response;
+  grpc::ClientContext context;
+  PrepareContext(&context, options, options.deadline);
+  grpc::GenericStub stub(channel);
+  std::mutex mu;
+  std::condition_variable cv;
+  bool done = false;
+  grpc::Status status;
+  stub.UnaryCall(&context, "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request,
+                 &response, [&](grpc::Status s) {
+                   std::lock_guard<std::mutex> lock(mu);
+                   status = std::move(s);
+                   done = true;
+                   cv.notify_all();
+                 });
+  {
+    std::unique_lock<std::mutex> lock(mu);
+    cv.wait(lock, [&] { return done; });
+  }
+  if (!status.ok()) return FromGrpcStatus(status);
+  std::vector<grpc::Slice> slices;
+  if (!response.Dump(&slices).ok()) return absl::InternalError("unreadable health response");
+  std::string bytes;
+  for (const grpc::Slice& s : slices) bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
+  // status: 1 SERVING, 2 NOT_SERVING, 3 SERVICE_UNKNOWN; absent = 0 UNKNOWN.
+  const int value = bytes.size() >= 2 && bytes[0] == 0x08 ? bytes[1] : 0;
+  if (value == 1) return absl::OkStatus();
+  return absl::UnavailableError(value == 2 ? "NOT_SERVING" : absl::StrCat("health status ", value));
 }
 
 void PrepareContext(grpc::ClientContext* context, const ClientOptions& options,

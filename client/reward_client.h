@@ -14,7 +14,6 @@
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
 #include "grpcpp/grpcpp.h"
-#include "opencv2/core.hpp"
 #include "reds/v1/reward.grpc.pb.h"
 
 namespace reds {
@@ -31,6 +30,10 @@ struct ClientOptions {
   std::string tls_server_name;  // expected name in the server's certificate (override)
   // Sent as "authorization: Bearer <token>" on every call; empty = none.
   std::string access_token;
+  // gRPC load-balancing policy over the addresses the target resolves to:
+  // "" (pick_first) or "round_robin" (e.g. "ipv4:HOST:P1,HOST:P2" or a
+  // dns:/// name with several addresses: sessions spread over replicas).
+  std::string load_balancing;
 };
 
 // The channel the options describe (insecure, TLS or mutual TLS).
@@ -42,10 +45,10 @@ void PrepareContext(grpc::ClientContext* context, const ClientOptions& options,
 // The absl status of a finished gRPC call.
 absl::Status FromGrpcStatus(const grpc::Status& status);
 
-// Frame helpers. `rgb` is CV_8UC3 in R-G-B order.
-v1::Frame RawFrame(const cv::Mat& rgb, const std::string& camera = "");
-// PNG-encodes `rgb` (converted to BGR for OpenCV) into Frame.encoded.
-v1::Frame PngFrame(const cv::Mat& rgb, const std::string& camera = "");
+// grpc.health.v1 Check: OK when `service` ("" = the server) is SERVING,
+// UNAVAILABLE("NOT_SERVING") when it is not, the call's status otherwise.
+absl::Status CheckHealth(const std::shared_ptr<grpc::Channel>& channel, const ClientOptions& options,
+                         const std::string& service = "");
 
 class ScoreStream {
  public:

@@ -27,6 +27,7 @@ foreach(proto ${REDS_PROTO_FILES})
 endforeach()
 
 add_library(reds_proto ${REDS_PROTO_SRCS})
-target_include_directories(reds_proto PUBLIC ${REDS_PROTO_OUT})
+target_include_directories(reds_proto PUBLIC $<BUILD_INTERFACE:${REDS_PROTO_OUT}>)
+set_target_properties(reds_proto PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_link_libraries(reds_proto PUBLIC gRPC::grpc++ protobuf::libprotobuf)
 target_compile_options(reds_proto PRIVATE -Wno-unused-parameter -w)

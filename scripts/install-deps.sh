@@ -26,6 +26,8 @@ PACKAGES=(
   # Simulation and headless rendering
   # (libopengl-dev: libOpenGL.so, which CMake's FindOpenGL requires even for EGL)
   libmujoco-dev libqhull-dev libosmesa6-dev libegl-dev libopengl-dev libegl-mesa0 libgl1-mesa-dri
+  # Python client (client/python, for /usr/bin/python3; OpenCV reads PNGs in its example)
+  python3-grpcio python3-protobuf python3-numpy python3-opencv
 )
 # Rootful Podman with runc, and debootstrap to make base images offline.
 CONTAINER_TOOLS=(podman buildah runc debootstrap)

@@ -240,6 +240,18 @@ std::unique_ptr<SimPolicy> MakeSimPolicy(const SimEnvironment& env, SimPolicyKin
   return std::make_unique<SuboptimalPolicy>(env, seed);
 }
 
+int SimFailedFrom(const std::vector<int>& labels, bool success, int perturbed_from) {
+  if (success || labels.empty()) return -1;
+  // The failure phase starts after the last progress, and not before the
+  // perturbation began.
+  const int steps = static_cast<int>(labels.size());
+  int last_increase = -1;
+  for (int t = 1; t < steps; ++t) {
+    if (labels[t] > labels[t - 1]) last_increase = t;
+  }
+  return std::clamp(std::max(perturbed_from, last_increase + 1), 0, steps - 1);
+}
+
 absl::StatusOr<SimEpisode> RunSimEpisode(SimEnvironment& env, SimPolicyKind kind, uint64_t seed) {
   const SimOptions& options = env.options();
   const SimTaskInfo& task = env.task();
@@ -279,18 +291,7 @@ absl::StatusOr<SimEpisode> RunSimEpisode(SimEnvironment& env, SimPolicyKind kind
   info.labels = labels;
   info.success = obs.success;
   info.source = kind == SimPolicyKind::kExpert ? EpisodeSource::kExpert : EpisodeSource::kRollout;
-  if (info.success) {
-    info.failed_from = -1;
-  } else {
-    // The failure phase starts after the last progress, and not before the
-    // perturbation began.
-    int last_increase = -1;
-    for (int t = 1; t < info.num_steps; ++t) {
-      if (labels[t] > labels[t - 1]) last_increase = t;
-    }
-    info.failed_from = std::clamp(std::max(policy->perturbed_from(), last_increase + 1), 0,
-                                  info.num_steps - 1);
-  }
+  info.failed_from = SimFailedFrom(labels, info.success, policy->perturbed_from());
   episode.mode = policy->mode();
   return episode;
 }

@@ -182,6 +182,11 @@ struct SimEpisode {
 // episodes, else the step where the failure phase begins.
 absl::StatusOr<SimEpisode> RunSimEpisode(SimEnvironment& env, SimPolicyKind kind, uint64_t seed);
 
+// The failure phase of a finished episode (the rule RunSimEpisode uses): -1
+// for a successful one, else the step after the last rise of `labels`, and
+// not before `perturbed_from` (SimPolicy::perturbed_from, -1 = none).
+int SimFailedFrom(const std::vector<int>& labels, bool success, int perturbed_from);
+
 // The built-in MJCF scene of a task (to inspect or to edit and pass back as
 // SimOptions::scene_file). NOT_FOUND for an unknown task.
 absl::StatusOr<std::string> SimSceneXml(const std::string& task);

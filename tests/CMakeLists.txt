@@ -22,3 +22,10 @@ if(REDS_BUILD_SIM AND REDS_BUILD_SERVER)
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/lifecycle_test.sh ${CMAKE_BINARY_DIR})
   set_tests_properties(lifecycle_cli_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
 endif()
+if(REDS_BUILD_SERVER)
+  # The installed client package (find_package(reds_client), pkg-config) and
+  # the example project built against it.
+  add_test(NAME client_package
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/client_package_test.sh ${CMAKE_BINARY_DIR})
+  set_tests_properties(client_package PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
+endif()

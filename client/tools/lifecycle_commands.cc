@@ -13,6 +13,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
+#include "client/frames_opencv.h"
 #include "client/lifecycle_client.h"
 #include "model/dataset.h"
 

@@ -39,6 +39,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/time/time.h"
+#include "client/frames_opencv.h"
 #include "client/reward_client.h"
 #include "client/tools/lifecycle_commands.h"
 #include "model/dataset.h"
@@ -56,6 +57,10 @@ ABSL_FLAG(std::string, label, "", "Model version label (labels.json), e.g. stabl
 ABSL_FLAG(std::string, episode, "", "The episode to score: DATASET_DIR/EPISODE_ID, a dataset "
           "folder (docs/DATASET_FORMAT.md) and an episode id in it, e.g. data/drawer/ep_000003. "
           "Required for score and episode.");
+ABSL_FLAG(std::string, load_balancing, "", "gRPC load balancing over the --server target's "
+          "addresses (ipv4:H:P1,H:P2 or dns:///NAME:PORT): empty (pick_first) or round_robin.");
+ABSL_FLAG(std::string, service, "", "health: the service to check (e.g. reds.v1.RewardService); "
+          "empty = the whole server.");
 ABSL_FLAG(std::string, task, "", "Score the model's training task of this name. Empty = the "
           "episode's own subtask instructions.");
 ABSL_FLAG(bool, monotonic, false, "Monotonic subtask cursor (the subtask only advances).");
@@ -97,6 +102,9 @@ constexpr char kUsage[] =
     "  reds-client list\n"
     "      Lists the models, their versions with state (READY, LOADING, FAILED + reason,\n"
     "      UNLOADED) and labels.\n"
+    "  reds-client health [--service NAME]\n"
+    "      gRPC health check (grpc.health.v1): prints SERVING and exits 0, else exits 1\n"
+    "      (for container health checks and readiness probes).\n"
     "Every command takes --server (default 127.0.0.1:50051), --deadline_ms, and for a secured\n"
     "server --tls_ca CA.pem [--tls_cert C --tls_key K] and --token_file F (or $REDS_TOKEN).\n"
     "Exit codes: 0 ok, 1 RPC error (gRPC code name and message printed), 2 bad usage.\n";
@@ -230,6 +238,7 @@ bool AddSecurity(ClientOptions* options) {
 ClientOptions MakeClientOptions(int64_t steps) {
   ClientOptions options;
   if (!AddSecurity(&options)) std::exit(kExitUsage);
+  options.load_balancing = absl::GetFlag(FLAGS_load_balancing);
   const absl::Duration per_call = absl::Milliseconds(absl::GetFlag(FLAGS_deadline_ms));
   options.deadline = per_call;
   options.stream_deadline = per_call * (steps + 1);
@@ -591,6 +600,17 @@ int RunList() {
   return kExitOk;
 }
 
+int RunHealth() {
+  if (absl::GetFlag(FLAGS_deadline_ms) <= 0) return UsageError("--deadline_ms must be > 0");
+  const ClientOptions options = MakeClientOptions(1);
+  const absl::Status health =
+      CheckHealth(MakeChannel(absl::GetFlag(FLAGS_server), options), options,
+                  absl::GetFlag(FLAGS_service));
+  if (!health.ok()) return RpcError("Health/Check", health);
+  std::cout << "SERVING\n";
+  return kExitOk;
+}
+
 int Main(int argc, char** argv) {
   std::vector<std::string> args;
   std::string error;
@@ -603,11 +623,12 @@ int Main(int argc, char** argv) {
     case ParseResult::kOk:
       break;
   }
-  if (args.empty()) return UsageError("missing command: score, episode, list, or a lifecycle command (--help)");
+  if (args.empty()) return UsageError("missing command: score, episode, list, health, or a lifecycle command (--help)");
   if (args.size() > 1) return UsageError(absl::StrCat("unexpected argument ", args[1]));
   if (args[0] == "score") return RunScore();
   if (args[0] == "episode") return RunEpisode();
   if (args[0] == "list") return RunList();
+  if (args[0] == "health") return RunHealth();
   if (IsLifecycleCommand(args[0])) {
     if (absl::GetFlag(FLAGS_deadline_ms) <= 0) return UsageError("--deadline_ms must be > 0");
     CliContext context;

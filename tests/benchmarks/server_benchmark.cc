@@ -19,6 +19,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_split.h"
 #include "absl/time/clock.h"
+#include "client/frames_opencv.h"
 #include "client/reward_client.h"
 #include "model/artefact.h"
 #include "model/reward_model.h"

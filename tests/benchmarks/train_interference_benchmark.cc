@@ -17,6 +17,7 @@
 #include "absl/strings/str_split.h"
 #include "absl/time/clock.h"
 #include "client/lifecycle_client.h"
+#include "client/frames_opencv.h"
 #include "client/reward_client.h"
 #include "model/artefact.h"
 #include "model/runtime.h"

@@ -2,15 +2,15 @@
 # the whole server over 127.0.0.1 with tiny models.
 reds_add_test(server_core_test SOURCES server_core_test.cc LIBS reds_server_core)
 reds_add_test(version_registry_test SOURCES version_registry_test.cc LIBS reds_server_core)
-reds_add_test(scoring_test SOURCES scoring_test.cc LIBS reds_server reds_client)
-reds_add_test(frames_test SOURCES frames_test.cc LIBS reds_server_frames reds_client)
+reds_add_test(scoring_test SOURCES scoring_test.cc LIBS reds_server reds_client reds_client_opencv)
+reds_add_test(frames_test SOURCES frames_test.cc LIBS reds_server_frames reds_client reds_client_opencv)
 reds_add_test(reward_server_test SOURCES reward_server_test.cc
-              LIBS reds_server reds_client cpp-httplib)
+              LIBS reds_server reds_client reds_client_opencv cpp-httplib)
 target_compile_definitions(reward_server_test PRIVATE
   CPPHTTPLIB_OPENSSL_SUPPORT CPPHTTPLIB_ZLIB_SUPPORT CPPHTTPLIB_BROTLI_SUPPORT)
 
 # The reds-client command line against an in-process server (runs the binary).
-reds_add_test(reds_client_test SOURCES reds_client_test.cc LIBS reds_server reds_client)
+reds_add_test(reds_client_test SOURCES reds_client_test.cc LIBS reds_server reds_client reds_client_opencv)
 target_compile_definitions(reds_client_test PRIVATE REDS_CLIENT_BIN="$<TARGET_FILE:reds-client>")
 add_dependencies(reds_client_test reds-client)
 
@@ -18,18 +18,26 @@ add_dependencies(reds_client_test reds-client)
 if(REDS_BUILD_BENCHMARKS)
   add_executable(server_benchmark ${PROJECT_SOURCE_DIR}/tests/benchmarks/server_benchmark.cc)
   target_include_directories(server_benchmark PRIVATE ${PROJECT_SOURCE_DIR})
-  target_link_libraries(server_benchmark PRIVATE reds_server reds_client
+  target_link_libraries(server_benchmark PRIVATE reds_server reds_client reds_client_opencv
     absl::flags absl::flags_parse)
   # Score latency beside a running Train job (docs/BENCHMARKS.md).
   add_executable(train_interference_benchmark
     ${PROJECT_SOURCE_DIR}/tests/benchmarks/train_interference_benchmark.cc)
   target_include_directories(train_interference_benchmark PRIVATE ${PROJECT_SOURCE_DIR})
-  target_link_libraries(train_interference_benchmark PRIVATE reds_server reds_client
+  target_link_libraries(train_interference_benchmark PRIVATE reds_server reds_client reds_client_opencv
     absl::flags absl::flags_parse)
 endif()
 
 # The model lifecycle over RPC (upload, Train / Relabel jobs, labels, restart).
-reds_add_test(lifecycle_test SOURCES lifecycle_test.cc LIBS reds_server reds_client)
+reds_add_test(lifecycle_test SOURCES lifecycle_test.cc LIBS reds_server reds_client reds_client_opencv)
 
 # Tokens, scopes, TLS and mutual TLS (certificates made with `openssl`).
-reds_add_test(security_test SOURCES security_test.cc LIBS reds_server reds_client)
+reds_add_test(security_test SOURCES security_test.cc LIBS reds_server reds_client reds_client_opencv)
+# The public client library (reds/client.h) against real servers.
+reds_add_test(session_client_test SOURCES session_client_test.cc LIBS reds_server reds_client reds_client_opencv)
+if(REDS_BUILD_SIM)
+  # reds-mujoco-demo: a live suite episode through a real server.
+  reds_add_test(mujoco_demo_test SOURCES mujoco_demo_test.cc LIBS reds_server ${OpenCV_LIBS})
+  target_compile_definitions(mujoco_demo_test PRIVATE REDS_MUJOCO_DEMO_BIN="$<TARGET_FILE:reds-mujoco-demo>")
+  add_dependencies(mujoco_demo_test reds-mujoco-demo)
+endif()

@@ -4,6 +4,7 @@
 
 #include <vector>
 
+#include "client/frames_opencv.h"
 #include "client/reward_client.h"
 #include "gtest/gtest.h"
 #include "opencv2/imgcodecs.hpp"

@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "client/frames_opencv.h"
 #include "client/reward_client.h"
 #include "model/artefact.h"
 #include "model/reward_model.h"

@@ -1,0 +1,641 @@
+// reds::client (client/include/reds/client.h) on gRPC's callback API: one
+// ClientBidiReactor per Score stream, replies queued for the session's thread,
+// reopening after a broken stream.
+#include <algorithm>
+#include <condition_variable>
+#include <deque>
+#include <mutex>
+#include <optional>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "client/reward_client.h"
+#include "grpcpp/generic/generic_stub.h"
+#include "reds/client.h"
+#include "reds/v1/reward.grpc.pb.h"
+
+namespace reds::client {
+namespace {
+
+ClientOptions ToClientOptions(const Options& options) {
+  ClientOptions out;
+  out.deadline = options.call_deadline;
+  out.max_message_bytes = options.max_message_bytes;
+  out.use_tls = options.use_tls;
+  out.tls_root_certs = options.tls_root_certs;
+  out.tls_client_cert = options.tls_client_cert;
+  out.tls_client_key = options.tls_client_key;
+  out.tls_server_name = options.tls_server_name;
+  out.access_token = options.access_token;
+  out.load_balancing = options.load_balancing;
+  return out;
+}
+
+// Frames -> the wire: raw RGB bytes, rows packed.
+absl::Status ToStepFrames(absl::Span<const ImageView> views, v1::StepFrames* out) {
+  if (views.empty()) return absl::InvalidArgumentError("a step needs at least one frame");
+  for (size_t i = 0; i < views.size(); ++i) {
+    const ImageView& view = views[i];
+    if (view.data == nullptr || view.height <= 0 || view.width <= 0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("frame ", i, ": no pixels (data, height and width must be set)"));
+    }
+    const size_t row = static_cast<size_t>(view.width) * 3;
+    const size_t stride = view.stride == 0 ? row : view.stride;
+    if (stride < row) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("frame ", i, ": stride ", stride, " < width * 3 = ", row));
+    }
+    v1::Frame* frame = out->add_frames();
+    frame->set_camera(view.camera);
+    v1::RawImage* raw = frame->mutable_raw();
+    raw->set_height(view.height);
+    raw->set_width(view.width);
+    raw->set_channels(3);
+    std::string* data = raw->mutable_data();
+    data->resize(row * static_cast<size_t>(view.height));
+    for (int y = 0; y < view.height; ++y) {
+      const uint8_t* src = view.data + stride * static_cast<size_t>(y);
+      char* dst = data->data() + row * static_cast<size_t>(y);
+      if (view.format == PixelFormat::kRGB) {
+        std::copy(src, src + row, dst);
+      } else {
+        for (size_t x = 0; x < row; x += 3) {
+          dst[x] = static_cast<char>(src[x + 2]);
+          dst[x + 1] = static_cast<char>(src[x + 1]);
+          dst[x + 2] = static_cast<char>(src[x]);
+        }
+      }
+    }
+  }
+  return absl::OkStatus();
+}
+
+void FillModelSpec(const SessionConfig& config, v1::ModelSpec* spec) {
+  spec->set_name(config.model);
+  if (config.version > 0) {
+    spec->set_version(config.version);
+  } else if (!config.label.empty()) {
+    spec->set_label(config.label);
+  }
+}
+
+void FillTask(const SessionConfig& config, v1::TaskSpec* task) {
+  task->set_task(config.task);
+  for (const std::string& x : config.instructions) task->add_instructions(x);
+}
+
+void FillOptions(const SessionConfig& config, v1::ScoreOptions* options) {
+  options->set_monotonic(config.monotonic);
+  options->set_reward_kind(config.raw_reward ? v1::REWARD_KIND_RAW : v1::REWARD_KIND_NORMALIZED);
+}
+
+StepReply ToReply(const v1::StepResult& result) {
+  StepReply reply;
+  reply.step = result.step_index();
+  reply.reward = result.reward();
+  reply.raw_reward = result.raw_reward();
+  reply.normalized_reward = result.normalized_reward();
+  reply.subtask = result.subtask();
+  reply.subtask_instruction = result.subtask_instruction();
+  reply.similarity.assign(result.similarity().begin(), result.similarity().end());
+  reply.score.assign(result.score().begin(), result.score().end());
+  reply.failed = result.failed();
+  reply.model_version = result.model_version();
+  reply.server_us = result.timing().total_us();
+  return reply;
+}
+
+// One Score stream. Writes are queued (one in flight at a time, as gRPC
+// requires); replies and the final status are handed to the waiting thread.
+class StreamReactor : public grpc::ClientBidiReactor<v1::ScoreRequest, v1::ScoreResponse> {
+ public:
+  StreamReactor(v1::RewardService::Stub* stub, const ClientOptions& options, bool wait_for_ready,
+                absl::Duration open_deadline) {
+    // The stream lives as long as the session; only opening is bounded
+    // (wait_for_ready rides out a restarting server within that time).
+    PrepareContext(&context_, options, absl::Hours(24 * 365));
+    context_.set_wait_for_ready(wait_for_ready);
+    open_deadline_ = absl::Now() + open_deadline;
+    stub->async()->Score(&context_, this);
+    StartRead(&incoming_);
+    StartCall();
+  }
+  ~StreamReactor() override {
+    context_.TryCancel();
+    std::unique_lock<std::mutex> lock(mu_);
+    done_cv_.wait(lock, [&] { return done_; });
+  }
+
+  void Write(v1::ScoreRequest request) {
+    v1::ScoreRequest* next = nullptr;
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (done_) return;
+      outgoing_.push_back(std::move(request));
+      if (writing_) return;
+      writing_ = true;
+      next = &outgoing_.front();
+    }
+    StartWrite(next);
+  }
+  void WritesDone() {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (done_ || half_closed_) return;
+      half_closed_ = true;
+      if (writing_) return;  // sent after the queue drains
+      writing_ = true;
+    }
+    StartWritesDone();
+  }
+
+  // The next reply, or nullopt when the stream ended (final_status()) or
+  // `deadline` passed (timed_out = true).
+  std::optional<v1::ScoreResponse> Next(absl::Time deadline, bool* timed_out) {
+    std::unique_lock<std::mutex> lock(mu_);
+    *timed_out = false;
+    const bool ready = cv_.wait_until(lock, absl::ToChronoTime(deadline),
+                                      [&] { return !incoming_queue_.empty() || done_; });
+    if (!incoming_queue_.empty()) {
+      v1::ScoreResponse response = std::move(incoming_queue_.front());
+      incoming_queue_.pop_front();
+      return response;
+    }
+    if (!ready) *timed_out = true;
+    return std::nullopt;
+  }
+  bool done() {
+    std::lock_guard<std::mutex> lock(mu_);
+    return done_;
+  }
+  absl::Status final_status() {
+    std::unique_lock<std::mutex> lock(mu_);
+    done_cv_.wait(lock, [&] { return done_; });
+    return final_;
+  }
+  void Cancel() { context_.TryCancel(); }
+  absl::Time open_deadline() const { return open_deadline_; }
+
+  void OnWriteDone(bool ok) override {
+    bool writes_done = false;
+    v1::ScoreRequest* next = nullptr;
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      outgoing_.pop_front();
+      if (!ok) {
+        writing_ = false;
+        return;  // the stream broke; OnDone follows
+      }
+      if (!outgoing_.empty()) {
+        next = &outgoing_.front();
+      } else if (half_closed_) {
+        writes_done = true;
+      } else {
+        writing_ = false;
+      }
+    }
+    if (next != nullptr) {
+      StartWrite(next);
+    } else if (writes_done) {
+      StartWritesDone();
+    }
+  }
+  void OnWritesDoneDone(bool ok) override {}
+  void OnReadDone(bool ok) override {
+    if (!ok) return;  // the stream ended; OnDone follows
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      incoming_queue_.push_back(incoming_);
+    }
+    cv_.notify_all();
+    StartRead(&incoming_);
+  }
+  void OnDone(const grpc::Status& status) override {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      done_ = true;
+      final_ = FromGrpcStatus(status);
+      if (final_.ok()) final_ = absl::AbortedError("the server ended the stream");
+    }
+    cv_.notify_all();
+    done_cv_.notify_all();
+  }
+
+ private:
+  grpc::ClientContext context_;
+  absl::Time open_deadline_;
+  v1::ScoreResponse incoming_;
+  std::mutex mu_;
+  std::condition_variable cv_, done_cv_;
+  std::deque<v1::ScoreRequest> outgoing_;  // front = being written
+  std::deque<v1::ScoreResponse> incoming_queue_;
+  bool writing_ = false;
+  bool half_closed_ = false;
+  bool done_ = false;
+  absl::Status final_;
+};
+
+// Codes after which a stream is worth reopening: the server went away or is
+// draining, the connection dropped, the stream's lifetime ran out.
+bool Reconnectable(const absl::Status& status) {
+  return status.code() == absl::StatusCode::kUnavailable ||
+         status.code() == absl::StatusCode::kDeadlineExceeded;
+}
+
+class SessionImpl : public Session {
+ public:
+  SessionImpl(std::shared_ptr<v1::RewardService::Stub> stub, ClientOptions options,
+              Options public_options, SessionConfig config)
+      : stub_(std::move(stub)),
+        options_(std::move(options)),
+        public_options_(std::move(public_options)),
+        config_(std::move(config)) {
+    v1::SessionStart* start = start_.mutable_start();
+    FillModelSpec(config_, start->mutable_model());
+    for (const std::string& c : config_.cameras) start->add_cameras(c);
+    FillTask(config_, start->mutable_task());
+    FillOptions(config_, start->mutable_options());
+    start->set_routing_key(config_.routing_key);
+  }
+
+  absl::Status Open(bool wait_for_ready, absl::Time deadline) {
+    stream_.reset();  // cancels and waits for the old stream
+    stream_ = std::make_unique<StreamReactor>(stub_.get(), options_, wait_for_ready,
+                                              deadline - absl::Now());
+    stream_->Write(start_);
+    bool timed_out = false;
+    std::optional<v1::ScoreResponse> response = stream_->Next(deadline, &timed_out);
+    if (!response.has_value()) {
+      if (timed_out) {
+        stream_->Cancel();
+        stream_.reset();
+        return absl::DeadlineExceededError("the server did not answer the session start in time");
+      }
+      absl::Status status = stream_->final_status();
+      stream_.reset();
+      return status;
+    }
+    if (!response->has_started()) {
+      stream_.reset();
+      return absl::InternalError("expected SessionStarted as the first reply");
+    }
+    const v1::SessionStarted& s = response->started();
+    info_.model = s.model_name();
+    info_.version = s.model_version();
+    info_.cameras.assign(s.cameras().begin(), s.cameras().end());
+    info_.instructions.assign(s.instructions().begin(), s.instructions().end());
+    info_.frame_size = s.frame_size();
+    info_.window = s.window();
+    info_.session_id = s.session_id();
+    idle_timeout_ = absl::Milliseconds(s.idle_timeout_ms());
+    next_step_ = 0;
+    last_sent_ = absl::Now();
+    return absl::OkStatus();
+  }
+
+  ~SessionImpl() override { stream_.reset(); }
+
+  absl::StatusOr<StepReply> Step(absl::Span<const ImageView> frames) override {
+    const absl::Time deadline = absl::Now() + public_options_.step_deadline;
+    // Replies of earlier Step() calls that gave up waiting are dropped here
+    // (their steps counted on the server), within this step's deadline.
+    while (!pending_.empty() && pending_.front().abandoned) {
+      absl::StatusOr<StepReply> late = ReceiveUntil(deadline);
+      if (!late.ok() && late.status().code() == absl::StatusCode::kDeadlineExceeded) {
+        return absl::DeadlineExceededError(
+            "the previous step is still unanswered after this step's deadline");
+      }
+    }
+    absl::Status sent = Send(frames, deadline);
+    if (!sent.ok()) return sent;
+    absl::StatusOr<StepReply> reply = ReceiveUntil(deadline);
+    if (!reply.ok() && reply.status().code() == absl::StatusCode::kDeadlineExceeded &&
+        !pending_.empty()) {
+      pending_.front().abandoned = true;
+    }
+    return reply;
+  }
+
+  absl::Status Send(absl::Span<const ImageView> frames) override {
+    return Send(frames, absl::Now() + public_options_.step_deadline);
+  }
+
+  absl::StatusOr<StepReply> Receive() override {
+    return ReceiveUntil(absl::Now() + public_options_.step_deadline);
+  }
+
+  absl::Status Send(absl::Span<const ImageView> frames, absl::Time deadline) {
+    if (static_cast<int>(pending_.size()) >= std::max(1, config_.max_in_flight)) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("max_in_flight = ", config_.max_in_flight, " steps are outstanding"));
+    }
+    Pending step;
+    absl::Status built = ToStepFrames(frames, &step.frames);
+    if (!built.ok()) return built;
+    for (const v1::Frame& f : step.frames.frames()) {
+      if (info_.frame_size > 0 &&
+          (f.raw().height() != info_.frame_size || f.raw().width() != info_.frame_size)) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "frame is ", f.raw().height(), "x", f.raw().width(), " but the model takes ",
+            info_.frame_size, "x", info_.frame_size));
+      }
+    }
+    if (static_cast<size_t>(step.frames.frames_size()) != info_.cameras.size() &&
+        !info_.cameras.empty()) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "a step needs one frame per camera (", info_.cameras.size(), "), got ",
+          step.frames.frames_size()));
+    }
+    if (stream_ == nullptr || stream_->done()) {
+      if (!config_.reconnect) {
+        return stream_ == nullptr ? absl::FailedPreconditionError("the session is closed")
+                                  : stream_->final_status();
+      }
+      absl::Status reopened = Reopen(deadline);
+      if (!reopened.ok()) return reopened;
+    }
+    step.index = next_step_++;
+    WriteStep(step);
+    pending_.push_back(std::move(step));
+    return absl::OkStatus();
+  }
+
+  absl::StatusOr<StepReply> ReceiveUntil(absl::Time deadline) {
+    if (pending_.empty()) return absl::FailedPreconditionError("no step in flight");
+    while (true) {
+      if (stream_ == nullptr) {
+        absl::Status reopened = Reopen(deadline);
+        if (!reopened.ok()) return reopened;
+      }
+      bool timed_out = false;
+      std::optional<v1::ScoreResponse> response = stream_->Next(deadline, &timed_out);
+      if (response.has_value()) {
+        if (response->has_step()) {
+          if (response->step().step_index() != pending_.front().index) continue;  // stale
+          pending_.pop_front();
+          StepReply reply = ToReply(response->step());
+          reply.episode_restarted = restarted_;
+          restarted_ = false;
+          return reply;
+        }
+        if (response->has_error()) {
+          // The server refused the frames of the oldest step; it was not
+          // counted, so its index is free again.
+          absl::Status refused(static_cast<absl::StatusCode>(response->error().code()),
+                               response->error().message());
+          pending_.pop_front();
+          if (pending_.empty()) {
+            next_step_ = response->error().step_index();
+          } else {
+            // Later steps were sent with indices the server will refuse:
+            // start over on a fresh stream with them.
+            stream_->Cancel();
+            stream_.reset();
+          }
+          return refused;
+        }
+        continue;  // a late ResetDone
+      }
+      if (timed_out) {
+        return absl::DeadlineExceededError(absl::StrCat(
+            "no reply to step ", pending_.front().index, " within ",
+            absl::FormatDuration(public_options_.step_deadline), "; it stays in flight"));
+      }
+      // The stream ended.
+      absl::Status ended = stream_->final_status();
+      const bool idle_expired = ended.code() == absl::StatusCode::kFailedPrecondition &&
+                                idle_timeout_ > absl::ZeroDuration() &&
+                                absl::Now() - last_sent_ >= idle_timeout_;
+      if (!config_.reconnect || !(Reconnectable(ended) || idle_expired)) {
+        stream_.reset();
+        pending_.clear();
+        return ended;
+      }
+      absl::Status reopened = Reopen(deadline);
+      if (!reopened.ok()) return reopened;
+    }
+  }
+
+  int in_flight() const override { return static_cast<int>(pending_.size()); }
+
+  absl::Status Reset() override {
+    const absl::Time deadline = absl::Now() + public_options_.step_deadline;
+    pending_.clear();
+    if (stream_ == nullptr || stream_->done()) {
+      restarted_ = false;
+      return Reopen(deadline, /*restart=*/false);
+    }
+    v1::ScoreRequest reset;
+    reset.mutable_reset();
+    stream_->Write(reset);
+    last_sent_ = absl::Now();
+    while (true) {
+      bool timed_out = false;
+      std::optional<v1::ScoreResponse> response = stream_->Next(deadline, &timed_out);
+      if (response.has_value()) {
+        if (response->has_reset()) break;
+        continue;  // replies of the dropped steps
+      }
+      if (timed_out) return absl::DeadlineExceededError("no reply to the reset in time");
+      return Reopen(deadline, /*restart=*/false);
+    }
+    next_step_ = 0;
+    restarted_ = false;
+    return absl::OkStatus();
+  }
+
+  absl::Status Close() override {
+    if (stream_ == nullptr) return absl::OkStatus();
+    pending_.clear();
+    stream_->WritesDone();
+    absl::Status status = stream_->final_status();
+    stream_.reset();
+    // A stream the client half-closed ends with OK on the server side; the
+    // reactor reports "ended by the server" only for other ends.
+    return status.code() == absl::StatusCode::kAborted ? absl::OkStatus() : status;
+  }
+
+  const SessionInfo& info() const override { return info_; }
+  int64_t reconnects() const override { return reconnects_; }
+
+ private:
+  struct Pending {
+    int64_t index = 0;
+    v1::StepFrames frames;
+    bool abandoned = false;  // its Step() call returned DEADLINE_EXCEEDED
+  };
+
+  void WriteStep(const Pending& step) {
+    v1::ScoreRequest request;
+    request.mutable_step()->set_step_index(step.index);
+    *request.mutable_step()->mutable_frames() = step.frames;
+    stream_->Write(std::move(request));
+    last_sent_ = absl::Now();
+  }
+
+  // A new stream (same start), then the outstanding steps again from index 0.
+  absl::Status Reopen(absl::Time deadline, bool restart = true) {
+    absl::Status opened = Open(/*wait_for_ready=*/true, deadline);
+    if (!opened.ok()) {
+      pending_.clear();  // the episode is lost; the next Send tries again
+      stream_.reset();
+      restarted_ = restart;
+      return opened;
+    }
+    ++reconnects_;
+    restarted_ = restart;
+    for (Pending& step : pending_) {
+      step.index = next_step_++;
+      WriteStep(step);
+    }
+    return absl::OkStatus();
+  }
+
+  std::shared_ptr<v1::RewardService::Stub> stub_;
+  const ClientOptions options_;
+  const Options public_options_;
+  const SessionConfig config_;
+  v1::ScoreRequest start_;
+  std::unique_ptr<StreamReactor> stream_;
+  SessionInfo info_;
+  std::deque<Pending> pending_;
+  int64_t next_step_ = 0;
+  int64_t reconnects_ = 0;
+  bool restarted_ = false;
+  absl::Duration idle_timeout_ = absl::ZeroDuration();
+  absl::Time last_sent_ = absl::InfinitePast();
+};
+
+class ClientImpl : public Client {
+ public:
+  ClientImpl(const std::string& target, Options options)
+      : public_options_(std::move(options)),
+        options_(ToClientOptions(public_options_)),
+        channel_(MakeChannel(target, options_)),
+        stub_(v1::RewardService::NewStub(channel_)),
+        models_(v1::ModelService::NewStub(channel_)) {}
+
+  absl::StatusOr<std::unique_ptr<Session>> OpenSession(const SessionConfig& config) override {
+    if (config.model.empty()) return absl::InvalidArgumentError("SessionConfig.model is empty");
+    if (config.max_in_flight < 1) return absl::InvalidArgumentError("max_in_flight must be >= 1");
+    auto session = std::make_unique<SessionImpl>(stub_, options_, public_options_, config);
+    absl::Status opened =
+        session->Open(/*wait_for_ready=*/false, absl::Now() + public_options_.open_deadline);
+    if (!opened.ok()) return opened;
+    return std::unique_ptr<Session>(std::move(session));
+  }
+
+  absl::StatusOr<std::vector<std::vector<StepReply>>> ScoreEpisodes(
+      const SessionConfig& config,
+      const std::vector<std::vector<std::vector<ImageView>>>& episodes) override {
+    v1::ScoreEpisodeRequest request;
+    FillModelSpec(config, request.mutable_model());
+    for (const std::string& c : config.cameras) request.add_cameras(c);
+    FillTask(config, request.mutable_task());
+    FillOptions(config, request.mutable_options());
+    for (size_t e = 0; e < episodes.size(); ++e) {
+      v1::Episode* episode = request.add_episodes();
+      for (size_t t = 0; t < episodes[e].size(); ++t) {
+        absl::Status built = ToStepFrames(episodes[e][t], episode->add_steps());
+        if (!built.ok()) {
+          return absl::InvalidArgumentError(
+              absl::StrCat("episode ", e, " step ", t, ": ", built.message()));
+        }
+      }
+    }
+    grpc::ClientContext context;
+    PrepareContext(&context, options_, options_.deadline);
+    v1::ScoreEpisodeResponse response;
+    absl::Status status = FromGrpcStatus(stub_->ScoreEpisode(&context, request, &response));
+    if (!status.ok()) return status;
+    std::vector<std::vector<StepReply>> out;
+    for (const v1::EpisodeScores& scores : response.episodes()) {
+      std::vector<StepReply>& steps = out.emplace_back();
+      for (const v1::StepResult& r : scores.steps()) steps.push_back(ToReply(r));
+    }
+    return out;
+  }
+
+  absl::StatusOr<StepReply> InferSubtask(const SessionConfig& config,
+                                         const std::vector<std::vector<ImageView>>& steps) override {
+    v1::InferSubtaskRequest request;
+    FillModelSpec(config, request.mutable_model());
+    for (const std::string& c : config.cameras) request.add_cameras(c);
+    FillTask(config, request.mutable_task());
+    for (size_t t = 0; t < steps.size(); ++t) {
+      absl::Status built = ToStepFrames(steps[t], request.add_frames());
+      if (!built.ok()) {
+        return absl::InvalidArgumentError(absl::StrCat("step ", t, ": ", built.message()));
+      }
+    }
+    grpc::ClientContext context;
+    PrepareContext(&context, options_, options_.deadline);
+    v1::InferSubtaskResponse response;
+    absl::Status status = FromGrpcStatus(stub_->InferSubtask(&context, request, &response));
+    if (!status.ok()) return status;
+    StepReply reply;
+    reply.step = static_cast<int64_t>(steps.size()) - 1;
+    reply.subtask = response.subtask();
+    reply.subtask_instruction = response.subtask_instruction();
+    reply.similarity.assign(response.similarity().begin(), response.similarity().end());
+    reply.score.assign(response.score().begin(), response.score().end());
+    reply.raw_reward = response.raw_reward();
+    reply.normalized_reward = response.normalized_reward();
+    reply.reward = config.raw_reward ? reply.raw_reward : reply.normalized_reward;
+    reply.model_version = response.model_version();
+    return reply;
+  }
+
+  absl::StatusOr<std::vector<ModelSummary>> ListModels() override {
+    grpc::ClientContext context;
+    PrepareContext(&context, options_, options_.deadline);
+    v1::ListModelsResponse response;
+    absl::Status status = FromGrpcStatus(models_->ListModels(&context, {}, &response));
+    if (!status.ok()) return status;
+    std::vector<ModelSummary> out;
+    for (const v1::ModelStatus& m : response.models()) {
+      ModelSummary& summary = out.emplace_back();
+      summary.name = m.name();
+      summary.default_version = m.default_version();
+      for (const v1::VersionStatus& v : m.versions()) {
+        if (v.state() == v1::VERSION_STATE_READY) summary.ready_versions.push_back(v.version());
+      }
+      for (const auto& [label, version] : m.labels()) summary.labels.emplace_back(label, version);
+      std::sort(summary.labels.begin(), summary.labels.end());
+    }
+    return out;
+  }
+
+  absl::Status CheckHealth(const std::string& service) override {
+    return reds::CheckHealth(channel_, options_, service);
+  }
+
+ private:
+  const Options public_options_;
+  const ClientOptions options_;
+  std::shared_ptr<grpc::Channel> channel_;
+  std::shared_ptr<v1::RewardService::Stub> stub_;
+  std::unique_ptr<v1::ModelService::Stub> models_;
+};
+
+}  // namespace
+
+absl::StatusOr<std::unique_ptr<Client>> Client::Connect(const std::string& target,
+                                                        const Options& options) {
+  if (target.empty()) return absl::InvalidArgumentError("empty server address");
+  if (!options.load_balancing.empty() && options.load_balancing != "round_robin" &&
+      options.load_balancing != "pick_first") {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "load_balancing must be empty, pick_first or round_robin, not ", options.load_balancing));
+  }
+  if (options.step_deadline <= absl::ZeroDuration() ||
+      options.call_deadline <= absl::ZeroDuration() ||
+      options.open_deadline <= absl::ZeroDuration()) {
+    return absl::InvalidArgumentError("deadlines must be > 0");
+  }
+  return std::unique_ptr<Client>(new ClientImpl(target, options));
+}
+
+}  // namespace reds::client

@@ -1,0 +1,356 @@
+// reds-mujoco-demo: a live client. It runs one episode of a MuJoCo task of
+// the suite (expert, suboptimal or random policy), streams every step's
+// camera frames to the reward server as it simulates (reds/client.h, with
+// --pipeline N steps in flight), prints step, reward, inferred and true
+// subtask, and writes a reward plot (PNG, true subtasks shaded, failure
+// phase hatched), an MP4 with reward and subtask drawn on the frames, and a
+// CSV. The control-loop latency it saw (send -> reply) is printed at the end.
+//
+//   reds-mujoco-demo --server 127.0.0.1:50051 --model drawer_open --task drawer_open
+//                    --policy suboptimal --seed 7 --out demo-live
+//
+// Exit codes: 0 ok, 1 RPC or simulation error, 2 bad usage.
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <cctype>
+#include <cstdlib>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
+#include "absl/time/clock.h"
+#include "model/file_util.h"
+#include "model/plot.h"
+#include "opencv2/imgproc.hpp"
+#include "opencv2/videoio.hpp"
+#include "reds/client.h"
+#include "sim/sim.h"
+
+ABSL_FLAG(std::string, server, "127.0.0.1:50051",
+          "Server target: host:port, ipv4:HOST:P1,HOST:P2 or dns:///NAME:PORT.");
+ABSL_FLAG(std::string, load_balancing, "", "gRPC load balancing over the target's addresses: "
+          "empty (pick_first) or round_robin.");
+ABSL_FLAG(std::string, model, "", "Model name on the server (required).");
+ABSL_FLAG(int64_t, version, 0, "Model version (> 0); 0 = --label or the default.");
+ABSL_FLAG(std::string, label, "", "Model version label, e.g. stable.");
+ABSL_FLAG(std::string, task, "drawer_open", "Suite task to simulate (reds-sim tasks).");
+ABSL_FLAG(std::string, policy, "expert", "expert, suboptimal or random.");
+ABSL_FLAG(uint64_t, seed, 1, "Episode seed (scene and perturbations).");
+ABSL_FLAG(std::string, cameras, "", "Cameras to render and send; empty = the model's.");
+ABSL_FLAG(std::string, variants, "", "Visual variants: lighting, table, camera, distractors "
+          "or all (comma-separated).");
+ABSL_FLAG(int, max_steps, 150, "Environment steps per episode.");
+ABSL_FLAG(int, pipeline, 1, "Steps in flight: 1 waits for each reply before the next step; "
+          "N > 1 sends step t + 1 before the reply to t arrived.");
+ABSL_FLAG(bool, monotonic, false, "Use the monotonic subtask cursor (failure detection).");
+ABSL_FLAG(int, step_deadline_ms, 5000, "Longest wait for one step's reply.");
+ABSL_FLAG(std::string, out, "mujoco-demo-out", "Output folder: reward.png, episode.mp4, steps.csv.");
+ABSL_FLAG(bool, quiet, false, "Only the summary, no line per step.");
+ABSL_FLAG(std::string, tls_ca, "", "PEM CA file: connect with TLS.");
+ABSL_FLAG(std::string, token_file, "", "File with the access token (or $REDS_TOKEN).");
+
+namespace reds {
+namespace {
+
+constexpr int kExitRpc = 1;
+constexpr int kExitUsage = 2;
+
+int Usage(const std::string& message) {
+  std::cerr << "reds-mujoco-demo: " << message << " (--help for the flags)\n";
+  return kExitUsage;
+}
+
+int Fail(const std::string& what, const absl::Status& status) {
+  std::cerr << "reds-mujoco-demo: " << what << ": " << absl::StatusCodeToString(status.code())
+            << ": " << status.message() << "\n";
+  return kExitRpc;
+}
+
+double Percentile(std::vector<double> v, double q) {
+  if (v.empty()) return NAN;
+  std::sort(v.begin(), v.end());
+  const size_t i = std::min(v.size() - 1, static_cast<size_t>(std::ceil(q * v.size())) - 1);
+  return v[i];
+}
+
+// One step as the episode went: what was sent and what came back.
+struct StepRecord {
+  cv::Mat frame;  // first camera, RGB (for the video)
+  int true_subtask = 0;
+  double dense_reward = 0;
+  client::StepReply reply;
+  double latency_ms = 0;  // send -> reply
+  bool answered = false;
+};
+
+// The video frame of step t: the first camera scaled up, with the reward,
+// the inferred and true subtask, and a reward bar drawn on it.
+cv::Mat VideoFrame(const StepRecord& s, int t, const std::vector<std::string>& instructions) {
+  cv::Mat bgr;
+  cv::cvtColor(s.frame, bgr, cv::COLOR_RGB2BGR);
+  cv::Mat big;
+  cv::resize(bgr, big, cv::Size(384, 384), 0, 0, cv::INTER_NEAREST);
+  cv::Mat canvas(384 + 72, 384, CV_8UC3, cv::Scalar(255, 255, 255));
+  big.copyTo(canvas(cv::Rect(0, 0, 384, 384)));
+  const cv::Scalar ink(30, 30, 30);
+  const auto put = [&](const std::string& text, int y, const cv::Scalar& colour) {
+    cv::putText(canvas, text, cv::Point(6, y), cv::FONT_HERSHEY_SIMPLEX, 0.42, colour, 1,
+                cv::LINE_AA);
+  };
+  put(absl::StrFormat("step %d  reward %.3f%s", t, s.reply.reward,
+                      s.reply.failed ? "  FAILED" : ""), 400,
+      s.reply.failed ? cv::Scalar(0, 0, 200) : ink);
+  const auto name = [&](int k) {
+    return k >= 0 && k < static_cast<int>(instructions.size()) ? instructions[k] : std::string("?");
+  };
+  put(absl::StrCat("inferred ", s.reply.subtask, ": ", name(s.reply.subtask)).substr(0, 60), 420,
+      SubtaskBandColor(s.reply.subtask) * 0.6);
+  put(absl::StrCat("true     ", s.true_subtask, ": ", name(s.true_subtask)).substr(0, 60), 440, ink);
+  // Reward bar over the top of the image: normalised reward in [0, 1].
+  const double r = std::clamp(s.reply.normalized_reward, 0.0, 1.0);
+  cv::rectangle(canvas, cv::Rect(0, 0, 384, 8), cv::Scalar(220, 220, 220), cv::FILLED);
+  cv::rectangle(canvas, cv::Rect(0, 0, static_cast<int>(384 * r), 8), cv::Scalar(60, 160, 60),
+                cv::FILLED);
+  return canvas;
+}
+
+int Run() {
+  const std::string model = absl::GetFlag(FLAGS_model);
+  if (model.empty()) return Usage("--model is required");
+  const int pipeline = absl::GetFlag(FLAGS_pipeline);
+  if (pipeline < 1 || pipeline > 64) return Usage("--pipeline must be in [1, 64]");
+  if (absl::GetFlag(FLAGS_step_deadline_ms) <= 0) return Usage("--step_deadline_ms must be > 0");
+  const std::string policy_name = absl::GetFlag(FLAGS_policy);
+  if (policy_name != "expert" && policy_name != "suboptimal" && policy_name != "random") {
+    return Usage("--policy must be expert, suboptimal or random");
+  }
+
+  // Connect and open the session first: it says which cameras and frame
+  // size the model takes, and so what to render.
+  client::Options options;
+  options.step_deadline = absl::Milliseconds(absl::GetFlag(FLAGS_step_deadline_ms));
+  options.load_balancing = absl::GetFlag(FLAGS_load_balancing);
+  if (!absl::GetFlag(FLAGS_tls_ca).empty()) {
+    absl::StatusOr<std::string> ca = ReadFile(absl::GetFlag(FLAGS_tls_ca));
+    if (!ca.ok()) return Usage(std::string(ca.status().message()));
+    options.use_tls = true;
+    options.tls_root_certs = *ca;
+  }
+  if (!absl::GetFlag(FLAGS_token_file).empty()) {
+    absl::StatusOr<std::string> token = ReadFile(absl::GetFlag(FLAGS_token_file));
+    if (!token.ok()) return Usage(std::string(token.status().message()));
+    options.access_token = *token;
+  } else if (const char* env = std::getenv("REDS_TOKEN"); env != nullptr) {
+    options.access_token = env;
+  }
+  while (!options.access_token.empty() && std::isspace(static_cast<unsigned char>(options.access_token.back()))) {
+    options.access_token.pop_back();
+  }
+  absl::StatusOr<std::unique_ptr<client::Client>> connected =
+      client::Client::Connect(absl::GetFlag(FLAGS_server), options);
+  if (!connected.ok()) return Usage(std::string(connected.status().message()));
+  client::Client& client = **connected;
+
+  absl::StatusOr<SimTaskInfo> task = FindSimTask(absl::GetFlag(FLAGS_task));
+  if (!task.ok()) return Usage(std::string(task.status().message()));
+  client::SessionConfig config;
+  config.model = model;
+  config.version = absl::GetFlag(FLAGS_version);
+  config.label = absl::GetFlag(FLAGS_label);
+  config.instructions = task->instructions;  // the task as the simulator states it
+  config.monotonic = absl::GetFlag(FLAGS_monotonic);
+  config.max_in_flight = pipeline;
+  config.routing_key = absl::StrCat(task->name, "-", absl::GetFlag(FLAGS_seed));
+  for (absl::string_view c :
+       absl::StrSplit(absl::GetFlag(FLAGS_cameras), ',', absl::SkipEmpty())) {
+    config.cameras.emplace_back(c);
+  }
+  absl::StatusOr<std::unique_ptr<client::Session>> opened = client.OpenSession(config);
+  if (!opened.ok()) return Fail("opening the session", opened.status());
+  client::Session& session = **opened;
+  const client::SessionInfo& info = session.info();
+
+  SimOptions sim;
+  sim.cameras = info.cameras;
+  sim.image_size = info.frame_size;
+  sim.max_steps = absl::GetFlag(FLAGS_max_steps);
+  for (absl::string_view v :
+       absl::StrSplit(absl::GetFlag(FLAGS_variants), ',', absl::SkipEmpty())) {
+    if (v == "lighting" || v == "all") sim.variants.lighting = true;
+    if (v == "table" || v == "all") sim.variants.table_colour = true;
+    if (v == "camera" || v == "all") sim.variants.camera_pose = true;
+    if (v == "distractors" || v == "all") sim.variants.distractors = true;
+  }
+  absl::StatusOr<std::unique_ptr<SimEnvironment>> env = SimEnvironment::Create(task->name, sim);
+  if (!env.ok()) return Fail("creating the simulation", env.status());
+  const uint64_t seed = absl::GetFlag(FLAGS_seed);
+  absl::StatusOr<SimObservation> obs = (*env)->Reset(seed);
+  if (!obs.ok()) return Fail("resetting the simulation", obs.status());
+  std::unique_ptr<SimPolicy> policy;
+  if (policy_name != "random") {
+    policy = MakeSimPolicy(**env, *ParseSimPolicyKind(policy_name), seed);
+  }
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> uniform(-1.0, 1.0);
+
+  std::cout << absl::StrFormat(
+      "reds-mujoco-demo: %s, %s policy, seed %d -> model %s version %d (cameras %s, %dx%d, "
+      "pipeline %d, session %s)\n",
+      task->name, policy_name, seed, info.model, info.version, absl::StrJoin(info.cameras, ","),
+      info.frame_size, info.frame_size, pipeline, info.session_id);
+
+  const int m = task->num_subtasks();
+  const bool expert = policy_name == "expert";
+  std::vector<StepRecord> steps;
+  std::vector<std::chrono::steady_clock::time_point> sent_at;
+  std::vector<int> labels;  // experts latch completed subtasks, others honest
+  int latched = 0;
+  size_t received = 0;
+  const auto start = std::chrono::steady_clock::now();
+  const auto receive_one = [&]() -> absl::Status {
+    absl::StatusOr<client::StepReply> reply = session.Receive();
+    if (!reply.ok()) return reply.status();
+    StepRecord& s = steps[received];
+    s.reply = *reply;
+    s.answered = true;
+    s.latency_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() -
+                                                             sent_at[received]).count();
+    if (reply->episode_restarted) {
+      std::cout << "  (the session was reopened at step " << received
+                << ": the server's window history restarted)\n";
+    }
+    if (!absl::GetFlag(FLAGS_quiet)) {
+      std::cout << absl::StrFormat("step %3d  reward %7.3f  subtask %d (true %d)%s  %.1f ms\n",
+                                   received, s.reply.reward, s.reply.subtask, s.true_subtask,
+                                   s.reply.failed ? "  FAILED" : "", s.latency_ms);
+    }
+    ++received;
+    return absl::OkStatus();
+  };
+  for (int t = 0;; ++t) {
+    latched = std::max(latched, std::min(obs->completed, m - 1));
+    labels.push_back(expert ? latched : obs->subtask);
+    StepRecord record;
+    record.frame = obs->frames[0].clone();
+    record.true_subtask = labels.back();
+    record.dense_reward = obs->dense_reward;
+    steps.push_back(std::move(record));
+    std::vector<client::ImageView> views;
+    for (size_t c = 0; c < obs->frames.size(); ++c) {
+      const cv::Mat& f = obs->frames[c];
+      views.push_back({f.data, f.rows, f.cols, f.step[0], client::PixelFormat::kRGB, info.cameras[c]});
+    }
+    if (session.in_flight() >= pipeline) {
+      if (absl::Status s = receive_one(); !s.ok()) return Fail(absl::StrCat("step ", received), s);
+    }
+    sent_at.push_back(std::chrono::steady_clock::now());
+    if (absl::Status s = session.Send(views); !s.ok()) return Fail(absl::StrCat("sending step ", t), s);
+    if (pipeline == 1) {
+      if (absl::Status s = receive_one(); !s.ok()) return Fail(absl::StrCat("step ", t), s);
+    }
+    if (obs->done) break;
+    std::array<double, 4> action;
+    if (policy != nullptr) {
+      action = policy->Act(*obs);
+    } else {
+      for (double& a : action) a = uniform(rng);
+    }
+    obs = (*env)->Step(action);
+    if (!obs.ok()) return Fail("simulating", obs.status());
+  }
+  while (session.in_flight() > 0) {
+    if (absl::Status s = receive_one(); !s.ok()) return Fail(absl::StrCat("step ", received), s);
+  }
+  const double wall_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  const absl::Status closed = session.Close();
+  if (!closed.ok()) return Fail("closing the session", closed);
+
+  const bool success = obs->success;
+  const int perturbed = policy != nullptr ? policy->perturbed_from() : 0;
+  const int failed_from = SimFailedFrom(labels, success, perturbed);
+
+  // Outputs.
+  const std::string out = absl::GetFlag(FLAGS_out);
+  std::error_code ec;
+  std::filesystem::create_directories(out, ec);
+  if (ec) return Usage(absl::StrCat("cannot create --out ", out, ": ", ec.message()));
+  RewardPlotData plot;
+  plot.title = absl::StrFormat("%s, %s policy, seed %d: model %s v%d (live)", task->name,
+                               policy_name, seed, info.model, info.version);
+  plot.subtask_names = info.instructions;
+  plot.failed_from = failed_from;
+  std::vector<double> latencies;
+  int correct = 0, counted = 0;
+  std::ofstream csv(out + "/steps.csv");
+  csv << "step,reward,normalized_reward,raw_reward,subtask,true_subtask,dense_reward,failed,"
+         "in_failure_phase,latency_ms,server_us\n";
+  for (size_t t = 0; t < steps.size(); ++t) {
+    const StepRecord& s = steps[t];
+    plot.reward.push_back(s.reply.reward);
+    plot.true_subtask.push_back(s.true_subtask);
+    plot.inferred_subtask.push_back(s.reply.subtask);
+    latencies.push_back(s.latency_ms);
+    const bool in_failure = failed_from >= 0 && static_cast<int>(t) >= failed_from;
+    if (!in_failure) {
+      ++counted;
+      correct += s.reply.subtask == s.true_subtask;
+    }
+    csv << absl::StrFormat("%d,%.6f,%.6f,%.6f,%d,%d,%.6f,%d,%d,%.3f,%d\n", t, s.reply.reward,
+                           s.reply.normalized_reward, s.reply.raw_reward, s.reply.subtask,
+                           s.true_subtask, s.dense_reward, s.reply.failed ? 1 : 0,
+                           in_failure ? 1 : 0, s.latency_ms, s.reply.server_us);
+  }
+  csv.close();
+  if (!csv) return Usage(absl::StrCat("cannot write ", out, "/steps.csv"));
+  if (absl::Status s = WriteRewardPlot(plot, out + "/reward.png"); !s.ok()) {
+    return Fail("writing the plot", s);
+  }
+  cv::VideoWriter video;
+  const cv::Mat first = VideoFrame(steps[0], 0, info.instructions);
+  video.open(out + "/episode.mp4", cv::VideoWriter::fourcc('m', 'p', '4', 'v'), 15, first.size());
+  if (!video.isOpened()) return Fail("writing the video", absl::InternalError("OpenCV cannot open " + out + "/episode.mp4"));
+  for (size_t t = 0; t < steps.size(); ++t) video.write(VideoFrame(steps[t], static_cast<int>(t), info.instructions));
+  video.release();
+
+  std::cout << absl::StrFormat(
+      "episode: %d steps, %s%s; subtask precision %.1f %% (frames before the failure phase)\n"
+      "control loop: send -> reply p50 %.2f ms, p99 %.2f ms, max %.2f ms (pipeline %d); "
+      "%.1f steps/s with simulation and rendering; %d reconnects\n"
+      "wrote %s/reward.png, %s/episode.mp4, %s/steps.csv\n",
+      steps.size(), success ? "solved" : "not solved",
+      failed_from >= 0 ? absl::StrCat(", failure phase from step ", failed_from) : "",
+      counted > 0 ? 100.0 * correct / counted : NAN, Percentile(latencies, 0.5),
+      Percentile(latencies, 0.99), Percentile(latencies, 1.0), pipeline,
+      steps.size() / wall_s, session.reconnects(), out, out, out);
+  return 0;
+}
+
+}  // namespace
+}  // namespace reds
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage(
+      "streams a live MuJoCo episode to the reward server:\n"
+      "  reds-mujoco-demo --server HOST:PORT --model NAME --task TASK --policy expert|suboptimal|random\n"
+      "      [--seed N] [--cameras front,wrist] [--variants all] [--pipeline N] [--out DIR]");
+  std::vector<char*> rest = absl::ParseCommandLine(argc, argv);
+  if (rest.size() > 1) {
+    std::cerr << "reds-mujoco-demo: unexpected argument " << rest[1] << "\n";
+    return 2;
+  }
+  return reds::Run();
+}

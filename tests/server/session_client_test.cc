@@ -1,0 +1,401 @@
+// The public client library (client/include/reds/client.h) against a real
+// server: sessions, pipelining, deadlines, reconnects, unary calls, errors,
+// and round robin over two replicas sharing one repository.
+#include <unistd.h>
+
+#include <chrono>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "opencv2/imgproc.hpp"
+#include "reds/client.h"
+#include "server/reward_server.h"
+#include "tests/server/server_test_util.h"
+
+namespace reds {
+namespace {
+
+namespace fs = std::filesystem;
+using client::ImageView;
+using client::StepReply;
+using testing_util::RandomEpisode;
+using testing_util::WriteVersion;
+
+constexpr int kSize = 16;
+
+// Views of a step's frames (RGB cv::Mats, model camera order).
+std::vector<ImageView> Views(const StepFrames& frames) {
+  std::vector<ImageView> out;
+  for (const cv::Mat& m : frames) out.push_back({m.data, m.rows, m.cols, m.step[0]});
+  return out;
+}
+
+class SessionClientTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    root_ = (fs::path(::testing::TempDir()) /
+             ("reds_session_" + std::to_string(::getpid()) + "_" +
+              ::testing::UnitTest::GetInstance()->current_test_info()->name()))
+                .string();
+    fs::remove_all(root_);
+    models_ = root_ + "/models";
+    WriteVersion(models_, "tiny", 1, /*seed=*/1);
+    episode_ = RandomEpisode(12, 2, kSize, /*seed=*/3);
+    StartServer(&server_, 0);
+  }
+  void TearDown() override {
+    server_.reset();
+    second_.reset();
+    fs::remove_all(root_);
+  }
+
+  void StartServer(std::unique_ptr<RewardServer>* server, int port,
+                   absl::Duration queue_delay = absl::Microseconds(500)) {
+    ServerOptions options;
+    options.address = absl::StrCat("127.0.0.1:", port);
+    options.metrics_address = "";
+    options.registry.root = models_;
+    options.registry.poll_interval = absl::ZeroDuration();
+    options.sessions.idle_timeout = absl::Seconds(30);
+    options.grace_period = absl::ZeroDuration();
+    options.batcher.max_queue_delay = queue_delay;
+    auto started = RewardServer::Start(options);
+    ASSERT_TRUE(started.ok()) << started.status();
+    *server = std::move(*started);
+  }
+  std::string Address(const RewardServer& server) const {
+    return absl::StrCat("127.0.0.1:", server.port());
+  }
+  std::unique_ptr<client::Client> Connect(const std::string& target, client::Options options = {}) {
+    auto c = client::Client::Connect(target, options);
+    EXPECT_TRUE(c.ok()) << c.status();
+    return c.ok() ? std::move(*c) : nullptr;
+  }
+  client::SessionConfig Config(int in_flight = 1) const {
+    client::SessionConfig config;
+    config.model = "tiny";
+    config.max_in_flight = in_flight;
+    return config;
+  }
+  // Every step of the episode through Step(), one at a time.
+  std::vector<StepReply> Unpipelined(client::Client& c) {
+    auto session = c.OpenSession(Config());
+    EXPECT_TRUE(session.ok()) << session.status();
+    std::vector<StepReply> out;
+    for (const StepFrames& step : episode_) {
+      auto r = (*session)->Step(Views(step));
+      EXPECT_TRUE(r.ok()) << r.status();
+      if (r.ok()) out.push_back(*r);
+    }
+    EXPECT_TRUE((*session)->Close().ok());
+    return out;
+  }
+
+  std::string root_, models_;
+  std::vector<StepFrames> episode_;
+  std::unique_ptr<RewardServer> server_, second_;
+};
+
+TEST_F(SessionClientTest, SessionScoresEveryStepAndReportsTheModel) {
+  auto c = Connect(Address(*server_));
+  auto session = c->OpenSession(Config());
+  ASSERT_TRUE(session.ok()) << session.status();
+  EXPECT_EQ((*session)->info().model, "tiny");
+  EXPECT_EQ((*session)->info().version, 1);
+  EXPECT_EQ((*session)->info().frame_size, kSize);
+  EXPECT_EQ((*session)->info().cameras, (std::vector<std::string>{"front", "wrist"}));
+  for (int t = 0; t < 5; ++t) {
+    auto r = (*session)->Step(Views(episode_[t]));
+    ASSERT_TRUE(r.ok()) << r.status();
+    EXPECT_EQ(r->step, t);
+    EXPECT_EQ(r->model_version, 1);
+    EXPECT_EQ(r->similarity.size(), 3u);
+    EXPECT_GE(r->subtask, 0);
+    EXPECT_LT(r->subtask, 3);
+    EXPECT_FALSE(r->episode_restarted);
+  }
+  ASSERT_TRUE((*session)->Reset().ok());
+  auto after = (*session)->Step(Views(episode_[0]));
+  ASSERT_TRUE(after.ok()) << after.status();
+  EXPECT_EQ(after->step, 0);
+  EXPECT_TRUE((*session)->Close().ok());
+}
+
+TEST_F(SessionClientTest, BgrAndStridedFramesScoreLikeRgb) {
+  auto c = Connect(Address(*server_));
+  const std::vector<StepReply> want = Unpipelined(*c);
+  auto session = c->OpenSession(Config());
+  ASSERT_TRUE(session.ok()) << session.status();
+  for (size_t t = 0; t < episode_.size(); ++t) {
+    // Each frame as BGR inside a wider buffer (stride > width * 3).
+    std::vector<cv::Mat> padded;
+    std::vector<ImageView> views;
+    for (const cv::Mat& rgb : episode_[t]) {
+      cv::Mat wide(kSize, kSize + 5, CV_8UC3, cv::Scalar(9, 9, 9));
+      cv::Mat bgr;
+      cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+      bgr.copyTo(wide(cv::Rect(0, 0, kSize, kSize)));
+      padded.push_back(wide);
+      views.push_back({wide.data, kSize, kSize, wide.step[0], client::PixelFormat::kBGR});
+    }
+    auto r = (*session)->Step(views);
+    ASSERT_TRUE(r.ok()) << r.status();
+    EXPECT_NEAR(r->raw_reward, want[t].raw_reward, 1e-6) << "step " << t;
+    EXPECT_EQ(r->subtask, want[t].subtask);
+  }
+}
+
+TEST_F(SessionClientTest, PipelinedRepliesComeInOrderAndEqualUnpipelined) {
+  auto c = Connect(Address(*server_));
+  const std::vector<StepReply> want = Unpipelined(*c);
+  ASSERT_EQ(want.size(), episode_.size());
+  auto session = c->OpenSession(Config(/*in_flight=*/4));
+  ASSERT_TRUE(session.ok()) << session.status();
+  std::vector<StepReply> got;
+  for (const StepFrames& step : episode_) {
+    if ((*session)->in_flight() == 4) {
+      auto r = (*session)->Receive();
+      ASSERT_TRUE(r.ok()) << r.status();
+      got.push_back(*r);
+    }
+    ASSERT_TRUE((*session)->Send(Views(step)).ok());
+  }
+  // A fifth step in flight is refused, not queued.
+  EXPECT_EQ((*session)->Send(Views(episode_[0])).code(), absl::StatusCode::kFailedPrecondition);
+  while ((*session)->in_flight() > 0) {
+    auto r = (*session)->Receive();
+    ASSERT_TRUE(r.ok()) << r.status();
+    got.push_back(*r);
+  }
+  EXPECT_EQ((*session)->Receive().status().code(), absl::StatusCode::kFailedPrecondition);
+  ASSERT_EQ(got.size(), want.size());
+  for (size_t t = 0; t < got.size(); ++t) {
+    EXPECT_EQ(got[t].step, static_cast<int64_t>(t));
+    EXPECT_NEAR(got[t].raw_reward, want[t].raw_reward, 1e-9) << "step " << t;
+    EXPECT_EQ(got[t].subtask, want[t].subtask) << "step " << t;
+  }
+}
+
+// A Score service that answers every step after `delay` (a stand-in for an
+// overloaded server).
+class SlowScoreService final : public v1::RewardService::Service {
+ public:
+  explicit SlowScoreService(absl::Duration delay) : delay_(delay) {}
+  grpc::Status Score(grpc::ServerContext* context,
+                     grpc::ServerReaderWriter<v1::ScoreResponse, v1::ScoreRequest>* stream) override {
+    v1::ScoreRequest request;
+    while (stream->Read(&request)) {
+      v1::ScoreResponse response;
+      if (request.has_start()) {
+        v1::SessionStarted* started = response.mutable_started();
+        started->set_model_name("slow");
+        started->set_model_version(1);
+        started->add_cameras("front");
+        started->set_frame_size(kSize);
+        started->set_window(4);
+      } else if (request.has_step()) {
+        absl::SleepFor(delay_);
+        response.mutable_step()->set_step_index(request.step().step_index());
+        response.mutable_step()->set_model_version(1);
+      } else {
+        response.mutable_reset();
+      }
+      if (!stream->Write(response)) break;
+    }
+    return grpc::Status::OK;
+  }
+
+ private:
+  const absl::Duration delay_;
+};
+
+TEST_F(SessionClientTest, StepNeverWaitsLongerThanItsDeadline) {
+  SlowScoreService service(absl::Milliseconds(700));
+  grpc::ServerBuilder builder;
+  int port = 0;
+  builder.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &port);
+  builder.RegisterService(&service);
+  std::unique_ptr<grpc::Server> slow = builder.BuildAndStart();
+  ASSERT_NE(slow, nullptr);
+  client::Options options;
+  options.step_deadline = absl::Milliseconds(200);
+  auto c = Connect(absl::StrCat("127.0.0.1:", port), options);
+  client::SessionConfig config = Config();
+  config.model = "slow";
+  auto session = c->OpenSession(config);
+  ASSERT_TRUE(session.ok()) << session.status();
+  const std::vector<ImageView> frame = {Views(episode_[0])[0]};
+  for (int t = 0; t < 3; ++t) {
+    const absl::Time t0 = absl::Now();
+    auto r = (*session)->Step(frame);
+    EXPECT_EQ(r.status().code(), absl::StatusCode::kDeadlineExceeded) << r.status();
+    EXPECT_LT(absl::Now() - t0, absl::Milliseconds(450)) << "step " << t;
+  }
+  // With a deadline longer than the server's delay, the late replies are
+  // dropped and the next step's own reply comes back, in order.
+  auto patient_client = [&] {
+    client::Options patient = options;
+    patient.step_deadline = absl::Seconds(10);
+    return Connect(absl::StrCat("127.0.0.1:", port), patient);
+  }();
+  auto patient = patient_client->OpenSession(config);
+  ASSERT_TRUE(patient.ok()) << patient.status();
+  auto r0 = (*patient)->Step(frame);
+  ASSERT_TRUE(r0.ok()) << r0.status();
+  EXPECT_EQ(r0->step, 0);
+  slow->Shutdown(std::chrono::system_clock::now());
+}
+
+TEST_F(SessionClientTest, ReopensAfterAServerRestartAndSaysTheEpisodeRestarted) {
+  const int port = server_->port();
+  auto c = Connect(Address(*server_));
+  auto session = c->OpenSession(Config());
+  ASSERT_TRUE(session.ok()) << session.status();
+  for (int t = 0; t < 3; ++t) ASSERT_TRUE((*session)->Step(Views(episode_[t])).ok());
+  server_.reset();  // the server goes away...
+  StartServer(&server_, port);  // ...and comes back on the same port
+  auto r = (*session)->Step(Views(episode_[3]));
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_TRUE(r->episode_restarted);
+  EXPECT_EQ(r->step, 0);  // a new episode on the new stream
+  EXPECT_EQ((*session)->reconnects(), 1);
+  auto next = (*session)->Step(Views(episode_[4]));
+  ASSERT_TRUE(next.ok()) << next.status();
+  EXPECT_FALSE(next->episode_restarted);
+  EXPECT_EQ(next->step, 1);
+}
+
+TEST_F(SessionClientTest, WithoutReconnectABrokenStreamIsAnError) {
+  const int port = server_->port();
+  auto c = Connect(Address(*server_));
+  client::SessionConfig config = Config();
+  config.reconnect = false;
+  auto session = c->OpenSession(config);
+  ASSERT_TRUE(session.ok()) << session.status();
+  ASSERT_TRUE((*session)->Step(Views(episode_[0])).ok());
+  server_.reset();
+  StartServer(&server_, port);
+  auto r = (*session)->Step(Views(episode_[1]));
+  EXPECT_FALSE(r.ok());
+  EXPECT_EQ((*session)->reconnects(), 0);
+}
+
+TEST_F(SessionClientTest, ErrorsCarryTheServersCode) {
+  auto c = Connect(Address(*server_));
+  client::SessionConfig unknown = Config();
+  unknown.model = "no_such_model";
+  EXPECT_EQ(c->OpenSession(unknown).status().code(), absl::StatusCode::kNotFound);
+  client::SessionConfig version = Config();
+  version.version = 9;
+  EXPECT_EQ(c->OpenSession(version).status().code(), absl::StatusCode::kNotFound);
+  client::SessionConfig cameras = Config();
+  cameras.cameras = {"front", "side"};
+  EXPECT_EQ(c->OpenSession(cameras).status().code(), absl::StatusCode::kInvalidArgument);
+
+  auto session = c->OpenSession(Config());
+  ASSERT_TRUE(session.ok());
+  // Wrong size and wrong camera count are refused before anything is sent;
+  // the session goes on.
+  cv::Mat big(kSize * 2, kSize * 2, CV_8UC3, cv::Scalar(1, 2, 3));
+  std::vector<ImageView> wrong_size = {{big.data, big.rows, big.cols}, {big.data, big.rows, big.cols}};
+  EXPECT_EQ((*session)->Step(wrong_size).status().code(), absl::StatusCode::kInvalidArgument);
+  std::vector<ImageView> one = Views(episode_[0]);
+  one.pop_back();
+  EXPECT_EQ((*session)->Step(one).status().code(), absl::StatusCode::kInvalidArgument);
+  std::vector<ImageView> null_data = Views(episode_[0]);
+  null_data[0].data = nullptr;
+  EXPECT_EQ((*session)->Step(null_data).status().code(), absl::StatusCode::kInvalidArgument);
+  // A camera the server does not know: the server's in-stream error, the
+  // step not counted.
+  std::vector<ImageView> named = Views(episode_[0]);
+  named[0].camera = "front";
+  named[1].camera = "side";
+  EXPECT_EQ((*session)->Step(named).status().code(), absl::StatusCode::kInvalidArgument);
+  auto ok = (*session)->Step(Views(episode_[0]));
+  ASSERT_TRUE(ok.ok()) << ok.status();
+  EXPECT_EQ(ok->step, 0);
+
+  auto unreachable = Connect("127.0.0.1:1");
+  EXPECT_EQ(unreachable->OpenSession(Config()).status().code(), absl::StatusCode::kUnavailable);
+  EXPECT_EQ(unreachable->CheckHealth().code(), absl::StatusCode::kUnavailable);
+  EXPECT_EQ(client::Client::Connect("", {}).status().code(), absl::StatusCode::kInvalidArgument);
+  client::Options bad;
+  bad.load_balancing = "random";
+  EXPECT_EQ(client::Client::Connect("127.0.0.1:1", bad).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(SessionClientTest, UnaryCallsAgreeWithTheStream) {
+  auto c = Connect(Address(*server_));
+  const std::vector<StepReply> streamed = Unpipelined(*c);
+  std::vector<std::vector<ImageView>> steps;
+  for (const StepFrames& step : episode_) steps.push_back(Views(step));
+  auto episodes = c->ScoreEpisodes(Config(), {steps});
+  ASSERT_TRUE(episodes.ok()) << episodes.status();
+  ASSERT_EQ(episodes->size(), 1u);
+  ASSERT_EQ((*episodes)[0].size(), streamed.size());
+  for (size_t t = 0; t < streamed.size(); ++t) {
+    EXPECT_NEAR((*episodes)[0][t].raw_reward, streamed[t].raw_reward, 1e-5) << "step " << t;
+  }
+  // InferSubtask of the first 4 steps = the stream's step 3.
+  auto inferred = c->InferSubtask(Config(), {steps.begin(), steps.begin() + 4});
+  ASSERT_TRUE(inferred.ok()) << inferred.status();
+  EXPECT_EQ(inferred->subtask, streamed[3].subtask);
+  EXPECT_NEAR(inferred->raw_reward, streamed[3].raw_reward, 1e-5);
+
+  auto models = c->ListModels();
+  ASSERT_TRUE(models.ok()) << models.status();
+  ASSERT_EQ(models->size(), 1u);
+  EXPECT_EQ((*models)[0].name, "tiny");
+  EXPECT_EQ((*models)[0].ready_versions, (std::vector<int64_t>{1}));
+  EXPECT_TRUE(c->CheckHealth().ok());
+  EXPECT_TRUE(c->CheckHealth("reds.v1.RewardService").ok());
+  EXPECT_FALSE(c->CheckHealth("no.such.Service").ok());
+  client::SessionConfig unknown = Config();
+  unknown.model = "nope";
+  EXPECT_EQ(c->ScoreEpisodes(unknown, {steps}).status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(SessionClientTest, RoundRobinSpreadsSessionsAndFailsOverToTheOtherReplica) {
+  // Two replicas over one repository.
+  StartServer(&second_, 0);
+  client::Options options;
+  options.load_balancing = "round_robin";
+  auto c = Connect(absl::StrCat("ipv4:", Address(*server_), ",", Address(*second_)), options);
+  ASSERT_TRUE(c->CheckHealth().ok());
+  std::vector<std::unique_ptr<client::Session>> sessions;
+  for (int i = 0; i < 6; ++i) {
+    auto s = c->OpenSession(Config());
+    ASSERT_TRUE(s.ok()) << s.status();
+    ASSERT_TRUE((*s)->Step(Views(episode_[0])).ok());
+    sessions.push_back(std::move(*s));
+  }
+  // Both replicas serve some of them.
+  const int64_t on_first = server_->sessions().size();
+  const int64_t on_second = second_->sessions().size();
+  EXPECT_EQ(on_first + on_second, 6);
+  EXPECT_GE(on_first, 1);
+  EXPECT_GE(on_second, 1);
+  // The first replica dies: its sessions reopen on the second, the others
+  // go on untouched.
+  server_.reset();
+  int restarted = 0;
+  for (auto& s : sessions) {
+    auto r = s->Step(Views(episode_[1]));
+    ASSERT_TRUE(r.ok()) << r.status();
+    restarted += r->episode_restarted ? 1 : 0;
+    EXPECT_EQ(r->step, r->episode_restarted ? 0 : 1);
+  }
+  EXPECT_EQ(restarted, on_first);
+  EXPECT_EQ(second_->sessions().size(), 6);
+}
+
+}  // namespace
+}  // namespace reds
