@@ -1,94 +1,185 @@
 #!/usr/bin/env bash
 # The main job, end to end on the embedded default (a conv encoder trained
-# from scratch, hashed-text subtask embeddings):
+# from scratch, hashed-text subtask embeddings), through the service the way a
+# lab uses it:
 #   1. install dependencies and build;
 #   2. make demonstration data in the MuJoCo task suite (drawer_open: grab the
-#      handle, pull the drawer to the target, hold it), expert and suboptimal;
-#   3. train a REDS model (progress, losses, ETA are printed);
-#   4. evaluate it on held-out expert and suboptimal episodes (EPIC distance,
-#      subtask precision) and plot the reward of one episode of each;
-#   5. serve it with reds-server and stream a held-out episode through
-#      reds-client, step by step.
+#      handle, pull the drawer to the target, hold it), expert and suboptimal,
+#      and held-out test episodes;
+#   3. start reds-server, upload the demonstrations (DatasetService) and train
+#      through the Train RPC (JobService), watching its progress (steps,
+#      losses, ETA); the server publishes the model as version 1;
+#   4. evaluate it on the held-out episodes (EPIC distance, subtask precision);
+#   5. run live MuJoCo episodes with reds-mujoco-demo, a held-out expert and a
+#      failing suboptimal one, streaming every step's frames to the server:
+#      reward plots (PNG), videos (MP4), per-step CSVs, control-loop latency;
+#   6. write a short report (report.md).
+# A second run reuses the build, the data and the trained model (same
+# settings) and only serves, evaluates and runs the live episodes again.
 #
+# Flags: --reduced (a tiny run for CI: 4 + 2 training episodes, 20 steps,
+# short live episodes), --retrain (ignore the cached model).
 # Environment knobs: OUT (default demo-out), TASK (default drawer_open),
-# STEPS (training steps, default 3000: ~14 minutes on 2 cores with two
-# cameras), CAMERAS (default front,wrist), SKIP_INSTALL=1, SKIP_BUILD=1.
+# STEPS (training steps, default 1500: ~8 minutes on 2 cores with two
+# cameras), CAMERAS (default front,wrist), PORT (default 50151),
+# SKIP_INSTALL=1, SKIP_BUILD=1, BUILD_DIR (default build).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+REDUCED=0
+RETRAIN=0
+for arg in "$@"; do
+  case "$arg" in
+    --reduced) REDUCED=1 ;;
+    --retrain) RETRAIN=1 ;;
+    -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
+    *) echo "demo: unknown flag $arg" >&2; exit 2 ;;
+  esac
+done
 OUT=${OUT:-demo-out}
 TASK=${TASK:-drawer_open}
-STEPS=${STEPS:-3000}
+STEPS=${STEPS:-1500}
+CAMERAS=${CAMERAS:-front,wrist}
+N_EXPERT=30; N_SUBOPT=10; N_TEST=6; LIVE_STEPS=150
+if [ "$REDUCED" = 1 ]; then
+  N_EXPERT=4; N_SUBOPT=2; N_TEST=2; STEPS=${STEPS_REDUCED:-20}; LIVE_STEPS=30
+fi
 # Phase timings, printed with the outputs at the end.
 PHASES=()
 phase_start=$(date +%s)
 job_start=$phase_start
 phase_done() {  # phase_done NAME: records the time since the previous phase ended
   local now; now=$(date +%s)
-  PHASES+=("$(printf '%-34s %5d s' "$1" $((now - phase_start)))")
+  PHASES+=("$(printf '%-38s %5d s' "$1" $((now - phase_start)))")
   phase_start=$now
 }
 if [ "${SKIP_INSTALL:-0}" != 1 ]; then bash scripts/install-deps.sh; phase_done "install dependencies"; fi
 if [ "${SKIP_BUILD:-0}" != 1 ]; then bash scripts/build.sh; phase_done "build"; fi
-BIN=build
+BIN=${BUILD_DIR:-build}
 REDS=$BIN/model/reds
 SIM=$BIN/sim/reds-sim
+SERVER=$BIN/server/reds-server
+CLIENT=$BIN/client/reds-client
+LIVE=$BIN/client/reds-mujoco-demo
+for b in "$REDS" "$SIM" "$SERVER" "$CLIENT" "$LIVE"; do
+  [ -x "$b" ] || { echo "demo: $b is missing (scripts/build.sh)" >&2; exit 1; }
+done
+TEST_EXPERT_SEED=5000
+TEST_SUBOPT_SEED=6000
 
-rm -rf "$OUT"
-mkdir -p "$OUT"
-echo "== 1/5 demonstration data: $TASK"
-$SIM generate --task "$TASK" --episodes 30 --policy expert --seed 1 --out "$OUT/train" 2>/dev/null
-$SIM generate --task "$TASK" --episodes 10 --policy suboptimal --seed 1000 --out "$OUT/train" 2>/dev/null
-$SIM generate --task "$TASK" --episodes 6 --policy expert --seed 5000 --out "$OUT/test" 2>/dev/null
-$SIM generate --task "$TASK" --episodes 6 --policy suboptimal --seed 6000 --out "$OUT/test" 2>/dev/null
-$SIM render --task "$TASK" --seed 5000 --video "$OUT/episode.mp4" --sheet "$OUT/episode.png" 2>/dev/null
+# Everything the trained model depends on; a second run with the same key
+# reuses data and model.
+KEY="task=$TASK steps=$STEPS cameras=$CAMERAS expert=$N_EXPERT subopt=$N_SUBOPT test=$N_TEST"
+MODEL_DIR=$OUT/models/$TASK/1
+CACHED=0
+if [ "$RETRAIN" = 0 ] && [ -f "$OUT/cache-key" ] && [ "$(cat "$OUT/cache-key")" = "$KEY" ] &&
+   [ -f "$MODEL_DIR/manifest.json" ]; then
+  CACHED=1
+fi
+
+if [ "$CACHED" = 1 ]; then
+  echo "== 1/6 demonstration data: reused ($OUT/train, $OUT/test; --retrain to start over)"
+  rm -rf "$OUT/live" "$OUT/server-data"
+else
+  rm -rf "$OUT"
+  mkdir -p "$OUT/models"
+  echo "== 1/6 demonstration data: $TASK, $N_EXPERT expert + $N_SUBOPT suboptimal training episodes, $N_TEST + $N_TEST held out"
+  $SIM generate --task "$TASK" --episodes "$N_EXPERT" --policy expert --seed 1 --out "$OUT/train" 2>/dev/null
+  $SIM generate --task "$TASK" --episodes "$N_SUBOPT" --policy suboptimal --seed 1000 --out "$OUT/train" 2>/dev/null
+  $SIM generate --task "$TASK" --episodes "$N_TEST" --policy expert --seed $TEST_EXPERT_SEED --out "$OUT/test" 2>/dev/null
+  $SIM generate --task "$TASK" --episodes "$N_TEST" --policy suboptimal --seed $TEST_SUBOPT_SEED --out "$OUT/test" 2>/dev/null
+fi
 phase_done "1 demonstration data (sim)"
 
-# Cameras: front and wrist (CAMERAS=front for one), the set chosen on
-# validation seeds (docs/RESULTS.md, "Cameras").
-CAMERAS=${CAMERAS:-front,wrist}
-echo "== 2/5 training ($STEPS steps, quick preset, cameras $CAMERAS)"
-$REDS train --data "$OUT/train" --out "$OUT/models/$TASK/1" --preset quick --steps "$STEPS" \
-  --cameras "$CAMERAS" --log_every 25
-phase_done "2 training"
-
-echo "== 3/5 evaluation on held-out episodes"
-$REDS eval --model "$OUT/models/$TASK/1" --data "$OUT/test" | tee "$OUT/eval.txt"
-echo "-- with the monotonic subtask cursor"
-$REDS eval --model "$OUT/models/$TASK/1" --data "$OUT/test" --monotonic | tee -a "$OUT/eval.txt"
-phase_done "3 evaluation"
-
-echo "== 4/5 reward plots"
-$REDS score --model "$OUT/models/$TASK/1" --episode "$OUT/test/ep_000000" \
-  --csv "$OUT/expert.csv" --plot "$OUT/expert.png"
-$REDS score --model "$OUT/models/$TASK/1" --episode "$OUT/test/ep_000006" \
-  --csv "$OUT/suboptimal.csv" --plot "$OUT/suboptimal.png"
-phase_done "4 reward plots"
-
-echo "== 5/5 serving: reds-server on $OUT/models, one episode streamed by reds-client"
 PORT=${PORT:-50151}
-$BIN/server/reds-server --repository "$OUT/models" --address "127.0.0.1:$PORT" \
-  --metrics_address "" > "$OUT/server.log" 2>&1 &
+ADDRESS=127.0.0.1:$PORT
+echo "== 2/6 reds-server on $ADDRESS (models $OUT/models, datasets and jobs $OUT/server-data)"
+$SERVER --repository "$OUT/models" --data_root "$OUT/server-data" --address "$ADDRESS" \
+  --metrics_address "" --train_threads "$(nproc)" > "$OUT/server.log" 2>&1 &
 SERVER_PID=$!
 trap 'kill $SERVER_PID 2>/dev/null || true' EXIT
-for _ in $(seq 1 100); do
-  $BIN/client/reds-client list --server "127.0.0.1:$PORT" 2>/dev/null | grep -q READY && break
-  sleep 0.3
+for _ in $(seq 1 150); do
+  $CLIENT health --server "$ADDRESS" > /dev/null 2>&1 && break
+  kill -0 $SERVER_PID 2>/dev/null || { cat "$OUT/server.log"; echo "demo: reds-server exited" >&2; exit 1; }
+  sleep 0.2
 done
-$BIN/client/reds-client list --server "127.0.0.1:$PORT"
-$BIN/client/reds-client score --server "127.0.0.1:$PORT" --model "$TASK" \
-  --episode "$OUT/test/ep_000000" --csv "$OUT/streamed.csv"
+$CLIENT health --server "$ADDRESS"
+cli() { $CLIENT --server "$ADDRESS" --deadline_ms 60000 "$@"; }
+
+if [ "$CACHED" = 1 ]; then
+  echo "== 3/6 training: reused $MODEL_DIR ($KEY)"
+else
+  echo "== 3/6 training through the service: upload, then a Train job ($STEPS steps, quick preset, cameras $CAMERAS)"
+  cli upload --data "$OUT/train" --dataset demos
+  cli train --model "$TASK" --datasets demos --preset quick --steps "$STEPS" --cameras "$CAMERAS"
+  echo "$KEY" > "$OUT/cache-key"
+fi
+for _ in $(seq 1 150); do
+  cli list 2>/dev/null | grep -q "version 1  READY" && break
+  sleep 0.2
+done
+cli list
+phase_done "3 training (Train RPC)"
+
+echo "== 4/6 evaluation on the held-out episodes"
+$REDS eval --model "$MODEL_DIR" --data "$OUT/test" | tee "$OUT/eval.txt"
+echo "-- with the monotonic subtask cursor"
+$REDS eval --model "$MODEL_DIR" --data "$OUT/test" --monotonic | tee -a "$OUT/eval.txt"
+phase_done "4 evaluation"
+
+# The first held-out suboptimal episode that failed: its seed replays it live.
+FAILED_SEED=""
+for i in $(seq 0 $((N_TEST - 1))); do
+  id=$(jq -r ".episodes[$((N_TEST + i))]" "$OUT/test/manifest.json")
+  if [ "$(jq .failed_from "$OUT/test/$id/episode.json")" -ge 0 ]; then
+    FAILED_SEED=$((TEST_SUBOPT_SEED + i))
+    break
+  fi
+done
+[ -n "$FAILED_SEED" ] || FAILED_SEED=$TEST_SUBOPT_SEED
+echo "== 5/6 live MuJoCo episodes streamed to the server (reds-mujoco-demo)"
+echo "-- held-out expert, seed $TEST_EXPERT_SEED"
+$LIVE --server "$ADDRESS" --model "$TASK" --task "$TASK" --policy expert --seed $TEST_EXPERT_SEED \
+  --max_steps $LIVE_STEPS --quiet --out "$OUT/live/expert" 2>/dev/null | tee "$OUT/live_expert.txt"
+echo "-- held-out suboptimal (a failing one), seed $FAILED_SEED, monotonic cursor"
+$LIVE --server "$ADDRESS" --model "$TASK" --task "$TASK" --policy suboptimal --seed "$FAILED_SEED" \
+  --max_steps $LIVE_STEPS --monotonic --quiet --out "$OUT/live/suboptimal" 2>/dev/null | tee "$OUT/live_suboptimal.txt"
+cp "$OUT/live/expert/reward.png" "$OUT/expert.png"
+cp "$OUT/live/suboptimal/reward.png" "$OUT/suboptimal.png"
+phase_done "5 live episodes (reds-mujoco-demo)"
+
 kill -TERM $SERVER_PID
 wait $SERVER_PID 2>/dev/null || true
 trap - EXIT
-phase_done "5 serving"
+
+# 6. The report.
+{
+  echo "# Demo report: $TASK ($(date -u +%Y-%m-%d))"
+  echo
+  echo "Model: $MODEL_DIR, trained through the Train RPC ($KEY)."
+  echo
+  echo "## Held-out episodes (reds eval; EPIC: lower is better)"
+  echo
+  sed -n '/^|/p' "$OUT/eval.txt"
+  echo
+  echo "## Live episodes through the service (reds-mujoco-demo)"
+  echo
+  echo '```'
+  cat "$OUT/live_expert.txt" "$OUT/live_suboptimal.txt"
+  echo '```'
+  echo
+  echo "![expert](live/expert/reward.png)"
+  echo "![suboptimal](live/suboptimal/reward.png)"
+} > "$OUT/report.md"
+phase_done "6 report"
 
 echo
 echo "== done in $(( $(date +%s) - job_start )) s"
 printf '  %s\n' "${PHASES[@]}"
 echo "outputs:"
+echo "  report               $OUT/report.md"
 echo "  evaluation table     $OUT/eval.txt"
-echo "  reward plots (PNG)   $OUT/expert.png $OUT/suboptimal.png"
-echo "  episode video, sheet $OUT/episode.mp4 $OUT/episode.png"
-echo "  rewards (CSV)        $OUT/expert.csv $OUT/suboptimal.csv $OUT/streamed.csv (served)"
-echo "  model                $OUT/models/$TASK/1"
+echo "  reward plots (PNG)   $OUT/expert.png $OUT/suboptimal.png (live episodes)"
+echo "  videos (MP4)         $OUT/live/expert/episode.mp4 $OUT/live/suboptimal/episode.mp4"
+echo "  per-step CSVs        $OUT/live/expert/steps.csv $OUT/live/suboptimal/steps.csv"
+echo "  model                $MODEL_DIR"
 echo "  server log           $OUT/server.log"

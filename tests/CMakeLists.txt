@@ -29,3 +29,9 @@ if(REDS_BUILD_SERVER)
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/client_package_test.sh ${CMAKE_BINARY_DIR})
   set_tests_properties(client_package PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
 endif()
+if(REDS_BUILD_SERVER AND REDS_BUILD_SIM)
+  # The README's main job in its reduced mode (scripts/demo.sh --reduced).
+  add_test(NAME main_job_reduced
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/demo_test.sh ${CMAKE_BINARY_DIR})
+  set_tests_properties(main_job_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
+endif()

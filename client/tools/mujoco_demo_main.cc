@@ -52,7 +52,8 @@ ABSL_FLAG(uint64_t, seed, 1, "Episode seed (scene and perturbations).");
 ABSL_FLAG(std::string, cameras, "", "Cameras to render and send; empty = the model's.");
 ABSL_FLAG(std::string, variants, "", "Visual variants: lighting, table, camera, distractors "
           "or all (comma-separated).");
-ABSL_FLAG(int, max_steps, 150, "Environment steps per episode.");
+ABSL_FLAG(int, max_steps, 150, "Environment steps per episode; below the suite's 150 the "
+          "episode has no failure phase (it is cut short, not failed).");
 ABSL_FLAG(int, pipeline, 1, "Steps in flight: 1 waits for each reply before the next step; "
           "N > 1 sends step t + 1 before the reply to t arrived.");
 ABSL_FLAG(bool, monotonic, false, "Use the monotonic subtask cursor (failure detection).");
@@ -281,7 +282,10 @@ int Run() {
 
   const bool success = obs->success;
   const int perturbed = policy != nullptr ? policy->perturbed_from() : 0;
-  const int failed_from = SimFailedFrom(labels, success, perturbed);
+  // The suite's failure phase needs the whole episode: one cut short by
+  // --max_steps is not solved yet, not failed.
+  const int failed_from =
+      sim.max_steps >= SimOptions().max_steps ? SimFailedFrom(labels, success, perturbed) : -1;
 
   // Outputs.
   const std::string out = absl::GetFlag(FLAGS_out);
