@@ -10,7 +10,8 @@ set_target_properties(reds_client PROPERTIES POSITION_INDEPENDENT_CODE ON EXPORT
 target_include_directories(reds_client PUBLIC
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}>
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
-  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}/reds_client>)
 target_link_libraries(reds_client PUBLIC reds_proto gRPC::grpc++ absl::status absl::statusor
   absl::time absl::span absl::strings)
 
@@ -41,6 +42,11 @@ install(TARGETS reds_client reds_proto EXPORT reds_client_targets
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
         LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
 install(FILES include/reds/client.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/reds)
+# The proto-level API (every RPC, the lifecycle included) for programs that
+# speak gRPC themselves: #include "client/lifecycle_client.h".
+install(FILES reward_client.h lifecycle_client.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/reds_client/client)
+install(DIRECTORY ${PROJECT_BINARY_DIR}/proto/gen/reds DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/reds_client
+        FILES_MATCHING PATTERN "*.h")
 install(EXPORT reds_client_targets NAMESPACE reds:: FILE reds_clientTargets.cmake
         DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/reds_client)
 configure_package_config_file(reds_clientConfig.cmake.in

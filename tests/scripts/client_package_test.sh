@@ -35,7 +35,7 @@ g++ -std=c++17 client/example/main.cc -o "$OUT/reward_loop_pc" \
   --steps 1 >> "$OUT/train.log" 2>&1 || { cat "$OUT/train.log"; fail "training the test model"; }
 PORT=$((20000 + RANDOM % 20000))
 "$BUILD_DIR/server/reds-server" --repository "$OUT/models" --address "127.0.0.1:$PORT" \
-  --metrics_address "" > "$OUT/server.log" 2>&1 &
+  --metrics_address "" --data_root "$OUT/server-data" > "$OUT/server.log" 2>&1 &
 SERVER_PID=$!
 for _ in $(seq 1 100); do
   "$OUT/prefix/bin/reds-client" health --server "127.0.0.1:$PORT" > /dev/null 2>&1 && break
@@ -46,4 +46,6 @@ for program in "$OUT/example/reward_loop" "$OUT/reward_loop_pc"; do
   "$program" "127.0.0.1:$PORT" synth > "$OUT/run.log" 2>&1 || { cat "$OUT/run.log"; fail "$program"; }
   [ "$(grep -c '^step ' "$OUT/run.log")" = 20 ] || { cat "$OUT/run.log"; fail "$program: expected 20 steps"; }
 done
+"$OUT/example/list_jobs" "127.0.0.1:$PORT" > "$OUT/jobs.log" 2>&1 || { cat "$OUT/jobs.log"; fail "list_jobs"; }
+grep -q "^0 jobs" "$OUT/jobs.log" || { cat "$OUT/jobs.log"; fail "list_jobs: expected 0 jobs"; }
 echo "PASS"
