@@ -14,7 +14,8 @@
 # Environment: FRESH_WORKDIR (default /tmp/reds-fresh-machine) holds the clone,
 # the log (FRESH_WORKDIR/log) and the containers.conf; the base image
 # localhost/reds-debian:bookworm-minbase is kept for later runs
-# (FRESH_REBUILD_BASE=1 makes it anew).
+# (FRESH_REBUILD_BASE=1 makes it anew). FRESH_EXPORT="demo-out/report.md ..."
+# copies those paths (relative to the project) out to FRESH_WORKDIR/export.
 set -euo pipefail
 proj=$(cd "$(dirname "$0")/.." && pwd)
 if [ "${1:-}" = "--configure" ]; then
@@ -91,11 +92,13 @@ echo 'newuser ALL=(ALL) NOPASSWD:ALL' > /etc/sudoers.d/newuser
 cp -a /clone /home/newuser/project
 chown -R newuser:newuser /home/newuser/project
 cd /home/newuser/project
-sudo -u newuser -H bash -c $(printf '%q' "$cmd")"
+sudo -u newuser -H bash -c $(printf '%q' "$cmd")
+for p in ${FRESH_EXPORT:-}; do [ -e \"\$p\" ] && cp -r \"\$p\" /export/ || true; done"
 
 echo "check-fresh-machine: running in a pristine Debian 12 container (HEAD $head): $cmd"
 start=$(date +%s)
-if $PODMAN run --rm --network=host -v "$W/clone:/clone:ro" "$IMAGE" bash -c "$inner" >"$W/log" 2>&1; then
+rm -rf "$W/export"; mkdir -p "$W/export"
+if $PODMAN run --rm --network=host -v "$W/clone:/clone:ro" -v "$W/export:/export" "$IMAGE" bash -c "$inner" >"$W/log" 2>&1; then
   echo "check-fresh-machine: PASS in $(( $(date +%s) - start )) s: $cmd"
 else
   echo "check-fresh-machine: FAIL after $(( $(date +%s) - start )) s: $cmd (log: $W/log); last lines:"
