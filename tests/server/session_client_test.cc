@@ -5,6 +5,7 @@
 
 #include <chrono>
 #include <filesystem>
+#include <fstream>
 #include <map>
 #include <memory>
 #include <string>
@@ -16,6 +17,7 @@
 #include "gtest/gtest.h"
 #include "opencv2/imgproc.hpp"
 #include "reds/client.h"
+#include "model/file_util.h"
 #include "server/reward_server.h"
 #include "tests/server/server_test_util.h"
 
@@ -361,6 +363,43 @@ TEST_F(SessionClientTest, UnaryCallsAgreeWithTheStream) {
   client::SessionConfig unknown = Config();
   unknown.model = "nope";
   EXPECT_EQ(c->ScoreEpisodes(unknown, {steps}).status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(SessionClientTest, AccessTokensAreSentOnEveryCall) {
+  // A server with a token file (NAME SCOPE SHA256): sessions and unary calls
+  // need the token; health stays open.
+  const std::string tokens = root_ + "/tokens.txt";
+  {
+    std::ofstream out(tokens);
+    out << "robot score " << Sha256Hex("s3cret-robot-token") << "\n";
+  }
+  server_.reset();
+  ServerOptions options;
+  options.address = "127.0.0.1:0";
+  options.metrics_address = "";
+  options.registry.root = models_;
+  options.registry.poll_interval = absl::ZeroDuration();
+  options.grace_period = absl::ZeroDuration();
+  options.tokens_file = tokens;
+  auto started = RewardServer::Start(options);
+  ASSERT_TRUE(started.ok()) << started.status();
+  server_ = std::move(*started);
+
+  auto anonymous = Connect(Address(*server_));
+  EXPECT_EQ(anonymous->OpenSession(Config()).status().code(), absl::StatusCode::kUnauthenticated);
+  EXPECT_EQ(anonymous->ListModels().status().code(), absl::StatusCode::kUnauthenticated);
+  EXPECT_TRUE(anonymous->CheckHealth().ok());
+  client::Options with_token;
+  with_token.access_token = "wrong";
+  EXPECT_EQ(Connect(Address(*server_), with_token)->OpenSession(Config()).status().code(),
+            absl::StatusCode::kUnauthenticated);
+  with_token.access_token = "s3cret-robot-token";
+  auto robot = Connect(Address(*server_), with_token);
+  auto session = robot->OpenSession(Config());
+  ASSERT_TRUE(session.ok()) << session.status();
+  auto r = (*session)->Step(Views(episode_[0]));
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_TRUE(robot->ListModels().ok());
 }
 
 TEST_F(SessionClientTest, RoundRobinSpreadsSessionsAndFailsOverToTheOtherReplica) {
