@@ -5,6 +5,7 @@ add_library(reds_core
   options.cc
   artefact.cc
   calibration.cc
+  clip_tokenizer.cc
   file_util.cc
   metrics.cc
   names.cc
@@ -20,6 +21,10 @@ target_link_libraries(reds_core PUBLIC
   absl::random_random absl::flat_hash_map
   ${OpenCV_LIBS} glog::glog nlohmann_json::nlohmann_json OpenSSL::Crypto Threads::Threads)
 target_include_directories(reds_core SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+# CLIP's tokenizer: Unicode categories and case (ICU), gzip merges files (zlib).
+find_package(ICU REQUIRED COMPONENTS uc)
+find_package(ZLIB REQUIRED)
+target_link_libraries(reds_core PRIVATE ICU::uc ZLIB::ZLIB)
 
 # reds_model: the REDS networks, losses, training and inference (LibTorch).
 # Public headers do not include torch; torch stays in these .cc files.

@@ -21,6 +21,8 @@ PACKAGES=(
   # Math, images, logging, JSON, HTTP (metrics), checksums
   libeigen3-dev libopencv-dev libgoogle-glog-dev libgflags-dev
   nlohmann-json3-dev libcpp-httplib-dev libssl-dev
+  # CLIP's tokenizer: Unicode categories (ICU) and gzip'd merges files (zlib)
+  libicu-dev zlib1g-dev
   # Tests and benchmarks (openssl: the TLS tests make their certificates)
   libgtest-dev libgmock-dev libbenchmark-dev openssl
   # Simulation and headless rendering

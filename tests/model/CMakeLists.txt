@@ -14,3 +14,4 @@ reds_add_test(evaluation_test SOURCES evaluation_test.cc LIBS reds_model ${TORCH
 reds_add_test(cli_test SOURCES cli_test.cc LIBS absl::strings)
 target_compile_definitions(cli_test PRIVATE REDS_BIN="$<TARGET_FILE:reds>")
 add_dependencies(cli_test reds)
+reds_add_test(clip_tokenizer_test SOURCES clip_tokenizer_test.cc LIBS reds_core)
