@@ -32,7 +32,7 @@ PACKAGES=(
   python3-grpcio python3-protobuf python3-numpy python3-opencv
 )
 # Rootful Podman with runc, and debootstrap to make base images offline.
-CONTAINER_TOOLS=(podman buildah runc debootstrap)
+CONTAINER_TOOLS=(podman buildah runc debootstrap podman-compose golang-github-containernetworking-plugin-dnsname)
 
 case "${1:-}" in
   "") ;;
