@@ -143,10 +143,10 @@ torch::Tensor TorchScriptEncoderImpl::forward(const torch::Tensor& frames) {
   }
   torch::Tensor y = module_->forward({x}).toTensor();
   if (y.dim() == 2) y = y.unsqueeze(1);
-  if (y.dim() != 3) {
-    throw std::runtime_error(absl::StrCat("encoder output must be (N, D) or (N, T, D), got ",
-                                          y.dim(), " dimensions"));
-  }
+  // c10::Error, like every other LibTorch failure (callers catch
+  // std::exception too: the TorchScript interpreter throws std::runtime_error).
+  TORCH_CHECK(y.dim() == 3, "encoder output must be (N, D) or (N, T, D), got ", y.dim(),
+              " dimensions");
   return y.to(torch::kFloat32).detach();
 }
 
@@ -340,6 +340,8 @@ absl::StatusOr<RedsNet> BuildRedsNet(const ArchitectureOptions& options,
   } catch (const c10::Error& e) {
     return absl::InvalidArgumentError(
         absl::StrCat("cannot build the network: ", e.what_without_backtrace()));
+  } catch (const std::exception& e) {
+    return absl::InvalidArgumentError(absl::StrCat("cannot build the network: ", e.what()));
   }
 }
 
@@ -371,6 +373,8 @@ absl::Status SaveWeights(RedsNet& net, const std::string& path) {
     archive.save_to(path);
   } catch (const c10::Error& e) {
     return absl::InternalError(absl::StrCat("cannot save weights: ", e.what_without_backtrace()));
+  } catch (const std::exception& e) {
+    return absl::InternalError(absl::StrCat("cannot save weights: ", e.what()));
   }
   return absl::OkStatus();
 }

@@ -3,6 +3,7 @@
 #include "model/reward_model.h"
 
 #include <algorithm>
+#include <atomic>
 #include <thread>
 #include <chrono>
 #include <cmath>
@@ -13,11 +14,13 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/synchronization/mutex.h"
 #include "glog/logging.h"
 #include "model/artefact.h"
 #include "model/file_util.h"
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
+#include "model/names.h"
 #include "model/relabel.h"
 #include "model/status_macros.h"
 
@@ -25,6 +28,21 @@ namespace reds {
 namespace fs = std::filesystem;
 
 namespace {
+
+// SetStreamFaultHookForTesting.
+absl::Mutex g_fault_mu;
+std::atomic<bool> g_fault_set{false};
+std::function<void(const char*)>* g_fault_hook ABSL_GUARDED_BY(g_fault_mu) = nullptr;
+
+void MaybeInjectFault(const char* stage) {
+  if (!g_fault_set.load(std::memory_order_acquire)) return;
+  std::function<void(const char*)> hook;
+  {
+    absl::MutexLock lock(&g_fault_mu);
+    if (g_fault_hook != nullptr) hook = *g_fault_hook;
+  }
+  if (hook) hook(stage);
+}
 
 double MsSince(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start)
@@ -97,7 +115,7 @@ class RewardModelImpl : public RewardModel {
     for (const auto& [name, subtasks] : task_subtasks_) {
       if (name == task) return subtasks;
     }
-    return absl::NotFoundError(absl::StrCat("the model knows no task '", task, "'"));
+    return QuotingError(absl::StatusCode::kNotFound, "the model knows no task '", task, "'");
   }
 
   absl::StatusOr<std::shared_ptr<const Subtasks>> MakeSubtasks(
@@ -119,6 +137,8 @@ class RewardModelImpl : public RewardModel {
       return std::shared_ptr<const Subtasks>(std::move(subtasks));
     } catch (const c10::Error& e) {
       return absl::InternalError(absl::StrCat("subtask embedding failed: ", e.what_without_backtrace()));
+    } catch (const std::exception& e) {
+      return absl::InternalError(absl::StrCat("subtask embedding failed: ", e.what()));
     }
   }
 
@@ -216,6 +236,10 @@ class RewardModelImpl : public RewardModel {
       return out;
     } catch (const c10::Error& e) {
       return absl::InternalError(absl::StrCat("scoring failed: ", e.what_without_backtrace()));
+    } catch (const std::exception& e) {
+      // E.g. a TorchScript encoder: its interpreter reports errors as
+      // std::runtime_error.
+      return absl::InternalError(absl::StrCat("scoring failed: ", e.what()));
     }
   }
 
@@ -246,6 +270,19 @@ class RewardModelImpl : public RewardModel {
     if (valid.empty()) return absl::OkStatus();
     const int64_t c = num_cameras();
     const int64_t k = window();
+    // Each session's new state (window and cursor) is computed aside and
+    // committed only once the whole forward pass succeeded: a step that
+    // fails (an exception from LibTorch or a TorchScript encoder) leaves
+    // every session of the call as it was, so its next step scores as if
+    // the failed one had never been sent.
+    struct Pending {
+      StreamSession* session = nullptr;
+      torch::Tensor step_tokens;  // (C, D) the new step
+      torch::Tensor first;        // (C, D) left padding after the step
+      std::optional<SubtaskCursor> cursor;
+      StepScore score;
+    };
+    std::vector<Pending> pending(valid.size());
     try {
       torch::InferenceMode guard;
       auto start = std::chrono::steady_clock::now();
@@ -253,64 +290,60 @@ class RewardModelImpl : public RewardModel {
       const int64_t d = tokens.size(1);
       tokens = tokens.view({static_cast<int64_t>(valid.size()), c, d});
       const double encode_ms = MsSince(start);
+      MaybeInjectFault("encoded");
       start = std::chrono::steady_clock::now();
-      // Append each session's new step and assemble its window.
+      // Each session's window: its last K-1 steps, then the new one.
       const int64_t b = static_cast<int64_t>(valid.size());
       std::vector<torch::Tensor> windows;
       torch::Tensor pad = torch::zeros({b, k}, torch::kBool);
       auto pad_a = pad.accessor<bool, 2>();
-      std::vector<StreamSession*> sessions;
       for (int64_t i = 0; i < b; ++i) {
-        StreamSession* session = steps[valid[static_cast<size_t>(i)]].session;
-        sessions.push_back(session);
-        StreamSession::State& state = session->state();
-        torch::Tensor step_tokens = tokens[i].clone();  // (C, D)
-        if (state.steps.empty() && session->steps() == 0) state.first = step_tokens;
-        state.steps.push_back(step_tokens);
-        while (static_cast<int64_t>(state.steps.size()) > k) state.steps.pop_front();
-        const int64_t missing = k - static_cast<int64_t>(state.steps.size());
+        Pending& p = pending[static_cast<size_t>(i)];
+        p.session = steps[valid[static_cast<size_t>(i)]].session;
+        const StreamSession::State& state = p.session->state();
+        p.step_tokens = tokens[i].clone();  // (C, D)
+        p.first = state.steps.empty() && p.session->steps() == 0 ? p.step_tokens : state.first;
+        p.cursor = state.cursor;
+        const int64_t kept = std::min<int64_t>(k - 1, static_cast<int64_t>(state.steps.size()));
+        const int64_t missing = k - 1 - kept;
         std::vector<torch::Tensor> parts;
         for (int64_t j = 0; j < missing; ++j) {
-          parts.push_back(state.first);
+          parts.push_back(p.first);
           pad_a[i][j] = true;
         }
-        for (const auto& s : state.steps) parts.push_back(s);
+        for (auto it = state.steps.end() - kept; it != state.steps.end(); ++it) parts.push_back(*it);
+        parts.push_back(p.step_tokens);
         windows.push_back(torch::stack(parts, 0));  // (K, C, D)
       }
       torch::Tensor temporal = net_->Temporal(torch::stack(windows, 0), pad);
       // All sessions of one call may use different subtask sets: score each
       // group of sessions sharing a set together.
-      std::vector<StepScore> scores(static_cast<size_t>(b));
       std::vector<bool> done(static_cast<size_t>(b), false);
       for (int64_t i = 0; i < b; ++i) {
         if (done[static_cast<size_t>(i)]) continue;
-        const Subtasks* set = &sessions[static_cast<size_t>(i)]->subtasks();
+        const Subtasks* set = &pending[static_cast<size_t>(i)].session->subtasks();
         std::vector<int64_t> group;
-        std::vector<StreamSession*> group_sessions;
         for (int64_t j = i; j < b; ++j) {
-          if (!done[static_cast<size_t>(j)] && &sessions[static_cast<size_t>(j)]->subtasks() == set) {
+          if (!done[static_cast<size_t>(j)] &&
+              &pending[static_cast<size_t>(j)].session->subtasks() == set) {
             group.push_back(j);
-            group_sessions.push_back(sessions[static_cast<size_t>(j)]);
             done[static_cast<size_t>(j)] = true;
           }
         }
         torch::Tensor rows = temporal.index_select(0, torch::tensor(group, torch::kInt64));
         std::vector<StepScore> group_scores =
-            Finish(rows, static_cast<const SubtasksImpl&>(*set), [&group_sessions](int64_t g, StepScore& s) {
-              auto& cursor = group_sessions[static_cast<size_t>(g)]->state().cursor;
+            Finish(rows, static_cast<const SubtasksImpl&>(*set), [&](int64_t g, StepScore& s) {
+              auto& cursor = pending[static_cast<size_t>(group[static_cast<size_t>(g)])].cursor;
               if (cursor.has_value()) {
                 s.subtask = cursor->Update(s.score);
                 s.failed = cursor->failed();
               }
             });
         for (size_t g = 0; g < group.size(); ++g) {
-          scores[static_cast<size_t>(group[g])] = std::move(group_scores[g]);
+          pending[static_cast<size_t>(group[g])].score = std::move(group_scores[g]);
         }
       }
-      for (int64_t i = 0; i < b; ++i) {
-        sessions[static_cast<size_t>(i)]->steps_++;
-        (*results)[valid[static_cast<size_t>(i)]] = std::move(scores[static_cast<size_t>(i)]);
-      }
+      MaybeInjectFault("scored");
       if (timing != nullptr) {
         timing->encode_ms += encode_ms;
         timing->temporal_ms += MsSince(start);
@@ -318,7 +351,24 @@ class RewardModelImpl : public RewardModel {
         timing->windows += static_cast<int>(b);
       }
     } catch (const c10::Error& e) {
-      return absl::InternalError(absl::StrCat("scoring failed: ", e.what_without_backtrace()));
+      return FailSteps(absl::InternalError(absl::StrCat("scoring failed: ", e.what_without_backtrace())),
+                       valid, results);
+    } catch (const std::exception& e) {
+      // E.g. a TorchScript encoder: its interpreter reports errors as
+      // std::runtime_error.
+      return FailSteps(absl::InternalError(absl::StrCat("scoring failed: ", e.what())), valid,
+                       results);
+    }
+    // Commit (nothing here runs the network).
+    for (size_t i = 0; i < valid.size(); ++i) {
+      Pending& p = pending[i];
+      StreamSession::State& state = p.session->state();
+      state.first = p.first;
+      state.steps.push_back(p.step_tokens);
+      while (static_cast<int64_t>(state.steps.size()) > k) state.steps.pop_front();
+      state.cursor = std::move(p.cursor);
+      p.session->steps_++;
+      (*results)[valid[i]] = std::move(p.score);
     }
     return absl::OkStatus();
   }
@@ -326,6 +376,14 @@ class RewardModelImpl : public RewardModel {
   RedsNet net() const { return net_; }
 
  private:
+  // `error` for every valid step of a failed ScoreStreamSteps call, and as
+  // the call's status.
+  static absl::Status FailSteps(const absl::Status& error, const std::vector<size_t>& valid,
+                                std::vector<absl::StatusOr<StepScore>>* results) {
+    for (size_t i : valid) (*results)[i] = error;
+    return error;
+  }
+
   std::shared_ptr<SubtasksImpl> BuildSubtasks(const std::vector<std::string>& instructions) const {
     torch::InferenceMode guard;
     torch::Tensor text = HashTextEmbeddings(instructions, manifest_.architecture.text_dim);
@@ -435,6 +493,8 @@ absl::StatusOr<std::shared_ptr<const RewardModel>> MakeRewardModel(RedsNet net,
         std::make_shared<RewardModelImpl>(std::move(net), std::move(manifest)));
   } catch (const c10::Error& e) {
     return absl::InternalError(absl::StrCat("model does not run: ", e.what_without_backtrace()));
+  } catch (const std::exception& e) {
+    return absl::InternalError(absl::StrCat("model does not run: ", e.what()));
   }
 }
 
@@ -483,16 +543,35 @@ absl::StatusOr<RedsNet> LoadNet(const std::string& dir, ModelManifest* manifest)
 }
 
 absl::StatusOr<std::shared_ptr<const RewardModel>> RewardModel::Load(const std::string& dir) {
-  ModelManifest manifest;
-  ASSIGN_OR_RETURN(RedsNet net, LoadNet(dir, &manifest));
-  return MakeRewardModel(std::move(net), std::move(manifest));
+  // The boundary of the model library's loading (files, LibTorch): nothing
+  // thrown below leaves it.
+  try {
+    ModelManifest manifest;
+    ASSIGN_OR_RETURN(RedsNet net, LoadNet(dir, &manifest));
+    return MakeRewardModel(std::move(net), std::move(manifest));
+  } catch (const c10::Error& e) {
+    return absl::DataLossError(absl::StrCat("model cannot be loaded: ", e.what_without_backtrace()));
+  } catch (const std::exception& e) {
+    return absl::DataLossError(absl::StrCat("model cannot be loaded: ", e.what()));
+  }
 }
 
 absl::Status WriteInitialModel(const ModelManifest& manifest, uint64_t seed,
                                const std::string& dir) {
-  torch::manual_seed(seed);
-  ASSIGN_OR_RETURN(RedsNet net, BuildRedsNet(manifest.architecture));
-  return SaveModel(net, manifest, dir);
+  try {
+    torch::manual_seed(seed);
+    ASSIGN_OR_RETURN(RedsNet net, BuildRedsNet(manifest.architecture));
+    return SaveModel(net, manifest, dir);
+  } catch (const std::exception& e) {
+    return absl::InternalError(absl::StrCat("cannot write the model: ", e.what()));
+  }
+}
+
+void SetStreamFaultHookForTesting(std::function<void(const char* stage)> hook) {
+  absl::MutexLock lock(&g_fault_mu);
+  delete g_fault_hook;
+  g_fault_hook = hook ? new std::function<void(const char*)>(std::move(hook)) : nullptr;
+  g_fault_set.store(g_fault_hook != nullptr, std::memory_order_release);
 }
 
 void SetComputeThreadsForThisThread(int threads) {

@@ -12,6 +12,7 @@
 #ifndef REDS_MODEL_REWARD_MODEL_H_
 #define REDS_MODEL_REWARD_MODEL_H_
 
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -156,6 +157,10 @@ class RewardModel {
   // transformer batch. Sessions must come from this model and be distinct.
   // Per-item problems (bad frames) are reported in results[i] and do not
   // affect the other items; the returned status is for the call as a whole.
+  // A failed forward pass (INTERNAL; never an exception) fails every valid
+  // item of the call and changes no session: each session's new window and
+  // cursor are committed only after the whole pass succeeded, so its next
+  // step scores as if the failed one had never been sent.
   struct StreamStep {
     StreamSession* session = nullptr;
     const StepFrames* frames = nullptr;
@@ -203,6 +208,13 @@ class StreamSession {
   std::unique_ptr<State> state_;
   int steps_ = 0;
 };
+
+// Testing only (fault injection): `hook`, when set, is called on the scoring
+// thread at each stage of ScoreStreamSteps — "encoded" (after the frame
+// encoder) and "scored" (every session's window, cursor and score computed,
+// nothing committed yet) — and may throw to simulate a forward pass that
+// fails there. Null, the default: no calls. Set it while no model scores.
+void SetStreamFaultHookForTesting(std::function<void(const char* stage)> hook);
 
 // LibTorch intra-op threads of the calling thread's model calls from now on
 // (0 = every core). The server sets it on its scoring threads so that a

@@ -263,6 +263,8 @@ class Trainer {
       } catch (const c10::Error& e) {
         return absl::InternalError(absl::StrCat("training step ", step, " failed: ",
                                                 e.what_without_backtrace()));
+      } catch (const std::exception& e) {  // e.g. a TorchScript encoder's own exception
+        return absl::InternalError(absl::StrCat("training step ", step, " failed: ", e.what()));
       }
       ++interval_steps;
       result.steps_run = step + 1;

@@ -123,7 +123,7 @@ phase_done "3 training (Train RPC)"
 echo "== 4/6 evaluation on the held-out episodes"
 $REDS eval --model "$MODEL_DIR" --data "$OUT/test" | tee "$OUT/eval.txt"
 echo "-- with the monotonic subtask cursor"
-$REDS eval --model "$MODEL_DIR" --data "$OUT/test" --monotonic | tee -a "$OUT/eval.txt"
+$REDS eval --model "$MODEL_DIR" --data "$OUT/test" --monotonic | tee "$OUT/eval_monotonic.txt"
 phase_done "4 evaluation"
 
 # The first held-out suboptimal episode that failed: its seed replays it live.
@@ -159,7 +159,13 @@ trap - EXIT
   echo
   echo "## Held-out episodes (reds eval; EPIC: lower is better)"
   echo
-  sed -n '/^|/p' "$OUT/eval.txt"
+  echo "Per-window argmax subtask:"
+  echo
+  sed -n '/^|/p' "$OUT/eval.txt" | awk '/^\| split \| cursor P/ { print ""; print "Failure detection:"; print "" } { print }'
+  echo
+  echo "Monotonic subtask cursor:"
+  echo
+  sed -n '/^|/p' "$OUT/eval_monotonic.txt" | awk '/^\| split \| cursor P/ { exit } { print }'
   echo
   echo "## Live episodes through the service (reds-mujoco-demo)"
   echo
@@ -177,7 +183,7 @@ echo "== done in $(( $(date +%s) - job_start )) s"
 printf '  %s\n' "${PHASES[@]}"
 echo "outputs:"
 echo "  report               $OUT/report.md"
-echo "  evaluation table     $OUT/eval.txt"
+echo "  evaluation tables    $OUT/eval.txt $OUT/eval_monotonic.txt"
 echo "  reward plots (PNG)   $OUT/expert.png $OUT/suboptimal.png (live episodes)"
 echo "  videos (MP4)         $OUT/live/expert/episode.mp4 $OUT/live/suboptimal/episode.mp4"
 echo "  per-step CSVs        $OUT/live/expert/steps.csv $OUT/live/suboptimal/steps.csv"

@@ -6,6 +6,7 @@ add_library(reds_server_core
   auth.cc
   batcher.cc
   job_manager.cc
+  limits.cc
   metrics.cc
   session_manager.cc
   status_util.cc
@@ -21,7 +22,7 @@ target_link_libraries(reds_server_core PUBLIC
 add_library(reds_server_frames frames.cc)
 target_include_directories(reds_server_frames PUBLIC ${PROJECT_SOURCE_DIR})
 target_include_directories(reds_server_frames SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(reds_server_frames PUBLIC reds_proto absl::status absl::statusor
+target_link_libraries(reds_server_frames PUBLIC reds_core reds_proto absl::status absl::statusor
   absl::strings ${OpenCV_LIBS} nlohmann_json::nlohmann_json)
 
 # reds_server: the gRPC services and RewardServer on top of the model library.

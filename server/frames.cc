@@ -4,6 +4,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "model/names.h"
 #include "opencv2/imgcodecs.hpp"
 #include "opencv2/imgproc.hpp"
 
@@ -22,6 +23,8 @@ absl::StatusOr<CameraLayout> MakeCameraLayout(
   }
   std::vector<bool> seen(model_cameras.size(), false);
   for (const std::string& name : requested) {
+    // The name rule first: every message below quotes a safe name only.
+    if (absl::Status valid = ValidateName("camera", name); !valid.ok()) return valid;
     auto it = std::find(model_cameras.begin(), model_cameras.end(), name);
     if (it == model_cameras.end()) {
       return absl::InvalidArgumentError(absl::StrCat("unknown camera '", name,
@@ -46,38 +49,55 @@ absl::StatusOr<CameraLayout> MakeCameraLayout(
   return layout;
 }
 
-bool PeekImageSize(const std::string& bytes, int* width, int* height) {
+ImageHeader PeekImageHeader(const std::string& bytes, int* width, int* height) {
   const auto* b = reinterpret_cast<const unsigned char*>(bytes.data());
   const size_t n = bytes.size();
-  // PNG: 8-byte signature, then the IHDR chunk (length, "IHDR", w, h).
+  *width = *height = 0;
+  // PNG: 8-byte signature, then the IHDR chunk (length 13, "IHDR", w, h),
+  // each dimension 1 .. 2^31 - 1 (PNG specification).
   static const unsigned char kPng[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
-  if (n >= 24 && std::equal(kPng, kPng + 8, b)) {
-    *width = (b[16] << 24) | (b[17] << 16) | (b[18] << 8) | b[19];
-    *height = (b[20] << 24) | (b[21] << 16) | (b[22] << 8) | b[23];
-    return true;
+  if (n >= 8 && std::equal(kPng, kPng + 8, b)) {
+    static const unsigned char kIhdr[8] = {0, 0, 0, 13, 'I', 'H', 'D', 'R'};
+    if (n < 24 || !std::equal(kIhdr, kIhdr + 8, b + 8)) return ImageHeader::kCorrupt;
+    const uint32_t w = (uint32_t{b[16]} << 24) | (uint32_t{b[17]} << 16) | (uint32_t{b[18]} << 8) | b[19];
+    const uint32_t h = (uint32_t{b[20]} << 24) | (uint32_t{b[21]} << 16) | (uint32_t{b[22]} << 8) | b[23];
+    if (w == 0 || h == 0 || w > 0x7fffffffu || h > 0x7fffffffu) return ImageHeader::kCorrupt;
+    *width = static_cast<int>(w);
+    *height = static_cast<int>(h);
+    return ImageHeader::kPng;
   }
   // JPEG: walk the markers to the first start-of-frame.
-  if (n >= 4 && b[0] == 0xFF && b[1] == 0xD8) {
+  if (n >= 2 && b[0] == 0xFF && b[1] == 0xD8) {
     size_t i = 2;
     while (i + 9 < n) {
-      if (b[i] != 0xFF) return false;
+      if (b[i] != 0xFF) return ImageHeader::kCorrupt;
       const unsigned char marker = b[i + 1];
       if (marker == 0xFF) {
         ++i;
         continue;
       }
-      const size_t len = (b[i + 2] << 8) | b[i + 3];
+      const size_t len = (size_t{b[i + 2]} << 8) | b[i + 3];
       const bool sof = marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 &&
                        marker != 0xCC;
       if (sof) {
-        *height = (b[i + 5] << 8) | b[i + 6];
-        *width = (b[i + 7] << 8) | b[i + 8];
-        return true;
+        const int h = (b[i + 5] << 8) | b[i + 6];
+        const int w = (b[i + 7] << 8) | b[i + 8];
+        if (w == 0 || h == 0) return ImageHeader::kCorrupt;
+        *width = w;
+        *height = h;
+        return ImageHeader::kJpeg;
       }
+      if (len < 2) return ImageHeader::kCorrupt;
       i += 2 + len;
     }
+    return ImageHeader::kCorrupt;
   }
-  return false;
+  return ImageHeader::kNotAnImage;
+}
+
+bool PeekImageSize(const std::string& bytes, int* width, int* height) {
+  const ImageHeader header = PeekImageHeader(bytes, width, height);
+  return header == ImageHeader::kPng || header == ImageHeader::kJpeg;
 }
 
 absl::StatusOr<cv::Mat> DecodeFrame(const v1::Frame& frame, const std::string& camera,
@@ -121,21 +141,30 @@ absl::StatusOr<cv::Mat> DecodeFrame(const v1::Frame& frame, const std::string& c
       }
       int width = 0;
       int height = 0;
-      if (!PeekImageSize(bytes, &width, &height)) {
-        return absl::InvalidArgumentError(
-            absl::StrCat("camera '", camera, "': image bytes are not a PNG or JPEG file"));
+      switch (PeekImageHeader(bytes, &width, &height)) {
+        case ImageHeader::kNotAnImage:
+          return absl::InvalidArgumentError(
+              absl::StrCat("camera '", camera, "': image bytes are not a PNG or JPEG file"));
+        case ImageHeader::kCorrupt:
+          return absl::InvalidArgumentError(absl::StrCat(
+              "camera '", camera,
+              "': image could not be decoded (corrupt PNG/JPEG header: no valid size)"));
+        default:
+          break;
       }
       if (width != frame_size || height != frame_size) {
         return absl::InvalidArgumentError(absl::StrCat(
             "camera '", camera, "': image is ", height, "x", width,
             " (height x width), the model expects ", frame_size, "x", frame_size));
       }
+      // OpenCV reports errors by exceptions (cv::Exception, std::bad_alloc):
+      // none leaves this function.
       cv::Mat bgr;
       try {
         cv::Mat buffer(1, static_cast<int>(bytes.size()), CV_8UC1,
                        const_cast<char*>(bytes.data()));
         bgr = cv::imdecode(buffer, cv::IMREAD_COLOR);
-      } catch (const cv::Exception& e) {
+      } catch (const std::exception& e) {
         bgr = cv::Mat();
       }
       if (bgr.empty()) {
@@ -149,7 +178,12 @@ absl::StatusOr<cv::Mat> DecodeFrame(const v1::Frame& frame, const std::string& c
                                                        frame_size));
       }
       cv::Mat rgb;
-      cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+      try {
+        cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+      } catch (const std::exception& e) {
+        return absl::InternalError(
+            absl::StrCat("camera '", camera, "': colour conversion failed: ", e.what()));
+      }
       return rgb;
     }
     default:
@@ -175,8 +209,8 @@ absl::Status ConvertStep(const v1::StepFrames& frames, const CameraLayout& layou
     } else {
       auto it = std::find(layout.names.begin(), layout.names.end(), frame.camera());
       if (it == layout.names.end()) {
-        return absl::InvalidArgumentError(
-            absl::StrCat(what, ": unknown camera '", frame.camera(), "'"));
+        return QuotingError(absl::StatusCode::kInvalidArgument,
+                            absl::StrCat(what, ": unknown camera '"), frame.camera(), "'");
       }
       slot = static_cast<size_t>(it - layout.names.begin());
     }
@@ -186,9 +220,7 @@ absl::Status ConvertStep(const v1::StepFrames& frames, const CameraLayout& layou
     }
     absl::StatusOr<cv::Mat> mat =
         DecodeFrame(frame, layout.names[slot], layout.frame_size, layout.max_frame_bytes);
-    if (!mat.ok()) {
-      return absl::Status(mat.status().code(), absl::StrCat(what, ": ", mat.status().message()));
-    }
+    if (!mat.ok()) return PrefixStatus(absl::StrCat(what, ": "), mat.status());
     (*out)[static_cast<size_t>(layout.model_index[slot])] = std::move(*mat);
     filled[slot] = true;
   }

@@ -31,7 +31,8 @@ struct CameraLayout {
 };
 
 // `requested` must be exactly the model's cameras in any order (empty: the
-// model's). INVALID_ARGUMENT names the unknown, repeated or missing camera.
+// model's). INVALID_ARGUMENT for a name that breaks the name rule
+// (model/names.h), and naming the unknown, repeated or missing camera.
 absl::StatusOr<CameraLayout> MakeCameraLayout(
     const google::protobuf::RepeatedPtrField<std::string>& requested,
     const std::vector<std::string>& model_cameras, int frame_size, int64_t max_frame_bytes);
@@ -45,8 +46,15 @@ absl::StatusOr<cv::Mat> DecodeFrame(const v1::Frame& frame, const std::string& c
 absl::Status ConvertStep(const v1::StepFrames& frames, const CameraLayout& layout,
                          const std::string& what, StepFrames* out);
 
-// Width and height from a PNG or JPEG header without decoding; false if the
-// bytes are neither.
+// What the first bytes of an encoded frame are. kCorrupt: a PNG or JPEG
+// signature without a readable header (no IHDR, a size of 0 or over
+// 2^31 - 1, no start-of-frame): such bytes "could not be decoded".
+enum class ImageHeader { kNotAnImage, kCorrupt, kPng, kJpeg };
+
+// Width and height (> 0) from a PNG or JPEG header without decoding; both 0
+// unless kPng or kJpeg.
+ImageHeader PeekImageHeader(const std::string& bytes, int* width, int* height);
+// PeekImageHeader is kPng or kJpeg.
 bool PeekImageSize(const std::string& bytes, int* width, int* height);
 
 }  // namespace reds

@@ -329,7 +329,7 @@ void JobManager::Run(Job* job) {
 absl::StatusOr<JobRecord> JobManager::Get(const std::string& id) const {
   absl::MutexLock lock(&mu_);
   auto it = jobs_.find(id);
-  if (it == jobs_.end()) return absl::NotFoundError(absl::StrCat("job '", QuoteForMessage(id), "' not found"));
+  if (it == jobs_.end()) return QuotingError(absl::StatusCode::kNotFound, "job '", id, "' not found");
   return it->second->record;
 }
 
@@ -343,7 +343,7 @@ std::vector<JobRecord> JobManager::List() const {
 absl::StatusOr<JobRecord> JobManager::Cancel(const std::string& id) {
   absl::MutexLock lock(&mu_);
   auto it = jobs_.find(id);
-  if (it == jobs_.end()) return absl::NotFoundError(absl::StrCat("job '", QuoteForMessage(id), "' not found"));
+  if (it == jobs_.end()) return QuotingError(absl::StatusCode::kNotFound, "job '", id, "' not found");
   Job* job = it->second.get();
   if (IsFinal(job->record.state)) {
     return absl::FailedPreconditionError(
@@ -368,7 +368,7 @@ absl::StatusOr<JobRecord> JobManager::Cancel(const std::string& id) {
 absl::StatusOr<int64_t> JobManager::Subscribe(const std::string& id, Subscriber callback) {
   absl::MutexLock lock(&mu_);
   auto it = jobs_.find(id);
-  if (it == jobs_.end()) return absl::NotFoundError(absl::StrCat("job '", QuoteForMessage(id), "' not found"));
+  if (it == jobs_.end()) return QuotingError(absl::StatusCode::kNotFound, "job '", id, "' not found");
   callback(it->second->record);
   if (IsFinal(it->second->record.state)) return 0;  // nothing more will come
   const int64_t token = next_token_++;

@@ -14,6 +14,7 @@
 #include "server/frames.h"
 #include "server/job_manager.h"
 #include "server/lifecycle.h"
+#include "server/limits.h"
 
 namespace reds {
 namespace {
@@ -114,8 +115,8 @@ absl::Status LifecycleEnabled(const ServiceCore& core) {
 // when its last step arrived.
 class EpisodeAssembler {
  public:
-  EpisodeAssembler(DatasetWriter* writer, int64_t max_frame_bytes)
-      : writer_(writer), max_frame_bytes_(max_frame_bytes) {}
+  EpisodeAssembler(DatasetWriter* writer, int64_t max_frame_bytes, const RequestLimits& limits)
+      : writer_(writer), max_frame_bytes_(max_frame_bytes), limits_(limits) {}
   int episodes_done() const { return episodes_done_; }
   void Clear() {
     episode_.reset();
@@ -132,6 +133,19 @@ class EpisodeAssembler {
   }
 
   absl::Status Begin(const v1::EpisodeHeader& h) {
+    // The request's bounds before the library's rules, whose messages
+    // repeat the values.
+    const std::string where = absl::StrCat("episode ", episodes_done_, ": ");
+    RETURN_IF_ERROR(PrefixStatus(where, CheckTaskName(h.task())));
+    RETURN_IF_ERROR(PrefixStatus(where, CheckInstructions(h.instructions(), limits_)));
+    for (const std::string& camera : h.cameras()) {
+      RETURN_IF_ERROR(PrefixStatus(where, ValidateName("camera", camera)));
+    }
+    if (h.source().size() > kMaxNameLength) {
+      return QuotingError(absl::StatusCode::kInvalidArgument,
+                          absl::StrCat(where, "unknown episode source '"), h.source(),
+                          "' (expected expert, rollout or relabelled)");
+    }
     EpisodeInfo info;
     info.task = h.task();
     info.instructions.assign(h.instructions().begin(), h.instructions().end());
@@ -173,9 +187,16 @@ class EpisodeAssembler {
       if (f.has_raw()) {
         height = f.raw().height();
         width = f.raw().width();
-      } else if (!PeekImageSize(f.encoded(), &width, &height)) {
-        return absl::InvalidArgumentError(
-            absl::StrCat(what, ": the first frame is neither raw RGB nor a PNG / JPEG file"));
+      } else {
+        const ImageHeader header = PeekImageHeader(f.encoded(), &width, &height);
+        if (header == ImageHeader::kNotAnImage) {
+          return absl::InvalidArgumentError(
+              absl::StrCat(what, ": the first frame is neither raw RGB nor a PNG / JPEG file"));
+        }
+        if (header == ImageHeader::kCorrupt) {
+          return absl::InvalidArgumentError(absl::StrCat(
+              what, ": the first frame could not be decoded (corrupt PNG/JPEG header)"));
+        }
       }
       if (height < 1 || height != width) {
         return absl::InvalidArgumentError(absl::StrCat(
@@ -212,6 +233,7 @@ class EpisodeAssembler {
  private:
   DatasetWriter* const writer_;
   const int64_t max_frame_bytes_;
+  const RequestLimits limits_;
   std::optional<EpisodeInfo> episode_;
   std::vector<std::vector<cv::Mat>> frames_;  // [camera][step] of the open episode
   CameraLayout layout_;
@@ -248,7 +270,7 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
     auto message = std::make_shared<v1::UploadEpisodesRequest>(std::move(request_));
     request_.Clear();
     absl::Status scheduled = core_->pool->Schedule([this, message] {
-      absl::Status status = Handle(*message);
+      absl::Status status = GuardedCall([this, &message] { return Handle(*message); });
       if (!status.ok()) {
         End(status);
       } else if (committed_) {
@@ -268,7 +290,8 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
       case v1::UploadEpisodesRequest::kStart: {
         if (upload_ != nullptr) return absl::InvalidArgumentError("a second UploadStart");
         ASSIGN_OR_RETURN(upload_, core_->datasets->BeginUpload(message.start().dataset()));
-        assembler_.emplace(&upload_->writer(), core_->options.max_frame_bytes);
+        assembler_.emplace(&upload_->writer(), core_->options.max_frame_bytes,
+                           core_->options.limits);
         return absl::OkStatus();
       }
       case v1::UploadEpisodesRequest::kEpisode:
@@ -329,7 +352,7 @@ class WatchReactor : public grpc::ServerWriteReactor<v1::Job> {
   WatchReactor(ServiceCore* core, grpc::CallbackServerContext* context, const std::string& id)
       : core_(core) {
     core_->metrics->requests->Get({"WatchJob"})->Increment();
-    absl::Status enabled = Authorize(*core_, context, Scope::kAdmin).status();
+    absl::Status enabled = AllowCall(*core_, context, Scope::kAdmin);
     if (enabled.ok()) enabled = LifecycleEnabled(*core_);
     if (!enabled.ok()) {
       FinishWith(enabled);
@@ -407,9 +430,9 @@ class WatchReactor : public grpc::ServerWriteReactor<v1::Job> {
 
 // The inline episodes of a Relabel request into a dataset folder.
 absl::Status WriteInline(const v1::RelabelRequest& request, const std::string& dir,
-                         int64_t max_frame_bytes) {
+                         int64_t max_frame_bytes, const RequestLimits& limits) {
   ASSIGN_OR_RETURN(std::unique_ptr<DatasetWriter> writer, DatasetWriter::Create(dir));
-  EpisodeAssembler assembler(writer.get(), max_frame_bytes);
+  EpisodeAssembler assembler(writer.get(), max_frame_bytes, limits);
   for (const v1::InlineEpisode& episode : request.episodes()) {
     RETURN_IF_ERROR(assembler.Begin(episode.header()));
     if (episode.steps_size() != episode.header().num_steps()) {
@@ -531,7 +554,8 @@ grpc::ServerUnaryReactor* JobServiceImpl::Relabel(grpc::CallbackServerContext* c
     if (request->episodes_size() > 0) {
       if (!r.dataset.empty()) return absl::InvalidArgumentError("give a dataset or inline episodes, not both");
       ASSIGN_OR_RETURN(r.inline_dir, core->datasets->MakeScratchDir());
-      absl::Status written = WriteInline(*request, r.inline_dir, core->options.max_frame_bytes);
+      absl::Status written = WriteInline(*request, r.inline_dir, core->options.max_frame_bytes,
+                                            core->options.limits);
       if (!written.ok()) {
         std::error_code ec;
         std::filesystem::remove_all(r.inline_dir, ec);

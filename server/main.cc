@@ -45,7 +45,20 @@ ABSL_FLAG(int64_t, max_message_bytes, 16 << 20,
           "Largest request message (bytes); larger ones get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(int64_t, max_frame_bytes, 4 << 20,
           "Largest single frame, raw or encoded (bytes); larger ones get RESOURCE_EXHAUSTED.");
-ABSL_FLAG(int, episode_batch, 64, "Default windows per model batch in ScoreEpisode.");
+ABSL_FLAG(int, episode_batch, 64,
+          "Default windows per model batch in ScoreEpisode (a request's batch_size may be 1 to "
+          "1024).");
+ABSL_FLAG(int, max_instructions, 16,
+          "Subtask instructions per request (TaskSpec.instructions, upload headers) at most; more "
+          "get RESOURCE_EXHAUSTED.");
+ABSL_FLAG(int, max_instruction_bytes, 512,
+          "Longest subtask instruction (bytes); longer ones get INVALID_ARGUMENT. Names (models, "
+          "labels, datasets, cameras) and task names: at most 128 characters, always.");
+ABSL_FLAG(int, max_episodes, 64,
+          "Episodes per ScoreEpisode call at most; more get RESOURCE_EXHAUSTED.");
+ABSL_FLAG(int64_t, max_unary_steps, 16384,
+          "Steps per ScoreEpisode call (all episodes together) at most; more get "
+          "RESOURCE_EXHAUSTED. InferSubtask takes 1 to window steps.");
 ABSL_FLAG(absl::Duration, grace_period, absl::Seconds(10),
           "On SIGTERM/SIGINT: how long open sessions may continue before they are ended.");
 ABSL_FLAG(bool, reflection, true, "Serve gRPC server reflection (v1alpha).");
@@ -120,6 +133,10 @@ int main(int argc, char** argv) {
   options.max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
   options.max_frame_bytes = absl::GetFlag(FLAGS_max_frame_bytes);
   options.default_episode_batch = absl::GetFlag(FLAGS_episode_batch);
+  options.limits.max_instructions = absl::GetFlag(FLAGS_max_instructions);
+  options.limits.max_instruction_bytes = absl::GetFlag(FLAGS_max_instruction_bytes);
+  options.limits.max_episodes = absl::GetFlag(FLAGS_max_episodes);
+  options.limits.max_unary_steps = absl::GetFlag(FLAGS_max_unary_steps);
   options.grace_period = absl::GetFlag(FLAGS_grace_period);
   options.reflection = absl::GetFlag(FLAGS_reflection);
   options.data_root = absl::GetFlag(FLAGS_data_root);

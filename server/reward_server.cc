@@ -87,6 +87,11 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
   if (options.sessions.max_sessions < 1) {
     return absl::InvalidArgumentError("max_sessions must be >= 1");
   }
+  if (options.limits.max_instructions < 1 || options.limits.max_instruction_bytes < 1 ||
+      options.limits.max_episodes < 1 || options.limits.max_unary_steps < 1) {
+    return absl::InvalidArgumentError(
+        "max_instructions, max_instruction_bytes, max_episodes and max_unary_steps must be >= 1");
+  }
   std::string grpc_host;
   int grpc_port = 0;
   RETURN_IF_ERROR(SplitHostPort(options.address, &grpc_host, &grpc_port));
@@ -136,6 +141,7 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
       options.batcher,
       [raw](std::vector<std::unique_ptr<BatchItem>>& batch) { raw->core.RunBatch(batch); });
   impl->core.options.max_frame_bytes = options.max_frame_bytes;
+  impl->core.options.limits = options.limits;
   impl->core.options.default_episode_batch = options.default_episode_batch;
   impl->core.options.score_threads = options.score_threads;
   impl->core.registry = impl->registry.get();

@@ -19,6 +19,7 @@
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
 #include "server/batcher.h"
+#include "server/limits.h"
 #include "server/session_manager.h"
 #include "server/version_registry.h"
 
@@ -36,6 +37,7 @@ struct ServerOptions {
   int max_unary_queue = 64;       // waiting unary calls before RESOURCE_EXHAUSTED
   int64_t max_message_bytes = 16 << 20;  // gRPC receive limit (RESOURCE_EXHAUSTED)
   int64_t max_frame_bytes = 4 << 20;     // one frame, raw or encoded
+  RequestLimits limits;                  // instructions, episodes, steps per request
   int default_episode_batch = 64;
   absl::Duration grace_period = absl::Seconds(10);
   bool reflection = true;

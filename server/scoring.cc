@@ -4,6 +4,7 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "model/names.h"
 #include "model/status_macros.h"
 
 namespace reds {
@@ -12,6 +13,7 @@ namespace {
 absl::StatusOr<ResolvedModel> ResolveModel(const VersionRegistry& registry,
                                            const v1::ModelSpec& spec, uint64_t routing_key) {
   if (spec.name().empty()) return absl::InvalidArgumentError("model.name is empty");
+  RETURN_IF_ERROR(ValidateName("model", spec.name()));
   const int64_t version =
       spec.version_choice_case() == v1::ModelSpec::kVersion ? spec.version() : 0;
   if (spec.version_choice_case() == v1::ModelSpec::kVersion && version <= 0) {
@@ -19,8 +21,9 @@ absl::StatusOr<ResolvedModel> ResolveModel(const VersionRegistry& registry,
   }
   const std::string label =
       spec.version_choice_case() == v1::ModelSpec::kLabel ? spec.label() : std::string();
-  if (spec.version_choice_case() == v1::ModelSpec::kLabel && label.empty()) {
-    return absl::InvalidArgumentError("model.label is empty");
+  if (spec.version_choice_case() == v1::ModelSpec::kLabel) {
+    if (label.empty()) return absl::InvalidArgumentError("model.label is empty");
+    RETURN_IF_ERROR(ValidateName("label", label));
   }
   ResolvedModel out;
   ASSIGN_OR_RETURN(out.handle, registry.Resolve(spec.name(), version, label, routing_key));
@@ -35,7 +38,10 @@ absl::StatusOr<ResolvedModel> ResolveModel(const VersionRegistry& registry,
 absl::StatusOr<ResolvedRequest> ResolveRequest(
     const VersionRegistry& registry, const v1::ModelSpec& spec,
     const google::protobuf::RepeatedPtrField<std::string>& cameras, const v1::TaskSpec& task,
-    int64_t max_frame_bytes, uint64_t routing_key) {
+    int64_t max_frame_bytes, uint64_t routing_key, const RequestLimits& limits) {
+  // The request's own bounds first (nothing unbounded reaches a message).
+  RETURN_IF_ERROR(CheckTaskName(task.task()));
+  RETURN_IF_ERROR(CheckInstructions(task.instructions(), limits));
   ResolvedRequest out;
   ASSIGN_OR_RETURN(out.resolved, ResolveModel(registry, spec, routing_key));
   const RewardModel& model = *out.resolved.model;
@@ -64,18 +70,20 @@ void FillStepResult(const StepScore& score, const Subtasks& subtasks, v1::Reward
 
 absl::Status ScoreProtocol::Start(const VersionRegistry& registry, const v1::SessionStart& start,
                                   uint64_t session_id, int64_t max_frame_bytes,
-                                  absl::Duration idle_timeout, v1::SessionStarted* started) {
+                                  absl::Duration idle_timeout, v1::SessionStarted* started,
+                                  const RequestLimits& limits) {
   if (session_ != nullptr) {
     return absl::FailedPreconditionError(
         "the session is already open: send a reset to start a new episode");
   }
+  RETURN_IF_ERROR(CheckRoutingKey(start.routing_key()));
   // Canary routing: the client's key (sticky across reconnects) or the session id.
   const uint64_t routing_key = start.routing_key().empty()
                                    ? session_id
                                    : std::hash<std::string>()(start.routing_key()) | 1;
   ASSIGN_OR_RETURN(ResolvedRequest request,
                    ResolveRequest(registry, start.model(), start.cameras(), start.task(),
-                                  max_frame_bytes, routing_key));
+                                  max_frame_bytes, routing_key, limits));
   if (start.options().reward_kind() != v1::REWARD_KIND_NORMALIZED &&
       start.options().reward_kind() != v1::REWARD_KIND_RAW) {
     return absl::InvalidArgumentError("options.reward_kind is not a known RewardKind");

@@ -20,6 +20,7 @@
 #include "model/reward_model.h"
 #include "reds/v1/reward.pb.h"
 #include "server/frames.h"
+#include "server/limits.h"
 #include "server/model_servable.h"
 #include "server/version_registry.h"
 
@@ -37,13 +38,17 @@ struct ResolvedRequest {
   std::shared_ptr<const Subtasks> subtasks;
 };
 
-// INVALID_ARGUMENT for an empty name, a version <= 0 or an empty label;
+// The request is checked before the registry is asked: INVALID_ARGUMENT for
+// an empty or invalid model name (model/names.h), a version <= 0, an empty or
+// invalid label, a task name or an instruction over its limit (limits.h),
+// RESOURCE_EXHAUSTED for more instructions than limits.max_instructions;
 // then VersionRegistry::Resolve's errors (routing_key: canary split), the
 // camera errors of MakeCameraLayout and the task errors of GetSubtasks.
 absl::StatusOr<ResolvedRequest> ResolveRequest(
     const VersionRegistry& registry, const v1::ModelSpec& spec,
     const google::protobuf::RepeatedPtrField<std::string>& cameras, const v1::TaskSpec& task,
-    int64_t max_frame_bytes, uint64_t routing_key = 0);
+    int64_t max_frame_bytes, uint64_t routing_key = 0,
+    const RequestLimits& limits = RequestLimits());
 
 void FillStepResult(const StepScore& score, const Subtasks& subtasks, v1::RewardKind kind,
                     int64_t step_index, int64_t version, v1::StepResult* out);
@@ -53,10 +58,13 @@ class ScoreProtocol {
  public:
   // Opens the session (resolves the model through `registry`) and fills
   // `started`. Errors end the stream: FAILED_PRECONDITION if already open,
-  // INVALID_ARGUMENT for an unknown reward kind, and ResolveRequest's.
+  // INVALID_ARGUMENT for an unknown reward kind or a routing key over
+  // kMaxRoutingKeyBytes, and ResolveRequest's (so `started` never echoes
+  // more instructions, or longer ones, than `limits` allow).
   absl::Status Start(const VersionRegistry& registry, const v1::SessionStart& start,
                      uint64_t session_id, int64_t max_frame_bytes,
-                     absl::Duration idle_timeout, v1::SessionStarted* started);
+                     absl::Duration idle_timeout, v1::SessionStarted* started,
+                     const RequestLimits& limits = RequestLimits());
   // Whether `step` may be scored now; errors end the stream
   // (FAILED_PRECONDITION before the start, INVALID_ARGUMENT out of order).
   absl::Status CheckStep(const v1::StepRequest& step) const;

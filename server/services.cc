@@ -32,7 +32,8 @@ const char* CodeName(int code) {
 absl::StatusOr<ResolvedRequest> ResolveRequest(
     const ServiceCore& core, const v1::ModelSpec& spec,
     const google::protobuf::RepeatedPtrField<std::string>& cameras, const v1::TaskSpec& task) {
-  return ResolveRequest(*core.registry, spec, cameras, task, core.options.max_frame_bytes);
+  return ResolveRequest(*core.registry, spec, cameras, task, core.options.max_frame_bytes,
+                        /*routing_key=*/0, core.options.limits);
 }
 
 absl::Status CheckDeadline(const grpc::CallbackServerContext* context) {
@@ -219,10 +220,12 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
   void HandleStart() {
     const uint64_t id = core_->next_session_id.fetch_add(1);
     response_.Clear();
-    absl::Status started = protocol_.Start(*core_->registry, request_.start(), id,
-                                           core_->options.max_frame_bytes,
-                                           core_->sessions->options().idle_timeout,
-                                           response_.mutable_started());
+    absl::Status started = GuardedCall([&] {
+      return protocol_.Start(*core_->registry, request_.start(), id,
+                             core_->options.max_frame_bytes,
+                             core_->sessions->options().idle_timeout,
+                             response_.mutable_started(), core_->options.limits);
+    });
     if (!started.ok()) {
       FinishWith(started);
       return;
@@ -243,7 +246,8 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
     }
     auto item = std::make_unique<StepItem>();
     const int64_t decode_start = NowNs();
-    absl::Status converted = protocol_.ConvertFrames(step, &item->frames);
+    absl::Status converted =
+        GuardedCall([&] { return protocol_.ConvertFrames(step, &item->frames); });
     decode_us_ = (NowNs() - decode_start) / 1000;
     if (!converted.ok()) {
       response_.Clear();
@@ -288,7 +292,7 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
     core_->metrics->RecordError("Score", static_cast<int>(status.code()));
     v1::StreamError* error = response_.mutable_error();
     error->set_code(static_cast<int>(status.code()));
-    error->set_message(ScrubPaths(std::string(status.message())));
+    error->set_message(ClientMessage(status));
     error->set_step_index(request_.has_step() ? request_.step().step_index() : 0);
   }
 
@@ -356,7 +360,16 @@ absl::Status DoScoreEpisode(const ServiceCore& core, const grpc::CallbackServerC
   RETURN_IF_ERROR(CheckDeadline(context));
   UseScoreThreads(core.options);
   if (request.episodes().empty()) return absl::InvalidArgumentError("no episodes");
-  if (request.batch_size() < 0) return absl::InvalidArgumentError("batch_size must be >= 0");
+  if (request.batch_size() < 0 || request.batch_size() > kMaxEpisodeBatch) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("batch_size must be 0 (the server's default) to ", kMaxEpisodeBatch));
+  }
+  const RequestLimits& limits = core.options.limits;
+  RETURN_IF_ERROR(CheckCount("episodes", request.episodes_size(), limits.max_episodes,
+                             "--max_episodes"));
+  int64_t total_steps = 0;
+  for (const v1::Episode& episode : request.episodes()) total_steps += episode.steps_size();
+  RETURN_IF_ERROR(CheckCount("steps", total_steps, limits.max_unary_steps, "--max_unary_steps"));
   ASSIGN_OR_RETURN(ResolvedRequest r,
                    ResolveRequest(core, request.model(), request.cameras(), request.task()));
   const ResolvedModel& resolved = r.resolved;
@@ -444,6 +457,27 @@ absl::Status DoInferSubtask(const ServiceCore& core, const grpc::CallbackServerC
 }
 
 }  // namespace
+
+absl::Status AllowCall(const ServiceCore& core, const grpc::CallbackServerContext* context,
+                       Scope scope) {
+  if (absl::StatusOr<Caller> caller = Authorize(core, context, scope); !caller.ok()) {
+    return caller.status();
+  }
+  if (core.sessions->draining()) return absl::UnavailableError("server is shutting down");
+  return absl::OkStatus();
+}
+
+absl::Status GuardedCall(const std::function<absl::Status()>& work) {
+  try {
+    return work();
+  } catch (const std::exception& e) {
+    LOG(ERROR) << "unexpected exception at the service boundary: " << e.what();
+    return absl::InternalError(absl::StrCat("internal error: ", e.what()));
+  } catch (...) {
+    LOG(ERROR) << "unexpected exception at the service boundary";
+    return absl::InternalError("internal error");
+  }
+}
 
 absl::StatusOr<Caller> Authorize(const ServiceCore& core, const grpc::CallbackServerContext* context,
                                  Scope scope) {
@@ -550,7 +584,10 @@ void ServiceCore::RunBatch(std::vector<std::unique_ptr<BatchItem>>& batch) {
   ScoreTiming timing;
   BatchStats stats;
   stats.start_ns = NowNs();
-  absl::Status status = model.ScoreStreamSteps(steps, &results, &timing);
+  // The model reports errors as statuses; anything it throws all the same
+  // fails this batch only (every step of it gets INTERNAL in its stream).
+  absl::Status status =
+      GuardedCall([&]() { return model.ScoreStreamSteps(steps, &results, &timing); });
   stats.end_ns = NowNs();
   stats.size = static_cast<int>(batch.size());
   stats.frames_encoded = timing.frames_encoded;
@@ -558,6 +595,9 @@ void ServiceCore::RunBatch(std::vector<std::unique_ptr<BatchItem>>& batch) {
   metrics->frames_encoded->Increment(timing.frames_encoded);
   if (status.ok() && results.size() != batch.size()) {
     status = absl::InternalError("the model returned a wrong number of results");
+  }
+  if (!status.ok()) {
+    LOG(WARNING) << "a model batch of " << batch.size() << " steps failed: " << status;
   }
   for (size_t i = 0; i < batch.size(); ++i) {
     auto* item = static_cast<StepItem*>(batch[i].get());
@@ -594,9 +634,9 @@ grpc::ServerUnaryReactor* ModelServiceImpl::ListModels(grpc::CallbackServerConte
                                                        v1::ListModelsResponse* response) {
   core_->metrics->requests->Get({"ListModels"})->Increment();
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  if (absl::StatusOr<Caller> caller = Authorize(*core_, context, Scope::kScore); !caller.ok()) {
-    core_->metrics->RecordError("ListModels", static_cast<int>(caller.status().code()));
-    reactor->Finish(ToGrpcStatus(caller.status()));
+  if (absl::Status allowed = AllowCall(*core_, context, Scope::kScore); !allowed.ok()) {
+    core_->metrics->RecordError("ListModels", static_cast<int>(allowed.code()));
+    reactor->Finish(ToGrpcStatus(allowed));
     return reactor;
   }
   for (const ModelInfo& info : core_->registry->ListModels()) {
@@ -611,9 +651,9 @@ grpc::ServerUnaryReactor* ModelServiceImpl::GetModel(grpc::CallbackServerContext
                                                      v1::ModelStatus* response) {
   core_->metrics->requests->Get({"GetModel"})->Increment();
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  if (absl::StatusOr<Caller> caller = Authorize(*core_, context, Scope::kScore); !caller.ok()) {
-    core_->metrics->RecordError("GetModel", static_cast<int>(caller.status().code()));
-    reactor->Finish(ToGrpcStatus(caller.status()));
+  if (absl::Status allowed = AllowCall(*core_, context, Scope::kScore); !allowed.ok()) {
+    core_->metrics->RecordError("GetModel", static_cast<int>(allowed.code()));
+    reactor->Finish(ToGrpcStatus(allowed));
     return reactor;
   }
   absl::StatusOr<ModelInfo> info = core_->registry->GetModel(request->name());

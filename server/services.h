@@ -13,12 +13,14 @@
 #define REDS_SERVER_SERVICES_H_
 
 #include <atomic>
+#include <functional>
 #include <memory>
 
 #include "reds/v1/reward.grpc.pb.h"
 #include "absl/time/clock.h"
 #include "server/auth.h"
 #include "server/batcher.h"
+#include "server/limits.h"
 #include "server/metrics.h"
 #include "server/session_manager.h"
 #include "server/status_util.h"
@@ -48,6 +50,7 @@ struct ServerMetrics {
 };
 
 struct ServiceOptions {
+  RequestLimits limits;                 // what one request may ask for (limits.h)
   int64_t max_frame_bytes = 4 << 20;    // per frame
   int default_episode_batch = 64;       // ScoreEpisode windows per model batch
   int score_threads = 0;                // LibTorch threads per scoring thread; 0 = every core
@@ -87,6 +90,17 @@ struct ServiceCore {
 absl::StatusOr<Caller> Authorize(const ServiceCore& core, const grpc::CallbackServerContext* context,
                                  Scope scope);
 
+// Authorize for `scope`, then UNAVAILABLE during a drain: the check every
+// call but a running Score stream passes (docs/SERVER.md, "Graceful
+// shutdown").
+absl::Status AllowCall(const ServiceCore& core, const grpc::CallbackServerContext* context,
+                       Scope scope);
+
+// `work()`, with any exception it throws (LibTorch, OpenCV, the filesystem,
+// std::bad_alloc) turned into INTERNAL and logged: nothing thrown below the
+// services reaches a gRPC or worker thread.
+absl::Status GuardedCall(const std::function<absl::Status()>& work);
+
 // Runs `work` (returning absl::Status) on the worker pool and finishes the
 // unary reactor with its status, counted in the method's metrics. The call
 // is authorised for `scope` first. During a drain every unary call gets
@@ -111,7 +125,8 @@ grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, grpc::CallbackServerContex
     finish(absl::UnavailableError("server is shutting down"));
     return reactor;
   }
-  absl::Status scheduled = core->pool->Schedule([work, finish]() { finish(work()); });
+  absl::Status scheduled =
+      core->pool->Schedule([work, finish]() { finish(GuardedCall(work)); });
   if (!scheduled.ok()) finish(scheduled);
   return reactor;
 }

@@ -2,13 +2,28 @@
 
 #include <cctype>
 
+#include "absl/strings/str_cat.h"
+#include "model/names.h"
+
 namespace reds {
 
-std::string ScrubPaths(const std::string& message) {
+std::string ScrubPaths(const std::string& message,
+                       const std::vector<std::pair<size_t, size_t>>& keep) {
   std::string out;
   out.reserve(message.size());
+  size_t next_keep = 0;
   size_t i = 0;
   while (i < message.size()) {
+    while (next_keep < keep.size() && keep[next_keep].second <= i) ++next_keep;
+    if (next_keep < keep.size() && keep[next_keep].first <= i) {
+      // A client's own value: as it was sent (quoted).
+      const size_t end = std::min(keep[next_keep].second, message.size());
+      out.append(message, i, end - i);
+      i = end;
+      continue;
+    }
+    // Text up to the next kept range is scrubbed; a path ends there at the latest.
+    const size_t limit = next_keep < keep.size() ? keep[next_keep].first : message.size();
     const char c = message[i];
     const bool at_token_start =
         i == 0 || std::isspace(static_cast<unsigned char>(message[i - 1])) ||
@@ -17,7 +32,7 @@ std::string ScrubPaths(const std::string& message) {
     if (c == '/' && at_token_start) {
       // A path runs until whitespace or a closing quote / bracket.
       size_t end = i;
-      while (end < message.size() && !std::isspace(static_cast<unsigned char>(message[end])) &&
+      while (end < limit && !std::isspace(static_cast<unsigned char>(message[end])) &&
              message[end] != '\'' && message[end] != '"' && message[end] != ')' &&
              message[end] != ']' && message[end] != ',') {
         ++end;
@@ -43,10 +58,20 @@ std::string ScrubPaths(const std::string& message) {
   return out;
 }
 
+std::string ClientMessage(const absl::Status& status) {
+  std::string message = ScrubPaths(std::string(status.message()), QuotedRanges(status));
+  if (message.size() > kMaxClientMessageBytes) {
+    const std::string tail = absl::StrCat("... (message cut, ", message.size(), " bytes)");
+    message.resize(kMaxClientMessageBytes - tail.size());
+    message += tail;
+  }
+  return message;
+}
+
 grpc::Status ToGrpcStatus(const absl::Status& status) {
   if (status.ok()) return grpc::Status::OK;
   return grpc::Status(static_cast<grpc::StatusCode>(static_cast<int>(status.code())),
-                      ScrubPaths(std::string(status.message())));
+                      ClientMessage(status));
 }
 
 absl::StatusCode FromGrpcCode(grpc::StatusCode code) {

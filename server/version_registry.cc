@@ -138,6 +138,11 @@ std::optional<std::map<std::string, int64_t>> ReadLabels(const fs::path& file,
   }
   std::map<std::string, int64_t> labels;
   for (auto it = json.begin(); it != json.end(); ++it) {
+    if (!IsSafeName(it.key())) {
+      LOG(WARNING) << "model " << model << ": label '" << QuoteForMessage(it.key())
+                   << "' breaks the name rule, ignored";
+      continue;
+    }
     if (!it.value().is_number_integer() || it.value().get<int64_t>() <= 0) {
       LOG(WARNING) << "model " << model << ": label '" << it.key()
                    << "' is not a positive version number, ignored";
@@ -390,8 +395,14 @@ absl::Status VersionRegistry::PollNow() {
       const std::string dir =
           (fs::path(options_.root) / job.model / std::to_string(job.version)).string();
       LOG(INFO) << "loading model " << job.model << " version " << job.version;
-      absl::StatusOr<std::shared_ptr<const Servable>> loaded =
-          loader_->Load(job.model, job.version, dir);
+      absl::StatusOr<std::shared_ptr<const Servable>> loaded = absl::InternalError("not loaded");
+      try {
+        loaded = loader_->Load(job.model, job.version, dir);
+      } catch (const std::exception& e) {
+        loaded = absl::InternalError(absl::StrCat("the loader threw: ", e.what()));
+      } catch (...) {
+        loaded = absl::InternalError("the loader threw");
+      }
       if (loaded.ok() && *loaded == nullptr) loaded = absl::InternalError("loader returned null");
       absl::MutexLock lock(&mu_);
       auto model_it = models_.find(job.model);
@@ -440,6 +451,9 @@ absl::StatusOr<ServableHandle> VersionRegistry::Resolve(const std::string& model
                                                         const std::string& label_in,
                                                         uint64_t routing_key) const {
   std::string label = label_in;
+  // The name rule first: every message below quotes a safe name only.
+  RETURN_IF_ERROR(ValidateName("model", model_name));
+  if (!label.empty()) RETURN_IF_ERROR(ValidateName("label", label));
   if (version > 0 && !label.empty()) {
     return absl::InvalidArgumentError("give a version or a label, not both");
   }
@@ -545,12 +559,12 @@ absl::StatusOr<ModelInfo> VersionRegistry::ChangeRollout(const std::string& mode
   RolloutInfo rollout;
   RolloutInfo old_rollout;
   nlohmann::json audit = nlohmann::json::object();
+  RETURN_IF_ERROR(ValidateName("model", model_name));
   {
     absl::MutexLock lock(&mu_);
     auto it = models_.find(model_name);
     if (it == models_.end()) {
-      return absl::NotFoundError(
-          absl::StrCat("model '", QuoteForMessage(model_name), "' not found"));
+      return absl::NotFoundError(absl::StrCat("model '", model_name, "' not found"));
     }
     labels = it->second.labels;
     rollout = it->second.rollout;
@@ -760,6 +774,7 @@ std::vector<ModelInfo> VersionRegistry::ListModels() const {
 }
 
 absl::StatusOr<ModelInfo> VersionRegistry::GetModel(const std::string& name) const {
+  RETURN_IF_ERROR(ValidateName("model", name));
   absl::MutexLock lock(&mu_);
   auto it = models_.find(name);
   if (it == models_.end()) return absl::NotFoundError(absl::StrCat("model '", name, "' not found"));

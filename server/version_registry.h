@@ -141,7 +141,9 @@ class VersionRegistry {
   void Stop();
 
   // The version a request asks for. version > 0 and a non-empty label are
-  // exclusive (INVALID_ARGUMENT if both). Errors: NOT_FOUND (unknown model
+  // exclusive (INVALID_ARGUMENT if both). A model name or label that breaks
+  // the name rule (model/names.h) is INVALID_ARGUMENT, as in every method
+  // here that takes a model name. Errors: NOT_FOUND (unknown model
   // or version), INVALID_ARGUMENT (unknown label), FAILED_PRECONDITION (the
   // label's version is not ready; the version failed; no version ready and
   // none loading), UNAVAILABLE (the version, or every version, is still
@@ -181,7 +183,8 @@ class VersionRegistry {
                                      const std::string& who);
 
   std::vector<ModelInfo> ListModels() const;
-  absl::StatusOr<ModelInfo> GetModel(const std::string& name) const;  // NOT_FOUND
+  // NOT_FOUND; INVALID_ARGUMENT for a name that breaks the name rule.
+  absl::StatusOr<ModelInfo> GetModel(const std::string& name) const;
   int ReadyVersionCount() const;
 
  private:

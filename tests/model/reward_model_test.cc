@@ -572,5 +572,161 @@ TEST(TorchScriptArtefactTest, EncoderIsCopiedIntoTheModel) {
   EXPECT_EQ(RewardModel::Load(dir).status().code(), absl::StatusCode::kDataLoss);
 }
 
+
+// ---------------------------------------------------------------------------
+// A forward pass that throws: the error is a status, and no session changes.
+
+// A TorchScript encoder (flatten, one weight) that raises on any frame with a
+// pure white pixel: the TorchScript interpreter throws
+// torch::jit::JITException, a std::runtime_error and not a c10::Error (the
+// crash of issue 12 on a batcher thread).
+std::string PoisonModel() {
+  const std::string root = FreshTempDir("poison_model");
+  const std::string encoder = (fs::path(root) / "poison_encoder.pt").string();
+  {
+    torch::manual_seed(5);
+    torch::jit::Module m("Poison");
+    m.register_parameter("w", torch::randn({3 * 16 * 16, 12}) * 0.05, false);
+    m.define(R"JIT(
+def forward(self, x):
+    assert bool(torch.max(x) <= 0.99), "poisoned frame"
+    return torch.matmul(x.flatten(1), self.w)
+)JIT");
+    m.save(encoder);
+  }
+  ArchitectureOptions a = TinyArchitecture();
+  a.encoder = "torchscript";
+  a.encoder_path = encoder;
+  a.encoder_input_size = 16;
+  a.encoder_normalisation = "none";
+  const std::string dir = (fs::path(root) / "model").string();
+  CHECK(WriteInitialModel(TinyManifest(a), 1, dir).ok());
+  return dir;
+}
+
+// Frames below the poison level (max 229), and one with a white pixel.
+std::vector<StepFrames> CleanFrames(int index, int steps) {
+  std::vector<StepFrames> frames = EpisodeFrames(index, steps);
+  for (StepFrames& step : frames) {
+    for (cv::Mat& m : step) {
+      cv::Mat scaled;
+      m.convertTo(scaled, -1, 0.9);
+      m = scaled;
+    }
+  }
+  return frames;
+}
+StepFrames Poisoned(const StepFrames& clean) {
+  StepFrames out;
+  for (const cv::Mat& m : clean) out.push_back(m.clone());
+  out[0].at<cv::Vec3b>(3, 3) = cv::Vec3b(255, 255, 255);
+  return out;
+}
+
+TEST(FailedForwardPassTest, SessionAfterAFailedStepScoresAsIfItNeverHappened) {
+  auto model = LoadOrDie(PoisonModel());
+  auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
+  const auto frames = CleanFrames(3, 7);
+  for (bool monotonic : {false, true}) {
+    SessionOptions options;
+    options.monotonic = monotonic;
+    auto reference = StreamSession::Create(model, subtasks, options);
+    const auto expected = StreamOrDie(reference.get(), frames);
+    auto session = StreamSession::Create(model, subtasks, options);
+    std::vector<StepScore> got;
+    for (size_t t = 0; t < frames.size(); ++t) {
+      if (t == 0 || t == 3) {
+        // Fails (the first step too: the left padding must not be taken
+        // from the failed step).
+        auto failed = session->Step(Poisoned(frames[t]));
+        EXPECT_EQ(failed.status().code(), absl::StatusCode::kInternal) << failed.status();
+        EXPECT_THAT(std::string(failed.status().message()), HasSubstr("poisoned frame"));
+        EXPECT_EQ(session->steps(), static_cast<int>(t));
+      }
+      auto s = session->Step(frames[t]);
+      ASSERT_TRUE(s.ok()) << s.status();
+      got.push_back(*s);
+    }
+    ExpectIdentical(got, expected);
+  }
+}
+
+TEST(FailedForwardPassTest, AFailedBatchFailsEveryStepOfItAndChangesNoSession) {
+  auto model = LoadOrDie(PoisonModel());
+  auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
+  const auto a = CleanFrames(1, 5), b = CleanFrames(2, 5);
+  auto reference_a = StreamSession::Create(model, subtasks);
+  auto reference_b = StreamSession::Create(model, subtasks);
+  auto session_a = StreamSession::Create(model, subtasks);
+  auto session_b = StreamSession::Create(model, subtasks);
+  for (size_t t = 0; t < a.size(); ++t) {
+    std::vector<absl::StatusOr<StepScore>> expected, results;
+    ASSERT_TRUE(model->ScoreStreamSteps({{reference_a.get(), &a[t]}, {reference_b.get(), &b[t]}},
+                                        &expected).ok());
+    if (t == 2) {
+      // b's step is poisoned: the whole batch fails, a's step too.
+      const StepFrames poisoned = Poisoned(b[t]);
+      absl::Status status =
+          model->ScoreStreamSteps({{session_a.get(), &a[t]}, {session_b.get(), &poisoned}}, &results);
+      EXPECT_EQ(status.code(), absl::StatusCode::kInternal) << status;
+      ASSERT_EQ(results.size(), 2u);
+      EXPECT_EQ(results[0].status().code(), absl::StatusCode::kInternal);
+      EXPECT_EQ(results[1].status().code(), absl::StatusCode::kInternal);
+      EXPECT_EQ(session_a->steps(), 2);
+      EXPECT_EQ(session_b->steps(), 2);
+    }
+    ASSERT_TRUE(model->ScoreStreamSteps({{session_a.get(), &a[t]}, {session_b.get(), &b[t]}},
+                                        &results).ok());
+    ASSERT_TRUE(results[0].ok() && results[1].ok());
+    ExpectIdentical({*results[0], *results[1]}, {*expected[0], *expected[1]});
+  }
+  // Whole episodes: INTERNAL, not an exception.
+  std::vector<StepFrames> episode = a;
+  episode[1] = Poisoned(a[1]);
+  EXPECT_EQ(model->ScoreEpisode(episode, *subtasks).status().code(), absl::StatusCode::kInternal);
+}
+
+// A failure after every window, cursor and score was computed, just before
+// they would be committed (fault hook): nothing of the failed step sticks.
+TEST(FailedForwardPassTest, AFailureBeforeTheCommitLeavesWindowsAndCursorsAsTheyWere) {
+  auto model = LoadOrDie(PoisonModel());
+  auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
+  SessionOptions monotonic;
+  monotonic.monotonic = true;
+  const auto a = CleanFrames(4, 7), b = CleanFrames(5, 7);
+  auto reference_a = StreamSession::Create(model, subtasks, monotonic);
+  auto reference_b = StreamSession::Create(model, subtasks);
+  const auto expected_a = StreamOrDie(reference_a.get(), a);
+  const auto expected_b = StreamOrDie(reference_b.get(), b);
+  auto session_a = StreamSession::Create(model, subtasks, monotonic);
+  auto session_b = StreamSession::Create(model, subtasks);
+  std::vector<StepScore> got_a, got_b;
+  for (size_t t = 0; t < a.size(); ++t) {
+    if (t == 0 || t == 2 || t == 5) {
+      // Other frames than the step's (so a stuck window would show).
+      SetStreamFaultHookForTesting([](const char* stage) {
+        if (std::string(stage) == "scored") throw std::runtime_error("injected fault");
+      });
+      std::vector<absl::StatusOr<StepScore>> failed;
+      absl::Status status = model->ScoreStreamSteps(
+          {{session_a.get(), &b[(t + 3) % b.size()]}, {session_b.get(), &a[(t + 1) % a.size()]}},
+          &failed);
+      SetStreamFaultHookForTesting(nullptr);
+      EXPECT_EQ(status.code(), absl::StatusCode::kInternal) << status;
+      EXPECT_THAT(std::string(status.message()), HasSubstr("injected fault"));
+      EXPECT_EQ(session_a->steps(), static_cast<int>(t));
+      EXPECT_EQ(session_b->steps(), static_cast<int>(t));
+    }
+    // One session per call, as the references were scored.
+    auto sa = session_a->Step(a[t]);
+    auto sb = session_b->Step(b[t]);
+    ASSERT_TRUE(sa.ok() && sb.ok());
+    got_a.push_back(*sa);
+    got_b.push_back(*sb);
+  }
+  ExpectIdentical(got_a, expected_a);
+  ExpectIdentical(got_b, expected_b);
+}
+
 }  // namespace
 }  // namespace reds

@@ -41,3 +41,9 @@ if(REDS_BUILD_SIM)
   target_compile_definitions(mujoco_demo_test PRIVATE REDS_MUJOCO_DEMO_BIN="$<TARGET_FILE:reds-mujoco-demo>")
   add_dependencies(mujoco_demo_test reds-mujoco-demo)
 endif()
+
+# Hostile input and faults (issue 12): request limits and short statuses, the
+# drain rule, a TorchScript model that throws mid-batch.
+reds_add_test(robustness_test SOURCES robustness_test.cc
+              LIBS reds_server reds_client reds_client_opencv ${TORCH_LIBRARIES})
+target_compile_options(robustness_test PRIVATE ${TORCH_CXX_FLAGS})

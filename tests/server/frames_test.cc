@@ -104,5 +104,60 @@ TEST(FramesTest, CameraLayoutAndStepConversion) {
   EXPECT_EQ(ConvertStep(three, *layout, "s", &out).code(), absl::StatusCode::kInvalidArgument);
 }
 
+// Issue 12: a PNG signature followed by garbage was reported with negative
+// sizes ("-1629999847x-1730691372").
+TEST(FramesTest, ASignatureWithoutAValidHeaderCannotBeDecoded) {
+  const std::string png = PngFrame(Gradient(16)).encoded();
+  std::vector<std::string> corrupt;
+  std::string garbage = png.substr(0, 8);
+  for (int i = 0; i < 200; ++i) garbage.push_back(static_cast<char>(0x9e + i * 37));
+  corrupt.push_back(garbage);
+  corrupt.push_back(png.substr(0, 8));                         // the signature alone
+  std::string zero = png;
+  for (int i = 16; i < 20; ++i) zero[static_cast<size_t>(i)] = 0;  // width 0
+  corrupt.push_back(zero);
+  std::string huge = png;
+  huge[16] = static_cast<char>(0x80);                           // width over 2^31 - 1
+  corrupt.push_back(huge);
+  corrupt.push_back(std::string("\xff\xd8\xff\xe0") + std::string(40, '\x01'));  // JPEG, no frame
+  for (const std::string& bytes : corrupt) {
+    v1::Frame frame;
+    frame.set_encoded(bytes);
+    int w = -1, h = -1;
+    EXPECT_EQ(PeekImageHeader(bytes, &w, &h), ImageHeader::kCorrupt);
+    EXPECT_EQ(w, 0);
+    EXPECT_EQ(h, 0);
+    EXPECT_FALSE(PeekImageSize(bytes, &w, &h));
+    absl::Status s = DecodeFrame(frame, "front", 16, 0).status();
+    EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_NE(s.message().find("could not be decoded"), std::string::npos) << s;
+    EXPECT_EQ(s.message().find('-'), std::string::npos) << "no negative sizes: " << s;
+  }
+  int w = 0, h = 0;
+  EXPECT_EQ(PeekImageHeader(png, &w, &h), ImageHeader::kPng);
+  EXPECT_EQ(w, 16);
+  EXPECT_EQ(PeekImageHeader("hello", &w, &h), ImageHeader::kNotAnImage);
+}
+
+// Camera names follow the name rule; an unknown one in a step is quoted short.
+TEST(FramesTest, CameraNamesAreBoundedInEveryMessage) {
+  const std::vector<std::string> model = {"front", "wrist"};
+  const std::string long_name(10000, 'c');
+  absl::Status layout = MakeCameraLayout(Names({long_name, "front"}), model, 16, 0).status();
+  EXPECT_EQ(layout.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_LT(layout.message().size(), 400u) << layout;
+  EXPECT_EQ(MakeCameraLayout(Names({"../x", "front"}), model, 16, 0).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  auto ok = MakeCameraLayout(Names({}), model, 16, 0);
+  ASSERT_TRUE(ok.ok());
+  v1::StepFrames step;
+  *step.add_frames() = RawFrame(Gradient(16), long_name);
+  StepFrames out;
+  absl::Status unknown = ConvertStep(step, *ok, "step 0", &out);
+  EXPECT_EQ(unknown.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_LT(unknown.message().size(), 400u) << unknown;
+  EXPECT_NE(unknown.message().find("step 0: unknown camera 'ccc"), std::string::npos);
+}
+
 }  // namespace
 }  // namespace reds

@@ -1,12 +1,15 @@
 // The Score stream's protocol without gRPC (server/scoring.h): start, step
 // order, reset, frame errors that keep the stream open, and the request
-// preamble shared with the unary calls.
+// preamble shared with the unary calls (with its limits and quoting).
 #include "server/scoring.h"
 
 #include <filesystem>
 
 #include "gtest/gtest.h"
+#include "model/names.h"
+#include "server/limits.h"
 #include "server/model_servable.h"
+#include "server/status_util.h"
 #include "tests/server/server_test_util.h"
 
 namespace reds {
@@ -108,6 +111,96 @@ TEST_F(ScoreProtocolTest, ResolveRequestChecksTheModelSpecBeforeTheRegistry) {
   ASSERT_TRUE(ok.ok()) << ok.status();
   EXPECT_EQ(ok->subtasks->size(), 3);
   EXPECT_EQ(ok->layout.names, (std::vector<std::string>{"front", "wrist"}));
+}
+
+// Issue 12: strings from the request were echoed whole; 10,000 instructions
+// or a 1 MB one were accepted and the 1 MB one echoed in SessionStarted.
+TEST_F(ScoreProtocolTest, ResolveRequestBoundsEveryRequestString) {
+  google::protobuf::RepeatedPtrField<std::string> cameras;
+  v1::TaskSpec task;
+  v1::ModelSpec spec;
+  const std::string huge(10000, 'x');
+  auto code_and_size = [&](absl::StatusCode code) {
+    absl::Status s = ResolveRequest(*registry_, spec, cameras, task, 0).status();
+    EXPECT_EQ(s.code(), code) << s;
+    EXPECT_LT(ClientMessage(s).size(), 400u) << s;
+  };
+  spec.set_name(huge);
+  code_and_size(absl::StatusCode::kInvalidArgument);
+  spec.set_name(std::string(kMaxNameLength, 'm'));  // a valid name, unknown
+  code_and_size(absl::StatusCode::kNotFound);
+  spec.set_name("tiny");
+  spec.set_label(huge);
+  code_and_size(absl::StatusCode::kInvalidArgument);
+  spec.clear_label();
+  *cameras.Add() = huge;
+  code_and_size(absl::StatusCode::kInvalidArgument);
+  cameras.Clear();
+  task.set_task(huge);
+  code_and_size(absl::StatusCode::kInvalidArgument);
+  task.set_task(std::string(kMaxTaskNameBytes, 't'));  // within the limit, unknown
+  code_and_size(absl::StatusCode::kNotFound);
+  task.Clear();
+  for (int i = 0; i < 10000; ++i) task.add_instructions("reach");
+  code_and_size(absl::StatusCode::kResourceExhausted);
+  task.Clear();
+  task.add_instructions("reach");
+  task.add_instructions(std::string(1 << 20, 'i'));
+  code_and_size(absl::StatusCode::kInvalidArgument);
+  // The limits are the caller's: 2 instructions of up to 8 bytes.
+  RequestLimits small;
+  small.max_instructions = 2;
+  small.max_instruction_bytes = 8;
+  task.Clear();
+  task.add_instructions("reach it");
+  task.add_instructions("grasp it");
+  EXPECT_TRUE(ResolveRequest(*registry_, spec, cameras, task, 0, 0, small).ok());
+  task.add_instructions("stack it");
+  EXPECT_EQ(ResolveRequest(*registry_, spec, cameras, task, 0, 0, small).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  task.mutable_instructions()->RemoveLast();
+  task.set_instructions(1, "grasp it!");
+  EXPECT_EQ(ResolveRequest(*registry_, spec, cameras, task, 0, 0, small).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(ScoreProtocolTest, SessionStartedNeverEchoesMoreThanTheLimitsAllow) {
+  v1::SessionStart start = testing_util::Start("tiny");
+  start.mutable_task()->add_instructions("reach");
+  start.mutable_task()->add_instructions(std::string(1 << 20, 'i'));
+  v1::SessionStarted started;
+  ScoreProtocol protocol;
+  absl::Status refused = protocol.Start(*registry_, start, 1, 0, absl::Seconds(5), &started);
+  EXPECT_EQ(refused.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(started.instructions_size(), 0);
+  EXPECT_FALSE(protocol.open());
+  start = testing_util::Start("tiny");
+  start.set_routing_key(std::string(10000, 'k'));
+  EXPECT_EQ(protocol.Start(*registry_, start, 1, 0, absl::Seconds(5), &started).code(),
+            absl::StatusCode::kInvalidArgument);
+  start.set_routing_key("robot-7");
+  start.mutable_task()->add_instructions(std::string(512, 'i'));
+  ASSERT_TRUE(protocol.Start(*registry_, start, 1, 0, absl::Seconds(5), &started).ok());
+  ASSERT_EQ(started.instructions_size(), 1);
+  EXPECT_EQ(started.instructions(0).size(), 512u);
+}
+
+// Issue 12: the path scrubber rewrote the client's own string.
+TEST_F(ScoreProtocolTest, APathLikeNameIsEchoedAsSent) {
+  google::protobuf::RepeatedPtrField<std::string> cameras;
+  v1::TaskSpec task;
+  v1::ModelSpec spec;
+  spec.set_name("/etc/passwd");
+  absl::Status model = ResolveRequest(*registry_, spec, cameras, task, 0).status();
+  EXPECT_EQ(model.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(ToGrpcStatus(model).error_message().find("'/etc/passwd'"), std::string::npos)
+      << ToGrpcStatus(model).error_message();
+  spec.set_name("tiny");
+  task.set_task("/srv/tasks/drawer");
+  absl::Status unknown = ResolveRequest(*registry_, spec, cameras, task, 0).status();
+  EXPECT_EQ(unknown.code(), absl::StatusCode::kNotFound);
+  EXPECT_NE(ToGrpcStatus(unknown).error_message().find("'/srv/tasks/drawer'"), std::string::npos)
+      << ToGrpcStatus(unknown).error_message();
 }
 
 }  // namespace

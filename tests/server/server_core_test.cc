@@ -1,5 +1,6 @@
 // Tests of the framework-free serving core: batcher, session manager,
-// Prometheus metrics text, status conversion.
+// Prometheus metrics text, status conversion, quoting of client values and
+// request limits.
 #include <atomic>
 #include <map>
 #include <regex>
@@ -7,10 +8,13 @@
 #include <sstream>
 #include <thread>
 
+#include "absl/strings/cord.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/synchronization/notification.h"
 #include "gtest/gtest.h"
+#include "model/names.h"
 #include "server/batcher.h"
+#include "server/limits.h"
 #include "server/metrics.h"
 #include "server/session_manager.h"
 #include "server/status_util.h"
@@ -337,6 +341,72 @@ TEST(StatusUtilTest, ScrubsAbsolutePathsAndKeepsTheCode) {
             grpc::StatusCode::FAILED_PRECONDITION);
   EXPECT_TRUE(ToGrpcStatus(absl::OkStatus()).ok());
   EXPECT_EQ(FromGrpcCode(grpc::StatusCode::UNAVAILABLE), absl::StatusCode::kUnavailable);
+}
+
+// Issue 12: a model named like a path was answered with another name.
+TEST(StatusUtilTest, QuotedClientValuesAreKeptAndServerPathsStillScrubbed) {
+  absl::Status bad = ValidateName("model", "/etc/passwd");
+  EXPECT_EQ(bad.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(ToGrpcStatus(bad).error_message(),
+            "model name '/etc/passwd' is not valid: use only letters, digits, '_', '-' and '.'");
+  // A prefix keeps the quoted range; the server's path around it goes.
+  absl::Status prefixed =
+      PrefixStatus("reading /srv/models/m/1/manifest.json: ",
+                   QuotingError(absl::StatusCode::kNotFound, "the model knows no task '",
+                                "/a/b c", "'"));
+  EXPECT_EQ(prefixed.code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(ClientMessage(prefixed), "reading manifest.json: the model knows no task '/a/b c'");
+  // A status rebuilt without its payload is scrubbed whole (never a leak).
+  EXPECT_EQ(ClientMessage(absl::NotFoundError(prefixed.message())),
+            "reading manifest.json: the model knows no task 'b c'");
+  // Quoted values cannot close their quotes; a forged payload is ignored.
+  EXPECT_EQ(QuoteForMessage("x' /srv/y"), "x\\x27 /srv/y");
+  absl::Status forged = absl::InternalError("cannot open /srv/secret/file");
+  forged.SetPayload(kQuotedValuesPayload, absl::Cord("0-999,5-2,x-y"));
+  EXPECT_EQ(ClientMessage(forged), "cannot open file");
+}
+
+// Issue 12: from about 8,000 characters a status no longer fitted a default
+// client's 8 KiB metadata limit (RESOURCE_EXHAUSTED, connection torn down).
+TEST(StatusUtilTest, ClientMessagesAreShortWhateverTheRequestHeld) {
+  const std::string huge(100000, 'm');
+  absl::Status not_valid = ValidateName("model", huge);
+  EXPECT_EQ(not_valid.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_LT(not_valid.message().size(), 300u) << not_valid.message();
+  EXPECT_NE(not_valid.message().find("(100000 characters)"), std::string::npos);
+  // Whatever a message holds, a client gets at most kMaxClientMessageBytes.
+  grpc::Status cut = ToGrpcStatus(absl::NotFoundError(huge));
+  EXPECT_EQ(cut.error_code(), grpc::StatusCode::NOT_FOUND);
+  EXPECT_LE(cut.error_message().size(), kMaxClientMessageBytes);
+  EXPECT_NE(cut.error_message().find("message cut, 100000 bytes"), std::string::npos);
+  EXPECT_EQ(ClientMessage(absl::NotFoundError("short")), "short");
+}
+
+TEST(LimitsTest, CountsAreResourceExhaustedAndBadValuesInvalid) {
+  RequestLimits limits;
+  EXPECT_EQ(limits.max_instructions, 16);
+  EXPECT_EQ(limits.max_instruction_bytes, 512);
+  std::vector<std::string> instructions(16, std::string(512, 'i'));
+  EXPECT_TRUE(CheckInstructions(instructions, limits).ok());
+  instructions.push_back("one more");
+  absl::Status many = CheckInstructions(instructions, limits);
+  EXPECT_EQ(many.code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_NE(many.message().find("--max_instructions"), std::string::npos) << many;
+  instructions.assign(3, "ok");
+  instructions[2] = std::string(1 << 20, 'x');  // the 1 MB instruction of issue 12
+  absl::Status long_one = CheckInstructions(instructions, limits);
+  EXPECT_EQ(long_one.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(long_one.message().find("subtask instruction 2"), std::string::npos);
+  EXPECT_LT(long_one.message().size(), 400u);
+  EXPECT_TRUE(CheckTaskName(std::string(kMaxTaskNameBytes, 't')).ok());
+  absl::Status task = CheckTaskName(std::string(10000, 't'));
+  EXPECT_EQ(task.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_LT(task.message().size(), 300u);
+  EXPECT_EQ(CheckRoutingKey(std::string(kMaxRoutingKeyBytes + 1, 'k')).code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(CheckCount("episodes", 65, 64, "--max_episodes").code(),
+            absl::StatusCode::kResourceExhausted);
+  EXPECT_TRUE(CheckCount("episodes", 64, 64, "--max_episodes").ok());
 }
 
 }  // namespace
