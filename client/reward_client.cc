@@ -1,6 +1,10 @@
 #include "client/reward_client.h"
 
+#include <cctype>
 #include <condition_variable>
+#include <cstdlib>
+#include <fstream>
+#include <iterator>
 #include <mutex>
 #include <vector>
 
@@ -145,6 +149,19 @@ absl::Status CheckHealth(const std::shared_ptr<grpc::Channel>& channel, const Cl
   const int value = bytes.size() >= 2 && bytes[0] == 0x08 ? bytes[1] : 0;
   if (value == 1) return absl::OkStatus();
   return absl::UnavailableError(value == 2 ? "NOT_SERVING" : absl::StrCat("health status ", value));
+}
+
+absl::StatusOr<std::string> LoadAccessToken(const std::string& token_file) {
+  std::string token;
+  if (!token_file.empty()) {
+    std::ifstream in(token_file, std::ios::binary);
+    if (!in) return absl::NotFoundError(absl::StrCat("cannot read the token file ", token_file));
+    token.assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  } else if (const char* env = std::getenv("REDS_TOKEN"); env != nullptr) {
+    token = env;
+  }
+  while (!token.empty() && std::isspace(static_cast<unsigned char>(token.back()))) token.pop_back();
+  return token;
 }
 
 void PrepareContext(grpc::ClientContext* context, const ClientOptions& options,

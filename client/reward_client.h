@@ -38,6 +38,11 @@ struct ClientOptions {
 
 // The channel the options describe (insecure, TLS or mutual TLS).
 std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, const ClientOptions& options);
+// The access token of a command-line tool: the contents of `token_file`, or
+// $REDS_TOKEN when no file is given, trailing whitespace removed; "" for
+// none. NOT_FOUND / PERMISSION_DENIED when the file cannot be read.
+absl::StatusOr<std::string> LoadAccessToken(const std::string& token_file);
+
 // Deadline and access token of one call.
 void PrepareContext(grpc::ClientContext* context, const ClientOptions& options,
                     absl::Duration deadline);

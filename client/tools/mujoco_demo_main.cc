@@ -36,6 +36,7 @@
 #include "model/plot.h"
 #include "opencv2/imgproc.hpp"
 #include "opencv2/videoio.hpp"
+#include "client/reward_client.h"
 #include "reds/client.h"
 #include "sim/sim.h"
 
@@ -150,16 +151,11 @@ int Run() {
     options.use_tls = true;
     options.tls_root_certs = *ca;
   }
-  if (!absl::GetFlag(FLAGS_token_file).empty()) {
-    absl::StatusOr<std::string> token = ReadFile(absl::GetFlag(FLAGS_token_file));
-    if (!token.ok()) return Usage(std::string(token.status().message()));
-    options.access_token = *token;
-  } else if (const char* env = std::getenv("REDS_TOKEN"); env != nullptr) {
-    options.access_token = env;
-  }
-  while (!options.access_token.empty() && std::isspace(static_cast<unsigned char>(options.access_token.back()))) {
-    options.access_token.pop_back();
-  }
+  // reds/client.h takes the token itself; the proto-level helper reads the
+  // file or $REDS_TOKEN as every command-line tool of the project does.
+  absl::StatusOr<std::string> token = LoadAccessToken(absl::GetFlag(FLAGS_token_file));
+  if (!token.ok()) return Usage(std::string(token.status().message()));
+  options.access_token = *std::move(token);
   absl::StatusOr<std::unique_ptr<client::Client>> connected =
       client::Client::Connect(absl::GetFlag(FLAGS_server), options);
   if (!connected.ok()) return Usage(std::string(connected.status().message()));

@@ -224,14 +224,12 @@ bool AddSecurity(ClientOptions* options) {
   if (!absl::GetFlag(FLAGS_tls_key).empty() && !read(absl::GetFlag(FLAGS_tls_key), &options->tls_client_key)) return false;
   options->use_tls |= !options->tls_client_cert.empty();
   options->tls_server_name = absl::GetFlag(FLAGS_tls_server_name);
-  if (!absl::GetFlag(FLAGS_token_file).empty()) {
-    if (!read(absl::GetFlag(FLAGS_token_file), &options->access_token)) return false;
-  } else if (const char* env = std::getenv("REDS_TOKEN"); env != nullptr) {
-    options->access_token = env;
+  absl::StatusOr<std::string> token = LoadAccessToken(absl::GetFlag(FLAGS_token_file));
+  if (!token.ok()) {
+    std::cerr << "reds-client: " << token.status().message() << "\n";
+    return false;
   }
-  while (!options->access_token.empty() && std::isspace(static_cast<unsigned char>(options->access_token.back()))) {
-    options->access_token.pop_back();
-  }
+  options->access_token = *std::move(token);
   return true;
 }
 
