@@ -110,9 +110,9 @@ if(REDS_BUILD_TESTS)
     "REDS_SERVER_BIN=$<TARGET_FILE:reds-server>"
     "REDS_BIN=$<TARGET_FILE:reds>")
   add_test(NAME python_client
-           COMMAND ${REDS_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/tests/reds_client_test.py -v)
+           COMMAND ${REDS_PYTHON} ${PROJECT_SOURCE_DIR}/tests/client/python/reds_client_test.py -v)
   add_test(NAME python_client_example
-           COMMAND ${REDS_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/tests/reward_wrapper_test.py -v)
+           COMMAND ${REDS_PYTHON} ${PROJECT_SOURCE_DIR}/tests/client/python/reward_wrapper_test.py -v)
   set_tests_properties(python_client python_client_example PROPERTIES
                        ENVIRONMENT "${reds_py_env}" TIMEOUT 180)
 endif()

@@ -15,7 +15,8 @@ import unittest
 import reds_client
 import server_fixture as fx
 
-_EXAMPLE = os.path.join(os.path.dirname(__file__), "..", "examples", "reward_wrapper.py")
+_EXAMPLE = os.path.join(os.path.dirname(__file__), "..", "..", "..", "client", "python", "examples",
+                        "reward_wrapper.py")
 _tmp = None
 _model = None
 _server = None
