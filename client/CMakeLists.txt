@@ -4,6 +4,7 @@
 # tools and tests. Installed as a CMake package (find_package(reds_client),
 # target reds::client) and a pkg-config file (reds_client.pc).
 find_package(gRPC CONFIG REQUIRED)
+include(GNUInstallDirs)  # before the first use of CMAKE_INSTALL_INCLUDEDIR below
 add_library(reds_client reward_client.cc lifecycle_client.cc session.cc)
 add_library(reds::client ALIAS reds_client)
 set_target_properties(reds_client PROPERTIES POSITION_INDEPENDENT_CODE ON EXPORT_NAME client)
@@ -36,7 +37,6 @@ if(REDS_BUILD_SIM)
 endif()
 
 # --- install: cmake --install BUILD --prefix PREFIX ---
-include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
 install(TARGETS reds_client reds_proto EXPORT reds_client_targets
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
