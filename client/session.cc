@@ -128,15 +128,17 @@ class StreamReactor : public grpc::ClientBidiReactor<v1::ScoreRequest, v1::Score
     done_cv_.wait(lock, [&] { return done_; });
   }
 
-  void Write(v1::ScoreRequest request) {
-    v1::ScoreRequest* next = nullptr;
+  // The request is shared, not copied: a session keeps its unanswered steps
+  // (frames included) for a replay after a reconnect.
+  void Write(std::shared_ptr<const v1::ScoreRequest> request) {
+    const v1::ScoreRequest* next = nullptr;
     {
       std::lock_guard<std::mutex> lock(mu_);
       if (done_) return;
       outgoing_.push_back(std::move(request));
       if (writing_) return;
       writing_ = true;
-      next = &outgoing_.front();
+      next = outgoing_.front().get();
     }
     StartWrite(next);
   }
@@ -180,7 +182,7 @@ class StreamReactor : public grpc::ClientBidiReactor<v1::ScoreRequest, v1::Score
 
   void OnWriteDone(bool ok) override {
     bool writes_done = false;
-    v1::ScoreRequest* next = nullptr;
+    const v1::ScoreRequest* next = nullptr;
     {
       std::lock_guard<std::mutex> lock(mu_);
       outgoing_.pop_front();
@@ -189,7 +191,7 @@ class StreamReactor : public grpc::ClientBidiReactor<v1::ScoreRequest, v1::Score
         return;  // the stream broke; OnDone follows
       }
       if (!outgoing_.empty()) {
-        next = &outgoing_.front();
+        next = outgoing_.front().get();
       } else if (half_closed_) {
         writes_done = true;
       } else {
@@ -229,7 +231,7 @@ class StreamReactor : public grpc::ClientBidiReactor<v1::ScoreRequest, v1::Score
   v1::ScoreResponse incoming_;
   std::mutex mu_;
   std::condition_variable cv_, done_cv_;
-  std::deque<v1::ScoreRequest> outgoing_;  // front = being written
+  std::deque<std::shared_ptr<const v1::ScoreRequest>> outgoing_;  // front = being written
   std::deque<v1::ScoreResponse> incoming_queue_;
   bool writing_ = false;
   bool half_closed_ = false;
@@ -252,12 +254,14 @@ class SessionImpl : public Session {
         options_(std::move(options)),
         public_options_(std::move(public_options)),
         config_(std::move(config)) {
-    v1::SessionStart* start = start_.mutable_start();
+    auto request = std::make_shared<v1::ScoreRequest>();
+    v1::SessionStart* start = request->mutable_start();
     FillModelSpec(config_, start->mutable_model());
     for (const std::string& c : config_.cameras) start->add_cameras(c);
     FillTask(config_, start->mutable_task());
     FillOptions(config_, start->mutable_options());
     start->set_routing_key(config_.routing_key);
+    start_ = std::move(request);
   }
 
   absl::Status Open(bool wait_for_ready, absl::Time deadline) {
@@ -331,23 +335,23 @@ class SessionImpl : public Session {
       return absl::FailedPreconditionError(
           absl::StrCat("max_in_flight = ", config_.max_in_flight, " steps are outstanding"));
     }
-    Pending step;
-    absl::Status built = ToStepFrames(frames, &step.frames);
-    if (!built.ok()) return built;
-    for (const v1::Frame& f : step.frames.frames()) {
-      if (info_.frame_size > 0 &&
-          (f.raw().height() != info_.frame_size || f.raw().width() != info_.frame_size)) {
+    // Shape checks on the views, before any pixel is copied.
+    for (const ImageView& view : frames) {
+      if (info_.frame_size > 0 && (view.height != info_.frame_size || view.width != info_.frame_size)) {
         return absl::InvalidArgumentError(absl::StrCat(
-            "frame is ", f.raw().height(), "x", f.raw().width(), " but the model takes ",
+            "frame is ", view.height, "x", view.width, " but the model takes ",
             info_.frame_size, "x", info_.frame_size));
       }
     }
-    if (static_cast<size_t>(step.frames.frames_size()) != info_.cameras.size() &&
-        !info_.cameras.empty()) {
+    if (frames.size() != info_.cameras.size() && !info_.cameras.empty()) {
       return absl::InvalidArgumentError(absl::StrCat(
-          "a step needs one frame per camera (", info_.cameras.size(), "), got ",
-          step.frames.frames_size()));
+          "a step needs one frame per camera (", info_.cameras.size(), "), got ", frames.size()));
     }
+    Pending step;
+    step.request = std::make_shared<v1::ScoreRequest>();
+    // The one copy of the pixels: caller memory -> the request.
+    absl::Status built = ToStepFrames(frames, step.request->mutable_step()->mutable_frames());
+    if (!built.ok()) return built;
     if (stream_ == nullptr || stream_->done()) {
       if (!config_.reconnect) {
         return stream_ == nullptr ? absl::FailedPreconditionError("the session is closed")
@@ -357,7 +361,7 @@ class SessionImpl : public Session {
       if (!reopened.ok()) return reopened;
     }
     step.index = next_step_++;
-    WriteStep(step);
+    WriteStep(&step);
     pending_.push_back(std::move(step));
     return absl::OkStatus();
   }
@@ -427,9 +431,9 @@ class SessionImpl : public Session {
       restarted_ = false;
       return Reopen(deadline, /*restart=*/false);
     }
-    v1::ScoreRequest reset;
-    reset.mutable_reset();
-    stream_->Write(reset);
+    auto reset = std::make_shared<v1::ScoreRequest>();
+    reset->mutable_reset();
+    stream_->Write(std::move(reset));
     last_sent_ = absl::Now();
     while (true) {
       bool timed_out = false;
@@ -463,15 +467,15 @@ class SessionImpl : public Session {
  private:
   struct Pending {
     int64_t index = 0;
-    v1::StepFrames frames;
+    // The step as sent (shared with the stream's write queue; rewritten
+    // only for a replay, when no stream holds it any more).
+    std::shared_ptr<v1::ScoreRequest> request;
     bool abandoned = false;  // its Step() call returned DEADLINE_EXCEEDED
   };
 
-  void WriteStep(const Pending& step) {
-    v1::ScoreRequest request;
-    request.mutable_step()->set_step_index(step.index);
-    *request.mutable_step()->mutable_frames() = step.frames;
-    stream_->Write(std::move(request));
+  void WriteStep(Pending* step) {
+    step->request->mutable_step()->set_step_index(step->index);
+    stream_->Write(step->request);
     last_sent_ = absl::Now();
   }
 
@@ -488,7 +492,7 @@ class SessionImpl : public Session {
     restarted_ = restart;
     for (Pending& step : pending_) {
       step.index = next_step_++;
-      WriteStep(step);
+      WriteStep(&step);
     }
     return absl::OkStatus();
   }
@@ -497,7 +501,7 @@ class SessionImpl : public Session {
   const ClientOptions options_;
   const Options public_options_;
   const SessionConfig config_;
-  v1::ScoreRequest start_;
+  std::shared_ptr<const v1::ScoreRequest> start_;
   std::unique_ptr<StreamReactor> stream_;
   SessionInfo info_;
   std::deque<Pending> pending_;
