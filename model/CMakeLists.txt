@@ -33,10 +33,19 @@ add_library(reds_model
   losses.cc
   trainer.cc
   reward_model.cc
-
+  fast_forward.cc
+  fast_kernels.cc
   evaluation.cc
 )
-target_link_libraries(reds_model PUBLIC reds_core PRIVATE ${TORCH_LIBRARIES})
+# The packed inference kernels; called only after a runtime CPU check
+# (FastForwardSupported), so the rest of the library stays portable.
+set_source_files_properties(fast_kernels.cc PROPERTIES COMPILE_OPTIONS
+  "-mavx512f;-O3;-Wno-maybe-uninitialized")  # GCC 12 false positives in avx512fintrin.h
+# LibTorch's intra-op pool is OpenMP (libgomp): the packed forward's
+# at::parallel_for is compiled against it (without -fopenmp it runs serially).
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+set_source_files_properties(fast_forward.cc PROPERTIES COMPILE_OPTIONS "${OpenMP_CXX_FLAGS}")
+target_link_libraries(reds_model PUBLIC reds_core PRIVATE ${TORCH_LIBRARIES} OpenMP::OpenMP_CXX)
 target_compile_options(reds_model PRIVATE ${TORCH_CXX_FLAGS})
 
 # The `reds` command line.

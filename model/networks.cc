@@ -246,6 +246,10 @@ RedsNetImpl::RedsNetImpl(const ArchitectureOptions& options,
 }
 
 torch::Tensor RedsNetImpl::EncodeFrames(const torch::Tensor& frames) {
+  return project_->forward(EncoderFeatures(frames));
+}
+
+torch::Tensor RedsNetImpl::EncoderFeatures(const torch::Tensor& frames) {
   torch::Tensor tokens;  // (N, T, W)
   if (encoder_->frozen()) {
     torch::NoGradGuard no_grad;
@@ -268,7 +272,7 @@ torch::Tensor RedsNetImpl::EncodeFrames(const torch::Tensor& frames) {
     }
     flat = tokens.flatten(1);
   }
-  return project_->forward(flat);
+  return flat;
 }
 
 torch::Tensor RedsNetImpl::Temporal(const torch::Tensor& tokens, const torch::Tensor& pad) {
@@ -363,7 +367,9 @@ torch::Tensor FramesToTensor(const std::vector<cv::Mat>& frames) {
       }
     }
   }
-  return bytes.permute({0, 3, 1, 2}).to(torch::kFloat32).div_(255.0f).contiguous();
+  // (N, 3, H, W) as a view of the (N, H, W, 3) bytes: channels-last memory,
+  // the layout the convolutions run in, so no copy turns it around.
+  return bytes.permute({0, 3, 1, 2}).to(torch::kFloat32).div_(255.0f);
 }
 
 absl::Status SaveWeights(RedsNet& net, const std::string& path) {

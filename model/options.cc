@@ -21,7 +21,8 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     patience, seed, threads, log_every, init_model)
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(InferenceOptions, eta, advance_percentile,
-                                                failure_percentile, failure_patience, calibration)
+                                                failure_percentile, failure_patience, calibration,
+                                                weight_precision)
 
 nlohmann::json ToJson(const ArchitectureOptions& options) { return options; }
 nlohmann::json ToJson(const TrainOptions& options) { return options; }
@@ -161,6 +162,9 @@ absl::Status Validate(const InferenceOptions& o) {
   if (o.failure_patience < 1) return Invalid("failure_patience must be >= 1");
   if (o.calibration != "validation" && o.calibration != "fixed") {
     return Invalid("calibration must be validation or fixed");
+  }
+  if (o.weight_precision != "fp32" && o.weight_precision != "bf16") {
+    return Invalid("weight_precision must be fp32 or bf16");
   }
   return absl::OkStatus();
 }

@@ -117,6 +117,11 @@ struct InferenceOptions {
   // values above being the fallback; "fixed": use them as given (the
   // paper's rule: 75 / 75 / 1).
   std::string calibration = "validation";
+  // Weights of the packed small-batch serving forward (docs/BENCHMARKS.md):
+  // "fp32" (equal to the training forward to ~1e-5) or "bf16" (half the bytes
+  // per step; activations and sums stay fp32). RewardModel::Load may
+  // override it.
+  std::string weight_precision = "fp32";
 };
 
 // The named settings of `reds train --preset` and of the Train RPC:

@@ -18,6 +18,7 @@
 #include "glog/logging.h"
 #include "model/artefact.h"
 #include "model/file_util.h"
+#include "model/internal/fast_forward.h"
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
 #include "model/names.h"
@@ -90,10 +91,18 @@ struct StreamSession::State {
   std::optional<SubtaskCursor> cursor;
 };
 
+// Batches of at most this many temporal rows (windows x K x C) run the packed
+// forward; larger ones LibTorch's (BLAS GEMMs win there; docs/BENCHMARKS.md).
+constexpr int64_t kPackedMaxRows = 64;
+// Larger batches are cut into forwards of at most this many windows, so the
+// activations stay in the caches (batch 256 in one call ran at 60 % of batch
+// 32's rate).
+constexpr int64_t kMaxWindowsPerForward = 32;
+
 class RewardModelImpl : public RewardModel {
  public:
-  RewardModelImpl(RedsNet net, ModelManifest manifest)
-      : net_(std::move(net)), manifest_(std::move(manifest)) {
+  RewardModelImpl(RedsNet net, ModelManifest manifest, std::unique_ptr<FastForward> fast)
+      : net_(std::move(net)), manifest_(std::move(manifest)), fast_(std::move(fast)) {
     net_->eval();
     for (const TaskInfo& task : manifest_.tasks) {
       auto subtasks = BuildSubtasks(task.instructions);
@@ -109,6 +118,9 @@ class RewardModelImpl : public RewardModel {
   }
 
   const ModelManifest& manifest() const override { return manifest_; }
+  std::string serving_forward() const override {
+    return fast_ ? absl::StrCat("packed ", WeightPrecisionName(fast_->precision())) : "libtorch";
+  }
 
   absl::StatusOr<std::shared_ptr<const Subtasks>> TaskSubtasks(
       const std::string& task) const override {
@@ -190,7 +202,7 @@ class RewardModelImpl : public RewardModel {
       for (int64_t t = 0; t < t_count; ++t) {
         for (const cv::Mat& m : frames[static_cast<size_t>(t)]) batch.push_back(m);
         if (static_cast<int>(batch.size()) >= batch_size * c || t + 1 == t_count) {
-          chunks.push_back(net_->EncodeFrames(FramesToTensor(batch)));
+          chunks.push_back(Encode(FramesToTensor(batch)));
           batch.clear();
         }
       }
@@ -217,7 +229,7 @@ class RewardModelImpl : public RewardModel {
           }
         }
         torch::Tensor windows = tokens.index_select(0, index.flatten()).view({b, k, c, -1});
-        torch::Tensor temporal = net_->Temporal(windows, pad);
+        torch::Tensor temporal = RunTemporal(windows, pad);
         std::vector<StepScore> scores =
             Finish(temporal, impl, [&cursor](int64_t, StepScore& s) {
               if (cursor.has_value()) {
@@ -286,7 +298,7 @@ class RewardModelImpl : public RewardModel {
     try {
       torch::InferenceMode guard;
       auto start = std::chrono::steady_clock::now();
-      torch::Tensor tokens = net_->EncodeFrames(FramesToTensor(frames));  // (n*C, D)
+      torch::Tensor tokens = Encode(FramesToTensor(frames));  // (n*C, D)
       const int64_t d = tokens.size(1);
       tokens = tokens.view({static_cast<int64_t>(valid.size()), c, d});
       const double encode_ms = MsSince(start);
@@ -315,7 +327,7 @@ class RewardModelImpl : public RewardModel {
         parts.push_back(p.step_tokens);
         windows.push_back(torch::stack(parts, 0));  // (K, C, D)
       }
-      torch::Tensor temporal = net_->Temporal(torch::stack(windows, 0), pad);
+      torch::Tensor temporal = RunTemporal(torch::stack(windows, 0), pad);
       // All sessions of one call may use different subtask sets: score each
       // group of sessions sharing a set together.
       std::vector<bool> done(static_cast<size_t>(b), false);
@@ -376,6 +388,28 @@ class RewardModelImpl : public RewardModel {
   RedsNet net() const { return net_; }
 
  private:
+  bool UsePacked(int64_t rows) const { return fast_ != nullptr && rows <= kPackedMaxRows; }
+
+  // Frames (N, 3, S, S) -> tokens (N, D).
+  torch::Tensor Encode(const torch::Tensor& pixels) const {
+    if (!UsePacked(pixels.size(0))) return net_->EncodeFrames(pixels);
+    return fast_->Project(net_->EncoderFeatures(pixels));
+  }
+
+  // As RedsNet::Temporal, packed for small batches, in slices of at most
+  // kMaxWindowsPerForward windows for large ones.
+  torch::Tensor RunTemporal(const torch::Tensor& windows, const torch::Tensor& pad) const {
+    const int64_t b = windows.size(0), rows_per_window = windows.size(1) * windows.size(2);
+    if (UsePacked(b * rows_per_window)) return fast_->Temporal(windows, pad);
+    if (b <= kMaxWindowsPerForward) return net_->Temporal(windows, pad);
+    std::vector<torch::Tensor> parts;
+    for (int64_t begin = 0; begin < b; begin += kMaxWindowsPerForward) {
+      const int64_t n = std::min(kMaxWindowsPerForward, b - begin);
+      parts.push_back(net_->Temporal(windows.narrow(0, begin, n), pad.narrow(0, begin, n)));
+    }
+    return torch::cat(parts, 0);
+  }
+
   // `error` for every valid step of a failed ScoreStreamSteps call, and as
   // the call's status.
   static absl::Status FailSteps(const absl::Status& error, const std::vector<size_t>& valid,
@@ -420,7 +454,10 @@ class RewardModelImpl : public RewardModel {
       chosen[static_cast<size_t>(i)] = s.subtask;
     }
     torch::Tensor z = subtasks.z().index_select(0, torch::tensor(chosen, torch::kInt64));
-    torch::Tensor reward = net_->Reward(temporal, z).contiguous();  // (B)
+    torch::Tensor reward =
+        (UsePacked(temporal.size(0) * temporal.size(1)) ? fast_->Reward(temporal, z)
+                                                        : net_->Reward(temporal, z))
+            .contiguous();  // (B)
     auto reward_a = reward.accessor<float, 1>();
     for (int64_t i = 0; i < b; ++i) {
       StepScore& s = out[static_cast<size_t>(i)];
@@ -432,6 +469,7 @@ class RewardModelImpl : public RewardModel {
 
   mutable RedsNet net_;  // forward in eval mode does not modify it
   ModelManifest manifest_;
+  std::unique_ptr<FastForward> fast_;  // packed small-batch forward, or null
   std::vector<std::pair<std::string, std::shared_ptr<SubtasksImpl>>> task_subtasks_;
 };
 
@@ -487,10 +525,28 @@ absl::StatusOr<StepScore> StreamSession::Step(const StepFrames& frames) {
 // Loading and saving.
 
 absl::StatusOr<std::shared_ptr<const RewardModel>> MakeRewardModel(RedsNet net,
-                                                                   ModelManifest manifest) {
+                                                                   ModelManifest manifest,
+                                                                   const LoadOptions& options) {
   try {
+    std::unique_ptr<FastForward> fast;
+    if (options.packed_forward || !options.weight_precision.empty()) {
+      ASSIGN_OR_RETURN(WeightPrecision precision,
+                       ParseWeightPrecision(options.weight_precision.empty()
+                                                ? manifest.inference.weight_precision
+                                                : options.weight_precision));
+      net->eval();
+      auto packed = FastForward::Create(*net, precision);
+      if (packed.ok()) {
+        fast = *std::move(packed);
+      } else if (precision == WeightPrecision::kBFloat16 ||
+                 packed.status().code() != absl::StatusCode::kFailedPrecondition) {
+        // bf16 weights exist only in the packed forward: refuse rather than
+        // serve something else than what was asked for.
+        return packed.status();
+      }
+    }
     return std::shared_ptr<const RewardModel>(
-        std::make_shared<RewardModelImpl>(std::move(net), std::move(manifest)));
+        std::make_shared<RewardModelImpl>(std::move(net), std::move(manifest), std::move(fast)));
   } catch (const c10::Error& e) {
     return absl::InternalError(absl::StrCat("model does not run: ", e.what_without_backtrace()));
   } catch (const std::exception& e) {
@@ -542,13 +598,14 @@ absl::StatusOr<RedsNet> LoadNet(const std::string& dir, ModelManifest* manifest)
   return *net;
 }
 
-absl::StatusOr<std::shared_ptr<const RewardModel>> RewardModel::Load(const std::string& dir) {
+absl::StatusOr<std::shared_ptr<const RewardModel>> RewardModel::Load(const std::string& dir,
+                                                                     const LoadOptions& options) {
   // The boundary of the model library's loading (files, LibTorch): nothing
   // thrown below leaves it.
   try {
     ModelManifest manifest;
     ASSIGN_OR_RETURN(RedsNet net, LoadNet(dir, &manifest));
-    return MakeRewardModel(std::move(net), std::move(manifest));
+    return MakeRewardModel(std::move(net), std::move(manifest), options);
   } catch (const c10::Error& e) {
     return absl::DataLossError(absl::StrCat("model cannot be loaded: ", e.what_without_backtrace()));
   } catch (const std::exception& e) {

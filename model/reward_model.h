@@ -116,16 +116,34 @@ struct SessionOptions {
 
 class StreamSession;
 
+// How a model is prepared for serving when it is loaded.
+struct LoadOptions {
+  // Small batches (stream steps, a few sessions) run a packed forward of the
+  // temporal model and head (weights packed once here). false: LibTorch's
+  // forward for every batch, the reference the benchmarks compare against.
+  // Without AVX-512F the packed forward is off whatever this says.
+  bool packed_forward = true;
+  // The packed forward's weights: "" = the manifest's
+  // inference.weight_precision, else "fp32" or "bf16" (INVALID_ARGUMENT
+  // otherwise; FAILED_PRECONDITION for "bf16" on a CPU without AVX-512F,
+  // where it cannot be served).
+  std::string weight_precision;
+};
+
 class RewardModel {
  public:
   // Loads and verifies an artefact folder (format version, checksums).
   // NOT_FOUND if missing; DATA_LOSS for truncated or corrupt files;
   // FAILED_PRECONDITION for an unsupported format version; INVALID_ARGUMENT
   // for a malformed manifest.
-  static absl::StatusOr<std::shared_ptr<const RewardModel>> Load(const std::string& dir);
+  static absl::StatusOr<std::shared_ptr<const RewardModel>> Load(const std::string& dir,
+                                                                 const LoadOptions& options = {});
 
   virtual ~RewardModel() = default;
   virtual const ModelManifest& manifest() const = 0;
+  // The forward that serves small batches: "packed fp32", "packed bf16" or
+  // "libtorch" (LoadOptions).
+  virtual std::string serving_forward() const = 0;
   const ArchitectureOptions& architecture() const { return manifest().architecture; }
   int window() const { return architecture().window; }
   int num_cameras() const { return static_cast<int>(architecture().cameras.size()); }

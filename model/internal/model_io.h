@@ -25,8 +25,9 @@ absl::StatusOr<RedsNet> LoadNet(const std::string& dir, ModelManifest* manifest)
 // Wraps a network (switched to eval mode) as an immutable RewardModel. The
 // network must not be modified afterwards. INTERNAL if the network fails on
 // the manifest's tasks.
-absl::StatusOr<std::shared_ptr<const RewardModel>> MakeRewardModel(RedsNet net,
-                                                                   ModelManifest manifest);
+// `options` choose the packed small-batch forward (reward_model.h).
+absl::StatusOr<std::shared_ptr<const RewardModel>> MakeRewardModel(
+    RedsNet net, ModelManifest manifest, const LoadOptions& options = {});
 
 // The RewardModel's network (for the trainer's validation and tests).
 RedsNet NetworkOf(const RewardModel& model);

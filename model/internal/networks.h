@@ -106,6 +106,9 @@ class RedsNetImpl : public torch::nn::Module {
   // Frames -> per-frame tokens for the temporal model, before camera and
   // position embeddings: (N, 3, S, S) in [0, 1] -> (N, D).
   torch::Tensor EncodeFrames(const torch::Tensor& frames);
+  // EncodeFrames before the projection: (N, 3, S, S) -> (N, in), `in` being
+  // project's input width (pooled or flattened encoder tokens).
+  torch::Tensor EncoderFeatures(const torch::Tensor& frames);
 
   // Temporal model over windows of frame tokens.
   // tokens: (B, K, C, D) frame tokens of K steps x C cameras;
@@ -149,7 +152,8 @@ TORCH_MODULE(RedsNet);
 absl::StatusOr<RedsNet> BuildRedsNet(const ArchitectureOptions& options,
                                      const std::string& encoder_path_override = "");
 
-// RGB uint8 frames (CV_8UC3, size S x S) -> (N, 3, S, S) float in [0, 1].
+// RGB uint8 frames (CV_8UC3, size S x S) -> (N, 3, S, S) float in [0, 1], in
+// channels-last memory (a permuted view; call .contiguous() for NCHW).
 torch::Tensor FramesToTensor(const std::vector<cv::Mat>& frames);
 
 // Saves / loads the trainable state (parameters and buffers, excluding a

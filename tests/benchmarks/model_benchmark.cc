@@ -7,7 +7,7 @@
 //     the weight bytes a batch-1 window must read.
 // Prints a Markdown table (docs/BENCHMARKS.md has the command and results).
 //
-//   model_benchmark [--threads N] [--preset paper|reference] [--seconds S]
+//   model_benchmark [--threads N] [--preset paper|reference] [--seconds S] [--forwards_only 1]
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -109,6 +109,84 @@ std::vector<StepFrames> RandomEpisode(const ArchitectureOptions& a, int steps) {
   return frames;
 }
 
+// The serving forwards side by side on one model: LibTorch's (the training
+// forward), the packed one with fp32 weights and with bf16 weights
+// (model/internal/fast_forward.h). Per stream step: time, the bound set by
+// reading the temporal weights once at the measured triad bandwidth, and the
+// split between the frame encoder and the rest; then stream steps of 8 and 32
+// sessions and ScoreEpisode at batch 1, 32, 256; and how far each forward's
+// rewards are from LibTorch's on the same 64-step episode.
+void ForwardRows(const std::string& model_dir, const Flops& flops, double bandwidth, double peak,
+                 double seconds, const std::vector<StepFrames>& episode) {
+  struct Variant {
+    const char* name;
+    LoadOptions options;
+  };
+  std::vector<Variant> variants = {{"libtorch", {false, ""}},
+                                   {"packed fp32", {true, "fp32"}},
+                                   {"packed bf16", {true, "bf16"}}};
+  const double weight_bytes = flops.temporal_parameters * 4.0;
+  std::printf("### Serving forwards (same model, same run)\n\n");
+  std::printf("| forward | stream step | steps/s | encoder | rest | fp32 weight-read bound | time / bound |"
+              " 8 sessions | 32 sessions | ScoreEpisode b1 | b32 | b256 | max abs reward diff vs libtorch |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+  std::vector<float> reference;
+  const double bound_ms = weight_bytes / bandwidth * 1e3;
+  for (const Variant& v : variants) {
+    auto loaded = RewardModel::Load(model_dir, v.options);
+    if (!loaded.ok()) {
+      std::printf("| %s | not available: %s |\n", v.name, std::string(loaded.status().message()).c_str());
+      continue;
+    }
+    std::shared_ptr<const RewardModel> model = *loaded;
+    auto subtasks = *model->TaskSubtasks("synthetic_push");
+    // Accuracy: one 64-step episode streamed step by step.
+    std::vector<float> rewards;
+    {
+      auto session = StreamSession::Create(model, subtasks);
+      for (int t = 0; t < 64; ++t) rewards.push_back(session->Step(episode[static_cast<size_t>(t)])->reward);
+    }
+    if (reference.empty()) reference = rewards;
+    double diff = 0;
+    for (size_t i = 0; i < rewards.size(); ++i) diff = std::max(diff, std::abs(double(rewards[i]) - reference[i]));
+    auto session = StreamSession::Create(model, subtasks);
+    size_t t = 0;
+    ScoreTiming timing;
+    int timed = 0;
+    const double rate = Rate(seconds, [&] {
+      std::vector<RewardModel::StreamStep> steps = {{session.get(), &episode[t++ % episode.size()]}};
+      std::vector<absl::StatusOr<StepScore>> results;
+      CHECK(model->ScoreStreamSteps(steps, &results, &timing).ok());
+      ++timed;
+    });
+    auto sessions_rate = [&](int n) {
+      std::vector<std::unique_ptr<StreamSession>> sessions;
+      for (int i = 0; i < n; ++i) sessions.push_back(StreamSession::Create(model, subtasks));
+      std::vector<RewardModel::StreamStep> steps;
+      for (int i = 0; i < n; ++i) steps.push_back({sessions[static_cast<size_t>(i)].get(), &episode[static_cast<size_t>(i)]});
+      std::vector<absl::StatusOr<StepScore>> results;
+      return n * Rate(seconds, [&] { CHECK(model->ScoreStreamSteps(steps, &results).ok()); });
+    };
+    const double s8 = sessions_rate(8), s32 = sessions_rate(32);
+    double episode_rate[3];
+    const int batches[3] = {1, 32, 256};
+    for (int i = 0; i < 3; ++i) {
+      const int steps = batches[i] == 1 ? 32 : 256;
+      std::vector<StepFrames> part(episode.begin(), episode.begin() + steps);
+      episode_rate[i] = steps * Rate(seconds, [&] { CHECK(model->ScoreEpisode(part, *subtasks, batches[i]).ok()); });
+    }
+    const double step_ms = 1e3 / rate;
+    std::printf("| %s | %.3f ms | %.0f | %.3f ms | %.3f ms | %.3f ms | %.2f | %.0f steps/s | %.0f steps/s |"
+                " %.0f windows/s | %.0f | %.0f | %.1e |\n",
+                v.name, step_ms, rate, timing.encode_ms / timed, timing.temporal_ms / timed, bound_ms,
+                step_ms / bound_ms, s8, s32, episode_rate[0], episode_rate[1], episode_rate[2], diff);
+  }
+  const double window_flops = flops.temporal_per_window + flops.encoder_per_frame;
+  std::printf("\n(one window = %.1f MFLOP; at the measured %.1f GFLOP/s peak a batched window needs at"
+              " least %.3f ms, i.e. at most %.0f windows/s)\n\n",
+              window_flops / 1e6, peak / 1e9, window_flops / peak * 1e3, peak / window_flops);
+}
+
 // One and two cameras side by side, same run: a stream step, ScoreEpisode at
 // batch 32 and training (batch 32, canonical pool 64: the quick preset's
 // estimator) on a two-camera synthetic dataset. Two cameras double the
@@ -174,11 +252,13 @@ int Main(int argc, char** argv) {
   std::string preset = "paper";
   double seconds = 3.0;
   bool no_tune = false;
+  bool forwards_only = false;
   for (int i = 1; i + 1 < argc; i += 2) {
     if (!std::strcmp(argv[i], "--no_tune_allocator")) no_tune = std::atoi(argv[i + 1]) != 0;
     if (!std::strcmp(argv[i], "--threads")) threads = std::atoi(argv[i + 1]);
     if (!std::strcmp(argv[i], "--preset")) preset = argv[i + 1];
     if (!std::strcmp(argv[i], "--seconds")) seconds = std::atof(argv[i + 1]);
+    if (!std::strcmp(argv[i], "--forwards_only")) forwards_only = std::atoi(argv[i + 1]) != 0;
   }
   torch::set_num_threads(threads);
   FLAGS_logtostderr = true;
@@ -219,9 +299,14 @@ int Main(int argc, char** argv) {
   std::printf("| fp32 matmul 512^3 | %.1f GFLOP/s |\n| fp32 matmul 1024^3 | %.1f GFLOP/s |\n", mm512 / 1e9, mm1024 / 1e9);
   std::printf("| memory bandwidth (triad) | %.1f GB/s |\n\n", bandwidth / 1e9);
 
+  const std::vector<StepFrames> episode = RandomEpisode(arch, 256);
+  ForwardRows(tmp + "/model", flops, bandwidth, peak, seconds, episode);
+  if (forwards_only) {
+    std::filesystem::remove_all(tmp);
+    return 0;
+  }
   std::printf("| workload | rate | achieved | machine | ratio |\n|---|---|---|---|---|\n");
   // Scoring episodes: each frame encoded once, one window per step.
-  const std::vector<StepFrames> episode = RandomEpisode(arch, 256);
   for (int batch : {1, 32, 256}) {
     const int steps = batch == 1 ? 32 : 256;
     std::vector<StepFrames> part(episode.begin(), episode.begin() + steps);

@@ -1,0 +1,92 @@
+// Internal: an inference-only forward of RedsNet's projection, temporal model
+// and reward head for small batches (stream steps, a few sessions), on weights
+// packed once when a model is loaded.
+//
+// Why: at batch 1 a stream step multiplies 4-12 rows by 12 M weights. Every
+// LibTorch Linear then re-packs its weight matrix for the BLAS kernel and pays
+// per-op dispatch; the step reads the weights several times over and spends
+// most of its time in bookkeeping. Here every Linear's weights are stored once
+// in 32-column panels (k-major inside a panel), so one pass streams each weight
+// exactly once per call at the memory system's rate, with bias and ReLU fused
+// into the store. Attention over <= 12 tokens, LayerNorm and residuals are
+// plain loops. The convolutional encoder stays in LibTorch (oneDNN).
+//
+// Equal to RedsNetImpl::Temporal / Reward / EncodeFrames' projection to about
+// 1e-5 in fp32 (summation order differs); with bf16 weights (activations and
+// accumulation stay fp32) to the tolerance stated in docs/BENCHMARKS.md.
+// Needs AVX-512F; Create() says why it cannot be used otherwise, and callers
+// then keep the LibTorch forward. Immutable after Create(); every method may
+// run concurrently from many threads (each uses LibTorch's intra-op pool).
+#ifndef REDS_MODEL_INTERNAL_FAST_FORWARD_H_
+#define REDS_MODEL_INTERNAL_FAST_FORWARD_H_
+
+#include <torch/torch.h>
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "model/internal/networks.h"
+
+namespace reds {
+
+enum class WeightPrecision { kFloat32, kBFloat16 };
+
+// "fp32" | "bf16"; INVALID_ARGUMENT otherwise.
+absl::StatusOr<WeightPrecision> ParseWeightPrecision(const std::string& name);
+const char* WeightPrecisionName(WeightPrecision precision);
+
+// True when this CPU runs the packed kernels (AVX-512F).
+bool FastForwardSupported();
+// Tests: false makes FastForwardSupported() say no (a CPU without AVX-512F);
+// true restores the real answer.
+void SetFastForwardSupportedForTesting(bool supported);
+
+class FastForward {
+ public:
+  // Packs `net`'s weights (copied: the network may be trained on afterwards
+  // without changing this forward). FAILED_PRECONDITION when the CPU lacks
+  // AVX-512F, UNIMPLEMENTED for an architecture it does not cover.
+  static absl::StatusOr<std::unique_ptr<FastForward>> Create(RedsNetImpl& net,
+                                                             WeightPrecision precision);
+  ~FastForward();
+
+  WeightPrecision precision() const { return precision_; }
+  // Bytes of packed weights one Temporal + Reward call reads.
+  int64_t weight_bytes() const;
+
+  // Encoder features -> frame tokens: (N, in) -> (N, D).
+  torch::Tensor Project(const torch::Tensor& features) const;
+  // As RedsNetImpl::Temporal: tokens (B, K, C, D), pad (B, K) -> (B, K*C, D).
+  torch::Tensor Temporal(const torch::Tensor& tokens, const torch::Tensor& pad) const;
+  // As RedsNetImpl::Reward: temporal (B, L, D), z (B, D) -> (B).
+  torch::Tensor Reward(const torch::Tensor& temporal, const torch::Tensor& z) const;
+
+  struct Linear;  // packed weights of one torch::nn::Linear (fast_forward.cc)
+  class Arena;    // the block holding every Linear's packed weights
+
+ private:
+  struct Block {
+    std::vector<float> ln1_w, ln1_b, ln2_w, ln2_b;  // (D)
+    std::unique_ptr<Linear> qkv, proj, fc1, fc2;
+  };
+  FastForward() = default;
+
+  WeightPrecision precision_ = WeightPrecision::kFloat32;
+  int dim_ = 0, heads_ = 0, window_ = 0, cameras_ = 0;
+  bool transformer_ = true;
+  std::vector<float> camera_emb_;  // (C, D)
+  std::vector<float> time_pos_;    // (K, D)
+  std::unique_ptr<Linear> project_;
+  std::vector<Block> blocks_;
+  std::unique_ptr<Linear> mlp1_, mlp2_;  // the no-transformer ablation
+  std::vector<float> lnf_w_, lnf_b_;
+  std::unique_ptr<Linear> head1_, head2_;
+  std::unique_ptr<Arena> arena_;
+};
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_INTERNAL_FAST_FORWARD_H_

@@ -1,0 +1,239 @@
+// The packed serving forward (model/internal/fast_forward.h) against
+// LibTorch's: projection, temporal model and reward head on random networks
+// of 1-3 cameras, padded windows and many windows at once; whole models
+// (stream steps of many sessions, ScoreEpisode) on a trained model; bf16
+// weights within their documented tolerance; load options and their errors.
+#include "model/internal/fast_forward.h"
+
+#include <torch/torch.h>
+
+#include <string>
+#include <vector>
+
+#include "gtest/gtest.h"
+#include "model/internal/model_io.h"
+#include "model/internal/networks.h"
+#include "model/reward_model.h"
+#include "tests/model/testing_util.h"
+
+namespace reds {
+namespace {
+
+using testutil::ColourDataOptions;
+using testutil::FreshTempDir;
+using testutil::MakeColourEpisode;
+using testutil::TinyArchitecture;
+using testutil::TinyManifest;
+
+// Every parameter (LayerNorm gains and biases included) drawn at random, so
+// no term of the forward hides behind an initial value of 0 or 1.
+RedsNet RandomNet(const ArchitectureOptions& arch, uint64_t seed) {
+  torch::manual_seed(seed);
+  auto net = BuildRedsNet(arch);
+  CHECK(net.ok()) << net.status();
+  torch::NoGradGuard no_grad;
+  for (auto& p : (*net)->parameters()) p.copy_(torch::randn_like(p) * 0.2);
+  (*net)->eval();
+  return *net;
+}
+
+double MaxDiff(const torch::Tensor& a, const torch::Tensor& b) {
+  return (a - b).abs().max().item<double>();
+}
+
+// Windows of B steps x K x C tokens with every left-padding length 0..K-1.
+struct Windows {
+  torch::Tensor tokens;  // (B, K, C, D)
+  torch::Tensor pad;     // (B, K)
+};
+Windows RandomWindows(int b, int k, int c, int d, uint64_t seed) {
+  torch::manual_seed(seed);
+  Windows w{torch::randn({b, k, c, d}), torch::zeros({b, k}, torch::kBool)};
+  for (int i = 0; i < b; ++i) {
+    for (int j = 0; j < i % k; ++j) w.pad[i][j] = true;
+  }
+  return w;
+}
+
+class PackedForwardTest : public ::testing::TestWithParam<int> {  // cameras
+ protected:
+  void SetUp() override {
+    if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  }
+};
+
+TEST_P(PackedForwardTest, TemporalRewardAndProjectionEqualLibTorch) {
+  const int cameras = GetParam();
+  std::vector<std::string> names = {"front", "wrist", "side"};
+  ArchitectureOptions arch =
+      TinyArchitecture(16, std::vector<std::string>(names.begin(), names.begin() + cameras));
+  arch.layers = 2;
+  arch.embed_dim = arch.text_dim = 48;  // not a multiple of the 32-column panel
+  arch.heads = 3;
+  RedsNet net = RandomNet(arch, 7);
+  auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
+  ASSERT_TRUE(fast.ok()) << fast.status();
+  torch::InferenceMode guard;
+  for (int b : {1, 3, 17}) {
+    Windows w = RandomWindows(b, arch.window, cameras, arch.embed_dim, 100 + b);
+    torch::Tensor expected = net->Temporal(w.tokens, w.pad);
+    torch::Tensor got = (*fast)->Temporal(w.tokens, w.pad);
+    ASSERT_EQ(got.sizes(), expected.sizes());
+    EXPECT_LT(MaxDiff(got, expected), 1e-5) << "batch " << b;
+    torch::Tensor z = torch::randn({b, arch.embed_dim});
+    EXPECT_LT(MaxDiff((*fast)->Reward(expected, z), net->Reward(expected, z)), 1e-5) << "batch " << b;
+  }
+  torch::Tensor frames = torch::rand({5, 3, 16, 16});
+  torch::Tensor features = net->EncoderFeatures(frames);
+  EXPECT_LT(MaxDiff((*fast)->Project(features), net->EncodeFrames(frames)), 1e-5);
+}
+
+INSTANTIATE_TEST_SUITE_P(Cameras, PackedForwardTest, ::testing::Values(1, 2, 3));
+
+TEST(PackedForwardAblationTest, PerFrameMlpEqualsLibTorch) {
+  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  ArchitectureOptions arch = TinyArchitecture();
+  arch.use_transformer = false;
+  RedsNet net = RandomNet(arch, 3);
+  auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
+  ASSERT_TRUE(fast.ok()) << fast.status();
+  torch::InferenceMode guard;
+  Windows w = RandomWindows(4, arch.window, 1, arch.embed_dim, 5);
+  EXPECT_LT(MaxDiff((*fast)->Temporal(w.tokens, w.pad), net->Temporal(w.tokens, w.pad)), 1e-5);
+}
+
+TEST(PackedForwardTest, PackedWeightsAreACopy) {
+  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  ArchitectureOptions arch = TinyArchitecture();
+  RedsNet net = RandomNet(arch, 11);
+  auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
+  ASSERT_TRUE(fast.ok());
+  torch::InferenceMode guard;
+  Windows w = RandomWindows(2, arch.window, 1, arch.embed_dim, 6);
+  torch::Tensor before = (*fast)->Temporal(w.tokens, w.pad);
+  for (auto& p : net->parameters()) p.add_(1.0);  // e.g. training goes on
+  EXPECT_EQ(MaxDiff((*fast)->Temporal(w.tokens, w.pad), before), 0.0);
+}
+
+// bf16 weights: activations and sums stay fp32, so the error is that of
+// rounding each weight to 8 significant bits (relative 2^-9), summed over
+// the layers. The documented tolerance (docs/BENCHMARKS.md): 2e-2 on the
+// temporal outputs (LayerNorm scale, ~1) and on rewards of this network.
+TEST(PackedForwardTest, BFloat16WithinTolerance) {
+  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  ArchitectureOptions arch = TinyArchitecture(16, {"front", "wrist"});
+  arch.embed_dim = arch.text_dim = 64;
+  RedsNet net = RandomNet(arch, 9);
+  auto fp32 = FastForward::Create(*net, WeightPrecision::kFloat32);
+  auto bf16 = FastForward::Create(*net, WeightPrecision::kBFloat16);
+  ASSERT_TRUE(fp32.ok() && bf16.ok());
+  EXPECT_EQ((*bf16)->precision(), WeightPrecision::kBFloat16);
+  EXPECT_LT((*bf16)->weight_bytes(), (*fp32)->weight_bytes() * 0.6);
+  torch::InferenceMode guard;
+  Windows w = RandomWindows(8, arch.window, 2, arch.embed_dim, 8);
+  torch::Tensor expected = net->Temporal(w.tokens, w.pad);
+  torch::Tensor got = (*bf16)->Temporal(w.tokens, w.pad);
+  const double temporal_error = MaxDiff(got, expected);
+  EXPECT_LT(temporal_error, 2e-2);
+  EXPECT_GT(temporal_error, 0.0);  // it is a different forward
+  torch::Tensor z = torch::randn({8, arch.embed_dim});
+  EXPECT_LT(MaxDiff((*bf16)->Reward(expected, z), net->Reward(expected, z)), 2e-2);
+}
+
+TEST(PrecisionTest, NamesParse) {
+  EXPECT_EQ(*ParseWeightPrecision("fp32"), WeightPrecision::kFloat32);
+  EXPECT_EQ(*ParseWeightPrecision("bf16"), WeightPrecision::kBFloat16);
+  EXPECT_EQ(ParseWeightPrecision("int4").status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_STREQ(WeightPrecisionName(WeightPrecision::kBFloat16), "bf16");
+}
+
+// Whole models: a trained tiny model loaded with the packed forward scores
+// every call shape as the LibTorch forward does.
+class PackedModelTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    ColourDataOptions data;
+    data.episodes = 6;
+    model_dir_ = new std::string(
+        testutil::TrainColourModel(FreshTempDir("packed_model"), data, testutil::ColourTrainOptions(40)));
+  }
+  static void TearDownTestSuite() { delete model_dir_; }
+  static std::string* model_dir_;
+};
+std::string* PackedModelTest::model_dir_ = nullptr;
+
+TEST_F(PackedModelTest, StreamStepsOfManySessionsAndEpisodesEqualLibTorch) {
+  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  auto packed = RewardModel::Load(*model_dir_);
+  auto reference = RewardModel::Load(*model_dir_, {/*packed_forward=*/false, ""});
+  ASSERT_TRUE(packed.ok() && reference.ok());
+  EXPECT_EQ((*packed)->serving_forward(), "packed fp32");
+  EXPECT_EQ((*reference)->serving_forward(), "libtorch");
+  ColourDataOptions data;
+  auto episode = MakeColourEpisode(data, 1);
+  const std::vector<StepFrames> frames = testutil::ToSteps(episode.frames);
+  auto subtasks_p = *(*packed)->TaskSubtasks(testutil::kColourTask);
+  auto subtasks_r = *(*reference)->TaskSubtasks(testutil::kColourTask);
+  for (bool monotonic : {false, true}) {
+    SessionOptions options;
+    options.monotonic = monotonic;
+    // Five sessions at different depths of the episode, stepped together:
+    // windows with 3, 2, 1 and 0 padding steps in one call.
+    std::vector<std::unique_ptr<StreamSession>> sp, sr;
+    for (int i = 0; i < 5; ++i) {
+      sp.push_back(StreamSession::Create(*packed, subtasks_p, options));
+      sr.push_back(StreamSession::Create(*reference, subtasks_r, options));
+    }
+    for (size_t t = 0; t < frames.size(); ++t) {
+      std::vector<RewardModel::StreamStep> steps_p, steps_r;
+      for (size_t i = 0; i < 5; ++i) {
+        if (t < i) continue;  // session i starts i steps late
+        steps_p.push_back({sp[i].get(), &frames[t - i]});
+        steps_r.push_back({sr[i].get(), &frames[t - i]});
+      }
+      std::vector<absl::StatusOr<StepScore>> rp, rr;
+      ASSERT_TRUE((*packed)->ScoreStreamSteps(steps_p, &rp).ok());
+      ASSERT_TRUE((*reference)->ScoreStreamSteps(steps_r, &rr).ok());
+      for (size_t i = 0; i < rp.size(); ++i) {
+        ASSERT_TRUE(rp[i].ok() && rr[i].ok());
+        EXPECT_NEAR(rp[i]->reward, rr[i]->reward, 1e-5) << "step " << t << " session " << i;
+        EXPECT_EQ(rp[i]->subtask, rr[i]->subtask);
+        for (size_t j = 0; j < rp[i]->similarity.size(); ++j) {
+          EXPECT_NEAR(rp[i]->similarity[j], rr[i]->similarity[j], 1e-5);
+        }
+      }
+    }
+    for (int batch : {1, 4, 64}) {
+      auto ep = (*packed)->ScoreEpisode(frames, *subtasks_p, batch, nullptr, options);
+      auto er = (*reference)->ScoreEpisode(frames, *subtasks_r, batch, nullptr, options);
+      ASSERT_TRUE(ep.ok() && er.ok());
+      for (size_t t = 0; t < ep->size(); ++t) {
+        EXPECT_NEAR((*ep)[t].reward, (*er)[t].reward, 1e-5) << "batch " << batch << " step " << t;
+        EXPECT_EQ((*ep)[t].subtask, (*er)[t].subtask);
+      }
+    }
+  }
+}
+
+TEST_F(PackedModelTest, LoadOptionsChooseThePrecision) {
+  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  auto bf16 = RewardModel::Load(*model_dir_, {true, "bf16"});
+  ASSERT_TRUE(bf16.ok()) << bf16.status();
+  EXPECT_EQ((*bf16)->serving_forward(), "packed bf16");
+  auto bad = RewardModel::Load(*model_dir_, {true, "fp8"});
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(PackedModelTest, WithoutAvx512Fp32FallsBackAndBf16IsRefused) {
+  SetFastForwardSupportedForTesting(false);
+  auto fp32 = RewardModel::Load(*model_dir_);
+  auto bf16 = RewardModel::Load(*model_dir_, {true, "bf16"});
+  SetFastForwardSupportedForTesting(true);
+  ASSERT_TRUE(fp32.ok()) << fp32.status();
+  EXPECT_EQ((*fp32)->serving_forward(), "libtorch");
+  EXPECT_EQ(bf16.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_NE(bf16.status().message().find("AVX-512"), std::string::npos) << bf16.status();
+}
+
+}  // namespace
+}  // namespace reds
