@@ -243,15 +243,23 @@ nlohmann::json EvalRowsToJson(const std::vector<EvalRow>& rows) {
 }
 
 absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
-                            const std::string& out_dir) {
+                            const std::string& out_dir, const std::string& keep) {
+  if (keep != "all" && keep != "failures") {
+    return absl::InvalidArgumentError(absl::StrCat("keep must be all or failures, not '", keep, "'"));
+  }
   ASSIGN_OR_RETURN(std::unique_ptr<DatasetWriter> writer, DatasetWriter::Create(out_dir));
   RelabelOptions options;
   options.writer = writer.get();
+  options.keep = keep;
   return RelabelEpisodes(model, data, options).status();
 }
 
 absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
     const RewardModel& model, const Dataset& data, const RelabelOptions& options) {
+  if (options.keep != "all" && options.keep != "failures") {
+    return absl::InvalidArgumentError(
+        absl::StrCat("keep must be all or failures, not '", options.keep, "'"));
+  }
   std::vector<RelabelledEpisodeReport> reports;
   for (int i = 0; i < data.num_episodes(); ++i) {
     if (options.cancel && options.cancel()) return absl::CancelledError("relabelling cancelled");
@@ -285,10 +293,17 @@ absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
       info.failed_from = relabelled.failed_from;
       info.source = EpisodeSource::kRelabelled;
       report.relabelled = true;
+      if (options.keep == "failures") {
+        if (info.failed_from < 0) {
+          report.written = false;
+        } else {
+          for (int t = 0; t < info.failed_from; ++t) info.labels[static_cast<size_t>(t)] = kUnlabelled;
+        }
+      }
     }
     report.labels = info.labels;
     report.failed_from = info.failed_from;
-    if (options.writer != nullptr) {
+    if (options.writer != nullptr && report.written) {
       info.id.clear();
       auto added = options.writer->Add(info, frames);
       if (!added.ok()) return added.status();

@@ -77,9 +77,9 @@ absl::StatusOr<std::vector<StepScore>> ScoreDatasetEpisode(const RewardModel& mo
 // Relabels every episode of `data` with the cursor algorithm and writes a new
 // dataset at `out_dir` (source kRelabelled, labels = cumulative subtask index,
 // failure phase from the failure thresholds). Expert episodes are copied
-// unchanged.
+// unchanged. `keep`: RelabelOptions::keep; INVALID_ARGUMENT for another.
 absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
-                            const std::string& out_dir);
+                            const std::string& out_dir, const std::string& keep = "all");
 
 // What relabelling did to one episode.
 struct RelabelledEpisodeReport {
@@ -88,10 +88,18 @@ struct RelabelledEpisodeReport {
   bool relabelled = false;        // false for experts (carried over unchanged)
   std::vector<int> labels;        // the labels written (experts: their own)
   int failed_from = -1;
+  bool written = true;            // false: left out (keep = "failures", no failure)
 };
 
 struct RelabelOptions {
   DatasetWriter* writer = nullptr;  // where the episodes go; null: labels only
+  // What of a relabelled rollout is kept: "all" (REDS: every step with the
+  // cursor's subtask) or "failures" (only the detected failure phase keeps
+  // its labels, the steps before it are written unlabelled, and a rollout
+  // with no detected failure is left out): for fine-tuning when the model's
+  // subtask labelling of rollouts is less accurate than its failure
+  // detection (docs/RESULTS.md). Experts are always copied whole.
+  std::string keep = "all";
   // Called after every episode with (done, total); optional.
   std::function<void(int, int)> progress;
   // Polled between episodes: CANCELLED when it returns true; optional.

@@ -91,8 +91,9 @@ struct StreamSession::State {
   std::optional<SubtaskCursor> cursor;
 };
 
-// Batches of at most this many temporal rows (windows x K x C) run the packed
-// forward; larger ones LibTorch's (BLAS GEMMs win there; docs/BENCHMARKS.md).
+// fp32: batches of at most this many temporal rows (windows x K x C) run the
+// packed forward; larger ones LibTorch's (BLAS GEMMs win there;
+// docs/BENCHMARKS.md).
 constexpr int64_t kPackedMaxRows = 64;
 // Larger batches are cut into forwards of at most this many windows, so the
 // activations stay in the caches (batch 256 in one call ran at 60 % of batch
@@ -388,7 +389,12 @@ class RewardModelImpl : public RewardModel {
   RedsNet net() const { return net_; }
 
  private:
-  bool UsePacked(int64_t rows) const { return fast_ != nullptr && rows <= kPackedMaxRows; }
+  // bf16 weights serve every batch (a reward must not depend on how many
+  // sessions shared the call); fp32 ones small batches only.
+  bool UsePacked(int64_t rows) const {
+    return fast_ != nullptr &&
+           (fast_->precision() == WeightPrecision::kBFloat16 || rows <= kPackedMaxRows);
+  }
 
   // Frames (N, 3, S, S) -> tokens (N, D).
   torch::Tensor Encode(const torch::Tensor& pixels) const {

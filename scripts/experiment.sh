@@ -18,6 +18,8 @@
 #   --steps N           training steps [3000]; --cameras LIST [front,wrist]
 #   --train_flags "..." extra `reds train` flags (e.g. "--failure_reward honest")
 #   --loop N            relabel loop: N unlabelled rollouts, M0 -> M1 [0 = off]
+#   --relabel_keep LIST what M1 keeps of the relabelled rollouts, one M1 per entry:
+#                       all (REDS) and/or failures (only detected failure phases) [all]
 #   --variants          also train and test on data with every visual variant
 #   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
 #                       30 steps (STEPS_REDUCED), a loop of 2 rollouts
@@ -38,6 +40,7 @@ STEPS=3000
 CAMERAS=front,wrist
 TRAIN_FLAGS=""
 LOOP=0
+RELABEL_KEEP=all
 VARIANTS=0
 OUT=experiment-out
 REDUCED=0
@@ -54,6 +57,7 @@ while [ $# -gt 0 ]; do
     --cameras) CAMERAS=$2; shift 2 ;;
     --train_flags) TRAIN_FLAGS=$2; shift 2 ;;
     --loop) LOOP=$2; shift 2 ;;
+    --relabel_keep) RELABEL_KEEP=$2; shift 2 ;;
     --variants) VARIANTS=1; shift ;;
     --reduced) REDUCED=1; shift ;;
     --tables_only) TABLES_ONLY=1; shift ;;
@@ -182,9 +186,17 @@ for task in "${TASK_LIST[@]}"; do
       gen "$task" suboptimal "$(role_seed "$r" loop_rollouts)" "$LOOP" "$dir/rollouts"
       # Relabelling quality on the rollouts (their true labels are known to the suite).
       eval_json "$dir/m0" "$dir/rollouts" "$dir/relabel_m0.json" --monotonic
-      cp -r "$dir/train" "$dir/train_m1"
-      $REDS relabel --model "$dir/m0" --data "$dir/rollouts" --out "$dir/train_m1" >>"$LOG" 2>&1
-      train_and_evaluate "$task" "$r" "M1" "$dir/train_m1" "$dir/m1" "$dir/eval" --init_model "$dir/m0"
+      IFS=, read -r -a KEEPS <<<"$RELABEL_KEEP"
+      for keep in "${KEEPS[@]}"; do
+        # "all" keeps the historical names (m1, variant M1).
+        suffix=""; variant="M1"
+        [ "$keep" = all ] || { suffix="_$keep"; variant="M1 ($keep only)"; }
+        cp -r "$dir/train" "$dir/train_m1$suffix"
+        $REDS relabel --model "$dir/m0" --data "$dir/rollouts" --out "$dir/train_m1$suffix" \
+          --keep "$keep" >>"$LOG" 2>&1
+        train_and_evaluate "$task" "$r" "$variant" "$dir/train_m1$suffix" "$dir/m1$suffix" "$dir/eval" \
+          --init_model "$dir/m0"
+      done
       jq -c --arg task "$task" --arg r "$r" '{task: $task, replicate: ($r | tonumber), relabel: .}' \
         "$dir/relabel_m0.json" >> "$OUT/relabel.jsonl"
     fi

@@ -77,6 +77,13 @@ ABSL_FLAG(bool, insecure, false,
 ABSL_FLAG(std::string, hash_token, "",
           "Print the SHA-256 of this token (the token file's third field) and exit.");
 ABSL_FLAG(int, max_jobs, 1, "Train / Relabel jobs running at once; the others queue.");
+ABSL_FLAG(std::string, weight_precision, "",
+          "Weights of the packed small-batch forward for every model: fp32 or bf16; empty = "
+          "each version's manifest (inference.weight_precision, fp32 unless set). bf16 halves "
+          "the bytes a stream step reads (docs/BENCHMARKS.md has its cost in EPIC).");
+ABSL_FLAG(bool, packed_forward, true,
+          "Serve small batches with the packed forward (needs AVX-512F; without it LibTorch's "
+          "forward serves). false: LibTorch's forward for every batch.");
 ABSL_FLAG(int, score_threads, 0,
           "LibTorch threads of each scoring thread (batcher, unary workers); 0 = every core.");
 ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOURCE_EXHAUSTED.");
@@ -149,6 +156,8 @@ int main(int argc, char** argv) {
   options.max_queued_jobs = absl::GetFlag(FLAGS_max_queued_jobs);
   options.train_threads = absl::GetFlag(FLAGS_train_threads);
   options.score_threads = absl::GetFlag(FLAGS_score_threads);
+  options.model_loading.packed_forward = absl::GetFlag(FLAGS_packed_forward);
+  options.model_loading.weight_precision = absl::GetFlag(FLAGS_weight_precision);
 
   // Installed before loading, so a SIGTERM during start-up also drains.
   std::signal(SIGTERM, OnSignal);

@@ -1,6 +1,7 @@
 #include "server/model_servable.h"
 
 #include "absl/strings/str_cat.h"
+#include "glog/logging.h"
 #include "model/artefact.h"
 #include "model/status_macros.h"
 
@@ -49,7 +50,9 @@ absl::StatusOr<std::shared_ptr<const Subtasks>> RewardServable::GetSubtasks(
 absl::StatusOr<std::shared_ptr<const Servable>> RewardModelLoader::Load(const std::string& model,
                                                                         int64_t version,
                                                                         const std::string& dir) {
-  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> loaded, RewardModel::Load(dir));
+  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> loaded, RewardModel::Load(dir, options_));
+  LOG(INFO) << "model " << model << " version " << version << ": serving forward "
+            << loaded->serving_forward();
   auto servable = std::make_shared<RewardServable>(loaded, ManifestToJson(loaded->manifest()).dump());
   // Warm-up: one episode of `window` blank steps and one stream step.
   std::shared_ptr<const Subtasks> subtasks;

@@ -39,10 +39,17 @@ class RewardServable : public Servable {
       ABSL_GUARDED_BY(mu_);
 };
 
+// Loads artefact folders with RewardModel::Load(dir, options): `options`
+// choose the serving forward (packed or LibTorch) and its weight precision
+// for every model this server loads.
 class RewardModelLoader : public ServableLoader {
  public:
+  explicit RewardModelLoader(LoadOptions options = {}) : options_(std::move(options)) {}
   absl::StatusOr<std::shared_ptr<const Servable>> Load(const std::string& model, int64_t version,
                                                        const std::string& dir) override;
+
+ private:
+  const LoadOptions options_;
 };
 
 }  // namespace reds

@@ -95,7 +95,12 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
   std::string grpc_host;
   int grpc_port = 0;
   RETURN_IF_ERROR(SplitHostPort(options.address, &grpc_host, &grpc_port));
-  if (loader == nullptr) loader = std::make_unique<RewardModelLoader>();
+  if (!options.model_loading.weight_precision.empty() &&
+      options.model_loading.weight_precision != "fp32" &&
+      options.model_loading.weight_precision != "bf16") {
+    return absl::InvalidArgumentError("weight_precision must be fp32 or bf16 (or empty)");
+  }
+  if (loader == nullptr) loader = std::make_unique<RewardModelLoader>(options.model_loading);
   const bool loopback = grpc_host == "127.0.0.1" || grpc_host == "localhost" || grpc_host == "::1" ||
                         absl::StartsWith(grpc_host, "127.");
   if (!loopback && options.tokens_file.empty() && !options.insecure) {

@@ -18,6 +18,7 @@
 
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
+#include "model/reward_model.h"
 #include "server/batcher.h"
 #include "server/limits.h"
 #include "server/session_manager.h"
@@ -31,6 +32,7 @@ struct ServerOptions {
   std::string address = "127.0.0.1:50051";      // host:port; port 0 = pick one
   std::string metrics_address = "127.0.0.1:9464";  // empty = no HTTP endpoint; port 0 = pick
   RegistryOptions registry;                     // root, version policy, polling
+  LoadOptions model_loading;                    // serving forward and weight precision
   BatcherOptions batcher;
   SessionManagerOptions sessions;
   int unary_threads = 2;          // ScoreEpisode / InferSubtask workers

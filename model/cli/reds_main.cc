@@ -92,6 +92,12 @@ ABSL_FLAG(std::string, calibration, "validation",
           "Cursor calibration: validation (choose percentiles and patience per task on the "
           "validation split), fixed (use the percentile and patience flags), or paper (fixed "
           "75/75/1).");
+ABSL_FLAG(std::string, keep, "all",
+          "relabel: all (every rollout step gets the cursor's subtask) or failures (only "
+          "detected failure phases keep labels; rollouts without one are left out).");
+ABSL_FLAG(std::string, weight_precision, "",
+          "score / eval / relabel: serve the model with fp32 or bf16 weights (empty = the "
+          "model's manifest).");
 ABSL_FLAG(std::string, json, "", "eval: also write the table as JSON to this file.");
 ABSL_FLAG(int, shift_pad, 3, "Random-shift augmentation in pixels (0 = off).");
 ABSL_FLAG(double, color_jitter, 0.1, "Colour jitter strength (0 = off).");
@@ -302,6 +308,13 @@ absl::Status RunTrain() {
   return absl::OkStatus();
 }
 
+// --model as it is served (--weight_precision).
+absl::StatusOr<std::shared_ptr<const RewardModel>> LoadForServing() {
+  LoadOptions options;
+  options.weight_precision = absl::GetFlag(FLAGS_weight_precision);
+  return RewardModel::Load(absl::GetFlag(FLAGS_model), options);
+}
+
 // DATASET/EPISODE_ID -> the dataset and the episode's index.
 absl::StatusOr<std::pair<std::unique_ptr<Dataset>, int>> OpenEpisode(const std::string& path) {
   std::filesystem::path p = std::filesystem::path(path).lexically_normal();
@@ -315,7 +328,7 @@ absl::StatusOr<std::pair<std::unique_ptr<Dataset>, int>> OpenEpisode(const std::
 
 absl::Status RunScore() {
   RETURN_IF_ERROR(Require({{"model", absl::GetFlag(FLAGS_model)}, {"episode", absl::GetFlag(FLAGS_episode)}}));
-  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, RewardModel::Load(absl::GetFlag(FLAGS_model)));
+  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, LoadForServing());
   ASSIGN_OR_RETURN(auto opened, OpenEpisode(absl::GetFlag(FLAGS_episode)));
   const Episode& episode = opened.first->episode(opened.second);
   const EpisodeInfo& info = episode.info();
@@ -357,7 +370,7 @@ absl::Status RunScore() {
 
 absl::Status RunEval() {
   RETURN_IF_ERROR(Require({{"model", absl::GetFlag(FLAGS_model)}, {"data", absl::GetFlag(FLAGS_data)}}));
-  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, RewardModel::Load(absl::GetFlag(FLAGS_model)));
+  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, LoadForServing());
   ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
   ASSIGN_OR_RETURN(std::vector<EvalRow> rows, Evaluate(*model, *data, absl::GetFlag(FLAGS_monotonic)));
   std::cout << FormatEvalTable(rows);
@@ -374,9 +387,9 @@ absl::Status RunEval() {
 absl::Status RunRelabel() {
   RETURN_IF_ERROR(Require({{"model", absl::GetFlag(FLAGS_model)}, {"data", absl::GetFlag(FLAGS_data)},
                            {"out", absl::GetFlag(FLAGS_out)}}));
-  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, RewardModel::Load(absl::GetFlag(FLAGS_model)));
+  ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, LoadForServing());
   ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
-  RETURN_IF_ERROR(RelabelDataset(*model, *data, absl::GetFlag(FLAGS_out)));
+  RETURN_IF_ERROR(RelabelDataset(*model, *data, absl::GetFlag(FLAGS_out), absl::GetFlag(FLAGS_keep)));
   std::cout << "relabelled " << data->num_episodes() << " episodes into " << absl::GetFlag(FLAGS_out) << "\n";
   return absl::OkStatus();
 }

@@ -260,6 +260,70 @@ TEST(RelabelDatasetTest, RelabelsRolloutsCumulativelyAndCopiesEverythingElse) {
   EXPECT_EQ(max_label, 2);
 }
 
+// keep = "failures": a rollout keeps only its detected failure phase (the
+// steps before it unlabelled) and one without a detected failure is left out;
+// experts are copied whole. Failure thresholds far above any score make every
+// rollout fail after `patience` steps; none at all make none fail.
+std::string TrainedModelWithFailureThresholds(double threshold) {
+  auto model = LoadOrDie(TrainedModel());
+  ModelManifest manifest = model->manifest();
+  for (TaskInfo& task : manifest.tasks) {
+    task.failure_thresholds.assign(task.instructions.size(), threshold);
+  }
+  const std::string dir = (fs::path(FreshTempDir("failing")) / "model").string();
+  RedsNet net = NetworkOf(*model);
+  CHECK(SaveModel(net, manifest, dir).ok());
+  return dir;
+}
+
+TEST(RelabelDatasetTest, KeepFailuresWritesOnlyFailurePhasesOfRollouts) {
+  auto data = OpenOrDie(WriteMixedData());
+  int experts = 0, rollouts = 0;
+  for (int i = 0; i < data->num_episodes(); ++i) {
+    (data->episode(i).info().source == EpisodeSource::kExpert ? experts : rollouts)++;
+  }
+  ASSERT_GT(rollouts, 0);
+  {
+    auto model = LoadOrDie(TrainedModelWithFailureThresholds(10.0));
+    const std::string out = (fs::path(FreshTempDir("keep_failures")) / "relabelled").string();
+    ASSERT_TRUE(RelabelDataset(*model, *data, out, "failures").ok());
+    auto got = OpenOrDie(out);
+    ASSERT_EQ(got->num_episodes(), data->num_episodes());  // every rollout failed
+    int relabelled = 0;
+    for (int i = 0; i < got->num_episodes(); ++i) {
+      const EpisodeInfo& a = data->episode(i).info();
+      const EpisodeInfo& b = got->episode(i).info();
+      if (a.source == EpisodeSource::kExpert) {
+        EXPECT_EQ(b.labels, a.labels);
+        continue;
+      }
+      ++relabelled;
+      ASSERT_GE(b.failed_from, 0) << i;
+      for (int t = 0; t < b.num_steps; ++t) {
+        if (t < b.failed_from) {
+          EXPECT_EQ(b.labels[static_cast<size_t>(t)], kUnlabelled) << i << " " << t;
+        } else {
+          EXPECT_GE(b.labels[static_cast<size_t>(t)], 0) << i << " " << t;
+        }
+      }
+    }
+    EXPECT_EQ(relabelled, rollouts);
+  }
+  {
+    auto model = LoadOrDie(TrainedModelWithoutFailureThresholds());
+    const std::string out = (fs::path(FreshTempDir("keep_none")) / "relabelled").string();
+    ASSERT_TRUE(RelabelDataset(*model, *data, out, "failures").ok());
+    auto got = OpenOrDie(out);
+    EXPECT_EQ(got->num_episodes(), experts);  // no failure detected: rollouts left out
+    for (int i = 0; i < got->num_episodes(); ++i) {
+      EXPECT_EQ(got->episode(i).info().source, EpisodeSource::kExpert);
+    }
+  }
+  auto model = LoadOrDie(TrainedModel());
+  EXPECT_EQ(RelabelDataset(*model, *data, FreshTempDir("bad_keep") + "/x", "some").code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
 // The calibrated thresholds must let the monotonic cursor follow expert
 // episodes of the training task: the model identifies every subtask of these
 // episodes with the argmax rule, so a cursor that fails or stalls on them is

@@ -220,6 +220,14 @@ TEST_F(PackedModelTest, LoadOptionsChooseThePrecision) {
   auto bf16 = RewardModel::Load(*model_dir_, {true, "bf16"});
   ASSERT_TRUE(bf16.ok()) << bf16.status();
   EXPECT_EQ((*bf16)->serving_forward(), "packed bf16");
+  // bf16 serves every batch size: the same rewards alone or batched.
+  ColourDataOptions data;
+  const std::vector<StepFrames> frames = testutil::ToSteps(MakeColourEpisode(data, 2).frames);
+  auto subtasks = *(*bf16)->TaskSubtasks(testutil::kColourTask);
+  auto one = (*bf16)->ScoreEpisode(frames, *subtasks, 1);
+  auto many = (*bf16)->ScoreEpisode(frames, *subtasks, 64);
+  ASSERT_TRUE(one.ok() && many.ok());
+  for (size_t t = 0; t < one->size(); ++t) EXPECT_NEAR((*one)[t].reward, (*many)[t].reward, 1e-5);
   auto bad = RewardModel::Load(*model_dir_, {true, "fp8"});
   EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
 }

@@ -20,6 +20,12 @@ if(REDS_BUILD_BENCHMARKS)
   target_include_directories(server_benchmark PRIVATE ${PROJECT_SOURCE_DIR})
   target_link_libraries(server_benchmark PRIVATE reds_server reds_client reds_client_opencv
     absl::flags absl::flags_parse)
+  # The fair load generator: reds-server in its own process, one client
+  # thread for any number of streams, CPU and memory of both (docs/BENCHMARKS.md).
+  add_executable(load_generator ${PROJECT_SOURCE_DIR}/tests/benchmarks/load_generator.cc)
+  target_include_directories(load_generator PRIVATE ${PROJECT_SOURCE_DIR})
+  target_link_libraries(load_generator PRIVATE reds_model reds_client absl::flags absl::flags_parse)
+  add_dependencies(load_generator reds-server)
   # Score latency beside a running Train job (docs/BENCHMARKS.md).
   add_executable(train_interference_benchmark
     ${PROJECT_SOURCE_DIR}/tests/benchmarks/train_interference_benchmark.cc)
