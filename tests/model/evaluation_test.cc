@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -187,16 +188,23 @@ TEST(EvaluationErrorsTest, MissingCameraIsInvalidArgument) {
   EXPECT_EQ(RelabelDataset(*model, *data, out).code(), absl::StatusCode::kInvalidArgument);
 }
 
-// The trained model re-saved without failure thresholds, so that relabelling
-// tests see the advance rule alone.
-std::string TrainedModelWithoutFailureThresholds() {
+// The trained model re-saved with every failure threshold at `threshold`, or
+// without failure thresholds (nullopt) so that relabelling tests see the
+// advance rule alone.
+std::string TrainedModelWithFailureThresholds(std::optional<double> threshold) {
   auto model = LoadOrDie(TrainedModel());
   ModelManifest manifest = model->manifest();
-  for (TaskInfo& task : manifest.tasks) task.failure_thresholds.clear();
-  const std::string dir = (fs::path(FreshTempDir("no_failure")) / "model").string();
+  for (TaskInfo& task : manifest.tasks) {
+    task.failure_thresholds.clear();
+    if (threshold.has_value()) task.failure_thresholds.assign(task.instructions.size(), *threshold);
+  }
+  const std::string dir = (fs::path(FreshTempDir("failure_thresholds")) / "model").string();
   RedsNet net = NetworkOf(*model);
   CHECK(SaveModel(net, manifest, dir).ok());
   return dir;
+}
+std::string TrainedModelWithoutFailureThresholds() {
+  return TrainedModelWithFailureThresholds(std::nullopt);
 }
 
 TEST(RelabelDatasetTest, RelabelsRolloutsCumulativelyAndCopiesEverythingElse) {
@@ -264,17 +272,6 @@ TEST(RelabelDatasetTest, RelabelsRolloutsCumulativelyAndCopiesEverythingElse) {
 // steps before it unlabelled) and one without a detected failure is left out;
 // experts are copied whole. Failure thresholds far above any score make every
 // rollout fail after `patience` steps; none at all make none fail.
-std::string TrainedModelWithFailureThresholds(double threshold) {
-  auto model = LoadOrDie(TrainedModel());
-  ModelManifest manifest = model->manifest();
-  for (TaskInfo& task : manifest.tasks) {
-    task.failure_thresholds.assign(task.instructions.size(), threshold);
-  }
-  const std::string dir = (fs::path(FreshTempDir("failing")) / "model").string();
-  RedsNet net = NetworkOf(*model);
-  CHECK(SaveModel(net, manifest, dir).ok());
-  return dir;
-}
 
 TEST(RelabelDatasetTest, KeepFailuresWritesOnlyFailurePhasesOfRollouts) {
   auto data = OpenOrDie(WriteMixedData());
