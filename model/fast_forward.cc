@@ -127,23 +127,36 @@ std::unique_ptr<FastForward::Linear> Pack(const torch::Tensor& weight, const tor
 // threads when the call is large enough to pay for the hand-off.
 void Apply(const FastForward::Linear& lin, const float* x, int64_t x_stride, int rows, bool relu,
            float* y, int64_t y_stride) {
-  auto run = [&](int64_t begin, int64_t end) {
+  auto run = [&](int64_t panel_begin, int64_t panel_end, int64_t row_begin, int64_t row_end) {
+    const float* xr = x + row_begin * x_stride;
+    float* yr = y + row_begin * y_stride;
+    const int n = static_cast<int>(row_end - row_begin);
     if (lin.bf16) {
-      fast::PackedLinearBF16(x, x_stride, rows, static_cast<const uint16_t*>(lin.weights), lin.bias.data(), lin.in, lin.out,
-                             static_cast<int>(begin), static_cast<int>(end), relu, y, y_stride);
+      fast::PackedLinearBF16(xr, x_stride, n, static_cast<const uint16_t*>(lin.weights), lin.bias.data(),
+                             lin.in, lin.out, static_cast<int>(panel_begin), static_cast<int>(panel_end),
+                             relu, yr, y_stride);
     } else {
-      fast::PackedLinearF32(x, x_stride, rows, static_cast<const float*>(lin.weights), lin.bias.data(), lin.in, lin.out,
-                            static_cast<int>(begin), static_cast<int>(end), relu, y, y_stride);
+      fast::PackedLinearF32(xr, x_stride, n, static_cast<const float*>(lin.weights), lin.bias.data(),
+                            lin.in, lin.out, static_cast<int>(panel_begin), static_cast<int>(panel_end),
+                            relu, yr, y_stride);
     }
   };
-  // About 64 K multiply-adds per task before a panel range is handed to
-  // another thread.
-  const int64_t work_per_panel = static_cast<int64_t>(lin.in) * kPanel * rows;
-  const int64_t grain = std::max<int64_t>(1, (int64_t{1} << 16) / std::max<int64_t>(1, work_per_panel));
-  if (grain >= lin.panels || at::get_num_threads() == 1) {
-    run(0, lin.panels);
+  // About 64 K multiply-adds per task before work is handed to another
+  // thread; split the panels (weights read once) unless there are too few of
+  // them for the threads, as in the convolutions (many rows, 1-2 panels).
+  const int64_t work = static_cast<int64_t>(lin.in) * kPanel * lin.panels * rows;
+  const int threads = at::get_num_threads();
+  if (threads == 1 || work < (int64_t{1} << 17)) {
+    run(0, lin.panels, 0, rows);
+  } else if (lin.panels >= 2 * threads) {
+    const int64_t per_panel = work / lin.panels;
+    at::parallel_for(0, lin.panels, std::max<int64_t>(1, (int64_t{1} << 16) / per_panel),
+                     [&](int64_t b, int64_t e) { run(b, e, 0, rows); });
   } else {
-    at::parallel_for(0, lin.panels, grain, run);
+    const int64_t blocks = (rows + 7) / 8;  // the kernel's row block
+    at::parallel_for(0, blocks, 1, [&](int64_t b, int64_t e) {
+      run(0, lin.panels, b * 8, std::min<int64_t>(rows, e * 8));
+    });
   }
 }
 
@@ -165,6 +178,32 @@ void LayerNorm(const float* x, int rows, int dim, const std::vector<float>& w,
 }
 
 torch::Tensor Floats(const torch::Tensor& t) { return t.to(torch::kFloat32).contiguous(); }
+
+// im2col of a 3x3, stride-2, padding-1 convolution on one NHWC image:
+// rows = output positions (oy * out + ox), columns = (ky * 3 + kx) * c + ci,
+// zero outside the image; `offset` is added to every pixel (the encoder's
+// -0.5 on its input).
+void Im2Col(const float* in, int size, int c, float offset, float* cols) {
+  const int out = (size + 1) / 2;
+  for (int oy = 0; oy < out; ++oy) {
+    for (int ox = 0; ox < out; ++ox) {
+      float* row = cols + (static_cast<int64_t>(oy) * out + ox) * 9 * c;
+      for (int ky = 0; ky < 3; ++ky) {
+        const int iy = oy * 2 - 1 + ky;
+        for (int kx = 0; kx < 3; ++kx) {
+          const int ix = ox * 2 - 1 + kx;
+          float* dst = row + (ky * 3 + kx) * c;
+          if (iy < 0 || iy >= size || ix < 0 || ix >= size) {
+            std::fill(dst, dst + c, 0.0f);
+          } else {
+            const float* src = in + (static_cast<int64_t>(iy) * size + ix) * c;
+            for (int ci = 0; ci < c; ++ci) dst[ci] = src[ci] + offset;
+          }
+        }
+      }
+    }
+  }
+}
 
 }  // namespace
 
@@ -229,6 +268,36 @@ absl::StatusOr<std::unique_ptr<FastForward>> FastForward::Create(RedsNetImpl& ne
       return absl::UnimplementedError(absl::StrCat("the packed forward misses '", name, "'"));
     }
   }
+  // The embedded conv encoder: each 3x3 stride-2 convolution as a Linear
+  // over im2col rows (weights kept fp32: they are small), and the projection
+  // with its columns reordered from torch's (C, H, W) flattening to the
+  // (H, W, C) order the packed convolutions produce.
+  if (a.encoder == "conv") {
+    int size = a.frame_size, in_channels = 3;
+    for (size_t i = 0; i < a.conv_channels.size(); ++i) {
+      const std::string p = absl::StrCat("encoder.net.", 2 * i, ".");
+      torch::Tensor w = get(p + "weight");  // (out, in, 3, 3)
+      if (!w.defined() || w.size(1) != in_channels || w.size(2) != 3 || w.size(3) != 3) {
+        return absl::UnimplementedError("the packed forward does not cover this encoder");
+      }
+      ConvLayer layer;
+      layer.size = size;
+      layer.in_channels = in_channels;
+      layer.lin = Pack(w.permute({0, 2, 3, 1}).reshape({w.size(0), -1}), get(p + "bias"),
+                       WeightPrecision::kFloat32);
+      f->conv_.push_back(std::move(layer));
+      in_channels = static_cast<int>(w.size(0));
+      size = (size + 1) / 2;
+    }
+    f->conv_out_ = {size, in_channels};
+    torch::Tensor pw = get("project.weight");  // (D, C * s * s)
+    if (pw.size(1) != static_cast<int64_t>(in_channels) * size * size) {
+      return absl::UnimplementedError("the packed forward does not cover this encoder");
+    }
+    f->project_hwc_ = Pack(pw.view({pw.size(0), in_channels, size, size}).permute({0, 2, 3, 1})
+                               .reshape({pw.size(0), -1}),
+                           get("project.bias"), precision);
+  }
   f->project_ = linear("project");
   f->camera_emb_ = ToVector(get("camera_emb"));
   f->time_pos_ = ToVector(get("time_pos"));
@@ -255,7 +324,10 @@ absl::StatusOr<std::unique_ptr<FastForward>> FastForward::Create(RedsNetImpl& ne
   f->head1_ = linear("head.0");
   f->head2_ = linear("head.2");
   // Into one arena, in the order of use.
-  std::vector<Linear*> order = {f->project_.get()};
+  std::vector<Linear*> order;
+  for (ConvLayer& layer : f->conv_) order.push_back(layer.lin.get());
+  if (f->project_hwc_) order.push_back(f->project_hwc_.get());
+  order.push_back(f->project_.get());
   for (Block& b : f->blocks_) {
     for (Linear* lin : {b.qkv.get(), b.proj.get(), b.fc1.get(), b.fc2.get()}) order.push_back(lin);
   }
@@ -275,6 +347,38 @@ int64_t FastForward::weight_bytes() const {
   }
   if (mlp1_) bytes += mlp1_->bytes() + mlp2_->bytes();
   return bytes + head1_->bytes() + head2_->bytes();
+}
+
+torch::Tensor FastForward::EncodeFrames(const torch::Tensor& frames) const {
+  // (N, 3, S, S) -> NHWC floats (no copy for the channels-last tensors of
+  // FramesToTensor).
+  torch::Tensor nhwc = frames.to(torch::kFloat32).permute({0, 2, 3, 1}).contiguous();
+  const int n = static_cast<int>(nhwc.size(0));
+  torch::Tensor out = torch::empty({n, dim_});
+  const int64_t frame_floats = nhwc.size(1) * nhwc.size(2) * nhwc.size(3);
+  std::vector<float> cols, act, features(static_cast<size_t>(n) * project_hwc_->in);
+  for (int i = 0; i < n; ++i) {
+    const float* in = nhwc.data_ptr<float>() + i * frame_floats;
+    float offset = -0.5f;
+    std::vector<float> prev;
+    for (size_t l = 0; l < conv_.size(); ++l) {
+      const ConvLayer& layer = conv_[l];
+      const int out_size = (layer.size + 1) / 2;
+      const int rows = out_size * out_size;
+      cols.resize(static_cast<size_t>(rows) * layer.lin->in);
+      Im2Col(in, layer.size, layer.in_channels, offset, cols.data());
+      float* dst = l + 1 == conv_.size() ? features.data() + static_cast<int64_t>(i) * project_hwc_->in
+                                         : (act.resize(static_cast<size_t>(rows) * layer.lin->out), act.data());
+      Apply(*layer.lin, cols.data(), layer.lin->in, rows, true, dst, layer.lin->out);
+      if (l + 1 < conv_.size()) {
+        prev.swap(act);
+        in = prev.data();
+      }
+      offset = 0.0f;
+    }
+  }
+  Apply(*project_hwc_, features.data(), project_hwc_->in, n, false, out.data_ptr<float>(), dim_);
+  return out;
 }
 
 torch::Tensor FastForward::Project(const torch::Tensor& features) const {

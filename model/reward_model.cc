@@ -95,6 +95,9 @@ struct StreamSession::State {
 // packed forward; larger ones LibTorch's (BLAS GEMMs win there;
 // docs/BENCHMARKS.md).
 constexpr int64_t kPackedMaxRows = 64;
+// Up to this many frames the embedded conv encoder runs packed too (oneDNN's
+// convolutions pay their dispatch at small batches and win at large ones).
+constexpr int64_t kPackedEncoderMaxFrames = 8;
 // Larger batches are cut into forwards of at most this many windows, so the
 // activations stay in the caches (batch 256 in one call ran at 60 % of batch
 // 32's rate).
@@ -399,6 +402,9 @@ class RewardModelImpl : public RewardModel {
   // Frames (N, 3, S, S) -> tokens (N, D).
   torch::Tensor Encode(const torch::Tensor& pixels) const {
     if (!UsePacked(pixels.size(0))) return net_->EncodeFrames(pixels);
+    if (fast_->has_encoder() && pixels.size(0) <= kPackedEncoderMaxFrames) {
+      return fast_->EncodeFrames(pixels);
+    }
     return fast_->Project(net_->EncoderFeatures(pixels));
   }
 

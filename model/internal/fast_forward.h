@@ -9,7 +9,9 @@
 // in 32-column panels (k-major inside a panel), so one pass streams each weight
 // exactly once per call at the memory system's rate, with bias and ReLU fused
 // into the store. Attention over <= 12 tokens, LayerNorm and residuals are
-// plain loops. The convolutional encoder stays in LibTorch (oneDNN).
+// plain loops. The embedded conv encoder runs as im2col rows through the same
+// kernel (at batch 1 oneDNN's convolutions cost more in dispatch than in
+// arithmetic); a TorchScript encoder stays in LibTorch.
 //
 // Equal to RedsNetImpl::Temporal / Reward / EncodeFrames' projection to about
 // 1e-5 in fp32 (summation order differs); with bf16 weights (activations and
@@ -59,6 +61,11 @@ class FastForward {
 
   // Encoder features -> frame tokens: (N, in) -> (N, D).
   torch::Tensor Project(const torch::Tensor& features) const;
+  // True for the embedded conv encoder, which EncodeFrames then runs packed.
+  bool has_encoder() const { return project_hwc_ != nullptr; }
+  // As RedsNetImpl::EncodeFrames: (N, 3, S, S) in [0, 1] -> (N, D). Only when
+  // has_encoder().
+  torch::Tensor EncodeFrames(const torch::Tensor& frames) const;
   // As RedsNetImpl::Temporal: tokens (B, K, C, D), pad (B, K) -> (B, K*C, D).
   torch::Tensor Temporal(const torch::Tensor& tokens, const torch::Tensor& pad) const;
   // As RedsNetImpl::Reward: temporal (B, L, D), z (B, D) -> (B).
@@ -68,6 +75,13 @@ class FastForward {
   class Arena;    // the block holding every Linear's packed weights
 
  private:
+  struct ConvLayer {
+    int size = 0, in_channels = 0;  // input: size x size x in_channels
+    std::unique_ptr<Linear> lin;    // (out, 9 * in_channels) over im2col rows
+  };
+  struct ConvOut {
+    int size = 0, channels = 0;
+  };
   struct Block {
     std::vector<float> ln1_w, ln1_b, ln2_w, ln2_b;  // (D)
     std::unique_ptr<Linear> qkv, proj, fc1, fc2;
@@ -80,6 +94,9 @@ class FastForward {
   std::vector<float> camera_emb_;  // (C, D)
   std::vector<float> time_pos_;    // (K, D)
   std::unique_ptr<Linear> project_;
+  std::vector<ConvLayer> conv_;         // the conv encoder, or empty
+  ConvOut conv_out_;
+  std::unique_ptr<Linear> project_hwc_;  // project_ on (H, W, C)-ordered features
   std::vector<Block> blocks_;
   std::unique_ptr<Linear> mlp1_, mlp2_;  // the no-transformer ablation
   std::vector<float> lnf_w_, lnf_b_;

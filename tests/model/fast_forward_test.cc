@@ -7,6 +7,7 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <string>
 #include <vector>
 
@@ -86,6 +87,34 @@ TEST_P(PackedForwardTest, TemporalRewardAndProjectionEqualLibTorch) {
   torch::Tensor frames = torch::rand({5, 3, 16, 16});
   torch::Tensor features = net->EncoderFeatures(frames);
   EXPECT_LT(MaxDiff((*fast)->Project(features), net->EncodeFrames(frames)), 1e-5);
+  ASSERT_TRUE((*fast)->has_encoder());
+  EXPECT_LT(MaxDiff((*fast)->EncodeFrames(frames), net->EncodeFrames(frames)), 1e-5);
+}
+
+// The packed conv encoder: odd frame sizes (padding at the far edge), the
+// default four layers, and the channels-last frames FramesToTensor makes.
+TEST(PackedEncoderTest, ConvEncoderEqualsLibTorch) {
+  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  for (int size : {15, 16, 64}) {
+    ArchitectureOptions arch = TinyArchitecture(size);
+    if (size == 64) arch.conv_channels = {16, 32, 64, 64};
+    RedsNet net = RandomNet(arch, 20 + size);
+    auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
+    ASSERT_TRUE(fast.ok()) << fast.status();
+    std::vector<cv::Mat> images;
+    cv::RNG rng(size);
+    for (int i = 0; i < 3; ++i) {
+      cv::Mat m(size, size, CV_8UC3);
+      rng.fill(m, cv::RNG::UNIFORM, 0, 255);
+      images.push_back(m);
+    }
+    torch::InferenceMode guard;
+    torch::Tensor pixels = FramesToTensor(images);
+    torch::Tensor expected = net->EncodeFrames(pixels);
+    // Relative to the tokens' scale (random weights make them large here).
+    const double scale = std::max(1.0, expected.abs().max().item<double>());
+    EXPECT_LT(MaxDiff((*fast)->EncodeFrames(pixels), expected) / scale, 1e-6) << size << " " << scale;
+  }
 }
 
 INSTANTIATE_TEST_SUITE_P(Cameras, PackedForwardTest, ::testing::Values(1, 2, 3));
