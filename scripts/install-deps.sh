@@ -6,6 +6,7 @@
 # dependencies.
 #   scripts/install-deps.sh                    # build, test, run
 #   scripts/install-deps.sh --container-tools  # only Podman and debootstrap (fresh-machine check, images)
+#   scripts/install-deps.sh --benchmark-peer   # only PyTorch for the benchmarks' Python peer
 set -euo pipefail
 
 PACKAGES=(
@@ -34,10 +35,15 @@ PACKAGES=(
 # Rootful Podman with runc, and debootstrap to make base images offline.
 CONTAINER_TOOLS=(podman buildah runc debootstrap podman-compose golang-github-containernetworking-plugin-dnsname)
 
+# The same-network PyTorch scorer the benchmarks run beside ours
+# (tests/benchmarks/python_peer.py); not needed to build, test or serve.
+BENCHMARK_PEER=(python3-torch)
+
 case "${1:-}" in
   "") ;;
   --container-tools) PACKAGES=("${CONTAINER_TOOLS[@]}") ;;
-  *) echo "usage: install-deps.sh [--container-tools]" >&2; exit 2 ;;
+  --benchmark-peer) PACKAGES=("${BENCHMARK_PEER[@]}") ;;
+  *) echo "usage: install-deps.sh [--container-tools | --benchmark-peer]" >&2; exit 2 ;;
 esac
 
 SUDO=""

@@ -7,7 +7,8 @@
 # between the two passes. Benchmarks, not tests: nothing here asserts a time.
 #
 #   bash tests/benchmarks/run_benchmarks.sh [BUILD_DIR] [SECONDS]
-# Needs a build (scripts/build.sh) and, for the peer, Debian's python3-torch.
+# Needs a build (scripts/build.sh) and, for the peer, Debian's python3-torch
+# (scripts/install-deps.sh --benchmark-peer).
 set -euo pipefail
 build=${1:-build}
 seconds=${2:-2}
@@ -22,7 +23,7 @@ if /usr/bin/python3 -c 'import torch' 2>/dev/null; then
   OMP_NUM_THREADS=2 /usr/bin/python3 "$(dirname "$0")/python_peer.py" --threads 2 --seconds "$seconds"
   echo
 else
-  echo "(no python3-torch: the peer is skipped; apt-get install python3-torch)"
+  echo "(no python3-torch: the peer is skipped; scripts/install-deps.sh --benchmark-peer)"
 fi
 echo "### ours, pass 2"
 OMP_NUM_THREADS=2 "$bench" --threads 2 --seconds "$seconds" --forwards_only 1
