@@ -390,7 +390,10 @@ absl::Status RunRelabel() {
   ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, LoadForServing());
   ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
   RETURN_IF_ERROR(RelabelDataset(*model, *data, absl::GetFlag(FLAGS_out), absl::GetFlag(FLAGS_keep)));
-  std::cout << "relabelled " << data->num_episodes() << " episodes into " << absl::GetFlag(FLAGS_out) << "\n";
+  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> out, Dataset::Open(absl::GetFlag(FLAGS_out)));
+  std::cout << "relabelled " << data->num_episodes() << " episodes (keep "
+            << absl::GetFlag(FLAGS_keep) << "); " << absl::GetFlag(FLAGS_out) << " now holds "
+            << out->num_episodes() << " episodes\n";
   return absl::OkStatus();
 }
 
