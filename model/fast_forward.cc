@@ -367,11 +367,13 @@ torch::Tensor FastForward::EncodeFrames(const torch::Tensor& frames) const {
       const int rows = out_size * out_size;
       cols.resize(static_cast<size_t>(rows) * layer.lin->in);
       Im2Col(in, layer.size, layer.in_channels, offset, cols.data());
-      float* dst = l + 1 == conv_.size() ? features.data() + static_cast<int64_t>(i) * project_hwc_->in
-                                         : (act.resize(static_cast<size_t>(rows) * layer.lin->out), act.data());
+      const bool last = l + 1 == conv_.size();
+      // The last layer writes this frame's (H, W, C) features in place.
+      if (!last) act.resize(static_cast<size_t>(rows) * layer.lin->out);
+      float* dst = last ? features.data() + static_cast<int64_t>(i) * project_hwc_->in : act.data();
       Apply(*layer.lin, cols.data(), layer.lin->in, rows, true, dst, layer.lin->out);
-      if (l + 1 < conv_.size()) {
-        prev.swap(act);
+      if (!last) {
+        prev.swap(act);  // the next layer reads this one's output
         in = prev.data();
       }
       offset = 0.0f;

@@ -20,8 +20,8 @@
 # Flags: --reduced (a tiny run for CI: 4 + 2 training episodes, 20 steps,
 # short live episodes), --retrain (ignore the cached model).
 # Environment knobs: OUT (default demo-out), TASK (default drawer_open),
-# STEPS (training steps, default 1500: ~8 minutes on 2 cores with two
-# cameras), CAMERAS (default front,wrist), PORT (default 50151),
+# STEPS (training steps, default 1200: ~8 minutes on 2 cores with two
+# cameras; the part after the build stays within 12 minutes), CAMERAS (default front,wrist), PORT (default 50151),
 # SKIP_INSTALL=1, SKIP_BUILD=1, BUILD_DIR (default build).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -37,7 +37,7 @@ for arg in "$@"; do
 done
 OUT=${OUT:-demo-out}
 TASK=${TASK:-drawer_open}
-STEPS=${STEPS:-1500}
+STEPS=${STEPS:-1200}
 CAMERAS=${CAMERAS:-front,wrist}
 N_EXPERT=30; N_SUBOPT=10; N_TEST=6; LIVE_STEPS=150
 if [ "$REDUCED" = 1 ]; then

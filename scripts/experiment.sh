@@ -19,7 +19,8 @@
 #   --train_flags "..." extra `reds train` flags (e.g. "--failure_reward honest")
 #   --loop N            relabel loop: N unlabelled rollouts, M0 -> M1 [0 = off]
 #   --relabel_keep LIST what M1 keeps of the relabelled rollouts, one M1 per entry:
-#                       all (REDS) and/or failures (only detected failure phases) [all]
+#                       all (REDS), failures (only detected failure phases), none (the
+#                       control: M0 fine-tuned as long without rollouts) [all]
 #   --variants          also train and test on data with every visual variant
 #   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
 #                       30 steps (STEPS_REDUCED), a loop of 2 rollouts
@@ -192,8 +193,13 @@ for task in "${TASK_LIST[@]}"; do
         suffix=""; variant="M1"
         [ "$keep" = all ] || { suffix="_$keep"; variant="M1 ($keep only)"; }
         cp -r "$dir/train" "$dir/train_m1$suffix"
-        $REDS relabel --model "$dir/m0" --data "$dir/rollouts" --out "$dir/train_m1$suffix" \
-          --keep "$keep" >>"$LOG" 2>&1
+        # "none": the control, M0 fine-tuned as long on its own data, no rollouts.
+        if [ "$keep" = none ]; then
+          variant="M1 (control: no rollouts)"
+        else
+          $REDS relabel --model "$dir/m0" --data "$dir/rollouts" --out "$dir/train_m1$suffix" \
+            --keep "$keep" >>"$LOG" 2>&1
+        fi
         train_and_evaluate "$task" "$r" "$variant" "$dir/train_m1$suffix" "$dir/m1$suffix" "$dir/eval" \
           --init_model "$dir/m0"
       done

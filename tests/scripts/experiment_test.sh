@@ -16,13 +16,14 @@ fi
 grep -q "overlap" "$OUT/overlap.log" || fail "no overlap message: $(cat "$OUT/overlap.log")"
 [ ! -d "$OUT/overlap/push" ] || fail "data was made despite overlapping seeds"
 
-BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures --out "$OUT/run" >"$OUT/run.log" 2>&1 \
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures,none --out "$OUT/run" >"$OUT/run.log" 2>&1 \
   || { tail -n 40 "$OUT/run.log"; tail -n 40 "$OUT/run/log.txt" 2>/dev/null; fail "the runner failed"; }
 results=$OUT/run/results.md
 [ -s "$results" ] || fail "no results.md"
 grep -q "^| push | M0 | [0-9.]* | [0-9.]* |" "$results" || fail "no M0 row with numbers: $(cat "$results")"
 grep -q "^| push | M1 |" "$results" || fail "no M1 (relabel loop) row"
 grep -q "^| push | M1 (failures only) |" "$results" || fail "no M1 row for --relabel_keep failures"
+grep -q "^| push | M1 (control: no rollouts) |" "$results" || fail "no control row for --relabel_keep none"
 grep -q "Failure detection" "$results" || fail "no failure-detection table"
 grep -q "^## Relabelling" "$results" || fail "no relabelling table"
 for png in push_r0_expert.png push_r0_failed.png; do
