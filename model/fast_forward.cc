@@ -289,7 +289,6 @@ absl::StatusOr<std::unique_ptr<FastForward>> FastForward::Create(RedsNetImpl& ne
       in_channels = static_cast<int>(w.size(0));
       size = (size + 1) / 2;
     }
-    f->conv_out_ = {size, in_channels};
     torch::Tensor pw = get("project.weight");  // (D, C * s * s)
     if (pw.size(1) != static_cast<int64_t>(in_channels) * size * size) {
       return absl::UnimplementedError("the packed forward does not cover this encoder");

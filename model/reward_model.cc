@@ -541,11 +541,13 @@ absl::StatusOr<std::shared_ptr<const RewardModel>> MakeRewardModel(RedsNet net,
                                                                    const LoadOptions& options) {
   try {
     std::unique_ptr<FastForward> fast;
-    if (options.packed_forward || !options.weight_precision.empty()) {
-      ASSIGN_OR_RETURN(WeightPrecision precision,
-                       ParseWeightPrecision(options.weight_precision.empty()
-                                                ? manifest.inference.weight_precision
-                                                : options.weight_precision));
+    ASSIGN_OR_RETURN(WeightPrecision precision,
+                     ParseWeightPrecision(options.weight_precision.empty()
+                                              ? manifest.inference.weight_precision
+                                              : options.weight_precision));
+    // bf16 weights exist only in the packed forward, so they pack even when
+    // packed_forward is off; fp32 packs only when asked.
+    if (options.packed_forward || precision == WeightPrecision::kBFloat16) {
       net->eval();
       auto packed = FastForward::Create(*net, precision);
       if (packed.ok()) {

@@ -79,9 +79,6 @@ class FastForward {
     int size = 0, in_channels = 0;  // input: size x size x in_channels
     std::unique_ptr<Linear> lin;    // (out, 9 * in_channels) over im2col rows
   };
-  struct ConvOut {
-    int size = 0, channels = 0;
-  };
   struct Block {
     std::vector<float> ln1_w, ln1_b, ln2_w, ln2_b;  // (D)
     std::unique_ptr<Linear> qkv, proj, fc1, fc2;
@@ -95,7 +92,6 @@ class FastForward {
   std::vector<float> time_pos_;    // (K, D)
   std::unique_ptr<Linear> project_;
   std::vector<ConvLayer> conv_;         // the conv encoder, or empty
-  ConvOut conv_out_;
   std::unique_ptr<Linear> project_hwc_;  // project_ on (H, W, C)-ordered features
   std::vector<Block> blocks_;
   std::unique_ptr<Linear> mlp1_, mlp2_;  // the no-transformer ablation

@@ -249,6 +249,10 @@ TEST_F(PackedModelTest, LoadOptionsChooseThePrecision) {
   auto bf16 = RewardModel::Load(*model_dir_, {true, "bf16"});
   ASSERT_TRUE(bf16.ok()) << bf16.status();
   EXPECT_EQ((*bf16)->serving_forward(), "packed bf16");
+  // packed_forward = false keeps LibTorch's forward for fp32, even when named.
+  auto off = RewardModel::Load(*model_dir_, {false, "fp32"});
+  ASSERT_TRUE(off.ok()) << off.status();
+  EXPECT_EQ((*off)->serving_forward(), "libtorch");
   // bf16 serves every batch size: the same rewards alone or batched.
   ColourDataOptions data;
   const std::vector<StepFrames> frames = testutil::ToSteps(MakeColourEpisode(data, 2).frames);
