@@ -26,6 +26,16 @@ endif()
 
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
+# Sanitizer builds (scripts/test.sh --sanitize address,undefined | thread):
+# every target of the project is compiled and linked with them; the
+# libraries from Debian (LibTorch, gRPC, OpenCV, MuJoCo) are not instrumented.
+set(REDS_SANITIZE "" CACHE STRING "Comma-separated -fsanitize= list (empty: none)")
+if(REDS_SANITIZE)
+  add_compile_options(-fsanitize=${REDS_SANITIZE} -fno-omit-frame-pointer -g)
+  add_link_options(-fsanitize=${REDS_SANITIZE})
+  add_compile_definitions(REDS_SANITIZER_BUILD=1)
+endif()
+
 find_package(Torch REQUIRED)
 find_package(absl CONFIG REQUIRED)
 find_package(OpenCV REQUIRED core imgproc imgcodecs videoio)

@@ -7,21 +7,42 @@
 
 namespace reds {
 
-StepBatcher::StepBatcher(BatcherOptions options, Runner runner)
-    : options_(options), runner_(std::move(runner)) {
+StepBatcher::StepBatcher(BatcherOptions options, Runner runner, Expired expired)
+    : options_(options), runner_(std::move(runner)), expired_(std::move(expired)) {
   worker_ = std::thread([this] { Loop(); });
 }
 
 StepBatcher::~StepBatcher() { Stop(); }
 
-absl::Status StepBatcher::Submit(std::unique_ptr<BatchItem>& item) {
+absl::Status StepBatcher::Submit(std::unique_ptr<BatchItem>& item, const char** refused) {
+  const char* unused = nullptr;
+  if (refused == nullptr) refused = &unused;
   absl::MutexLock lock(&mu_);
-  if (stop_) return absl::UnavailableError("server is shutting down");
+  if (stop_) {
+    *refused = "stopped";
+    return absl::UnavailableError("server is shutting down");
+  }
   if (static_cast<int>(queue_.size()) >= options_.max_queued) {
+    *refused = "queue_full";
     return absl::ResourceExhaustedError(
         absl::StrCat("scoring queue full (", options_.max_queued, " steps waiting)"));
   }
-  item->enqueued_ns = absl::GetCurrentTimeNanos();
+  const int64_t now_ns = absl::GetCurrentTimeNanos();
+  if (expired_ != nullptr && item->deadline_ns != 0) {
+    // Items ahead of this one in batches of max_batch_size: its batch starts
+    // after them (the batch running now is not counted: a lower bound).
+    const int64_t ahead = static_cast<int64_t>(queue_.size());
+    const int64_t predicted_start_ns = now_ns + ahead * cost_per_item_ns_;
+    if (item->deadline_ns <= now_ns || predicted_start_ns > item->deadline_ns) {
+      *refused = "overload";
+      return absl::ResourceExhaustedError(absl::StrCat(
+          "server overloaded: ", ahead, " steps are queued ahead (about ",
+          (predicted_start_ns - now_ns) / 1000000, " ms of model time) and this step's budget is ",
+          std::max<int64_t>(0, item->deadline_ns - now_ns) / 1000000,
+          " ms; it was not queued (retry later or lower the load)"));
+    }
+  }
+  item->enqueued_ns = now_ns;
   queue_.push_back(std::move(item));
   cv_.Signal();
   return absl::OkStatus();
@@ -44,6 +65,11 @@ int StepBatcher::queued() const {
   return static_cast<int>(queue_.size());
 }
 
+int64_t StepBatcher::cost_per_item_ns() const {
+  absl::MutexLock lock(&mu_);
+  return cost_per_item_ns_;
+}
+
 void StepBatcher::Stop() {
   {
     absl::MutexLock lock(&mu_);
@@ -59,6 +85,25 @@ void StepBatcher::Loop() {
   while (true) {
     while (queue_.empty() && !stop_) cv_.Wait(&mu_);
     if (queue_.empty() && stop_) return;
+    // Items whose deadline passed leave the queue before any model call.
+    if (expired_ != nullptr) {
+      const int64_t now_ns = absl::GetCurrentTimeNanos();
+      std::vector<std::unique_ptr<BatchItem>> expired;
+      for (auto it = queue_.begin(); it != queue_.end();) {
+        if ((*it)->deadline_ns != 0 && (*it)->deadline_ns < now_ns) {
+          expired.push_back(std::move(*it));
+          it = queue_.erase(it);
+        } else {
+          ++it;
+        }
+      }
+      if (!expired.empty()) {
+        mu_.Unlock();
+        for (auto& item : expired) expired_(std::move(item), now_ns);
+        mu_.Lock();
+        continue;
+      }
+    }
     // The oldest item's group; candidates: that group, distinct sessions.
     const void* group = queue_.front()->group;
     std::vector<size_t> picked;
@@ -85,10 +130,16 @@ void StepBatcher::Loop() {
       queue_.erase(queue_.begin() + static_cast<std::ptrdiff_t>(*it));
     }
     std::reverse(batch.begin(), batch.end());
+    const int64_t size = static_cast<int64_t>(batch.size());
     mu_.Unlock();
+    const int64_t start_ns = absl::GetCurrentTimeNanos();
     runner_(batch);
+    const int64_t per_item_ns = (absl::GetCurrentTimeNanos() - start_ns) / size;
     batch.clear();
     mu_.Lock();
+    // Moving average of the model time per item, for admission.
+    cost_per_item_ns_ = cost_per_item_ns_ == 0 ? per_item_ns
+                                               : (7 * cost_per_item_ns_ + per_item_ns) / 8;
   }
 }
 

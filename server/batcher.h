@@ -6,6 +6,13 @@
 // max_queue_delay after the oldest item for more. A full queue refuses items
 // with RESOURCE_EXHAUSTED instead of slowing everyone down.
 //
+// Overload: an item may carry a deadline (the latest time its batch may
+// start). Submit refuses it at once with RESOURCE_EXHAUSTED when the work
+// queued ahead of it, at the measured cost per item, would not start before
+// that deadline; an item whose deadline passes while it waits is taken out
+// of the queue before any model call and handed to the expiry callback. So
+// admitted items wait at most their budget, and the excess is refused early.
+//
 // Framework-free: the runner callback does the work. Thread-safe.
 #ifndef REDS_SERVER_BATCHER_H_
 #define REDS_SERVER_BATCHER_H_
@@ -31,6 +38,7 @@ class BatchItem {
   const void* group = nullptr;    // items batch only with items of their group
   const void* session = nullptr;  // never two items of one session in a batch
   int64_t enqueued_ns = 0;        // set by Submit (absl::GetCurrentTimeNanos)
+  int64_t deadline_ns = 0;        // latest batch start; 0 = none
 };
 
 struct BatcherOptions {
@@ -43,13 +51,19 @@ class StepBatcher {
  public:
   // Called on the worker thread with a non-empty batch of one group.
   using Runner = std::function<void(std::vector<std::unique_ptr<BatchItem>>& batch)>;
+  // Called on the worker thread, outside the lock, with an item whose
+  // deadline passed before its batch started (it never reaches the runner).
+  using Expired = std::function<void(std::unique_ptr<BatchItem> item, int64_t now_ns)>;
 
-  StepBatcher(BatcherOptions options, Runner runner);
+  // Without an expiry callback, deadlines are ignored.
+  StepBatcher(BatcherOptions options, Runner runner, Expired expired = nullptr);
   ~StepBatcher();  // Stop()
 
-  // Queues an item. RESOURCE_EXHAUSTED if max_queued items wait;
-  // UNAVAILABLE after Stop. On error the item is not taken (returned back).
-  absl::Status Submit(std::unique_ptr<BatchItem>& item);
+  // Queues an item. RESOURCE_EXHAUSTED if max_queued items wait or if the
+  // item's deadline cannot be met behind what is queued; UNAVAILABLE after
+  // Stop. On error the item is not taken (returned back), and `refused` (if
+  // given) names why: "queue_full", "overload" or "stopped".
+  absl::Status Submit(std::unique_ptr<BatchItem>& item, const char** refused = nullptr);
 
   // Sessions of a group that may submit (the batch-fill target).
   void AddSession(const void* group);
@@ -59,17 +73,21 @@ class StepBatcher {
   void Stop();
 
   int queued() const;
+  // The measured model time per item (moving average over batches), ns.
+  int64_t cost_per_item_ns() const;
 
  private:
   void Loop();
 
   const BatcherOptions options_;
   const Runner runner_;
+  const Expired expired_;
   mutable absl::Mutex mu_;
   absl::CondVar cv_;
   std::deque<std::unique_ptr<BatchItem>> queue_ ABSL_GUARDED_BY(mu_);
   std::map<const void*, int> active_ ABSL_GUARDED_BY(mu_);
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  int64_t cost_per_item_ns_ ABSL_GUARDED_BY(mu_) = 0;  // 0 until the first batch
   std::thread worker_;
 };
 

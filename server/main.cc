@@ -39,6 +39,11 @@ ABSL_FLAG(absl::Duration, max_queue_delay, absl::Microseconds(500),
           "Longest a step waits for other sessions' steps to fill a batch (never when every "
           "active session's step is already queued, e.g. with one stream).");
 ABSL_FLAG(int, max_queue, 1024, "Stream steps waiting for the model at most; more get RESOURCE_EXHAUSTED.");
+ABSL_FLAG(absl::Duration, step_timeout, absl::Seconds(5),
+          "Longest time a stream step may wait from arrival to its model batch (sessions may ask "
+          "for less with ScoreOptions.step_timeout_ms). A step that cannot start in time is "
+          "answered RESOURCE_EXHAUSTED on arrival, or DEADLINE_EXCEEDED if its time ran out in "
+          "the queue, without a model call.");
 ABSL_FLAG(int, unary_threads, 2, "Worker threads for ScoreEpisode and InferSubtask.");
 ABSL_FLAG(int, max_unary_queue, 64, "Unary calls waiting for a worker at most; more get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(int64_t, max_message_bytes, 16 << 20,
@@ -156,6 +161,7 @@ int main(int argc, char** argv) {
   options.max_queued_jobs = absl::GetFlag(FLAGS_max_queued_jobs);
   options.train_threads = absl::GetFlag(FLAGS_train_threads);
   options.score_threads = absl::GetFlag(FLAGS_score_threads);
+  options.step_timeout = absl::GetFlag(FLAGS_step_timeout);
   options.model_loading.packed_forward = absl::GetFlag(FLAGS_packed_forward);
   options.model_loading.weight_precision = absl::GetFlag(FLAGS_weight_precision);
 

@@ -84,6 +84,9 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
   if (options.batcher.max_batch_size < 1) {
     return absl::InvalidArgumentError("max_batch_size must be >= 1");
   }
+  if (options.step_timeout <= absl::ZeroDuration()) {
+    return absl::InvalidArgumentError("step_timeout must be > 0");
+  }
   if (options.sessions.max_sessions < 1) {
     return absl::InvalidArgumentError("max_sessions must be >= 1");
   }
@@ -144,11 +147,15 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
   Impl* raw = impl.get();
   impl->batcher = std::make_unique<StepBatcher>(
       options.batcher,
-      [raw](std::vector<std::unique_ptr<BatchItem>>& batch) { raw->core.RunBatch(batch); });
+      [raw](std::vector<std::unique_ptr<BatchItem>>& batch) { raw->core.RunBatch(batch); },
+      [raw](std::unique_ptr<BatchItem> item, int64_t now_ns) {
+        raw->core.ExpireStep(std::move(item), now_ns);
+      });
   impl->core.options.max_frame_bytes = options.max_frame_bytes;
   impl->core.options.limits = options.limits;
   impl->core.options.default_episode_batch = options.default_episode_batch;
   impl->core.options.score_threads = options.score_threads;
+  impl->core.options.step_timeout = options.step_timeout;
   impl->core.registry = impl->registry.get();
   impl->core.batcher = impl->batcher.get();
   impl->core.sessions = impl->sessions.get();

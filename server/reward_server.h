@@ -51,6 +51,10 @@ struct ServerOptions {
   int max_queued_jobs = 16;       // waiting jobs before RESOURCE_EXHAUSTED
   int train_threads = 1;          // LibTorch threads of one training / relabel job
   int score_threads = 0;          // LibTorch threads of each scoring thread; 0 = every core
+  // Stream steps: longest budget from arrival to the start of the model batch
+  // (ScoreOptions.step_timeout_ms may ask for less); later ones are answered
+  // RESOURCE_EXHAUSTED (on arrival) or DEADLINE_EXCEEDED (while queued).
+  absl::Duration step_timeout = absl::Seconds(5);
   // Transport and access (docs/SERVER.md, "Security"). TLS when cert and key
   // are given (PEM files); with a client CA, clients must present a
   // certificate it signed (mTLS).

@@ -88,6 +88,9 @@ absl::Status ScoreProtocol::Start(const VersionRegistry& registry, const v1::Ses
       start.options().reward_kind() != v1::REWARD_KIND_RAW) {
     return absl::InvalidArgumentError("options.reward_kind is not a known RewardKind");
   }
+  if (start.options().step_timeout_ms() < 0) {
+    return absl::InvalidArgumentError("options.step_timeout_ms must be >= 0 (0: the server's default)");
+  }
   layout_ = std::move(request.layout);
   subtasks_ = request.subtasks;
   model_ = request.resolved.model;

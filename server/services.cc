@@ -187,6 +187,18 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
     return state_ != State::kReading || pending_end_.has_value();
   }
 
+  // Called on the batcher's thread for a step whose budget ran out while it
+  // waited: it is answered without a model call and not consumed.
+  void OnExpired(int64_t waited_ns) {
+    response_.Clear();
+    SetError(absl::DeadlineExceededError(absl::StrCat(
+        "step ", request_.step().step_index(), " waited ", waited_ns / 1000000,
+        " ms for the model, over its budget (step_timeout ", absl::ToInt64Milliseconds(step_timeout_),
+        " ms); it was not scored: send it again or skip it")));
+    Write();
+    Unref();  // the batcher's reference
+  }
+
   // Called on the batcher's thread with the step's score.
   void OnScored(absl::StatusOr<StepScore> score, const BatchStats& batch, int64_t enqueued_ns) {
     response_.Clear();
@@ -231,6 +243,9 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
       return;
     }
     group_ = protocol_.model();
+    const int32_t asked_ms = request_.start().options().step_timeout_ms();
+    step_timeout_ = asked_ms > 0 ? std::min(absl::Milliseconds(asked_ms), core_->options.step_timeout)
+                                 : core_->options.step_timeout;
     core_->batcher->AddSession(group_);
     core_->metrics->sessions_by_version
         ->Get({protocol_.model_name(), std::to_string(protocol_.version())})
@@ -256,6 +271,16 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
       return;
     }
     item->group = group_;
+    // The budget runs from the step's arrival; the stream's own gRPC
+    // deadline, when earlier, bounds it too.
+    item->deadline_ns = received_ns_ + absl::ToInt64Nanoseconds(step_timeout_);
+    const auto stream_deadline = context_->deadline();
+    if (stream_deadline != std::chrono::system_clock::time_point::max()) {
+      const int64_t stream_deadline_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                                             stream_deadline.time_since_epoch())
+                                             .count();
+      item->deadline_ns = std::min(item->deadline_ns, stream_deadline_ns);
+    }
     item->session = protocol_.session();
     item->reactor = this;
     item->stream = protocol_.session();
@@ -265,13 +290,15 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
     }
     Ref();  // released in OnScored
     std::unique_ptr<BatchItem> base = std::move(item);
-    absl::Status submitted = core_->batcher->Submit(base);
+    const char* refused = nullptr;
+    absl::Status submitted = core_->batcher->Submit(base, &refused);
     if (!submitted.ok()) {
       Unref();
       {
         absl::MutexLock lock(&mu_);
         state_ = State::kHandling;
       }
+      if (refused != nullptr) core_->metrics->steps_refused->Get({refused})->Increment();
       response_.Clear();
       SetError(submitted);
       Write();
@@ -349,6 +376,7 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
   const void* group_ = nullptr;
   int64_t received_ns_ = 0;
   int64_t decode_us_ = 0;
+  absl::Duration step_timeout_ = absl::Seconds(5);  // set at the start
 };
 
 // ---------------------------------------------------------------------------
@@ -544,6 +572,12 @@ ServerMetrics::ServerMetrics(MetricsRegistry* r) : registry(r) {
                                {1, 2, 4, 8, 16, 32, 64, 128, 256})
                    ->Get({});
   steps = r->AddCounter("reds_stream_steps_total", "Score stream steps scored.")->Get({});
+  steps_refused = r->AddCounter(
+      "reds_stream_steps_refused_total",
+      "Score stream steps answered without a model call, by reason: overload (refused on arrival: "
+      "the queue ahead exceeds the step's budget), deadline (the budget ran out while queued), "
+      "queue_full (--max_queue steps waiting).",
+      {"reason"});
   frames_encoded = r->AddCounter("reds_frames_encoded_total",
                                  "Frames the frame encoder ran on (stream steps).")
                        ->Get({});
@@ -569,6 +603,12 @@ void UseScoreThreads(const ServiceOptions& options) {
   if (done) return;
   done = true;
   SetComputeThreadsForThisThread(options.score_threads);
+}
+
+void ServiceCore::ExpireStep(std::unique_ptr<BatchItem> base, int64_t now_ns) {
+  auto* item = static_cast<StepItem*>(base.get());
+  metrics->steps_refused->Get({"deadline"})->Increment();
+  item->reactor->OnExpired(now_ns - item->enqueued_ns);
 }
 
 void ServiceCore::RunBatch(std::vector<std::unique_ptr<BatchItem>>& batch) {

@@ -40,6 +40,7 @@ struct ServerMetrics {
   Histogram* queue_delay;                           // seconds in the batcher queue
   Histogram* batch_size;                            // steps per model batch
   Counter* steps;                                   // Score steps answered
+  MetricsRegistry::Family<Counter>* steps_refused;  // {reason}: overload, deadline, queue_full
   Counter* frames_encoded;                          // frames the encoder ran on
   Gauge* active_sessions;
   Counter* sessions_total;
@@ -54,6 +55,9 @@ struct ServiceOptions {
   int64_t max_frame_bytes = 4 << 20;    // per frame
   int default_episode_batch = 64;       // ScoreEpisode windows per model batch
   int score_threads = 0;                // LibTorch threads per scoring thread; 0 = every core
+  // Stream steps: the longest budget from arrival to the start of the model
+  // batch (a session may ask for less with ScoreOptions.step_timeout_ms).
+  absl::Duration step_timeout = absl::Seconds(5);
 };
 
 // Pins the calling scoring thread's LibTorch threads to options.score_threads
@@ -80,6 +84,9 @@ struct ServiceCore {
   Lifecycle* lifecycle = nullptr;
   std::atomic<uint64_t> next_session_id{1};
 
+  // The batcher's expiry callback: a step whose budget ran out in the queue
+  // is answered DEADLINE_EXCEEDED without a model call.
+  void ExpireStep(std::unique_ptr<BatchItem> item, int64_t now_ns);
   // The batcher's runner: one ScoreStreamSteps call for a batch of steps.
   void RunBatch(std::vector<std::unique_ptr<BatchItem>>& batch);
 };

@@ -1,3 +1,9 @@
+# The script tests run whole jobs; a sanitizer build runs them ~3x slower.
+if(REDS_SANITIZE)
+  set(REDS_SCRIPT_TEST_TIMEOUT 2400)
+else()
+  set(REDS_SCRIPT_TEST_TIMEOUT 600)
+endif()
 add_subdirectory(model)
 if(REDS_BUILD_SIM)
   add_subdirectory(sim)
@@ -12,7 +18,7 @@ if(REDS_BUILD_SIM)
   # The experiment runner (scripts/experiment.sh) in its reduced mode.
   add_test(NAME experiment_runner_reduced
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/experiment_test.sh ${CMAKE_BINARY_DIR})
-  set_tests_properties(experiment_runner_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
+  set_tests_properties(experiment_runner_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
 endif()
 if(REDS_BUILD_SIM AND REDS_BUILD_SERVER)
   # The lifecycle from the command line against a TLS + token server
@@ -20,18 +26,18 @@ if(REDS_BUILD_SIM AND REDS_BUILD_SERVER)
   # canary, promote, roll back, SIGKILL during training and restart.
   add_test(NAME lifecycle_cli_reduced
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/lifecycle_test.sh ${CMAKE_BINARY_DIR})
-  set_tests_properties(lifecycle_cli_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
+  set_tests_properties(lifecycle_cli_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
 endif()
 if(REDS_BUILD_SERVER)
   # The installed client package (find_package(reds_client), pkg-config) and
   # the example project built against it.
   add_test(NAME client_package
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/client_package_test.sh ${CMAKE_BINARY_DIR})
-  set_tests_properties(client_package PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
+  set_tests_properties(client_package PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
 endif()
 if(REDS_BUILD_SERVER AND REDS_BUILD_SIM)
   # The README's main job in its reduced mode (scripts/demo.sh --reduced).
   add_test(NAME main_job_reduced
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/demo_test.sh ${CMAKE_BINARY_DIR})
-  set_tests_properties(main_job_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT 600)
+  set_tests_properties(main_job_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
 endif()

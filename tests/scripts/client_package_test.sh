@@ -17,15 +17,20 @@ cmake --install "$BUILD_DIR" --prefix "$OUT/prefix" > "$OUT/install.log" 2>&1 \
 [ -f "$OUT/prefix/lib/cmake/reds_client/reds_clientConfig.cmake" ] || fail "no CMake package"
 [ -x "$OUT/prefix/bin/reds-client" ] || fail "reds-client not installed"
 
+# A sanitizer build's library needs its runtime in the programs linking it.
+SAN_FLAGS=""
+[ -n "${REDS_SANITIZER_BUILD:-}" ] && SAN_FLAGS="-fsanitize=$REDS_SANITIZER_BUILD"
+
 # find_package(reds_client) -> reds::client
 cmake -S client/example -B "$OUT/example" -G Ninja -DCMAKE_PREFIX_PATH="$OUT/prefix" \
+  -DCMAKE_CXX_FLAGS="$SAN_FLAGS" \
   > "$OUT/example.log" 2>&1 || { cat "$OUT/example.log"; fail "configuring the example"; }
 cmake --build "$OUT/example" >> "$OUT/example.log" 2>&1 || { cat "$OUT/example.log"; fail "building the example"; }
 
 # pkg-config: the same program by hand.
 PKG_CONFIG_PATH="$OUT/prefix/lib/pkgconfig" pkg-config --exists reds_client || fail "pkg-config finds no reds_client"
 # shellcheck disable=SC2046
-g++ -std=c++17 client/example/main.cc -o "$OUT/reward_loop_pc" \
+g++ -std=c++17 $SAN_FLAGS client/example/main.cc -o "$OUT/reward_loop_pc" \
   $(PKG_CONFIG_PATH="$OUT/prefix/lib/pkgconfig" pkg-config --cflags --libs reds_client) \
   > "$OUT/pc.log" 2>&1 || { cat "$OUT/pc.log"; fail "building with pkg-config"; }
 

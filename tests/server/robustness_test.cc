@@ -19,6 +19,7 @@
 #include "gtest/gtest.h"
 #include "model/names.h"
 #include "server/limits.h"
+#include "server/metrics.h"
 #include "server/reward_server.h"
 #include "server/status_util.h"
 #include "tests/server/server_test_util.h"
@@ -430,6 +431,79 @@ TEST_F(RobustnessTest, AModelThatThrowsMidBatchFailsThatBatchOnly) {
   auto clean = Client().ScoreEpisode(episode);
   ASSERT_TRUE(clean.ok()) << clean.status();
   EXPECT_EQ(clean->episodes(0).steps_size(), 2);
+}
+
+// ------------------------------- overload ---------------------------------
+
+// A step that cannot start within its session's budget is answered without
+// a model call: RESOURCE_EXHAUSTED at once when the queue ahead is already
+// longer than the budget, DEADLINE_EXCEEDED when the budget runs out while
+// it waits. Neither consumes the step (sent again, it scores as step 0), the
+// stream stays open, and /metrics counts both.
+TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
+  ServerOptions options = Options();
+  options.batcher.max_batch_size = 1;  // one step per model call: a queue forms
+  StartServer(options);
+  // Every model call takes at least 150 ms.
+  SetStreamFaultHookForTesting([](const char* stage) {
+    if (std::string(stage) == "encoded") absl::SleepFor(absl::Milliseconds(150));
+  });
+  const auto frames = CleanEpisode(4, 21);
+  auto slow = Client().OpenScoreStream(Start("tiny"));     // the server's budget (5 s)
+  auto queued = Client().OpenScoreStream(Start("tiny"));
+  v1::SessionStart hurried_start = Start("tiny");
+  hurried_start.mutable_options()->set_step_timeout_ms(100);
+  auto hurried = Client().OpenScoreStream(hurried_start);
+  ASSERT_TRUE(slow.ok() && queued.ok() && hurried.ok());
+  // The batcher measures the cost of a step (about 150 ms).
+  ASSERT_TRUE((*slow)->Step(ToProto(frames[0], kCameras, true)).ok());
+
+  // Budget runs out in the queue: admitted behind nothing queued, but a
+  // 150 ms model call is running.
+  std::thread running([&] { EXPECT_TRUE((*slow)->Step(ToProto(frames[1], kCameras, true)).ok()); });
+  absl::SleepFor(absl::Milliseconds(30));
+  auto expired = (*hurried)->Step(ToProto(frames[0], kCameras, true));
+  EXPECT_EQ(expired.status().code(), absl::StatusCode::kDeadlineExceeded) << expired.status();
+  EXPECT_NE(expired.status().message().find("not scored"), std::string::npos) << expired.status();
+  running.join();
+
+  // Refused on arrival: one step runs, another waits ahead (150 ms of work
+  // at the measured cost) and the budget is 100 ms.
+  std::thread first([&] { EXPECT_TRUE((*slow)->Step(ToProto(frames[2], kCameras, true)).ok()); });
+  absl::SleepFor(absl::Milliseconds(30));
+  std::thread second([&] { EXPECT_TRUE((*queued)->Step(ToProto(frames[0], kCameras, true)).ok()); });
+  absl::SleepFor(absl::Milliseconds(30));
+  const absl::Time sent = absl::Now();
+  auto refused = (*hurried)->Step(ToProto(frames[0], kCameras, true));
+  const absl::Duration answered_in = absl::Now() - sent;
+  EXPECT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
+  EXPECT_NE(refused.status().message().find("overloaded"), std::string::npos) << refused.status();
+  EXPECT_LT(answered_in, absl::Milliseconds(100)) << "refused only after waiting";
+  first.join();
+  second.join();
+
+  // Idle again: the same step scores as step 0, and the stream is open.
+  EXPECT_FALSE((*hurried)->finished());
+  auto scored = (*hurried)->Step(ToProto(frames[0], kCameras, true));
+  ASSERT_TRUE(scored.ok()) << scored.status();
+  EXPECT_EQ(scored->step_index(), 0);
+  SetStreamFaultHookForTesting(nullptr);
+  const std::string metrics = server_->metrics().Render();
+  EXPECT_NE(metrics.find("reds_stream_steps_refused_total{reason=\"deadline\"} 1"), std::string::npos)
+      << metrics;
+  EXPECT_NE(metrics.find("reds_stream_steps_refused_total{reason=\"overload\"} 1"), std::string::npos)
+      << metrics;
+  EXPECT_TRUE((*slow)->Close().ok());
+  EXPECT_TRUE((*queued)->Close().ok());
+  EXPECT_TRUE((*hurried)->Close().ok());
+}
+
+TEST_F(RobustnessTest, ANegativeStepTimeoutIsInvalid) {
+  StartServer();
+  v1::SessionStart start = Start("tiny");
+  start.mutable_options()->set_step_timeout_ms(-1);
+  auto stream = Client().OpenScoreStream(start);
+  EXPECT_EQ(stream.status().code(), absl::StatusCode::kInvalidArgument) << stream.status();
 }
 
 }  // namespace

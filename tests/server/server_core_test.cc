@@ -169,6 +169,100 @@ TEST(BatcherTest, FullQueueIsResourceExhaustedAndStoppedIsUnavailable) {
   EXPECT_EQ(batcher.Submit(fourth).code(), absl::StatusCode::kUnavailable);
 }
 
+// Overload, part 1: an item whose deadline passes while an earlier batch
+// runs never reaches the runner; it goes to the expiry callback, and items
+// without a deadline (or with a later one) still run.
+TEST(BatcherTest, ItemWhoseDeadlinePassesInTheQueueExpiresWithoutRunning) {
+  absl::Notification release;
+  BatcherOptions options;
+  options.max_batch_size = 1;
+  std::vector<const void*> ran;
+  std::vector<const void*> expired;
+  absl::Mutex mu;
+  StepBatcher batcher(
+      options,
+      [&](auto& b) {
+        release.WaitForNotification();
+        absl::MutexLock lock(&mu);
+        for (auto& item : b) ran.push_back(item->session);
+      },
+      [&](std::unique_ptr<BatchItem> item, int64_t now_ns) {
+        EXPECT_GT(now_ns, item->deadline_ns);
+        absl::MutexLock lock(&mu);
+        expired.push_back(item->session);
+      });
+  int group = 0;
+  int sessions[4];
+  auto blocker = Item(&group, &sessions[0]);
+  ASSERT_TRUE(batcher.Submit(blocker).ok());
+  while (batcher.queued() > 0) absl::SleepFor(absl::Microseconds(100));
+  const int64_t now = absl::GetCurrentTimeNanos();
+  auto short_budget = Item(&group, &sessions[1]);
+  short_budget->deadline_ns = now + 20'000'000;  // 20 ms
+  auto long_budget = Item(&group, &sessions[2]);
+  long_budget->deadline_ns = now + 60'000'000'000;  // 60 s
+  auto no_budget = Item(&group, &sessions[3]);
+  ASSERT_TRUE(batcher.Submit(short_budget).ok());
+  ASSERT_TRUE(batcher.Submit(long_budget).ok());
+  ASSERT_TRUE(batcher.Submit(no_budget).ok());
+  absl::SleepFor(absl::Milliseconds(60));  // the short budget runs out
+  release.Notify();
+  batcher.Stop();
+  absl::MutexLock lock(&mu);
+  EXPECT_EQ(expired, std::vector<const void*>({&sessions[1]}));
+  EXPECT_EQ(ran, std::vector<const void*>({&sessions[0], &sessions[2], &sessions[3]}));
+}
+
+// Overload, part 2: with the model's cost per item measured, an item whose
+// budget is shorter than the work queued ahead is refused at once
+// (RESOURCE_EXHAUSTED, reason "overload"), one with a long budget is taken.
+TEST(BatcherTest, ItemThatCannotStartInTimeIsRefusedOnArrival) {
+  absl::Notification release;
+  BatcherOptions options;
+  options.max_batch_size = 1;
+  std::atomic<int> batches{0};
+  StepBatcher batcher(
+      options,
+      [&](auto&) {
+        // The first batch measures the cost (about 20 ms an item); later
+        // ones block until released so the queue stays put.
+        if (batches.fetch_add(1) == 0) {
+          absl::SleepFor(absl::Milliseconds(20));
+        } else {
+          release.WaitForNotification();
+        }
+      },
+      [](std::unique_ptr<BatchItem>, int64_t) {});
+  int group = 0;
+  int sessions[8];
+  auto measure = Item(&group, &sessions[0]);
+  ASSERT_TRUE(batcher.Submit(measure).ok());
+  while (batcher.cost_per_item_ns() == 0) absl::SleepFor(absl::Microseconds(200));
+  EXPECT_GE(batcher.cost_per_item_ns(), 15'000'000);
+  auto blocker = Item(&group, &sessions[1]);
+  ASSERT_TRUE(batcher.Submit(blocker).ok());
+  while (batcher.queued() > 0) absl::SleepFor(absl::Microseconds(100));
+  for (int i = 2; i < 6; ++i) {  // 4 queued: about 80 ms of work ahead
+    auto item = Item(&group, &sessions[i]);
+    ASSERT_TRUE(batcher.Submit(item).ok());
+  }
+  const int64_t now = absl::GetCurrentTimeNanos();
+  auto hurried = Item(&group, &sessions[6]);
+  hurried->deadline_ns = now + 30'000'000;  // 30 ms < 80 ms ahead
+  const char* reason = nullptr;
+  absl::Status refused = batcher.Submit(hurried, &reason);
+  EXPECT_EQ(refused.code(), absl::StatusCode::kResourceExhausted) << refused;
+  EXPECT_NE(hurried, nullptr) << "a refused item stays with the caller";
+  ASSERT_NE(reason, nullptr);
+  EXPECT_STREQ(reason, "overload");
+  EXPECT_NE(refused.message().find("4 steps are queued ahead"), std::string::npos) << refused;
+  auto patient = Item(&group, &sessions[7]);
+  patient->deadline_ns = now + 60'000'000'000;
+  EXPECT_TRUE(batcher.Submit(patient).ok());
+  release.Notify();
+  batcher.Stop();
+}
+
 // ---------------------------- session manager -----------------------------
 
 class FakeSession : public ManagedSession {
