@@ -89,6 +89,7 @@ void FillTask(const SessionConfig& config, v1::TaskSpec* task) {
 void FillOptions(const SessionConfig& config, v1::ScoreOptions* options) {
   options->set_monotonic(config.monotonic);
   options->set_reward_kind(config.raw_reward ? v1::REWARD_KIND_RAW : v1::REWARD_KIND_NORMALIZED);
+  options->set_step_timeout_ms(config.step_timeout_ms);
 }
 
 StepReply ToReply(const v1::StepResult& result) {

@@ -29,10 +29,13 @@ absl::Status StepBatcher::Submit(std::unique_ptr<BatchItem>& item, const char** 
   }
   const int64_t now_ns = absl::GetCurrentTimeNanos();
   if (expired_ != nullptr && item->deadline_ns != 0) {
-    // Items ahead of this one in batches of max_batch_size: its batch starts
-    // after them (the batch running now is not counted: a lower bound).
+    // Its batch starts after the batch running now and the full batches of
+    // the items queued ahead of it (at the measured time per batch).
     const int64_t ahead = static_cast<int64_t>(queue_.size());
-    const int64_t predicted_start_ns = now_ns + ahead * cost_per_item_ns_;
+    const int64_t running_left_ns =
+        running_since_ns_ == 0 ? 0 : std::max<int64_t>(0, batch_ns_ - (now_ns - running_since_ns_));
+    const int64_t predicted_start_ns =
+        now_ns + running_left_ns + (ahead / options_.max_batch_size) * batch_ns_;
     if (item->deadline_ns <= now_ns || predicted_start_ns > item->deadline_ns) {
       *refused = "overload";
       return absl::ResourceExhaustedError(absl::StrCat(
@@ -65,9 +68,9 @@ int StepBatcher::queued() const {
   return static_cast<int>(queue_.size());
 }
 
-int64_t StepBatcher::cost_per_item_ns() const {
+int64_t StepBatcher::batch_ns() const {
   absl::MutexLock lock(&mu_);
-  return cost_per_item_ns_;
+  return batch_ns_;
 }
 
 void StepBatcher::Stop() {
@@ -130,16 +133,16 @@ void StepBatcher::Loop() {
       queue_.erase(queue_.begin() + static_cast<std::ptrdiff_t>(*it));
     }
     std::reverse(batch.begin(), batch.end());
-    const int64_t size = static_cast<int64_t>(batch.size());
-    mu_.Unlock();
     const int64_t start_ns = absl::GetCurrentTimeNanos();
+    running_since_ns_ = start_ns;
+    mu_.Unlock();
     runner_(batch);
-    const int64_t per_item_ns = (absl::GetCurrentTimeNanos() - start_ns) / size;
+    const int64_t took_ns = std::max<int64_t>(1, absl::GetCurrentTimeNanos() - start_ns);
     batch.clear();
     mu_.Lock();
-    // Moving average of the model time per item, for admission.
-    cost_per_item_ns_ = cost_per_item_ns_ == 0 ? per_item_ns
-                                               : (7 * cost_per_item_ns_ + per_item_ns) / 8;
+    running_since_ns_ = 0;
+    // Moving average of a batch's model time, for admission.
+    batch_ns_ = batch_ns_ == 0 ? took_ns : (7 * batch_ns_ + took_ns) / 8;
   }
 }
 

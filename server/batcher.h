@@ -7,9 +7,10 @@
 // with RESOURCE_EXHAUSTED instead of slowing everyone down.
 //
 // Overload: an item may carry a deadline (the latest time its batch may
-// start). Submit refuses it at once with RESOURCE_EXHAUSTED when the work
-// queued ahead of it, at the measured cost per item, would not start before
-// that deadline; an item whose deadline passes while it waits is taken out
+// start). Submit refuses it at once with RESOURCE_EXHAUSTED when the rest of
+// the running batch plus the full batches of the items queued ahead of it,
+// at the measured time per batch, would not let it start before that
+// deadline; an item whose deadline passes while it waits is taken out
 // of the queue before any model call and handed to the expiry callback. So
 // admitted items wait at most their budget, and the excess is refused early.
 //
@@ -73,8 +74,9 @@ class StepBatcher {
   void Stop();
 
   int queued() const;
-  // The measured model time per item (moving average over batches), ns.
-  int64_t cost_per_item_ns() const;
+  // The measured model time of a batch (moving average), ns; 0 before the
+  // first batch.
+  int64_t batch_ns() const;
 
  private:
   void Loop();
@@ -87,7 +89,8 @@ class StepBatcher {
   std::deque<std::unique_ptr<BatchItem>> queue_ ABSL_GUARDED_BY(mu_);
   std::map<const void*, int> active_ ABSL_GUARDED_BY(mu_);
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
-  int64_t cost_per_item_ns_ ABSL_GUARDED_BY(mu_) = 0;  // 0 until the first batch
+  int64_t batch_ns_ ABSL_GUARDED_BY(mu_) = 0;          // 0 until the first batch
+  int64_t running_since_ns_ ABSL_GUARDED_BY(mu_) = 0;  // start of the running batch; 0 = idle
   std::thread worker_;
 };
 

@@ -10,6 +10,11 @@
 //  - the server's memory: RSS with the model loaded and no session, with 100
 //    and 1,000 idle open sessions (each has stepped once, so its window is
 //    held), while those 1,000 step, and over a soak of 32 stepping streams.
+//  - overload (--overload_streams): more closed-loop streams than the model
+//    serves at the server's default step budget and at --overload_budget_ms:
+//    goodput, the admitted steps' server time p50 / p99, and the steps
+//    refused on arrival (RESOURCE_EXHAUSTED) or dropped in the queue
+//    (DEADLINE_EXCEEDED) without a model call.
 // Optional pinning: --server_cpus / --client_cpus (e.g. "1" and "0").
 // Prints Markdown (docs/BENCHMARKS.md has the command and results).
 //
@@ -28,6 +33,9 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <mutex>
+#include <numeric>
+#include <thread>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -51,6 +59,12 @@ ABSL_FLAG(std::string, idle_sessions, "100,1000", "Idle open sessions for the me
 ABSL_FLAG(std::string, weight_precision, "", "Passed to reds-server and the in-process model.");
 ABSL_FLAG(std::string, server_cpus, "", "Pin the server to these CPUs (e.g. \"1\"); empty = all.");
 ABSL_FLAG(std::string, client_cpus, "", "Pin the load generator to these CPUs; empty = all.");
+ABSL_FLAG(std::string, overload_streams, "",
+          "Overload rows: stream counts past the model's capacity (e.g. 256,1024); empty = none.");
+ABSL_FLAG(int, overload_budget_ms, 50, "Overload rows: the sessions' step_timeout_ms.");
+ABSL_FLAG(double, overload_period_ms, 50, "Overload rows: each stream's control period (20 Hz).");
+ABSL_FLAG(int, overload_threads, 8, "Overload rows: client threads (stream groups with staggered phases).");
+ABSL_FLAG(bool, only_overload, false, "Measure the overload rows only.");
 ABSL_FLAG(int, max_batch_size, 32, "Server --max_batch_size (and the in-process batch limit).");
 
 namespace reds {
@@ -199,6 +213,86 @@ NetworkRow DriveSessions(std::vector<std::unique_ptr<client::Session>>& sessions
   return row;
 }
 
+struct OverloadRow {
+  double goodput = 0;  // scored steps/s
+  double admitted_p50_us = 0, admitted_p99_us = 0;  // server time of scored steps
+  double round_p99_ms = 0;
+  int64_t scored = 0, refused = 0, expired = 0, other_errors = 0;
+};
+
+// Every stream is a control loop of period `period_ms`. The streams are
+// split over `groups` client threads with staggered phases (independent
+// loops, not one lock-step round); each group's round sends one step on
+// each of its sessions, receives every reply, and waits for its next
+// period (a round that overruns starts the next at once, so without a
+// budget the offered load falls to what the server serves). A refused or
+// expired step is sent again in the next round (it was not consumed).
+// Counts start after a warm-up of 3 rounds per group.
+OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& sessions,
+                          const client::ImageView& frame, double seconds, double period_ms,
+                          int groups) {
+  groups = std::max(1, std::min<int>(groups, static_cast<int>(sessions.size())));
+  std::mutex mu;
+  OverloadRow row;
+  std::vector<double> admitted, rounds;
+  double measured_s = 0;  // the longest group's counted time
+  auto drive = [&](int g) {
+    OverloadRow mine;
+    std::vector<double> my_admitted, my_rounds;
+    absl::SleepFor(absl::Microseconds(static_cast<int64_t>(period_ms * 1000 * g / groups)));
+    const auto start = Clock::now();
+    Clock::time_point counted_from = start;
+    double elapsed = 0;
+    int round = 0;
+    do {
+      const bool record = round >= 3;
+      if (round == 3) counted_from = Clock::now();
+      const auto t0 = Clock::now();
+      for (size_t i = g; i < sessions.size(); i += groups) {
+        if (!sessions[i]->Send({&frame, 1}).ok()) ++mine.other_errors;
+      }
+      for (size_t i = g; i < sessions.size(); i += groups) {
+        if (sessions[i]->in_flight() == 0) continue;
+        auto r = sessions[i]->Receive();
+        if (!record) continue;
+        if (r.ok()) {
+          ++mine.scored;
+          my_admitted.push_back(static_cast<double>(r->server_us));
+        } else if (r.status().code() == absl::StatusCode::kResourceExhausted) {
+          ++mine.refused;
+        } else if (r.status().code() == absl::StatusCode::kDeadlineExceeded) {
+          ++mine.expired;
+        } else {
+          ++mine.other_errors;
+        }
+      }
+      const double took_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+      if (took_ms < period_ms) {
+        absl::SleepFor(absl::Microseconds(static_cast<int64_t>((period_ms - took_ms) * 1000)));
+      }
+      if (record) my_rounds.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+      ++round;
+      elapsed = std::chrono::duration<double>(Clock::now() - start).count();
+    } while (elapsed < seconds || round < 6);
+    std::lock_guard<std::mutex> lock(mu);
+    row.scored += mine.scored;
+    row.refused += mine.refused;
+    row.expired += mine.expired;
+    row.other_errors += mine.other_errors;
+    admitted.insert(admitted.end(), my_admitted.begin(), my_admitted.end());
+    rounds.insert(rounds.end(), my_rounds.begin(), my_rounds.end());
+    measured_s = std::max(measured_s, std::chrono::duration<double>(Clock::now() - counted_from).count());
+  };
+  std::vector<std::thread> threads;
+  for (int g = 0; g < groups; ++g) threads.emplace_back(drive, g);
+  for (auto& t : threads) t.join();
+  row.goodput = measured_s > 0 ? row.scored / measured_s : 0;
+  row.admitted_p50_us = Percentile(admitted, 50);
+  row.admitted_p99_us = Percentile(admitted, 99);
+  row.round_p99_ms = Percentile(rounds, 99);
+  return row;
+}
+
 std::vector<int> Ints(const std::string& list) {
   std::vector<int> out;
   for (absl::string_view part : absl::StrSplit(list, ',')) {
@@ -250,6 +344,7 @@ int Main(const char* argv0) {
   if (!Pin(0, absl::GetFlag(FLAGS_server_cpus))) fprintf(stderr, "cannot pin to --server_cpus\n");
   std::vector<double> local;
   for (int n : counts) {
+    if (absl::GetFlag(FLAGS_only_overload)) break;
     local.push_back(InProcessStepsPerSecond(*model, subtasks, n, max_batch, absl::GetFlag(FLAGS_seconds), frames));
   }
   model->reset();
@@ -299,6 +394,41 @@ int Main(const char* argv0) {
   };
 
   printf("## Load generator: reds-server in its own process, one client thread\n\n");
+  const std::vector<int> overload_counts = Ints(absl::GetFlag(FLAGS_overload_streams));
+  if (!overload_counts.empty()) {
+    const int budget = absl::GetFlag(FLAGS_overload_budget_ms);
+    const double period = absl::GetFlag(FLAGS_overload_period_ms);
+    printf("### Overload: control loops of %.0f ms past capacity (max_batch_size %d, %d client threads)\n\n",
+           period, max_batch, absl::GetFlag(FLAGS_overload_threads));
+    printf("| streams | offered steps/s | step budget | goodput (scored steps/s) | admitted server time p50 | p99 | round p99 | scored | refused on arrival | dropped in queue | other errors |\n"
+           "|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for (int n : overload_counts) {
+      for (int b : {0, budget}) {
+        config.step_timeout_ms = b;
+        std::vector<std::unique_ptr<client::Session>> sessions;
+        if (!open(n, &sessions)) break;
+        OverloadRow row = DriveOverload(sessions, view, absl::GetFlag(FLAGS_seconds), period,
+                                        absl::GetFlag(FLAGS_overload_threads));
+        printf("| %d | %.0f | %s | %.0f | %.1f ms | %.1f ms | %.1f ms | %lld | %lld | %lld | %lld |\n", n, n * 1000.0 / period,
+               b == 0 ? "server default (5 s)" : absl::StrCat(b, " ms").c_str(), row.goodput,
+               row.admitted_p50_us / 1000, row.admitted_p99_us / 1000, row.round_p99_ms,
+               static_cast<long long>(row.scored), static_cast<long long>(row.refused),
+               static_cast<long long>(row.expired), static_cast<long long>(row.other_errors));
+        fflush(stdout);
+        for (auto& s : sessions) (void)s->Close();
+      }
+    }
+    config.step_timeout_ms = 0;
+    printf("\n");
+  }
+  if (absl::GetFlag(FLAGS_only_overload)) {
+    connection.reset();
+    kill(server, SIGTERM);
+    int status = 0;
+    waitpid(server, &status, 0);
+    fs::remove_all(root);
+    return 0;
+  }
   printf("model: default architecture, 64x64 raw frames, 1 camera; max_batch_size %d; weights %s; "
          "server CPUs %s, client CPUs %s\n\n", max_batch,
          load.weight_precision.empty() ? "manifest (fp32)" : load.weight_precision.c_str(),

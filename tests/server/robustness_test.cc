@@ -10,6 +10,7 @@
 #include <torch/torch.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <filesystem>
 #include <thread>
 
@@ -444,35 +445,40 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   ServerOptions options = Options();
   options.batcher.max_batch_size = 1;  // one step per model call: a queue forms
   StartServer(options);
-  // Every model call takes at least 150 ms.
+  // Every model call takes at least sleep_ms.
+  static std::atomic<int> sleep_ms{150};
+  sleep_ms = 150;
   SetStreamFaultHookForTesting([](const char* stage) {
-    if (std::string(stage) == "encoded") absl::SleepFor(absl::Milliseconds(150));
+    if (std::string(stage) == "encoded") absl::SleepFor(absl::Milliseconds(sleep_ms.load()));
   });
-  const auto frames = CleanEpisode(4, 21);
-  auto slow = Client().OpenScoreStream(Start("tiny"));     // the server's budget (5 s)
+  const auto frames = CleanEpisode(5, 21);
+  auto slow = Client().OpenScoreStream(Start("tiny"));  // the server's budget (5 s)
   auto queued = Client().OpenScoreStream(Start("tiny"));
   v1::SessionStart hurried_start = Start("tiny");
   hurried_start.mutable_options()->set_step_timeout_ms(100);
   auto hurried = Client().OpenScoreStream(hurried_start);
-  ASSERT_TRUE(slow.ok() && queued.ok() && hurried.ok());
-  // The batcher measures the cost of a step (about 150 ms).
+  v1::SessionStart patient_start = Start("tiny");
+  patient_start.mutable_options()->set_step_timeout_ms(300);
+  auto patient = Client().OpenScoreStream(patient_start);
+  ASSERT_TRUE(slow.ok() && queued.ok() && hurried.ok() && patient.ok());
+  // The batcher measures the time of a model call (about 150 ms).
   ASSERT_TRUE((*slow)->Step(ToProto(frames[0], kCameras, true)).ok());
+  ASSERT_TRUE((*slow)->Step(ToProto(frames[1], kCameras, true)).ok());
 
-  // Budget runs out in the queue: admitted behind nothing queued, but a
-  // 150 ms model call is running.
-  std::thread running([&] { EXPECT_TRUE((*slow)->Step(ToProto(frames[1], kCameras, true)).ok()); });
-  absl::SleepFor(absl::Milliseconds(30));
-  auto expired = (*hurried)->Step(ToProto(frames[0], kCameras, true));
-  EXPECT_EQ(expired.status().code(), absl::StatusCode::kDeadlineExceeded) << expired.status();
-  EXPECT_NE(expired.status().message().find("not scored"), std::string::npos) << expired.status();
-  running.join();
-
-  // Refused on arrival: one step runs, another waits ahead (150 ms of work
-  // at the measured cost) and the budget is 100 ms.
-  std::thread first([&] { EXPECT_TRUE((*slow)->Step(ToProto(frames[2], kCameras, true)).ok()); });
-  absl::SleepFor(absl::Milliseconds(30));
-  std::thread second([&] { EXPECT_TRUE((*queued)->Step(ToProto(frames[0], kCameras, true)).ok()); });
-  absl::SleepFor(absl::Milliseconds(30));
+  // Refused on arrival: one call runs (about 120 ms left) and one step waits
+  // ahead (150 ms): 270 ms predicted against a budget of 100 ms.
+  auto run_and_queue = [&](int slow_step, int queued_step, std::thread* a, std::thread* b) {
+    *a = std::thread([&, slow_step] {
+      EXPECT_TRUE((*slow)->Step(ToProto(frames[slow_step], kCameras, true)).ok());
+    });
+    absl::SleepFor(absl::Milliseconds(30));
+    *b = std::thread([&, queued_step] {
+      EXPECT_TRUE((*queued)->Step(ToProto(frames[queued_step], kCameras, true)).ok());
+    });
+    absl::SleepFor(absl::Milliseconds(20));
+  };
+  std::thread first, second;
+  run_and_queue(2, 0, &first, &second);
   const absl::Time sent = absl::Now();
   auto refused = (*hurried)->Step(ToProto(frames[0], kCameras, true));
   const absl::Duration answered_in = absl::Now() - sent;
@@ -482,20 +488,31 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   first.join();
   second.join();
 
-  // Idle again: the same step scores as step 0, and the stream is open.
-  EXPECT_FALSE((*hurried)->finished());
-  auto scored = (*hurried)->Step(ToProto(frames[0], kCameras, true));
-  ASSERT_TRUE(scored.ok()) << scored.status();
-  EXPECT_EQ(scored->step_index(), 0);
+  // Dropped in the queue: 270 ms predicted fits a budget of 300 ms, but the
+  // model calls now take 400 ms, so the budget runs out while it waits.
+  sleep_ms = 400;
+  run_and_queue(3, 1, &first, &second);
+  auto expired = (*patient)->Step(ToProto(frames[0], kCameras, true));
+  EXPECT_EQ(expired.status().code(), absl::StatusCode::kDeadlineExceeded) << expired.status();
+  EXPECT_NE(expired.status().message().find("not scored"), std::string::npos) << expired.status();
+  first.join();
+  second.join();
+
+  // Idle again: the same steps score as step 0, and the streams are open.
+  sleep_ms = 0;
+  for (auto* stream : {&hurried, &patient}) {
+    EXPECT_FALSE((**stream)->finished());
+    auto scored = (**stream)->Step(ToProto(frames[0], kCameras, true));
+    ASSERT_TRUE(scored.ok()) << scored.status();
+    EXPECT_EQ(scored->step_index(), 0);
+  }
   SetStreamFaultHookForTesting(nullptr);
   const std::string metrics = server_->metrics().Render();
   EXPECT_NE(metrics.find("reds_stream_steps_refused_total{reason=\"deadline\"} 1"), std::string::npos)
       << metrics;
   EXPECT_NE(metrics.find("reds_stream_steps_refused_total{reason=\"overload\"} 1"), std::string::npos)
       << metrics;
-  EXPECT_TRUE((*slow)->Close().ok());
-  EXPECT_TRUE((*queued)->Close().ok());
-  EXPECT_TRUE((*hurried)->Close().ok());
+  for (auto* stream : {&slow, &queued, &hurried, &patient}) EXPECT_TRUE((**stream)->Close().ok());
 }
 
 TEST_F(RobustnessTest, ANegativeStepTimeoutIsInvalid) {

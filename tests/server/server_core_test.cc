@@ -224,7 +224,7 @@ TEST(BatcherTest, ItemThatCannotStartInTimeIsRefusedOnArrival) {
   StepBatcher batcher(
       options,
       [&](auto&) {
-        // The first batch measures the cost (about 20 ms an item); later
+        // The first batch measures the cost (about 20 ms a batch); later
         // ones block until released so the queue stays put.
         if (batches.fetch_add(1) == 0) {
           absl::SleepFor(absl::Milliseconds(20));
@@ -237,8 +237,8 @@ TEST(BatcherTest, ItemThatCannotStartInTimeIsRefusedOnArrival) {
   int sessions[8];
   auto measure = Item(&group, &sessions[0]);
   ASSERT_TRUE(batcher.Submit(measure).ok());
-  while (batcher.cost_per_item_ns() == 0) absl::SleepFor(absl::Microseconds(200));
-  EXPECT_GE(batcher.cost_per_item_ns(), 15'000'000);
+  while (batcher.batch_ns() == 0) absl::SleepFor(absl::Microseconds(200));
+  EXPECT_GE(batcher.batch_ns(), 15'000'000);
   auto blocker = Item(&group, &sessions[1]);
   ASSERT_TRUE(batcher.Submit(blocker).ok());
   while (batcher.queued() > 0) absl::SleepFor(absl::Microseconds(100));

@@ -86,6 +86,10 @@ struct SessionConfig {
   bool raw_reward = false;  // StepReply::reward = raw instead of normalised
   std::string routing_key;  // canary routing (e.g. a robot id)
   int max_in_flight = 1;    // steps sent and not yet received, at most
+  // The step's budget in the server (arrival to model batch); a step that
+  // cannot start in time comes back at once as RESOURCE_EXHAUSTED, or as
+  // DEADLINE_EXCEEDED, unscored (send it again or skip). 0: the server's.
+  int step_timeout_ms = 0;
   bool reconnect = true;    // reopen after a broken stream
 };
 
