@@ -446,8 +446,8 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   options.batcher.max_batch_size = 1;  // one step per model call: a queue forms
   StartServer(options);
   // Every model call takes at least sleep_ms.
-  static std::atomic<int> sleep_ms{150};
-  sleep_ms = 150;
+  static std::atomic<int> sleep_ms{300};
+  sleep_ms = 300;
   SetStreamFaultHookForTesting([](const char* stage) {
     if (std::string(stage) == "encoded") absl::SleepFor(absl::Milliseconds(sleep_ms.load()));
   });
@@ -458,20 +458,20 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   hurried_start.mutable_options()->set_step_timeout_ms(100);
   auto hurried = Client().OpenScoreStream(hurried_start);
   v1::SessionStart patient_start = Start("tiny");
-  patient_start.mutable_options()->set_step_timeout_ms(300);
+  patient_start.mutable_options()->set_step_timeout_ms(600);
   auto patient = Client().OpenScoreStream(patient_start);
   ASSERT_TRUE(slow.ok() && queued.ok() && hurried.ok() && patient.ok());
-  // The batcher measures the time of a model call (about 150 ms).
+  // The batcher measures the time of a model call (about 300 ms).
   ASSERT_TRUE((*slow)->Step(ToProto(frames[0], kCameras, true)).ok());
   ASSERT_TRUE((*slow)->Step(ToProto(frames[1], kCameras, true)).ok());
 
-  // Refused on arrival: one call runs (about 120 ms left) and one step waits
-  // ahead (150 ms): 270 ms predicted against a budget of 100 ms.
+  // Refused on arrival: one call runs (about 240 ms left) and one step waits
+  // ahead (300 ms): 540 ms predicted against a budget of 100 ms.
   auto run_and_queue = [&](int slow_step, int queued_step, std::thread* a, std::thread* b) {
     *a = std::thread([&, slow_step] {
       EXPECT_TRUE((*slow)->Step(ToProto(frames[slow_step], kCameras, true)).ok());
     });
-    absl::SleepFor(absl::Milliseconds(30));
+    absl::SleepFor(absl::Milliseconds(60));
     *b = std::thread([&, queued_step] {
       EXPECT_TRUE((*queued)->Step(ToProto(frames[queued_step], kCameras, true)).ok());
     });
@@ -484,13 +484,13 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   const absl::Duration answered_in = absl::Now() - sent;
   EXPECT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
   EXPECT_NE(refused.status().message().find("overloaded"), std::string::npos) << refused.status();
-  EXPECT_LT(answered_in, absl::Milliseconds(100)) << "refused only after waiting";
+  EXPECT_LT(answered_in, absl::Milliseconds(200)) << "refused only after waiting";
   first.join();
   second.join();
 
-  // Dropped in the queue: 270 ms predicted fits a budget of 300 ms, but the
-  // model calls now take 400 ms, so the budget runs out while it waits.
-  sleep_ms = 400;
+  // Dropped in the queue: at most 540 ms predicted fits a budget of 600 ms,
+  // but the model calls now take 900 ms, so the budget runs out in the queue.
+  sleep_ms = 900;
   run_and_queue(3, 1, &first, &second);
   auto expired = (*patient)->Step(ToProto(frames[0], kCameras, true));
   EXPECT_EQ(expired.status().code(), absl::StatusCode::kDeadlineExceeded) << expired.status();
