@@ -473,10 +473,8 @@ absl::Status WriteEpisodeFiles(const std::string& staging, const EpisodeInfo& in
       } catch (const cv::Exception& e) {
         return absl::InternalError(absl::StrCat("cannot encode ", path, ": ", e.what()));
       }
-      std::ofstream out(path, std::ios::binary | std::ios::trunc);
-      out.write(reinterpret_cast<const char*>(png.data()), static_cast<std::streamsize>(png.size()));
-      out.close();
-      if (!out) return absl::InternalError(absl::StrCat("cannot write ", path));
+      RETURN_IF_ERROR(WriteFile(
+          path, absl::string_view(reinterpret_cast<const char*>(png.data()), png.size())));
     }
   }
   return WriteFileAtomic(absl::StrCat(staging, "/", kEpisodeMetaName),

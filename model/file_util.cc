@@ -51,7 +51,8 @@ absl::Status ErrnoStatus(const std::string& what, const std::string& path, int e
   std::string msg = absl::StrCat(what, " ", path, ": ", std::strerror(err));
   if (err == ENOENT) return absl::NotFoundError(msg);
   if (err == EACCES || err == EPERM) return absl::PermissionDeniedError(msg);
-  if (err == ENOSPC) return absl::ResourceExhaustedError(msg);
+  // A full disk, a quota, or a file-size limit: the caller may free space and retry.
+  if (err == ENOSPC || err == EDQUOT || err == EFBIG) return absl::ResourceExhaustedError(msg);
   return absl::InternalError(msg);
 }
 
@@ -116,6 +117,24 @@ absl::StatusOr<std::string> ReadFile(const std::string& path) {
   out << in.rdbuf();
   if (in.bad()) return absl::DataLossError(absl::StrCat("read error in ", path));
   return out.str();
+}
+
+absl::Status WriteFile(const std::string& path, absl::string_view contents) {
+  int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd < 0) return ErrnoStatus("cannot create", path, errno);
+  size_t written = 0;
+  while (written < contents.size()) {
+    ssize_t n = ::write(fd, contents.data() + written, contents.size() - written);
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      int err = errno;
+      ::close(fd);
+      return ErrnoStatus("cannot write", path, err);
+    }
+    written += static_cast<size_t>(n);
+  }
+  if (::close(fd) != 0) return ErrnoStatus("cannot close", path, errno);
+  return absl::OkStatus();
 }
 
 absl::Status WriteFileAtomic(const std::string& path, const std::string& contents) {

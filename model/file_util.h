@@ -7,6 +7,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 
 namespace reds {
 
@@ -16,7 +17,13 @@ std::string Sha256Hex(const std::string& bytes);
 absl::StatusOr<std::string> Sha256File(const std::string& path);
 
 absl::StatusOr<std::string> ReadFile(const std::string& path);
-// Writes `path.tmp-<random>`, fsyncs it and renames it over `path`.
+// Writes `contents` to `path` (created or truncated; not atomic, not
+// fsynced: for files inside a staging folder that is committed as a whole).
+// Errors name the path and map errno like WriteFileAtomic's.
+absl::Status WriteFile(const std::string& path, absl::string_view contents);
+// Writes `path.tmp-<random>`, fsyncs it and renames it over `path`. A full
+// disk (ENOSPC, EDQUOT, EFBIG) is RESOURCE_EXHAUSTED; ENOENT NOT_FOUND;
+// EACCES/EPERM PERMISSION_DENIED; other errors INTERNAL.
 absl::Status WriteFileAtomic(const std::string& path, const std::string& contents);
 
 // Creates a fresh empty folder next to `final_dir` (same parent, so rename is

@@ -6,9 +6,11 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <sstream>
 
 #include "absl/strings/str_cat.h"
 #include "glog/logging.h"
+#include "model/file_util.h"
 
 namespace reds {
 namespace F = torch::nn::functional;
@@ -373,16 +375,20 @@ torch::Tensor FramesToTensor(const std::vector<cv::Mat>& frames) {
 }
 
 absl::Status SaveWeights(RedsNet& net, const std::string& path) {
+  // Serialised in memory, then written with WriteFileAtomic: a full disk is
+  // RESOURCE_EXHAUSTED naming the file (LibTorch's own writer says only
+  // "file write failed"), and the bytes are fsynced before the commit.
+  std::ostringstream bytes;
   try {
     torch::serialize::OutputArchive archive;
     net->save(archive);
-    archive.save_to(path);
+    archive.save_to(bytes);
   } catch (const c10::Error& e) {
     return absl::InternalError(absl::StrCat("cannot save weights: ", e.what_without_backtrace()));
   } catch (const std::exception& e) {
     return absl::InternalError(absl::StrCat("cannot save weights: ", e.what()));
   }
-  return absl::OkStatus();
+  return WriteFileAtomic(path, bytes.str());
 }
 
 absl::Status LoadWeights(RedsNet& net, const std::string& path) {

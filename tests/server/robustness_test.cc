@@ -434,6 +434,62 @@ TEST_F(RobustnessTest, AModelThatThrowsMidBatchFailsThatBatchOnly) {
   EXPECT_EQ(clean->episodes(0).steps_size(), 2);
 }
 
+// ------------------------- the repository under foot ----------------------
+
+// A version folder removed while a session is pinned to it: the session goes
+// on stepping on it (replies still name version 2), the version is gone
+// from ListModels, and new sessions get the version that remains. Then the
+// whole repository folder vanishes (an unmounted volume): the poll reports
+// UNAVAILABLE (and the server logs it), nothing loaded is dropped, and sessions and ListModels go on.
+TEST_F(RobustnessTest, AVersionOrTheRepositoryRemovedWhileServingKeepsSessionsGoing) {
+  testing_util::WriteVersion(root_, "tiny", 2, /*seed=*/2);
+  ServerOptions options = Options();
+  options.registry.policy.kind = VersionPolicy::Kind::kAll;
+  StartServer(options);
+  const auto frames = CleanEpisode(6, 31);
+  auto on_two = Client().OpenScoreStream(Start("tiny", 2));
+  ASSERT_TRUE(on_two.ok()) << on_two.status();
+  auto first = (*on_two)->Step(ToProto(frames[0], kCameras, true));
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_EQ(first->model_version(), 2);
+
+  fs::remove_all(fs::path(root_) / "tiny" / "2");
+  ASSERT_TRUE(server_->registry().PollNow().ok());
+  for (int t = 1; t < 3; ++t) {
+    auto r = (*on_two)->Step(ToProto(frames[static_cast<size_t>(t)], kCameras, true));
+    ASSERT_TRUE(r.ok()) << r.status();
+    EXPECT_EQ(r->model_version(), 2);
+  }
+  auto list = Client().ListModels();
+  ASSERT_TRUE(list.ok()) << list.status();
+  ASSERT_EQ(list->models_size(), 1);
+  std::vector<int64_t> listed;
+  for (const auto& v : list->models(0).versions()) listed.push_back(v.version());
+  EXPECT_EQ(listed, std::vector<int64_t>({1}));
+  EXPECT_EQ(Client().OpenScoreStream(Start("tiny", 2)).status().code(), absl::StatusCode::kNotFound);
+  auto fresh = Client().OpenScoreStream(Start("tiny"));
+  ASSERT_TRUE(fresh.ok()) << fresh.status();
+  auto fresh_step = (*fresh)->Step(ToProto(frames[0], kCameras, true));
+  ASSERT_TRUE(fresh_step.ok()) << fresh_step.status();
+  EXPECT_EQ(fresh_step->model_version(), 1);
+
+  fs::remove_all(root_);
+  EXPECT_EQ(server_->registry().PollNow().code(), absl::StatusCode::kUnavailable);
+  for (int t = 3; t < 6; ++t) {
+    auto r = (*on_two)->Step(ToProto(frames[static_cast<size_t>(t)], kCameras, true));
+    ASSERT_TRUE(r.ok()) << r.status();
+  }
+  EXPECT_TRUE((*fresh)->Step(ToProto(frames[1], kCameras, true)).ok());
+  auto still = Client().ListModels();
+  ASSERT_TRUE(still.ok()) << still.status();
+  EXPECT_EQ(still->models_size(), 1);
+  auto another = Client().OpenScoreStream(Start("tiny"));
+  EXPECT_TRUE(another.ok()) << another.status();
+  EXPECT_TRUE((*on_two)->Close().ok());
+  EXPECT_TRUE((*fresh)->Close().ok());
+  fs::create_directories(root_);  // for TearDown
+}
+
 // ------------------------------- overload ---------------------------------
 
 // A step that cannot start within its session's budget is answered without
