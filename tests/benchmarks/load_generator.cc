@@ -15,6 +15,12 @@
 //    goodput, the admitted steps' server time p50 / p99, and the steps
 //    refused on arrival (RESOURCE_EXHAUSTED) or dropped in the queue
 //    (DEADLINE_EXCEEDED) without a model call.
+//  - soak with rollouts (--rollout_soak_streams): N streams x M steps in
+//    episodes (each stream reopens its session every --rollout_episode_steps
+//    steps) while a new version is written every --rollout_every_s seconds
+//    and one broken version (a weights file failing its checksum) once:
+//    failed steps, which versions new sessions got after each rollout, and
+//    the server's RSS over the run.
 // Optional pinning: --server_cpus / --client_cpus (e.g. "1" and "0").
 // Prints Markdown (docs/BENCHMARKS.md has the command and results).
 //
@@ -32,7 +38,9 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <atomic>
 #include <fstream>
+#include <map>
 #include <mutex>
 #include <numeric>
 #include <thread>
@@ -65,6 +73,10 @@ ABSL_FLAG(int, overload_budget_ms, 50, "Overload rows: the sessions' step_timeou
 ABSL_FLAG(double, overload_period_ms, 50, "Overload rows: each stream's control period (20 Hz).");
 ABSL_FLAG(int, overload_threads, 8, "Overload rows: client threads (stream groups with staggered phases).");
 ABSL_FLAG(bool, only_overload, false, "Measure the overload rows only.");
+ABSL_FLAG(int, rollout_soak_streams, 0, "Soak with rollouts: streams (e.g. 256); 0 = no soak.");
+ABSL_FLAG(int, rollout_soak_steps, 2000, "Soak with rollouts: steps per stream.");
+ABSL_FLAG(int, rollout_episode_steps, 250, "Soak with rollouts: steps per session before it reopens.");
+ABSL_FLAG(double, rollout_every_s, 30, "Soak with rollouts: seconds between new versions.");
 ABSL_FLAG(int, max_batch_size, 32, "Server --max_batch_size (and the in-process batch limit).");
 
 namespace reds {
@@ -293,6 +305,188 @@ OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& session
   return row;
 }
 
+struct RolloutEvent {
+  double at_s;  // since the soak's start
+  int64_t version;
+  bool broken;
+};
+
+// The soak with rollouts (see the header). Returns false when it failed.
+bool RolloutSoak(client::Client& connection, client::SessionConfig config,
+                 const client::ImageView& frame, const std::string& root,
+                 const ModelManifest& manifest, pid_t server) {
+  namespace fs = std::filesystem;
+  const int streams = absl::GetFlag(FLAGS_rollout_soak_streams);
+  const int steps_per_stream = absl::GetFlag(FLAGS_rollout_soak_steps);
+  const int episode_steps = std::max(1, absl::GetFlag(FLAGS_rollout_episode_steps));
+  const double every_s = absl::GetFlag(FLAGS_rollout_every_s);
+  const int groups = std::min(8, streams);
+  const auto start = Clock::now();
+  auto since = [&] { return std::chrono::duration<double>(Clock::now() - start).count(); };
+  std::mutex mu;
+  std::vector<RolloutEvent> events = {{0.0, 1, false}};
+  struct Opened {
+    double at_s;
+    int64_t version;  // of its first reply
+  };
+  std::vector<Opened> opened;
+  int64_t ok_steps = 0, failed_steps = 0, failed_opens = 0;
+  std::map<int64_t, int64_t> steps_by_version;
+  std::string first_error;
+  std::atomic<bool> done{false};
+
+  // New versions: every `every_s`, the third one broken.
+  std::thread roller([&] {
+    int64_t version = 1;
+    int rollouts = 0;
+    while (!done.load()) {
+      const double next = (rollouts + 1) * every_s;
+      while (!done.load() && since() < next) absl::SleepFor(absl::Milliseconds(100));
+      if (done.load()) break;
+      ++version;
+      ++rollouts;
+      const std::string dir = absl::StrCat(root, "/default/", version);
+      const bool broken = rollouts == 3;
+      absl::Status written = WriteInitialModel(manifest, static_cast<uint64_t>(version), dir);
+      if (written.ok() && broken) {
+        // A complete folder whose weights fail their checksum: it must fail
+        // to load and the previous version keep serving. (Written aside and
+        // renamed in, as a publisher would.)
+        const std::string aside = dir + ".tmp";
+        fs::rename(dir, aside);
+        std::fstream weights(aside + "/weights.pt", std::ios::in | std::ios::out | std::ios::binary);
+        weights.seekp(100);
+        weights.write("BROKEN", 6);
+        weights.close();
+        fs::rename(aside, dir);
+      }
+      std::lock_guard<std::mutex> lock(mu);
+      if (!written.ok() && first_error.empty()) first_error = written.ToString();
+      events.push_back({since(), version, broken});
+    }
+  });
+
+  auto drive = [&](int g) {
+    std::vector<std::unique_ptr<client::Session>> mine;
+    std::vector<int> in_episode, total;
+    for (int i = g; i < streams; i += groups) {
+      mine.emplace_back();
+      in_episode.push_back(0);
+      total.push_back(0);
+    }
+    auto reopen = [&](size_t i) {
+      if (mine[i] != nullptr) (void)mine[i]->Close();
+      mine[i].reset();
+      auto s = connection.OpenSession(config);
+      if (!s.ok()) {
+        std::lock_guard<std::mutex> lock(mu);
+        ++failed_opens;
+        if (first_error.empty()) first_error = s.status().ToString();
+        return;
+      }
+      mine[i] = *std::move(s);
+      in_episode[i] = 0;
+    };
+    for (size_t i = 0; i < mine.size(); ++i) reopen(i);
+    int64_t my_ok = 0, my_failed = 0;
+    std::map<int64_t, int64_t> my_versions;
+    std::vector<Opened> my_opened;
+    while (true) {
+      bool any = false;
+      for (size_t i = 0; i < mine.size(); ++i) {
+        if (total[i] >= steps_per_stream || mine[i] == nullptr) continue;
+        any = true;
+        if (!mine[i]->Send({&frame, 1}).ok()) ++my_failed;
+      }
+      if (!any) break;
+      for (size_t i = 0; i < mine.size(); ++i) {
+        if (mine[i] == nullptr || mine[i]->in_flight() == 0) continue;
+        auto r = mine[i]->Receive();
+        if (!r.ok()) {
+          ++my_failed;
+          std::lock_guard<std::mutex> lock(mu);
+          if (first_error.empty()) first_error = r.status().ToString();
+          continue;
+        }
+        ++my_ok;
+        ++my_versions[r->model_version];
+        if (in_episode[i] == 0) my_opened.push_back({since(), r->model_version});
+        ++total[i];
+        if (++in_episode[i] >= episode_steps && total[i] < steps_per_stream) reopen(i);
+      }
+    }
+    for (auto& s : mine) {
+      if (s != nullptr) (void)s->Close();
+    }
+    std::lock_guard<std::mutex> lock(mu);
+    ok_steps += my_ok;
+    failed_steps += my_failed;
+    for (auto& [v, n] : my_versions) steps_by_version[v] += n;
+    opened.insert(opened.end(), my_opened.begin(), my_opened.end());
+  };
+  std::vector<std::thread> threads;
+  for (int g = 0; g < groups; ++g) threads.emplace_back(drive, g);
+  // RSS every 5 s meanwhile.
+  std::vector<std::pair<double, double>> rss;
+  std::atomic<int> finished{0};
+  std::thread sampler([&] {
+    while (!done.load()) {
+      rss.emplace_back(since(), RssMiB(server));
+      for (int i = 0; i < 50 && !done.load(); ++i) absl::SleepFor(absl::Milliseconds(100));
+    }
+  });
+  for (auto& t : threads) t.join();
+  const double elapsed = since();
+  done = true;
+  roller.join();
+  sampler.join();
+  (void)finished;
+
+  // New sessions after each good rollout (10 s to be seen, loaded and warmed
+  // up) must have the new version or a later one.
+  int64_t stale = 0, checked = 0;
+  for (const Opened& o : opened) {
+    int64_t want = 1;
+    for (const RolloutEvent& e : events) {
+      if (!e.broken && e.at_s + 10.0 <= o.at_s) want = std::max(want, e.version);
+    }
+    ++checked;
+    if (o.version < want) ++stale;
+  }
+  int64_t broken_served = 0;
+  for (const RolloutEvent& e : events) {
+    if (e.broken) broken_served += steps_by_version.count(e.version) ? steps_by_version[e.version] : 0;
+  }
+  printf("### Soak with rollouts: %d streams x %d steps, sessions of %d steps, a version every %.0f s\n\n",
+         streams, steps_per_stream, episode_steps, every_s);
+  printf("| steps scored | failed steps | failed session opens | duration | steps/s | sessions opened | opened on an older version than a rollout 10 s before | steps on the broken version |\n"
+         "|---|---|---|---|---|---|---|---|\n");
+  printf("| %lld | %lld | %lld | %.0f s | %.0f | %lld | %lld | %lld |\n\n", static_cast<long long>(ok_steps),
+         static_cast<long long>(failed_steps), static_cast<long long>(failed_opens), elapsed,
+         ok_steps / elapsed, static_cast<long long>(checked), static_cast<long long>(stale),
+         static_cast<long long>(broken_served));
+  printf("Versions written (s since start): ");
+  for (const RolloutEvent& e : events) {
+    printf("%lld%s at %.0f; ", static_cast<long long>(e.version), e.broken ? " (broken)" : "", e.at_s);
+  }
+  printf("\n\nSteps per version: ");
+  for (auto& [v, n] : steps_by_version) printf("v%lld %lld; ", static_cast<long long>(v), static_cast<long long>(n));
+  // RSS: after a warm-up of the first 20 % of the run, first vs last sample.
+  double warm = 0, last = 0, peak = 0;
+  for (auto& [t, m] : rss) {
+    if (t >= 0.2 * elapsed && warm == 0) warm = m;
+    if (t >= 0.2 * elapsed) peak = std::max(peak, m);
+    last = m;
+  }
+  printf("\n\nServer RSS: after warm-up %.1f MiB, at the end %.1f MiB (%+.1f %%), peak %.1f MiB; samples: ", warm,
+         last, warm > 0 ? 100.0 * (last - warm) / warm : 0.0, peak);
+  for (auto& [t, m] : rss) printf("%.0fs %.0f; ", t, m);
+  printf("\n");
+  if (!first_error.empty()) printf("\nfirst error: %s\n", first_error.c_str());
+  fflush(stdout);
+  return failed_steps == 0 && failed_opens == 0 && stale == 0 && broken_served == 0;
+}
+
 std::vector<int> Ints(const std::string& list) {
   std::vector<int> out;
   for (absl::string_view part : absl::StrSplit(list, ',')) {
@@ -344,7 +538,7 @@ int Main(const char* argv0) {
   if (!Pin(0, absl::GetFlag(FLAGS_server_cpus))) fprintf(stderr, "cannot pin to --server_cpus\n");
   std::vector<double> local;
   for (int n : counts) {
-    if (absl::GetFlag(FLAGS_only_overload)) break;
+    if (absl::GetFlag(FLAGS_only_overload) || absl::GetFlag(FLAGS_rollout_soak_streams) > 0) break;
     local.push_back(InProcessStepsPerSecond(*model, subtasks, n, max_batch, absl::GetFlag(FLAGS_seconds), frames));
   }
   model->reset();
@@ -421,13 +615,17 @@ int Main(const char* argv0) {
     config.step_timeout_ms = 0;
     printf("\n");
   }
-  if (absl::GetFlag(FLAGS_only_overload)) {
+  int soak_rc = 0;
+  if (absl::GetFlag(FLAGS_rollout_soak_streams) > 0) {
+    soak_rc = RolloutSoak(*connection, config, view, root, manifest, server) ? 0 : 3;
+  }
+  if (absl::GetFlag(FLAGS_only_overload) || absl::GetFlag(FLAGS_rollout_soak_streams) > 0) {
     connection.reset();
     kill(server, SIGTERM);
     int status = 0;
     waitpid(server, &status, 0);
     fs::remove_all(root);
-    return 0;
+    return soak_rc;
   }
   printf("model: default architecture, 64x64 raw frames, 1 camera; max_batch_size %d; weights %s; "
          "server CPUs %s, client CPUs %s\n\n", max_batch,
