@@ -7,6 +7,7 @@
 #   scripts/install-deps.sh                    # build, test, run
 #   scripts/install-deps.sh --container-tools  # only Podman and debootstrap (fresh-machine check, images)
 #   scripts/install-deps.sh --benchmark-peer   # only PyTorch for the benchmarks' Python peer
+#   scripts/install-deps.sh --fuzz             # only clang and libFuzzer (scripts/fuzz.sh)
 set -euo pipefail
 
 PACKAGES=(
@@ -39,11 +40,15 @@ CONTAINER_TOOLS=(podman buildah runc debootstrap podman-compose golang-github-co
 # (tests/benchmarks/python_peer.py); not needed to build, test or serve.
 BENCHMARK_PEER=(python3-torch)
 
+# clang with libFuzzer and its sanitizer runtimes (scripts/fuzz.sh).
+FUZZ=(clang-14 libclang-rt-14-dev clang)
+
 case "${1:-}" in
   "") ;;
   --container-tools) PACKAGES=("${CONTAINER_TOOLS[@]}") ;;
   --benchmark-peer) PACKAGES=("${BENCHMARK_PEER[@]}") ;;
-  *) echo "usage: install-deps.sh [--container-tools | --benchmark-peer]" >&2; exit 2 ;;
+  --fuzz) PACKAGES=("${FUZZ[@]}") ;;
+  *) echo "usage: install-deps.sh [--container-tools | --benchmark-peer | --fuzz]" >&2; exit 2 ;;
 esac
 
 SUDO=""
