@@ -8,7 +8,7 @@
 #   --regression   only replay the repository corpus (every seed and every
 #                  past crash kept there) once: the short form run by CI
 #   TARGET         fuzz_frames fuzz_manifest fuzz_episode fuzz_labels
-#                  fuzz_tokenizer (default: all)
+#                  fuzz_tokenizer fuzz_score_protocol (default: all)
 # A crash, leak, sanitizer report or timeout stops the target, leaves the
 # input in out/fuzz/TARGET-crash-* and fails the script. Keep a fixed crash
 # as a regression case: copy its input into tests/fuzz/corpus/TARGET/.
@@ -27,7 +27,7 @@ while [[ $# -gt 0 ]]; do
     *) TARGETS+=("$1"); shift ;;
   esac
 done
-[[ ${#TARGETS[@]} -gt 0 ]] || TARGETS=(fuzz_frames fuzz_manifest fuzz_episode fuzz_labels fuzz_tokenizer)
+[[ ${#TARGETS[@]} -gt 0 ]] || TARGETS=(fuzz_frames fuzz_manifest fuzz_episode fuzz_labels fuzz_tokenizer fuzz_score_protocol)
 command -v clang++ > /dev/null || { echo "fuzz.sh: no clang++ (bash scripts/install-deps.sh --fuzz)"; exit 2; }
 
 BUILD_DIR=${BUILD_DIR:-build-fuzz}

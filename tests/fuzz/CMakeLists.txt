@@ -16,4 +16,6 @@ reds_add_fuzzer(fuzz_manifest LIBS reds_core)
 reds_add_fuzzer(fuzz_episode LIBS reds_core)
 reds_add_fuzzer(fuzz_labels LIBS reds_server_core)
 reds_add_fuzzer(fuzz_tokenizer LIBS reds_core)
+# Needs the LibTorch model library compiled with clang as well.
+reds_add_fuzzer(fuzz_score_protocol LIBS reds_server)
 add_custom_target(fuzzers DEPENDS ${REDS_FUZZERS})
