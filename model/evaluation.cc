@@ -176,8 +176,9 @@ absl::StatusOr<std::vector<EvalRow>> Evaluate(const RewardModel& model, const Da
 
 namespace {
 
-std::string Number(double v, const char* format = "%.3f") {
-  return std::isnan(v) ? std::string("-") : absl::StrFormat(format, v);
+// `digits` after the point; "-" for NaN.
+std::string Number(double v, int digits = 3) {
+  return std::isnan(v) ? std::string("-") : absl::StrFormat("%.*f", digits, v);
 }
 
 std::string Percent(double v) { return std::isnan(v) ? std::string("-") : absl::StrFormat("%.1f%%", 100.0 * v); }
@@ -188,7 +189,7 @@ std::string Detection(const FailureDetection& d) {
     return "- | - | - | -";
   }
   return absl::StrCat(Percent(d.frames.precision()), " | ", Percent(d.frames.recall()), " | ",
-                      Number(d.frames.f1(), "%.2f"), " | ", Number(d.episodes.f1(), "%.2f"));
+                      Number(d.frames.f1(), 2), " | ", Number(d.episodes.f1(), 2));
 }
 
 }  // namespace
