@@ -18,12 +18,12 @@ fail() { echo "FAIL: $*"; exit 1; }
 
 "$REDS" synth --out "$OUT/data" --episodes 2 > "$OUT/synth.log" 2>&1 || { cat "$OUT/synth.log"; fail "synth"; }
 EPISODE=$(find "$OUT/data" -maxdepth 1 -name 'ep_*' | sort | head -n 1)
-train() {  # train OUT_DIR
-  OMP_NUM_THREADS=2 "$REDS" train --data "$OUT/data" --out "$1" --preset quick --steps 2 --threads 2
+train() {  # train OUT_DIR (exec: the background job's pid is reds itself, so kill -9 hits it)
+  OMP_NUM_THREADS=2 exec "$REDS" train --data "$OUT/data" --out "$1" --preset quick --steps 2 --threads 2
 }
 REPO=$OUT/repo/m
 start=$(date +%s%N)
-train "$REPO/1" > "$OUT/train1.log" 2>&1 || { cat "$OUT/train1.log"; fail "training version 1"; }
+(train "$REPO/1") > "$OUT/train1.log" 2>&1 || { cat "$OUT/train1.log"; fail "training version 1"; }
 full_ms=$(( ($(date +%s%N) - start) / 1000000 ))
 v1_digest=$(cd "$REPO/1" && find . -type f | sort | xargs sha256sum | sha256sum)
 echo "a full run takes $full_ms ms; $REPEATS kills, half at random moments, half during the save"

@@ -69,7 +69,10 @@ TEST_F(ScoreProtocolTest, MessagesFollowTheStreamRules) {
   StepFrames frames;
   EXPECT_EQ(protocol.ConvertFrames(Step(0, 1), &frames).code(), absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(protocol.expected_step(), 0);
-  ASSERT_TRUE(protocol.ConvertFrames(Step(0), &frames).ok());
+  // Raw frames alias the request (no copy): it must outlive them, as the
+  // reactor's request does in the server.
+  const v1::StepRequest step0 = Step(0);
+  ASSERT_TRUE(protocol.ConvertFrames(step0, &frames).ok());
   auto score = protocol.session()->Step(frames);
   ASSERT_TRUE(score.ok());
   v1::StepResult result;
