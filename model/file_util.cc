@@ -119,19 +119,30 @@ absl::StatusOr<std::string> ReadFile(const std::string& path) {
   return out.str();
 }
 
-absl::Status WriteFile(const std::string& path, absl::string_view contents) {
-  int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) return ErrnoStatus("cannot create", path, errno);
+namespace {
+
+// Writes all of `contents` to `fd`; 0 or the errno of the failed write.
+int WriteAll(int fd, absl::string_view contents) {
   size_t written = 0;
   while (written < contents.size()) {
     ssize_t n = ::write(fd, contents.data() + written, contents.size() - written);
     if (n < 0) {
       if (errno == EINTR) continue;
-      int err = errno;
-      ::close(fd);
-      return ErrnoStatus("cannot write", path, err);
+      return errno;
     }
     written += static_cast<size_t>(n);
+  }
+  return 0;
+}
+
+}  // namespace
+
+absl::Status WriteFile(const std::string& path, absl::string_view contents) {
+  int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd < 0) return ErrnoStatus("cannot create", path, errno);
+  if (int err = WriteAll(fd, contents); err != 0) {
+    ::close(fd);
+    return ErrnoStatus("cannot write", path, err);
   }
   if (::close(fd) != 0) return ErrnoStatus("cannot close", path, errno);
   return absl::OkStatus();
@@ -141,17 +152,10 @@ absl::Status WriteFileAtomic(const std::string& path, const std::string& content
   const std::string tmp = absl::StrCat(path, ".tmp-", RandomSuffix());
   int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
   if (fd < 0) return ErrnoStatus("cannot create", tmp, errno);
-  size_t written = 0;
-  while (written < contents.size()) {
-    ssize_t n = ::write(fd, contents.data() + written, contents.size() - written);
-    if (n < 0) {
-      if (errno == EINTR) continue;
-      int err = errno;
-      ::close(fd);
-      ::unlink(tmp.c_str());
-      return ErrnoStatus("cannot write", tmp, err);
-    }
-    written += static_cast<size_t>(n);
+  if (int err = WriteAll(fd, contents); err != 0) {
+    ::close(fd);
+    ::unlink(tmp.c_str());
+    return ErrnoStatus("cannot write", tmp, err);
   }
   if (::fsync(fd) != 0) {
     int err = errno;

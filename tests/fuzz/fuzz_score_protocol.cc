@@ -21,6 +21,7 @@
 #include "server/model_servable.h"
 #include "server/scoring.h"
 #include "server/version_registry.h"
+#include "tests/server/server_test_util.h"
 
 namespace {
 
@@ -30,22 +31,8 @@ reds::VersionRegistry& Registry() {
     const std::string root =
         std::filesystem::temp_directory_path() / ("reds_fuzz_score_" + std::to_string(::getpid()));
     std::filesystem::remove_all(root);
-    reds::ModelManifest manifest;
-    manifest.architecture.frame_size = 16;
-    manifest.architecture.cameras = {"front", "wrist"};
-    manifest.architecture.window = 4;
-    manifest.architecture.conv_channels = {8, 16};
-    manifest.architecture.embed_dim = 32;
-    manifest.architecture.text_dim = 32;
-    manifest.architecture.layers = 1;
-    manifest.architecture.heads = 2;
-    manifest.architecture.ff_mult = 2;
-    manifest.architecture.adapter_hidden = 32;
-    manifest.architecture.head_hidden = 32;
-    reds::TaskInfo task;
-    task.name = "stack";
-    task.instructions = {"reach the cube", "grasp it", "stack it"};
-    manifest.tasks = {task};
+    // The server tests' tiny model (2 cameras, 16x16 frames, task "stack").
+    const reds::ModelManifest manifest = reds::testing_util::TinyManifest();
     absl::Status written = reds::WriteInitialModel(manifest, 1, root + "/tiny/1");
     CHECK(written.ok()) << written;
     reds::RegistryOptions options;
