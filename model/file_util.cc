@@ -177,6 +177,23 @@ absl::Status WriteFileAtomic(const std::string& path, const std::string& content
   return absl::OkStatus();
 }
 
+void RemoveStaleStagingDirs(const std::string& final_dir) {
+  const fs::path final_path(final_dir);
+  const std::string prefix = final_path.filename().string() + ".staging-";
+  const auto now = fs::file_time_type::clock::now();
+  const fs::path parent = final_path.parent_path().empty() ? fs::path(".") : final_path.parent_path();
+  std::error_code ec;
+  for (const auto& entry : fs::directory_iterator(parent, ec)) {
+    const std::string name = entry.path().filename().string();
+    if (name.compare(0, prefix.size(), prefix) != 0) continue;
+    std::error_code entry_ec;
+    const auto written = fs::last_write_time(entry.path(), entry_ec);
+    if (entry_ec || now - written < kStaleStagingAge) continue;
+    LOG(INFO) << "removing a staging folder left by an interrupted save: " << entry.path().string();
+    fs::remove_all(entry.path(), entry_ec);
+  }
+}
+
 absl::StatusOr<std::string> MakeStagingDir(const std::string& final_dir) {
   fs::path final_path(final_dir);
   // "a/b/" has an empty filename; strip the trailing separator.
@@ -186,6 +203,7 @@ absl::StatusOr<std::string> MakeStagingDir(const std::string& final_dir) {
   std::error_code ec;
   fs::create_directories(parent, ec);
   if (ec) return absl::InternalError(absl::StrCat("cannot create ", parent, ": ", ec.message()));
+  RemoveStaleStagingDirs(final_path.string());
   for (int attempt = 0; attempt < 16; ++attempt) {
     std::string staging = absl::StrCat(final_path.string(), ".staging-", RandomSuffix());
     if (fs::create_directory(staging, ec)) return staging;

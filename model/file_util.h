@@ -3,6 +3,7 @@
 #ifndef REDS_MODEL_FILE_UTIL_H_
 #define REDS_MODEL_FILE_UTIL_H_
 
+#include <chrono>
 #include <string>
 
 #include "absl/status/status.h"
@@ -27,8 +28,15 @@ absl::Status WriteFile(const std::string& path, absl::string_view contents);
 absl::Status WriteFileAtomic(const std::string& path, const std::string& contents);
 
 // Creates a fresh empty folder next to `final_dir` (same parent, so rename is
-// atomic) and returns its path.
+// atomic) and returns its path. First removes that folder's staging folders
+// older than kStaleStagingAge (left by a save that was killed; a save takes
+// seconds, so none of them can still be in use). A `<final>.old-*` folder,
+// left by a kill between the two renames of CommitStagingDir, holds the
+// previous complete version and is never removed here.
+inline constexpr std::chrono::hours kStaleStagingAge{24};
 absl::StatusOr<std::string> MakeStagingDir(const std::string& final_dir);
+// The staging-folder clean-up of MakeStagingDir alone. Best effort.
+void RemoveStaleStagingDirs(const std::string& final_dir);
 // Moves a fully written staging folder to `final_dir`. If `final_dir` exists
 // it is renamed aside first and removed after the swap, so at every moment
 // one complete version is in place.

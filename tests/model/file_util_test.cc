@@ -143,5 +143,22 @@ TEST(StagingDirTest, CommitOfMissingStagingIsNotFoundAndKeepsTarget) {
   EXPECT_EQ(*ReadFile(final_dir + "/keep"), "k");
 }
 
+TEST(StagingDirTest, StagingLeftByAKilledSaveIsRemovedAfterADayOthersStay) {
+  const std::string dir = FreshDir("staging_stale");
+  const std::string final_dir = dir + "/3";
+  const std::string stale = final_dir + ".staging-dead", recent = final_dir + ".staging-live";
+  const std::string old_version = final_dir + ".old-kept", other = dir + "/4.staging-dead";
+  for (const std::string& d : {stale, recent, old_version, other}) fs::create_directories(d);
+  const auto two_days_ago = fs::file_time_type::clock::now() - std::chrono::hours(48);
+  for (const std::string& d : {stale, old_version, other}) fs::last_write_time(d, two_days_ago);
+  auto staging = MakeStagingDir(final_dir);
+  ASSERT_TRUE(staging.ok()) << staging.status();
+  EXPECT_FALSE(fs::exists(stale)) << "a day-old staging folder of this version stays";
+  EXPECT_TRUE(fs::exists(recent)) << "a recent one may be a save in progress";
+  EXPECT_TRUE(fs::exists(old_version)) << "an .old- folder holds a previous version";
+  EXPECT_TRUE(fs::exists(other)) << "another version's folders are not this save's business";
+  EXPECT_TRUE(fs::exists(*staging));
+}
+
 }  // namespace
 }  // namespace reds
