@@ -2,6 +2,7 @@
 
 #include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
@@ -298,7 +299,10 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
         absl::MutexLock lock(&mu_);
         state_ = State::kHandling;
       }
-      if (refused != nullptr) core_->metrics->steps_refused->Get({refused})->Increment();
+      // Refusals for load only (a draining server's UNAVAILABLE is not one).
+      if (refused != nullptr && std::string_view(refused) != "stopped") {
+        core_->metrics->steps_refused->Get({refused})->Increment();
+      }
       response_.Clear();
       SetError(submitted);
       Write();
