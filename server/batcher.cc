@@ -28,22 +28,9 @@ absl::Status StepBatcher::Submit(std::unique_ptr<BatchItem>& item, const char** 
         absl::StrCat("scoring queue full (", options_.max_queued, " steps waiting)"));
   }
   const int64_t now_ns = absl::GetCurrentTimeNanos();
-  if (expired_ != nullptr && item->deadline_ns != 0) {
-    // Its batch starts after the batch running now and the full batches of
-    // the items queued ahead of it (at the measured time per batch).
-    const int64_t ahead = static_cast<int64_t>(queue_.size());
-    const int64_t running_left_ns =
-        running_since_ns_ == 0 ? 0 : std::max<int64_t>(0, batch_ns_ - (now_ns - running_since_ns_));
-    const int64_t predicted_start_ns =
-        now_ns + running_left_ns + (ahead / options_.max_batch_size) * batch_ns_;
-    if (item->deadline_ns <= now_ns || predicted_start_ns > item->deadline_ns) {
-      *refused = "overload";
-      return absl::ResourceExhaustedError(absl::StrCat(
-          "server overloaded: ", ahead, " steps are queued ahead (about ",
-          (predicted_start_ns - now_ns) / 1000000, " ms of model time) and this step's budget is ",
-          std::max<int64_t>(0, item->deadline_ns - now_ns) / 1000000,
-          " ms; it was not queued (retry later or lower the load)"));
-    }
+  if (absl::Status admitted = AdmitLocked(item->deadline_ns, now_ns); !admitted.ok()) {
+    *refused = "overload";
+    return admitted;
   }
   item->enqueued_ns = now_ns;
   queue_.push_back(std::move(item));
@@ -66,6 +53,28 @@ void StepBatcher::RemoveSession(const void* group) {
 int StepBatcher::queued() const {
   absl::MutexLock lock(&mu_);
   return static_cast<int>(queue_.size());
+}
+
+absl::Status StepBatcher::Admit(int64_t deadline_ns) const {
+  absl::MutexLock lock(&mu_);
+  return AdmitLocked(deadline_ns, absl::GetCurrentTimeNanos());
+}
+
+absl::Status StepBatcher::AdmitLocked(int64_t deadline_ns, int64_t now_ns) const {
+  if (expired_ == nullptr || deadline_ns == 0) return absl::OkStatus();
+  // Its batch starts after the batch running now and the full batches of
+  // the items queued ahead of it (at the measured time per batch).
+  const int64_t ahead = static_cast<int64_t>(queue_.size());
+  const int64_t running_left_ns =
+      running_since_ns_ == 0 ? 0 : std::max<int64_t>(0, batch_ns_ - (now_ns - running_since_ns_));
+  const int64_t predicted_start_ns =
+      now_ns + running_left_ns + (ahead / options_.max_batch_size) * batch_ns_;
+  if (deadline_ns > now_ns && predicted_start_ns <= deadline_ns) return absl::OkStatus();
+  return absl::ResourceExhaustedError(absl::StrCat(
+      "server overloaded: ", ahead, " steps are queued ahead (about ",
+      (predicted_start_ns - now_ns) / 1000000, " ms of model time) and this step's budget is ",
+      std::max<int64_t>(0, deadline_ns - now_ns) / 1000000,
+      " ms; it was not queued (retry later or lower the load)"));
 }
 
 int64_t StepBatcher::batch_ns() const {

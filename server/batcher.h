@@ -74,12 +74,17 @@ class StepBatcher {
   void Stop();
 
   int queued() const;
+  // The admission rule of Submit for an item with this deadline, now: OK or
+  // the RESOURCE_EXHAUSTED Submit would answer. Lets a caller refuse before
+  // it does per-step work (decoding frames); Submit checks again.
+  absl::Status Admit(int64_t deadline_ns) const;
   // The measured model time of a batch (moving average), ns; 0 before the
   // first batch.
   int64_t batch_ns() const;
 
  private:
   void Loop();
+  absl::Status AdmitLocked(int64_t deadline_ns, int64_t now_ns) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   const BatcherOptions options_;
   const Runner runner_;

@@ -260,6 +260,25 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
       FinishWith(allowed);
       return;
     }
+    // The budget runs from the step's arrival; the stream's own gRPC
+    // deadline, when earlier, bounds it too. A step that cannot start in
+    // time is refused before its frames are decoded (overload is when that
+    // work matters most); Submit checks again.
+    int64_t deadline_ns = received_ns_ + absl::ToInt64Nanoseconds(step_timeout_);
+    const auto stream_deadline = context_->deadline();
+    if (stream_deadline != std::chrono::system_clock::time_point::max()) {
+      deadline_ns = std::min<int64_t>(
+          deadline_ns,
+          std::chrono::duration_cast<std::chrono::nanoseconds>(stream_deadline.time_since_epoch())
+              .count());
+    }
+    if (absl::Status admitted = core_->batcher->Admit(deadline_ns); !admitted.ok()) {
+      core_->metrics->steps_refused->Get({"overload"})->Increment();
+      response_.Clear();
+      SetError(admitted);
+      Write();
+      return;
+    }
     auto item = std::make_unique<StepItem>();
     const int64_t decode_start = NowNs();
     absl::Status converted =
@@ -272,16 +291,7 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
       return;
     }
     item->group = group_;
-    // The budget runs from the step's arrival; the stream's own gRPC
-    // deadline, when earlier, bounds it too.
-    item->deadline_ns = received_ns_ + absl::ToInt64Nanoseconds(step_timeout_);
-    const auto stream_deadline = context_->deadline();
-    if (stream_deadline != std::chrono::system_clock::time_point::max()) {
-      const int64_t stream_deadline_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
-                                             stream_deadline.time_since_epoch())
-                                             .count();
-      item->deadline_ns = std::min(item->deadline_ns, stream_deadline_ns);
-    }
+    item->deadline_ns = deadline_ns;
     item->session = protocol_.session();
     item->reactor = this;
     item->stream = protocol_.session();
