@@ -3,9 +3,12 @@
 #include <algorithm>
 #include <cmath>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
 #include "model/metrics.h"
+#include "model/names.h"
 #include "model/relabel.h"
 #include "model/status_macros.h"
 
@@ -243,24 +246,80 @@ nlohmann::json EvalRowsToJson(const std::vector<EvalRow>& rows) {
   return out;
 }
 
-absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
-                            const std::string& out_dir, const std::string& keep) {
-  if (keep != "all" && keep != "failures") {
-    return absl::InvalidArgumentError(absl::StrCat("keep must be all or failures, not '", keep, "'"));
+absl::StatusOr<RelabelRule> ParseRelabelRule(const std::string& text) {
+  RelabelRule rule;
+  if (text == "cursor") return rule;
+  const std::vector<std::string> parts = absl::StrSplit(text, '/');
+  double q = 0.0;
+  int p = 0;
+  if (parts.size() != 2 || !absl::SimpleAtod(parts[0], &q) || !absl::SimpleAtoi(parts[1], &p) ||
+      !(q > 0.0 && q < 100.0) || p < 1 || p > 1000) {
+    return QuotingError(absl::StatusCode::kInvalidArgument,
+                        "failure rule must be 'cursor' or 'Q/P' (score percentile 0 < Q < 100, "
+                        "patience 1 <= P <= 1000), not '",
+                        text, "'");
   }
-  ASSIGN_OR_RETURN(std::unique_ptr<DatasetWriter> writer, DatasetWriter::Create(out_dir));
+  rule.cursor = false;
+  rule.failure_percentile = q;
+  rule.failure_patience = p;
+  return rule;
+}
+
+namespace {
+
+// The cursor that relabels a rollout of `subtasks` under `rule`.
+absl::StatusOr<CursorOptions> RelabelCursor(const RewardModel& model, const Subtasks& subtasks,
+                                            const RelabelRule& rule) {
+  CursorOptions cursor = model.CursorOptionsFor(subtasks);
+  if (rule.cursor) return cursor;
+  std::vector<double> thresholds = subtasks.ThresholdsAt(rule.failure_percentile);
+  if (thresholds.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "the model stores no score percentile ", rule.failure_percentile,
+        " for this task: choose one its calibration stored (manifest tasks[].score_percentiles, "
+        "the calibration grid of docs/TRAINING.md; `reds calibrate` stores them for an older model)"));
+  }
+  cursor.failure_thresholds = std::move(thresholds);
+  cursor.failure_patience = rule.failure_patience;
+  return cursor;
+}
+
+}  // namespace
+
+absl::Status CheckRelabelOptions(const RewardModel& model, const Dataset& data,
+                                 const RelabelOptions& options) {
+  if (options.keep != "all" && options.keep != "failures") {
+    return QuotingError(absl::StatusCode::kInvalidArgument, "keep must be all or failures, not '",
+                        options.keep, "'");
+  }
+  ASSIGN_OR_RETURN(const RelabelRule rule, ParseRelabelRule(options.failure_rule));
+  if (rule.cursor) return absl::OkStatus();
+  for (int i = 0; i < data.num_episodes(); ++i) {
+    const EpisodeInfo& info = data.episode(i).info();
+    if (info.source == EpisodeSource::kExpert) continue;
+    ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, info));
+    RETURN_IF_ERROR(RelabelCursor(model, *subtasks, rule).status());
+  }
+  return absl::OkStatus();
+}
+
+absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
+                            const std::string& out_dir, const std::string& keep,
+                            const std::string& failure_rule) {
   RelabelOptions options;
-  options.writer = writer.get();
   options.keep = keep;
+  options.failure_rule = failure_rule;
+  RETURN_IF_ERROR(CheckRelabelOptions(model, data, options));
+  ASSIGN_OR_RETURN(std::unique_ptr<DatasetWriter> writer, DatasetWriter::Create(out_dir));
+  options.writer = writer.get();
   return RelabelEpisodes(model, data, options).status();
 }
 
+
 absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
     const RewardModel& model, const Dataset& data, const RelabelOptions& options) {
-  if (options.keep != "all" && options.keep != "failures") {
-    return absl::InvalidArgumentError(
-        absl::StrCat("keep must be all or failures, not '", options.keep, "'"));
-  }
+  RETURN_IF_ERROR(CheckRelabelOptions(model, data, options));
+  ASSIGN_OR_RETURN(const RelabelRule rule, ParseRelabelRule(options.failure_rule));
   std::vector<RelabelledEpisodeReport> reports;
   for (int i = 0; i < data.num_episodes(); ++i) {
     if (options.cancel && options.cancel()) return absl::CancelledError("relabelling cancelled");
@@ -286,7 +345,7 @@ absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
       ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, info));
       ASSIGN_OR_RETURN(std::vector<StepScore> steps,
                        model.ScoreEpisode(ModelSteps(frames, cameras, info.num_steps), *subtasks));
-      const CursorOptions cursor = model.CursorOptionsFor(*subtasks);
+      ASSIGN_OR_RETURN(const CursorOptions cursor, RelabelCursor(model, *subtasks, rule));
       std::vector<std::vector<double>> scores;
       for (const StepScore& s : steps) scores.push_back(s.score);
       RelabelResult relabelled = RelabelScores(scores, cursor);

@@ -256,6 +256,10 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitRelabel(const RelabelJobRequest& requ
     ASSIGN_OR_RETURN(pins, datasets_->Pin({request.dataset}, id));
     ASSIGN_OR_RETURN(data, OpenDatasets(*datasets_, {request.dataset}));
   }
+  RelabelOptions relabel;
+  relabel.keep = request.keep;
+  relabel.failure_rule = request.failure_rule;
+  RETURN_IF_ERROR(CheckRelabelOptions(*model, *data, relabel));
   std::shared_ptr<DatasetStore::Upload> upload;
   if (!request.output_dataset.empty()) {
     ASSIGN_OR_RETURN(std::unique_ptr<DatasetStore::Upload> reserved,
@@ -271,12 +275,13 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitRelabel(const RelabelJobRequest& requ
   spec.request = {{"model", request.model},   {"version", request.version},
                   {"label", request.label},   {"dataset", request.dataset},
                   {"output_dataset", request.output_dataset},
+                  {"keep", request.keep},     {"failure_rule", request.failure_rule},
                   {"inline_episodes", scratch != nullptr ? data->num_episodes() : 0}};
   const int threads = options_.train_threads;
-  JobWork work = [pins, data, model, upload, threads, scratch](
+  JobWork work = [pins, data, model, upload, threads, scratch, relabel](
                      JobContext& context) -> absl::StatusOr<JobOutcome> {
     SetComputeThreadsForThisThread(threads);  // the job's budget, not the scoring threads'
-    RelabelOptions options;
+    RelabelOptions options = relabel;
     options.writer = upload ? &upload->writer() : nullptr;
     options.cancel = [&context] { return context.cancelled(); };
     options.progress = [&context](int done, int total) {

@@ -48,6 +48,8 @@ struct RelabelJobRequest {
   // MakeScratchDir) the job takes over and removes when it ends.
   std::string inline_dir;
   std::string output_dataset;        // empty: labels only (in the job's result)
+  std::string keep = "all";          // RelabelOptions::keep
+  std::string failure_rule = "cursor";  // RelabelOptions::failure_rule
 };
 
 struct LifecycleOptions {

@@ -551,6 +551,8 @@ grpc::ServerUnaryReactor* JobServiceImpl::Relabel(grpc::CallbackServerContext* c
     }
     r.dataset = request->dataset();
     r.output_dataset = request->output_dataset();
+    if (!request->keep().empty()) r.keep = request->keep();
+    if (!request->failure_rule().empty()) r.failure_rule = request->failure_rule();
     if (request->episodes_size() > 0) {
       if (!r.dataset.empty()) return absl::InvalidArgumentError("give a dataset or inline episodes, not both");
       ASSIGN_OR_RETURN(r.inline_dir, core->datasets->MakeScratchDir());

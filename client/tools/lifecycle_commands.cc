@@ -28,6 +28,10 @@ ABSL_FLAG(std::string, cameras, "", "train: comma-separated cameras; empty = eve
 ABSL_FLAG(std::string, calibration, "", "train: validation, fixed or paper; empty = validation.");
 ABSL_FLAG(int64_t, base_version, 0, "train: fine-tune from this version of --model; 0 = from scratch.");
 ABSL_FLAG(std::string, output_dataset, "", "relabel: write the relabelled episodes as this new dataset.");
+ABSL_FLAG(std::string, keep, "", "relabel: all or failures (only detected failure phases); empty = all.");
+ABSL_FLAG(std::string, failure_rule, "",
+          "relabel: cursor (the version's calibrated rule) or Q/P (stored score percentile Q, "
+          "patience P); empty = cursor.");
 ABSL_FLAG(std::string, job, "", "watch, cancel: the job id (job-NNNNNN).");
 ABSL_FLAG(double, share, 0.1, "canary: the share of new sessions sent to the canary version.");
 ABSL_FLAG(bool, no_wait, false, "train, relabel: print the job id and return without watching.");
@@ -218,6 +222,8 @@ int RunRelabel(LifecycleClient& client, const CliContext& cli) {
   if (!cli.label.empty()) r.mutable_model()->set_label(cli.label);
   r.set_dataset(absl::GetFlag(FLAGS_dataset));
   r.set_output_dataset(absl::GetFlag(FLAGS_output_dataset));
+  r.set_keep(absl::GetFlag(FLAGS_keep));
+  r.set_failure_rule(absl::GetFlag(FLAGS_failure_rule));
   absl::StatusOr<v1::Job> job = client.Relabel(r);
   if (!job.ok()) return Rpc("Relabel", job.status());
   std::cout << "job " << job->id() << " " << JobStateText(job->state()) << "\n";
@@ -265,7 +271,8 @@ const char kLifecycleUsage[] =
     "                    [--seed S] [--cameras C1,C2] [--calibration R] [--base_version V] [--no_wait]\n"
     "      Starts a training job that publishes the model's next version; shows its progress.\n"
     "  reds-client relabel --model NAME [--version N | --label L] --dataset NAME\n"
-    "                      [--output_dataset NEW] [--no_wait]\n"
+    "                      [--output_dataset NEW] [--keep all|failures] [--failure_rule Q/P]\n"
+    "                      [--no_wait]\n"
     "      Relabels a dataset's rollouts with the version's cursor (a job); optionally writes NEW.\n"
     "  reds-client jobs | reds-client watch --job ID | reds-client cancel --job ID\n"
     "  reds-client label --model NAME --label L --version N | reds-client unlabel --model NAME --label L\n"

@@ -95,6 +95,10 @@ ABSL_FLAG(std::string, calibration, "validation",
 ABSL_FLAG(std::string, keep, "all",
           "relabel: all (every rollout step gets the cursor's subtask) or failures (only "
           "detected failure phases keep labels; rollouts without one are left out).");
+ABSL_FLAG(std::string, failure_rule, "cursor",
+          "relabel: the rule that dates a rollout's failure: cursor (the model's calibrated "
+          "online rule) or Q/P (failure threshold at the stored score percentile Q, patience P "
+          "steps; e.g. 10/1, docs/TRAINING.md).");
 ABSL_FLAG(std::string, weight_precision, "",
           "score / eval / relabel: serve the model with fp32 or bf16 weights (empty = the "
           "model's manifest).");
@@ -151,7 +155,7 @@ const std::vector<Command>& Commands() {
       {"score", "Score one episode: per-step CSV and a reward plot.",
        {"model", "episode", "csv", "plot", "monotonic", "threads"}},
       {"relabel", "Relabel the rollouts of a dataset with the model's cursor.",
-       {"model", "data", "out", "threads"}},
+       {"model", "data", "out", "keep", "failure_rule", "weight_precision", "threads"}},
       {"eval", "EPIC distance and subtask precision, expert vs non-expert.",
        {"model", "data", "monotonic", "json", "threads"}},
       {"epic", "EPIC distance between two reward columns (one number per line).",
@@ -389,10 +393,12 @@ absl::Status RunRelabel() {
                            {"out", absl::GetFlag(FLAGS_out)}}));
   ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, LoadForServing());
   ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
-  RETURN_IF_ERROR(RelabelDataset(*model, *data, absl::GetFlag(FLAGS_out), absl::GetFlag(FLAGS_keep)));
+  RETURN_IF_ERROR(RelabelDataset(*model, *data, absl::GetFlag(FLAGS_out), absl::GetFlag(FLAGS_keep),
+                                 absl::GetFlag(FLAGS_failure_rule)));
   ASSIGN_OR_RETURN(std::unique_ptr<Dataset> out, Dataset::Open(absl::GetFlag(FLAGS_out)));
   std::cout << "relabelled " << data->num_episodes() << " episodes (keep "
-            << absl::GetFlag(FLAGS_keep) << "); " << absl::GetFlag(FLAGS_out) << " now holds "
+            << absl::GetFlag(FLAGS_keep) << ", failure rule " << absl::GetFlag(FLAGS_failure_rule)
+            << "); " << absl::GetFlag(FLAGS_out) << " now holds "
             << out->num_episodes() << " episodes\n";
   return absl::OkStatus();
 }

@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "glog/logging.h"
 #include "gmock/gmock.h"
@@ -319,6 +320,65 @@ TEST(RelabelDatasetTest, KeepFailuresWritesOnlyFailurePhasesOfRollouts) {
   auto model = LoadOrDie(TrainedModel());
   EXPECT_EQ(RelabelDataset(*model, *data, FreshTempDir("bad_keep") + "/x", "some").code(),
             absl::StatusCode::kInvalidArgument);
+}
+
+// failure_rule "Q/P": the failure thresholds at the model's stored score
+// percentile Q with patience P, in place of the calibrated cursor's. The
+// model has no calibrated failure thresholds (so "cursor" finds no failure)
+// and stores a percentile 42 whose thresholds lie above every score.
+TEST(RelabelDatasetTest, FailureRuleUsesTheStoredPercentileAndPatience) {
+  auto trained = LoadOrDie(TrainedModelWithoutFailureThresholds());
+  ModelManifest manifest = trained->manifest();
+  for (TaskInfo& task : manifest.tasks) {
+    task.score_percentiles.emplace_back(42.0, std::vector<double>(task.instructions.size(), 10.0));
+  }
+  const std::string dir = (fs::path(FreshTempDir("failure_rule")) / "model").string();
+  RedsNet net = NetworkOf(*trained);
+  ASSERT_TRUE(SaveModel(net, manifest, dir).ok());
+  auto model = LoadOrDie(dir);
+  auto data = OpenOrDie(WriteMixedData());
+  auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
+  for (const int patience : {1, 3}) {
+    const std::string out = (fs::path(FreshTempDir("failure_rule_out")) / "relabelled").string();
+    ASSERT_TRUE(RelabelDataset(*model, *data, out, "all", absl::StrCat("42/", patience)).ok());
+    auto got = OpenOrDie(out);
+    ASSERT_EQ(got->num_episodes(), data->num_episodes());
+    int rollouts = 0;
+    for (int i = 0; i < data->num_episodes(); ++i) {
+      const Episode& in = data->episode(i);
+      if (in.info().source == EpisodeSource::kExpert) continue;
+      ++rollouts;
+      auto scores = ScoreDatasetEpisode(*model, in);
+      ASSERT_TRUE(scores.ok());
+      std::vector<std::vector<double>> per_step;
+      for (const StepScore& s : *scores) per_step.push_back(s.score);
+      CursorOptions cursor = model->CursorOptionsFor(*subtasks);
+      cursor.failure_thresholds.assign(3, 10.0);
+      cursor.failure_patience = patience;
+      const RelabelResult expected = RelabelScores(per_step, cursor);
+      ASSERT_GE(expected.failed_from, 0) << i;
+      EXPECT_EQ(got->episode(i).info().failed_from, expected.failed_from) << i;
+      EXPECT_EQ(got->episode(i).info().labels, expected.labels) << i;
+    }
+    EXPECT_GT(rollouts, 0);
+  }
+  {  // The model's own rule: no failure thresholds, no failure.
+    const std::string out = (fs::path(FreshTempDir("failure_rule_cursor")) / "relabelled").string();
+    ASSERT_TRUE(RelabelDataset(*model, *data, out, "all", "cursor").ok());
+    auto got = OpenOrDie(out);
+    for (int i = 0; i < got->num_episodes(); ++i) {
+      if (data->episode(i).info().source != EpisodeSource::kExpert) {
+        EXPECT_EQ(got->episode(i).info().failed_from, -1) << i;
+      }
+    }
+  }
+  // A percentile the model does not store, or a malformed rule: nothing written.
+  for (const char* rule : {"43/1", "42", "42/0", "0/1", "100/1", "a/1", "42/x", "42/1/2", ""}) {
+    const std::string out = (fs::path(FreshTempDir("failure_rule_bad")) / "relabelled").string();
+    EXPECT_EQ(RelabelDataset(*model, *data, out, "all", rule).code(), absl::StatusCode::kInvalidArgument)
+        << rule;
+    EXPECT_FALSE(fs::exists(out)) << rule;
+  }
 }
 
 // The calibrated thresholds must let the monotonic cursor follow expert

@@ -17,6 +17,9 @@
 #include "client/reward_client.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "model/dataset.h"
+#include "model/evaluation.h"
+#include "model/reward_model.h"
 #include "model/synthetic.h"
 #include "nlohmann/json.hpp"
 #include "server/job_manager.h"
@@ -257,6 +260,56 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
     EXPECT_TRUE(e.relabelled());
     EXPECT_GT(e.labels_size(), 0);
   }
+  // Another failure rule (the version's stored 75th percentile, patience 1)
+  // and keep: the job labels exactly as the library does with those options.
+  v1::RelabelRequest ruled = relabel;
+  ruled.set_output_dataset("rollouts_m0_rule");
+  ruled.set_failure_rule("75/1");
+  ruled.set_keep("failures");
+  auto ruled_job = lifecycle_->Relabel(ruled);
+  ASSERT_TRUE(ruled_job.ok()) << ruled_job.status();
+  auto ruled_done = lifecycle_->WatchJob(ruled_job->id());
+  ASSERT_TRUE(ruled_done.ok()) << ruled_done.status();
+  ASSERT_EQ(ruled_done->state(), v1::JOB_STATE_SUCCEEDED) << ruled_done->error();
+  {
+    auto local_model = RewardModel::Load(base_ + "/models/synth/1");
+    ASSERT_TRUE(local_model.ok()) << local_model.status();
+    auto local_data = Dataset::Open(base_ + "/data/rollouts");
+    ASSERT_TRUE(local_data.ok()) << local_data.status();
+    RelabelOptions options;
+    options.keep = "failures";
+    options.failure_rule = "75/1";
+    auto expected = RelabelEpisodes(**local_model, **local_data, options);
+    ASSERT_TRUE(expected.ok()) << expected.status();
+    ASSERT_EQ(ruled_done->episodes_size(), static_cast<int>(expected->size()));
+    int written = 0;
+    for (int i = 0; i < ruled_done->episodes_size(); ++i) {
+      const v1::RelabelledEpisode& got = ruled_done->episodes(i);
+      EXPECT_EQ(std::vector<int>(got.labels().begin(), got.labels().end()), (*expected)[i].labels) << i;
+      EXPECT_EQ(got.failed_from(), (*expected)[i].failed_from) << i;
+      // The stored rule is at least as quick to fail as the calibrated one.
+      const int calibrated = relabelled->episodes(i).failed_from();
+      if (calibrated >= 0) {
+        EXPECT_GE(got.failed_from(), 0) << i;
+        EXPECT_LE(got.failed_from(), calibrated) << i;
+      }
+      written += (*expected)[i].written;
+    }
+    auto ruled_out = lifecycle_->GetDataset("rollouts_m0_rule");
+    ASSERT_TRUE(ruled_out.ok()) << ruled_out.status();
+    EXPECT_EQ(ruled_out->episodes(), written);
+  }
+  // A percentile the version does not store or an unknown keep: refused at
+  // once, no job and no dataset.
+  for (const auto& [rule, keep] : std::vector<std::pair<std::string, std::string>>{
+           {"3/1", "all"}, {"75/0", "all"}, {"cursor", "some"}}) {
+    v1::RelabelRequest bad = relabel;
+    bad.set_output_dataset("never_written");
+    bad.set_failure_rule(rule);
+    bad.set_keep(keep);
+    EXPECT_EQ(lifecycle_->Relabel(bad).status().code(), absl::StatusCode::kInvalidArgument) << rule << " " << keep;
+    EXPECT_EQ(lifecycle_->GetDataset("never_written").status().code(), absl::StatusCode::kNotFound);
+  }
   // The same rollout inline: the same labels, and nothing left on disk.
   v1::RelabelRequest inline_request;
   inline_request.mutable_model()->set_name("synth");
@@ -319,7 +372,7 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
   // Datasets in use cannot be deleted; others can.
   auto listed = lifecycle_->ListJobs();
   ASSERT_TRUE(listed.ok());
-  EXPECT_EQ(listed->jobs_size(), 4);
+  EXPECT_EQ(listed->jobs_size(), 5);
   EXPECT_TRUE(lifecycle_->DeleteDataset("rollouts").ok());
   EXPECT_EQ(lifecycle_->DeleteDataset("rollouts").code(), absl::StatusCode::kNotFound);
 
@@ -330,7 +383,7 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
   EXPECT_EQ(after->labels().at("stable"), 2);
   auto jobs = lifecycle_->ListJobs();
   ASSERT_TRUE(jobs.ok());
-  ASSERT_EQ(jobs->jobs_size(), 4);
+  ASSERT_EQ(jobs->jobs_size(), 5);
   for (const v1::Job& j : jobs->jobs()) EXPECT_EQ(j.state(), v1::JOB_STATE_SUCCEEDED);
 }
 
