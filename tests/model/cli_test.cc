@@ -13,6 +13,7 @@
 #include "absl/strings/str_split.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "tests/scratch_dir.h"
 
 namespace reds {
 namespace {
@@ -39,13 +40,7 @@ CliRun Reds(const std::string& args) {
 }
 
 std::string TempDir() {
-  static const std::string* dir = [] {
-    auto* d = new std::string(
-        (fs::temp_directory_path() / absl::StrCat("reds_cli_test_", getpid())).string());
-    fs::remove_all(*d);
-    fs::create_directories(*d);
-    return d;
-  }();
+  static const std::string* dir = new std::string(testing_dirs::ScratchDir("cli"));
   return *dir;
 }
 

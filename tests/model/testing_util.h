@@ -25,6 +25,7 @@
 #include "model/reward_model.h"
 #include "model/trainer.h"
 #include "opencv2/core.hpp"
+#include "tests/scratch_dir.h"
 
 namespace reds {
 namespace testutil {
@@ -64,16 +65,8 @@ inline std::shared_ptr<const RewardModel> LoadOrDie(const std::string& dir) {
   return *model;
 }
 
-inline std::string FreshTempDir(const std::string& name) {
-  static int counter = 0;
-  static const uint64_t salt = std::random_device{}();
-  std::filesystem::path dir =
-      std::filesystem::path(::testing::TempDir()) /
-      absl::StrCat("reds_mtest_", name, "_", ::getpid(), "_", salt % 100000, "_", counter++);
-  std::filesystem::remove_all(dir);
-  std::filesystem::create_directories(dir);
-  return dir.string();
-}
+// A fresh, empty folder, removed when the test binary exits (tests/scratch_dir.h).
+inline std::string FreshTempDir(const std::string& name) { return testing_dirs::ScratchDir(name); }
 
 // The colour task: subtask k paints the frame kBaseColour[k]; a failure phase
 // paints it grey.

@@ -8,17 +8,12 @@
 
 #include "model/dataset.h"
 #include "sim/sim.h"
+#include "tests/scratch_dir.h"
 
 namespace reds {
 namespace {
 
-std::string TempDir(const std::string& name) {
-  std::filesystem::path dir = std::filesystem::path(::testing::TempDir()) /
-                              (name + "_" + std::to_string(::getpid()));
-  std::filesystem::remove_all(dir);
-  std::filesystem::create_directories(dir);
-  return dir.string();
-}
+std::string TempDir(const std::string& name) { return testing_dirs::ScratchDir(name); }
 
 TEST(SimDatasetTest, ExpertAndRolloutEpisodesRoundTripThroughDatasetWriter) {
   const std::string dir = TempDir("sim_dataset") + "/data";
