@@ -6,11 +6,14 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <filesystem>
 #include <sstream>
 
 #include "absl/strings/str_cat.h"
 #include "glog/logging.h"
+#include "model/clip_tokenizer.h"
 #include "model/file_util.h"
+#include "model/status_macros.h"
 
 namespace reds {
 namespace F = torch::nn::functional;
@@ -80,6 +83,84 @@ torch::Tensor HashTextEmbeddings(const std::vector<std::string>& texts, int dim)
     std::memcpy(out[static_cast<int64_t>(i)].data_ptr<float>(), e.data(), e.size() * sizeof(float));
   }
   return out;
+}
+
+namespace {
+
+class HashTextEncoder : public TextEncoder {
+ public:
+  explicit HashTextEncoder(int dim) : dim_(dim) {}
+  torch::Tensor Embed(const std::vector<std::string>& texts) const override {
+    return HashTextEmbeddings(texts, dim_);
+  }
+  int width() const override { return dim_; }
+
+ private:
+  int dim_;
+};
+
+class TorchScriptTextEncoder : public TextEncoder {
+ public:
+  TorchScriptTextEncoder(std::shared_ptr<torch::jit::Module> module, ClipTokenizer tokenizer)
+      : module_(std::move(module)), tokenizer_(std::move(tokenizer)) {}
+
+  torch::Tensor Embed(const std::vector<std::string>& texts) const override {
+    const int64_t m = static_cast<int64_t>(texts.size());
+    const int64_t context = ClipTokenizer::kClipContext;
+    torch::Tensor ids = torch::zeros({m, context}, torch::kInt64);
+    std::vector<int64_t> ends;
+    for (int64_t i = 0; i < m; ++i) {
+      const ClipTokenizer::Tokens t = tokenizer_.Tokenize(texts[static_cast<size_t>(i)]);
+      std::memcpy(ids[i].data_ptr<int64_t>(), t.ids.data(), sizeof(int64_t) * context);
+      ends.push_back(t.end_index);
+    }
+    torch::NoGradGuard no_grad;
+    torch::Tensor y = module_->forward({ids}).toTensor().to(torch::kFloat32);
+    TORCH_CHECK((y.dim() == 2 || (y.dim() == 3 && y.size(1) == context)) && y.size(0) == m,
+                "text encoder output must be (m, W) or (m, 77, W), got ", y.sizes());
+    if (y.dim() == 3) {
+      torch::Tensor at = torch::tensor(ends, torch::kInt64).view({m, 1, 1}).expand({m, 1, y.size(2)});
+      y = y.gather(1, at).squeeze(1);
+    }
+    return y.detach().contiguous();
+  }
+  int width() const override { return width_; }
+  void set_width(int w) { width_ = w; }
+
+ private:
+  std::shared_ptr<torch::jit::Module> module_;
+  ClipTokenizer tokenizer_;
+  int width_ = 0;
+};
+
+}  // namespace
+
+std::shared_ptr<const TextEncoder> MakeHashTextEncoder(int dim) {
+  return std::make_shared<HashTextEncoder>(dim);
+}
+
+absl::StatusOr<std::shared_ptr<const TextEncoder>> LoadTorchScriptTextEncoder(
+    const std::string& path, const std::string& vocab_path) {
+  absl::StatusOr<ClipTokenizer> tokenizer = ClipTokenizer::Load(vocab_path);
+  if (!tokenizer.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat("cannot load the text encoder's vocabulary ",
+                                                   vocab_path, ": ", tokenizer.status().message()));
+  }
+  try {
+    auto module = std::make_shared<torch::jit::Module>(torch::jit::load(path));
+    module->eval();
+    for (const auto& p : module->parameters()) p.set_requires_grad(false);
+    auto encoder = std::make_shared<TorchScriptTextEncoder>(std::move(module), std::move(*tokenizer));
+    const torch::Tensor probe = encoder->Embed({"a robot arm."});
+    encoder->set_width(static_cast<int>(probe.size(1)));
+    return std::shared_ptr<const TextEncoder>(std::move(encoder));
+  } catch (const c10::Error& e) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("cannot load TorchScript text encoder ", path, ": ", e.what_without_backtrace()));
+  } catch (const std::exception& e) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("cannot load TorchScript text encoder ", path, ": ", e.what()));
+  }
 }
 
 // ---------------------------------------------------------------------------
@@ -207,8 +288,12 @@ torch::Tensor CausalBlockImpl::forward(const torch::Tensor& x, const torch::Tens
 // RedsNet.
 
 RedsNetImpl::RedsNetImpl(const ArchitectureOptions& options,
-                         std::shared_ptr<FrameEncoderImpl> encoder)
-    : options_(options), encoder_(std::move(encoder)) {
+                         std::shared_ptr<FrameEncoderImpl> encoder,
+                         std::shared_ptr<const TextEncoder> text)
+    : options_(options),
+      encoder_(std::move(encoder)),
+      text_(text != nullptr ? std::move(text) : MakeHashTextEncoder(options.text_dim)) {
+  options_.text_dim = text_->width();
   const int d = options_.embed_dim;
   const int c = static_cast<int>(options_.cameras.size());
   const int k = options_.window;
@@ -237,6 +322,9 @@ RedsNetImpl::RedsNetImpl(const ArchitectureOptions& options,
                                            torch::nn::Linear(options_.ff_mult * d, d)));
   }
   ln_f_ = register_module("ln_f", torch::nn::LayerNorm(torch::nn::LayerNormOptions({d})));
+  if (options_.text_dim != d) {
+    text_proj_ = register_module("text_proj", torch::nn::Linear(options_.text_dim, d));
+  }
   adapter_w_ = register_parameter("adapter_w", torch::full({}, options_.adapter_init));
   adapter_mlp_ = register_module(
       "adapter_mlp",
@@ -304,7 +392,12 @@ torch::Tensor RedsNetImpl::SubtaskEmbeddings(const torch::Tensor& text) {
     return torch::zeros({text.size(0), options_.embed_dim});
   }
   torch::Tensor a = torch::sigmoid(adapter_w_);
-  return a * text + (1 - a) * adapter_mlp_->forward(text);
+  torch::Tensor e = text_proj_ ? text_proj_->forward(text) : text;
+  return a * e + (1 - a) * adapter_mlp_->forward(text);
+}
+
+torch::Tensor RedsNetImpl::TextFeatures(const std::vector<std::string>& instructions) const {
+  return text_->Embed(instructions);
 }
 
 torch::Tensor RedsNetImpl::Reward(const torch::Tensor& temporal, const torch::Tensor& z) {
@@ -341,14 +434,27 @@ absl::StatusOr<RedsNet> BuildRedsNet(const ArchitectureOptions& options,
     if (!loaded.ok()) return loaded.status();
     encoder = *loaded;
   }
+  std::shared_ptr<const TextEncoder> text;
+  if (options.text_encoder == "torchscript") {
+    ASSIGN_OR_RETURN(text, LoadTorchScriptTextEncoder(options.text_encoder_path, options.text_vocab_path));
+  }
   try {
-    return RedsNet(options, encoder);
+    return RedsNet(options, encoder, text);
   } catch (const c10::Error& e) {
     return absl::InvalidArgumentError(
         absl::StrCat("cannot build the network: ", e.what_without_backtrace()));
   } catch (const std::exception& e) {
     return absl::InvalidArgumentError(absl::StrCat("cannot build the network: ", e.what()));
   }
+}
+
+ArchitectureOptions WithFilesIn(ArchitectureOptions options, const std::string& dir) {
+  for (std::string* path : {&options.encoder_path, &options.text_encoder_path, &options.text_vocab_path}) {
+    if (!path->empty() && std::filesystem::path(*path).is_relative()) {
+      *path = (std::filesystem::path(dir) / *path).string();
+    }
+  }
+  return options;
 }
 
 torch::Tensor FramesToTensor(const std::vector<cv::Mat>& frames) {

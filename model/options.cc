@@ -10,7 +10,7 @@ namespace reds {
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     ArchitectureOptions, frame_size, cameras, window, encoder, encoder_path, encoder_input_size,
     encoder_normalisation, encoder_pooling, conv_channels, embed_dim, layers, heads, ff_mult,
-    dropout, use_transformer, text_dim, adapter_hidden, adapter_init, use_subtask_embedding,
+    dropout, use_transformer, text_encoder, text_encoder_path, text_vocab_path, text_dim, adapter_hidden, adapter_init, use_subtask_embedding,
     head_hidden)
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
@@ -116,7 +116,13 @@ absl::Status Validate(const ArchitectureOptions& o) {
   if (o.embed_dim % 2 != 0) return Invalid("embed_dim must be even (sin-cos positions)");
   if (o.layers < 0 || o.ff_mult < 1) return Invalid("layers >= 0 and ff_mult >= 1");
   if (o.dropout < 0 || o.dropout >= 1) return Invalid("dropout must be in [0, 1)");
-  if (o.text_dim != o.embed_dim) return Invalid("text_dim must equal embed_dim");
+  if (o.text_encoder != "hash" && o.text_encoder != "torchscript") {
+    return Invalid("text_encoder must be hash or torchscript, not " + o.text_encoder);
+  }
+  if (o.text_encoder == "torchscript" && (o.text_encoder_path.empty() || o.text_vocab_path.empty())) {
+    return Invalid("text_encoder torchscript needs text_encoder_path and text_vocab_path");
+  }
+  if (o.text_dim < 1) return Invalid("text_dim must be positive");
   if (o.adapter_hidden < 1 || o.head_hidden < 1) return Invalid("hidden sizes must be positive");
   return absl::OkStatus();
 }

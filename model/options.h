@@ -45,9 +45,17 @@ struct ArchitectureOptions {
   double dropout = 0.1;
   bool use_transformer = true;           // ablation: false = per-frame MLP
 
-  // Subtask embedding: offline hashed n-gram text encoder + residual adapter
-  // z = a * e + (1 - a) * MLP(e), a = sigmoid(w).
-  int text_dim = 512;                    // must equal embed_dim (residual)
+  // Subtask embedding: a text encoder gives e (text_dim) per instruction,
+  // then a residual adapter z = a * P e + (1 - a) * MLP(e), a = sigmoid(w),
+  // P a learned projection to embed_dim when text_dim differs (else identity).
+  // "hash": the offline hashed n-gram encoder (text_dim as set); "torchscript":
+  // a frozen pre-trained text tower (e.g. CLIP's) taking CLIP's (M, 77) token
+  // ids from the byte-pair tokenizer over text_vocab_path, returning (M, W) or
+  // (M, 77, W) (then the end token's row); text_dim becomes W.
+  std::string text_encoder = "hash";     // "hash" | "torchscript"
+  std::string text_encoder_path;         // only for "torchscript"
+  std::string text_vocab_path;           // CLIP merges file (gzip or plain), "torchscript"
+  int text_dim = 512;
   int adapter_hidden = 1024;
   double adapter_init = 4.0;             // initial w
   bool use_subtask_embedding = true;     // ablation: false = z is a zero vector

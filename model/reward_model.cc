@@ -432,7 +432,7 @@ class RewardModelImpl : public RewardModel {
 
   std::shared_ptr<SubtasksImpl> BuildSubtasks(const std::vector<std::string>& instructions) const {
     torch::InferenceMode guard;
-    torch::Tensor text = HashTextEmbeddings(instructions, manifest_.architecture.text_dim);
+    torch::Tensor text = net_->TextFeatures(instructions);
     torch::Tensor z = net_->SubtaskEmbeddings(text).contiguous();  // (m, D)
     return std::make_shared<SubtasksImpl>(instructions, z);
   }
@@ -586,6 +586,23 @@ absl::Status SaveModel(RedsNet& net, ModelManifest manifest, const std::string& 
     manifest.architecture.encoder_path = "encoder.pt";
     files.push_back("encoder.pt");
   }
+  if (status.ok() && manifest.architecture.text_encoder == "torchscript") {
+    // The text tower and its vocabulary travel with the model, so that it
+    // embeds new instructions wherever it is served.
+    for (auto [path, name] : {std::pair<std::string*, const char*>{
+                                  &manifest.architecture.text_encoder_path, "text_encoder.pt"},
+                              {&manifest.architecture.text_vocab_path, "text_vocab.bpe"}}) {
+      std::error_code ec;
+      fs::copy_file(*path, fs::path(staging) / name, fs::copy_options::overwrite_existing, ec);
+      if (ec) {
+        status = absl::InternalError(absl::StrCat("cannot copy ", fs::path(*path).filename().string(),
+                                                  " into the model: ", ec.message()));
+        break;
+      }
+      *path = name;
+      files.push_back(name);
+    }
+  }
   if (status.ok()) status = WriteManifestWithFiles(manifest, files, staging);
   if (status.ok()) status = CommitStagingDir(staging, dir);
   if (!status.ok()) {
@@ -597,13 +614,7 @@ absl::Status SaveModel(RedsNet& net, ModelManifest manifest, const std::string& 
 
 absl::StatusOr<RedsNet> LoadNet(const std::string& dir, ModelManifest* manifest) {
   ASSIGN_OR_RETURN(*manifest, ReadModelManifest(dir));
-  std::string encoder_path;
-  if (manifest->architecture.encoder == "torchscript") {
-    fs::path p(manifest->architecture.encoder_path);
-    if (p.is_relative()) p = fs::path(dir) / p;
-    encoder_path = p.string();
-  }
-  auto net = BuildRedsNet(manifest->architecture, encoder_path);
+  auto net = BuildRedsNet(WithFilesIn(manifest->architecture, dir));
   if (!net.ok()) {
     return absl::DataLossError(absl::StrCat("model cannot be rebuilt: ", net.status().message()));
   }

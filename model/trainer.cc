@@ -225,13 +225,12 @@ class Trainer {
                                          loaded.status().message()));
       }
       net_ = *loaded;
-      arch_ = base.architecture;
-      if (arch_.encoder == "torchscript") {
-        encoder_source = (std::filesystem::path(train_.init_model) / arch_.encoder_path).string();
-        arch_.encoder_path = encoder_source;
-      }
+      // The base model's files (encoder, text tower, vocabulary) from its folder.
+      arch_ = WithFilesIn(base.architecture, train_.init_model);
+      if (arch_.encoder == "torchscript") encoder_source = arch_.encoder_path;
     } else {
       ASSIGN_OR_RETURN(net_, BuildRedsNet(arch_));
+      arch_.text_dim = net_->options().text_dim;  // a text tower's width
       if (arch_.encoder == "torchscript") encoder_source = arch_.encoder_path;
     }
     RETURN_IF_ERROR(IndexData());
@@ -242,7 +241,7 @@ class Trainer {
         params, torch::optim::AdamWOptions(train_.lr)
                     .betas({train_.beta1, train_.beta2})
                     .weight_decay(train_.weight_decay));
-    torch::Tensor text = HashTextEmbeddings(all_instructions_, arch_.text_dim);  // (M, text_dim)
+    torch::Tensor text = net_->TextFeatures(all_instructions_);  // (M, text_dim)
 
     TrainResult result;
     double best_val = std::numeric_limits<double>::infinity();
@@ -352,11 +351,10 @@ class Trainer {
     SetThreads();
     ModelManifest manifest;
     ASSIGN_OR_RETURN(net_, LoadNet(model_dir, &manifest));
+    manifest.architecture = WithFilesIn(manifest.architecture, model_dir);
     arch_ = manifest.architecture;
     std::string encoder_source;
-    if (arch_.encoder == "torchscript") {
-      encoder_source = (std::filesystem::path(model_dir) / arch_.encoder_path).string();
-    }
+    if (arch_.encoder == "torchscript") encoder_source = arch_.encoder_path;
     if (manifest.data_digest != data_.digest()) {
       return absl::FailedPreconditionError(
           "the dataset is not the model's training data (digest differs): calibration must see "

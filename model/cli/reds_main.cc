@@ -22,6 +22,7 @@
 #include "absl/flags/parse.h"
 #include "absl/flags/reflection.h"
 #include "absl/flags/usage.h"
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -59,6 +60,12 @@ ABSL_FLAG(std::string, encoder, "conv", "Frame encoder: conv (trained end to end
 ABSL_FLAG(std::string, encoder_path, "", "TorchScript frame encoder file (encoder=torchscript).");
 ABSL_FLAG(int, encoder_input_size, 224, "Input size of the TorchScript encoder.");
 ABSL_FLAG(std::string, encoder_pooling, "tokens", "Token encoder output: tokens, cls or mean.");
+ABSL_FLAG(std::string, text_encoder, "hash",
+          "Instruction encoder: hash (offline hashed n-grams) or torchscript:PATH (a frozen text "
+          "tower, e.g. CLIP's, ids (m, 77) -> (m, W) or (m, 77, W); needs --tokenizer).");
+ABSL_FLAG(std::string, tokenizer, "",
+          "CLIP byte-pair merges file (bpe_simple_vocab_16e6.txt.gz, gzip or plain) for "
+          "--text_encoder torchscript:PATH.");
 ABSL_FLAG(std::string, conv_channels, "16,32,64,64", "Channels of the stride-2 conv layers.");
 ABSL_FLAG(int, embed_dim, 512, "Width of the temporal model and subtask embeddings.");
 ABSL_FLAG(int, layers, 3, "Transformer layers.");
@@ -143,7 +150,7 @@ const std::vector<Command>& Commands() {
       {"train", "Train a model on a segmented dataset and write the artefact.",
        {"data", "out", "preset", "steps", "batch", "lr", "beta2", "weight_decay", "warmup",
         "warmup_fraction", "cameras", "window", "encoder", "encoder_path", "encoder_input_size",
-        "encoder_pooling", "conv_channels", "embed_dim", "layers", "heads", "dropout",
+        "encoder_pooling", "text_encoder", "tokenizer", "conv_channels", "embed_dim", "layers", "heads", "dropout",
         "use_transformer", "use_subtask_embedding", "reward_loss", "epic_samples",
         "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
         "failures", "failure_reward", "failure_ranking", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
@@ -263,6 +270,20 @@ absl::Status RunTrain() {
   ASSIGN_OR_RETURN(arch.conv_channels, ParseInts(absl::GetFlag(FLAGS_conv_channels)));
   arch.embed_dim = absl::GetFlag(FLAGS_embed_dim);
   arch.text_dim = arch.embed_dim;
+  const std::string text_encoder = absl::GetFlag(FLAGS_text_encoder);
+  if (absl::StartsWith(text_encoder, "torchscript:")) {
+    arch.text_encoder = "torchscript";
+    arch.text_encoder_path = text_encoder.substr(std::string("torchscript:").size());
+    arch.text_vocab_path = absl::GetFlag(FLAGS_tokenizer);
+    if (arch.text_encoder_path.empty() || arch.text_vocab_path.empty()) {
+      return absl::InvalidArgumentError("--text_encoder torchscript:PATH needs a PATH and --tokenizer");
+    }
+  } else if (text_encoder != "hash") {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--text_encoder must be hash or torchscript:PATH, not ", text_encoder));
+  } else if (!absl::GetFlag(FLAGS_tokenizer).empty()) {
+    return absl::InvalidArgumentError("--tokenizer is for --text_encoder torchscript:PATH");
+  }
   if (Given("layers")) arch.layers = absl::GetFlag(FLAGS_layers);
   if (Given("heads")) arch.heads = absl::GetFlag(FLAGS_heads);
   arch.dropout = absl::GetFlag(FLAGS_dropout);

@@ -28,6 +28,25 @@ std::vector<float> HashTextEmbedding(const std::string& text, int dim);
 // (m, dim) for m instructions.
 torch::Tensor HashTextEmbeddings(const std::vector<std::string>& texts, int dim);
 
+// Instruction encoder: m instructions -> (m, width) features. Frozen (no
+// trainable parameters); thread-safe once built.
+class TextEncoder {
+ public:
+  virtual ~TextEncoder() = default;
+  virtual torch::Tensor Embed(const std::vector<std::string>& texts) const = 0;
+  virtual int width() const = 0;
+};
+// The hashed n-gram encoder (HashTextEmbeddings) of width `dim`.
+std::shared_ptr<const TextEncoder> MakeHashTextEncoder(int dim);
+// A frozen pre-trained text tower exported to TorchScript (e.g. CLIP's
+// encode_text) with CLIP's byte-pair tokenizer over the merges file at
+// `vocab_path` (model/clip_tokenizer.h): ids (m, 77) int64 in, (m, W) or
+// (m, 77, W) out (then the row of each text's end token, where CLIP pools).
+// Probed once at load. INVALID_ARGUMENT (naming the file) for a missing or
+// unloadable module or vocabulary, or an output of another shape.
+absl::StatusOr<std::shared_ptr<const TextEncoder>> LoadTorchScriptTextEncoder(
+    const std::string& path, const std::string& vocab_path);
+
 // Frame encoder interface: (N, 3, S, S) floats in [0, 1] -> (N, tokens, width).
 class FrameEncoderImpl : public torch::nn::Module {
  public:
@@ -98,7 +117,9 @@ TORCH_MODULE(CausalBlock);
 // The whole reward model.
 class RedsNetImpl : public torch::nn::Module {
  public:
-  RedsNetImpl(const ArchitectureOptions& options, std::shared_ptr<FrameEncoderImpl> encoder);
+  // `text`: the instruction encoder; null = the hashed one of options.text_dim.
+  RedsNetImpl(const ArchitectureOptions& options, std::shared_ptr<FrameEncoderImpl> encoder,
+              std::shared_ptr<const TextEncoder> text = nullptr);
 
   const ArchitectureOptions& options() const { return options_; }
   FrameEncoderImpl& encoder() { return *encoder_; }
@@ -116,7 +137,10 @@ class RedsNetImpl : public torch::nn::Module {
   // Returns (B, K*C, D), the output at every position.
   torch::Tensor Temporal(const torch::Tensor& tokens, const torch::Tensor& pad);
 
-  // Subtask embeddings z from text embeddings: (M, text_dim) -> (M, D).
+  // Text features e of instructions from the network's text encoder:
+  // (M) strings -> (M, text_dim), no gradient.
+  torch::Tensor TextFeatures(const std::vector<std::string>& instructions) const;
+  // Subtask embeddings z from text features: (M, text_dim) -> (M, D).
   torch::Tensor SubtaskEmbeddings(const torch::Tensor& text);
 
   // Video representation v_t = last position: (B, L, D) -> (B, D).
@@ -141,6 +165,8 @@ class RedsNetImpl : public torch::nn::Module {
   torch::nn::ModuleList blocks_{nullptr};
   torch::nn::Sequential frame_mlp_{nullptr};  // ablation: no transformer
   torch::nn::LayerNorm ln_f_{nullptr};
+  std::shared_ptr<const TextEncoder> text_;
+  torch::nn::Linear text_proj_{nullptr};  // text_dim -> D when they differ
   torch::Tensor adapter_w_;   // () scalar, a = sigmoid(w)
   torch::nn::Sequential adapter_mlp_{nullptr};
   torch::nn::Sequential head_{nullptr};
@@ -148,9 +174,15 @@ class RedsNetImpl : public torch::nn::Module {
 TORCH_MODULE(RedsNet);
 
 // Builds the network for `options` (loading a TorchScript encoder from
-// `encoder_path_override` if non-empty, else options.encoder_path).
+// `encoder_path_override` if non-empty, else options.encoder_path; a
+// TorchScript text tower from options.text_encoder_path, whose width then
+// sets the network's text_dim: read it back from net->options()).
 absl::StatusOr<RedsNet> BuildRedsNet(const ArchitectureOptions& options,
                                      const std::string& encoder_path_override = "");
+
+// `options` with its relative file paths (encoder, text encoder, vocabulary)
+// made relative to `dir` (a model folder, where an artefact keeps them).
+ArchitectureOptions WithFilesIn(ArchitectureOptions options, const std::string& dir);
 
 // RGB uint8 frames (CV_8UC3, size S x S) -> (N, 3, S, S) float in [0, 1], in
 // channels-last memory (a permuted view; call .contiguous() for NCHW).

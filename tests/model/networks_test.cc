@@ -402,7 +402,7 @@ TEST(BuildRedsNetTest, BadTorchScriptEncoderIsInvalidArgument) {
 
 TEST(BuildRedsNetTest, InvalidArchitectureIsInvalidArgument) {
   ArchitectureOptions a = TinyArchitecture();
-  a.text_dim = 16;
+  a.text_dim = 0;
   EXPECT_EQ(BuildRedsNet(a).status().code(), absl::StatusCode::kInvalidArgument);
   a = TinyArchitecture();
   a.heads = 3;

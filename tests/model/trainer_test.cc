@@ -292,8 +292,11 @@ TEST_F(TrainerTest, BadOptionsAreInvalidArgumentAndWriteNothing) {
   t.lr = 0;
   expect_invalid(TinyArchitecture(), t, "lr 0");
   ArchitectureOptions arch = TinyArchitecture();
-  arch.text_dim = 16;
-  expect_invalid(arch, QuickOptions(2), "text_dim != embed_dim");
+  arch.text_dim = 0;
+  expect_invalid(arch, QuickOptions(2), "text_dim 0");
+  arch = TinyArchitecture();
+  arch.text_encoder = "torchscript";  // without its files
+  expect_invalid(arch, QuickOptions(2), "text_encoder torchscript without paths");
   expect_invalid(TinyArchitecture(16, {"front", "wrist"}), QuickOptions(2), "camera the data lacks");
   expect_invalid(TinyArchitecture(32), QuickOptions(2), "frame size 32 on 16x16 data");
 }
