@@ -2,6 +2,7 @@
 
 #include <torch/script.h>
 
+#include <atomic>
 #include <cctype>
 #include <cmath>
 #include <cstdint>
@@ -209,7 +210,14 @@ absl::StatusOr<std::shared_ptr<TorchScriptEncoderImpl>> TorchScriptEncoderImpl::
   return encoder;
 }
 
+namespace {
+std::atomic<int64_t> g_torchscript_frames{0};
+}  // namespace
+
+int64_t TorchScriptEncoderImpl::FramesEncodedForTesting() { return g_torchscript_frames.load(); }
+
 torch::Tensor TorchScriptEncoderImpl::forward(const torch::Tensor& frames) {
+  g_torchscript_frames += frames.size(0);
   torch::NoGradGuard no_grad;
   torch::Tensor x = frames;
   if (x.size(2) != input_size_ || x.size(3) != input_size_) {
@@ -337,6 +345,10 @@ RedsNetImpl::RedsNetImpl(const ArchitectureOptions& options,
 
 torch::Tensor RedsNetImpl::EncodeFrames(const torch::Tensor& frames) {
   return project_->forward(EncoderFeatures(frames));
+}
+
+torch::Tensor RedsNetImpl::ProjectFeatures(const torch::Tensor& features) {
+  return project_->forward(features);
 }
 
 torch::Tensor RedsNetImpl::EncoderFeatures(const torch::Tensor& frames) {

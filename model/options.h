@@ -102,6 +102,13 @@ struct TrainOptions {
   int shift_pad = 3;                     // random shift in pixels (0 = off)
   double color_jitter = 0.1;             // brightness/contrast/saturation range
   bool tube_augmentation = false;        // same augmentation for a whole window
+  // A frozen (pre-trained TorchScript) encoder: each distinct frame's encoder
+  // features are computed once per training run and kept in memory, up to
+  // this many MiB (frames past it are encoded at every use); 0 = off. The
+  // encoder then sees frames without shift or colour jitter (augmenting
+  // would need a fresh encoder pass per draw, docs/ENCODERS.md); the trained
+  // parts still see every window's frames as sampled.
+  int frozen_feature_cache_mb = 4096;
 
   // Validation and early stopping.
   double val_fraction = 0.1;             // of episodes, at least one if > 0

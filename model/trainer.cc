@@ -56,13 +56,49 @@ std::string NowIso8601() {
   return buf;
 }
 
+// Encoder features of frames a frozen encoder has seen, kept for the rest of
+// a training run: (episode, camera, step) -> (in) row, within a byte budget.
+class FrozenFeatureCache {
+ public:
+  explicit FrozenFeatureCache(int64_t budget_bytes) : budget_(budget_bytes) {}
+
+  static uint64_t Key(int episode, int camera, int step) {
+    return (static_cast<uint64_t>(episode) << 44) | (static_cast<uint64_t>(camera) << 40) |
+           (static_cast<uint64_t>(step) << 20);
+  }
+  const torch::Tensor* Find(uint64_t key) const {
+    auto it = rows_.find(key);
+    return it == rows_.end() ? nullptr : &it->second;
+  }
+  // Keeps a copy of `row` if the budget allows.
+  void Insert(uint64_t key, const torch::Tensor& row) {
+    const int64_t bytes = row.numel() * static_cast<int64_t>(row.element_size());
+    if (bytes_ + bytes > budget_) {
+      full_ = true;
+      return;
+    }
+    rows_.emplace(key, row.clone());
+    bytes_ += bytes;
+  }
+  int64_t bytes() const { return bytes_; }
+  int64_t frames() const { return static_cast<int64_t>(rows_.size()); }
+  bool full() const { return full_; }
+
+ private:
+  int64_t budget_;
+  int64_t bytes_ = 0;
+  bool full_ = false;
+  std::unordered_map<uint64_t, torch::Tensor> rows_;
+};
+
 // Collects the windows of one training step, encodes each distinct frame
 // instance once and hands back the windows' frame tokens.
 class WindowBatch {
  public:
+  // `cache`: a frozen encoder's feature cache, or null (encode every frame).
   WindowBatch(const std::vector<EpisodeEntry>& episodes, const ArchitectureOptions& arch,
-              const TrainOptions& train, std::mt19937_64* rng)
-      : episodes_(episodes), arch_(arch), train_(train), rng_(rng) {}
+              const TrainOptions& train, std::mt19937_64* rng, FrozenFeatureCache* cache = nullptr)
+      : episodes_(episodes), arch_(arch), train_(train), rng_(rng), cache_(cache) {}
 
   // Adds a window; returns its index.
   int Add(const Sample& sample) {
@@ -96,18 +132,22 @@ class WindowBatch {
   // Returns (W, K, C, D) tokens and fills (W, K) padding flags; adds the
   // time spent loading and augmenting frames to *data_ms.
   absl::StatusOr<torch::Tensor> Encode(RedsNet& net, torch::Tensor* pad, double* data_ms) {
-    const auto start = std::chrono::steady_clock::now();
-    std::vector<cv::Mat> images;
-    images.reserve(frames_.size());
-    for (const FrameRef& f : frames_) {
-      const EpisodeEntry& e = episodes_[static_cast<size_t>(f.episode)];
-      ASSIGN_OR_RETURN(cv::Mat m, e.episode->LoadFrame(e.camera_index[static_cast<size_t>(f.camera)], f.step));
-      images.push_back(std::move(m));
+    torch::Tensor tokens;  // (N, D)
+    if (cache_ != nullptr) {
+      ASSIGN_OR_RETURN(tokens, EncodeCached(net, data_ms));
+    } else {
+      const auto start = std::chrono::steady_clock::now();
+      std::vector<cv::Mat> images;
+      images.reserve(frames_.size());
+      for (const FrameRef& f : frames_) {
+        ASSIGN_OR_RETURN(cv::Mat m, LoadFrame(f));
+        images.push_back(std::move(m));
+      }
+      Augment(&images);
+      torch::Tensor pixels = FramesToTensor(images);                 // (N, 3, S, S)
+      *data_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+      tokens = net->EncodeFrames(pixels);
     }
-    Augment(&images);
-    torch::Tensor pixels = FramesToTensor(images);                   // (N, 3, S, S)
-    *data_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
-    torch::Tensor tokens = net->EncodeFrames(pixels);                // (N, D)
     const int64_t w = size(), k = arch_.window, c = static_cast<int64_t>(arch_.cameras.size());
     torch::Tensor index = torch::tensor(index_, torch::kInt64);
     *pad = torch::zeros({w, k}, torch::kBool);
@@ -122,6 +162,40 @@ class WindowBatch {
   struct FrameRef {
     int episode, camera, step, group;
   };
+
+  absl::StatusOr<cv::Mat> LoadFrame(const FrameRef& f) const {
+    const EpisodeEntry& e = episodes_[static_cast<size_t>(f.episode)];
+    return e.episode->LoadFrame(e.camera_index[static_cast<size_t>(f.camera)], f.step);
+  }
+
+  // Frozen encoder: features from the cache, the frames it lacks encoded
+  // (unaugmented) once and added; then the trained projection.
+  absl::StatusOr<torch::Tensor> EncodeCached(RedsNet& net, double* data_ms) {
+    const auto start = std::chrono::steady_clock::now();
+    std::vector<torch::Tensor> rows(frames_.size());
+    std::vector<size_t> missing;
+    std::vector<cv::Mat> images;
+    for (size_t i = 0; i < frames_.size(); ++i) {
+      const FrameRef& f = frames_[i];
+      if (const torch::Tensor* row = cache_->Find(FrozenFeatureCache::Key(f.episode, f.camera, f.step))) {
+        rows[i] = *row;
+        continue;
+      }
+      missing.push_back(i);
+      ASSIGN_OR_RETURN(cv::Mat m, LoadFrame(f));
+      images.push_back(std::move(m));
+    }
+    *data_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+    if (!missing.empty()) {
+      torch::Tensor features = net->EncoderFeatures(FramesToTensor(images));  // (n, in), no grad
+      for (size_t j = 0; j < missing.size(); ++j) {
+        const FrameRef& f = frames_[missing[j]];
+        rows[missing[j]] = features[static_cast<int64_t>(j)];
+        cache_->Insert(FrozenFeatureCache::Key(f.episode, f.camera, f.step), rows[missing[j]]);
+      }
+    }
+    return net->ProjectFeatures(torch::stack(rows));
+  }
 
   // Random shift (replicate-pad, then crop back) and colour jitter
   // (brightness, contrast, saturation) on the uint8 frames, with OpenCV; one
@@ -171,6 +245,7 @@ class WindowBatch {
   const ArchitectureOptions& arch_;
   const TrainOptions& train_;
   std::mt19937_64* rng_;
+  FrozenFeatureCache* cache_;
   std::vector<Sample> windows_;
   std::vector<FrameRef> frames_;
   std::unordered_map<uint64_t, int> frame_index_;
@@ -235,6 +310,11 @@ class Trainer {
     }
     RETURN_IF_ERROR(IndexData());
     net_->train();
+    if (net_->encoder().frozen() && train_.frozen_feature_cache_mb > 0) {
+      feature_cache_ = std::make_unique<FrozenFeatureCache>(int64_t{train_.frozen_feature_cache_mb} << 20);
+      LOG(INFO) << "frozen encoder: each frame is encoded once and its features kept in memory (up to "
+                << train_.frozen_feature_cache_mb << " MiB; no shift or colour jitter before the encoder)";
+    }
 
     std::vector<torch::Tensor> params = net_->TrainableParameters();
     torch::optim::AdamW optimizer(
@@ -328,6 +408,11 @@ class Trainer {
       info.name = task.name;
       info.instructions = task.instructions;
       manifest.tasks.push_back(info);
+    }
+    if (feature_cache_ != nullptr) {
+      LOG(INFO) << "frozen-encoder feature cache: " << feature_cache_->frames() << " frames, "
+                << (feature_cache_->bytes() >> 20) << " MiB"
+                << (feature_cache_->full() ? " (budget reached: later frames were encoded at every use)" : "");
     }
     RETURN_IF_ERROR(Calibrate(&manifest));
     if (!val_.empty()) {
@@ -469,7 +554,7 @@ class Trainer {
     }
     const int b = train_.batch_size;
     const int s = train_.epic_samples;
-    WindowBatch batch(train_episodes_, arch_, train_, &rng_);
+    WindowBatch batch(train_episodes_, arch_, train_, &rng_, feature_cache_.get());
     std::vector<Sample> anchors;
     for (int i = 0; i < b; ++i) {
       anchors.push_back(Draw());
@@ -721,6 +806,7 @@ class Trainer {
   TrainOptions train_;
   InferenceOptions inference_;
   std::mt19937_64 rng_;
+  std::unique_ptr<FrozenFeatureCache> feature_cache_;  // frozen encoders only
   RedsNet net_{nullptr};
   std::vector<EpisodeEntry> train_episodes_;
   std::vector<const Episode*> val_;

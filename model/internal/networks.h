@@ -84,6 +84,8 @@ class TorchScriptEncoderImpl : public FrameEncoderImpl {
   int tokens() const override { return tokens_; }
   int width() const override { return width_; }
   bool frozen() const override { return true; }
+  // Frames this process's TorchScript encoders have encoded (for tests).
+  static int64_t FramesEncodedForTesting();
 
  private:
   TorchScriptEncoderImpl() = default;
@@ -130,6 +132,8 @@ class RedsNetImpl : public torch::nn::Module {
   // EncodeFrames before the projection: (N, 3, S, S) -> (N, in), `in` being
   // project's input width (pooled or flattened encoder tokens).
   torch::Tensor EncoderFeatures(const torch::Tensor& frames);
+  // The projection EncodeFrames applies to EncoderFeatures: (N, in) -> (N, D).
+  torch::Tensor ProjectFeatures(const torch::Tensor& features);
 
   // Temporal model over windows of frame tokens.
   // tokens: (B, K, C, D) frame tokens of K steps x C cameras;

@@ -195,5 +195,63 @@ TEST(TorchScriptTextEncoderTest, AModelTrainsServesAndReloadsWithTheTowerInsideI
   EXPECT_TRUE(RewardModel::Load(tuned).ok());
 }
 
+// A frozen TorchScript frame encoder: flattens the (N, 3, 16, 16) input and
+// maps it with one weight to (N, width).
+std::string WriteFrameEncoder(const std::string& dir) {
+  torch::manual_seed(3);
+  torch::jit::Module m("FrameEncoder");
+  m.register_parameter("w", torch::randn({3 * 16 * 16, 12}) * 0.05, /*is_buffer=*/false);
+  m.define("def forward(self, x):\n    return torch.matmul(x.flatten(1), self.w)\n");
+  const std::string path = (fs::path(dir) / "frames.pt").string();
+  m.save(path);
+  return path;
+}
+
+// Training with a frozen encoder encodes each distinct frame once (the
+// feature cache); without the cache it encodes every sampled frame at every
+// step. The calibration after training scores every training frame once more
+// through the serving path in both cases.
+TEST(FrozenFeatureCacheTest, TrainingEncodesEachFrameOnce) {
+  const std::string dir = FreshTempDir("feature_cache");
+  testutil::ColourDataOptions o;
+  o.episodes = 4;
+  o.steps = 10;
+  const std::string data_dir = (fs::path(dir) / "data").string();
+  ASSERT_TRUE(testutil::WriteColourDataset(data_dir, o).ok());
+  auto data = testutil::OpenOrDie(data_dir);
+  int64_t frames = 0;
+  for (int i = 0; i < data->num_episodes(); ++i) frames += data->episode(i).info().num_steps;
+  ArchitectureOptions arch = TinyArchitecture();
+  arch.encoder = "torchscript";
+  arch.encoder_path = WriteFrameEncoder(dir);
+  arch.encoder_input_size = 16;
+  arch.encoder_normalisation = "none";
+  auto encoded_in = [&](TrainOptions t, const std::string& name) {
+    const int64_t before = TorchScriptEncoderImpl::FramesEncodedForTesting();
+    auto result = Train(*data, arch, t, InferenceOptions(), (fs::path(dir) / name).string(), nullptr);
+    EXPECT_TRUE(result.ok()) << result.status();
+    return TorchScriptEncoderImpl::FramesEncodedForTesting() - before;
+  };
+  TrainOptions t = testutil::ColourTrainOptions(30);
+  t.shift_pad = 0;
+  t.color_jitter = 0;
+  const int64_t cached = encoded_in(t, "cached");
+  // At most every frame once for training, once for calibration, plus the
+  // load probes.
+  EXPECT_LE(cached, 2 * frames + 4);
+  EXPECT_GE(cached, frames);  // the calibration pass alone
+  t.frozen_feature_cache_mb = 0;
+  const int64_t uncached = encoded_in(t, "uncached");
+  EXPECT_GT(uncached, 4 * frames);
+  // Same frames, same features: the two models score alike.
+  auto a = RewardModel::Load((fs::path(dir) / "cached").string());
+  auto b = RewardModel::Load((fs::path(dir) / "uncached").string());
+  ASSERT_TRUE(a.ok() && b.ok());
+  auto sa = ScoreDatasetEpisode(**a, data->episode(0));
+  auto sb = ScoreDatasetEpisode(**b, data->episode(0));
+  ASSERT_TRUE(sa.ok() && sb.ok());
+  for (size_t i = 0; i < sa->size(); ++i) EXPECT_NEAR((*sa)[i].reward, (*sb)[i].reward, 1e-3) << i;
+}
+
 }  // namespace
 }  // namespace reds
