@@ -17,7 +17,7 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     TrainOptions, steps, batch_size, lr, beta1, beta2, weight_decay, warmup_steps,
     warmup_fraction, grad_clip, reward_loss, epic_samples, canonical_pool, use_progressive,
     progressive_epsilon, progressive_max_offset, progressive_sum, use_contrastive, temperature,
-    schedule, use_failures, failure_reward, failure_ranking, shift_pad, color_jitter, tube_augmentation, frozen_feature_cache_mb, val_fraction, eval_every,
+    schedule, use_failures, failure_reward, failure_ranking, failure_contrastive, shift_pad, color_jitter, tube_augmentation, frozen_feature_cache_mb, val_fraction, eval_every,
     patience, seed, threads, log_every, init_model)
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(InferenceOptions, eta, advance_percentile,
@@ -147,6 +147,9 @@ absl::Status Validate(const TrainOptions& o) {
     return Invalid("failure_reward must be minus_one or honest");
   }
   if (!(o.failure_ranking >= 0)) return Invalid("failure_ranking must be >= 0");
+  if (o.failure_contrastive != "separate" && o.failure_contrastive != "off") {
+    return Invalid("failure_contrastive must be separate or off, not " + o.failure_contrastive);
+  }
   if (o.frozen_feature_cache_mb < 0) return Invalid("frozen_feature_cache_mb must be >= 0");
   if (o.schedule != "sum" && o.schedule != "alternate") {
     return Invalid("schedule must be sum or alternate");

@@ -97,6 +97,12 @@ struct TrainOptions {
   // with every subtask of its task, scores below a window of the same
   // episode before its failure, by a margin of progressive_epsilon.
   double failure_ranking = 0.0;
+  // Contrastive treatment of failed windows: "separate" (a class of their own
+  // per failed subtask, pushed away from every text embedding, the one they
+  // failed in included: what lets the cursor see a failure as a similarity
+  // drop) or "off" (no contrastive term for them; their reward is still
+  // trained by the reward loss).
+  std::string failure_contrastive = "separate";
 
   // Augmentation.
   int shift_pad = 3;                     // random shift in pixels (0 = off)

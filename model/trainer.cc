@@ -675,7 +675,7 @@ class Trainer {
         cont = cont + SupConLoss(torch::cat({v.index_select(0, idx), z.index_select(0, idx)}, 0),
                                  torch::cat({labels, labels}, 0), train_.temperature);
       }
-      if (!fail_idx.empty()) {
+      if (!fail_idx.empty() && train_.failure_contrastive == "separate") {
         // Failure term: failed windows form classes of their own, apart from
         // the text embedding of the subtask they failed in.
         const int64_t m_total = z_all.size(0);

@@ -60,6 +60,9 @@ ABSL_FLAG(std::string, encoder, "conv", "Frame encoder: conv (trained end to end
 ABSL_FLAG(std::string, encoder_path, "", "TorchScript frame encoder file (encoder=torchscript).");
 ABSL_FLAG(int, encoder_input_size, 224, "Input size of the TorchScript encoder.");
 ABSL_FLAG(std::string, encoder_pooling, "tokens", "Token encoder output: tokens, cls or mean.");
+ABSL_FLAG(std::string, failure_contrastive, "separate",
+          "Failed windows in the contrastive loss: separate (classes of their own, away from every "
+          "subtask's text) or off (reward loss only).");
 ABSL_FLAG(int, frozen_feature_cache_mb, 4096,
           "A frozen TorchScript encoder's features are computed once per frame and kept in this "
           "much memory (MiB; 0 = off, encode every step with augmentation).");
@@ -156,7 +159,7 @@ const std::vector<Command>& Commands() {
         "encoder_pooling", "text_encoder", "tokenizer", "conv_channels", "embed_dim", "layers", "heads", "dropout",
         "use_transformer", "use_subtask_embedding", "reward_loss", "epic_samples",
         "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
-        "failures", "failure_reward", "failure_ranking", "frozen_feature_cache_mb", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
+        "failures", "failure_reward", "failure_ranking", "failure_contrastive", "frozen_feature_cache_mb", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
         "log_every", "init_model", "eta", "advance_percentile", "failure_percentile",
         "failure_patience", "calibration", "seed", "threads"}},
       {"calibrate", "Calibrate a trained model's cursor anew on its training data; writes a new model.",
@@ -315,6 +318,7 @@ absl::Status RunTrain() {
   train.failure_reward = absl::GetFlag(FLAGS_failure_reward);
   train.failure_ranking = absl::GetFlag(FLAGS_failure_ranking);
   train.frozen_feature_cache_mb = absl::GetFlag(FLAGS_frozen_feature_cache_mb);
+  train.failure_contrastive = absl::GetFlag(FLAGS_failure_contrastive);
   train.shift_pad = absl::GetFlag(FLAGS_shift_pad);
   train.color_jitter = absl::GetFlag(FLAGS_color_jitter);
   train.tube_augmentation = absl::GetFlag(FLAGS_tube);

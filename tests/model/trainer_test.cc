@@ -291,6 +291,9 @@ TEST_F(TrainerTest, BadOptionsAreInvalidArgumentAndWriteNothing) {
   t = QuickOptions(2);
   t.lr = 0;
   expect_invalid(TinyArchitecture(), t, "lr 0");
+  t = QuickOptions(2);
+  t.failure_contrastive = "own";
+  expect_invalid(TinyArchitecture(), t, "failure_contrastive own");
   ArchitectureOptions arch = TinyArchitecture();
   arch.text_dim = 0;
   expect_invalid(arch, QuickOptions(2), "text_dim 0");
