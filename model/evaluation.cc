@@ -315,7 +315,6 @@ absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
   return RelabelEpisodes(model, data, options).status();
 }
 
-
 absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
     const RewardModel& model, const Dataset& data, const RelabelOptions& options) {
   RETURN_IF_ERROR(CheckRelabelOptions(model, data, options));

@@ -572,36 +572,30 @@ RedsNet NetworkOf(const RewardModel& model) {
   return static_cast<const RewardModelImpl&>(model).net();
 }
 
-absl::Status SaveModel(RedsNet& net, ModelManifest manifest, const std::string& dir,
-                       const std::string& encoder_source) {
+absl::Status SaveModel(RedsNet& net, ModelManifest manifest, const std::string& dir) {
   ASSIGN_OR_RETURN(std::string staging, MakeStagingDir(dir));
   std::vector<std::string> files = {"weights.pt"};
   absl::Status status = SaveWeights(net, (fs::path(staging) / "weights.pt").string());
-  if (status.ok() && manifest.architecture.encoder == "torchscript") {
-    std::error_code ec;
-    const std::string source =
-        encoder_source.empty() ? manifest.architecture.encoder_path : encoder_source;
-    fs::copy_file(source, fs::path(staging) / "encoder.pt", fs::copy_options::overwrite_existing, ec);
-    if (ec) status = absl::InternalError("cannot copy the TorchScript encoder into the model");
-    manifest.architecture.encoder_path = "encoder.pt";
-    files.push_back("encoder.pt");
+  // Pre-trained files travel with the model (a TorchScript frame encoder, a
+  // text tower and its vocabulary), so that it loads and embeds new
+  // instructions wherever it is served; the manifest then names the copies.
+  ArchitectureOptions& arch = manifest.architecture;
+  std::vector<std::pair<std::string*, const char*>> travel;
+  if (arch.encoder == "torchscript") travel.emplace_back(&arch.encoder_path, "encoder.pt");
+  if (arch.text_encoder == "torchscript") {
+    travel.emplace_back(&arch.text_encoder_path, "text_encoder.pt");
+    travel.emplace_back(&arch.text_vocab_path, "text_vocab.bpe");
   }
-  if (status.ok() && manifest.architecture.text_encoder == "torchscript") {
-    // The text tower and its vocabulary travel with the model, so that it
-    // embeds new instructions wherever it is served.
-    for (auto [path, name] : {std::pair<std::string*, const char*>{
-                                  &manifest.architecture.text_encoder_path, "text_encoder.pt"},
-                              {&manifest.architecture.text_vocab_path, "text_vocab.bpe"}}) {
-      std::error_code ec;
-      fs::copy_file(*path, fs::path(staging) / name, fs::copy_options::overwrite_existing, ec);
-      if (ec) {
-        status = absl::InternalError(absl::StrCat("cannot copy ", fs::path(*path).filename().string(),
-                                                  " into the model: ", ec.message()));
-        break;
-      }
-      *path = name;
-      files.push_back(name);
+  for (auto& [path, name] : travel) {
+    if (!status.ok()) break;
+    std::error_code ec;
+    fs::copy_file(*path, fs::path(staging) / name, fs::copy_options::overwrite_existing, ec);
+    if (ec) {
+      status = absl::InternalError(absl::StrCat("cannot copy ", fs::path(*path).filename().string(),
+                                                " into the model: ", ec.message()));
     }
+    *path = name;
+    files.push_back(name);
   }
   if (status.ok()) status = WriteManifestWithFiles(manifest, files, staging);
   if (status.ok()) status = CommitStagingDir(staging, dir);

@@ -110,9 +110,7 @@ class WindowBatch {
     for (int j = 0; j < arch_.window; ++j) {
       const int step = std::max(0, sample.step - (arch_.window - 1) + j);
       for (size_t c = 0; c < arch_.cameras.size(); ++c) {
-        const uint64_t key = (static_cast<uint64_t>(sample.episode) << 44) |
-                             (static_cast<uint64_t>(c) << 40) |
-                             (static_cast<uint64_t>(step) << 20) |
+        const uint64_t key = FrozenFeatureCache::Key(sample.episode, static_cast<int>(c), step) |
                              static_cast<uint64_t>(group + 1);
         auto it = frame_index_.find(key);
         if (it == frame_index_.end()) {
@@ -290,7 +288,6 @@ class Trainer {
     RETURN_IF_ERROR(Validate(inference_));
     torch::manual_seed(train_.seed);
     SetThreads();
-    std::string encoder_source;
     if (!train_.init_model.empty()) {
       ModelManifest base;
       auto loaded = LoadNet(train_.init_model, &base);
@@ -302,11 +299,9 @@ class Trainer {
       net_ = *loaded;
       // The base model's files (encoder, text tower, vocabulary) from its folder.
       arch_ = WithFilesIn(base.architecture, train_.init_model);
-      if (arch_.encoder == "torchscript") encoder_source = arch_.encoder_path;
     } else {
       ASSIGN_OR_RETURN(net_, BuildRedsNet(arch_));
       arch_.text_dim = net_->options().text_dim;  // a text tower's width
-      if (arch_.encoder == "torchscript") encoder_source = arch_.encoder_path;
     }
     RETURN_IF_ERROR(IndexData());
     net_->train();
@@ -426,7 +421,7 @@ class Trainer {
       manifest.metrics = {{"validation", metrics}};
       result.metrics = manifest.metrics;
     }
-    RETURN_IF_ERROR(SaveModel(net_, manifest, out_dir, encoder_source));
+    RETURN_IF_ERROR(SaveModel(net_, manifest, out_dir));
     return result;
   }
 
@@ -438,8 +433,6 @@ class Trainer {
     ASSIGN_OR_RETURN(net_, LoadNet(model_dir, &manifest));
     manifest.architecture = WithFilesIn(manifest.architecture, model_dir);
     arch_ = manifest.architecture;
-    std::string encoder_source;
-    if (arch_.encoder == "torchscript") encoder_source = arch_.encoder_path;
     if (manifest.data_digest != data_.digest()) {
       return absl::FailedPreconditionError(
           "the dataset is not the model's training data (digest differs): calibration must see "
@@ -451,7 +444,7 @@ class Trainer {
     manifest.inference = inference_;
     manifest.inference.eta = eta;  // the margin is part of the trained model
     RETURN_IF_ERROR(Calibrate(&manifest));
-    RETURN_IF_ERROR(SaveModel(net_, manifest, out_dir, encoder_source));
+    RETURN_IF_ERROR(SaveModel(net_, manifest, out_dir));
     return manifest.training.at("calibration");
   }
 

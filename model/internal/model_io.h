@@ -12,12 +12,12 @@
 
 namespace reds {
 
-// Writes weights (and a TorchScript encoder's file) plus the manifest into a
-// staging folder and renames it to `dir` atomically. For a TorchScript
-// encoder, `encoder_source` is the file to copy (the manifest then names the
-// copy, "encoder.pt").
-absl::Status SaveModel(RedsNet& net, ModelManifest manifest, const std::string& dir,
-                       const std::string& encoder_source = "");
+// Writes weights (and copies of the architecture's TorchScript encoder, text
+// tower and vocabulary, read from the paths the manifest names: resolve a
+// loaded model's with WithFilesIn) plus the manifest into a staging folder and
+// renames it to `dir` atomically. The manifest then names the copies
+// ("encoder.pt", "text_encoder.pt", "text_vocab.bpe").
+absl::Status SaveModel(RedsNet& net, ModelManifest manifest, const std::string& dir);
 
 // Reads and verifies an artefact, rebuilds the network and loads its weights.
 absl::StatusOr<RedsNet> LoadNet(const std::string& dir, ModelManifest* manifest);
