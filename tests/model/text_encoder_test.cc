@@ -102,8 +102,7 @@ TEST(TorchScriptTextEncoderTest, BadFilesAndOutputsAreInvalidArgumentNamingTheFi
   auto missing_tower = LoadTorchScriptTextEncoder(dir + "/none.pt", vocab);
   EXPECT_EQ(missing_tower.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_NE(missing_tower.status().message().find("none.pt"), std::string::npos);
-  // A module that returns ids unchanged (an integer (m, 77) tensor of no
-  // feature width is still 2-D) and one returning a 4-D tensor.
+  // A module returning a 4-D tensor.
   torch::jit::Module four("Four");
   four.define("def forward(self, ids):\n    return ids.view([ids.size(0), 7, 11, 1]).float()\n");
   const std::string four_path = (fs::path(dir) / "four.pt").string();
