@@ -5,6 +5,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "model/file_util.h"
+#include "model/names.h"
 #include "model/status_macros.h"
 
 namespace reds {
@@ -22,17 +23,21 @@ nlohmann::json PercentilesToJson(const std::vector<std::pair<double, std::vector
 }
 
 nlohmann::json TaskToJson(const TaskInfo& task) {
-  return {{"name", task.name},
+  nlohmann::json out = {{"name", task.name},
           {"instructions", task.instructions},
           {"advance_thresholds", task.advance_thresholds},
           {"failure_thresholds", task.failure_thresholds},
+          {"failure_signal", FailureSignalName(task.failure_signal)},
           {"failure_patience", task.failure_patience},
           {"advance_percentile", task.advance_percentile},
           {"failure_percentile", task.failure_percentile},
-          {"score_percentiles", PercentilesToJson(task.score_percentiles)},
           {"reward_offset", task.reward_offset},
           {"reward_scale", task.reward_scale},
           {"max_expert_reward", task.max_expert_reward}};
+  for (FailureSignal signal : kFailureSignals) {
+    out[PercentileTableKey(signal)] = PercentilesToJson(task.percentiles(signal));
+  }
+  return out;
 }
 
 }  // namespace
@@ -82,14 +87,26 @@ absl::StatusOr<ModelManifest> ManifestFromJson(const nlohmann::json& json) {
       task.failure_patience = t.value("failure_patience", 0);
       task.advance_percentile = t.value("advance_percentile", 0.0);
       task.failure_percentile = t.value("failure_percentile", 0.0);
+      // Older manifests: the similarity signal, no reward percentiles.
+      const std::string signal = t.value("failure_signal", "similarity");
+      if (!ParseFailureSignal(signal, &task.failure_signal)) {
+        return QuotingError(absl::StatusCode::kInvalidArgument,
+                            absl::StrCat("manifest: task ", task.name,
+                                         ": failure_signal must be similarity, reward or head, not '"),
+                            signal, "'");
+      }
       const size_t m_sub = task.instructions.size();
-      for (const auto& row : t.value("score_percentiles", nlohmann::json::array())) {
-        auto values = row.at("thresholds").get<std::vector<double>>();
-        if (values.size() != m_sub) {
-          return absl::InvalidArgumentError("manifest: score percentiles of task " + task.name +
-                                            " do not match its subtasks");
+      for (FailureSignal table_signal : kFailureSignals) {
+        const char* key = PercentileTableKey(table_signal);
+        TaskInfo::PercentileTable& table = task.percentiles(table_signal);
+        for (const auto& row : t.value(key, nlohmann::json::array())) {
+          auto values = row.at("thresholds").get<std::vector<double>>();
+          if (values.size() != m_sub) {
+            return absl::InvalidArgumentError(absl::StrCat("manifest: ", key, " of task ", task.name,
+                                                           " do not match its subtasks"));
+          }
+          table.emplace_back(row.at("percentile").get<double>(), std::move(values));
         }
-        task.score_percentiles.emplace_back(row.at("percentile").get<double>(), std::move(values));
       }
       if (!(task.reward_scale > 0) || task.failure_patience < 0) {
         return absl::InvalidArgumentError("manifest: task " + task.name +
@@ -100,6 +117,10 @@ absl::StatusOr<ModelManifest> ManifestFromJson(const nlohmann::json& json) {
       }
       for (const std::string& s : task.instructions) {
         if (s.empty()) return absl::InvalidArgumentError("manifest: empty instruction in task " + task.name);
+      }
+      if (task.failure_signal == FailureSignal::kHead && !m.architecture.failure_head) {
+        return absl::InvalidArgumentError("manifest: task " + task.name +
+                                          " detects failures with a failure head the network lacks");
       }
       if ((!task.advance_thresholds.empty() && task.advance_thresholds.size() != m_sub) ||
           (!task.failure_thresholds.empty() && task.failure_thresholds.size() != m_sub)) {

@@ -19,7 +19,9 @@ double ExpertCursorPrecision(const std::vector<ScoredEpisode>& episodes,
   int64_t frames = 0, correct = 0;
   for (const ScoredEpisode& e : episodes) {
     if (!e.expert || e.scores.empty()) continue;
-    const RelabelResult r = RelabelScores(e.scores, cursor);
+    const auto& values = SignalValues(e, cursor.failure_signal);
+    if (cursor.needs_signal_values() && values.size() != e.scores.size()) continue;
+    const RelabelResult r = RelabelScores(e.scores, cursor, values);
     for (size_t t = 0; t < e.labels.size() && t < r.labels.size(); ++t) {
       if (e.labels[t] < 0 || (e.failed_from >= 0 && static_cast<int>(t) >= e.failed_from)) continue;
       ++frames;
@@ -36,7 +38,9 @@ DetectionCounts DetectFailures(const std::vector<ScoredEpisode>& episodes,
   DetectionCounts counts;
   for (const ScoredEpisode& e : episodes) {
     if (e.scores.empty()) continue;
-    const RelabelResult r = RelabelScores(e.scores, cursor);
+    const auto& values = SignalValues(e, cursor.failure_signal);
+    if (cursor.needs_signal_values() && values.size() != e.scores.size()) continue;
+    const RelabelResult r = RelabelScores(e.scores, cursor, values);
     counts.Add(r.failed_from, e.failed_from, static_cast<int>(e.scores.size()));
     if (expert_alarms != nullptr && e.expert && r.failed_from >= 0) ++*expert_alarms;
   }
@@ -50,17 +54,31 @@ bool HasFailures(const std::vector<ScoredEpisode>& episodes) {
 
 }  // namespace
 
+const std::vector<std::vector<double>>& SignalValues(const ScoredEpisode& episode,
+                                                     FailureSignal signal) {
+  switch (signal) {
+    case FailureSignal::kReward:
+      return episode.subtask_rewards;
+    case FailureSignal::kHead:
+      return episode.head_signal;
+    case FailureSignal::kSimilarity:
+      break;
+  }
+  return episode.scores;
+}
+
 std::vector<double> ScoreThresholds(const std::vector<ScoredEpisode>& episodes, int num_subtasks,
-                                    double percentile) {
+                                    double percentile, FailureSignal signal) {
   std::vector<std::vector<double>> per_subtask(static_cast<size_t>(num_subtasks));
   for (const ScoredEpisode& e : episodes) {
     if (!e.expert) continue;
-    for (size_t t = 0; t < e.scores.size() && t < e.labels.size(); ++t) {
+    const std::vector<std::vector<double>>& values = SignalValues(e, signal);
+    for (size_t t = 0; t < values.size() && t < e.labels.size(); ++t) {
       const int label = e.labels[t];
       if (label < 0 || label >= num_subtasks) continue;
       if (e.failed_from >= 0 && static_cast<int>(t) >= e.failed_from) continue;
-      if (e.scores[t].size() != static_cast<size_t>(num_subtasks)) continue;
-      per_subtask[static_cast<size_t>(label)].push_back(e.scores[t][static_cast<size_t>(label)]);
+      if (values[t].size() != static_cast<size_t>(num_subtasks)) continue;
+      per_subtask[static_cast<size_t>(label)].push_back(values[t][static_cast<size_t>(label)]);
     }
   }
   std::vector<double> out(static_cast<size_t>(num_subtasks), 0.0);
@@ -79,6 +97,7 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
   out.advance_percentile = options.advance_percentile;
   out.failure_percentile = options.failure_percentile;
   out.failure_patience = std::max(1, options.failure_patience);
+  if (!options.failure_signals.empty()) out.failure_signal = options.failure_signals.front();
 
   if (options.choose) {
     // 1. The advance percentile: the cursor that follows the experts best.
@@ -104,30 +123,35 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
       const std::vector<double> advance = ScoreThresholds(fit, m, out.advance_percentile);
       int best_alarms = std::numeric_limits<int>::max();
       double best_f1 = -1.0;
-      for (double f : options.failure_grid) {
-        const std::vector<double> failure = ScoreThresholds(fit, m, f);
-        for (int patience : options.patience_grid) {
-          CursorOptions cursor;
-          cursor.advance_thresholds = advance;
-          cursor.failure_thresholds = failure;
-          cursor.failure_patience = patience;
-          int alarms = 0;
-          const double f1 = DetectFailures(judge, cursor, &alarms).f1();
-          // Alarms on the fit experts too, unless they are the judge set.
-          if (&judge != &fit) DetectFailures(fit, cursor, &alarms);
-          if (alarms < best_alarms || (alarms == best_alarms && f1 > best_f1)) {
-            best_alarms = alarms;
-            best_f1 = f1;
-            out.failure_percentile = f;
-            out.failure_patience = patience;
+      for (FailureSignal signal : options.failure_signals) {
+        for (double f : options.failure_grid) {
+          const std::vector<double> failure = ScoreThresholds(fit, m, f, signal);
+          for (int patience : options.patience_grid) {
+            CursorOptions cursor;
+            cursor.advance_thresholds = advance;
+            cursor.failure_thresholds = failure;
+            cursor.failure_patience = patience;
+            cursor.failure_signal = signal;
+            int alarms = 0;
+            const double f1 = DetectFailures(judge, cursor, &alarms).f1();
+            // Alarms on the fit experts too, unless they are the judge set.
+            if (&judge != &fit) DetectFailures(fit, cursor, &alarms);
+            if (alarms < best_alarms || (alarms == best_alarms && f1 > best_f1)) {
+              best_alarms = alarms;
+              best_f1 = f1;
+              out.failure_percentile = f;
+              out.failure_patience = patience;
+              out.failure_signal = signal;
+            }
           }
         }
       }
     }
   }
   out.cursor.advance_thresholds = ScoreThresholds(fit, m, out.advance_percentile);
-  out.cursor.failure_thresholds = ScoreThresholds(fit, m, out.failure_percentile);
+  out.cursor.failure_thresholds = ScoreThresholds(fit, m, out.failure_percentile, out.failure_signal);
   out.cursor.failure_patience = out.failure_patience;
+  out.cursor.failure_signal = out.failure_signal;
   out.expert_precision = ExpertCursorPrecision(judge, out.cursor);
   out.failure_f1 = HasFailures(judge) ? DetectFailures(judge, out.cursor).f1() : kNaN;
   return out;

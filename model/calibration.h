@@ -11,7 +11,9 @@
 // advance percentile that makes the monotonic cursor follow the expert
 // labels best, then the failure percentile and patience that raise a false
 // alarm on the fewest expert episodes (select and fit) and, among those,
-// detect the labelled failures best (per-frame F1 of "in failure").
+// detect the labelled failures best (per-frame F1 of "in failure"). The
+// failure signal (similarity or reward) is chosen with them when more than
+// one is offered; ties keep the earlier one of the list.
 #ifndef REDS_MODEL_CALIBRATION_H_
 #define REDS_MODEL_CALIBRATION_H_
 
@@ -26,6 +28,11 @@ namespace reds {
 struct ScoredEpisode {
   std::vector<std::vector<double>> scores;  // (T, m) per-step subtask scores s_i
   std::vector<double> rewards;              // (T) raw reward of the inferred subtask
+  // (T, m) raw reward f(v, z_i) of every subtask, and (T, m) the failure
+  // head's signal (minus its logit, FailureSignalValues); either may be empty
+  // (then that failure signal cannot be calibrated on the episode).
+  std::vector<std::vector<double>> subtask_rewards;
+  std::vector<std::vector<double>> head_signal;
   std::vector<int> labels;                  // (T) subtask labels, -1 = unlabelled
   int failed_from = -1;                     // first failed step, -1 = none
   bool expert = false;
@@ -44,12 +51,15 @@ struct CursorCalibrationOptions {
   std::vector<double> advance_grid = {2, 5, 10, 25, 50, 75};
   std::vector<double> failure_grid = {1, 2, 5, 10, 25, 50, 75};
   std::vector<int> patience_grid = {1, 2, 4, 8, 16};
+  // The failure signals to choose from (with choose; the first otherwise).
+  std::vector<FailureSignal> failure_signals = {FailureSignal::kSimilarity};
 };
 
 struct CursorCalibration {
   double advance_percentile = 75.0;
   double failure_percentile = 5.0;
   int failure_patience = 4;
+  FailureSignal failure_signal = FailureSignal::kSimilarity;
   CursorOptions cursor;               // the thresholds at those percentiles
   // Measured on the select episodes with the chosen rule (NaN when they
   // hold no expert frame / no failure to detect).
@@ -57,11 +67,17 @@ struct CursorCalibration {
   double failure_f1 = 0.0;            // per-frame "in failure"
 };
 
-// Thresholds of subtask k at percentile q of s_k over the expert frames
-// labelled k (not in a failure phase) of `episodes`; 0 where no frame has
-// that label. `num_subtasks` = m.
+// The (T, m) values failure signal `signal` reads on `episode`: the scores,
+// the subtask rewards or the head signal.
+const std::vector<std::vector<double>>& SignalValues(const ScoredEpisode& episode,
+                                                     FailureSignal signal);
+
+// Thresholds of subtask k at percentile q of s_k (or of the signal's value
+// for subtask k: f(v, z_k), minus the failure logit) over the expert frames labelled k (not in a failure
+// phase) of `episodes`; 0 where no frame has that label. `num_subtasks` = m.
 std::vector<double> ScoreThresholds(const std::vector<ScoredEpisode>& episodes, int num_subtasks,
-                                    double percentile);
+                                    double percentile,
+                                    FailureSignal signal = FailureSignal::kSimilarity);
 
 // The calibration described above. With no select episodes, `fit` serves
 // for both.

@@ -105,6 +105,7 @@ absl::StatusOr<std::vector<StepScore>> ScoreDatasetEpisode(const RewardModel& mo
   ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, episode.info()));
   SessionOptions options;
   options.monotonic = monotonic;
+  options.subtask_rewards = true;
   return model.ScoreEpisode(frames, *subtasks, 64, nullptr, options);
 }
 
@@ -129,15 +130,21 @@ absl::StatusOr<std::vector<EvalRow>> EvaluateEpisodes(const RewardModel& model,
     if (!labelled) continue;
     ASSIGN_OR_RETURN(std::vector<StepFrames> frames, LoadEpisodeFrames(model, *episode));
     ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, info));
+    const CursorOptions cursor = model.CursorOptionsFor(*subtasks);
     SessionOptions options;
     options.monotonic = monotonic;
+    options.subtask_rewards = cursor.needs_signal_values();
     ASSIGN_OR_RETURN(std::vector<StepScore> steps,
                      model.ScoreEpisode(frames, *subtasks, 64, nullptr, options));
-    // Failure detection runs the cursor over the per-step scores, whichever
-    // rule chose the subtasks above (the scores do not depend on it).
-    std::vector<std::vector<double>> scores;
-    for (const StepScore& s : steps) scores.push_back(s.score);
-    const RelabelResult by_cursor = RelabelScores(scores, model.CursorOptionsFor(*subtasks));
+    // Failure detection runs the cursor over the per-step scores (and
+    // rewards), whichever rule chose the subtasks above (they do not depend
+    // on it).
+    std::vector<std::vector<double>> scores, values;
+    for (const StepScore& s : steps) {
+      scores.push_back(s.score);
+      values.push_back(FailureSignalValues(s, cursor.failure_signal));
+    }
+    const RelabelResult by_cursor = RelabelScores(scores, cursor, values);
     const std::optional<CursorOptions> paper = PaperCursorOptions(*subtasks);
     std::optional<RelabelResult> by_paper;
     if (paper.has_value()) by_paper = RelabelScores(scores, *paper);
@@ -272,11 +279,14 @@ absl::StatusOr<CursorOptions> RelabelCursor(const RewardModel& model, const Subt
                                             const RelabelRule& rule) {
   CursorOptions cursor = model.CursorOptionsFor(subtasks);
   if (rule.cursor) return cursor;
-  std::vector<double> thresholds = subtasks.ThresholdsAt(rule.failure_percentile);
+  // The rule's percentile applies to the task's failure signal.
+  const FailureSignal signal = cursor.failure_signal;
+  std::vector<double> thresholds = subtasks.SignalThresholdsAt(signal, rule.failure_percentile);
   if (thresholds.empty()) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "the model stores no score percentile ", rule.failure_percentile,
-        " for this task: choose one its calibration stored (manifest tasks[].score_percentiles, "
+        "the model stores no ", FailureSignalName(signal), " percentile ", rule.failure_percentile,
+        " for this task: choose one its calibration stored (manifest tasks[].",
+        PercentileTableKey(signal), ", "
         "the calibration grid of docs/TRAINING.md; `reds calibrate` stores them for an older model)"));
   }
   cursor.failure_thresholds = std::move(thresholds);
@@ -342,12 +352,18 @@ absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
     if (rollout) {
       ASSIGN_OR_RETURN(std::vector<int> cameras, CameraIndices(model, info));
       ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, info));
-      ASSIGN_OR_RETURN(std::vector<StepScore> steps,
-                       model.ScoreEpisode(ModelSteps(frames, cameras, info.num_steps), *subtasks));
       ASSIGN_OR_RETURN(const CursorOptions cursor, RelabelCursor(model, *subtasks, rule));
-      std::vector<std::vector<double>> scores;
-      for (const StepScore& s : steps) scores.push_back(s.score);
-      RelabelResult relabelled = RelabelScores(scores, cursor);
+      SessionOptions scoring;
+      scoring.subtask_rewards = cursor.needs_signal_values();
+      ASSIGN_OR_RETURN(std::vector<StepScore> steps,
+                       model.ScoreEpisode(ModelSteps(frames, cameras, info.num_steps), *subtasks, 64,
+                                          nullptr, scoring));
+      std::vector<std::vector<double>> scores, values;
+      for (const StepScore& s : steps) {
+        scores.push_back(s.score);
+        values.push_back(FailureSignalValues(s, cursor.failure_signal));
+      }
+      RelabelResult relabelled = RelabelScores(scores, cursor, values);
       info.labels = relabelled.labels;
       info.failed_from = relabelled.failed_from;
       info.source = EpisodeSource::kRelabelled;

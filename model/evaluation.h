@@ -69,7 +69,8 @@ std::string FormatEvalTable(const std::vector<EvalRow>& rows);
 nlohmann::json EvalRowsToJson(const std::vector<EvalRow>& rows);
 
 // Scores of one episode of a dataset (windows ending at every step), with
-// per-window argmax or the monotonic cursor.
+// per-window argmax or the monotonic cursor, and every subtask's reward
+// (StepScore::subtask_rewards).
 absl::StatusOr<std::vector<StepScore>> ScoreDatasetEpisode(const RewardModel& model,
                                                            const Episode& episode,
                                                            bool monotonic = false);

@@ -322,6 +322,13 @@ absl::StatusOr<std::unique_ptr<FastForward>> FastForward::Create(RedsNetImpl& ne
   f->lnf_b_ = ToVector(get("ln_f.bias"));
   f->head1_ = linear("head.0");
   f->head2_ = linear("head.2");
+  if (a.failure_head) {
+    if (!get("failure_head.0.weight").defined()) {
+      return absl::UnimplementedError("the packed forward misses 'failure_head.0.weight'");
+    }
+    f->fail1_ = linear("failure_head.0");
+    f->fail2_ = linear("failure_head.2");
+  }
   // Into one arena, in the order of use.
   std::vector<Linear*> order;
   for (ConvLayer& layer : f->conv_) order.push_back(layer.lin.get());
@@ -332,6 +339,7 @@ absl::StatusOr<std::unique_ptr<FastForward>> FastForward::Create(RedsNetImpl& ne
   }
   if (f->mlp1_) order.insert(order.end(), {f->mlp1_.get(), f->mlp2_.get()});
   order.insert(order.end(), {f->head1_.get(), f->head2_.get()});
+  if (f->fail1_) order.insert(order.end(), {f->fail1_.get(), f->fail2_.get()});
   size_t total = 0;
   for (const Linear* lin : order) total += Arena::RoundUp(static_cast<size_t>(lin->weight_bytes()), 64);
   f->arena_ = std::make_unique<Arena>(total);
@@ -476,7 +484,17 @@ torch::Tensor FastForward::Temporal(const torch::Tensor& tokens_in, const torch:
   return out;
 }
 
-torch::Tensor FastForward::Reward(const torch::Tensor& temporal_in, const torch::Tensor& z_in) const {
+torch::Tensor FastForward::Reward(const torch::Tensor& temporal, const torch::Tensor& z) const {
+  return Head(*head1_, *head2_, temporal, z);
+}
+
+torch::Tensor FastForward::FailureLogit(const torch::Tensor& temporal, const torch::Tensor& z) const {
+  TORCH_CHECK(fail1_ != nullptr, "this network has no failure head");
+  return Head(*fail1_, *fail2_, temporal, z);
+}
+
+torch::Tensor FastForward::Head(const Linear& first, const Linear& second,
+                                const torch::Tensor& temporal_in, const torch::Tensor& z_in) const {
   torch::Tensor temporal = Floats(temporal_in);  // (B, L, D)
   torch::Tensor z = Floats(z_in);                // (B, D)
   const int b = static_cast<int>(temporal.size(0));
@@ -488,11 +506,11 @@ torch::Tensor FastForward::Reward(const torch::Tensor& temporal_in, const torch:
     std::memcpy(input.data() + i * width + flat, z.data_ptr<float>() + i * z.size(1),
                 z.size(1) * sizeof(float));
   }
-  std::vector<float> hidden(static_cast<size_t>(b) * head1_->out);
-  Apply(*head1_, input.data(), width, b, true, hidden.data(), head1_->out);
-  torch::Tensor reward = torch::empty({b});
-  Apply(*head2_, hidden.data(), head1_->out, b, false, reward.data_ptr<float>(), 1);
-  return reward;
+  std::vector<float> hidden(static_cast<size_t>(b) * first.out);
+  Apply(first, input.data(), width, b, true, hidden.data(), first.out);
+  torch::Tensor out = torch::empty({b});
+  Apply(second, hidden.data(), first.out, b, false, out.data_ptr<float>(), 1);
+  return out;
 }
 
 }  // namespace reds

@@ -341,6 +341,12 @@ RedsNetImpl::RedsNetImpl(const ArchitectureOptions& options,
   head_ = register_module(
       "head", torch::nn::Sequential(torch::nn::Linear(k * c * d + d, options_.head_hidden),
                                     torch::nn::ReLU(), torch::nn::Linear(options_.head_hidden, 1)));
+  if (options_.failure_head) {
+    failure_head_ = register_module(
+        "failure_head",
+        torch::nn::Sequential(torch::nn::Linear(k * c * d + d, options_.head_hidden),
+                              torch::nn::ReLU(), torch::nn::Linear(options_.head_hidden, 1)));
+  }
 }
 
 torch::Tensor RedsNetImpl::EncodeFrames(const torch::Tensor& frames) {
@@ -415,6 +421,12 @@ torch::Tensor RedsNetImpl::TextFeatures(const std::vector<std::string>& instruct
 torch::Tensor RedsNetImpl::Reward(const torch::Tensor& temporal, const torch::Tensor& z) {
   torch::Tensor input = torch::cat({temporal.flatten(1), z}, 1);
   return head_->forward(input).squeeze(1);
+}
+
+torch::Tensor RedsNetImpl::FailureLogit(const torch::Tensor& temporal, const torch::Tensor& z) {
+  TORCH_CHECK(failure_head_, "this network has no failure head");
+  torch::Tensor input = torch::cat({temporal.flatten(1), z}, 1);
+  return failure_head_->forward(input).squeeze(1);
 }
 
 torch::Tensor RedsNetImpl::Similarity(const torch::Tensor& v, const torch::Tensor& z) {

@@ -11,18 +11,18 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     ArchitectureOptions, frame_size, cameras, window, encoder, encoder_path, encoder_input_size,
     encoder_normalisation, encoder_pooling, conv_channels, embed_dim, layers, heads, ff_mult,
     dropout, use_transformer, text_encoder, text_encoder_path, text_vocab_path, text_dim, adapter_hidden, adapter_init, use_subtask_embedding,
-    head_hidden)
+    head_hidden, failure_head)
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     TrainOptions, steps, batch_size, lr, beta1, beta2, weight_decay, warmup_steps,
     warmup_fraction, grad_clip, reward_loss, epic_samples, canonical_pool, use_progressive,
     progressive_epsilon, progressive_max_offset, progressive_sum, use_contrastive, temperature,
-    schedule, use_failures, failure_reward, failure_ranking, failure_contrastive, shift_pad, color_jitter, tube_augmentation, frozen_feature_cache_mb, val_fraction, eval_every,
+    schedule, use_failures, failure_reward, failure_ranking, failure_contrastive, failure_head_weight, shift_pad, color_jitter, tube_augmentation, frozen_feature_cache_mb, val_fraction, eval_every,
     patience, seed, threads, log_every, init_model)
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(InferenceOptions, eta, advance_percentile,
                                                 failure_percentile, failure_patience, calibration,
-                                                weight_precision)
+                                                failure_signal, weight_precision)
 
 nlohmann::json ToJson(const ArchitectureOptions& options) { return options; }
 nlohmann::json ToJson(const TrainOptions& options) { return options; }
@@ -70,6 +70,7 @@ absl::Status ApplyCalibrationRule(const std::string& rule, InferenceOptions* inf
     inference->advance_percentile = 75.0;
     inference->failure_percentile = 75.0;
     inference->failure_patience = 1;
+    inference->failure_signal = "similarity";
   } else if (rule == "validation" || rule == "fixed") {
     inference->calibration = rule;
   } else {
@@ -150,6 +151,7 @@ absl::Status Validate(const TrainOptions& o) {
   if (o.failure_contrastive != "separate" && o.failure_contrastive != "off") {
     return Invalid("failure_contrastive must be separate or off, not " + o.failure_contrastive);
   }
+  if (!(o.failure_head_weight >= 0)) return Invalid("failure_head_weight must be >= 0");
   if (o.frozen_feature_cache_mb < 0) return Invalid("frozen_feature_cache_mb must be >= 0");
   if (o.schedule != "sum" && o.schedule != "alternate") {
     return Invalid("schedule must be sum or alternate");
@@ -172,6 +174,11 @@ absl::Status Validate(const InferenceOptions& o) {
   if (o.failure_patience < 1) return Invalid("failure_patience must be >= 1");
   if (o.calibration != "validation" && o.calibration != "fixed") {
     return Invalid("calibration must be validation or fixed");
+  }
+  if (o.failure_signal != "similarity" && o.failure_signal != "reward" &&
+      o.failure_signal != "head" && o.failure_signal != "auto") {
+    return Invalid("failure_signal must be similarity, reward, head or auto, not " +
+                   o.failure_signal);
   }
   if (o.weight_precision != "fp32" && o.weight_precision != "bf16") {
     return Invalid("weight_precision must be fp32 or bf16");

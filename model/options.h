@@ -61,6 +61,11 @@ struct ArchitectureOptions {
   bool use_subtask_embedding = true;     // ablation: false = z is a zero vector
 
   int head_hidden = 512;                 // reward head: 2-layer MLP
+  // A failure head beside the reward head (same input and shape, one logit:
+  // is this window in a failure phase of subtask z?), trained on the
+  // labelled failure phases (TrainOptions::failure_head_weight) and read by
+  // the cursor's "head" failure signal.
+  bool failure_head = false;
 };
 
 struct TrainOptions {
@@ -103,6 +108,10 @@ struct TrainOptions {
   // drop) or "off" (no contrastive term for them; their reward is still
   // trained by the reward loss).
   std::string failure_contrastive = "separate";
+  // Weight of the failure head's class-balanced logistic loss (every window
+  // of a step, paired with its own subtask; only for an architecture with a
+  // failure head).
+  double failure_head_weight = 1.0;
 
   // Augmentation.
   int shift_pad = 3;                     // random shift in pixels (0 = off)
@@ -138,6 +147,13 @@ struct InferenceOptions {
   // values above being the fallback; "fixed": use them as given (the
   // paper's rule: 75 / 75 / 1).
   std::string calibration = "validation";
+  // What the cursor watches for failure (relabel.h FailureSignal):
+  // "similarity" (the paper's rule: the current subtask's score), "reward"
+  // (the raw reward f(v, z_k) of the current subtask), "head" (the failure
+  // head's logit; needs ArchitectureOptions::failure_head) or "auto" (the
+  // validation calibration chooses per task among those the network has;
+  // with "fixed" calibration, auto means similarity).
+  std::string failure_signal = "similarity";
   // Weights of the packed small-batch serving forward (docs/BENCHMARKS.md):
   // "fp32" (equal to the training forward to ~1e-5) or "bf16" (half the bytes
   // per step; activations and sums stay fp32). RewardModel::Load may

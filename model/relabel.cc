@@ -20,9 +20,40 @@ SubtaskCursor::SubtaskCursor(int num_subtasks, CursorOptions options)
       << "failure_thresholds must be empty or have one entry per subtask";
 }
 
-int SubtaskCursor::Update(const std::vector<double>& scores) {
+const char* FailureSignalName(FailureSignal signal) {
+  switch (signal) {
+    case FailureSignal::kReward:
+      return "reward";
+    case FailureSignal::kHead:
+      return "head";
+    case FailureSignal::kSimilarity:
+      break;
+  }
+  return "similarity";
+}
+
+bool ParseFailureSignal(const std::string& name, FailureSignal* signal) {
+  if (name == "similarity") {
+    *signal = FailureSignal::kSimilarity;
+  } else if (name == "reward") {
+    *signal = FailureSignal::kReward;
+  } else if (name == "head") {
+    *signal = FailureSignal::kHead;
+  } else {
+    return false;
+  }
+  return true;
+}
+
+int SubtaskCursor::Update(const std::vector<double>& scores,
+                          const std::vector<double>& signal_values) {
   CHECK_EQ(static_cast<int>(scores.size()), num_subtasks_)
       << "one score per subtask expected";
+  if (options_.needs_signal_values()) {
+    CHECK_EQ(static_cast<int>(signal_values.size()), num_subtasks_)
+        << "the " << FailureSignalName(options_.failure_signal)
+        << " failure signal needs one value per subtask";
+  }
   // A failed cursor is frozen for the rest of the episode.
   const int step = steps_++;
   if (failed_) return cursor_;
@@ -44,8 +75,9 @@ int SubtaskCursor::Update(const std::vector<double>& scores) {
   // advance: a step that moves on to the next subtask is progress, not failure.
   const int next = std::min(cursor_ + 1, num_subtasks_ - 1);
   const bool next_winning = next != cursor_ && scores[next] > scores[cursor_];
+  const std::vector<double>& signal = options_.needs_signal_values() ? signal_values : scores;
   if (!options_.failure_thresholds.empty() &&
-      scores[cursor_] < options_.failure_thresholds[cursor_] && !next_winning) {
+      signal[cursor_] < options_.failure_thresholds[cursor_] && !next_winning) {
     if (below_since_ < 0) below_since_ = step;
     if (step - below_since_ + 1 >= std::max(1, options_.failure_patience)) failed_ = true;
   } else {
@@ -62,14 +94,17 @@ void SubtaskCursor::Reset() {
 }
 
 RelabelResult RelabelScores(const std::vector<std::vector<double>>& scores,
-                            const CursorOptions& options) {
+                            const CursorOptions& options,
+                            const std::vector<std::vector<double>>& signal_values) {
   RelabelResult result;
   if (scores.empty()) return result;
+  static const std::vector<double> kNoValues;
   SubtaskCursor cursor(static_cast<int>(scores.front().size()), options);
   result.labels.reserve(scores.size());
   for (size_t t = 0; t < scores.size(); ++t) {
     // Store the cursor itself (cumulative subtask index), not whether it moved.
-    result.labels.push_back(cursor.Update(scores[t]));
+    const std::vector<double>& values = t < signal_values.size() ? signal_values[t] : kNoValues;
+    result.labels.push_back(cursor.Update(scores[t], values));
     if (cursor.failed() && result.failed_from < 0) result.failed_from = cursor.failed_from();
   }
   return result;

@@ -5,20 +5,48 @@
 #ifndef REDS_MODEL_RELABEL_H_
 #define REDS_MODEL_RELABEL_H_
 
+#include <string>
 #include <vector>
 
 namespace reds {
+
+// What a cursor watches to detect a failure.
+enum class FailureSignal {
+  // The current subtask's score s_k (the paper's rule): failure is the window
+  // drifting away from the subtask's embedding.
+  kSimilarity,
+  // The current subtask's raw reward f(v, z_k): failure is the reward model
+  // itself saying the window is worth less than any expert frame of the
+  // subtask. Independent of how the contrastive loss shapes similarities.
+  kReward,
+  // The failure head's logit g(v, z_k) for the current subtask, negated (so
+  // that low means failed, as for the others): a classifier trained on the
+  // labelled failure phases (ArchitectureOptions::failure_head).
+  kHead,
+};
+
+// "similarity" / "reward" / "head"; ParseFailureSignal is false for another
+// name.
+const char* FailureSignalName(FailureSignal signal);
+bool ParseFailureSignal(const std::string& name, FailureSignal* signal);
 
 struct CursorOptions {
   // T_k: per-subtask advance threshold (size m), or empty for none. The cursor
   // moves to k only when s_k > T_k.
   std::vector<double> advance_thresholds;
-  // F_k: per-subtask failure threshold (size m), or empty to never fail. When
-  // the score of the current subtask stays below F_k for `failure_patience`
-  // consecutive steps, while the next subtask is not winning (that is a
-  // transition, not a failure), the cursor is failed and stays so.
+  // F_k: per-subtask failure threshold (size m) on `failure_signal`, or empty
+  // to never fail. When the signal of the current subtask stays below F_k for
+  // `failure_patience` consecutive steps, while the next subtask is not
+  // winning (that is a transition, not a failure), the cursor is failed and
+  // stays so.
   std::vector<double> failure_thresholds;
   int failure_patience = 1;
+  FailureSignal failure_signal = FailureSignal::kSimilarity;
+  // True when Update needs the per-subtask values of a signal other than the
+  // scores (rewards, negated failure logits).
+  bool needs_signal_values() const {
+    return failure_signal != FailureSignal::kSimilarity && !failure_thresholds.empty();
+  }
 };
 
 // The monotonic cursor: starts at subtask 0; at each step, with
@@ -27,9 +55,13 @@ struct CursorOptions {
 class SubtaskCursor {
  public:
   SubtaskCursor(int num_subtasks, CursorOptions options);
-  // Feeds one step's scores (size m); returns the cursor after the step.
-  int Update(const std::vector<double>& scores);
+  // Feeds one step's scores (size m) and, for a failure signal other than the
+  // similarity, its per-subtask values (size m: the raw rewards f(v, z_i) or
+  // the negated failure logits; may be empty otherwise); returns the cursor
+  // after the step.
+  int Update(const std::vector<double>& scores, const std::vector<double>& signal_values = {});
   int subtask() const { return cursor_; }
+  const CursorOptions& options() const { return options_; }
   bool failed() const { return failed_; }
   // Index (0-based count of Update calls) of the first step of the run of
   // low scores that failed the cursor; -1 while not failed.
@@ -50,10 +82,12 @@ struct RelabelResult {
   int failed_from = -1;     // first failed step, -1 if none
 };
 
-// Runs a fresh cursor over scores[t] (T x m) and stores the cursor of every
-// step: the cumulative subtask index, never 0/1 "advanced" flags.
+// Runs a fresh cursor over scores[t] (T x m) (and signal_values[t], T x m,
+// for a failure signal other than the similarity) and stores the cursor of
+// every step: the cumulative subtask index, never 0/1 "advanced" flags.
 RelabelResult RelabelScores(const std::vector<std::vector<double>>& scores,
-                            const CursorOptions& options);
+                            const CursorOptions& options,
+                            const std::vector<std::vector<double>>& signal_values = {});
 
 }  // namespace reds
 

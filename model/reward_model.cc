@@ -61,8 +61,9 @@ class SubtasksImpl : public Subtasks {
   double reward_offset() const override { return offset_; }
   double reward_scale() const override { return scale_; }
   int failure_patience() const override { return patience_; }
-  std::vector<double> ThresholdsAt(double percentile) const override {
-    for (const auto& [q, values] : percentiles_) {
+  FailureSignal failure_signal() const override { return signal_; }
+  std::vector<double> SignalThresholdsAt(FailureSignal signal, double percentile) const override {
+    for (const auto& [q, values] : tables_.percentiles(signal)) {
       if (std::abs(q - percentile) < 1e-9) return values;
     }
     return {};
@@ -71,7 +72,8 @@ class SubtasksImpl : public Subtasks {
 
   std::vector<double> advance_;
   std::vector<double> failure_;
-  std::vector<std::pair<double, std::vector<double>>> percentiles_;
+  TaskInfo tables_;  // the percentile tables only
+  FailureSignal signal_ = FailureSignal::kSimilarity;
   double max_reward_ = 1.0;
   double offset_ = 0.0;
   double scale_ = 1.0;
@@ -116,7 +118,10 @@ class RewardModelImpl : public RewardModel {
       subtasks->offset_ = task.reward_offset;
       subtasks->scale_ = task.reward_scale > 0 ? task.reward_scale : 1.0;
       subtasks->patience_ = task.failure_patience;
-      subtasks->percentiles_ = task.score_percentiles;
+      for (FailureSignal signal : kFailureSignals) {
+        subtasks->tables_.percentiles(signal) = task.percentiles(signal);
+      }
+      subtasks->signal_ = task.failure_signal;
       task_subtasks_.emplace_back(task.name, std::move(subtasks));
     }
   }
@@ -215,7 +220,12 @@ class RewardModelImpl : public RewardModel {
       start = std::chrono::steady_clock::now();
       // 2. Windows ending at every step, in batches.
       std::optional<SubtaskCursor> cursor;
-      if (options.monotonic) cursor.emplace(subtasks.size(), CursorOptionsFor(subtasks));
+      bool every_subtask = options.subtask_rewards;
+      if (options.monotonic) {
+        const CursorOptions cursor_options = CursorOptionsFor(subtasks);
+        every_subtask = every_subtask || cursor_options.needs_signal_values();
+        cursor.emplace(subtasks.size(), cursor_options);
+      }
       std::vector<StepScore> out;
       out.reserve(static_cast<size_t>(t_count));
       for (int64_t begin = 0; begin < t_count; begin += batch_size) {
@@ -235,9 +245,10 @@ class RewardModelImpl : public RewardModel {
         torch::Tensor windows = tokens.index_select(0, index.flatten()).view({b, k, c, -1});
         torch::Tensor temporal = RunTemporal(windows, pad);
         std::vector<StepScore> scores =
-            Finish(temporal, impl, [&cursor](int64_t, StepScore& s) {
+            Finish(temporal, impl, every_subtask, [&cursor](int64_t, StepScore& s) {
               if (cursor.has_value()) {
-                s.subtask = cursor->Update(s.score);
+                s.subtask = cursor->Update(
+                    s.score, FailureSignalValues(s, cursor->options().failure_signal));
                 s.failed = cursor->failed();
               }
             });
@@ -339,19 +350,24 @@ class RewardModelImpl : public RewardModel {
         if (done[static_cast<size_t>(i)]) continue;
         const Subtasks* set = &pending[static_cast<size_t>(i)].session->subtasks();
         std::vector<int64_t> group;
+        bool every_subtask = false;  // some session of the group needs them
         for (int64_t j = i; j < b; ++j) {
-          if (!done[static_cast<size_t>(j)] &&
-              &pending[static_cast<size_t>(j)].session->subtasks() == set) {
+          const Pending& p = pending[static_cast<size_t>(j)];
+          if (!done[static_cast<size_t>(j)] && &p.session->subtasks() == set) {
             group.push_back(j);
             done[static_cast<size_t>(j)] = true;
+            every_subtask = every_subtask || p.session->options().subtask_rewards ||
+                            (p.cursor.has_value() && p.cursor->options().needs_signal_values());
           }
         }
         torch::Tensor rows = temporal.index_select(0, torch::tensor(group, torch::kInt64));
         std::vector<StepScore> group_scores =
-            Finish(rows, static_cast<const SubtasksImpl&>(*set), [&](int64_t g, StepScore& s) {
+            Finish(rows, static_cast<const SubtasksImpl&>(*set), every_subtask,
+                   [&](int64_t g, StepScore& s) {
               auto& cursor = pending[static_cast<size_t>(group[static_cast<size_t>(g)])].cursor;
               if (cursor.has_value()) {
-                s.subtask = cursor->Update(s.score);
+                s.subtask = cursor->Update(
+                    s.score, FailureSignalValues(s, cursor->options().failure_signal));
                 s.failed = cursor->failed();
               }
             });
@@ -437,12 +453,27 @@ class RewardModelImpl : public RewardModel {
     return std::make_shared<SubtasksImpl>(instructions, z);
   }
 
+  // The reward head on temporal outputs (B, L, D) and embeddings (B, D).
+  torch::Tensor HeadReward(const torch::Tensor& temporal, const torch::Tensor& z) const {
+    return (UsePacked(temporal.size(0) * temporal.size(1)) ? fast_->Reward(temporal, z)
+                                                           : net_->Reward(temporal, z))
+        .contiguous();  // (B)
+  }
+  // The failure head, likewise.
+  torch::Tensor HeadFailureLogit(const torch::Tensor& temporal, const torch::Tensor& z) const {
+    return (UsePacked(temporal.size(0) * temporal.size(1)) ? fast_->FailureLogit(temporal, z)
+                                                           : net_->FailureLogit(temporal, z))
+        .contiguous();  // (B)
+  }
+
   // Similarities, subtask choice (argmax with margin, which `choose` may
   // override, e.g. with a cursor) and rewards for temporal outputs (B, L, D)
-  // sharing one subtask set.
+  // sharing one subtask set. With `every_subtask` the heads score every
+  // window with every subtask first (StepScore::subtask_rewards and
+  // failure_logits, which `choose` may read).
   template <typename Choose>
   std::vector<StepScore> Finish(const torch::Tensor& temporal, const SubtasksImpl& subtasks,
-                                const Choose& choose) const {
+                                bool every_subtask, const Choose& choose) const {
     const int64_t b = temporal.size(0);
     const int m = subtasks.size();
     const double eta = manifest_.inference.eta;
@@ -450,6 +481,27 @@ class RewardModelImpl : public RewardModel {
                             .contiguous();  // (B, m)
     auto sim_a = sim.accessor<float, 2>();
     std::vector<StepScore> out(static_cast<size_t>(b));
+    if (every_subtask) {
+      // Row i * m + j: window i with subtask j.
+      const torch::Tensor rows = temporal.repeat_interleave(m, 0);
+      const torch::Tensor z = subtasks.z().repeat({b, 1});
+      const torch::Tensor rewards = HeadReward(rows, z);
+      const torch::Tensor logits = has_failure_head() ? HeadFailureLogit(rows, z) : torch::Tensor();
+      auto rewards_a = rewards.accessor<float, 1>();
+      for (int64_t i = 0; i < b; ++i) {
+        StepScore& s = out[static_cast<size_t>(i)];
+        s.subtask_rewards.resize(static_cast<size_t>(m));
+        for (int j = 0; j < m; ++j) s.subtask_rewards[static_cast<size_t>(j)] = rewards_a[i * m + j];
+      }
+      if (logits.defined()) {
+        auto logits_a = logits.accessor<float, 1>();
+        for (int64_t i = 0; i < b; ++i) {
+          StepScore& s = out[static_cast<size_t>(i)];
+          s.failure_logits.resize(static_cast<size_t>(m));
+          for (int j = 0; j < m; ++j) s.failure_logits[static_cast<size_t>(j)] = logits_a[i * m + j];
+        }
+      }
+    }
     std::vector<int64_t> chosen(static_cast<size_t>(b));
     for (int64_t i = 0; i < b; ++i) {
       StepScore& s = out[static_cast<size_t>(i)];
@@ -465,15 +517,14 @@ class RewardModelImpl : public RewardModel {
       choose(i, s);
       chosen[static_cast<size_t>(i)] = s.subtask;
     }
-    torch::Tensor z = subtasks.z().index_select(0, torch::tensor(chosen, torch::kInt64));
+    // The reward of the chosen subtask, in a batch of its own even when every
+    // subtask's was computed above: a reward must not depend on whether the
+    // other subtasks' were asked for (the batch shape changes the rounding).
     torch::Tensor reward =
-        (UsePacked(temporal.size(0) * temporal.size(1)) ? fast_->Reward(temporal, z)
-                                                        : net_->Reward(temporal, z))
-            .contiguous();  // (B)
+        HeadReward(temporal, subtasks.z().index_select(0, torch::tensor(chosen, torch::kInt64)));
     auto reward_a = reward.accessor<float, 1>();
-    for (int64_t i = 0; i < b; ++i) {
-      StepScore& s = out[static_cast<size_t>(i)];
-      s.reward = reward_a[i];
+    for (int64_t i = 0; i < b; ++i) out[static_cast<size_t>(i)].reward = reward_a[i];
+    for (StepScore& s : out) {
       s.normalized_reward = (s.reward - subtasks.reward_offset()) / subtasks.reward_scale();
     }
     return out;
@@ -485,12 +536,56 @@ class RewardModelImpl : public RewardModel {
   std::vector<std::pair<std::string, std::shared_ptr<SubtasksImpl>>> task_subtasks_;
 };
 
+const char* PercentileTableKey(FailureSignal signal) {
+  switch (signal) {
+    case FailureSignal::kReward:
+      return "reward_percentiles";
+    case FailureSignal::kHead:
+      return "head_percentiles";
+    case FailureSignal::kSimilarity:
+      break;
+  }
+  return "score_percentiles";
+}
+
+TaskInfo::PercentileTable& TaskInfo::percentiles(FailureSignal signal) {
+  switch (signal) {
+    case FailureSignal::kReward:
+      return reward_percentiles;
+    case FailureSignal::kHead:
+      return head_percentiles;
+    case FailureSignal::kSimilarity:
+      break;
+  }
+  return score_percentiles;
+}
+
+const TaskInfo::PercentileTable& TaskInfo::percentiles(FailureSignal signal) const {
+  return const_cast<TaskInfo*>(this)->percentiles(signal);
+}
+
+std::vector<double> FailureSignalValues(const StepScore& step, FailureSignal signal) {
+  switch (signal) {
+    case FailureSignal::kReward:
+      return step.subtask_rewards;
+    case FailureSignal::kHead: {
+      std::vector<double> out(step.failure_logits.size());
+      for (size_t i = 0; i < out.size(); ++i) out[i] = -step.failure_logits[i];
+      return out;
+    }
+    case FailureSignal::kSimilarity:
+      break;
+  }
+  return {};
+}
+
 CursorOptions RewardModel::CursorOptionsFor(const Subtasks& subtasks) const {
   CursorOptions options;
   options.advance_thresholds = subtasks.advance_thresholds();
   options.failure_thresholds = subtasks.failure_thresholds();
   options.failure_patience = subtasks.failure_patience() > 0 ? subtasks.failure_patience()
                                                              : manifest().inference.failure_patience;
+  options.failure_signal = subtasks.failure_signal();
   return options;
 }
 

@@ -31,7 +31,10 @@ struct TaskInfo {
   std::string name;
   std::vector<std::string> instructions;     // (m)
   std::vector<double> advance_thresholds;    // (m) T_k, percentile of s_k
-  std::vector<double> failure_thresholds;    // (m) F_k
+  // (m) F_k, on `failure_signal`: percentiles of s_k (similarity) or of the
+  // raw reward f(v, z_k) (reward) over the calibration experts labelled k.
+  std::vector<double> failure_thresholds;
+  FailureSignal failure_signal = FailureSignal::kSimilarity;
   // Consecutive low steps before the cursor fails; 0 = the model's
   // InferenceOptions::failure_patience.
   int failure_patience = 0;
@@ -43,12 +46,27 @@ struct TaskInfo {
   // (percentile, (m) thresholds) pairs, for cursor rules other than the
   // calibrated one (e.g. the paper's 75th percentile). May be empty.
   std::vector<std::pair<double, std::vector<double>>> score_percentiles;
+  // The same for the other failure signals' values on the expert frames
+  // labelled k: the raw reward f(v, z_k), and minus the failure head's logit
+  // (models with a failure head). May be empty (older models).
+  std::vector<std::pair<double, std::vector<double>>> reward_percentiles;
+  std::vector<std::pair<double, std::vector<double>>> head_percentiles;
+  // The table of a failure signal (score_percentiles for the similarity).
+  using PercentileTable = std::vector<std::pair<double, std::vector<double>>>;
+  PercentileTable& percentiles(FailureSignal signal);
+  const PercentileTable& percentiles(FailureSignal signal) const;
   // Normalisation: normalized = (reward - reward_offset) / reward_scale, so
   // that expert episodes start near 0 and reach 1 (calibration.h).
   double reward_offset = 0.0;
   double reward_scale = 1.0;
   double max_expert_reward = 1.0;            // largest raw expert reward seen
 };
+
+// The manifest key of a failure signal's percentile table:
+// "score_percentiles", "reward_percentiles" or "head_percentiles".
+const char* PercentileTableKey(FailureSignal signal);
+inline constexpr FailureSignal kFailureSignals[] = {
+    FailureSignal::kSimilarity, FailureSignal::kReward, FailureSignal::kHead};
 
 // The manifest of a model artefact (manifest.json).
 struct ModelManifest {
@@ -87,8 +105,14 @@ class Subtasks {
   virtual double reward_scale() const = 0;  // > 0
   // Failure patience of this task's calibrated cursor; 0 = the model's.
   virtual int failure_patience() const = 0;
+  // What this task's failure thresholds apply to (TaskInfo::failure_signal).
+  virtual FailureSignal failure_signal() const = 0;
   // Thresholds at a stored score percentile (see TaskInfo), or empty.
-  virtual std::vector<double> ThresholdsAt(double percentile) const = 0;
+  std::vector<double> ThresholdsAt(double percentile) const {
+    return SignalThresholdsAt(FailureSignal::kSimilarity, percentile);
+  }
+  // The same for the stored percentiles of any failure signal, or empty.
+  virtual std::vector<double> SignalThresholdsAt(FailureSignal signal, double percentile) const = 0;
 };
 
 struct StepScore {
@@ -97,6 +121,12 @@ struct StepScore {
   double normalized_reward = 0.0;  // (reward - offset) / scale, see TaskInfo
   std::vector<double> similarity;  // (m) (cos(v_t, z_i) + 1) / 2
   std::vector<double> score;       // (m) similarity + eta * (m - 1 - i)
+  // (m) raw f(v, z_i) for every subtask and, for a model with a failure head,
+  // its logit g(v, z_i) that the window is in a failure phase of subtask i
+  // (sigmoid = probability); when asked for (SessionOptions::subtask_rewards)
+  // or needed by the cursor's failure signal; empty otherwise.
+  std::vector<double> subtask_rewards;
+  std::vector<double> failure_logits;
   bool failed = false;             // cursor sessions: failure detected
 };
 
@@ -112,7 +142,16 @@ struct SessionOptions {
   // Monotonic cursor: the subtask only advances, one at a time, when the next
   // subtask wins and clears its threshold (REDS_SPEC.md "Inference").
   bool monotonic = false;
+  // Also compute the reward of every subtask (StepScore::subtask_rewards)
+  // and, with a failure head, every failure logit: one head row per subtask
+  // instead of one per window.
+  bool subtask_rewards = false;
 };
+
+// The per-subtask values a cursor with failure signal `signal` reads from one
+// step besides its scores (SubtaskCursor::Update): the rewards, the negated
+// failure logits, or nothing for the similarity.
+std::vector<double> FailureSignalValues(const StepScore& step, FailureSignal signal);
 
 class StreamSession;
 
@@ -193,6 +232,8 @@ class RewardModel {
   // The monotonic cursor's settings for a subtask set: its thresholds and
   // the model's failure patience.
   CursorOptions CursorOptionsFor(const Subtasks& subtasks) const;
+  // True when the network has a failure head (ArchitectureOptions).
+  bool has_failure_head() const { return architecture().failure_head; }
 };
 
 // Per-episode state of a Score stream.

@@ -286,6 +286,7 @@ class Trainer {
                                   const std::function<bool()>& cancel) {
     RETURN_IF_ERROR(Validate(train_));
     RETURN_IF_ERROR(Validate(inference_));
+    RETURN_IF_ERROR(CheckFailureSignal());
     torch::manual_seed(train_.seed);
     SetThreads();
     if (!train_.init_model.empty()) {
@@ -427,12 +428,22 @@ class Trainer {
 
   // Loads `model_dir`, rebuilds its training/validation split of `data`
   // (same seed and fraction) and calibrates anew with inference_.
+  // The "head" failure signal needs a network with a failure head.
+  absl::Status CheckFailureSignal() const {
+    if (inference_.failure_signal == "head" && !arch_.failure_head) {
+      return absl::InvalidArgumentError(
+          "failure_signal head needs a network with a failure head (train with --failure_head)");
+    }
+    return absl::OkStatus();
+  }
+
   absl::StatusOr<nlohmann::json> Recalibrate(const std::string& model_dir, const std::string& out_dir) {
     SetThreads();
     ModelManifest manifest;
     ASSIGN_OR_RETURN(net_, LoadNet(model_dir, &manifest));
     manifest.architecture = WithFilesIn(manifest.architecture, model_dir);
     arch_ = manifest.architecture;
+    RETURN_IF_ERROR(CheckFailureSignal());
     if (manifest.data_digest != data_.digest()) {
       return absl::FailedPreconditionError(
           "the dataset is not the model's training data (digest differs): calibration must see "
@@ -657,6 +668,20 @@ class Trainer {
         loss = loss + train_.failure_ranking * rank;
       }
     }
+    if (arch_.failure_head && train_.failure_head_weight > 0) {
+      // The failure head on every window of the step, each with its own
+      // subtask: in a failure phase or not, the two classes weighted equally.
+      std::vector<float> target;
+      for (const Sample& w : all) target.push_back(Failed(w) ? 1.0f : 0.0f);
+      const double positives = std::count(target.begin(), target.end(), 1.0f);
+      const double negatives = static_cast<double>(target.size()) - positives;
+      torch::Tensor logit = net_->FailureLogit(temporal, z);               // (W)
+      torch::Tensor bce = torch::binary_cross_entropy_with_logits(
+          logit, torch::tensor(target), /*weight=*/{},
+          torch::full({1}, positives > 0 ? std::max(1.0, negatives / positives) : 1.0));
+      p.failure_head = bce.item<double>();
+      loss = loss + train_.failure_head_weight * bce;
+    }
     if (run_contrastive) {
       torch::Tensor v = RedsNetImpl::LastStep(temporal);                   // (W, D)
       std::vector<int64_t> ok_idx, fail_idx;
@@ -713,6 +738,10 @@ class Trainer {
     for (const StepScore& step : steps) {
       out.scores.push_back(step.score);
       out.rewards.push_back(step.reward);
+      out.subtask_rewards.push_back(step.subtask_rewards);
+      if (!step.failure_logits.empty()) {
+        out.head_signal.push_back(FailureSignalValues(step, FailureSignal::kHead));
+      }
     }
     out.labels = info.labels;
     out.failed_from = info.failed_from;
@@ -732,6 +761,14 @@ class Trainer {
     options.advance_percentile = inference_.advance_percentile;
     options.failure_percentile = inference_.failure_percentile;
     options.failure_patience = inference_.failure_patience;
+    if (inference_.failure_signal == "reward") {
+      options.failure_signals = {FailureSignal::kReward};
+    } else if (inference_.failure_signal == "head") {
+      options.failure_signals = {FailureSignal::kHead};
+    } else if (inference_.failure_signal == "auto" && options.choose) {
+      options.failure_signals = {FailureSignal::kSimilarity, FailureSignal::kReward};
+      if (arch_.failure_head) options.failure_signals.push_back(FailureSignal::kHead);
+    }
     std::vector<double> table = options.advance_grid;
     table.insert(table.end(), options.failure_grid.begin(), options.failure_grid.end());
     table.push_back(inference_.advance_percentile);
@@ -761,8 +798,13 @@ class Trainer {
       task.failure_patience = cal.failure_patience;
       task.advance_percentile = cal.advance_percentile;
       task.failure_percentile = cal.failure_percentile;
-      task.score_percentiles.clear();
-      for (double q : table) task.score_percentiles.emplace_back(q, ScoreThresholds(fit, m, q));
+      task.failure_signal = cal.failure_signal;
+      for (FailureSignal signal : kFailureSignals) {
+        TaskInfo::PercentileTable& percentiles = task.percentiles(signal);
+        percentiles.clear();
+        if (signal == FailureSignal::kHead && !arch_.failure_head) continue;
+        for (double q : table) percentiles.emplace_back(q, ScoreThresholds(fit, m, q, signal));
+      }
       const RewardNormalization norm = FitRewardNormalization(fit);
       task.reward_offset = norm.offset;
       task.reward_scale = norm.scale;
@@ -780,6 +822,7 @@ class Trainer {
                            {"advance_percentile", cal.advance_percentile},
                            {"failure_percentile", cal.failure_percentile},
                            {"failure_patience", cal.failure_patience},
+                           {"failure_signal", FailureSignalName(cal.failure_signal)},
                            {"select_expert_cursor_precision", finite_or_null(cal.expert_precision)},
                            {"select_failure_f1", finite_or_null(cal.failure_f1)}};
       for (auto& e : fit) all_fit.push_back(std::move(e));
@@ -831,9 +874,10 @@ absl::StatusOr<nlohmann::json> Recalibrate(const Dataset& data, const std::strin
 ProgressCallback LogProgress() {
   return [](const TrainProgress& p) {
     std::string line = absl::StrFormat(
-        "step %d/%d  loss %.4f  epic %.4f  prog %.4f  cont %.4f  rank %.4f  lr %.2e  %.2f steps/s"
+        "step %d/%d  loss %.4f  epic %.4f  prog %.4f  cont %.4f  rank %.4f  fail %.4f  lr %.2e"
+        "  %.2f steps/s"
         "  ETA %.0fs  (%d windows, %d frames: data %.0f ms, fwd %.0f ms, bwd %.0f ms)",
-        p.step, p.total_steps, p.loss, p.epic, p.progressive, p.contrastive, p.failure_ranking, p.lr,
+        p.step, p.total_steps, p.loss, p.epic, p.progressive, p.contrastive, p.failure_ranking, p.failure_head, p.lr,
         p.steps_per_second, p.eta_seconds, p.windows, p.frames, p.data_ms, p.forward_ms,
         p.backward_ms);
     if (p.validated) {

@@ -25,6 +25,7 @@ struct TrainProgress {
   double progressive = 0.0;
   double contrastive = 0.0;
   double failure_ranking = 0.0;  // the failure ranking term, when it ran
+  double failure_head = 0.0;     // the failure head's logistic loss, when it ran
   double steps_per_second = 0.0;
   // Where this step's time went (milliseconds): loading and augmenting
   // frames, the forward pass (encoder included), backward and update.

@@ -75,6 +75,9 @@ nlohmann::json TrainRequestToJson(const TrainJobRequest& r) {
   put("failure_reward", r.failure_reward);
   put("calibration", r.calibration);
   put("schedule", r.schedule);
+  put("failure_contrastive", r.failure_contrastive);
+  put("failure_head", r.failure_head);
+  put("failure_signal", r.failure_signal);
   if (!r.cameras.empty()) j["options"]["cameras"] = r.cameras;
   return j;
 }
@@ -146,7 +149,11 @@ absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Data
   if (r.seed) train->seed = *r.seed;
   if (r.failure_reward) train->failure_reward = *r.failure_reward;
   if (r.schedule) train->schedule = *r.schedule;
+  if (r.failure_contrastive) train->failure_contrastive = *r.failure_contrastive;
+  if (r.failure_head) arch->failure_head = *r.failure_head;
   RETURN_IF_ERROR(ApplyCalibrationRule(r.calibration.value_or("validation"), inference));
+  // After the rule: "paper" fixes the similarity signal unless one is asked for.
+  if (r.failure_signal) inference->failure_signal = *r.failure_signal;
   train->threads = options_.train_threads;
   // Progress often enough for a watcher's progress bar.
   train->log_every = std::max(1, std::min(train->log_every, std::max(1, train->steps / 100)));
@@ -157,6 +164,10 @@ absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Data
   RETURN_IF_ERROR(Validate(*arch));
   RETURN_IF_ERROR(Validate(*train));
   RETURN_IF_ERROR(Validate(*inference));
+  if (inference->failure_signal == "head" && !arch->failure_head && r.base_version == 0) {
+    return absl::InvalidArgumentError(
+        "failure_signal head needs a network with a failure head (failure_head: true)");
+  }
   for (const std::string& camera : arch->cameras) {
     if (std::find(first.cameras.begin(), first.cameras.end(), camera) == first.cameras.end()) {
       return absl::InvalidArgumentError(absl::StrCat(

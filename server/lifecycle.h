@@ -35,7 +35,9 @@ struct TrainJobRequest {
   std::optional<double> lr, failure_ranking, val_fraction, color_jitter;
   std::optional<uint64_t> seed;
   std::vector<std::string> cameras;  // empty: the data's
-  std::optional<std::string> failure_reward, calibration, schedule;
+  std::optional<std::string> failure_reward, calibration, schedule, failure_contrastive,
+      failure_signal;
+  std::optional<bool> failure_head;
   int64_t base_version = 0;          // fine-tune from this version; 0 = from scratch
 };
 

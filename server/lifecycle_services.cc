@@ -467,6 +467,9 @@ TrainJobRequest FromProto(const v1::TrainRequest& r) {
   if (o.has_shift_pad()) out.shift_pad = o.shift_pad();
   if (o.has_color_jitter()) out.color_jitter = o.color_jitter();
   if (o.has_window()) out.window = o.window();
+  if (o.has_failure_contrastive()) out.failure_contrastive = o.failure_contrastive();
+  if (o.has_failure_head()) out.failure_head = o.failure_head();
+  if (o.has_failure_signal()) out.failure_signal = o.failure_signal();
   out.base_version = r.base_version();
   return out;
 }

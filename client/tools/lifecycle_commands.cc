@@ -26,6 +26,12 @@ ABSL_FLAG(int, batch, 0, "train: batch size; 0 = the preset's.");
 ABSL_FLAG(int64_t, seed, -1, "train: random seed; -1 = the preset's (0).");
 ABSL_FLAG(std::string, cameras, "", "train: comma-separated cameras; empty = every camera of the data.");
 ABSL_FLAG(std::string, calibration, "", "train: validation, fixed or paper; empty = validation.");
+ABSL_FLAG(std::string, failure_signal, "",
+          "train: what the cursor watches for failure: similarity, reward, head or auto; empty = "
+          "the server's default (similarity).");
+ABSL_FLAG(bool, failure_head, false, "train: add a failure head (docs/TRAINING.md).");
+ABSL_FLAG(std::string, failure_contrastive, "",
+          "train: separate or off (failed windows in the contrastive loss); empty = separate.");
 ABSL_FLAG(int64_t, base_version, 0, "train: fine-tune from this version of --model; 0 = from scratch.");
 ABSL_FLAG(std::string, output_dataset, "", "relabel: write the relabelled episodes as this new dataset.");
 ABSL_FLAG(std::string, keep, "", "relabel: all or failures (only detected failure phases); empty = all.");
@@ -204,6 +210,13 @@ int RunTrain(LifecycleClient& client, const CliContext& cli) {
     o->add_cameras(std::string(c));
   }
   if (!absl::GetFlag(FLAGS_calibration).empty()) o->set_calibration(absl::GetFlag(FLAGS_calibration));
+  if (!absl::GetFlag(FLAGS_failure_signal).empty()) {
+    o->set_failure_signal(absl::GetFlag(FLAGS_failure_signal));
+  }
+  if (absl::GetFlag(FLAGS_failure_head)) o->set_failure_head(true);
+  if (!absl::GetFlag(FLAGS_failure_contrastive).empty()) {
+    o->set_failure_contrastive(absl::GetFlag(FLAGS_failure_contrastive));
+  }
   r.set_base_version(absl::GetFlag(FLAGS_base_version));
   absl::StatusOr<v1::Job> job = client.Train(r);
   if (!job.ok()) return Rpc("Train", job.status());
@@ -268,6 +281,7 @@ const char kLifecycleUsage[] =
     "      Uploads a local dataset folder as a new, immutable server dataset (atomic).\n"
     "  reds-client datasets | reds-client delete-dataset --dataset NAME\n"
     "  reds-client train --model NAME --datasets A[,B] [--preset quick] [--steps N] [--batch N]\n"
+    "        [--failure_head] [--failure_signal similarity|reward|head|auto] [--failure_contrastive off]\n"
     "                    [--seed S] [--cameras C1,C2] [--calibration R] [--base_version V] [--no_wait]\n"
     "      Starts a training job that publishes the model's next version; shows its progress.\n"
     "  reds-client relabel --model NAME [--version N | --label L] --dataset NAME\n"

@@ -110,8 +110,8 @@ ABSL_FLAG(std::string, keep, "all",
           "detected failure phases keep labels; rollouts without one are left out).");
 ABSL_FLAG(std::string, failure_rule, "cursor",
           "relabel: the rule that dates a rollout's failure: cursor (the model's calibrated "
-          "online rule) or Q/P (failure threshold at the stored score percentile Q, patience P "
-          "steps; e.g. 10/1, docs/TRAINING.md).");
+          "online rule) or Q/P (failure threshold at the stored percentile Q of the task's "
+          "failure signal, patience P steps; e.g. 10/1, docs/TRAINING.md).");
 ABSL_FLAG(std::string, weight_precision, "",
           "score / eval / relabel: serve the model with fp32 or bf16 weights (empty = the "
           "model's manifest).");
@@ -130,9 +130,18 @@ ABSL_FLAG(double, advance_percentile, 75.0,
 ABSL_FLAG(double, failure_percentile, 5.0,
           "Cursor failure threshold F_k: this percentile of s_k over expert frames labelled k.");
 ABSL_FLAG(int, failure_patience, 4, "Consecutive steps below F_k before a cursor fails.");
+ABSL_FLAG(std::string, failure_signal, "similarity",
+          "What the cursor watches for failure: similarity (the current subtask's score s_k, the "
+          "paper's rule), reward (the raw reward f(v, z_k) of the current subtask, thresholds at "
+          "percentiles of expert rewards), head (the failure head's logit; needs --failure_head), "
+          "or auto (the validation calibration chooses per task).");
+ABSL_FLAG(bool, failure_head, false,
+          "A failure head beside the reward head (one logit: is the window in a failure phase of "
+          "its subtask?), trained on the labelled failure phases; read by --failure_signal head.");
+ABSL_FLAG(double, failure_head_weight, 1.0, "Weight of the failure head's logistic loss.");
 // score / epic.
 ABSL_FLAG(std::string, episode, "", "Episode folder inside a dataset (DATASET/EPISODE_ID).");
-ABSL_FLAG(std::string, csv, "", "CSV output: step, reward, normalised, subtask, true subtask, similarities.");
+ABSL_FLAG(std::string, csv, "", "CSV output: step, reward, normalised, subtask, true subtask, similarities, every subtask's reward (and failure logit, with a failure head).");
 ABSL_FLAG(std::string, plot, "", "PNG output: reward over the episode, subtasks shaded.");
 ABSL_FLAG(std::string, pred, "", "File with one predicted reward per line.");
 ABSL_FLAG(std::string, truth, "", "File with one true reward per line.");
@@ -159,12 +168,12 @@ const std::vector<Command>& Commands() {
         "encoder_pooling", "text_encoder", "tokenizer", "conv_channels", "embed_dim", "layers", "heads", "dropout",
         "use_transformer", "use_subtask_embedding", "reward_loss", "epic_samples",
         "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
-        "failures", "failure_reward", "failure_ranking", "failure_contrastive", "frozen_feature_cache_mb", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
+        "failures", "failure_reward", "failure_ranking", "failure_contrastive", "failure_head", "failure_head_weight", "frozen_feature_cache_mb", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
         "log_every", "init_model", "eta", "advance_percentile", "failure_percentile",
-        "failure_patience", "calibration", "seed", "threads"}},
+        "failure_patience", "failure_signal", "calibration", "seed", "threads"}},
       {"calibrate", "Calibrate a trained model's cursor anew on its training data; writes a new model.",
        {"model", "data", "out", "calibration", "advance_percentile", "failure_percentile",
-        "failure_patience"}},
+        "failure_patience", "failure_signal"}},
       {"score", "Score one episode: per-step CSV and a reward plot.",
        {"model", "episode", "csv", "plot", "monotonic", "threads"}},
       {"relabel", "Relabel the rollouts of a dataset with the model's cursor.",
@@ -235,6 +244,7 @@ absl::Status ApplyCalibrationFlag(InferenceOptions* inference) {
   inference->advance_percentile = absl::GetFlag(FLAGS_advance_percentile);
   inference->failure_percentile = absl::GetFlag(FLAGS_failure_percentile);
   inference->failure_patience = absl::GetFlag(FLAGS_failure_patience);
+  inference->failure_signal = absl::GetFlag(FLAGS_failure_signal);
   return ApplyCalibrationRule(absl::GetFlag(FLAGS_calibration), inference);
 }
 
@@ -295,6 +305,7 @@ absl::Status RunTrain() {
   arch.dropout = absl::GetFlag(FLAGS_dropout);
   arch.use_transformer = absl::GetFlag(FLAGS_use_transformer);
   arch.use_subtask_embedding = absl::GetFlag(FLAGS_use_subtask_embedding);
+  arch.failure_head = absl::GetFlag(FLAGS_failure_head);
 
   if (Given("steps")) train.steps = absl::GetFlag(FLAGS_steps);
   train.batch_size = absl::GetFlag(FLAGS_batch);
@@ -319,6 +330,7 @@ absl::Status RunTrain() {
   train.failure_ranking = absl::GetFlag(FLAGS_failure_ranking);
   train.frozen_feature_cache_mb = absl::GetFlag(FLAGS_frozen_feature_cache_mb);
   train.failure_contrastive = absl::GetFlag(FLAGS_failure_contrastive);
+  train.failure_head_weight = absl::GetFlag(FLAGS_failure_head_weight);
   train.shift_pad = absl::GetFlag(FLAGS_shift_pad);
   train.color_jitter = absl::GetFlag(FLAGS_color_jitter);
   train.tube_augmentation = absl::GetFlag(FLAGS_tube);
@@ -370,12 +382,18 @@ absl::Status RunScore() {
   const int m = info.num_subtasks();
   std::string csv = "step,reward,normalized_reward,subtask,true_subtask";
   for (int j = 0; j < m; ++j) absl::StrAppend(&csv, ",similarity_", j);
+  for (int j = 0; j < m; ++j) absl::StrAppend(&csv, ",reward_", j);
+  if (model->has_failure_head()) {
+    for (int j = 0; j < m; ++j) absl::StrAppend(&csv, ",failure_logit_", j);
+  }
   csv += "\n";
   for (size_t t = 0; t < steps.size(); ++t) {
     const StepScore& s = steps[t];
     absl::StrAppendFormat(&csv, "%d,%.6f,%.6f,%d,%d", t, s.reward, s.normalized_reward, s.subtask,
                           info.labels[t]);
     for (double v : s.similarity) absl::StrAppendFormat(&csv, ",%.6f", v);
+    for (double v : s.subtask_rewards) absl::StrAppendFormat(&csv, ",%.6f", v);
+    for (double v : s.failure_logits) absl::StrAppendFormat(&csv, ",%.6f", v);
     csv += "\n";
   }
   if (!absl::GetFlag(FLAGS_csv).empty()) {

@@ -70,6 +70,8 @@ class FastForward {
   torch::Tensor Temporal(const torch::Tensor& tokens, const torch::Tensor& pad) const;
   // As RedsNetImpl::Reward: temporal (B, L, D), z (B, D) -> (B).
   torch::Tensor Reward(const torch::Tensor& temporal, const torch::Tensor& z) const;
+  // As RedsNetImpl::FailureLogit (a network with a failure head only).
+  torch::Tensor FailureLogit(const torch::Tensor& temporal, const torch::Tensor& z) const;
 
   struct Linear;  // packed weights of one torch::nn::Linear (fast_forward.cc)
   class Arena;    // the block holding every Linear's packed weights
@@ -84,6 +86,9 @@ class FastForward {
     std::unique_ptr<Linear> qkv, proj, fc1, fc2;
   };
   FastForward() = default;
+  // A two-layer head (ReLU between) on concat(temporal flattened, z).
+  torch::Tensor Head(const Linear& first, const Linear& second, const torch::Tensor& temporal,
+                     const torch::Tensor& z) const;
 
   WeightPrecision precision_ = WeightPrecision::kFloat32;
   int dim_ = 0, heads_ = 0, window_ = 0, cameras_ = 0;
@@ -97,6 +102,7 @@ class FastForward {
   std::unique_ptr<Linear> mlp1_, mlp2_;  // the no-transformer ablation
   std::vector<float> lnf_w_, lnf_b_;
   std::unique_ptr<Linear> head1_, head2_;
+  std::unique_ptr<Linear> fail1_, fail2_;  // the failure head, or null
   std::unique_ptr<Arena> arena_;
 };
 

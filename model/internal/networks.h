@@ -153,6 +153,9 @@ class RedsNetImpl : public torch::nn::Module {
   }
   // Reward head: temporal (B, L, D), z (B, D) -> (B).
   torch::Tensor Reward(const torch::Tensor& temporal, const torch::Tensor& z);
+  // Failure head (options().failure_head only): the same input -> (B) logits
+  // that the window is in a failure phase of subtask z.
+  torch::Tensor FailureLogit(const torch::Tensor& temporal, const torch::Tensor& z);
   // Similarity (cos + 1) / 2: v (B, D), z (M, D) -> (B, M).
   static torch::Tensor Similarity(const torch::Tensor& v, const torch::Tensor& z);
 
@@ -174,6 +177,7 @@ class RedsNetImpl : public torch::nn::Module {
   torch::Tensor adapter_w_;   // () scalar, a = sigmoid(w)
   torch::nn::Sequential adapter_mlp_{nullptr};
   torch::nn::Sequential head_{nullptr};
+  torch::nn::Sequential failure_head_{nullptr};  // or null
 };
 TORCH_MODULE(RedsNet);
 

@@ -33,6 +33,14 @@
 namespace reds {
 namespace {
 
+// The synthetic task with no calibration.
+TaskInfo SyntheticTask() {
+  TaskInfo task;
+  task.name = "synthetic_push";
+  task.instructions = SyntheticInstructions();
+  return task;
+}
+
 using Clock = std::chrono::steady_clock;
 double Seconds(Clock::time_point start) {
   return std::chrono::duration<double>(Clock::now() - start).count();
@@ -211,7 +219,7 @@ void CameraRows(const std::string& preset, double seconds, const std::string& tm
     arch.cameras = cameras;
     ModelManifest manifest;
     manifest.architecture = arch;
-    manifest.tasks.push_back({"synthetic_push", SyntheticInstructions(), {}, {}, 0, 0, 0, {}});
+    manifest.tasks.push_back(SyntheticTask());
     const std::string dir = tmp + "/model_c" + std::to_string(cameras.size());
     CHECK(WriteInitialModel(manifest, 1, dir).ok());
     auto model = *RewardModel::Load(dir);
@@ -276,7 +284,7 @@ int Main(int argc, char** argv) {
   std::filesystem::create_directories(tmp);
   ModelManifest manifest;
   manifest.architecture = arch;
-  manifest.tasks.push_back({"synthetic_push", SyntheticInstructions(), {}, {}, 0, 0, 0, {}});
+  manifest.tasks.push_back(SyntheticTask());
   CHECK(WriteInitialModel(manifest, 1, tmp + "/model").ok());
   auto model = *RewardModel::Load(tmp + "/model");
   RedsNet net = NetworkOf(*model);

@@ -124,6 +124,76 @@ TEST(CalibrateCursorTest, NoFailureRuleThatFiresOnExperts) {
   EXPECT_EQ(cal.failure_f1, 0.0);
 }
 
+// Every subtask's reward for the helpers' episodes: on an expert f(v, z_k)
+// is k + 1 for the frame's own subtask and 0 otherwise; on a failing
+// rollout's failure phase every reward is -1.
+void AddSubtaskRewards(ScoredEpisode* e) {
+  e->subtask_rewards.clear();
+  for (size_t t = 0; t < e->scores.size(); ++t) {
+    const bool failed = e->failed_from >= 0 && static_cast<int>(t) >= e->failed_from;
+    std::vector<double> rewards(e->scores[t].size(), 0.0);
+    for (size_t k = 0; k < rewards.size(); ++k) {
+      rewards[k] = failed ? -1.0 : (static_cast<int>(k) == e->labels[t] ? k + 1.0 : 0.0);
+    }
+    e->subtask_rewards.push_back(rewards);
+  }
+}
+
+TEST(CalibrateCursorTest, ChoosesTheRewardSignalWhereTheSimilarityCannotSeeTheFailure) {
+  // The soft failure of NoFailureRuleThatFiresOnExperts: no similarity rule
+  // separates it from the sagging expert, but the reward of the failed
+  // subtask drops to -1 while every expert frame's stays at k + 1.
+  ScoredEpisode sagging = Expert(40, 20);
+  for (int t = 2; t < 20; ++t) sagging.scores[static_cast<size_t>(t)] = {0.55, 0.2};
+  ScoredEpisode soft = Failing(40, 15);
+  for (size_t t = 15; t < soft.scores.size(); ++t) soft.scores[t] = {0.6, 0.2};
+  std::vector<ScoredEpisode> fit = {Expert(40, 20), Expert(40, 20), sagging};
+  std::vector<ScoredEpisode> select = {Expert(40, 20), soft};
+  for (auto* set : {&fit, &select}) {
+    for (ScoredEpisode& e : *set) AddSubtaskRewards(&e);
+  }
+  CursorCalibrationOptions options;
+  options.failure_signals = {FailureSignal::kSimilarity, FailureSignal::kReward};
+  const CursorCalibration cal = CalibrateCursor(fit, select, 2, options);
+  EXPECT_EQ(cal.failure_signal, FailureSignal::kReward);
+  EXPECT_EQ(cal.cursor.failure_signal, FailureSignal::kReward);
+  EXPECT_EQ(cal.cursor.failure_thresholds,
+            ScoreThresholds(fit, 2, cal.failure_percentile, FailureSignal::kReward));
+  EXPECT_GE(cal.failure_f1, 0.95);
+  // fit[2] is the sagging expert, select[1] the soft failure.
+  for (const ScoredEpisode& e : {fit[0], fit[2], select[0]}) {
+    EXPECT_EQ(RelabelScores(e.scores, cal.cursor, e.subtask_rewards).failed_from, -1);
+  }
+  EXPECT_EQ(RelabelScores(select[1].scores, cal.cursor, select[1].subtask_rewards).failed_from, 15);
+  // Offered the similarity only, the calibration cannot do it.
+  options.failure_signals = {FailureSignal::kSimilarity};
+  EXPECT_EQ(CalibrateCursor(fit, select, 2, options).failure_f1, 0.0);
+}
+
+TEST(CalibrateCursorTest, TiesKeepTheFirstSignal) {
+  // A hard failure both signals date exactly: the earlier signal of the
+  // list is kept.
+  std::vector<ScoredEpisode> fit = {Expert(40, 20), Expert(40, 20)};
+  std::vector<ScoredEpisode> select = {Expert(40, 20), Failing(40, 15)};
+  for (auto* set : {&fit, &select}) {
+    for (ScoredEpisode& e : *set) AddSubtaskRewards(&e);
+  }
+  CursorCalibrationOptions options;
+  options.failure_signals = {FailureSignal::kSimilarity, FailureSignal::kReward};
+  EXPECT_EQ(CalibrateCursor(fit, select, 2, options).failure_signal, FailureSignal::kSimilarity);
+  options.failure_signals = {FailureSignal::kReward, FailureSignal::kSimilarity};
+  EXPECT_EQ(CalibrateCursor(fit, select, 2, options).failure_signal, FailureSignal::kReward);
+}
+
+TEST(ScoreThresholdsTest, RewardSignalUsesTheLabelledSubtasksReward) {
+  ScoredEpisode e = Expert(40, 20);
+  AddSubtaskRewards(&e);
+  EXPECT_EQ(ScoreThresholds({e}, 2, 50.0, FailureSignal::kReward), (std::vector<double>{1.0, 2.0}));
+  // An episode scored without them contributes nothing.
+  e.subtask_rewards.clear();
+  EXPECT_EQ(ScoreThresholds({e}, 2, 50.0, FailureSignal::kReward), (std::vector<double>{0.0, 0.0}));
+}
+
 TEST(CalibrateCursorTest, ThePapersRuleFailsExperts) {
   // 75 / 75 / 1: a quarter of every expert subtask is below its threshold,
   // so the first low step fails the expert.

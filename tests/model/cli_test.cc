@@ -106,8 +106,9 @@ TEST(RedsCliTest, SynthTrainEvalScoreRelabel) {
   const std::vector<std::string> rows = Lines(csv);
   ASSERT_GE(rows.size(), 2u);
   EXPECT_THAT(rows[0], HasSubstr("step,reward,normalized_reward,subtask,true_subtask,similarity_0"));
+  EXPECT_THAT(rows[0], HasSubstr(",similarity_2,reward_0,reward_1,reward_2"));
   const std::vector<std::string> cells = absl::StrSplit(rows[1], ',');
-  EXPECT_EQ(cells.size(), 5u + 3u);  // 3 subtasks
+  EXPECT_EQ(cells.size(), 5u + 3u + 3u);  // 3 subtasks: similarities, then rewards
   EXPECT_GT(fs::file_size(png), 1000u);
 
   CliRun relabel = Reds(absl::StrCat("relabel --model ", model, " --data ", data, " --out ", dir, "/relabelled"));

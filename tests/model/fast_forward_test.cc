@@ -71,6 +71,7 @@ TEST_P(PackedForwardTest, TemporalRewardAndProjectionEqualLibTorch) {
   arch.layers = 2;
   arch.embed_dim = arch.text_dim = 48;  // not a multiple of the 32-column panel
   arch.heads = 3;
+  arch.failure_head = cameras == 2;  // with and without one
   RedsNet net = RandomNet(arch, 7);
   auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
   ASSERT_TRUE(fast.ok()) << fast.status();
@@ -83,6 +84,10 @@ TEST_P(PackedForwardTest, TemporalRewardAndProjectionEqualLibTorch) {
     EXPECT_LT(MaxDiff(got, expected), 1e-5) << "batch " << b;
     torch::Tensor z = torch::randn({b, arch.embed_dim});
     EXPECT_LT(MaxDiff((*fast)->Reward(expected, z), net->Reward(expected, z)), 1e-5) << "batch " << b;
+    if (arch.failure_head) {
+      EXPECT_LT(MaxDiff((*fast)->FailureLogit(expected, z), net->FailureLogit(expected, z)), 1e-5)
+          << "batch " << b;
+    }
   }
   torch::Tensor frames = torch::rand({5, 3, 16, 16});
   torch::Tensor features = net->EncoderFeatures(frames);

@@ -111,6 +111,55 @@ TEST(SubtaskCursorTest, AdvanceResetsTheRunOfLowScores) {
   EXPECT_EQ(cursor.failed_from(), 1);
 }
 
+TEST(SubtaskCursorTest, RewardSignalFailsOnTheCurrentSubtasksReward) {
+  CursorOptions options;
+  options.failure_thresholds = {0.5, 1.5};  // on f(v, z_k), not on s_k
+  options.failure_signal = FailureSignal::kReward;
+  options.failure_patience = 2;
+  ASSERT_TRUE(options.needs_signal_values());
+  SubtaskCursor cursor(2, options);
+  // Scores far below any similarity threshold do not matter: s_0 = 0.01.
+  EXPECT_EQ(cursor.Update({0.01, 0.0}, {1.0, -3.0}), 0);
+  EXPECT_FALSE(cursor.failed());
+  // Advance to 1; its reward 2.0 clears F_1 = 1.5 (subtask 0's 0.2 is not
+  // the one judged any more).
+  EXPECT_EQ(cursor.Update({0.1, 0.9}, {0.2, 2.0}), 1);
+  EXPECT_FALSE(cursor.failed());
+  // Two steps with f(v, z_1) below 1.5 while s_1 stays high: failed, dated
+  // at the first of them; a high reward of another subtask does not help.
+  EXPECT_EQ(cursor.Update({0.0, 0.9}, {5.0, 1.0}), 1);
+  EXPECT_FALSE(cursor.failed());
+  EXPECT_EQ(cursor.Update({0.0, 0.9}, {5.0, 1.4}), 1);
+  EXPECT_TRUE(cursor.failed());
+  EXPECT_EQ(cursor.failed_from(), 2);
+}
+
+TEST(SubtaskCursorTest, RewardSignalNeedsOneRewardPerSubtask) {
+  CursorOptions options;
+  options.failure_thresholds = {0.5, 0.5};
+  options.failure_signal = FailureSignal::kReward;
+  SubtaskCursor cursor(2, options);
+  EXPECT_DEATH(cursor.Update({0.5, 0.5}), "reward failure signal needs one value per subtask");
+  // Without failure thresholds the rewards are not needed.
+  options.failure_thresholds.clear();
+  EXPECT_FALSE(options.needs_signal_values());
+  SubtaskCursor silent(2, options);
+  EXPECT_EQ(silent.Update({0.1, 0.5}), 1);
+}
+
+TEST(FailureSignalTest, NamesRoundTrip) {
+  for (FailureSignal signal :
+       {FailureSignal::kSimilarity, FailureSignal::kReward, FailureSignal::kHead}) {
+    FailureSignal parsed = signal == FailureSignal::kReward ? FailureSignal::kSimilarity
+                                                            : FailureSignal::kReward;
+    ASSERT_TRUE(ParseFailureSignal(FailureSignalName(signal), &parsed));
+    EXPECT_EQ(parsed, signal);
+  }
+  FailureSignal unchanged = FailureSignal::kReward;
+  EXPECT_FALSE(ParseFailureSignal("Reward", &unchanged));
+  EXPECT_EQ(unchanged, FailureSignal::kReward);
+}
+
 TEST(SubtaskCursorTest, NoFailureThresholdsNeverFails) {
   SubtaskCursor cursor(2, CursorOptions{});
   for (int i = 0; i < 4; ++i) cursor.Update({-100.0, -200.0});

@@ -373,6 +373,92 @@ TEST_F(RewardModelTest, MonotonicSessionNeverGoesBackAndMatchesScoreEpisode) {
   EXPECT_GT(reached, 0) << "the trained model never advanced the cursor";
 }
 
+TEST_F(RewardModelTest, SubtaskRewardsAreTheRewardOfEverySubtask) {
+  auto model = LoadOrDie(TrainedModel());
+  auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
+  const std::vector<StepFrames> frames = EpisodeFrames(1, 14);
+  SessionOptions all;
+  all.subtask_rewards = true;
+  const auto with = ScoreOrDie(*model, frames, *subtasks, all);
+  const auto without = ScoreOrDie(*model, frames, *subtasks);
+  // f(v, z_j) alone: a subtask set of instruction j only.
+  std::vector<std::vector<StepScore>> alone;
+  for (const std::string& instruction : subtasks->instructions()) {
+    alone.push_back(ScoreOrDie(*model, frames, **model->MakeSubtasks({instruction})));
+  }
+  for (size_t t = 0; t < frames.size(); ++t) {
+    EXPECT_TRUE(without[t].subtask_rewards.empty());
+    ASSERT_EQ(with[t].subtask_rewards.size(), 3u);
+    EXPECT_NEAR(with[t].reward, with[t].subtask_rewards[static_cast<size_t>(with[t].subtask)], kTol);
+    // Asking for every subtask's reward does not change the scores.
+    EXPECT_EQ(with[t].reward, without[t].reward) << t;
+    EXPECT_EQ(with[t].subtask, without[t].subtask) << t;
+    EXPECT_EQ(with[t].score, without[t].score) << t;
+    for (size_t j = 0; j < 3; ++j) {
+      EXPECT_NEAR(with[t].subtask_rewards[j], alone[j][t].reward, kTol) << t << " subtask " << j;
+    }
+  }
+}
+
+TEST_F(RewardModelTest, RewardSignalCursorInSessionsEpisodesAndRelabelling) {
+  // The trained model with a reward failure rule: thresholds halfway between
+  // the smallest and largest reward each subtask takes on one episode, so
+  // that the cursor fails somewhere inside it.
+  auto trained = LoadOrDie(TrainedModel());
+  const std::vector<StepFrames> frames = EpisodeFrames(2, 16);
+  SessionOptions all;
+  all.subtask_rewards = true;
+  const auto probe = ScoreOrDie(*trained, frames, **trained->TaskSubtasks(testutil::kColourTask), all);
+  ModelManifest manifest = trained->manifest();
+  TaskInfo& task = manifest.tasks.front();
+  task.failure_signal = FailureSignal::kReward;
+  task.failure_patience = 2;
+  task.failure_thresholds.assign(3, 0.0);
+  for (size_t k = 0; k < 3; ++k) {
+    double lo = 1e9, hi = -1e9;
+    for (const StepScore& s : probe) {
+      lo = std::min(lo, s.subtask_rewards[k]);
+      hi = std::max(hi, s.subtask_rewards[k]);
+    }
+    task.failure_thresholds[k] = 0.5 * (lo + hi);
+  }
+  task.reward_percentiles = {{10.0, task.failure_thresholds}};
+  const std::string dir = (fs::path(FreshTempDir("reward_signal")) / "model").string();
+  RedsNet net = NetworkOf(*trained);
+  ASSERT_TRUE(SaveModel(net, manifest, dir).ok());
+
+  auto model = LoadOrDie(dir);
+  auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
+  EXPECT_EQ(subtasks->failure_signal(), FailureSignal::kReward);
+  EXPECT_EQ(subtasks->SignalThresholdsAt(FailureSignal::kReward, 10.0), task.failure_thresholds);
+  EXPECT_TRUE(subtasks->SignalThresholdsAt(FailureSignal::kReward, 25.0).empty());
+  const CursorOptions cursor = model->CursorOptionsFor(*subtasks);
+  EXPECT_TRUE(cursor.needs_signal_values());
+
+  SessionOptions monotonic;
+  monotonic.monotonic = true;
+  const auto expected = ScoreOrDie(*model, frames, *subtasks, monotonic);
+  auto session = StreamSession::Create(model, subtasks, monotonic);
+  std::vector<std::vector<double>> scores, rewards;
+  for (size_t t = 0; t < frames.size(); ++t) {
+    auto s = session->Step(frames[t]);
+    ASSERT_TRUE(s.ok()) << s.status();
+    ExpectClose(*s, expected[t], absl::StrCat("step ", t));
+    ASSERT_EQ(s->subtask_rewards.size(), 3u) << "the cursor needs every subtask's reward";
+    EXPECT_NEAR(s->reward, s->subtask_rewards[static_cast<size_t>(s->subtask)], kTol);
+    scores.push_back(s->score);
+    rewards.push_back(s->subtask_rewards);
+  }
+  EXPECT_TRUE(expected.back().failed) << "the halfway thresholds never fired";
+  // The relabelling cursor over the same scores and rewards agrees.
+  const RelabelResult relabel = RelabelScores(scores, cursor, rewards);
+  ASSERT_GE(relabel.failed_from, 0);
+  for (size_t t = 0; t < frames.size(); ++t) {
+    EXPECT_EQ(relabel.labels[t], expected[t].subtask) << t;
+    EXPECT_EQ(static_cast<int>(t) >= relabel.failed_from + 1, expected[t].failed) << t;
+  }
+}
+
 // ---------------------------------------------------------------------------
 // Subtask sets.
 

@@ -300,8 +300,103 @@ TEST_F(TrainerTest, BadOptionsAreInvalidArgumentAndWriteNothing) {
   arch = TinyArchitecture();
   arch.text_encoder = "torchscript";  // without its files
   expect_invalid(arch, QuickOptions(2), "text_encoder torchscript without paths");
+  t = QuickOptions(2);
+  t.failure_head_weight = -1;
+  expect_invalid(TinyArchitecture(), t, "failure_head_weight -1");
   expect_invalid(TinyArchitecture(16, {"front", "wrist"}), QuickOptions(2), "camera the data lacks");
   expect_invalid(TinyArchitecture(32), QuickOptions(2), "frame size 32 on 16x16 data");
+}
+
+// Experts and failing rollouts of the colour task (a failure phase paints
+// the frame grey from step 10 on).
+std::string WriteFailureData(const std::string& name, uint64_t seed) {
+  ColourDataOptions o;
+  o.episodes = 8;
+  o.steps = 20;
+  o.seed = seed;
+  const std::string dir = WriteData(name, o);
+  o.episodes = 6;
+  o.source = EpisodeSource::kRollout;
+  o.failed_from = 10;
+  o.seed = seed + 1;
+  CHECK(testutil::WriteColourDataset(dir, o).ok());
+  return dir;
+}
+
+TEST(TrainerFailureHeadTest, LearnsTheFailurePhasesAndTheCursorReadsIt) {
+  auto data = OpenOrDie(WriteFailureData("failure_head", 3));
+  ArchitectureOptions arch = TinyArchitecture();
+  arch.failure_head = true;
+  TrainOptions t = QuickOptions(80);
+  t.val_fraction = 0.3;
+  t.failure_contrastive = "off";
+  InferenceOptions inference;
+  inference.failure_signal = "head";
+  const std::string out = OutDir("failure_head_model");
+  auto result = Train(*data, arch, t, inference, out, nullptr);
+  ASSERT_TRUE(result.ok()) << result.status();
+  auto manifest = ReadModelManifest(out);
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  const TaskInfo& task = manifest->tasks[0];
+  EXPECT_EQ(task.failure_signal, FailureSignal::kHead);
+  // The thresholds are the head table's row at the chosen percentile.
+  std::vector<double> row;
+  for (const auto& [q, values] : task.head_percentiles) {
+    if (q == task.failure_percentile) row = values;
+  }
+  EXPECT_FALSE(row.empty());
+  EXPECT_EQ(task.failure_thresholds, row);
+  // On held-out failing rollouts the head's logit for the labelled subtask
+  // is higher in the failure phase than before it, and the cursor (reading
+  // the head) fails every one of them, inside the failure phase.
+  auto held_out = OpenOrDie(WriteFailureData("failure_head_eval", 50));
+  auto model = testutil::LoadOrDie(out);
+  ASSERT_TRUE(model->has_failure_head());
+  double before = 0, after = 0;
+  int n_before = 0, n_after = 0;
+  for (int i = 0; i < held_out->num_episodes(); ++i) {
+    const Episode& episode = held_out->episode(i);
+    const EpisodeInfo& info = episode.info();
+    auto scores = ScoreDatasetEpisode(*model, episode, /*monotonic=*/true);
+    ASSERT_TRUE(scores.ok()) << scores.status();
+    for (int s = 0; s < info.num_steps; ++s) {
+      const StepScore& step = (*scores)[static_cast<size_t>(s)];
+      ASSERT_EQ(step.failure_logits.size(), 3u);
+      const double logit = step.failure_logits[static_cast<size_t>(info.labels[static_cast<size_t>(s)])];
+      (info.failed_at(s) ? after : before) += logit;
+      (info.failed_at(s) ? n_after : n_before) += 1;
+    }
+    if (info.failed_from >= 0) {
+      EXPECT_TRUE(scores->back().failed) << "rollout " << i;
+    } else {
+      EXPECT_FALSE(scores->back().failed) << "expert " << i;
+    }
+  }
+  EXPECT_GT(after / n_after, before / n_before + 2.0);
+}
+
+TEST(TrainerFailureHeadTest, TheHeadSignalNeedsAFailureHead) {
+  auto data = OpenOrDie(WriteFailureData("no_failure_head", 3));
+  InferenceOptions inference;
+  inference.failure_signal = "head";
+  const std::string out = OutDir("no_failure_head_model");
+  auto result = Train(*data, TinyArchitecture(), QuickOptions(2), inference, out, nullptr);
+  EXPECT_EQ(result.status().code(), absl::StatusCode::kInvalidArgument) << result.status();
+  EXPECT_FALSE(fs::exists(out));
+  // A trained model without the head cannot be recalibrated onto it either.
+  ASSERT_TRUE(Train(*data, TinyArchitecture(), QuickOptions(2), InferenceOptions(), out, nullptr).ok());
+  EXPECT_EQ(Recalibrate(*data, out, inference, OutDir("no_failure_head_again")).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  // Nor can a manifest claim it.
+  auto manifest = ReadModelManifest(out);
+  ASSERT_TRUE(manifest.ok());
+  nlohmann::json json = ManifestToJson(*manifest);
+  json["tasks"][0]["failure_signal"] = "head";
+  EXPECT_EQ(ManifestFromJson(json).status().code(), absl::StatusCode::kInvalidArgument);
+  json["tasks"][0]["failure_signal"] = "Head";
+  EXPECT_EQ(ManifestFromJson(json).status().code(), absl::StatusCode::kInvalidArgument);
+  json["tasks"][0]["failure_signal"] = "reward";
+  EXPECT_TRUE(ManifestFromJson(json).ok());
 }
 
 TEST(TrainerDataTest, EmptyDatasetIsInvalidArgument) {

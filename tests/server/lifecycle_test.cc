@@ -17,6 +17,7 @@
 #include "client/reward_client.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "model/artefact.h"
 #include "model/dataset.h"
 #include "model/evaluation.h"
 #include "model/reward_model.h"
@@ -385,6 +386,35 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
   ASSERT_TRUE(jobs.ok());
   ASSERT_EQ(jobs->jobs_size(), 5);
   for (const v1::Job& j : jobs->jobs()) EXPECT_EQ(j.state(), v1::JOB_STATE_SUCCEEDED);
+}
+
+TEST_F(LifecycleTest, TrainsAFailureHeadWhoseSignalTheVersionKeeps) {
+  ASSERT_TRUE(Upload("demos", 4, 2).ok());
+  v1::TrainRequest r = TrainRequest("synth", {"demos"}, 6);
+  r.mutable_options()->set_failure_head(true);
+  r.mutable_options()->set_failure_signal("head");
+  r.mutable_options()->set_failure_contrastive("off");
+  auto job = lifecycle_->Train(r);
+  ASSERT_TRUE(job.ok()) << job.status();
+  auto done = lifecycle_->WatchJob(job->id());
+  ASSERT_TRUE(done.ok()) << done.status();
+  ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
+  auto manifest = ReadModelManifest(base_ + "/models/synth/1");
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  EXPECT_TRUE(manifest->architecture.failure_head);
+  EXPECT_EQ(manifest->inference.failure_signal, "head");
+  EXPECT_EQ(manifest->training.value("failure_contrastive", ""), "off");
+  for (const TaskInfo& task : manifest->tasks) EXPECT_EQ(task.failure_signal, FailureSignal::kHead);
+  // The head signal without a head, or an unknown signal: refused on request.
+  v1::TrainRequest headless = TrainRequest("synth", {"demos"}, 6);
+  headless.mutable_options()->set_failure_signal("head");
+  EXPECT_EQ(lifecycle_->Train(headless).status().code(), absl::StatusCode::kInvalidArgument);
+  v1::TrainRequest unknown = TrainRequest("synth", {"demos"}, 6);
+  unknown.mutable_options()->set_failure_signal("vibes");
+  EXPECT_EQ(lifecycle_->Train(unknown).status().code(), absl::StatusCode::kInvalidArgument);
+  v1::TrainRequest contrastive = TrainRequest("synth", {"demos"}, 6);
+  contrastive.mutable_options()->set_failure_contrastive("both");
+  EXPECT_EQ(lifecycle_->Train(contrastive).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
 TEST_F(LifecycleTest, ACancelledJobAndAJobWithBadOptionsPublishNothing) {
