@@ -122,7 +122,7 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
     if (HasFailures(judge)) {
       const std::vector<double> advance = ScoreThresholds(fit, m, out.advance_percentile);
       int best_alarms = std::numeric_limits<int>::max();
-      double best_f1 = -1.0;
+      double best_f1 = -1.0, best_fit_f1 = -1.0;
       for (FailureSignal signal : options.failure_signals) {
         for (double f : options.failure_grid) {
           const std::vector<double> failure = ScoreThresholds(fit, m, f, signal);
@@ -134,11 +134,17 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
             cursor.failure_signal = signal;
             int alarms = 0;
             const double f1 = DetectFailures(judge, cursor, &alarms).f1();
-            // Alarms on the fit experts too, unless they are the judge set.
-            if (&judge != &fit) DetectFailures(fit, cursor, &alarms);
-            if (alarms < best_alarms || (alarms == best_alarms && f1 > best_f1)) {
+            // Alarms on the fit experts too, unless they are the judge set;
+            // the fit rollouts' F1 breaks ties of the judge's (a selection
+            // split of a few episodes often holds one failure, which no
+            // rule may catch without an alarm).
+            double fit_f1 = f1;
+            if (&judge != &fit) fit_f1 = DetectFailures(fit, cursor, &alarms).f1();
+            if (alarms < best_alarms || (alarms == best_alarms && f1 > best_f1) ||
+                (alarms == best_alarms && f1 == best_f1 && fit_f1 > best_fit_f1)) {
               best_alarms = alarms;
               best_f1 = f1;
+              best_fit_f1 = fit_f1;
               out.failure_percentile = f;
               out.failure_patience = patience;
               out.failure_signal = signal;

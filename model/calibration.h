@@ -11,7 +11,9 @@
 // advance percentile that makes the monotonic cursor follow the expert
 // labels best, then the failure percentile and patience that raise a false
 // alarm on the fewest expert episodes (select and fit) and, among those,
-// detect the labelled failures best (per-frame F1 of "in failure"). The
+// detect the labelled failures best (per-frame F1 of "in failure" on the
+// select episodes, ties broken by the F1 on the fit episodes' labelled
+// rollouts; thresholds come from the fit experts only). The
 // failure signal (similarity or reward) is chosen with them when more than
 // one is offered; ties keep the earlier one of the list.
 #ifndef REDS_MODEL_CALIBRATION_H_

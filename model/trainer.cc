@@ -781,9 +781,13 @@ class Trainer {
     for (TaskInfo& task : manifest->tasks) {
       const int m = static_cast<int>(task.instructions.size());
       std::vector<ScoredEpisode> fit, select;
+      // Every training episode of the task: the experts set thresholds, the
+      // labelled rollouts break ties of the failure rule (calibration.h).
       for (const EpisodeEntry& e : train_episodes_) {
         const EpisodeInfo& info = e.episode->info();
-        if (info.task != task.name || info.source != EpisodeSource::kExpert) continue;
+        const bool labelled = std::any_of(info.labels.begin(), info.labels.end(),
+                                          [](int l) { return l >= 0; });
+        if (info.task != task.name || !labelled) continue;
         ASSIGN_OR_RETURN(ScoredEpisode scored, ScoreForCalibration(*model, *e.episode));
         fit.push_back(std::move(scored));
       }
@@ -809,14 +813,18 @@ class Trainer {
       task.reward_offset = norm.offset;
       task.reward_scale = norm.scale;
       double task_max = -std::numeric_limits<double>::infinity();
+      int fit_experts = 0;
       for (const ScoredEpisode& e : fit) {
+        if (!e.expert) continue;
+        ++fit_experts;
         for (double r : e.rewards) task_max = std::max(task_max, r);
       }
       task.max_expert_reward = std::isfinite(task_max) ? task_max : 0.0;
       int select_failed = 0;
       for (const ScoredEpisode& e : select) select_failed += e.failed_from >= 0 ? 1 : 0;
       auto finite_or_null = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
-      report[task.name] = {{"fit_expert_episodes", fit.size()},
+      report[task.name] = {{"fit_expert_episodes", fit_experts},
+                           {"fit_rollouts", fit.size() - static_cast<size_t>(fit_experts)},
                            {"select_episodes", select.size()},
                            {"select_failed_episodes", select_failed},
                            {"advance_percentile", cal.advance_percentile},

@@ -194,6 +194,26 @@ TEST(ScoreThresholdsTest, RewardSignalUsesTheLabelledSubtasksReward) {
   EXPECT_EQ(ScoreThresholds({e}, 2, 50.0, FailureSignal::kReward), (std::vector<double>{0.0, 0.0}));
 }
 
+TEST(CalibrateCursorTest, FitRolloutsBreakTiesWhenNoRuleSeesTheSelectFailure) {
+  // The selection split's only failure looks exactly like an expert, so
+  // every rule that raises no alarm scores F1 0 on it. A training rollout
+  // fails softly from step 15 (s_0 at 0.56: below the experts' 25th
+  // percentile of s_0, above their 10th); only a threshold at the 25th
+  // percentile with a patience the experts' own dip (5 steps below it)
+  // does not reach catches it.
+  ScoredEpisode invisible = Expert(40, 20);
+  invisible.expert = false;
+  invisible.failed_from = 25;
+  ScoredEpisode soft = Failing(40, 15);
+  for (size_t t = 15; t < soft.scores.size(); ++t) soft.scores[t] = {0.56, 0.2};
+  const std::vector<ScoredEpisode> fit = {Expert(40, 20), Expert(40, 20), soft};
+  const std::vector<ScoredEpisode> select = {Expert(40, 20), invisible};
+  const CursorCalibration cal = CalibrateCursor(fit, select, 2, CursorCalibrationOptions());
+  EXPECT_EQ(cal.failure_f1, 0.0);
+  EXPECT_EQ(RelabelScores(fit[0].scores, cal.cursor).failed_from, -1);
+  EXPECT_EQ(RelabelScores(soft.scores, cal.cursor).failed_from, 15);
+}
+
 TEST(CalibrateCursorTest, ThePapersRuleFailsExperts) {
   // 75 / 75 / 1: a quarter of every expert subtask is below its threshold,
   // so the first low step fails the expert.
