@@ -13,9 +13,9 @@
 // alarm on the fewest expert episodes (select and fit) and, among those,
 // detect the labelled failures best (per-frame F1 of "in failure" on the
 // select episodes, ties broken by the F1 on the fit episodes' labelled
-// rollouts; thresholds come from the fit experts only). The
-// failure signal (similarity or reward) is chosen with them when more than
-// one is offered; ties keep the earlier one of the list.
+// rollouts; thresholds come from the fit experts only). The failure signal
+// (similarity, reward, head) is chosen with them when more than one is
+// offered; ties keep the earlier one of the list.
 #ifndef REDS_MODEL_CALIBRATION_H_
 #define REDS_MODEL_CALIBRATION_H_
 
@@ -75,8 +75,9 @@ const std::vector<std::vector<double>>& SignalValues(const ScoredEpisode& episod
                                                      FailureSignal signal);
 
 // Thresholds of subtask k at percentile q of s_k (or of the signal's value
-// for subtask k: f(v, z_k), minus the failure logit) over the expert frames labelled k (not in a failure
-// phase) of `episodes`; 0 where no frame has that label. `num_subtasks` = m.
+// for subtask k: f(v, z_k), minus the failure logit) over the expert frames
+// labelled k (not in a failure phase) of `episodes`; 0 where no frame has
+// that label. `num_subtasks` = m.
 std::vector<double> ScoreThresholds(const std::vector<ScoredEpisode>& episodes, int num_subtasks,
                                     double percentile,
                                     FailureSignal signal = FailureSignal::kSimilarity);
