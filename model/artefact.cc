@@ -11,6 +11,36 @@
 namespace reds {
 namespace fs = std::filesystem;
 
+// Declared in reward_model.h; defined here, in the LibTorch-free core
+// library, beside the manifest code that uses them.
+const char* PercentileTableKey(FailureSignal signal) {
+  switch (signal) {
+    case FailureSignal::kReward:
+      return "reward_percentiles";
+    case FailureSignal::kHead:
+      return "head_percentiles";
+    case FailureSignal::kSimilarity:
+      break;
+  }
+  return "score_percentiles";
+}
+
+TaskInfo::PercentileTable& TaskInfo::percentiles(FailureSignal signal) {
+  switch (signal) {
+    case FailureSignal::kReward:
+      return reward_percentiles;
+    case FailureSignal::kHead:
+      return head_percentiles;
+    case FailureSignal::kSimilarity:
+      break;
+  }
+  return score_percentiles;
+}
+
+const TaskInfo::PercentileTable& TaskInfo::percentiles(FailureSignal signal) const {
+  return const_cast<TaskInfo*>(this)->percentiles(signal);
+}
+
 namespace {
 
 constexpr char kFormatName[] = "reds-model";

@@ -536,34 +536,6 @@ class RewardModelImpl : public RewardModel {
   std::vector<std::pair<std::string, std::shared_ptr<SubtasksImpl>>> task_subtasks_;
 };
 
-const char* PercentileTableKey(FailureSignal signal) {
-  switch (signal) {
-    case FailureSignal::kReward:
-      return "reward_percentiles";
-    case FailureSignal::kHead:
-      return "head_percentiles";
-    case FailureSignal::kSimilarity:
-      break;
-  }
-  return "score_percentiles";
-}
-
-TaskInfo::PercentileTable& TaskInfo::percentiles(FailureSignal signal) {
-  switch (signal) {
-    case FailureSignal::kReward:
-      return reward_percentiles;
-    case FailureSignal::kHead:
-      return head_percentiles;
-    case FailureSignal::kSimilarity:
-      break;
-  }
-  return score_percentiles;
-}
-
-const TaskInfo::PercentileTable& TaskInfo::percentiles(FailureSignal signal) const {
-  return const_cast<TaskInfo*>(this)->percentiles(signal);
-}
-
 std::vector<double> FailureSignalValues(const StepScore& step, FailureSignal signal) {
   switch (signal) {
     case FailureSignal::kReward:
