@@ -338,15 +338,14 @@ RedsNetImpl::RedsNetImpl(const ArchitectureOptions& options,
       "adapter_mlp",
       torch::nn::Sequential(torch::nn::Linear(options_.text_dim, options_.adapter_hidden),
                             torch::nn::ReLU(), torch::nn::Linear(options_.adapter_hidden, d)));
-  head_ = register_module(
-      "head", torch::nn::Sequential(torch::nn::Linear(k * c * d + d, options_.head_hidden),
-                                    torch::nn::ReLU(), torch::nn::Linear(options_.head_hidden, 1)));
-  if (options_.failure_head) {
-    failure_head_ = register_module(
-        "failure_head",
-        torch::nn::Sequential(torch::nn::Linear(k * c * d + d, options_.head_hidden),
-                              torch::nn::ReLU(), torch::nn::Linear(options_.head_hidden, 1)));
-  }
+  // The reward head (and the failure head, of the same shape): a 2-layer MLP
+  // on concat(the window's outputs flattened, z) -> one scalar.
+  auto two_layer_head = [&] {
+    return torch::nn::Sequential(torch::nn::Linear(k * c * d + d, options_.head_hidden),
+                                 torch::nn::ReLU(), torch::nn::Linear(options_.head_hidden, 1));
+  };
+  head_ = register_module("head", two_layer_head());
+  if (options_.failure_head) failure_head_ = register_module("failure_head", two_layer_head());
 }
 
 torch::Tensor RedsNetImpl::EncodeFrames(const torch::Tensor& frames) {
@@ -425,8 +424,7 @@ torch::Tensor RedsNetImpl::Reward(const torch::Tensor& temporal, const torch::Te
 
 torch::Tensor RedsNetImpl::FailureLogit(const torch::Tensor& temporal, const torch::Tensor& z) {
   TORCH_CHECK(failure_head_, "this network has no failure head");
-  torch::Tensor input = torch::cat({temporal.flatten(1), z}, 1);
-  return failure_head_->forward(input).squeeze(1);
+  return failure_head_->forward(torch::cat({temporal.flatten(1), z}, 1)).squeeze(1);
 }
 
 torch::Tensor RedsNetImpl::Similarity(const torch::Tensor& v, const torch::Tensor& z) {

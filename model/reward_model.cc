@@ -52,36 +52,33 @@ double MsSince(std::chrono::steady_clock::time_point start) {
 
 class SubtasksImpl : public Subtasks {
  public:
-  SubtasksImpl(std::vector<std::string> instructions, torch::Tensor z)
-      : instructions_(std::move(instructions)), z_(std::move(z)) {}
+  // `task`: what the model knows of the task these instructions belong to
+  // (thresholds, percentile tables, normalisation); its name and
+  // instructions are not read.
+  SubtasksImpl(std::vector<std::string> instructions, torch::Tensor z, TaskInfo task)
+      : instructions_(std::move(instructions)), z_(std::move(z)), task_(std::move(task)) {
+    if (!(task_.reward_scale > 0)) task_.reward_scale = 1.0;
+  }
   const std::vector<std::string>& instructions() const override { return instructions_; }
-  const std::vector<double>& advance_thresholds() const override { return advance_; }
-  const std::vector<double>& failure_thresholds() const override { return failure_; }
-  double max_expert_reward() const override { return max_reward_; }
-  double reward_offset() const override { return offset_; }
-  double reward_scale() const override { return scale_; }
-  int failure_patience() const override { return patience_; }
-  FailureSignal failure_signal() const override { return signal_; }
+  const std::vector<double>& advance_thresholds() const override { return task_.advance_thresholds; }
+  const std::vector<double>& failure_thresholds() const override { return task_.failure_thresholds; }
+  double max_expert_reward() const override { return task_.max_expert_reward; }
+  double reward_offset() const override { return task_.reward_offset; }
+  double reward_scale() const override { return task_.reward_scale; }
+  int failure_patience() const override { return task_.failure_patience; }
+  FailureSignal failure_signal() const override { return task_.failure_signal; }
   std::vector<double> SignalThresholdsAt(FailureSignal signal, double percentile) const override {
-    for (const auto& [q, values] : tables_.percentiles(signal)) {
+    for (const auto& [q, values] : task_.percentiles(signal)) {
       if (std::abs(q - percentile) < 1e-9) return values;
     }
     return {};
   }
   const torch::Tensor& z() const { return z_; }  // (m, D)
 
-  std::vector<double> advance_;
-  std::vector<double> failure_;
-  TaskInfo tables_;  // the percentile tables only
-  FailureSignal signal_ = FailureSignal::kSimilarity;
-  double max_reward_ = 1.0;
-  double offset_ = 0.0;
-  double scale_ = 1.0;
-  int patience_ = 0;
-
  private:
   std::vector<std::string> instructions_;
   torch::Tensor z_;
+  TaskInfo task_;
 };
 
 }  // namespace
@@ -111,17 +108,7 @@ class RewardModelImpl : public RewardModel {
       : net_(std::move(net)), manifest_(std::move(manifest)), fast_(std::move(fast)) {
     net_->eval();
     for (const TaskInfo& task : manifest_.tasks) {
-      auto subtasks = BuildSubtasks(task.instructions);
-      subtasks->advance_ = task.advance_thresholds;
-      subtasks->failure_ = task.failure_thresholds;
-      subtasks->max_reward_ = task.max_expert_reward;
-      subtasks->offset_ = task.reward_offset;
-      subtasks->scale_ = task.reward_scale > 0 ? task.reward_scale : 1.0;
-      subtasks->patience_ = task.failure_patience;
-      for (FailureSignal signal : kFailureSignals) {
-        subtasks->tables_.percentiles(signal) = task.percentiles(signal);
-      }
-      subtasks->signal_ = task.failure_signal;
+      auto subtasks = BuildSubtasks(task.instructions, task);
       task_subtasks_.emplace_back(task.name, std::move(subtasks));
     }
   }
@@ -151,11 +138,12 @@ class RewardModelImpl : public RewardModel {
       if (subtasks->instructions() == instructions) return subtasks;
     }
     try {
-      std::shared_ptr<SubtasksImpl> subtasks = BuildSubtasks(instructions);
-      subtasks->max_reward_ = manifest_.max_expert_reward;
-      subtasks->offset_ = manifest_.reward_offset;
-      subtasks->scale_ = manifest_.reward_scale > 0 ? manifest_.reward_scale : 1.0;
-      return std::shared_ptr<const Subtasks>(std::move(subtasks));
+      // Not a training task: no thresholds, the normalisation over all tasks.
+      TaskInfo unseen;
+      unseen.max_expert_reward = manifest_.max_expert_reward;
+      unseen.reward_offset = manifest_.reward_offset;
+      unseen.reward_scale = manifest_.reward_scale;
+      return std::shared_ptr<const Subtasks>(BuildSubtasks(instructions, std::move(unseen)));
     } catch (const c10::Error& e) {
       return absl::InternalError(absl::StrCat("subtask embedding failed: ", e.what_without_backtrace()));
     } catch (const std::exception& e) {
@@ -446,11 +434,12 @@ class RewardModelImpl : public RewardModel {
     return error;
   }
 
-  std::shared_ptr<SubtasksImpl> BuildSubtasks(const std::vector<std::string>& instructions) const {
+  std::shared_ptr<SubtasksImpl> BuildSubtasks(const std::vector<std::string>& instructions,
+                                              TaskInfo task) const {
     torch::InferenceMode guard;
     torch::Tensor text = net_->TextFeatures(instructions);
     torch::Tensor z = net_->SubtaskEmbeddings(text).contiguous();  // (m, D)
-    return std::make_shared<SubtasksImpl>(instructions, z);
+    return std::make_shared<SubtasksImpl>(instructions, z, std::move(task));
   }
 
   // The reward head on temporal outputs (B, L, D) and embeddings (B, D).

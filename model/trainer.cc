@@ -426,8 +426,6 @@ class Trainer {
     return result;
   }
 
-  // Loads `model_dir`, rebuilds its training/validation split of `data`
-  // (same seed and fraction) and calibrates anew with inference_.
   // The "head" failure signal needs a network with a failure head.
   absl::Status CheckFailureSignal() const {
     if (inference_.failure_signal == "head" && !arch_.failure_head) {
@@ -437,6 +435,8 @@ class Trainer {
     return absl::OkStatus();
   }
 
+  // Loads `model_dir`, rebuilds its training/validation split of `data`
+  // (same seed and fraction) and calibrates anew with inference_.
   absl::StatusOr<nlohmann::json> Recalibrate(const std::string& model_dir, const std::string& out_dir) {
     SetThreads();
     ModelManifest manifest;
