@@ -36,6 +36,7 @@ add_library(reds_model
   fast_forward.cc
   fast_kernels.cc
   evaluation.cc
+  feature_cache.cc
 )
 # The packed inference kernels; called only after a runtime CPU check
 # (FastForwardSupported), so the rest of the library stays portable.

@@ -357,6 +357,14 @@ torch::Tensor RedsNetImpl::ProjectFeatures(const torch::Tensor& features) {
 }
 
 torch::Tensor RedsNetImpl::EncoderFeatures(const torch::Tensor& frames) {
+  if (feature_cache_ != nullptr && encoder_->frozen()) {
+    return feature_cache_->Features(
+        frames, [this](const torch::Tensor& x) { return ComputeEncoderFeatures(x); });
+  }
+  return ComputeEncoderFeatures(frames);
+}
+
+torch::Tensor RedsNetImpl::ComputeEncoderFeatures(const torch::Tensor& frames) {
   torch::Tensor tokens;  // (N, T, W)
   if (encoder_->frozen()) {
     torch::NoGradGuard no_grad;

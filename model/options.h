@@ -118,12 +118,18 @@ struct TrainOptions {
   double color_jitter = 0.1;             // brightness/contrast/saturation range
   bool tube_augmentation = false;        // same augmentation for a whole window
   // A frozen (pre-trained TorchScript) encoder: each distinct frame's encoder
-  // features are computed once per training run and kept in memory, up to
-  // this many MiB (frames past it are encoded at every use); 0 = off. The
-  // encoder then sees frames without shift or colour jitter (augmenting
-  // would need a fresh encoder pass per draw, docs/ENCODERS.md); the trained
-  // parts still see every window's frames as sampled.
+  // features are computed once per training run (steps, validation and
+  // calibration alike) and kept in memory, up to this many MiB; 0 = no
+  // memory layer. The encoder then sees frames without shift or colour
+  // jitter (augmenting would need a fresh encoder pass per draw,
+  // docs/ENCODERS.md); the trained parts still see every window's frames as
+  // sampled.
   int frozen_feature_cache_mb = 4096;
+  // And on disk, in this folder (shared by runs; "" = memory only): frames
+  // past the memory budget are read back from it, and a later run with the
+  // same encoder file, input size, normalisation and pooling encodes none of
+  // the frames it has seen (any dataset: features are keyed by the pixels).
+  std::string frozen_feature_cache_dir;
 
   // Validation and early stopping.
   double val_fraction = 0.1;             // of episodes, at least one if > 0

@@ -19,6 +19,7 @@
 #include "model/evaluation.h"
 #include "model/artefact.h"
 #include "model/calibration.h"
+#include "model/internal/feature_cache.h"
 #include "model/internal/losses.h"
 #include "model/internal/sampling.h"
 #include "model/internal/model_io.h"
@@ -56,49 +57,15 @@ std::string NowIso8601() {
   return buf;
 }
 
-// Encoder features of frames a frozen encoder has seen, kept for the rest of
-// a training run: (episode, camera, step) -> (in) row, within a byte budget.
-class FrozenFeatureCache {
- public:
-  explicit FrozenFeatureCache(int64_t budget_bytes) : budget_(budget_bytes) {}
-
-  static uint64_t Key(int episode, int camera, int step) {
-    return (static_cast<uint64_t>(episode) << 44) | (static_cast<uint64_t>(camera) << 40) |
-           (static_cast<uint64_t>(step) << 20);
-  }
-  const torch::Tensor* Find(uint64_t key) const {
-    auto it = rows_.find(key);
-    return it == rows_.end() ? nullptr : &it->second;
-  }
-  // Keeps a copy of `row` if the budget allows.
-  void Insert(uint64_t key, const torch::Tensor& row) {
-    const int64_t bytes = row.numel() * static_cast<int64_t>(row.element_size());
-    if (bytes_ + bytes > budget_) {
-      full_ = true;
-      return;
-    }
-    rows_.emplace(key, row.clone());
-    bytes_ += bytes;
-  }
-  int64_t bytes() const { return bytes_; }
-  int64_t frames() const { return static_cast<int64_t>(rows_.size()); }
-  bool full() const { return full_; }
-
- private:
-  int64_t budget_;
-  int64_t bytes_ = 0;
-  bool full_ = false;
-  std::unordered_map<uint64_t, torch::Tensor> rows_;
-};
-
 // Collects the windows of one training step, encodes each distinct frame
 // instance once and hands back the windows' frame tokens.
 class WindowBatch {
  public:
-  // `cache`: a frozen encoder's feature cache, or null (encode every frame).
+  // `cached`: the network's frozen encoder has a feature cache, so frames
+  // reach it unaugmented (an augmented frame would be a new one each draw).
   WindowBatch(const std::vector<EpisodeEntry>& episodes, const ArchitectureOptions& arch,
-              const TrainOptions& train, std::mt19937_64* rng, FrozenFeatureCache* cache = nullptr)
-      : episodes_(episodes), arch_(arch), train_(train), rng_(rng), cache_(cache) {}
+              const TrainOptions& train, std::mt19937_64* rng, bool cached = false)
+      : episodes_(episodes), arch_(arch), train_(train), rng_(rng), cached_(cached) {}
 
   // Adds a window; returns its index.
   int Add(const Sample& sample) {
@@ -110,7 +77,8 @@ class WindowBatch {
     for (int j = 0; j < arch_.window; ++j) {
       const int step = std::max(0, sample.step - (arch_.window - 1) + j);
       for (size_t c = 0; c < arch_.cameras.size(); ++c) {
-        const uint64_t key = FrozenFeatureCache::Key(sample.episode, static_cast<int>(c), step) |
+        const uint64_t key = (static_cast<uint64_t>(sample.episode) << 44) |
+                             (static_cast<uint64_t>(c) << 40) | (static_cast<uint64_t>(step) << 20) |
                              static_cast<uint64_t>(group + 1);
         auto it = frame_index_.find(key);
         if (it == frame_index_.end()) {
@@ -130,22 +98,17 @@ class WindowBatch {
   // Returns (W, K, C, D) tokens and fills (W, K) padding flags; adds the
   // time spent loading and augmenting frames to *data_ms.
   absl::StatusOr<torch::Tensor> Encode(RedsNet& net, torch::Tensor* pad, double* data_ms) {
-    torch::Tensor tokens;  // (N, D)
-    if (cache_ != nullptr) {
-      ASSIGN_OR_RETURN(tokens, EncodeCached(net, data_ms));
-    } else {
-      const auto start = std::chrono::steady_clock::now();
-      std::vector<cv::Mat> images;
-      images.reserve(frames_.size());
-      for (const FrameRef& f : frames_) {
-        ASSIGN_OR_RETURN(cv::Mat m, LoadFrame(f));
-        images.push_back(std::move(m));
-      }
-      Augment(&images);
-      torch::Tensor pixels = FramesToTensor(images);                 // (N, 3, S, S)
-      *data_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
-      tokens = net->EncodeFrames(pixels);
+    const auto start = std::chrono::steady_clock::now();
+    std::vector<cv::Mat> images;
+    images.reserve(frames_.size());
+    for (const FrameRef& f : frames_) {
+      ASSIGN_OR_RETURN(cv::Mat m, LoadFrame(f));
+      images.push_back(std::move(m));
     }
+    if (!cached_) Augment(&images);
+    torch::Tensor pixels = FramesToTensor(images);                   // (N, 3, S, S)
+    *data_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+    torch::Tensor tokens = net->EncodeFrames(pixels);                // (N, D)
     const int64_t w = size(), k = arch_.window, c = static_cast<int64_t>(arch_.cameras.size());
     torch::Tensor index = torch::tensor(index_, torch::kInt64);
     *pad = torch::zeros({w, k}, torch::kBool);
@@ -164,35 +127,6 @@ class WindowBatch {
   absl::StatusOr<cv::Mat> LoadFrame(const FrameRef& f) const {
     const EpisodeEntry& e = episodes_[static_cast<size_t>(f.episode)];
     return e.episode->LoadFrame(e.camera_index[static_cast<size_t>(f.camera)], f.step);
-  }
-
-  // Frozen encoder: features from the cache, the frames it lacks encoded
-  // (unaugmented) once and added; then the trained projection.
-  absl::StatusOr<torch::Tensor> EncodeCached(RedsNet& net, double* data_ms) {
-    const auto start = std::chrono::steady_clock::now();
-    std::vector<torch::Tensor> rows(frames_.size());
-    std::vector<size_t> missing;
-    std::vector<cv::Mat> images;
-    for (size_t i = 0; i < frames_.size(); ++i) {
-      const FrameRef& f = frames_[i];
-      if (const torch::Tensor* row = cache_->Find(FrozenFeatureCache::Key(f.episode, f.camera, f.step))) {
-        rows[i] = *row;
-        continue;
-      }
-      missing.push_back(i);
-      ASSIGN_OR_RETURN(cv::Mat m, LoadFrame(f));
-      images.push_back(std::move(m));
-    }
-    *data_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
-    if (!missing.empty()) {
-      torch::Tensor features = net->EncoderFeatures(FramesToTensor(images));  // (n, in), no grad
-      for (size_t j = 0; j < missing.size(); ++j) {
-        const FrameRef& f = frames_[missing[j]];
-        rows[missing[j]] = features[static_cast<int64_t>(j)];
-        cache_->Insert(FrozenFeatureCache::Key(f.episode, f.camera, f.step), rows[missing[j]]);
-      }
-    }
-    return net->ProjectFeatures(torch::stack(rows));
   }
 
   // Random shift (replicate-pad, then crop back) and colour jitter
@@ -243,7 +177,7 @@ class WindowBatch {
   const ArchitectureOptions& arch_;
   const TrainOptions& train_;
   std::mt19937_64* rng_;
-  FrozenFeatureCache* cache_;
+  bool cached_;
   std::vector<Sample> windows_;
   std::vector<FrameRef> frames_;
   std::unordered_map<uint64_t, int> frame_index_;
@@ -306,11 +240,7 @@ class Trainer {
     }
     RETURN_IF_ERROR(IndexData());
     net_->train();
-    if (net_->encoder().frozen() && train_.frozen_feature_cache_mb > 0) {
-      feature_cache_ = std::make_unique<FrozenFeatureCache>(int64_t{train_.frozen_feature_cache_mb} << 20);
-      LOG(INFO) << "frozen encoder: each frame is encoded once and its features kept in memory (up to "
-                << train_.frozen_feature_cache_mb << " MiB; no shift or colour jitter before the encoder)";
-    }
+    RETURN_IF_ERROR(AttachFeatureCache());
 
     std::vector<torch::Tensor> params = net_->TrainableParameters();
     torch::optim::AdamW optimizer(
@@ -405,11 +335,6 @@ class Trainer {
       info.instructions = task.instructions;
       manifest.tasks.push_back(info);
     }
-    if (feature_cache_ != nullptr) {
-      LOG(INFO) << "frozen-encoder feature cache: " << feature_cache_->frames() << " frames, "
-                << (feature_cache_->bytes() >> 20) << " MiB"
-                << (feature_cache_->full() ? " (budget reached: later frames were encoded at every use)" : "");
-    }
     RETURN_IF_ERROR(Calibrate(&manifest));
     if (!val_.empty()) {
       ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, MakeRewardModel(net_, manifest));
@@ -422,8 +347,50 @@ class Trainer {
       manifest.metrics = {{"validation", metrics}};
       result.metrics = manifest.metrics;
     }
+    DetachFeatureCache();
     RETURN_IF_ERROR(SaveModel(net_, manifest, out_dir));
     return result;
+  }
+
+  // A frozen encoder's features are computed once per distinct frame for the
+  // whole run (training steps, validation, calibration): in memory within
+  // frozen_feature_cache_mb and, with frozen_feature_cache_dir, on disk for
+  // later runs too. The encoder then sees frames unaugmented.
+  absl::Status AttachFeatureCache() {
+    if (!net_->encoder().frozen()) return absl::OkStatus();
+    if (train_.frozen_feature_cache_mb <= 0 && train_.frozen_feature_cache_dir.empty()) {
+      return absl::OkStatus();
+    }
+    FeatureCacheOptions options;
+    options.memory_budget_bytes = int64_t{train_.frozen_feature_cache_mb} << 20;
+    options.width = net_->feature_width();
+    options.dir = train_.frozen_feature_cache_dir;
+    if (!options.dir.empty()) {
+      ASSIGN_OR_RETURN(options.name_space,
+                       FeatureCacheNamespace(arch_.encoder_path, arch_.encoder_input_size,
+                                             arch_.encoder_normalisation, arch_.encoder_pooling,
+                                             options.width));
+    }
+    ASSIGN_OR_RETURN(feature_cache_, FrameFeatureCache::Create(options));
+    net_->SetFeatureCache(feature_cache_);
+    LOG(INFO) << "frozen encoder: each distinct frame is encoded once (features kept in memory up to "
+              << train_.frozen_feature_cache_mb << " MiB"
+              << (options.dir.empty() ? "" : absl::StrCat(" and in ", feature_cache_->folder()))
+              << "; no shift or colour jitter before the encoder)";
+    return absl::OkStatus();
+  }
+
+  void DetachFeatureCache() {
+    if (feature_cache_ == nullptr) return;
+    const FeatureCacheStats s = feature_cache_->stats();
+    LOG(INFO) << "frozen-encoder feature cache: " << s.encoded << " frames encoded, "
+              << s.memory_hits << " memory hits, " << s.disk_hits << " disk hits, "
+              << s.disk_writes << " written to disk; " << s.memory_frames << " frames ("
+              << (s.memory_bytes >> 20) << " MiB) in memory"
+              << (s.memory_full ? " (budget reached: later frames were read from disk or encoded at every use)" : "")
+              << (s.disk_failed ? "; disk writes failed and stopped" : "");
+    net_->SetFeatureCache(nullptr);
+    feature_cache_ = nullptr;
   }
 
   // The "head" failure signal needs a network with a failure head.
@@ -451,10 +418,12 @@ class Trainer {
     }
     RETURN_IF_ERROR(IndexData());
     net_->eval();
+    RETURN_IF_ERROR(AttachFeatureCache());
     const double eta = manifest.inference.eta;
     manifest.inference = inference_;
     manifest.inference.eta = eta;  // the margin is part of the trained model
     RETURN_IF_ERROR(Calibrate(&manifest));
+    DetachFeatureCache();
     RETURN_IF_ERROR(SaveModel(net_, manifest, out_dir));
     return manifest.training.at("calibration");
   }
@@ -558,7 +527,7 @@ class Trainer {
     }
     const int b = train_.batch_size;
     const int s = train_.epic_samples;
-    WindowBatch batch(train_episodes_, arch_, train_, &rng_, feature_cache_.get());
+    WindowBatch batch(train_episodes_, arch_, train_, &rng_, feature_cache_ != nullptr);
     std::vector<Sample> anchors;
     for (int i = 0; i < b; ++i) {
       anchors.push_back(Draw());
@@ -850,7 +819,7 @@ class Trainer {
   TrainOptions train_;
   InferenceOptions inference_;
   std::mt19937_64 rng_;
-  std::unique_ptr<FrozenFeatureCache> feature_cache_;  // frozen encoders only
+  std::shared_ptr<FrameFeatureCache> feature_cache_;  // frozen encoders only
   RedsNet net_{nullptr};
   std::vector<EpisodeEntry> train_episodes_;
   std::vector<const Episode*> val_;

@@ -66,6 +66,9 @@ ABSL_FLAG(std::string, failure_contrastive, "separate",
 ABSL_FLAG(int, frozen_feature_cache_mb, 4096,
           "A frozen TorchScript encoder's features are computed once per frame and kept in this "
           "much memory (MiB; 0 = off, encode every step with augmentation).");
+ABSL_FLAG(std::string, frozen_feature_cache_dir, "",
+          "Also keep a frozen encoder's frame features in this folder (shared by runs, keyed by "
+          "the encoder file's digest and the pixels): later runs encode no frame twice.");
 ABSL_FLAG(std::string, text_encoder, "hash",
           "Instruction encoder: hash (offline hashed n-grams) or torchscript:PATH (a frozen text "
           "tower, e.g. CLIP's, ids (m, 77) -> (m, W) or (m, 77, W); needs --tokenizer).");
@@ -168,7 +171,7 @@ const std::vector<Command>& Commands() {
         "encoder_pooling", "text_encoder", "tokenizer", "conv_channels", "embed_dim", "layers", "heads", "dropout",
         "use_transformer", "use_subtask_embedding", "reward_loss", "epic_samples",
         "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
-        "failures", "failure_reward", "failure_ranking", "failure_contrastive", "failure_head", "failure_head_weight", "frozen_feature_cache_mb", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
+        "failures", "failure_reward", "failure_ranking", "failure_contrastive", "failure_head", "failure_head_weight", "frozen_feature_cache_mb", "frozen_feature_cache_dir", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
         "log_every", "init_model", "eta", "advance_percentile", "failure_percentile",
         "failure_patience", "failure_signal", "calibration", "seed", "threads"}},
       {"calibrate", "Calibrate a trained model's cursor anew on its training data; writes a new model.",
@@ -329,6 +332,7 @@ absl::Status RunTrain() {
   train.failure_reward = absl::GetFlag(FLAGS_failure_reward);
   train.failure_ranking = absl::GetFlag(FLAGS_failure_ranking);
   train.frozen_feature_cache_mb = absl::GetFlag(FLAGS_frozen_feature_cache_mb);
+  train.frozen_feature_cache_dir = absl::GetFlag(FLAGS_frozen_feature_cache_dir);
   train.failure_contrastive = absl::GetFlag(FLAGS_failure_contrastive);
   train.failure_head_weight = absl::GetFlag(FLAGS_failure_head_weight);
   train.shift_pad = absl::GetFlag(FLAGS_shift_pad);

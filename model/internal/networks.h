@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "model/internal/feature_cache.h"
 #include "model/options.h"
 #include "opencv2/core.hpp"
 
@@ -131,7 +132,14 @@ class RedsNetImpl : public torch::nn::Module {
   torch::Tensor EncodeFrames(const torch::Tensor& frames);
   // EncodeFrames before the projection: (N, 3, S, S) -> (N, in), `in` being
   // project's input width (pooled or flattened encoder tokens).
+  // With a feature cache (frozen encoders only) each distinct frame runs
+  // through the encoder once.
   torch::Tensor EncoderFeatures(const torch::Tensor& frames);
+  // Attaches (or, with null, detaches) a cache of EncoderFeatures' rows;
+  // ignored for an encoder that trains.
+  void SetFeatureCache(std::shared_ptr<FrameFeatureCache> cache) { feature_cache_ = std::move(cache); }
+  // EncoderFeatures' width (`in`).
+  int64_t feature_width() const { return project_->options.in_features(); }
   // The projection EncodeFrames applies to EncoderFeatures: (N, in) -> (N, D).
   torch::Tensor ProjectFeatures(const torch::Tensor& features);
 
@@ -163,6 +171,8 @@ class RedsNetImpl : public torch::nn::Module {
   std::vector<torch::Tensor> TrainableParameters();
 
  private:
+  torch::Tensor ComputeEncoderFeatures(const torch::Tensor& frames);
+
   ArchitectureOptions options_;
   std::shared_ptr<FrameEncoderImpl> encoder_;
   torch::nn::Linear project_{nullptr};
@@ -173,6 +183,7 @@ class RedsNetImpl : public torch::nn::Module {
   torch::nn::Sequential frame_mlp_{nullptr};  // ablation: no transformer
   torch::nn::LayerNorm ln_f_{nullptr};
   std::shared_ptr<const TextEncoder> text_;
+  std::shared_ptr<FrameFeatureCache> feature_cache_;
   torch::nn::Linear text_proj_{nullptr};  // text_dim -> D when they differ
   torch::Tensor adapter_w_;   // () scalar, a = sigmoid(w)
   torch::nn::Sequential adapter_mlp_{nullptr};
