@@ -78,6 +78,13 @@ nlohmann::json TrainRequestToJson(const TrainJobRequest& r) {
   put("failure_contrastive", r.failure_contrastive);
   put("failure_head", r.failure_head);
   put("failure_signal", r.failure_signal);
+  put("encoder", r.encoder);
+  put("encoder_file", r.encoder_file);
+  put("encoder_input_size", r.encoder_input_size);
+  put("encoder_normalisation", r.encoder_normalisation);
+  put("encoder_pooling", r.encoder_pooling);
+  put("text_encoder_file", r.text_encoder_file);
+  put("tokenizer_file", r.tokenizer_file);
   if (!r.cameras.empty()) j["options"]["cameras"] = r.cameras;
   return j;
 }
@@ -127,6 +134,48 @@ void Lifecycle::ReleaseVersion(const std::string& model, int64_t version) {
   reserved_[model].erase(version);
 }
 
+absl::StatusOr<std::string> Lifecycle::EncoderFile(absl::string_view field,
+                                                 const std::string& name) const {
+  if (options_.encoder_dir.empty()) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        field, " names a file, but this server has no encoder folder (start it with --encoder_dir)"));
+  }
+  RETURN_IF_ERROR(ValidateName(field, name));
+  const fs::path path = fs::path(options_.encoder_dir) / name;
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) {
+    return absl::NotFoundError(absl::StrCat(field, " '", QuoteForMessage(name),
+                                            "' is not in the server's encoder folder"));
+  }
+  return path.string();
+}
+
+absl::Status Lifecycle::ResolveEncoders(const TrainJobRequest& r, ArchitectureOptions* arch) const {
+  if (r.encoder) arch->encoder = *r.encoder;
+  if (r.encoder_file) {
+    ASSIGN_OR_RETURN(arch->encoder_path, EncoderFile("encoder_file", *r.encoder_file));
+    if (!r.encoder) arch->encoder = "torchscript";
+  }
+  if (r.encoder_input_size) arch->encoder_input_size = *r.encoder_input_size;
+  if (r.encoder_normalisation) arch->encoder_normalisation = *r.encoder_normalisation;
+  if (r.encoder_pooling) arch->encoder_pooling = *r.encoder_pooling;
+  if (arch->encoder == "torchscript" && arch->encoder_path.empty()) {
+    return absl::InvalidArgumentError("encoder torchscript needs encoder_file");
+  }
+  if (arch->encoder == "conv" && r.encoder_file) {
+    return absl::InvalidArgumentError("encoder_file is for encoder torchscript, not conv");
+  }
+  if (r.text_encoder_file.has_value() != r.tokenizer_file.has_value()) {
+    return absl::InvalidArgumentError("text_encoder_file and tokenizer_file go together");
+  }
+  if (r.text_encoder_file) {
+    arch->text_encoder = "torchscript";
+    ASSIGN_OR_RETURN(arch->text_encoder_path, EncoderFile("text_encoder_file", *r.text_encoder_file));
+    ASSIGN_OR_RETURN(arch->text_vocab_path, EncoderFile("tokenizer_file", *r.tokenizer_file));
+  }
+  return absl::OkStatus();
+}
+
 absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Dataset& data,
                                             ArchitectureOptions* arch, TrainOptions* train,
                                             InferenceOptions* inference) const {
@@ -151,6 +200,8 @@ absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Data
   if (r.schedule) train->schedule = *r.schedule;
   if (r.failure_contrastive) train->failure_contrastive = *r.failure_contrastive;
   if (r.failure_head) arch->failure_head = *r.failure_head;
+  RETURN_IF_ERROR(ResolveEncoders(r, arch));
+  train->frozen_feature_cache_dir = options_.feature_cache_dir;
   RETURN_IF_ERROR(ApplyCalibrationRule(r.calibration.value_or("validation"), inference));
   // After the rule: "paper" fixes the similarity signal unless one is asked for.
   if (r.failure_signal) inference->failure_signal = *r.failure_signal;

@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "absl/synchronization/mutex.h"
 #include "model/options.h"
 #include "server/dataset_store.h"
@@ -38,6 +39,10 @@ struct TrainJobRequest {
   std::optional<std::string> failure_reward, calibration, schedule, failure_contrastive,
       failure_signal;
   std::optional<bool> failure_head;
+  // Frozen encoders: file names inside LifecycleOptions::encoder_dir.
+  std::optional<std::string> encoder, encoder_file, encoder_normalisation, encoder_pooling,
+      text_encoder_file, tokenizer_file;
+  std::optional<int> encoder_input_size;
   int64_t base_version = 0;          // fine-tune from this version; 0 = from scratch
 };
 
@@ -57,6 +62,12 @@ struct RelabelJobRequest {
 struct LifecycleOptions {
   std::string repository;            // the registry's root
   int train_threads = 1;             // LibTorch threads of a training job
+  // Encoder files (TorchScript towers, tokenizer vocabularies) a Train
+  // request may name; empty: requests cannot name any.
+  std::string encoder_dir;
+  // Frozen encoders' frame features on disk, shared by jobs (TrainOptions::
+  // frozen_feature_cache_dir); empty: in memory only.
+  std::string feature_cache_dir;
 };
 
 class Lifecycle {
@@ -83,6 +94,12 @@ class Lifecycle {
                                    InferenceOptions* inference) const;
 
  private:
+  // A file of the encoder folder named by request field `field`: its path;
+  // FAILED_PRECONDITION without a folder, INVALID_ARGUMENT for an unsafe
+  // name, NOT_FOUND for a file not there.
+  absl::StatusOr<std::string> EncoderFile(absl::string_view field, const std::string& name) const;
+  // The request's encoder fields into `arch`.
+  absl::Status ResolveEncoders(const TrainJobRequest& r, ArchitectureOptions* arch) const;
   // The next free version number of `model` (disk and reservations), kept
   // reserved until ReleaseVersion.
   int64_t ReserveVersion(const std::string& model);

@@ -470,6 +470,13 @@ TrainJobRequest FromProto(const v1::TrainRequest& r) {
   if (o.has_failure_contrastive()) out.failure_contrastive = o.failure_contrastive();
   if (o.has_failure_head()) out.failure_head = o.failure_head();
   if (o.has_failure_signal()) out.failure_signal = o.failure_signal();
+  if (o.has_encoder()) out.encoder = o.encoder();
+  if (o.has_encoder_file()) out.encoder_file = o.encoder_file();
+  if (o.has_encoder_input_size()) out.encoder_input_size = o.encoder_input_size();
+  if (o.has_encoder_normalisation()) out.encoder_normalisation = o.encoder_normalisation();
+  if (o.has_encoder_pooling()) out.encoder_pooling = o.encoder_pooling();
+  if (o.has_text_encoder_file()) out.text_encoder_file = o.text_encoder_file();
+  if (o.has_tokenizer_file()) out.tokenizer_file = o.tokenizer_file();
   out.base_version = r.base_version();
   return out;
 }

@@ -70,6 +70,12 @@ ABSL_FLAG(bool, reflection, true, "Serve gRPC server reflection (v1alpha).");
 ABSL_FLAG(std::string, data_root, "",
           "Folder of uploaded datasets (reds.v1.DatasetService) and job records (<data_root>/.jobs); "
           "enables Train and Relabel jobs (reds.v1.JobService). Empty: no lifecycle services.");
+ABSL_FLAG(std::string, encoder_dir, "",
+          "Folder of pre-trained encoder files (TorchScript towers, CLIP merges files) that Train "
+          "requests may name (encoder_file, text_encoder_file, tokenizer_file). Empty: none.");
+ABSL_FLAG(std::string, feature_cache_dir, "",
+          "Folder where training jobs with a frozen encoder keep its frame features, shared by "
+          "jobs (keyed by the encoder file's digest and the pixels). Empty: memory only.");
 ABSL_FLAG(std::string, tls_cert, "", "PEM certificate chain of the server: serve TLS (with --tls_key).");
 ABSL_FLAG(std::string, tls_key, "", "PEM private key of --tls_cert.");
 ABSL_FLAG(std::string, tls_client_ca, "",
@@ -152,6 +158,8 @@ int main(int argc, char** argv) {
   options.grace_period = absl::GetFlag(FLAGS_grace_period);
   options.reflection = absl::GetFlag(FLAGS_reflection);
   options.data_root = absl::GetFlag(FLAGS_data_root);
+  options.encoder_dir = absl::GetFlag(FLAGS_encoder_dir);
+  options.feature_cache_dir = absl::GetFlag(FLAGS_feature_cache_dir);
   options.tls_cert_file = absl::GetFlag(FLAGS_tls_cert);
   options.tls_key_file = absl::GetFlag(FLAGS_tls_key);
   options.tls_client_ca_file = absl::GetFlag(FLAGS_tls_client_ca);

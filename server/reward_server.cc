@@ -182,6 +182,8 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
     LifecycleOptions lifecycle_options;
     lifecycle_options.repository = options.registry.root;
     lifecycle_options.train_threads = options.train_threads;
+    lifecycle_options.encoder_dir = options.encoder_dir;
+    lifecycle_options.feature_cache_dir = options.feature_cache_dir;
     impl->lifecycle = std::make_unique<Lifecycle>(lifecycle_options, impl->registry.get(),
                                                   impl->datasets.get(), impl->jobs.get());
     impl->lifecycle->CleanUpStaging();

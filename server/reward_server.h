@@ -50,6 +50,10 @@ struct ServerOptions {
   int max_jobs = 1;               // jobs running at once
   int max_queued_jobs = 16;       // waiting jobs before RESOURCE_EXHAUSTED
   int train_threads = 1;          // LibTorch threads of one training / relabel job
+  // Pre-trained encoder files Train requests may name (LifecycleOptions).
+  std::string encoder_dir;
+  // Frozen encoders' frame features on disk for training jobs; empty: memory.
+  std::string feature_cache_dir;
   int score_threads = 0;          // LibTorch threads of each scoring thread; 0 = every core
   // Stream steps: longest budget from arrival to the start of the model batch
   // (ScoreOptions.step_timeout_ms may ask for less); later ones are answered

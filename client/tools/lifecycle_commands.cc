@@ -32,6 +32,14 @@ ABSL_FLAG(std::string, failure_signal, "",
 ABSL_FLAG(bool, failure_head, false, "train: add a failure head (docs/TRAINING.md).");
 ABSL_FLAG(std::string, failure_contrastive, "",
           "train: separate or off (failed windows in the contrastive loss); empty = separate.");
+ABSL_FLAG(std::string, encoder_file, "",
+          "train: a TorchScript image tower in the server's --encoder_dir (docs/ENCODERS.md).");
+ABSL_FLAG(std::string, encoder_pooling, "", "train: tokens, cls or mean; empty = tokens.");
+ABSL_FLAG(int, encoder_input_size, 0, "train: the image tower's input size; 0 = 224.");
+ABSL_FLAG(std::string, encoder_normalisation, "", "train: clip or none; empty = clip.");
+ABSL_FLAG(std::string, text_encoder_file, "",
+          "train: a TorchScript text tower in the server's --encoder_dir (with --tokenizer_file).");
+ABSL_FLAG(std::string, tokenizer_file, "", "train: a CLIP merges file in the server's --encoder_dir.");
 ABSL_FLAG(int64_t, base_version, 0, "train: fine-tune from this version of --model; 0 = from scratch.");
 ABSL_FLAG(std::string, output_dataset, "", "relabel: write the relabelled episodes as this new dataset.");
 ABSL_FLAG(std::string, keep, "", "relabel: all or failures (only detected failure phases); empty = all.");
@@ -217,6 +225,20 @@ int RunTrain(LifecycleClient& client, const CliContext& cli) {
   if (!absl::GetFlag(FLAGS_failure_contrastive).empty()) {
     o->set_failure_contrastive(absl::GetFlag(FLAGS_failure_contrastive));
   }
+  if (!absl::GetFlag(FLAGS_encoder_file).empty()) o->set_encoder_file(absl::GetFlag(FLAGS_encoder_file));
+  if (!absl::GetFlag(FLAGS_encoder_pooling).empty()) {
+    o->set_encoder_pooling(absl::GetFlag(FLAGS_encoder_pooling));
+  }
+  if (absl::GetFlag(FLAGS_encoder_input_size) > 0) {
+    o->set_encoder_input_size(absl::GetFlag(FLAGS_encoder_input_size));
+  }
+  if (!absl::GetFlag(FLAGS_encoder_normalisation).empty()) {
+    o->set_encoder_normalisation(absl::GetFlag(FLAGS_encoder_normalisation));
+  }
+  if (!absl::GetFlag(FLAGS_text_encoder_file).empty()) {
+    o->set_text_encoder_file(absl::GetFlag(FLAGS_text_encoder_file));
+  }
+  if (!absl::GetFlag(FLAGS_tokenizer_file).empty()) o->set_tokenizer_file(absl::GetFlag(FLAGS_tokenizer_file));
   r.set_base_version(absl::GetFlag(FLAGS_base_version));
   absl::StatusOr<v1::Job> job = client.Train(r);
   if (!job.ok()) return Rpc("Train", job.status());
@@ -282,6 +304,8 @@ const char kLifecycleUsage[] =
     "  reds-client datasets | reds-client delete-dataset --dataset NAME\n"
     "  reds-client train --model NAME --datasets A[,B] [--preset quick] [--steps N] [--batch N]\n"
     "        [--failure_head] [--failure_signal similarity|reward|head|auto] [--failure_contrastive off]\n"
+    "        [--encoder_file F [--encoder_pooling tokens|cls|mean] [--encoder_input_size N]\n"
+    "         [--encoder_normalisation clip|none]] [--text_encoder_file F --tokenizer_file V]\n"
     "                    [--seed S] [--cameras C1,C2] [--calibration R] [--base_version V] [--no_wait]\n"
     "      Starts a training job that publishes the model's next version; shows its progress.\n"
     "  reds-client relabel --model NAME [--version N | --label L] --dataset NAME\n"

@@ -35,7 +35,7 @@ if(REDS_BUILD_BENCHMARKS)
 endif()
 
 # The model lifecycle over RPC (upload, Train / Relabel jobs, labels, restart).
-reds_add_test(lifecycle_test SOURCES lifecycle_test.cc LIBS reds_server reds_client reds_client_opencv)
+reds_add_test(lifecycle_test SOURCES lifecycle_test.cc LIBS reds_server reds_client reds_client_opencv ${TORCH_LIBRARIES})
 
 # Tokens, scopes, TLS and mutual TLS (certificates made with `openssl`).
 reds_add_test(security_test SOURCES security_test.cc LIBS reds_server reds_client reds_client_opencv)

@@ -3,6 +3,9 @@
 // cancel, bad options, publication of the next version), fine-tuning from a
 // base version, labels (persisted, audited), and job records after a
 // restart. Small synthetic data (16 x 16 frames) and a few training steps.
+#include <torch/script.h>
+#include <torch/torch.h>
+
 #include <filesystem>
 #include <fstream>
 #include <string>
@@ -18,6 +21,7 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "model/artefact.h"
+#include "model/clip_tokenizer.h"
 #include "model/dataset.h"
 #include "model/evaluation.h"
 #include "model/reward_model.h"
@@ -94,6 +98,8 @@ class LifecycleTest : public ::testing::Test {
     options.registry.policy.kind = VersionPolicy::Kind::kAll;
     options.data_root = base_ + "/data";
     options.grace_period = absl::Seconds(1);
+    options.encoder_dir = encoder_dir_;
+    options.feature_cache_dir = feature_cache_dir_;
     auto server = RewardServer::Start(options);
     ASSERT_TRUE(server.ok()) << server.status();
     server_ = std::move(*server);
@@ -147,6 +153,7 @@ class LifecycleTest : public ::testing::Test {
   }
 
   std::string base_;
+  std::string encoder_dir_, feature_cache_dir_;  // ServerOptions of the next start
   std::unique_ptr<RewardServer> server_;
   std::unique_ptr<RewardClient> client_;
   std::unique_ptr<LifecycleClient> lifecycle_;
@@ -415,6 +422,101 @@ TEST_F(LifecycleTest, TrainsAFailureHeadWhoseSignalTheVersionKeeps) {
   v1::TrainRequest contrastive = TrainRequest("synth", {"demos"}, 6);
   contrastive.mutable_options()->set_failure_contrastive("both");
   EXPECT_EQ(lifecycle_->Train(contrastive).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+// Pre-trained towers named by file: a frozen TorchScript image encoder (a
+// linear map of the 16 x 16 frame), a text tower (an embedding table) and a
+// CLIP merges file in the server's encoder folder. The job trains on them
+// (features cached on disk), the version carries copies and serves.
+TEST_F(LifecycleTest, TrainsOnPretrainedTowersOfTheEncoderFolderAndServesThem) {
+  ASSERT_TRUE(Upload("demos", 4, 2).ok());
+  v1::TrainRequest request = TrainRequest("towers", {"demos"}, 6);
+  v1::TrainingOptions* o = request.mutable_options();
+  o->set_encoder_file("frames.pt");
+  o->set_encoder_input_size(kSize);
+  o->set_encoder_normalisation("none");
+  o->set_text_encoder_file("text.pt");
+  o->set_tokenizer_file("vocab.txt");
+  // A server without an encoder folder takes no encoder file.
+  EXPECT_EQ(lifecycle_->Train(request).status().code(), absl::StatusCode::kFailedPrecondition);
+
+  encoder_dir_ = base_ + "/encoders";
+  feature_cache_dir_ = base_ + "/feature_cache";
+  fs::create_directories(encoder_dir_);
+  std::ofstream(encoder_dir_ + "/vocab.txt") << "#version: 0.2\nr o\nro b\nrob o\nrobo t</w>\na r\nar m</w>\n";
+  auto tokenizer = ClipTokenizer::Load(encoder_dir_ + "/vocab.txt");
+  ASSERT_TRUE(tokenizer.ok()) << tokenizer.status();
+  torch::manual_seed(7);
+  torch::jit::Module frames("FrameEncoder");
+  frames.register_parameter("w", torch::randn({3 * kSize * kSize, 12}) * 0.05, false);
+  frames.define("def forward(self, x):\n    return torch.matmul(x.flatten(1), self.w)\n");
+  frames.save(encoder_dir_ + "/frames.pt");
+  torch::jit::Module text("Text");
+  text.register_parameter("table", torch::randn({tokenizer->vocab_size(), 24}), false);
+  text.define("def forward(self, ids):\n    return torch.embedding(self.table, ids).mean(1)\n");
+  text.save(encoder_dir_ + "/text.pt");
+  Restart();
+
+  // Names outside the folder, files not in it, incomplete pairs: refused.
+  auto refused = [&](void (*change)(v1::TrainingOptions*)) {
+    v1::TrainRequest r = request;
+    change(r.mutable_options());
+    return lifecycle_->Train(r).status();
+  };
+  absl::Status s = refused([](v1::TrainingOptions* x) { x->set_encoder_file("../models/frames.pt"); });
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
+  s = refused([](v1::TrainingOptions* x) { x->set_encoder_file("clip.pt"); });
+  EXPECT_EQ(s.code(), absl::StatusCode::kNotFound) << s;
+  EXPECT_THAT(s.message(), HasSubstr("clip.pt"));
+  EXPECT_THAT(s.message(), ::testing::Not(HasSubstr(encoder_dir_)));  // no server path
+  s = refused([](v1::TrainingOptions* x) { x->clear_tokenizer_file(); });
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
+  s = refused([](v1::TrainingOptions* x) {
+    x->clear_encoder_file();
+    x->set_encoder("torchscript");
+  });
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
+  s = refused([](v1::TrainingOptions* x) { x->set_encoder_pooling("max"); });
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
+
+  auto job = lifecycle_->Train(request);
+  ASSERT_TRUE(job.ok()) << job.status();
+  auto done = lifecycle_->WatchJob(job->id());
+  ASSERT_TRUE(done.ok()) << done.status();
+  ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
+  auto manifest = ReadModelManifest(base_ + "/models/towers/1");
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  EXPECT_EQ(manifest->architecture.encoder, "torchscript");
+  EXPECT_EQ(manifest->architecture.text_encoder, "torchscript");
+  EXPECT_EQ(manifest->architecture.text_dim, 24);
+  // Copies in the artefact: the version does not depend on the folder.
+  for (const std::string& file : {manifest->architecture.encoder_path,
+                                  manifest->architecture.text_encoder_path,
+                                  manifest->architecture.text_vocab_path}) {
+    EXPECT_FALSE(fs::path(file).is_absolute()) << file;
+    EXPECT_TRUE(fs::exists(fs::path(base_ + "/models/towers/1") / file)) << file;
+  }
+  // The job kept the frames' features on disk.
+  int64_t feature_files = 0;
+  for (const auto& e : fs::recursive_directory_iterator(feature_cache_dir_)) {
+    feature_files += e.path().extension() == ".f32";
+  }
+  EXPECT_GT(feature_files, 0);
+
+  // A restarted server without the folder loads the version from its copies.
+  fs::remove_all(encoder_dir_);
+  encoder_dir_.clear();
+  Restart();
+  SyntheticEpisode episode = Episode(false, 50);
+  v1::ScoreEpisodeRequest score;
+  score.mutable_model()->set_name("towers");
+  score.mutable_task()->set_task(episode.info.task);
+  v1::Episode* e = score.add_episodes();
+  for (const v1::StepFrames& step : Steps(episode)) *e->add_steps() = step;
+  auto scored = client_->ScoreEpisode(score);
+  ASSERT_TRUE(scored.ok()) << scored.status();
+  EXPECT_EQ(scored->model_version(), 1);
+  ASSERT_EQ(scored->episodes(0).steps_size(), episode.info.num_steps);
 }
 
 TEST_F(LifecycleTest, ACancelledJobAndAJobWithBadOptionsPublishNothing) {
