@@ -197,15 +197,27 @@ absl::StatusOr<std::shared_ptr<TorchScriptEncoderImpl>> TorchScriptEncoderImpl::
     encoder->module_ = std::make_shared<torch::jit::Module>(torch::jit::load(path));
     encoder->module_->eval();
     for (const auto& p : encoder->module_->parameters()) p.set_requires_grad(false);
-    torch::NoGradGuard no_grad;
-    torch::Tensor probe = encoder->forward(torch::zeros({1, 3, input_size, input_size}));
-    encoder->tokens_ = static_cast<int>(probe.size(1));
-    encoder->width_ = static_cast<int>(probe.size(2));
   } catch (const c10::Error& e) {
     return absl::InvalidArgumentError(
         absl::StrCat("cannot load TorchScript encoder: ", e.what_without_backtrace()));
   } catch (const std::exception& e) {
     return absl::InvalidArgumentError(absl::StrCat("cannot load TorchScript encoder: ", e.what()));
+  }
+  // One probe frame of the configured size: the output's shape, and a clear
+  // error for an input size the tower does not take.
+  const std::string probe_failed =
+      absl::StrCat("TorchScript encoder ", std::filesystem::path(path).filename().string(),
+                   " does not run on a (1, 3, ", input_size, ", ", input_size,
+                   ") frame (encoder_input_size ", input_size, "): ");
+  try {
+    torch::NoGradGuard no_grad;
+    torch::Tensor probe = encoder->forward(torch::zeros({1, 3, input_size, input_size}));
+    encoder->tokens_ = static_cast<int>(probe.size(1));
+    encoder->width_ = static_cast<int>(probe.size(2));
+  } catch (const c10::Error& e) {
+    return absl::InvalidArgumentError(absl::StrCat(probe_failed, e.what_without_backtrace()));
+  } catch (const std::exception& e) {
+    return absl::InvalidArgumentError(absl::StrCat(probe_failed, e.what()));
   }
   return encoder;
 }

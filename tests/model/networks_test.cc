@@ -394,6 +394,15 @@ TEST(BuildRedsNetTest, BadTorchScriptEncoderIsInvalidArgument) {
   EXPECT_EQ(BuildRedsNet(a).status().code(), absl::StatusCode::kInvalidArgument);
   // The override wins over options.encoder_path.
   const std::string good = WriteLinearEncoder(dir, 16, 0, 4);
+  // An input size the tower does not take (it maps 16 x 16 frames): the
+  // error says which size was tried.
+  a.encoder_path = good;
+  a.encoder_input_size = 24;
+  absl::Status wrong_size = BuildRedsNet(a).status();
+  EXPECT_EQ(wrong_size.code(), absl::StatusCode::kInvalidArgument) << wrong_size;
+  EXPECT_NE(wrong_size.message().find("encoder_input_size 24"), std::string::npos) << wrong_size;
+  a.encoder_input_size = 16;
+  a.encoder_path = identity;
   EXPECT_TRUE(BuildRedsNet(a, good).ok());
   // No path at all fails validation.
   a.encoder_path.clear();
