@@ -1,5 +1,7 @@
 #include "model/options.h"
 
+#include <algorithm>
+#include <iterator>
 #include <string>
 
 #include "absl/strings/str_cat.h"
@@ -15,7 +17,7 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     TrainOptions, steps, batch_size, lr, beta1, beta2, weight_decay, warmup_steps,
-    warmup_fraction, grad_clip, reward_loss, epic_samples, canonical_pool, use_progressive,
+    warmup_fraction, grad_clip, method, reward_loss, epic_samples, canonical_pool, use_progressive,
     progressive_epsilon, progressive_max_offset, progressive_sum, use_contrastive, temperature,
     schedule, use_failures, failure_reward, failure_ranking, failure_contrastive, failure_head_weight, shift_pad, color_jitter, tube_augmentation, frozen_feature_cache_mb, frozen_feature_cache_dir, val_fraction, eval_every,
     patience, seed, threads, log_every, init_model)
@@ -35,6 +37,26 @@ absl::Status Invalid(const std::string& what) {
 }
 
 }  // namespace
+
+absl::Status ApplyMethod(const std::string& method, ArchitectureOptions* arch, TrainOptions* train) {
+  if (std::find(std::begin(kMethods), std::end(kMethods), method) == std::end(kMethods)) {
+    return Invalid(absl::StrCat("method must be one of ", absl::StrJoin(kMethods, ", "), ", not ", method));
+  }
+  train->method = method;
+  if (method == "regression") train->reward_loss = "regression";
+  if (method == "no_progressive") train->use_progressive = false;
+  if (method == "no_transformer") arch->use_transformer = false;
+  if (method == "video_only" || method == "discriminator" || method == "ranking") {
+    arch->use_subtask_embedding = false;
+    train->use_contrastive = false;
+  }
+  if (method == "discriminator" || method == "ranking") {
+    train->reward_loss = method;
+    train->use_progressive = false;
+    train->failure_ranking = 0;
+  }
+  return absl::OkStatus();
+}
 
 absl::Status ApplyPreset(const std::string& preset, ArchitectureOptions* arch, TrainOptions* train) {
   if (preset != "paper" && preset != "reference" && preset != "quick") {
@@ -137,8 +159,12 @@ absl::Status Validate(const TrainOptions& o) {
   if (o.warmup_steps < 0 || o.warmup_fraction < 0 || o.warmup_fraction > 1) {
     return Invalid("warm-up must be >= 0 (fraction <= 1)");
   }
-  if (o.reward_loss != "epic" && o.reward_loss != "regression") {
-    return Invalid("reward_loss must be epic or regression");
+  if (o.reward_loss != "epic" && o.reward_loss != "regression" && o.reward_loss != "discriminator" &&
+      o.reward_loss != "ranking") {
+    return Invalid("reward_loss must be epic, regression, discriminator or ranking");
+  }
+  if (std::find(std::begin(kMethods), std::end(kMethods), o.method) == std::end(kMethods)) {
+    return Invalid(absl::StrCat("method must be one of ", absl::StrJoin(kMethods, ", ")));
   }
   if (o.epic_samples < 1) return Invalid("epic_samples must be >= 1");
   if (o.canonical_pool < 0) return Invalid("canonical_pool must be >= 0");

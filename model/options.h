@@ -80,7 +80,12 @@ struct TrainOptions {
   double grad_clip = 1.0;
 
   // Losses.
-  std::string reward_loss = "epic";      // "epic" | "regression" (ablation)
+  // The method (ApplyMethod): "reds", or a baseline / ablation it names.
+  std::string method = "reds";
+  // "epic" | "regression" (ablation) | "discriminator" (expert vs failure
+  // windows, logistic; ORIL-style) | "ranking" (later expert windows above
+  // earlier ones, logistic on the difference; Rank2Reward-style).
+  std::string reward_loss = "epic";
   int epic_samples = 8;                  // canonical samples per element
   // 0: fresh canonical windows for every element (reference estimator).
   // N > 0: each element draws its samples from one shared pool of N windows
@@ -173,6 +178,22 @@ struct InferenceOptions {
 // and "quick" (reference, 3000 steps, lr 3e-4, a canonical pool of 64,
 // validation every 500 steps). INVALID_ARGUMENT for another name.
 absl::Status ApplyPreset(const std::string& preset, ArchitectureOptions* arch, TrainOptions* train);
+
+// REDS's baselines and ablations in the same framework, on the same data and
+// encoder, each an ordinary model (docs/TRAINING.md, "Methods"): "reds"
+// (changes nothing), "regression" (the reward regressed to the segmentation
+// instead of EPIC), "no_progressive", "no_transformer" (frames of the window
+// concatenated through an MLP), "video_only" (no subtask embedding, no
+// contrastive term), "discriminator" (ORIL-style: a classifier of expert
+// windows against failure-phase windows, its logit the reward) and "ranking"
+// (Rank2Reward-style: a logistic ranking of later expert windows above earlier
+// ones). The last two are task-level rewards (no subtask embedding, no
+// progressive or contrastive term). Sets train->method and the fields the
+// method fixes; INVALID_ARGUMENT for another name.
+absl::Status ApplyMethod(const std::string& method, ArchitectureOptions* arch, TrainOptions* train);
+inline constexpr const char* kMethods[] = {"reds",         "regression",  "no_progressive",
+                                           "no_transformer", "video_only", "discriminator",
+                                           "ranking"};
 
 // The calibration rule of a trained model: "validation" (chosen on the
 // validation split), "fixed" (the percentiles and patience as given) or

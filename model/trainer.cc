@@ -546,6 +546,22 @@ class Trainer {
         progressive.emplace_back(i, batch.Add({a.episode, later}));
       }
     }
+    // Ranking baseline: each expert anchor against another step of its
+    // episode, earlier or later.
+    std::vector<std::pair<int, int>> order;  // (earlier window, later window)
+    if (run_reward && train_.reward_loss == "ranking") {
+      for (int i = 0; i < b; ++i) {
+        const Sample& a = anchors[static_cast<size_t>(i)];
+        const EpisodeInfo& info = InfoOf(a);
+        if (info.source != EpisodeSource::kExpert || Failed(a) || info.num_steps < 2) continue;
+        std::uniform_int_distribution<int> other(0, info.num_steps - 2);
+        int step = other(rng_);
+        if (step >= a.step) ++step;  // any step but the anchor's
+        if (info.labels[static_cast<size_t>(step)] < 0 || info.failed_at(step)) continue;
+        const int partner = batch.Add({a.episode, step});
+        order.push_back(step < a.step ? std::make_pair(partner, i) : std::make_pair(i, partner));
+      }
+    }
     // Failure ranking: each failed anchor against a window of its episode
     // from the 20 steps before the failure.
     std::vector<std::pair<int, int>> ranking;  // (failed anchor, earlier window)
@@ -599,11 +615,47 @@ class Trainer {
                                       truth_t.index_select(0, canon_idx).view({b, s}));
         p.epic = epic.item<double>();
         loss = loss + epic;
-      } else {
+      } else if (train_.reward_loss == "regression") {
         torch::Tensor mse = torch::mse_loss(reward.index_select(0, anchor_idx),
                                             truth_t.index_select(0, anchor_idx));
         p.epic = mse.item<double>();
         loss = loss + mse;
+      } else if (train_.reward_loss == "discriminator") {
+        // Expert windows (class 1) against failure-phase windows (class 0),
+        // each class weighted to half the loss; rollout windows before their
+        // failure are unlabelled for a discriminator and left out.
+        std::vector<float> target, weight;
+        int64_t positives = 0, negatives = 0;
+        for (int i = 0; i < b; ++i) {
+          const Sample& a = anchors[static_cast<size_t>(i)];
+          const bool expert = InfoOf(a).source == EpisodeSource::kExpert && !Failed(a);
+          target.push_back(expert ? 1.0f : 0.0f);
+          positives += expert;
+          negatives += Failed(a);
+        }
+        for (int i = 0; i < b; ++i) {
+          const Sample& a = anchors[static_cast<size_t>(i)];
+          const bool expert = target[static_cast<size_t>(i)] > 0;
+          weight.push_back(expert ? 0.5f / static_cast<float>(positives)
+                                  : Failed(a) ? 0.5f / static_cast<float>(negatives) : 0.0f);
+        }
+        torch::Tensor bce = torch::binary_cross_entropy_with_logits(
+            reward.index_select(0, anchor_idx), torch::tensor(target), torch::tensor(weight),
+            /*pos_weight=*/{}, at::Reduction::Sum);
+        p.epic = bce.item<double>();
+        loss = loss + bce;
+      } else if (!order.empty()) {  // ranking
+        std::vector<int64_t> early, late;
+        for (const auto& [e, l] : order) {
+          early.push_back(e);
+          late.push_back(l);
+        }
+        // -log sigmoid(r_later - r_earlier): the later window ranks above.
+        torch::Tensor rank = torch::softplus(reward.index_select(0, torch::tensor(early)) -
+                                             reward.index_select(0, torch::tensor(late)))
+                                 .mean();
+        p.epic = rank.item<double>();
+        loss = loss + rank;
       }
       if (!progressive.empty()) {
         std::vector<int64_t> early, late;

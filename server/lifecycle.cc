@@ -78,6 +78,7 @@ nlohmann::json TrainRequestToJson(const TrainJobRequest& r) {
   put("failure_contrastive", r.failure_contrastive);
   put("failure_head", r.failure_head);
   put("failure_signal", r.failure_signal);
+  put("method", r.method);
   put("encoder", r.encoder);
   put("encoder_file", r.encoder_file);
   put("encoder_input_size", r.encoder_input_size);
@@ -201,6 +202,7 @@ absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Data
   if (r.failure_contrastive) train->failure_contrastive = *r.failure_contrastive;
   if (r.failure_head) arch->failure_head = *r.failure_head;
   RETURN_IF_ERROR(ResolveEncoders(r, arch));
+  if (r.method) RETURN_IF_ERROR(ApplyMethod(*r.method, arch, train));
   train->frozen_feature_cache_dir = options_.feature_cache_dir;
   RETURN_IF_ERROR(ApplyCalibrationRule(r.calibration.value_or("validation"), inference));
   // After the rule: "paper" fixes the similarity signal unless one is asked for.

@@ -32,6 +32,9 @@ ABSL_FLAG(std::string, failure_signal, "",
 ABSL_FLAG(bool, failure_head, false, "train: add a failure head (docs/TRAINING.md).");
 ABSL_FLAG(std::string, failure_contrastive, "",
           "train: separate or off (failed windows in the contrastive loss); empty = separate.");
+ABSL_FLAG(std::string, method, "",
+          "train: reds or a baseline (regression, no_progressive, no_transformer, video_only, "
+          "discriminator, ranking); empty = reds.");
 ABSL_FLAG(std::string, encoder_file, "",
           "train: a TorchScript image tower in the server's --encoder_dir (docs/ENCODERS.md).");
 ABSL_FLAG(std::string, encoder_pooling, "", "train: tokens, cls or mean; empty = tokens.");
@@ -225,6 +228,7 @@ int RunTrain(LifecycleClient& client, const CliContext& cli) {
   if (!absl::GetFlag(FLAGS_failure_contrastive).empty()) {
     o->set_failure_contrastive(absl::GetFlag(FLAGS_failure_contrastive));
   }
+  if (!absl::GetFlag(FLAGS_method).empty()) o->set_method(absl::GetFlag(FLAGS_method));
   if (!absl::GetFlag(FLAGS_encoder_file).empty()) o->set_encoder_file(absl::GetFlag(FLAGS_encoder_file));
   if (!absl::GetFlag(FLAGS_encoder_pooling).empty()) {
     o->set_encoder_pooling(absl::GetFlag(FLAGS_encoder_pooling));
@@ -304,6 +308,7 @@ const char kLifecycleUsage[] =
     "  reds-client datasets | reds-client delete-dataset --dataset NAME\n"
     "  reds-client train --model NAME --datasets A[,B] [--preset quick] [--steps N] [--batch N]\n"
     "        [--failure_head] [--failure_signal similarity|reward|head|auto] [--failure_contrastive off]\n"
+    "        [--method reds|regression|no_progressive|no_transformer|video_only|discriminator|ranking]\n"
     "        [--encoder_file F [--encoder_pooling tokens|cls|mean] [--encoder_input_size N]\n"
     "         [--encoder_normalisation clip|none]] [--text_encoder_file F --tokenizer_file V]\n"
     "                    [--seed S] [--cameras C1,C2] [--calibration R] [--base_version V] [--no_wait]\n"

@@ -90,7 +90,12 @@ ABSL_FLAG(double, beta2, 0.999, "AdamW beta2.");
 ABSL_FLAG(double, weight_decay, 0.02, "AdamW weight decay.");
 ABSL_FLAG(int, warmup, 500, "Linear warm-up steps.");
 ABSL_FLAG(double, warmup_fraction, 0.0, "Warm-up as a fraction of steps (overrides --warmup).");
-ABSL_FLAG(std::string, reward_loss, "epic", "epic, or regression (ablation).");
+ABSL_FLAG(std::string, reward_loss, "epic",
+          "epic, regression (ablation), discriminator or ranking (baselines; see --method).");
+ABSL_FLAG(std::string, method, "reds",
+          "reds, or a baseline / ablation on the same data and encoder: regression, "
+          "no_progressive, no_transformer, video_only, discriminator (ORIL-style), ranking "
+          "(Rank2Reward-style). Fixes the options it implies (docs/TRAINING.md, \"Methods\").");
 ABSL_FLAG(int, epic_samples, 8, "Canonical samples per batch element.");
 ABSL_FLAG(int, canonical_pool, 0, "0: fresh canonical windows per element; N: a shared pool of N.");
 ABSL_FLAG(bool, progressive, true, "Progressive (L_reg) hinge on expert episodes.");
@@ -169,7 +174,7 @@ const std::vector<Command>& Commands() {
        {"data", "out", "preset", "steps", "batch", "lr", "beta2", "weight_decay", "warmup",
         "warmup_fraction", "cameras", "window", "encoder", "encoder_path", "encoder_input_size",
         "encoder_pooling", "text_encoder", "tokenizer", "conv_channels", "embed_dim", "layers", "heads", "dropout",
-        "use_transformer", "use_subtask_embedding", "reward_loss", "epic_samples",
+        "use_transformer", "use_subtask_embedding", "method", "reward_loss", "epic_samples",
         "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
         "failures", "failure_reward", "failure_ranking", "failure_contrastive", "failure_head", "failure_head_weight", "frozen_feature_cache_mb", "frozen_feature_cache_dir", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
         "log_every", "init_model", "eta", "advance_percentile", "failure_percentile",
@@ -347,6 +352,8 @@ absl::Status RunTrain() {
   train.threads = absl::GetFlag(FLAGS_threads);
   inference.eta = absl::GetFlag(FLAGS_eta);
   RETURN_IF_ERROR(ApplyCalibrationFlag(&inference));
+  // Last: a method fixes the fields it names, whatever the flags said.
+  RETURN_IF_ERROR(ApplyMethod(absl::GetFlag(FLAGS_method), &arch, &train));
 
   LOG(INFO) << "training " << train.steps << " steps on " << data->num_episodes() << " episodes ("
             << preset << " preset)";

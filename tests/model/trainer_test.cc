@@ -375,6 +375,101 @@ TEST(TrainerFailureHeadTest, LearnsTheFailurePhasesAndTheCursorReadsIt) {
   EXPECT_GT(after / n_after, before / n_before + 2.0);
 }
 
+// Every method of ApplyMethod trains an ordinary model that saves, loads
+// and scores, records its name and fixes the options it implies.
+TEST(TrainerMethodsTest, EveryMethodTrainsSavesLoadsAndScores) {
+  auto data = OpenOrDie(WriteFailureData("methods", 5));
+  for (const char* method : kMethods) {
+    SCOPED_TRACE(method);
+    ArchitectureOptions arch = TinyArchitecture();
+    TrainOptions t = QuickOptions(6);
+    ASSERT_TRUE(ApplyMethod(method, &arch, &t).ok());
+    const std::string out = OutDir(absl::StrCat("method_", method));
+    auto result = Train(*data, arch, t, InferenceOptions(), out, nullptr);
+    ASSERT_TRUE(result.ok()) << result.status();
+    auto manifest = ReadModelManifest(out);
+    ASSERT_TRUE(manifest.ok()) << manifest.status();
+    EXPECT_EQ(manifest->training.value("method", ""), method);
+    const std::string m = method;
+    const bool task_level = m == "discriminator" || m == "ranking" || m == "video_only";
+    EXPECT_EQ(manifest->architecture.use_subtask_embedding, !task_level);
+    EXPECT_EQ(manifest->architecture.use_transformer, m != "no_transformer");
+    EXPECT_EQ(manifest->training.value("use_contrastive", true), !task_level);
+    EXPECT_EQ(manifest->training.value("use_progressive", true),
+              m == "reds" || m == "regression" || m == "no_transformer" || m == "video_only");
+    EXPECT_EQ(manifest->training.value("reward_loss", ""),
+              m == "regression" || m == "discriminator" || m == "ranking" ? m : std::string("epic"));
+    std::vector<StepScore> scores = ScoreFirstEpisode(out, *data);
+    ASSERT_EQ(scores.size(), 20u);
+    for (const StepScore& step : scores) EXPECT_TRUE(std::isfinite(step.reward));
+  }
+  ArchitectureOptions arch;
+  TrainOptions t;
+  EXPECT_EQ(ApplyMethod("viper", &arch, &t).code(), absl::StatusCode::kInvalidArgument);
+  t.method = "viper";
+  EXPECT_EQ(Validate(t).code(), absl::StatusCode::kInvalidArgument);
+}
+
+// Mean reward of the frames of `data` that `pick` selects.
+double MeanReward(const RewardModel& model, const Dataset& data,
+                  const std::function<bool(const EpisodeInfo&, int)>& pick) {
+  double sum = 0;
+  int n = 0;
+  for (int i = 0; i < data.num_episodes(); ++i) {
+    const Episode& episode = data.episode(i);
+    auto scores = ScoreDatasetEpisode(model, episode);
+    CHECK(scores.ok()) << scores.status();
+    for (int s = 0; s < episode.info().num_steps; ++s) {
+      if (!pick(episode.info(), s)) continue;
+      sum += (*scores)[static_cast<size_t>(s)].reward;
+      ++n;
+    }
+  }
+  CHECK_GT(n, 0);
+  return sum / n;
+}
+
+// The discriminator learns expert frames from failure frames: on held-out
+// episodes its reward of expert frames is above that of failure frames.
+TEST(TrainerMethodsTest, TheDiscriminatorRewardsExpertFramesAboveFailureFrames) {
+  auto data = OpenOrDie(WriteFailureData("discriminator", 7));
+  ArchitectureOptions arch = TinyArchitecture();
+  TrainOptions t = QuickOptions(60);
+  ASSERT_TRUE(ApplyMethod("discriminator", &arch, &t).ok());
+  const std::string out = OutDir("discriminator_model");
+  ASSERT_TRUE(Train(*data, arch, t, InferenceOptions(), out, nullptr).ok());
+  auto model = testutil::LoadOrDie(out);
+  auto held_out = OpenOrDie(WriteFailureData("discriminator_eval", 70));
+  const double expert = MeanReward(*model, *held_out, [](const EpisodeInfo& info, int) {
+    return info.source == EpisodeSource::kExpert;
+  });
+  const double failed = MeanReward(*model, *held_out, [](const EpisodeInfo& info, int s) {
+    return info.failed_at(s);
+  });
+  EXPECT_GT(expert, failed + 0.1) << expert << " vs " << failed;
+}
+
+// The ranking model orders an expert episode: on held-out experts the last
+// subtask's frames get more reward than the first's.
+TEST(TrainerMethodsTest, TheRankingModelRewardsLaterExpertFramesMore) {
+  auto data = OpenOrDie(WriteFailureData("ranking", 9));
+  ArchitectureOptions arch = TinyArchitecture();
+  TrainOptions t = QuickOptions(60);
+  ASSERT_TRUE(ApplyMethod("ranking", &arch, &t).ok());
+  const std::string out = OutDir("ranking_model");
+  ASSERT_TRUE(Train(*data, arch, t, InferenceOptions(), out, nullptr).ok());
+  auto model = testutil::LoadOrDie(out);
+  auto held_out = OpenOrDie(WriteFailureData("ranking_eval", 90));
+  auto expert_subtask = [](int k) {
+    return [k](const EpisodeInfo& info, int s) {
+      return info.source == EpisodeSource::kExpert && info.labels[static_cast<size_t>(s)] == k;
+    };
+  };
+  const double first = MeanReward(*model, *held_out, expert_subtask(0));
+  const double last = MeanReward(*model, *held_out, expert_subtask(2));
+  EXPECT_GT(last, first + 0.1) << last << " vs " << first;
+}
+
 TEST(TrainerFailureHeadTest, TheHeadSignalNeedsAFailureHead) {
   auto data = OpenOrDie(WriteFailureData("no_failure_head", 3));
   InferenceOptions inference;

@@ -519,6 +519,36 @@ TEST_F(LifecycleTest, TrainsOnPretrainedTowersOfTheEncoderFolderAndServesThem) {
   ASSERT_EQ(scored->episodes(0).steps_size(), episode.info.num_steps);
 }
 
+// A baseline (the ORIL-style discriminator) trains over RPC into an ordinary
+// version that the server scores; an unknown method is refused on request.
+TEST_F(LifecycleTest, ABaselineMethodTrainsAndServes) {
+  ASSERT_TRUE(Upload("demos", 4, 2).ok());
+  v1::TrainRequest request = TrainRequest("oril", {"demos"}, 6);
+  request.mutable_options()->set_method("viper");
+  EXPECT_EQ(lifecycle_->Train(request).status().code(), absl::StatusCode::kInvalidArgument);
+  request.mutable_options()->set_method("discriminator");
+  auto job = lifecycle_->Train(request);
+  ASSERT_TRUE(job.ok()) << job.status();
+  auto done = lifecycle_->WatchJob(job->id());
+  ASSERT_TRUE(done.ok()) << done.status();
+  ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
+  auto manifest = ReadModelManifest(base_ + "/models/oril/1");
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  EXPECT_EQ(manifest->training.value("method", ""), "discriminator");
+  EXPECT_EQ(manifest->training.value("reward_loss", ""), "discriminator");
+  EXPECT_FALSE(manifest->architecture.use_subtask_embedding);
+  SyntheticEpisode episode = Episode(true, 60);
+  v1::ScoreEpisodeRequest score;
+  score.mutable_model()->set_name("oril");
+  score.mutable_task()->set_task(episode.info.task);
+  v1::Episode* e = score.add_episodes();
+  for (const v1::StepFrames& step : Steps(episode)) *e->add_steps() = step;
+  auto scored = client_->ScoreEpisode(score);
+  ASSERT_TRUE(scored.ok()) << scored.status();
+  EXPECT_EQ(scored->model_version(), 1);
+  EXPECT_EQ(scored->episodes(0).steps_size(), episode.info.num_steps);
+}
+
 TEST_F(LifecycleTest, ACancelledJobAndAJobWithBadOptionsPublishNothing) {
   ASSERT_TRUE(Upload("demos", 3, 1).ok());
   v1::TrainRequest bad = TrainRequest("synth", {"demos"}, 10);
