@@ -22,6 +22,9 @@
 #                       all (REDS), failures (only detected failure phases), none (the
 #                       control: M0 fine-tuned as long without rollouts) [all]
 #   --variants          also train and test on data with every visual variant
+#   --methods LIST      also train these baselines / ablations (`reds train --method`,
+#                       docs/TRAINING.md "Methods") on the same data, one row and one
+#                       expert / failed plot pair each, e.g. discriminator,ranking [none]
 #   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
 #                       30 steps (STEPS_REDUCED), a loop of 2 rollouts
 #   --out DIR           [experiment-out]
@@ -43,6 +46,7 @@ TRAIN_FLAGS=""
 LOOP=0
 RELABEL_KEEP=all
 VARIANTS=0
+METHODS=""
 OUT=experiment-out
 REDUCED=0
 TABLES_ONLY=0
@@ -60,10 +64,11 @@ while [ $# -gt 0 ]; do
     --loop) LOOP=$2; shift 2 ;;
     --relabel_keep) RELABEL_KEEP=$2; shift 2 ;;
     --variants) VARIANTS=1; shift ;;
+    --methods) METHODS=$2; shift 2 ;;
     --reduced) REDUCED=1; shift ;;
     --tables_only) TABLES_ONLY=1; shift ;;
     --out) OUT=$2; shift 2 ;;
-    -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,31p' "$0"; exit 0 ;;
     *) echo "experiment: unknown flag $1" >&2; exit 2 ;;
   esac
 done
@@ -174,13 +179,25 @@ for task in "${TASK_LIST[@]}"; do
     echo "== $task r$r: training M0 ($STEPS steps, cameras $CAMERAS)" | tee -a "$LOG"
     train_and_evaluate "$task" "$r" "M0" "$dir/train" "$dir/m0" "$dir/eval"
     # Reward plots: the first expert and the first failed evaluation episode.
-    $REDS score --model "$dir/m0" --episode "$dir/eval/ep_000000" --csv "$dir/expert.csv" \
-      --plot "$OUT/${task}_r${r}_expert.png" >>"$LOG" 2>&1
     failed=$(jq -r 'select(.source != "expert" and .failed_from >= 0) | input_filename' \
       "$dir"/eval/ep_*/episode.json | awk 'NR == 1')
-    if [ -n "$failed" ]; then
-      $REDS score --model "$dir/m0" --episode "$(dirname "$failed")" --csv "$dir/failed.csv" \
-        --plot "$OUT/${task}_r${r}_failed.png" >>"$LOG" 2>&1
+    plots() {  # plots MODEL NAME_SUFFIX
+      $REDS score --model "$1" --episode "$dir/eval/ep_000000" --csv "$dir/expert$2.csv" \
+        --plot "$OUT/${task}_r${r}$2_expert.png" >>"$LOG" 2>&1
+      if [ -n "$failed" ]; then
+        $REDS score --model "$1" --episode "$(dirname "$failed")" --csv "$dir/failed$2.csv" \
+          --plot "$OUT/${task}_r${r}$2_failed.png" >>"$LOG" 2>&1
+      fi
+    }
+    plots "$dir/m0" ""
+    if [ -n "$METHODS" ]; then
+      IFS=, read -r -a METHOD_LIST <<<"$METHODS"
+      for method in "${METHOD_LIST[@]}"; do
+        echo "== $task r$r: method $method ($STEPS steps)" | tee -a "$LOG"
+        train_and_evaluate "$task" "$r" "method $method" "$dir/train" "$dir/m_$method" "$dir/eval" \
+          --method "$method"
+        plots "$dir/m_$method" "_$method"
+      done
     fi
     if [ "$LOOP" -gt 0 ]; then
       echo "== $task r$r: relabel loop ($LOOP unlabelled rollouts)" | tee -a "$LOG"
@@ -230,7 +247,7 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
 {
   echo "# Experiment ($SPLIT seeds)"
   echo
-  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP")$( [ "$VARIANTS" = 1 ] && echo " --variants")\`"
+  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP")$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}\`"
   if [ "$TABLES_ONLY" = 0 ]; then
     echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
   else
