@@ -31,28 +31,19 @@
 #include "model/internal/networks.h"
 #include "model/synthetic.h"
 #include "model/trainer.h"
+#include "tests/benchmarks/timing.h"
 
 namespace reds {
 namespace {
 namespace fs = std::filesystem;
 
-using Clock = std::chrono::steady_clock;
-double Seconds(Clock::time_point start) {
-  return std::chrono::duration<double>(Clock::now() - start).count();
-}
-
-// Calls per second of `fn` over at least `seconds` (and 2 calls), after one
-// warm-up call.
+using bench::Clock;
+using bench::Seconds;
+// Calls per second over at least `seconds` and 2 calls (a batch of 32 frames
+// of the tower takes ~10 s here).
 template <typename Fn>
 double Rate(double seconds, Fn fn) {
-  fn();
-  int calls = 0;
-  const auto start = Clock::now();
-  do {
-    fn();
-    ++calls;
-  } while (Seconds(start) < seconds || calls < 2);
-  return calls / Seconds(start);
+  return bench::Rate(seconds, fn, /*min_calls=*/2);
 }
 
 constexpr int kWidth = 768, kHeads = 12, kLayers = 12, kPatch = 16, kInput = 224, kOut = 512;

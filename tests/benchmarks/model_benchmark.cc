@@ -29,6 +29,7 @@
 #include "model/runtime.h"
 #include "model/synthetic.h"
 #include "model/trainer.h"
+#include "tests/benchmarks/timing.h"
 
 namespace reds {
 namespace {
@@ -41,24 +42,9 @@ TaskInfo SyntheticTask() {
   return task;
 }
 
-using Clock = std::chrono::steady_clock;
-double Seconds(Clock::time_point start) {
-  return std::chrono::duration<double>(Clock::now() - start).count();
-}
-
-// Runs `fn` repeatedly for at least `seconds` (after one warm-up call) and
-// returns calls per second.
-template <typename Fn>
-double Rate(double seconds, Fn fn) {
-  fn();
-  int calls = 0;
-  const auto start = Clock::now();
-  do {
-    fn();
-    ++calls;
-  } while (Seconds(start) < seconds);
-  return calls / Seconds(start);
-}
+using bench::Clock;
+using bench::Rate;
+using bench::Seconds;
 
 double MatmulFlops(int n, double seconds) {
   torch::Tensor a = torch::rand({n, n}), b = torch::rand({n, n});

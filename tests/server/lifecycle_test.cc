@@ -143,6 +143,31 @@ class LifecycleTest : public ::testing::Test {
     return r;
   }
 
+  // Submits a Train request and watches it to SUCCEEDED.
+  void TrainToSuccess(const v1::TrainRequest& request) {
+    auto job = lifecycle_->Train(request);
+    ASSERT_TRUE(job.ok()) << job.status();
+    auto done = lifecycle_->WatchJob(job->id());
+    ASSERT_TRUE(done.ok()) << done.status();
+    ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
+  }
+
+  // ScoreEpisode of one synthetic episode on `model`: answered by `version`,
+  // a score for every step.
+  void ExpectScoresAnEpisode(const std::string& model, int64_t version, bool suboptimal) {
+    SyntheticEpisode episode = Episode(suboptimal, 50);
+    v1::ScoreEpisodeRequest score;
+    score.mutable_model()->set_name(model);
+    score.mutable_task()->set_task(episode.info.task);
+    v1::Episode* e = score.add_episodes();
+    for (const v1::StepFrames& step : Steps(episode)) *e->add_steps() = step;
+    auto scored = client_->ScoreEpisode(score);
+    ASSERT_TRUE(scored.ok()) << scored.status();
+    EXPECT_EQ(scored->model_version(), version);
+    ASSERT_EQ(scored->episodes_size(), 1);
+    EXPECT_EQ(scored->episodes(0).steps_size(), episode.info.num_steps);
+  }
+
   std::vector<std::string> DataFolders() const {
     std::vector<std::string> out;
     for (const auto& e : fs::directory_iterator(base_ + "/data")) {
@@ -479,11 +504,7 @@ TEST_F(LifecycleTest, TrainsOnPretrainedTowersOfTheEncoderFolderAndServesThem) {
   s = refused([](v1::TrainingOptions* x) { x->set_encoder_pooling("max"); });
   EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
 
-  auto job = lifecycle_->Train(request);
-  ASSERT_TRUE(job.ok()) << job.status();
-  auto done = lifecycle_->WatchJob(job->id());
-  ASSERT_TRUE(done.ok()) << done.status();
-  ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
+  ASSERT_NO_FATAL_FAILURE(TrainToSuccess(request));
   auto manifest = ReadModelManifest(base_ + "/models/towers/1");
   ASSERT_TRUE(manifest.ok()) << manifest.status();
   EXPECT_EQ(manifest->architecture.encoder, "torchscript");
@@ -507,16 +528,7 @@ TEST_F(LifecycleTest, TrainsOnPretrainedTowersOfTheEncoderFolderAndServesThem) {
   fs::remove_all(encoder_dir_);
   encoder_dir_.clear();
   Restart();
-  SyntheticEpisode episode = Episode(false, 50);
-  v1::ScoreEpisodeRequest score;
-  score.mutable_model()->set_name("towers");
-  score.mutable_task()->set_task(episode.info.task);
-  v1::Episode* e = score.add_episodes();
-  for (const v1::StepFrames& step : Steps(episode)) *e->add_steps() = step;
-  auto scored = client_->ScoreEpisode(score);
-  ASSERT_TRUE(scored.ok()) << scored.status();
-  EXPECT_EQ(scored->model_version(), 1);
-  ASSERT_EQ(scored->episodes(0).steps_size(), episode.info.num_steps);
+  ExpectScoresAnEpisode("towers", 1, /*suboptimal=*/false);
 }
 
 // A baseline (the ORIL-style discriminator) trains over RPC into an ordinary
@@ -527,26 +539,13 @@ TEST_F(LifecycleTest, ABaselineMethodTrainsAndServes) {
   request.mutable_options()->set_method("viper");
   EXPECT_EQ(lifecycle_->Train(request).status().code(), absl::StatusCode::kInvalidArgument);
   request.mutable_options()->set_method("discriminator");
-  auto job = lifecycle_->Train(request);
-  ASSERT_TRUE(job.ok()) << job.status();
-  auto done = lifecycle_->WatchJob(job->id());
-  ASSERT_TRUE(done.ok()) << done.status();
-  ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
+  ASSERT_NO_FATAL_FAILURE(TrainToSuccess(request));
   auto manifest = ReadModelManifest(base_ + "/models/oril/1");
   ASSERT_TRUE(manifest.ok()) << manifest.status();
   EXPECT_EQ(manifest->training.value("method", ""), "discriminator");
   EXPECT_EQ(manifest->training.value("reward_loss", ""), "discriminator");
   EXPECT_FALSE(manifest->architecture.use_subtask_embedding);
-  SyntheticEpisode episode = Episode(true, 60);
-  v1::ScoreEpisodeRequest score;
-  score.mutable_model()->set_name("oril");
-  score.mutable_task()->set_task(episode.info.task);
-  v1::Episode* e = score.add_episodes();
-  for (const v1::StepFrames& step : Steps(episode)) *e->add_steps() = step;
-  auto scored = client_->ScoreEpisode(score);
-  ASSERT_TRUE(scored.ok()) << scored.status();
-  EXPECT_EQ(scored->model_version(), 1);
-  EXPECT_EQ(scored->episodes(0).steps_size(), episode.info.num_steps);
+  ExpectScoresAnEpisode("oril", 1, /*suboptimal=*/true);
 }
 
 TEST_F(LifecycleTest, ACancelledJobAndAJobWithBadOptionsPublishNothing) {
