@@ -364,10 +364,6 @@ torch::Tensor RedsNetImpl::EncodeFrames(const torch::Tensor& frames) {
   return project_->forward(EncoderFeatures(frames));
 }
 
-torch::Tensor RedsNetImpl::ProjectFeatures(const torch::Tensor& features) {
-  return project_->forward(features);
-}
-
 torch::Tensor RedsNetImpl::EncoderFeatures(const torch::Tensor& frames) {
   if (feature_cache_ != nullptr && encoder_->frozen()) {
     return feature_cache_->Features(

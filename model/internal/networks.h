@@ -140,8 +140,6 @@ class RedsNetImpl : public torch::nn::Module {
   void SetFeatureCache(std::shared_ptr<FrameFeatureCache> cache) { feature_cache_ = std::move(cache); }
   // EncoderFeatures' width (`in`).
   int64_t feature_width() const { return project_->options.in_features(); }
-  // The projection EncodeFrames applies to EncoderFeatures: (N, in) -> (N, D).
-  torch::Tensor ProjectFeatures(const torch::Tensor& features);
 
   // Temporal model over windows of frame tokens.
   // tokens: (B, K, C, D) frame tokens of K steps x C cameras;
