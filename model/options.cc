@@ -1,6 +1,8 @@
 #include "model/options.h"
 
 #include <algorithm>
+#include <cmath>
+#include <limits>
 #include <iterator>
 #include <string>
 
@@ -212,8 +214,36 @@ absl::Status Validate(const InferenceOptions& o) {
   return absl::OkStatus();
 }
 
+// A JSON number read into an integer field must be an integer within int
+// range: the JSON library converts a float such as 3e34 with a plain cast,
+// which is undefined behaviour (found by fuzz_manifest). `defaults` is the
+// struct's own JSON, telling which fields are integers.
+absl::Status CheckIntegerFields(const nlohmann::json& json, const nlohmann::json& defaults,
+                                const std::string& where) {
+  if (!json.is_object()) return absl::OkStatus();  // the conversion reports the type
+  auto fits = [](const nlohmann::json& value, const nlohmann::json& like) {
+    if (!like.is_number_integer() || !value.is_number_float()) return true;
+    const double x = value.get<double>();
+    return std::isfinite(x) && x == std::floor(x) &&
+           x >= static_cast<double>(std::numeric_limits<int>::min()) &&
+           x <= static_cast<double>(std::numeric_limits<int>::max());
+  };
+  for (auto it = json.begin(); it != json.end(); ++it) {
+    auto like = defaults.find(it.key());
+    if (like == defaults.end()) continue;
+    bool ok = fits(it.value(), *like);
+    if (like->is_array() && !like->empty() && it.value().is_array()) {
+      for (const auto& v : it.value()) ok = ok && fits(v, (*like)[0]);
+    }
+    if (!ok) return Invalid(absl::StrCat(where, ": ", it.key(), " must be an integer"));
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<ArchitectureOptions> ArchitectureOptionsFromJson(const nlohmann::json& json) {
   try {
+    absl::Status integers = CheckIntegerFields(json, ArchitectureOptions(), "architecture");
+    if (!integers.ok()) return integers;
     ArchitectureOptions options = json.get<ArchitectureOptions>();
     absl::Status status = Validate(options);
     if (!status.ok()) return status;
@@ -225,6 +255,8 @@ absl::StatusOr<ArchitectureOptions> ArchitectureOptionsFromJson(const nlohmann::
 
 absl::StatusOr<InferenceOptions> InferenceOptionsFromJson(const nlohmann::json& json) {
   try {
+    absl::Status integers = CheckIntegerFields(json, InferenceOptions(), "inference");
+    if (!integers.ok()) return integers;
     InferenceOptions options = json.get<InferenceOptions>();
     absl::Status status = Validate(options);
     if (!status.ok()) return status;

@@ -492,6 +492,22 @@ TEST(TrainerFailureHeadTest, TheHeadSignalNeedsAFailureHead) {
   EXPECT_EQ(ManifestFromJson(json).status().code(), absl::StatusCode::kInvalidArgument);
   json["tasks"][0]["failure_signal"] = "reward";
   EXPECT_TRUE(ManifestFromJson(json).ok());
+  // An integer field given a float out of int range, or a fraction: refused
+  // before the conversion (found by fuzz_manifest: undefined behaviour).
+  for (const nlohmann::json& bad : {nlohmann::json(3e34), nlohmann::json(2.5), nlohmann::json(-1e300)}) {
+    nlohmann::json copy = json;
+    copy["architecture"]["heads"] = bad;
+    EXPECT_EQ(ManifestFromJson(copy).status().code(), absl::StatusCode::kInvalidArgument) << bad;
+  }
+  nlohmann::json channels = json;
+  channels["architecture"]["conv_channels"] = {16, 1e40, 64, 64};
+  EXPECT_EQ(ManifestFromJson(channels).status().code(), absl::StatusCode::kInvalidArgument);
+  nlohmann::json whole = json;
+  whole["architecture"]["heads"] = 4.0;  // a float that is an integer is fine
+  EXPECT_TRUE(ManifestFromJson(whole).ok()) << ManifestFromJson(whole).status();
+  nlohmann::json patience = json;
+  patience["inference"]["failure_patience"] = 1e12;
+  EXPECT_EQ(ManifestFromJson(patience).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
 TEST(TrainerDataTest, EmptyDatasetIsInvalidArgument) {
