@@ -1,6 +1,8 @@
 #include "model/artefact.h"
 
+#include <cmath>
 #include <filesystem>
+#include <limits>
 #include <system_error>
 
 #include "absl/strings/str_cat.h"
@@ -89,13 +91,34 @@ nlohmann::json ManifestToJson(const ModelManifest& manifest) {
           {"metrics", manifest.metrics}};
 }
 
+namespace {
+
+// An integer of the manifest at `key` (or `fallback` when absent). A float
+// there must be integral and within int range: the JSON library converts
+// floats with a plain cast, undefined out of range.
+absl::StatusOr<int> IntAt(const nlohmann::json& j, const char* key, int fallback) {
+  auto it = j.find(key);
+  if (it == j.end()) return fallback;
+  if (it->is_number_float()) {
+    const double x = it->get<double>();
+    if (!(std::isfinite(x) && x == std::floor(x) && x >= std::numeric_limits<int>::min() &&
+          x <= std::numeric_limits<int>::max())) {
+      return absl::InvalidArgumentError(absl::StrCat("manifest: ", key, " must be an integer"));
+    }
+  }
+  return it->get<int>();
+}
+
+}  // namespace
+
 absl::StatusOr<ModelManifest> ManifestFromJson(const nlohmann::json& json) {
   ModelManifest m;
   try {
     if (!json.is_object() || json.value("format", "") != kFormatName) {
       return absl::InvalidArgumentError("manifest: not a reds-model manifest");
     }
-    m.format_version = json.at("format_version").get<int>();
+    if (!json.contains("format_version")) json.at("format_version");  // the library's error
+    ASSIGN_OR_RETURN(m.format_version, IntAt(json, "format_version", 0));
     if (m.format_version != kModelFormatVersion) {
       return absl::FailedPreconditionError(
           absl::StrCat("manifest: unsupported model format version ", m.format_version,
@@ -114,7 +137,7 @@ absl::StatusOr<ModelManifest> ManifestFromJson(const nlohmann::json& json) {
       // Manifests before the offset existed divided by the expert maximum.
       task.reward_offset = t.value("reward_offset", 0.0);
       task.reward_scale = t.value("reward_scale", task.max_expert_reward);
-      task.failure_patience = t.value("failure_patience", 0);
+      ASSIGN_OR_RETURN(task.failure_patience, IntAt(t, "failure_patience", 0));
       task.advance_percentile = t.value("advance_percentile", 0.0);
       task.failure_percentile = t.value("failure_percentile", 0.0);
       // Older manifests: the similarity signal, no reward percentiles.

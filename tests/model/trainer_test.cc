@@ -508,6 +508,12 @@ TEST(TrainerFailureHeadTest, TheHeadSignalNeedsAFailureHead) {
   nlohmann::json patience = json;
   patience["inference"]["failure_patience"] = 1e12;
   EXPECT_EQ(ManifestFromJson(patience).status().code(), absl::StatusCode::kInvalidArgument);
+  nlohmann::json task_patience = json;
+  task_patience["tasks"][0]["failure_patience"] = -3e30;
+  EXPECT_EQ(ManifestFromJson(task_patience).status().code(), absl::StatusCode::kInvalidArgument);
+  nlohmann::json version = json;
+  version["format_version"] = 1e300;
+  EXPECT_FALSE(ManifestFromJson(version).ok());
 }
 
 TEST(TrainerDataTest, EmptyDatasetIsInvalidArgument) {
