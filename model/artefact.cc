@@ -1,8 +1,6 @@
 #include "model/artefact.h"
 
-#include <cmath>
 #include <filesystem>
-#include <limits>
 #include <system_error>
 
 #include "absl/strings/str_cat.h"
@@ -93,18 +91,13 @@ nlohmann::json ManifestToJson(const ModelManifest& manifest) {
 
 namespace {
 
-// An integer of the manifest at `key` (or `fallback` when absent). A float
-// there must be integral and within int range: the JSON library converts
-// floats with a plain cast, undefined out of range.
+// An integer of the manifest at `key` (or `fallback` when absent), checked
+// by JsonFitsInt before the conversion.
 absl::StatusOr<int> IntAt(const nlohmann::json& j, const char* key, int fallback) {
   auto it = j.find(key);
   if (it == j.end()) return fallback;
-  if (it->is_number_float()) {
-    const double x = it->get<double>();
-    if (!(std::isfinite(x) && x == std::floor(x) && x >= std::numeric_limits<int>::min() &&
-          x <= std::numeric_limits<int>::max())) {
-      return absl::InvalidArgumentError(absl::StrCat("manifest: ", key, " must be an integer"));
-    }
+  if (!JsonFitsInt(*it)) {
+    return absl::InvalidArgumentError(absl::StrCat("manifest: ", key, " must be an integer"));
   }
   return it->get<int>();
 }

@@ -214,6 +214,14 @@ absl::Status Validate(const InferenceOptions& o) {
   return absl::OkStatus();
 }
 
+bool JsonFitsInt(const nlohmann::json& value) {
+  if (!value.is_number_float()) return true;
+  const double x = value.get<double>();
+  return std::isfinite(x) && x == std::floor(x) &&
+         x >= static_cast<double>(std::numeric_limits<int>::min()) &&
+         x <= static_cast<double>(std::numeric_limits<int>::max());
+}
+
 // A JSON number read into an integer field must be an integer within int
 // range: the JSON library converts a float such as 3e34 with a plain cast,
 // which is undefined behaviour (found by fuzz_manifest). `defaults` is the
@@ -222,11 +230,7 @@ absl::Status CheckIntegerFields(const nlohmann::json& json, const nlohmann::json
                                 const std::string& where) {
   if (!json.is_object()) return absl::OkStatus();  // the conversion reports the type
   auto fits = [](const nlohmann::json& value, const nlohmann::json& like) {
-    if (!like.is_number_integer() || !value.is_number_float()) return true;
-    const double x = value.get<double>();
-    return std::isfinite(x) && x == std::floor(x) &&
-           x >= static_cast<double>(std::numeric_limits<int>::min()) &&
-           x <= static_cast<double>(std::numeric_limits<int>::max());
+    return !like.is_number_integer() || JsonFitsInt(value);
   };
   for (auto it = json.begin(); it != json.end(); ++it) {
     auto like = defaults.find(it.key());

@@ -201,6 +201,11 @@ inline constexpr const char* kMethods[] = {"reds",         "regression",  "no_pr
 // otherwise.
 absl::Status ApplyCalibrationRule(const std::string& rule, InferenceOptions* inference);
 
+// False for a JSON float that an int field cannot take: a fraction or a value
+// out of int range (the JSON library would convert it with an undefined
+// cast). True for every other value (its conversion reports a wrong type).
+bool JsonFitsInt(const nlohmann::json& value);
+
 nlohmann::json ToJson(const ArchitectureOptions& options);
 nlohmann::json ToJson(const TrainOptions& options);
 nlohmann::json ToJson(const InferenceOptions& options);
