@@ -102,6 +102,8 @@ StepReply ToReply(const v1::StepResult& result) {
   reply.subtask_instruction = result.subtask_instruction();
   reply.similarity.assign(result.similarity().begin(), result.similarity().end());
   reply.score.assign(result.score().begin(), result.score().end());
+  if (result.has_confidence()) reply.confidence = result.confidence();
+  if (result.has_novelty()) reply.novelty = result.novelty();
   reply.failed = result.failed();
   reply.model_version = result.model_version();
   reply.server_us = result.timing().total_us();
@@ -588,6 +590,8 @@ class ClientImpl : public Client {
     reply.score.assign(response.score().begin(), response.score().end());
     reply.raw_reward = response.raw_reward();
     reply.normalized_reward = response.normalized_reward();
+    if (response.has_confidence()) reply.confidence = response.confidence();
+    if (response.has_novelty()) reply.novelty = response.novelty();
     reply.reward = config.raw_reward ? reply.raw_reward : reply.normalized_reward;
     reply.model_version = response.model_version();
     return reply;

@@ -6,6 +6,7 @@ add_library(reds_core
   artefact.cc
   calibration.cc
   clip_tokenizer.cc
+  confidence.cc
   file_util.cc
   metrics.cc
   names.cc
@@ -19,7 +20,8 @@ target_include_directories(reds_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(reds_core PUBLIC
   absl::status absl::statusor absl::strings absl::str_format absl::synchronization
   absl::random_random absl::flat_hash_map
-  ${OpenCV_LIBS} glog::glog nlohmann_json::nlohmann_json OpenSSL::Crypto Threads::Threads)
+  ${OpenCV_LIBS} glog::glog nlohmann_json::nlohmann_json OpenSSL::Crypto Threads::Threads
+  Eigen3::Eigen)
 target_include_directories(reds_core SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 # CLIP's tokenizer: Unicode categories and case (ICU), gzip merges files (zlib).
 find_package(ICU REQUIRED COMPONENTS uc)

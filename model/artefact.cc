@@ -4,6 +4,7 @@
 #include <system_error>
 
 #include "absl/strings/str_cat.h"
+#include "model/confidence.h"
 #include "model/file_util.h"
 #include "model/names.h"
 #include "model/status_macros.h"
@@ -75,7 +76,7 @@ nlohmann::json TaskToJson(const TaskInfo& task) {
 nlohmann::json ManifestToJson(const ModelManifest& manifest) {
   nlohmann::json tasks = nlohmann::json::array();
   for (const TaskInfo& task : manifest.tasks) tasks.push_back(TaskToJson(task));
-  return {{"format", kFormatName},
+  nlohmann::json json = {{"format", kFormatName},
           {"format_version", manifest.format_version},
           {"created", manifest.created},
           {"architecture", ToJson(manifest.architecture)},
@@ -87,6 +88,8 @@ nlohmann::json ManifestToJson(const ModelManifest& manifest) {
           {"data_digest", manifest.data_digest},
           {"training", manifest.training},
           {"metrics", manifest.metrics}};
+  if (manifest.confidence != nullptr) json["confidence"] = manifest.confidence->MetadataJson(kConfidenceFile);
+  return json;
 }
 
 namespace {
@@ -182,6 +185,11 @@ absl::StatusOr<ModelManifest> ManifestFromJson(const nlohmann::json& json) {
     m.data_digest = json.value("data_digest", "");
     m.training = json.value("training", nlohmann::json::object());
     m.metrics = json.value("metrics", nlohmann::json::object());
+    // The confidence references need their data file: ReadModelManifest
+    // reads them; here only the entry's shape is checked.
+    if (json.contains("confidence") && !json["confidence"].is_object()) {
+      return absl::InvalidArgumentError("manifest: confidence must be an object");
+    }
   } catch (const nlohmann::json::exception& e) {
     return absl::InvalidArgumentError(absl::StrCat("manifest: ", e.what()));
   }
@@ -232,6 +240,18 @@ absl::StatusOr<ModelManifest> ReadModelManifest(const std::string& dir) {
     } catch (const nlohmann::json::exception& e) {
       return absl::InvalidArgumentError(absl::StrCat("manifest: files: ", e.what()));
     }
+  }
+  if (json.contains("confidence")) {
+    const nlohmann::json& entry = json["confidence"];
+    if (!entry.contains("file") || !entry["file"].is_string() ||
+        !json["files"].contains(entry["file"].get<std::string>())) {
+      return absl::InvalidArgumentError("manifest: confidence: 'file' must name a listed file");
+    }
+    ASSIGN_OR_RETURN(std::string bytes,
+                     ReadFile((fs::path(dir) / entry["file"].get<std::string>()).string()));
+    absl::StatusOr<ConfidenceModel> confidence = ConfidenceModel::Parse(entry, bytes);
+    if (!confidence.ok()) return confidence.status();
+    manifest.confidence = std::make_shared<const ConfidenceModel>(*std::move(confidence));
   }
   return manifest;
 }

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <tuple>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -57,14 +58,29 @@ struct Accumulator {
   std::vector<int> predicted_subtask, true_subtask;
   int64_t later = 0;
   FailureDetection cursor, paper;
+  // Confidence of labelled frames outside / inside failure phases.
+  std::vector<double> confidence, failure_confidence;
 };
+
+double MeanOrNaN(const std::vector<double>& values) {
+  double sum = 0.0;
+  int n = 0;
+  for (double v : values) {
+    if (std::isnan(v)) continue;
+    sum += v;
+    ++n;
+  }
+  return n == 0 ? std::nan("") : sum / n;
+}
 
 double EpicOrNaN(const std::vector<double>& a, const std::vector<double>& b) {
   auto epic = EpicDistance(a, b);
   return epic.ok() ? *epic : std::nan("");
 }
 
-EvalRow Finish(const std::string& split, const Accumulator& a) {
+// `experts`: the accumulator of the evaluation's expert episodes, the
+// in-distribution side of the confidence AUC.
+EvalRow Finish(const std::string& split, const Accumulator& a, const Accumulator& experts) {
   EvalRow row;
   row.split = split;
   row.episodes = a.episodes;
@@ -77,6 +93,9 @@ EvalRow Finish(const std::string& split, const Accumulator& a) {
   row.later_share = a.truth.empty() ? 0.0 : static_cast<double>(a.later) / static_cast<double>(a.truth.size());
   row.cursor_detection = a.cursor;
   row.paper_detection = a.paper;
+  row.mean_confidence = MeanOrNaN(a.confidence);
+  row.failure_confidence = MeanOrNaN(a.failure_confidence);
+  row.confidence_auc = RocAuc(experts.confidence, a.failure_confidence);
   return row;
 }
 
@@ -100,12 +119,13 @@ std::vector<StepFrames> ModelSteps(const std::vector<std::vector<cv::Mat>>& fram
 
 absl::StatusOr<std::vector<StepScore>> ScoreDatasetEpisode(const RewardModel& model,
                                                            const Episode& episode,
-                                                           bool monotonic) {
+                                                           bool monotonic, bool embeddings) {
   ASSIGN_OR_RETURN(std::vector<StepFrames> frames, LoadEpisodeFrames(model, episode));
   ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, episode.info()));
   SessionOptions options;
   options.monotonic = monotonic;
   options.subtask_rewards = true;
+  options.embeddings = embeddings;
   return model.ScoreEpisode(frames, *subtasks, 64, nullptr, options);
 }
 
@@ -167,14 +187,37 @@ absl::StatusOr<std::vector<EvalRow>> EvaluateEpisodes(const RewardModel& model,
           a->dense_truth.push_back(info.dense_reward[static_cast<size_t>(t)]);
         }
         if (s.subtask > label) a->later++;
+        (failed ? a->failure_confidence : a->confidence).push_back(s.confidence);
         // Identification precision counts the frames with a subtask to find.
         a->predicted_subtask.push_back(s.subtask);
         a->true_subtask.push_back(failed ? kUnlabelled : label);
       }
     }
   }
-  return std::vector<EvalRow>{Finish("expert", expert), Finish("non-expert", other),
-                              Finish("all", all)};
+  return std::vector<EvalRow>{Finish("expert", expert, expert), Finish("non-expert", other, expert),
+                              Finish("all", all, expert)};
+}
+
+absl::StatusOr<ConfidenceSeparation> SeparateByConfidence(const RewardModel& model,
+                                                          const Dataset& in_distribution,
+                                                          const Dataset& out_of_distribution) {
+  std::vector<double> in, out;
+  for (const auto& [data, expert_only, values] :
+       {std::tuple{&in_distribution, true, &in}, std::tuple{&out_of_distribution, false, &out}}) {
+    for (int i = 0; i < data->num_episodes(); ++i) {
+      const Episode& episode = data->episode(i);
+      if (expert_only && episode.info().source != EpisodeSource::kExpert) continue;
+      ASSIGN_OR_RETURN(std::vector<StepScore> steps, ScoreDatasetEpisode(model, episode));
+      for (const StepScore& s : steps) values->push_back(s.confidence);
+    }
+  }
+  ConfidenceSeparation result;
+  result.in_frames = static_cast<int>(in.size());
+  result.out_frames = static_cast<int>(out.size());
+  result.in_mean = MeanOrNaN(in);
+  result.out_mean = MeanOrNaN(out);
+  result.auc = RocAuc(in, out);
+  return result;
 }
 
 absl::StatusOr<std::vector<EvalRow>> Evaluate(const RewardModel& model, const Dataset& data,
@@ -217,6 +260,12 @@ std::string FormatEvalTable(const std::vector<EvalRow>& rows) {
                           r.frames, Number(r.epic), Number(r.epic_failure), Number(r.epic_dense),
                           Percent(r.precision), Percent(r.later_share));
   }
+  out += "\nconfidence (mean outside / inside failure phases; ROC-AUC of expert frames against "
+         "this split's failure frames)\n\n| split | confidence | in failure | AUC |\n|---|---|---|---|\n";
+  for (const EvalRow& r : rows) {
+    absl::StrAppendFormat(&out, "| %s | %s | %s | %s |\n", r.split, Number(r.mean_confidence),
+                          Number(r.failure_confidence), Number(r.confidence_auc));
+  }
   out += "\nfailure detection (per frame: precision | recall | F1; per episode: F1)\n\n"
          "| split | cursor P | cursor R | cursor F1 | cursor episode F1 | paper P | paper R | "
          "paper F1 | paper episode F1 |\n|---|---|---|---|---|---|---|---|---|\n";
@@ -248,7 +297,10 @@ nlohmann::json EvalRowsToJson(const std::vector<EvalRow>& rows) {
                     {"precision", num(r.precision)},
                     {"later_share", num(r.later_share)},
                     {"cursor_detection", detection(r.cursor_detection)},
-                    {"paper_detection", detection(r.paper_detection)}};
+                    {"paper_detection", detection(r.paper_detection)},
+                    {"mean_confidence", num(r.mean_confidence)},
+                    {"failure_confidence", num(r.failure_confidence)},
+                    {"confidence_auc", num(r.confidence_auc)}};
   }
   return out;
 }

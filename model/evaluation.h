@@ -45,7 +45,27 @@ struct EvalRow {
   // without a stored percentile table: then all counts are 0).
   FailureDetection cursor_detection;
   FailureDetection paper_detection;
+  // The confidence signal (StepScore::confidence; NaN for a model without
+  // it): its mean over labelled frames outside failure phases and over
+  // failure-phase frames, and the ROC-AUC with which it tells the expert
+  // frames of the evaluation apart from this split's failure-phase frames
+  // (NaN without failure frames, e.g. the expert split).
+  double mean_confidence = 0.0;
+  double failure_confidence = 0.0;
+  double confidence_auc = 0.0;
 };
+
+// How well the confidence signal separates the expert frames of one set of
+// episodes (in distribution) from every frame of another (a visual variant,
+// an unseen task): ROC-AUC and the means.
+struct ConfidenceSeparation {
+  int in_frames = 0, out_frames = 0;
+  double in_mean = 0.0, out_mean = 0.0;
+  double auc = 0.0;  // NaN when either side has no confidence
+};
+absl::StatusOr<ConfidenceSeparation> SeparateByConfidence(const RewardModel& model,
+                                                          const Dataset& in_distribution,
+                                                          const Dataset& out_of_distribution);
 
 // The paper's cursor rule (REDS_SPEC.md: 75th-percentile thresholds, patience
 // 1) for a subtask set, from the model's stored percentile table; nullopt
@@ -70,10 +90,11 @@ nlohmann::json EvalRowsToJson(const std::vector<EvalRow>& rows);
 
 // Scores of one episode of a dataset (windows ending at every step), with
 // per-window argmax or the monotonic cursor, and every subtask's reward
-// (StepScore::subtask_rewards).
+// (StepScore::subtask_rewards); with `embeddings` also every window's v_t.
 absl::StatusOr<std::vector<StepScore>> ScoreDatasetEpisode(const RewardModel& model,
                                                            const Episode& episode,
-                                                           bool monotonic = false);
+                                                           bool monotonic = false,
+                                                           bool embeddings = false);
 
 // Relabels every episode of `data` with the cursor algorithm and writes a new
 // dataset at `out_dir` (source kRelabelled, labels = cumulative subtask index,

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstddef>
 #include <limits>
+#include <utility>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -96,6 +97,36 @@ double Percentile(std::vector<double> values, double q) {
   const size_t hi = std::min(lo + 1, values.size() - 1);
   const double frac = pos - static_cast<double>(lo);
   return values[lo] + (values[hi] - values[lo]) * frac;
+}
+
+double RocAuc(const std::vector<double>& positives, const std::vector<double>& negatives) {
+  // Mann-Whitney: the share of (positive, negative) pairs ordered right, by
+  // midranks over the pooled sorted scores.
+  std::vector<std::pair<double, bool>> all;
+  all.reserve(positives.size() + negatives.size());
+  for (double v : positives) {
+    if (!std::isnan(v)) all.emplace_back(v, true);
+  }
+  for (double v : negatives) {
+    if (!std::isnan(v)) all.emplace_back(v, false);
+  }
+  const double n_pos = static_cast<double>(
+      std::count_if(all.begin(), all.end(), [](const auto& e) { return e.second; }));
+  const double n_neg = static_cast<double>(all.size()) - n_pos;
+  if (n_pos == 0 || n_neg == 0) return std::numeric_limits<double>::quiet_NaN();
+  std::sort(all.begin(), all.end(),
+            [](const auto& a, const auto& b) { return a.first < b.first; });
+  double positive_rank_sum = 0.0;
+  for (size_t i = 0; i < all.size();) {
+    size_t j = i;
+    while (j < all.size() && all[j].first == all[i].first) ++j;
+    const double midrank = 0.5 * static_cast<double>(i + 1 + j);  // ranks i+1 .. j
+    for (size_t t = i; t < j; ++t) {
+      if (all[t].second) positive_rank_sum += midrank;
+    }
+    i = j;
+  }
+  return (positive_rank_sum - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg);
 }
 
 }  // namespace reds

@@ -33,6 +33,11 @@ double SubtaskPrecision(const std::vector<int>& predicted, const std::vector<int
 // Linear-interpolated percentile (q in [0, 100]) of `values`; NaN if empty.
 double Percentile(std::vector<double> values, double q);
 
+// ROC-AUC of a score separating positives from negatives (higher = more
+// positive; ties count one half; NaN values are skipped); NaN when either
+// list has no number.
+double RocAuc(const std::vector<double>& positives, const std::vector<double>& negatives);
+
 }  // namespace reds
 
 #endif  // REDS_MODEL_METRICS_H_

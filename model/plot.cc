@@ -2,8 +2,8 @@
 //
 // Layout, top to bottom: title, legend (one swatch per subtask, wrapping to
 // more rows when needed), the plot area (ground-truth bands, failure hatching,
-// grid, curve), the inferred-subtask strip, x tick labels and the "step"
-// label. The y tick labels and a rotated "reward" label sit left of the plot.
+// grid, curve), the inferred-subtask strip, the confidence strip, x tick
+// labels and the "step" label. The y tick labels and a rotated "reward" label sit left of the plot.
 #include "model/plot.h"
 
 #include <algorithm>
@@ -36,6 +36,7 @@ const cv::Scalar kCurve(120, 40, 10);        // dark blue (BGR)
 const cv::Scalar kFailGrey(185, 185, 185);   // blended over the failure region
 const cv::Scalar kHatch(110, 110, 110);
 const cv::Scalar kNoLabel(228, 228, 228);    // inferred strip where label < 0
+const cv::Scalar kUnsure(40, 40, 200);       // confidence strip at confidence 0 (red)
 
 // Strong hues, RGB; bands use a light tint of each, the strip the hue itself.
 struct Rgb {
@@ -174,6 +175,9 @@ cv::Mat Draw(const RewardPlotData& data, int width, int height) {
   const bool has_true = n > 0 && static_cast<int>(data.true_subtask.size()) >= n;
   const bool has_inferred = n > 0 && static_cast<int>(data.inferred_subtask.size()) >= n;
   const bool has_failure = n > 0 && data.failed_from >= 0 && data.failed_from < n;
+  const bool has_confidence =
+      n > 0 && static_cast<int>(data.confidence.size()) >= n &&
+      std::any_of(data.confidence.begin(), data.confidence.end(), [](double c) { return std::isfinite(c); });
 
   // --- Y range and ticks (needed first: the tick labels set the left margin).
   double lo = INFINITY, hi = -INFINITY;
@@ -216,6 +220,7 @@ cv::Mat Draw(const RewardPlotData& data, int width, int height) {
   // the strip's "inferred" label).
   int plot_left = 24 + tick_label_width + 10;
   if (has_inferred) plot_left = std::max(plot_left, TextSize("inferred", kTickScale).width + 14);
+  if (has_confidence) plot_left = std::max(plot_left, TextSize("confidence", kTickScale).width + 14);
   const int plot_right = width - 16;
 
   // --- Legend: swatch + name per subtask, plus the failure swatch.
@@ -261,11 +266,14 @@ cv::Mat Draw(const RewardPlotData& data, int width, int height) {
   // --- Vertical layout below the plot.
   const int strip_h = has_inferred ? 10 : 0;
   const int strip_gap = has_inferred ? 6 : 0;
+  const int confidence_h = has_confidence ? 10 : 0;
+  const int confidence_gap = has_confidence ? 4 : 0;
   const int x_ticks_h = 16;
   const int x_label_h = 18;
   const int plot_top = std::max(y_cursor, 8);
   const int plot_bottom =
-      std::max(plot_top + 10, height - 6 - x_label_h - x_ticks_h - strip_gap - strip_h);
+      std::max(plot_top + 10, height - 6 - x_label_h - x_ticks_h - strip_gap - strip_h -
+                                  confidence_gap - confidence_h);
   const cv::Rect plot(plot_left, plot_top, std::max(1, plot_right - plot_left),
                       std::max(1, plot_bottom - plot_top));
 
@@ -313,7 +321,8 @@ cv::Mat Draw(const RewardPlotData& data, int width, int height) {
   }
 
   // --- X ticks (integer steps).
-  const int tick_bottom_y = plot.y + plot.height + strip_gap + strip_h;
+  const int tick_bottom_y =
+      plot.y + plot.height + strip_gap + strip_h + confidence_gap + confidence_h;
   if (n > 0) {
     const int max_ticks = std::max(2, plot.width / 70);
     const int x_step = std::max(1, static_cast<int>(NiceStep(std::max(1.0, (n - 1.0) / max_ticks))));
@@ -395,6 +404,27 @@ cv::Mat Draw(const RewardPlotData& data, int width, int height) {
     }
   }
 
+  // --- Confidence strip: white where the model is confident, red where not.
+  if (has_confidence) {
+    const int sy = plot.y + plot.height + strip_gap + strip_h + confidence_gap;
+    for (int t = 0; t < n; ++t) {
+      const double c = data.confidence[static_cast<size_t>(t)];
+      if (!std::isfinite(c)) continue;
+      const int x0 = n <= 1 ? plot.x : x_edge(t - 0.5);
+      const int x1 = n <= 1 ? plot.x + plot.width : x_edge(t + 0.5);
+      if (x1 <= x0) continue;
+      const double w = std::clamp(c, 0.0, 1.0);
+      cv::rectangle(img, cv::Rect(x0, sy, x1 - x0, confidence_h), kUnsure * (1.0 - w) + kWhite * w,
+                    cv::FILLED);
+    }
+    cv::rectangle(img, cv::Rect(plot.x, sy, plot.width, confidence_h), kAxis, 1);
+    const cv::Size ts = TextSize("confidence", kTickScale);
+    if (plot.x - 7 - ts.width >= 0) {
+      PutText(img, "confidence",
+              cv::Point(plot.x - 7 - ts.width, sy + (confidence_h + ts.height) / 2), kTickScale);
+    }
+  }
+
   if (n == 0) {
     const cv::Size ts = TextSize("no data", kLabelScale);
     PutText(img, "no data",
@@ -414,6 +444,10 @@ absl::Status Validate(const RewardPlotData& data) {
   if (!data.inferred_subtask.empty() && data.inferred_subtask.size() != n) {
     return absl::InvalidArgumentError(absl::StrFormat(
         "reward plot: %d inferred labels for %d steps", data.inferred_subtask.size(), n));
+  }
+  if (!data.confidence.empty() && data.confidence.size() != n) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "reward plot: %d confidence values for %d steps", data.confidence.size(), n));
   }
   if (data.failed_from < -1) {
     return absl::InvalidArgumentError(

@@ -20,6 +20,9 @@ struct RewardPlotData {
   // (T) inferred subtask per step (a thin strip under the curve), or empty.
   std::vector<int> inferred_subtask;
   int failed_from = -1;  // hatched from this step on, -1 if none
+  // (T) the confidence signal in [0, 1] per step (a strip under the inferred
+  // one, white when confident, red when not; NaN steps blank), or empty.
+  std::vector<double> confidence;
 };
 
 // Draws the plot (BGR, CV_8UC3, width x height pixels).

@@ -17,6 +17,7 @@
 #include "absl/synchronization/mutex.h"
 #include "glog/logging.h"
 #include "model/artefact.h"
+#include "model/confidence.h"
 #include "model/file_util.h"
 #include "model/internal/fast_forward.h"
 #include "model/internal/model_io.h"
@@ -55,8 +56,14 @@ class SubtasksImpl : public Subtasks {
   // `task`: what the model knows of the task these instructions belong to
   // (thresholds, percentile tables, normalisation); its name and
   // instructions are not read.
-  SubtasksImpl(std::vector<std::string> instructions, torch::Tensor z, TaskInfo task)
-      : instructions_(std::move(instructions)), z_(std::move(z)), task_(std::move(task)) {
+  // `confidence_task`: the task's index in the model's confidence references
+  // (-1: none, every reference pooled).
+  SubtasksImpl(std::vector<std::string> instructions, torch::Tensor z, TaskInfo task,
+               int confidence_task)
+      : instructions_(std::move(instructions)),
+        z_(std::move(z)),
+        task_(std::move(task)),
+        confidence_task_(confidence_task) {
     if (!(task_.reward_scale > 0)) task_.reward_scale = 1.0;
   }
   const std::vector<std::string>& instructions() const override { return instructions_; }
@@ -74,11 +81,13 @@ class SubtasksImpl : public Subtasks {
     return {};
   }
   const torch::Tensor& z() const { return z_; }  // (m, D)
+  int confidence_task() const { return confidence_task_; }
 
  private:
   std::vector<std::string> instructions_;
   torch::Tensor z_;
   TaskInfo task_;
+  int confidence_task_;
 };
 
 }  // namespace
@@ -233,7 +242,7 @@ class RewardModelImpl : public RewardModel {
         torch::Tensor windows = tokens.index_select(0, index.flatten()).view({b, k, c, -1});
         torch::Tensor temporal = RunTemporal(windows, pad);
         std::vector<StepScore> scores =
-            Finish(temporal, impl, every_subtask, [&cursor](int64_t, StepScore& s) {
+            Finish(temporal, impl, every_subtask, options.embeddings, [&cursor](int64_t, StepScore& s) {
               if (cursor.has_value()) {
                 s.subtask = cursor->Update(
                     s.score, FailureSignalValues(s, cursor->options().failure_signal));
@@ -350,7 +359,7 @@ class RewardModelImpl : public RewardModel {
         }
         torch::Tensor rows = temporal.index_select(0, torch::tensor(group, torch::kInt64));
         std::vector<StepScore> group_scores =
-            Finish(rows, static_cast<const SubtasksImpl&>(*set), every_subtask,
+            Finish(rows, static_cast<const SubtasksImpl&>(*set), every_subtask, /*embeddings=*/false,
                    [&](int64_t g, StepScore& s) {
               auto& cursor = pending[static_cast<size_t>(group[static_cast<size_t>(g)])].cursor;
               if (cursor.has_value()) {
@@ -439,7 +448,10 @@ class RewardModelImpl : public RewardModel {
     torch::InferenceMode guard;
     torch::Tensor text = net_->TextFeatures(instructions);
     torch::Tensor z = net_->SubtaskEmbeddings(text).contiguous();  // (m, D)
-    return std::make_shared<SubtasksImpl>(instructions, z, std::move(task));
+    const int confidence_task =
+        manifest_.confidence != nullptr && !task.name.empty() ? manifest_.confidence->TaskIndex(task.name)
+                                                              : -1;
+    return std::make_shared<SubtasksImpl>(instructions, z, std::move(task), confidence_task);
   }
 
   // The reward head on temporal outputs (B, L, D) and embeddings (B, D).
@@ -460,14 +472,15 @@ class RewardModelImpl : public RewardModel {
   // sharing one subtask set. With `every_subtask` the heads score every
   // window with every subtask first (StepScore::subtask_rewards and
   // failure_logits, which `choose` may read).
+  // With `embeddings` every StepScore also gets its v_t.
   template <typename Choose>
   std::vector<StepScore> Finish(const torch::Tensor& temporal, const SubtasksImpl& subtasks,
-                                bool every_subtask, const Choose& choose) const {
+                                bool every_subtask, bool embeddings, const Choose& choose) const {
     const int64_t b = temporal.size(0);
     const int m = subtasks.size();
     const double eta = manifest_.inference.eta;
-    torch::Tensor sim = RedsNetImpl::Similarity(RedsNetImpl::LastStep(temporal), subtasks.z())
-                            .contiguous();  // (B, m)
+    const torch::Tensor v = RedsNetImpl::LastStep(temporal).contiguous();  // (B, D)
+    torch::Tensor sim = RedsNetImpl::Similarity(v, subtasks.z()).contiguous();  // (B, m)
     auto sim_a = sim.accessor<float, 2>();
     std::vector<StepScore> out(static_cast<size_t>(b));
     if (every_subtask) {
@@ -515,6 +528,20 @@ class RewardModelImpl : public RewardModel {
     for (int64_t i = 0; i < b; ++i) out[static_cast<size_t>(i)].reward = reward_a[i];
     for (StepScore& s : out) {
       s.normalized_reward = (s.reward - subtasks.reward_offset()) / subtasks.reward_scale();
+    }
+    const ConfidenceModel* confidence = manifest_.confidence.get();
+    if (confidence != nullptr || embeddings) {
+      const int64_t d = v.size(1);
+      const float* rows = v.data_ptr<float>();
+      for (int64_t i = 0; i < b; ++i) {
+        StepScore& s = out[static_cast<size_t>(i)];
+        const float* row = rows + i * d;
+        if (confidence != nullptr) {
+          s.novelty = confidence->Novelty(subtasks.confidence_task(), s.subtask, row);
+          s.confidence = confidence->Confidence(subtasks.confidence_task(), s.novelty);
+        }
+        if (embeddings) s.embedding.assign(row, row + d);
+      }
     }
     return out;
   }
@@ -595,6 +622,11 @@ absl::StatusOr<StepScore> StreamSession::Step(const StepFrames& frames) {
 absl::StatusOr<std::shared_ptr<const RewardModel>> MakeRewardModel(RedsNet net,
                                                                    ModelManifest manifest,
                                                                    const LoadOptions& options) {
+  if (manifest.confidence != nullptr && manifest.confidence->dim() != manifest.architecture.embed_dim) {
+    return absl::DataLossError(absl::StrCat("confidence references are ", manifest.confidence->dim(),
+                                            " wide, the network's representations ",
+                                            manifest.architecture.embed_dim));
+  }
   try {
     std::unique_ptr<FastForward> fast;
     ASSIGN_OR_RETURN(WeightPrecision precision,
@@ -632,6 +664,11 @@ absl::Status SaveModel(RedsNet& net, ModelManifest manifest, const std::string& 
   ASSIGN_OR_RETURN(std::string staging, MakeStagingDir(dir));
   std::vector<std::string> files = {"weights.pt"};
   absl::Status status = SaveWeights(net, (fs::path(staging) / "weights.pt").string());
+  if (status.ok() && manifest.confidence != nullptr) {
+    status = WriteFileAtomic((fs::path(staging) / kConfidenceFile).string(),
+                             manifest.confidence->DataBytes());
+    files.push_back(kConfidenceFile);
+  }
   // Pre-trained files travel with the model (a TorchScript frame encoder, a
   // text tower and its vocabulary), so that it loads and embeds new
   // instructions wherever it is served; the manifest then names the copies.

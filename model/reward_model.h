@@ -13,6 +13,7 @@
 #define REDS_MODEL_REWARD_MODEL_H_
 
 #include <functional>
+#include <limits>
 #include <memory>
 #include <string>
 #include <vector>
@@ -25,6 +26,11 @@
 #include "opencv2/core.hpp"
 
 namespace reds {
+
+class ConfidenceModel;  // model/confidence.h
+
+// The artefact file that holds a model's confidence references.
+inline constexpr char kConfidenceFile[] = "confidence.f32";
 
 // What a trained model knows about one task of its training data.
 struct TaskInfo {
@@ -83,6 +89,10 @@ struct ModelManifest {
   std::string data_digest;                   // Dataset::digest() of the training data
   nlohmann::json training = nlohmann::json::object();  // train options, steps run
   nlohmann::json metrics = nlohmann::json::object();   // final validation metrics
+  // The confidence signal's references and calibration (model/confidence.h;
+  // the manifest's "confidence" entry and kConfidenceFile), or null: a model
+  // trained before it existed, whose scores then carry no confidence.
+  std::shared_ptr<const ConfidenceModel> confidence;
 };
 
 // One step's frames: one RGB image (CV_8UC3, R-G-B order, frame_size x
@@ -128,6 +138,16 @@ struct StepScore {
   std::vector<double> subtask_rewards;
   std::vector<double> failure_logits;
   bool failed = false;             // cursor sessions: failure detected
+  // How familiar the window looks (model/confidence.h): its novelty (mean
+  // cosine distance of v_t to the nearest training expert windows of the
+  // inferred subtask) and its confidence (the share of held-out expert
+  // windows at least as novel, in [0, 1]). NaN for a model without
+  // confidence references.
+  double novelty = std::numeric_limits<double>::quiet_NaN();
+  double confidence = std::numeric_limits<double>::quiet_NaN();
+  // The video representation v_t (D floats) when asked for
+  // (SessionOptions::embeddings, ScoreEpisode only); empty otherwise.
+  std::vector<float> embedding;
 };
 
 // Timings of one batched call, for the server's breakdown.
@@ -146,6 +166,9 @@ struct SessionOptions {
   // and, with a failure head, every failure logit: one head row per subtask
   // instead of one per window.
   bool subtask_rewards = false;
+  // ScoreEpisode: also return every window's v_t (StepScore::embedding), for
+  // fitting the confidence references. Ignored by stream steps.
+  bool embeddings = false;
 };
 
 // The per-subtask values a cursor with failure signal `signal` reads from one

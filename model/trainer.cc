@@ -19,6 +19,7 @@
 #include "model/evaluation.h"
 #include "model/artefact.h"
 #include "model/calibration.h"
+#include "model/confidence.h"
 #include "model/internal/feature_cache.h"
 #include "model/internal/losses.h"
 #include "model/internal/sampling.h"
@@ -751,11 +752,28 @@ class Trainer {
     return rows;
   }
 
-  // One episode scored by the model, with its ground truth.
-  absl::StatusOr<ScoredEpisode> ScoreForCalibration(const RewardModel& model, const Episode& episode) {
-    ASSIGN_OR_RETURN(std::vector<StepScore> steps, ScoreDatasetEpisode(model, episode));
-    ScoredEpisode out;
+  // One episode scored by the model, with its ground truth. An expert
+  // episode's windows also go to `confidence`: into the references' windows
+  // (`fit`, labelled steps outside a failure phase) or the held-out ones
+  // (with the subtask inference named).
+  absl::StatusOr<ScoredEpisode> ScoreForCalibration(const RewardModel& model, const Episode& episode,
+                                                    ConfidenceFitTask* confidence, bool fit) {
     const EpisodeInfo& info = episode.info();
+    const bool expert = info.source == EpisodeSource::kExpert;
+    ASSIGN_OR_RETURN(std::vector<StepScore> steps,
+                     ScoreDatasetEpisode(model, episode, /*monotonic=*/false, /*embeddings=*/expert));
+    ScoredEpisode out;
+    for (size_t t = 0; expert && t < steps.size(); ++t) {
+      const bool failed = info.failed_from >= 0 && static_cast<int>(t) >= info.failed_from;
+      const int label = t < info.labels.size() ? info.labels[t] : -1;
+      if (fit && label >= 0 && !failed) {
+        confidence->fit.push_back(std::move(steps[t].embedding));
+        confidence->fit_labels.push_back(label);
+      } else if (!fit && !failed) {
+        confidence->held_out.push_back(std::move(steps[t].embedding));
+        confidence->held_out_subtasks.push_back(steps[t].subtask);
+      }
+    }
     for (const StepScore& step : steps) {
       out.scores.push_back(step.score);
       out.rewards.push_back(step.reward);
@@ -798,9 +816,13 @@ class Trainer {
     table.erase(std::unique(table.begin(), table.end()), table.end());
 
     std::vector<ScoredEpisode> all_fit;
+    std::vector<ConfidenceFitTask> confidence_tasks;
     nlohmann::json report = nlohmann::json::object();
     for (TaskInfo& task : manifest->tasks) {
       const int m = static_cast<int>(task.instructions.size());
+      ConfidenceFitTask& confidence = confidence_tasks.emplace_back();
+      confidence.task = task.name;
+      confidence.num_subtasks = m;
       std::vector<ScoredEpisode> fit, select;
       // Every training episode of the task: the experts set thresholds, the
       // labelled rollouts break ties of the failure rule (calibration.h).
@@ -809,12 +831,14 @@ class Trainer {
         const bool labelled = std::any_of(info.labels.begin(), info.labels.end(),
                                           [](int l) { return l >= 0; });
         if (info.task != task.name || !labelled) continue;
-        ASSIGN_OR_RETURN(ScoredEpisode scored, ScoreForCalibration(*model, *e.episode));
+        ASSIGN_OR_RETURN(ScoredEpisode scored,
+                         ScoreForCalibration(*model, *e.episode, &confidence, /*fit=*/true));
         fit.push_back(std::move(scored));
       }
       for (const Episode* episode : val_) {
         if (episode->info().task != task.name) continue;
-        ASSIGN_OR_RETURN(ScoredEpisode scored, ScoreForCalibration(*model, *episode));
+        ASSIGN_OR_RETURN(ScoredEpisode scored,
+                         ScoreForCalibration(*model, *episode, &confidence, /*fit=*/false));
         select.push_back(std::move(scored));
       }
       const CursorCalibration cal = CalibrateCursor(fit, select, m, options);
@@ -863,6 +887,18 @@ class Trainer {
     for (const TaskInfo& task : manifest->tasks) global_max = std::max(global_max, task.max_expert_reward);
     manifest->max_expert_reward = std::isfinite(global_max) ? global_max : 0.0;
     manifest->training["calibration"] = report;
+    // The confidence references (confidence.h), from the windows gathered
+    // above; a model whose training data has no labelled expert window has
+    // none.
+    manifest->confidence = nullptr;
+    ConfidenceOptions confidence_options;
+    confidence_options.seed = train_.seed;
+    absl::StatusOr<ConfidenceModel> confidence = FitConfidence(confidence_tasks, confidence_options);
+    if (confidence.ok()) {
+      manifest->confidence = std::make_shared<const ConfidenceModel>(*std::move(confidence));
+    } else {
+      LOG(WARNING) << "no confidence references: " << confidence.status().message();
+    }
     return absl::OkStatus();
   }
 

@@ -28,8 +28,9 @@
 #   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
 #                       30 steps (STEPS_REDUCED), a loop of 2 rollouts
 #   --out DIR           [experiment-out]
-#   --tables_only       only (re)write DIR/results.md from DIR/rows.jsonl and
-#                       DIR/relabel.jsonl (e.g. after merging the rows of several runs)
+#   --tables_only       only (re)write DIR/results.md from DIR/rows.jsonl,
+#                       DIR/relabel.jsonl and DIR/confidence.jsonl (e.g. after merging
+#                       the rows of several runs)
 # Output: DIR/results.md (tables), DIR/<task>/r<R>/... (data, models, eval JSON,
 # plots), DIR/log.txt. Needs the build (scripts/build.sh) and jq.
 set -euo pipefail
@@ -68,7 +69,7 @@ while [ $# -gt 0 ]; do
     --reduced) REDUCED=1; shift ;;
     --tables_only) TABLES_ONLY=1; shift ;;
     --out) OUT=$2; shift 2 ;;
-    -h|--help) sed -n '2,31p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,35p' "$0"; exit 0 ;;
     *) echo "experiment: unknown flag $1" >&2; exit 2 ;;
   esac
 done
@@ -156,7 +157,17 @@ train_and_evaluate() {
 }
 
 : > "$ROWS"
-rm -f "$OUT/relabel.jsonl"
+rm -f "$OUT/relabel.jsonl" "$OUT/confidence.jsonl"
+# ood_record TASK R AGAINST MODEL IN_DATA OUT_DATA: the confidence signal's
+# ROC-AUC between IN_DATA's expert frames and every frame of OUT_DATA.
+ood_record() {
+  local json
+  json="$(dirname "$4")/ood_$(echo "$3" | tr ' ' '_').json"
+  $REDS eval --model "$4" --data "$5" --ood_data "$6" --json "$json" >>"$LOG" 2>&1
+  jq -c --arg task "$1" --arg r "$2" --arg against "$3" \
+    '{task: $task, replicate: ($r | tonumber), against: $against, ood: .ood_confidence}' \
+    "$json" >> "$OUT/confidence.jsonl"
+}
 record() {  # record TASK REPLICATE VARIANT EVAL.json MONO.json [SECONDS]
   jq -c --arg task "$1" --arg r "$2" --arg variant "$3" --argjson seconds "${6:-0}" \
     --slurpfile mono "$5" '{task: $task, replicate: ($r | tonumber), variant: $variant,
@@ -231,10 +242,25 @@ for task in "${TASK_LIST[@]}"; do
       gen "$task" suboptimal "$s_seed" "$N_EVAL" "$dir/eval_var" --variants all
       # The plain model on varied pixels, and a model trained with variants.
       evaluate "$task" "$r" "M0 on variants" "$dir/m0" "$dir/eval_var" m0_var
+      # Does its confidence notice? Expert frames of the plain episodes
+      # against every frame of the varied ones.
+      ood_record "$task" "$r" "visual variants" "$dir/m0" "$dir/eval" "$dir/eval_var"
       train_and_evaluate "$task" "$r" "trained with variants, on variants" "$dir/train_var" "$dir/mvar" "$dir/eval_var"
     fi
   done
 done
+
+# Unseen tasks: each task's M0 on the next task's evaluation episodes (scored
+# from their instructions), against its own task's expert frames.
+if [ "${#TASK_LIST[@]}" -gt 1 ]; then
+  for ((i = 0; i < ${#TASK_LIST[@]}; ++i)); do
+    task=${TASK_LIST[$i]}; other=${TASK_LIST[$(( (i + 1) % ${#TASK_LIST[@]} ))]}
+    for ((r = 0; r < REPLICATES; ++r)); do
+      ood_record "$task" "$r" "unseen task $other" "$OUT/$task/r$r/m0" "$OUT/$task/r$r/eval" \
+        "$OUT/$other/r$r/eval"
+    done
+  done
+fi
 
 fi  # TABLES_ONLY
 
@@ -274,6 +300,24 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
     " | \(agg(.argmax.all.cursor_detection.frame_f1) | f) | \(agg(.argmax.all.cursor_detection.episode_f1) | f)" +
     " | \(agg(.argmax.all.paper_detection.frame_precision) | p) | \(agg(.argmax.all.paper_detection.frame_recall) | p)" +
     " | \(agg(.argmax.all.paper_detection.frame_f1) | f) | \(agg(.argmax.all.paper_detection.episode_f1) | f) |"' "$ROWS"
+  echo
+  echo "## Confidence (StepScore::confidence): mean on expert frames and on failure-phase frames, ROC-AUC of expert frames against failure frames"
+  echo
+  echo "| task | model | expert confidence | failure-frame confidence | ROC-AUC |"
+  echo "|---|---|---|---|---|"
+  jq -rs "$fmt"'group_by([.task, .variant]) | .[] |
+    "| \(.[0].task) | \(.[0].variant) | \(agg(.argmax.expert.mean_confidence) | f)" +
+    " | \(agg(.argmax["non-expert"].failure_confidence) | f) | \(agg(.argmax["non-expert"].confidence_auc) | f)\(spread(.argmax["non-expert"].confidence_auc)) |"' "$ROWS"
+  if [ -s "$OUT/confidence.jsonl" ]; then
+    echo
+    echo "M0's confidence on its task's expert test frames against every frame of other data:"
+    echo
+    echo "| task | against | expert confidence | their confidence | ROC-AUC |"
+    echo "|---|---|---|---|---|"
+    jq -rs "$fmt"'group_by([.task, .against]) | .[] |
+      "| \(.[0].task) | \(.[0].against) | \(agg(.ood.in_mean) | f) | \(agg(.ood.out_mean) | f)" +
+      " | \(agg(.ood.auc) | f)\(spread(.ood.auc)) |"' "$OUT/confidence.jsonl"
+  fi
   if [ -s "$OUT/relabel.jsonl" ]; then
     echo
     echo "## Relabelling the loop's unlabelled rollouts with M0 (against the suite's true labels)"

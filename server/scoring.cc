@@ -1,5 +1,6 @@
 #include "server/scoring.h"
 
+#include <cmath>
 #include <functional>
 #include <vector>
 
@@ -66,6 +67,8 @@ void FillStepResult(const StepScore& score, const Subtasks& subtasks, v1::Reward
   out->mutable_score()->Assign(score.score.begin(), score.score.end());
   out->set_failed(score.failed);
   out->set_model_version(version);
+  if (!std::isnan(score.confidence)) out->set_confidence(score.confidence);
+  if (!std::isnan(score.novelty)) out->set_novelty(score.novelty);
 }
 
 absl::Status ScoreProtocol::Start(const VersionRegistry& registry, const v1::SessionStart& start,

@@ -1,5 +1,6 @@
 #include "server/services.h"
 
+#include <cmath>
 #include <optional>
 #include <string>
 #include <string_view>
@@ -495,6 +496,8 @@ absl::Status DoInferSubtask(const ServiceCore& core, const grpc::CallbackServerC
   response->mutable_score()->Assign(last.score.begin(), last.score.end());
   response->set_raw_reward(last.reward);
   response->set_normalized_reward(last.normalized_reward);
+  if (!std::isnan(last.confidence)) response->set_confidence(last.confidence);
+  if (!std::isnan(last.novelty)) response->set_novelty(last.novelty);
   return absl::OkStatus();
 }
 

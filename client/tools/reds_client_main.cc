@@ -319,18 +319,19 @@ class ResultPrinter {
       if (!header_written_) {
         *csv_ << "step,reward,raw_reward,normalized_reward,subtask,true_subtask";
         for (int k = 0; k < r.similarity_size(); ++k) *csv_ << ",similarity_" << k;
-        *csv_ << "\n";
+        *csv_ << ",confidence\n";
         header_written_ = true;
       }
       *csv_ << absl::StrFormat("%d,%.9g,%.9g,%.9g,%d,%d", r.step_index(), r.reward(),
                                r.raw_reward(), r.normalized_reward(), r.subtask(), true_subtask);
       for (double s : r.similarity()) *csv_ << absl::StrFormat(",%.9g", s);
-      *csv_ << "\n";
+      *csv_ << "," << (r.has_confidence() ? absl::StrFormat("%.6g", r.confidence()) : "nan") << "\n";
       return;
     }
     std::cout << absl::StrFormat(
-        "step %4d  reward %10.6f  subtask %d \"%s\"  version %d  server %s%s\n", r.step_index(),
-        r.reward(), r.subtask(), r.subtask_instruction(), r.model_version(),
+        "step %4d  reward %10.6f  subtask %d \"%s\"  confidence %s  version %d  server %s%s\n",
+        r.step_index(), r.reward(), r.subtask(), r.subtask_instruction(),
+        r.has_confidence() ? absl::StrFormat("%.3f", r.confidence()) : "-", r.model_version(),
         server_us.has_value() ? absl::StrCat(*server_us, " us") : "-",
         r.failed() ? "  FAILED" : "");
   }

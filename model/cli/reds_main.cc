@@ -5,11 +5,13 @@
 //   reds train   --data DIR --out MODEL_DIR [options]
 //   reds score   --model MODEL_DIR --episode DATASET/EPISODE_ID --csv OUT.csv --plot OUT.png
 //   reds relabel --model MODEL_DIR --data DIR --out DIR
-//   reds eval    --model MODEL_DIR --data DIR
+//   reds eval    --model MODEL_DIR --data DIR [--ood_data DIR]
 //   reds epic    --pred A.csv --truth B.csv
 //   reds calibrate --model MODEL_DIR --data TRAINING_DATA --out NEW_MODEL_DIR [--calibration paper]
 //   reds synth   --out DIR [--episodes N --suboptimal --seed S]
 #include <cstdio>
+#include <optional>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -124,6 +126,9 @@ ABSL_FLAG(std::string, weight_precision, "",
           "score / eval / relabel: serve the model with fp32 or bf16 weights (empty = the "
           "model's manifest).");
 ABSL_FLAG(std::string, json, "", "eval: also write the table as JSON to this file.");
+ABSL_FLAG(std::string, ood_data, "",
+          "eval: also report how well the confidence signal tells the expert frames of --data "
+          "from every frame of this dataset (e.g. visual variants, an unseen task): ROC-AUC.");
 ABSL_FLAG(int, shift_pad, 3, "Random-shift augmentation in pixels (0 = off).");
 ABSL_FLAG(double, color_jitter, 0.1, "Colour jitter strength (0 = off).");
 ABSL_FLAG(bool, tube, false, "Same augmentation for all frames of a window.");
@@ -397,7 +402,7 @@ absl::Status RunScore() {
   if (model->has_failure_head()) {
     for (int j = 0; j < m; ++j) absl::StrAppend(&csv, ",failure_logit_", j);
   }
-  csv += "\n";
+  csv += ",confidence,novelty\n";
   for (size_t t = 0; t < steps.size(); ++t) {
     const StepScore& s = steps[t];
     absl::StrAppendFormat(&csv, "%d,%.6f,%.6f,%d,%d", t, s.reward, s.normalized_reward, s.subtask,
@@ -405,7 +410,7 @@ absl::Status RunScore() {
     for (double v : s.similarity) absl::StrAppendFormat(&csv, ",%.6f", v);
     for (double v : s.subtask_rewards) absl::StrAppendFormat(&csv, ",%.6f", v);
     for (double v : s.failure_logits) absl::StrAppendFormat(&csv, ",%.6f", v);
-    csv += "\n";
+    absl::StrAppendFormat(&csv, ",%.6g,%.6g\n", s.confidence, s.novelty);
   }
   if (!absl::GetFlag(FLAGS_csv).empty()) {
     std::ofstream f(absl::GetFlag(FLAGS_csv));
@@ -421,7 +426,9 @@ absl::Status RunScore() {
     for (const StepScore& s : steps) {
       plot.reward.push_back(s.reward);
       plot.inferred_subtask.push_back(s.subtask);
+      if (!std::isnan(s.confidence)) plot.confidence.push_back(s.confidence);
     }
+    if (plot.confidence.size() != plot.reward.size()) plot.confidence.clear();
     plot.true_subtask = info.labels;
     plot.failed_from = info.failed_from;
     RETURN_IF_ERROR(WriteRewardPlot(plot, absl::GetFlag(FLAGS_plot)));
@@ -436,9 +443,24 @@ absl::Status RunEval() {
   ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
   ASSIGN_OR_RETURN(std::vector<EvalRow> rows, Evaluate(*model, *data, absl::GetFlag(FLAGS_monotonic)));
   std::cout << FormatEvalTable(rows);
+  std::optional<ConfidenceSeparation> ood;
+  if (!absl::GetFlag(FLAGS_ood_data).empty()) {
+    ASSIGN_OR_RETURN(std::unique_ptr<Dataset> other, Dataset::Open(absl::GetFlag(FLAGS_ood_data)));
+    ASSIGN_OR_RETURN(ood, SeparateByConfidence(*model, *data, *other));
+    std::cout << absl::StrFormat(
+        "\nconfidence: expert frames of --data %.3f (%d frames), frames of --ood_data %.3f (%d "
+        "frames), ROC-AUC %.3f\n",
+        ood->in_mean, ood->in_frames, ood->out_mean, ood->out_frames, ood->auc);
+  }
   if (!absl::GetFlag(FLAGS_json).empty()) {
     nlohmann::json json = EvalRowsToJson(rows);
     json["monotonic"] = absl::GetFlag(FLAGS_monotonic);
+    if (ood.has_value()) {
+      auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+      json["ood_confidence"] = {{"in_frames", ood->in_frames},     {"out_frames", ood->out_frames},
+                                {"in_mean", num(ood->in_mean)},   {"out_mean", num(ood->out_mean)},
+                                {"auc", num(ood->auc)}};
+    }
     std::ofstream f(absl::GetFlag(FLAGS_json));
     f << json.dump(2) << "\n";
     if (!f) return absl::InternalError("cannot write " + absl::GetFlag(FLAGS_json));

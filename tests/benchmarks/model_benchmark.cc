@@ -16,12 +16,14 @@
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
+#include <random>
 #include <string>
 #include <vector>
 
 #include "absl/strings/str_format.h"
 #include "glog/logging.h"
 #include "model/artefact.h"
+#include "model/confidence.h"
 #include "model/dataset.h"
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
@@ -181,6 +183,47 @@ void ForwardRows(const std::string& model_dir, const Flops& flops, double bandwi
               window_flops / 1e6, peak / 1e9, window_flops / peak * 1e3, peak / window_flops);
 }
 
+// The confidence signal's cost (model/confidence.h): the same weights with and
+// without confidence references (256 per subtask, the trainer's default),
+// stream steps of one session measured in alternation, three rounds each.
+void ConfidenceRows(ModelManifest manifest, const std::string& tmp, double seconds,
+                    const std::vector<StepFrames>& episode) {
+  std::mt19937_64 rng(3);
+  std::normal_distribution<float> normal;
+  ConfidenceFitTask task;
+  task.task = manifest.tasks[0].name;
+  task.num_subtasks = static_cast<int>(manifest.tasks[0].instructions.size());
+  for (int i = 0; i < 320 * task.num_subtasks; ++i) {
+    std::vector<float> v(static_cast<size_t>(manifest.architecture.embed_dim));
+    for (float& x : v) x = normal(rng);
+    (i % 5 == 4 ? task.held_out : task.fit).push_back(v);
+    (i % 5 == 4 ? task.held_out_subtasks : task.fit_labels).push_back(i % task.num_subtasks);
+  }
+  auto confidence = FitConfidence({task}, ConfidenceOptions());
+  CHECK(confidence.ok()) << confidence.status();
+  manifest.confidence = std::make_shared<const ConfidenceModel>(*std::move(confidence));
+  CHECK(WriteInitialModel(manifest, 1, tmp + "/model_confidence").ok());
+  std::shared_ptr<const RewardModel> models[2] = {*RewardModel::Load(tmp + "/model"),
+                                                  *RewardModel::Load(tmp + "/model_confidence")};
+  std::vector<double> rates[2];
+  for (int round = 0; round < 3; ++round) {
+    for (int i = 0; i < 2; ++i) {
+      auto subtasks = *models[i]->TaskSubtasks(task.task);
+      auto session = StreamSession::Create(models[i], subtasks);
+      size_t t = 0;
+      rates[i].push_back(Rate(seconds / 2, [&] { CHECK(session->Step(episode[t++ % episode.size()]).ok()); }));
+    }
+  }
+  for (auto& r : rates) std::sort(r.begin(), r.end());
+  const int refs = ConfidenceOptions().references;
+  std::printf("### Confidence signal (same weights, stream step of one session, median of 3 alternating rounds)\n\n"
+              "| model | steps/s | step time | ratio |\n|---|---|---|---|\n"
+              "| without confidence references | %.0f | %.3f ms | 1 |\n"
+              "| with %d references per subtask | %.0f | %.3f ms | %.3f |\n\n",
+              rates[0][1], 1e3 / rates[0][1], refs, rates[1][1], 1e3 / rates[1][1],
+              rates[0][1] / rates[1][1]);
+}
+
 // One and two cameras side by side, same run: a stream step, ScoreEpisode at
 // batch 32 and training (batch 32, canonical pool 64: the quick preset's
 // estimator) on a two-camera synthetic dataset. Two cameras double the
@@ -295,6 +338,7 @@ int Main(int argc, char** argv) {
 
   const std::vector<StepFrames> episode = RandomEpisode(arch, 256);
   ForwardRows(tmp + "/model", flops, bandwidth, peak, seconds, episode);
+  ConfidenceRows(manifest, tmp, seconds, episode);
   if (forwards_only) {
     std::filesystem::remove_all(tmp);
     return 0;

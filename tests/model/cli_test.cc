@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "gmock/gmock.h"
@@ -106,9 +107,14 @@ TEST(RedsCliTest, SynthTrainEvalScoreRelabel) {
   const std::vector<std::string> rows = Lines(csv);
   ASSERT_GE(rows.size(), 2u);
   EXPECT_THAT(rows[0], HasSubstr("step,reward,normalized_reward,subtask,true_subtask,similarity_0"));
-  EXPECT_THAT(rows[0], HasSubstr(",similarity_2,reward_0,reward_1,reward_2"));
+  EXPECT_THAT(rows[0], HasSubstr(",similarity_2,reward_0,reward_1,reward_2,confidence,novelty"));
   const std::vector<std::string> cells = absl::StrSplit(rows[1], ',');
-  EXPECT_EQ(cells.size(), 5u + 3u + 3u);  // 3 subtasks: similarities, then rewards
+  // 3 subtasks: similarities, then rewards; then the confidence signal.
+  ASSERT_EQ(cells.size(), 5u + 3u + 3u + 2u);
+  double confidence = -1;
+  ASSERT_TRUE(absl::SimpleAtod(cells[11], &confidence)) << rows[1];
+  EXPECT_GE(confidence, 0.0);
+  EXPECT_LE(confidence, 1.0);
   EXPECT_GT(fs::file_size(png), 1000u);
 
   CliRun relabel = Reds(absl::StrCat("relabel --model ", model, " --data ", data, " --out ", dir, "/relabelled"));

@@ -423,14 +423,20 @@ TEST(FormatEvalTableTest, PrintsEveryRowAndColumn) {
   expert.precision = 0.95;
   expert.later_share = 0.025;
   expert.cursor_detection.frames.Add(/*detected_from=*/5, /*failed_from=*/10, 20);
+  expert.mean_confidence = 0.4567;
+  expert.failure_confidence = std::nan("");
+  expert.confidence_auc = std::nan("");
   EvalRow empty;
   empty.split = "non-expert";
   EvalRow all = expert;
   all.split = "all";
+  all.failure_confidence = 0.0512;
+  all.confidence_auc = 0.9321;
   const std::string table = FormatEvalTable({expert, empty, all});
   std::vector<std::string> lines = absl::StrSplit(table, '\n', absl::SkipEmpty());
-  // Header, rule, 3 rows; a caption; header, rule, 3 rows.
-  ASSERT_EQ(lines.size(), 11u) << table;
+  // Header, rule, 3 rows; then twice a caption, header, rule, 3 rows
+  // (confidence, failure detection).
+  ASSERT_EQ(lines.size(), 17u) << table;
   EXPECT_THAT(lines[0], HasSubstr("EPIC labels"));
   EXPECT_THAT(lines[0], HasSubstr("EPIC failure -1"));
   EXPECT_THAT(lines[0], HasSubstr("EPIC dense"));
@@ -438,10 +444,15 @@ TEST(FormatEvalTableTest, PrintsEveryRowAndColumn) {
   EXPECT_THAT(lines[2], HasSubstr("| expert | 3 | 60 | 0.123 | 0.432 | - | 95.0% | 2.5% |"));
   EXPECT_THAT(lines[3], HasSubstr("| non-expert | 0 | 0 | - |"));
   EXPECT_THAT(lines[4], HasSubstr("| all |"));
-  EXPECT_THAT(lines[6], HasSubstr("cursor F1"));
+  EXPECT_THAT(lines[5], HasSubstr("confidence"));
+  EXPECT_THAT(lines[6], HasSubstr("| split | confidence | in failure | AUC |"));
+  EXPECT_THAT(lines[8], HasSubstr("| expert | 0.457 | - | - |"));
+  EXPECT_THAT(lines[10], HasSubstr("| all | 0.457 | 0.051 | 0.932 |"));
+  EXPECT_THAT(lines[11], HasSubstr("failure detection"));
+  EXPECT_THAT(lines[12], HasSubstr("cursor F1"));
   // 15 frames flagged (from step 5), 10 truly failed (from step 10), all 10 caught.
-  EXPECT_THAT(lines[8], HasSubstr("| expert | 66.7% | 100.0% | 0.80 |"));
-  EXPECT_THAT(lines[8], HasSubstr("| - | - | - | - |"));  // no paper rule stored
+  EXPECT_THAT(lines[14], HasSubstr("| expert | 66.7% | 100.0% | 0.80 |"));
+  EXPECT_THAT(lines[14], HasSubstr("| - | - | - | - |"));  // no paper rule stored
 }
 
 TEST(EvalRowsToJsonTest, NamesEveryMetricAndWritesNaNAsNull) {
@@ -454,6 +465,9 @@ TEST(EvalRowsToJsonTest, NamesEveryMetricAndWritesNaNAsNull) {
   EXPECT_EQ(json["expert"]["epic_labels"].get<double>(), 0.5);
   EXPECT_TRUE(json["expert"]["epic_dense"].is_null());
   EXPECT_TRUE(json["expert"]["cursor_detection"].contains("frame_f1"));
+  EXPECT_EQ(json["expert"]["mean_confidence"].get<double>(), 0.0);
+  row.confidence_auc = std::nan("");
+  EXPECT_TRUE(EvalRowsToJson({row})["expert"]["confidence_auc"].is_null());
 }
 
 }  // namespace

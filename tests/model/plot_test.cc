@@ -179,6 +179,24 @@ TEST_F(PlotTest, InferredStripChangesOnlyTheAreaBelowThePlot) {
   EXPECT_GE(coloured, 6);  // strip height 10 minus its frame
 }
 
+TEST_F(PlotTest, ConfidenceStripIsRedWhereTheModelIsUnsure) {
+  RewardPlotData data = ThreeBands();
+  // Confident for the first half, unsure (0) for the second, unknown at step 45.
+  for (int t = 0; t < 90; ++t) data.confidence.push_back(t < 45 ? 1.0 : 0.0);
+  data.confidence[45] = std::numeric_limits<double>::quiet_NaN();
+  const cv::Mat img = DrawRewardPlot(data, 900, 420);
+  const cv::Scalar red(40, 40, 200);  // the strip's colour at confidence 0 (BGR)
+  EXPECT_EQ(CountInColumn(img, ColumnOfStep(900, 20, 90), red), 0);
+  EXPECT_GE(CountInColumn(img, ColumnOfStep(900, 70, 90), red), 6);  // strip height minus frame
+  // Without confidence the strip is not drawn at all.
+  data.confidence.clear();
+  EXPECT_EQ(CountInColumn(DrawRewardPlot(data, 900, 420), ColumnOfStep(900, 70, 90), red), 0);
+  // A wrong count is refused.
+  data.confidence = {0.5, 0.5};
+  EXPECT_EQ(WriteRewardPlot(data, (dir_ / "bad.png").string()).code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
 TEST_F(PlotTest, EmptyRewardIsInvalidArgument) {
   RewardPlotData data;
   const std::string path = (dir_ / "empty.png").string();

@@ -7,6 +7,7 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
+#include <fstream>
 #include <functional>
 #include <string>
 #include <vector>
@@ -15,6 +16,7 @@
 #include "glog/logging.h"
 #include "gtest/gtest.h"
 #include "model/artefact.h"
+#include "model/confidence.h"
 #include "model/evaluation.h"
 #include "model/reward_model.h"
 #include "tests/model/testing_util.h"
@@ -160,6 +162,97 @@ TEST_F(TrainerTest, CalibratesOnTheTrainingSplitOnly) {
   EXPECT_NEAR((task.max_expert_reward - task.reward_offset) / task.reward_scale, 1.0, 1e-9);
 }
 
+TEST_F(TrainerTest, StoresConfidenceReferencesThatTellExpertFramesFromFailureFrames) {
+  auto data = OpenOrDie(*train_dir_);
+  TrainOptions t = QuickOptions(100);
+  t.val_fraction = 0.25;  // 3 of the 12 experts calibrate the confidence
+  const std::string out = OutDir("confidence");
+  ASSERT_TRUE(Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr).ok());
+  auto manifest = ReadModelManifest(out);
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  ASSERT_NE(manifest->confidence, nullptr);
+  EXPECT_TRUE(fs::exists(fs::path(out) / kConfidenceFile));
+  ASSERT_EQ(manifest->confidence->tasks().size(), 1u);
+  const ConfidenceModel::Task& task = manifest->confidence->tasks()[0];
+  EXPECT_EQ(task.name, testutil::kColourTask);
+  EXPECT_EQ(task.source, "validation");
+  EXPECT_EQ(task.held_out_windows, 3 * 20);
+  ASSERT_EQ(task.references.size(), 3u);
+  for (const auto& references : task.references) {
+    EXPECT_GT(references.rows(), 0);
+    EXPECT_LE(references.rows(), ConfidenceOptions().references);
+    EXPECT_EQ(references.cols(), TinyArchitecture().embed_dim);
+  }
+
+  // New experts, and rollouts whose frames turn grey (a failure phase the
+  // experts never show) from step 8.
+  ColourDataOptions held;
+  held.episodes = 6;
+  held.seed = 4242;
+  const std::string eval_dir = WriteData("confidence_eval", held);
+  ColourDataOptions failing = held;
+  failing.source = EpisodeSource::kRollout;
+  failing.failed_from = 8;
+  failing.seed = 4343;
+  ASSERT_TRUE(testutil::WriteColourDataset(eval_dir, failing).ok());
+  auto eval_data = OpenOrDie(eval_dir);
+  auto model = RewardModel::Load(out);
+  ASSERT_TRUE(model.ok()) << model.status();
+  auto rows = Evaluate(**model, *eval_data);
+  ASSERT_TRUE(rows.ok()) << rows.status();
+  LOG(INFO) << "\n" << FormatEvalTable(*rows);
+  const EvalRow& expert = (*rows)[0];
+  const EvalRow& rollouts = (*rows)[1];
+  EXPECT_GT(expert.mean_confidence, 0.2);
+  EXPECT_TRUE(std::isnan(expert.confidence_auc));  // no failure frame among experts
+  EXPECT_LT(rollouts.failure_confidence, 0.5 * expert.mean_confidence);
+  EXPECT_GT(rollouts.confidence_auc, 0.9);
+  // Episodes grey from the first step: every frame unlike the experts'.
+  ColourDataOptions grey = failing;
+  grey.failed_from = 0;
+  grey.seed = 4444;
+  auto grey_data = OpenOrDie(WriteData("confidence_grey", grey));
+  auto separation = SeparateByConfidence(**model, *eval_data, *grey_data);
+  ASSERT_TRUE(separation.ok()) << separation.status();
+  EXPECT_EQ(separation->in_frames, 6 * 20);   // the experts of eval_data only
+  EXPECT_EQ(separation->out_frames, 6 * 20);  // every frame of grey_data
+  EXPECT_GT(separation->auc, 0.9);
+  EXPECT_GT(separation->in_mean, separation->out_mean);
+  // Every step carries it, in [0, 1].
+  for (const StepScore& s : ScoreFirstEpisode(out, *eval_data)) {
+    EXPECT_GE(s.confidence, 0.0);
+    EXPECT_LE(s.confidence, 1.0);
+    EXPECT_GE(s.novelty, 0.0);
+  }
+
+  // The references are a checksummed file of the artefact.
+  const std::string damaged = OutDir("confidence_damaged");
+  fs::copy(out, damaged, fs::copy_options::recursive);
+  {
+    std::fstream f(fs::path(damaged) / kConfidenceFile, std::ios::in | std::ios::out | std::ios::binary);
+    f.seekp(5);
+    f.put('\x7f');
+  }
+  EXPECT_EQ(RewardModel::Load(damaged).status().code(), absl::StatusCode::kDataLoss);
+  fs::remove(fs::path(damaged) / kConfidenceFile);
+  EXPECT_EQ(RewardModel::Load(damaged).status().code(), absl::StatusCode::kDataLoss);
+}
+
+TEST(ConfidenceOfOlderModelsTest, AModelWithoutReferencesScoresWithoutConfidence) {
+  const std::string dir = OutDir("no_confidence");
+  ASSERT_TRUE(WriteInitialModel(testutil::TinyManifest(), 1, dir).ok());
+  auto manifest = ReadModelManifest(dir);
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  EXPECT_EQ(manifest->confidence, nullptr);
+  ColourDataOptions o;
+  o.episodes = 1;
+  auto data = OpenOrDie(WriteData("no_confidence_data", o));
+  for (const StepScore& s : ScoreFirstEpisode(dir, *data)) {
+    EXPECT_TRUE(std::isnan(s.confidence));
+    EXPECT_TRUE(std::isnan(s.novelty));
+  }
+}
+
 TEST_F(TrainerTest, RecalibrateRewritesTheRuleAndKeepsTheWeights) {
   auto data = OpenOrDie(*train_dir_);
   TrainOptions t = QuickOptions(4);
@@ -177,6 +270,7 @@ TEST_F(TrainerTest, RecalibrateRewritesTheRuleAndKeepsTheWeights) {
   EXPECT_EQ(report->at(testutil::kColourTask).at("fit_expert_episodes").get<int>(), 9);
   auto manifest = ReadModelManifest(again);
   ASSERT_TRUE(manifest.ok());
+  EXPECT_NE(manifest->confidence, nullptr);  // refitted with the rule
   const TaskInfo& task = manifest->tasks[0];
   EXPECT_EQ(task.advance_percentile, 75);
   EXPECT_EQ(task.failure_percentile, 75);

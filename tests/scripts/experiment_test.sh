@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The experiment runner in its reduced mode (a few episodes, 30 steps, one
-# relabel round, one baseline method): it must produce every table and the plots, and refuse seed
+# relabel round, one baseline method, the visual variants): it must produce every table and the plots, and refuse seed
 # ranges that overlap. Usage: experiment_test.sh BUILD_DIR
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -16,7 +16,7 @@ fi
 grep -q "overlap" "$OUT/overlap.log" || fail "no overlap message: $(cat "$OUT/overlap.log")"
 [ ! -d "$OUT/overlap/push" ] || fail "data was made despite overlapping seeds"
 
-BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures,none --methods discriminator --out "$OUT/run" >"$OUT/run.log" 2>&1 \
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures,none --methods discriminator --variants --out "$OUT/run" >"$OUT/run.log" 2>&1 \
   || { tail -n 40 "$OUT/run.log"; tail -n 40 "$OUT/run/log.txt" 2>/dev/null; fail "the runner failed"; }
 results=$OUT/run/results.md
 [ -s "$results" ] || fail "no results.md"
@@ -27,6 +27,13 @@ grep -q "^| push | M1 (control: no rollouts) |" "$results" || fail "no control r
 grep -q "^| push | method discriminator | [0-9.]* |" "$results" || fail "no row for --methods discriminator"
 grep -q "Failure detection" "$results" || fail "no failure-detection table"
 grep -q "^## Relabelling" "$results" || fail "no relabelling table"
+# The confidence tables: per model, and the M0 against the varied episodes.
+confidence=$(sed -n '/^## Confidence/,/^## Relabelling/p' "$results")
+echo "$confidence" | grep -q "^| push | M0 | [0-9.]* | [0-9.-]* | [0-9.-]* |" \
+  || fail "no confidence row for M0: $confidence"
+echo "$confidence" | grep -q "^| push | visual variants | [0-9.]* | [0-9.]* | [0-9.]* |" \
+  || fail "no confidence row against the visual variants: $confidence"
+grep -q "^| push | trained with variants, on variants |" "$results" || fail "no variants row"
 for png in push_r0_expert.png push_r0_failed.png push_r0_discriminator_expert.png push_r0_discriminator_failed.png; do
   [ -s "$OUT/run/$png" ] || fail "missing plot $png"
 done

@@ -6,6 +6,7 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <cmath>
 #include <fstream>
 #include <sstream>
 #include <string>
@@ -183,7 +184,8 @@ class RedsClientTest : public ::testing::Test {
     const CsvTable table = ReadCsv(csv);
     const std::vector<std::string> want_header = {"step",    "reward",       "raw_reward",
                                                   "normalized_reward", "subtask", "true_subtask",
-                                                  "similarity_0", "similarity_1", "similarity_2"};
+                                                  "similarity_0", "similarity_1", "similarity_2",
+                                                  "confidence"};
     EXPECT_EQ(table.header, want_header);
     const std::vector<StepScore> want = LibraryScores(monotonic);
     ASSERT_EQ(table.rows.size(), want.size());
@@ -199,6 +201,11 @@ class RedsClientTest : public ::testing::Test {
       EXPECT_EQ(row[5], labels_[t]) << "step " << t;
       for (size_t k = 0; k < 3; ++k) {
         EXPECT_NEAR(row[6 + k], want[t].similarity[k], 1e-4) << "step " << t << " subtask " << k;
+      }
+      if (std::isnan(want[t].confidence)) {
+        EXPECT_TRUE(std::isnan(row[9])) << "step " << t;
+      } else {
+        EXPECT_NEAR(row[9], want[t].confidence, 1e-5) << "step " << t;
       }
     }
   }

@@ -5,10 +5,15 @@
 #include <unistd.h>
 
 #include <atomic>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <random>
 #include <thread>
 
+// Eigen (model/confidence.h) before the gRPC and HTTP headers, one of which
+// defines a macro that breaks Eigen's product kernels.
+#include "model/confidence.h"
 #include "absl/synchronization/notification.h"
 #include "client/frames_opencv.h"
 #include "client/reward_client.h"
@@ -268,6 +273,63 @@ TEST_F(RewardServerTest, InferSubtaskMatchesTheLastWindowOfAnEpisode) {
   for (int k = 0; k < 3; ++k) EXPECT_NEAR(response->similarity(k), want.similarity[k], 1e-5);
   EXPECT_NEAR(response->raw_reward(), want.reward, 1e-5);
   EXPECT_EQ(response->subtask_instruction(), response->instructions(response->subtask()));
+}
+
+TEST_F(RewardServerTest, EveryScoreCarriesTheConfidenceOfAModelThatHasIt) {
+  // Version 2: the same network with confidence references (random ones:
+  // what is tested is that the server passes the library's values on). A
+  // model without references leaves the fields out (RedsClientTest's CSV).
+  ModelManifest manifest = testing_util::TinyManifest();
+  std::mt19937_64 rng(5);
+  std::normal_distribution<float> normal;
+  ConfidenceFitTask task;
+  task.task = "stack";
+  task.num_subtasks = 3;
+  for (int i = 0; i < 60; ++i) {
+    std::vector<float> v(32);
+    for (float& x : v) x = normal(rng);
+    (i % 3 == 0 ? task.held_out : task.fit).push_back(v);
+    (i % 3 == 0 ? task.held_out_subtasks : task.fit_labels).push_back(i % 3);
+  }
+  auto confidence = FitConfidence({task}, ConfidenceOptions());
+  ASSERT_TRUE(confidence.ok()) << confidence.status();
+  manifest.confidence = std::make_shared<const ConfidenceModel>(*std::move(confidence));
+  WriteVersion(root_, "tiny", 2, /*seed=*/1, manifest);
+  StartServer();
+  const auto frames = RandomEpisode(6, 2, kSize, 15);
+  const std::vector<StepScore> library = LibraryScores(2, frames);
+  auto stream = Client().OpenScoreStream(Start("tiny", 2));
+  ASSERT_TRUE(stream.ok()) << stream.status();
+  const std::vector<v1::StepResult> streamed = StreamEpisode(**stream, frames);
+  ASSERT_EQ(streamed.size(), library.size());
+  for (size_t t = 0; t < streamed.size(); ++t) {
+    ASSERT_TRUE(streamed[t].has_confidence()) << t;
+    ASSERT_FALSE(std::isnan(library[t].confidence)) << t;
+    EXPECT_NEAR(streamed[t].confidence(), library[t].confidence, 1e-4) << t;
+    EXPECT_NEAR(streamed[t].novelty(), library[t].novelty, 1e-5) << t;
+  }
+  v1::ScoreEpisodeRequest request;
+  request.mutable_model()->set_name("tiny");
+  request.mutable_model()->set_version(2);
+  v1::Episode* episode = request.add_episodes();
+  for (const auto& f : frames) *episode->add_steps() = ToProto(f, kCameras, true);
+  auto replay = Client().ScoreEpisode(request);
+  ASSERT_TRUE(replay.ok()) << replay.status();
+  for (int t = 0; t < replay->episodes(0).steps_size(); ++t) {
+    ASSERT_TRUE(replay->episodes(0).steps(t).has_confidence()) << t;
+    EXPECT_NEAR(replay->episodes(0).steps(t).confidence(), library[static_cast<size_t>(t)].confidence,
+                1e-4);
+  }
+  v1::InferSubtaskRequest infer;
+  infer.mutable_model()->set_name("tiny");
+  infer.mutable_model()->set_version(2);
+  for (size_t t = frames.size() - 4; t < frames.size(); ++t) {  // the last full window
+    *infer.add_frames() = ToProto(frames[t], kCameras, true);
+  }
+  auto inferred = Client().InferSubtask(infer);
+  ASSERT_TRUE(inferred.ok()) << inferred.status();
+  ASSERT_TRUE(inferred->has_confidence());
+  EXPECT_NEAR(inferred->confidence(), library.back().confidence, 1e-4);
 }
 
 // --------------------------------- errors ---------------------------------

@@ -32,6 +32,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <string>
 #include <vector>
@@ -112,6 +113,12 @@ struct StepReply {
   std::string subtask_instruction;
   std::vector<double> similarity;
   std::vector<double> score;
+  // How familiar the window looks to the model, in [0, 1] (the share of
+  // held-out expert windows at least as unfamiliar; low = do not trust the
+  // reward here), and the distance behind it; both NaN when the model has no
+  // confidence references (docs/TRAINING.md, "Confidence").
+  double confidence = std::numeric_limits<double>::quiet_NaN();
+  double novelty = std::numeric_limits<double>::quiet_NaN();
   bool failed = false;  // monotonic sessions: a failure was detected
   int64_t model_version = 0;
   bool episode_restarted = false;  // the session was reopened before this step

@@ -317,7 +317,9 @@ class Client:
                              subtask=int(r.subtask), subtask_instruction=r.subtask_instruction,
                              instructions=tuple(r.instructions), similarity=tuple(r.similarity),
                              score=tuple(r.score), raw_reward=float(r.raw_reward),
-                             normalized_reward=float(r.normalized_reward))
+                             normalized_reward=float(r.normalized_reward),
+                             confidence=float(r.confidence) if r.HasField("confidence") else None,
+                             novelty=float(r.novelty) if r.HasField("novelty") else None)
 
     # -------------------------------------------------------------- internals
     def _unary(self, method, request, deadline: Optional[float]):

@@ -55,6 +55,10 @@ class StepResult:
     monotonic cursor. episode_restarted is True on the first result after the
     session reopened itself on a new stream (its window and cursor started
     over: this step is step 0 of a new episode on the server).
+    confidence (in [0, 1]) says how familiar the window looks to the model: the
+    share of held-out expert windows at least as unfamiliar; low means the
+    reward is an extrapolation here. novelty is the distance behind it. Both
+    are None for models trained without confidence references.
     """
     step_index: int
     reward: float
@@ -68,6 +72,8 @@ class StepResult:
     model_version: int
     server_us: int = 0  # server-side time of a stream step (0 for ScoreEpisode)
     episode_restarted: bool = False
+    confidence: Optional[float] = None
+    novelty: Optional[float] = None
 
     @classmethod
     def from_proto(cls, step, episode_restarted: bool = False) -> "StepResult":
@@ -82,7 +88,9 @@ class StepResult:
                    failed=bool(step.failed),
                    model_version=int(step.model_version),
                    server_us=int(step.timing.total_us) if step.HasField("timing") else 0,
-                   episode_restarted=episode_restarted)
+                   episode_restarted=episode_restarted,
+                   confidence=float(step.confidence) if step.HasField("confidence") else None,
+                   novelty=float(step.novelty) if step.HasField("novelty") else None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,6 +140,8 @@ class SubtaskResult:
     score: Tuple[float, ...]
     raw_reward: float
     normalized_reward: float
+    confidence: Optional[float] = None  # as StepResult.confidence
+    novelty: Optional[float] = None
 
 
 @dataclasses.dataclass(frozen=True)

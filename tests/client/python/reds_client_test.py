@@ -135,6 +135,11 @@ class SessionTest(ClientTestCase):
                 self.assertEqual(r.model_version, 1)
                 self.assertFalse(r.episode_restarted)
                 self.assertGreater(r.server_us, 0)
+                # A trained model (the fixture's) has confidence references.
+                self.assertIsNotNone(r.confidence)
+                self.assertGreaterEqual(r.confidence, 0.0)
+                self.assertLessEqual(r.confidence, 1.0)
+                self.assertGreaterEqual(r.novelty, 0.0)
             self.assertEqual(session.next_step_index, 6)
             session.reset()
             self.assertEqual(session.next_step_index, 0)
