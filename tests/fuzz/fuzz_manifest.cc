@@ -1,8 +1,9 @@
 // Fuzz target: model artefact manifests (model/artefact.h). The input is
 // written as manifest.json of a version folder beside a small weights.pt,
 // and read back with ReadModelManifest (JSON parsing, schema and range
-// checks, the file list with sizes and SHA-256). Any input must give a
-// manifest or a status.
+// checks, the file list with sizes and SHA-256, and the confidence entry,
+// whose data file a manifest may point at weights.pt: 16 bytes, 4 floats).
+// Any input must give a manifest or a status.
 #include <unistd.h>
 
 #include <cstddef>
@@ -18,7 +19,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     const std::string d = std::filesystem::temp_directory_path() /
                           ("reds_fuzz_manifest_" + std::to_string(::getpid()));
     std::filesystem::create_directories(d);
-    std::ofstream(d + "/weights.pt") << "sixteen bytes..";
+    std::ofstream(d + "/weights.pt") << "sixteen bytes...";  // also 4 float32 values
     return d;
   }();
   {
