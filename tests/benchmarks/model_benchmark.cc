@@ -11,6 +11,7 @@
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <cmath>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
@@ -216,12 +217,24 @@ void ConfidenceRows(ModelManifest manifest, const std::string& tmp, double secon
   }
   for (auto& r : rates) std::sort(r.begin(), r.end());
   const int refs = ConfidenceOptions().references;
+  // The signal alone: one window's novelty and confidence.
+  const ConfidenceModel& model = *manifest.confidence;
+  std::vector<float> v(static_cast<size_t>(model.dim()));
+  for (float& x : v) x = normal(rng);
+  double sink = 0;
+  const double per_second = Rate(seconds / 2, [&] {
+    for (int i = 0; i < 100; ++i) sink += model.Confidence(0, model.Novelty(0, i % 3, v.data()));
+  }) * 100;
+  CHECK(std::isfinite(sink));
   std::printf("### Confidence signal (same weights, stream step of one session, median of 3 alternating rounds)\n\n"
               "| model | steps/s | step time | ratio |\n|---|---|---|---|\n"
               "| without confidence references | %.0f | %.3f ms | 1 |\n"
-              "| with %d references per subtask | %.0f | %.3f ms | %.3f |\n\n",
+              "| with %d references per subtask | %.0f | %.3f ms | %.3f |\n\n"
+              "The signal alone (novelty against %d references of width %d, then confidence): "
+              "%.1f us per window, %.2f %% of the step without it.\n\n",
               rates[0][1], 1e3 / rates[0][1], refs, rates[1][1], 1e3 / rates[1][1],
-              rates[0][1] / rates[1][1]);
+              rates[0][1] / rates[1][1], refs, model.dim(), 1e6 / per_second,
+              100.0 * (1e6 / per_second) / (1e6 / rates[0][1]));
 }
 
 // One and two cameras side by side, same run: a stream step, ScoreEpisode at
