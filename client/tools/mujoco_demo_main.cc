@@ -112,7 +112,8 @@ cv::Mat VideoFrame(const StepRecord& s, int t, const std::vector<std::string>& i
     cv::putText(canvas, text, cv::Point(6, y), cv::FONT_HERSHEY_SIMPLEX, 0.42, colour, 1,
                 cv::LINE_AA);
   };
-  put(absl::StrFormat("step %d  reward %.3f%s", t, s.reply.reward,
+  put(absl::StrFormat("step %d  reward %.3f  confidence %s%s", t, s.reply.reward,
+                      std::isnan(s.reply.confidence) ? "-" : absl::StrFormat("%.2f", s.reply.confidence),
                       s.reply.failed ? "  FAILED" : ""), 400,
       s.reply.failed ? cv::Scalar(0, 0, 200) : ink);
   const auto name = [&](int k) {
@@ -297,22 +298,24 @@ int Run() {
   int correct = 0, counted = 0;
   std::ofstream csv(out + "/steps.csv");
   csv << "step,reward,normalized_reward,raw_reward,subtask,true_subtask,dense_reward,failed,"
-         "in_failure_phase,latency_ms,server_us\n";
+         "in_failure_phase,latency_ms,server_us,confidence\n";
   for (size_t t = 0; t < steps.size(); ++t) {
     const StepRecord& s = steps[t];
     plot.reward.push_back(s.reply.reward);
     plot.true_subtask.push_back(s.true_subtask);
     plot.inferred_subtask.push_back(s.reply.subtask);
+    plot.confidence.push_back(s.reply.confidence);  // NaN steps are left blank
     latencies.push_back(s.latency_ms);
     const bool in_failure = failed_from >= 0 && static_cast<int>(t) >= failed_from;
     if (!in_failure) {
       ++counted;
       correct += s.reply.subtask == s.true_subtask;
     }
-    csv << absl::StrFormat("%d,%.6f,%.6f,%.6f,%d,%d,%.6f,%d,%d,%.3f,%d\n", t, s.reply.reward,
+    csv << absl::StrFormat("%d,%.6f,%.6f,%.6f,%d,%d,%.6f,%d,%d,%.3f,%d,%.6g\n", t, s.reply.reward,
                            s.reply.normalized_reward, s.reply.raw_reward, s.reply.subtask,
                            s.true_subtask, s.dense_reward, s.reply.failed ? 1 : 0,
-                           in_failure ? 1 : 0, s.latency_ms, s.reply.server_us);
+                           in_failure ? 1 : 0, s.latency_ms, s.reply.server_us,
+                           s.reply.confidence);
   }
   csv.close();
   if (!csv) return Usage(absl::StrCat("cannot write ", out, "/steps.csv"));

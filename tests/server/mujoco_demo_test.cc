@@ -98,7 +98,8 @@ TEST_F(MujocoDemoTest, StreamsALiveEpisodeAndWritesCsvPlotAndVideo) {
   const auto rows = ReadRows(out + "/steps.csv");
   ASSERT_EQ(rows.size(), 21u);
   for (size_t t = 0; t < rows.size(); ++t) {
-    ASSERT_EQ(rows[t].size(), 11u);
+    ASSERT_EQ(rows[t].size(), 12u);  // ..., server_us, confidence
+    EXPECT_EQ(rows[t][11], "nan");      // an untrained model has no confidence references
     EXPECT_EQ(rows[t][0], std::to_string(t));
     const int true_subtask = std::stoi(rows[t][5]);
     EXPECT_GE(true_subtask, 0);
