@@ -19,7 +19,7 @@ add_library(reds_core
 target_include_directories(reds_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(reds_core PUBLIC
   absl::status absl::statusor absl::strings absl::str_format absl::synchronization
-  absl::random_random absl::flat_hash_map
+  absl::random_random absl::flat_hash_map absl::inlined_vector
   ${OpenCV_LIBS} glog::glog nlohmann_json::nlohmann_json OpenSSL::Crypto Threads::Threads
   Eigen3::Eigen)
 target_include_directories(reds_core SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})

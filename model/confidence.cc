@@ -9,9 +9,10 @@
 #include <random>
 #include <utility>
 
+#include "absl/container/inlined_vector.h"
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
-#include "model/options.h"
+#include "model/metrics.h"
 
 namespace reds {
 namespace {
@@ -21,21 +22,17 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr int kMaxDim = 1 << 16;
 constexpr int kMaxNeighbours = 1024;
 constexpr int64_t kMaxReferences = 1 << 20;
+constexpr int kMaxHeldOut = std::numeric_limits<int>::max();
 
-// Values at evenly spaced quantiles 0 %, ..., 100 % (count points).
+// Values at evenly spaced quantiles 0 %, ..., 100 % (count points; NaN
+// values skipped; empty when none is left).
 std::vector<double> Quantiles(std::vector<double> values, int count) {
-  std::vector<double> out;
   values.erase(std::remove_if(values.begin(), values.end(), [](double v) { return std::isnan(v); }),
                values.end());
+  std::vector<double> out;
   if (values.empty() || count < 2) return out;
-  std::sort(values.begin(), values.end());
-  out.reserve(static_cast<size_t>(count));
-  for (int i = 0; i < count; ++i) {
-    const double pos = static_cast<double>(i) / (count - 1) * static_cast<double>(values.size() - 1);
-    const size_t lo = static_cast<size_t>(std::floor(pos));
-    const size_t hi = std::min(lo + 1, values.size() - 1);
-    out.push_back(values[lo] + (values[hi] - values[lo]) * (pos - static_cast<double>(lo)));
-  }
+  // metrics.h's Percentile: the same linear interpolation as numpy.
+  for (int i = 0; i < count; ++i) out.push_back(Percentile(values, 100.0 * i / (count - 1)));
   return out;
 }
 
@@ -65,8 +62,7 @@ absl::Status QuantilesFromJson(const nlohmann::json& json, const char* what,
 }
 
 absl::StatusOr<int> IntField(const nlohmann::json& json, const char* key, int lo, int hi) {
-  if (!json.contains(key) || !json[key].is_number_integer() || !JsonFitsInt(json[key]) ||
-      json[key].get<int64_t>() < lo || json[key].get<int64_t>() > hi) {
+  if (!json.contains(key) || !json[key].is_number_integer() || json[key].get<int64_t>() < lo || json[key].get<int64_t>() > hi) {
     return absl::InvalidArgumentError(
         absl::StrCat("manifest: confidence: '", key, "' must be an integer in [", lo, ", ", hi, "]"));
   }
@@ -89,45 +85,43 @@ int ConfidenceModel::TaskIndex(const std::string& name) const {
   return -1;
 }
 
-double ConfidenceModel::NoveltyOf(const std::vector<const Matrix*>& sets,
-                                  const Eigen::VectorXf& unit) const {
-  // The `neighbours_` largest cosines over all sets, kept sorted descending.
-  std::vector<float> best;
-  best.reserve(static_cast<size_t>(neighbours_) + 1);
-  Eigen::VectorXf cosines;
-  for (const Matrix* set : sets) {
-    if (set->rows() == 0) continue;
-    cosines.noalias() = *set * unit;
-    for (Eigen::Index i = 0; i < cosines.size(); ++i) {
-      const float c = cosines[i];
+double ConfidenceModel::Novelty(int task, int subtask, const float* v) const {
+  // On every scored window: no copy of v, and no allocation once a thread's
+  // buffer has grown (up to 8 neighbours); cosines are one matrix-vector
+  // product scaled by 1 / |v| (rows are unit).
+  const Eigen::Map<const Eigen::VectorXf> x(v, dim_);
+  const float norm = x.norm();
+  const float inv_norm = norm > 0.0f ? 1.0f / norm : 0.0f;
+  // The `neighbours_` largest cosines seen, kept sorted descending.
+  absl::InlinedVector<float, 9> best;
+  thread_local Eigen::VectorXf cosines;
+  const auto scan = [&](const Matrix& references) {
+    if (references.rows() == 0) return;
+    cosines.resize(references.rows());
+    cosines.noalias() = references * x;
+    for (Eigen::Index r = 0; r < references.rows(); ++r) {
+      const float c = cosines[r] * inv_norm;
       if (static_cast<int>(best.size()) == neighbours_ && c <= best.back()) continue;
       best.insert(std::upper_bound(best.begin(), best.end(), c, std::greater<float>()), c);
       if (static_cast<int>(best.size()) > neighbours_) best.pop_back();
+    }
+  };
+  const bool known_task = task >= 0 && task < static_cast<int>(tasks_.size());
+  const Task* t = known_task ? &tasks_[static_cast<size_t>(task)] : nullptr;
+  if (t != nullptr && subtask >= 0 && subtask < static_cast<int>(t->references.size()) &&
+      t->references[static_cast<size_t>(subtask)].rows() > 0) {
+    scan(t->references[static_cast<size_t>(subtask)]);
+  } else if (t != nullptr) {
+    for (const Matrix& m : t->references) scan(m);
+  } else {
+    for (const Task& each : tasks_) {
+      for (const Matrix& m : each.references) scan(m);
     }
   }
   if (best.empty()) return kNaN;
   double sum = 0.0;
   for (float c : best) sum += c;
   return 1.0 - sum / static_cast<double>(best.size());
-}
-
-double ConfidenceModel::Novelty(int task, int subtask, const float* v) const {
-  const Eigen::VectorXf unit = Unit(v, dim_);
-  std::vector<const Matrix*> sets;
-  if (task >= 0 && task < static_cast<int>(tasks_.size())) {
-    const Task& t = tasks_[static_cast<size_t>(task)];
-    if (subtask >= 0 && subtask < static_cast<int>(t.references.size()) &&
-        t.references[static_cast<size_t>(subtask)].rows() > 0) {
-      sets.push_back(&t.references[static_cast<size_t>(subtask)]);
-    } else {
-      for (const Matrix& m : t.references) sets.push_back(&m);
-    }
-  } else {
-    for (const Task& t : tasks_) {
-      for (const Matrix& m : t.references) sets.push_back(&m);
-    }
-  }
-  return NoveltyOf(sets, unit);
 }
 
 double ConfidenceModel::Confidence(int task, double novelty) const {
@@ -202,7 +196,7 @@ absl::StatusOr<ConfidenceModel> ConfidenceModel::Parse(const nlohmann::json& met
     Task t;
     t.name = entry["task"].get<std::string>();
     for (const auto& count : entry["references"]) {
-      if (!count.is_number_integer() || !JsonFitsInt(count) || count.get<int64_t>() < 0 ||
+      if (!count.is_number_integer() || count.get<int64_t>() < 0 ||
           count.get<int64_t>() > kMaxReferences) {
         return absl::InvalidArgumentError(absl::StrCat(
             "manifest: confidence: task '", t.name, "': reference counts must be integers in [0, ",
@@ -222,10 +216,9 @@ absl::StatusOr<ConfidenceModel> ConfidenceModel::Parse(const nlohmann::json& met
       t.source = entry["source"].get<std::string>();
     }
     if (entry.contains("held_out_windows")) {
-      if (!entry["held_out_windows"].is_number_integer() || !JsonFitsInt(entry["held_out_windows"])) {
-        return absl::InvalidArgumentError("manifest: confidence: 'held_out_windows' must be an integer");
-      }
-      t.held_out_windows = entry["held_out_windows"].get<int>();
+      absl::StatusOr<int> held_out = IntField(entry, "held_out_windows", 0, kMaxHeldOut);
+      if (!held_out.ok()) return held_out.status();
+      t.held_out_windows = *held_out;
     }
     tasks.push_back(std::move(t));
   }

@@ -93,8 +93,6 @@ class ConfidenceModel {
                                                const std::string& bytes);
 
  private:
-  double NoveltyOf(const std::vector<const Matrix*>& sets, const Eigen::VectorXf& unit) const;
-
   int dim_;
   int neighbours_;
   std::vector<Task> tasks_;

@@ -276,8 +276,22 @@ std::string FormatEvalTable(const std::vector<EvalRow>& rows) {
   return out;
 }
 
+namespace {
+
+nlohmann::json NumberOrNull(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); }
+
+}  // namespace
+
+nlohmann::json ConfidenceSeparationToJson(const ConfidenceSeparation& s) {
+  return {{"in_frames", s.in_frames},
+          {"out_frames", s.out_frames},
+          {"in_mean", NumberOrNull(s.in_mean)},
+          {"out_mean", NumberOrNull(s.out_mean)},
+          {"auc", NumberOrNull(s.auc)}};
+}
+
 nlohmann::json EvalRowsToJson(const std::vector<EvalRow>& rows) {
-  auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
+  const auto num = NumberOrNull;
   auto detection = [&num](const FailureDetection& d) {
     return nlohmann::json{{"frame_precision", num(d.frames.precision())},
                           {"frame_recall", num(d.frames.recall())},

@@ -66,6 +66,8 @@ struct ConfidenceSeparation {
 absl::StatusOr<ConfidenceSeparation> SeparateByConfidence(const RewardModel& model,
                                                           const Dataset& in_distribution,
                                                           const Dataset& out_of_distribution);
+// {in_frames, out_frames, in_mean, out_mean, auc} (NaN as null).
+nlohmann::json ConfidenceSeparationToJson(const ConfidenceSeparation& separation);
 
 // The paper's cursor rule (REDS_SPEC.md: 75th-percentile thresholds, patience
 // 1) for a subtask set, from the model's stored percentile table; nullopt

@@ -11,7 +11,6 @@
 //   reds synth   --out DIR [--episodes N --suboptimal --seed S]
 #include <cstdio>
 #include <optional>
-#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -426,9 +425,8 @@ absl::Status RunScore() {
     for (const StepScore& s : steps) {
       plot.reward.push_back(s.reward);
       plot.inferred_subtask.push_back(s.subtask);
-      if (!std::isnan(s.confidence)) plot.confidence.push_back(s.confidence);
+      plot.confidence.push_back(s.confidence);  // all NaN (no references): no strip
     }
-    if (plot.confidence.size() != plot.reward.size()) plot.confidence.clear();
     plot.true_subtask = info.labels;
     plot.failed_from = info.failed_from;
     RETURN_IF_ERROR(WriteRewardPlot(plot, absl::GetFlag(FLAGS_plot)));
@@ -455,12 +453,7 @@ absl::Status RunEval() {
   if (!absl::GetFlag(FLAGS_json).empty()) {
     nlohmann::json json = EvalRowsToJson(rows);
     json["monotonic"] = absl::GetFlag(FLAGS_monotonic);
-    if (ood.has_value()) {
-      auto num = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(); };
-      json["ood_confidence"] = {{"in_frames", ood->in_frames},     {"out_frames", ood->out_frames},
-                                {"in_mean", num(ood->in_mean)},   {"out_mean", num(ood->out_mean)},
-                                {"auc", num(ood->auc)}};
-    }
+    if (ood.has_value()) json["ood_confidence"] = ConfidenceSeparationToJson(*ood);
     std::ofstream f(absl::GetFlag(FLAGS_json));
     f << json.dump(2) << "\n";
     if (!f) return absl::InternalError("cannot write " + absl::GetFlag(FLAGS_json));
