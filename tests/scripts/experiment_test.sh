@@ -29,9 +29,9 @@ grep -q "Failure detection" "$results" || fail "no failure-detection table"
 grep -q "^## Relabelling" "$results" || fail "no relabelling table"
 # The confidence tables: per model, and the M0 against the varied episodes.
 confidence=$(sed -n '/^## Confidence/,/^## Relabelling/p' "$results")
-echo "$confidence" | grep -q "^| push | M0 | [0-9.]* | [0-9.-]* | [0-9.-]* |" \
+echo "$confidence" | grep -q "^| push | M0 | [0-9][0-9.]* | [0-9.-][0-9.]* | [0-9.-][0-9.]* |" \
   || fail "no confidence row for M0: $confidence"
-echo "$confidence" | grep -q "^| push | visual variants | [0-9.]* | [0-9.]* | [0-9.]* |" \
+echo "$confidence" | grep -q "^| push | visual variants | [0-9][0-9.]* | [0-9][0-9.]* | [0-9][0-9.]* |" \
   || fail "no confidence row against the visual variants: $confidence"
 grep -q "^| push | trained with variants, on variants |" "$results" || fail "no variants row"
 for png in push_r0_expert.png push_r0_failed.png push_r0_discriminator_expert.png push_r0_discriminator_failed.png; do
