@@ -37,13 +37,16 @@ add_library(reds_model
   reward_model.cc
   fast_forward.cc
   fast_kernels.cc
+  fast_kernels_avx2.cc
   evaluation.cc
   feature_cache.cc
 )
-# The packed inference kernels; called only after a runtime CPU check
-# (FastForwardSupported), so the rest of the library stays portable.
+# The packed inference kernels, one file per instruction set; called only
+# after a runtime CPU check (FastForwardIsa), so the rest of the library stays
+# portable.
 set_source_files_properties(fast_kernels.cc PROPERTIES COMPILE_OPTIONS
   "-mavx512f;-O3;-Wno-maybe-uninitialized")  # GCC 12 false positives in avx512fintrin.h
+set_source_files_properties(fast_kernels_avx2.cc PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma;-O3")
 # LibTorch's intra-op pool is OpenMP (libgomp): the packed forward's
 # at::parallel_for is compiled against it (without -fopenmp it runs serially).
 find_package(OpenMP REQUIRED COMPONENTS CXX)

@@ -24,6 +24,7 @@ using fast::kPanel;
 struct FastForward::Linear {
   int in = 0, out = 0, panels = 0;
   bool bf16 = false;
+  KernelIsa isa = KernelIsa::kAvx512;  // the kernel set that runs it
   std::vector<float> w32;     // (panels, in, 32) until placed in the arena
   std::vector<uint16_t> w16;  // (panels, in, 32), bf16, until placed
   const void* weights = nullptr;  // the packed panels, in the arena
@@ -92,8 +93,9 @@ std::vector<float> ToVector(const torch::Tensor& t) {
 }
 
 std::unique_ptr<FastForward::Linear> Pack(const torch::Tensor& weight, const torch::Tensor& bias,
-                                          WeightPrecision precision) {
+                                          WeightPrecision precision, KernelIsa isa) {
   auto lin = std::make_unique<FastForward::Linear>();
+  lin->isa = isa;
   torch::Tensor w = weight.detach().to(torch::kFloat32).contiguous();  // (out, in)
   lin->out = static_cast<int>(w.size(0));
   lin->in = static_cast<int>(w.size(1));
@@ -123,6 +125,10 @@ std::unique_ptr<FastForward::Linear> Pack(const torch::Tensor& weight, const tor
   return lin;
 }
 
+const fast::KernelSet& Kernels(KernelIsa isa) {
+  return isa == KernelIsa::kAvx2 ? fast::kAvx2Kernels : fast::kAvx512Kernels;
+}
+
 // y (rows, out) = x (rows, in) W^T + b [ReLU], panels split over the intra-op
 // threads when the call is large enough to pay for the hand-off.
 void Apply(const FastForward::Linear& lin, const float* x, int64_t x_stride, int rows, bool relu,
@@ -131,14 +137,14 @@ void Apply(const FastForward::Linear& lin, const float* x, int64_t x_stride, int
     const float* xr = x + row_begin * x_stride;
     float* yr = y + row_begin * y_stride;
     const int n = static_cast<int>(row_end - row_begin);
+    const int pb = static_cast<int>(panel_begin), pe = static_cast<int>(panel_end);
+    const fast::KernelSet& kernels = Kernels(lin.isa);
     if (lin.bf16) {
-      fast::PackedLinearBF16(xr, x_stride, n, static_cast<const uint16_t*>(lin.weights), lin.bias.data(),
-                             lin.in, lin.out, static_cast<int>(panel_begin), static_cast<int>(panel_end),
-                             relu, yr, y_stride);
+      kernels.bf16(xr, x_stride, n, static_cast<const uint16_t*>(lin.weights), lin.bias.data(),
+                   lin.in, lin.out, pb, pe, relu, yr, y_stride);
     } else {
-      fast::PackedLinearF32(xr, x_stride, n, static_cast<const float*>(lin.weights), lin.bias.data(),
-                            lin.in, lin.out, static_cast<int>(panel_begin), static_cast<int>(panel_end),
-                            relu, yr, y_stride);
+      kernels.f32(xr, x_stride, n, static_cast<const float*>(lin.weights), lin.bias.data(), lin.in,
+                  lin.out, pb, pe, relu, yr, y_stride);
     }
   };
   // About 64 K multiply-adds per task before work is handed to another
@@ -153,9 +159,10 @@ void Apply(const FastForward::Linear& lin, const float* x, int64_t x_stride, int
     at::parallel_for(0, lin.panels, std::max<int64_t>(1, (int64_t{1} << 16) / per_panel),
                      [&](int64_t b, int64_t e) { run(b, e, 0, rows); });
   } else {
-    const int64_t blocks = (rows + 7) / 8;  // the kernel's row block
+    const int block = Kernels(lin.isa).row_block;
+    const int64_t blocks = (rows + block - 1) / block;
     at::parallel_for(0, blocks, 1, [&](int64_t b, int64_t e) {
-      run(0, lin.panels, b * 8, std::min<int64_t>(rows, e * 8));
+      run(0, lin.panels, b * block, std::min<int64_t>(rows, e * block));
     });
   }
 }
@@ -218,27 +225,41 @@ const char* WeightPrecisionName(WeightPrecision precision) {
   return precision == WeightPrecision::kBFloat16 ? "bf16" : "fp32";
 }
 
+const char* KernelIsaName(KernelIsa isa) { return isa == KernelIsa::kAvx2 ? "avx2" : "avx512"; }
+
 namespace {
 std::atomic<bool> g_forced_unsupported{false};
+std::atomic<bool> g_avx2_only{false};
 }  // namespace
 
-bool FastForwardSupported() {
-  if (g_forced_unsupported.load(std::memory_order_relaxed)) return false;
+std::optional<KernelIsa> FastForwardIsa() {
+  if (g_forced_unsupported.load(std::memory_order_relaxed)) return std::nullopt;
   __builtin_cpu_init();
-  return __builtin_cpu_supports("avx512f");
+  if (__builtin_cpu_supports("avx512f") && !g_avx2_only.load(std::memory_order_relaxed)) {
+    return KernelIsa::kAvx512;
+  }
+  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return KernelIsa::kAvx2;
+  return std::nullopt;
 }
+
+bool FastForwardSupported() { return FastForwardIsa().has_value(); }
 
 void SetFastForwardSupportedForTesting(bool supported) {
   g_forced_unsupported.store(!supported, std::memory_order_relaxed);
+}
+
+void SetFastForwardAvx2OnlyForTesting(bool avx2_only) {
+  g_avx2_only.store(avx2_only, std::memory_order_relaxed);
 }
 
 FastForward::~FastForward() = default;
 
 absl::StatusOr<std::unique_ptr<FastForward>> FastForward::Create(RedsNetImpl& net,
                                                                  WeightPrecision precision) {
-  if (!FastForwardSupported()) {
+  const std::optional<KernelIsa> isa = FastForwardIsa();
+  if (!isa) {
     return absl::FailedPreconditionError(
-        "the packed forward needs a CPU with AVX-512F; this one has none");
+        "the packed forward needs a CPU with AVX-512F or AVX2 and FMA; this one has neither");
   }
   const ArchitectureOptions& a = net.options();
   if (a.ff_mult < 1 || a.embed_dim % a.heads != 0) {
@@ -246,6 +267,7 @@ absl::StatusOr<std::unique_ptr<FastForward>> FastForward::Create(RedsNetImpl& ne
   }
   std::unique_ptr<FastForward> f(new FastForward());
   f->precision_ = precision;
+  f->isa_ = *isa;
   f->dim_ = a.embed_dim;
   f->heads_ = a.heads;
   f->window_ = a.window;
@@ -260,7 +282,7 @@ absl::StatusOr<std::unique_ptr<FastForward>> FastForward::Create(RedsNetImpl& ne
     return torch::Tensor();
   };
   auto linear = [&](const std::string& prefix) {
-    return Pack(get(prefix + ".weight"), get(prefix + ".bias"), precision);
+    return Pack(get(prefix + ".weight"), get(prefix + ".bias"), precision, *isa);
   };
   for (const char* name : {"project.weight", "camera_emb", "time_pos", "ln_f.weight",
                            "head.0.weight", "head.2.weight"}) {
@@ -284,7 +306,7 @@ absl::StatusOr<std::unique_ptr<FastForward>> FastForward::Create(RedsNetImpl& ne
       layer.size = size;
       layer.in_channels = in_channels;
       layer.lin = Pack(w.permute({0, 2, 3, 1}).reshape({w.size(0), -1}), get(p + "bias"),
-                       WeightPrecision::kFloat32);
+                       WeightPrecision::kFloat32, *isa);
       f->conv_.push_back(std::move(layer));
       in_channels = static_cast<int>(w.size(0));
       size = (size + 1) / 2;
@@ -295,7 +317,7 @@ absl::StatusOr<std::unique_ptr<FastForward>> FastForward::Create(RedsNetImpl& ne
     }
     f->project_hwc_ = Pack(pw.view({pw.size(0), in_channels, size, size}).permute({0, 2, 3, 1})
                                .reshape({pw.size(0), -1}),
-                           get("project.bias"), precision);
+                           get("project.bias"), precision, *isa);
   }
   f->project_ = linear("project");
   f->camera_emb_ = ToVector(get("camera_emb"));

@@ -1,11 +1,14 @@
-// Packed small-batch Linear kernels (fast_kernels.h). This translation unit is
-// compiled with -mavx512f and holds nothing that runs before the CPU check.
+// Packed small-batch Linear kernels for AVX-512F (fast_kernels.h). This
+// translation unit is compiled with -mavx512f and holds nothing that runs
+// before the CPU check.
 #include "model/internal/fast_kernels.h"
 
 #include <immintrin.h>
 
 namespace reds::fast {
 namespace {
+
+constexpr int kRowBlock = 8;  // 16 of the 32 zmm registers accumulate
 
 // Panel rows fetched ahead of their use (2 KiB of fp32 weights): the weights
 // come from memory, not the caches, and the hardware prefetcher alone leaves
@@ -69,11 +72,11 @@ void PackedLinear(const float* x, int64_t x_stride, int rows, const W* panels, c
   for (int p = panel_begin; p < panel_end; ++p) {
     const W* panel = panels + static_cast<int64_t>(p) * in * kPanel;
     const int columns = out - p * kPanel < kPanel ? out - p * kPanel : kPanel;
-    for (int r0 = 0; r0 < rows; r0 += 8) {
+    for (int r0 = 0; r0 < rows; r0 += kRowBlock) {
       const float* xr = x + r0 * x_stride;
       float* yr = y + r0 * y_stride + p * kPanel;
       const float* br = bias + p * kPanel;
-      switch (rows - r0 < 8 ? rows - r0 : 8) {
+      switch (rows - r0 < kRowBlock ? rows - r0 : kRowBlock) {
         case 1: PanelRows<1>(xr, x_stride, panel, br, in, columns, relu, yr, y_stride); break;
         case 2: PanelRows<2>(xr, x_stride, panel, br, in, columns, relu, yr, y_stride); break;
         case 3: PanelRows<3>(xr, x_stride, panel, br, in, columns, relu, yr, y_stride); break;
@@ -89,16 +92,6 @@ void PackedLinear(const float* x, int64_t x_stride, int rows, const W* panels, c
 
 }  // namespace
 
-void PackedLinearF32(const float* x, int64_t x_stride, int rows, const float* panels,
-                     const float* bias, int in, int out, int panel_begin, int panel_end, bool relu,
-                     float* y, int64_t y_stride) {
-  PackedLinear(x, x_stride, rows, panels, bias, in, out, panel_begin, panel_end, relu, y, y_stride);
-}
-
-void PackedLinearBF16(const float* x, int64_t x_stride, int rows, const uint16_t* panels,
-                      const float* bias, int in, int out, int panel_begin, int panel_end,
-                      bool relu, float* y, int64_t y_stride) {
-  PackedLinear(x, x_stride, rows, panels, bias, in, out, panel_begin, panel_end, relu, y, y_stride);
-}
+const KernelSet kAvx512Kernels = {&PackedLinear<float>, &PackedLinear<uint16_t>, kRowBlock};
 
 }  // namespace reds::fast

@@ -124,7 +124,9 @@ class RewardModelImpl : public RewardModel {
 
   const ModelManifest& manifest() const override { return manifest_; }
   std::string serving_forward() const override {
-    return fast_ ? absl::StrCat("packed ", WeightPrecisionName(fast_->precision())) : "libtorch";
+    return fast_ ? absl::StrCat("packed ", WeightPrecisionName(fast_->precision()), " (",
+                                KernelIsaName(fast_->isa()), ")")
+                 : "libtorch";
   }
 
   absl::StatusOr<std::shared_ptr<const Subtasks>> TaskSubtasks(

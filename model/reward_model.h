@@ -183,12 +183,13 @@ struct LoadOptions {
   // Small batches (stream steps, a few sessions) run a packed forward of the
   // temporal model and head (weights packed once here). false: LibTorch's
   // forward for every batch, the reference the benchmarks compare against.
-  // Without AVX-512F the packed forward is off whatever this says.
+  // On a CPU with neither AVX-512F nor AVX2 + FMA the packed forward is off
+  // whatever this says.
   bool packed_forward = true;
   // The packed forward's weights: "" = the manifest's
   // inference.weight_precision, else "fp32" or "bf16" (INVALID_ARGUMENT
-  // otherwise; FAILED_PRECONDITION for "bf16" on a CPU without AVX-512F,
-  // where it cannot be served).
+  // otherwise; FAILED_PRECONDITION for "bf16" on a CPU without the packed
+  // forward, where it cannot be served).
   std::string weight_precision;
 };
 
@@ -203,8 +204,8 @@ class RewardModel {
 
   virtual ~RewardModel() = default;
   virtual const ModelManifest& manifest() const = 0;
-  // The forward that serves small batches: "packed fp32", "packed bf16" or
-  // "libtorch" (LoadOptions).
+  // The forward that serves small batches: "packed fp32 (avx512)", "packed
+  // bf16 (avx2)" (precision and kernel set), ... or "libtorch" (LoadOptions).
   virtual std::string serving_forward() const = 0;
   const ArchitectureOptions& architecture() const { return manifest().architecture; }
   int window() const { return architecture().window; }

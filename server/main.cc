@@ -93,8 +93,8 @@ ABSL_FLAG(std::string, weight_precision, "",
           "each version's manifest (inference.weight_precision, fp32 unless set). bf16 halves "
           "the bytes a stream step reads (docs/BENCHMARKS.md has its cost in EPIC).");
 ABSL_FLAG(bool, packed_forward, true,
-          "Serve small batches with the packed forward (needs AVX-512F; without it LibTorch's "
-          "forward serves). false: LibTorch's forward for every batch.");
+          "Serve small batches with the packed forward (needs AVX-512F or AVX2 + FMA; without "
+          "them LibTorch's forward serves). false: LibTorch's forward for every batch.");
 ABSL_FLAG(int, score_threads, 0,
           "LibTorch threads of each scoring thread (batcher, unary workers); 0 = every core.");
 ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOURCE_EXHAUSTED.");

@@ -16,8 +16,9 @@
 // Equal to RedsNetImpl::Temporal / Reward / EncodeFrames' projection to about
 // 1e-5 in fp32 (summation order differs); with bf16 weights (activations and
 // accumulation stay fp32) to the tolerance stated in docs/BENCHMARKS.md.
-// Needs AVX-512F; Create() says why it cannot be used otherwise, and callers
-// then keep the LibTorch forward. Immutable after Create(); every method may
+// Needs AVX-512F or AVX2 with FMA (the best the CPU has is chosen at Create());
+// Create() says why it cannot be used otherwise, and callers then keep the
+// LibTorch forward. Immutable after Create(); every method may
 // run concurrently from many threads (each uses LibTorch's intra-op pool).
 #ifndef REDS_MODEL_INTERNAL_FAST_FORWARD_H_
 #define REDS_MODEL_INTERNAL_FAST_FORWARD_H_
@@ -26,6 +27,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -40,22 +42,32 @@ enum class WeightPrecision { kFloat32, kBFloat16 };
 absl::StatusOr<WeightPrecision> ParseWeightPrecision(const std::string& name);
 const char* WeightPrecisionName(WeightPrecision precision);
 
-// True when this CPU runs the packed kernels (AVX-512F).
-bool FastForwardSupported();
-// Tests: false makes FastForwardSupported() say no (a CPU without AVX-512F);
+// The instruction sets the packed kernels are written for.
+enum class KernelIsa { kAvx512, kAvx2 };
+const char* KernelIsaName(KernelIsa isa);  // "avx512" | "avx2"
+
+// The best kernel set this CPU runs (AVX-512F, else AVX2 with FMA), or none.
+std::optional<KernelIsa> FastForwardIsa();
+bool FastForwardSupported();  // FastForwardIsa() has a value
+// Tests: false makes FastForwardIsa() say none (a CPU without either set);
 // true restores the real answer.
 void SetFastForwardSupportedForTesting(bool supported);
+// Tests: true keeps FastForwardIsa() from choosing AVX-512F, so an AVX-512 CPU
+// also runs the AVX2 set; false restores the real answer.
+void SetFastForwardAvx2OnlyForTesting(bool avx2_only);
 
 class FastForward {
  public:
   // Packs `net`'s weights (copied: the network may be trained on afterwards
-  // without changing this forward). FAILED_PRECONDITION when the CPU lacks
-  // AVX-512F, UNIMPLEMENTED for an architecture it does not cover.
+  // without changing this forward) for the kernels of FastForwardIsa().
+  // FAILED_PRECONDITION when the CPU has neither kernel set, UNIMPLEMENTED for
+  // an architecture it does not cover.
   static absl::StatusOr<std::unique_ptr<FastForward>> Create(RedsNetImpl& net,
                                                              WeightPrecision precision);
   ~FastForward();
 
   WeightPrecision precision() const { return precision_; }
+  KernelIsa isa() const { return isa_; }
   // Bytes of packed weights one Temporal + Reward call reads.
   int64_t weight_bytes() const;
 
@@ -91,6 +103,7 @@ class FastForward {
                      const torch::Tensor& z) const;
 
   WeightPrecision precision_ = WeightPrecision::kFloat32;
+  KernelIsa isa_ = KernelIsa::kAvx512;
   int dim_ = 0, heads_ = 0, window_ = 0, cameras_ = 0;
   bool transformer_ = true;
   std::vector<float> camera_emb_;  // (C, D)

@@ -3,15 +3,22 @@
 // of 1-3 cameras, padded windows and many windows at once; whole models
 // (stream steps of many sessions, ScoreEpisode) on a trained model; bf16
 // weights within their documented tolerance; load options and their errors.
+// The kernel comparisons run once per kernel set the CPU has (AVX-512F and
+// AVX2 + FMA on an AVX-512 machine, AVX2 alone elsewhere).
 #include "model/internal/fast_forward.h"
+
+#include <opencv2/core.hpp>
 
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <optional>
 #include <string>
 #include <vector>
 
+#include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "model/internal/fast_kernels.h"
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
 #include "model/reward_model.h"
@@ -38,6 +45,32 @@ RedsNet RandomNet(const ArchitectureOptions& arch, uint64_t seed) {
   return *net;
 }
 
+// The kernel sets this CPU runs; SetUp/TearDown of a test choose one.
+std::vector<KernelIsa> CpuIsas() {
+  std::vector<KernelIsa> isas;
+  SetFastForwardAvx2OnlyForTesting(false);
+  const std::optional<KernelIsa> best = FastForwardIsa();
+  if (best == KernelIsa::kAvx512) isas.push_back(KernelIsa::kAvx512);
+  SetFastForwardAvx2OnlyForTesting(true);
+  if (FastForwardIsa() == KernelIsa::kAvx2) isas.push_back(KernelIsa::kAvx2);
+  SetFastForwardAvx2OnlyForTesting(false);
+  return isas;
+}
+
+// Runs `body` once with each kernel set of this CPU, after checking that a
+// FastForward made then uses it.
+template <typename Body>
+void ForEachIsa(const Body& body) {
+  for (KernelIsa isa : CpuIsas()) {
+    SCOPED_TRACE(KernelIsaName(isa));
+    SetFastForwardAvx2OnlyForTesting(isa == KernelIsa::kAvx2);
+    const bool chosen = FastForwardIsa() == isa;
+    if (chosen) body(isa);
+    SetFastForwardAvx2OnlyForTesting(false);
+    ASSERT_TRUE(chosen);
+  }
+}
+
 double MaxDiff(const torch::Tensor& a, const torch::Tensor& b) {
   return (a - b).abs().max().item<double>();
 }
@@ -59,7 +92,7 @@ Windows RandomWindows(int b, int k, int c, int d, uint64_t seed) {
 class PackedForwardTest : public ::testing::TestWithParam<int> {  // cameras
  protected:
   void SetUp() override {
-    if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+    if (!FastForwardSupported()) GTEST_SKIP() << "neither AVX-512F nor AVX2 + FMA on this CPU";
   }
 };
 
@@ -73,39 +106,40 @@ TEST_P(PackedForwardTest, TemporalRewardAndProjectionEqualLibTorch) {
   arch.heads = 3;
   arch.failure_head = cameras == 2;  // with and without one
   RedsNet net = RandomNet(arch, 7);
-  auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
-  ASSERT_TRUE(fast.ok()) << fast.status();
-  torch::InferenceMode guard;
-  for (int b : {1, 3, 17}) {
-    Windows w = RandomWindows(b, arch.window, cameras, arch.embed_dim, 100 + b);
-    torch::Tensor expected = net->Temporal(w.tokens, w.pad);
-    torch::Tensor got = (*fast)->Temporal(w.tokens, w.pad);
-    ASSERT_EQ(got.sizes(), expected.sizes());
-    EXPECT_LT(MaxDiff(got, expected), 1e-5) << "batch " << b;
-    torch::Tensor z = torch::randn({b, arch.embed_dim});
-    EXPECT_LT(MaxDiff((*fast)->Reward(expected, z), net->Reward(expected, z)), 1e-5) << "batch " << b;
-    if (arch.failure_head) {
-      EXPECT_LT(MaxDiff((*fast)->FailureLogit(expected, z), net->FailureLogit(expected, z)), 1e-5)
-          << "batch " << b;
+  ForEachIsa([&](KernelIsa isa) {
+    auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
+    ASSERT_TRUE(fast.ok()) << fast.status();
+    EXPECT_EQ((*fast)->isa(), isa);
+    torch::InferenceMode guard;
+    for (int b : {1, 3, 17}) {
+      Windows w = RandomWindows(b, arch.window, cameras, arch.embed_dim, 100 + b);
+      torch::Tensor expected = net->Temporal(w.tokens, w.pad);
+      torch::Tensor got = (*fast)->Temporal(w.tokens, w.pad);
+      ASSERT_EQ(got.sizes(), expected.sizes());
+      EXPECT_LT(MaxDiff(got, expected), 1e-5) << "batch " << b;
+      torch::Tensor z = torch::randn({b, arch.embed_dim});
+      EXPECT_LT(MaxDiff((*fast)->Reward(expected, z), net->Reward(expected, z)), 1e-5) << "batch " << b;
+      if (arch.failure_head) {
+        EXPECT_LT(MaxDiff((*fast)->FailureLogit(expected, z), net->FailureLogit(expected, z)), 1e-5)
+            << "batch " << b;
+      }
     }
-  }
-  torch::Tensor frames = torch::rand({5, 3, 16, 16});
-  torch::Tensor features = net->EncoderFeatures(frames);
-  EXPECT_LT(MaxDiff((*fast)->Project(features), net->EncodeFrames(frames)), 1e-5);
-  ASSERT_TRUE((*fast)->has_encoder());
-  EXPECT_LT(MaxDiff((*fast)->EncodeFrames(frames), net->EncodeFrames(frames)), 1e-5);
+    torch::Tensor frames = torch::rand({5, 3, 16, 16});
+    torch::Tensor features = net->EncoderFeatures(frames);
+    EXPECT_LT(MaxDiff((*fast)->Project(features), net->EncodeFrames(frames)), 1e-5);
+    ASSERT_TRUE((*fast)->has_encoder());
+    EXPECT_LT(MaxDiff((*fast)->EncodeFrames(frames), net->EncodeFrames(frames)), 1e-5);
+  });
 }
 
 // The packed conv encoder: odd frame sizes (padding at the far edge), the
 // default four layers, and the channels-last frames FramesToTensor makes.
 TEST(PackedEncoderTest, ConvEncoderEqualsLibTorch) {
-  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  if (!FastForwardSupported()) GTEST_SKIP() << "neither AVX-512F nor AVX2 + FMA on this CPU";
   for (int size : {15, 16, 64}) {
     ArchitectureOptions arch = TinyArchitecture(size);
     if (size == 64) arch.conv_channels = {16, 32, 64, 64};
     RedsNet net = RandomNet(arch, 20 + size);
-    auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
-    ASSERT_TRUE(fast.ok()) << fast.status();
     std::vector<cv::Mat> images;
     cv::RNG rng(size);
     for (int i = 0; i < 3; ++i) {
@@ -113,19 +147,23 @@ TEST(PackedEncoderTest, ConvEncoderEqualsLibTorch) {
       rng.fill(m, cv::RNG::UNIFORM, 0, 255);
       images.push_back(m);
     }
-    torch::InferenceMode guard;
-    torch::Tensor pixels = FramesToTensor(images);
-    torch::Tensor expected = net->EncodeFrames(pixels);
-    // Relative to the tokens' scale (random weights make them large here).
-    const double scale = std::max(1.0, expected.abs().max().item<double>());
-    EXPECT_LT(MaxDiff((*fast)->EncodeFrames(pixels), expected) / scale, 1e-6) << size << " " << scale;
+    ForEachIsa([&](KernelIsa) {
+      auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
+      ASSERT_TRUE(fast.ok()) << fast.status();
+      torch::InferenceMode guard;
+      torch::Tensor pixels = FramesToTensor(images);
+      torch::Tensor expected = net->EncodeFrames(pixels);
+      // Relative to the tokens' scale (random weights make them large here).
+      const double scale = std::max(1.0, expected.abs().max().item<double>());
+      EXPECT_LT(MaxDiff((*fast)->EncodeFrames(pixels), expected) / scale, 1e-6) << size << " " << scale;
+    });
   }
 }
 
 INSTANTIATE_TEST_SUITE_P(Cameras, PackedForwardTest, ::testing::Values(1, 2, 3));
 
 TEST(PackedForwardAblationTest, PerFrameMlpEqualsLibTorch) {
-  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  if (!FastForwardSupported()) GTEST_SKIP() << "neither AVX-512F nor AVX2 + FMA on this CPU";
   ArchitectureOptions arch = TinyArchitecture();
   arch.use_transformer = false;
   RedsNet net = RandomNet(arch, 3);
@@ -137,7 +175,7 @@ TEST(PackedForwardAblationTest, PerFrameMlpEqualsLibTorch) {
 }
 
 TEST(PackedForwardTest, PackedWeightsAreACopy) {
-  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  if (!FastForwardSupported()) GTEST_SKIP() << "neither AVX-512F nor AVX2 + FMA on this CPU";
   ArchitectureOptions arch = TinyArchitecture();
   RedsNet net = RandomNet(arch, 11);
   auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
@@ -154,24 +192,78 @@ TEST(PackedForwardTest, PackedWeightsAreACopy) {
 // the layers. The documented tolerance (docs/BENCHMARKS.md): 2e-2 on the
 // temporal outputs (LayerNorm scale, ~1) and on rewards of this network.
 TEST(PackedForwardTest, BFloat16WithinTolerance) {
-  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  if (!FastForwardSupported()) GTEST_SKIP() << "neither AVX-512F nor AVX2 + FMA on this CPU";
   ArchitectureOptions arch = TinyArchitecture(16, {"front", "wrist"});
   arch.embed_dim = arch.text_dim = 64;
   RedsNet net = RandomNet(arch, 9);
-  auto fp32 = FastForward::Create(*net, WeightPrecision::kFloat32);
-  auto bf16 = FastForward::Create(*net, WeightPrecision::kBFloat16);
-  ASSERT_TRUE(fp32.ok() && bf16.ok());
-  EXPECT_EQ((*bf16)->precision(), WeightPrecision::kBFloat16);
-  EXPECT_LT((*bf16)->weight_bytes(), (*fp32)->weight_bytes() * 0.6);
-  torch::InferenceMode guard;
-  Windows w = RandomWindows(8, arch.window, 2, arch.embed_dim, 8);
-  torch::Tensor expected = net->Temporal(w.tokens, w.pad);
-  torch::Tensor got = (*bf16)->Temporal(w.tokens, w.pad);
-  const double temporal_error = MaxDiff(got, expected);
-  EXPECT_LT(temporal_error, 2e-2);
-  EXPECT_GT(temporal_error, 0.0);  // it is a different forward
-  torch::Tensor z = torch::randn({8, arch.embed_dim});
-  EXPECT_LT(MaxDiff((*bf16)->Reward(expected, z), net->Reward(expected, z)), 2e-2);
+  ForEachIsa([&](KernelIsa) {
+    auto fp32 = FastForward::Create(*net, WeightPrecision::kFloat32);
+    auto bf16 = FastForward::Create(*net, WeightPrecision::kBFloat16);
+    ASSERT_TRUE(fp32.ok() && bf16.ok());
+    EXPECT_EQ((*bf16)->precision(), WeightPrecision::kBFloat16);
+    EXPECT_LT((*bf16)->weight_bytes(), (*fp32)->weight_bytes() * 0.6);
+    torch::InferenceMode guard;
+    Windows w = RandomWindows(8, arch.window, 2, arch.embed_dim, 8);
+    torch::Tensor expected = net->Temporal(w.tokens, w.pad);
+    torch::Tensor got = (*bf16)->Temporal(w.tokens, w.pad);
+    const double temporal_error = MaxDiff(got, expected);
+    EXPECT_LT(temporal_error, 2e-2);
+    EXPECT_GT(temporal_error, 0.0);  // it is a different forward
+    torch::Tensor z = torch::randn({8, arch.embed_dim});
+    EXPECT_LT(MaxDiff((*bf16)->Reward(expected, z), net->Reward(expected, z)), 2e-2);
+  });
+}
+
+// The kernels themselves against a plain product, for every row count up to
+// three row blocks and output widths that end inside a half panel, at a
+// half-panel edge, one column past it and inside the last 8 lanes; with and
+// without ReLU, and strided rows (as the forward's qkv and head calls).
+TEST(PackedKernelTest, EveryShapeEqualsAPlainProduct) {
+  if (!FastForwardSupported()) GTEST_SKIP() << "neither AVX-512F nor AVX2 + FMA on this CPU";
+  const int in = 37;
+  cv::RNG rng(5);
+  for (int out : {1, 7, 8, 9, 16, 17, 25, 32, 33, 70}) {
+    const int panels = (out + fast::kPanel - 1) / fast::kPanel;
+    std::vector<float> w(static_cast<size_t>(out) * in), packed(static_cast<size_t>(panels) * in * fast::kPanel, 0.0f);
+    std::vector<float> bias(static_cast<size_t>(panels) * fast::kPanel, 0.0f);
+    for (float& v : w) v = static_cast<float>(rng.uniform(-1.0, 1.0));
+    for (int o = 0; o < out; ++o) bias[static_cast<size_t>(o)] = static_cast<float>(rng.uniform(-1.0, 1.0));
+    for (int o = 0; o < out; ++o) {
+      for (int k = 0; k < in; ++k) {
+        packed[(static_cast<size_t>(o / fast::kPanel) * in + k) * fast::kPanel + o % fast::kPanel] =
+            w[static_cast<size_t>(o) * in + k];
+      }
+    }
+    for (int rows = 1; rows <= 3 * fast::kAvx512Kernels.row_block; ++rows) {
+      const int64_t x_stride = in + 3, y_stride = out + 5;
+      std::vector<float> x(static_cast<size_t>(rows * x_stride));
+      for (float& v : x) v = static_cast<float>(rng.uniform(-1.0, 1.0));
+      for (bool relu : {false, true}) {
+        for (KernelIsa isa : CpuIsas()) {
+          const float sentinel = 1234.5f;
+          std::vector<float> y(static_cast<size_t>(rows * y_stride), sentinel);
+          (isa == KernelIsa::kAvx2 ? fast::kAvx2Kernels : fast::kAvx512Kernels)
+              .f32(x.data(), x_stride, rows, packed.data(), bias.data(), in, out, 0, panels, relu,
+                   y.data(), y_stride);
+          for (int r = 0; r < rows; ++r) {
+            for (int o = 0; o < out; ++o) {
+              double want = bias[static_cast<size_t>(o)];
+              for (int k = 0; k < in; ++k) {
+                want += static_cast<double>(x[static_cast<size_t>(r * x_stride + k)]) * w[static_cast<size_t>(o) * in + k];
+              }
+              if (relu) want = std::max(want, 0.0);
+              ASSERT_NEAR(y[static_cast<size_t>(r * y_stride + o)], want, 1e-4)
+                  << KernelIsaName(isa) << " out " << out << " rows " << rows << " r " << r << " o " << o;
+            }
+            for (int64_t o = out; o < y_stride; ++o) {  // nothing written past `out`
+              ASSERT_EQ(y[static_cast<size_t>(r * y_stride + o)], sentinel)
+                  << KernelIsaName(isa) << " out " << out << " rows " << rows;
+            }
+          }
+        }
+      }
+    }
+  }
 }
 
 TEST(PrecisionTest, NamesParse) {
@@ -197,11 +289,11 @@ class PackedModelTest : public ::testing::Test {
 std::string* PackedModelTest::model_dir_ = nullptr;
 
 TEST_F(PackedModelTest, StreamStepsOfManySessionsAndEpisodesEqualLibTorch) {
-  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  if (!FastForwardSupported()) GTEST_SKIP() << "neither AVX-512F nor AVX2 + FMA on this CPU";
   auto packed = RewardModel::Load(*model_dir_);
   auto reference = RewardModel::Load(*model_dir_, {/*packed_forward=*/false, ""});
   ASSERT_TRUE(packed.ok() && reference.ok());
-  EXPECT_EQ((*packed)->serving_forward(), "packed fp32");
+  EXPECT_THAT((*packed)->serving_forward(), ::testing::StartsWith("packed fp32 ("));
   EXPECT_EQ((*reference)->serving_forward(), "libtorch");
   ColourDataOptions data;
   auto episode = MakeColourEpisode(data, 1);
@@ -250,10 +342,10 @@ TEST_F(PackedModelTest, StreamStepsOfManySessionsAndEpisodesEqualLibTorch) {
 }
 
 TEST_F(PackedModelTest, LoadOptionsChooseThePrecision) {
-  if (!FastForwardSupported()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  if (!FastForwardSupported()) GTEST_SKIP() << "neither AVX-512F nor AVX2 + FMA on this CPU";
   auto bf16 = RewardModel::Load(*model_dir_, {true, "bf16"});
   ASSERT_TRUE(bf16.ok()) << bf16.status();
-  EXPECT_EQ((*bf16)->serving_forward(), "packed bf16");
+  EXPECT_THAT((*bf16)->serving_forward(), ::testing::StartsWith("packed bf16 ("));
   // packed_forward = false keeps LibTorch's forward for fp32, even when named.
   auto off = RewardModel::Load(*model_dir_, {false, "fp32"});
   ASSERT_TRUE(off.ok()) << off.status();
@@ -270,7 +362,7 @@ TEST_F(PackedModelTest, LoadOptionsChooseThePrecision) {
   EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
 }
 
-TEST_F(PackedModelTest, WithoutAvx512Fp32FallsBackAndBf16IsRefused) {
+TEST_F(PackedModelTest, WithoutAKernelSetFp32FallsBackAndBf16IsRefused) {
   SetFastForwardSupportedForTesting(false);
   auto fp32 = RewardModel::Load(*model_dir_);
   auto bf16 = RewardModel::Load(*model_dir_, {true, "bf16"});
@@ -278,7 +370,7 @@ TEST_F(PackedModelTest, WithoutAvx512Fp32FallsBackAndBf16IsRefused) {
   ASSERT_TRUE(fp32.ok()) << fp32.status();
   EXPECT_EQ((*fp32)->serving_forward(), "libtorch");
   EXPECT_EQ(bf16.status().code(), absl::StatusCode::kFailedPrecondition);
-  EXPECT_NE(bf16.status().message().find("AVX-512"), std::string::npos) << bf16.status();
+  EXPECT_THAT(bf16.status().message(), ::testing::HasSubstr("AVX2")) << bf16.status();
 }
 
 }  // namespace
