@@ -2,8 +2,9 @@
 //
 // Layout, top to bottom: title, legend (one swatch per subtask, wrapping to
 // more rows when needed), the plot area (ground-truth bands, failure hatching,
-// grid, curve), the inferred-subtask strip, the confidence strip, x tick
-// labels and the "step" label. The y tick labels and a rotated "reward" label sit left of the plot.
+// grid, curves), the inferred-subtask strip, the confidence strip, x tick
+// labels and the "step" label. The y tick labels and the rotated value label
+// ("reward") sit left of the plot.
 #include "model/plot.h"
 
 #include <algorithm>
@@ -37,6 +38,16 @@ const cv::Scalar kFailGrey(185, 185, 185);   // blended over the failure region
 const cv::Scalar kHatch(110, 110, 110);
 const cv::Scalar kNoLabel(228, 228, 228);    // inferred strip where label < 0
 const cv::Scalar kUnsure(40, 40, 200);       // confidence strip at confidence 0 (red)
+// Curves after the first (RewardPlotData::more_curves): dark, distinct from
+// each other and from the light subtask bands (BGR).
+const cv::Scalar kMoreCurves[] = {
+    {20, 20, 20}, {30, 30, 190}, {30, 130, 30}, {150, 40, 140}, {20, 110, 190}, {130, 130, 20},
+    {80, 60, 140},
+};
+constexpr int kNumMoreCurves = sizeof(kMoreCurves) / sizeof(kMoreCurves[0]);
+cv::Scalar CurveColor(int curve) {  // 0 = `reward`
+  return curve == 0 ? kCurve : kMoreCurves[(curve - 1) % kNumMoreCurves];
+}
 
 // Strong hues, RGB; bands use a light tint of each, the strip the hue itself.
 struct Rgb {
@@ -180,11 +191,20 @@ cv::Mat Draw(const RewardPlotData& data, int width, int height) {
       std::any_of(data.confidence.begin(), data.confidence.end(), [](double c) { return std::isfinite(c); });
 
   // --- Y range and ticks (needed first: the tick labels set the left margin).
+  std::vector<const std::vector<double>*> curves = {&data.reward};
+  std::vector<std::string> curve_names = {data.curve_name};
+  for (const RewardPlotData::Curve& c : data.more_curves) {
+    if (static_cast<int>(c.values.size()) < n) continue;  // unchecked data: left out
+    curves.push_back(&c.values);
+    curve_names.push_back(c.name);
+  }
   double lo = INFINITY, hi = -INFINITY;
-  for (double r : data.reward) {
-    if (!std::isfinite(r)) continue;
-    lo = std::min(lo, r);
-    hi = std::max(hi, r);
+  for (const std::vector<double>* curve : curves) {
+    for (double r : *curve) {
+      if (!std::isfinite(r)) continue;
+      lo = std::min(lo, r);
+      hi = std::max(hi, r);
+    }
   }
   if (!(lo <= hi)) {
     lo = 0.0;
@@ -259,6 +279,15 @@ cv::Mat Draw(const RewardPlotData& data, int width, int height) {
         BlendRect(img, r, kFailGrey, 1.0);
         Hatch(img, r, 5);
       });
+    }
+    if (curves.size() > 1) {
+      for (size_t i = 0; i < curves.size(); ++i) {
+        place(Truncate(curve_names[i], kMaxLegendChars), [&](cv::Rect r) {
+          cv::line(img, cv::Point(r.x + 1, r.y + r.height / 2),
+                   cv::Point(r.x + r.width - 2, r.y + r.height / 2), CurveColor(static_cast<int>(i)),
+                   2, cv::LINE_AA);
+        });
+      }
     }
     if (any) y_cursor = row_top + row_h + 6;
   }
@@ -342,11 +371,12 @@ cv::Mat Draw(const RewardPlotData& data, int width, int height) {
             cv::Point(plot.x + (plot.width - ts.width) / 2, tick_bottom_y + x_ticks_h + 4 +
                                                                 ts.height),
             kLabelScale);
-    // "reward", rotated: drawn on a small white canvas then turned.
+    // The value label, rotated: drawn on a small white canvas then turned.
+    const std::string label = FitText(data.value_label, kLabelScale, std::max(40, plot.height));
     int baseline = 0;
-    const cv::Size rs = TextSize("reward", kLabelScale, &baseline);
+    const cv::Size rs = TextSize(label, kLabelScale, &baseline);
     cv::Mat canvas(rs.height + baseline + 2, rs.width + 2, CV_8UC3, kWhite);
-    PutText(canvas, "reward", cv::Point(1, rs.height + 1), kLabelScale);
+    PutText(canvas, label, cv::Point(1, rs.height + 1), kLabelScale);
     cv::Mat turned;
     cv::rotate(canvas, turned, cv::ROTATE_90_COUNTERCLOCKWISE);
     const int tx = 4;
@@ -357,30 +387,34 @@ cv::Mat Draw(const RewardPlotData& data, int width, int height) {
     }
   }
 
-  // --- The curve, broken at non-finite values.
-  if (n == 1 && std::isfinite(data.reward[0])) {
-    cv::circle(img, cv::Point(static_cast<int>(x_of(0)), static_cast<int>(y_of(data.reward[0]))),
-               3, kCurve, cv::FILLED, cv::LINE_AA);
-  }
-  std::vector<cv::Point> segment;
-  auto flush = [&] {
-    if (segment.size() >= 2) {
-      cv::polylines(img, segment, false, kCurve, 2, cv::LINE_AA);
-    } else if (segment.size() == 1) {
-      cv::circle(img, segment[0], 2, kCurve, cv::FILLED, cv::LINE_AA);
+  // --- The curves, each broken at non-finite values; the first on top.
+  auto draw_curve = [&](const std::vector<double>& values, const cv::Scalar& color) {
+    if (n == 1 && std::isfinite(values[0])) {
+      cv::circle(img, cv::Point(static_cast<int>(x_of(0)), static_cast<int>(y_of(values[0]))), 3,
+                 color, cv::FILLED, cv::LINE_AA);
+      return;
     }
-    segment.clear();
-  };
-  if (n > 1) {
+    std::vector<cv::Point> segment;
+    auto flush = [&] {
+      if (segment.size() >= 2) {
+        cv::polylines(img, segment, false, color, 2, cv::LINE_AA);
+      } else if (segment.size() == 1) {
+        cv::circle(img, segment[0], 2, color, cv::FILLED, cv::LINE_AA);
+      }
+      segment.clear();
+    };
     for (int t = 0; t < n; ++t) {
-      if (!std::isfinite(data.reward[t])) {
+      if (!std::isfinite(values[t])) {
         flush();
         continue;
       }
       segment.emplace_back(static_cast<int>(std::lround(x_of(t))),
-                           static_cast<int>(std::lround(y_of(data.reward[t]))));
+                           static_cast<int>(std::lround(y_of(values[t]))));
     }
     flush();
+  };
+  for (size_t i = curves.size(); i-- > 0;) {
+    if (n > 0) draw_curve(*curves[i], CurveColor(static_cast<int>(i)));
   }
 
   // --- Plot frame (on top of bands and curve ends).
@@ -448,6 +482,12 @@ absl::Status Validate(const RewardPlotData& data) {
   if (!data.confidence.empty() && data.confidence.size() != n) {
     return absl::InvalidArgumentError(absl::StrFormat(
         "reward plot: %d confidence values for %d steps", data.confidence.size(), n));
+  }
+  for (const RewardPlotData::Curve& c : data.more_curves) {
+    if (c.values.size() != n) {
+      return absl::InvalidArgumentError(absl::StrFormat(
+          "reward plot: curve '%s' has %d values for %d steps", c.name, c.values.size(), n));
+    }
   }
   if (data.failed_from < -1) {
     return absl::InvalidArgumentError(

@@ -23,12 +23,23 @@ struct RewardPlotData {
   // (T) the confidence signal in [0, 1] per step (a strip under the inferred
   // one, white when confident, red when not; NaN steps blank), or empty.
   std::vector<double> confidence;
+  // Further curves over the same steps (e.g. other models' rewards on this
+  // episode), each in its own colour. With any, the legend gets a line per
+  // curve, `reward` first under `curve_name`.
+  struct Curve {
+    std::string name;
+    std::vector<double> values;  // (T), non-finite steps left out
+  };
+  std::vector<Curve> more_curves;
+  std::string curve_name = "reward";
+  std::string value_label = "reward";  // the y axis's label
 };
 
 // Draws the plot (BGR, CV_8UC3, width x height pixels).
 cv::Mat DrawRewardPlot(const RewardPlotData& data, int width = 900, int height = 420);
 
-// Draws and writes a PNG. INVALID_ARGUMENT for empty data or mismatched sizes;
+// Draws and writes a PNG. INVALID_ARGUMENT for empty data or mismatched sizes
+// (a further curve of another length included);
 // INTERNAL if the file cannot be written.
 absl::Status WriteRewardPlot(const RewardPlotData& data, const std::string& png_path);
 // The same at a chosen size; also INVALID_ARGUMENT if width < kMinPlotWidth

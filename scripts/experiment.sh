@@ -24,7 +24,9 @@
 #   --variants          also train and test on data with every visual variant
 #   --methods LIST      also train these baselines / ablations (`reds train --method`,
 #                       docs/TRAINING.md "Methods") on the same data, one row and one
-#                       expert / failed plot pair each, e.g. discriminator,ranking [none]
+#                       expert / failed plot pair each, plus one plot of every method's
+#                       curve over the expert and over the failed episode
+#                       (<task>_r<R>_methods_{expert,failed}.png), e.g. discriminator,ranking [none]
 #   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
 #                       30 steps (STEPS_REDUCED), a loop of 2 rollouts
 #   --out DIR           [experiment-out]
@@ -209,6 +211,17 @@ for task in "${TASK_LIST[@]}"; do
           --method "$method"
         plots "$dir/m_$method" "_$method"
       done
+      # Every method's reward over the same expert and failed episode in one
+      # plot each (scaled by each model's range on the expert episode).
+      models=$dir/m0; names=reds
+      for method in "${METHOD_LIST[@]}"; do models+=",$dir/m_$method"; names+=",$method"; done
+      $REDS compare --models "$models" --names "$names" --episode "$dir/eval/ep_000000" \
+        --plot "$OUT/${task}_r${r}_methods_expert.png" --csv "$dir/methods_expert.csv" >>"$LOG" 2>&1
+      if [ -n "$failed" ]; then
+        $REDS compare --models "$models" --names "$names" --episode "$(dirname "$failed")" \
+          --reference_episode "$dir/eval/ep_000000" --plot "$OUT/${task}_r${r}_methods_failed.png" \
+          --csv "$dir/methods_failed.csv" >>"$LOG" 2>&1
+      fi
     fi
     if [ "$LOOP" -gt 0 ]; then
       echo "== $task r$r: relabel loop ($LOOP unlabelled rollouts)" | tee -a "$LOG"

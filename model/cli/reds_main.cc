@@ -6,15 +6,18 @@
 //   reds score   --model MODEL_DIR --episode DATASET/EPISODE_ID --csv OUT.csv --plot OUT.png
 //   reds relabel --model MODEL_DIR --data DIR --out DIR
 //   reds eval    --model MODEL_DIR --data DIR [--ood_data DIR]
+//   reds compare --models A,B,... --episode DATASET/EPISODE_ID --plot OUT.png [--reference_episode E]
 //   reds epic    --pred A.csv --truth B.csv
 //   reds calibrate --model MODEL_DIR --data TRAINING_DATA --out NEW_MODEL_DIR [--calibration paper]
 //   reds synth   --out DIR [--episodes N --suboptimal --seed S]
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
-#include <optional>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
 #include <map>
+#include <optional>
 #include <set>
 #include <string>
 #include <vector>
@@ -33,6 +36,7 @@
 #include "glog/logging.h"
 #include "model/dataset.h"
 #include "model/evaluation.h"
+#include "model/file_util.h"
 #include "model/metrics.h"
 #include "model/plot.h"
 #include "model/reward_model.h"
@@ -155,6 +159,12 @@ ABSL_FLAG(double, failure_head_weight, 1.0, "Weight of the failure head's logist
 ABSL_FLAG(std::string, episode, "", "Episode folder inside a dataset (DATASET/EPISODE_ID).");
 ABSL_FLAG(std::string, csv, "", "CSV output: step, reward, normalised, subtask, true subtask, similarities, every subtask's reward (and failure logit, with a failure head).");
 ABSL_FLAG(std::string, plot, "", "PNG output: reward over the episode, subtasks shaded.");
+ABSL_FLAG(std::string, models, "", "Comma-separated model folders, one curve each.");
+ABSL_FLAG(std::string, names, "",
+          "Legend names, one per --models entry (default: the folders' names).");
+ABSL_FLAG(std::string, reference_episode, "",
+          "Episode whose reward range scales each model's curve to [0, 1] (default: --episode; "
+          "give the expert episode when plotting a failed one, so its level stays comparable).");
 ABSL_FLAG(std::string, pred, "", "File with one predicted reward per line.");
 ABSL_FLAG(std::string, truth, "", "File with one true reward per line.");
 // synth.
@@ -188,6 +198,8 @@ const std::vector<Command>& Commands() {
         "failure_patience", "failure_signal"}},
       {"score", "Score one episode: per-step CSV and a reward plot.",
        {"model", "episode", "csv", "plot", "monotonic", "threads"}},
+      {"compare", "Several models' rewards over one episode in one plot (and CSV), each scaled by its range on a reference episode.",
+       {"models", "names", "episode", "reference_episode", "plot", "csv", "monotonic", "weight_precision", "threads"}},
       {"relabel", "Relabel the rollouts of a dataset with the model's cursor.",
        {"model", "data", "out", "keep", "failure_rule", "weight_precision", "threads"}},
       {"eval", "EPIC distance and subtask precision, expert vs non-expert.",
@@ -435,6 +447,86 @@ absl::Status RunScore() {
   return absl::OkStatus();
 }
 
+// Rewards `r` scaled so that the reference range [lo, hi] maps to [0, 1]
+// (only shifted when the range is empty): models with rewards on different
+// scales (EPIC ignores scale and offset) become comparable curves.
+std::vector<double> ScaleToRange(const std::vector<StepScore>& steps, double lo, double hi) {
+  std::vector<double> out;
+  const double span = hi - lo > 1e-12 ? hi - lo : 1.0;
+  for (const StepScore& s : steps) out.push_back((s.reward - lo) / span);
+  return out;
+}
+
+absl::Status RunCompare() {
+  RETURN_IF_ERROR(Require({{"models", absl::GetFlag(FLAGS_models)},
+                           {"episode", absl::GetFlag(FLAGS_episode)},
+                           {"plot", absl::GetFlag(FLAGS_plot)}}));
+  const std::vector<std::string> dirs = absl::StrSplit(absl::GetFlag(FLAGS_models), ',', absl::SkipEmpty());
+  std::vector<std::string> names = absl::StrSplit(absl::GetFlag(FLAGS_names), ',', absl::SkipEmpty());
+  if (names.empty()) {
+    for (const std::string& d : dirs) {
+      std::filesystem::path p = std::filesystem::path(d).lexically_normal();
+      names.push_back((p.filename().empty() ? p.parent_path() : p).filename().string());
+    }
+  }
+  if (dirs.empty() || names.size() != dirs.size()) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "--names has %d entries for %d models", names.size(), dirs.size()));
+  }
+  ASSIGN_OR_RETURN(auto opened, OpenEpisode(absl::GetFlag(FLAGS_episode)));
+  const Episode& episode = opened.first->episode(opened.second);
+  const EpisodeInfo& info = episode.info();
+  std::optional<std::pair<std::unique_ptr<Dataset>, int>> reference;
+  if (!absl::GetFlag(FLAGS_reference_episode).empty()) {
+    ASSIGN_OR_RETURN(reference, OpenEpisode(absl::GetFlag(FLAGS_reference_episode)));
+  }
+  const bool monotonic = absl::GetFlag(FLAGS_monotonic);
+  RewardPlotData plot;
+  plot.subtask_names = info.instructions;
+  plot.true_subtask = info.labels;
+  plot.failed_from = info.failed_from;
+  plot.value_label = "scaled reward";
+  std::vector<std::vector<double>> curves;
+  for (size_t i = 0; i < dirs.size(); ++i) {
+    LoadOptions options;
+    options.weight_precision = absl::GetFlag(FLAGS_weight_precision);
+    ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, RewardModel::Load(dirs[i], options));
+    ASSIGN_OR_RETURN(std::vector<StepScore> steps, ScoreDatasetEpisode(*model, episode, monotonic));
+    std::vector<StepScore> ref_steps;
+    if (reference) {
+      ASSIGN_OR_RETURN(ref_steps, ScoreDatasetEpisode(
+                                      *model, reference->first->episode(reference->second), monotonic));
+    }
+    double lo = INFINITY, hi = -INFINITY;
+    for (const StepScore& s : reference ? ref_steps : steps) {
+      if (!std::isfinite(s.reward)) continue;
+      lo = std::min(lo, s.reward);
+      hi = std::max(hi, s.reward);
+    }
+    if (!(lo <= hi)) lo = hi = 0.0;
+    curves.push_back(ScaleToRange(steps, lo, hi));
+  }
+  plot.reward = curves[0];
+  plot.curve_name = names[0];
+  for (size_t i = 1; i < curves.size(); ++i) plot.more_curves.push_back({names[i], curves[i]});
+  plot.title = absl::StrCat(info.task, " / ", info.id, " (", EpisodeSourceName(info.source),
+                            "): each model scaled by its range on ",
+                            reference ? reference->first->episode(reference->second).info().id
+                                      : "this episode");
+  RETURN_IF_ERROR(WriteRewardPlot(plot, absl::GetFlag(FLAGS_plot), 1000, 460));
+  std::cerr << "wrote " << absl::GetFlag(FLAGS_plot) << "\n";
+  if (!absl::GetFlag(FLAGS_csv).empty()) {
+    std::string csv = absl::StrCat("step,true_subtask,", absl::StrJoin(names, ","), "\n");
+    for (size_t t = 0; t < curves[0].size(); ++t) {
+      absl::StrAppend(&csv, t, ",", info.labels[t]);
+      for (const std::vector<double>& c : curves) absl::StrAppendFormat(&csv, ",%.6f", c[t]);
+      csv += "\n";
+    }
+    RETURN_IF_ERROR(WriteFileAtomic(absl::GetFlag(FLAGS_csv), csv));
+  }
+  return absl::OkStatus();
+}
+
 absl::Status RunEval() {
   RETURN_IF_ERROR(Require({{"model", absl::GetFlag(FLAGS_model)}, {"data", absl::GetFlag(FLAGS_data)}}));
   ASSIGN_OR_RETURN(std::shared_ptr<const RewardModel> model, LoadForServing());
@@ -559,6 +651,7 @@ int Main(int argc, char** argv) {
   else if (name == "calibrate") status = RunCalibrate();
   else if (name == "relabel") status = RunRelabel();
   else if (name == "eval") status = RunEval();
+  else if (name == "compare") status = RunCompare();
   else if (name == "epic") status = RunEpic();
   else if (name == "synth") status = RunSynth();
   if (!status.ok()) {

@@ -3,6 +3,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -120,6 +121,34 @@ TEST(RedsCliTest, SynthTrainEvalScoreRelabel) {
   CliRun relabel = Reds(absl::StrCat("relabel --model ", model, " --data ", data, " --out ", dir, "/relabelled"));
   ASSERT_EQ(relabel.code, 0) << relabel.output;
   EXPECT_TRUE(fs::exists(dir + "/relabelled/manifest.json"));
+
+  // Two models' curves in one plot: each scaled by its range on the
+  // reference episode, so on that episode every curve spans [0, 1].
+  const std::string both = dir + "/both.csv", both_png = dir + "/both.png";
+  CliRun compare = Reds(absl::StrCat("compare --models ", model, ",", model, " --names a,b --episode ",
+                                     data, "/ep_000001 --reference_episode ", data,
+                                     "/ep_000001 --plot ", both_png, " --csv ", both));
+  ASSERT_EQ(compare.code, 0) << compare.output;
+  EXPECT_GT(fs::file_size(both_png), 1000u);
+  const std::vector<std::string> lines = Lines(both);
+  ASSERT_GE(lines.size(), 3u);
+  EXPECT_EQ(lines[0], "step,true_subtask,a,b");
+  double lo = 1e9, hi = -1e9;
+  for (size_t i = 1; i < lines.size(); ++i) {
+    const std::vector<std::string> c = absl::StrSplit(lines[i], ',');
+    ASSERT_EQ(c.size(), 4u) << lines[i];
+    double a = 0, b = 0;
+    ASSERT_TRUE(absl::SimpleAtod(c[2], &a) && absl::SimpleAtod(c[3], &b)) << lines[i];
+    EXPECT_NEAR(a, b, 1e-6);  // the same model twice
+    lo = std::min(lo, a);
+    hi = std::max(hi, a);
+  }
+  EXPECT_NEAR(lo, 0.0, 1e-6);
+  EXPECT_NEAR(hi, 1.0, 1e-6);
+  CliRun mismatched = Reds(absl::StrCat("compare --models ", model, " --names a,b --episode ", data,
+                                        "/ep_000000 --plot ", dir, "/x.png"));
+  EXPECT_EQ(mismatched.code, 2) << mismatched.output;
+  EXPECT_THAT(mismatched.output, HasSubstr("--names has 2 entries for 1 models"));
 }
 
 TEST(RedsCliTest, UsageErrorsExitTwoWithAMessage) {

@@ -197,6 +197,29 @@ TEST_F(PlotTest, ConfidenceStripIsRedWhereTheModelIsUnsure) {
             absl::StatusCode::kInvalidArgument);
 }
 
+TEST_F(PlotTest, MoreCurvesAreDrawnInTheirOwnColours) {
+  RewardPlotData data = ThreeBands();
+  // A flat second curve at the top of the range and a third at the bottom.
+  data.more_curves.push_back({"flat high", std::vector<double>(90, 4.5)});
+  data.more_curves.push_back({"flat low", std::vector<double>(90, -0.5)});
+  data.curve_name = "rising";
+  data.value_label = "scaled reward";
+  const cv::Mat img = DrawRewardPlot(data, 900, 420);
+  const cv::Scalar second(20, 20, 20), third(30, 30, 190);  // their colours (BGR)
+  // Each curve crosses a column in the middle of the plot; without them
+  // (or with a curve of the wrong length, left out) neither colour is there.
+  const int x = ColumnOfStep(900, 45, 90);
+  EXPECT_GE(CountInColumn(img, x, second), 1);
+  EXPECT_GE(CountInColumn(img, x, third), 1);
+  RewardPlotData alone = ThreeBands();
+  alone.more_curves.push_back({"short", {1.0, 2.0}});
+  const cv::Mat plain = DrawRewardPlot(alone, 900, 420);
+  EXPECT_EQ(CountInColumn(plain, x, second), 0);
+  EXPECT_EQ(WriteRewardPlot(alone, (dir_ / "bad.png").string()).code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_TRUE(WriteRewardPlot(data, (dir_ / "curves.png").string()).ok());
+}
+
 TEST_F(PlotTest, EmptyRewardIsInvalidArgument) {
   RewardPlotData data;
   const std::string path = (dir_ / "empty.png").string();

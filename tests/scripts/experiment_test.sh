@@ -34,7 +34,12 @@ echo "$confidence" | grep -q "^| push | M0 | [0-9][0-9.]* | [0-9.-][0-9.]* | [0-
 echo "$confidence" | grep -q "^| push | visual variants | [0-9][0-9.]* | [0-9][0-9.]* | [0-9][0-9.]* |" \
   || fail "no confidence row against the visual variants: $confidence"
 grep -q "^| push | trained with variants, on variants |" "$results" || fail "no variants row"
-for png in push_r0_expert.png push_r0_failed.png push_r0_discriminator_expert.png push_r0_discriminator_failed.png; do
+for png in push_r0_expert.png push_r0_failed.png push_r0_discriminator_expert.png push_r0_discriminator_failed.png \
+           push_r0_methods_expert.png push_r0_methods_failed.png; do
   [ -s "$OUT/run/$png" ] || fail "missing plot $png"
 done
+# The methods' overlay: one column per model, every step of the episode.
+header=$(head -n 1 "$OUT/run/push/r0/methods_expert.csv")
+[ "$header" = "step,true_subtask,reds,discriminator" ] || fail "methods CSV header: $header"
+[ "$(wc -l < "$OUT/run/push/r0/methods_expert.csv")" -gt 2 ] || fail "methods CSV has no steps"
 echo "PASS"
