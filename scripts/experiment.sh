@@ -27,6 +27,14 @@
 #                       expert / failed plot pair each, plus one plot of every method's
 #                       curve over the expert and over the failed episode
 #                       (<task>_r<R>_methods_{expert,failed}.png), e.g. discriminator,ranking [none]
+#   --joint             also train ONE model on the training episodes of every task of
+#                       --tasks (the same seeds as the single-task models) and evaluate it
+#                       on each task's evaluation episodes: rows "one model, N tasks"
+#   --held_out LIST     for each task T of LIST (also in --tasks), also train one model on
+#                       the other tasks' training episodes only and evaluate it on T's
+#                       evaluation episodes, scored from T's instructions alone: rows
+#                       "unseen: trained without T"
+#   --joint_steps N     training steps of the --joint and --held_out models [--steps]
 #   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
 #                       30 steps (STEPS_REDUCED), a loop of 2 rollouts
 #   --out DIR           [experiment-out]
@@ -50,6 +58,9 @@ LOOP=0
 RELABEL_KEEP=all
 VARIANTS=0
 METHODS=""
+JOINT=0
+HELD_OUT=""
+JOINT_STEPS=""
 OUT=experiment-out
 REDUCED=0
 TABLES_ONLY=0
@@ -68,17 +79,29 @@ while [ $# -gt 0 ]; do
     --relabel_keep) RELABEL_KEEP=$2; shift 2 ;;
     --variants) VARIANTS=1; shift ;;
     --methods) METHODS=$2; shift 2 ;;
+    --joint) JOINT=1; shift ;;
+    --held_out) HELD_OUT=$2; shift 2 ;;
+    --joint_steps) JOINT_STEPS=$2; shift 2 ;;
     --reduced) REDUCED=1; shift ;;
     --tables_only) TABLES_ONLY=1; shift ;;
     --out) OUT=$2; shift 2 ;;
-    -h|--help) sed -n '2,35p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,44p' "$0"; exit 0 ;;
     *) echo "experiment: unknown flag $1" >&2; exit 2 ;;
   esac
 done
 case "$SPLIT" in validation|test) ;; *) echo "experiment: --split must be validation or test" >&2; exit 2 ;; esac
 if [ "$REDUCED" = 1 ]; then
-  N_EXPERT=4; N_SUBOPT=2; N_EVAL=2; STEPS=${STEPS_REDUCED:-30}
+  N_EXPERT=4; N_SUBOPT=2; N_EVAL=2; STEPS=${STEPS_REDUCED:-30}; JOINT_STEPS=""
   [ "$LOOP" = 0 ] || LOOP=2
+fi
+JOINT_STEPS=${JOINT_STEPS:-$STEPS}
+IFS=, read -r -a TASK_LIST <<<"$TASKS"
+IFS=, read -r -a HELD_OUT_LIST <<<"$HELD_OUT"
+for held in "${HELD_OUT_LIST[@]}"; do
+  [[ ",$TASKS," == *",$held,"* ]] || { echo "experiment: --held_out task $held is not in --tasks" >&2; exit 2; }
+done
+if { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && [ "${#TASK_LIST[@]}" -lt 2 ]; then
+  echo "experiment: --joint and --held_out need at least two --tasks" >&2; exit 2
 fi
 BIN=${BUILD_DIR:-build}
 REDS=$BIN/model/reds
@@ -135,9 +158,9 @@ gen() {  # gen TASK POLICY SEED COUNT DIR [extra flags]
 # eval_json MODEL DATA OUT.json [--monotonic]
 eval_json() { $REDS eval --model "$1" --data "$2" --json "$3" "${@:4}" >>"$LOG" 2>&1; }
 
-train() {  # train DATA OUT [extra flags]
+train() {  # train DATA OUT [extra flags]; TRAIN_STEPS overrides --steps
   # shellcheck disable=SC2086
-  $REDS train --data "$1" --out "$2" --preset quick --steps "$STEPS" --cameras "$CAMERAS" \
+  $REDS train --data "$1" --out "$2" --preset quick --steps "${TRAIN_STEPS:-$STEPS}" --cameras "$CAMERAS" \
     --log_every 500 $TRAIN_FLAGS "${@:3}" >>"$LOG" 2>&1
 }
 
@@ -176,7 +199,6 @@ record() {  # record TASK REPLICATE VARIANT EVAL.json MONO.json [SECONDS]
       seconds: $seconds, argmax: ., monotonic: $mono[0]}' "$4" >> "$ROWS"
 }
 
-IFS=, read -r -a TASK_LIST <<<"$TASKS"
 for task in "${TASK_LIST[@]}"; do
   for ((r = 0; r < REPLICATES; ++r)); do
     check_disjoint "$r"
@@ -263,6 +285,44 @@ for task in "${TASK_LIST[@]}"; do
   done
 done
 
+# One model for several tasks: every task's training episodes (the seeds of
+# its single-task M0) in one dataset, one training, each task's evaluation.
+# train_on_tasks R DIR TASK...: generates the tasks' training data into DIR/train
+# and trains DIR/m; prints the training seconds.
+train_on_tasks() {
+  local r=$1 jdir=$2 t0; shift 2
+  rm -rf "$jdir"; mkdir -p "$jdir"
+  for t in "$@"; do
+    gen "$t" expert "$(role_seed "$r" train_expert)" "$N_EXPERT" "$jdir/train"
+    gen "$t" suboptimal "$(role_seed "$r" train_subopt)" "$N_SUBOPT" "$jdir/train"
+  done
+  t0=$(date +%s)
+  TRAIN_STEPS=$JOINT_STEPS train "$jdir/train" "$jdir/m"
+  echo $(( $(date +%s) - t0 ))
+}
+if [ "$JOINT" = 1 ]; then
+  for ((r = 0; r < REPLICATES; ++r)); do
+    echo "== one model for ${#TASK_LIST[@]} tasks r$r ($JOINT_STEPS steps)" | tee -a "$LOG"
+    secs=$(train_on_tasks "$r" "$OUT/joint/r$r" "${TASK_LIST[@]}")
+    for task in "${TASK_LIST[@]}"; do
+      evaluate "$task" "$r" "one model, ${#TASK_LIST[@]} tasks" "$OUT/joint/r$r/m" "$OUT/$task/r$r/eval" \
+        "joint_$task" "$secs"
+    done
+  done
+fi
+# Unseen tasks by training: a model that never saw the task, scored from its
+# instructions alone.
+for held in "${HELD_OUT_LIST[@]}"; do
+  others=()
+  for task in "${TASK_LIST[@]}"; do [ "$task" = "$held" ] || others+=("$task"); done
+  for ((r = 0; r < REPLICATES; ++r)); do
+    echo "== unseen $held r$r: trained on ${others[*]} ($JOINT_STEPS steps)" | tee -a "$LOG"
+    secs=$(train_on_tasks "$r" "$OUT/without_$held/r$r" "${others[@]}")
+    evaluate "$held" "$r" "unseen: trained without $held" "$OUT/without_$held/r$r/m" \
+      "$OUT/$held/r$r/eval" "unseen_$held" "$secs"
+  done
+done
+
 # Unseen tasks: each task's M0 on the next task's evaluation episodes (scored
 # from their instructions), against its own task's expert frames.
 if [ "${#TASK_LIST[@]}" -gt 1 ]; then
@@ -286,7 +346,7 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
 {
   echo "# Experiment ($SPLIT seeds)"
   echo
-  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP")$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}\`"
+  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP")$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
   if [ "$TABLES_ONLY" = 0 ]; then
     echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
   else

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The experiment runner in its reduced mode (a few episodes, 30 steps, one
-# relabel round, one baseline method, the visual variants): it must produce every table and the plots, and refuse seed
-# ranges that overlap. Usage: experiment_test.sh BUILD_DIR
+# relabel round, one baseline method, the visual variants; then one model for
+# two tasks and a held-out task): it must produce every table and the plots,
+# and refuse seed ranges that overlap. Usage: experiment_test.sh BUILD_DIR
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 BUILD_DIR=${1:?usage: experiment_test.sh BUILD_DIR}
@@ -42,4 +43,21 @@ done
 header=$(head -n 1 "$OUT/run/push/r0/methods_expert.csv")
 [ "$header" = "step,true_subtask,reds,discriminator" ] || fail "methods CSV header: $header"
 [ "$(wc -l < "$OUT/run/push/r0/methods_expert.csv")" -gt 2 ] || fail "methods CSV has no steps"
+# One model for two tasks, and a task scored by a model that never saw it.
+if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --joint --out "$OUT/one" >"$OUT/one.log" 2>&1; then
+  fail "--joint with one task was accepted"
+fi
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push,drawer_open --joint --held_out drawer_open \
+  --out "$OUT/joint" >"$OUT/joint.log" 2>&1 \
+  || { tail -n 40 "$OUT/joint.log"; tail -n 40 "$OUT/joint/log.txt" 2>/dev/null; fail "the joint run failed"; }
+joint=$OUT/joint/results.md
+for task in push drawer_open; do
+  grep -q "^| $task | one model, 2 tasks | [0-9.]* |" "$joint" || fail "no joint row for $task: $(cat "$joint")"
+done
+grep -q "^| drawer_open | unseen: trained without drawer_open | [0-9.]* |" "$joint" || fail "no unseen-task row"
+# The held-out model was trained on push alone.
+jq -e '[.tasks[].name] == ["push"]' "$OUT/joint/without_drawer_open/r0/m/manifest.json" >/dev/null \
+  || fail "the held-out model knows other tasks than push"
+jq -e '[.tasks[].name] | sort == ["drawer_open", "push"]' "$OUT/joint/joint/r0/m/manifest.json" >/dev/null \
+  || fail "the joint model does not know both tasks"
 echo "PASS"
