@@ -15,10 +15,14 @@ if(REDS_BUILD_BENCHMARKS)
   add_subdirectory(benchmarks)
 endif()
 if(REDS_BUILD_SIM)
-  # The experiment runner (scripts/experiment.sh) in its reduced mode.
+  # The experiment runner (scripts/experiment.sh) in its reduced mode: two runs
+  # (one task with every option, then two tasks jointly and held out), about
+  # twice the other script tests' time, hence twice their timeout.
   add_test(NAME experiment_runner_reduced
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/experiment_test.sh ${CMAKE_BINARY_DIR})
-  set_tests_properties(experiment_runner_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
+  math(EXPR REDS_EXPERIMENT_TEST_TIMEOUT "2 * ${REDS_SCRIPT_TEST_TIMEOUT}")
+  set_tests_properties(experiment_runner_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2"
+                       TIMEOUT ${REDS_EXPERIMENT_TEST_TIMEOUT})
 endif()
 if(REDS_BUILD_SIM AND REDS_BUILD_SERVER)
   # The lifecycle from the command line against a TLS + token server
