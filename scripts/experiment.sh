@@ -28,7 +28,7 @@
 #                       curve over the expert and over the failed episode
 #                       (<task>_r<R>_methods_{expert,failed}.png), e.g. discriminator,ranking [none]
 #   --joint             also train ONE model on the training episodes of every task of
-#                       --tasks (the same seeds as the single-task models) and evaluate it
+#                       --tasks (those of the single-task models) and evaluate it
 #                       on each task's evaluation episodes: rows "one model, N tasks"
 #   --held_out LIST     for each task T of LIST (also in --tasks), also train one model on
 #                       the other tasks' training episodes only and evaluate it on T's
@@ -285,19 +285,16 @@ for task in "${TASK_LIST[@]}"; do
   done
 done
 
-# One model for several tasks: every task's training episodes (the seeds of
-# its single-task M0) in one dataset, one training, each task's evaluation.
-# train_on_tasks R DIR TASK...: generates the tasks' training data into DIR/train
-# and trains DIR/m; prints the training seconds.
+# One model for several tasks: the training folders of the single-task M0s,
+# trained on together (`reds train --data A,B,...`), each task's evaluation.
+# train_on_tasks R DIR TASK...: trains DIR/m on the tasks' training episodes;
+# prints the training seconds.
 train_on_tasks() {
-  local r=$1 jdir=$2 t0; shift 2
+  local r=$1 jdir=$2 t0 data=""; shift 2
   rm -rf "$jdir"; mkdir -p "$jdir"
-  for t in "$@"; do
-    gen "$t" expert "$(role_seed "$r" train_expert)" "$N_EXPERT" "$jdir/train"
-    gen "$t" suboptimal "$(role_seed "$r" train_subopt)" "$N_SUBOPT" "$jdir/train"
-  done
+  for t in "$@"; do data+="${data:+,}$OUT/$t/r$r/train"; done
   t0=$(date +%s)
-  TRAIN_STEPS=$JOINT_STEPS train "$jdir/train" "$jdir/m"
+  TRAIN_STEPS=$JOINT_STEPS train "$data" "$jdir/m"
   echo $(( $(date +%s) - t0 ))
 }
 if [ "$JOINT" = 1 ]; then

@@ -46,7 +46,9 @@
 #include "model/trainer.h"
 
 // Shared.
-ABSL_FLAG(std::string, data, "", "Dataset folder (see docs/DATASET_FORMAT.md).");
+ABSL_FLAG(std::string, data, "",
+          "Dataset folder (see docs/DATASET_FORMAT.md); for train, several comma-separated "
+          "folders are trained on together.");
 ABSL_FLAG(std::string, out, "", "Output folder (model for train; dataset for relabel, synth).");
 ABSL_FLAG(std::string, model, "", "Model artefact folder.");
 ABSL_FLAG(bool, monotonic, false, "Use the monotonic subtask cursor instead of per-window argmax.");
@@ -293,7 +295,12 @@ absl::Status RunTrain() {
   if (absl::Status s = ApplyPreset(preset, &arch, &train); !s.ok()) {
     return absl::InvalidArgumentError(absl::StrCat("--preset: ", s.message()));
   }
-  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, Dataset::Open(absl::GetFlag(FLAGS_data)));
+  std::vector<std::unique_ptr<Dataset>> parts;
+  for (absl::string_view dir : absl::StrSplit(absl::GetFlag(FLAGS_data), ',', absl::SkipEmpty())) {
+    ASSIGN_OR_RETURN(std::unique_ptr<Dataset> part, Dataset::Open(std::string(dir)));
+    parts.push_back(std::move(part));
+  }
+  ASSIGN_OR_RETURN(std::unique_ptr<Dataset> data, MergeDatasets(std::move(parts)));
   if (data->num_episodes() == 0) return absl::InvalidArgumentError("the dataset has no episodes");
   // The data decides cameras and frame size unless told otherwise.
   const EpisodeInfo& first = data->episode(0).info();
