@@ -59,6 +59,7 @@ nlohmann::json TaskToJson(const TaskInfo& task) {
           {"advance_thresholds", task.advance_thresholds},
           {"failure_thresholds", task.failure_thresholds},
           {"failure_signal", FailureSignalName(task.failure_signal)},
+          {"failure_onset", FailureOnsetName(task.failure_onset)},
           {"failure_patience", task.failure_patience},
           {"advance_percentile", task.advance_percentile},
           {"failure_percentile", task.failure_percentile},
@@ -143,6 +144,14 @@ absl::StatusOr<ModelManifest> ManifestFromJson(const nlohmann::json& json) {
                             absl::StrCat("manifest: task ", task.name,
                                          ": failure_signal must be similarity, reward or head, not '"),
                             signal, "'");
+      }
+      // Older manifests dated every failure at the start of its low run.
+      const std::string onset = t.value("failure_onset", "run_start");
+      if (!ParseFailureOnset(onset, &task.failure_onset)) {
+        return QuotingError(absl::StatusCode::kInvalidArgument,
+                            absl::StrCat("manifest: task ", task.name,
+                                         ": failure_onset must be run_start or peak, not '"),
+                            onset, "'");
       }
       const size_t m_sub = task.instructions.size();
       for (FailureSignal table_signal : kFailureSignals) {

@@ -98,6 +98,7 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
   out.failure_percentile = options.failure_percentile;
   out.failure_patience = std::max(1, options.failure_patience);
   if (!options.failure_signals.empty()) out.failure_signal = options.failure_signals.front();
+  if (!options.failure_onsets.empty()) out.failure_onset = options.failure_onsets.front();
 
   if (options.choose) {
     // 1. The advance percentile: the cursor that follows the experts best.
@@ -127,27 +128,31 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
         for (double f : options.failure_grid) {
           const std::vector<double> failure = ScoreThresholds(fit, m, f, signal);
           for (int patience : options.patience_grid) {
-            CursorOptions cursor;
-            cursor.advance_thresholds = advance;
-            cursor.failure_thresholds = failure;
-            cursor.failure_patience = patience;
-            cursor.failure_signal = signal;
-            int alarms = 0;
-            const double f1 = DetectFailures(judge, cursor, &alarms).f1();
-            // Alarms on the fit experts too, unless they are the judge set;
-            // the fit rollouts' F1 breaks ties of the judge's (a selection
-            // split of a few episodes often holds one failure, which no
-            // rule may catch without an alarm).
-            double fit_f1 = f1;
-            if (&judge != &fit) fit_f1 = DetectFailures(fit, cursor, &alarms).f1();
-            if (alarms < best_alarms || (alarms == best_alarms && f1 > best_f1) ||
-                (alarms == best_alarms && f1 == best_f1 && fit_f1 > best_fit_f1)) {
-              best_alarms = alarms;
-              best_f1 = f1;
-              best_fit_f1 = fit_f1;
-              out.failure_percentile = f;
-              out.failure_patience = patience;
-              out.failure_signal = signal;
+            for (FailureOnset onset : options.failure_onsets) {
+              CursorOptions cursor;
+              cursor.advance_thresholds = advance;
+              cursor.failure_thresholds = failure;
+              cursor.failure_patience = patience;
+              cursor.failure_signal = signal;
+              cursor.failure_onset = onset;
+              int alarms = 0;
+              const double f1 = DetectFailures(judge, cursor, &alarms).f1();
+              // Alarms on the fit experts too, unless they are the judge set;
+              // the fit rollouts' F1 breaks ties of the judge's (a selection
+              // split of a few episodes often holds one failure, which no
+              // rule may catch without an alarm).
+              double fit_f1 = f1;
+              if (&judge != &fit) fit_f1 = DetectFailures(fit, cursor, &alarms).f1();
+              if (alarms < best_alarms || (alarms == best_alarms && f1 > best_f1) ||
+                  (alarms == best_alarms && f1 == best_f1 && fit_f1 > best_fit_f1)) {
+                best_alarms = alarms;
+                best_f1 = f1;
+                best_fit_f1 = fit_f1;
+                out.failure_percentile = f;
+                out.failure_patience = patience;
+                out.failure_signal = signal;
+                out.failure_onset = onset;
+              }
             }
           }
         }
@@ -158,6 +163,7 @@ CursorCalibration CalibrateCursor(const std::vector<ScoredEpisode>& fit,
   out.cursor.failure_thresholds = ScoreThresholds(fit, m, out.failure_percentile, out.failure_signal);
   out.cursor.failure_patience = out.failure_patience;
   out.cursor.failure_signal = out.failure_signal;
+  out.cursor.failure_onset = out.failure_onset;
   out.expert_precision = ExpertCursorPrecision(judge, out.cursor);
   out.failure_f1 = HasFailures(judge) ? DetectFailures(judge, out.cursor).f1() : kNaN;
   return out;

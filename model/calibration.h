@@ -14,8 +14,9 @@
 // detect the labelled failures best (per-frame F1 of "in failure" on the
 // select episodes, ties broken by the F1 on the fit episodes' labelled
 // rollouts; thresholds come from the fit experts only). The failure signal
-// (similarity, reward, head) is chosen with them when more than one is
-// offered; ties keep the earlier one of the list.
+// (similarity, reward, head) and how a failure is dated (FailureOnset) are
+// chosen with them when more than one is offered; ties keep the earlier one
+// of each list.
 #ifndef REDS_MODEL_CALIBRATION_H_
 #define REDS_MODEL_CALIBRATION_H_
 
@@ -55,6 +56,8 @@ struct CursorCalibrationOptions {
   std::vector<int> patience_grid = {1, 2, 4, 8, 16};
   // The failure signals to choose from (with choose; the first otherwise).
   std::vector<FailureSignal> failure_signals = {FailureSignal::kSimilarity};
+  // How failures are dated, to choose from (with choose; the first otherwise).
+  std::vector<FailureOnset> failure_onsets = {FailureOnset::kRunStart};
 };
 
 struct CursorCalibration {
@@ -62,6 +65,7 @@ struct CursorCalibration {
   double failure_percentile = 5.0;
   int failure_patience = 4;
   FailureSignal failure_signal = FailureSignal::kSimilarity;
+  FailureOnset failure_onset = FailureOnset::kRunStart;
   CursorOptions cursor;               // the thresholds at those percentiles
   // Measured on the select episodes with the chosen rule (NaN when they
   // hold no expert frame / no failure to detect).

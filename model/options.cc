@@ -26,7 +26,7 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(InferenceOptions, eta, advance_percentile,
                                                 failure_percentile, failure_patience, calibration,
-                                                failure_signal, weight_precision)
+                                                failure_signal, failure_onset, weight_precision)
 
 nlohmann::json ToJson(const ArchitectureOptions& options) { return options; }
 nlohmann::json ToJson(const TrainOptions& options) { return options; }
@@ -95,6 +95,7 @@ absl::Status ApplyCalibrationRule(const std::string& rule, InferenceOptions* inf
     inference->failure_percentile = 75.0;
     inference->failure_patience = 1;
     inference->failure_signal = "similarity";
+    inference->failure_onset = "run_start";
   } else if (rule == "validation" || rule == "fixed") {
     inference->calibration = rule;
   } else {
@@ -207,6 +208,9 @@ absl::Status Validate(const InferenceOptions& o) {
       o.failure_signal != "head" && o.failure_signal != "auto") {
     return Invalid("failure_signal must be similarity, reward, head or auto, not " +
                    o.failure_signal);
+  }
+  if (o.failure_onset != "run_start" && o.failure_onset != "peak" && o.failure_onset != "auto") {
+    return Invalid("failure_onset must be run_start, peak or auto, not " + o.failure_onset);
   }
   if (o.weight_precision != "fp32" && o.weight_precision != "bf16") {
     return Invalid("weight_precision must be fp32 or bf16");

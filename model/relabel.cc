@@ -45,6 +45,21 @@ bool ParseFailureSignal(const std::string& name, FailureSignal* signal) {
   return true;
 }
 
+const char* FailureOnsetName(FailureOnset onset) {
+  return onset == FailureOnset::kPeak ? "peak" : "run_start";
+}
+
+bool ParseFailureOnset(const std::string& name, FailureOnset* onset) {
+  if (name == "run_start") {
+    *onset = FailureOnset::kRunStart;
+  } else if (name == "peak") {
+    *onset = FailureOnset::kPeak;
+  } else {
+    return false;
+  }
+  return true;
+}
+
 int SubtaskCursor::Update(const std::vector<double>& scores,
                           const std::vector<double>& signal_values) {
   CHECK_EQ(static_cast<int>(scores.size()), num_subtasks_)
@@ -69,6 +84,7 @@ int SubtaskCursor::Update(const std::vector<double>& scores,
     // subtask starts with a clean slate, so a failure can never be dated
     // before the advance that preceded it.
     below_since_ = -1;
+    peak_step_ = -1;
   }
 
   // Failure is judged on the subtask the cursor holds after this step's
@@ -76,10 +92,23 @@ int SubtaskCursor::Update(const std::vector<double>& scores,
   const int next = std::min(cursor_ + 1, num_subtasks_ - 1);
   const bool next_winning = next != cursor_ && scores[next] > scores[cursor_];
   const std::vector<double>& signal = options_.needs_signal_values() ? signal_values : scores;
+  const double value = signal[cursor_];
+  if (peak_step_ < 0 || value >= peak_value_) {
+    peak_value_ = value;
+    peak_step_ = step;
+  }
   if (!options_.failure_thresholds.empty() &&
-      signal[cursor_] < options_.failure_thresholds[cursor_] && !next_winning) {
+      value < options_.failure_thresholds[cursor_] && !next_winning) {
     if (below_since_ < 0) below_since_ = step;
-    if (step - below_since_ + 1 >= std::max(1, options_.failure_patience)) failed_ = true;
+    if (step - below_since_ + 1 >= std::max(1, options_.failure_patience)) {
+      failed_ = true;
+      failed_from_ = below_since_;
+      // The peak lies in the current subtask (it restarts at each advance),
+      // so the failure is never dated before the advance that preceded it.
+      if (options_.failure_onset == FailureOnset::kPeak) {
+        failed_from_ = std::min(below_since_, peak_step_ + 1);
+      }
+    }
   } else {
     below_since_ = -1;
   }
@@ -91,6 +120,8 @@ void SubtaskCursor::Reset() {
   failed_ = false;
   steps_ = 0;
   below_since_ = -1;
+  failed_from_ = -1;
+  peak_step_ = -1;
 }
 
 RelabelResult RelabelScores(const std::vector<std::vector<double>>& scores,

@@ -30,6 +30,24 @@ enum class FailureSignal {
 const char* FailureSignalName(FailureSignal signal);
 bool ParseFailureSignal(const std::string& name, FailureSignal* signal);
 
+// Where a detected failure is dated (the first step of the failure phase a
+// relabelled rollout gets). Which rule fires, and when, does not depend on it.
+enum class FailureOnset {
+  // The first step of the run of low values that failed the cursor (the
+  // paper's rule: the step the signal dropped below its threshold).
+  kRunStart,
+  // The step after the signal's highest value since the cursor entered the
+  // subtask (the last step of a plateau at that value; never later than the
+  // run start): a failure is where progress
+  // stopped, and the signal usually slides for a while before it crosses the
+  // threshold.
+  kPeak,
+};
+
+// "run_start" / "peak"; ParseFailureOnset is false for another name.
+const char* FailureOnsetName(FailureOnset onset);
+bool ParseFailureOnset(const std::string& name, FailureOnset* onset);
+
 struct CursorOptions {
   // T_k: per-subtask advance threshold (size m), or empty for none. The cursor
   // moves to k only when s_k > T_k.
@@ -42,6 +60,7 @@ struct CursorOptions {
   std::vector<double> failure_thresholds;
   int failure_patience = 1;
   FailureSignal failure_signal = FailureSignal::kSimilarity;
+  FailureOnset failure_onset = FailureOnset::kRunStart;
   // True when Update needs the per-subtask values of a signal other than the
   // scores (rewards, negated failure logits).
   bool needs_signal_values() const {
@@ -63,9 +82,9 @@ class SubtaskCursor {
   int subtask() const { return cursor_; }
   const CursorOptions& options() const { return options_; }
   bool failed() const { return failed_; }
-  // Index (0-based count of Update calls) of the first step of the run of
-  // low scores that failed the cursor; -1 while not failed.
-  int failed_from() const { return failed_ ? below_since_ : -1; }
+  // Index (0-based count of Update calls) of the first failed step, dated by
+  // options().failure_onset; -1 while not failed.
+  int failed_from() const { return failed_ ? failed_from_ : -1; }
   void Reset();
 
  private:
@@ -75,6 +94,11 @@ class SubtaskCursor {
   bool failed_ = false;
   int steps_ = 0;         // Update calls so far
   int below_since_ = -1;  // first step of the current run of low scores
+  int failed_from_ = -1;
+  // The failure signal's highest value for the current subtask since the
+  // cursor entered it, and its step (for FailureOnset::kPeak).
+  double peak_value_ = 0.0;
+  int peak_step_ = -1;
 };
 
 struct RelabelResult {

@@ -74,6 +74,7 @@ class SubtasksImpl : public Subtasks {
   double reward_scale() const override { return task_.reward_scale; }
   int failure_patience() const override { return task_.failure_patience; }
   FailureSignal failure_signal() const override { return task_.failure_signal; }
+  FailureOnset failure_onset() const override { return task_.failure_onset; }
   std::vector<double> SignalThresholdsAt(FailureSignal signal, double percentile) const override {
     for (const auto& [q, values] : task_.percentiles(signal)) {
       if (std::abs(q - percentile) < 1e-9) return values;
@@ -576,6 +577,7 @@ CursorOptions RewardModel::CursorOptionsFor(const Subtasks& subtasks) const {
   options.failure_patience = subtasks.failure_patience() > 0 ? subtasks.failure_patience()
                                                              : manifest().inference.failure_patience;
   options.failure_signal = subtasks.failure_signal();
+  options.failure_onset = subtasks.failure_onset();
   return options;
 }
 

@@ -41,6 +41,8 @@ struct TaskInfo {
   // raw reward f(v, z_k) (reward) over the calibration experts labelled k.
   std::vector<double> failure_thresholds;
   FailureSignal failure_signal = FailureSignal::kSimilarity;
+  // How the cursor dates a detected failure.
+  FailureOnset failure_onset = FailureOnset::kRunStart;
   // Consecutive low steps before the cursor fails; 0 = the model's
   // InferenceOptions::failure_patience.
   int failure_patience = 0;
@@ -117,6 +119,8 @@ class Subtasks {
   virtual int failure_patience() const = 0;
   // What this task's failure thresholds apply to (TaskInfo::failure_signal).
   virtual FailureSignal failure_signal() const = 0;
+  // How this task's cursor dates a failure (TaskInfo::failure_onset).
+  virtual FailureOnset failure_onset() const = 0;
   // Thresholds at a stored score percentile (see TaskInfo), or empty.
   std::vector<double> ThresholdsAt(double percentile) const {
     return SignalThresholdsAt(FailureSignal::kSimilarity, percentile);

@@ -808,6 +808,11 @@ class Trainer {
       options.failure_signals = {FailureSignal::kSimilarity, FailureSignal::kReward};
       if (arch_.failure_head) options.failure_signals.push_back(FailureSignal::kHead);
     }
+    if (inference_.failure_onset == "peak") {
+      options.failure_onsets = {FailureOnset::kPeak};
+    } else if (inference_.failure_onset == "auto" && options.choose) {
+      options.failure_onsets = {FailureOnset::kRunStart, FailureOnset::kPeak};
+    }
     std::vector<double> table = options.advance_grid;
     table.insert(table.end(), options.failure_grid.begin(), options.failure_grid.end());
     table.push_back(inference_.advance_percentile);
@@ -848,6 +853,7 @@ class Trainer {
       task.advance_percentile = cal.advance_percentile;
       task.failure_percentile = cal.failure_percentile;
       task.failure_signal = cal.failure_signal;
+      task.failure_onset = cal.failure_onset;
       for (FailureSignal signal : kFailureSignals) {
         TaskInfo::PercentileTable& percentiles = task.percentiles(signal);
         percentiles.clear();
@@ -876,6 +882,7 @@ class Trainer {
                            {"failure_percentile", cal.failure_percentile},
                            {"failure_patience", cal.failure_patience},
                            {"failure_signal", FailureSignalName(cal.failure_signal)},
+                           {"failure_onset", FailureOnsetName(cal.failure_onset)},
                            {"select_expert_cursor_precision", finite_or_null(cal.expert_precision)},
                            {"select_failure_f1", finite_or_null(cal.failure_f1)}};
       for (auto& e : fit) all_fit.push_back(std::move(e));

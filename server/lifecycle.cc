@@ -78,6 +78,7 @@ nlohmann::json TrainRequestToJson(const TrainJobRequest& r) {
   put("failure_contrastive", r.failure_contrastive);
   put("failure_head", r.failure_head);
   put("failure_signal", r.failure_signal);
+  put("failure_onset", r.failure_onset);
   put("method", r.method);
   put("encoder", r.encoder);
   put("encoder_file", r.encoder_file);
@@ -207,6 +208,7 @@ absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Data
   RETURN_IF_ERROR(ApplyCalibrationRule(r.calibration.value_or("validation"), inference));
   // After the rule: "paper" fixes the similarity signal unless one is asked for.
   if (r.failure_signal) inference->failure_signal = *r.failure_signal;
+  if (r.failure_onset) inference->failure_onset = *r.failure_onset;
   train->threads = options_.train_threads;
   // Progress often enough for a watcher's progress bar.
   train->log_every = std::max(1, std::min(train->log_every, std::max(1, train->steps / 100)));

@@ -37,7 +37,7 @@ struct TrainJobRequest {
   std::optional<uint64_t> seed;
   std::vector<std::string> cameras;  // empty: the data's
   std::optional<std::string> failure_reward, calibration, schedule, failure_contrastive,
-      failure_signal, method;
+      failure_signal, failure_onset, method;
   std::optional<bool> failure_head;
   // Frozen encoders: file names inside LifecycleOptions::encoder_dir.
   std::optional<std::string> encoder, encoder_file, encoder_normalisation, encoder_pooling,

@@ -470,6 +470,7 @@ TrainJobRequest FromProto(const v1::TrainRequest& r) {
   if (o.has_failure_contrastive()) out.failure_contrastive = o.failure_contrastive();
   if (o.has_failure_head()) out.failure_head = o.failure_head();
   if (o.has_failure_signal()) out.failure_signal = o.failure_signal();
+  if (o.has_failure_onset()) out.failure_onset = o.failure_onset();
   if (o.has_method()) out.method = o.method();
   if (o.has_encoder()) out.encoder = o.encoder();
   if (o.has_encoder_file()) out.encoder_file = o.encoder_file();

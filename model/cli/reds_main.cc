@@ -153,6 +153,11 @@ ABSL_FLAG(std::string, failure_signal, "similarity",
           "paper's rule), reward (the raw reward f(v, z_k) of the current subtask, thresholds at "
           "percentiles of expert rewards), head (the failure head's logit; needs --failure_head), "
           "or auto (the validation calibration chooses per task).");
+ABSL_FLAG(std::string, failure_onset, "run_start",
+          "How a detected failure is dated (the first failed step of a relabelled rollout): "
+          "run_start (the first step of the run of low values, the paper's rule), peak (the step "
+          "after the signal's highest value since the cursor entered the subtask: where progress "
+          "stopped), or auto (the validation calibration chooses per task).");
 ABSL_FLAG(bool, failure_head, false,
           "A failure head beside the reward head (one logit: is the window in a failure phase of "
           "its subtask?), trained on the labelled failure phases; read by --failure_signal head.");
@@ -194,10 +199,10 @@ const std::vector<Command>& Commands() {
         "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
         "failures", "failure_reward", "failure_ranking", "failure_contrastive", "failure_head", "failure_head_weight", "frozen_feature_cache_mb", "frozen_feature_cache_dir", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
         "log_every", "init_model", "eta", "advance_percentile", "failure_percentile",
-        "failure_patience", "failure_signal", "calibration", "seed", "threads"}},
+        "failure_patience", "failure_signal", "failure_onset", "calibration", "seed", "threads"}},
       {"calibrate", "Calibrate a trained model's cursor anew on its training data; writes a new model.",
        {"model", "data", "out", "calibration", "advance_percentile", "failure_percentile",
-        "failure_patience", "failure_signal"}},
+        "failure_patience", "failure_signal", "failure_onset"}},
       {"score", "Score one episode: per-step CSV and a reward plot.",
        {"model", "episode", "csv", "plot", "monotonic", "threads"}},
       {"compare", "Several models' rewards over one episode in one plot (and CSV), each scaled by its range on a reference episode.",
@@ -271,6 +276,7 @@ absl::Status ApplyCalibrationFlag(InferenceOptions* inference) {
   inference->failure_percentile = absl::GetFlag(FLAGS_failure_percentile);
   inference->failure_patience = absl::GetFlag(FLAGS_failure_patience);
   inference->failure_signal = absl::GetFlag(FLAGS_failure_signal);
+  inference->failure_onset = absl::GetFlag(FLAGS_failure_onset);
   return ApplyCalibrationRule(absl::GetFlag(FLAGS_calibration), inference);
 }
 

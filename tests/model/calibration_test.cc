@@ -3,6 +3,7 @@
 // on the select episodes, detection counts, and the reward normalisation.
 #include "model/calibration.h"
 
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
@@ -183,6 +184,45 @@ TEST(CalibrateCursorTest, TiesKeepTheFirstSignal) {
   EXPECT_EQ(CalibrateCursor(fit, select, 2, options).failure_signal, FailureSignal::kSimilarity);
   options.failure_signals = {FailureSignal::kReward, FailureSignal::kSimilarity};
   EXPECT_EQ(CalibrateCursor(fit, select, 2, options).failure_signal, FailureSignal::kReward);
+}
+
+// A rollout whose progress stops at `fail_at` (the labelled failure) while
+// the score of subtask 0 slides for 6 steps before collapsing: a rule that
+// dates failures at the first low step is 6 steps late.
+ScoredEpisode SlidingFailure(int steps, int fail_at) {
+  ScoredEpisode e;
+  for (int t = 0; t < steps; ++t) {
+    const double rising = 0.6 + 0.2 * std::min(t, fail_at - 1) / (fail_at - 1);  // up to 0.8
+    if (t < fail_at + 6) {
+      e.scores.push_back({t < fail_at ? rising : 0.75 - 0.02 * (t - fail_at), 0.2});
+    } else {
+      e.scores.push_back({0.05, 0.05});  // collapsed, as in Failing
+    }
+    e.rewards.push_back(1.0);
+    e.labels.push_back(0);
+  }
+  e.failed_from = fail_at;
+  return e;
+}
+
+TEST(CalibrateCursorTest, ChoosesThePeakOnsetWhereTheSignalSlidesBeforeItDrops) {
+  std::vector<ScoredEpisode> fit = {Expert(40, 20), Expert(40, 20), SlidingFailure(40, 12)};
+  std::vector<ScoredEpisode> select = {Expert(40, 20), SlidingFailure(40, 15)};
+  CursorCalibrationOptions options;
+  const CursorCalibration run_start = CalibrateCursor(fit, select, 2, options);
+  EXPECT_EQ(run_start.failure_onset, FailureOnset::kRunStart);
+  EXPECT_GT(RelabelScores(select[1].scores, run_start.cursor).failed_from, 15);
+  options.failure_onsets = {FailureOnset::kRunStart, FailureOnset::kPeak};
+  const CursorCalibration cal = CalibrateCursor(fit, select, 2, options);
+  EXPECT_EQ(cal.failure_onset, FailureOnset::kPeak);
+  EXPECT_EQ(cal.cursor.failure_onset, FailureOnset::kPeak);
+  EXPECT_GT(cal.failure_f1, run_start.failure_f1);
+  // The peak is the last rising step (14): dated at the labelled failure.
+  EXPECT_EQ(RelabelScores(select[1].scores, cal.cursor).failed_from, 15);
+  // Hard failures both onsets date exactly: the first of the list is kept.
+  fit[2] = Failing(40, 12);
+  select[1] = Failing(40, 15);
+  EXPECT_EQ(CalibrateCursor(fit, select, 2, options).failure_onset, FailureOnset::kRunStart);
 }
 
 TEST(ScoreThresholdsTest, RewardSignalUsesTheLabelledSubtasksReward) {

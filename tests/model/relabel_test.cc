@@ -111,6 +111,65 @@ TEST(SubtaskCursorTest, AdvanceResetsTheRunOfLowScores) {
   EXPECT_EQ(cursor.failed_from(), 1);
 }
 
+TEST(SubtaskCursorTest, PeakOnsetDatesTheFailureAfterTheSignalsHighestValue) {
+  // The current subtask's score rises to 0.8 at step 2, slides, drops below
+  // F_0 = 0.3 at step 5 and stays low: failed at step 6 (patience 2). The
+  // run starts at step 5; progress stopped after step 2.
+  const Scores scores = {{0.5, 0.0}, {0.7, 0.0}, {0.8, 0.0}, {0.6, 0.0},
+                         {0.4, 0.0}, {0.2, 0.0}, {0.1, 0.0}, {0.9, 0.0}};
+  CursorOptions options;
+  options.failure_thresholds = {0.3, 0.3};
+  options.failure_patience = 2;
+  const RelabelResult run_start = RelabelScores(scores, options);
+  EXPECT_EQ(run_start.failed_from, 5);
+  options.failure_onset = FailureOnset::kPeak;
+  const RelabelResult peak = RelabelScores(scores, options);
+  EXPECT_EQ(peak.failed_from, 3);
+  // Only the date moves: the cursor's subtasks are the same.
+  EXPECT_EQ(peak.labels, run_start.labels);
+  SubtaskCursor cursor(2, options);
+  for (int t = 0; t < 5; ++t) cursor.Update(scores[static_cast<size_t>(t)]);
+  EXPECT_FALSE(cursor.failed());
+  EXPECT_EQ(cursor.failed_from(), -1);
+  cursor.Update(scores[5]);
+  cursor.Update(scores[6]);
+  EXPECT_TRUE(cursor.failed());
+  EXPECT_EQ(cursor.failed_from(), 3);
+  cursor.Reset();
+  EXPECT_EQ(cursor.failed_from(), -1);
+}
+
+TEST(SubtaskCursorTest, PeakOnsetIsNeverBeforeTheAdvanceOrAfterTheRunStart) {
+  CursorOptions options;
+  options.failure_thresholds = {0.3, 0.3};
+  options.failure_patience = 2;
+  options.failure_onset = FailureOnset::kPeak;
+  // Subtask 0 peaks at 0.9 (step 0); the cursor advances at step 1, where
+  // subtask 1 scores its highest; it then falls: dated at step 2, the step
+  // after subtask 1's peak, not after subtask 0's.
+  EXPECT_EQ(RelabelScores({{0.9, 0.1}, {0.2, 0.5}, {0.1, 0.2}, {0.0, 0.1}}, options).failed_from, 2);
+  // The signal's highest value inside the low run (nothing before it was
+  // higher): dated at the run start, never later.
+  EXPECT_EQ(RelabelScores({{0.1, 0.0}, {0.2, 0.0}, {0.25, 0.0}}, options).failed_from, 0);
+  // A plateau at the highest value dates the failure after its last step.
+  EXPECT_EQ(RelabelScores({{0.8, 0.0}, {0.8, 0.0}, {0.8, 0.0}, {0.1, 0.0}, {0.1, 0.0}}, options)
+                .failed_from,
+            3);
+}
+
+TEST(FailureOnsetTest, NamesRoundTrip) {
+  for (FailureOnset onset : {FailureOnset::kRunStart, FailureOnset::kPeak}) {
+    FailureOnset parsed = onset == FailureOnset::kPeak ? FailureOnset::kRunStart : FailureOnset::kPeak;
+    ASSERT_TRUE(ParseFailureOnset(FailureOnsetName(onset), &parsed));
+    EXPECT_EQ(parsed, onset);
+  }
+  EXPECT_STREQ(FailureOnsetName(FailureOnset::kRunStart), "run_start");
+  EXPECT_STREQ(FailureOnsetName(FailureOnset::kPeak), "peak");
+  FailureOnset onset = FailureOnset::kPeak;
+  EXPECT_FALSE(ParseFailureOnset("Peak", &onset));
+  EXPECT_EQ(onset, FailureOnset::kPeak);
+}
+
 TEST(SubtaskCursorTest, RewardSignalFailsOnTheCurrentSubtasksReward) {
   CursorOptions options;
   options.failure_thresholds = {0.5, 1.5};  // on f(v, z_k), not on s_k

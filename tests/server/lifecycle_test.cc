@@ -420,12 +420,13 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
   for (const v1::Job& j : jobs->jobs()) EXPECT_EQ(j.state(), v1::JOB_STATE_SUCCEEDED);
 }
 
-TEST_F(LifecycleTest, TrainsAFailureHeadWhoseSignalTheVersionKeeps) {
+TEST_F(LifecycleTest, TrainsAFailureHeadWhoseSignalAndOnsetTheVersionKeeps) {
   ASSERT_TRUE(Upload("demos", 4, 2).ok());
   v1::TrainRequest r = TrainRequest("synth", {"demos"}, 6);
   r.mutable_options()->set_failure_head(true);
   r.mutable_options()->set_failure_signal("head");
   r.mutable_options()->set_failure_contrastive("off");
+  r.mutable_options()->set_failure_onset("peak");
   auto job = lifecycle_->Train(r);
   ASSERT_TRUE(job.ok()) << job.status();
   auto done = lifecycle_->WatchJob(job->id());
@@ -436,7 +437,13 @@ TEST_F(LifecycleTest, TrainsAFailureHeadWhoseSignalTheVersionKeeps) {
   EXPECT_TRUE(manifest->architecture.failure_head);
   EXPECT_EQ(manifest->inference.failure_signal, "head");
   EXPECT_EQ(manifest->training.value("failure_contrastive", ""), "off");
-  for (const TaskInfo& task : manifest->tasks) EXPECT_EQ(task.failure_signal, FailureSignal::kHead);
+  for (const TaskInfo& task : manifest->tasks) {
+    EXPECT_EQ(task.failure_signal, FailureSignal::kHead);
+    EXPECT_EQ(task.failure_onset, FailureOnset::kPeak);
+  }
+  v1::TrainRequest onset = TrainRequest("synth", {"demos"}, 6);
+  onset.mutable_options()->set_failure_onset("soon");
+  EXPECT_EQ(lifecycle_->Train(onset).status().code(), absl::StatusCode::kInvalidArgument);
   // The head signal without a head, or an unknown signal: refused on request.
   v1::TrainRequest headless = TrainRequest("synth", {"demos"}, 6);
   headless.mutable_options()->set_failure_signal("head");
