@@ -31,9 +31,11 @@ std::vector<double> Quantiles(std::vector<double> values, int count) {
                values.end());
   std::vector<double> out;
   if (values.empty() || count < 2) return out;
-  // metrics.h's Percentile: the same linear interpolation as numpy.
-  for (int i = 0; i < count; ++i) out.push_back(Percentile(values, 100.0 * i / (count - 1)));
-  return out;
+  // metrics.h's percentiles: the same linear interpolation as numpy.
+  std::vector<double> qs;
+  qs.reserve(static_cast<size_t>(count));
+  for (int i = 0; i < count; ++i) qs.push_back(100.0 * i / (count - 1));
+  return Percentiles(std::move(values), qs);
 }
 
 Eigen::VectorXf Unit(const float* v, int dim) {

@@ -86,10 +86,12 @@ double SubtaskPrecision(const std::vector<int>& predicted, const std::vector<int
   return static_cast<double>(correct) / static_cast<double>(labelled);
 }
 
-double Percentile(std::vector<double> values, double q) {
+namespace {
+
+// Percentile q of values already sorted ascending.
+double SortedPercentile(const std::vector<double>& values, double q) {
   if (values.empty() || std::isnan(q)) return std::numeric_limits<double>::quiet_NaN();
   q = std::clamp(q, 0.0, 100.0);
-  std::sort(values.begin(), values.end());
   // numpy's default ("linear"): position q/100 * (n - 1) in the sorted values,
   // interpolated between its two neighbours.
   const double pos = q / 100.0 * static_cast<double>(values.size() - 1);
@@ -97,6 +99,21 @@ double Percentile(std::vector<double> values, double q) {
   const size_t hi = std::min(lo + 1, values.size() - 1);
   const double frac = pos - static_cast<double>(lo);
   return values[lo] + (values[hi] - values[lo]) * frac;
+}
+
+}  // namespace
+
+double Percentile(std::vector<double> values, double q) {
+  std::sort(values.begin(), values.end());
+  return SortedPercentile(values, q);
+}
+
+std::vector<double> Percentiles(std::vector<double> values, const std::vector<double>& qs) {
+  std::sort(values.begin(), values.end());
+  std::vector<double> out;
+  out.reserve(qs.size());
+  for (double q : qs) out.push_back(SortedPercentile(values, q));
+  return out;
 }
 
 double RocAuc(const std::vector<double>& positives, const std::vector<double>& negatives) {

@@ -32,6 +32,8 @@ double SubtaskPrecision(const std::vector<int>& predicted, const std::vector<int
 
 // Linear-interpolated percentile (q in [0, 100]) of `values`; NaN if empty.
 double Percentile(std::vector<double> values, double q);
+// Percentile(values, q) for every q of `qs`, sorting `values` once.
+std::vector<double> Percentiles(std::vector<double> values, const std::vector<double>& qs);
 
 // ROC-AUC of a score separating positives from negatives (higher = more
 // positive; ties count one half; NaN values are skipped); NaN when either

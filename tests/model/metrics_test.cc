@@ -155,6 +155,19 @@ TEST(PercentileTest, SortsItsInput) {
   EXPECT_DOUBLE_EQ(Percentile({10.0, 0.0, 30.0, 20.0}, 75.0), 22.5);
 }
 
+TEST(PercentileTest, PercentilesSortOnceAndEqualOneAtATime) {
+  const std::vector<double> v = {10.0, 0.0, 30.0, 20.0, 5.0};
+  const std::vector<double> qs = {0.0, 10.0, 37.5, 50.0, 99.0, 100.0, 150.0};
+  const std::vector<double> all = Percentiles(v, qs);
+  ASSERT_EQ(all.size(), qs.size());
+  for (size_t i = 0; i < qs.size(); ++i) EXPECT_DOUBLE_EQ(all[i], Percentile(v, qs[i])) << qs[i];
+  EXPECT_DOUBLE_EQ(all[6], 30.0);  // q clamped to 100
+  const std::vector<double> none = Percentiles({}, {50.0});
+  ASSERT_EQ(none.size(), 1u);
+  EXPECT_TRUE(std::isnan(none[0]));
+  EXPECT_TRUE(Percentiles(v, {}).empty());
+}
+
 TEST(PercentileTest, SingleValueAndEmpty) {
   EXPECT_DOUBLE_EQ(Percentile({7.0}, 75.0), 7.0);
   EXPECT_DOUBLE_EQ(Percentile({7.0}, 0.0), 7.0);
