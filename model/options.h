@@ -168,9 +168,9 @@ struct InferenceOptions {
   // How a detected failure is dated (relabel.h FailureOnset): "run_start"
   // (the first step of the run of low values: the paper's rule), "peak" (the
   // step after the signal's highest value in the subtask) or "auto" (the
-  // validation calibration chooses per task; with "fixed" calibration, auto
-  // means run_start).
-  std::string failure_onset = "run_start";
+  // validation calibration chooses per task, ties keeping run_start; with
+  // "fixed" calibration, auto means run_start).
+  std::string failure_onset = "auto";
   // Weights of the packed small-batch serving forward (docs/BENCHMARKS.md):
   // "fp32" (equal to the training forward to ~1e-5) or "bf16" (half the bytes
   // per step; activations and sums stay fp32). RewardModel::Load may

@@ -21,6 +21,11 @@
 #   --relabel_keep LIST what M1 keeps of the relabelled rollouts, one M1 per entry:
 #                       all (REDS), failures (only detected failure phases), none (the
 #                       control: M0 fine-tuned as long without rollouts) [all]
+#   --onsets LIST       also, for each failure onset O of LIST (run_start, peak, auto;
+#                       docs/TRAINING.md "Where a failure is dated"), M0 recalibrated with
+#                       --failure_onset O: row "M0 (onset O)"; with --loop, its relabelling
+#                       of the rollouts and an M1 fine-tuned on them (calibrated with O):
+#                       row "M1 (onset O)" [none]
 #   --variants          also train and test on data with every visual variant
 #   --methods LIST      also train these baselines / ablations (`reds train --method`,
 #                       docs/TRAINING.md "Methods") on the same data, one row and one
@@ -57,6 +62,7 @@ TRAIN_FLAGS=""
 LOOP=0
 RELABEL_KEEP=all
 VARIANTS=0
+ONSETS=""
 METHODS=""
 JOINT=0
 HELD_OUT=""
@@ -78,6 +84,7 @@ while [ $# -gt 0 ]; do
     --loop) LOOP=$2; shift 2 ;;
     --relabel_keep) RELABEL_KEEP=$2; shift 2 ;;
     --variants) VARIANTS=1; shift ;;
+    --onsets) ONSETS=$2; shift 2 ;;
     --methods) METHODS=$2; shift 2 ;;
     --joint) JOINT=1; shift ;;
     --held_out) HELD_OUT=$2; shift 2 ;;
@@ -97,6 +104,13 @@ fi
 JOINT_STEPS=${JOINT_STEPS:-$STEPS}
 IFS=, read -r -a TASK_LIST <<<"$TASKS"
 IFS=, read -r -a HELD_OUT_LIST <<<"$HELD_OUT"
+IFS=, read -r -a ONSET_CHECK <<<"$ONSETS"
+for onset in "${ONSET_CHECK[@]}"; do
+  case "$onset" in
+    run_start|peak|auto) ;;
+    *) echo "experiment: --onsets takes run_start, peak or auto, not $onset" >&2; exit 2 ;;
+  esac
+done
 for held in "${HELD_OUT_LIST[@]}"; do
   [[ ",$TASKS," == *",$held,"* ]] || { echo "experiment: --held_out task $held is not in --tasks" >&2; exit 2; }
 done
@@ -266,8 +280,29 @@ for task in "${TASK_LIST[@]}"; do
         train_and_evaluate "$task" "$r" "$variant" "$dir/train_m1$suffix" "$dir/m1$suffix" "$dir/eval" \
           --init_model "$dir/m0"
       done
-      jq -c --arg task "$task" --arg r "$r" '{task: $task, replicate: ($r | tonumber), relabel: .}' \
+      jq -c --arg task "$task" --arg r "$r" '{task: $task, replicate: ($r | tonumber), relabeller: "M0", relabel: .}' \
         "$dir/relabel_m0.json" >> "$OUT/relabel.jsonl"
+    fi
+    if [ -n "$ONSETS" ]; then
+      IFS=, read -r -a ONSET_LIST <<<"$ONSETS"
+      for onset in "${ONSET_LIST[@]}"; do
+        echo "== $task r$r: M0 recalibrated with failure onset $onset" | tee -a "$LOG"
+        m0o=$dir/m0_onset_$onset
+        $REDS calibrate --model "$dir/m0" --data "$dir/train" --out "$m0o" --failure_onset "$onset" \
+          >>"$LOG" 2>&1
+        evaluate "$task" "$r" "M0 (onset $onset)" "$m0o" "$dir/eval" m0_onset_$onset
+        if [ "$LOOP" -gt 0 ]; then
+          eval_json "$m0o" "$dir/rollouts" "$dir/relabel_m0_onset_$onset.json" --monotonic
+          jq -c --arg task "$task" --arg r "$r" --arg who "M0 (onset $onset)" \
+            '{task: $task, replicate: ($r | tonumber), relabeller: $who, relabel: .}' \
+            "$dir/relabel_m0_onset_$onset.json" >> "$OUT/relabel.jsonl"
+          cp -r "$dir/train" "$dir/train_m1_onset_$onset"
+          $REDS relabel --model "$m0o" --data "$dir/rollouts" --out "$dir/train_m1_onset_$onset" \
+            --keep all >>"$LOG" 2>&1
+          train_and_evaluate "$task" "$r" "M1 (onset $onset)" "$dir/train_m1_onset_$onset" \
+            "$dir/m1_onset_$onset" "$dir/eval" --init_model "$m0o" --failure_onset "$onset"
+        fi
+      done
     fi
     if [ "$VARIANTS" = 1 ]; then
       echo "== $task r$r: visual variants" | tee -a "$LOG"
@@ -392,10 +427,10 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
     echo
     echo "## Relabelling the loop's unlabelled rollouts with M0 (against the suite's true labels)"
     echo
-    echo "| task | rollouts | cursor precision (subtask) | failure P | R | F1 | episode F1 |"
-    echo "|---|---|---|---|---|---|---|"
-    jq -rs "$fmt"'group_by(.task) | .[] |
-      "| \(.[0].task) | \(agg(.relabel["non-expert"].episodes)) | \(agg(.relabel["non-expert"].precision) | p)" +
+    echo "| task | relabelled by | rollouts | cursor precision (subtask) | failure P | R | F1 | episode F1 |"
+    echo "|---|---|---|---|---|---|---|---|"
+    jq -rs "$fmt"'group_by([.task, (.relabeller // "M0")]) | .[] |
+      "| \(.[0].task) | \(.[0].relabeller // "M0") | \(agg(.relabel["non-expert"].episodes)) | \(agg(.relabel["non-expert"].precision) | p)" +
       " | \(agg(.relabel["non-expert"].cursor_detection.frame_precision) | p) | \(agg(.relabel["non-expert"].cursor_detection.frame_recall) | p)" +
       " | \(agg(.relabel["non-expert"].cursor_detection.frame_f1) | f) | \(agg(.relabel["non-expert"].cursor_detection.episode_f1) | f) |"' "$OUT/relabel.jsonl"
   fi

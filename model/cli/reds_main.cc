@@ -153,11 +153,11 @@ ABSL_FLAG(std::string, failure_signal, "similarity",
           "paper's rule), reward (the raw reward f(v, z_k) of the current subtask, thresholds at "
           "percentiles of expert rewards), head (the failure head's logit; needs --failure_head), "
           "or auto (the validation calibration chooses per task).");
-ABSL_FLAG(std::string, failure_onset, "run_start",
+ABSL_FLAG(std::string, failure_onset, "auto",
           "How a detected failure is dated (the first failed step of a relabelled rollout): "
           "run_start (the first step of the run of low values, the paper's rule), peak (the step "
           "after the signal's highest value since the cursor entered the subtask: where progress "
-          "stopped), or auto (the validation calibration chooses per task).");
+          "stopped), or auto (the validation calibration chooses per task; ties keep run_start).");
 ABSL_FLAG(bool, failure_head, false,
           "A failure head beside the reward head (one logit: is the window in a failure phase of "
           "its subtask?), trained on the labelled failure phases; read by --failure_signal head.");

@@ -588,9 +588,13 @@ TEST(TrainerFailureOnsetTest, TheOnsetIsCalibratedStoredAndServed) {
   auto subtasks = (*model)->TaskSubtasks(manifest->tasks[0].name);
   ASSERT_TRUE(subtasks.ok()) << subtasks.status();
   EXPECT_EQ((*model)->CursorOptionsFor(**subtasks).failure_onset, FailureOnset::kPeak);
-  // Recalibrated with the default, the tasks go back to the run start.
+  // The default lets the calibration choose; recalibrated with run_start,
+  // the tasks go back to the first low step.
+  EXPECT_EQ(InferenceOptions().failure_onset, "auto");
+  InferenceOptions run_start;
+  run_start.failure_onset = "run_start";
   const std::string again = OutDir("failure_onset_again");
-  ASSERT_TRUE(Recalibrate(*data, out, InferenceOptions(), again).ok());
+  ASSERT_TRUE(Recalibrate(*data, out, run_start, again).ok());
   auto recalibrated = ReadModelManifest(again);
   ASSERT_TRUE(recalibrated.ok());
   for (const TaskInfo& task : recalibrated->tasks) {

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The experiment runner in its reduced mode (a few episodes, 30 steps, one
-# relabel round, one baseline method, the visual variants; then one model for
+# relabel round, one baseline method, the visual variants, one failure onset
+# arm; then one model for
 # two tasks and a held-out task): it must produce every table and the plots,
 # and refuse seed ranges that overlap. Usage: experiment_test.sh BUILD_DIR
 set -euo pipefail
@@ -16,8 +17,12 @@ if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tasks push --expert 20000 -
 fi
 grep -q "overlap" "$OUT/overlap.log" || fail "no overlap message: $(cat "$OUT/overlap.log")"
 [ ! -d "$OUT/overlap/push" ] || fail "data was made despite overlapping seeds"
+if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tasks push --onsets later --out "$OUT/onset" >"$OUT/onset.log" 2>&1; then
+  fail "an unknown --onsets value was accepted"
+fi
+grep -q "onsets" "$OUT/onset.log" || fail "no --onsets message: $(cat "$OUT/onset.log")"
 
-BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures,none --methods discriminator --variants --out "$OUT/run" >"$OUT/run.log" 2>&1 \
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures,none --methods discriminator --variants --onsets run_start --out "$OUT/run" >"$OUT/run.log" 2>&1 \
   || { tail -n 40 "$OUT/run.log"; tail -n 40 "$OUT/run/log.txt" 2>/dev/null; fail "the runner failed"; }
 results=$OUT/run/results.md
 [ -s "$results" ] || fail "no results.md"
@@ -28,6 +33,13 @@ grep -q "^| push | M1 (control: no rollouts) |" "$results" || fail "no control r
 grep -q "^| push | method discriminator | [0-9.]* |" "$results" || fail "no row for --methods discriminator"
 grep -q "Failure detection" "$results" || fail "no failure-detection table"
 grep -q "^## Relabelling" "$results" || fail "no relabelling table"
+# The onset arm: M0 recalibrated, its relabelling, and the M1 trained on it.
+grep -q "^| push | M0 (onset run_start) | [0-9.]* |" "$results" || fail "no M0 row for --onsets run_start"
+grep -q "^| push | M1 (onset run_start) | [0-9.]* |" "$results" || fail "no M1 row for --onsets run_start"
+grep -q "^| push | M0 (onset run_start) | 2 |" "$results" || fail "no relabelling row for the onset arm"
+grep -q "^| push | M0 | 2 |" "$results" || fail "no relabelling row for M0"
+jq -e '[.tasks[].failure_onset] == ["run_start"]' "$OUT/run/push/r0/m1_onset_run_start/manifest.json" >/dev/null \
+  || fail "the onset arm's M1 was not calibrated with its onset"
 # The confidence tables: per model, and the M0 against the varied episodes.
 confidence=$(sed -n '/^## Confidence/,/^## Relabelling/p' "$results")
 echo "$confidence" | grep -q "^| push | M0 | [0-9][0-9.]* | [0-9.-][0-9.]* | [0-9.-][0-9.]* |" \
