@@ -413,6 +413,9 @@ TEST_F(RewardModelTest, RewardSignalCursorInSessionsEpisodesAndRelabelling) {
   TaskInfo& task = manifest.tasks.front();
   task.failure_signal = FailureSignal::kReward;
   task.failure_patience = 2;
+  // Dated at the run start, so that the session's flag (raised when the
+  // rule fires, patience - 1 steps into the run) follows from failed_from.
+  task.failure_onset = FailureOnset::kRunStart;
   task.failure_thresholds.assign(3, 0.0);
   for (size_t k = 0; k < 3; ++k) {
     double lo = 1e9, hi = -1e9;
