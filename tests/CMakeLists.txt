@@ -17,10 +17,11 @@ endif()
 if(REDS_BUILD_SIM)
   # The experiment runner (scripts/experiment.sh) in its reduced mode: two runs
   # (one task with every option, then two tasks jointly and held out), about
-  # twice the other script tests' time, hence twice their timeout.
+  # twice the other script tests' time (925 s beside a training run on the
+  # 2-core VM with the onset arm), hence two and a half times their timeout.
   add_test(NAME experiment_runner_reduced
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/experiment_test.sh ${CMAKE_BINARY_DIR})
-  math(EXPR REDS_EXPERIMENT_TEST_TIMEOUT "2 * ${REDS_SCRIPT_TEST_TIMEOUT}")
+  math(EXPR REDS_EXPERIMENT_TEST_TIMEOUT "5 * ${REDS_SCRIPT_TEST_TIMEOUT} / 2")
   set_tests_properties(experiment_runner_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2"
                        TIMEOUT ${REDS_EXPERIMENT_TEST_TIMEOUT})
 endif()
