@@ -203,7 +203,6 @@ class VersionRegistry {
 
   VersionRegistry(RegistryOptions options, std::unique_ptr<ServableLoader> loader);
   void PollLoop();
-  struct Model;
   // One rollout change: `change` edits a copy of the model's labels and
   // rollout (under the lock, may refuse); the result is written to disk
   // (labels.json and rollout.json, each atomically; a split is written after
