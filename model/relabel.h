@@ -38,9 +38,8 @@ enum class FailureOnset {
   kRunStart,
   // The step after the signal's highest value since the cursor entered the
   // subtask (the last step of a plateau at that value; never later than the
-  // run start): a failure is where progress
-  // stopped, and the signal usually slides for a while before it crosses the
-  // threshold.
+  // run start): a failure is where progress stopped, and the signal usually
+  // slides for a while before it crosses the threshold.
   kPeak,
 };
 
