@@ -17,6 +17,8 @@
 #   --eval N            evaluation episodes per policy [8]
 #   --steps N           training steps [3000]; --cameras LIST [front,wrist]
 #   --train_flags "..." extra `reds train` flags (e.g. "--failure_reward honest")
+#   --m1_flags "..."    extra `reds train` flags of the relabel loop's M1 fine-tunes
+#                       only (after --train_flags; e.g. "--failure_contrastive off")
 #   --loop N            relabel loop: N unlabelled rollouts, M0 -> M1 [0 = off]
 #   --relabel_keep LIST what M1 keeps of the relabelled rollouts, one M1 per entry:
 #                       all (REDS), failures (only detected failure phases), none (the
@@ -45,7 +47,9 @@
 #   --out DIR           [experiment-out]
 #   --tables_only       only (re)write DIR/results.md from DIR/rows.jsonl,
 #                       DIR/relabel.jsonl and DIR/confidence.jsonl (e.g. after merging
-#                       the rows of several runs)
+#                       the rows of several runs, or after a run stopped part way:
+#                       every model's row and the relabelling's are written as soon
+#                       as they are measured)
 # Output: DIR/results.md (tables), DIR/<task>/r<R>/... (data, models, eval JSON,
 # plots), DIR/log.txt. Needs the build (scripts/build.sh) and jq.
 set -euo pipefail
@@ -59,6 +63,7 @@ N_EVAL=8
 STEPS=3000
 CAMERAS=front,wrist
 TRAIN_FLAGS=""
+M1_FLAGS=""
 LOOP=0
 RELABEL_KEEP=all
 VARIANTS=0
@@ -81,6 +86,7 @@ while [ $# -gt 0 ]; do
     --steps) STEPS=$2; shift 2 ;;
     --cameras) CAMERAS=$2; shift 2 ;;
     --train_flags) TRAIN_FLAGS=$2; shift 2 ;;
+    --m1_flags) M1_FLAGS=$2; shift 2 ;;
     --loop) LOOP=$2; shift 2 ;;
     --relabel_keep) RELABEL_KEEP=$2; shift 2 ;;
     --variants) VARIANTS=1; shift ;;
@@ -264,6 +270,8 @@ for task in "${TASK_LIST[@]}"; do
       gen "$task" suboptimal "$(role_seed "$r" loop_rollouts)" "$LOOP" "$dir/rollouts"
       # Relabelling quality on the rollouts (their true labels are known to the suite).
       eval_json "$dir/m0" "$dir/rollouts" "$dir/relabel_m0.json" --monotonic
+      jq -c --arg task "$task" --arg r "$r" '{task: $task, replicate: ($r | tonumber), relabeller: "M0", relabel: .}' \
+        "$dir/relabel_m0.json" >> "$OUT/relabel.jsonl"
       IFS=, read -r -a KEEPS <<<"$RELABEL_KEEP"
       for keep in "${KEEPS[@]}"; do
         # "all" keeps the historical names (m1, variant M1).
@@ -277,11 +285,10 @@ for task in "${TASK_LIST[@]}"; do
           $REDS relabel --model "$dir/m0" --data "$dir/rollouts" --out "$dir/train_m1$suffix" \
             --keep "$keep" >>"$LOG" 2>&1
         fi
+        # shellcheck disable=SC2086
         train_and_evaluate "$task" "$r" "$variant" "$dir/train_m1$suffix" "$dir/m1$suffix" "$dir/eval" \
-          --init_model "$dir/m0"
+          --init_model "$dir/m0" $M1_FLAGS
       done
-      jq -c --arg task "$task" --arg r "$r" '{task: $task, replicate: ($r | tonumber), relabeller: "M0", relabel: .}' \
-        "$dir/relabel_m0.json" >> "$OUT/relabel.jsonl"
     fi
     if [ -n "$ONSETS" ]; then
       IFS=, read -r -a ONSET_LIST <<<"$ONSETS"
@@ -299,8 +306,9 @@ for task in "${TASK_LIST[@]}"; do
           cp -r "$dir/train" "$dir/train_m1_onset_$onset"
           $REDS relabel --model "$m0o" --data "$dir/rollouts" --out "$dir/train_m1_onset_$onset" \
             --keep all >>"$LOG" 2>&1
+          # shellcheck disable=SC2086
           train_and_evaluate "$task" "$r" "M1 (onset $onset)" "$dir/train_m1_onset_$onset" \
-            "$dir/m1_onset_$onset" "$dir/eval" --init_model "$m0o" --failure_onset "$onset"
+            "$dir/m1_onset_$onset" "$dir/eval" --init_model "$m0o" --failure_onset "$onset" $M1_FLAGS
         fi
       done
     fi
@@ -378,7 +386,7 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
 {
   echo "# Experiment ($SPLIT seeds)"
   echo
-  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP")$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
+  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}${M1_FLAGS:+ --m1_flags \"$M1_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP --relabel_keep $RELABEL_KEEP")${ONSETS:+ --onsets $ONSETS}$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
   if [ "$TABLES_ONLY" = 0 ]; then
     echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
   else

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The experiment runner in its reduced mode (a few episodes, 30 steps, one
-# relabel round, one baseline method, the visual variants, one failure onset
-# arm; then one model for
+# relabel round with its own M1 flags, one baseline method, the visual
+# variants, one failure onset arm; then one model for
 # two tasks and a held-out task): it must produce every table and the plots,
 # and refuse seed ranges that overlap. Usage: experiment_test.sh BUILD_DIR
 set -euo pipefail
@@ -22,7 +22,8 @@ if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tasks push --onsets later -
 fi
 grep -q "onsets" "$OUT/onset.log" || fail "no --onsets message: $(cat "$OUT/onset.log")"
 
-BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures,none --methods discriminator --variants --onsets run_start --out "$OUT/run" >"$OUT/run.log" 2>&1 \
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures,none --methods discriminator --variants --onsets run_start \
+  --m1_flags "--failure_contrastive off" --out "$OUT/run" >"$OUT/run.log" 2>&1 \
   || { tail -n 40 "$OUT/run.log"; tail -n 40 "$OUT/run/log.txt" 2>/dev/null; fail "the runner failed"; }
 results=$OUT/run/results.md
 [ -s "$results" ] || fail "no results.md"
@@ -40,6 +41,14 @@ grep -q "^| push | M0 (onset run_start) | 2 |" "$results" || fail "no relabellin
 grep -q "^| push | M0 | 2 |" "$results" || fail "no relabelling row for M0"
 jq -e '[.tasks[].failure_onset] == ["run_start"]' "$OUT/run/push/r0/m1_onset_run_start/manifest.json" >/dev/null \
   || fail "the onset arm's M1 was not calibrated with its onset"
+# --m1_flags reach every M1 fine-tune (loop and onset arm), not M0.
+for m in m1 m1_failures m1_none m1_onset_run_start; do
+  jq -e '.training.failure_contrastive == "off"' "$OUT/run/push/r0/$m/manifest.json" >/dev/null \
+    || fail "$m was not trained with --m1_flags"
+done
+jq -e '.training.failure_contrastive == "separate"' "$OUT/run/push/r0/m0/manifest.json" >/dev/null \
+  || fail "M0 was trained with --m1_flags"
+grep -q -- '--m1_flags "--failure_contrastive off"' "$results" || fail "the command line misses --m1_flags"
 # The confidence tables: per model, and the M0 against the varied episodes.
 confidence=$(sed -n '/^## Confidence/,/^## Relabelling/p' "$results")
 echo "$confidence" | grep -q "^| push | M0 | [0-9][0-9.]* | [0-9.-][0-9.]* | [0-9.-][0-9.]* |" \
