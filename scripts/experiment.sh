@@ -17,9 +17,13 @@
 #   --eval N            evaluation episodes per policy [8]
 #   --steps N           training steps [3000]; --cameras LIST [front,wrist]
 #   --train_flags "..." extra `reds train` flags (e.g. "--failure_reward honest")
-#   --m1_flags "..."    extra `reds train` flags of the relabel loop's M1 fine-tunes
-#                       only (after --train_flags; e.g. "--failure_contrastive off")
+#   --m1_flags "..."    extra `reds train` flags of the relabel rounds' fine-tunes only
+#                       (M1, M2, ...; after --train_flags; e.g. "--failure_contrastive off")
 #   --loop N            relabel loop: N unlabelled rollouts, M0 -> M1 [0 = off]
+#   --rounds N          relabel rounds with --loop [1]: round k >= 2 generates N fresh
+#                       rollouts, relabels them with M<k-1> (the REDS M1 of round 1) and
+#                       fine-tunes M<k> from it on M<k-1>'s training data plus them:
+#                       rows "M2", ..., relabelling rows "relabelled by M1", ...
 #   --relabel_keep LIST what M1 keeps of the relabelled rollouts, one M1 per entry:
 #                       all (REDS), failures (only detected failure phases), none (the
 #                       control: M0 fine-tuned as long without rollouts) [all]
@@ -65,6 +69,7 @@ CAMERAS=front,wrist
 TRAIN_FLAGS=""
 M1_FLAGS=""
 LOOP=0
+ROUNDS=1
 RELABEL_KEEP=all
 VARIANTS=0
 ONSETS=""
@@ -88,6 +93,7 @@ while [ $# -gt 0 ]; do
     --train_flags) TRAIN_FLAGS=$2; shift 2 ;;
     --m1_flags) M1_FLAGS=$2; shift 2 ;;
     --loop) LOOP=$2; shift 2 ;;
+    --rounds) ROUNDS=$2; shift 2 ;;
     --relabel_keep) RELABEL_KEEP=$2; shift 2 ;;
     --variants) VARIANTS=1; shift ;;
     --onsets) ONSETS=$2; shift 2 ;;
@@ -108,6 +114,10 @@ if [ "$REDUCED" = 1 ]; then
   [ "$LOOP" = 0 ] || LOOP=2
 fi
 JOINT_STEPS=${JOINT_STEPS:-$STEPS}
+[[ "$ROUNDS" =~ ^[1-9][0-9]*$ ]] || { echo "experiment: --rounds must be a positive integer" >&2; exit 2; }
+if [ "$ROUNDS" -gt 1 ] && { [ "$LOOP" = 0 ] || [[ ",$RELABEL_KEEP," != *",all,"* ]]; }; then
+  echo "experiment: --rounds > 1 needs --loop and \"all\" in --relabel_keep (the REDS M1)" >&2; exit 2
+fi
 IFS=, read -r -a TASK_LIST <<<"$TASKS"
 IFS=, read -r -a HELD_OUT_LIST <<<"$HELD_OUT"
 IFS=, read -r -a ONSET_CHECK <<<"$ONSETS"
@@ -154,7 +164,7 @@ check_disjoint() {  # every (start, count) pair of a replicate is disjoint from 
   local r=$1; shift
   local ranges=()
   for role in train_expert:$N_EXPERT train_subopt:$N_SUBOPT val_expert:$N_EVAL val_subopt:$N_EVAL \
-              test_expert:$N_EVAL test_subopt:$N_EVAL loop_rollouts:$LOOP; do
+              test_expert:$N_EVAL test_subopt:$N_EVAL loop_rollouts:$((LOOP * ROUNDS)); do
     local name=${role%%:*} count=${role##*:}
     ranges+=("$(role_seed "$r" "$name") $count $name")
   done
@@ -289,6 +299,23 @@ for task in "${TASK_LIST[@]}"; do
         train_and_evaluate "$task" "$r" "$variant" "$dir/train_m1$suffix" "$dir/m1$suffix" "$dir/eval" \
           --init_model "$dir/m0" $M1_FLAGS
       done
+      # Further rounds: fresh rollouts (the next seeds of the loop range),
+      # relabelled by the previous round's model, added to its training data.
+      for ((k = 2; k <= ROUNDS; ++k)); do
+        prev=$((k - 1))
+        echo "== $task r$r: relabel round $k ($LOOP fresh rollouts relabelled by M$prev)" | tee -a "$LOG"
+        gen "$task" suboptimal "$(( $(role_seed "$r" loop_rollouts) + (k - 1) * LOOP ))" "$LOOP" "$dir/rollouts$k"
+        eval_json "$dir/m$prev" "$dir/rollouts$k" "$dir/relabel_m$prev.json" --monotonic
+        jq -c --arg task "$task" --arg r "$r" --arg who "M$prev" \
+          '{task: $task, replicate: ($r | tonumber), relabeller: $who, relabel: .}' \
+          "$dir/relabel_m$prev.json" >> "$OUT/relabel.jsonl"
+        cp -r "$dir/train_m$prev" "$dir/train_m$k"
+        $REDS relabel --model "$dir/m$prev" --data "$dir/rollouts$k" --out "$dir/train_m$k" \
+          --keep all >>"$LOG" 2>&1
+        # shellcheck disable=SC2086
+        train_and_evaluate "$task" "$r" "M$k" "$dir/train_m$k" "$dir/m$k" "$dir/eval" \
+          --init_model "$dir/m$prev" $M1_FLAGS
+      done
     fi
     if [ -n "$ONSETS" ]; then
       IFS=, read -r -a ONSET_LIST <<<"$ONSETS"
@@ -386,7 +413,7 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
 {
   echo "# Experiment ($SPLIT seeds)"
   echo
-  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}${M1_FLAGS:+ --m1_flags \"$M1_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP --relabel_keep $RELABEL_KEEP")${ONSETS:+ --onsets $ONSETS}$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
+  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}${M1_FLAGS:+ --m1_flags \"$M1_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP --relabel_keep $RELABEL_KEEP$( [ "$ROUNDS" -gt 1 ] && echo " --rounds $ROUNDS")")${ONSETS:+ --onsets $ONSETS}$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
   if [ "$TABLES_ONLY" = 0 ]; then
     echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
   else

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The experiment runner in its reduced mode (a few episodes, 30 steps, one
-# relabel round with its own M1 flags, one baseline method, the visual
+# relabel rounds with their own M1 flags, one baseline method, the visual
 # variants, one failure onset arm; then one model for
 # two tasks and a held-out task): it must produce every table and the plots,
 # and refuse seed ranges that overlap. Usage: experiment_test.sh BUILD_DIR
@@ -17,12 +17,16 @@ if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tasks push --expert 20000 -
 fi
 grep -q "overlap" "$OUT/overlap.log" || fail "no overlap message: $(cat "$OUT/overlap.log")"
 [ ! -d "$OUT/overlap/push" ] || fail "data was made despite overlapping seeds"
+if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tasks push --rounds 2 --out "$OUT/rounds" >"$OUT/rounds.log" 2>&1; then
+  fail "--rounds 2 without --loop was accepted"
+fi
+grep -q "rounds" "$OUT/rounds.log" || fail "no --rounds message: $(cat "$OUT/rounds.log")"
 if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tasks push --onsets later --out "$OUT/onset" >"$OUT/onset.log" 2>&1; then
   fail "an unknown --onsets value was accepted"
 fi
 grep -q "onsets" "$OUT/onset.log" || fail "no --onsets message: $(cat "$OUT/onset.log")"
 
-BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures,none --methods discriminator --variants --onsets run_start \
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures,none --rounds 2 --methods discriminator --variants --onsets run_start \
   --m1_flags "--failure_contrastive off" --out "$OUT/run" >"$OUT/run.log" 2>&1 \
   || { tail -n 40 "$OUT/run.log"; tail -n 40 "$OUT/run/log.txt" 2>/dev/null; fail "the runner failed"; }
 results=$OUT/run/results.md
@@ -31,6 +35,13 @@ grep -q "^| push | M0 | [0-9.]* | [0-9.]* |" "$results" || fail "no M0 row with 
 grep -q "^| push | M1 |" "$results" || fail "no M1 (relabel loop) row"
 grep -q "^| push | M1 (failures only) |" "$results" || fail "no M1 row for --relabel_keep failures"
 grep -q "^| push | M1 (control: no rollouts) |" "$results" || fail "no control row for --relabel_keep none"
+# The second round: fresh rollouts relabelled by M1, M2 fine-tuned from M1.
+grep -q "^| push | M2 | [0-9.]* |" "$results" || fail "no M2 row for --rounds 2"
+grep -q "^| push | M1 | 2 |" "$results" || fail "no relabelling row for M1 (round 2)"
+[ "$(find "$OUT/run/push/r0/rollouts2" -name episode.json | wc -l)" = 2 ] \
+  || fail "round 2 did not generate its own 2 rollouts"
+jq -e '.training.init_model | endswith("/m1")' "$OUT/run/push/r0/m2/manifest.json" >/dev/null \
+  || fail "M2 was not fine-tuned from M1"
 grep -q "^| push | method discriminator | [0-9.]* |" "$results" || fail "no row for --methods discriminator"
 grep -q "Failure detection" "$results" || fail "no failure-detection table"
 grep -q "^## Relabelling" "$results" || fail "no relabelling table"
@@ -42,7 +53,7 @@ grep -q "^| push | M0 | 2 |" "$results" || fail "no relabelling row for M0"
 jq -e '[.tasks[].failure_onset] == ["run_start"]' "$OUT/run/push/r0/m1_onset_run_start/manifest.json" >/dev/null \
   || fail "the onset arm's M1 was not calibrated with its onset"
 # --m1_flags reach every M1 fine-tune (loop and onset arm), not M0.
-for m in m1 m1_failures m1_none m1_onset_run_start; do
+for m in m1 m1_failures m1_none m1_onset_run_start m2; do
   jq -e '.training.failure_contrastive == "off"' "$OUT/run/push/r0/$m/manifest.json" >/dev/null \
     || fail "$m was not trained with --m1_flags"
 done
