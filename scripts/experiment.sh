@@ -211,6 +211,17 @@ train_and_evaluate() {
   evaluate "$1" "$2" "$3" "$5" "$6" "$(basename "$5")" "$secs"
 }
 
+# relabel_into WHO MODEL ROLLOUTS BASE_TRAIN OUT_TRAIN JSON: MODEL's relabelling
+# of ROLLOUTS measured against their true labels (one relabelling row, "relabelled
+# by WHO"), then OUT_TRAIN = BASE_TRAIN plus the rollouts relabelled (keep all).
+relabel_into() {
+  eval_json "$2" "$3" "$6" --monotonic
+  jq -c --arg task "$task" --arg r "$r" --arg who "$1" \
+    '{task: $task, replicate: ($r | tonumber), relabeller: $who, relabel: .}' "$6" >> "$OUT/relabel.jsonl"
+  cp -r "$4" "$5"
+  $REDS relabel --model "$2" --data "$3" --out "$5" --keep all >>"$LOG" 2>&1
+}
+
 : > "$ROWS"
 rm -f "$OUT/relabel.jsonl" "$OUT/confidence.jsonl"
 # ood_record TASK R AGAINST MODEL IN_DATA OUT_DATA: the confidence signal's
@@ -305,13 +316,8 @@ for task in "${TASK_LIST[@]}"; do
         prev=$((k - 1))
         echo "== $task r$r: relabel round $k ($LOOP fresh rollouts relabelled by M$prev)" | tee -a "$LOG"
         gen "$task" suboptimal "$(( $(role_seed "$r" loop_rollouts) + (k - 1) * LOOP ))" "$LOOP" "$dir/rollouts$k"
-        eval_json "$dir/m$prev" "$dir/rollouts$k" "$dir/relabel_m$prev.json" --monotonic
-        jq -c --arg task "$task" --arg r "$r" --arg who "M$prev" \
-          '{task: $task, replicate: ($r | tonumber), relabeller: $who, relabel: .}' \
-          "$dir/relabel_m$prev.json" >> "$OUT/relabel.jsonl"
-        cp -r "$dir/train_m$prev" "$dir/train_m$k"
-        $REDS relabel --model "$dir/m$prev" --data "$dir/rollouts$k" --out "$dir/train_m$k" \
-          --keep all >>"$LOG" 2>&1
+        relabel_into "M$prev" "$dir/m$prev" "$dir/rollouts$k" "$dir/train_m$prev" "$dir/train_m$k" \
+          "$dir/relabel_m$prev.json"
         # shellcheck disable=SC2086
         train_and_evaluate "$task" "$r" "M$k" "$dir/train_m$k" "$dir/m$k" "$dir/eval" \
           --init_model "$dir/m$prev" $M1_FLAGS
@@ -326,13 +332,8 @@ for task in "${TASK_LIST[@]}"; do
           >>"$LOG" 2>&1
         evaluate "$task" "$r" "M0 (onset $onset)" "$m0o" "$dir/eval" m0_onset_$onset
         if [ "$LOOP" -gt 0 ]; then
-          eval_json "$m0o" "$dir/rollouts" "$dir/relabel_m0_onset_$onset.json" --monotonic
-          jq -c --arg task "$task" --arg r "$r" --arg who "M0 (onset $onset)" \
-            '{task: $task, replicate: ($r | tonumber), relabeller: $who, relabel: .}' \
-            "$dir/relabel_m0_onset_$onset.json" >> "$OUT/relabel.jsonl"
-          cp -r "$dir/train" "$dir/train_m1_onset_$onset"
-          $REDS relabel --model "$m0o" --data "$dir/rollouts" --out "$dir/train_m1_onset_$onset" \
-            --keep all >>"$LOG" 2>&1
+          relabel_into "M0 (onset $onset)" "$m0o" "$dir/rollouts" "$dir/train" \
+            "$dir/train_m1_onset_$onset" "$dir/relabel_m0_onset_$onset.json"
           # shellcheck disable=SC2086
           train_and_evaluate "$task" "$r" "M1 (onset $onset)" "$dir/train_m1_onset_$onset" \
             "$dir/m1_onset_$onset" "$dir/eval" --init_model "$m0o" --failure_onset "$onset" $M1_FLAGS
