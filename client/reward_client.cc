@@ -8,6 +8,8 @@
 #include <mutex>
 #include <vector>
 
+#include "absl/strings/cord.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
 #include "grpcpp/generic/generic_stub.h"
@@ -25,6 +27,27 @@ ScoreStream::~ScoreStream() {
     context_->TryCancel();
     FinishNow().IgnoreError();
   }
+}
+
+namespace {
+constexpr char kRetryAfterPayload[] = "reds.v1.StreamError/retry_after_ms";
+}  // namespace
+
+absl::Status FromStreamError(const v1::StreamError& error) {
+  absl::Status status(static_cast<absl::StatusCode>(error.code()), error.message());
+  if (!status.ok() && error.retry_after_ms() > 0) {
+    status.SetPayload(kRetryAfterPayload, absl::Cord(absl::StrCat(error.retry_after_ms())));
+  }
+  return status;
+}
+
+absl::Duration StreamRetryAfter(const absl::Status& status) {
+  const auto payload = status.GetPayload(kRetryAfterPayload);
+  int64_t ms = 0;
+  if (!payload.has_value() || !absl::SimpleAtoi(std::string(*payload), &ms) || ms <= 0) {
+    return absl::ZeroDuration();
+  }
+  return absl::Milliseconds(ms);
 }
 
 absl::Status ScoreStream::FinishNow() {
@@ -51,10 +74,7 @@ absl::StatusOr<v1::StepResult> ScoreStream::Step(const v1::StepFrames& frames) {
   *request.mutable_step()->mutable_frames() = frames;
   absl::StatusOr<v1::ScoreResponse> response = Exchange(request);
   if (!response.ok()) return response.status();
-  if (response->has_error()) {
-    return absl::Status(static_cast<absl::StatusCode>(response->error().code()),
-                        response->error().message());
-  }
+  if (response->has_error()) return FromStreamError(response->error());
   if (!response->has_step()) return absl::InternalError("expected a step reply");
   ++next_step_;
   return response->step();

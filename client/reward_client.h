@@ -50,6 +50,12 @@ void PrepareContext(grpc::ClientContext* context, const ClientOptions& options,
 // The absl status of a finished gRPC call.
 absl::Status FromGrpcStatus(const grpc::Status& status);
 
+// The status of an in-stream error: its code and message, and its
+// retry_after_ms (when set) as a payload that StreamRetryAfter reads.
+absl::Status FromStreamError(const v1::StreamError& error);
+// The retry_after_ms of the StreamError `status` came from; zero when none.
+absl::Duration StreamRetryAfter(const absl::Status& status);
+
 // grpc.health.v1 Check: OK when `service` ("" = the server) is SERVING,
 // UNAVAILABLE("NOT_SERVING") when it is not, the call's status otherwise.
 absl::Status CheckHealth(const std::shared_ptr<grpc::Channel>& channel, const ClientOptions& options,

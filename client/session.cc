@@ -390,8 +390,7 @@ class SessionImpl : public Session {
         if (response->has_error()) {
           // The server refused the frames of the oldest step; it was not
           // counted, so its index is free again.
-          absl::Status refused(static_cast<absl::StatusCode>(response->error().code()),
-                               response->error().message());
+          absl::Status refused = FromStreamError(response->error());
           pending_.pop_front();
           if (pending_.empty()) {
             next_step_ = response->error().step_index();
@@ -630,6 +629,8 @@ class ClientImpl : public Client {
 };
 
 }  // namespace
+
+absl::Duration RetryAfter(const absl::Status& status) { return StreamRetryAfter(status); }
 
 absl::StatusOr<std::unique_ptr<Client>> Client::Connect(const std::string& target,
                                                         const Options& options) {

@@ -2,10 +2,34 @@
 
 #include <algorithm>
 #include <set>
+#include <string>
 
+#include "absl/strings/cord.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 
 namespace reds {
+namespace {
+
+// Attaches a retry estimate of `ns` (rounded up to whole milliseconds, at
+// least 1) to a refusal.
+absl::Status WithRetryAfter(absl::Status status, int64_t ns) {
+  if (ns <= 0) return status;
+  const int64_t ms = std::max<int64_t>(1, (ns + 999'999) / 1'000'000);
+  status.SetPayload(kRetryAfterPayload, absl::Cord(absl::StrCat(ms)));
+  return status;
+}
+
+}  // namespace
+
+absl::Duration RetryAfter(const absl::Status& status) {
+  const auto payload = status.GetPayload(kRetryAfterPayload);
+  int64_t ms = 0;
+  if (!payload.has_value() || !absl::SimpleAtoi(std::string(*payload), &ms) || ms <= 0) {
+    return absl::ZeroDuration();
+  }
+  return absl::Milliseconds(ms);
+}
 
 StepBatcher::StepBatcher(BatcherOptions options, Runner runner, Expired expired)
     : options_(options), runner_(std::move(runner)), expired_(std::move(expired)) {
@@ -22,12 +46,14 @@ absl::Status StepBatcher::Submit(std::unique_ptr<BatchItem>& item, const char** 
     *refused = "stopped";
     return absl::UnavailableError("server is shutting down");
   }
+  const int64_t now_ns = absl::GetCurrentTimeNanos();
   if (static_cast<int>(queue_.size()) >= options_.max_queued) {
     *refused = "queue_full";
-    return absl::ResourceExhaustedError(
-        absl::StrCat("scoring queue full (", options_.max_queued, " steps waiting)"));
+    // A place frees when the running batch (or the next one) ends.
+    return WithRetryAfter(absl::ResourceExhaustedError(absl::StrCat(
+                              "scoring queue full (", options_.max_queued, " steps waiting)")),
+                          std::max(RunningLeftLocked(now_ns), batch_ns_));
   }
-  const int64_t now_ns = absl::GetCurrentTimeNanos();
   if (absl::Status admitted = AdmitLocked(item->deadline_ns, now_ns); !admitted.ok()) {
     *refused = "overload";
     return admitted;
@@ -65,16 +91,23 @@ absl::Status StepBatcher::AdmitLocked(int64_t deadline_ns, int64_t now_ns) const
   // Its batch starts after the batch running now and the full batches of
   // the items queued ahead of it (at the measured time per batch).
   const int64_t ahead = static_cast<int64_t>(queue_.size());
-  const int64_t running_left_ns =
-      running_since_ns_ == 0 ? 0 : std::max<int64_t>(0, batch_ns_ - (now_ns - running_since_ns_));
   const int64_t predicted_start_ns =
-      now_ns + running_left_ns + (ahead / options_.max_batch_size) * batch_ns_;
+      now_ns + RunningLeftLocked(now_ns) + (ahead / options_.max_batch_size) * batch_ns_;
   if (deadline_ns > now_ns && predicted_start_ns <= deadline_ns) return absl::OkStatus();
-  return absl::ResourceExhaustedError(absl::StrCat(
-      "server overloaded: ", ahead, " steps are queued ahead (about ",
-      (predicted_start_ns - now_ns) / 1000000, " ms of model time) and this step's budget is ",
-      std::max<int64_t>(0, deadline_ns - now_ns) / 1000000,
-      " ms; it was not queued (retry later or lower the load)"));
+  // The same step, sent again with the same budget, fits once the work
+  // ahead has shrunk by the excess (if nothing else arrives meanwhile).
+  const int64_t budget_ns = std::max<int64_t>(0, deadline_ns - now_ns);
+  return WithRetryAfter(
+      absl::ResourceExhaustedError(absl::StrCat(
+          "server overloaded: ", ahead, " steps are queued ahead (about ",
+          (predicted_start_ns - now_ns) / 1000000, " ms of model time) and this step's budget is ",
+          budget_ns / 1000000, " ms; it was not queued (retry later or lower the load)")),
+      predicted_start_ns - now_ns - budget_ns);
+}
+
+int64_t StepBatcher::RunningLeftLocked(int64_t now_ns) const {
+  if (running_since_ns_ == 0) return 0;
+  return std::max<int64_t>(0, batch_ns_ - (now_ns - running_since_ns_));
 }
 
 int64_t StepBatcher::batch_ns() const {

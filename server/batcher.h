@@ -14,6 +14,12 @@
 // of the queue before any model call and handed to the expiry callback. So
 // admitted items wait at most their budget, and the excess is refused early.
 //
+// A refusal on arrival carries an estimate of when the same item would be
+// admitted (RetryAfter below): the time until the queue ahead has drained
+// to what its budget allows. The stream handler passes it on to the client
+// (StreamError.retry_after_ms), so a loop can wait instead of resending into
+// the overload.
+//
 // Framework-free: the runner callback does the work. Thread-safe.
 #ifndef REDS_SERVER_BATCHER_H_
 #define REDS_SERVER_BATCHER_H_
@@ -31,6 +37,14 @@
 #include "absl/time/time.h"
 
 namespace reds {
+
+// The payload of a refusal's status that holds its retry estimate
+// (milliseconds, decimal text).
+inline constexpr char kRetryAfterPayload[] = "reds/retry_after_ms";
+
+// The retry estimate a refusal of Submit or Admit carries; zero when the
+// status has none (other errors, or no batch measured yet).
+absl::Duration RetryAfter(const absl::Status& status);
 
 // One queued unit of work; the server derives its step item from it.
 class BatchItem {
@@ -61,7 +75,8 @@ class StepBatcher {
   ~StepBatcher();  // Stop()
 
   // Queues an item. RESOURCE_EXHAUSTED if max_queued items wait or if the
-  // item's deadline cannot be met behind what is queued; UNAVAILABLE after
+  // item's deadline cannot be met behind what is queued (both with a
+  // RetryAfter estimate once a batch was measured); UNAVAILABLE after
   // Stop. On error the item is not taken (returned back), and `refused` (if
   // given) names why: "queue_full", "overload" or "stopped".
   absl::Status Submit(std::unique_ptr<BatchItem>& item, const char** refused = nullptr);
@@ -85,6 +100,8 @@ class StepBatcher {
  private:
   void Loop();
   absl::Status AdmitLocked(int64_t deadline_ns, int64_t now_ns) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // What is left of the running batch at its measured time; 0 when idle.
+  int64_t RunningLeftLocked(int64_t now_ns) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   const BatcherOptions options_;
   const Runner runner_;

@@ -336,6 +336,7 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
     error->set_code(static_cast<int>(status.code()));
     error->set_message(ClientMessage(status));
     error->set_step_index(request_.has_step() ? request_.step().step_index() : 0);
+    error->set_retry_after_ms(absl::ToInt64Milliseconds(RetryAfter(status)));
   }
 
   // Starts the write of response_ unless the session is being ended.

@@ -14,7 +14,9 @@
 //    serves at the server's default step budget and at --overload_budget_ms:
 //    goodput, the admitted steps' server time p50 / p99, and the steps
 //    refused on arrival (RESOURCE_EXHAUSTED) or dropped in the queue
-//    (DEADLINE_EXCEEDED) without a model call.
+//    (DEADLINE_EXCEEDED) without a model call; with the budget, once with
+//    loops that resend a refused step in their next round and once with
+//    loops that wait out the refusal's retry estimate (client::RetryAfter).
 //  - soak with rollouts (--rollout_soak_streams): N streams x M steps in
 //    episodes (each stream reopens its session every --rollout_episode_steps
 //    steps) while a new version is written every --rollout_every_s seconds
@@ -230,6 +232,8 @@ struct OverloadRow {
   double admitted_p50_us = 0, admitted_p99_us = 0;  // server time of scored steps
   double round_p99_ms = 0;
   int64_t scored = 0, refused = 0, expired = 0, other_errors = 0;
+  int64_t with_retry = 0;  // refusals that carried a retry estimate
+  int64_t deferred = 0;    // rounds a session skipped, waiting out a retry estimate
 };
 
 // Every stream is a control loop of period `period_ms`. The streams are
@@ -238,11 +242,13 @@ struct OverloadRow {
 // each of its sessions, receives every reply, and waits for its next
 // period (a round that overruns starts the next at once, so without a
 // budget the offered load falls to what the server serves). A refused or
-// expired step is sent again in the next round (it was not consumed).
+// expired step is sent again in the next round (it was not consumed); with
+// `honour_retry`, a session whose step was refused with a retry estimate
+// (client::RetryAfter) sends nothing until that time has passed.
 // Counts start after a warm-up of 3 rounds per group.
 OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& sessions,
                           const client::ImageView& frame, double seconds, double period_ms,
-                          int groups) {
+                          int groups, bool honour_retry) {
   groups = std::max(1, std::min<int>(groups, static_cast<int>(sessions.size())));
   std::mutex mu;
   OverloadRow row;
@@ -251,6 +257,7 @@ OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& session
   auto drive = [&](int g) {
     OverloadRow mine;
     std::vector<double> my_admitted, my_rounds;
+    std::vector<Clock::time_point> send_after(sessions.size(), Clock::time_point::min());
     absl::SleepFor(absl::Microseconds(static_cast<int64_t>(period_ms * 1000 * g / groups)));
     const auto start = Clock::now();
     Clock::time_point counted_from = start;
@@ -261,17 +268,26 @@ OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& session
       if (round == 3) counted_from = Clock::now();
       const auto t0 = Clock::now();
       for (size_t i = g; i < sessions.size(); i += groups) {
+        if (send_after[i] > t0) {
+          if (record) ++mine.deferred;
+          continue;
+        }
         if (!sessions[i]->Send({&frame, 1}).ok()) ++mine.other_errors;
       }
       for (size_t i = g; i < sessions.size(); i += groups) {
         if (sessions[i]->in_flight() == 0) continue;
         auto r = sessions[i]->Receive();
+        if (honour_retry && !r.ok()) {
+          const absl::Duration wait = client::RetryAfter(r.status());
+          if (wait > absl::ZeroDuration()) send_after[i] = Clock::now() + absl::ToChronoNanoseconds(wait);
+        }
         if (!record) continue;
         if (r.ok()) {
           ++mine.scored;
           my_admitted.push_back(static_cast<double>(r->server_us));
         } else if (r.status().code() == absl::StatusCode::kResourceExhausted) {
           ++mine.refused;
+          if (client::RetryAfter(r.status()) > absl::ZeroDuration()) ++mine.with_retry;
         } else if (r.status().code() == absl::StatusCode::kDeadlineExceeded) {
           ++mine.expired;
         } else {
@@ -291,6 +307,8 @@ OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& session
     row.refused += mine.refused;
     row.expired += mine.expired;
     row.other_errors += mine.other_errors;
+    row.deferred += mine.deferred;
+    row.with_retry += mine.with_retry;
     admitted.insert(admitted.end(), my_admitted.begin(), my_admitted.end());
     rounds.insert(rounds.end(), my_rounds.begin(), my_rounds.end());
     measured_s = std::max(measured_s, std::chrono::duration<double>(Clock::now() - counted_from).count());
@@ -594,20 +612,27 @@ int Main(const char* argv0) {
     const double period = absl::GetFlag(FLAGS_overload_period_ms);
     printf("### Overload: control loops of %.0f ms past capacity (max_batch_size %d, %d client threads)\n\n",
            period, max_batch, absl::GetFlag(FLAGS_overload_threads));
-    printf("| streams | offered steps/s | step budget | goodput (scored steps/s) | admitted server time p50 | p99 | round p99 | scored | refused on arrival | dropped in queue | other errors |\n"
-           "|---|---|---|---|---|---|---|---|---|---|---|\n");
+    printf("| streams | offered steps/s | step budget | after a refusal | goodput (scored steps/s) | admitted server time p50 | p99 | round p99 | scored | refused on arrival (with a retry estimate) | dropped in queue | sends deferred | other errors |\n"
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    struct Mode {
+      int budget_ms;
+      bool honour_retry;
+    };
     for (int n : overload_counts) {
-      for (int b : {0, budget}) {
-        config.step_timeout_ms = b;
+      for (Mode mode : {Mode{0, false}, Mode{budget, false}, Mode{budget, true}}) {
+        config.step_timeout_ms = mode.budget_ms;
         std::vector<std::unique_ptr<client::Session>> sessions;
         if (!open(n, &sessions)) break;
         OverloadRow row = DriveOverload(sessions, view, absl::GetFlag(FLAGS_seconds), period,
-                                        absl::GetFlag(FLAGS_overload_threads));
-        printf("| %d | %.0f | %s | %.0f | %.1f ms | %.1f ms | %.1f ms | %lld | %lld | %lld | %lld |\n", n, n * 1000.0 / period,
-               b == 0 ? "server default (5 s)" : absl::StrCat(b, " ms").c_str(), row.goodput,
+                                        absl::GetFlag(FLAGS_overload_threads), mode.honour_retry);
+        printf("| %d | %.0f | %s | %s | %.0f | %.1f ms | %.1f ms | %.1f ms | %lld | %lld (%lld) | %lld | %lld | %lld |\n", n,
+               n * 1000.0 / period,
+               mode.budget_ms == 0 ? "server default (5 s)" : absl::StrCat(mode.budget_ms, " ms").c_str(),
+               mode.honour_retry ? "waits retry_after" : "resends next round", row.goodput,
                row.admitted_p50_us / 1000, row.admitted_p99_us / 1000, row.round_p99_ms,
                static_cast<long long>(row.scored), static_cast<long long>(row.refused),
-               static_cast<long long>(row.expired), static_cast<long long>(row.other_errors));
+               static_cast<long long>(row.with_retry), static_cast<long long>(row.expired),
+               static_cast<long long>(row.deferred), static_cast<long long>(row.other_errors));
         fflush(stdout);
         for (auto& s : sessions) (void)s->Close();
       }

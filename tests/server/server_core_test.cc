@@ -163,6 +163,7 @@ TEST(BatcherTest, FullQueueIsResourceExhaustedAndStoppedIsUnavailable) {
   absl::Status full = batcher.Submit(fourth);
   EXPECT_EQ(full.code(), absl::StatusCode::kResourceExhausted);
   EXPECT_NE(fourth, nullptr) << "a refused item stays with the caller";
+  EXPECT_EQ(RetryAfter(full), absl::ZeroDuration()) << "no batch measured yet: no estimate";
   release.Notify();
   batcher.Stop();
   EXPECT_EQ(ran.load(), 3);
@@ -256,9 +257,53 @@ TEST(BatcherTest, ItemThatCannotStartInTimeIsRefusedOnArrival) {
   ASSERT_NE(reason, nullptr);
   EXPECT_STREQ(reason, "overload");
   EXPECT_NE(refused.message().find("4 steps are queued ahead"), std::string::npos) << refused;
+  // The retry estimate: the work ahead (the rest of the running batch plus
+  // four batches) less the budget, so the same step sent then would fit.
+  const absl::Duration batch = absl::Nanoseconds(batcher.batch_ns());
+  const absl::Duration retry = RetryAfter(refused);
+  EXPECT_GE(retry, 4 * batch - absl::Milliseconds(30)) << refused;
+  EXPECT_LE(retry, 5 * batch - absl::Milliseconds(30) + absl::Milliseconds(1)) << refused;
   auto patient = Item(&group, &sessions[7]);
   patient->deadline_ns = now + 60'000'000'000;
   EXPECT_TRUE(batcher.Submit(patient).ok());
+  release.Notify();
+  batcher.Stop();
+}
+
+// A full queue, once a batch was measured, says when a place frees: at the
+// end of the running batch, or one batch time ahead.
+TEST(BatcherTest, AFullQueueRefusalCarriesARetryEstimate) {
+  absl::Notification release;
+  BatcherOptions options;
+  options.max_batch_size = 1;
+  options.max_queued = 1;
+  std::atomic<int> batches{0};
+  StepBatcher batcher(options, [&](auto&) {
+    if (batches.fetch_add(1) == 0) {
+      absl::SleepFor(absl::Milliseconds(20));
+    } else {
+      release.WaitForNotification();
+    }
+  });
+  int group = 0;
+  int sessions[4];
+  auto measure = Item(&group, &sessions[0]);
+  ASSERT_TRUE(batcher.Submit(measure).ok());
+  while (batcher.batch_ns() == 0) absl::SleepFor(absl::Microseconds(200));
+  auto blocker = Item(&group, &sessions[1]);
+  ASSERT_TRUE(batcher.Submit(blocker).ok());
+  while (batcher.queued() > 0) absl::SleepFor(absl::Microseconds(100));
+  auto waiting = Item(&group, &sessions[2]);
+  ASSERT_TRUE(batcher.Submit(waiting).ok());
+  auto extra = Item(&group, &sessions[3]);
+  const char* reason = nullptr;
+  absl::Status full = batcher.Submit(extra, &reason);
+  ASSERT_EQ(full.code(), absl::StatusCode::kResourceExhausted) << full;
+  ASSERT_NE(reason, nullptr);
+  EXPECT_STREQ(reason, "queue_full");
+  const absl::Duration batch = absl::Nanoseconds(batcher.batch_ns());
+  EXPECT_GE(RetryAfter(full), batch) << full;
+  EXPECT_LE(RetryAfter(full), batch + absl::Milliseconds(1)) << full;
   release.Notify();
   batcher.Stop();
 }

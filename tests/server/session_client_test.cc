@@ -3,6 +3,7 @@
 // and round robin over two replicas sharing one repository.
 #include <unistd.h>
 
+#include <atomic>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -18,6 +19,7 @@
 #include "opencv2/imgproc.hpp"
 #include "reds/client.h"
 #include "model/file_util.h"
+#include "model/reward_model.h"
 #include "server/reward_server.h"
 #include "tests/server/server_test_util.h"
 
@@ -59,7 +61,7 @@ class SessionClientTest : public ::testing::Test {
   }
 
   void StartServer(std::unique_ptr<RewardServer>* server, int port,
-                   absl::Duration queue_delay = absl::Microseconds(500)) {
+                   absl::Duration queue_delay = absl::Microseconds(500), int max_batch_size = 0) {
     ServerOptions options;
     options.address = absl::StrCat("127.0.0.1:", port);
     options.metrics_address = "";
@@ -68,6 +70,7 @@ class SessionClientTest : public ::testing::Test {
     options.sessions.idle_timeout = absl::Seconds(30);
     options.grace_period = absl::ZeroDuration();
     options.batcher.max_queue_delay = queue_delay;
+    if (max_batch_size > 0) options.batcher.max_batch_size = max_batch_size;
     auto started = RewardServer::Start(options);
     ASSERT_TRUE(started.ok()) << started.status();
     *server = std::move(*started);
@@ -253,6 +256,48 @@ TEST_F(SessionClientTest, StepNeverWaitsLongerThanItsDeadline) {
   ASSERT_TRUE(r0.ok()) << r0.status();
   EXPECT_EQ(r0->step, 0);
   slow->Shutdown(std::chrono::system_clock::now());
+}
+
+// Under overload the library hands the server's retry estimate on: a step
+// refused on arrival (RESOURCE_EXHAUSTED) carries client::RetryAfter, the
+// session stays open, and the step sent again after the wait scores.
+TEST_F(SessionClientTest, AStepRefusedForLoadCarriesTheServersRetryEstimate) {
+  server_.reset();
+  StartServer(&server_, 0, absl::Microseconds(500), /*max_batch_size=*/1);
+  static std::atomic<int> sleep_ms{0};
+  sleep_ms = 300;  // every model call takes at least this long
+  SetStreamFaultHookForTesting([](const char* stage) {
+    if (std::string(stage) == "encoded") absl::SleepFor(absl::Milliseconds(sleep_ms.load()));
+  });
+  auto c = Connect(Address(*server_));
+  auto running = c->OpenSession(Config());
+  auto queued = c->OpenSession(Config());
+  client::SessionConfig hurried_config = Config();
+  hurried_config.step_timeout_ms = 100;
+  auto hurried = c->OpenSession(hurried_config);
+  ASSERT_TRUE(running.ok() && queued.ok() && hurried.ok());
+  ASSERT_TRUE((*running)->Step(Views(episode_[0])).ok());  // the server measures a call
+  // One call runs and one waits behind it: about 560 ms of model time ahead
+  // of a 100 ms budget.
+  ASSERT_TRUE((*running)->Send(Views(episode_[1])).ok());
+  absl::SleepFor(absl::Milliseconds(20));
+  ASSERT_TRUE((*queued)->Send(Views(episode_[0])).ok());
+  absl::SleepFor(absl::Milliseconds(20));
+  auto refused = (*hurried)->Step(Views(episode_[0]));
+  EXPECT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
+  const absl::Duration wait = client::RetryAfter(refused.status());
+  EXPECT_GE(wait, absl::Milliseconds(250)) << refused.status();
+  EXPECT_LE(wait, absl::Milliseconds(650)) << refused.status();
+  EXPECT_TRUE((*running)->Receive().ok());
+  EXPECT_TRUE((*queued)->Receive().ok());
+  sleep_ms = 0;
+  absl::SleepFor(wait);
+  auto retried = (*hurried)->Step(Views(episode_[0]));
+  ASSERT_TRUE(retried.ok()) << retried.status();
+  EXPECT_EQ(retried->step, 0) << "the refused step was not consumed";
+  EXPECT_EQ(client::RetryAfter(absl::ResourceExhaustedError("no estimate")), absl::ZeroDuration());
+  SetStreamFaultHookForTesting(nullptr);
+  for (auto* s : {&running, &queued, &hurried}) EXPECT_TRUE((**s)->Close().ok());
 }
 
 TEST_F(SessionClientTest, ReopensAfterAServerRestartAndSaysTheEpisodeRestarted) {

@@ -136,7 +136,8 @@ class Session {
   virtual absl::Status Send(absl::Span<const ImageView> frames) = 0;
   // The oldest outstanding reply; DEADLINE_EXCEEDED after the step deadline
   // (the step stays in flight, a later Receive gets it). A frame the server
-  // refused comes back as its status (INVALID_ARGUMENT), the step not counted.
+  // refused comes back as its status (INVALID_ARGUMENT), the step not counted;
+  // so does a step refused for load (RESOURCE_EXHAUSTED: see RetryAfter).
   virtual absl::StatusOr<StepReply> Receive() = 0;
   virtual int in_flight() const = 0;
   // A new episode on the same session: drops outstanding replies first.
@@ -146,6 +147,15 @@ class Session {
   virtual const SessionInfo& info() const = 0;
   virtual int64_t reconnects() const = 0;
 };
+
+// How long the server asks the caller to wait before sending a step it
+// refused for load again: with RESOURCE_EXHAUSTED from Step / Receive, its
+// estimate of when the queue ahead will have drained enough for the same step
+// to be admitted. Zero when the status carries none. A control loop that
+// waits this long (skipping its reward for those steps, or holding its
+// action) instead of resending at once keeps an overloaded server's time for
+// the steps it can serve.
+absl::Duration RetryAfter(const absl::Status& status);
 
 struct ModelSummary {
   std::string name;

@@ -305,8 +305,10 @@ class Session:
     def _step_result(self, reply) -> StepResult:
         kind = reply.WhichOneof("kind")
         if kind == "error":
+            retry_ms = int(reply.error.retry_after_ms)
             raise RedsError(status_code(reply.error.code), reply.error.message,
-                            step_index=int(reply.error.step_index))
+                            step_index=int(reply.error.step_index),
+                            retry_after=retry_ms / 1000.0 if retry_ms > 0 else None)
         if kind != "step":
             self._stream.cancel()
             raise RedsError(grpc.StatusCode.INTERNAL, f"expected a step result, got {kind}",

@@ -28,15 +28,20 @@ class RedsError(Exception):
       message: what was wrong (the server's message, or the client's own for
         input it refuses before sending).
       step_index: the step an error refers to (stream steps), else None.
+      retry_after: for a stream step refused for load (RESOURCE_EXHAUSTED),
+        the server's estimate in seconds of when the same step would be
+        admitted (wait that long before sending it again); else None.
 
     str(error) is "CODE: message", like reds-client prints it.
     """
 
-    def __init__(self, code: grpc.StatusCode, message: str, step_index: Optional[int] = None):
+    def __init__(self, code: grpc.StatusCode, message: str, step_index: Optional[int] = None,
+                 retry_after: Optional[float] = None):
         super().__init__(f"{code.name}: {message}")
         self.code = code
         self.message = message
         self.step_index = step_index
+        self.retry_after = retry_after
 
     @classmethod
     def from_rpc_error(cls, error: grpc.RpcError) -> "RedsError":

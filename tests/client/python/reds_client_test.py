@@ -423,7 +423,9 @@ class _FakeRewardService(reward_pb2_grpc.RewardServiceServicer):
     """A scripted Score stream for what a real server does not do on demand:
     "hang" never answers a step; "drop" ends a stream with UNAVAILABLE at its
     first step while `drops` > 0 (and refuses new streams with UNAVAILABLE
-    while `refuse` > 0); otherwise each step is answered."""
+    while `refuse` > 0); "overload" refuses the first step of a stream for
+    load (in-stream RESOURCE_EXHAUSTED with a retry estimate of 250 ms);
+    otherwise each step is answered."""
 
     def __init__(self, mode: str, drops: int = 0, refuse: int = 0):
         self.mode, self.drops, self.refuse = mode, drops, refuse
@@ -431,6 +433,7 @@ class _FakeRewardService(reward_pb2_grpc.RewardServiceServicer):
         self._lock = threading.Lock()
 
     def Score(self, request_iterator, context):
+        refused_once = False
         for request in request_iterator:
             kind = request.WhichOneof("kind")
             if kind == "start":
@@ -454,6 +457,13 @@ class _FakeRewardService(reward_pb2_grpc.RewardServiceServicer):
                     self.drops -= int(drop)
                 if drop:
                     context.abort(grpc.StatusCode.UNAVAILABLE, "server going away")
+                if self.mode == "overload" and not refused_once:
+                    refused_once = True
+                    yield reward_pb2.ScoreResponse(error=reward_pb2.StreamError(
+                        code=grpc.StatusCode.RESOURCE_EXHAUSTED.value[0],
+                        message="server overloaded", step_index=request.step.step_index,
+                        retry_after_ms=250))
+                    continue
                 yield reward_pb2.ScoreResponse(step=reward_pb2.StepResult(
                     step_index=request.step.step_index, reward=0.5, model_version=len(self.starts),
                     subtask_instruction="reach"))
@@ -488,6 +498,17 @@ class FakeServerTest(unittest.TestCase):
             session.step(frame)
         self.assertEqual(ctx.exception.code, grpc.StatusCode.DEADLINE_EXCEEDED)
         self.assertIn("open a new one", ctx.exception.message)
+
+    def test_a_step_refused_for_load_carries_the_retry_estimate_and_is_not_consumed(self):
+        session = self.serve(_FakeRewardService("overload")).session("fake")
+        frame = np.zeros((8, 8, 3), np.uint8)
+        with self.assertRaises(reds_client.RedsError) as ctx:
+            session.step(frame)
+        self.assertEqual(ctx.exception.code, grpc.StatusCode.RESOURCE_EXHAUSTED)
+        self.assertAlmostEqual(ctx.exception.retry_after, 0.25)
+        self.assertEqual(ctx.exception.step_index, 0)
+        again = session.step(frame)
+        self.assertEqual(again.step_index, 0)
 
     def test_an_unavailable_stream_reopens_with_the_same_session_start(self):
         service = _FakeRewardService("drop", drops=1)
