@@ -15,8 +15,9 @@
 //    goodput, the admitted steps' server time p50 / p99, and the steps
 //    refused on arrival (RESOURCE_EXHAUSTED) or dropped in the queue
 //    (DEADLINE_EXCEEDED) without a model call; with the budget, once with
-//    loops that resend a refused step in their next round and once with
-//    loops that wait out the refusal's retry estimate (client::RetryAfter).
+//    loops that resend a refused step in their next round, once with
+//    loops that wait out the refusal's retry estimate (client::RetryAfter),
+//    and once with loops that back off from it exponentially.
 //  - soak with rollouts (--rollout_soak_streams): N streams x M steps in
 //    episodes (each stream reopens its session every --rollout_episode_steps
 //    steps) while a new version is written every --rollout_every_s seconds
@@ -40,6 +41,7 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <random>
 #include <atomic>
 #include <fstream>
 #include <map>
@@ -242,13 +244,18 @@ struct OverloadRow {
 // each of its sessions, receives every reply, and waits for its next
 // period (a round that overruns starts the next at once, so without a
 // budget the offered load falls to what the server serves). A refused or
-// expired step is sent again in the next round (it was not consumed); with
-// `honour_retry`, a session whose step was refused with a retry estimate
-// (client::RetryAfter) sends nothing until that time has passed.
+// expired step is sent again in the next round (it was not consumed). After
+// a refusal with a retry estimate (client::RetryAfter), `retry` decides:
+// kResend ignores it; kWait sends nothing on that session until the estimate
+// has passed; kBackOff waits the estimate times 2^(k-1) for the k-th refusal
+// in a row (at most 2 s), with a uniform jitter of +-25 %, as a client of a
+// shared service backs off (a scored step resets k).
 // Counts start after a warm-up of 3 rounds per group.
+enum class RetryPolicy { kResend, kWait, kBackOff };
+
 OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& sessions,
                           const client::ImageView& frame, double seconds, double period_ms,
-                          int groups, bool honour_retry) {
+                          int groups, RetryPolicy retry) {
   groups = std::max(1, std::min<int>(groups, static_cast<int>(sessions.size())));
   std::mutex mu;
   OverloadRow row;
@@ -258,6 +265,9 @@ OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& session
     OverloadRow mine;
     std::vector<double> my_admitted, my_rounds;
     std::vector<Clock::time_point> send_after(sessions.size(), Clock::time_point::min());
+    std::vector<int> refusals_in_a_row(sessions.size(), 0);
+    std::mt19937 jitter_rng(1234 + g);
+    std::uniform_real_distribution<double> jitter(0.75, 1.25);
     absl::SleepFor(absl::Microseconds(static_cast<int64_t>(period_ms * 1000 * g / groups)));
     const auto start = Clock::now();
     Clock::time_point counted_from = start;
@@ -277,9 +287,14 @@ OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& session
       for (size_t i = g; i < sessions.size(); i += groups) {
         if (sessions[i]->in_flight() == 0) continue;
         auto r = sessions[i]->Receive();
-        if (honour_retry && !r.ok()) {
-          const absl::Duration wait = client::RetryAfter(r.status());
-          if (wait > absl::ZeroDuration()) send_after[i] = Clock::now() + absl::ToChronoNanoseconds(wait);
+        if (r.ok()) refusals_in_a_row[i] = 0;
+        absl::Duration wait = r.ok() ? absl::ZeroDuration() : client::RetryAfter(r.status());
+        if (wait > absl::ZeroDuration() && retry != RetryPolicy::kResend) {
+          if (retry == RetryPolicy::kBackOff) {
+            const int k = std::min(++refusals_in_a_row[i], 12);
+            wait = std::min(wait * (1 << (k - 1)), absl::Seconds(2)) * jitter(jitter_rng);
+          }
+          send_after[i] = Clock::now() + absl::ToChronoNanoseconds(wait);
         }
         if (!record) continue;
         if (r.ok()) {
@@ -616,19 +631,24 @@ int Main(const char* argv0) {
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     struct Mode {
       int budget_ms;
-      bool honour_retry;
+      RetryPolicy retry;
     };
     for (int n : overload_counts) {
-      for (Mode mode : {Mode{0, false}, Mode{budget, false}, Mode{budget, true}}) {
+      for (Mode mode : {Mode{0, RetryPolicy::kResend}, Mode{budget, RetryPolicy::kResend},
+                        Mode{budget, RetryPolicy::kWait}, Mode{budget, RetryPolicy::kBackOff}}) {
         config.step_timeout_ms = mode.budget_ms;
         std::vector<std::unique_ptr<client::Session>> sessions;
         if (!open(n, &sessions)) break;
         OverloadRow row = DriveOverload(sessions, view, absl::GetFlag(FLAGS_seconds), period,
-                                        absl::GetFlag(FLAGS_overload_threads), mode.honour_retry);
+                                        absl::GetFlag(FLAGS_overload_threads), mode.retry);
         printf("| %d | %.0f | %s | %s | %.0f | %.1f ms | %.1f ms | %.1f ms | %lld | %lld (%lld) | %lld | %lld | %lld |\n", n,
                n * 1000.0 / period,
                mode.budget_ms == 0 ? "server default (5 s)" : absl::StrCat(mode.budget_ms, " ms").c_str(),
-               mode.honour_retry ? "waits retry_after" : "resends next round", row.goodput,
+               mode.budget_ms == 0                     ? "-"
+               : mode.retry == RetryPolicy::kResend    ? "resends next round"
+               : mode.retry == RetryPolicy::kWait      ? "waits retry_after"
+                                                       : "backs off (retry_after x 2^k, jitter)",
+               row.goodput,
                row.admitted_p50_us / 1000, row.admitted_p99_us / 1000, row.round_p99_ms,
                static_cast<long long>(row.scored), static_cast<long long>(row.refused),
                static_cast<long long>(row.with_retry), static_cast<long long>(row.expired),
