@@ -33,12 +33,17 @@ namespace {
 constexpr char kRetryAfterPayload[] = "reds.v1.StreamError/retry_after_ms";
 }  // namespace
 
-absl::Status FromStreamError(const v1::StreamError& error) {
-  absl::Status status(static_cast<absl::StatusCode>(error.code()), error.message());
-  if (!status.ok() && error.retry_after_ms() > 0) {
-    status.SetPayload(kRetryAfterPayload, absl::Cord(absl::StrCat(error.retry_after_ms())));
-  }
+absl::Status WithStreamRetryAfter(absl::Status status, absl::Duration wait) {
+  if (status.ok() || wait <= absl::ZeroDuration()) return status;
+  const int64_t ms = absl::ToInt64Milliseconds(absl::Ceil(wait, absl::Milliseconds(1)));
+  status.SetPayload(kRetryAfterPayload, absl::Cord(absl::StrCat(ms)));
   return status;
+}
+
+absl::Status FromStreamError(const v1::StreamError& error) {
+  return WithStreamRetryAfter(
+      absl::Status(static_cast<absl::StatusCode>(error.code()), error.message()),
+      absl::Milliseconds(error.retry_after_ms()));
 }
 
 absl::Duration StreamRetryAfter(const absl::Status& status) {

@@ -55,6 +55,9 @@ absl::Status FromGrpcStatus(const grpc::Status& status);
 absl::Status FromStreamError(const v1::StreamError& error);
 // The retry_after_ms of the StreamError `status` came from; zero when none.
 absl::Duration StreamRetryAfter(const absl::Status& status);
+// `status` with a retry estimate of `wait` (whole milliseconds, rounded up)
+// that StreamRetryAfter reads back; unchanged for OK or a wait <= 0.
+absl::Status WithStreamRetryAfter(absl::Status status, absl::Duration wait);
 
 // grpc.health.v1 Check: OK when `service` ("" = the server) is SERVING,
 // UNAVAILABLE("NOT_SERVING") when it is not, the call's status otherwise.

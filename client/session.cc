@@ -6,6 +6,7 @@
 #include <deque>
 #include <mutex>
 #include <optional>
+#include <random>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -338,6 +339,14 @@ class SessionImpl : public Session {
       return absl::FailedPreconditionError(
           absl::StrCat("max_in_flight = ", config_.max_in_flight, " steps are outstanding"));
     }
+    if (const absl::Duration left = back_off_until_ - absl::Now(); left > absl::ZeroDuration()) {
+      return WithStreamRetryAfter(
+          absl::ResourceExhaustedError(absl::StrCat(
+              "backing off after the server refused ", refusals_in_a_row_,
+              " step(s) in a row for load: ", absl::ToInt64Milliseconds(left),
+              " ms left; nothing sent")),
+          left);
+    }
     // Shape checks on the views, before any pixel is copied.
     for (const ImageView& view : frames) {
       if (info_.frame_size > 0 && (view.height != info_.frame_size || view.width != info_.frame_size)) {
@@ -382,6 +391,7 @@ class SessionImpl : public Session {
         if (response->has_step()) {
           if (response->step().step_index() != pending_.front().index) continue;  // stale
           pending_.pop_front();
+          refusals_in_a_row_ = 0;
           StepReply reply = ToReply(response->step());
           reply.episode_restarted = restarted_;
           restarted_ = false;
@@ -391,6 +401,7 @@ class SessionImpl : public Session {
           // The server refused the frames of the oldest step; it was not
           // counted, so its index is free again.
           absl::Status refused = FromStreamError(response->error());
+          BackOffAfter(refused);
           pending_.pop_front();
           if (pending_.empty()) {
             next_step_ = response->error().step_index();
@@ -499,6 +510,20 @@ class SessionImpl : public Session {
     return absl::OkStatus();
   }
 
+  // With config_.back_off, a refusal for load that carries a retry estimate
+  // starts (or doubles) the back-off.
+  void BackOffAfter(const absl::Status& refused) {
+    const absl::Duration estimate = StreamRetryAfter(refused);
+    if (!config_.back_off || refused.code() != absl::StatusCode::kResourceExhausted ||
+        estimate <= absl::ZeroDuration()) {
+      return;
+    }
+    const int k = std::min(++refusals_in_a_row_, 16);
+    absl::Duration wait = std::min(estimate * (int64_t{1} << (k - 1)), config_.max_back_off);
+    wait *= std::uniform_real_distribution<double>(0.75, 1.25)(jitter_);
+    back_off_until_ = absl::Now() + wait;
+  }
+
   std::shared_ptr<v1::RewardService::Stub> stub_;
   const ClientOptions options_;
   const Options public_options_;
@@ -512,6 +537,10 @@ class SessionImpl : public Session {
   bool restarted_ = false;
   absl::Duration idle_timeout_ = absl::ZeroDuration();
   absl::Time last_sent_ = absl::InfinitePast();
+  // Back-off after refusals for load (config_.back_off).
+  int refusals_in_a_row_ = 0;
+  absl::Time back_off_until_ = absl::InfinitePast();
+  std::minstd_rand jitter_{std::random_device{}()};
 };
 
 class ClientImpl : public Client {
@@ -526,6 +555,9 @@ class ClientImpl : public Client {
   absl::StatusOr<std::unique_ptr<Session>> OpenSession(const SessionConfig& config) override {
     if (config.model.empty()) return absl::InvalidArgumentError("SessionConfig.model is empty");
     if (config.max_in_flight < 1) return absl::InvalidArgumentError("max_in_flight must be >= 1");
+    if (config.back_off && config.max_back_off <= absl::ZeroDuration()) {
+      return absl::InvalidArgumentError("max_back_off must be > 0 with back_off");
+    }
     auto session = std::make_unique<SessionImpl>(stub_, options_, public_options_, config);
     absl::Status opened =
         session->Open(/*wait_for_ready=*/false, absl::Now() + public_options_.open_deadline);

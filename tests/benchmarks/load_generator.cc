@@ -41,7 +41,6 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
-#include <random>
 #include <atomic>
 #include <fstream>
 #include <map>
@@ -247,9 +246,9 @@ struct OverloadRow {
 // expired step is sent again in the next round (it was not consumed). After
 // a refusal with a retry estimate (client::RetryAfter), `retry` decides:
 // kResend ignores it; kWait sends nothing on that session until the estimate
-// has passed; kBackOff waits the estimate times 2^(k-1) for the k-th refusal
-// in a row (at most 2 s), with a uniform jitter of +-25 %, as a client of a
-// shared service backs off (a scored step resets k).
+// has passed; kBackOff is the library's own back-off (sessions opened with
+// SessionConfig::back_off: the estimate x 2^(k-1) for the k-th refusal in a
+// row, at most 2 s, +-25 % jitter), whose local refusals count as deferred.
 // Counts start after a warm-up of 3 rounds per group.
 enum class RetryPolicy { kResend, kWait, kBackOff };
 
@@ -265,9 +264,6 @@ OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& session
     OverloadRow mine;
     std::vector<double> my_admitted, my_rounds;
     std::vector<Clock::time_point> send_after(sessions.size(), Clock::time_point::min());
-    std::vector<int> refusals_in_a_row(sessions.size(), 0);
-    std::mt19937 jitter_rng(1234 + g);
-    std::uniform_real_distribution<double> jitter(0.75, 1.25);
     absl::SleepFor(absl::Microseconds(static_cast<int64_t>(period_ms * 1000 * g / groups)));
     const auto start = Clock::now();
     Clock::time_point counted_from = start;
@@ -282,18 +278,18 @@ OverloadRow DriveOverload(std::vector<std::unique_ptr<client::Session>>& session
           if (record) ++mine.deferred;
           continue;
         }
-        if (!sessions[i]->Send({&frame, 1}).ok()) ++mine.other_errors;
+        const absl::Status sent = sessions[i]->Send({&frame, 1});
+        if (sent.code() == absl::StatusCode::kResourceExhausted && retry == RetryPolicy::kBackOff) {
+          if (record) ++mine.deferred;  // the library is backing off
+        } else if (!sent.ok()) {
+          ++mine.other_errors;
+        }
       }
       for (size_t i = g; i < sessions.size(); i += groups) {
         if (sessions[i]->in_flight() == 0) continue;
         auto r = sessions[i]->Receive();
-        if (r.ok()) refusals_in_a_row[i] = 0;
-        absl::Duration wait = r.ok() ? absl::ZeroDuration() : client::RetryAfter(r.status());
-        if (wait > absl::ZeroDuration() && retry != RetryPolicy::kResend) {
-          if (retry == RetryPolicy::kBackOff) {
-            const int k = std::min(++refusals_in_a_row[i], 12);
-            wait = std::min(wait * (1 << (k - 1)), absl::Seconds(2)) * jitter(jitter_rng);
-          }
+        const absl::Duration wait = r.ok() ? absl::ZeroDuration() : client::RetryAfter(r.status());
+        if (wait > absl::ZeroDuration() && retry == RetryPolicy::kWait) {
           send_after[i] = Clock::now() + absl::ToChronoNanoseconds(wait);
         }
         if (!record) continue;
@@ -637,6 +633,7 @@ int Main(const char* argv0) {
       for (Mode mode : {Mode{0, RetryPolicy::kResend}, Mode{budget, RetryPolicy::kResend},
                         Mode{budget, RetryPolicy::kWait}, Mode{budget, RetryPolicy::kBackOff}}) {
         config.step_timeout_ms = mode.budget_ms;
+        config.back_off = mode.retry == RetryPolicy::kBackOff;
         std::vector<std::unique_ptr<client::Session>> sessions;
         if (!open(n, &sessions)) break;
         OverloadRow row = DriveOverload(sessions, view, absl::GetFlag(FLAGS_seconds), period,
@@ -647,7 +644,7 @@ int Main(const char* argv0) {
                mode.budget_ms == 0                     ? "-"
                : mode.retry == RetryPolicy::kResend    ? "resends next round"
                : mode.retry == RetryPolicy::kWait      ? "waits retry_after"
-                                                       : "backs off (retry_after x 2^k, jitter)",
+                                                       : "backs off (SessionConfig::back_off)",
                row.goodput,
                row.admitted_p50_us / 1000, row.admitted_p99_us / 1000, row.round_p99_ms,
                static_cast<long long>(row.scored), static_cast<long long>(row.refused),
@@ -658,6 +655,7 @@ int Main(const char* argv0) {
       }
     }
     config.step_timeout_ms = 0;
+    config.back_off = false;
     printf("\n");
   }
   int soak_rc = 0;

@@ -258,46 +258,114 @@ TEST_F(SessionClientTest, StepNeverWaitsLongerThanItsDeadline) {
   slow->Shutdown(std::chrono::system_clock::now());
 }
 
+// An overloaded server for the retry tests: one step per model call, each at
+// least 300 ms, one step running and one queued behind it (about 560 ms of
+// model time ahead), so a step with a 100 ms budget is refused on arrival.
+class OverloadedServer {
+ public:
+  explicit OverloadedServer(client::Client& c, client::SessionConfig config,
+                            const std::vector<StepFrames>& episode)
+      : episode_(episode) {
+    sleep_ms() = 300;
+    SetStreamFaultHookForTesting([](const char* stage) {
+      if (std::string(stage) == "encoded") absl::SleepFor(absl::Milliseconds(sleep_ms().load()));
+    });
+    auto running = c.OpenSession(config);
+    auto queued = c.OpenSession(config);
+    EXPECT_TRUE(running.ok() && queued.ok());
+    if (!running.ok() || !queued.ok()) return;
+    running_ = std::move(*running);
+    queued_ = std::move(*queued);
+    EXPECT_TRUE(running_->Step(Views(episode_[0])).ok());  // the server measures a call
+    EXPECT_TRUE(running_->Send(Views(episode_[1])).ok());
+    absl::SleepFor(absl::Milliseconds(20));
+    EXPECT_TRUE(queued_->Send(Views(episode_[0])).ok());
+    absl::SleepFor(absl::Milliseconds(20));
+  }
+  // Lets the busy steps finish and makes model calls fast again.
+  void Drain() {
+    if (running_ == nullptr) return;
+    EXPECT_TRUE(running_->Receive().ok());
+    EXPECT_TRUE(queued_->Receive().ok());
+    sleep_ms() = 0;
+  }
+  ~OverloadedServer() {
+    SetStreamFaultHookForTesting(nullptr);
+    sleep_ms() = 0;
+    if (running_ != nullptr) {
+      EXPECT_TRUE(running_->Close().ok());
+      EXPECT_TRUE(queued_->Close().ok());
+    }
+  }
+
+ private:
+  static std::atomic<int>& sleep_ms() {
+    static std::atomic<int> ms{0};
+    return ms;
+  }
+  const std::vector<StepFrames>& episode_;
+  std::unique_ptr<client::Session> running_, queued_;
+};
+
 // Under overload the library hands the server's retry estimate on: a step
 // refused on arrival (RESOURCE_EXHAUSTED) carries client::RetryAfter, the
 // session stays open, and the step sent again after the wait scores.
 TEST_F(SessionClientTest, AStepRefusedForLoadCarriesTheServersRetryEstimate) {
   server_.reset();
   StartServer(&server_, 0, absl::Microseconds(500), /*max_batch_size=*/1);
-  static std::atomic<int> sleep_ms{0};
-  sleep_ms = 300;  // every model call takes at least this long
-  SetStreamFaultHookForTesting([](const char* stage) {
-    if (std::string(stage) == "encoded") absl::SleepFor(absl::Milliseconds(sleep_ms.load()));
-  });
   auto c = Connect(Address(*server_));
-  auto running = c->OpenSession(Config());
-  auto queued = c->OpenSession(Config());
   client::SessionConfig hurried_config = Config();
   hurried_config.step_timeout_ms = 100;
   auto hurried = c->OpenSession(hurried_config);
-  ASSERT_TRUE(running.ok() && queued.ok() && hurried.ok());
-  ASSERT_TRUE((*running)->Step(Views(episode_[0])).ok());  // the server measures a call
-  // One call runs and one waits behind it: about 560 ms of model time ahead
-  // of a 100 ms budget.
-  ASSERT_TRUE((*running)->Send(Views(episode_[1])).ok());
-  absl::SleepFor(absl::Milliseconds(20));
-  ASSERT_TRUE((*queued)->Send(Views(episode_[0])).ok());
-  absl::SleepFor(absl::Milliseconds(20));
+  ASSERT_TRUE(hurried.ok()) << hurried.status();
+  OverloadedServer overload(*c, Config(), episode_);
   auto refused = (*hurried)->Step(Views(episode_[0]));
   EXPECT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
   const absl::Duration wait = client::RetryAfter(refused.status());
   EXPECT_GE(wait, absl::Milliseconds(250)) << refused.status();
   EXPECT_LE(wait, absl::Milliseconds(650)) << refused.status();
-  EXPECT_TRUE((*running)->Receive().ok());
-  EXPECT_TRUE((*queued)->Receive().ok());
-  sleep_ms = 0;
+  overload.Drain();
   absl::SleepFor(wait);
   auto retried = (*hurried)->Step(Views(episode_[0]));
   ASSERT_TRUE(retried.ok()) << retried.status();
   EXPECT_EQ(retried->step, 0) << "the refused step was not consumed";
   EXPECT_EQ(client::RetryAfter(absl::ResourceExhaustedError("no estimate")), absl::ZeroDuration());
-  SetStreamFaultHookForTesting(nullptr);
-  for (auto* s : {&running, &queued, &hurried}) EXPECT_TRUE((**s)->Close().ok());
+  EXPECT_TRUE((*hurried)->Close().ok());
+}
+
+// With SessionConfig::back_off the session itself waits: after the refusal,
+// Step() answers RESOURCE_EXHAUSTED at once without sending, with the time
+// left as its RetryAfter (the estimate, +-25 % jitter); once it has passed
+// the step is sent and scores as step 0.
+TEST_F(SessionClientTest, WithBackOffTheSessionSendsNothingUntilTheEstimateHasPassed) {
+  server_.reset();
+  StartServer(&server_, 0, absl::Microseconds(500), /*max_batch_size=*/1);
+  auto c = Connect(Address(*server_));
+  client::SessionConfig hurried_config = Config();
+  hurried_config.step_timeout_ms = 100;
+  hurried_config.back_off = true;
+  auto hurried = c->OpenSession(hurried_config);
+  ASSERT_TRUE(hurried.ok()) << hurried.status();
+  OverloadedServer overload(*c, Config(), episode_);
+  auto refused = (*hurried)->Step(Views(episode_[0]));
+  ASSERT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
+  const absl::Duration estimate = client::RetryAfter(refused.status());
+  ASSERT_GT(estimate, absl::ZeroDuration());
+  const absl::Time t0 = absl::Now();
+  auto local = (*hurried)->Step(Views(episode_[0]));
+  EXPECT_LT(absl::Now() - t0, absl::Milliseconds(50)) << "answered without the server";
+  EXPECT_EQ(local.status().code(), absl::StatusCode::kResourceExhausted) << local.status();
+  EXPECT_NE(local.status().message().find("backing off"), std::string::npos) << local.status();
+  const absl::Duration left = client::RetryAfter(local.status());
+  EXPECT_GT(left, absl::ZeroDuration()) << local.status();
+  EXPECT_LE(left, estimate * 1.25 + absl::Milliseconds(1)) << local.status();
+  EXPECT_EQ((*hurried)->in_flight(), 0) << "nothing was sent";
+  overload.Drain();
+  absl::SleepFor(left);
+  auto retried = (*hurried)->Step(Views(episode_[0]));
+  ASSERT_TRUE(retried.ok()) << retried.status();
+  EXPECT_EQ(retried->step, 0);
+  EXPECT_TRUE((*hurried)->Close().ok());
 }
 
 TEST_F(SessionClientTest, ReopensAfterAServerRestartAndSaysTheEpisodeRestarted) {

@@ -91,6 +91,16 @@ struct SessionConfig {
   // cannot start in time comes back at once as RESOURCE_EXHAUSTED, or as
   // DEADLINE_EXCEEDED, unscored (send it again or skip). 0: the server's.
   int step_timeout_ms = 0;
+  // Back off after a step refused for load: for the k-th such refusal in a
+  // row the session sends nothing for the server's retry estimate (RetryAfter)
+  // x 2^(k-1), at most max_back_off, with +-25 % jitter; meanwhile Send() and
+  // Step() return RESOURCE_EXHAUSTED at once ("backing off ...", RetryAfter =
+  // the time left, nothing sent, the step not counted). A scored step resets
+  // k. Under heavy overload this keeps the server's time for scoring
+  // (docs/RELIABILITY.md "Overload"); off: every refused step may be resent
+  // at once.
+  bool back_off = false;
+  absl::Duration max_back_off = absl::Seconds(2);
   bool reconnect = true;    // reopen after a broken stream
 };
 
