@@ -8,11 +8,10 @@
 #include <mutex>
 #include <vector>
 
-#include "absl/strings/cord.h"
-#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
 #include "grpcpp/generic/generic_stub.h"
+#include "proto/retry_after.h"
 
 namespace reds {
 
@@ -29,30 +28,9 @@ ScoreStream::~ScoreStream() {
   }
 }
 
-namespace {
-constexpr char kRetryAfterPayload[] = "reds.v1.StreamError/retry_after_ms";
-}  // namespace
-
-absl::Status WithStreamRetryAfter(absl::Status status, absl::Duration wait) {
-  if (status.ok() || wait <= absl::ZeroDuration()) return status;
-  const int64_t ms = absl::ToInt64Milliseconds(absl::Ceil(wait, absl::Milliseconds(1)));
-  status.SetPayload(kRetryAfterPayload, absl::Cord(absl::StrCat(ms)));
-  return status;
-}
-
 absl::Status FromStreamError(const v1::StreamError& error) {
-  return WithStreamRetryAfter(
-      absl::Status(static_cast<absl::StatusCode>(error.code()), error.message()),
-      absl::Milliseconds(error.retry_after_ms()));
-}
-
-absl::Duration StreamRetryAfter(const absl::Status& status) {
-  const auto payload = status.GetPayload(kRetryAfterPayload);
-  int64_t ms = 0;
-  if (!payload.has_value() || !absl::SimpleAtoi(std::string(*payload), &ms) || ms <= 0) {
-    return absl::ZeroDuration();
-  }
-  return absl::Milliseconds(ms);
+  return WithRetryAfter(absl::Status(static_cast<absl::StatusCode>(error.code()), error.message()),
+                        absl::Milliseconds(error.retry_after_ms()));
 }
 
 absl::Status ScoreStream::FinishNow() {

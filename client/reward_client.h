@@ -51,13 +51,8 @@ void PrepareContext(grpc::ClientContext* context, const ClientOptions& options,
 absl::Status FromGrpcStatus(const grpc::Status& status);
 
 // The status of an in-stream error: its code and message, and its
-// retry_after_ms (when set) as a payload that StreamRetryAfter reads.
+// retry_after_ms (when set) as the payload of proto/retry_after.h.
 absl::Status FromStreamError(const v1::StreamError& error);
-// The retry_after_ms of the StreamError `status` came from; zero when none.
-absl::Duration StreamRetryAfter(const absl::Status& status);
-// `status` with a retry estimate of `wait` (whole milliseconds, rounded up)
-// that StreamRetryAfter reads back; unchanged for OK or a wait <= 0.
-absl::Status WithStreamRetryAfter(absl::Status status, absl::Duration wait);
 
 // grpc.health.v1 Check: OK when `service` ("" = the server) is SERVING,
 // UNAVAILABLE("NOT_SERVING") when it is not, the call's status otherwise.

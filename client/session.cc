@@ -13,6 +13,7 @@
 #include "absl/time/clock.h"
 #include "client/reward_client.h"
 #include "grpcpp/generic/generic_stub.h"
+#include "proto/retry_after.h"
 #include "reds/client.h"
 #include "reds/v1/reward.grpc.pb.h"
 
@@ -340,7 +341,7 @@ class SessionImpl : public Session {
           absl::StrCat("max_in_flight = ", config_.max_in_flight, " steps are outstanding"));
     }
     if (const absl::Duration left = back_off_until_ - absl::Now(); left > absl::ZeroDuration()) {
-      return WithStreamRetryAfter(
+      return reds::WithRetryAfter(
           absl::ResourceExhaustedError(absl::StrCat(
               "backing off after the server refused ", refusals_in_a_row_,
               " step(s) in a row for load: ", absl::ToInt64Milliseconds(left),
@@ -513,7 +514,7 @@ class SessionImpl : public Session {
   // With config_.back_off, a refusal for load that carries a retry estimate
   // starts (or doubles) the back-off.
   void BackOffAfter(const absl::Status& refused) {
-    const absl::Duration estimate = StreamRetryAfter(refused);
+    const absl::Duration estimate = reds::RetryAfter(refused);
     if (!config_.back_off || refused.code() != absl::StatusCode::kResourceExhausted ||
         estimate <= absl::ZeroDuration()) {
       return;
@@ -662,7 +663,7 @@ class ClientImpl : public Client {
 
 }  // namespace
 
-absl::Duration RetryAfter(const absl::Status& status) { return StreamRetryAfter(status); }
+absl::Duration RetryAfter(const absl::Status& status) { return reds::RetryAfter(status); }
 
 absl::StatusOr<std::unique_ptr<Client>> Client::Connect(const std::string& target,
                                                         const Options& options) {

@@ -2,34 +2,10 @@
 
 #include <algorithm>
 #include <set>
-#include <string>
 
-#include "absl/strings/cord.h"
-#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 
 namespace reds {
-namespace {
-
-// Attaches a retry estimate of `ns` (rounded up to whole milliseconds, at
-// least 1) to a refusal.
-absl::Status WithRetryAfter(absl::Status status, int64_t ns) {
-  if (ns <= 0) return status;
-  const int64_t ms = std::max<int64_t>(1, (ns + 999'999) / 1'000'000);
-  status.SetPayload(kRetryAfterPayload, absl::Cord(absl::StrCat(ms)));
-  return status;
-}
-
-}  // namespace
-
-absl::Duration RetryAfter(const absl::Status& status) {
-  const auto payload = status.GetPayload(kRetryAfterPayload);
-  int64_t ms = 0;
-  if (!payload.has_value() || !absl::SimpleAtoi(std::string(*payload), &ms) || ms <= 0) {
-    return absl::ZeroDuration();
-  }
-  return absl::Milliseconds(ms);
-}
 
 StepBatcher::StepBatcher(BatcherOptions options, Runner runner, Expired expired)
     : options_(options), runner_(std::move(runner)), expired_(std::move(expired)) {
@@ -49,10 +25,11 @@ absl::Status StepBatcher::Submit(std::unique_ptr<BatchItem>& item, const char** 
   const int64_t now_ns = absl::GetCurrentTimeNanos();
   if (static_cast<int>(queue_.size()) >= options_.max_queued) {
     *refused = "queue_full";
-    // A place frees when the running batch (or the next one) ends.
+    // Places free when the worker takes the next batch: about one batch
+    // time from now (none before a batch was measured).
     return WithRetryAfter(absl::ResourceExhaustedError(absl::StrCat(
                               "scoring queue full (", options_.max_queued, " steps waiting)")),
-                          std::max(RunningLeftLocked(now_ns), batch_ns_));
+                          absl::Nanoseconds(batch_ns_));
   }
   if (absl::Status admitted = AdmitLocked(item->deadline_ns, now_ns); !admitted.ok()) {
     *refused = "overload";
@@ -102,7 +79,7 @@ absl::Status StepBatcher::AdmitLocked(int64_t deadline_ns, int64_t now_ns) const
           "server overloaded: ", ahead, " steps are queued ahead (about ",
           (predicted_start_ns - now_ns) / 1000000, " ms of model time) and this step's budget is ",
           budget_ns / 1000000, " ms; it was not queued (retry later or lower the load)")),
-      predicted_start_ns - now_ns - budget_ns);
+      absl::Nanoseconds(predicted_start_ns - now_ns - budget_ns));
 }
 
 int64_t StepBatcher::RunningLeftLocked(int64_t now_ns) const {

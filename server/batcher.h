@@ -15,7 +15,8 @@
 // admitted items wait at most their budget, and the excess is refused early.
 //
 // A refusal on arrival carries an estimate of when the same item would be
-// admitted (RetryAfter below): the time until the queue ahead has drained
+// admitted (RetryAfter, proto/retry_after.h; none before a batch was
+// measured): the time until the queue ahead has drained
 // to what its budget allows. The stream handler passes it on to the client
 // (StreamError.retry_after_ms), so a loop can wait instead of resending into
 // the overload.
@@ -35,16 +36,9 @@
 #include "absl/status/status.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
+#include "proto/retry_after.h"
 
 namespace reds {
-
-// The payload of a refusal's status that holds its retry estimate
-// (milliseconds, decimal text).
-inline constexpr char kRetryAfterPayload[] = "reds/retry_after_ms";
-
-// The retry estimate a refusal of Submit or Admit carries; zero when the
-// status has none (other errors, or no batch measured yet).
-absl::Duration RetryAfter(const absl::Status& status);
 
 // One queued unit of work; the server derives its step item from it.
 class BatchItem {

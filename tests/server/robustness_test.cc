@@ -542,8 +542,8 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   EXPECT_NE(refused.status().message().find("overloaded"), std::string::npos) << refused.status();
   EXPECT_LT(answered_in, absl::Milliseconds(200)) << "refused only after waiting";
   // With its retry estimate: about 540 ms ahead less the 100 ms budget.
-  EXPECT_GE(StreamRetryAfter(refused.status()), absl::Milliseconds(200)) << refused.status();
-  EXPECT_LE(StreamRetryAfter(refused.status()), absl::Milliseconds(600)) << refused.status();
+  EXPECT_GE(RetryAfter(refused.status()), absl::Milliseconds(200)) << refused.status();
+  EXPECT_LE(RetryAfter(refused.status()), absl::Milliseconds(600)) << refused.status();
   first.join();
   second.join();
 
@@ -554,7 +554,7 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   auto expired = (*patient)->Step(ToProto(frames[0], kCameras, true));
   EXPECT_EQ(expired.status().code(), absl::StatusCode::kDeadlineExceeded) << expired.status();
   EXPECT_NE(expired.status().message().find("not scored"), std::string::npos) << expired.status();
-  EXPECT_EQ(StreamRetryAfter(expired.status()), absl::ZeroDuration()) << "no estimate once queued";
+  EXPECT_EQ(RetryAfter(expired.status()), absl::ZeroDuration()) << "no estimate once queued";
   first.join();
   second.join();
 

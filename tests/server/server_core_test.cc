@@ -214,41 +214,65 @@ TEST(BatcherTest, ItemWhoseDeadlinePassesInTheQueueExpiresWithoutRunning) {
   EXPECT_EQ(ran, std::vector<const void*>({&sessions[0], &sessions[2], &sessions[3]}));
 }
 
+// A batcher (one item per batch) whose first batch takes about 20 ms, so its
+// cost per batch is measured, and whose later batches block until the
+// helper is destroyed; on construction one item runs (blocked) and none
+// waits. NewItem() makes items of one group, each of its own session.
+class MeasuredBlockedBatcher {
+ public:
+  explicit MeasuredBlockedBatcher(BatcherOptions options)
+      : batcher_(
+            options,
+            [this](auto&) {
+              if (batches_.fetch_add(1) == 0) {
+                absl::SleepFor(absl::Milliseconds(20));
+              } else {
+                release_.WaitForNotification();
+              }
+            },
+            [](std::unique_ptr<BatchItem>, int64_t) {}) {
+    auto measure = NewItem();
+    const absl::Status measured = batcher_.Submit(measure);
+    EXPECT_TRUE(measured.ok()) << measured;
+    if (!measured.ok()) return;
+    while (batcher_.batch_ns() == 0) absl::SleepFor(absl::Microseconds(200));
+    auto blocker = NewItem();
+    const absl::Status blocked = batcher_.Submit(blocker);
+    EXPECT_TRUE(blocked.ok()) << blocked;
+    if (!blocked.ok()) return;
+    while (batcher_.queued() > 0) absl::SleepFor(absl::Microseconds(100));
+  }
+  ~MeasuredBlockedBatcher() {
+    release_.Notify();
+    batcher_.Stop();
+  }
+  StepBatcher& batcher() { return batcher_; }
+  std::unique_ptr<BatchItem> NewItem() { return Item(&group_, &sessions_[next_++ % 16]); }
+
+ private:
+  absl::Notification release_;
+  std::atomic<int> batches_{0};
+  int group_ = 0;
+  int sessions_[16] = {};
+  int next_ = 0;
+  StepBatcher batcher_;  // last: its worker uses the members above
+};
+
 // Overload, part 2: with the model's cost per item measured, an item whose
 // budget is shorter than the work queued ahead is refused at once
 // (RESOURCE_EXHAUSTED, reason "overload"), one with a long budget is taken.
 TEST(BatcherTest, ItemThatCannotStartInTimeIsRefusedOnArrival) {
-  absl::Notification release;
   BatcherOptions options;
   options.max_batch_size = 1;
-  std::atomic<int> batches{0};
-  StepBatcher batcher(
-      options,
-      [&](auto&) {
-        // The first batch measures the cost (about 20 ms a batch); later
-        // ones block until released so the queue stays put.
-        if (batches.fetch_add(1) == 0) {
-          absl::SleepFor(absl::Milliseconds(20));
-        } else {
-          release.WaitForNotification();
-        }
-      },
-      [](std::unique_ptr<BatchItem>, int64_t) {});
-  int group = 0;
-  int sessions[8];
-  auto measure = Item(&group, &sessions[0]);
-  ASSERT_TRUE(batcher.Submit(measure).ok());
-  while (batcher.batch_ns() == 0) absl::SleepFor(absl::Microseconds(200));
+  MeasuredBlockedBatcher blocked(options);
+  StepBatcher& batcher = blocked.batcher();
   EXPECT_GE(batcher.batch_ns(), 15'000'000);
-  auto blocker = Item(&group, &sessions[1]);
-  ASSERT_TRUE(batcher.Submit(blocker).ok());
-  while (batcher.queued() > 0) absl::SleepFor(absl::Microseconds(100));
-  for (int i = 2; i < 6; ++i) {  // 4 queued: about 80 ms of work ahead
-    auto item = Item(&group, &sessions[i]);
+  for (int i = 0; i < 4; ++i) {  // 4 queued: about 80 ms of work ahead
+    auto item = blocked.NewItem();
     ASSERT_TRUE(batcher.Submit(item).ok());
   }
   const int64_t now = absl::GetCurrentTimeNanos();
-  auto hurried = Item(&group, &sessions[6]);
+  auto hurried = blocked.NewItem();
   hurried->deadline_ns = now + 30'000'000;  // 30 ms < 80 ms ahead
   const char* reason = nullptr;
   absl::Status refused = batcher.Submit(hurried, &reason);
@@ -263,39 +287,22 @@ TEST(BatcherTest, ItemThatCannotStartInTimeIsRefusedOnArrival) {
   const absl::Duration retry = RetryAfter(refused);
   EXPECT_GE(retry, 4 * batch - absl::Milliseconds(30)) << refused;
   EXPECT_LE(retry, 5 * batch - absl::Milliseconds(30) + absl::Milliseconds(1)) << refused;
-  auto patient = Item(&group, &sessions[7]);
+  auto patient = blocked.NewItem();
   patient->deadline_ns = now + 60'000'000'000;
   EXPECT_TRUE(batcher.Submit(patient).ok());
-  release.Notify();
-  batcher.Stop();
 }
 
-// A full queue, once a batch was measured, says when a place frees: at the
-// end of the running batch, or one batch time ahead.
+// A full queue, once a batch was measured, says when places free: when the
+// worker takes the next batch, about one batch time ahead.
 TEST(BatcherTest, AFullQueueRefusalCarriesARetryEstimate) {
-  absl::Notification release;
   BatcherOptions options;
   options.max_batch_size = 1;
   options.max_queued = 1;
-  std::atomic<int> batches{0};
-  StepBatcher batcher(options, [&](auto&) {
-    if (batches.fetch_add(1) == 0) {
-      absl::SleepFor(absl::Milliseconds(20));
-    } else {
-      release.WaitForNotification();
-    }
-  });
-  int group = 0;
-  int sessions[4];
-  auto measure = Item(&group, &sessions[0]);
-  ASSERT_TRUE(batcher.Submit(measure).ok());
-  while (batcher.batch_ns() == 0) absl::SleepFor(absl::Microseconds(200));
-  auto blocker = Item(&group, &sessions[1]);
-  ASSERT_TRUE(batcher.Submit(blocker).ok());
-  while (batcher.queued() > 0) absl::SleepFor(absl::Microseconds(100));
-  auto waiting = Item(&group, &sessions[2]);
+  MeasuredBlockedBatcher blocked(options);
+  StepBatcher& batcher = blocked.batcher();
+  auto waiting = blocked.NewItem();
   ASSERT_TRUE(batcher.Submit(waiting).ok());
-  auto extra = Item(&group, &sessions[3]);
+  auto extra = blocked.NewItem();
   const char* reason = nullptr;
   absl::Status full = batcher.Submit(extra, &reason);
   ASSERT_EQ(full.code(), absl::StatusCode::kResourceExhausted) << full;
@@ -304,8 +311,6 @@ TEST(BatcherTest, AFullQueueRefusalCarriesARetryEstimate) {
   const absl::Duration batch = absl::Nanoseconds(batcher.batch_ns());
   EXPECT_GE(RetryAfter(full), batch) << full;
   EXPECT_LE(RetryAfter(full), batch + absl::Milliseconds(1)) << full;
-  release.Notify();
-  batcher.Stop();
 }
 
 // ---------------------------- session manager -----------------------------

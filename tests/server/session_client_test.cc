@@ -103,9 +103,25 @@ class SessionClientTest : public ::testing::Test {
     return out;
   }
 
+  // Restarts the server with one step per model call (so a queue forms) and
+  // opens a session whose steps get a budget of 100 ms, on hurried_client_.
+  std::unique_ptr<client::Session> OpenHurriedSession(bool back_off) {
+    server_.reset();
+    StartServer(&server_, 0, absl::Microseconds(500), /*max_batch_size=*/1);
+    if (server_ == nullptr) return nullptr;
+    hurried_client_ = Connect(Address(*server_));
+    client::SessionConfig config = Config();
+    config.step_timeout_ms = 100;
+    config.back_off = back_off;
+    auto session = hurried_client_->OpenSession(config);
+    EXPECT_TRUE(session.ok()) << session.status();
+    return session.ok() ? std::move(*session) : nullptr;
+  }
+
   std::string root_, models_;
   std::vector<StepFrames> episode_;
   std::unique_ptr<RewardServer> server_, second_;
+  std::unique_ptr<client::Client> hurried_client_;
 };
 
 TEST_F(SessionClientTest, SessionScoresEveryStepAndReportsTheModel) {
@@ -311,26 +327,21 @@ class OverloadedServer {
 // refused on arrival (RESOURCE_EXHAUSTED) carries client::RetryAfter, the
 // session stays open, and the step sent again after the wait scores.
 TEST_F(SessionClientTest, AStepRefusedForLoadCarriesTheServersRetryEstimate) {
-  server_.reset();
-  StartServer(&server_, 0, absl::Microseconds(500), /*max_batch_size=*/1);
-  auto c = Connect(Address(*server_));
-  client::SessionConfig hurried_config = Config();
-  hurried_config.step_timeout_ms = 100;
-  auto hurried = c->OpenSession(hurried_config);
-  ASSERT_TRUE(hurried.ok()) << hurried.status();
-  OverloadedServer overload(*c, Config(), episode_);
-  auto refused = (*hurried)->Step(Views(episode_[0]));
+  std::unique_ptr<client::Session> hurried = OpenHurriedSession(/*back_off=*/false);
+  ASSERT_NE(hurried, nullptr);
+  OverloadedServer overload(*hurried_client_, Config(), episode_);
+  auto refused = hurried->Step(Views(episode_[0]));
   EXPECT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
   const absl::Duration wait = client::RetryAfter(refused.status());
   EXPECT_GE(wait, absl::Milliseconds(250)) << refused.status();
   EXPECT_LE(wait, absl::Milliseconds(650)) << refused.status();
   overload.Drain();
   absl::SleepFor(wait);
-  auto retried = (*hurried)->Step(Views(episode_[0]));
+  auto retried = hurried->Step(Views(episode_[0]));
   ASSERT_TRUE(retried.ok()) << retried.status();
   EXPECT_EQ(retried->step, 0) << "the refused step was not consumed";
   EXPECT_EQ(client::RetryAfter(absl::ResourceExhaustedError("no estimate")), absl::ZeroDuration());
-  EXPECT_TRUE((*hurried)->Close().ok());
+  EXPECT_TRUE(hurried->Close().ok());
 }
 
 // With SessionConfig::back_off the session itself waits: after the refusal,
@@ -338,34 +349,28 @@ TEST_F(SessionClientTest, AStepRefusedForLoadCarriesTheServersRetryEstimate) {
 // left as its RetryAfter (the estimate, +-25 % jitter); once it has passed
 // the step is sent and scores as step 0.
 TEST_F(SessionClientTest, WithBackOffTheSessionSendsNothingUntilTheEstimateHasPassed) {
-  server_.reset();
-  StartServer(&server_, 0, absl::Microseconds(500), /*max_batch_size=*/1);
-  auto c = Connect(Address(*server_));
-  client::SessionConfig hurried_config = Config();
-  hurried_config.step_timeout_ms = 100;
-  hurried_config.back_off = true;
-  auto hurried = c->OpenSession(hurried_config);
-  ASSERT_TRUE(hurried.ok()) << hurried.status();
-  OverloadedServer overload(*c, Config(), episode_);
-  auto refused = (*hurried)->Step(Views(episode_[0]));
+  std::unique_ptr<client::Session> hurried = OpenHurriedSession(/*back_off=*/true);
+  ASSERT_NE(hurried, nullptr);
+  OverloadedServer overload(*hurried_client_, Config(), episode_);
+  auto refused = hurried->Step(Views(episode_[0]));
   ASSERT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
   const absl::Duration estimate = client::RetryAfter(refused.status());
   ASSERT_GT(estimate, absl::ZeroDuration());
   const absl::Time t0 = absl::Now();
-  auto local = (*hurried)->Step(Views(episode_[0]));
+  auto local = hurried->Step(Views(episode_[0]));
   EXPECT_LT(absl::Now() - t0, absl::Milliseconds(50)) << "answered without the server";
   EXPECT_EQ(local.status().code(), absl::StatusCode::kResourceExhausted) << local.status();
   EXPECT_NE(local.status().message().find("backing off"), std::string::npos) << local.status();
   const absl::Duration left = client::RetryAfter(local.status());
   EXPECT_GT(left, absl::ZeroDuration()) << local.status();
   EXPECT_LE(left, estimate * 1.25 + absl::Milliseconds(1)) << local.status();
-  EXPECT_EQ((*hurried)->in_flight(), 0) << "nothing was sent";
+  EXPECT_EQ(hurried->in_flight(), 0) << "nothing was sent";
   overload.Drain();
   absl::SleepFor(left);
-  auto retried = (*hurried)->Step(Views(episode_[0]));
+  auto retried = hurried->Step(Views(episode_[0]));
   ASSERT_TRUE(retried.ok()) << retried.status();
   EXPECT_EQ(retried->step, 0);
-  EXPECT_TRUE((*hurried)->Close().ok());
+  EXPECT_TRUE(hurried->Close().ok());
 }
 
 TEST_F(SessionClientTest, ReopensAfterAServerRestartAndSaysTheEpisodeRestarted) {
