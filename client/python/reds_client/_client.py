@@ -214,7 +214,8 @@ class Client:
                 instructions: Optional[Sequence[str]] = None, monotonic: bool = False,
                 deadline: Optional[float] = None, *, reward_kind: str = "normalized",
                 routing_key: Optional[str] = None, resize=False, reopen: bool = True,
-                reopen_attempts: int = 5) -> Session:
+                reopen_attempts: int = 5, back_off: bool = False,
+                max_back_off: float = 2.0) -> Session:
         """Opens a Score session (one episode stream) and returns it once the
         server answered SessionStarted.
 
@@ -237,6 +238,9 @@ class Client:
           reopen: reopen the stream on UNAVAILABLE (see Session.step).
           reopen_attempts: opening tries per reopen while the server answers
             UNAVAILABLE.
+          back_off: after a step refused for load, wait the server's retry
+            estimate (doubling with each refusal in a row, at most
+            max_back_off seconds) before sending again (see Session.step).
         Raises:
           RedsError with the server's code: NOT_FOUND (unknown model, version
           or task), INVALID_ARGUMENT (unknown label, bad cameras),
@@ -250,7 +254,8 @@ class Client:
                                  options=self._score_options(monotonic, reward_kind),
                                  routing_key=routing_key or "")
         return Session(self, start, self.deadline if deadline is None else deadline,
-                       resize=resize, reopen=reopen, reopen_attempts=reopen_attempts)
+                       resize=resize, reopen=reopen, reopen_attempts=reopen_attempts,
+                       back_off=back_off, max_back_off=max_back_off)
 
     def score_episodes(self, model: str, episodes: Sequence[Sequence], label: Optional[str] = None,
                        version: Optional[int] = None, cameras: Optional[Sequence[str]] = None,

@@ -14,6 +14,7 @@ parallel threads.
 
 import logging
 import queue
+import random
 import threading
 import time
 from typing import Optional
@@ -124,7 +125,10 @@ class Session:
     step_index the next step() sends.
     """
 
-    def __init__(self, client, start, deadline: float, resize, reopen: bool, reopen_attempts: int):
+    def __init__(self, client, start, deadline: float, resize, reopen: bool, reopen_attempts: int,
+                 back_off: bool = False, max_back_off: float = 2.0):
+        if back_off and not max_back_off > 0:
+            raise RedsError(grpc.StatusCode.INVALID_ARGUMENT, "max_back_off must be > 0 with back_off")
         self._client = client
         self._start = start                  # reds.v1.SessionStart, reused to reopen
         self._deadline = float(deadline)     # seconds per exchange
@@ -137,6 +141,12 @@ class Session:
         self._restart_pending = False  # the next result gets episode_restarted=True
         self._closed = False
         self.reopen_count = 0          # how often the session reopened itself
+        # Back-off after refusals for load (back_off=True).
+        self._back_off = back_off
+        self._max_back_off = float(max_back_off)
+        self._refusals_in_a_row = 0
+        self._back_off_until = 0.0     # time.monotonic() before which nothing is sent
+        self._jitter = random.Random()
         self._open()
 
     # ------------------------------------------------------------ properties
@@ -188,6 +198,13 @@ class Session:
           INVALID_ARGUMENT (or RESOURCE_EXHAUSTED) for frames the client or
           the server refuses: the step is not consumed, the session stays
           usable (send it again); error.step_index names the step.
+          A refusal for load (RESOURCE_EXHAUSTED) carries the server's
+          estimate of when to try again (error.retry_after, seconds). With
+          back_off=True the session then waits before sending again: the
+          k-th refusal in a row waits retry_after * 2**(k-1) (at most
+          max_back_off, +-25 % jitter), and a step() meanwhile raises
+          RESOURCE_EXHAUSTED ("backing off", retry_after = the time left)
+          without sending anything.
           UNAVAILABLE if the stream died and reopening failed (the next step
           tries again); other codes when the server ended the session (e.g.
           FAILED_PRECONDITION after idle expiry): the session is then over.
@@ -198,6 +215,12 @@ class Session:
         and step_index 0.
         """
         self._check_open()
+        left = self._back_off_until - time.monotonic()
+        if left > 0:
+            raise RedsError(grpc.StatusCode.RESOURCE_EXHAUSTED,
+                            f"backing off after the server refused {self._refusals_in_a_row} "
+                            f"step(s) in a row for load: {left * 1000:.0f} ms left; nothing sent",
+                            step_index=self._next_step, retry_after=left)
         if self._stream.finished and self._can_reopen(self._stream.error):
             self._reopen()
         request = self._step_request(frames)
@@ -306,9 +329,11 @@ class Session:
         kind = reply.WhichOneof("kind")
         if kind == "error":
             retry_ms = int(reply.error.retry_after_ms)
-            raise RedsError(status_code(reply.error.code), reply.error.message,
-                            step_index=int(reply.error.step_index),
-                            retry_after=retry_ms / 1000.0 if retry_ms > 0 else None)
+            error = RedsError(status_code(reply.error.code), reply.error.message,
+                              step_index=int(reply.error.step_index),
+                              retry_after=retry_ms / 1000.0 if retry_ms > 0 else None)
+            self._back_off_after(error)
+            raise error
         if kind != "step":
             self._stream.cancel()
             raise RedsError(grpc.StatusCode.INTERNAL, f"expected a step result, got {kind}",
@@ -319,9 +344,22 @@ class Session:
                             f"the server answered step {reply.step.step_index}, expected "
                             f"{self._next_step}", step_index=self._next_step)
         self._next_step += 1
+        self._refusals_in_a_row = 0
         result = StepResult.from_proto(reply.step, episode_restarted=self._restart_pending)
         self._restart_pending = False
         return result
+
+    def _back_off_after(self, refused: RedsError) -> None:
+        """With back_off, a refusal for load that carries a retry estimate
+        starts (or doubles) the wait before the next step is sent."""
+        if (not self._back_off or refused.code != grpc.StatusCode.RESOURCE_EXHAUSTED or
+                not refused.retry_after):
+            return
+        self._refusals_in_a_row += 1
+        k = min(self._refusals_in_a_row, 16)
+        wait = min(refused.retry_after * 2 ** (k - 1), self._max_back_off)
+        wait *= self._jitter.uniform(0.75, 1.25)
+        self._back_off_until = time.monotonic() + wait
 
     def _open(self) -> None:
         """Opens a stream and sends SessionStart; raises the stream's status

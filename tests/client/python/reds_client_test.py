@@ -427,13 +427,13 @@ class _FakeRewardService(reward_pb2_grpc.RewardServiceServicer):
     load (in-stream RESOURCE_EXHAUSTED with a retry estimate of 250 ms);
     otherwise each step is answered."""
 
-    def __init__(self, mode: str, drops: int = 0, refuse: int = 0):
-        self.mode, self.drops, self.refuse = mode, drops, refuse
+    def __init__(self, mode: str, drops: int = 0, refuse: int = 0, overloads: int = 1):
+        self.mode, self.drops, self.refuse, self.overloads = mode, drops, refuse, overloads
         self.starts = []  # every SessionStart received
+        self.steps_received = 0
         self._lock = threading.Lock()
 
     def Score(self, request_iterator, context):
-        refused_once = False
         for request in request_iterator:
             kind = request.WhichOneof("kind")
             if kind == "start":
@@ -448,6 +448,8 @@ class _FakeRewardService(reward_pb2_grpc.RewardServiceServicer):
                     model_name="fake", model_version=n, cameras=["front"],
                     instructions=["reach", "push"], frame_size=8, window=4, session_id=f"f{n}"))
             elif kind == "step":
+                with self._lock:
+                    self.steps_received += 1
                 if self.mode == "hang":
                     while context.is_active():
                         time.sleep(0.01)
@@ -457,8 +459,10 @@ class _FakeRewardService(reward_pb2_grpc.RewardServiceServicer):
                     self.drops -= int(drop)
                 if drop:
                     context.abort(grpc.StatusCode.UNAVAILABLE, "server going away")
-                if self.mode == "overload" and not refused_once:
-                    refused_once = True
+                with self._lock:
+                    overload = self.mode == "overload" and self.overloads > 0
+                    self.overloads -= int(overload)
+                if overload:
                     yield reward_pb2.ScoreResponse(error=reward_pb2.StreamError(
                         code=grpc.StatusCode.RESOURCE_EXHAUSTED.value[0],
                         message="server overloaded", step_index=request.step.step_index,
@@ -509,6 +513,53 @@ class FakeServerTest(unittest.TestCase):
         self.assertEqual(ctx.exception.step_index, 0)
         again = session.step(frame)
         self.assertEqual(again.step_index, 0)
+
+    def test_with_back_off_nothing_is_sent_until_the_doubling_estimate_has_passed(self):
+        service = _FakeRewardService("overload", overloads=2)  # refuses twice, 0.25 s each
+        session = self.serve(service).session("fake", back_off=True, max_back_off=2.0)
+        frame = np.zeros((8, 8, 3), np.uint8)
+
+        def step_when_allowed():
+            """Polls step() through the local refusals; returns what the
+            server answered (a result or its RedsError) and the time waited."""
+            began = time.monotonic()
+            while True:
+                try:
+                    return session.step(frame), time.monotonic() - began
+                except reds_client.RedsError as e:
+                    if "backing off" not in e.message:
+                        return e, time.monotonic() - began
+                    self.assertEqual(e.code, grpc.StatusCode.RESOURCE_EXHAUSTED)
+                    self.assertEqual(e.step_index, 0)
+                    self.assertGreater(e.retry_after, 0)
+                    time.sleep(0.01)
+
+        first, _ = step_when_allowed()
+        self.assertIsInstance(first, reds_client.RedsError)
+        self.assertEqual(first.code, grpc.StatusCode.RESOURCE_EXHAUSTED)
+        self.assertEqual(service.steps_received, 1)
+        # Right after the refusal the session refuses locally, sending nothing.
+        with self.assertRaises(reds_client.RedsError) as ctx:
+            session.step(frame)
+        self.assertIn("backing off", ctx.exception.message)
+        self.assertEqual(service.steps_received, 1)
+        second, waited_first = step_when_allowed()  # sent after 0.25 s (+-25 %), refused again
+        self.assertIsInstance(second, reds_client.RedsError)
+        self.assertEqual(service.steps_received, 2)
+        self.assertGreaterEqual(waited_first, 0.25 * 0.75)
+        scored, waited_second = step_when_allowed()  # the second refusal in a row: 0.5 s
+        self.assertEqual(scored.step_index, 0)
+        self.assertEqual(service.steps_received, 3)
+        self.assertGreaterEqual(waited_second, 0.5 * 0.75)
+        # A scored step ends the run of refusals: the next step is sent at once.
+        self.assertEqual(session.step(frame).step_index, 1)
+        self.assertEqual(service.steps_received, 4)
+
+    def test_back_off_needs_a_positive_cap(self):
+        client = self.serve(_FakeRewardService("overload"))
+        with self.assertRaises(reds_client.RedsError) as ctx:
+            client.session("fake", back_off=True, max_back_off=0)
+        self.assertEqual(ctx.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
 
     def test_an_unavailable_stream_reopens_with_the_same_session_start(self):
         service = _FakeRewardService("drop", drops=1)
