@@ -12,6 +12,9 @@
 # Flags (defaults in brackets):
 #   --tasks LIST        comma-separated suite tasks [drawer_open,push,peg_insert,door_open]
 #   --replicates N      replicates per task, each with its own seeds [1]
+#   --first_replicate R the first replicate's number (seed block R; rows say R) [0]: a
+#                       campaign can run replicates in separate calls and merge their
+#                       rows.jsonl files for --tables_only
 #   --split S           evaluate on "validation" or "test" seeds [test]
 #   --expert N --suboptimal N   training episodes [30, 10]
 #   --eval N            evaluation episodes per policy [8]
@@ -60,6 +63,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 TASKS=drawer_open,push,peg_insert,door_open
 REPLICATES=1
+FIRST_REPLICATE=0
 SPLIT=test
 N_EXPERT=30
 N_SUBOPT=10
@@ -84,6 +88,7 @@ while [ $# -gt 0 ]; do
   case "$1" in
     --tasks) TASKS=$2; shift 2 ;;
     --replicates) REPLICATES=$2; shift 2 ;;
+    --first_replicate) FIRST_REPLICATE=$2; shift 2 ;;
     --split) SPLIT=$2; shift 2 ;;
     --expert) N_EXPERT=$2; shift 2 ;;
     --suboptimal) N_SUBOPT=$2; shift 2 ;;
@@ -115,6 +120,8 @@ if [ "$REDUCED" = 1 ]; then
 fi
 JOINT_STEPS=${JOINT_STEPS:-$STEPS}
 [[ "$ROUNDS" =~ ^[1-9][0-9]*$ ]] || { echo "experiment: --rounds must be a positive integer" >&2; exit 2; }
+[[ "$REPLICATES" =~ ^[1-9][0-9]*$ ]] || { echo "experiment: --replicates must be a positive integer" >&2; exit 2; }
+[[ "$FIRST_REPLICATE" =~ ^(0|[1-9][0-9]?)$ ]] || { echo "experiment: --first_replicate must be 0-99" >&2; exit 2; }
 if [ "$ROUNDS" -gt 1 ] && { [ "$LOOP" = 0 ] || [[ ",$RELABEL_KEEP," != *",all,"* ]]; }; then
   echo "experiment: --rounds > 1 needs --loop and \"all\" in --relabel_keep (the REDS M1)" >&2; exit 2
 fi
@@ -241,7 +248,7 @@ record() {  # record TASK REPLICATE VARIANT EVAL.json MONO.json [SECONDS]
 }
 
 for task in "${TASK_LIST[@]}"; do
-  for ((r = 0; r < REPLICATES; ++r)); do
+  for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do
     check_disjoint "$r"
     dir=$OUT/$task/r$r
     rm -rf "$dir"; mkdir -p "$dir"
@@ -369,7 +376,7 @@ train_on_tasks() {
   echo $(( $(date +%s) - t0 ))
 }
 if [ "$JOINT" = 1 ]; then
-  for ((r = 0; r < REPLICATES; ++r)); do
+  for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do
     echo "== one model for ${#TASK_LIST[@]} tasks r$r ($JOINT_STEPS steps)" | tee -a "$LOG"
     secs=$(train_on_tasks "$r" "$OUT/joint/r$r" "${TASK_LIST[@]}")
     for task in "${TASK_LIST[@]}"; do
@@ -383,7 +390,7 @@ fi
 for held in "${HELD_OUT_LIST[@]}"; do
   others=()
   for task in "${TASK_LIST[@]}"; do [ "$task" = "$held" ] || others+=("$task"); done
-  for ((r = 0; r < REPLICATES; ++r)); do
+  for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do
     echo "== unseen $held r$r: trained on ${others[*]} ($JOINT_STEPS steps)" | tee -a "$LOG"
     secs=$(train_on_tasks "$r" "$OUT/without_$held/r$r" "${others[@]}")
     evaluate "$held" "$r" "unseen: trained without $held" "$OUT/without_$held/r$r/m" \
@@ -396,7 +403,7 @@ done
 if [ "${#TASK_LIST[@]}" -gt 1 ]; then
   for ((i = 0; i < ${#TASK_LIST[@]}; ++i)); do
     task=${TASK_LIST[$i]}; other=${TASK_LIST[$(( (i + 1) % ${#TASK_LIST[@]} ))]}
-    for ((r = 0; r < REPLICATES; ++r)); do
+    for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do
       ood_record "$task" "$r" "unseen task $other" "$OUT/$task/r$r/m0" "$OUT/$task/r$r/eval" \
         "$OUT/$other/r$r/eval"
     done
@@ -414,7 +421,7 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
 {
   echo "# Experiment ($SPLIT seeds)"
   echo
-  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}${M1_FLAGS:+ --m1_flags \"$M1_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP --relabel_keep $RELABEL_KEEP$( [ "$ROUNDS" -gt 1 ] && echo " --rounds $ROUNDS")")${ONSETS:+ --onsets $ONSETS}$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
+  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES$( [ "$FIRST_REPLICATE" != 0 ] && echo " --first_replicate $FIRST_REPLICATE") --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}${M1_FLAGS:+ --m1_flags \"$M1_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP --relabel_keep $RELABEL_KEEP$( [ "$ROUNDS" -gt 1 ] && echo " --rounds $ROUNDS")")${ONSETS:+ --onsets $ONSETS}$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
   if [ "$TABLES_ONLY" = 0 ]; then
     echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
   else

@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "glog/logging.h"
+#include "google/protobuf/stubs/logging.h"
 #include "model/artefact.h"
 #include "model/options.h"
 #include "server/model_servable.h"
@@ -28,6 +29,9 @@ namespace {
 reds::VersionRegistry& Registry() {
   static reds::VersionRegistry* registry = [] {
     FLAGS_minloglevel = 2;
+    // Protobuf logs every string field with invalid UTF-8 at ERROR; most
+    // fuzzed inputs have one, and writing the line cost most of the run.
+    google::protobuf::SetLogHandler(nullptr);
     const std::string root =
         std::filesystem::temp_directory_path() / ("reds_fuzz_score_" + std::to_string(::getpid()));
     std::filesystem::remove_all(root);

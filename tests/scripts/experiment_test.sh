@@ -75,12 +75,14 @@ done
 header=$(head -n 1 "$OUT/run/push/r0/methods_expert.csv")
 [ "$header" = "step,true_subtask,reds,discriminator" ] || fail "methods CSV header: $header"
 [ "$(wc -l < "$OUT/run/push/r0/methods_expert.csv")" -gt 2 ] || fail "methods CSV has no steps"
-# One model for two tasks, and a task scored by a model that never saw it.
+# One model for two tasks, and a task scored by a model that never saw it; run
+# as replicate 1 (its own seed block) to check that a campaign can split
+# replicates over calls and merge their rows.
 if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --joint --out "$OUT/one" >"$OUT/one.log" 2>&1; then
   fail "--joint with one task was accepted"
 fi
 BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push,drawer_open --joint --held_out drawer_open \
-  --out "$OUT/joint" >"$OUT/joint.log" 2>&1 \
+  --first_replicate 1 --out "$OUT/joint" >"$OUT/joint.log" 2>&1 \
   || { tail -n 40 "$OUT/joint.log"; tail -n 40 "$OUT/joint/log.txt" 2>/dev/null; fail "the joint run failed"; }
 joint=$OUT/joint/results.md
 for task in push drawer_open; do
@@ -88,8 +90,20 @@ for task in push drawer_open; do
 done
 grep -q "^| drawer_open | unseen: trained without drawer_open | [0-9.]* |" "$joint" || fail "no unseen-task row"
 # The held-out model was trained on push alone.
-jq -e '[.tasks[].name] == ["push"]' "$OUT/joint/without_drawer_open/r0/m/manifest.json" >/dev/null \
+jq -e '[.tasks[].name] == ["push"]' "$OUT/joint/without_drawer_open/r1/m/manifest.json" >/dev/null \
   || fail "the held-out model knows other tasks than push"
-jq -e '[.tasks[].name] | sort == ["drawer_open", "push"]' "$OUT/joint/joint/r0/m/manifest.json" >/dev/null \
+jq -e '[.tasks[].name] | sort == ["drawer_open", "push"]' "$OUT/joint/joint/r1/m/manifest.json" >/dev/null \
   || fail "the joint model does not know both tasks"
+[ ! -d "$OUT/joint/push/r0" ] || fail "--first_replicate 1 also ran replicate 0"
+cmp -s "$OUT/run/push/r0/train/ep_000000/episode.json" "$OUT/joint/push/r1/train/ep_000000/episode.json" \
+  && fail "replicate 1 trained on replicate 0's episodes"
+jq -e -s 'map(.replicate) | unique == [1]' "$OUT/joint/rows.jsonl" >/dev/null \
+  || fail "the rows of --first_replicate 1 are not replicate 1"
+# Merged rows of the two calls: push's M0 has two replicates, so a spread.
+mkdir -p "$OUT/merged"
+cat "$OUT/run/rows.jsonl" "$OUT/joint/rows.jsonl" > "$OUT/merged/rows.jsonl"
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tables_only --out "$OUT/merged" >"$OUT/merged.log" 2>&1 \
+  || fail "--tables_only on merged rows failed: $(cat "$OUT/merged.log")"
+grep -q "^| push | M0 | [0-9.]* ±[0-9.]* |" "$OUT/merged/results.md" \
+  || fail "no spread over the merged replicates: $(cat "$OUT/merged/results.md")"
 echo "PASS"
