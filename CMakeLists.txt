@@ -84,3 +84,28 @@ if(REDS_FUZZ)
   endif()
   add_subdirectory(tests/fuzz)
 endif()
+
+# TSan builds: Debian's Abseil is not instrumented, so TSan cannot see
+# absl::Mutex; every executable gets the annotating entry points of
+# tests/sanitizers/tsan_absl_annotations.cc (exported, so that the
+# libraries' own calls reach them too).
+if(REDS_SANITIZE MATCHES "thread")
+  add_library(reds_tsan_absl OBJECT tests/sanitizers/tsan_absl_annotations.cc)
+  target_link_libraries(reds_tsan_absl PRIVATE absl::synchronization)
+  function(reds_annotate_executables dir)
+    get_property(targets DIRECTORY ${dir} PROPERTY BUILDSYSTEM_TARGETS)
+    foreach(target IN LISTS targets)
+      get_target_property(type ${target} TYPE)
+      if(type STREQUAL "EXECUTABLE")
+        target_sources(${target} PRIVATE $<TARGET_OBJECTS:reds_tsan_absl>)
+        target_link_libraries(${target} PRIVATE ${CMAKE_DL_LIBS})
+        target_link_options(${target} PRIVATE -rdynamic)
+      endif()
+    endforeach()
+    get_property(subdirs DIRECTORY ${dir} PROPERTY SUBDIRECTORIES)
+    foreach(subdir IN LISTS subdirs)
+      reds_annotate_executables(${subdir})
+    endforeach()
+  endfunction()
+  reds_annotate_executables(${PROJECT_SOURCE_DIR})
+endif()

@@ -46,3 +46,13 @@ if(REDS_BUILD_SERVER AND REDS_BUILD_SIM)
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/demo_test.sh ${CMAKE_BINARY_DIR})
   set_tests_properties(main_job_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
 endif()
+if(REDS_SANITIZE MATCHES "thread")
+  # The Abseil annotations of TSan builds (tests/sanitizers/): synchronised
+  # accesses are quiet, a real race is still reported.
+  add_executable(tsan_annotations_check ${PROJECT_SOURCE_DIR}/tests/sanitizers/tsan_annotations_check.cc)
+  target_link_libraries(tsan_annotations_check PRIVATE absl::synchronization absl::time)
+  add_test(NAME tsan_sees_abseil_synchronisation COMMAND tsan_annotations_check)
+  add_test(NAME tsan_still_reports_a_race COMMAND tsan_annotations_check race)
+  set_tests_properties(tsan_still_reports_a_race PROPERTIES
+                       PASS_REGULAR_EXPRESSION "ThreadSanitizer: data race")
+endif()
