@@ -43,7 +43,10 @@ bash scripts/build.sh -DREDS_SANITIZE="$SANITIZE" -DREDS_BUILD_BENCHMARKS=OFF
 export ASAN_OPTIONS="halt_on_error=1:detect_leaks=1:strict_string_checks=1:check_initialization_order=1:detect_stack_use_after_return=1"
 export LSAN_OPTIONS="suppressions=$SUPP/lsan.supp:print_suppressions=0"
 export UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1:suppressions=$SUPP/ubsan.supp"
-export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:suppressions=$SUPP/tsan.supp:report_signal_unsafe=0"
+# ignore_noninstrumented_modules: what Debian's uninstrumented libraries do
+# through intercepted calls (memcpy, epoll, their own pthread locks) is not
+# checked; their synchronisation still counts.
+export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:suppressions=$SUPP/tsan.supp:report_signal_unsafe=0:ignore_noninstrumented_modules=1"
 # Sanitizer runtimes and the scripts' own subprocesses see the same options.
 export REDS_SANITIZER_BUILD=$SANITIZE
 cd "$BUILD_DIR"
