@@ -45,8 +45,10 @@ export LSAN_OPTIONS="suppressions=$SUPP/lsan.supp:print_suppressions=0"
 export UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1:suppressions=$SUPP/ubsan.supp"
 # ignore_noninstrumented_modules: what Debian's uninstrumented libraries do
 # through intercepted calls (memcpy, epoll, their own pthread locks) is not
-# checked; their synchronisation still counts.
-export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:suppressions=$SUPP/tsan.supp:report_signal_unsafe=0:ignore_noninstrumented_modules=1"
+# checked; their synchronisation still counts. history_size=7: the longest
+# access history, so that the stack of an OpenMP worker can be restored (and
+# matched by the libgomp suppression).
+export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:suppressions=$SUPP/tsan.supp:report_signal_unsafe=0:ignore_noninstrumented_modules=1:history_size=7"
 # Sanitizer runtimes and the scripts' own subprocesses see the same options.
 export REDS_SANITIZER_BUILD=$SANITIZE
 cd "$BUILD_DIR"

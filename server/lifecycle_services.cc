@@ -12,6 +12,7 @@
 #include "model/status_macros.h"
 #include "server/dataset_store.h"
 #include "server/frames.h"
+#include "server/hand_off.h"
 #include "server/job_manager.h"
 #include "server/lifecycle.h"
 #include "server/limits.h"
@@ -257,11 +258,15 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
     } else if (core_->sessions->draining()) {
       End(absl::UnavailableError("server is shutting down"));
     } else {
+      HandOff(this);
       StartRead(&request_);
     }
   }
 
+  // Each message is handled on a pool thread; the next read starts when it
+  // is done, so the reactor's state passes from one thread to the next.
   void OnReadDone(bool ok) override {
+    TakeOver(this);
     if (!ok) {
       End(absl::InvalidArgumentError(
           "the upload ended without UploadCommit: nothing was stored"));
@@ -276,13 +281,17 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
       } else if (committed_) {
         End(absl::OkStatus());
       } else {
+        HandOff(this);
         StartRead(&request_);
       }
     });
     if (!scheduled.ok()) End(scheduled);
   }
 
-  void OnDone() override { delete this; }
+  void OnDone() override {
+    TakeOver(this);
+    delete this;
+  }
 
  private:
   absl::Status Handle(const v1::UploadEpisodesRequest& message) {
@@ -332,6 +341,7 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
     if (!status.ok()) core_->metrics->RecordError("UploadEpisodes", static_cast<int>(status.code()));
     core_->metrics->latency->Get({"UploadEpisodes"})
         ->Observe(static_cast<double>(absl::GetCurrentTimeNanos() - start_ns_) * 1e-9);
+    HandOff(this);
     Finish(ToGrpcStatus(status));
   }
 
