@@ -49,9 +49,16 @@ set_source_files_properties(fast_kernels.cc PROPERTIES COMPILE_OPTIONS
 set_source_files_properties(fast_kernels_avx2.cc PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma;-O3")
 # LibTorch's intra-op pool is OpenMP (libgomp): the packed forward's
 # at::parallel_for is compiled against it (without -fopenmp it runs serially).
+# TSan builds compile them serial: libgomp is not instrumented, so TSan
+# cannot see the barrier that ends a parallel region and would report its
+# workers' reads of the caller's stack (docs/RELIABILITY.md, "Sanitizers").
 find_package(OpenMP REQUIRED COMPONENTS CXX)
-set_source_files_properties(fast_forward.cc PROPERTIES COMPILE_OPTIONS "${OpenMP_CXX_FLAGS}")
-target_link_libraries(reds_model PUBLIC reds_core PRIVATE ${TORCH_LIBRARIES} OpenMP::OpenMP_CXX)
+if(REDS_SANITIZE MATCHES "thread")
+  target_link_libraries(reds_model PUBLIC reds_core PRIVATE ${TORCH_LIBRARIES} ${OpenMP_CXX_LIBRARIES})
+else()
+  set_source_files_properties(fast_forward.cc PROPERTIES COMPILE_OPTIONS "${OpenMP_CXX_FLAGS}")
+  target_link_libraries(reds_model PUBLIC reds_core PRIVATE ${TORCH_LIBRARIES} OpenMP::OpenMP_CXX)
+endif()
 target_compile_options(reds_model PRIVATE ${TORCH_CXX_FLAGS})
 
 # The `reds` command line.

@@ -543,7 +543,9 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   EXPECT_LT(answered_in, absl::Milliseconds(200)) << "refused only after waiting";
   // With its retry estimate: about 540 ms ahead less the 100 ms budget.
   EXPECT_GE(RetryAfter(refused.status()), absl::Milliseconds(200)) << refused.status();
+#ifndef REDS_SANITIZER_BUILD  // a sanitizer build's model calls take several times longer
   EXPECT_LE(RetryAfter(refused.status()), absl::Milliseconds(600)) << refused.status();
+#endif
   first.join();
   second.join();
 

@@ -334,7 +334,11 @@ TEST_F(SessionClientTest, AStepRefusedForLoadCarriesTheServersRetryEstimate) {
   EXPECT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
   const absl::Duration wait = client::RetryAfter(refused.status());
   EXPECT_GE(wait, absl::Milliseconds(250)) << refused.status();
+#ifndef REDS_SANITIZER_BUILD
+  // The estimate includes the measured model time, which a sanitizer build
+  // multiplies: bounded above only in ordinary builds.
   EXPECT_LE(wait, absl::Milliseconds(650)) << refused.status();
+#endif
   overload.Drain();
   absl::SleepFor(wait);
   auto retried = hurried->Step(Views(episode_[0]));
