@@ -11,8 +11,10 @@
 // the library's own (dlsym(RTLD_NEXT)) and tells TSan what it did, with the
 // annotations Abseil itself issues when it is built with TSan. The
 // executable's definitions take precedence over the library's for every
-// caller (exported with -rdynamic; the libraries' calls go through the PLT). Pinned to Debian 12's Abseil (20220623, inline namespace
-// debian3): the layout checks below fail the build on another version.
+// caller (exported with -rdynamic; the libraries' calls go through the PLT).
+// Pinned to Debian 12's Abseil (20220623, inline namespace debian3): the
+// Notification layout check fails the build on another version, and an
+// entry point missing from the library aborts at its first call.
 #include <dlfcn.h>
 #include <link.h>
 #include <sanitizer/tsan_interface.h>
