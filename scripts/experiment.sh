@@ -52,6 +52,11 @@
 #   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
 #                       30 steps (STEPS_REDUCED), a loop of 2 rollouts
 #   --out DIR           [experiment-out]
+#   --resume            continue a run of DIR that was stopped part way, with the same
+#                       flags (checked against DIR/flags): data sets, models and
+#                       evaluations finished before the stop are kept (a ".done" file
+#                       beside each), the rest is made again; rows are re-recorded
+#                       from the kept evaluations, so the tables are those of one run
 #   --tables_only       only (re)write DIR/results.md from DIR/rows.jsonl,
 #                       DIR/relabel.jsonl and DIR/confidence.jsonl (e.g. after merging
 #                       the rows of several runs, or after a run stopped part way:
@@ -84,6 +89,9 @@ JOINT_STEPS=""
 OUT=experiment-out
 REDUCED=0
 TABLES_ONLY=0
+RESUME=0
+KEPT_ARGS=()  # the flags of the run, without --resume (DIR/flags)
+for arg in "$@"; do [ "$arg" = --resume ] || KEPT_ARGS+=("$arg"); done
 while [ $# -gt 0 ]; do
   case "$1" in
     --tasks) TASKS=$2; shift 2 ;;
@@ -108,6 +116,7 @@ while [ $# -gt 0 ]; do
     --joint_steps) JOINT_STEPS=$2; shift 2 ;;
     --reduced) REDUCED=1; shift ;;
     --tables_only) TABLES_ONLY=1; shift ;;
+    --resume) RESUME=1; shift ;;
     --out) OUT=$2; shift 2 ;;
     -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     *) echo "experiment: unknown flag $1" >&2; exit 2 ;;
@@ -150,7 +159,23 @@ LOG=$OUT/log.txt
 START=$(date +%s)
 ROWS=$OUT/rows.jsonl
 if [ "$TABLES_ONLY" = 0 ]; then
-: > "$LOG"
+if [ "$RESUME" = 1 ] && [ -f "$OUT/flags" ]; then
+  if ! printf '%s\n' "${KEPT_ARGS[@]}" | cmp -s - "$OUT/flags"; then
+    echo "experiment: --resume needs the flags $OUT was started with: $(tr '\n' ' ' < "$OUT/flags")" >&2
+    exit 2
+  fi
+  echo "== resumed $(date -u '+%Y-%m-%d %H:%M:%S')" >> "$LOG"
+else
+  RESUME=0  # nothing to resume
+  rm -rf "$OUT/flags"
+  : > "$LOG"
+  printf '%s\n' "${KEPT_ARGS[@]}" > "$OUT/flags"
+fi
+
+# Resuming: a step's output PATH counts as made when PATH.done exists (written
+# once the step has finished; it may hold the step's seconds).
+resumed() { [ "$RESUME" = 1 ] && [ -f "$1.done" ]; }
+finish() { echo "${2:-}" > "$1.done"; }
 
 # Seeds: replicate r uses the block [100000 r, 100000 (r + 1)); inside it each
 # role has its own range. Ranges must not overlap (checked below).
@@ -193,7 +218,11 @@ gen() {  # gen TASK POLICY SEED COUNT DIR [extra flags]
 }
 
 # eval_json MODEL DATA OUT.json [--monotonic]
-eval_json() { $REDS eval --model "$1" --data "$2" --json "$3" "${@:4}" >>"$LOG" 2>&1; }
+# (reds eval writes the JSON atomically: with --resume an existing one is kept.)
+eval_json() {
+  [ "$RESUME" = 1 ] && [ -s "$3" ] && return 0
+  $REDS eval --model "$1" --data "$2" --json "$3" "${@:4}" >>"$LOG" 2>&1
+}
 
 train() {  # train DATA OUT [extra flags]; TRAIN_STEPS overrides --steps
   # shellcheck disable=SC2086
@@ -212,21 +241,45 @@ evaluate() {
 # train_and_evaluate TASK R VARIANT TRAIN_DATA MODEL EVAL_DATA [train flags]
 train_and_evaluate() {
   local t0 secs
-  t0=$(date +%s)
-  train "$4" "$5" "${@:7}"
-  secs=$(( $(date +%s) - t0 ))
+  if resumed "$5"; then
+    secs=$(cat "$5.done")
+    echo "   (kept from before the stop: $5, trained in $secs s)" >>"$LOG"
+  else
+    rm -rf "$5" "$5.json" "$5_mono.json"
+    t0=$(date +%s)
+    train "$4" "$5" "${@:7}"
+    secs=$(( $(date +%s) - t0 ))
+    finish "$5" "$secs"
+  fi
   evaluate "$1" "$2" "$3" "$5" "$6" "$(basename "$5")" "$secs"
 }
 
-# relabel_into WHO MODEL ROLLOUTS BASE_TRAIN OUT_TRAIN JSON: MODEL's relabelling
-# of ROLLOUTS measured against their true labels (one relabelling row, "relabelled
-# by WHO"), then OUT_TRAIN = BASE_TRAIN plus the rollouts relabelled (keep all).
+# relabel_into WHO MODEL ROLLOUTS BASE_TRAIN OUT_TRAIN JSON NEXT_MODEL: MODEL's
+# relabelling of ROLLOUTS measured against their true labels (one relabelling
+# row, "relabelled by WHO"), then OUT_TRAIN = BASE_TRAIN plus the rollouts
+# relabelled (keep all), unless NEXT_MODEL (trained on it) is kept by --resume.
 relabel_into() {
   eval_json "$2" "$3" "$6" --monotonic
   jq -c --arg task "$task" --arg r "$r" --arg who "$1" \
     '{task: $task, replicate: ($r | tonumber), relabeller: $who, relabel: .}' "$6" >> "$OUT/relabel.jsonl"
+  resumed "$7" && return 0
+  rm -rf "$5"
   cp -r "$4" "$5"
   $REDS relabel --model "$2" --data "$3" --out "$5" --keep all >>"$LOG" 2>&1
+}
+# gen_set DIR TASK SPEC...: generates the data set DIR unless --resume keeps it;
+# each SPEC is "POLICY SEED COUNT [flags]", one gen call into DIR.
+gen_set() {
+  local set_dir=$1 set_task=$2; shift 2
+  resumed "$set_dir" && return 0
+  rm -rf "$set_dir"
+  local spec policy seed count extra
+  for spec in "$@"; do
+    read -r policy seed count extra <<<"$spec"
+    # shellcheck disable=SC2086
+    gen "$set_task" "$policy" "$seed" "$count" "$set_dir" $extra
+  done
+  finish "$set_dir"
 }
 
 : > "$ROWS"
@@ -236,7 +289,8 @@ rm -f "$OUT/relabel.jsonl" "$OUT/confidence.jsonl"
 ood_record() {
   local json
   json="$(dirname "$4")/ood_$(echo "$3" | tr ' ' '_').json"
-  $REDS eval --model "$4" --data "$5" --ood_data "$6" --json "$json" >>"$LOG" 2>&1
+  [ "$RESUME" = 1 ] && [ -s "$json" ] || \
+    $REDS eval --model "$4" --data "$5" --ood_data "$6" --json "$json" >>"$LOG" 2>&1
   jq -c --arg task "$1" --arg r "$2" --arg against "$3" \
     '{task: $task, replicate: ($r | tonumber), against: $against, ood: .ood_confidence}' \
     "$json" >> "$OUT/confidence.jsonl"
@@ -251,14 +305,14 @@ for task in "${TASK_LIST[@]}"; do
   for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do
     check_disjoint "$r"
     dir=$OUT/$task/r$r
-    rm -rf "$dir"; mkdir -p "$dir"
+    [ "$RESUME" = 1 ] || rm -rf "$dir"
+    mkdir -p "$dir"
     e_seed=$(role_seed "$r" "${SPLIT/validation/val}_expert")
     s_seed=$(role_seed "$r" "${SPLIT/validation/val}_subopt")
     echo "== $task r$r: data ($N_EXPERT + $N_SUBOPT training, $N_EVAL + $N_EVAL $SPLIT)" | tee -a "$LOG"
-    gen "$task" expert "$(role_seed "$r" train_expert)" "$N_EXPERT" "$dir/train"
-    gen "$task" suboptimal "$(role_seed "$r" train_subopt)" "$N_SUBOPT" "$dir/train"
-    gen "$task" expert "$e_seed" "$N_EVAL" "$dir/eval"
-    gen "$task" suboptimal "$s_seed" "$N_EVAL" "$dir/eval"
+    gen_set "$dir/train" "$task" "expert $(role_seed "$r" train_expert) $N_EXPERT" \
+      "suboptimal $(role_seed "$r" train_subopt) $N_SUBOPT"
+    gen_set "$dir/eval" "$task" "expert $e_seed $N_EVAL" "suboptimal $s_seed $N_EVAL"
     echo "== $task r$r: training M0 ($STEPS steps, cameras $CAMERAS)" | tee -a "$LOG"
     train_and_evaluate "$task" "$r" "M0" "$dir/train" "$dir/m0" "$dir/eval"
     # Reward plots: the first expert and the first failed evaluation episode.
@@ -295,7 +349,7 @@ for task in "${TASK_LIST[@]}"; do
     fi
     if [ "$LOOP" -gt 0 ]; then
       echo "== $task r$r: relabel loop ($LOOP unlabelled rollouts)" | tee -a "$LOG"
-      gen "$task" suboptimal "$(role_seed "$r" loop_rollouts)" "$LOOP" "$dir/rollouts"
+      gen_set "$dir/rollouts" "$task" "suboptimal $(role_seed "$r" loop_rollouts) $LOOP"
       # Relabelling quality on the rollouts (their true labels are known to the suite).
       eval_json "$dir/m0" "$dir/rollouts" "$dir/relabel_m0.json" --monotonic
       jq -c --arg task "$task" --arg r "$r" '{task: $task, replicate: ($r | tonumber), relabeller: "M0", relabel: .}' \
@@ -305,13 +359,15 @@ for task in "${TASK_LIST[@]}"; do
         # "all" keeps the historical names (m1, variant M1).
         suffix=""; variant="M1"
         [ "$keep" = all ] || { suffix="_$keep"; variant="M1 ($keep only)"; }
-        cp -r "$dir/train" "$dir/train_m1$suffix"
         # "none": the control, M0 fine-tuned as long on its own data, no rollouts.
-        if [ "$keep" = none ]; then
-          variant="M1 (control: no rollouts)"
-        else
-          $REDS relabel --model "$dir/m0" --data "$dir/rollouts" --out "$dir/train_m1$suffix" \
-            --keep "$keep" >>"$LOG" 2>&1
+        [ "$keep" = none ] && variant="M1 (control: no rollouts)"
+        if ! resumed "$dir/m1$suffix"; then
+          rm -rf "$dir/train_m1$suffix"
+          cp -r "$dir/train" "$dir/train_m1$suffix"
+          if [ "$keep" != none ]; then
+            $REDS relabel --model "$dir/m0" --data "$dir/rollouts" --out "$dir/train_m1$suffix" \
+              --keep "$keep" >>"$LOG" 2>&1
+          fi
         fi
         # shellcheck disable=SC2086
         train_and_evaluate "$task" "$r" "$variant" "$dir/train_m1$suffix" "$dir/m1$suffix" "$dir/eval" \
@@ -322,9 +378,9 @@ for task in "${TASK_LIST[@]}"; do
       for ((k = 2; k <= ROUNDS; ++k)); do
         prev=$((k - 1))
         echo "== $task r$r: relabel round $k ($LOOP fresh rollouts relabelled by M$prev)" | tee -a "$LOG"
-        gen "$task" suboptimal "$(( $(role_seed "$r" loop_rollouts) + (k - 1) * LOOP ))" "$LOOP" "$dir/rollouts$k"
+        gen_set "$dir/rollouts$k" "$task" "suboptimal $(( $(role_seed "$r" loop_rollouts) + (k - 1) * LOOP )) $LOOP"
         relabel_into "M$prev" "$dir/m$prev" "$dir/rollouts$k" "$dir/train_m$prev" "$dir/train_m$k" \
-          "$dir/relabel_m$prev.json"
+          "$dir/relabel_m$prev.json" "$dir/m$k"
         # shellcheck disable=SC2086
         train_and_evaluate "$task" "$r" "M$k" "$dir/train_m$k" "$dir/m$k" "$dir/eval" \
           --init_model "$dir/m$prev" $M1_FLAGS
@@ -335,12 +391,16 @@ for task in "${TASK_LIST[@]}"; do
       for onset in "${ONSET_LIST[@]}"; do
         echo "== $task r$r: M0 recalibrated with failure onset $onset" | tee -a "$LOG"
         m0o=$dir/m0_onset_$onset
-        $REDS calibrate --model "$dir/m0" --data "$dir/train" --out "$m0o" --failure_onset "$onset" \
-          >>"$LOG" 2>&1
+        if ! resumed "$m0o"; then
+          rm -rf "$m0o" "$m0o.json" "${m0o}_mono.json"
+          $REDS calibrate --model "$dir/m0" --data "$dir/train" --out "$m0o" --failure_onset "$onset" \
+            >>"$LOG" 2>&1
+          finish "$m0o"
+        fi
         evaluate "$task" "$r" "M0 (onset $onset)" "$m0o" "$dir/eval" m0_onset_$onset
         if [ "$LOOP" -gt 0 ]; then
           relabel_into "M0 (onset $onset)" "$m0o" "$dir/rollouts" "$dir/train" \
-            "$dir/train_m1_onset_$onset" "$dir/relabel_m0_onset_$onset.json"
+            "$dir/train_m1_onset_$onset" "$dir/relabel_m0_onset_$onset.json" "$dir/m1_onset_$onset"
           # shellcheck disable=SC2086
           train_and_evaluate "$task" "$r" "M1 (onset $onset)" "$dir/train_m1_onset_$onset" \
             "$dir/m1_onset_$onset" "$dir/eval" --init_model "$m0o" --failure_onset "$onset" $M1_FLAGS
@@ -349,10 +409,10 @@ for task in "${TASK_LIST[@]}"; do
     fi
     if [ "$VARIANTS" = 1 ]; then
       echo "== $task r$r: visual variants" | tee -a "$LOG"
-      gen "$task" expert "$(role_seed "$r" train_expert)" "$N_EXPERT" "$dir/train_var" --variants all
-      gen "$task" suboptimal "$(role_seed "$r" train_subopt)" "$N_SUBOPT" "$dir/train_var" --variants all
-      gen "$task" expert "$e_seed" "$N_EVAL" "$dir/eval_var" --variants all
-      gen "$task" suboptimal "$s_seed" "$N_EVAL" "$dir/eval_var" --variants all
+      gen_set "$dir/train_var" "$task" "expert $(role_seed "$r" train_expert) $N_EXPERT --variants all" \
+        "suboptimal $(role_seed "$r" train_subopt) $N_SUBOPT --variants all"
+      gen_set "$dir/eval_var" "$task" "expert $e_seed $N_EVAL --variants all" \
+        "suboptimal $s_seed $N_EVAL --variants all"
       # The plain model on varied pixels, and a model trained with variants.
       evaluate "$task" "$r" "M0 on variants" "$dir/m0" "$dir/eval_var" m0_var
       # Does its confidence notice? Expert frames of the plain episodes
@@ -369,11 +429,17 @@ done
 # prints the training seconds.
 train_on_tasks() {
   local r=$1 jdir=$2 t0 data=""; shift 2
+  if resumed "$jdir/m"; then
+    echo "   (kept from before the stop: $jdir/m)" >>"$LOG"
+    cat "$jdir/m.done"
+    return 0
+  fi
   rm -rf "$jdir"; mkdir -p "$jdir"
   for t in "$@"; do data+="${data:+,}$OUT/$t/r$r/train"; done
   t0=$(date +%s)
   TRAIN_STEPS=$JOINT_STEPS train "$data" "$jdir/m"
-  echo $(( $(date +%s) - t0 ))
+  finish "$jdir/m" $(( $(date +%s) - t0 ))
+  cat "$jdir/m.done"
 }
 if [ "$JOINT" = 1 ]; then
   for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do

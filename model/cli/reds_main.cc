@@ -559,9 +559,9 @@ absl::Status RunEval() {
     nlohmann::json json = EvalRowsToJson(rows);
     json["monotonic"] = absl::GetFlag(FLAGS_monotonic);
     if (ood.has_value()) json["ood_confidence"] = ConfidenceSeparationToJson(*ood);
-    std::ofstream f(absl::GetFlag(FLAGS_json));
-    f << json.dump(2) << "\n";
-    if (!f) return absl::InternalError("cannot write " + absl::GetFlag(FLAGS_json));
+    // Atomic: a run stopped part way never leaves a truncated report that a
+    // resumed experiment (scripts/experiment.sh --resume) would take as done.
+    RETURN_IF_ERROR(WriteFileAtomic(absl::GetFlag(FLAGS_json), json.dump(2) + "\n"));
   }
   return absl::OkStatus();
 }

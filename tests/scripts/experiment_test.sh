@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The experiment runner in its reduced mode (a few episodes, 30 steps, one
 # relabel rounds with their own M1 flags, one baseline method, the visual
-# variants, one failure onset arm; then one model for
-# two tasks and a held-out task): it must produce every table and the plots,
+# variants, one failure onset arm; resumed after it finished and after a
+# stop; then one model for two tasks and a held-out task): it must produce every table and the plots,
 # and refuse seed ranges that overlap. Usage: experiment_test.sh BUILD_DIR
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -26,8 +26,9 @@ if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tasks push --onsets later -
 fi
 grep -q "onsets" "$OUT/onset.log" || fail "no --onsets message: $(cat "$OUT/onset.log")"
 
-BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --loop 2 --relabel_keep all,failures,none --rounds 2 --methods discriminator --variants --onsets run_start \
-  --m1_flags "--failure_contrastive off" --out "$OUT/run" >"$OUT/run.log" 2>&1 \
+RUN_FLAGS=(--reduced --tasks push --loop 2 --relabel_keep all,failures,none --rounds 2 --methods discriminator
+           --variants --onsets run_start --m1_flags "--failure_contrastive off" --out "$OUT/run")
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh "${RUN_FLAGS[@]}" >"$OUT/run.log" 2>&1 \
   || { tail -n 40 "$OUT/run.log"; tail -n 40 "$OUT/run/log.txt" 2>/dev/null; fail "the runner failed"; }
 results=$OUT/run/results.md
 [ -s "$results" ] || fail "no results.md"
@@ -75,6 +76,37 @@ done
 header=$(head -n 1 "$OUT/run/push/r0/methods_expert.csv")
 [ "$header" = "step,true_subtask,reds,discriminator" ] || fail "methods CSV header: $header"
 [ "$(wc -l < "$OUT/run/push/r0/methods_expert.csv")" -gt 2 ] || fail "methods CSV has no steps"
+# --resume after a stop: what finished is kept (no training, the same rows), what
+# did not is made again, and other flags are refused. since_resume: the log of
+# the last (resumed) call.
+since_resume() { tail -n +"$((log_lines + 1))" "$OUT/run/log.txt"; }
+cp "$OUT/run/rows.jsonl" "$OUT/rows_before.jsonl"
+log_lines=$(wc -l < "$OUT/run/log.txt")
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh "${RUN_FLAGS[@]}" --resume >"$OUT/resume.log" 2>&1 \
+  || { since_resume | tail -n 40; fail "the resumed run failed"; }
+cmp -s "$OUT/rows_before.jsonl" "$OUT/run/rows.jsonl" || fail "a resumed finished run changed its rows"
+kept=$(since_resume | grep -c "kept from before the stop" || true)
+[ "$kept" = 8 ] || fail "the resumed run kept $kept of the 8 models"
+since_resume | grep -q "training [0-9]* steps on" && fail "the resumed finished run trained"
+# A stop during the discriminator's training: its model and marker are missing.
+rm -rf "$OUT/run/push/r0/m_discriminator" "$OUT/run/push/r0/m_discriminator.done"
+log_lines=$(wc -l < "$OUT/run/log.txt")
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh "${RUN_FLAGS[@]}" --resume >"$OUT/resume2.log" 2>&1 \
+  || { since_resume | tail -n 40; fail "the run resumed after a stop failed"; }
+[ -f "$OUT/run/push/r0/m_discriminator/manifest.json" ] || fail "the stopped model was not trained again"
+kept=$(since_resume | grep -c "kept from before the stop" || true)
+[ "$kept" = 7 ] || fail "after a stop the resumed run kept $kept of the 7 finished models"
+[ "$(since_resume | grep -c "training [0-9]* steps on")" = 1 ] || fail "the resumed run trained more than the stopped model"
+jq -c 'select(.variant != "method discriminator")' "$OUT/rows_before.jsonl" > "$OUT/a.jsonl"
+jq -c 'select(.variant != "method discriminator")' "$OUT/run/rows.jsonl" > "$OUT/b.jsonl"
+cmp -s "$OUT/a.jsonl" "$OUT/b.jsonl" || fail "resuming changed the rows of the kept models"
+[ "$(jq -c 'select(.variant == "method discriminator")' "$OUT/run/rows.jsonl" | wc -l)" = 1 ] \
+  || fail "no single row for the model trained again"
+if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --out "$OUT/run" --resume \
+  >"$OUT/resume3.log" 2>&1; then
+  fail "--resume with other flags was accepted"
+fi
+grep -q "needs the flags" "$OUT/resume3.log" || fail "no message for --resume with other flags"
 # One model for two tasks, and a task scored by a model that never saw it; run
 # as replicate 1 (its own seed block) to check that a campaign can split
 # replicates over calls and merge their rows.
