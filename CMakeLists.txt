@@ -62,8 +62,11 @@ function(reds_add_test name)
   add_executable(${name} ${ARG_SOURCES})
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gmock GTest::gtest_main)
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  # Each test is labelled with its executable (ctest -L), so that a subset of
+  # executables can be built and run alone (scripts/test.sh --short). The
+  # properties reach set_tests_properties as a flat list: one value each.
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60
-                       PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2;REDS_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+                       PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" LABELS ${name})
 endfunction()
 
 add_subdirectory(model)

@@ -1,28 +1,40 @@
 #!/usr/bin/env bash
 # Builds everything and runs every test registered with CTest.
 #
-# Usage: scripts/test.sh [--sanitize address,undefined | --sanitize thread] [ctest args...]
+# Usage: scripts/test.sh [--sanitize address,undefined | --sanitize thread [--short]] [ctest args...]
 #   --sanitize LIST  builds into build-<LIST> with -fsanitize=LIST (every
 #                    project target; Debian's libraries are not instrumented)
 #                    and runs the whole suite under it with the runtime options
 #                    and suppressions of tests/sanitizers/. Any report fails
 #                    the test it happens in. docs/RELIABILITY.md records runs.
+#   --short          with --sanitize: build and run only the unit tests of the
+#                    LibTorch-free libraries (datasets, metrics, relabelling,
+#                    calibration, files, plots, tokenizer, server core, version
+#                    registry, batcher, sessions, jobs, frames; SHORT_TESTS below): the form CI runs
 # Environment: BUILD_DIR, JOBS, TEST_TIMEOUT (seconds per test; default 600,
 # 2400 under a sanitizer).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 SANITIZE=""
+SHORT=0
 CTEST_ARGS=()
+# The unit-test executables of --short: none links LibTorch, so a cold build
+# takes minutes, not the full sanitizer build's 35-55.
+SHORT_TESTS=(dataset_test metrics_test relabel_test calibration_test confidence_test sampling_test
+             file_util_test plot_test synthetic_test clip_tokenizer_test server_core_test
+             version_registry_test frames_test)
 while [[ $# -gt 0 ]]; do
   case $1 in
     --sanitize) SANITIZE=${2:?--sanitize needs a list, e.g. address,undefined}; shift 2 ;;
     --sanitize=*) SANITIZE=${1#--sanitize=}; shift ;;
+    --short) SHORT=1; shift ;;
     *) CTEST_ARGS+=("$1"); shift ;;
   esac
 done
 
 if [[ -z $SANITIZE ]]; then
+  [[ $SHORT == 0 ]] || { echo "test.sh: --short goes with --sanitize" >&2; exit 2; }
   bash scripts/build.sh
   cd "${BUILD_DIR:-build}"
   ctest --output-on-failure -j "${JOBS:-$(nproc)}" --timeout "${TEST_TIMEOUT:-600}" "${CTEST_ARGS[@]}"
@@ -36,8 +48,15 @@ case $SANITIZE in
 esac
 SUPP=$ROOT/tests/sanitizers
 export BUILD_DIR=${BUILD_DIR:-build-${SANITIZE//,/-}}
-echo "test.sh: sanitizer build '$SANITIZE' in $BUILD_DIR"
-bash scripts/build.sh -DREDS_SANITIZE="$SANITIZE" -DREDS_BUILD_BENCHMARKS=OFF
+echo "test.sh: sanitizer build '$SANITIZE' in $BUILD_DIR$([[ $SHORT == 1 ]] && echo ", short form")"
+if [[ $SHORT == 1 ]]; then
+  cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=${BUILD_TYPE:-RelWithDebInfo} \
+    -DREDS_SANITIZE="$SANITIZE" -DREDS_BUILD_BENCHMARKS=OFF >/dev/null
+  ninja -C "$BUILD_DIR" -j "${JOBS:-$(nproc)}" "${SHORT_TESTS[@]}"
+  CTEST_ARGS=(-L "^($(IFS='|'; echo "${SHORT_TESTS[*]}"))\$" "${CTEST_ARGS[@]}")
+else
+  bash scripts/build.sh -DREDS_SANITIZE="$SANITIZE" -DREDS_BUILD_BENCHMARKS=OFF
+fi
 # Reports fail the process (halt_on_error); stacks symbolised; the
 # suppressions name only frames inside the uninstrumented Debian libraries.
 export ASAN_OPTIONS="halt_on_error=1:detect_leaks=1:strict_string_checks=1:check_initialization_order=1:detect_stack_use_after_return=1"
