@@ -1,16 +1,17 @@
 #!/usr/bin/env bash
 # Builds everything and runs every test registered with CTest.
 #
-# Usage: scripts/test.sh [--sanitize address,undefined | --sanitize thread [--short]] [ctest args...]
-#   --sanitize LIST  builds into build-<LIST> with -fsanitize=LIST (every
-#                    project target; Debian's libraries are not instrumented)
-#                    and runs the whole suite under it with the runtime options
+# Usage: scripts/test.sh [--sanitize LIST [--short]] [ctest args...]
+#   --sanitize LIST  address,undefined or thread: builds into build-<LIST>
+#                    with -fsanitize=LIST (every project target; Debian's
+#                    libraries are not instrumented) and runs the whole suite under it with the runtime options
 #                    and suppressions of tests/sanitizers/. Any report fails
 #                    the test it happens in. docs/RELIABILITY.md records runs.
 #   --short          with --sanitize: build and run only the unit tests of the
 #                    LibTorch-free libraries (datasets, metrics, relabelling,
 #                    calibration, files, plots, tokenizer, server core, version
-#                    registry, batcher, sessions, jobs, frames; SHORT_TESTS below): the form CI runs
+#                    registry, batcher, sessions, jobs, frames; SHORT_TESTS
+#                    below): the form CI runs
 # Environment: BUILD_DIR, JOBS, TEST_TIMEOUT (seconds per test; default 600,
 # 2400 under a sanitizer).
 set -euo pipefail
@@ -50,13 +51,10 @@ SUPP=$ROOT/tests/sanitizers
 export BUILD_DIR=${BUILD_DIR:-build-${SANITIZE//,/-}}
 echo "test.sh: sanitizer build '$SANITIZE' in $BUILD_DIR$([[ $SHORT == 1 ]] && echo ", short form")"
 if [[ $SHORT == 1 ]]; then
-  cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=${BUILD_TYPE:-RelWithDebInfo} \
-    -DREDS_SANITIZE="$SANITIZE" -DREDS_BUILD_BENCHMARKS=OFF >/dev/null
-  ninja -C "$BUILD_DIR" -j "${JOBS:-$(nproc)}" "${SHORT_TESTS[@]}"
+  export BUILD_TARGETS="${SHORT_TESTS[*]}"
   CTEST_ARGS=(-L "^($(IFS='|'; echo "${SHORT_TESTS[*]}"))\$" "${CTEST_ARGS[@]}")
-else
-  bash scripts/build.sh -DREDS_SANITIZE="$SANITIZE" -DREDS_BUILD_BENCHMARKS=OFF
 fi
+bash scripts/build.sh -DREDS_SANITIZE="$SANITIZE" -DREDS_BUILD_BENCHMARKS=OFF
 # Reports fail the process (halt_on_error); stacks symbolised; the
 # suppressions name only frames inside the uninstrumented Debian libraries.
 export ASAN_OPTIONS="halt_on_error=1:detect_leaks=1:strict_string_checks=1:check_initialization_order=1:detect_stack_use_after_return=1"
