@@ -4,9 +4,10 @@
 # Usage: scripts/test.sh [--sanitize LIST [--short]] [ctest args...]
 #   --sanitize LIST  address,undefined or thread: builds into build-<LIST>
 #                    with -fsanitize=LIST (every project target; Debian's
-#                    libraries are not instrumented) and runs the whole suite under it with the runtime options
-#                    and suppressions of tests/sanitizers/. Any report fails
-#                    the test it happens in. docs/RELIABILITY.md records runs.
+#                    libraries are not instrumented) and runs the whole
+#                    suite under it with the runtime options and
+#                    suppressions of tests/sanitizers/. Any report fails the
+#                    test it happens in. docs/RELIABILITY.md records runs.
 #   --short          with --sanitize: build and run only the unit tests of the
 #                    LibTorch-free libraries (datasets, metrics, relabelling,
 #                    calibration, files, plots, tokenizer, server core, version
