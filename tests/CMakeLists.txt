@@ -32,6 +32,12 @@ if(REDS_BUILD_SIM AND REDS_BUILD_SERVER)
   add_test(NAME lifecycle_cli_reduced
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/lifecycle_test.sh ${CMAKE_BINARY_DIR})
   set_tests_properties(lifecycle_cli_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
+  if(REDS_SANITIZE)
+    # Beside another test, a sanitizer build's training job kept the server's
+    # TLS handshakes past gRPC's 20 s connect limit on 2 cores (ASan + UBSan,
+    # 2026-12-21; the test passed alone): under a sanitizer it runs alone.
+    set_tests_properties(lifecycle_cli_reduced PROPERTIES RUN_SERIAL TRUE)
+  endif()
 endif()
 if(REDS_BUILD_SERVER)
   # The installed client package (find_package(reds_client), pkg-config) and

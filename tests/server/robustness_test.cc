@@ -513,13 +513,19 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   v1::SessionStart hurried_start = Start("tiny");
   hurried_start.mutable_options()->set_step_timeout_ms(100);
   auto hurried = Client().OpenScoreStream(hurried_start);
-  v1::SessionStart patient_start = Start("tiny");
-  patient_start.mutable_options()->set_step_timeout_ms(600);
-  auto patient = Client().OpenScoreStream(patient_start);
-  ASSERT_TRUE(slow.ok() && queued.ok() && hurried.ok() && patient.ok());
+  ASSERT_TRUE(slow.ok() && queued.ok() && hurried.ok());
   // The batcher measures the time of a model call (about 300 ms).
   ASSERT_TRUE((*slow)->Step(ToProto(frames[0], kCameras, true)).ok());
+  const absl::Time measured = absl::Now();
   ASSERT_TRUE((*slow)->Step(ToProto(frames[1], kCameras, true)).ok());
+  const absl::Duration one_call = absl::Now() - measured;
+  // A budget that fits the two calls ahead as measured (about 600 ms on a
+  // quiet machine; a loaded one lengthens both).
+  v1::SessionStart patient_start = Start("tiny");
+  patient_start.mutable_options()->set_step_timeout_ms(
+      absl::ToInt64Milliseconds(2 * one_call + absl::Milliseconds(50)));
+  auto patient = Client().OpenScoreStream(patient_start);
+  ASSERT_TRUE(patient.ok());
 
   // Refused on arrival: one call runs (about 240 ms left) and one step waits
   // ahead (300 ms): 540 ms predicted against a budget of 100 ms.
@@ -543,14 +549,14 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   EXPECT_LT(answered_in, absl::Milliseconds(200)) << "refused only after waiting";
   // With its retry estimate: about 540 ms ahead less the 100 ms budget.
   EXPECT_GE(RetryAfter(refused.status()), absl::Milliseconds(200)) << refused.status();
-#ifndef REDS_SANITIZER_BUILD  // a sanitizer build's model calls take several times longer
-  EXPECT_LE(RetryAfter(refused.status()), absl::Milliseconds(600)) << refused.status();
-#endif
+  // Bounded by the calls ahead as measured beside it (a loaded machine or a
+  // sanitizer build lengthens both), not by a fixed guess.
+  EXPECT_LE(RetryAfter(refused.status()), 3 * one_call) << refused.status() << " one call " << one_call;
   first.join();
   second.join();
 
-  // Dropped in the queue: at most 540 ms predicted fits a budget of 600 ms,
-  // but the model calls now take 900 ms, so the budget runs out in the queue.
+  // Dropped in the queue: about 540 ms predicted fits the budget (about 650
+  // ms), but the model calls now take 900 ms, so it runs out in the queue.
   sleep_ms = 900;
   run_and_queue(3, 1, &first, &second);
   auto expired = (*patient)->Step(ToProto(frames[0], kCameras, true));

@@ -292,7 +292,9 @@ class OverloadedServer {
     if (!running.ok() || !queued.ok()) return;
     running_ = std::move(*running);
     queued_ = std::move(*queued);
+    const absl::Time t0 = absl::Now();
     EXPECT_TRUE(running_->Step(Views(episode_[0])).ok());  // the server measures a call
+    one_call_ = absl::Now() - t0;
     EXPECT_TRUE(running_->Send(Views(episode_[1])).ok());
     absl::SleepFor(absl::Milliseconds(20));
     EXPECT_TRUE(queued_->Send(Views(episode_[0])).ok());
@@ -305,6 +307,9 @@ class OverloadedServer {
     EXPECT_TRUE(queued_->Receive().ok());
     sleep_ms() = 0;
   }
+  // One model call as the client saw it (the measured step above): the
+  // server's estimate covers the two calls ahead of a new step.
+  absl::Duration one_call() const { return one_call_; }
   ~OverloadedServer() {
     SetStreamFaultHookForTesting(nullptr);
     sleep_ms() = 0;
@@ -321,6 +326,7 @@ class OverloadedServer {
   }
   const std::vector<StepFrames>& episode_;
   std::unique_ptr<client::Session> running_, queued_;
+  absl::Duration one_call_;
 };
 
 // Under overload the library hands the server's retry estimate on: a step
@@ -334,11 +340,9 @@ TEST_F(SessionClientTest, AStepRefusedForLoadCarriesTheServersRetryEstimate) {
   EXPECT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
   const absl::Duration wait = client::RetryAfter(refused.status());
   EXPECT_GE(wait, absl::Milliseconds(250)) << refused.status();
-#ifndef REDS_SANITIZER_BUILD
-  // The estimate includes the measured model time, which a sanitizer build
-  // multiplies: bounded above only in ordinary builds.
-  EXPECT_LE(wait, absl::Milliseconds(650)) << refused.status();
-#endif
+  // About the two calls ahead, measured beside it (a loaded machine or a
+  // sanitizer build lengthens both): not a deadline or a fixed guess.
+  EXPECT_LE(wait, 3 * overload.one_call()) << refused.status() << " one call " << overload.one_call();
   overload.Drain();
   absl::SleepFor(wait);
   auto retried = hurried->Step(Views(episode_[0]));

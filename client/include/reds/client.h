@@ -35,6 +35,7 @@
 #include <limits>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -49,6 +50,14 @@ enum class PixelFormat { kRGB, kBGR };
 // One camera image in caller memory: height x width pixels of 3 bytes,
 // rows `stride` bytes apart (0 = width * 3). Copied when the step is sent.
 struct ImageView {
+  ImageView() = default;
+  // {data, height, width} and the longer brace forms read like the fields
+  // below, without -Wmissing-field-initializers for the ones left out.
+  ImageView(const uint8_t* data, int height, int width, size_t stride = 0,
+            PixelFormat format = PixelFormat::kRGB, std::string camera = {})
+      : data(data), height(height), width(width), stride(stride), format(format),
+        camera(std::move(camera)) {}
+
   const uint8_t* data = nullptr;
   int height = 0;
   int width = 0;
