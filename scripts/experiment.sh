@@ -176,6 +176,8 @@ fi
 # once the step has finished; it may hold the step's seconds).
 resumed() { [ "$RESUME" = 1 ] && [ -f "$1.done" ]; }
 finish() { echo "${2:-}" > "$1.done"; }
+# An evaluation JSON is kept when non-empty (reds eval writes it atomically).
+kept_json() { [ "$RESUME" = 1 ] && [ -s "$1" ]; }
 
 # Seeds: replicate r uses the block [100000 r, 100000 (r + 1)); inside it each
 # role has its own range. Ranges must not overlap (checked below).
@@ -217,10 +219,9 @@ gen() {  # gen TASK POLICY SEED COUNT DIR [extra flags]
     --cameras front,wrist "${@:6}" >>"$LOG" 2>&1
 }
 
-# eval_json MODEL DATA OUT.json [--monotonic]
-# (reds eval writes the JSON atomically: with --resume an existing one is kept.)
+# eval_json MODEL DATA OUT.json [--monotonic] (with --resume a kept OUT.json stays)
 eval_json() {
-  [ "$RESUME" = 1 ] && [ -s "$3" ] && return 0
+  kept_json "$3" && return 0
   $REDS eval --model "$1" --data "$2" --json "$3" "${@:4}" >>"$LOG" 2>&1
 }
 
@@ -238,20 +239,27 @@ evaluate() {
   record "$1" "$2" "$3" "$(dirname "$4")/$6.json" "$(dirname "$4")/$6_mono.json" "${7:-0}"
 }
 
+# train_once DATA MODEL [train flags]: trains MODEL on DATA (removing the
+# evaluations MODEL.json and MODEL_mono.json of an earlier one) unless --resume
+# keeps it; sets SECS to its training seconds.
+train_once() {
+  if resumed "$2"; then
+    SECS=$(cat "$2.done")
+    echo "   (kept from before the stop: $2, trained in $SECS s)" >>"$LOG"
+    return 0
+  fi
+  rm -rf "$2" "$2.json" "$2_mono.json"
+  local t0
+  t0=$(date +%s)
+  train "$1" "$2" "${@:3}"
+  SECS=$(( $(date +%s) - t0 ))
+  finish "$2" "$SECS"
+}
+
 # train_and_evaluate TASK R VARIANT TRAIN_DATA MODEL EVAL_DATA [train flags]
 train_and_evaluate() {
-  local t0 secs
-  if resumed "$5"; then
-    secs=$(cat "$5.done")
-    echo "   (kept from before the stop: $5, trained in $secs s)" >>"$LOG"
-  else
-    rm -rf "$5" "$5.json" "$5_mono.json"
-    t0=$(date +%s)
-    train "$4" "$5" "${@:7}"
-    secs=$(( $(date +%s) - t0 ))
-    finish "$5" "$secs"
-  fi
-  evaluate "$1" "$2" "$3" "$5" "$6" "$(basename "$5")" "$secs"
+  train_once "$4" "$5" "${@:7}"
+  evaluate "$1" "$2" "$3" "$5" "$6" "$(basename "$5")" "$SECS"
 }
 
 # relabel_into WHO MODEL ROLLOUTS BASE_TRAIN OUT_TRAIN JSON NEXT_MODEL: MODEL's
@@ -289,8 +297,7 @@ rm -f "$OUT/relabel.jsonl" "$OUT/confidence.jsonl"
 ood_record() {
   local json
   json="$(dirname "$4")/ood_$(echo "$3" | tr ' ' '_').json"
-  [ "$RESUME" = 1 ] && [ -s "$json" ] || \
-    $REDS eval --model "$4" --data "$5" --ood_data "$6" --json "$json" >>"$LOG" 2>&1
+  kept_json "$json" || $REDS eval --model "$4" --data "$5" --ood_data "$6" --json "$json" >>"$LOG" 2>&1
   jq -c --arg task "$1" --arg r "$2" --arg against "$3" \
     '{task: $task, replicate: ($r | tonumber), against: $against, ood: .ood_confidence}' \
     "$json" >> "$OUT/confidence.jsonl"
@@ -425,29 +432,21 @@ done
 
 # One model for several tasks: the training folders of the single-task M0s,
 # trained on together (`reds train --data A,B,...`), each task's evaluation.
-# train_on_tasks R DIR TASK...: trains DIR/m on the tasks' training episodes;
-# prints the training seconds.
+# train_on_tasks R DIR TASK...: trains DIR/m on the tasks' training episodes
+# (DIR made anew unless --resume keeps DIR/m); sets SECS.
 train_on_tasks() {
-  local r=$1 jdir=$2 t0 data=""; shift 2
-  if resumed "$jdir/m"; then
-    echo "   (kept from before the stop: $jdir/m)" >>"$LOG"
-    cat "$jdir/m.done"
-    return 0
-  fi
-  rm -rf "$jdir"; mkdir -p "$jdir"
+  local r=$1 jdir=$2 data="" t; shift 2
+  if ! resumed "$jdir/m"; then rm -rf "$jdir"; mkdir -p "$jdir"; fi
   for t in "$@"; do data+="${data:+,}$OUT/$t/r$r/train"; done
-  t0=$(date +%s)
-  TRAIN_STEPS=$JOINT_STEPS train "$data" "$jdir/m"
-  finish "$jdir/m" $(( $(date +%s) - t0 ))
-  cat "$jdir/m.done"
+  TRAIN_STEPS=$JOINT_STEPS train_once "$data" "$jdir/m"
 }
 if [ "$JOINT" = 1 ]; then
   for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do
     echo "== one model for ${#TASK_LIST[@]} tasks r$r ($JOINT_STEPS steps)" | tee -a "$LOG"
-    secs=$(train_on_tasks "$r" "$OUT/joint/r$r" "${TASK_LIST[@]}")
+    train_on_tasks "$r" "$OUT/joint/r$r" "${TASK_LIST[@]}"
     for task in "${TASK_LIST[@]}"; do
       evaluate "$task" "$r" "one model, ${#TASK_LIST[@]} tasks" "$OUT/joint/r$r/m" "$OUT/$task/r$r/eval" \
-        "joint_$task" "$secs"
+        "joint_$task" "$SECS"
     done
   done
 fi
@@ -458,9 +457,9 @@ for held in "${HELD_OUT_LIST[@]}"; do
   for task in "${TASK_LIST[@]}"; do [ "$task" = "$held" ] || others+=("$task"); done
   for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do
     echo "== unseen $held r$r: trained on ${others[*]} ($JOINT_STEPS steps)" | tee -a "$LOG"
-    secs=$(train_on_tasks "$r" "$OUT/without_$held/r$r" "${others[@]}")
+    train_on_tasks "$r" "$OUT/without_$held/r$r" "${others[@]}"
     evaluate "$held" "$r" "unseen: trained without $held" "$OUT/without_$held/r$r/m" \
-      "$OUT/$held/r$r/eval" "unseen_$held" "$secs"
+      "$OUT/$held/r$r/eval" "unseen_$held" "$SECS"
   done
 done
 
