@@ -10,6 +10,7 @@
 #include <torch/torch.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <filesystem>
 #include <thread>
@@ -514,12 +515,16 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   hurried_start.mutable_options()->set_step_timeout_ms(100);
   auto hurried = Client().OpenScoreStream(hurried_start);
   ASSERT_TRUE(slow.ok() && queued.ok() && hurried.ok());
-  // The batcher measures the time of a model call (about 300 ms).
-  ASSERT_TRUE((*slow)->Step(ToProto(frames[0], kCameras, true)).ok());
-  const absl::Time measured = absl::Now();
-  ASSERT_TRUE((*slow)->Step(ToProto(frames[1], kCameras, true)).ok());
-  const absl::Duration one_call = absl::Now() - measured;
-  // A budget that fits the two calls ahead as measured (about 600 ms on a
+  // The batcher measures the time of a model call (about 300 ms; its
+  // estimate is an average of these calls, so at most the longer of the two
+  // as the client saw them).
+  absl::Duration one_call;
+  for (int t = 0; t < 2; ++t) {
+    const absl::Time sent = absl::Now();
+    ASSERT_TRUE((*slow)->Step(ToProto(frames[t], kCameras, true)).ok());
+    one_call = std::max(one_call, absl::Now() - sent);
+  }
+  // A budget that fits the two calls ahead as measured (about 650 ms on a
   // quiet machine; a loaded one lengthens both).
   v1::SessionStart patient_start = Start("tiny");
   patient_start.mutable_options()->set_step_timeout_ms(
@@ -549,9 +554,9 @@ TEST_F(RobustnessTest, AStepThatCannotStartInItsBudgetIsRefusedUnscored) {
   EXPECT_LT(answered_in, absl::Milliseconds(200)) << "refused only after waiting";
   // With its retry estimate: about 540 ms ahead less the 100 ms budget.
   EXPECT_GE(RetryAfter(refused.status()), absl::Milliseconds(200)) << refused.status();
-  // Bounded by the calls ahead as measured beside it (a loaded machine or a
-  // sanitizer build lengthens both), not by a fixed guess.
-  EXPECT_LE(RetryAfter(refused.status()), 3 * one_call) << refused.status() << " one call " << one_call;
+  // At most the two calls ahead less the budget, as measured beside it (a
+  // loaded machine or a sanitizer build lengthens both), not a fixed guess.
+  EXPECT_LE(RetryAfter(refused.status()), 2 * one_call) << refused.status() << " one call " << one_call;
   first.join();
   second.join();
 

@@ -307,8 +307,9 @@ class OverloadedServer {
     EXPECT_TRUE(queued_->Receive().ok());
     sleep_ms() = 0;
   }
-  // One model call as the client saw it (the measured step above): the
-  // server's estimate covers the two calls ahead of a new step.
+  // One model call as the client saw it (the measured step above, the only
+  // one the fresh server has timed): the server's estimate is at most the
+  // two calls ahead of a new step.
   absl::Duration one_call() const { return one_call_; }
   ~OverloadedServer() {
     SetStreamFaultHookForTesting(nullptr);
@@ -342,7 +343,7 @@ TEST_F(SessionClientTest, AStepRefusedForLoadCarriesTheServersRetryEstimate) {
   EXPECT_GE(wait, absl::Milliseconds(250)) << refused.status();
   // About the two calls ahead, measured beside it (a loaded machine or a
   // sanitizer build lengthens both): not a deadline or a fixed guess.
-  EXPECT_LE(wait, 3 * overload.one_call()) << refused.status() << " one call " << overload.one_call();
+  EXPECT_LE(wait, 2 * overload.one_call()) << refused.status() << " one call " << overload.one_call();
   overload.Drain();
   absl::SleepFor(wait);
   auto retried = hurried->Step(Views(episode_[0]));
