@@ -12,6 +12,9 @@ bool TuneAllocatorForTensors() {
   if (std::getenv("MALLOC_MMAP_THRESHOLD_") == nullptr) {
     ok &= mallopt(M_MMAP_THRESHOLD, 32 << 20) == 1;
   }
+  if (std::getenv("MALLOC_MMAP_MAX_") == nullptr) {
+    ok &= mallopt(M_MMAP_MAX, 0) == 1;
+  }
   if (std::getenv("MALLOC_TRIM_THRESHOLD_") == nullptr) {
     ok &= mallopt(M_TRIM_THRESHOLD, 1 << 30) == 1;
   }
