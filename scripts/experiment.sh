@@ -484,13 +484,17 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
      def spread(f): [.[] | f] | if length < 2 or any(. == null) then "" else
        " ±" + (((max - min) / 2) * 1000 | round / 1000 | tostring) end;'
 {
+  if [ "$TABLES_ONLY" = 1 ]; then
+  # The rows come from earlier runs: this call's flags say nothing of them.
+  echo "# Experiment tables"
+  echo
+  echo "Made by \`scripts/experiment.sh --tables_only --out $OUT\` from $ROWS, the rows of earlier"
+  echo "runs (each run's command is in its flags file); training seconds per row below."
+  else
   echo "# Experiment ($SPLIT seeds)"
   echo
   echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES$( [ "$FIRST_REPLICATE" != 0 ] && echo " --first_replicate $FIRST_REPLICATE") --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}${M1_FLAGS:+ --m1_flags \"$M1_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP --relabel_keep $RELABEL_KEEP$( [ "$ROUNDS" -gt 1 ] && echo " --rounds $ROUNDS")")${ONSETS:+ --onsets $ONSETS}$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
-  if [ "$TABLES_ONLY" = 0 ]; then
-    echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
-  else
-    echo "(tables from $ROWS; training seconds per row below)"
+  echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
   fi
   echo
   echo "## Reward and subtasks (mean over replicates, ± half the range)"

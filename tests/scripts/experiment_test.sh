@@ -138,4 +138,8 @@ BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tables_only --out "$OUT/merged
   || fail "--tables_only on merged rows failed: $(cat "$OUT/merged.log")"
 grep -q "^| push | M0 | [0-9.]* ±[0-9.]* |" "$OUT/merged/results.md" \
   || fail "no spread over the merged replicates: $(cat "$OUT/merged/results.md")"
+# Its flags are not the rows' (defaults such as --steps 3000): no command line.
+grep -q "^Command:" "$OUT/merged/results.md" && fail "--tables_only printed its own flags as the rows' command"
+grep -q "^Made by \`scripts/experiment.sh --tables_only" "$OUT/merged/results.md" \
+  || fail "--tables_only does not say where its rows came from"
 echo "PASS"
