@@ -460,6 +460,10 @@ for held in "${HELD_OUT_LIST[@]}"; do
     train_on_tasks "$r" "$OUT/without_$held/r$r" "${others[@]}"
     evaluate "$held" "$r" "unseen: trained without $held" "$OUT/without_$held/r$r/m" \
       "$OUT/$held/r$r/eval" "unseen_$held" "$SECS"
+    # Does its confidence notice the task it never saw? Expert frames of one
+    # of its training tasks against every frame of the held-out task.
+    ood_record "${others[0]}" "$r" "unseen $held (model trained without it)" "$OUT/without_$held/r$r/m" \
+      "$OUT/${others[0]}/r$r/eval" "$OUT/$held/r$r/eval"
   done
 done
 
@@ -527,7 +531,9 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
     " | \(agg(.argmax["non-expert"].failure_confidence) | f) | \(agg(.argmax["non-expert"].confidence_auc) | f)\(spread(.argmax["non-expert"].confidence_auc)) |"' "$ROWS"
   if [ -s "$OUT/confidence.jsonl" ]; then
     echo
-    echo "M0's confidence on its task's expert test frames against every frame of other data:"
+    echo "Confidence on the expert evaluation frames of a task the model was trained on (M0: its own"
+    echo "task; a model trained without a held-out task: the task named, one of its training tasks)"
+    echo "against every frame of other data:"
     echo
     echo "| task | against | expert confidence | their confidence | ROC-AUC |"
     echo "|---|---|---|---|---|"

@@ -1,9 +1,14 @@
 #include "server/job_manager.h"
 
 #include <algorithm>
+#include <cerrno>
 #include <filesystem>
 #include <fstream>
 #include <system_error>
+
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -56,6 +61,22 @@ JobProgress ProgressFromJson(const nlohmann::json& j) {
   p.episodes_done = j.value("episodes_done", 0);
   p.episodes_total = j.value("episodes_total", 0);
   return p;
+}
+
+// Linux keeps a niceness per thread: PRIO_PROCESS with a thread id changes
+// that thread alone, and threads it creates later start with its value.
+void LowerThisThreadsPriority(int steps) {
+  const id_t tid = static_cast<id_t>(syscall(SYS_gettid));
+  errno = 0;
+  const int now = getpriority(PRIO_PROCESS, tid);
+  if (now == -1 && errno != 0) {
+    PLOG(WARNING) << "job thread: cannot read its priority";
+    return;
+  }
+  const int target = std::min(19, now + steps);
+  if (setpriority(PRIO_PROCESS, tid, target) != 0) {
+    PLOG(WARNING) << "job thread: cannot lower its priority to nice " << target;
+  }
 }
 
 }  // namespace
@@ -167,6 +188,9 @@ absl::StatusOr<std::unique_ptr<JobManager>> JobManager::Create(JobManagerOptions
   if (options.dir.empty()) return absl::InvalidArgumentError("empty job folder");
   if (options.max_jobs < 1) return absl::InvalidArgumentError("max_jobs must be >= 1");
   if (options.max_queued < 0) return absl::InvalidArgumentError("max_queued must be >= 0");
+  if (options.nice < 0 || options.nice > 19) {
+    return absl::InvalidArgumentError(absl::StrCat("job nice must be in 0..19, not ", options.nice));
+  }
   std::error_code ec;
   fs::create_directories(options.dir, ec);
   if (ec) return absl::InternalError(absl::StrCat("cannot create the job folder: ", ec.message()));
@@ -268,6 +292,7 @@ absl::StatusOr<JobRecord> JobManager::Submit(JobSpec spec, JobWork work, std::st
 }
 
 void JobManager::Loop() {
+  if (options_.nice > 0) LowerThisThreadsPriority(options_.nice);
   while (true) {
     Job* job = nullptr;
     {

@@ -96,6 +96,11 @@ struct JobManagerOptions {
   int max_jobs = 1;                    // jobs running at once
   int max_queued = 16;                 // waiting jobs before RESOURCE_EXHAUSTED
   absl::Duration persist_interval = absl::Seconds(5);  // progress writes while running
+  // How many nice steps the executor threads run below the process (Linux:
+  // per-thread niceness, capped at 19), so that scoring and the RPC threads
+  // win the cores when a job would oversubscribe them. Threads the work
+  // starts (LibTorch's OpenMP workers) inherit it. 0..19.
+  int nice = 0;
 };
 
 class JobManager {

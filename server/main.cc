@@ -101,6 +101,10 @@ ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOU
 ABSL_FLAG(int, train_threads, 1,
           "LibTorch threads of one training job (scoring keeps the others: keep the sum of "
           "max_jobs x train_threads below the core count).");
+ABSL_FLAG(int, job_nice, 10,
+          "Train / Relabel jobs run this many nice steps below the server's other threads "
+          "(0..19), so that scoring and the RPC threads win the cores whenever a job would "
+          "oversubscribe them; 0 = the same priority.");
 
 namespace {
 // Async-signal-safe: the handler only sets a flag that main() polls.
@@ -168,6 +172,7 @@ int main(int argc, char** argv) {
   options.max_jobs = absl::GetFlag(FLAGS_max_jobs);
   options.max_queued_jobs = absl::GetFlag(FLAGS_max_queued_jobs);
   options.train_threads = absl::GetFlag(FLAGS_train_threads);
+  options.job_nice = absl::GetFlag(FLAGS_job_nice);
   options.score_threads = absl::GetFlag(FLAGS_score_threads);
   options.step_timeout = absl::GetFlag(FLAGS_step_timeout);
   options.model_loading.packed_forward = absl::GetFlag(FLAGS_packed_forward);

@@ -178,6 +178,7 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
     job_options.dir = options.data_root + "/.jobs";
     job_options.max_jobs = options.max_jobs;
     job_options.max_queued = options.max_queued_jobs;
+    job_options.nice = options.job_nice;
     ASSIGN_OR_RETURN(impl->jobs, JobManager::Create(job_options));
     LifecycleOptions lifecycle_options;
     lifecycle_options.repository = options.registry.root;

@@ -1,10 +1,10 @@
 // Does a training job starve scoring? One Score stream's step latency (p50,
 // p99) on a reds-server with a data root, measured side by side in one run:
-// with no job, then while a Train job runs with each --train_threads value
-// (and --score_threads for the scoring threads). Prints a markdown table for
-// docs/BENCHMARKS.md ("Training beside scoring").
+// with no job, then while a Train job runs with each --train_threads value at
+// each --job_nice value (and --score_threads for the scoring threads). Prints
+// a markdown table for docs/BENCHMARKS.md ("Training beside scoring").
 //
-//   train_interference_benchmark [--train_threads 1,2] [--score_threads 1] [--steps 300]
+//   train_interference_benchmark [--train_threads 1,2] [--job_nice 0,10] [--score_threads 1] [--steps 300]
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
@@ -25,6 +25,7 @@
 #include "server/reward_server.h"
 
 ABSL_FLAG(std::string, train_threads, "1,2", "Training job thread counts to measure beside scoring.");
+ABSL_FLAG(std::string, job_nice, "0,10", "Server --job_nice values to measure for each thread count.");
 ABSL_FLAG(int, score_threads, 1, "Server --score_threads.");
 ABSL_FLAG(int, steps, 300, "Score steps measured per configuration (after 20 warm-up steps).");
 
@@ -90,10 +91,17 @@ int Main() {
     fprintf(stderr, "%s\n", s.ToString().c_str());
     return 1;
   }
-  std::vector<int> thread_counts;
-  for (absl::string_view part : absl::StrSplit(absl::GetFlag(FLAGS_train_threads), ',', absl::SkipEmpty())) {
-    int n = 0;
-    if (absl::SimpleAtoi(part, &n) && n > 0) thread_counts.push_back(n);
+  const auto int_list = [](const std::string& text, int min) {
+    std::vector<int> values;
+    for (absl::string_view part : absl::StrSplit(text, ',', absl::SkipEmpty())) {
+      int n = 0;
+      if (absl::SimpleAtoi(part, &n) && n >= min) values.push_back(n);
+    }
+    return values;
+  };
+  std::vector<std::pair<int, int>> configurations;  // (train threads, job nice)
+  for (int threads : int_list(absl::GetFlag(FLAGS_train_threads), 1)) {
+    for (int nice : int_list(absl::GetFlag(FLAGS_job_nice), 0)) configurations.push_back({threads, nice});
   }
   const int steps = absl::GetFlag(FLAGS_steps);
   printf("## Training beside scoring\n\n1 Score stream, default architecture, 64x64 raw frames, "
@@ -102,7 +110,7 @@ int Main() {
          "|---|---|---|---|\n",
          absl::GetFlag(FLAGS_score_threads), steps, std::thread::hardware_concurrency());
   bool first = true;
-  for (int threads : thread_counts) {
+  for (const auto& [threads, nice] : configurations) {
     ServerOptions options;
     options.address = "127.0.0.1:0";
     options.metrics_address = "";
@@ -110,6 +118,7 @@ int Main() {
     options.registry.poll_interval = absl::ZeroDuration();
     options.data_root = root + "/data";
     options.train_threads = threads;
+    options.job_nice = nice;
     options.score_threads = absl::GetFlag(FLAGS_score_threads);
     auto server = RewardServer::Start(options);
     if (!server.ok()) {
@@ -163,8 +172,8 @@ int Main() {
     auto after = lifecycle->GetJob(job->id());
     // The job's own rate over its last progress interval (50 steps).
     const double train_rate = after.ok() ? after->progress().steps_per_second() : 0;
-    printf("| Train job running, --train_threads %d | %.2f | %.2f | %.2f |\n", threads,
-           busy.p50 / 1000, busy.p99 / 1000, train_rate);
+    printf("| Train job running, --train_threads %d --job_nice %d | %.2f | %.2f | %.2f |\n", threads,
+           nice, busy.p50 / 1000, busy.p99 / 1000, train_rate);
     fflush(stdout);
     (void)lifecycle->CancelJob(job->id());
     (void)lifecycle->WatchJob(job->id());

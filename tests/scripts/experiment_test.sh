@@ -122,6 +122,9 @@ for task in push drawer_open; do
 done
 grep -q "^| drawer_open | unseen: trained without drawer_open | [0-9.]* |" "$joint" || fail "no unseen-task row"
 # The held-out model was trained on push alone.
+jq -e -s 'map(select(.task == "push" and .against == "unseen drawer_open (model trained without it)"
+  and .ood.auc != null)) | length == 1' "$OUT/joint/confidence.jsonl" >/dev/null \
+  || fail "no confidence row for the held-out task: $(cat "$OUT/joint/confidence.jsonl")"
 jq -e '[.tasks[].name] == ["push"]' "$OUT/joint/without_drawer_open/r1/m/manifest.json" >/dev/null \
   || fail "the held-out model knows other tasks than push"
 jq -e '[.tasks[].name] | sort == ["drawer_open", "push"]' "$OUT/joint/joint/r1/m/manifest.json" >/dev/null \

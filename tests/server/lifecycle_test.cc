@@ -6,8 +6,15 @@
 #include <torch/script.h>
 #include <torch/torch.h>
 
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
+#include <mutex>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
@@ -684,6 +691,52 @@ TEST(JobManagerTest, AJobThatWasRunningWhenTheServerDiedIsFailedAfterARestart) {
   EXPECT_EQ(next->id, "job-000008");
   manager->reset();
   fs::remove_all(dir);
+}
+
+int ThisThreadsNice() { return getpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid))); }
+
+TEST(JobManagerTest, AJobRunsBelowTheServersPriorityAndTheThreadsItStartsInheritIt) {
+  const std::string dir = (fs::path(::testing::TempDir()) /
+                           ("reds_jobs_nice_" + std::to_string(::getpid()))).string();
+  fs::remove_all(dir);
+  JobManagerOptions options;
+  options.dir = dir;
+  options.nice = 5;
+  auto manager = JobManager::Create(options);
+  ASSERT_TRUE(manager.ok()) << manager.status();
+  const int server_nice = ThisThreadsNice();
+  if (server_nice > 14) GTEST_SKIP() << "the tests already run at nice " << server_nice;
+  const int expected = server_nice + 5;
+  std::mutex mu;
+  std::set<int> worker_nices;   // LibTorch's intra-op (OpenMP) workers
+  int job_nice = -100, started_nice = -100;
+  absl::Notification done;
+  auto job = (*manager)->Submit(
+      JobSpec{"train", "m", {}, 0, "", {}}, [&](JobContext&) -> absl::StatusOr<JobOutcome> {
+        job_nice = ThisThreadsNice();
+        std::thread([&] { started_nice = ThisThreadsNice(); }).join();
+        at::set_num_threads(2);
+        at::parallel_for(0, 64, 1, [&](int64_t, int64_t) {
+          std::lock_guard<std::mutex> lock(mu);
+          worker_nices.insert(ThisThreadsNice());
+        });
+        done.Notify();
+        return JobOutcome();
+      });
+  ASSERT_TRUE(job.ok());
+  ASSERT_TRUE(done.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  EXPECT_EQ(job_nice, expected);
+  EXPECT_EQ(started_nice, expected);
+  EXPECT_EQ(worker_nices, std::set<int>{expected});
+  // The server's own threads keep their priority.
+  EXPECT_EQ(ThisThreadsNice(), server_nice);
+  manager->reset();
+  fs::remove_all(dir);
+
+  options.nice = 20;
+  EXPECT_EQ(JobManager::Create(options).status().code(), absl::StatusCode::kInvalidArgument);
+  options.nice = -1;
+  EXPECT_EQ(JobManager::Create(options).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
 TEST(JobManagerTest, JobsQueueBehindMaxJobsAndAQueuedJobCancelsAtOnce) {
