@@ -15,6 +15,8 @@
 #include <fstream>
 #include <mutex>
 #include <set>
+#include <sstream>
+#include <iterator>
 #include <string>
 #include <thread>
 #include <vector>
@@ -107,6 +109,7 @@ class LifecycleTest : public ::testing::Test {
     options.grace_period = absl::Seconds(1);
     options.encoder_dir = encoder_dir_;
     options.feature_cache_dir = feature_cache_dir_;
+    options.job_nice = job_nice_;
     auto server = RewardServer::Start(options);
     ASSERT_TRUE(server.ok()) << server.status();
     server_ = std::move(*server);
@@ -186,6 +189,7 @@ class LifecycleTest : public ::testing::Test {
 
   std::string base_;
   std::string encoder_dir_, feature_cache_dir_;  // ServerOptions of the next start
+  int job_nice_ = 0;
   std::unique_ptr<RewardServer> server_;
   std::unique_ptr<RewardClient> client_;
   std::unique_ptr<LifecycleClient> lifecycle_;
@@ -560,6 +564,47 @@ TEST_F(LifecycleTest, ABaselineMethodTrainsAndServes) {
   EXPECT_EQ(manifest->training.value("reward_loss", ""), "discriminator");
   EXPECT_FALSE(manifest->architecture.use_subtask_embedding);
   ExpectScoresAnEpisode("oril", 1, /*suboptimal=*/true);
+}
+
+// The niceness of every thread of this process (/proc/self/task/*/stat,
+// the 19th field).
+std::vector<int> ThreadNices() {
+  std::vector<int> nices;
+  for (const auto& task : fs::directory_iterator("/proc/self/task")) {
+    std::ifstream in(task.path() / "stat");
+    std::string stat((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    const size_t close = stat.rfind(')');
+    if (close == std::string::npos) continue;
+    std::istringstream fields(stat.substr(close + 2));  // from field 3, the state
+    std::string field;
+    for (int i = 3; i <= 19 && (fields >> field); ++i) {
+      if (i == 19) nices.push_back(std::stoi(field));
+    }
+  }
+  return nices;
+}
+
+TEST_F(LifecycleTest, ATrainingJobRunsAtTheServersJobNiceAndEverythingElseDoesNot) {
+  const int base = getpriority(PRIO_PROCESS, 0);
+  if (base > 12) GTEST_SKIP() << "the tests already run at nice " << base;
+  job_nice_ = 7;
+  Restart();
+  ASSERT_TRUE(Upload("demos", 3, 1).ok());
+  auto job = lifecycle_->Train(TrainRequest("synth", {"demos"}, 100000));
+  ASSERT_TRUE(job.ok()) << job.status();
+  for (int i = 0; i < 500; ++i) {
+    auto now = lifecycle_->GetJob(job->id());
+    if (now.ok() && now->progress().step() > 0) break;
+    absl::SleepFor(absl::Milliseconds(20));
+  }
+  const std::vector<int> nices = ThreadNices();
+  ASSERT_TRUE(lifecycle_->CancelJob(job->id()).ok());
+  ASSERT_TRUE(lifecycle_->WatchJob(job->id()).ok());
+  const auto at = [&nices](int nice) { return std::count(nices.begin(), nices.end(), nice); };
+  EXPECT_GE(at(base + 7), 1) << "no thread runs the job at nice " << base + 7;
+  // The scoring, gRPC and test threads keep the process's priority.
+  EXPECT_GE(at(base), 3);
+  EXPECT_EQ(at(base) + at(base + 7), static_cast<long>(nices.size()));
 }
 
 TEST_F(LifecycleTest, ACancelledJobAndAJobWithBadOptionsPublishNothing) {
