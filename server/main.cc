@@ -101,10 +101,11 @@ ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOU
 ABSL_FLAG(int, train_threads, 1,
           "LibTorch threads of one training job (scoring keeps the others: keep the sum of "
           "max_jobs x train_threads below the core count).");
-ABSL_FLAG(int, job_nice, 10,
+ABSL_FLAG(int, job_nice, 0,
           "Train / Relabel jobs run this many nice steps below the server's other threads "
           "(0..19), so that scoring and the RPC threads win the cores whenever a job would "
-          "oversubscribe them; 0 = the same priority.");
+          "oversubscribe them (e.g. 10). A niced job also yields to every other process on "
+          "the machine (simulators, other servers), so it is off by default.");
 
 namespace {
 // Async-signal-safe: the handler only sets a flag that main() polls.

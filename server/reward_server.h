@@ -50,9 +50,8 @@ struct ServerOptions {
   int max_jobs = 1;               // jobs running at once
   int max_queued_jobs = 16;       // waiting jobs before RESOURCE_EXHAUSTED
   int train_threads = 1;          // LibTorch threads of one training / relabel job
-  // Jobs run this many nice steps below the other threads (0..19). reds-server's
-  // --job_nice defaults to 10; an embedding program (and the tests, which run
-  // beside other processes at nice 0 that would starve a niced job) opts in.
+  // Jobs run this many nice steps below the other threads (0..19; 0 = off).
+  // A niced job yields to every process of the machine, not only to scoring.
   int job_nice = 0;
   // Pre-trained encoder files Train requests may name (LifecycleOptions).
   std::string encoder_dir;
