@@ -189,7 +189,7 @@ absl::StatusOr<std::unique_ptr<JobManager>> JobManager::Create(JobManagerOptions
   if (options.max_jobs < 1) return absl::InvalidArgumentError("max_jobs must be >= 1");
   if (options.max_queued < 0) return absl::InvalidArgumentError("max_queued must be >= 0");
   if (options.nice < 0 || options.nice > 19) {
-    return absl::InvalidArgumentError(absl::StrCat("job nice must be in 0..19, not ", options.nice));
+    return absl::InvalidArgumentError(absl::StrCat("job nice (--job_nice) must be in 0..19, not ", options.nice));
   }
   std::error_code ec;
   fs::create_directories(options.dir, ec);
