@@ -14,9 +14,9 @@
 #include <filesystem>
 #include <fstream>
 #include <mutex>
+#include <iterator>
 #include <set>
 #include <sstream>
-#include <iterator>
 #include <string>
 #include <thread>
 #include <vector>
@@ -710,10 +710,16 @@ TEST_F(LifecycleTest, ACanaryAtTenPercentOverAThousandSessionsThenPromoteAndRoll
   EXPECT_EQ((*stream)->started().model_version(), 1);
 }
 
-TEST(JobManagerTest, AJobThatWasRunningWhenTheServerDiedIsFailedAfterARestart) {
-  const std::string dir = (fs::path(::testing::TempDir()) /
-                           ("reds_jobs_" + std::to_string(::getpid()))).string();
+// A fresh folder for one JobManager test's records.
+std::string FreshJobDir(const std::string& name) {
+  const std::string dir =
+      (fs::path(::testing::TempDir()) / (name + "_" + std::to_string(::getpid()))).string();
   fs::remove_all(dir);
+  return dir;
+}
+
+TEST(JobManagerTest, AJobThatWasRunningWhenTheServerDiedIsFailedAfterARestart) {
+  const std::string dir = FreshJobDir("reds_jobs");
   fs::create_directories(dir);
   JobRecord running;
   running.id = "job-000007";
@@ -741,9 +747,7 @@ TEST(JobManagerTest, AJobThatWasRunningWhenTheServerDiedIsFailedAfterARestart) {
 int ThisThreadsNice() { return getpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid))); }
 
 TEST(JobManagerTest, AJobRunsBelowTheServersPriorityAndTheThreadsItStartsInheritIt) {
-  const std::string dir = (fs::path(::testing::TempDir()) /
-                           ("reds_jobs_nice_" + std::to_string(::getpid()))).string();
-  fs::remove_all(dir);
+  const std::string dir = FreshJobDir("reds_jobs_nice");
   JobManagerOptions options;
   options.dir = dir;
   options.nice = 5;
@@ -785,9 +789,7 @@ TEST(JobManagerTest, AJobRunsBelowTheServersPriorityAndTheThreadsItStartsInherit
 }
 
 TEST(JobManagerTest, JobsQueueBehindMaxJobsAndAQueuedJobCancelsAtOnce) {
-  const std::string dir = (fs::path(::testing::TempDir()) /
-                           ("reds_jobs_q_" + std::to_string(::getpid()))).string();
-  fs::remove_all(dir);
+  const std::string dir = FreshJobDir("reds_jobs_q");
   JobManagerOptions options;
   options.dir = dir;
   options.max_jobs = 1;
