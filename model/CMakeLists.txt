@@ -34,6 +34,7 @@ add_library(reds_model
   networks.cc
   losses.cc
   trainer.cc
+  checkpoint.cc
   reward_model.cc
   fast_forward.cc
   fast_kernels.cc

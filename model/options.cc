@@ -22,7 +22,7 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     warmup_fraction, grad_clip, method, reward_loss, epic_samples, canonical_pool, use_progressive,
     progressive_epsilon, progressive_max_offset, progressive_sum, use_contrastive, temperature,
     schedule, use_failures, failure_reward, failure_ranking, failure_contrastive, failure_head_weight, shift_pad, color_jitter, tube_augmentation, frozen_feature_cache_mb, frozen_feature_cache_dir, val_fraction, eval_every,
-    patience, seed, threads, log_every, init_model)
+    patience, seed, threads, log_every, init_model, checkpoint_every, checkpoint_dir, resume)
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(InferenceOptions, eta, advance_percentile,
                                                 failure_percentile, failure_patience, calibration,
@@ -191,6 +191,10 @@ absl::Status Validate(const TrainOptions& o) {
   if (o.val_fraction < 0 || o.val_fraction >= 1) return Invalid("val_fraction in [0, 1)");
   if (o.eval_every < 1 || o.log_every < 1) return Invalid("eval_every and log_every >= 1");
   if (o.patience < 0 || o.threads < 0) return Invalid("patience and threads >= 0");
+  if (o.checkpoint_every < 0) return Invalid("checkpoint_every must be >= 0");
+  if ((o.checkpoint_every > 0 || o.resume) && o.checkpoint_dir.empty()) {
+    return Invalid("checkpoint_every and resume need a checkpoint_dir");
+  }
   return absl::OkStatus();
 }
 

@@ -145,6 +145,19 @@ struct TrainOptions {
   int threads = 0;                       // 0 = all cores
   int log_every = 50;
   std::string init_model;                // fine-tune from this model folder
+
+  // Checkpoints (docs/TRAINING.md "Checkpoints"): every checkpoint_every
+  // steps (0 = never) the run's whole state is written atomically to
+  // checkpoint_dir, which is removed once the model is written. With
+  // resume, a run whose checkpoint_dir holds a checkpoint of the same run
+  // (same data, architecture and arithmetic options) continues from it and
+  // ends with the weights the uninterrupted run would have (bit for bit
+  // with the same thread count); one of another run is FAILED_PRECONDITION. Without resume,
+  // an existing checkpoint is FAILED_PRECONDITION too (nothing is
+  // overwritten unasked).
+  int checkpoint_every = 0;
+  std::string checkpoint_dir;
+  bool resume = false;
 };
 
 struct InferenceOptions {

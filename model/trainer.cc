@@ -10,6 +10,7 @@
 #include <ctime>
 #include <filesystem>
 #include <random>
+#include <sstream>
 #include <thread>
 #include <unordered_map>
 
@@ -20,6 +21,7 @@
 #include "model/artefact.h"
 #include "model/calibration.h"
 #include "model/confidence.h"
+#include "model/internal/checkpoint.h"
 #include "model/internal/feature_cache.h"
 #include "model/internal/losses.h"
 #include "model/internal/sampling.h"
@@ -201,6 +203,10 @@ void Restore(RedsNet& net, const std::vector<torch::Tensor>& snapshot) {
   for (auto& b : net->buffers()) b.copy_(snapshot[i++]);
 }
 
+double SecondsSince(std::chrono::steady_clock::time_point start) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
+
 double LearningRate(const TrainOptions& o, int step) {
   const int warmup = o.warmup_fraction > 0 ? static_cast<int>(o.warmup_fraction * o.steps)
                                            : std::min(o.warmup_steps, o.steps);
@@ -248,16 +254,39 @@ class Trainer {
         params, torch::optim::AdamWOptions(train_.lr)
                     .betas({train_.beta1, train_.beta2})
                     .weight_decay(train_.weight_decay));
-    torch::Tensor text = net_->TextFeatures(all_instructions_);  // (M, text_dim)
 
     TrainResult result;
     double best_val = std::numeric_limits<double>::infinity();
     std::vector<torch::Tensor> best;
     int evals_without_gain = 0;
+    // A checkpoint of this run: continue from it (before anything is computed
+    // from the weights, the text features included).
+    const nlohmann::json fingerprint = CheckpointFingerprint(data_.digest(), ToJson(arch_), ToJson(train_));
+    TrainingCheckpoint resumed;
+    int first_step = 0;
+    if (!train_.checkpoint_dir.empty() && HasCheckpoint(train_.checkpoint_dir)) {
+      if (!train_.resume) {
+        return absl::FailedPreconditionError(absl::StrCat(
+            train_.checkpoint_dir, " holds a checkpoint: resume to continue from it, or remove it"));
+      }
+      RETURN_IF_ERROR(LoadCheckpoint(train_.checkpoint_dir, fingerprint, &resumed, &optimizer));
+      RETURN_IF_ERROR(RestoreCheckpoint(resumed));
+      first_step = resumed.step;
+      best = resumed.best;
+      if (!best.empty()) best_val = resumed.best_selection;
+      result.best_step = resumed.best_step;
+      result.steps_run = resumed.step;
+      evals_without_gain = resumed.evals_without_gain;
+      resumed.resumed_at.push_back(resumed.step);
+      LOG(INFO) << "resuming from the checkpoint in " << train_.checkpoint_dir << " at step "
+                << resumed.step << " of " << train_.steps;
+    }
+    torch::Tensor text = net_->TextFeatures(all_instructions_);  // (M, text_dim)
+
     auto start = std::chrono::steady_clock::now();
     auto interval_start = start;
     int interval_steps = 0;
-    for (int step = 0; step < train_.steps; ++step) {
+    for (int step = first_step; step < train_.steps; ++step) {
       if (cancel && cancel()) return absl::CancelledError("training cancelled");
       const double lr = LearningRate(train_, step);
       for (auto& group : optimizer.param_groups()) {
@@ -310,6 +339,27 @@ class Trainer {
         if (progress) progress(p);
       }
       if (result.stopped_early) break;
+      if (train_.checkpoint_every > 0 && (step + 1) % train_.checkpoint_every == 0 &&
+          step + 1 < train_.steps) {
+        TrainingCheckpoint c;
+        c.fingerprint = fingerprint;
+        c.step = step + 1;
+        c.weights = Snapshot(net_);
+        c.best = best;
+        c.best_selection = best_val;
+        c.best_step = result.best_step;
+        c.evals_without_gain = evals_without_gain;
+        c.seconds = resumed.seconds + SecondsSince(start);
+        c.resumed_at = resumed.resumed_at;
+        std::ostringstream sampler;
+        sampler << rng_;
+        c.sampler_state = sampler.str();
+        c.generator_state = CaptureGeneratorState();
+        const auto write_start = std::chrono::steady_clock::now();
+        RETURN_IF_ERROR(SaveCheckpoint(c, optimizer, train_.checkpoint_dir));
+        LOG(INFO) << "checkpoint at step " << step + 1 << " in " << train_.checkpoint_dir << " ("
+                  << absl::StrFormat("%.0f", 1000 * SecondsSince(write_start)) << " ms)";
+      }
     }
     if (!best.empty()) Restore(net_, best);
     net_->eval();
@@ -327,8 +377,8 @@ class Trainer {
     train_json["contrastive_classes"] = all_instructions_.size();
     train_json["train_episodes"] = train_episodes_.size();
     train_json["validation_episodes"] = val_.size();
-    train_json["seconds"] =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    train_json["seconds"] = resumed.seconds + SecondsSince(start);
+    if (!resumed.resumed_at.empty()) train_json["resumed_at"] = resumed.resumed_at;
     manifest.training = train_json;
     for (const TaskEntry& task : tasks_) {
       TaskInfo info;
@@ -350,7 +400,43 @@ class Trainer {
     }
     DetachFeatureCache();
     RETURN_IF_ERROR(SaveModel(net_, manifest, out_dir));
+    if (!train_.checkpoint_dir.empty()) {  // the model supersedes it
+      std::error_code ec;
+      std::filesystem::remove_all(train_.checkpoint_dir, ec);
+      if (ec) LOG(WARNING) << "cannot remove the checkpoint " << train_.checkpoint_dir << ": " << ec.message();
+    }
     return result;
+  }
+
+  // Puts a loaded checkpoint's weights, sampler and generator in place (the
+  // optimizer was loaded by LoadCheckpoint).
+  absl::Status RestoreCheckpoint(const TrainingCheckpoint& c) {
+    const size_t expected = net_->parameters().size() + net_->buffers().size();
+    if (c.weights.size() != expected) {
+      return absl::DataLossError(absl::StrCat("the checkpoint in ", train_.checkpoint_dir, " holds ",
+                                              c.weights.size(), " tensors, the network has ", expected));
+    }
+    if (c.step < 0 || c.step > train_.steps) {
+      return absl::DataLossError(absl::StrCat("the checkpoint in ", train_.checkpoint_dir,
+                                              " is at step ", c.step, " of ", train_.steps));
+    }
+    std::vector<torch::Tensor> current = net_->parameters();
+    for (const torch::Tensor& b : net_->buffers()) current.push_back(b);
+    for (size_t i = 0; i < current.size(); ++i) {
+      if (c.weights[i].sizes() != current[i].sizes() || c.weights[i].scalar_type() != current[i].scalar_type()) {
+        return absl::DataLossError(absl::StrCat("the checkpoint in ", train_.checkpoint_dir,
+                                                " does not fit the network (tensor ", i, ")"));
+      }
+    }
+    Restore(net_, c.weights);
+    std::istringstream sampler(c.sampler_state);
+    sampler >> rng_;
+    if (sampler.fail()) {
+      return absl::DataLossError(absl::StrCat("the checkpoint in ", train_.checkpoint_dir,
+                                              " has an unreadable sampler state"));
+    }
+    RestoreGeneratorState(c.generator_state);
+    return absl::OkStatus();
   }
 
   // A frozen encoder's features are computed once per distinct frame for the

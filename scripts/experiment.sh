@@ -55,7 +55,9 @@
 #   --resume            continue a run of DIR that was stopped part way, with the same
 #                       flags (checked against DIR/flags): data sets, models and
 #                       evaluations finished before the stop are kept (a ".done" file
-#                       beside each), the rest is made again; rows are re-recorded
+#                       beside each), a training stopped part way continues from its
+#                       last checkpoint (every CHECKPOINT_EVERY=250 steps), the rest is
+#                       made again; rows are re-recorded
 #                       from the kept evaluations, so the tables are those of one run
 #   --tables_only       only (re)write DIR/results.md from DIR/rows.jsonl,
 #                       DIR/relabel.jsonl and DIR/confidence.jsonl (e.g. after merging
@@ -74,6 +76,7 @@ N_EXPERT=30
 N_SUBOPT=10
 N_EVAL=8
 STEPS=3000
+CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-250}  # steps between a training's checkpoints
 CAMERAS=front,wrist
 TRAIN_FLAGS=""
 M1_FLAGS=""
@@ -125,6 +128,7 @@ done
 case "$SPLIT" in validation|test) ;; *) echo "experiment: --split must be validation or test" >&2; exit 2 ;; esac
 if [ "$REDUCED" = 1 ]; then
   N_EXPERT=4; N_SUBOPT=2; N_EVAL=2; STEPS=${STEPS_REDUCED:-30}; JOINT_STEPS=""
+  CHECKPOINT_EVERY=${CHECKPOINT_EVERY_REDUCED:-10}  # so that CI's run writes and removes some
   [ "$LOOP" = 0 ] || LOOP=2
 fi
 JOINT_STEPS=${JOINT_STEPS:-$STEPS}
@@ -249,10 +253,20 @@ train_once() {
     return 0
   fi
   rm -rf "$2" "$2.json" "$2_mono.json"
-  local t0
+  # Every training writes a checkpoint every CHECKPOINT_EVERY steps
+  # (`reds train --checkpoint_every`, removed once the model is written);
+  # --resume continues a training that was stopped part way from its last
+  # one, to the weights the uninterrupted run would have had.
+  local t0 before=0
+  if [ "$RESUME" = 1 ] && [ -f "$2.checkpoint/checkpoint.json" ]; then
+    before=$(jq '.seconds | floor' "$2.checkpoint/checkpoint.json")
+    echo "   (continuing $2 from its checkpoint at step $(jq .step "$2.checkpoint/checkpoint.json"))" >>"$LOG"
+  else
+    rm -rf "$2.checkpoint"
+  fi
   t0=$(date +%s)
-  train "$1" "$2" "${@:3}"
-  SECS=$(( $(date +%s) - t0 ))
+  train "$1" "$2" --checkpoint_every "$CHECKPOINT_EVERY" --resume "${@:3}"
+  SECS=$(( $(date +%s) - t0 + before ))
   finish "$2" "$SECS"
 }
 

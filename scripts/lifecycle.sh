@@ -5,11 +5,12 @@
 #   -> upload demonstrations (+ a few labelled failures) -> train M0 (watched)
 #   -> upload unlabelled rollouts -> relabel them with M0 -> fine-tune M1
 #   -> label stable = M0, canary M1 at 10 % -> promote -> roll back
-#   -> SIGKILL during a training job, restart: the job is FAILED, no version.
+#   -> SIGKILL during a training job, restart: the job continues from its last
+#      checkpoint; cancelled, it publishes nothing and its checkpoint goes.
 #
 #   scripts/lifecycle.sh [--task push] [--steps 1500] [--out lifecycle-out]
 #   scripts/lifecycle.sh --reduced     # CI: 4 + 2 episodes, 20 steps
-# Needs the build (scripts/build.sh) and openssl.
+# Needs the build (scripts/build.sh), openssl and jq.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TASK=push
@@ -17,14 +18,15 @@ STEPS=1500
 N_EXPERT=30
 N_SUBOPT=10
 N_ROLLOUTS=30
+CHECKPOINT_EVERY=200
 OUT=lifecycle-out
 while [ $# -gt 0 ]; do
   case "$1" in
     --task) TASK=$2; shift 2 ;;
     --steps) STEPS=$2; shift 2 ;;
     --out) OUT=$2; shift 2 ;;
-    --reduced) STEPS=20; N_EXPERT=4; N_SUBOPT=2; N_ROLLOUTS=2; shift ;;
-    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
+    --reduced) STEPS=20; N_EXPERT=4; N_SUBOPT=2; N_ROLLOUTS=2; CHECKPOINT_EVERY=10; shift ;;
+    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
     *) echo "lifecycle: unknown flag $1" >&2; exit 2 ;;
   esac
 done
@@ -54,6 +56,7 @@ start_server() {
   $SERVER --repository "$OUT/models" --data_root "$OUT/data" --address "127.0.0.1:$PORT" \
     --metrics_address "" --version_policy all --tls_cert "$OUT/certs/server.pem" \
     --tls_key "$OUT/certs/server.key" --tokens "$OUT/tokens.txt" --train_threads 2 \
+    --train_checkpoint_every "$CHECKPOINT_EVERY" \
     >> "$OUT/server.log" 2>&1 &
   SERVER_PID=$!
   for _ in $(seq 1 100); do
@@ -90,20 +93,38 @@ cli promote --model "$TASK"
 cli rollback --model "$TASK"
 cli jobs
 
-echo "== SIGKILL during a training job, then restart"
-cli train --model "$TASK" --datasets demos --steps 100000 --no_wait
-for _ in $(seq 1 200); do
-  cli jobs | grep -q "RUNNING.*step [1-9]" && break
+echo "== SIGKILL during a training job after its first checkpoint, then restart"
+JOB=$(cli train --model "$TASK" --datasets demos --steps 100000 --no_wait | grep -o 'job-[0-9]*')
+CHECKPOINT="$OUT/data/.jobs/checkpoints/$JOB/checkpoint.json"
+for _ in $(seq 1 600); do
+  [ -f "$CHECKPOINT" ] && break
   sleep 0.3
 done
+[ -f "$CHECKPOINT" ] || { echo "lifecycle: job $JOB wrote no checkpoint" >&2; exit 1; }
 kill -9 $SERVER_PID
 wait $SERVER_PID 2>/dev/null || true
+STEP=$(jq .step "$CHECKPOINT")
 start_server
 cli jobs | tee "$OUT/jobs_after_restart.txt"
-grep -q "FAILED.*server restarted" "$OUT/jobs_after_restart.txt" || { echo "lifecycle: the killed job is not FAILED" >&2; exit 1; }
+grep -q "^$JOB .*run again after 1 restart" "$OUT/jobs_after_restart.txt" \
+  || { echo "lifecycle: the killed job was not queued again" >&2; exit 1; }
+for _ in $(seq 1 200); do
+  grep -q "resuming from the checkpoint in .*$JOB at step" "$OUT/server.log" && break
+  sleep 0.3
+done
+grep "resuming from the checkpoint in .*$JOB at step" "$OUT/server.log" | tail -n 1 | grep -q "at step $STEP " \
+  || { echo "lifecycle: job $JOB did not continue from its checkpoint (step $STEP)" >&2; exit 1; }
+echo "job $JOB continues from its checkpoint at step $STEP; cancelling it"
+cli cancel --job "$JOB"
+for _ in $(seq 1 200); do
+  cli jobs | grep -q "^$JOB .*CANCELLED" && break
+  sleep 0.3
+done
+cli jobs | grep -q "^$JOB .*CANCELLED" || { echo "lifecycle: job $JOB did not end CANCELLED" >&2; exit 1; }
 if ls -d "$OUT/models/$TASK"/3* > /dev/null 2>&1; then
   echo "lifecycle: a partial version 3 is visible after the kill" >&2; exit 1
 fi
+[ ! -e "$OUT/data/.jobs/checkpoints/$JOB" ] || { echo "lifecycle: the cancelled job's checkpoint is left" >&2; exit 1; }
 cli list
 kill -TERM $SERVER_PID
 wait $SERVER_PID 2>/dev/null || true

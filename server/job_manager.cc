@@ -118,7 +118,9 @@ nlohmann::json JobRecordToJson(const JobRecord& r) {
           {"progress", ProgressToJson(r.progress)},
           {"published_version", r.outcome.published_version},
           {"result_dataset", r.outcome.output_dataset},
-          {"result", r.outcome.result}};
+          {"result", r.outcome.result},
+          {"interrupted", r.interrupted},
+          {"restarts", r.restarts}};
 }
 
 absl::StatusOr<JobRecord> JobRecordFromJson(const nlohmann::json& j) {
@@ -149,6 +151,8 @@ absl::StatusOr<JobRecord> JobRecordFromJson(const nlohmann::json& j) {
     r.outcome.published_version = j.value("published_version", int64_t{0});
     r.outcome.output_dataset = j.value("result_dataset", "");
     r.outcome.result = j.value("result", nlohmann::json());
+    r.interrupted = j.value("interrupted", false);
+    r.restarts = j.value("restarts", 0);
     return r;
   } catch (const nlohmann::json::exception& e) {
     return absl::InvalidArgumentError(absl::StrCat("malformed job record: ", e.what()));
@@ -160,6 +164,10 @@ class JobManager::Context : public JobContext {
   Context(JobManager* manager, Job* job) : manager_(manager), job_(job), id_(job->record.id) {}
   const std::string& job_id() const override { return id_; }
   bool cancelled() const override { return job_->cancel.load(); }
+  bool shutting_down() const override {
+    absl::MutexLock lock(&manager_->mu_);
+    return manager_->stop_;
+  }
   void Report(const JobProgress& progress) override {
     absl::MutexLock lock(&manager_->mu_);
     JobProgress merged = progress;
@@ -229,6 +237,7 @@ absl::Status JobManager::Load() {
       job->record.state = JobState::kFailed;
       job->record.error = "server restarted before the job finished";
       job->record.finished_ms = NowMs();
+      job->record.interrupted = true;
       PersistLocked(job->record);
     }
     const std::string id = job->record.id;
@@ -249,6 +258,7 @@ void JobManager::Stop() {
         job->record.state = JobState::kFailed;
         job->record.error = "server shut down before the job started";
         job->record.finished_ms = NowMs();
+        job->record.interrupted = true;
         job->work = nullptr;
         ChangedLocked(job, true);
       }
@@ -338,6 +348,7 @@ void JobManager::Run(Job* job) {
   } else if (stop_) {
     job->record.state = JobState::kFailed;
     job->record.error = absl::StrCat("server shut down: ", outcome.status().message());
+    job->record.interrupted = true;
   } else if (job->cancel.load() || outcome.status().code() == absl::StatusCode::kCancelled) {
     job->record.state = JobState::kCancelled;
     job->record.error = std::string(outcome.status().message());
@@ -349,6 +360,49 @@ void JobManager::Run(Job* job) {
             << job->record.spec.model << ") " << JobStateName(job->record.state)
             << (job->record.error.empty() ? "" : ": ") << job->record.error;
   ChangedLocked(job, true);
+}
+
+std::vector<std::string> JobManager::ResumeInterrupted(const Rebuild& rebuild, int max_restarts) {
+  std::vector<JobRecord> offered;
+  {
+    absl::MutexLock lock(&mu_);
+    for (auto& [id, job] : jobs_) {
+      if (!job->record.interrupted || job->record.state != JobState::kFailed) continue;
+      if (job->record.restarts >= max_restarts) {
+        job->record.interrupted = false;
+        job->record.error = absl::StrCat(job->record.error, "; not resumed: it was run again ",
+                                         job->record.restarts, " times already");
+        ChangedLocked(job.get(), true);
+        continue;
+      }
+      offered.push_back(job->record);
+    }
+  }
+  std::vector<std::string> resumed;
+  for (const JobRecord& record : offered) {  // ascending ids: the oldest first
+    absl::StatusOr<JobWork> work = rebuild(record);
+    absl::MutexLock lock(&mu_);
+    Job* job = jobs_.at(record.id).get();
+    job->record.interrupted = false;
+    if (!work.ok() || stop_) {
+      job->record.error = absl::StrCat(job->record.error, "; not resumed: ",
+                                       work.ok() ? "the server is stopping" : work.status().message());
+      ChangedLocked(job, true);
+      continue;
+    }
+    job->work = *std::move(work);
+    job->record.state = JobState::kQueued;
+    job->record.error.clear();
+    job->record.started_ms = job->record.finished_ms = 0;
+    ++job->record.restarts;
+    job->cancel = false;
+    queue_.push_back(job);
+    LOG(INFO) << "job " << record.id << " (" << record.spec.kind << " " << record.spec.model
+              << ") queued again after the restart (" << job->record.restarts << ")";
+    ChangedLocked(job, true);
+    resumed.push_back(record.id);
+  }
+  return resumed;
 }
 
 absl::StatusOr<JobRecord> JobManager::Get(const std::string& id) const {

@@ -4,9 +4,12 @@
 // as one JSON file per job, written atomically on every state change and at
 // most every few seconds while running. After a restart (or a crash) the
 // records are read back; a job that was queued or running is FAILED ("server
-// restarted before the job finished"): what it would have published was
-// written atomically, so no partial result is ever visible. Knows nothing of
-// gRPC or of the model; the work is a callback.
+// restarted before the job finished") and marked interrupted, as is a job
+// that a shutdown stopped: what it would have published was written
+// atomically, so no partial result is ever visible. ResumeInterrupted then
+// runs such jobs again with work rebuilt from their records (a training job
+// continues from its checkpoint, server/lifecycle.h). Knows nothing of gRPC
+// or of the model; the work is a callback.
 //
 // Thread safety: thread-safe. Subscriber callbacks run with the manager's
 // lock held and must not call back into it (they may start an asynchronous
@@ -73,6 +76,10 @@ struct JobRecord {
   int64_t created_ms = 0, started_ms = 0, finished_ms = 0;  // Unix milliseconds
   JobProgress progress;
   JobOutcome outcome;
+  // The server stopped or died while the job was queued or running (it is
+  // FAILED until ResumeInterrupted runs it again or gives up on it).
+  bool interrupted = false;
+  int restarts = 0;                    // times ResumeInterrupted ran it again
   int64_t revision = 0;                // bumped by every change
 };
 nlohmann::json JobRecordToJson(const JobRecord& record);
@@ -84,6 +91,9 @@ class JobContext {
   virtual ~JobContext() = default;
   virtual const std::string& job_id() const = 0;
   virtual bool cancelled() const = 0;
+  // The server is shutting down: the job is being stopped to be resumed
+  // after the restart (keep what lets it continue, e.g. a checkpoint).
+  virtual bool shutting_down() const = 0;
   virtual void Report(const JobProgress& progress) = 0;
 };
 
@@ -133,9 +143,19 @@ class JobManager {
   void Unsubscribe(int64_t token);
 
   // Ends the executor: queued jobs FAILED ("server shut down"), running ones
-  // asked to cancel and waited for (they end FAILED "server shut down").
-  // Idempotent.
+  // asked to cancel and waited for (they end FAILED "server shut down");
+  // both marked interrupted. Idempotent.
   void Stop();
+
+  // Offers each interrupted job (JobRecord::interrupted) to `rebuild`, once
+  // and without the lock: a work it returns runs the job again (QUEUED, its
+  // error cleared, restarts + 1, ahead of jobs submitted later); an error
+  // leaves it FAILED with the reason added, no longer interrupted. A job run
+  // again max_restarts times already is not offered (one that kills the
+  // server would come back forever). Call once after Create, before
+  // accepting requests. Returns the ids queued again.
+  using Rebuild = std::function<absl::StatusOr<JobWork>(const JobRecord&)>;
+  std::vector<std::string> ResumeInterrupted(const Rebuild& rebuild, int max_restarts);
 
  private:
   struct Job {

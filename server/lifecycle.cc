@@ -1,8 +1,10 @@
 #include "server/lifecycle.h"
 
+#include <algorithm>
 #include <filesystem>
 #include <memory>
 #include <system_error>
+#include <type_traits>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -89,6 +91,52 @@ nlohmann::json TrainRequestToJson(const TrainJobRequest& r) {
   put("tokenizer_file", r.tokenizer_file);
   if (!r.cameras.empty()) j["options"]["cameras"] = r.cameras;
   return j;
+}
+
+// The inverse of TrainRequestToJson (a job record's request, for resuming).
+absl::StatusOr<TrainJobRequest> TrainRequestFromJson(const nlohmann::json& j) {
+  try {
+    TrainJobRequest r;
+    r.model = j.at("model").get<std::string>();
+    r.datasets = j.at("datasets").get<std::vector<std::string>>();
+    r.preset = j.value("preset", "quick");
+    r.base_version = j.value("base_version", int64_t{0});
+    const nlohmann::json options = j.value("options", nlohmann::json::object());
+    auto get = [&options](const char* name, auto* value) {
+      if (options.contains(name)) *value = options.at(name).get<typename std::decay_t<decltype(*value)>::value_type>();
+    };
+    get("steps", &r.steps);
+    get("batch_size", &r.batch_size);
+    get("eval_every", &r.eval_every);
+    get("patience", &r.patience);
+    get("canonical_pool", &r.canonical_pool);
+    get("shift_pad", &r.shift_pad);
+    get("window", &r.window);
+    get("lr", &r.lr);
+    get("failure_ranking", &r.failure_ranking);
+    get("val_fraction", &r.val_fraction);
+    get("color_jitter", &r.color_jitter);
+    get("seed", &r.seed);
+    get("failure_reward", &r.failure_reward);
+    get("calibration", &r.calibration);
+    get("schedule", &r.schedule);
+    get("failure_contrastive", &r.failure_contrastive);
+    get("failure_head", &r.failure_head);
+    get("failure_signal", &r.failure_signal);
+    get("failure_onset", &r.failure_onset);
+    get("method", &r.method);
+    get("encoder", &r.encoder);
+    get("encoder_file", &r.encoder_file);
+    get("encoder_input_size", &r.encoder_input_size);
+    get("encoder_normalisation", &r.encoder_normalisation);
+    get("encoder_pooling", &r.encoder_pooling);
+    get("text_encoder_file", &r.text_encoder_file);
+    get("tokenizer_file", &r.tokenizer_file);
+    r.cameras = options.value("cameras", std::vector<std::string>{});
+    return r;
+  } catch (const nlohmann::json::exception& e) {
+    return absl::InvalidArgumentError(absl::StrCat("the job's recorded request does not read back: ", e.what()));
+  }
 }
 
 }  // namespace
@@ -233,6 +281,49 @@ absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Data
 }
 
 absl::StatusOr<JobRecord> Lifecycle::SubmitTrain(const TrainJobRequest& request) {
+  const std::string id = jobs_->NewJobId();
+  ASSIGN_OR_RETURN(JobWork work, TrainWork(request, id));
+  JobSpec spec;
+  spec.kind = "train";
+  spec.model = request.model;
+  spec.datasets = request.datasets;
+  spec.model_version = request.base_version;
+  spec.request = TrainRequestToJson(request);
+  return jobs_->Submit(std::move(spec), std::move(work), id);
+}
+
+std::string Lifecycle::CheckpointDirOf(const std::string& job_id) const {
+  if (options_.checkpoint_dir.empty() || options_.checkpoint_every <= 0) return "";
+  return (fs::path(options_.checkpoint_dir) / job_id).string();
+}
+
+void Lifecycle::ResumeInterruptedJobs() {
+  const std::vector<std::string> resumed = jobs_->ResumeInterrupted(
+      [this](const JobRecord& record) -> absl::StatusOr<JobWork> {
+        if (record.spec.kind != "train") {
+          return absl::FailedPreconditionError("only training jobs are resumed: submit it again");
+        }
+        ASSIGN_OR_RETURN(TrainJobRequest request, TrainRequestFromJson(record.spec.request));
+        return TrainWork(request, record.id);
+      },
+      kMaxJobRestarts);
+  if (options_.checkpoint_dir.empty()) return;
+  // Checkpoints of jobs that will not go on (ended, or not resumed), and the
+  // staging folders of interrupted checkpoint writes.
+  std::error_code ec;
+  for (fs::directory_iterator it(options_.checkpoint_dir, ec), end; !ec && it != end; it.increment(ec)) {
+    const std::string name = it->path().filename().string();
+    const std::string id = name.substr(0, name.find('.'));
+    const bool continues = std::find(resumed.begin(), resumed.end(), id) != resumed.end() &&
+                           name.find(".staging-") == std::string::npos;
+    if (continues) continue;
+    std::error_code remove_ec;
+    fs::remove_all(it->path(), remove_ec);
+    if (!remove_ec) LOG(INFO) << "removed the checkpoint " << name << " of a job that does not go on";
+  }
+}
+
+absl::StatusOr<JobWork> Lifecycle::TrainWork(const TrainJobRequest& request, const std::string& id) {
   RETURN_IF_ERROR(ValidateName("model", request.model));
   if (request.datasets.empty()) return absl::InvalidArgumentError("a Train request names no dataset");
   if (request.base_version < 0) return absl::InvalidArgumentError("base_version must be >= 0");
@@ -245,22 +336,21 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitTrain(const TrainJobRequest& request)
                                               request.base_version, " to fine-tune from"));
     }
   }
-  const std::string id = jobs_->NewJobId();
   ASSIGN_OR_RETURN(std::shared_ptr<DatasetStore::Pins> pins, datasets_->Pin(request.datasets, id));
   ASSIGN_OR_RETURN(std::shared_ptr<Dataset> data, OpenDatasets(*datasets_, request.datasets));
   ArchitectureOptions arch;
   TrainOptions train;
   InferenceOptions inference;
   RETURN_IF_ERROR(ResolveTrainOptions(request, *data, &arch, &train, &inference));
-
-  JobSpec spec;
-  spec.kind = "train";
-  spec.model = request.model;
-  spec.datasets = request.datasets;
-  spec.model_version = request.base_version;
-  spec.request = TrainRequestToJson(request);
+  // A checkpoint of its own: a job the server's shutdown (or death) stops
+  // continues from it after the restart (ResumeInterruptedJobs).
+  train.checkpoint_dir = CheckpointDirOf(id);
+  if (!train.checkpoint_dir.empty()) {
+    train.checkpoint_every = options_.checkpoint_every;
+    train.resume = true;
+  }
   const std::string model = request.model;
-  JobWork work = [this, pins, data, arch, train, inference, model](
+  return JobWork([this, pins, data, arch, train, inference, model](
                      JobContext& context) -> absl::StatusOr<JobOutcome> {
     const int64_t version = ReserveVersion(model);
     const std::string out_dir =
@@ -273,7 +363,15 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitTrain(const TrainJobRequest& request)
               [&context](const TrainProgress& p) { context.Report(FromTrainProgress(p)); },
               [&context] { return context.cancelled(); });
     ReleaseVersion(model, version);
-    if (!result.ok()) return result.status();
+    if (!result.ok()) {
+      // Kept only for a job that a shutdown stopped (it goes on after the
+      // restart); a failed or cancelled one never will.
+      if (!train.checkpoint_dir.empty() && !context.shutting_down()) {
+        std::error_code ec;
+        fs::remove_all(train.checkpoint_dir, ec);
+      }
+      return result.status();
+    }
     // Load it now so the job ends with the version served (or its load error).
     absl::Status polled = registry_->PollNow();
     if (!polled.ok()) LOG(WARNING) << "repository poll after publishing: " << polled;
@@ -284,8 +382,7 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitTrain(const TrainJobRequest& request)
                       {"best_step", result->best_step},
                       {"stopped_early", result->stopped_early}};
     return outcome;
-  };
-  return jobs_->Submit(std::move(spec), std::move(work), id);
+  });
 }
 
 absl::StatusOr<JobRecord> Lifecycle::SubmitRelabel(const RelabelJobRequest& request) {

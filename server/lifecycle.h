@@ -68,7 +68,15 @@ struct LifecycleOptions {
   // Frozen encoders' frame features on disk, shared by jobs (TrainOptions::
   // frozen_feature_cache_dir); empty: in memory only.
   std::string feature_cache_dir;
+  // Training jobs' checkpoints: one folder per job in checkpoint_dir,
+  // written every checkpoint_every steps (either empty / 0: none), so that a
+  // job stopped by a shutdown or a crash continues after the restart.
+  std::string checkpoint_dir;
+  int checkpoint_every = 0;
 };
+
+// How many times ResumeInterruptedJobs runs one job again.
+inline constexpr int kMaxJobRestarts = 3;
 
 class Lifecycle {
  public:
@@ -78,6 +86,15 @@ class Lifecycle {
   // Removes leftover staging folders of versions that a killed server was
   // writing (<repository>/<model>/<N>.staging-*): never visible, never loaded.
   void CleanUpStaging() const;
+
+  // Runs the training jobs that the last shutdown or crash interrupted again
+  // (JobManager::ResumeInterrupted), each from its checkpoint if it has one:
+  // the version it publishes has the weights the uninterrupted job would
+  // have had. Other interrupted jobs (relabelling) stay FAILED, as do jobs
+  // whose datasets are gone or that ran kMaxJobRestarts times already.
+  // Removes the checkpoints of jobs that do not go on. Call once at start,
+  // before requests are accepted.
+  void ResumeInterruptedJobs();
 
   // Checks the request (names, datasets exist, options valid, base version
   // exists), pins the datasets and queues the job. INVALID_ARGUMENT,
@@ -100,6 +117,11 @@ class Lifecycle {
   absl::StatusOr<std::string> EncoderFile(absl::string_view field, const std::string& name) const;
   // The request's encoder fields into `arch`.
   absl::Status ResolveEncoders(const TrainJobRequest& r, ArchitectureOptions* arch) const;
+  // Checks `request`, pins its datasets for job `id` and returns the job's
+  // work (SubmitTrain; ResumeInterruptedJobs with the recorded request).
+  absl::StatusOr<JobWork> TrainWork(const TrainJobRequest& request, const std::string& id);
+  // Job `id`'s checkpoint folder; empty when checkpoints are off.
+  std::string CheckpointDirOf(const std::string& job_id) const;
   // The next free version number of `model` (disk and reservations), kept
   // reserved until ReleaseVersion.
   int64_t ReserveVersion(const std::string& model);

@@ -101,6 +101,9 @@ ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOU
 ABSL_FLAG(int, train_threads, 1,
           "LibTorch threads of one training job (scoring keeps the others: keep the sum of "
           "max_jobs x train_threads below the core count).");
+ABSL_FLAG(int, train_checkpoint_every, 200,
+          "A training job writes a checkpoint every N steps (0 = never); a job that a shutdown or "
+          "crash stopped continues from it when the server starts again.");
 ABSL_FLAG(int, job_nice, 0,
           "Train / Relabel jobs run this many nice steps below the server's other threads "
           "(0..19), so that scoring and the RPC threads win the cores whenever a job would "
@@ -173,6 +176,7 @@ int main(int argc, char** argv) {
   options.max_jobs = absl::GetFlag(FLAGS_max_jobs);
   options.max_queued_jobs = absl::GetFlag(FLAGS_max_queued_jobs);
   options.train_threads = absl::GetFlag(FLAGS_train_threads);
+  options.train_checkpoint_every = absl::GetFlag(FLAGS_train_checkpoint_every);
   options.job_nice = absl::GetFlag(FLAGS_job_nice);
   options.score_threads = absl::GetFlag(FLAGS_score_threads);
   options.step_timeout = absl::GetFlag(FLAGS_step_timeout);

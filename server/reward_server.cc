@@ -173,6 +173,9 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
   });
 
   if (!options.data_root.empty()) {
+    if (options.train_checkpoint_every < 0) {
+      return absl::InvalidArgumentError("train_checkpoint_every must be >= 0");
+    }
     ASSIGN_OR_RETURN(impl->datasets, DatasetStore::Open(options.data_root));
     JobManagerOptions job_options;
     job_options.dir = options.data_root + "/.jobs";
@@ -185,9 +188,12 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
     lifecycle_options.train_threads = options.train_threads;
     lifecycle_options.encoder_dir = options.encoder_dir;
     lifecycle_options.feature_cache_dir = options.feature_cache_dir;
+    lifecycle_options.checkpoint_dir = job_options.dir + "/checkpoints";
+    lifecycle_options.checkpoint_every = options.train_checkpoint_every;
     impl->lifecycle = std::make_unique<Lifecycle>(lifecycle_options, impl->registry.get(),
                                                   impl->datasets.get(), impl->jobs.get());
     impl->lifecycle->CleanUpStaging();
+    impl->lifecycle->ResumeInterruptedJobs();
     impl->core.datasets = impl->datasets.get();
     impl->core.jobs = impl->jobs.get();
     impl->core.lifecycle = impl->lifecycle.get();

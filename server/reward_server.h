@@ -53,6 +53,10 @@ struct ServerOptions {
   // Jobs run this many nice steps below the other threads (0..19; 0 = off).
   // A niced job yields to every process of the machine, not only to scoring.
   int job_nice = 0;
+  // A training job checkpoints every this many steps (under
+  // <data_root>/.jobs/checkpoints; 0 = never), and a job that a shutdown or
+  // a crash stopped continues from its checkpoint after the restart.
+  int train_checkpoint_every = 200;
   // Pre-trained encoder files Train requests may name (LifecycleOptions).
   std::string encoder_dir;
   // Frozen encoders' frame features on disk for training jobs; empty: memory.

@@ -282,6 +282,7 @@ int RunJobs(LifecycleClient& client) {
     if (j.state() == v1::JOB_STATE_RUNNING && j.progress().total_steps() > 0) {
       std::cout << absl::StrFormat("  step %d/%d", j.progress().step(), j.progress().total_steps());
     }
+    if (j.restarts() > 0) std::cout << "  (run again after " << j.restarts() << " restart(s))";
     if (!j.error().empty()) std::cout << "  (" << j.error() << ")";
     std::cout << "\n";
   }

@@ -142,6 +142,14 @@ ABSL_FLAG(int, eval_every, 250, "Validate every N steps.");
 ABSL_FLAG(int, patience, 0, "Early stopping after N validations without gain (0 = off).");
 ABSL_FLAG(int, log_every, 50, "Progress line every N steps.");
 ABSL_FLAG(std::string, init_model, "", "Fine-tune from this model folder.");
+ABSL_FLAG(int, checkpoint_every, 0,
+          "Write the run's whole state every N steps (0 = never) to --checkpoint_dir, atomically; "
+          "removed once the model is written.");
+ABSL_FLAG(std::string, checkpoint_dir, "",
+          "Checkpoint folder (default: the --out folder's name + \".checkpoint\").");
+ABSL_FLAG(bool, resume, false,
+          "Continue from the checkpoint in --checkpoint_dir if it holds one of this run (same data, "
+          "architecture and options; another run's is an error); start afresh if it holds none.");
 ABSL_FLAG(double, eta, 0.01, "Inference margin favouring earlier subtasks.");
 ABSL_FLAG(double, advance_percentile, 75.0,
           "Cursor advance threshold T_k: this percentile of s_k over expert frames labelled k.");
@@ -198,8 +206,9 @@ const std::vector<Command>& Commands() {
         "use_transformer", "use_subtask_embedding", "method", "reward_loss", "epic_samples",
         "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
         "failures", "failure_reward", "failure_ranking", "failure_contrastive", "failure_head", "failure_head_weight", "frozen_feature_cache_mb", "frozen_feature_cache_dir", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
-        "log_every", "init_model", "eta", "advance_percentile", "failure_percentile",
-        "failure_patience", "failure_signal", "failure_onset", "calibration", "seed", "threads"}},
+        "log_every", "init_model", "checkpoint_every", "checkpoint_dir", "resume", "eta",
+        "advance_percentile", "failure_percentile", "failure_patience", "failure_signal",
+        "failure_onset", "calibration", "seed", "threads"}},
       {"calibrate", "Calibrate a trained model's cursor anew on its training data; writes a new model.",
        {"model", "data", "out", "calibration", "advance_percentile", "failure_percentile",
         "failure_patience", "failure_signal", "failure_onset"}},
@@ -377,6 +386,14 @@ absl::Status RunTrain() {
   train.patience = absl::GetFlag(FLAGS_patience);
   train.log_every = absl::GetFlag(FLAGS_log_every);
   train.init_model = absl::GetFlag(FLAGS_init_model);
+  train.checkpoint_every = absl::GetFlag(FLAGS_checkpoint_every);
+  train.resume = absl::GetFlag(FLAGS_resume);
+  train.checkpoint_dir = absl::GetFlag(FLAGS_checkpoint_dir);
+  if (train.checkpoint_dir.empty() && (train.checkpoint_every > 0 || train.resume)) {
+    std::string out = absl::GetFlag(FLAGS_out);
+    while (out.size() > 1 && out.back() == '/') out.pop_back();
+    train.checkpoint_dir = out + ".checkpoint";
+  }
   train.seed = absl::GetFlag(FLAGS_seed);
   train.threads = absl::GetFlag(FLAGS_threads);
   inference.eta = absl::GetFlag(FLAGS_eta);

@@ -18,6 +18,7 @@
 #include "model/artefact.h"
 #include "model/confidence.h"
 #include "model/evaluation.h"
+#include "model/file_util.h"
 #include "model/reward_model.h"
 #include "tests/model/testing_util.h"
 
@@ -837,6 +838,153 @@ TEST_F(TrainerTest, CancelStopsWithCancelledAndWritesNothing) {
   EXPECT_EQ(result.status().code(), absl::StatusCode::kCancelled);
   EXPECT_EQ(last_step, 3);
   EXPECT_FALSE(fs::exists(out));
+}
+
+
+// ---------------------------------------------------------------------------
+// Checkpoints.
+
+// A run with validation (best-weight selection), dropout and augmentation, so
+// that every part of the state a checkpoint keeps changes the result.
+TrainOptions CheckpointedOptions(const std::string& checkpoint_dir) {
+  TrainOptions t = QuickOptions(12);
+  t.val_fraction = 0.25;
+  t.eval_every = 4;
+  t.log_every = 1;
+  t.checkpoint_every = 5;
+  t.checkpoint_dir = checkpoint_dir;
+  return t;
+}
+
+ArchitectureOptions DropoutArchitecture() {
+  ArchitectureOptions arch = TinyArchitecture();
+  arch.dropout = 0.2;
+  return arch;
+}
+
+TEST_F(TrainerTest, AStoppedRunResumesFromItsCheckpointToTheUninterruptedRunsWeights) {
+  auto data = OpenOrDie(*train_dir_);
+  const std::string whole = OutDir("ckpt_whole");
+  TrainOptions plain = CheckpointedOptions("");
+  plain.checkpoint_every = 0;
+  ASSERT_TRUE(Train(*data, DropoutArchitecture(), plain, InferenceOptions(), whole, nullptr).ok());
+
+  // Stopped after step 7: the checkpoint of step 5 stays, no model is written.
+  const std::string ckpt = (fs::path(FreshTempDir("ckpt")) / "m.checkpoint").string();
+  const std::string out = OutDir("ckpt_resumed");
+  int last_step = 0;
+  auto stopped = Train(*data, DropoutArchitecture(), CheckpointedOptions(ckpt), InferenceOptions(), out,
+                       [&](const TrainProgress& p) { last_step = p.step; },
+                       [&]() { return last_step >= 7; });
+  ASSERT_EQ(stopped.status().code(), absl::StatusCode::kCancelled);
+  EXPECT_FALSE(fs::exists(out));
+  ASSERT_TRUE(fs::exists(fs::path(ckpt) / "checkpoint.json"));
+
+  // Resumed: steps 6..12 run, and the model is the uninterrupted run's.
+  TrainOptions resume = CheckpointedOptions(ckpt);
+  resume.resume = true;
+  std::vector<int> steps;
+  auto resumed = Train(*data, DropoutArchitecture(), resume, InferenceOptions(), out,
+                       [&](const TrainProgress& p) { steps.push_back(p.step); });
+  ASSERT_TRUE(resumed.ok()) << resumed.status();
+  EXPECT_EQ(resumed->steps_run, 12);
+  ASSERT_FALSE(steps.empty());
+  EXPECT_EQ(steps.front(), 6);
+  EXPECT_EQ(steps.back(), 12);
+  const auto expected = ScoreFirstEpisode(whole, *data);
+  const auto got = ScoreFirstEpisode(out, *data);
+  ASSERT_EQ(expected.size(), got.size());
+  for (size_t i = 0; i < got.size(); ++i) {
+    EXPECT_EQ(got[i].reward, expected[i].reward) << i;
+    EXPECT_EQ(got[i].similarity, expected[i].similarity) << i;
+    EXPECT_EQ(got[i].subtask, expected[i].subtask) << i;
+  }
+  auto manifest = ReadModelManifest(out);
+  ASSERT_TRUE(manifest.ok());
+  EXPECT_EQ(manifest->training.at("resumed_at"), nlohmann::json::array({5}));
+  EXPECT_EQ(manifest->training.at("best_step"),
+            ReadModelManifest(whole)->training.at("best_step"));
+  // The model supersedes the checkpoint.
+  EXPECT_FALSE(fs::exists(ckpt));
+}
+
+TEST_F(TrainerTest, TheBestWeightsSoFarSurviveAResume) {
+  // A learning rate so small that no later validation beats the first one
+  // (step 4, before the checkpoint of step 5) by the selection's margin: the
+  // best weights stay step 4's only if the checkpoint carried them.
+  auto data = OpenOrDie(*train_dir_);
+  TrainOptions whole = CheckpointedOptions("");
+  whole.checkpoint_every = 0;
+  whole.lr = 1e-9;
+  const std::string whole_out = OutDir("ckpt_best_whole");
+  ASSERT_TRUE(Train(*data, TinyArchitecture(), whole, InferenceOptions(), whole_out, nullptr).ok());
+  ASSERT_EQ(ReadModelManifest(whole_out)->training.at("best_step"), 4);
+
+  const std::string ckpt = (fs::path(FreshTempDir("ckpt_best")) / "m.checkpoint").string();
+  TrainOptions t = CheckpointedOptions(ckpt);
+  t.lr = 1e-9;
+  int last_step = 0;
+  ASSERT_EQ(Train(*data, TinyArchitecture(), t, InferenceOptions(), OutDir("ckpt_best_a"),
+                  [&](const TrainProgress& p) { last_step = p.step; }, [&]() { return last_step >= 7; })
+                .status()
+                .code(),
+            absl::StatusCode::kCancelled);
+  t.resume = true;
+  const std::string out = OutDir("ckpt_best_b");
+  ASSERT_TRUE(Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr).ok());
+  EXPECT_EQ(ReadModelManifest(out)->training.at("best_step"), 4);
+  EXPECT_EQ(ScoreFirstEpisode(out, *data)[3].reward, ScoreFirstEpisode(whole_out, *data)[3].reward);
+}
+
+TEST_F(TrainerTest, AResumedRunWithoutItsOwnOptionsIsRefusedAndTheCheckpointKept) {
+  auto data = OpenOrDie(*train_dir_);
+  const std::string ckpt = (fs::path(FreshTempDir("ckpt_other")) / "m.checkpoint").string();
+  int last_step = 0;
+  ASSERT_EQ(Train(*data, TinyArchitecture(), CheckpointedOptions(ckpt), InferenceOptions(),
+                  OutDir("ckpt_other_a"), [&](const TrainProgress& p) { last_step = p.step; },
+                  [&]() { return last_step >= 5; })
+                .status()
+                .code(),
+            absl::StatusCode::kCancelled);
+  ASSERT_TRUE(fs::exists(fs::path(ckpt) / "checkpoint.json"));
+  const std::string before = *ReadFile((fs::path(ckpt) / "checkpoint.json").string());
+
+  // Another learning rate: another run.
+  TrainOptions other = CheckpointedOptions(ckpt);
+  other.resume = true;
+  other.lr = 1e-3;
+  const std::string out = OutDir("ckpt_other_b");
+  auto refused = Train(*data, TinyArchitecture(), other, InferenceOptions(), out, nullptr);
+  EXPECT_EQ(refused.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_NE(refused.status().message().find("/training/lr"), std::string::npos) << refused.status();
+  // Another architecture too.
+  TrainOptions same = CheckpointedOptions(ckpt);
+  same.resume = true;
+  auto other_arch = Train(*data, DropoutArchitecture(), same, InferenceOptions(), out, nullptr);
+  EXPECT_EQ(other_arch.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_NE(other_arch.status().message().find("/architecture/dropout"), std::string::npos);
+  // The same run without resume does not overwrite it.
+  auto unasked = Train(*data, TinyArchitecture(), CheckpointedOptions(ckpt), InferenceOptions(), out, nullptr);
+  EXPECT_EQ(unasked.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_FALSE(fs::exists(out));
+  EXPECT_EQ(*ReadFile((fs::path(ckpt) / "checkpoint.json").string()), before);
+  // Without a checkpoint_dir, checkpointing and resuming are bad options.
+  TrainOptions no_dir = CheckpointedOptions("");
+  EXPECT_EQ(Train(*data, TinyArchitecture(), no_dir, InferenceOptions(), out, nullptr).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(TrainerTest, ResumeWithoutACheckpointStartsAfresh) {
+  auto data = OpenOrDie(*train_dir_);
+  const std::string ckpt = (fs::path(FreshTempDir("ckpt_none")) / "m.checkpoint").string();
+  TrainOptions t = CheckpointedOptions(ckpt);
+  t.resume = true;
+  const std::string out = OutDir("ckpt_none");
+  auto result = Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->steps_run, 12);
+  EXPECT_FALSE(ReadModelManifest(out)->training.contains("resumed_at"));
+  EXPECT_FALSE(fs::exists(ckpt));
 }
 
 }  // namespace

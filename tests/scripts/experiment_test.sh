@@ -102,6 +102,28 @@ jq -c 'select(.variant != "method discriminator")' "$OUT/run/rows.jsonl" > "$OUT
 cmp -s "$OUT/a.jsonl" "$OUT/b.jsonl" || fail "resuming changed the rows of the kept models"
 [ "$(jq -c 'select(.variant == "method discriminator")' "$OUT/run/rows.jsonl" | wc -l)" = 1 ] \
   || fail "no single row for the model trained again"
+# A stop during a training after its first checkpoint (experiment.sh
+# checkpoints every 10 steps in reduced mode): the resumed run continues that
+# training from it, and no checkpoint is left once the models are written.
+rm -rf "$OUT/run/push/r0/m_discriminator" "$OUT/run/push/r0/m_discriminator.done"
+checkpoint="$OUT/run/push/r0/m_discriminator.checkpoint/checkpoint.json"
+BUILD_DIR=$BUILD_DIR setsid bash scripts/experiment.sh "${RUN_FLAGS[@]}" --resume >"$OUT/resume_kill.log" 2>&1 &
+run_pid=$!
+for _ in $(seq 2400); do [ -f "$checkpoint" ] && break; sleep 0.05; done
+kill -KILL -- -"$run_pid" 2>/dev/null || true
+wait "$run_pid" 2>/dev/null || true
+[ -f "$checkpoint" ] || fail "no checkpoint of the stopped training"
+[ ! -f "$OUT/run/push/r0/m_discriminator.done" ] || fail "the training finished before the stop"
+step=$(jq .step "$checkpoint")
+log_lines=$(wc -l < "$OUT/run/log.txt")
+BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh "${RUN_FLAGS[@]}" --resume >"$OUT/resume4.log" 2>&1 \
+  || { since_resume | tail -n 40; fail "the run resumed after a stop mid-training failed"; }
+since_resume | grep -q "continuing .*m_discriminator from its checkpoint at step $step" \
+  || fail "the stopped training did not continue from its checkpoint (step $step)"
+jq -e ".training.resumed_at == [$step]" "$OUT/run/push/r0/m_discriminator/manifest.json" >/dev/null \
+  || fail "the resumed model's manifest does not say where it resumed"
+leftover=$(find "$OUT/run" -name '*.checkpoint*')
+[ -z "$leftover" ] || fail "checkpoints left behind: $leftover"
 if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --out "$OUT/run" --resume \
   >"$OUT/resume3.log" 2>&1; then
   fail "--resume with other flags was accepted"

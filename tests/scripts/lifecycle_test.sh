@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# scripts/lifecycle.sh in its reduced mode must finish (it checks the killed
-# job and the absence of a partial version itself) and leave the expected
+# scripts/lifecycle.sh in its reduced mode must finish (it checks that the
+# killed job continued from its checkpoint, and the absence of a partial
+# version, itself) and leave the expected
 # state: two versions, stable = 1 after the rollback, an audit log of the
 # four rollout changes. Usage: lifecycle_test.sh BUILD_DIR
 set -euo pipefail
@@ -14,6 +15,7 @@ BUILD_DIR=$BUILD_DIR bash scripts/lifecycle.sh --reduced --out "$OUT/run" > "$OU
 grep -q "SUCCEEDED: published model push version 1" "$OUT/log" || fail "M0 was not published"
 grep -q "SUCCEEDED: published model push version 2" "$OUT/log" || fail "M1 was not published"
 grep -q "wrote dataset rollouts_m0" "$OUT/log" || fail "the relabelled dataset was not written"
+grep -q "continues from its checkpoint at step [1-9]" "$OUT/log" || fail "the killed job did not continue from a checkpoint"
 grep -q "canary split: 10.0% of new sessions" "$OUT/log" || fail "no canary split"
 [ "$(jq -r .stable "$OUT/run/models/push/labels.json")" = 1 ] || fail "stable is not 1 after the rollback"
 [ "$(wc -l < "$OUT/run/models/push/audit.log")" = 4 ] || fail "audit log: $(cat "$OUT/run/models/push/audit.log")"

@@ -11,6 +11,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <filesystem>
 #include <fstream>
 #include <mutex>
@@ -110,6 +111,7 @@ class LifecycleTest : public ::testing::Test {
     options.encoder_dir = encoder_dir_;
     options.feature_cache_dir = feature_cache_dir_;
     options.job_nice = job_nice_;
+    options.train_checkpoint_every = checkpoint_every_;
     auto server = RewardServer::Start(options);
     ASSERT_TRUE(server.ok()) << server.status();
     server_ = std::move(*server);
@@ -190,6 +192,7 @@ class LifecycleTest : public ::testing::Test {
   std::string base_;
   std::string encoder_dir_, feature_cache_dir_;  // ServerOptions of the next start
   int job_nice_ = 0;
+  int checkpoint_every_ = 200;
   std::unique_ptr<RewardServer> server_;
   std::unique_ptr<RewardClient> client_;
   std::unique_ptr<LifecycleClient> lifecycle_;
@@ -710,6 +713,69 @@ TEST_F(LifecycleTest, ACanaryAtTenPercentOverAThousandSessionsThenPromoteAndRoll
   EXPECT_EQ((*stream)->started().model_version(), 1);
 }
 
+// Polls GetJob until `done` holds for it (at most ~20 s).
+template <typename Predicate>
+absl::StatusOr<v1::Job> PollJob(LifecycleClient& client, const std::string& id, Predicate done) {
+  absl::StatusOr<v1::Job> job;
+  for (int i = 0; i < 1000; ++i) {
+    job = client.GetJob(id);
+    if (!job.ok() || done(*job)) return job;
+    absl::SleepFor(absl::Milliseconds(20));
+  }
+  return job;
+}
+
+TEST_F(LifecycleTest, ATrainingJobStoppedByAShutdownContinuesFromItsCheckpointAfterTheRestart) {
+  checkpoint_every_ = 5;
+  Restart();
+  ASSERT_TRUE(Upload("demos", 3, 1).ok());
+  auto job = lifecycle_->Train(TrainRequest("synth", {"demos"}, 60));
+  ASSERT_TRUE(job.ok()) << job.status();
+  const fs::path checkpoint = fs::path(base_) / "data/.jobs/checkpoints" / job->id();
+  auto running = PollJob(*lifecycle_, job->id(), [&](const v1::Job& j) {
+    return j.progress().step() >= 12 && fs::exists(checkpoint / "checkpoint.json");
+  });
+  ASSERT_TRUE(running.ok()) << running.status();
+  ASSERT_GE(running->progress().step(), 12);
+  ASSERT_TRUE(fs::exists(checkpoint / "checkpoint.json"));
+
+  // A shutdown stops it; the next start queues it again and it continues
+  // from its last checkpoint to a published version.
+  Restart();
+  auto done = lifecycle_->WatchJob(job->id());
+  ASSERT_TRUE(done.ok()) << done.status();
+  ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
+  EXPECT_EQ(done->restarts(), 1);
+  EXPECT_EQ(done->published_version(), 1);
+  auto manifest = ReadModelManifest(base_ + "/models/synth/1");
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  EXPECT_EQ(manifest->training.at("steps_run"), 60);
+  ASSERT_TRUE(manifest->training.contains("resumed_at"));
+  const int resumed_at = manifest->training.at("resumed_at").at(0).get<int>();
+  EXPECT_GE(resumed_at, 10);
+  EXPECT_EQ(resumed_at % 5, 0);
+  EXPECT_FALSE(fs::exists(checkpoint));  // the version supersedes it
+  ExpectScoresAnEpisode("synth", 1, false);
+
+  // A cancelled job will never go on: its checkpoint goes with it.
+  auto cancelled = lifecycle_->Train(TrainRequest("synth", {"demos"}, 100000));
+  ASSERT_TRUE(cancelled.ok()) << cancelled.status();
+  const fs::path cancelled_checkpoint = fs::path(base_) / "data/.jobs/checkpoints" / cancelled->id();
+  ASSERT_TRUE(PollJob(*lifecycle_, cancelled->id(), [&](const v1::Job&) {
+                return fs::exists(cancelled_checkpoint / "checkpoint.json");
+              }).ok());
+  ASSERT_TRUE(fs::exists(cancelled_checkpoint / "checkpoint.json"));
+  ASSERT_TRUE(lifecycle_->CancelJob(cancelled->id()).ok());
+  auto ended = lifecycle_->WatchJob(cancelled->id());
+  ASSERT_TRUE(ended.ok());
+  EXPECT_EQ(ended->state(), v1::JOB_STATE_CANCELLED);
+  EXPECT_FALSE(fs::exists(cancelled_checkpoint));
+  // And after a restart it stays cancelled.
+  Restart();
+  EXPECT_EQ(lifecycle_->GetJob(cancelled->id())->state(), v1::JOB_STATE_CANCELLED);
+  EXPECT_EQ(lifecycle_->GetJob(cancelled->id())->restarts(), 0);
+}
+
 // A fresh folder for one JobManager test's records.
 std::string FreshJobDir(const std::string& name) {
   const std::string dir =
@@ -740,6 +806,126 @@ TEST(JobManagerTest, AJobThatWasRunningWhenTheServerDiedIsFailedAfterARestart) {
                                  [](JobContext&) -> absl::StatusOr<JobOutcome> { return JobOutcome(); });
   ASSERT_TRUE(next.ok());
   EXPECT_EQ(next->id, "job-000008");
+  manager->reset();
+  fs::remove_all(dir);
+}
+
+JobWork Succeeds(int64_t version) {
+  return [version](JobContext&) -> absl::StatusOr<JobOutcome> {
+    JobOutcome outcome;
+    outcome.published_version = version;
+    return outcome;
+  };
+}
+
+// Waits (at most ~10 s) until job `id` is in a final state.
+JobRecord AwaitEnd(JobManager& manager, const std::string& id) {
+  for (int i = 0; i < 2000 && !IsFinal(manager.Get(id)->state); ++i) absl::SleepFor(absl::Milliseconds(5));
+  return *manager.Get(id);
+}
+
+TEST(JobManagerTest, InterruptedJobsAreOfferedOnceAndRunAgainOrStayFailedWithTheReason) {
+  const std::string dir = FreshJobDir("reds_jobs_resume");
+  fs::create_directories(dir);
+  auto write = [&dir](const std::string& id, const std::string& kind, JobState state, int restarts) {
+    JobRecord r;
+    r.id = id;
+    r.spec.kind = kind;
+    r.spec.model = "m";
+    r.state = state;
+    r.restarts = restarts;
+    std::ofstream(dir + "/" + id + ".json") << JobRecordToJson(r).dump();
+  };
+  write("job-000001", "train", JobState::kRunning, 0);
+  write("job-000002", "relabel", JobState::kQueued, 0);
+  write("job-000003", "train", JobState::kFailed, 0);      // failed on its own: not interrupted
+  write("job-000004", "train", JobState::kRunning, 3);     // run again three times already
+  JobManagerOptions options;
+  options.dir = dir;
+  auto manager = JobManager::Create(options);
+  ASSERT_TRUE(manager.ok()) << manager.status();
+  for (const char* id : {"job-000001", "job-000002", "job-000004"}) {
+    EXPECT_EQ((*manager)->Get(id)->state, JobState::kFailed) << id;
+    EXPECT_TRUE((*manager)->Get(id)->interrupted) << id;
+  }
+  EXPECT_FALSE((*manager)->Get("job-000003")->interrupted);
+
+  std::vector<std::string> offered;
+  auto rebuild = [&offered](const JobRecord& r) -> absl::StatusOr<JobWork> {
+    offered.push_back(r.id);
+    if (r.spec.kind != "train") return absl::FailedPreconditionError("only training jobs go on");
+    return Succeeds(9);
+  };
+  EXPECT_EQ((*manager)->ResumeInterrupted(rebuild, 3), std::vector<std::string>{"job-000001"});
+  EXPECT_EQ(offered, (std::vector<std::string>{"job-000001", "job-000002"}));
+  const JobRecord resumed = AwaitEnd(**manager, "job-000001");
+  EXPECT_EQ(resumed.state, JobState::kSucceeded);
+  EXPECT_EQ(resumed.outcome.published_version, 9);
+  EXPECT_EQ(resumed.restarts, 1);
+  EXPECT_TRUE(resumed.error.empty()) << resumed.error;
+  const JobRecord refused = *(*manager)->Get("job-000002");
+  EXPECT_EQ(refused.state, JobState::kFailed);
+  EXPECT_THAT(refused.error, HasSubstr("not resumed: only training jobs go on"));
+  EXPECT_THAT((*manager)->Get("job-000004")->error, HasSubstr("3 times already"));
+
+  // The next start offers nothing: each interruption is offered once.
+  manager->reset();
+  manager = JobManager::Create(options);
+  ASSERT_TRUE(manager.ok());
+  offered.clear();
+  EXPECT_TRUE((*manager)->ResumeInterrupted(rebuild, 3).empty());
+  EXPECT_TRUE(offered.empty()) << ::testing::PrintToString(offered);
+  EXPECT_EQ((*manager)->Get("job-000001")->restarts, 1);
+  manager->reset();
+  fs::remove_all(dir);
+}
+
+TEST(JobManagerTest, AShutdownMarksItsJobsInterruptedAndTheNextStartRunsThemOldestFirst) {
+  const std::string dir = FreshJobDir("reds_jobs_shutdown");
+  JobManagerOptions options;
+  options.dir = dir;
+  options.max_jobs = 1;
+  auto manager = JobManager::Create(options);
+  ASSERT_TRUE(manager.ok());
+  std::atomic<bool> saw_shutdown{false};
+  auto running = (*manager)->Submit(JobSpec{"train", "m", {}, 0, "", {}},
+                                    [&](JobContext& c) -> absl::StatusOr<JobOutcome> {
+                                      while (!c.cancelled()) absl::SleepFor(absl::Milliseconds(2));
+                                      saw_shutdown = c.shutting_down();
+                                      return absl::CancelledError("training cancelled");
+                                    });
+  auto queued = (*manager)->Submit(JobSpec{"train", "m", {}, 0, "", {}}, Succeeds(1));
+  ASSERT_TRUE(running.ok() && queued.ok());
+  for (int i = 0; i < 2000 && (*manager)->Get(running->id)->state != JobState::kRunning; ++i) {
+    absl::SleepFor(absl::Milliseconds(5));
+  }
+  manager->reset();  // Stop
+  EXPECT_TRUE(saw_shutdown);
+
+  manager = JobManager::Create(options);
+  ASSERT_TRUE(manager.ok());
+  for (const std::string& id : {running->id, queued->id}) {
+    const JobRecord r = *(*manager)->Get(id);
+    EXPECT_EQ(r.state, JobState::kFailed) << id;
+    EXPECT_TRUE(r.interrupted) << id;
+    EXPECT_THAT(r.error, HasSubstr("server shut down")) << id;
+  }
+  std::mutex mu;
+  std::vector<std::string> ran;
+  auto rebuild = [&](const JobRecord& r) -> absl::StatusOr<JobWork> {
+    const std::string id = r.id;
+    return JobWork([&, id](JobContext& c) -> absl::StatusOr<JobOutcome> {
+      EXPECT_FALSE(c.shutting_down());
+      std::lock_guard<std::mutex> lock(mu);
+      ran.push_back(id);
+      return JobOutcome();
+    });
+  };
+  EXPECT_EQ((*manager)->ResumeInterrupted(rebuild, 3).size(), 2u);
+  EXPECT_EQ(AwaitEnd(**manager, running->id).state, JobState::kSucceeded);
+  EXPECT_EQ(AwaitEnd(**manager, queued->id).state, JobState::kSucceeded);
+  std::lock_guard<std::mutex> lock(mu);
+  EXPECT_EQ(ran, (std::vector<std::string>{running->id, queued->id}));
   manager->reset();
   fs::remove_all(dir);
 }

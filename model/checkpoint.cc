@@ -1,0 +1,169 @@
+#include "model/internal/checkpoint.h"
+
+#include <filesystem>
+#include <mutex>
+#include <sstream>
+#include <utility>
+
+#include <ATen/CPUGeneratorImpl.h>
+
+#include "absl/strings/str_cat.h"
+#include "model/file_util.h"
+#include "model/status_macros.h"
+
+namespace reds {
+namespace {
+
+namespace fs = std::filesystem;
+
+constexpr char kStateJson[] = "checkpoint.json";
+constexpr char kStateTensors[] = "state.pt";
+constexpr int kFormat = 1;
+
+// Training options that change nothing a step computes.
+constexpr const char* kNotFingerprinted[] = {
+    "threads", "log_every", "frozen_feature_cache_mb", "frozen_feature_cache_dir",
+    "checkpoint_every", "checkpoint_dir", "resume"};
+
+std::string TensorKey(const char* group, size_t i) { return absl::StrCat(group, "/", i); }
+
+// The first JSON pointer at which `a` and `b` differ, with both values.
+std::string FirstDifference(const nlohmann::json& a, const nlohmann::json& b) {
+  const nlohmann::json fa = a.flatten(), fb = b.flatten();
+  for (auto it = fa.begin(); it != fa.end(); ++it) {
+    auto other = fb.find(it.key());
+    if (other == fb.end()) return absl::StrCat(it.key(), " (", it.value().dump(), " vs absent)");
+    if (*other != it.value()) {
+      return absl::StrCat(it.key(), " (", it.value().dump(), " vs ", other->dump(), ")");
+    }
+  }
+  for (auto it = fb.begin(); it != fb.end(); ++it) {
+    if (!fa.contains(it.key())) return absl::StrCat(it.key(), " (absent vs ", it.value().dump(), ")");
+  }
+  return "";
+}
+
+}  // namespace
+
+nlohmann::json CheckpointFingerprint(const std::string& data_digest,
+                                     const nlohmann::json& architecture,
+                                     const nlohmann::json& training) {
+  nlohmann::json train = training;
+  for (const char* key : kNotFingerprinted) train.erase(key);
+  return {{"data_digest", data_digest}, {"architecture", architecture}, {"training", train}};
+}
+
+torch::Tensor CaptureGeneratorState() {
+  at::Generator generator = at::detail::getDefaultCPUGenerator();
+  std::lock_guard<std::mutex> lock(generator.mutex());
+  return generator.get_state();
+}
+
+void RestoreGeneratorState(const torch::Tensor& state) {
+  at::Generator generator = at::detail::getDefaultCPUGenerator();
+  std::lock_guard<std::mutex> lock(generator.mutex());
+  generator.set_state(state);
+}
+
+bool HasCheckpoint(const std::string& dir) {
+  std::error_code ec;
+  return fs::is_regular_file(fs::path(dir) / kStateJson, ec);
+}
+
+absl::Status SaveCheckpoint(const TrainingCheckpoint& c, const torch::optim::Optimizer& optimizer,
+                            const std::string& dir) {
+  std::ostringstream tensors;
+  try {
+    torch::serialize::OutputArchive archive;
+    for (size_t i = 0; i < c.weights.size(); ++i) archive.write(TensorKey("weights", i), c.weights[i]);
+    for (size_t i = 0; i < c.best.size(); ++i) archive.write(TensorKey("best", i), c.best[i]);
+    archive.write("generator", c.generator_state);
+    torch::serialize::OutputArchive adamw;
+    optimizer.save(adamw);
+    archive.write("optimizer", adamw);
+    archive.save_to(tensors);
+  } catch (const c10::Error& e) {
+    return absl::InternalError(absl::StrCat("cannot serialise the checkpoint: ", e.what_without_backtrace()));
+  }
+  nlohmann::json state = {{"format", kFormat},
+                          {"fingerprint", c.fingerprint},
+                          {"step", c.step},
+                          {"weights", c.weights.size()},
+                          {"best", c.best.size()},
+                          {"best_step", c.best_step},
+                          {"evals_without_gain", c.evals_without_gain},
+                          {"seconds", c.seconds},
+                          {"resumed_at", c.resumed_at},
+                          {"sampler_state", c.sampler_state}};
+  if (!c.best.empty()) state["best_selection"] = c.best_selection;
+
+  ASSIGN_OR_RETURN(std::string staging, MakeStagingDir(dir));
+  absl::Status status = WriteFileAtomic((fs::path(staging) / kStateTensors).string(), tensors.str());
+  if (status.ok()) {
+    status = WriteFileAtomic((fs::path(staging) / kStateJson).string(), state.dump(1) + "\n");
+  }
+  if (status.ok()) status = CommitStagingDir(staging, dir);
+  if (!status.ok()) {
+    std::error_code ec;
+    fs::remove_all(staging, ec);
+    return absl::Status(status.code(), absl::StrCat("cannot write the checkpoint ", dir, ": ",
+                                                    status.message()));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status LoadCheckpoint(const std::string& dir, const nlohmann::json& fingerprint,
+                            TrainingCheckpoint* c, torch::optim::Optimizer* optimizer) {
+  if (!HasCheckpoint(dir)) return absl::NotFoundError(absl::StrCat("no checkpoint in ", dir));
+  ASSIGN_OR_RETURN(std::string text, ReadFile((fs::path(dir) / kStateJson).string()));
+  const nlohmann::json state = nlohmann::json::parse(text, nullptr, /*allow_exceptions=*/false);
+  if (state.is_discarded() || !state.is_object()) {
+    return absl::DataLossError(absl::StrCat(dir, "/", kStateJson, " is not JSON"));
+  }
+  try {
+    if (state.at("format").get<int>() != kFormat) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "the checkpoint in ", dir, " has format ", state.at("format").dump(), ", this build reads ", kFormat));
+    }
+    const std::string difference = FirstDifference(state.at("fingerprint"), fingerprint);
+    if (!difference.empty()) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "the checkpoint in ", dir, " belongs to another run (checkpoint vs this run: ", difference,
+          "); remove it, or resume with the options it was made with"));
+    }
+    TrainingCheckpoint out;
+    out.fingerprint = state.at("fingerprint");
+    out.step = state.at("step").get<int>();
+    out.best_step = state.at("best_step").get<int>();
+    out.evals_without_gain = state.at("evals_without_gain").get<int>();
+    out.seconds = state.at("seconds").get<double>();
+    out.resumed_at = state.at("resumed_at").get<std::vector<int>>();
+    out.sampler_state = state.at("sampler_state").get<std::string>();
+    const size_t weights = state.at("weights").get<size_t>(), best = state.at("best").get<size_t>();
+    if (best > 0) out.best_selection = state.at("best_selection").get<double>();
+
+    torch::serialize::InputArchive archive;
+    archive.load_from((fs::path(dir) / kStateTensors).string());
+    for (size_t i = 0; i < weights; ++i) {
+      out.weights.emplace_back();
+      archive.read(TensorKey("weights", i), out.weights.back());
+    }
+    for (size_t i = 0; i < best; ++i) {
+      out.best.emplace_back();
+      archive.read(TensorKey("best", i), out.best.back());
+    }
+    archive.read("generator", out.generator_state);
+    torch::serialize::InputArchive adamw;
+    archive.read("optimizer", adamw);
+    optimizer->load(adamw);
+    *c = std::move(out);
+  } catch (const nlohmann::json::exception& e) {
+    return absl::DataLossError(absl::StrCat("cannot read the checkpoint in ", dir, ": ", e.what()));
+  } catch (const c10::Error& e) {
+    return absl::DataLossError(
+        absl::StrCat("cannot read the checkpoint in ", dir, ": ", e.what_without_backtrace()));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace reds

@@ -1,0 +1,75 @@
+// Internal: a training run's whole state between two steps, so that a run
+// stopped by a kill, a reboot or a server restart continues where it was
+// and ends with the weights an uninterrupted run would have produced
+// (docs/TRAINING.md "Checkpoints"). Includes torch; only model/*.cc and
+// tests include it.
+//
+// A checkpoint is a folder of two files, written into a staging folder and
+// renamed into place (file_util.h), so a kill while writing leaves the
+// previous checkpoint: checkpoint.json (step, selection state, the sampler's
+// random state, the fingerprint) and state.pt (weights, the best weights so
+// far, AdamW's moments, LibTorch's CPU generator).
+#ifndef REDS_MODEL_INTERNAL_CHECKPOINT_H_
+#define REDS_MODEL_INTERNAL_CHECKPOINT_H_
+
+#include <string>
+#include <vector>
+
+#include <torch/torch.h>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "nlohmann/json.hpp"
+
+namespace reds {
+
+struct TrainingCheckpoint {
+  // What must match for a run to continue from this checkpoint: the data's
+  // digest, the architecture and every training option that changes the
+  // arithmetic (CheckpointFingerprint).
+  nlohmann::json fingerprint;
+  int step = 0;                         // steps done
+  std::vector<torch::Tensor> weights;   // parameters then buffers (Snapshot order)
+  std::vector<torch::Tensor> best;      // the best weights so far; empty before any validation
+  double best_selection = 0.0;          // their selection score (valid when best is not empty)
+  int best_step = 0;
+  int evals_without_gain = 0;
+  double seconds = 0.0;                 // training time spent before this checkpoint
+  std::vector<int> resumed_at;          // the steps earlier runs continued from
+  std::string sampler_state;            // the trainer's std::mt19937_64, as it streams
+  torch::Tensor generator_state;        // LibTorch's default CPU generator (dropout)
+};
+
+// The fingerprint of a run: `data_digest`, `architecture` (as built) and
+// `training` (ToJson(TrainOptions)) less the fields that change nothing in
+// the arithmetic (threads, logging, feature caches, checkpointing itself).
+nlohmann::json CheckpointFingerprint(const std::string& data_digest,
+                                     const nlohmann::json& architecture,
+                                     const nlohmann::json& training);
+
+// Writes `checkpoint` and `optimizer`'s state to `dir` atomically (the
+// previous checkpoint stays complete until the rename). Errors name the
+// folder; a full disk is RESOURCE_EXHAUSTED.
+absl::Status SaveCheckpoint(const TrainingCheckpoint& checkpoint,
+                            const torch::optim::Optimizer& optimizer, const std::string& dir);
+
+// LibTorch's default CPU generator (what dropout draws from): its state, and
+// setting it back.
+torch::Tensor CaptureGeneratorState();
+void RestoreGeneratorState(const torch::Tensor& state);
+
+// Whether `dir` holds a checkpoint (its checkpoint.json exists).
+bool HasCheckpoint(const std::string& dir);
+
+// Reads the checkpoint in `dir` into `checkpoint` and `optimizer` (which
+// must hold the same parameters, in the same order, as the run that wrote
+// it). NOT_FOUND when there is none; FAILED_PRECONDITION, naming the first
+// difference, when it belongs to another run (fingerprint differs from
+// `fingerprint`) — then nothing is changed; DATA_LOSS when its files do not
+// read back.
+absl::Status LoadCheckpoint(const std::string& dir, const nlohmann::json& fingerprint,
+                            TrainingCheckpoint* checkpoint, torch::optim::Optimizer* optimizer);
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_INTERNAL_CHECKPOINT_H_
