@@ -1,5 +1,6 @@
 #include "client/lifecycle_client.h"
 
+#include <algorithm>
 #include <utility>
 
 namespace reds {
@@ -184,25 +185,48 @@ absl::StatusOr<v1::ModelStatus> LifecycleClient::Rollback(const std::string& mod
 
 #undef REDS_UNARY
 
-absl::StatusOr<v1::Job> LifecycleClient::WatchJob(
-    const std::string& id, const std::function<void(const v1::Job&)>& on_update) {
+absl::Status LifecycleClient::WatchOnce(const std::string& id,
+                                        const std::function<void(const v1::Job&)>& on_update,
+                                        v1::Job* last, bool* any) {
   grpc::ClientContext context;
   SetDeadline(&context, options_.stream_deadline);
   v1::WatchJobRequest request;
   request.set_id(id);
   std::unique_ptr<grpc::ClientReader<v1::Job>> reader = jobs_->WatchJob(&context, request);
   v1::Job job;
+  while (reader->Read(&job)) {
+    *any = true;
+    if (on_update) on_update(job);
+    *last = job;
+  }
+  return FromGrpcStatus(reader->Finish());
+}
+
+absl::StatusOr<v1::Job> LifecycleClient::WatchJob(
+    const std::string& id, const std::function<void(const v1::Job&)>& on_update) {
+  const absl::Time give_up = absl::Now() + options_.job_reconnect;
   v1::Job last;
   bool any = false;
-  while (reader->Read(&job)) {
-    any = true;
-    if (on_update) on_update(job);
-    last = job;
+  while (true) {
+    absl::Status status = WatchOnce(id, on_update, &last, &any);
+    // Only a watch that was under way follows the job: a first call that
+    // fails (wrong address, TLS, a server that is down) returns at once.
+    const bool broken = any && (status.code() == absl::StatusCode::kUnavailable ||
+                                status.code() == absl::StatusCode::kCancelled);
+    const bool interrupted =
+        status.ok() && any && last.state() == v1::JOB_STATE_FAILED && last.interrupted();
+    if (!broken && !interrupted) {
+      if (!status.ok()) return status;
+      if (!any) return absl::InternalError("WatchJob ended without a message");
+      return last;
+    }
+    // The server is going away or restarting: wait for it, then watch again
+    // (it queues an interrupted training job again when it starts).
+    const absl::Time now = absl::Now();
+    if (now >= give_up) return interrupted ? absl::StatusOr<v1::Job>(last) : status;
+    absl::SleepFor(std::min(absl::Milliseconds(500), give_up - now));
+    channel_->WaitForConnected(absl::ToChronoTime(give_up));
   }
-  absl::Status status = FromGrpcStatus(reader->Finish());
-  if (!status.ok()) return status;
-  if (!any) return absl::InternalError("WatchJob ended without a message");
-  return last;
 }
 
 }  // namespace reds

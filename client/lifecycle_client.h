@@ -70,7 +70,13 @@ class LifecycleClient {
   absl::StatusOr<v1::Job> CancelJob(const std::string& id);
   // Calls `on_update` with every message of WatchJob until the job ends;
   // returns the last message (its final state). The stream has no deadline
-  // but options.stream_deadline.
+  // but options.stream_deadline. Follows the job across a restart of the
+  // server: when the stream of a watch under way (at least one message
+  // came) breaks (UNAVAILABLE, CANCELLED) or the job ends
+  // FAILED interrupted (the server stopped it to resume it after its
+  // restart), waits up to options.job_reconnect for the server and watches
+  // again; returns the break, or the interrupted job, when it does not come
+  // back in time.
   absl::StatusOr<v1::Job> WatchJob(const std::string& id,
                                    const std::function<void(const v1::Job&)>& on_update = nullptr);
 
@@ -87,6 +93,10 @@ class LifecycleClient {
  private:
   LifecycleClient(std::shared_ptr<grpc::Channel> channel, ClientOptions options);
   void SetDeadline(grpc::ClientContext* context, absl::Duration deadline) const;
+  // One WatchJob stream: its messages to `on_update`, the last in `last`
+  // (untouched when none came).
+  absl::Status WatchOnce(const std::string& id, const std::function<void(const v1::Job&)>& on_update,
+                         v1::Job* last, bool* any);
 
   const ClientOptions options_;
   std::shared_ptr<grpc::Channel> channel_;

@@ -34,6 +34,11 @@ struct ClientOptions {
   // "" (pick_first) or "round_robin" (e.g. "ipv4:HOST:P1,HOST:P2" or a
   // dns:/// name with several addresses: sessions spread over replicas).
   std::string load_balancing;
+  // LifecycleClient::WatchJob across a server restart: how long to wait for
+  // the server to come back when the stream breaks (UNAVAILABLE, CANCELLED)
+  // or the job ends interrupted by a shutdown (Job.interrupted), before
+  // returning that; zero = return at once.
+  absl::Duration job_reconnect = absl::Minutes(10);
 };
 
 // The channel the options describe (insecure, TLS or mutual TLS).

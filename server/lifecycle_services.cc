@@ -70,6 +70,7 @@ void FillJob(const JobRecord& r, bool with_episodes, v1::Job* out) {
   out->set_output_dataset(r.spec.output_dataset);
   out->set_request_json(r.spec.request.dump());
   out->set_restarts(r.restarts);
+  out->set_interrupted(r.interrupted);
   if (r.spec.kind == "train" && !r.outcome.result.is_null()) {
     out->set_result_json(r.outcome.result.dump());
   }

@@ -101,7 +101,7 @@ class LifecycleTest : public ::testing::Test {
 
   void StartServer() {
     ServerOptions options;
-    options.address = "127.0.0.1:0";
+    options.address = address_;
     options.metrics_address = "";
     options.registry.root = base_ + "/models";
     options.registry.poll_interval = absl::ZeroDuration();
@@ -193,6 +193,7 @@ class LifecycleTest : public ::testing::Test {
   std::string encoder_dir_, feature_cache_dir_;  // ServerOptions of the next start
   int job_nice_ = 0;
   int checkpoint_every_ = 200;
+  std::string address_ = "127.0.0.1:0";  // the next start's (a fixed port survives a restart)
   std::unique_ptr<RewardServer> server_;
   std::unique_ptr<RewardClient> client_;
   std::unique_ptr<LifecycleClient> lifecycle_;
@@ -728,9 +729,28 @@ absl::StatusOr<v1::Job> PollJob(LifecycleClient& client, const std::string& id, 
 TEST_F(LifecycleTest, ATrainingJobStoppedByAShutdownContinuesFromItsCheckpointAfterTheRestart) {
   checkpoint_every_ = 5;
   Restart();
+  address_ = absl::StrCat("127.0.0.1:", server_->port());  // the restart below keeps the port
   ASSERT_TRUE(Upload("demos", 3, 1).ok());
   auto job = lifecycle_->Train(TrainRequest("synth", {"demos"}, 60));
   ASSERT_TRUE(job.ok()) << job.status();
+  // A watcher of its own channel follows the job across the restart.
+  absl::StatusOr<v1::Job> followed;
+  std::vector<v1::JobState> seen;
+  struct JoinOnExit {
+    std::thread& thread;
+    ~JoinOnExit() {
+      if (thread.joinable()) thread.join();
+    }
+  };
+  std::thread watcher([&] {
+    ClientOptions options;
+    options.job_reconnect = absl::Seconds(60);
+    auto watching = LifecycleClient::Create(MakeChannel(address_, options), options);
+    followed = watching->WatchJob(job->id(), [&](const v1::Job& j) {
+      if (seen.empty() || seen.back() != j.state()) seen.push_back(j.state());
+    });
+  });
+  JoinOnExit join_watcher{watcher};
   const fs::path checkpoint = fs::path(base_) / "data/.jobs/checkpoints" / job->id();
   auto running = PollJob(*lifecycle_, job->id(), [&](const v1::Job& j) {
     return j.progress().step() >= 12 && fs::exists(checkpoint / "checkpoint.json");
@@ -742,10 +762,18 @@ TEST_F(LifecycleTest, ATrainingJobStoppedByAShutdownContinuesFromItsCheckpointAf
   // A shutdown stops it; the next start queues it again and it continues
   // from its last checkpoint to a published version.
   Restart();
+  watcher.join();
+  ASSERT_TRUE(followed.ok()) << followed.status();
+  EXPECT_EQ(followed->state(), v1::JOB_STATE_SUCCEEDED) << followed->error();
+  EXPECT_EQ(followed->restarts(), 1);
+  // (Without following it would have ended with the broken stream or the
+  // job FAILED interrupted.)
+  EXPECT_EQ(seen.back(), v1::JOB_STATE_SUCCEEDED);
   auto done = lifecycle_->WatchJob(job->id());
   ASSERT_TRUE(done.ok()) << done.status();
   ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
   EXPECT_EQ(done->restarts(), 1);
+  EXPECT_FALSE(done->interrupted());
   EXPECT_EQ(done->published_version(), 1);
   auto manifest = ReadModelManifest(base_ + "/models/synth/1");
   ASSERT_TRUE(manifest.ok()) << manifest.status();
