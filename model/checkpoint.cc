@@ -8,6 +8,7 @@
 #include <ATen/CPUGeneratorImpl.h>
 
 #include "absl/strings/str_cat.h"
+#include "glog/logging.h"
 #include "model/file_util.h"
 #include "model/status_macros.h"
 
@@ -68,6 +69,33 @@ void RestoreGeneratorState(const torch::Tensor& state) {
 bool HasCheckpoint(const std::string& dir) {
   std::error_code ec;
   return fs::is_regular_file(fs::path(dir) / kStateJson, ec);
+}
+
+bool RecoverReplacedCheckpoint(const std::string& dir) {
+  std::error_code ec;
+  fs::path target(dir);
+  if (target.filename().empty()) target = target.parent_path();
+  if (fs::exists(target, ec)) return false;
+  const std::string prefix = target.filename().string() + ".old-";
+  fs::path newest;
+  fs::file_time_type newest_time;
+  const fs::path parent = target.parent_path().empty() ? fs::path(".") : target.parent_path();
+  for (fs::directory_iterator it(parent, ec), end; !ec && it != end; it.increment(ec)) {
+    const std::string name = it->path().filename().string();
+    if (name.rfind(prefix, 0) != 0 || !HasCheckpoint(it->path().string())) continue;
+    std::error_code time_ec;
+    const fs::file_time_type t = fs::last_write_time(it->path(), time_ec);
+    if (!time_ec && (newest.empty() || t > newest_time)) {
+      newest = it->path();
+      newest_time = t;
+    }
+  }
+  if (newest.empty()) return false;
+  fs::rename(newest, target, ec);
+  if (ec) return false;
+  LOG(WARNING) << "put back the checkpoint " << newest.string() << " as " << target.string()
+               << " (a save was killed while replacing it)";
+  return true;
 }
 
 absl::Status SaveCheckpoint(const TrainingCheckpoint& c, const torch::optim::Optimizer& optimizer,

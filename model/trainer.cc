@@ -264,6 +264,7 @@ class Trainer {
     const nlohmann::json fingerprint = CheckpointFingerprint(data_.digest(), ToJson(arch_), ToJson(train_));
     TrainingCheckpoint resumed;
     int first_step = 0;
+    if (!train_.checkpoint_dir.empty()) RecoverReplacedCheckpoint(train_.checkpoint_dir);
     if (!train_.checkpoint_dir.empty() && HasCheckpoint(train_.checkpoint_dir)) {
       if (!train_.resume) {
         return absl::FailedPreconditionError(absl::StrCat(

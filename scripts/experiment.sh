@@ -262,7 +262,7 @@ train_once() {
     before=$(jq '.seconds | floor' "$2.checkpoint/checkpoint.json")
     echo "   (continuing $2 from its checkpoint at step $(jq .step "$2.checkpoint/checkpoint.json"))" >>"$LOG"
   else
-    rm -rf "$2.checkpoint"
+    rm -rf "$2.checkpoint" "$2.checkpoint".old-*
   fi
   t0=$(date +%s)
   train "$1" "$2" --checkpoint_every "$CHECKPOINT_EVERY" --resume "${@:3}"

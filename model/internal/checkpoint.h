@@ -61,6 +61,11 @@ void RestoreGeneratorState(const torch::Tensor& state);
 // Whether `dir` holds a checkpoint (its checkpoint.json exists).
 bool HasCheckpoint(const std::string& dir);
 
+// A kill between the two renames that replace a checkpoint leaves the
+// previous one as `<dir>.old-*` and no `dir`: puts it back (the newest such
+// folder, when `dir` is missing). Returns whether it did. Best effort.
+bool RecoverReplacedCheckpoint(const std::string& dir);
+
 // Reads the checkpoint in `dir` into `checkpoint` and `optimizer` (which
 // must hold the same parameters, in the same order, as the run that wrote
 // it). NOT_FOUND when there is none; FAILED_PRECONDITION, naming the first

@@ -908,6 +908,26 @@ TEST_F(TrainerTest, AStoppedRunResumesFromItsCheckpointToTheUninterruptedRunsWei
   EXPECT_FALSE(fs::exists(ckpt));
 }
 
+TEST_F(TrainerTest, ACheckpointLeftAsideByAKilledReplaceIsPutBackAndResumed) {
+  auto data = OpenOrDie(*train_dir_);
+  const std::string ckpt = (fs::path(FreshTempDir("ckpt_aside")) / "m.checkpoint").string();
+  int last_step = 0;
+  ASSERT_EQ(Train(*data, TinyArchitecture(), CheckpointedOptions(ckpt), InferenceOptions(),
+                  OutDir("ckpt_aside_a"), [&](const TrainProgress& p) { last_step = p.step; },
+                  [&]() { return last_step >= 7; })
+                .status()
+                .code(),
+            absl::StatusCode::kCancelled);
+  // As a kill between the two renames of the next save would leave it.
+  fs::rename(ckpt, ckpt + ".old-0123456789abcdef");
+  TrainOptions t = CheckpointedOptions(ckpt);
+  t.resume = true;
+  const std::string out = OutDir("ckpt_aside_b");
+  ASSERT_TRUE(Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr).ok());
+  EXPECT_EQ(ReadModelManifest(out)->training.at("resumed_at"), nlohmann::json::array({5}));
+  EXPECT_FALSE(fs::exists(ckpt + ".old-0123456789abcdef"));
+}
+
 TEST_F(TrainerTest, TheBestWeightsSoFarSurviveAResume) {
   // A learning rate so small that no later validation beats the first one
   // (step 4, before the checkpoint of step 5) by the selection's margin: the
