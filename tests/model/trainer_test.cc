@@ -856,6 +856,16 @@ TrainOptions CheckpointedOptions(const std::string& checkpoint_dir) {
   return t;
 }
 
+// Trains with `t` and stops it (cancel) once step `stop_after` has run: the
+// status of that run (CANCELLED when it stopped there).
+absl::Status TrainAndStopAfter(const Dataset& data, const ArchitectureOptions& arch, const TrainOptions& t,
+                               const std::string& out, int stop_after) {
+  int last_step = 0;
+  return Train(data, arch, t, InferenceOptions(), out, [&](const TrainProgress& p) { last_step = p.step; },
+               [&]() { return last_step >= stop_after; })
+      .status();
+}
+
 ArchitectureOptions DropoutArchitecture() {
   ArchitectureOptions arch = TinyArchitecture();
   arch.dropout = 0.2;
@@ -872,11 +882,8 @@ TEST_F(TrainerTest, AStoppedRunResumesFromItsCheckpointToTheUninterruptedRunsWei
   // Stopped after step 7: the checkpoint of step 5 stays, no model is written.
   const std::string ckpt = (fs::path(FreshTempDir("ckpt")) / "m.checkpoint").string();
   const std::string out = OutDir("ckpt_resumed");
-  int last_step = 0;
-  auto stopped = Train(*data, DropoutArchitecture(), CheckpointedOptions(ckpt), InferenceOptions(), out,
-                       [&](const TrainProgress& p) { last_step = p.step; },
-                       [&]() { return last_step >= 7; });
-  ASSERT_EQ(stopped.status().code(), absl::StatusCode::kCancelled);
+  ASSERT_EQ(TrainAndStopAfter(*data, DropoutArchitecture(), CheckpointedOptions(ckpt), out, 7).code(),
+            absl::StatusCode::kCancelled);
   EXPECT_FALSE(fs::exists(out));
   ASSERT_TRUE(fs::exists(fs::path(ckpt) / "checkpoint.json"));
 
@@ -911,12 +918,7 @@ TEST_F(TrainerTest, AStoppedRunResumesFromItsCheckpointToTheUninterruptedRunsWei
 TEST_F(TrainerTest, ACheckpointLeftAsideByAKilledReplaceIsPutBackAndResumed) {
   auto data = OpenOrDie(*train_dir_);
   const std::string ckpt = (fs::path(FreshTempDir("ckpt_aside")) / "m.checkpoint").string();
-  int last_step = 0;
-  ASSERT_EQ(Train(*data, TinyArchitecture(), CheckpointedOptions(ckpt), InferenceOptions(),
-                  OutDir("ckpt_aside_a"), [&](const TrainProgress& p) { last_step = p.step; },
-                  [&]() { return last_step >= 7; })
-                .status()
-                .code(),
+  ASSERT_EQ(TrainAndStopAfter(*data, TinyArchitecture(), CheckpointedOptions(ckpt), OutDir("ckpt_aside_a"), 7).code(),
             absl::StatusCode::kCancelled);
   // As a kill between the two renames of the next save would leave it.
   fs::rename(ckpt, ckpt + ".old-0123456789abcdef");
@@ -943,11 +945,7 @@ TEST_F(TrainerTest, TheBestWeightsSoFarSurviveAResume) {
   const std::string ckpt = (fs::path(FreshTempDir("ckpt_best")) / "m.checkpoint").string();
   TrainOptions t = CheckpointedOptions(ckpt);
   t.lr = 1e-9;
-  int last_step = 0;
-  ASSERT_EQ(Train(*data, TinyArchitecture(), t, InferenceOptions(), OutDir("ckpt_best_a"),
-                  [&](const TrainProgress& p) { last_step = p.step; }, [&]() { return last_step >= 7; })
-                .status()
-                .code(),
+  ASSERT_EQ(TrainAndStopAfter(*data, TinyArchitecture(), t, OutDir("ckpt_best_a"), 7).code(),
             absl::StatusCode::kCancelled);
   t.resume = true;
   const std::string out = OutDir("ckpt_best_b");
@@ -959,12 +957,7 @@ TEST_F(TrainerTest, TheBestWeightsSoFarSurviveAResume) {
 TEST_F(TrainerTest, AResumedRunWithoutItsOwnOptionsIsRefusedAndTheCheckpointKept) {
   auto data = OpenOrDie(*train_dir_);
   const std::string ckpt = (fs::path(FreshTempDir("ckpt_other")) / "m.checkpoint").string();
-  int last_step = 0;
-  ASSERT_EQ(Train(*data, TinyArchitecture(), CheckpointedOptions(ckpt), InferenceOptions(),
-                  OutDir("ckpt_other_a"), [&](const TrainProgress& p) { last_step = p.step; },
-                  [&]() { return last_step >= 5; })
-                .status()
-                .code(),
+  ASSERT_EQ(TrainAndStopAfter(*data, TinyArchitecture(), CheckpointedOptions(ckpt), OutDir("ckpt_other_a"), 5).code(),
             absl::StatusCode::kCancelled);
   ASSERT_TRUE(fs::exists(fs::path(ckpt) / "checkpoint.json"));
   const std::string before = *ReadFile((fs::path(ckpt) / "checkpoint.json").string());
