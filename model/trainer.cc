@@ -255,39 +255,18 @@ class Trainer {
                     .betas({train_.beta1, train_.beta2})
                     .weight_decay(train_.weight_decay));
 
-    TrainResult result;
-    double best_val = std::numeric_limits<double>::infinity();
-    std::vector<torch::Tensor> best;
-    int evals_without_gain = 0;
     // A checkpoint of this run: continue from it (before anything is computed
     // from the weights, the text features included).
     const nlohmann::json fingerprint = CheckpointFingerprint(data_.digest(), ToJson(arch_), ToJson(train_));
-    TrainingCheckpoint resumed;
-    int first_step = 0;
-    if (!train_.checkpoint_dir.empty()) RecoverReplacedCheckpoint(train_.checkpoint_dir);
-    if (!train_.checkpoint_dir.empty() && HasCheckpoint(train_.checkpoint_dir)) {
-      if (!train_.resume) {
-        return absl::FailedPreconditionError(absl::StrCat(
-            train_.checkpoint_dir, " holds a checkpoint: resume to continue from it, or remove it"));
-      }
-      RETURN_IF_ERROR(LoadCheckpoint(train_.checkpoint_dir, fingerprint, &resumed, &optimizer));
-      RETURN_IF_ERROR(RestoreCheckpoint(resumed));
-      first_step = resumed.step;
-      best = resumed.best;
-      if (!best.empty()) best_val = resumed.best_selection;
-      result.best_step = resumed.best_step;
-      result.steps_run = resumed.step;
-      evals_without_gain = resumed.evals_without_gain;
-      resumed.resumed_at.push_back(resumed.step);
-      LOG(INFO) << "resuming from the checkpoint in " << train_.checkpoint_dir << " at step "
-                << resumed.step << " of " << train_.steps;
-    }
+    RunState run;
+    RETURN_IF_ERROR(ResumeIfCheckpointed(fingerprint, &optimizer, &run));
+    TrainResult& result = run.result;
     torch::Tensor text = net_->TextFeatures(all_instructions_);  // (M, text_dim)
 
     auto start = std::chrono::steady_clock::now();
     auto interval_start = start;
     int interval_steps = 0;
-    for (int step = first_step; step < train_.steps; ++step) {
+    for (int step = run.resumed.step; step < train_.steps; ++step) {
       if (cancel && cancel()) return absl::CancelledError("training cancelled");
       const double lr = LearningRate(train_, step);
       for (auto& group : optimizer.param_groups()) {
@@ -321,12 +300,12 @@ class Trainer {
         // while precision still climbs (0.62 -> 0.87), and picked the early,
         // half-identifying weights.
         const double selection = all.epic + (1.0 - all.precision);
-        if (selection < best_val - 1e-6) {
-          best_val = selection;
-          best = Snapshot(net_);
+        if (selection < run.best_selection - 1e-6) {
+          run.best_selection = selection;
+          run.best = Snapshot(net_);
           result.best_step = step + 1;
-          evals_without_gain = 0;
-        } else if (train_.patience > 0 && ++evals_without_gain >= train_.patience) {
+          run.evals_without_gain = 0;
+        } else if (train_.patience > 0 && ++run.evals_without_gain >= train_.patience) {
           result.stopped_early = true;
         }
       }
@@ -342,27 +321,10 @@ class Trainer {
       if (result.stopped_early) break;
       if (train_.checkpoint_every > 0 && (step + 1) % train_.checkpoint_every == 0 &&
           step + 1 < train_.steps) {
-        TrainingCheckpoint c;
-        c.fingerprint = fingerprint;
-        c.step = step + 1;
-        c.weights = Snapshot(net_);
-        c.best = best;
-        c.best_selection = best_val;
-        c.best_step = result.best_step;
-        c.evals_without_gain = evals_without_gain;
-        c.seconds = resumed.seconds + SecondsSince(start);
-        c.resumed_at = resumed.resumed_at;
-        std::ostringstream sampler;
-        sampler << rng_;
-        c.sampler_state = sampler.str();
-        c.generator_state = CaptureGeneratorState();
-        const auto write_start = std::chrono::steady_clock::now();
-        RETURN_IF_ERROR(SaveCheckpoint(c, optimizer, train_.checkpoint_dir));
-        LOG(INFO) << "checkpoint at step " << step + 1 << " in " << train_.checkpoint_dir << " ("
-                  << absl::StrFormat("%.0f", 1000 * SecondsSince(write_start)) << " ms)";
+        RETURN_IF_ERROR(WriteCheckpoint(fingerprint, step + 1, SecondsSince(start), run, optimizer));
       }
     }
-    if (!best.empty()) Restore(net_, best);
+    if (!run.best.empty()) Restore(net_, run.best);
     net_->eval();
 
     // Thresholds and normalisation on the expert data, then the artefact.
@@ -378,8 +340,8 @@ class Trainer {
     train_json["contrastive_classes"] = all_instructions_.size();
     train_json["train_episodes"] = train_episodes_.size();
     train_json["validation_episodes"] = val_.size();
-    train_json["seconds"] = resumed.seconds + SecondsSince(start);
-    if (!resumed.resumed_at.empty()) train_json["resumed_at"] = resumed.resumed_at;
+    train_json["seconds"] = run.resumed.seconds + SecondsSince(start);
+    if (!run.resumed.resumed_at.empty()) train_json["resumed_at"] = run.resumed.resumed_at;
     manifest.training = train_json;
     for (const TaskEntry& task : tasks_) {
       TaskInfo info;
@@ -407,6 +369,66 @@ class Trainer {
       if (ec) LOG(WARNING) << "cannot remove the checkpoint " << train_.checkpoint_dir << ": " << ec.message();
     }
     return result;
+  }
+
+  // What a run carries from step to step besides the weights and the
+  // optimizer, and what a checkpoint keeps of it.
+  struct RunState {
+    TrainResult result;
+    std::vector<torch::Tensor> best;  // the best weights so far (validation)
+    double best_selection = std::numeric_limits<double>::infinity();
+    int evals_without_gain = 0;
+    TrainingCheckpoint resumed;  // step 0 and no seconds unless resumed
+  };
+
+  // With a checkpoint in train_.checkpoint_dir: refused without train_.resume
+  // (it would be overwritten), else the run continues from it.
+  absl::Status ResumeIfCheckpointed(const nlohmann::json& fingerprint, torch::optim::AdamW* optimizer,
+                                    RunState* run) {
+    if (train_.checkpoint_dir.empty()) return absl::OkStatus();
+    RecoverReplacedCheckpoint(train_.checkpoint_dir);
+    if (!HasCheckpoint(train_.checkpoint_dir)) return absl::OkStatus();
+    if (!train_.resume) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          train_.checkpoint_dir, " holds a checkpoint: resume to continue from it, or remove it"));
+    }
+    TrainingCheckpoint& c = run->resumed;
+    RETURN_IF_ERROR(LoadCheckpoint(train_.checkpoint_dir, fingerprint, &c, optimizer));
+    RETURN_IF_ERROR(RestoreCheckpoint(c));
+    run->best = c.best;
+    if (!run->best.empty()) run->best_selection = c.best_selection;
+    run->result.best_step = c.best_step;
+    run->result.steps_run = c.step;
+    run->evals_without_gain = c.evals_without_gain;
+    c.resumed_at.push_back(c.step);
+    LOG(INFO) << "resuming from the checkpoint in " << train_.checkpoint_dir << " at step " << c.step
+              << " of " << train_.steps;
+    return absl::OkStatus();
+  }
+
+  // Writes the whole state after `steps_done` steps to train_.checkpoint_dir
+  // (atomically); `seconds` is this process's share of the run's time.
+  absl::Status WriteCheckpoint(const nlohmann::json& fingerprint, int steps_done, double seconds,
+                               const RunState& run, const torch::optim::AdamW& optimizer) {
+    const auto write_start = std::chrono::steady_clock::now();
+    TrainingCheckpoint c;
+    c.fingerprint = fingerprint;
+    c.step = steps_done;
+    c.weights = Snapshot(net_);
+    c.best = run.best;
+    c.best_selection = run.best_selection;
+    c.best_step = run.result.best_step;
+    c.evals_without_gain = run.evals_without_gain;
+    c.seconds = run.resumed.seconds + seconds;
+    c.resumed_at = run.resumed.resumed_at;
+    std::ostringstream sampler;
+    sampler << rng_;
+    c.sampler_state = sampler.str();
+    c.generator_state = CaptureGeneratorState();
+    RETURN_IF_ERROR(SaveCheckpoint(c, optimizer, train_.checkpoint_dir));
+    LOG(INFO) << "checkpoint at step " << steps_done << " in " << train_.checkpoint_dir << " ("
+              << absl::StrFormat("%.0f", 1000 * SecondsSince(write_start)) << " ms)";
+    return absl::OkStatus();
   }
 
   // Puts a loaded checkpoint's weights, sampler and generator in place (the
