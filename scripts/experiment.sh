@@ -49,9 +49,21 @@
 #                       evaluation episodes, scored from T's instructions alone: rows
 #                       "unseen: trained without T"
 #   --joint_steps N     training steps of the --joint and --held_out models [--steps]
+#   --skip_m0           do not train the single-task M0s: the call makes its data sets and
+#                       trains only what else it names (--methods, --joint, --held_out), so
+#                       that a campaign can run each training as a call of its own and
+#                       merge the rows (scripts/campaign.sh); not with --loop, --onsets,
+#                       --variants (they start from M0)
 #   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
-#                       30 steps (STEPS_REDUCED), a loop of 2 rollouts
+#                       30 steps (STEPS_REDUCED), a loop of 2 rollouts, a small network
+#                       (NET_REDUCED="--embed_dim 64 --conv_channels 8,16,16,16", a third
+#                       of the quick preset's step time): it checks the runner, not the model
 #   --out DIR           [experiment-out]
+#   --data_cache DIR    keep every generated data set in DIR too, keyed by its task and
+#                       generation specs, and copy it from there when another call asks
+#                       for the same one (the suite is deterministic in its seeds, so
+#                       this changes no number; scripts/campaign.sh shares one between
+#                       its units). Not part of the flags --resume checks [none]
 #   --resume            continue a run of DIR that was stopped part way, with the same
 #                       flags (checked against DIR/flags): data sets, models and
 #                       evaluations finished before the stop are kept (a ".done" file
@@ -89,12 +101,23 @@ METHODS=""
 JOINT=0
 HELD_OUT=""
 JOINT_STEPS=""
+SKIP_M0=0
 OUT=experiment-out
 REDUCED=0
+NET_FLAGS=""  # network flags of every training (--reduced: a small one)
 TABLES_ONLY=0
 RESUME=0
-KEPT_ARGS=()  # the flags of the run, without --resume (DIR/flags)
-for arg in "$@"; do [ "$arg" = --resume ] || KEPT_ARGS+=("$arg"); done
+DATA_CACHE=""
+KEPT_ARGS=()  # the flags of the run, without --resume and --data_cache (DIR/flags)
+skip_next=0
+for arg in "$@"; do
+  if [ "$skip_next" = 1 ]; then skip_next=0; continue; fi
+  case "$arg" in
+    --resume) ;;
+    --data_cache) skip_next=1 ;;
+    *) KEPT_ARGS+=("$arg") ;;
+  esac
+done
 while [ $# -gt 0 ]; do
   case "$1" in
     --tasks) TASKS=$2; shift 2 ;;
@@ -117,10 +140,12 @@ while [ $# -gt 0 ]; do
     --joint) JOINT=1; shift ;;
     --held_out) HELD_OUT=$2; shift 2 ;;
     --joint_steps) JOINT_STEPS=$2; shift 2 ;;
+    --skip_m0) SKIP_M0=1; shift ;;
     --reduced) REDUCED=1; shift ;;
     --tables_only) TABLES_ONLY=1; shift ;;
     --resume) RESUME=1; shift ;;
     --out) OUT=$2; shift 2 ;;
+    --data_cache) DATA_CACHE=$2; shift 2 ;;
     -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     *) echo "experiment: unknown flag $1" >&2; exit 2 ;;
   esac
@@ -129,6 +154,7 @@ case "$SPLIT" in validation|test) ;; *) echo "experiment: --split must be valida
 if [ "$REDUCED" = 1 ]; then
   N_EXPERT=4; N_SUBOPT=2; N_EVAL=2; STEPS=${STEPS_REDUCED:-30}; JOINT_STEPS=""
   CHECKPOINT_EVERY=${CHECKPOINT_EVERY_REDUCED:-10}  # so that CI's run writes and removes some
+  NET_FLAGS=${NET_REDUCED:---embed_dim 64 --conv_channels 8,16,16,16}
   [ "$LOOP" = 0 ] || LOOP=2
 fi
 JOINT_STEPS=${JOINT_STEPS:-$STEPS}
@@ -147,6 +173,9 @@ for onset in "${ONSET_CHECK[@]}"; do
     *) echo "experiment: --onsets takes run_start, peak or auto, not $onset" >&2; exit 2 ;;
   esac
 done
+if [ "$SKIP_M0" = 1 ] && { [ "$LOOP" != 0 ] || [ -n "$ONSETS" ] || [ "$VARIANTS" = 1 ]; }; then
+  echo "experiment: --skip_m0 does not go with --loop, --onsets or --variants (they start from M0)" >&2; exit 2
+fi
 for held in "${HELD_OUT_LIST[@]}"; do
   [[ ",$TASKS," == *",$held,"* ]] || { echo "experiment: --held_out task $held is not in --tasks" >&2; exit 2; }
 done
@@ -161,6 +190,11 @@ command -v jq >/dev/null || { echo "experiment: jq is missing (scripts/install-d
 mkdir -p "$OUT"
 LOG=$OUT/log.txt
 START=$(date +%s)
+# stage TEXT: a header line in the console and the log, with the call's time so far.
+stage() {
+  local s=$(( $(date +%s) - START ))
+  printf '== %s  [%d:%02d:%02d]\n' "$1" $((s / 3600)) $((s % 3600 / 60)) $((s % 60)) | tee -a "$LOG"
+}
 ROWS=$OUT/rows.jsonl
 if [ "$TABLES_ONLY" = 0 ]; then
 if [ "$RESUME" = 1 ] && [ -f "$OUT/flags" ]; then
@@ -232,7 +266,7 @@ eval_json() {
 train() {  # train DATA OUT [extra flags]; TRAIN_STEPS overrides --steps
   # shellcheck disable=SC2086
   $REDS train --data "$1" --out "$2" --preset quick --steps "${TRAIN_STEPS:-$STEPS}" --cameras "$CAMERAS" \
-    --log_every 500 $TRAIN_FLAGS "${@:3}" >>"$LOG" 2>&1
+    --log_every 500 $NET_FLAGS $TRAIN_FLAGS "${@:3}" >>"$LOG" 2>&1
 }
 
 # evaluate TASK R VARIANT MODEL DATA NAME [SECONDS]: argmax and monotonic
@@ -295,6 +329,17 @@ gen_set() {
   local set_dir=$1 set_task=$2; shift 2
   resumed "$set_dir" && return 0
   rm -rf "$set_dir"
+  local key="" cached=""
+  if [ -n "$DATA_CACHE" ]; then
+    key=$(printf '%s\n' "$set_task" "$@" | sha256sum | cut -c1-16)
+    cached=$DATA_CACHE/$set_task-$key
+    if [ -f "$cached.done" ]; then
+      cp -r "$cached" "$set_dir"
+      echo "   (data set $set_dir copied from the cache: $cached)" >>"$LOG"
+      finish "$set_dir"
+      return 0
+    fi
+  fi
   local spec policy seed count extra
   for spec in "$@"; do
     read -r policy seed count extra <<<"$spec"
@@ -302,6 +347,14 @@ gen_set() {
     gen "$set_task" "$policy" "$seed" "$count" "$set_dir" $extra
   done
   finish "$set_dir"
+  if [ -n "$cached" ]; then  # into the cache: a copy renamed into place, then its marker
+    mkdir -p "$DATA_CACHE"
+    rm -rf "$cached.tmp.$$"
+    cp -r "$set_dir" "$cached.tmp.$$"
+    # Another call may have put the same set there first: a folder there is whole.
+    mv -T "$cached.tmp.$$" "$cached" 2>/dev/null || rm -rf "$cached.tmp.$$"
+    touch "$cached.done"
+  fi
 }
 
 : > "$ROWS"
@@ -330,12 +383,14 @@ for task in "${TASK_LIST[@]}"; do
     mkdir -p "$dir"
     e_seed=$(role_seed "$r" "${SPLIT/validation/val}_expert")
     s_seed=$(role_seed "$r" "${SPLIT/validation/val}_subopt")
-    echo "== $task r$r: data ($N_EXPERT + $N_SUBOPT training, $N_EVAL + $N_EVAL $SPLIT)" | tee -a "$LOG"
+    stage "$task r$r: data ($N_EXPERT + $N_SUBOPT training, $N_EVAL + $N_EVAL $SPLIT)"
     gen_set "$dir/train" "$task" "expert $(role_seed "$r" train_expert) $N_EXPERT" \
       "suboptimal $(role_seed "$r" train_subopt) $N_SUBOPT"
     gen_set "$dir/eval" "$task" "expert $e_seed $N_EVAL" "suboptimal $s_seed $N_EVAL"
-    echo "== $task r$r: training M0 ($STEPS steps, cameras $CAMERAS)" | tee -a "$LOG"
-    train_and_evaluate "$task" "$r" "M0" "$dir/train" "$dir/m0" "$dir/eval"
+    if [ "$SKIP_M0" = 0 ]; then
+      stage "$task r$r: training M0 ($STEPS steps, cameras $CAMERAS)"
+      train_and_evaluate "$task" "$r" "M0" "$dir/train" "$dir/m0" "$dir/eval"
+    fi
     # Reward plots: the first expert and the first failed evaluation episode.
     failed=$(jq -r 'select(.source != "expert" and .failed_from >= 0) | input_filename' \
       "$dir"/eval/ep_*/episode.json | awk 'NR == 1')
@@ -347,19 +402,22 @@ for task in "${TASK_LIST[@]}"; do
           --plot "$OUT/${task}_r${r}$2_failed.png" >>"$LOG" 2>&1
       fi
     }
-    plots "$dir/m0" ""
+    [ "$SKIP_M0" = 1 ] || plots "$dir/m0" ""
     if [ -n "$METHODS" ]; then
       IFS=, read -r -a METHOD_LIST <<<"$METHODS"
       for method in "${METHOD_LIST[@]}"; do
-        echo "== $task r$r: method $method ($STEPS steps)" | tee -a "$LOG"
+        stage "$task r$r: method $method ($STEPS steps)"
         train_and_evaluate "$task" "$r" "method $method" "$dir/train" "$dir/m_$method" "$dir/eval" \
           --method "$method"
         plots "$dir/m_$method" "_$method"
       done
       # Every method's reward over the same expert and failed episode in one
       # plot each (scaled by each model's range on the expert episode).
-      models=$dir/m0; names=reds
-      for method in "${METHOD_LIST[@]}"; do models+=",$dir/m_$method"; names+=",$method"; done
+      models=""; names=""
+      [ "$SKIP_M0" = 1 ] || { models=$dir/m0; names=reds; }
+      for method in "${METHOD_LIST[@]}"; do
+        models+="${models:+,}$dir/m_$method"; names+="${names:+,}$method"
+      done
       $REDS compare --models "$models" --names "$names" --episode "$dir/eval/ep_000000" \
         --plot "$OUT/${task}_r${r}_methods_expert.png" --csv "$dir/methods_expert.csv" >>"$LOG" 2>&1
       if [ -n "$failed" ]; then
@@ -369,7 +427,7 @@ for task in "${TASK_LIST[@]}"; do
       fi
     fi
     if [ "$LOOP" -gt 0 ]; then
-      echo "== $task r$r: relabel loop ($LOOP unlabelled rollouts)" | tee -a "$LOG"
+      stage "$task r$r: relabel loop ($LOOP unlabelled rollouts)"
       gen_set "$dir/rollouts" "$task" "suboptimal $(role_seed "$r" loop_rollouts) $LOOP"
       # Relabelling quality on the rollouts (their true labels are known to the suite).
       eval_json "$dir/m0" "$dir/rollouts" "$dir/relabel_m0.json" --monotonic
@@ -398,7 +456,7 @@ for task in "${TASK_LIST[@]}"; do
       # relabelled by the previous round's model, added to its training data.
       for ((k = 2; k <= ROUNDS; ++k)); do
         prev=$((k - 1))
-        echo "== $task r$r: relabel round $k ($LOOP fresh rollouts relabelled by M$prev)" | tee -a "$LOG"
+        stage "$task r$r: relabel round $k ($LOOP fresh rollouts relabelled by M$prev)"
         gen_set "$dir/rollouts$k" "$task" "suboptimal $(( $(role_seed "$r" loop_rollouts) + (k - 1) * LOOP )) $LOOP"
         relabel_into "M$prev" "$dir/m$prev" "$dir/rollouts$k" "$dir/train_m$prev" "$dir/train_m$k" \
           "$dir/relabel_m$prev.json" "$dir/m$k"
@@ -410,7 +468,7 @@ for task in "${TASK_LIST[@]}"; do
     if [ -n "$ONSETS" ]; then
       IFS=, read -r -a ONSET_LIST <<<"$ONSETS"
       for onset in "${ONSET_LIST[@]}"; do
-        echo "== $task r$r: M0 recalibrated with failure onset $onset" | tee -a "$LOG"
+        stage "$task r$r: M0 recalibrated with failure onset $onset"
         m0o=$dir/m0_onset_$onset
         if ! resumed "$m0o"; then
           rm -rf "$m0o" "$m0o.json" "${m0o}_mono.json"
@@ -429,7 +487,7 @@ for task in "${TASK_LIST[@]}"; do
       done
     fi
     if [ "$VARIANTS" = 1 ]; then
-      echo "== $task r$r: visual variants" | tee -a "$LOG"
+      stage "$task r$r: visual variants"
       gen_set "$dir/train_var" "$task" "expert $(role_seed "$r" train_expert) $N_EXPERT --variants all" \
         "suboptimal $(role_seed "$r" train_subopt) $N_SUBOPT --variants all"
       gen_set "$dir/eval_var" "$task" "expert $e_seed $N_EVAL --variants all" \
@@ -456,7 +514,7 @@ train_on_tasks() {
 }
 if [ "$JOINT" = 1 ]; then
   for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do
-    echo "== one model for ${#TASK_LIST[@]} tasks r$r ($JOINT_STEPS steps)" | tee -a "$LOG"
+    stage "one model for ${#TASK_LIST[@]} tasks r$r ($JOINT_STEPS steps)"
     train_on_tasks "$r" "$OUT/joint/r$r" "${TASK_LIST[@]}"
     for task in "${TASK_LIST[@]}"; do
       evaluate "$task" "$r" "one model, ${#TASK_LIST[@]} tasks" "$OUT/joint/r$r/m" "$OUT/$task/r$r/eval" \
@@ -470,7 +528,7 @@ for held in "${HELD_OUT_LIST[@]}"; do
   others=()
   for task in "${TASK_LIST[@]}"; do [ "$task" = "$held" ] || others+=("$task"); done
   for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do
-    echo "== unseen $held r$r: trained on ${others[*]} ($JOINT_STEPS steps)" | tee -a "$LOG"
+    stage "unseen $held r$r: trained on ${others[*]} ($JOINT_STEPS steps)"
     train_on_tasks "$r" "$OUT/without_$held/r$r" "${others[@]}"
     evaluate "$held" "$r" "unseen: trained without $held" "$OUT/without_$held/r$r/m" \
       "$OUT/$held/r$r/eval" "unseen_$held" "$SECS"
@@ -483,7 +541,7 @@ done
 
 # Unseen tasks: each task's M0 on the next task's evaluation episodes (scored
 # from their instructions), against its own task's expert frames.
-if [ "${#TASK_LIST[@]}" -gt 1 ]; then
+if [ "${#TASK_LIST[@]}" -gt 1 ] && [ "$SKIP_M0" = 0 ]; then
   for ((i = 0; i < ${#TASK_LIST[@]}; ++i)); do
     task=${TASK_LIST[$i]}; other=${TASK_LIST[$(( (i + 1) % ${#TASK_LIST[@]} ))]}
     for ((r = FIRST_REPLICATE; r < FIRST_REPLICATE + REPLICATES; ++r)); do
@@ -511,7 +569,7 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
   else
   echo "# Experiment ($SPLIT seeds)"
   echo
-  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES$( [ "$FIRST_REPLICATE" != 0 ] && echo " --first_replicate $FIRST_REPLICATE") --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}${M1_FLAGS:+ --m1_flags \"$M1_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP --relabel_keep $RELABEL_KEEP$( [ "$ROUNDS" -gt 1 ] && echo " --rounds $ROUNDS")")${ONSETS:+ --onsets $ONSETS}$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
+  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES$( [ "$FIRST_REPLICATE" != 0 ] && echo " --first_replicate $FIRST_REPLICATE") --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}${M1_FLAGS:+ --m1_flags \"$M1_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP --relabel_keep $RELABEL_KEEP$( [ "$ROUNDS" -gt 1 ] && echo " --rounds $ROUNDS")")${ONSETS:+ --onsets $ONSETS}$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$SKIP_M0" = 1 ] && echo " --skip_m0")$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
   echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
   fi
   echo

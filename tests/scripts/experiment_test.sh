@@ -2,7 +2,8 @@
 # The experiment runner in its reduced mode (a few episodes, 30 steps, one
 # relabel rounds with their own M1 flags, one baseline method, the visual
 # variants, one failure onset arm; resumed after it finished and after a
-# stop; then one model for two tasks and a held-out task): it must produce every table and the plots,
+# stop; then one model for two tasks and a held-out task; --skip_m0 and two
+# units of scripts/campaign.sh): it must produce every table and the plots,
 # and refuse seed ranges that overlap. Usage: experiment_test.sh BUILD_DIR
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -167,4 +168,40 @@ grep -q "^| push | M0 | [0-9.]* ±[0-9.]* |" "$OUT/merged/results.md" \
 grep -q "^Command:" "$OUT/merged/results.md" && fail "--tables_only printed its own flags as the rows' command"
 grep -q "^Made by \`scripts/experiment.sh --tables_only" "$OUT/merged/results.md" \
   || fail "--tables_only does not say where its rows came from"
+# --skip_m0 (a campaign's unit of one training): no M0, the method's row, the
+# same training data as the full call; refused beside what starts from M0.
+if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --reduced --tasks push --skip_m0 --loop 2 --out "$OUT/skip_loop" \
+  >"$OUT/skip_loop.log" 2>&1; then
+  fail "--skip_m0 with --loop was accepted"
+fi
+grep -q "skip_m0" "$OUT/skip_loop.log" || fail "no --skip_m0 message: $(cat "$OUT/skip_loop.log")"
+# The campaign (scripts/campaign.sh) runs such units, here reduced, and keeps
+# each one's rows in its results folder: two units of replicate 1 of push, one
+# after the other, so that the second takes its data sets from the first's.
+results_dir=$OUT/campaign_results
+CAMPAIGN_RESULTS=$results_dir CAMPAIGN_FLAGS=--reduced BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 \
+  --only '^push_r1_(m0|ranking)$' --out "$OUT/campaign" >"$OUT/campaign.log" 2>&1 \
+  || { cat "$OUT/campaign.log"; fail "the campaign failed"; }
+grep -q "FAILED" "$OUT/campaign.log" && { cat "$OUT/campaign.log"; fail "a campaign unit failed"; }
+jq -e -s 'map(.variant) == ["M0"]' "$results_dir/comparison/push_r1_m0.jsonl" >/dev/null \
+  || fail "the M0 unit's rows: $(cat "$results_dir/comparison/push_r1_m0.jsonl")"
+jq -e -s 'map(.variant) == ["method ranking"] and map(.replicate) == [1]' "$results_dir/comparison/push_r1_ranking.jsonl" \
+  >/dev/null || fail "the ranking unit's rows: $(cat "$results_dir/comparison/push_r1_ranking.jsonl")"
+[ ! -d "$OUT/campaign/push_r1_ranking/push/r1/m0" ] || fail "--skip_m0 trained M0"
+cmp -s "$OUT/campaign/push_r1_m0/push/r1/train/ep_000000/episode.json" \
+  "$OUT/campaign/push_r1_ranking/push/r1/train/ep_000000/episode.json" || fail "the units trained on other data"
+[ "$(grep -c "copied from the cache" "$OUT/campaign/push_r1_ranking/log.txt")" = 2 ] \
+  || fail "the second unit did not take its two data sets from the cache"
+list=$(CAMPAIGN_RESULTS=$results_dir bash scripts/campaign.sh --list --only '^push_r1_')
+echo "$list" | grep -q "^push_r1_ranking  *done" || fail "--list does not show the finished unit: $list"
+echo "$list" | grep -q "^push_r1_regression  *missing" || fail "--list does not show a missing unit: $list"
+# A second run starts nothing: both units are done.
+CAMPAIGN_RESULTS=$results_dir CAMPAIGN_FLAGS=--reduced BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 \
+  --only '^push_r1_(m0|ranking)$' --out "$OUT/campaign" >"$OUT/campaign2.log" 2>&1 || fail "the second campaign run failed"
+grep -q "started" "$OUT/campaign2.log" && fail "a done unit ran again: $(cat "$OUT/campaign2.log")"
+CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --tables >"$OUT/tables.log" 2>&1 \
+  || fail "campaign --tables failed: $(cat "$OUT/tables.log")"
+for v in "M0" "method ranking"; do
+  grep -q "^| push | $v | [0-9.]* |" "$results_dir/comparison/results.md" || fail "no $v row in the campaign's table"
+done
 echo "PASS"

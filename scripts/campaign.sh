@@ -1,0 +1,182 @@
+#!/usr/bin/env bash
+# The measurement campaign of docs/RESULTS.md, cut into units of one training
+# each (plus its data and evaluation), so that it can be spread over sessions
+# and machines: a unit is done when its rows are in docs/results/ (committed
+# with the repository), so a fresh clone on a new machine goes on with the
+# units still missing. Every unit is one scripts/experiment.sh call (its
+# --skip_m0 form for a baseline, the joint or a held-out model); splitting
+# changes no number, since each training is a process of its own with its own
+# seed and data.
+#
+#   scripts/campaign.sh --list                          # every unit, done or not
+#   scripts/campaign.sh --lanes 2 --deadline 16:40      # run missing units, two side by side
+#   scripts/campaign.sh --tables                        # the merged tables (results.md)
+#
+# Flags:
+#   --lanes N        units run side by side, one training thread each [2]
+#                    (1.26x the trainings per hour of one at two threads,
+#                    docs/BENCHMARKS.md "Two trainings side by side")
+#   --deadline HH:MM a lane starts no unit whose estimated time (UNIT_MINUTES:
+#                    minutes per 1500 training steps, one thread beside another,
+#                    default 30) would end after HH:MM today; it takes a shorter
+#                    one or stops [none]
+#   --only REGEX     only the units whose name matches [all]
+#   --out DIR        the experiment calls' folders, DIR/<unit>, and the data sets
+#                    they share, DIR/data (scripts/experiment.sh --data_cache) [campaign-out]
+#   --list           print the units and which are done, then stop
+#   --tables         write docs/results/comparison/results.md and
+#                    docs/results/nine/results.md from the rows there, then stop
+# Environment: BUILD_DIR [build]; UNIT_MINUTES [30]; CAMPAIGN_RESULTS, where the
+# rows go [docs/results]; CAMPAIGN_FLAGS, extra scripts/experiment.sh flags of
+# every unit (the test: --reduced).
+# Needs the build (scripts/build.sh); each finished unit's rows are copied to
+# its file under docs/results/ (commit them), its log is in DIR/<unit>/log.txt.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+# The whole script is one block, read before it runs: editing this file (or
+# scripts/experiment.sh, of which each run uses a copy) while a campaign runs
+# changes nothing in it.
+{
+LANES=2
+DEADLINE=""
+ONLY=""
+OUT=campaign-out
+MODE=run
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --lanes) LANES=$2; shift 2 ;;
+    --deadline) DEADLINE=$2; shift 2 ;;
+    --only) ONLY=$2; shift 2 ;;
+    --out) OUT=$2; shift 2 ;;
+    --list) MODE=list; shift ;;
+    --tables) MODE=tables; shift ;;
+    -h|--help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
+    *) echo "campaign: unknown flag $1" >&2; exit 2 ;;
+  esac
+done
+[[ "$LANES" =~ ^[1-9]$ ]] || { echo "campaign: --lanes must be 1-9" >&2; exit 2; }
+RESULTS=${CAMPAIGN_RESULTS:-docs/results}
+COMPARISON_TASKS=(push peg_insert drawer_open door_open)
+METHODS=(regression no_progressive no_transformer video_only discriminator ranking)
+NINE=drawer_open,drawer_close,door_open,door_close,window_open,window_close,button_press,push,peg_insert
+# Every unit: NAME, its rows file, its cost in 1500-step trainings, its flags.
+NAMES=(); FILES=(); COSTS=(); FLAGS=()
+unit() {  # unit NAME FILE COST FLAG...
+  NAMES+=("$1"); FILES+=("$2"); COSTS+=("$3")
+  FLAGS+=("$(printf '%q ' "${@:4}")")
+}
+COMMON=(--split test --steps 1500 --train_flags "--threads 1")
+# One model for the nine tasks and the two unseen tasks (replicate 0;
+# --joint_steps chosen on validation seeds, docs/RESULTS.md). The single-task
+# M0s of the four comparison tasks are the comparison's replicate-0 rows
+# (same seeds and flags).
+unit nine_joint "$RESULTS/nine/joint.jsonl" 3 --tasks "$NINE" "${COMMON[@]}" --skip_m0 --joint --joint_steps 4500
+for held in door_close window_close; do
+  unit "nine_without_$held" "$RESULTS/nine/without_$held.jsonl" 3 --tasks "$NINE" "${COMMON[@]}" \
+    --skip_m0 --held_out "$held" --joint_steps 4500
+done
+for task in drawer_close door_close window_open window_close button_press; do
+  unit "nine_${task}_m0" "$RESULTS/nine/${task}_m0.jsonl" 1 --tasks "$task" "${COMMON[@]}"
+done
+# The baseline comparison, replicates 1 and 2 (replicate 0 ran as one call a
+# task: docs/results/comparison/<task>_r0.jsonl).
+for r in 1 2; do
+  for task in "${COMPARISON_TASKS[@]}"; do
+    unit "${task}_r${r}_m0" "$RESULTS/comparison/${task}_r${r}_m0.jsonl" 1 \
+      --tasks "$task" --first_replicate "$r" "${COMMON[@]}"
+    for method in "${METHODS[@]}"; do
+      unit "${task}_r${r}_$method" "$RESULTS/comparison/${task}_r${r}_$method.jsonl" 1 \
+        --tasks "$task" --first_replicate "$r" "${COMMON[@]}" --skip_m0 --methods "$method"
+    done
+  done
+done
+
+if [ "$MODE" = tables ]; then
+  for set in comparison nine; do
+    compgen -G "$RESULTS/$set/*.jsonl" > /dev/null || continue
+    tmp=$(mktemp -d)
+    cat "$RESULTS/$set"/*.jsonl > "$tmp/rows.jsonl"
+    # The nine-task table compares with the single-task models of every task,
+    # the comparison tasks' among them.
+    if [ "$set" = nine ]; then
+      for task in "${COMPARISON_TASKS[@]}"; do
+        [ -f "$RESULTS/comparison/${task}_r0.jsonl" ] || continue
+        jq -c 'select(.variant == "M0" and .replicate == 0)' "$RESULTS/comparison/${task}_r0.jsonl" >> "$tmp/rows.jsonl"
+      done
+      cat "$RESULTS/nine"/*.confidence 2>/dev/null > "$tmp/confidence.jsonl" || true
+    fi
+    bash scripts/experiment.sh --tables_only --out "$tmp" > /dev/null
+    mv "$tmp/results.md" "$RESULTS/$set/results.md"
+    rm -rf "$tmp"
+    echo "campaign: wrote $RESULTS/$set/results.md"
+  done
+  exit 0
+fi
+
+done_unit() { [ -s "${FILES[$1]}" ]; }
+selected() { [ -z "$ONLY" ] || [[ "${NAMES[$1]}" =~ $ONLY ]]; }
+if [ "$MODE" = list ]; then
+  left=0
+  for i in "${!NAMES[@]}"; do
+    selected "$i" || continue
+    if done_unit "$i"; then state=done; else state=missing; left=$((left + COSTS[i])); fi
+    printf '%-32s %-8s %s\n' "${NAMES[$i]}" "$state" "${FILES[$i]}"
+  done
+  echo "campaign: $left trainings of 1500 steps left (about $((left * ${UNIT_MINUTES:-30} / LANES)) minutes at $LANES lanes)"
+  exit 0
+fi
+
+BUILD=${BUILD_DIR:-build}
+[ -x "$BUILD/model/reds" ] && [ -x "$BUILD/sim/reds-sim" ] || { echo "campaign: build first (scripts/build.sh)" >&2; exit 1; }
+end_s=""
+if [ -n "$DEADLINE" ]; then
+  end_s=$(date -d "$DEADLINE" +%s) || { echo "campaign: --deadline takes HH:MM" >&2; exit 2; }
+fi
+mkdir -p "$OUT/claims" "$OUT/snapshot/scripts"
+cp scripts/experiment.sh "$OUT/snapshot/scripts/experiment.sh"
+BUILD=$(realpath "$BUILD")
+DATA=$(realpath "$OUT")/data  # the data sets, made once for every unit that needs them
+rm -rf "$OUT/claims"/*  # claims are per campaign run; a unit's folder resumes
+log() { echo "campaign: $(date -u '+%H:%M:%S') $*"; }
+
+lane() {  # lane ID: takes missing units one at a time until none is left
+  local id=$1 i minutes t0
+  while true; do
+    local took=""
+    for i in "${!NAMES[@]}"; do
+      selected "$i" || continue
+      done_unit "$i" && continue
+      minutes=$((COSTS[i] * ${UNIT_MINUTES:-30}))
+      if [ -n "$end_s" ] && [ $(( $(date +%s) + minutes * 60 )) -gt "$end_s" ]; then continue; fi
+      mkdir "$OUT/claims/${NAMES[$i]}" 2>/dev/null || continue
+      took=$i; break
+    done
+    [ -n "$took" ] || { log "lane $id: nothing left that fits"; return 0; }
+    i=$took
+    log "lane $id: ${NAMES[$i]} started (about $minutes min)"
+    t0=$(date +%s)
+    local dir=$OUT/${NAMES[$i]}
+    mkdir -p "$dir"
+    # shellcheck disable=SC2086  # FLAGS[i] is printf %q-quoted
+    if eval "BUILD_DIR=$(printf '%q' "$BUILD") bash $(printf '%q' "$OUT/snapshot/scripts/experiment.sh") ${FLAGS[$i]} \
+        ${CAMPAIGN_FLAGS:-} --out $(printf '%q' "$(realpath "$dir")") --data_cache $(printf '%q' "$DATA") --resume" \
+        > "$dir.console" 2>&1; then
+      mkdir -p "$(dirname "${FILES[$i]}")"
+      cp "$dir/rows.jsonl" "${FILES[$i]}.tmp" && mv "${FILES[$i]}.tmp" "${FILES[$i]}"
+      if [ -s "$dir/confidence.jsonl" ]; then
+        cp "$dir/confidence.jsonl" "${FILES[$i]%.jsonl}.confidence"
+      fi
+      log "lane $id: ${NAMES[$i]} finished in $(( $(date +%s) - t0 )) s -> ${FILES[$i]}"
+    else
+      log "lane $id: ${NAMES[$i]} FAILED (see $dir.console and $dir/log.txt)"
+    fi
+  done
+}
+for ((l = 1; l <= LANES; ++l)); do
+  lane "$l" &
+  sleep 2
+done
+wait
+log "all lanes stopped"
+exit 0
+}
