@@ -59,11 +59,12 @@
 #                       (NET_REDUCED="--embed_dim 64 --conv_channels 8,16,16,16", a third
 #                       of the quick preset's step time): it checks the runner, not the model
 #   --out DIR           [experiment-out]
-#   --data_cache DIR    keep every generated data set in DIR too, keyed by its task and
-#                       generation specs, and copy it from there when another call asks
-#                       for the same one (the suite is deterministic in its seeds, so
-#                       this changes no number; scripts/campaign.sh shares one between
-#                       its units). Not part of the flags --resume checks [none]
+#   --data_cache DIR    keep every generated data set in DIR too, keyed by its task, its
+#                       generation specs and the reds-sim binary, and copy it from there
+#                       when another call asks for the same one (the suite is
+#                       deterministic in its seeds, so this changes no number;
+#                       scripts/campaign.sh shares one between its units). Not part of
+#                       the flags --resume checks [none]
 #   --resume            continue a run of DIR that was stopped part way, with the same
 #                       flags (checked against DIR/flags): data sets, models and
 #                       evaluations finished before the stop are kept (a ".done" file
@@ -108,6 +109,7 @@ NET_FLAGS=""  # network flags of every training (--reduced: a small one)
 TABLES_ONLY=0
 RESUME=0
 DATA_CACHE=""
+SIM_SUM=""  # with --data_cache: the checksum of the reds-sim binary
 KEPT_ARGS=()  # the flags of the run, without --resume and --data_cache (DIR/flags)
 skip_next=0
 for arg in "$@"; do
@@ -331,7 +333,9 @@ gen_set() {
   rm -rf "$set_dir"
   local key="" cached=""
   if [ -n "$DATA_CACHE" ]; then
-    key=$(printf '%s\n' "$set_task" "$@" | sha256sum | cut -c1-16)
+    # The key: the simulator binary too, so that a rebuilt suite makes its sets anew.
+    [ -n "$SIM_SUM" ] || SIM_SUM=$(sha256sum < "$SIM" | cut -c1-16)
+    key=$(printf '%s\n' "$SIM_SUM" "$set_task" "$@" | sha256sum | cut -c1-16)
     cached=$DATA_CACHE/$set_task-$key
     if [ -f "$cached.done" ]; then
       cp -r "$cached" "$set_dir"
