@@ -18,15 +18,15 @@
 #                    docs/BENCHMARKS.md "Two trainings side by side")
 #   --deadline HH:MM a lane starts no unit whose estimated time (UNIT_MINUTES:
 #                    minutes per 1500 training steps, one thread beside another,
-#                    default 30) would end after HH:MM today; it takes a shorter
-#                    one or stops [none]
+#                    default 25; 18-24 measured with its data and evaluation) would
+#                    end after HH:MM today; it takes a shorter one or stops [none]
 #   --only REGEX     only the units whose name matches [all]
 #   --out DIR        the experiment calls' folders, DIR/<unit>, and the data sets
 #                    they share, DIR/data (scripts/experiment.sh --data_cache) [campaign-out]
 #   --list           print the units and which are done, then stop
 #   --tables         write docs/results/comparison/results.md and
 #                    docs/results/nine/results.md from the rows there, then stop
-# Environment: BUILD_DIR [build]; UNIT_MINUTES [30]; CAMPAIGN_RESULTS, where the
+# Environment: BUILD_DIR [build]; UNIT_MINUTES [25]; CAMPAIGN_RESULTS, where the
 # rows go [docs/results]; CAMPAIGN_FLAGS, extra scripts/experiment.sh flags of
 # every unit (the test: --reduced).
 # Needs the build (scripts/build.sh); each finished unit's rows are copied to
@@ -130,7 +130,7 @@ if [ "$MODE" = list ]; then
     if done_unit "$i"; then state=done; else state=missing; left=$((left + COSTS[i])); fi
     printf '%-32s %-8s %s\n' "${NAMES[$i]}" "$state" "${FILES[$i]}"
   done
-  echo "campaign: $left trainings of 1500 steps left (about $((left * ${UNIT_MINUTES:-30} / LANES)) minutes at $LANES lanes)"
+  echo "campaign: $left trainings of 1500 steps left (about $((left * ${UNIT_MINUTES:-25} / LANES)) minutes at $LANES lanes)"
   exit 0
 fi
 
@@ -154,7 +154,7 @@ lane() {  # lane ID: takes missing units one at a time until none is left
     for i in "${!NAMES[@]}"; do
       selected "$i" || continue
       done_unit "$i" && continue
-      minutes=$((COSTS[i] * ${UNIT_MINUTES:-30}))
+      minutes=$((COSTS[i] * ${UNIT_MINUTES:-25}))
       if [ -n "$end_s" ] && [ $(( $(date +%s) + minutes * 60 )) -gt "$end_s" ]; then continue; fi
       mkdir "$OUT/claims/${NAMES[$i]}" 2>/dev/null || continue
       took=$i; break
