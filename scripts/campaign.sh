@@ -105,15 +105,15 @@ if [ "$MODE" = tables ]; then
       done
       cat "$RESULTS/nine"/*.confidence 2>/dev/null > "$tmp/confidence.jsonl" || true
     fi
-    bash scripts/experiment.sh --tables_only --out "$tmp" > /dev/null
     # Say where the rows came from (not the temporary folder they were merged in).
     { echo "# Campaign tables: $set"; echo
       echo "Made by \`scripts/campaign.sh --tables\` from the rows in $RESULTS/$set/ (one file a unit of"
       echo "scripts/campaign.sh, whose flags are there$(
         [ "$set" = nine ] && echo "; and the single-task M0 rows of replicate 0 in $RESULTS/comparison/")$(
         [ "$set" = comparison ] && echo "; replicate 0: one file a task, a whole call each")); training"
-      echo "seconds per row below."
-      sed '1,/^runs (each run/d' "$tmp/results.md"; } > "$RESULTS/$set/results.md.tmp"
+      echo "seconds per row below."; } > "$tmp/header.md"
+    bash scripts/experiment.sh --tables_only --tables_header "$tmp/header.md" --out "$tmp" > /dev/null
+    cp "$tmp/results.md" "$RESULTS/$set/results.md.tmp"
     mv "$RESULTS/$set/results.md.tmp" "$RESULTS/$set/results.md"
     rm -rf "$tmp"
     echo "campaign: wrote $RESULTS/$set/results.md"

@@ -77,6 +77,8 @@
 #                       the rows of several runs, or after a run stopped part way:
 #                       every model's row and the relabelling's are written as soon
 #                       as they are measured)
+#   --tables_header FILE with --tables_only: FILE's markdown opens DIR/results.md
+#                       instead of the default title (e.g. where merged rows came from)
 # Output: DIR/results.md (tables), DIR/<task>/r<R>/... (data, models, eval JSON,
 # plots), DIR/log.txt. Needs the build (scripts/build.sh) and jq.
 set -euo pipefail
@@ -107,6 +109,7 @@ OUT=experiment-out
 REDUCED=0
 NET_FLAGS=""  # network flags of every training (--reduced: a small one)
 TABLES_ONLY=0
+TABLES_HEADER=""
 RESUME=0
 DATA_CACHE=""
 SIM_SUM=""  # with --data_cache: the checksum of the reds-sim binary
@@ -145,6 +148,7 @@ while [ $# -gt 0 ]; do
     --skip_m0) SKIP_M0=1; shift ;;
     --reduced) REDUCED=1; shift ;;
     --tables_only) TABLES_ONLY=1; shift ;;
+    --tables_header) TABLES_HEADER=$2; shift 2 ;;
     --resume) RESUME=1; shift ;;
     --out) OUT=$2; shift 2 ;;
     --data_cache) DATA_CACHE=$2; shift 2 ;;
@@ -564,7 +568,9 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
      def spread(f): [.[] | f] | if length < 2 or any(. == null) then "" else
        " ±" + (((max - min) / 2) * 1000 | round / 1000 | tostring) end;'
 {
-  if [ "$TABLES_ONLY" = 1 ]; then
+  if [ -n "$TABLES_HEADER" ]; then
+  cat "$TABLES_HEADER"
+  elif [ "$TABLES_ONLY" = 1 ]; then
   # The rows come from earlier runs: this call's flags say nothing of them.
   echo "# Experiment tables"
   echo

@@ -204,4 +204,8 @@ CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --ta
 for v in "M0" "method ranking"; do
   grep -q "^| push | $v | [0-9.]* |" "$results_dir/comparison/results.md" || fail "no $v row in the campaign's table"
 done
+head -1 "$results_dir/comparison/results.md" | grep -q "^# Campaign tables: comparison" \
+  || fail "the campaign's table does not open with its own title (--tables_header)"
+grep -q "experiment.sh --tables_only" "$results_dir/comparison/results.md" \
+  && fail "the campaign's table names a temporary folder's --tables_only call as its source"
 echo "PASS"
