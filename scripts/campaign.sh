@@ -22,7 +22,9 @@
 #                    end after HH:MM today; it takes a shorter one or stops [none]
 #   --only REGEX     only the units whose name matches [all]
 #   --out DIR        the experiment calls' folders, DIR/<unit>, and the data sets
-#                    they share, DIR/data (scripts/experiment.sh --data_cache) [campaign-out]
+#                    they share, DIR/data (scripts/experiment.sh --data_cache) [campaign-out];
+#                    runs side by side on one DIR (e.g. a second with --only for a
+#                    short unit) never take the same unit (DIR/claims)
 #   --list           print the units and which are done, then stop
 #   --tables         write docs/results/comparison/results.md and
 #                    docs/results/nine/results.md from the rows there, then stop
@@ -140,11 +142,28 @@ end_s=""
 if [ -n "$DEADLINE" ]; then
   end_s=$(date -d "$DEADLINE" +%s) || { echo "campaign: --deadline takes HH:MM" >&2; exit 2; }
 fi
-mkdir -p "$OUT/claims" "$OUT/snapshot/scripts"
-cp scripts/experiment.sh "$OUT/snapshot/scripts/experiment.sh"
+mkdir -p "$OUT/claims" "$OUT/snapshot"
+# Each run executes its own copy of experiment.sh: a second run started beside
+# this one must not rewrite the file this run's units are executing.
+SNAP=$(mktemp -d "$(realpath "$OUT")/snapshot/run.XXXXXX")
+cp scripts/experiment.sh "$SNAP/experiment.sh"
 BUILD=$(realpath "$BUILD")
 DATA=$(realpath "$OUT")/data  # the data sets, made once for every unit that needs them
-rm -rf "$OUT/claims"/*  # claims are per campaign run; a unit's folder resumes
+# A claim is a folder holding its run's PID, made whole by one rename. A run
+# removes only the claims of runs no longer alive (a unit's folder resumes),
+# so two runs side by side never take the same unit.
+for c in "$OUT/claims"/*/; do
+  [ -d "$c" ] || continue
+  pid=$(cat "$c/owner" 2>/dev/null || true)
+  if [ -z "$pid" ] || ! kill -0 "$pid" 2>/dev/null; then rm -rf "$c"; fi
+done
+claim() {  # claim NAME: succeeds when this run now owns unit NAME
+  local tmp
+  tmp=$(mktemp -d "$OUT/claims/.new.XXXXXX")
+  echo $$ > "$tmp/owner"
+  mv -T "$tmp" "$OUT/claims/$1" 2>/dev/null && return 0
+  rm -rf "$tmp"; return 1
+}
 log() { echo "campaign: $(date -u '+%H:%M:%S') $*"; }
 
 lane() {  # lane ID: takes missing units one at a time until none is left
@@ -156,7 +175,7 @@ lane() {  # lane ID: takes missing units one at a time until none is left
       done_unit "$i" && continue
       minutes=$((COSTS[i] * ${UNIT_MINUTES:-25}))
       if [ -n "$end_s" ] && [ $(( $(date +%s) + minutes * 60 )) -gt "$end_s" ]; then continue; fi
-      mkdir "$OUT/claims/${NAMES[$i]}" 2>/dev/null || continue
+      claim "${NAMES[$i]}" || continue
       took=$i; break
     done
     [ -n "$took" ] || { log "lane $id: nothing left that fits"; return 0; }
@@ -166,7 +185,7 @@ lane() {  # lane ID: takes missing units one at a time until none is left
     local dir=$OUT/${NAMES[$i]}
     mkdir -p "$dir"
     # shellcheck disable=SC2086  # FLAGS[i] is printf %q-quoted
-    if eval "BUILD_DIR=$(printf '%q' "$BUILD") bash $(printf '%q' "$OUT/snapshot/scripts/experiment.sh") ${FLAGS[$i]} \
+    if eval "BUILD_DIR=$(printf '%q' "$BUILD") bash $(printf '%q' "$SNAP/experiment.sh") ${FLAGS[$i]} \
         ${CAMPAIGN_FLAGS:-} --out $(printf '%q' "$(realpath "$dir")") --data_cache $(printf '%q' "$DATA") --resume" \
         > "$dir.console" 2>&1; then
       mkdir -p "$(dirname "${FILES[$i]}")"
@@ -185,6 +204,11 @@ for ((l = 1; l <= LANES; ++l)); do
   sleep 2
 done
 wait
+rm -rf "$SNAP"
+# This run's claims go with it (a unit that failed is taken again next time).
+for c in "$OUT/claims"/*/; do
+  [ "$(cat "$c/owner" 2>/dev/null)" = $$ ] && rm -rf "$c"
+done
 log "all lanes stopped"
 exit 0
 }
