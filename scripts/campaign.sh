@@ -207,7 +207,7 @@ wait
 rm -rf "$SNAP"
 # This run's claims go with it (a unit that failed is taken again next time).
 for c in "$OUT/claims"/*/; do
-  [ "$(cat "$c/owner" 2>/dev/null)" = $$ ] && rm -rf "$c"
+  if [ "$(cat "$c/owner" 2>/dev/null)" = $$ ]; then rm -rf "$c"; fi
 done
 log "all lanes stopped"
 exit 0

@@ -156,6 +156,7 @@ while [ $# -gt 0 ]; do
     *) echo "experiment: unknown flag $1" >&2; exit 2 ;;
   esac
 done
+[ -z "$TABLES_HEADER" ] || [ "$TABLES_ONLY" = 1 ] || { echo "experiment: --tables_header goes with --tables_only" >&2; exit 2; }
 case "$SPLIT" in validation|test) ;; *) echo "experiment: --split must be validation or test" >&2; exit 2 ;; esac
 if [ "$REDUCED" = 1 ]; then
   N_EXPERT=4; N_SUBOPT=2; N_EVAL=2; STEPS=${STEPS_REDUCED:-30}; JOINT_STEPS=""

@@ -199,6 +199,17 @@ echo "$list" | grep -q "^push_r1_regression  *missing" || fail "--list does not 
 CAMPAIGN_RESULTS=$results_dir CAMPAIGN_FLAGS=--reduced BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 \
   --only '^push_r1_(m0|ranking)$' --out "$OUT/campaign" >"$OUT/campaign2.log" 2>&1 || fail "the second campaign run failed"
 grep -q "started" "$OUT/campaign2.log" && fail "a done unit ran again: $(cat "$OUT/campaign2.log")"
+# A unit a live run holds is not taken by a run beside it; a dead run's claim is.
+sleep 600 & holder=$!
+mkdir -p "$OUT/campaign/claims/push_r1_regression" && echo "$holder" > "$OUT/campaign/claims/push_r1_regression/owner"
+CAMPAIGN_RESULTS=$results_dir CAMPAIGN_FLAGS=--reduced BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 \
+  --only '^push_r1_regression$' --out "$OUT/campaign" >"$OUT/campaign3.log" 2>&1 || fail "the run beside a claim failed"
+kill "$holder"; wait "$holder" 2>/dev/null || true
+grep -q "started" "$OUT/campaign3.log" && fail "a run took a unit a live run holds: $(cat "$OUT/campaign3.log")"
+[ -d "$OUT/campaign/claims/push_r1_regression" ] || fail "a run removed a live run's claim"
+CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 --deadline "$(date -d '+1 min' +%H:%M)" \
+  --only '^push_r1_regression$' --out "$OUT/campaign" >"$OUT/campaign4.log" 2>&1 || fail "the run after a dead claim failed"
+[ -d "$OUT/campaign/claims/push_r1_regression" ] && fail "a dead run's claim was kept: $(cat "$OUT/campaign4.log")"
 CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --tables >"$OUT/tables.log" 2>&1 \
   || fail "campaign --tables failed: $(cat "$OUT/tables.log")"
 for v in "M0" "method ranking"; do
