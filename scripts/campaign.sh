@@ -16,10 +16,13 @@
 #   --lanes N        units run side by side, one training thread each [2]
 #                    (1.26x the trainings per hour of one at two threads,
 #                    docs/BENCHMARKS.md "Two trainings side by side")
-#   --deadline HH:MM a lane starts no unit whose estimated time (UNIT_MINUTES:
-#                    minutes per 1500 training steps, one thread beside another,
-#                    default 25; 18-24 measured with its data and evaluation) would
-#                    end after HH:MM today; it takes a shorter one or stops [none]
+#   --deadline HH:MM a lane starts no unit whose estimated time would end after
+#                    HH:MM today; it takes a shorter one or stops [none]. The
+#                    estimate is per method, with its data and evaluation, one
+#                    thread beside another unit (the slowest measured, rounded up):
+#                    regression, discriminator, ranking 14 min; no_progressive,
+#                    no_transformer 17; REDS (M0) 22; video_only 27; 75 for a
+#                    three-training unit of the nine tasks
 #   --only REGEX     only the units whose name matches [all]
 #   --out DIR        the experiment calls' folders, DIR/<unit>, and the data sets
 #                    they share, DIR/data (scripts/experiment.sh --data_cache) [campaign-out];
@@ -28,7 +31,8 @@
 #   --list           print the units and which are done, then stop
 #   --tables         write docs/results/comparison/results.md and
 #                    docs/results/nine/results.md from the rows there, then stop
-# Environment: BUILD_DIR [build]; UNIT_MINUTES [25]; CAMPAIGN_RESULTS, where the
+# Environment: BUILD_DIR [build]; UNIT_MINUTES, one estimate for every unit
+# instead of the per-method ones [unset]; CAMPAIGN_RESULTS, where the
 # rows go [docs/results]; CAMPAIGN_FLAGS, extra scripts/experiment.sh flags of
 # every unit (the test: --reduced).
 # Needs the build (scripts/build.sh); each finished unit's rows are copied to
@@ -61,33 +65,41 @@ RESULTS=${CAMPAIGN_RESULTS:-docs/results}
 COMPARISON_TASKS=(push peg_insert drawer_open door_open)
 METHODS=(regression no_progressive no_transformer video_only discriminator ranking)
 NINE=drawer_open,drawer_close,door_open,door_close,window_open,window_close,button_press,push,peg_insert
-# Every unit: NAME, its rows file, its cost in 1500-step trainings, its flags.
-NAMES=(); FILES=(); COSTS=(); FLAGS=()
-unit() {  # unit NAME FILE COST FLAG...
+# Minutes a unit of one 1500-step training takes beside another, with its data
+# and evaluation (campaign logs of 2026-12-20/21: regression 9-10, discriminator
+# 7-9, ranking 11-12, no_progressive and no_transformer 13-14, M0 16-19,
+# video_only 23), rounded up so that a lane rarely runs past the deadline.
+declare -A METHOD_MINUTES=([regression]=14 [discriminator]=14 [ranking]=14
+  [no_progressive]=17 [no_transformer]=17 [video_only]=27 [m0]=22)
+# Every unit: NAME, its rows file, its cost in 1500-step trainings, its
+# estimated minutes, its flags.
+NAMES=(); FILES=(); COSTS=(); MINUTES=(); FLAGS=()
+unit() {  # unit NAME FILE COST MINUTES FLAG...
   NAMES+=("$1"); FILES+=("$2"); COSTS+=("$3")
-  FLAGS+=("$(printf '%q ' "${@:4}")")
+  if [ -n "${UNIT_MINUTES:-}" ]; then MINUTES+=($(($3 * UNIT_MINUTES))); else MINUTES+=("$4"); fi
+  FLAGS+=("$(printf '%q ' "${@:5}")")
 }
 COMMON=(--split test --steps 1500 --train_flags "--threads 1")
 # One model for the nine tasks and the two unseen tasks (replicate 0;
 # --joint_steps chosen on validation seeds, docs/RESULTS.md). The single-task
 # M0s of the four comparison tasks are the comparison's replicate-0 rows
 # (same seeds and flags).
-unit nine_joint "$RESULTS/nine/joint.jsonl" 3 --tasks "$NINE" "${COMMON[@]}" --skip_m0 --joint --joint_steps 4500
+unit nine_joint "$RESULTS/nine/joint.jsonl" 3 75 --tasks "$NINE" "${COMMON[@]}" --skip_m0 --joint --joint_steps 4500
 for held in door_close window_close; do
-  unit "nine_without_$held" "$RESULTS/nine/without_$held.jsonl" 3 --tasks "$NINE" "${COMMON[@]}" \
+  unit "nine_without_$held" "$RESULTS/nine/without_$held.jsonl" 3 75 --tasks "$NINE" "${COMMON[@]}" \
     --skip_m0 --held_out "$held" --joint_steps 4500
 done
 for task in drawer_close door_close window_open window_close button_press; do
-  unit "nine_${task}_m0" "$RESULTS/nine/${task}_m0.jsonl" 1 --tasks "$task" "${COMMON[@]}"
+  unit "nine_${task}_m0" "$RESULTS/nine/${task}_m0.jsonl" 1 "${METHOD_MINUTES[m0]}" --tasks "$task" "${COMMON[@]}"
 done
 # The baseline comparison, replicates 1 and 2 (replicate 0 ran as one call a
 # task: docs/results/comparison/<task>_r0.jsonl).
 for r in 1 2; do
   for task in "${COMPARISON_TASKS[@]}"; do
-    unit "${task}_r${r}_m0" "$RESULTS/comparison/${task}_r${r}_m0.jsonl" 1 \
+    unit "${task}_r${r}_m0" "$RESULTS/comparison/${task}_r${r}_m0.jsonl" 1 "${METHOD_MINUTES[m0]}" \
       --tasks "$task" --first_replicate "$r" "${COMMON[@]}"
     for method in "${METHODS[@]}"; do
-      unit "${task}_r${r}_$method" "$RESULTS/comparison/${task}_r${r}_$method.jsonl" 1 \
+      unit "${task}_r${r}_$method" "$RESULTS/comparison/${task}_r${r}_$method.jsonl" 1 "${METHOD_MINUTES[$method]}" \
         --tasks "$task" --first_replicate "$r" "${COMMON[@]}" --skip_m0 --methods "$method"
     done
   done
@@ -126,13 +138,15 @@ fi
 done_unit() { [ -s "${FILES[$1]}" ]; }
 selected() { [ -z "$ONLY" ] || [[ "${NAMES[$1]}" =~ $ONLY ]]; }
 if [ "$MODE" = list ]; then
-  left=0
+  left=0 minutes=0
   for i in "${!NAMES[@]}"; do
     selected "$i" || continue
-    if done_unit "$i"; then state=done; else state=missing; left=$((left + COSTS[i])); fi
-    printf '%-32s %-8s %s\n' "${NAMES[$i]}" "$state" "${FILES[$i]}"
+    if done_unit "$i"; then state=done; else
+      state=missing; left=$((left + COSTS[i])); minutes=$((minutes + MINUTES[i]))
+    fi
+    printf '%-32s %-8s %3s min  %s\n' "${NAMES[$i]}" "$state" "${MINUTES[$i]}" "${FILES[$i]}"
   done
-  echo "campaign: $left trainings of 1500 steps left (about $((left * ${UNIT_MINUTES:-25} / LANES)) minutes at $LANES lanes)"
+  echo "campaign: $left trainings of 1500 steps left (about $((minutes / LANES)) minutes at $LANES lanes)"
   exit 0
 fi
 
@@ -173,7 +187,7 @@ lane() {  # lane ID: takes missing units one at a time until none is left
     for i in "${!NAMES[@]}"; do
       selected "$i" || continue
       done_unit "$i" && continue
-      minutes=$((COSTS[i] * ${UNIT_MINUTES:-25}))
+      minutes=${MINUTES[$i]}
       if [ -n "$end_s" ] && [ $(( $(date +%s) + minutes * 60 )) -gt "$end_s" ]; then continue; fi
       claim "${NAMES[$i]}" || continue
       took=$i; break

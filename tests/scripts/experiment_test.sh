@@ -210,6 +210,18 @@ grep -q "started" "$OUT/campaign3.log" && fail "a run took a unit a live run hol
 CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 --deadline "$(date -d '+1 min' +%H:%M)" \
   --only '^push_r1_regression$' --out "$OUT/campaign" >"$OUT/campaign4.log" 2>&1 || fail "the run after a dead claim failed"
 [ -d "$OUT/campaign/claims/push_r1_regression" ] && fail "a dead run's claim was kept: $(cat "$OUT/campaign4.log")"
+# The deadline estimate is per method: 20 minutes ahead a lane takes the
+# regression unit (14 min) and leaves video_only (27 min). Skipped within half
+# an hour of midnight, where HH:MM 20 minutes ahead would name today's past.
+if [ "$(date -d '+30 min' +%j)" = "$(date +%j)" ]; then
+  CAMPAIGN_RESULTS=$results_dir CAMPAIGN_FLAGS=--reduced BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 \
+    --deadline "$(date -d '+20 min' +%H:%M)" --only '^push_r1_(video_only|regression)$' --out "$OUT/campaign" \
+    >"$OUT/campaign5.log" 2>&1 || fail "the run with a deadline failed: $(cat "$OUT/campaign5.log")"
+  grep -q "push_r1_regression finished" "$OUT/campaign5.log" \
+    || fail "the lane did not take the unit that fits the deadline: $(cat "$OUT/campaign5.log")"
+  grep -q "push_r1_video_only started" "$OUT/campaign5.log" \
+    && fail "the lane took a unit whose estimate ends after the deadline: $(cat "$OUT/campaign5.log")"
+fi
 CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --tables >"$OUT/tables.log" 2>&1 \
   || fail "campaign --tables failed: $(cat "$OUT/tables.log")"
 for v in "M0" "method ranking"; do
