@@ -171,6 +171,13 @@ for c in "$OUT/claims"/*/; do
   pid=$(cat "$c/owner" 2>/dev/null || true)
   if [ -z "$pid" ] || ! kill -0 "$pid" 2>/dev/null; then rm -rf "$c"; fi
 done
+# A claim being made (.new.*) is left alone until it holds its PID, then
+# removed when that run is gone (it was killed between the two steps).
+for c in "$OUT/claims"/.new.*/; do
+  [ -d "$c" ] || continue
+  pid=$(cat "$c/owner" 2>/dev/null || true)
+  if [ -n "$pid" ] && ! kill -0 "$pid" 2>/dev/null; then rm -rf "$c"; fi
+done
 claim() {  # claim NAME: succeeds when this run now owns unit NAME
   local tmp
   tmp=$(mktemp -d "$OUT/claims/.new.XXXXXX")

@@ -204,12 +204,16 @@ sleep 600 & holder=$!
 mkdir -p "$OUT/campaign/claims/push_r1_regression" && echo "$holder" > "$OUT/campaign/claims/push_r1_regression/owner"
 CAMPAIGN_RESULTS=$results_dir CAMPAIGN_FLAGS=--reduced BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 \
   --only '^push_r1_regression$' --out "$OUT/campaign" >"$OUT/campaign3.log" 2>&1 || fail "the run beside a claim failed"
+mkdir -p "$OUT/campaign/claims/.new.dead" && echo "$holder" > "$OUT/campaign/claims/.new.dead/owner"
+mkdir -p "$OUT/campaign/claims/.new.making"  # a claim being made: no PID yet
 kill "$holder"; wait "$holder" 2>/dev/null || true
 grep -q "started" "$OUT/campaign3.log" && fail "a run took a unit a live run holds: $(cat "$OUT/campaign3.log")"
 [ -d "$OUT/campaign/claims/push_r1_regression" ] || fail "a run removed a live run's claim"
 CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 --deadline "$(date -d '+1 min' +%H:%M)" \
   --only '^push_r1_regression$' --out "$OUT/campaign" >"$OUT/campaign4.log" 2>&1 || fail "the run after a dead claim failed"
 [ -d "$OUT/campaign/claims/push_r1_regression" ] && fail "a dead run's claim was kept: $(cat "$OUT/campaign4.log")"
+[ -d "$OUT/campaign/claims/.new.dead" ] && fail "a dead run's half-made claim was kept"
+[ -d "$OUT/campaign/claims/.new.making" ] || fail "a claim being made (no PID yet) was removed"
 # The deadline estimate is per method: 20 minutes ahead a lane takes the
 # regression unit (14 min) and leaves video_only (27 min). Skipped within half
 # an hour of midnight, where HH:MM 20 minutes ahead would name today's past.
