@@ -31,8 +31,8 @@
 #   --list           print the units and which are done, then stop
 #   --tables         write docs/results/comparison/results.md and
 #                    docs/results/nine/results.md from the rows there, then stop
-# Environment: BUILD_DIR [build]; UNIT_MINUTES, one estimate for every unit
-# instead of the per-method ones [unset]; CAMPAIGN_RESULTS, where the
+# Environment: BUILD_DIR [build]; UNIT_MINUTES, minutes per 1500-step training
+# for every unit instead of the per-method estimates [unset]; CAMPAIGN_RESULTS, where the
 # rows go [docs/results]; CAMPAIGN_FLAGS, extra scripts/experiment.sh flags of
 # every unit (the test: --reduced).
 # Needs the build (scripts/build.sh); each finished unit's rows are copied to
