@@ -165,18 +165,13 @@ BUILD=$(realpath "$BUILD")
 DATA=$(realpath "$OUT")/data  # the data sets, made once for every unit that needs them
 # A claim is a folder holding its run's PID, made whole by one rename. A run
 # removes only the claims of runs no longer alive (a unit's folder resumes),
-# so two runs side by side never take the same unit.
-for c in "$OUT/claims"/*/; do
+# so two runs side by side never take the same unit; a claim being made
+# (.new.*) is left alone until it holds its PID.
+for c in "$OUT/claims"/*/ "$OUT/claims"/.new.*/; do
   [ -d "$c" ] || continue
   pid=$(cat "$c/owner" 2>/dev/null || true)
+  if [ -z "$pid" ] && [[ "$c" == */.new.* ]]; then continue; fi
   if [ -z "$pid" ] || ! kill -0 "$pid" 2>/dev/null; then rm -rf "$c"; fi
-done
-# A claim being made (.new.*) is left alone until it holds its PID, then
-# removed when that run is gone (it was killed between the two steps).
-for c in "$OUT/claims"/.new.*/; do
-  [ -d "$c" ] || continue
-  pid=$(cat "$c/owner" 2>/dev/null || true)
-  if [ -n "$pid" ] && ! kill -0 "$pid" 2>/dev/null; then rm -rf "$c"; fi
 done
 claim() {  # claim NAME: succeeds when this run now owns unit NAME
   local tmp
