@@ -602,18 +602,19 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
         | {key: "\(.task)/\(.replicate)", value: .argmax["non-expert"].epic_labels}] | from_entries) as $m0
     | [$rows[] | select(.variant != "M0") | $m0["\(.task)/\(.replicate)"] as $b | select($b != null)
         | {task, variant, d: (.argmax["non-expert"].epic_labels - $b)}]'
-  if [ "$(jq -s "$paired | length" "$ROWS")" -gt 0 ]; then
+  paired_rows=$(jq -rs "$fmt$paired"' as $p
+    | ($p | group_by([.task, .variant]))
+      + ($p | group_by(.variant) | map(select((map(.task) | unique | length) > 1) | map(.task = "every task")))
+    | .[] |
+    "| \(.[0].task) | \(.[0].variant) | \(length) | \(agg(.d) | f) | \([.[].d] | min | f) / \([.[].d] | max | f)" +
+    " | \([.[] | select(.d > 0)] | length) of \(length) |"' "$ROWS")
+  if [ -n "$paired_rows" ]; then
     echo
     echo "## Against M0, paired by replicate (suboptimal EPIC labels, the model's minus M0's on the same data and seeds: above 0, M0 is lower)"
     echo
     echo "| task | model | pairs (task, replicate) | mean difference | lowest / highest | M0 lower in |"
     echo "|---|---|---|---|---|---|"
-    jq -rs "$fmt$paired"' as $p
-      | ($p | group_by([.task, .variant]))
-        + ($p | group_by(.variant) | map(select((map(.task) | unique | length) > 1) | map(.task = "every task")))
-      | .[] |
-      "| \(.[0].task) | \(.[0].variant) | \(length) | \(agg(.d) | f) | \([.[].d] | min | f) / \([.[].d] | max | f)" +
-      " | \([.[] | select(.d > 0)] | length) of \(length) |"' "$ROWS"
+    echo "$paired_rows"
   fi
   echo
   echo "## Failure detection on the evaluation episodes (all splits; per frame P / R / F1, per episode F1)"
