@@ -17,7 +17,9 @@
 #                    (1.26x the trainings per hour of one at two threads,
 #                    docs/BENCHMARKS.md "Two trainings side by side")
 #   --deadline HH:MM a lane starts no unit whose estimated time would end after
-#                    HH:MM today; it takes a shorter one or stops [none]. The
+#                    the next HH:MM (tomorrow's when today's has passed), or
+#                    with +MINUTES after that many minutes from now; it takes a
+#                    shorter one or stops [none]. The
 #                    estimate is per method, with its data and evaluation, one
 #                    thread beside another unit (the slowest measured, rounded up):
 #                    regression, discriminator, ranking 14 min; no_progressive,
@@ -154,7 +156,18 @@ BUILD=${BUILD_DIR:-build}
 [ -x "$BUILD/model/reds" ] && [ -x "$BUILD/sim/reds-sim" ] || { echo "campaign: build first (scripts/build.sh)" >&2; exit 1; }
 end_s=""
 if [ -n "$DEADLINE" ]; then
-  end_s=$(date -d "$DEADLINE" +%s) || { echo "campaign: --deadline takes HH:MM" >&2; exit 2; }
+  # HH:MM is the next time the clock reads it (a run started at 23:50 with
+  # 02:30 means tomorrow's); +MINUTES counts from now.
+  case "$DEADLINE" in
+    +[0-9]*) [[ "$DEADLINE" =~ ^\+[0-9]+$ ]] || { echo "campaign: --deadline takes HH:MM or +MINUTES" >&2; exit 2; }
+             end_s=$(( $(date +%s) + ${DEADLINE#+} * 60 )) ;;
+    [0-9]*:[0-9]*) [[ "$DEADLINE" =~ ^[0-9]{1,2}:[0-9]{2}$ ]] \
+                     && end_s=$(date -d "$DEADLINE" +%s 2>/dev/null) \
+                     || { echo "campaign: --deadline takes HH:MM or +MINUTES" >&2; exit 2; }
+                   [ "$end_s" -gt "$(date +%s)" ] || end_s=$(( end_s + 86400 )) ;;
+    *) echo "campaign: --deadline takes HH:MM or +MINUTES" >&2; exit 2 ;;
+  esac
+  echo "campaign: deadline $(date -d "@$end_s" '+%F %H:%M')"
 fi
 mkdir -p "$OUT/claims" "$OUT/snapshot"
 # Each run executes its own copy of experiment.sh: a second run started beside

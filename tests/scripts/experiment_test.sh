@@ -209,23 +209,32 @@ mkdir -p "$OUT/campaign/claims/.new.making"  # a claim being made: no PID yet
 kill "$holder"; wait "$holder" 2>/dev/null || true
 grep -q "started" "$OUT/campaign3.log" && fail "a run took a unit a live run holds: $(cat "$OUT/campaign3.log")"
 [ -d "$OUT/campaign/claims/push_r1_regression" ] || fail "a run removed a live run's claim"
-CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 --deadline "$(date -d '+1 min' +%H:%M)" \
+CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 --deadline +1 \
   --only '^push_r1_regression$' --out "$OUT/campaign" >"$OUT/campaign4.log" 2>&1 || fail "the run after a dead claim failed"
 [ -d "$OUT/campaign/claims/push_r1_regression" ] && fail "a dead run's claim was kept: $(cat "$OUT/campaign4.log")"
 [ -d "$OUT/campaign/claims/.new.dead" ] && fail "a dead run's half-made claim was kept"
 [ -d "$OUT/campaign/claims/.new.making" ] || fail "a claim being made (no PID yet) was removed"
 # The deadline estimate is per method: 20 minutes ahead a lane takes the
-# regression unit (14 min) and leaves video_only (27 min). Skipped within half
-# an hour of midnight, where HH:MM 20 minutes ahead would name today's past.
-if [ "$(date -d '+30 min' +%j)" = "$(date +%j)" ]; then
-  CAMPAIGN_RESULTS=$results_dir CAMPAIGN_FLAGS=--reduced BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 \
-    --deadline "$(date -d '+20 min' +%H:%M)" --only '^push_r1_(video_only|regression)$' --out "$OUT/campaign" \
-    >"$OUT/campaign5.log" 2>&1 || fail "the run with a deadline failed: $(cat "$OUT/campaign5.log")"
-  grep -q "push_r1_regression finished" "$OUT/campaign5.log" \
-    || fail "the lane did not take the unit that fits the deadline: $(cat "$OUT/campaign5.log")"
-  grep -q "push_r1_video_only started" "$OUT/campaign5.log" \
-    && fail "the lane took a unit whose estimate ends after the deadline: $(cat "$OUT/campaign5.log")"
-fi
+# regression unit (14 min) and leaves video_only (27 min).
+CAMPAIGN_RESULTS=$results_dir CAMPAIGN_FLAGS=--reduced BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 \
+  --deadline +20 --only '^push_r1_(video_only|regression)$' --out "$OUT/campaign" \
+  >"$OUT/campaign5.log" 2>&1 || fail "the run with a deadline failed: $(cat "$OUT/campaign5.log")"
+grep -q "push_r1_regression finished" "$OUT/campaign5.log" \
+  || fail "the lane did not take the unit that fits the deadline: $(cat "$OUT/campaign5.log")"
+grep -q "push_r1_video_only started" "$OUT/campaign5.log" \
+  && fail "the lane took a unit whose estimate ends after the deadline: $(cat "$OUT/campaign5.log")"
+# HH:MM is the next time the clock reads it: one minute ago names tomorrow's
+# (about 23 h 59 min ahead), not a past time that would start nothing.
+ago=$(date -d '-1 min' +%H:%M)
+CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 --only '^none$' \
+  --deadline "$ago" --out "$OUT/campaign" >"$OUT/campaign6.log" 2>&1 \
+  || fail "the run with a deadline of one minute ago failed: $(cat "$OUT/campaign6.log")"
+named=$(sed -n 's/^campaign: deadline //p' "$OUT/campaign6.log")
+[ "${named#* }" = "$ago" ] && [ $(( $(date -d "$named" +%s) - $(date +%s) )) -gt $(( 23 * 3600 )) ] \
+  || fail "a deadline of one minute ago ($ago) did not name tomorrow's: $(cat "$OUT/campaign6.log")"
+CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 --deadline 25:00 \
+  --out "$OUT/campaign" >"$OUT/campaign7.log" 2>&1 && fail "a deadline of 25:00 was taken"
+grep -q "takes HH:MM or +MINUTES" "$OUT/campaign7.log" || fail "no clear error for a bad deadline: $(cat "$OUT/campaign7.log")"
 CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --tables >"$OUT/tables.log" 2>&1 \
   || fail "campaign --tables failed: $(cat "$OUT/tables.log")"
 for v in "M0" "method ranking"; do
