@@ -602,18 +602,27 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
         | {key: "\(.task)/\(.replicate)", value: .argmax["non-expert"].epic_labels}] | from_entries) as $m0
     | [$rows[] | select(.variant != "M0") | $m0["\(.task)/\(.replicate)"] as $b | select($b != null)
         | {task, variant, d: (.argmax["non-expert"].epic_labels - $b)}]'
-  paired_rows=$(jq -rs "$fmt$paired"' as $p
+  # The interval is Student's t over the pairs (two-sided 95 %; 1.96 past 30
+  # degrees of freedom); an interval that excludes 0 says the difference is
+  # more than the replicate-to-replicate spread of the pairs.
+  tci='def tci: if length < 2 then "-" else
+         (add / length) as $m | ([.[] | (. - $m) * (. - $m)] | add / (length - 1) | sqrt) as $sd
+         | ([12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+             2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+             2.052, 2.048, 2.045, 2.042][length - 2] // 1.96) as $t
+         | ($t * $sd / (length | sqrt)) as $h | "\($m - $h | f) to \($m + $h | f)" end;'
+  paired_rows=$(jq -rs "$fmt$tci$paired"' as $p
     | ($p | group_by([.task, .variant]))
       + ($p | group_by(.variant) | map(select((map(.task) | unique | length) > 1) | map(.task = "every task")))
     | .[] |
     "| \(.[0].task) | \(.[0].variant) | \(length) | \(agg(.d) | f) | \([.[].d] | min | f) / \([.[].d] | max | f)" +
-    " | \([.[] | select(.d > 0)] | length) of \(length) |"' "$ROWS")
+    " | \([.[] | select(.d > 0)] | length) of \(length) | \([.[].d] | tci) |"' "$ROWS")
   if [ -n "$paired_rows" ]; then
     echo
     echo "## Against M0, paired by replicate (suboptimal EPIC labels, the model's minus M0's on the same data and seeds: above 0, M0 is lower)"
     echo
-    echo "| task | model | pairs (task, replicate) | mean difference | lowest / highest | M0 lower in |"
-    echo "|---|---|---|---|---|---|"
+    echo "| task | model | pairs (task, replicate) | mean difference | lowest / highest | M0 lower in | 95 % interval of the mean |"
+    echo "|---|---|---|---|---|---|---|"
     echo "$paired_rows"
   fi
   echo

@@ -240,7 +240,7 @@ CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --ta
 for v in "M0" "method ranking"; do
   grep -q "^| push | $v | [0-9.]* |" "$results_dir/comparison/results.md" || fail "no $v row in the campaign's table"
 done
-grep -q "^| push | method ranking | 1 | -*[0-9.]* | -*[0-9.]* / -*[0-9.]* | [01] of 1 |" "$results_dir/comparison/results.md" \
+grep -q "^| push | method ranking | 1 | -*[0-9.]* | -*[0-9.]* / -*[0-9.]* | [01] of 1 | - |$" "$results_dir/comparison/results.md" \
   || fail "no paired difference to M0 for ranking in the campaign's table"
 head -1 "$results_dir/comparison/results.md" | grep -q "^# Campaign tables: comparison" \
   || fail "the campaign's table does not open with its own title (--tables_header)"
