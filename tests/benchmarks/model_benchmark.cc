@@ -297,6 +297,56 @@ void CameraRows(const std::string& preset, double seconds, const std::string& tm
   }
 }
 
+// Where batched scoring's time goes: LibTorch's forward (what fp32 batches
+// above kPackedMaxRows temporal rows run), timed in its two parts at the
+// batch sizes of the target: N frames through the encoder and the
+// projection (channels-last, as serving feeds them) and N windows through the
+// temporal model and the reward head. A scored window costs one new frame and
+// one temporal window, so the parts' times add; each part's FLOP rate against
+// the machine's matmul peak says which one holds the batch below it.
+void BatchedSplitRows(const RewardModel& model, const ArchitectureOptions& a, const Flops& flops,
+                      double peak, double seconds) {
+  RedsNet net = NetworkOf(model);
+  auto subtasks = *model.TaskSubtasks("synthetic_push");
+  const std::vector<StepFrames> episode = RandomEpisode(a, 512);
+  torch::NoGradGuard no_grad;
+  const int64_t k = a.window, c = static_cast<int64_t>(a.cameras.size()), d = a.embed_dim;
+  std::printf("### Batched scoring by part (LibTorch forward, fp32, same run)\n\n");
+  std::printf("| batch | encoder frames/s | encoder / peak | temporal + head windows/s | temporal / peak |"
+              " windows/s (parts added) | parts / peak | encoder share of time | ScoreEpisode windows/s |"
+              " ScoreEpisode / parts | its encoder share |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|\n");
+  for (int64_t n : {32, 128, 256, 512}) {
+    torch::Tensor frames = torch::rand({n * c, 3, a.frame_size, a.frame_size})
+                               .contiguous(torch::MemoryFormat::ChannelsLast);
+    torch::Tensor tokens = torch::randn({n, k, c, d});
+    torch::Tensor pad = torch::zeros({n, k}, torch::kBool);
+    torch::Tensor z = torch::randn({n, d});
+    const double enc_calls = Rate(seconds, [&] { net->EncodeFrames(frames); });
+    const double tmp_calls = Rate(seconds, [&] { net->Reward(net->Temporal(tokens, pad), z); });
+    const double enc_rate = enc_calls * static_cast<double>(n);   // windows' new frames per second
+    const double tmp_rate = tmp_calls * static_cast<double>(n);   // windows per second
+    const double whole = 1.0 / (1.0 / enc_rate + 1.0 / tmp_rate);
+    const double enc_flops = enc_rate * c * flops.encoder_per_frame;
+    const double tmp_flops = tmp_rate * flops.temporal_per_window;
+    const double whole_flops = whole * (c * flops.encoder_per_frame + flops.temporal_per_window);
+    // The whole ScoreEpisode call at the same batch: an episode of n steps
+    // scored in one forward, frames decoded and windows gathered included.
+    // ScoreTiming splits it into the encoder and the rest (windows gathered,
+    // transformer, head, similarity).
+    std::vector<StepFrames> part(episode.begin(), episode.begin() + n);
+    ScoreTiming timing;
+    const double episode_rate = n * Rate(seconds, [&] {
+      CHECK(model.ScoreEpisode(part, *subtasks, static_cast<int>(n), &timing).ok());
+    });
+    std::printf("| %ld | %.0f | %.2f | %.0f | %.2f | %.0f | %.2f | %.0f %% | %.0f | %.2f | %.0f %% |\n",
+                static_cast<long>(n), enc_rate, enc_flops / peak, tmp_rate, tmp_flops / peak, whole,
+                whole_flops / peak, 100.0 * (1.0 / enc_rate) / (1.0 / enc_rate + 1.0 / tmp_rate), episode_rate,
+                episode_rate / whole, 100.0 * timing.encode_ms / (timing.encode_ms + timing.temporal_ms));
+  }
+  std::printf("\n");
+}
+
 int Main(int argc, char** argv) {
   int threads = 2;
   std::string preset = "paper";
@@ -352,6 +402,7 @@ int Main(int argc, char** argv) {
   const std::vector<StepFrames> episode = RandomEpisode(arch, 256);
   ForwardRows(tmp + "/model", flops, bandwidth, peak, seconds, episode);
   ConfidenceRows(manifest, tmp, seconds, episode);
+  BatchedSplitRows(*model, arch, flops, peak, seconds);
   if (forwards_only) {
     std::filesystem::remove_all(tmp);
     return 0;
