@@ -160,7 +160,7 @@ if [ -n "$DEADLINE" ]; then
   # 02:30 means tomorrow's); +MINUTES counts from now.
   case "$DEADLINE" in
     +[0-9]*) [[ "$DEADLINE" =~ ^\+[0-9]+$ ]] || { echo "campaign: --deadline takes HH:MM or +MINUTES" >&2; exit 2; }
-             end_s=$(( $(date +%s) + ${DEADLINE#+} * 60 )) ;;
+             end_s=$(( $(date +%s) + 10#${DEADLINE#+} * 60 )) ;;
     [0-9]*:[0-9]*) [[ "$DEADLINE" =~ ^[0-9]{1,2}:[0-9]{2}$ ]] \
                      && end_s=$(date -d "$DEADLINE" +%s 2>/dev/null) \
                      || { echo "campaign: --deadline takes HH:MM or +MINUTES" >&2; exit 2; }
