@@ -158,15 +158,13 @@ end_s=""
 if [ -n "$DEADLINE" ]; then
   # HH:MM is the next time the clock reads it (a run started at 23:50 with
   # 02:30 means tomorrow's); +MINUTES counts from now.
-  case "$DEADLINE" in
-    +[0-9]*) [[ "$DEADLINE" =~ ^\+[0-9]+$ ]] || { echo "campaign: --deadline takes HH:MM or +MINUTES" >&2; exit 2; }
-             end_s=$(( $(date +%s) + 10#${DEADLINE#+} * 60 )) ;;
-    [0-9]*:[0-9]*) [[ "$DEADLINE" =~ ^[0-9]{1,2}:[0-9]{2}$ ]] \
-                     && end_s=$(date -d "$DEADLINE" +%s 2>/dev/null) \
-                     || { echo "campaign: --deadline takes HH:MM or +MINUTES" >&2; exit 2; }
-                   [ "$end_s" -gt "$(date +%s)" ] || end_s=$(( end_s + 86400 )) ;;
-    *) echo "campaign: --deadline takes HH:MM or +MINUTES" >&2; exit 2 ;;
-  esac
+  if [[ "$DEADLINE" =~ ^\+([0-9]+)$ ]]; then
+    end_s=$(( $(date +%s) + 10#${BASH_REMATCH[1]} * 60 ))
+  elif [[ "$DEADLINE" =~ ^[0-9]{1,2}:[0-9]{2}$ ]] && end_s=$(date -d "$DEADLINE" +%s 2>/dev/null); then
+    [ "$end_s" -gt "$(date +%s)" ] || end_s=$(( end_s + 86400 ))
+  else
+    echo "campaign: --deadline takes HH:MM or +MINUTES" >&2; exit 2
+  fi
   echo "campaign: deadline $(date -d "@$end_s" '+%F %H:%M')"
 fi
 mkdir -p "$OUT/claims" "$OUT/snapshot"

@@ -233,7 +233,7 @@ named=$(sed -n 's/^campaign: deadline //p' "$OUT/campaign6.log")
 [ "${named#* }" = "$ago" ] && [ $(( $(date -d "$named" +%s) - $(date +%s) )) -gt $(( 23 * 3600 )) ] \
   || fail "a deadline of one minute ago ($ago) did not name tomorrow's: $(cat "$OUT/campaign6.log")"
 CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --lanes 1 --deadline 25:00 \
-  --out "$OUT/campaign" >"$OUT/campaign7.log" 2>&1 && fail "a deadline of 25:00 was taken"
+  --only '^none$' --out "$OUT/campaign" >"$OUT/campaign7.log" 2>&1 && fail "a deadline of 25:00 was taken"
 grep -q "takes HH:MM or +MINUTES" "$OUT/campaign7.log" || fail "no clear error for a bad deadline: $(cat "$OUT/campaign7.log")"
 CAMPAIGN_RESULTS=$results_dir BUILD_DIR=$BUILD_DIR bash scripts/campaign.sh --tables >"$OUT/tables.log" 2>&1 \
   || fail "campaign --tables failed: $(cat "$OUT/tables.log")"
