@@ -297,54 +297,43 @@ void CameraRows(const std::string& preset, double seconds, const std::string& tm
   }
 }
 
-// Where batched scoring's time goes: LibTorch's forward (what fp32 batches
-// above kPackedMaxRows temporal rows run), timed in its two parts at the
-// batch sizes of the target: N frames through the encoder and the
-// projection (channels-last, as serving feeds them) and N windows through the
-// temporal model and the reward head. A scored window costs one new frame and
-// one temporal window, so the parts' times add; each part's FLOP rate against
-// the machine's matmul peak says which one holds the batch below it.
+// Where batched scoring's time goes, on the path ScoreEpisode runs: at the
+// batch sizes of the target, the whole call's windows/s against the
+// matmul peak of the same run, split by its own ScoreTiming into the encoder
+// (every new frame) and the rest (windows gathered, transformer, head,
+// similarity), each part's FLOP rate against the peak. The reference row is
+// LibTorch's transformer + head alone on one forward of 32 windows, the widest
+// forward ScoreEpisode runs in fp32 (larger batches go in slices of that
+// size): the gap between it and "rest" is the call's own work.
 void BatchedSplitRows(const RewardModel& model, const ArchitectureOptions& a, const Flops& flops,
                       double peak, double seconds) {
-  RedsNet net = NetworkOf(model);
-  auto subtasks = *model.TaskSubtasks("synthetic_push");
+  const auto subtasks = *model.TaskSubtasks("synthetic_push");
   const std::vector<StepFrames> episode = RandomEpisode(a, 512);
-  torch::NoGradGuard no_grad;
-  const int64_t k = a.window, c = static_cast<int64_t>(a.cameras.size()), d = a.embed_dim;
-  std::printf("### Batched scoring by part (LibTorch forward, fp32, same run)\n\n");
-  std::printf("| batch | encoder frames/s | encoder / peak | temporal + head windows/s | temporal / peak |"
-              " windows/s (parts added) | parts / peak | encoder share of time | ScoreEpisode windows/s |"
-              " ScoreEpisode / parts | its encoder share |\n"
-              "|---|---|---|---|---|---|---|---|---|---|---|\n");
-  for (int64_t n : {32, 128, 256, 512}) {
-    torch::Tensor frames = torch::rand({n * c, 3, a.frame_size, a.frame_size})
-                               .contiguous(torch::MemoryFormat::ChannelsLast);
-    torch::Tensor tokens = torch::randn({n, k, c, d});
-    torch::Tensor pad = torch::zeros({n, k}, torch::kBool);
-    torch::Tensor z = torch::randn({n, d});
-    const double enc_calls = Rate(seconds, [&] { net->EncodeFrames(frames); });
-    const double tmp_calls = Rate(seconds, [&] { net->Reward(net->Temporal(tokens, pad), z); });
-    const double enc_rate = enc_calls * static_cast<double>(n);   // windows' new frames per second
-    const double tmp_rate = tmp_calls * static_cast<double>(n);   // windows per second
-    const double whole = 1.0 / (1.0 / enc_rate + 1.0 / tmp_rate);
-    const double enc_flops = enc_rate * c * flops.encoder_per_frame;
-    const double tmp_flops = tmp_rate * flops.temporal_per_window;
-    const double whole_flops = whole * (c * flops.encoder_per_frame + flops.temporal_per_window);
-    // The whole ScoreEpisode call at the same batch: an episode of n steps
-    // scored in one forward, frames decoded and windows gathered included.
-    // ScoreTiming splits it into the encoder and the rest (windows gathered,
-    // transformer, head, similarity).
+  const double c = static_cast<double>(a.cameras.size());
+  const double window_flops = c * flops.encoder_per_frame + flops.temporal_per_window;
+  std::printf("### Batched scoring by part (ScoreEpisode, fp32, same run)\n\n");
+  std::printf("| batch | windows/s | / peak | encoder share of time | encoder / peak | rest / peak |\n"
+              "|---|---|---|---|---|---|\n");
+  for (int n : {32, 128, 256, 512}) {
     std::vector<StepFrames> part(episode.begin(), episode.begin() + n);
     ScoreTiming timing;
-    const double episode_rate = n * Rate(seconds, [&] {
-      CHECK(model.ScoreEpisode(part, *subtasks, static_cast<int>(n), &timing).ok());
-    });
-    std::printf("| %ld | %.0f | %.2f | %.0f | %.2f | %.0f | %.2f | %.0f %% | %.0f | %.2f | %.0f %% |\n",
-                static_cast<long>(n), enc_rate, enc_flops / peak, tmp_rate, tmp_flops / peak, whole,
-                whole_flops / peak, 100.0 * (1.0 / enc_rate) / (1.0 / enc_rate + 1.0 / tmp_rate), episode_rate,
-                episode_rate / whole, 100.0 * timing.encode_ms / (timing.encode_ms + timing.temporal_ms));
+    const double rate = n * Rate(seconds, [&] { CHECK(model.ScoreEpisode(part, *subtasks, n, &timing).ok()); });
+    const double encode_s = timing.encode_ms / 1e3, rest_s = timing.temporal_ms / 1e3;
+    std::printf("| %d | %.0f | %.2f | %.0f %% | %.2f | %.2f |\n", n, rate, rate * window_flops / peak,
+                100.0 * encode_s / (encode_s + rest_s),
+                timing.frames_encoded * flops.encoder_per_frame / encode_s / peak,
+                timing.windows * flops.temporal_per_window / rest_s / peak);
   }
-  std::printf("\n");
+  RedsNet net = NetworkOf(model);
+  torch::InferenceMode guard;
+  const int64_t b = 32;
+  torch::Tensor tokens = torch::randn({b, a.window, static_cast<int64_t>(a.cameras.size()), a.embed_dim});
+  torch::Tensor pad = torch::zeros({b, a.window}, torch::kBool);
+  torch::Tensor z = torch::randn({b, a.embed_dim});
+  const double alone = b * Rate(seconds, [&] { net->Reward(net->Temporal(tokens, pad), z); });
+  std::printf("\nReference: LibTorch's transformer + head alone, one forward of %ld windows: %.0f windows/s, "
+              "%.2f of the peak.\n\n",
+              static_cast<long>(b), alone, alone * flops.temporal_per_window / peak);
 }
 
 int Main(int argc, char** argv) {
