@@ -36,6 +36,19 @@ if(REDS_BUILD_SIM)
     absl::flags_parse absl::strings absl::str_format absl::time ${OpenCV_LIBS})
 endif()
 
+# client/control: agents that act on a reward served by reds-server (or the
+# suite's dense / sparse reward): the sampling planner, the campaign records
+# and tables, and reds-control (docs/CONTROL.md).
+if(REDS_BUILD_SIM)
+  add_library(reds_control control/reward_source.cc control/planner.cc control/report.cc
+    control/media.cc control/rollouts.cc)
+  target_link_libraries(reds_control PUBLIC reds_client reds_sim reds_core absl::status
+    absl::statusor absl::strings absl::str_format nlohmann_json::nlohmann_json ${OpenCV_LIBS})
+  add_executable(reds-control control/control_main.cc)
+  target_link_libraries(reds-control PRIVATE reds_control absl::flags absl::flags_parse
+    absl::flags_usage absl::strings absl::str_format)
+endif()
+
 # --- install: cmake --install BUILD --prefix PREFIX ---
 include(CMakePackageConfigHelpers)
 install(TARGETS reds_client reds_proto EXPORT reds_client_targets

@@ -506,6 +506,28 @@ cv::Scalar SubtaskBandColor(int subtask) {
   return cv::Scalar(tint(c.b), tint(c.g), tint(c.r));
 }
 
+cv::Mat CaptionedFrame(const cv::Mat& rgb, const std::vector<CaptionLine>& lines, double bar,
+                       int size) {
+  cv::Mat bgr;
+  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+  cv::Mat big;
+  cv::resize(bgr, big, cv::Size(size, size), 0, 0, cv::INTER_NEAREST);
+  const int height = size + 20 * static_cast<int>(lines.size()) + 12;
+  cv::Mat canvas(height, size, CV_8UC3, cv::Scalar(255, 255, 255));
+  big.copyTo(canvas(cv::Rect(0, 0, size, size)));
+  for (size_t i = 0; i < lines.size(); ++i) {
+    cv::putText(canvas, lines[i].text, cv::Point(6, size + 16 + 20 * static_cast<int>(i)),
+                cv::FONT_HERSHEY_SIMPLEX, 0.42, lines[i].colour, 1, cv::LINE_AA);
+  }
+  if (std::isfinite(bar)) {
+    const double r = std::clamp(bar, 0.0, 1.0);
+    cv::rectangle(canvas, cv::Rect(0, 0, size, 8), cv::Scalar(220, 220, 220), cv::FILLED);
+    cv::rectangle(canvas, cv::Rect(0, 0, static_cast<int>(size * r), 8), cv::Scalar(60, 160, 60),
+                  cv::FILLED);
+  }
+  return canvas;
+}
+
 cv::Mat DrawRewardPlot(const RewardPlotData& data, int width, int height) {
   // Below the minimum the layout does not fit: draw at the minimum and scale
   // down, so the caller still gets exactly width x height.

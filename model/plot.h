@@ -54,6 +54,17 @@ absl::Status WriteRewardPlot(const RewardPlotData& data, const std::string& png_
 // shade of the same hue.
 cv::Scalar SubtaskBandColor(int subtask);
 
+// One video frame for people: a camera image (CV_8UC3 RGB) scaled up to
+// `size` x `size` (nearest neighbour), a bar across its top filled to `bar`
+// in [0, 1] (none when NaN), and text lines under it (each in its colour,
+// BGR). Returns BGR, size wide and size + 20 * lines + 12 tall.
+struct CaptionLine {
+  std::string text;
+  cv::Scalar colour = cv::Scalar(30, 30, 30);
+};
+cv::Mat CaptionedFrame(const cv::Mat& rgb, const std::vector<CaptionLine>& lines, double bar,
+                       int size = 384);
+
 }  // namespace reds
 
 #endif  // REDS_MODEL_PLOT_H_

@@ -138,6 +138,7 @@ absl::StatusOr<std::unique_ptr<SimEnvironment>> SimEnvironment::Create(
         absl::StrCat("MuJoCo cannot allocate mjData: ", TakeMujocoMessage()));
   }
   impl->front_default = FrontCamera();
+  impl->front_current = impl->front_default;
   for (const std::string& name : options.cameras) {
     if (name == "front") {
       impl->cameras.push_back(impl->front_default);
@@ -159,8 +160,17 @@ absl::StatusOr<std::unique_ptr<SimEnvironment>> SimEnvironment::Create(
 const SimTaskInfo& SimEnvironment::task() const { return impl_->task->info(); }
 const SimOptions& SimEnvironment::options() const { return impl_->options; }
 uint64_t SimEnvironment::seed() const { return impl_->seed; }
+int SimEnvironment::step_count() const { return impl_->step; }
+void SimEnvironment::set_rendering(bool on) { impl_->render = on; }
+bool SimEnvironment::rendering() const { return impl_->render && impl_->renderer != nullptr; }
 const mjModel* SimEnvironment::model() const { return impl_->model.get(); }
 const mjData* SimEnvironment::data() const { return impl_->data; }
+
+void SimEnvironment::Impl::PlaceCameras() {
+  for (size_t i = 0; i < cameras.size(); ++i) {
+    if (options.cameras[i] == "front") cameras[i] = front_current;
+  }
+}
 
 void SimEnvironment::Impl::DrawVariants(std::mt19937_64& rng) {
   // Every draw happens whether or not the variant is on, so that turning one
@@ -196,9 +206,8 @@ void SimEnvironment::Impl::DrawVariants(std::mt19937_64& rng) {
   front.azimuth += Uniform(rng, -6, 6);
   front.elevation += Uniform(rng, -5, 5);
   front.distance += Uniform(rng, -0.06, 0.06);
-  for (size_t i = 0; i < cameras.size(); ++i) {
-    if (options.cameras[i] == "front") cameras[i] = v.camera_pose ? front : front_default;
-  }
+  front_current = v.camera_pose ? front : front_default;
+  PlaceCameras();
   // Distractors: on the front corners of the table, random colours.
   for (int i = 0; i < 3; ++i) {
     double side = (i % 2 == 0) ? -1.0 : 1.0;
@@ -305,6 +314,91 @@ absl::StatusOr<SimObservation> SimEnvironment::Step(const std::array<double, 4>&
   return s.Observe();
 }
 
+// ---------------------------------------------------------------------------
+// Snapshots.
+
+SimSnapshot::State::State(const State& other)
+    : model(other.model),
+      task_name(other.task_name),
+      task(other.task->Clone()),
+      front_current(other.front_current),
+      tweaks(other.tweaks),
+      seed(other.seed),
+      step(other.step),
+      bad_qacc_warnings(other.bad_qacc_warnings) {
+  data = mj_makeData(model.get());
+  CHECK(data != nullptr) << "MuJoCo cannot allocate mjData for a snapshot copy";
+  mj_copyData(data, model.get(), other.data);
+}
+
+SimSnapshot::SimSnapshot() = default;
+SimSnapshot::~SimSnapshot() = default;
+SimSnapshot::SimSnapshot(const SimSnapshot& other)
+    : state_(other.state_ ? std::make_unique<State>(*other.state_) : nullptr) {}
+SimSnapshot& SimSnapshot::operator=(const SimSnapshot& other) {
+  if (this != &other) state_ = other.state_ ? std::make_unique<State>(*other.state_) : nullptr;
+  return *this;
+}
+SimSnapshot::SimSnapshot(SimSnapshot&& other) noexcept = default;
+SimSnapshot& SimSnapshot::operator=(SimSnapshot&& other) noexcept = default;
+int SimSnapshot::step() const { return state_ ? state_->step : -1; }
+uint64_t SimSnapshot::seed() const { return state_ ? state_->seed : 0; }
+
+absl::StatusOr<SimSnapshot> SimEnvironment::Snapshot() const {
+  const Impl& s = *impl_;
+  if (!s.reset_done) return absl::FailedPreconditionError("Snapshot before Reset");
+  auto state = std::make_unique<SimSnapshot::State>();
+  state->model = s.model;
+  state->task_name = s.task->info().name;
+  state->data = mj_makeData(s.model.get());
+  if (state->data == nullptr) {
+    return absl::ResourceExhaustedError(
+        absl::StrCat("MuJoCo cannot allocate mjData: ", TakeMujocoMessage()));
+  }
+  mj_copyData(state->data, s.model.get(), s.data);
+  state->task = s.task->Clone();
+  state->front_current = s.front_current;
+  state->tweaks = s.tweaks;
+  state->seed = s.seed;
+  state->step = s.step;
+  state->bad_qacc_warnings = s.bad_qacc_warnings;
+  SimSnapshot snapshot;
+  snapshot.state_ = std::move(state);
+  return snapshot;
+}
+
+absl::Status SimEnvironment::Restore(const SimSnapshot& snapshot) {
+  Impl& s = *impl_;
+  if (!snapshot.valid()) return absl::InvalidArgumentError("empty snapshot");
+  const SimSnapshot::State& state = *snapshot.state_;
+  if (state.task_name != s.task->info().name) {
+    return absl::InvalidArgumentError(absl::StrCat("the snapshot is of task ", state.task_name,
+                                                   ", this environment runs ",
+                                                   s.task->info().name));
+  }
+  if (state.model != s.model) {
+    return absl::InvalidArgumentError(
+        "the snapshot was taken with another scene model (another scene file)");
+  }
+  if (!s.task->CopyFrom(*state.task)) {
+    return absl::InternalError("the snapshot's task does not match this environment's");
+  }
+  mj_copyData(s.data, s.model.get(), state.data);
+  s.front_current = state.front_current;
+  s.PlaceCameras();
+  s.tweaks = state.tweaks;
+  s.seed = state.seed;
+  s.step = state.step;
+  s.bad_qacc_warnings = state.bad_qacc_warnings;
+  s.reset_done = true;
+  return absl::OkStatus();
+}
+
+absl::StatusOr<SimObservation> SimEnvironment::Observe() {
+  if (!impl_->reset_done) return absl::FailedPreconditionError("Observe before Reset");
+  return impl_->Observe();
+}
+
 absl::StatusOr<SimObservation> SimEnvironment::Impl::Observe() {
   const mjModel* m = model.get();
   SimObservation obs;
@@ -318,6 +412,7 @@ absl::StatusOr<SimObservation> SimEnvironment::Impl::Observe() {
   obs.subtask = std::min(obs.completed, task->info().num_subtasks() - 1);
   obs.success = obs.completed >= task->num_predicates();
   obs.dense_reward = task->DenseReward(m, data);
+  if (!render) return obs;
   obs.frames.reserve(cameras.size());
   for (const mjvCamera& camera : cameras) {
     ASSIGN_OR_RETURN(cv::Mat frame, renderer->Render(m, data, camera, tweaks));

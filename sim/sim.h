@@ -106,6 +106,28 @@ struct SimObservation {
   int step = 0;         // Step calls since Reset
 };
 
+// A frozen copy of a SimEnvironment's state (SimEnvironment::Snapshot).
+// Copyable and movable; usable from any thread, restorable into the
+// environment that made it or any other of the same task and scene.
+class SimSnapshot {
+ public:
+  SimSnapshot();
+  ~SimSnapshot();
+  SimSnapshot(const SimSnapshot& other);
+  SimSnapshot& operator=(const SimSnapshot& other);
+  SimSnapshot(SimSnapshot&& other) noexcept;
+  SimSnapshot& operator=(SimSnapshot&& other) noexcept;
+  bool valid() const { return state_ != nullptr; }
+  int step() const;       // SimObservation::step at the snapshot
+  uint64_t seed() const;  // the episode's seed
+
+  struct State;
+
+ private:
+  friend class SimEnvironment;
+  std::unique_ptr<State> state_;
+};
+
 class SimEnvironment {
  public:
   // NOT_FOUND for an unknown task; INVALID_ARGUMENT for a bad option or a
@@ -125,9 +147,32 @@ class SimEnvironment {
   // when MuJoCo reports an error or the simulation becomes unstable.
   absl::StatusOr<SimObservation> Step(const std::array<double, 4>& action);
 
+  // Exact snapshots (planners branch candidate futures from one): the whole
+  // simulation state (mjData: positions, velocities, actuation, mocap
+  // targets, solver warm start and everything derived), the task's
+  // per-episode draws (goal, initial poses), the step count, the seed and the
+  // visual-variant and camera draws. Restore followed by the same actions
+  // gives bit-identical observations and frames to those that followed
+  // Snapshot. A snapshot is tied to the environment's model: Restore into an
+  // environment of another task or scene is INVALID_ARGUMENT; Snapshot before
+  // Reset is FAILED_PRECONDITION. Restoring does not render; the next Step
+  // does. Snapshots are cheap to keep (one mjData copy, ~100 KB).
+  absl::StatusOr<SimSnapshot> Snapshot() const;
+  absl::Status Restore(const SimSnapshot& snapshot);
+  // The observation of the current state (renders the cameras), as Reset or
+  // the last Step returned it. FAILED_PRECONDITION before Reset.
+  absl::StatusOr<SimObservation> Observe();
+
+  // Rendering for the following Steps and Observes: on by default (when the
+  // options name cameras); off leaves SimObservation::frames empty, e.g. for
+  // a planner's candidate futures under a reward that reads no frames.
+  void set_rendering(bool on);
+  bool rendering() const;
+
   const SimTaskInfo& task() const;
   const SimOptions& options() const;
   uint64_t seed() const;
+  int step_count() const;
   // The shared immutable model and this environment's data (valid until the
   // environment is destroyed; do not modify the data between Steps unless you
   // know what you do).
@@ -144,9 +189,15 @@ class SimEnvironment {
 };
 
 // A policy that acts in one environment (it reads privileged state from it).
-enum class SimPolicyKind { kExpert, kSuboptimal };
-absl::StatusOr<SimPolicyKind> ParseSimPolicyKind(const std::string& name);  // "expert"|"suboptimal"
-const char* SimPolicyKindName(SimPolicyKind kind);
+// kExpert: the scripted expert. kSuboptimal: the expert perturbed in the
+// ways training data uses (modes "noise", "stop", "stop_retreat", "back",
+// "wrong_target", "random"). kUnseenFailure: the expert perturbed in ways no
+// training data uses, for testing only (modes "slip", "drop", "overshoot",
+// "late_stall"; docs/SIM.md, "Policies").
+enum class SimPolicyKind { kExpert, kSuboptimal, kUnseenFailure };
+// "expert" | "suboptimal" | "unseen"; INVALID_ARGUMENT listing them otherwise.
+absl::StatusOr<SimPolicyKind> ParseSimPolicyKind(const std::string& name);
+const char* SimPolicyKindName(SimPolicyKind kind);  // the name ParseSimPolicyKind takes
 
 class SimPolicy {
  public:

@@ -101,33 +101,21 @@ struct StepRecord {
 // The video frame of step t: the first camera scaled up, with the reward,
 // the inferred and true subtask, and a reward bar drawn on it.
 cv::Mat VideoFrame(const StepRecord& s, int t, const std::vector<std::string>& instructions) {
-  cv::Mat bgr;
-  cv::cvtColor(s.frame, bgr, cv::COLOR_RGB2BGR);
-  cv::Mat big;
-  cv::resize(bgr, big, cv::Size(384, 384), 0, 0, cv::INTER_NEAREST);
-  cv::Mat canvas(384 + 72, 384, CV_8UC3, cv::Scalar(255, 255, 255));
-  big.copyTo(canvas(cv::Rect(0, 0, 384, 384)));
-  const cv::Scalar ink(30, 30, 30);
-  const auto put = [&](const std::string& text, int y, const cv::Scalar& colour) {
-    cv::putText(canvas, text, cv::Point(6, y), cv::FONT_HERSHEY_SIMPLEX, 0.42, colour, 1,
-                cv::LINE_AA);
-  };
-  put(absl::StrFormat("step %d  reward %.3f  confidence %s%s", t, s.reply.reward,
-                      std::isnan(s.reply.confidence) ? "-" : absl::StrFormat("%.2f", s.reply.confidence),
-                      s.reply.failed ? "  FAILED" : ""), 400,
-      s.reply.failed ? cv::Scalar(0, 0, 200) : ink);
   const auto name = [&](int k) {
     return k >= 0 && k < static_cast<int>(instructions.size()) ? instructions[k] : std::string("?");
   };
-  put(absl::StrCat("inferred ", s.reply.subtask, ": ", name(s.reply.subtask)).substr(0, 60), 420,
-      SubtaskBandColor(s.reply.subtask) * 0.6);
-  put(absl::StrCat("true     ", s.true_subtask, ": ", name(s.true_subtask)).substr(0, 60), 440, ink);
-  // Reward bar over the top of the image: normalised reward in [0, 1].
-  const double r = std::clamp(s.reply.normalized_reward, 0.0, 1.0);
-  cv::rectangle(canvas, cv::Rect(0, 0, 384, 8), cv::Scalar(220, 220, 220), cv::FILLED);
-  cv::rectangle(canvas, cv::Rect(0, 0, static_cast<int>(384 * r), 8), cv::Scalar(60, 160, 60),
-                cv::FILLED);
-  return canvas;
+  std::vector<CaptionLine> lines;
+  lines.push_back(
+      {absl::StrFormat("step %d  reward %.3f  confidence %s%s", t, s.reply.reward,
+                       std::isnan(s.reply.confidence) ? "-"
+                                                      : absl::StrFormat("%.2f", s.reply.confidence),
+                       s.reply.failed ? "  FAILED" : ""),
+       s.reply.failed ? cv::Scalar(0, 0, 200) : cv::Scalar(30, 30, 30)});
+  lines.push_back({absl::StrCat("inferred ", s.reply.subtask, ": ", name(s.reply.subtask)).substr(0, 60),
+                   SubtaskBandColor(s.reply.subtask) * 0.6});
+  lines.push_back({absl::StrCat("true     ", s.true_subtask, ": ", name(s.true_subtask)).substr(0, 60)});
+  // The bar over the top of the image: the normalised reward in [0, 1].
+  return CaptionedFrame(s.frame, lines, s.reply.normalized_reward);
 }
 
 int Run() {

@@ -25,9 +25,11 @@ class SimEnvironment::Impl {
   std::unique_ptr<Renderer> renderer;  // null without cameras
   std::vector<mjvCamera> cameras;      // per options.cameras
   mjvCamera front_default;
+  mjvCamera front_current;  // the episode's front camera (front_default or its variant draw)
   RenderTweaks tweaks;
   uint64_t seed = 0;
   bool reset_done = false;
+  bool render = true;  // set_rendering
   int step = 0;
   int bad_qacc_warnings = 0;
 
@@ -37,6 +39,29 @@ class SimEnvironment::Impl {
   }
   absl::StatusOr<SimObservation> Observe();
   void DrawVariants(std::mt19937_64& rng);
+  // cameras[] from options.cameras and front_current.
+  void PlaceCameras();
+};
+
+// What a SimSnapshot holds: a full copy of the simulation data and of the
+// episode's draws.
+struct SimSnapshot::State {
+  ModelPtr model;
+  std::string task_name;
+  mjData* data = nullptr;  // owned
+  std::unique_ptr<SimTask> task;
+  mjvCamera front_current;
+  RenderTweaks tweaks;
+  uint64_t seed = 0;
+  int step = 0;
+  int bad_qacc_warnings = 0;
+
+  State() = default;
+  State(const State& other);
+  State& operator=(const State&) = delete;
+  ~State() {
+    if (data != nullptr) mj_deleteData(data);
+  }
 };
 
 }  // namespace reds

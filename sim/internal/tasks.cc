@@ -136,10 +136,10 @@ struct ArticulatedSpec {
   double base_x_lo = 0, base_x_hi = 0, base_y_lo = 0, base_y_hi = 0;
 };
 
-class ArticulatedTask : public SimTask {
+class ArticulatedTask : public CopyableTask<ArticulatedTask> {
  public:
   ArticulatedTask(SimTaskInfo info, ArticulatedSpec spec)
-      : SimTask(std::move(info)), spec_(std::move(spec)) {}
+      : CopyableTask(std::move(info)), spec_(std::move(spec)) {}
 
   absl::Status BindTask(const mjModel* m) override {
     ASSIGN_OR_RETURN(base_mocap_, FindMocap(m, spec_.base_body));
@@ -356,9 +356,9 @@ ArticulatedSpec WindowSpec(bool open) {
 // ----------------------------------------------------------------------------
 // Button press (2 subtasks, no hold).
 
-class ButtonTask : public SimTask {
+class ButtonTask : public CopyableTask<ButtonTask> {
  public:
-  explicit ButtonTask(SimTaskInfo info) : SimTask(std::move(info)) {}
+  explicit ButtonTask(SimTaskInfo info) : CopyableTask(std::move(info)) {}
 
   absl::Status BindTask(const mjModel* m) override {
     ASSIGN_OR_RETURN(base_mocap_, FindMocap(m, "button_base"));
@@ -462,9 +462,9 @@ std::unique_ptr<SimExpert> ButtonTask::MakeExpert() const {
 // ----------------------------------------------------------------------------
 // Push the cube onto the target.
 
-class PushTask : public SimTask {
+class PushTask : public CopyableTask<PushTask> {
  public:
-  explicit PushTask(SimTaskInfo info) : SimTask(std::move(info)) {}
+  explicit PushTask(SimTaskInfo info) : CopyableTask(std::move(info)) {}
 
   absl::Status BindTask(const mjModel* m) override {
     ASSIGN_OR_RETURN(body_, FindId(m, mjOBJ_BODY, "cube"));
@@ -586,9 +586,9 @@ std::unique_ptr<SimExpert> PushTask::MakeExpert() const {
 // ----------------------------------------------------------------------------
 // Peg insertion: grasp, lift, insert, hold.
 
-class PegTask : public SimTask {
+class PegTask : public CopyableTask<PegTask> {
  public:
-  explicit PegTask(SimTaskInfo info) : SimTask(std::move(info)) {}
+  explicit PegTask(SimTaskInfo info) : CopyableTask(std::move(info)) {}
 
   absl::Status BindTask(const mjModel* m) override {
     ASSIGN_OR_RETURN(body_, FindId(m, mjOBJ_BODY, "peg"));

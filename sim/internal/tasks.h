@@ -80,12 +80,39 @@ class SimTask {
   // Appends the task-specific state (after the common TCP + opening).
   virtual void State(const mjModel* m, const mjData* d, std::vector<double>* state) const = 0;
   virtual std::unique_ptr<SimExpert> MakeExpert() const = 0;
+  // A copy of this task: its bindings and the episode's draws (for
+  // SimSnapshot).
+  virtual std::unique_ptr<SimTask> Clone() const = 0;
+  // Takes the draws (and bindings) of `other`, a task of the same name and
+  // class; false (nothing changed) for a task of another class.
+  virtual bool CopyFrom(const SimTask& other) = 0;
 
  protected:
   explicit SimTask(SimTaskInfo info) : info_(std::move(info)) {}
+  SimTask(const SimTask&) = default;
+  SimTask& operator=(const SimTask&) = default;
   virtual absl::Status BindTask(const mjModel* m) = 0;
   SimTaskInfo info_;
   CommonIds common_;
+};
+
+// Clone and CopyFrom for a task class T that derives from CopyableTask<T>
+// (every task's state is plain values: ids, draws, its spec).
+template <typename T>
+class CopyableTask : public SimTask {
+ public:
+  std::unique_ptr<SimTask> Clone() const override {
+    return std::make_unique<T>(static_cast<const T&>(*this));
+  }
+  bool CopyFrom(const SimTask& other) override {
+    const T* same = dynamic_cast<const T*>(&other);
+    if (same == nullptr) return false;
+    static_cast<T&>(*this) = *same;
+    return true;
+  }
+
+ protected:
+  using SimTask::SimTask;
 };
 
 // NOT_FOUND for an unknown name.

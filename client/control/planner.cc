@@ -1,0 +1,310 @@
+// The sampling planner (MPPI / CEM) and the planned and expert episodes.
+#include "client/control/planner.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <numeric>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "model/status_macros.h"
+
+namespace reds::control {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double Seconds(Clock::time_point since) {
+  return std::chrono::duration<double>(Clock::now() - since).count();
+}
+
+double StandardNormal(std::mt19937_64& rng) {
+  // Box-Muller on the generator's raw bits: the same draws on every platform.
+  const double u1 = (static_cast<double>(rng() >> 11) + 1.0) * (1.0 / 9007199254740993.0);
+  const double u2 = static_cast<double>(rng() >> 11) * (1.0 / 9007199254740992.0);
+  return std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * M_PI * u2);
+}
+
+// Restores the environment's rendering switch when it goes out of scope.
+class RenderingScope {
+ public:
+  RenderingScope(SimEnvironment& env, bool on) : env_(env), before_(env.rendering()) {
+    env_.set_rendering(on);
+  }
+  ~RenderingScope() { env_.set_rendering(before_); }
+
+ private:
+  SimEnvironment& env_;
+  bool before_;
+};
+
+PlannedStep Record(const SimObservation& obs, const StepReward& reward) {
+  PlannedStep s;
+  s.reward = reward.reward;
+  s.inferred_subtask = reward.subtask;
+  s.flagged_failed = reward.failed;
+  s.true_subtask = obs.subtask;
+  s.completed = obs.completed;
+  s.dense_reward = obs.dense_reward;
+  s.success = obs.success;
+  return s;
+}
+
+void Keep(const SimObservation& obs, EpisodeResult* result) {
+  result->frames.resize(obs.frames.size());
+  for (size_t c = 0; c < obs.frames.size(); ++c) result->frames[c].push_back(obs.frames[c].clone());
+}
+
+void Finish(const SimObservation& last, EpisodeResult* result) {
+  result->success = last.success;
+  for (const PlannedStep& s : result->steps) {
+    result->subtasks_reached = std::max(result->subtasks_reached, s.completed);
+    result->dense_return += s.dense_reward;
+  }
+  for (size_t t = 1; t < result->steps.size(); ++t) result->episode_return += result->steps[t].reward;
+}
+
+}  // namespace
+
+absl::Status PlannerOptions::Validate() const {
+  if (method != "mppi" && method != "cem") {
+    return absl::InvalidArgumentError(absl::StrCat("method must be mppi or cem, got '", method, "'"));
+  }
+  if (candidates < 2 || candidates > 4096) {
+    return absl::InvalidArgumentError(absl::StrCat("candidates must be in [2, 4096], got ", candidates));
+  }
+  if (horizon < 1 || horizon > 1000) {
+    return absl::InvalidArgumentError(absl::StrCat("horizon must be in [1, 1000], got ", horizon));
+  }
+  if (replan_every < 1 || replan_every > horizon) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("replan_every must be in [1, horizon = ", horizon, "], got ", replan_every));
+  }
+  if (iterations < 1 || iterations > 100) {
+    return absl::InvalidArgumentError(absl::StrCat("iterations must be in [1, 100], got ", iterations));
+  }
+  if (!(init_std > 0) || !(min_std >= 0) || min_std > init_std) {
+    return absl::InvalidArgumentError("need init_std > 0 and 0 <= min_std <= init_std");
+  }
+  if (!(temperature > 0)) return absl::InvalidArgumentError("temperature must be > 0");
+  if (elites < 1 || elites > candidates) {
+    return absl::InvalidArgumentError(absl::StrCat("elites must be in [1, candidates], got ", elites));
+  }
+  if (!(smoothing >= 0 && smoothing < 1)) {
+    return absl::InvalidArgumentError("smoothing must be in [0, 1)");
+  }
+  if (!(discount > 0 && discount <= 1)) return absl::InvalidArgumentError("discount must be in (0, 1]");
+  return absl::OkStatus();
+}
+
+Planner::Planner(PlannerOptions options) : options_(std::move(options)) {}
+
+void Planner::Reset(uint64_t seed) {
+  rng_.seed(seed ^ 0xC0FFEE1234567ull);
+  mean_.clear();
+  std_.clear();
+}
+
+std::vector<Action> Planner::Sample(const std::vector<Action>& mean,
+                                    const std::vector<Action>& std) {
+  std::vector<Action> out(mean.size());
+  Action noise = {0, 0, 0, 0};
+  const double a = options_.smoothing;
+  const double b = std::sqrt(1.0 - a * a);
+  for (size_t t = 0; t < mean.size(); ++t) {
+    for (int k = 0; k < 4; ++k) {
+      noise[k] = t == 0 ? StandardNormal(rng_) : a * noise[k] + b * StandardNormal(rng_);
+      out[t][k] = std::clamp(mean[t][k] + std[t][k] * noise[k], -1.0, 1.0);
+    }
+  }
+  return out;
+}
+
+absl::StatusOr<std::vector<Action>> Planner::Plan(SimEnvironment& env, RewardSource& source,
+                                                  PlanStats* stats) {
+  RETURN_IF_ERROR(options_.Validate());
+  const int steps_left = env.options().max_steps - env.step_count();
+  if (steps_left <= 0) return absl::FailedPreconditionError("the episode is done");
+  const int horizon = std::min(options_.horizon, steps_left);
+  ASSIGN_OR_RETURN(SimSnapshot snapshot, env.Snapshot());
+  // The warm start: the previous plan shifted (Plan drops what was
+  // executed), extended with zeros; new steps start at the full spread.
+  mean_.resize(horizon, Action{0, 0, 0, 0});
+  const Action init = {options_.init_std, options_.init_std, options_.init_std, options_.init_std};
+  std_.assign(horizon, init);
+  PlanStats local;
+  {
+    RenderingScope rendering(env, source.needs_frames());
+    for (int iteration = 0; iteration < options_.iterations; ++iteration) {
+      std::vector<std::vector<Action>> sequences;
+      sequences.push_back(mean_);  // the current plan itself competes too
+      while (static_cast<int>(sequences.size()) < options_.candidates) {
+        sequences.push_back(Sample(mean_, std_));
+      }
+      // Simulate every candidate from the snapshot.
+      auto t0 = Clock::now();
+      std::vector<std::vector<SimObservation>> futures(sequences.size());
+      std::vector<size_t> scored;  // candidates with at least one step
+      for (size_t k = 0; k < sequences.size(); ++k) {
+        RETURN_IF_ERROR(env.Restore(snapshot));
+        for (const Action& a : sequences[k]) {
+          absl::StatusOr<SimObservation> obs = env.Step(a);
+          if (!obs.ok()) break;  // an unstable future ends there
+          futures[k].push_back(*std::move(obs));
+        }
+        if (!futures[k].empty()) scored.push_back(k);
+      }
+      local.simulate_s += Seconds(t0);
+      if (scored.empty()) {
+        RETURN_IF_ERROR(env.Restore(snapshot));
+        return absl::InternalError("every candidate future failed to simulate");
+      }
+      std::vector<std::vector<SimObservation>> batch;
+      for (size_t k : scored) batch.push_back(std::move(futures[k]));
+      t0 = Clock::now();
+      absl::StatusOr<std::vector<std::vector<StepReward>>> rewards = source.ScoreCandidates(batch);
+      local.score_s += Seconds(t0);
+      if (!rewards.ok()) {
+        RETURN_IF_ERROR(env.Restore(snapshot));
+        return rewards.status();
+      }
+      std::vector<double> returns(sequences.size(), -std::numeric_limits<double>::infinity());
+      for (size_t i = 0; i < scored.size(); ++i) {
+        double j = 0, w = 1;
+        for (const StepReward& r : (*rewards)[i]) {
+          j += w * r.reward;
+          w *= options_.discount;
+          ++local.windows;
+        }
+        returns[scored[i]] = j;
+      }
+      // The update.
+      double best = -std::numeric_limits<double>::infinity();
+      double worst = std::numeric_limits<double>::infinity();
+      double sum = 0;
+      for (size_t k : scored) {
+        best = std::max(best, returns[k]);
+        worst = std::min(worst, returns[k]);
+        sum += returns[k];
+      }
+      local.best_return = best;
+      local.mean_return = sum / scored.size();
+      std::vector<double> weight(sequences.size(), 0.0);
+      if (options_.method == "mppi") {
+        const double lambda = options_.temperature * std::max(best - worst, 1e-9);
+        for (size_t k : scored) weight[k] = std::exp((returns[k] - best) / lambda);
+      } else {
+        std::vector<size_t> order = scored;
+        const size_t keep = std::min<size_t>(options_.elites, order.size());
+        std::partial_sort(order.begin(), order.begin() + keep, order.end(),
+                          [&](size_t a, size_t b) { return returns[a] > returns[b]; });
+        for (size_t i = 0; i < keep; ++i) weight[order[i]] = 1.0;
+      }
+      const double total = std::accumulate(weight.begin(), weight.end(), 0.0);
+      std::vector<Action> mean(horizon, Action{0, 0, 0, 0});
+      std::vector<Action> var(horizon, Action{0, 0, 0, 0});
+      for (size_t k = 0; k < sequences.size(); ++k) {
+        if (weight[k] == 0) continue;
+        for (int t = 0; t < horizon; ++t) {
+          for (int d = 0; d < 4; ++d) mean[t][d] += weight[k] / total * sequences[k][t][d];
+        }
+      }
+      if (options_.method == "cem") {
+        for (size_t k = 0; k < sequences.size(); ++k) {
+          if (weight[k] == 0) continue;
+          for (int t = 0; t < horizon; ++t) {
+            for (int d = 0; d < 4; ++d) {
+              const double e = sequences[k][t][d] - mean[t][d];
+              var[t][d] += weight[k] / total * e * e;
+            }
+          }
+        }
+        for (int t = 0; t < horizon; ++t) {
+          for (int d = 0; d < 4; ++d) {
+            std_[t][d] = std::clamp(std::sqrt(var[t][d]), options_.min_std, options_.init_std);
+          }
+        }
+      }
+      mean_ = std::move(mean);
+    }
+  }
+  RETURN_IF_ERROR(env.Restore(snapshot));
+  const int execute = std::min(options_.replan_every, horizon);
+  std::vector<Action> actions(mean_.begin(), mean_.begin() + execute);
+  mean_.erase(mean_.begin(), mean_.begin() + execute);
+  if (stats != nullptr) *stats = local;
+  return actions;
+}
+
+absl::StatusOr<EpisodeResult> RunPlannedEpisode(SimEnvironment& env, RewardSource& source,
+                                                Planner& planner, uint64_t seed,
+                                                const EpisodeOptions& options) {
+  const auto start = Clock::now();
+  RenderingScope rendering(env, source.needs_frames() || options.keep_frames);
+  ASSIGN_OR_RETURN(SimObservation obs, env.Reset(seed));
+  planner.Reset(seed);
+  RETURN_IF_ERROR(source.BeginEpisode(obs));
+  EpisodeResult result;
+  result.task = env.task().name;
+  result.seed = seed;
+  result.source = source.name();
+  result.cameras = env.options().cameras;
+  result.steps.push_back(Record(obs, StepReward{}));
+  if (options.keep_frames) Keep(obs, &result);
+  double plan_s = 0, score_s = 0;
+  const int total = env.options().max_steps;
+  while (!obs.done) {
+    PlanStats stats;
+    const auto t0 = Clock::now();
+    ASSIGN_OR_RETURN(std::vector<Action> actions, planner.Plan(env, source, &stats));
+    plan_s += Seconds(t0);
+    score_s += stats.score_s;
+    result.windows += stats.windows;
+    for (const Action& a : actions) {
+      result.steps.back().action = a;
+      ASSIGN_OR_RETURN(obs, env.Step(a));
+      ASSIGN_OR_RETURN(StepReward reward, source.Step(obs));
+      result.steps.push_back(Record(obs, reward));
+      if (options.keep_frames) Keep(obs, &result);
+      if (options.progress) options.progress(obs.step, total);
+      if (obs.done) break;
+    }
+  }
+  Finish(obs, &result);
+  const int control_steps = static_cast<int>(result.steps.size()) - 1;
+  result.plan_s_per_step = control_steps > 0 ? plan_s / control_steps : 0;
+  result.windows_per_s = score_s > 0 ? result.windows / score_s : 0;
+  result.wall_s = Seconds(start);
+  return result;
+}
+
+absl::StatusOr<EpisodeResult> RunExpertEpisode(SimEnvironment& env, RewardSource& source,
+                                               uint64_t seed, bool keep_frames) {
+  const auto start = Clock::now();
+  RenderingScope rendering(env, source.needs_frames() || keep_frames);
+  ASSIGN_OR_RETURN(SimObservation obs, env.Reset(seed));
+  std::unique_ptr<SimPolicy> expert = MakeSimPolicy(env, SimPolicyKind::kExpert, seed);
+  RETURN_IF_ERROR(source.BeginEpisode(obs));
+  EpisodeResult result;
+  result.task = env.task().name;
+  result.seed = seed;
+  result.source = source.name();
+  result.cameras = env.options().cameras;
+  result.steps.push_back(Record(obs, StepReward{}));
+  if (keep_frames) Keep(obs, &result);
+  while (!obs.done) {
+    const Action a = expert->Act(obs);
+    result.steps.back().action = a;
+    ASSIGN_OR_RETURN(obs, env.Step(a));
+    ASSIGN_OR_RETURN(StepReward reward, source.Step(obs));
+    result.steps.push_back(Record(obs, reward));
+    if (keep_frames) Keep(obs, &result);
+  }
+  Finish(obs, &result);
+  result.wall_s = Seconds(start);
+  return result;
+}
+
+}  // namespace reds::control

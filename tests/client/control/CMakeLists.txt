@@ -1,0 +1,3 @@
+# Tests of client/control (agents on a reward): reward sources against an
+# in-process server, the planner, the campaign records.
+reds_add_test(control_test SOURCES control_test.cc LIBS reds_control reds_server)

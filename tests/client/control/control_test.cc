@@ -1,0 +1,303 @@
+// Tests of client/control: the reward sources (the served one against an
+// in-process reds-server with a tiny model), the planner on the dense
+// reward, and the campaign records and tables.
+#include <cmath>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "absl/strings/str_cat.h"
+#include "client/control/planner.h"
+#include "client/control/report.h"
+#include "client/control/reward_source.h"
+#include "model/file_util.h"
+#include "reds/client.h"
+#include "server/reward_server.h"
+#include "sim/sim.h"
+#include "tests/scratch_dir.h"
+#include "tests/server/server_test_util.h"
+
+namespace reds::control {
+namespace {
+
+namespace fs = std::filesystem;
+
+TEST(RewardSpecTest, ParsesEveryForm) {
+  EXPECT_EQ(ParseRewardSpec("dense")->kind, RewardSpec::Kind::kDense);
+  EXPECT_EQ(ParseRewardSpec("sparse")->kind, RewardSpec::Kind::kSparse);
+  auto plain = ParseRewardSpec("served:push");
+  ASSERT_TRUE(plain.ok());
+  EXPECT_EQ(plain->kind, RewardSpec::Kind::kServed);
+  EXPECT_EQ(plain->served.model, "push");
+  EXPECT_EQ(plain->served.version, 0);
+  auto version = ParseRewardSpec("served:push@3");
+  ASSERT_TRUE(version.ok());
+  EXPECT_EQ(version->served.version, 3);
+  auto label = ParseRewardSpec("served:push:stable");
+  ASSERT_TRUE(label.ok());
+  EXPECT_EQ(label->served.label, "stable");
+  EXPECT_EQ(label->served.model, "push");
+  for (const char* bad : {"", "shaped", "served:", "served:push@0", "served:push@x", "served:push:"}) {
+    EXPECT_EQ(ParseRewardSpec(bad).status().code(), absl::StatusCode::kInvalidArgument) << bad;
+  }
+}
+
+TEST(StateRewardTest, DenseAndSparseReadTheObservation) {
+  SimObservation obs;
+  obs.dense_reward = 1.25;
+  obs.success = false;
+  auto dense = MakeDenseReward();
+  auto sparse = MakeSparseReward();
+  EXPECT_FALSE(dense->needs_frames());
+  EXPECT_TRUE(dense->cameras().empty());
+  EXPECT_DOUBLE_EQ(dense->Step(obs)->reward, 1.25);
+  EXPECT_DOUBLE_EQ(sparse->Step(obs)->reward, 0.0);
+  obs.success = true;
+  EXPECT_DOUBLE_EQ(sparse->Step(obs)->reward, 1.0);
+  auto scored = dense->ScoreCandidates({{obs, obs}, {obs}});
+  ASSERT_TRUE(scored.ok());
+  ASSERT_EQ(scored->size(), 2u);
+  EXPECT_EQ((*scored)[0].size(), 2u);
+  EXPECT_EQ((*scored)[1].size(), 1u);
+  EXPECT_EQ((*scored)[0][1].subtask, -1);
+}
+
+TEST(PlannerTest, OptionsAreValidated) {
+  PlannerOptions p;
+  EXPECT_TRUE(p.Validate().ok());
+  p.method = "random";
+  EXPECT_EQ(p.Validate().code(), absl::StatusCode::kInvalidArgument);
+  p = PlannerOptions();
+  p.replan_every = p.horizon + 1;
+  EXPECT_EQ(p.Validate().code(), absl::StatusCode::kInvalidArgument);
+  p = PlannerOptions();
+  p.smoothing = 1.0;
+  EXPECT_EQ(p.Validate().code(), absl::StatusCode::kInvalidArgument);
+}
+
+// The planner on the suite's dense reward solves drawer_open (no rendering:
+// a couple of seconds), and planning leaves the episode's state as it was.
+TEST(PlannerTest, SolvesDrawerOpenWithTheDenseReward) {
+  SimOptions sim;
+  sim.cameras.clear();
+  auto env = SimEnvironment::Create("drawer_open", sim);
+  ASSERT_TRUE(env.ok()) << env.status();
+  auto dense = MakeDenseReward();
+  Planner planner(PlannerOptions{});
+  auto episode = RunPlannedEpisode(**env, *dense, planner, /*seed=*/4242);
+  ASSERT_TRUE(episode.ok()) << episode.status();
+  EXPECT_TRUE(episode->success);
+  EXPECT_EQ(episode->subtasks_reached, 2);
+  EXPECT_EQ(episode->steps.size(), 151u);
+  EXPECT_GT(episode->windows, 0);
+  // The return is the sum of the dense rewards of the steps taken.
+  double sum = 0;
+  for (size_t t = 1; t < episode->steps.size(); ++t) sum += episode->steps[t].dense_reward;
+  EXPECT_NEAR(episode->episode_return, sum, 1e-9);
+}
+
+TEST(PlannerTest, SparseRewardGivesTheAgentNothingToClimb) {
+  // Not a claim that it can never succeed; that an episode runs and every
+  // reward it saw is 0 or 1.
+  SimOptions sim;
+  sim.cameras.clear();
+  sim.max_steps = 20;
+  auto env = SimEnvironment::Create("push", sim);
+  ASSERT_TRUE(env.ok());
+  auto sparse = MakeSparseReward();
+  Planner planner(PlannerOptions{});
+  auto episode = RunPlannedEpisode(**env, *sparse, planner, 7);
+  ASSERT_TRUE(episode.ok()) << episode.status();
+  for (const PlannedStep& s : episode->steps) EXPECT_TRUE(s.reward == 0.0 || s.reward == 1.0);
+}
+
+TEST(PlannerTest, PlanRestoresTheEnvironment) {
+  SimOptions sim;
+  sim.cameras.clear();
+  auto env = SimEnvironment::Create("push", sim);
+  ASSERT_TRUE(env.ok());
+  ASSERT_TRUE((*env)->Reset(3).ok());
+  auto before = (*env)->Observe();
+  auto dense = MakeDenseReward();
+  Planner planner(PlannerOptions{});
+  planner.Reset(3);
+  PlanStats stats;
+  auto actions = planner.Plan(**env, *dense, &stats);
+  ASSERT_TRUE(actions.ok()) << actions.status();
+  EXPECT_EQ(actions->size(), 5u);
+  EXPECT_EQ(stats.windows, 32 * 12);
+  EXPECT_GE(stats.best_return, stats.mean_return);
+  auto after = (*env)->Observe();
+  EXPECT_EQ(before->state, after->state);
+  EXPECT_EQ((*env)->step_count(), 0);
+}
+
+// The served source against a real server: a candidate's rewards are the
+// rewards the Score stream gives when the episode then takes that path.
+class ServedRewardTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    root_ = testing_dirs::ScratchDir("control_served");
+    testing_util::WriteVersion(root_ + "/models", "tiny", 1, /*seed=*/1);
+    ServerOptions options;
+    options.address = "127.0.0.1:0";
+    options.metrics_address = "";
+    options.registry.root = root_ + "/models";
+    options.registry.poll_interval = absl::ZeroDuration();
+    options.grace_period = absl::ZeroDuration();
+    auto started = RewardServer::Start(options);
+    ASSERT_TRUE(started.ok()) << started.status();
+    server_ = *std::move(started);
+    auto c = client::Client::Connect(absl::StrCat("127.0.0.1:", server_->port()), {});
+    ASSERT_TRUE(c.ok()) << c.status();
+    client_ = *std::move(c);
+  }
+  void TearDown() override {
+    client_.reset();
+    server_.reset();
+    fs::remove_all(root_);
+  }
+  std::string root_;
+  std::unique_ptr<RewardServer> server_;
+  std::unique_ptr<client::Client> client_;
+};
+
+TEST_F(ServedRewardTest, CandidateScoresMatchTheStreamOnTheSamePath) {
+  ServedRewardOptions options;
+  options.model = "tiny";
+  auto source = MakeServedReward(client_.get(), options);
+  ASSERT_TRUE(source.ok()) << source.status();
+  EXPECT_TRUE((*source)->needs_frames());
+  EXPECT_EQ((*source)->cameras(), (std::vector<std::string>{"front", "wrist"}));
+  SimOptions sim;
+  sim.cameras = (*source)->cameras();
+  sim.image_size = (*source)->frame_size();
+  auto env = SimEnvironment::Create("drawer_open", sim);
+  if (!env.ok() && env.status().code() == absl::StatusCode::kUnavailable) {
+    GTEST_SKIP() << "no headless OpenGL: " << env.status();
+  }
+  ASSERT_TRUE(env.ok()) << env.status();
+  auto first = (*env)->Reset(5);
+  ASSERT_TRUE(first.ok());
+  ASSERT_TRUE((*source)->BeginEpisode(*first).ok());
+  for (int t = 0; t < 6; ++t) {  // more than the window (4): candidates need history
+    auto obs = (*env)->Step({0.3, 0.5, -0.2, t % 2 ? 1.0 : -1.0});
+    ASSERT_TRUE(obs.ok());
+    ASSERT_TRUE((*source)->Step(*obs).ok());
+  }
+  auto snapshot = (*env)->Snapshot();
+  ASSERT_TRUE(snapshot.ok());
+  const std::vector<std::vector<Action>> sequences = {
+      {{1, 0, 0, 0}, {1, 0, 0, 0}, {1, 0, 0, 0}},
+      {{0, 1, -1, 1}, {0, 1, -1, 1}, {0, 1, -1, 1}, {-1, 0, 0, -1}, {0, 0, 1, 0}},
+      {{-1, -1, 0, 0}}};
+  std::vector<std::vector<SimObservation>> futures;
+  for (const auto& seq : sequences) {
+    ASSERT_TRUE((*env)->Restore(*snapshot).ok());
+    auto& f = futures.emplace_back();
+    for (const Action& a : seq) f.push_back(*(*env)->Step(a));
+  }
+  auto scored = (*source)->ScoreCandidates(futures);
+  ASSERT_TRUE(scored.ok()) << scored.status();
+  ASSERT_EQ(scored->size(), 3u);
+  for (size_t k = 0; k < 3; ++k) ASSERT_EQ((*scored)[k].size(), sequences[k].size());
+  // The episode now takes candidate 1's path for real.
+  ASSERT_TRUE((*env)->Restore(*snapshot).ok());
+  for (size_t t = 0; t < sequences[1].size(); ++t) {
+    auto obs = (*env)->Step(sequences[1][t]);
+    ASSERT_TRUE(obs.ok());
+    auto r = (*source)->Step(*obs);
+    ASSERT_TRUE(r.ok()) << r.status();
+    EXPECT_NEAR(r->reward, (*scored)[1][t].reward, 1e-4) << "step " << t;
+    EXPECT_EQ(r->subtask, (*scored)[1][t].subtask) << "step " << t;
+  }
+  // Different futures get different rewards (the frames are read).
+  EXPECT_NE((*scored)[0][0].reward, (*scored)[2][0].reward);
+}
+
+TEST_F(ServedRewardTest, UnknownModelIsNotFoundAndWrongFramesAreRefused) {
+  ServedRewardOptions options;
+  options.model = "missing";
+  EXPECT_EQ(MakeServedReward(client_.get(), options).status().code(), absl::StatusCode::kNotFound);
+  options.model = "tiny";
+  auto source = MakeServedReward(client_.get(), options);
+  ASSERT_TRUE(source.ok());
+  SimObservation no_frames;
+  EXPECT_EQ((*source)->BeginEpisode(no_frames).code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ((*source)->Step(no_frames).status().code(), absl::StatusCode::kFailedPrecondition);
+}
+
+TEST(ReportTest, WilsonIntervalMatchesKnownValues) {
+  // 8 of 10: 0.490-0.943 (the textbook Wilson score interval).
+  auto [lo, hi] = WilsonInterval(8, 10);
+  EXPECT_NEAR(lo, 0.4902, 1e-3);
+  EXPECT_NEAR(hi, 0.9433, 1e-3);
+  auto [lo0, hi0] = WilsonInterval(0, 10);
+  EXPECT_DOUBLE_EQ(lo0, 0.0);
+  EXPECT_NEAR(hi0, 0.2775, 1e-3);
+  auto [lo1, hi1] = WilsonInterval(10, 10);
+  EXPECT_NEAR(lo1, 0.7225, 1e-3);
+  EXPECT_DOUBLE_EQ(hi1, 1.0);
+}
+
+TEST(ReportTest, RecordsRoundTripAndSummariesCountExploitation) {
+  const std::string dir = testing_dirs::ScratchDir("control_report");
+  std::vector<EpisodeRecord> records;
+  const auto add = [&](const std::string& agent, uint64_t seed, bool success, double ret,
+                       int later, int inferred) {
+    EpisodeRecord r;
+    r.task = "push";
+    r.source = "served:push";
+    r.agent = agent;
+    r.split = "test";
+    r.seed = seed;
+    r.success = success;
+    r.episode_return = ret;
+    r.frames = 151;
+    r.later_frames = later;
+    r.inferred_frames = inferred;
+    r.num_subtasks = 3;
+    r.subtasks_reached = success ? 2 : 1;
+    r.settings = "s";
+    records.push_back(r);
+  };
+  add("expert", 1, true, 80, 0, 151);
+  add("expert", 2, true, 100, 0, 151);
+  add("expert", 3, true, 90, 0, 151);  // median 90
+  add("planner", 1, true, 95, 0, 151);
+  add("planner", 2, false, 120, 30, 151);  // failed above the median expert: exploited
+  add("planner", 3, false, 50, 0, 151);    // failed below: not
+  for (size_t i = 0; i < records.size(); ++i) {
+    ASSERT_TRUE(WriteRecord(records[i], absl::StrCat(dir, "/episodes/x/", i, ".json")).ok());
+  }
+  auto read = ReadRecords(dir + "/episodes");
+  ASSERT_TRUE(read.ok()) << read.status();
+  ASSERT_EQ(read->size(), records.size());
+  EXPECT_EQ((*read)[4].episode_return, 120);
+  EXPECT_EQ((*read)[4].later_frames, 30);
+  const std::vector<CellSummary> cells = Summarise(*read);
+  const CellSummary* planner = nullptr;
+  for (const CellSummary& c : cells) {
+    if (c.agent == "planner") planner = &c;
+  }
+  ASSERT_NE(planner, nullptr);
+  EXPECT_EQ(planner->episodes, 3);
+  EXPECT_EQ(planner->successes, 1);
+  EXPECT_DOUBLE_EQ(planner->median_expert_return, 90);
+  EXPECT_EQ(planner->failed, 2);
+  EXPECT_EQ(planner->exploited, 1);
+  EXPECT_NEAR(planner->later_share, 30.0 / (3 * 151), 1e-12);
+  const std::string md = SummaryMarkdown(cells);
+  EXPECT_NE(md.find("| push | test | planner | served:push | 3 | 1/3 (33 %)"), std::string::npos) << md;
+  EXPECT_NE(md.find("1/2"), std::string::npos) << md;  // exploited / failed
+  // A malformed record is DATA_LOSS, naming the file.
+  ASSERT_TRUE(WriteFileAtomic(dir + "/bad.json", "{\"task\": 1}").ok());
+  auto bad = ReadRecord(dir + "/bad.json");
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kDataLoss);
+  fs::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace reds::control
