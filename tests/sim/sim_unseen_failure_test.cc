@@ -1,8 +1,11 @@
 // The unseen-failure policy (SimPolicyKind::kUnseenFailure) and the
 // fingerprints that pin the expert and suboptimal episodes (no rendering).
+#include <algorithm>
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
+#include <map>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -175,6 +178,155 @@ TEST(SimPolicyFingerprintTest, ExpertAndSuboptimalEpisodesAreUnchanged) {
     }
   }
   EXPECT_EQ(mismatches, 0) << "episodes changed; now:\n" << table;
+}
+
+
+TEST(SimUnseenFailureTest, KindNameRoundTrips) {
+  auto kind = ParseSimPolicyKind("unseen");
+  ASSERT_TRUE(kind.ok()) << kind.status();
+  EXPECT_EQ(*kind, SimPolicyKind::kUnseenFailure);
+  EXPECT_STREQ(SimPolicyKindName(SimPolicyKind::kUnseenFailure), "unseen");
+  EXPECT_STREQ(SimPolicyKindName(SimPolicyKind::kExpert), "expert");
+  EXPECT_STREQ(SimPolicyKindName(SimPolicyKind::kSuboptimal), "suboptimal");
+  EXPECT_EQ(ParseSimPolicyKind("unseen_failure").status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+const std::set<std::string>& UnseenModes() {
+  static const auto* modes = new std::set<std::string>{"slip", "drop", "overshoot", "late_stall"};
+  return *modes;
+}
+// SuboptimalPolicy::mode(): what training data uses.
+const std::set<std::string>& TrainingModes() {
+  static const auto* modes = new std::set<std::string>{
+      "noise", "stop", "stop_retreat", "back", "wrong_target", "random", "expert"};
+  return *modes;
+}
+
+struct PolicyRun {
+  SimEpisode episode;
+  int perturbed_from = -1;
+  std::vector<int> subtasks;  // SimObservation::subtask per frame
+};
+
+// Drives the policy step by step (to read perturbed_from) and checks that
+// RunSimEpisode records the same episode.
+PolicyRun RunStepByStep(SimEnvironment& env, uint64_t seed) {
+  PolicyRun run;
+  auto recorded = RunSimEpisode(env, SimPolicyKind::kUnseenFailure, seed);
+  EXPECT_TRUE(recorded.ok()) << recorded.status();
+  if (!recorded.ok()) return run;
+  run.episode = *std::move(recorded);
+  auto obs = env.Reset(seed);
+  EXPECT_TRUE(obs.ok());
+  auto policy = MakeSimPolicy(env, SimPolicyKind::kUnseenFailure, seed);
+  run.subtasks.push_back(obs->subtask);
+  for (int t = 0; t < env.options().max_steps; ++t) {
+    const auto action = policy->Act(*obs);
+    EXPECT_EQ(action, run.episode.actions[t]) << "seed " << seed << " step " << t;
+    obs = env.Step(action);
+    EXPECT_TRUE(obs.ok());
+    run.subtasks.push_back(obs->subtask);
+  }
+  EXPECT_EQ(policy->mode(), run.episode.mode);
+  run.perturbed_from = policy->perturbed_from();
+  return run;
+}
+
+class SimUnseenFailureTaskTest : public ::testing::TestWithParam<std::string> {};
+
+// The episodes fail, in the new ways only, labelled honestly as rollouts.
+TEST_P(SimUnseenFailureTaskTest, FailsInNewWaysOn10SeedsWithHonestLabels) {
+  auto env = SimEnvironment::Create(GetParam(), NoCameras());
+  ASSERT_TRUE(env.ok()) << env.status();
+  const int m = (*env)->task().num_subtasks();
+  int failures = 0;
+  std::map<std::string, int> modes;
+  for (uint64_t seed = 0; seed < 10; ++seed) {
+    SCOPED_TRACE(testing::Message() << "seed " << seed);
+    const PolicyRun run = RunStepByStep(**env, seed);
+    const SimEpisode& episode = run.episode;
+    const EpisodeInfo& info = episode.info;
+    ASSERT_EQ(info.num_steps, (*env)->options().max_steps + 1);
+    modes[episode.mode]++;
+    EXPECT_EQ(UnseenModes().count(episode.mode), 1u) << episode.mode;
+    EXPECT_EQ(TrainingModes().count(episode.mode), 0u) << episode.mode;
+    EXPECT_EQ(info.source, EpisodeSource::kRollout);
+    EXPECT_EQ(info.labels, episode.honest_labels);
+    EXPECT_EQ(info.labels, run.subtasks);
+    EXPECT_EQ(info.failed_from, SimFailedFrom(info.labels, info.success, run.perturbed_from));
+    // The perturbation begins part way, after the expert made progress.
+    ASSERT_GT(run.perturbed_from, 0);
+    EXPECT_GE(*std::max_element(info.labels.begin(), info.labels.begin() + run.perturbed_from + 1),
+              1);
+    if (info.success) continue;
+    ++failures;
+    EXPECT_GE(info.failed_from, run.perturbed_from);
+    EXPECT_LT(info.failed_from, info.num_steps);
+    // What each mode leaves behind (dense reward: subtasks completed now plus
+    // the progress in the ongoing one).
+    const double end = info.dense_reward.back();
+    const int peak = *std::max_element(info.labels.begin(), info.labels.end());
+    if (episode.mode == "slip" || episode.mode == "drop") {
+      EXPECT_LT(info.labels.back(), peak) << episode.mode << " loses what it held";
+    } else if (episode.mode == "overshoot") {
+      EXPECT_EQ(peak, m - 1) << "passes through the goal";
+    } else if (episode.mode == "late_stall") {
+      EXPECT_GT(end, m - 1.5) << "stops near the last predicate";
+      EXPECT_LT(end, m - 1.0) << "but short of it";
+    }
+  }
+  EXPECT_GE(failures, 9) << GetParam();
+  // More than one way to fail, except on the button (slip only).
+  if (GetParam() != "button_press") EXPECT_GE(modes.size(), 2u) << GetParam();
+}
+
+std::vector<std::string> TaskNames() {
+  std::vector<std::string> names;
+  for (const SimTaskInfo& task : ListSimTasks()) names.push_back(task.name);
+  return names;
+}
+
+INSTANTIATE_TEST_SUITE_P(AllTasks, SimUnseenFailureTaskTest, ::testing::ValuesIn(TaskNames()),
+                         [](const auto& info) { return info.param; });
+
+// Every mode occurs on the four tasks of the control experiments, and before
+// the perturbation the policy is the expert: the same actions as the expert
+// of the same seed.
+TEST(SimUnseenFailureTest, AllModesOccurAndThePolicyIsTheExpertUntilItsPerturbation) {
+  std::set<std::string> modes;
+  for (const char* task : {"drawer_open", "push", "peg_insert", "door_open"}) {
+    auto env = SimEnvironment::Create(task, NoCameras());
+    ASSERT_TRUE(env.ok()) << env.status();
+    for (uint64_t seed = 0; seed < 10; ++seed) {
+      SCOPED_TRACE(testing::Message() << task << " seed " << seed);
+      const PolicyRun run = RunStepByStep(**env, seed);
+      modes.insert(run.episode.mode);
+      auto expert = RunSimEpisode(**env, SimPolicyKind::kExpert, seed);
+      ASSERT_TRUE(expert.ok()) << expert.status();
+      ASSERT_GT(run.perturbed_from, 0);
+      for (int t = 0; t < run.perturbed_from; ++t) {
+        ASSERT_EQ(run.episode.actions[t], expert->actions[t]) << "step " << t;
+      }
+      EXPECT_NE(run.episode.actions[run.perturbed_from], expert->actions[run.perturbed_from]);
+    }
+  }
+  EXPECT_EQ(modes, UnseenModes());
+}
+
+TEST(SimUnseenFailureTest, SameSeedSameEpisodeOtherSeedsOtherEpisodes) {
+  auto a = SimEnvironment::Create("peg_insert", NoCameras());
+  auto b = SimEnvironment::Create("peg_insert", NoCameras());
+  ASSERT_TRUE(a.ok() && b.ok());
+  std::set<uint64_t> fingerprints;
+  for (uint64_t seed = 0; seed < 4; ++seed) {
+    auto ea = RunSimEpisode(**a, SimPolicyKind::kUnseenFailure, seed);
+    auto eb = RunSimEpisode(**b, SimPolicyKind::kUnseenFailure, seed);
+    ASSERT_TRUE(ea.ok() && eb.ok());
+    EXPECT_EQ(EpisodeFingerprint(*ea), EpisodeFingerprint(*eb));
+    fingerprints.insert(EpisodeFingerprint(*ea));
+  }
+  EXPECT_EQ(fingerprints.size(), 4u);
 }
 
 }  // namespace
