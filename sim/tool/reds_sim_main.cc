@@ -1,6 +1,6 @@
 // reds-sim: the MuJoCo task suite's command line.
 //   reds-sim tasks
-//   reds-sim generate --task T --episodes N --policy expert|suboptimal --seed S --out DIR
+//   reds-sim generate --task T --episodes N --policy expert|suboptimal|unseen --seed S --out DIR
 //                     [--size 64] [--cameras front,wrist] [--variants ...]
 //   reds-sim render --task T --seed S [--policy expert] --video OUT.mp4 --sheet OUT.png
 //   reds-sim eval --task T|all --episodes N --policy P   (success rates, no rendering)
@@ -34,7 +34,9 @@
 
 ABSL_FLAG(std::string, task, "", "task name (see `reds-sim tasks`); `eval` also takes 'all'");
 ABSL_FLAG(int, episodes, 10, "number of episodes (seeds seed, seed+1, ...)");
-ABSL_FLAG(std::string, policy, "expert", "expert | suboptimal");
+ABSL_FLAG(std::string, policy, "expert",
+          "expert | suboptimal (failures of the kinds training data uses) | unseen (failures no "
+          "training data uses: slip, drop, overshoot, late_stall; for testing only)");
 ABSL_FLAG(uint64_t, seed, 0, "first seed");
 ABSL_FLAG(std::string, out, "", "generate: dataset folder (appended to); scene: output file");
 ABSL_FLAG(int, size, 0, "frame size in pixels (0: 64 for generate, 224 for render)");
@@ -57,13 +59,20 @@ constexpr char kUsage[] = R"(reds-sim: MuJoCo tasks, scripted experts and datase
 Commands:
   reds-sim tasks
       Lists the tasks with their subtasks, predicates and instructions.
-  reds-sim generate --task T --episodes N --policy expert|suboptimal --seed S --out DIR
+  reds-sim generate --task T --episodes N --policy expert|suboptimal|unseen --seed S --out DIR
                     [--size 64] [--cameras front,wrist] [--variants ...] [--max_steps 150]
       Writes a segmented dataset (model/dataset.h format) for `reds train --data DIR`.
+      Policies: expert (scripted, succeeds); suboptimal (the expert perturbed in the
+      ways training data uses: noise, stop, stop_retreat, back, wrong_target,
+      random); unseen (the expert perturbed in ways no training data uses, for
+      test sets only: slip - loses its hold part way and goes on as if holding;
+      drop - lets go of a lifted object or of the handle mid-way; overshoot -
+      drives the object past its goal, back and forth where it can; late_stall -
+      stops just short of the last predicate). docs/SIM.md, "Policies".
   reds-sim render --task T --seed S [--policy expert] --video OUT.mp4 --sheet OUT.png
                   [--size 224] [--cameras front,wrist]
       Writes a video and a contact sheet, each frame labelled with its step and subtask.
-  reds-sim eval --task T|all --episodes N --policy expert|suboptimal [--seed S]
+  reds-sim eval --task T|all --episodes N --policy expert|suboptimal|unseen [--seed S]
       Success rate and reached subtasks without rendering.
   reds-sim scene --task T --out FILE.xml
       Writes the task's built-in MJCF scene (edit it and pass --scene_file).
