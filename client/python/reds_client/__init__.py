@@ -28,16 +28,38 @@ that step's result has episode_restarted=True.
 
 The generated messages (reds.v1.reward_pb2, reward_pb2_grpc) are made at build
 time into build/client/python (client/python/CMakeLists.txt), next to a copy
-of this package: put that folder on PYTHONPATH.
+of this package: put that folder on PYTHONPATH. The client's classes load on
+first use; reds_client.dataset (the dataset writer, docs/DATASET_FORMAT.md)
+needs numpy alone and imports from the source tree too.
 """
 
-from reds_client._client import Client, channel_target
-from reds_client._frames import resize_frame
-from reds_client._session import Session
-from reds_client._types import (EpisodeScores, ModelInfo, RedsError, SessionInfo, StepResult,
-                                SubtaskResult, VersionInfo)
+import importlib
+
+# The gRPC client loads on first use (PEP 562), so that reds_client.dataset
+# (numpy only) imports where grpc or the generated stubs are missing.
+_LAZY = {
+    "Client": "reds_client._client", "channel_target": "reds_client._client",
+    "resize_frame": "reds_client._frames", "Session": "reds_client._session",
+    "EpisodeScores": "reds_client._types", "ModelInfo": "reds_client._types",
+    "RedsError": "reds_client._types", "SessionInfo": "reds_client._types",
+    "StepResult": "reds_client._types", "SubtaskResult": "reds_client._types",
+    "VersionInfo": "reds_client._types",
+}
 
 __all__ = [
     "Client", "Session", "RedsError", "StepResult", "SessionInfo", "EpisodeScores",
     "SubtaskResult", "ModelInfo", "VersionInfo", "channel_target", "resize_frame",
 ]
+
+
+def __getattr__(name):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'reds_client' has no attribute '{name}'")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
