@@ -351,7 +351,10 @@ void DrawPanel(cv::Mat& img, cv::Rect area, const std::string& title, const std:
         continue;
       }
       const cv::Point p(px(x[i]), py(std::clamp(v[i], y_lo, y_hi)));
-      if (have_last) cv::line(img, last, p, color, 2, cv::LINE_AA);
+      // Earlier curves are drawn wider, so that one hidden under a later
+      // one (equal values) still shows at its edges.
+      const int thickness = k == 0 && series.size() > 1 ? 4 : 2;
+      if (have_last) cv::line(img, last, p, color, thickness, cv::LINE_AA);
       cv::circle(img, p, 3, color, cv::FILLED, cv::LINE_AA);
       last = p;
       have_last = true;

@@ -111,6 +111,23 @@ struct TwinCriticImpl : torch::nn::Module {
 };
 TORCH_MODULE(TwinCritic);
 
+// Parameters that need no gradient for the scope's lifetime.
+class FrozenParameters {
+ public:
+  explicit FrozenParameters(std::vector<torch::Tensor> parameters)
+      : parameters_(std::move(parameters)) {
+    for (torch::Tensor& p : parameters_) p.requires_grad_(false);
+  }
+  ~FrozenParameters() {
+    for (torch::Tensor& p : parameters_) p.requires_grad_(true);
+  }
+  FrozenParameters(const FrozenParameters&) = delete;
+  FrozenParameters& operator=(const FrozenParameters&) = delete;
+
+ private:
+  std::vector<torch::Tensor> parameters_;
+};
+
 // (rows x cols) floats -> a tensor owning a copy.
 torch::Tensor FromRows(const float* data, int64_t rows, int64_t cols) {
   return torch::from_blob(const_cast<float*>(data), {rows, cols}, torch::kFloat32).clone();
@@ -492,14 +509,19 @@ absl::StatusOr<SacLosses> Sac::Update() {
     critic_loss.backward();
     m.critic_opt.step();
 
-    // Actor (its loss also reaches the critics' gradients; they are zeroed
-    // before the critics' next step).
-    auto [pi_a, logp] = m.actor->Sample(states, m.generator);
-    auto [pq1, pq2] = m.critic->Forward(states, pi_a);
-    const torch::Tensor actor_loss = (alpha * logp - torch::min(pq1, pq2)).mean();
-    m.actor_opt.zero_grad();
-    actor_loss.backward();
-    m.actor_opt.step();
+    // Actor, through critics frozen for this step (no weight gradients).
+    torch::Tensor logp;  // (B, 1)
+    torch::Tensor actor_loss;
+    {
+      FrozenParameters frozen(m.critic->parameters());
+      auto [pi_a, pi_logp] = m.actor->Sample(states, m.generator);
+      auto [pq1, pq2] = m.critic->Forward(states, pi_a);
+      logp = pi_logp;
+      actor_loss = (alpha * logp - torch::min(pq1, pq2)).mean();
+      m.actor_opt.zero_grad();
+      actor_loss.backward();
+      m.actor_opt.step();
+    }
 
     // Temperature.
     double alpha_loss_value = 0;
