@@ -9,6 +9,13 @@
 # Usage (from anywhere in the project):
 #   scripts/check-fresh-machine.sh 'bash scripts/demo.sh'
 #   scripts/check-fresh-machine.sh --configure   # install-deps.sh + CMake configure (what CI runs)
+#   scripts/check-fresh-machine.sh --metaworld   # the Meta-World extra: install-deps.sh --metaworld
+#                                                # (PyPI), then one short rendered episode written
+# pip inside the container is set up as this machine's pip: its configuration
+# files (/etc/pip.conf, /etc/xdg/pip/pip.conf, the user's), its PIP_* variables,
+# and the certificate files and find-links folders they name (mounted read-only),
+# so a pip that works here works there, and one that fails there fails for the
+# project's reasons.
 # Prints PASS/FAIL with the time taken; exit status 0 on PASS, 1 on FAIL, 2 when
 # the container runtime itself cannot run (not a verdict on the project).
 # Environment: FRESH_WORKDIR (default /tmp/reds-fresh-machine) holds the clone,
@@ -20,8 +27,10 @@ set -euo pipefail
 proj=$(cd "$(dirname "$0")/.." && pwd)
 if [ "${1:-}" = "--configure" ]; then
   cmd='bash scripts/install-deps.sh && cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo'
+elif [ "${1:-}" = "--metaworld" ]; then
+  cmd='bash scripts/install-deps.sh --metaworld && .venv-metaworld/bin/python -m reds_metaworld generate --task push --episodes 1 --policy expert --seed 0 --out /tmp/mw-check --max_steps 40 && test -f /tmp/mw-check/ep_000000/corner/000040.png'
 else
-  cmd=${1:?usage: check-fresh-machine.sh COMMAND | --configure}
+  cmd=${1:?usage: check-fresh-machine.sh COMMAND | --configure | --metaworld}
 fi
 W=${FRESH_WORKDIR:-/tmp/reds-fresh-machine}
 IMAGE=localhost/reds-debian:bookworm-minbase
@@ -82,6 +91,55 @@ if [ -n "$(git -C "$proj" status --porcelain --untracked-files=no)" ]; then
   echo "check-fresh-machine: note: uncommitted changes are not part of this check (HEAD $head)"
 fi
 
+# pip as this machine's (see the header): the configuration files go to the
+# same places in the container, the files and folders they or the PIP_*
+# variables name are mounted read-only under /etc/reds-host-pip (certificate
+# paths rewritten there: the container's own /etc/ssl is Debian's) or, for
+# folders, at the same path.
+rm -rf "$W/pip"; mkdir -p "$W/pip/conf"
+PIP_MOUNTS=()
+PIP_ENV=()
+MAPPED=""
+map_path() {  # map_path PATH: sets MAPPED to the path the container sees for PATH
+  local path=$1
+  if [ -d "$path" ]; then
+    PIP_MOUNTS+=(-v "$path:$path:ro"); MAPPED=$path; return
+  fi
+  MAPPED="/etc/reds-host-pip/${#PIP_MOUNTS[@]}-$(basename "$path")"
+  PIP_MOUNTS+=(-v "$path:$MAPPED:ro")
+}
+REWRITTEN=""
+rewrite_paths() {  # rewrite_paths TEXT: sets REWRITTEN to TEXT with the existing paths it names mapped
+  local word
+  REWRITTEN=$1
+  for word in $(printf '%s' "$1" | grep -oE '/[^ "'"'"'=,]+' | sort -u); do
+    [ -e "$word" ] || continue
+    map_path "$word"
+    REWRITTEN=${REWRITTEN//"$word"/"$MAPPED"}
+  done
+}
+user_home=$(getent passwd "${SUDO_USER:-$(id -un)}" | cut -d: -f6)
+PIP_CONF_COPIES=""
+n=0
+for conf in /etc/pip.conf /etc/xdg/pip/pip.conf "$user_home/.config/pip/pip.conf" "$user_home/.pip/pip.conf"; do
+  [ -f "$conf" ] || continue
+  case $conf in
+    "$user_home"/*) dest=/home/newuser/${conf#"$user_home"/} ;;
+    *) dest=$conf ;;
+  esac
+  rewrite_paths "$(cat "$conf")"
+  printf '%s\n' "$REWRITTEN" > "$W/pip/conf/$n"
+  PIP_CONF_COPIES+="mkdir -p $(dirname "$dest") && cp /host-pip/$n $dest && chmod a+r $dest
+"
+  n=$((n + 1))
+done
+while IFS='=' read -r name value; do
+  rewrite_paths "$value"
+  PIP_ENV+=("$name=$REWRITTEN")
+done < <(env | grep -E '^PIP_[A-Z_]+=' || true)
+pip_env_args=""
+for e in "${PIP_ENV[@]}"; do pip_env_args+=" $(printf '%q' "$e")"; done
+
 # In the container: a shell and apt, then what a new user adds first; the
 # command runs as an ordinary user with sudo, as on a workstation.
 inner="set -e
@@ -92,13 +150,15 @@ echo 'newuser ALL=(ALL) NOPASSWD:ALL' > /etc/sudoers.d/newuser
 cp -a /clone /home/newuser/project
 chown -R newuser:newuser /home/newuser/project
 cd /home/newuser/project
-sudo -u newuser -H bash -c $(printf '%q' "$cmd")
+${PIP_CONF_COPIES}chown -R newuser:newuser /home/newuser
+sudo -u newuser -H env${pip_env_args} bash -c $(printf '%q' "$cmd")
 for p in ${FRESH_EXPORT:-}; do [ -e \"\$p\" ] && cp -r \"\$p\" /export/ || true; done"
 
 echo "check-fresh-machine: running in a pristine Debian 12 container (HEAD $head): $cmd"
 start=$(date +%s)
 rm -rf "$W/export"; mkdir -p "$W/export"
-if $PODMAN run --rm --network=host -v "$W/clone:/clone:ro" -v "$W/export:/export" "$IMAGE" bash -c "$inner" >"$W/log" 2>&1; then
+if $PODMAN run --rm --network=host -v "$W/clone:/clone:ro" -v "$W/export:/export" \
+    -v "$W/pip/conf:/host-pip:ro" "${PIP_MOUNTS[@]}" "$IMAGE" bash -c "$inner" >"$W/log" 2>&1; then
   echo "check-fresh-machine: PASS in $(( $(date +%s) - start )) s: $cmd"
 else
   echo "check-fresh-machine: FAIL after $(( $(date +%s) - start )) s: $cmd (log: $W/log); last lines:"

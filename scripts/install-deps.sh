@@ -8,7 +8,11 @@
 #   scripts/install-deps.sh --container-tools  # only Podman and debootstrap (fresh-machine check, images)
 #   scripts/install-deps.sh --benchmark-peer   # only PyTorch for the benchmarks' Python peer
 #   scripts/install-deps.sh --fuzz             # only clang and libFuzzer (scripts/fuzz.sh)
+#   scripts/install-deps.sh --metaworld        # only the Meta-World extra: Debian's python3,
+#                                              # venv and Mesa, then .venv-metaworld from PyPI
+#                                              # (client/python/metaworld/requirements.txt)
 set -euo pipefail
+proj=$(cd "$(dirname "$0")/.." && pwd)
 
 PACKAGES=(
   # Toolchain
@@ -43,12 +47,24 @@ BENCHMARK_PEER=(python3-torch)
 # clang with libFuzzer and its sanitizer runtimes (scripts/fuzz.sh).
 FUZZ=(clang-14 libclang-rt-14-dev clang)
 
+# The Meta-World dataset writer (client/python/metaworld, docs/METAWORLD.md):
+# Debian's Python 3.11 with venv (the virtual environment gets its pinned
+# packages from PyPI), Mesa for headless rendering (EGL; OSMesa as the
+# fallback), certificates for pip. Not needed to build, test or serve.
+METAWORLD=(python3 python3-venv ca-certificates libegl1 libegl-mesa0 libgl1-mesa-dri libgl1
+           libopengl0 libosmesa6)
+METAWORLD_VENV=$proj/.venv-metaworld
+METAWORLD_REQUIREMENTS=$proj/client/python/metaworld/requirements.txt
+
+extra=""
 case "${1:-}" in
   "") ;;
   --container-tools) PACKAGES=("${CONTAINER_TOOLS[@]}") ;;
   --benchmark-peer) PACKAGES=("${BENCHMARK_PEER[@]}") ;;
   --fuzz) PACKAGES=("${FUZZ[@]}") ;;
-  *) echo "usage: install-deps.sh [--container-tools | --benchmark-peer | --fuzz]" >&2; exit 2 ;;
+  --metaworld) PACKAGES=("${METAWORLD[@]}"); extra=metaworld ;;
+  *) echo "usage: install-deps.sh [--container-tools | --benchmark-peer | --fuzz | --metaworld]" >&2
+     exit 2 ;;
 esac
 
 SUDO=""
@@ -63,11 +79,39 @@ done
 
 if [ ${#missing[@]} -eq 0 ]; then
   echo "install-deps: all ${#PACKAGES[@]} packages present"
-  exit 0
+else
+  echo "install-deps: installing ${#missing[@]} packages: ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  $SUDO apt-get update -q
+  $SUDO apt-get install -y -q --no-install-recommends "${missing[@]}"
+  echo "install-deps: done"
 fi
+[ "$extra" = metaworld ] || exit 0
 
-echo "install-deps: installing ${#missing[@]} packages: ${missing[*]}"
-export DEBIAN_FRONTEND=noninteractive
-$SUDO apt-get update -q
-$SUDO apt-get install -y -q --no-install-recommends "${missing[@]}"
-echo "install-deps: done"
+# The Meta-World virtual environment: Debian's python3 (not a pyenv or conda
+# one on PATH), the pinned requirements (pip's own configuration applies:
+# /etc/pip.conf, PIP_* variables), the project's Python packages on its path
+# (a .pth file: reds_client for the dataset writer, reds_metaworld), then one
+# rendered frame as a check. Idempotent: an existing environment is brought to
+# the pins.
+py=/usr/bin/python3
+if [ ! -x "$METAWORLD_VENV/bin/python" ]; then
+  echo "install-deps: making $METAWORLD_VENV ($($py --version))"
+  $py -m venv "$METAWORLD_VENV"
+fi
+"$METAWORLD_VENV/bin/python" -m pip install --no-input -q -r "$METAWORLD_REQUIREMENTS"
+"$METAWORLD_VENV/bin/python" -m pip check
+site=$("$METAWORLD_VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
+printf '%s\n' "$proj/client/python" "$proj/client/python/metaworld" > "$site/reds-project.pth"
+MUJOCO_GL=${MUJOCO_GL:-egl} "$METAWORLD_VENV/bin/python" - <<'PY'
+import importlib.metadata as md
+from reds_metaworld import runner
+env = runner.MetaWorldEnv("push", size=16)
+env.reset(0)
+frame = env.render()["corner"]
+env.close()
+assert frame.shape == (16, 16, 3) and frame.std() > 0, "rendered an empty frame"
+print("install-deps: Meta-World ready: .venv-metaworld (metaworld %s, mujoco %s, gymnasium %s), "
+      "headless rendering works" % (md.version("metaworld"), md.version("mujoco"),
+                                    md.version("gymnasium")))
+PY

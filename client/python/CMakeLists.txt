@@ -115,4 +115,18 @@ if(REDS_BUILD_TESTS)
            COMMAND ${REDS_PYTHON} ${PROJECT_SOURCE_DIR}/tests/client/python/reward_wrapper_test.py -v)
   set_tests_properties(python_client python_client_example PROPERTIES
                        ENVIRONMENT "${reds_py_env}" TIMEOUT 180)
+
+  # The dataset writer (reds_client.dataset) against the C++ reader and
+  # writer of `reds` (no server).
+  add_test(NAME python_dataset
+           COMMAND ${REDS_PYTHON} ${PROJECT_SOURCE_DIR}/tests/client/python/dataset_test.py -v)
+  set_tests_properties(python_dataset PROPERTIES TIMEOUT 180 ENVIRONMENT
+    "PYTHONPATH=${REDS_PY_OUT};PYTHONDONTWRITEBYTECODE=1;OMP_NUM_THREADS=1;REDS_BIN=$<TARGET_FILE:reds>")
+  # The Meta-World writer (client/python/metaworld) on short episodes of two
+  # tasks. It runs under .venv-metaworld (scripts/install-deps.sh --metaworld)
+  # and exits 77, reported as skipped, where that is not installed.
+  add_test(NAME metaworld_writer
+           COMMAND ${REDS_PYTHON} ${PROJECT_SOURCE_DIR}/tests/client/python/metaworld_test.py -v)
+  set_tests_properties(metaworld_writer PROPERTIES TIMEOUT 900 SKIP_RETURN_CODE 77 ENVIRONMENT
+    "PYTHONPATH=${REDS_PY_OUT};PYTHONDONTWRITEBYTECODE=1;OMP_NUM_THREADS=1;REDS_BIN=$<TARGET_FILE:reds>;REDS_METAWORLD_PYTHON=${PROJECT_SOURCE_DIR}/.venv-metaworld/bin/python;MUJOCO_GL=egl")
 endif()
