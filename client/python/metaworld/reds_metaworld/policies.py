@@ -19,8 +19,8 @@ episode's seed among the modes asked for (`MODES`):
   back          after 1..P completed subtasks and 0-11 more steps, retraces its own
                 path backwards, then goes back to its start;
   wrong_target  the policy sees the goal shifted by 8-20 cm (policies that read the
-                goal: push, peg-insert-side, sweep-into, door-close), or the object
-                shifted by 4-8 cm (the others), from the first step;
+                goal: push, peg-insert-side, sweep-into, coffee-pull, door-close), or
+                the object shifted by 4-8 cm (the others), from the first step;
   random        random correlated motion and gripper toggles, from the start or after
                 the first completed subtask.
 perturbed_from is the step the perturbation began (-1 while it has not);
@@ -36,8 +36,6 @@ import numpy as np
 
 MODES = ("noise", "stop", "stop_retreat", "back", "wrong_target", "random")
 DEFAULT_NOISE_LEVELS = (0.5, 0.75, 1.0)
-# Tasks whose scripted policy reads the goal position (obs[-3:]).
-GOAL_READING = ("push-v3", "peg-insert-side-v3", "sweep-into-v3", "door-close-v3")
 SETTLE_STEPS = 10
 
 
@@ -117,9 +115,11 @@ class _OuNoise:
 class SuboptimalPolicy:
     """The expert perturbed in one mode (see the module docstring)."""
 
-    def __init__(self, task: str, scripted, num_predicates: int, rng: np.random.Generator,
-                 modes: Sequence[str] = MODES,
+    def __init__(self, scripted, num_predicates: int, reads_goal: bool,
+                 rng: np.random.Generator, modes: Sequence[str] = MODES,
                  noise_levels: Sequence[float] = DEFAULT_NOISE_LEVELS):
+        """reads_goal: whether the scripted policy reads the goal (obs[-3:]), which
+        wrong_target then shifts (otherwise the object, obs[4:7])."""
         check_perturbations(modes, noise_levels)
         self._expert = ExpertPolicy(scripted)
         self._rng = rng
@@ -159,7 +159,7 @@ class SuboptimalPolicy:
         elif self.mode == "wrong_target":
             angle = rng.uniform(0, 2 * np.pi)
             direction = np.array([np.cos(angle), np.sin(angle), 0.0])
-            if task in GOAL_READING:
+            if reads_goal:
                 self._shift_goal = direction * rng.uniform(0.08, 0.20)
             else:
                 self._shift_object = direction * rng.uniform(0.04, 0.08)

@@ -115,10 +115,7 @@ class MetaWorldEnv:
                     raise ValueError(f"{self.spec.name} has no camera '{cam}'")
                 self._camera_ids.append(cam_id)
         self._scripted_class = policies[self.spec.name]
-        if self.spec.name not in pol.GOAL_READING and "goal_pos" in _parsed_keys(
-                self._scripted_class):
-            raise RuntimeError(f"{self.spec.name}: the scripted policy reads the goal; "
-                               "update policies.GOAL_READING")
+        self.policy_reads_goal = _reads_goal(self._scripted_class)
 
     def scripted_policy(self):
         """A fresh instance of the task's scripted policy."""
@@ -165,12 +162,16 @@ class MetaWorldEnv:
         self.env.close()
 
 
-def _parsed_keys(policy_class) -> List[str]:
-    """The observation fields a scripted policy parses."""
-    try:
-        return list(policy_class._parse_obs(np.zeros(39)).keys())
-    except Exception:  # a policy whose parser needs more: assume it reads everything
-        return ["goal_pos"]
+def _reads_goal(policy_class) -> bool:
+    """Whether a scripted policy parses the goal position (obs[36:39]) into a
+    field it uses (Meta-World names the ones it ignores "unused...")."""
+    fields = policy_class._parse_obs(np.arange(39, dtype=np.float64))
+    for name, value in fields.items():
+        if name.startswith("unused") or name == "_prev_obs":
+            continue
+        if {36, 37, 38} & set(int(v) for v in np.atleast_1d(value)):
+            return True
+    return False
 
 
 @dataclasses.dataclass
@@ -238,7 +239,7 @@ def run_episode(env: MetaWorldEnv, policy: str, seed: int, *,
         actor = pol.ExpertPolicy(scripted)
     else:
         rng = np.random.default_rng([int(seed), _task_salt(spec.name)])
-        actor = pol.SuboptimalPolicy(spec.name, scripted, len(spec.predicates), rng,
+        actor = pol.SuboptimalPolicy(scripted, len(spec.predicates), env.policy_reads_goal, rng,
                                      modes=modes, noise_levels=noise_levels)
     m = spec.num_subtasks
     rec = EpisodeRecord(task=spec.name, seed=int(seed), policy=policy, mode=actor.mode,
