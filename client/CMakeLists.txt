@@ -41,9 +41,12 @@ endif()
 # and tables, and reds-control (docs/CONTROL.md).
 if(REDS_BUILD_SIM)
   add_library(reds_control control/reward_source.cc control/planner.cc control/report.cc
-    control/media.cc control/rollouts.cc)
+    control/media.cc control/rollouts.cc control/sac.cc control/learner.cc)
   target_link_libraries(reds_control PUBLIC reds_client reds_sim reds_core absl::status
-    absl::statusor absl::strings absl::str_format nlohmann_json::nlohmann_json ${OpenCV_LIBS})
+    absl::statusor absl::strings absl::str_format nlohmann_json::nlohmann_json ${OpenCV_LIBS}
+    PRIVATE ${TORCH_LIBRARIES})
+  # The SAC networks (LibTorch) stay inside sac.cc; its header has no torch.
+  set_source_files_properties(control/sac.cc PROPERTIES COMPILE_OPTIONS "${TORCH_CXX_FLAGS}")
   add_executable(reds-control control/control_main.cc)
   target_link_libraries(reds-control PRIVATE reds_control absl::flags absl::flags_parse
     absl::flags_usage absl::strings absl::str_format)

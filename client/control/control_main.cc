@@ -31,6 +31,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
+#include "client/control/learner.h"
 #include "client/control/media.h"
 #include "client/control/planner.h"
 #include "client/control/report.h"
@@ -61,6 +62,10 @@ ABSL_FLAG(double, init_std, 0.6, "Planner: sampling spread.");
 ABSL_FLAG(double, temperature, 0.05, "Planner (MPPI): weight temperature, relative to the "
           "spread of the candidates' returns.");
 ABSL_FLAG(int, elites, 6, "Planner (CEM): elites per update.");
+ABSL_FLAG(int, keep_elites, 0, "Planner: the last plan's best sequences that compete again "
+          "in the next plan (iCEM's kept elites).");
+ABSL_FLAG(std::string, execute, "mean", "Planner: execute the updated mean (mean) or the "
+          "best simulated sequence (best).");
 ABSL_FLAG(double, smoothing, 0.5, "Planner: noise correlation between steps, [0, 1).");
 ABSL_FLAG(int, max_steps, 150, "Environment steps per episode.");
 ABSL_FLAG(std::string, agent, "planner", "plan: planner, or expert (the scripted expert "
@@ -79,6 +84,16 @@ ABSL_FLAG(std::string, render_cameras, "front,wrist", "Cameras rendered for --vi
           "its model's.");
 ABSL_FLAG(int, image_size, 64, "Frame size rendered for --videos and --rollouts with the dense "
           "or sparse reward.");
+ABSL_FLAG(int64_t, total_steps, 100000, "learn: environment steps of training.");
+ABSL_FLAG(int64_t, random_steps, 5000, "learn: uniform random actions first.");
+ABSL_FLAG(int64_t, eval_every, 5000, "learn: environment steps between evaluations.");
+ABSL_FLAG(int, eval_episodes, 10, "learn: episodes per evaluation (fixed seeds).");
+ABSL_FLAG(uint64_t, train_seed, 0, "learn: the agent's seed (networks, exploration, replay) and "
+          "the block of training-episode seeds.");
+ABSL_FLAG(int, hidden, 128, "learn: width of the two hidden layers of actor and critics.");
+ABSL_FLAG(int, batch, 128, "learn: SAC batch size.");
+ABSL_FLAG(int64_t, checkpoint_every, 10000, "learn: save the agent and its replay buffer this "
+          "often (environment steps); a run started again continues from it.");
 ABSL_FLAG(bool, quiet, false, "No per-episode lines.");
 
 namespace reds::control {
@@ -136,15 +151,42 @@ PlannerOptions PlannerFromFlags() {
   p.temperature = absl::GetFlag(FLAGS_temperature);
   p.elites = absl::GetFlag(FLAGS_elites);
   p.smoothing = absl::GetFlag(FLAGS_smoothing);
+  p.keep_elites = absl::GetFlag(FLAGS_keep_elites);
+  p.execute = absl::GetFlag(FLAGS_execute);
   return p;
 }
 
 std::string PlannerSettings(const PlannerOptions& p, int max_steps, bool monotonic) {
   return absl::StrFormat(
       "method=%s candidates=%d horizon=%d replan_every=%d iterations=%d init_std=%g "
-      "min_std=%g temperature=%g elites=%d smoothing=%g discount=%g max_steps=%d monotonic=%d",
+      "min_std=%g temperature=%g elites=%d keep_elites=%d execute=%s smoothing=%g discount=%g "
+      "max_steps=%d monotonic=%d",
       p.method, p.candidates, p.horizon, p.replan_every, p.iterations, p.init_std, p.min_std,
-      p.temperature, p.elites, p.smoothing, p.discount, max_steps, monotonic ? 1 : 0);
+      p.temperature, p.elites, p.keep_elites, p.execute, p.smoothing, p.discount, max_steps, monotonic ? 1 : 0);
+}
+
+// The reward of --reward for `task`; a served one connects (once) through
+// *client and opens its own session.
+absl::StatusOr<std::unique_ptr<RewardSource>> MakeSource(const RewardSpec& spec,
+                                                         const SimTaskInfo& task,
+                                                         std::unique_ptr<client::Client>* client) {
+  if (spec.kind == RewardSpec::Kind::kDense) return MakeDenseReward();
+  if (spec.kind == RewardSpec::Kind::kSparse) return MakeSparseReward();
+  if (*client == nullptr) {
+    client::Options options;
+    absl::StatusOr<std::string> token = LoadAccessToken(absl::GetFlag(FLAGS_token_file));
+    if (!token.ok()) return token.status();
+    options.access_token = *std::move(token);
+    options.call_deadline = absl::Seconds(120);
+    absl::StatusOr<std::unique_ptr<client::Client>> connected =
+        client::Client::Connect(absl::GetFlag(FLAGS_server), options);
+    if (!connected.ok()) return connected.status();
+    *client = *std::move(connected);
+  }
+  ServedRewardOptions served = spec.served;
+  served.monotonic = absl::GetFlag(FLAGS_monotonic);
+  served.instructions = task.instructions;
+  return MakeServedReward(client->get(), served);
 }
 
 int Summary(const std::string& dir) {
@@ -192,25 +234,9 @@ int Plan() {
   // The reward source (a served one opens its session now: it names the
   // cameras to render).
   std::unique_ptr<client::Client> client;
-  std::unique_ptr<RewardSource> source;
-  if (spec->kind == RewardSpec::Kind::kServed) {
-    client::Options options;
-    absl::StatusOr<std::string> token = LoadAccessToken(absl::GetFlag(FLAGS_token_file));
-    if (!token.ok()) return Usage(std::string(token.status().message()));
-    options.access_token = *std::move(token);
-    options.call_deadline = absl::Seconds(120);
-    absl::StatusOr<std::unique_ptr<client::Client>> connected =
-        client::Client::Connect(absl::GetFlag(FLAGS_server), options);
-    if (!connected.ok()) return Usage(std::string(connected.status().message()));
-    client = *std::move(connected);
-    spec->served.monotonic = monotonic;
-    spec->served.instructions = task->instructions;
-    absl::StatusOr<std::unique_ptr<RewardSource>> served = MakeServedReward(client.get(), spec->served);
-    if (!served.ok()) return Fail("opening the reward session", served.status());
-    source = *std::move(served);
-  } else {
-    source = spec->kind == RewardSpec::Kind::kDense ? MakeDenseReward() : MakeSparseReward();
-  }
+  absl::StatusOr<std::unique_ptr<RewardSource>> made = MakeSource(*spec, *task, &client);
+  if (!made.ok()) return Fail("opening the reward", made.status());
+  std::unique_ptr<RewardSource> source = *std::move(made);
   SimOptions sim;
   sim.max_steps = max_steps;
   sim.cameras = source->cameras();
@@ -267,7 +293,7 @@ int Plan() {
         std::filesystem::create_directories(media, ec);
         const std::string title = absl::StrFormat("%s seed %d: %s on reward %s (%s)", task->name, seed, who,
                                                   source->name(), episode->success ? "solved" : "failed");
-        if (absl::Status s = WriteEpisodeMedia(*episode, task->instructions, title,
+        if (absl::Status s = WriteEpisodeMedia(*episode, *task, title,
                                                absl::StrCat(media, "/", who, "-", seed));
             !s.ok()) {
           return Fail("writing the episode's media", s);
@@ -298,6 +324,69 @@ int Plan() {
   return Summary(out);
 }
 
+int Learn() {
+  absl::StatusOr<SimTaskInfo> task = FindSimTask(absl::GetFlag(FLAGS_task));
+  if (!task.ok()) return Usage(std::string(task.status().message()));
+  absl::StatusOr<RewardSpec> spec = ParseRewardSpec(absl::GetFlag(FLAGS_reward));
+  if (!spec.ok()) return Usage(std::string(spec.status().message()));
+  LearnerOptions options;
+  options.task = task->name;
+  options.sim.max_steps = absl::GetFlag(FLAGS_max_steps);
+  options.total_steps = absl::GetFlag(FLAGS_total_steps);
+  options.random_steps = absl::GetFlag(FLAGS_random_steps);
+  options.eval_every = absl::GetFlag(FLAGS_eval_every);
+  options.eval_episodes = absl::GetFlag(FLAGS_eval_episodes);
+  options.checkpoint_every = absl::GetFlag(FLAGS_checkpoint_every);
+  const uint64_t seed = absl::GetFlag(FLAGS_train_seed);
+  options.sac.seed = seed;
+  options.train_seed_base += 100000 * seed;
+  const int hidden = absl::GetFlag(FLAGS_hidden);
+  options.sac.actor_hidden = options.sac.critic_hidden = {hidden, hidden};
+  options.sac.batch_size = absl::GetFlag(FLAGS_batch);
+  options.sac.normalize_observations = true;
+  std::unique_ptr<client::Client> client;
+  // The source's name picks the folder: the factory's first source names it.
+  absl::StatusOr<std::unique_ptr<RewardSource>> probe = MakeSource(*spec, *task, &client);
+  if (!probe.ok()) return Fail("opening the reward", probe.status());
+  const std::string name = (*probe)->name();
+  probe->reset();
+  options.out_dir = absl::StrCat(absl::GetFlag(FLAGS_out), "/learn/", task->name, "/", Slug(name),
+                                 "/seed-", seed);
+  if (absl::Status s = options.Validate(); !s.ok()) return Usage(std::string(s.message()));
+  std::cout << absl::StrFormat("reds-control learn: SAC on %s, reward %s, %d steps, seed %d -> %s\n",
+                               task->name, name, options.total_steps, seed, options.out_dir);
+  const bool quiet = absl::GetFlag(FLAGS_quiet);
+  absl::StatusOr<LearnerResult> result = RunLearner(
+      options, [&] { return MakeSource(*spec, *task, &client); },
+      [&](const LearnerProgress& p) {
+        if (quiet && !p.evaluated) return;
+        std::string line = absl::StrFormat("step %d/%d  %.0f steps/s  ETA %.0f s", p.env_steps,
+                                           p.total_steps, p.steps_per_second, p.eta_seconds);
+        if (p.has_losses) {
+          absl::StrAppend(&line, absl::StrFormat("  critic %.3f actor %.3f alpha %.3f Q %.2f",
+                                                 p.losses.critic, p.losses.actor, p.losses.alpha,
+                                                 p.losses.mean_q));
+        }
+        if (p.evaluated) {
+          absl::StrAppend(&line, absl::StrFormat("  | eval: success %.0f %%, return %.1f, dense %.1f",
+                                                 100 * p.latest_eval.success_rate,
+                                                 p.latest_eval.mean_return,
+                                                 p.latest_eval.mean_dense_return));
+        }
+        std::cout << line << "\n";
+        std::cout.flush();
+      });
+  if (!result.ok()) return Fail("learning", result.status());
+  const LearningCurvePoint& last = result->curve.back();
+  std::cout << absl::StrFormat("reds-control learn: final success %.0f %% at %d steps%s; wrote %s, %s\n",
+                               100 * last.success_rate, last.env_steps,
+                               result->resumed_from > 0
+                                   ? absl::StrCat(" (resumed from ", result->resumed_from, ")")
+                                   : "",
+                               result->csv_path, result->png_path);
+  return 0;
+}
+
 }  // namespace
 }  // namespace reds::control
 
@@ -307,18 +396,20 @@ int main(int argc, char** argv) {
       "  reds-control plan --task TASK --reward dense|sparse|served:MODEL[@V|:LABEL]\n"
       "      --seeds A-B --split validation|test --out DIR [--expert_reference] [--videos failed]\n"
       "      [--method mppi|cem --candidates N --horizon H --replan_every R ...]\n"
+      "  reds-control learn --task TASK --reward ... --total_steps N --train_seed S --out DIR\n"
       "  reds-control summary --in DIR");
   std::vector<char*> rest = absl::ParseCommandLine(argc, argv);
   if (rest.size() != 2) {
-    std::cerr << "reds-control: give one command: plan or summary (--help)\n";
+    std::cerr << "reds-control: give one command: plan, learn or summary (--help)\n";
     return 2;
   }
   const std::string command = rest[1];
   if (command == "plan") return reds::control::Plan();
+  if (command == "learn") return reds::control::Learn();
   if (command == "summary") {
     const std::string in = absl::GetFlag(FLAGS_in).empty() ? absl::GetFlag(FLAGS_out) : absl::GetFlag(FLAGS_in);
     return reds::control::Summary(in);
   }
-  std::cerr << "reds-control: unknown command '" << command << "' (plan or summary)\n";
+  std::cerr << "reds-control: unknown command '" << command << "' (plan, learn or summary)\n";
   return 2;
 }

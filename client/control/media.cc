@@ -6,14 +6,32 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "model/file_util.h"
 #include "model/plot.h"
 #include "opencv2/videoio.hpp"
 
 namespace reds::control {
 
-absl::Status WriteEpisodeMedia(const EpisodeResult& episode,
-                               const std::vector<std::string>& instructions,
+absl::Status WriteEpisodeMedia(const EpisodeResult& episode, const SimTaskInfo& task,
                                const std::string& title, const std::string& stem) {
+  const std::vector<std::string>& instructions = task.instructions;
+  {
+    std::string csv = absl::StrCat(
+        "step,reward,inferred_subtask,true_subtask,completed,dense_reward,success,failed_flag,"
+        "action_x,action_y,action_z,action_grip,", absl::StrJoin(task.state_names, ","), "\n");
+    for (size_t t = 0; t < episode.steps.size(); ++t) {
+      const PlannedStep& s = episode.steps[t];
+      absl::StrAppend(&csv, absl::StrFormat("%d,%.6g,%d,%d,%d,%.6g,%d,%d,%.4f,%.4f,%.4f,%.4f", t,
+                                            s.reward, s.inferred_subtask, s.true_subtask,
+                                            s.completed, s.dense_reward, s.success ? 1 : 0,
+                                            s.flagged_failed ? 1 : 0, s.action[0], s.action[1],
+                                            s.action[2], s.action[3]));
+      for (double v : s.state) absl::StrAppend(&csv, absl::StrFormat(",%.6g", v));
+      absl::StrAppend(&csv, "\n");
+    }
+    if (absl::Status s = WriteFileAtomic(stem + ".csv", csv); !s.ok()) return s;
+  }
   RewardPlotData plot;
   plot.title = title;
   plot.subtask_names = instructions;

@@ -12,10 +12,10 @@
 
 namespace reds::control {
 
-// Writes `stem`.png always and `stem`.mp4 when the episode kept its frames.
-// `instructions` name the subtasks. INTERNAL when a file cannot be written.
-absl::Status WriteEpisodeMedia(const EpisodeResult& episode,
-                               const std::vector<std::string>& instructions,
+// Writes `stem`.png and `stem`.csv (one row per step: reward, subtasks,
+// dense reward, action, state named by `task`), and `stem`.mp4 when the
+// episode kept its frames. INTERNAL when a file cannot be written.
+absl::Status WriteEpisodeMedia(const EpisodeResult& episode, const SimTaskInfo& task,
                                const std::string& title, const std::string& stem);
 
 }  // namespace reds::control

@@ -49,6 +49,7 @@ PlannedStep Record(const SimObservation& obs, const StepReward& reward) {
   s.completed = obs.completed;
   s.dense_reward = obs.dense_reward;
   s.success = obs.success;
+  s.state = obs.state;
   return s;
 }
 
@@ -89,11 +90,18 @@ absl::Status PlannerOptions::Validate() const {
     return absl::InvalidArgumentError("need init_std > 0 and 0 <= min_std <= init_std");
   }
   if (!(temperature > 0)) return absl::InvalidArgumentError("temperature must be > 0");
+  if (keep_elites < 0 || keep_elites >= candidates) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("keep_elites must be in [0, candidates), got ", keep_elites));
+  }
   if (elites < 1 || elites > candidates) {
     return absl::InvalidArgumentError(absl::StrCat("elites must be in [1, candidates], got ", elites));
   }
   if (!(smoothing >= 0 && smoothing < 1)) {
     return absl::InvalidArgumentError("smoothing must be in [0, 1)");
+  }
+  if (execute != "mean" && execute != "best") {
+    return absl::InvalidArgumentError(absl::StrCat("execute must be mean or best, got '", execute, "'"));
   }
   if (!(discount > 0 && discount <= 1)) return absl::InvalidArgumentError("discount must be in (0, 1]");
   return absl::OkStatus();
@@ -105,6 +113,7 @@ void Planner::Reset(uint64_t seed) {
   rng_.seed(seed ^ 0xC0FFEE1234567ull);
   mean_.clear();
   std_.clear();
+  kept_.clear();
 }
 
 std::vector<Action> Planner::Sample(const std::vector<Action>& mean,
@@ -135,11 +144,20 @@ absl::StatusOr<std::vector<Action>> Planner::Plan(SimEnvironment& env, RewardSou
   const Action init = {options_.init_std, options_.init_std, options_.init_std, options_.init_std};
   std_.assign(horizon, init);
   PlanStats local;
+  std::vector<Action> best_sequence;
+  double best_seen = -std::numeric_limits<double>::infinity();
   {
     RenderingScope rendering(env, source.needs_frames());
     for (int iteration = 0; iteration < options_.iterations; ++iteration) {
       std::vector<std::vector<Action>> sequences;
       sequences.push_back(mean_);  // the current plan itself competes too
+      if (iteration == 0) {
+        for (std::vector<Action>& seq : kept_) {
+          seq.resize(horizon, seq.empty() ? Action{0, 0, 0, 0} : seq.back());
+          if (static_cast<int>(sequences.size()) < options_.candidates) sequences.push_back(seq);
+        }
+        kept_.clear();
+      }
       while (static_cast<int>(sequences.size()) < options_.candidates) {
         sequences.push_back(Sample(mean_, std_));
       }
@@ -189,8 +207,14 @@ absl::StatusOr<std::vector<Action>> Planner::Plan(SimEnvironment& env, RewardSou
         worst = std::min(worst, returns[k]);
         sum += returns[k];
       }
-      local.best_return = best;
+      local.best_return = std::max(best, best_seen);
       local.mean_return = sum / scored.size();
+      for (size_t k : scored) {
+        if (returns[k] > best_seen) {
+          best_seen = returns[k];
+          best_sequence = sequences[k];
+        }
+      }
       std::vector<double> weight(sequences.size(), 0.0);
       if (options_.method == "mppi") {
         const double lambda = options_.temperature * std::max(best - worst, 1e-9);
@@ -228,12 +252,22 @@ absl::StatusOr<std::vector<Action>> Planner::Plan(SimEnvironment& env, RewardSou
         }
       }
       mean_ = std::move(mean);
+      if (options_.keep_elites > 0 && iteration + 1 == options_.iterations) {
+        std::vector<size_t> order = scored;
+        const size_t keep = std::min<size_t>(options_.keep_elites, order.size());
+        std::partial_sort(order.begin(), order.begin() + keep, order.end(),
+                          [&](size_t a, size_t b) { return returns[a] > returns[b]; });
+        for (size_t i = 0; i < keep; ++i) kept_.push_back(sequences[order[i]]);
+      }
     }
   }
   RETURN_IF_ERROR(env.Restore(snapshot));
+  // The best sequence stays the plan the next replan warm-starts from.
+  if (options_.execute == "best" && !best_sequence.empty()) mean_ = best_sequence;
   const int execute = std::min(options_.replan_every, horizon);
   std::vector<Action> actions(mean_.begin(), mean_.begin() + execute);
   mean_.erase(mean_.begin(), mean_.begin() + execute);
+  for (std::vector<Action>& seq : kept_) seq.erase(seq.begin(), seq.begin() + std::min<size_t>(execute, seq.size()));
   if (stats != nullptr) *stats = local;
   return actions;
 }

@@ -43,6 +43,13 @@ struct PlannerOptions {
   double min_std = 0.08;        // CEM: the spread never shrinks below this
   double temperature = 0.05;    // MPPI: weights exp((J - max J) / (temperature * spread of J))
   int elites = 6;               // CEM: candidates the update keeps
+  // Both: the best `keep_elites` sequences of the last plan, shifted by the
+  // steps executed since, compete again in the next plan's first iteration
+  // (as iCEM keeps its elites; 0 = off).
+  int keep_elites = 0;
+  // What the plan executes: "mean" (the updated mean of the last iteration)
+  // or "best" (the best sequence any iteration simulated, as iCEM does).
+  std::string execute = "mean";
   double smoothing = 0.5;       // noise correlation between consecutive steps, in [0, 1)
   double discount = 1.0;        // candidate return = sum_t discount^t r_t
   // Errors name the offending option (INVALID_ARGUMENT).
@@ -76,6 +83,7 @@ class Planner {
   std::mt19937_64 rng_;
   std::vector<Action> mean_;  // the current plan (horizon steps)
   std::vector<Action> std_;
+  std::vector<std::vector<Action>> kept_;  // the last plan's best sequences, shifted
 };
 
 // One planned episode, step by step.
@@ -88,6 +96,7 @@ struct PlannedStep {
   double dense_reward = 0;
   bool success = false;
   Action action = {0, 0, 0, 0};  // the action taken after this step (none at the last)
+  std::vector<double> state;     // SimObservation::state
 };
 
 struct EpisodeResult {
