@@ -42,6 +42,15 @@ if(REDS_BUILD_SIM AND REDS_BUILD_SERVER)
     set_tests_properties(lifecycle_cli_reduced PROPERTIES RUN_SERIAL TRUE)
   endif()
 endif()
+if(REDS_BUILD_SIM AND REDS_BUILD_SERVER)
+  # The control campaign in its reduced mode (scripts/control_loop.sh
+  # --reduced): M0, the default, two loop rounds through the Train and Relabel
+  # RPCs, the planner on every reward, the summary, and a resumed call.
+  add_test(NAME control_loop_reduced
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/control_loop_test.sh ${CMAKE_BINARY_DIR})
+  set_tests_properties(control_loop_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2"
+                       TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
+endif()
 if(REDS_BUILD_SERVER)
   # The installed client package (find_package(reds_client), pkg-config) and
   # the example project built against it.

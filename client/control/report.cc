@@ -193,7 +193,10 @@ std::string SummaryMarkdown(const std::vector<CellSummary>& cells) {
        << pct(c.success_lo) << "-" << pct(c.success_hi) << " | " << num(c.mean_subtasks, 2)
        << " | " << num(c.mean_return, 2) << " | " << num(c.median_expert_return, 2)
        << " | " << c.exploited << "/" << c.failed << " | " << pct(c.later_share) << " | "
-       << num(c.plan_ms_per_step, 0) << " | " << num(c.windows_per_s, 0) << " |\n";
+       << num(c.plan_ms_per_step, 0) << " | "
+       // Only a served reward scores windows; the others read the state.
+       << (c.source.rfind("served:", 0) == 0 ? num(c.windows_per_s, 0) : std::string("-"))
+       << " |\n";
   }
   // Pooled over tasks, per split, agent and source.
   std::map<std::tuple<std::string, std::string, std::string>, std::pair<int, int>> pooled;

@@ -1,0 +1,171 @@
+#!/usr/bin/env bash
+# The control campaign of docs/CONTROL.md for one task, through reds-server
+# only (DatasetService, Train RPC, Relabel RPC, Score stream, ScoreEpisode):
+#
+#   1. data: 30 scripted expert demonstrations (+ 10 labelled suboptimal
+#      episodes for the default model);
+#   2. M0 = version 1 of model TASK, trained on the experts alone (no failure
+#      labels: the paper's protocol); the default = version 1 of TASK-labelled,
+#      trained on experts + labelled failures (today's default);
+#   3. round k = 1, 2: the planner acts with M(k-1) on the loop seeds; its
+#      rollouts (unlabelled) are uploaded, relabelled by M(k-1) (Relabel RPC)
+#      and M(k) is fine-tuned from M(k-1) on the experts + those rollouts
+#      (Train RPC, base_version): versions 2 (M1) and 3 (M2);
+#   4. the planner on validation seeds (to choose settings and between M1 and
+#      M2) or on test seeds (reported once) with every reward: M0, M1, M2, the
+#      default, the dense and the sparse reward, with the scripted expert as
+#      the reference of the exploitation figures; summary.md.
+#
+#   scripts/control_loop.sh --task drawer_open --phase models       # 1-2
+#   scripts/control_loop.sh --task drawer_open --phase loop         # 3
+#   scripts/control_loop.sh --task drawer_open --phase eval --split validation
+#   scripts/control_loop.sh --reduced                                # CI: tiny models, 2 episodes
+#
+# Every phase resumes: data sets, uploads, models and episode records already
+# made are kept (reds-control skips records with the same settings).
+# Flags: --task T [drawer_open], --out DIR [control-out], --steps N (training
+# steps) [1500], --episodes N (per cell) [10], --loop_episodes N [10],
+# --split validation|test [validation], --rewards LIST (eval: any of m0, m1,
+# m2, default, dense, sparse) [all], --planner "FLAGS" (reds-control plan
+# flags) [the docs/CONTROL.md setting], --phase models|loop|eval|all [all].
+set -euo pipefail
+cd "$(dirname "$0")/.."
+TASK=drawer_open
+OUT=control-out
+STEPS=1500
+EPISODES=10
+LOOP_EPISODES=10
+SPLIT=validation
+REWARDS=m0,m1,m2,default,dense,sparse
+PHASE=all
+N_EXPERT=30
+N_SUBOPT=10
+REDUCED=0
+PLANNER="--method cem --iterations 2 --horizon 20 --keep_elites 6 --init_std 0.5 --smoothing 0.8 --execute best"
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --task) TASK=$2; shift 2 ;;
+    --out) OUT=$2; shift 2 ;;
+    --steps) STEPS=$2; shift 2 ;;
+    --episodes) EPISODES=$2; shift 2 ;;
+    --loop_episodes) LOOP_EPISODES=$2; shift 2 ;;
+    --split) SPLIT=$2; shift 2 ;;
+    --rewards) REWARDS=$2; shift 2 ;;
+    --planner) PLANNER=$2; shift 2 ;;
+    --phase) PHASE=$2; shift 2 ;;
+    --reduced) REDUCED=1; shift ;;
+    -h|--help) sed -n '2,31p' "$0"; exit 0 ;;
+    *) echo "control_loop: unknown flag $1" >&2; exit 2 ;;
+  esac
+done
+case "$SPLIT" in validation|test) ;; *) echo "control_loop: --split is validation or test" >&2; exit 2 ;; esac
+case "$PHASE" in models|loop|eval|all) ;; *) echo "control_loop: --phase is models, loop, eval or all" >&2; exit 2 ;; esac
+TRAIN_FLAGS=()
+if [ "$REDUCED" = 1 ]; then
+  # Checks the pipeline, not the reward: tiny data, a few training steps, a
+  # small network, one camera, short episodes and a small planner.
+  N_EXPERT=4; N_SUBOPT=2; STEPS=20; EPISODES=2; LOOP_EPISODES=2
+  TRAIN_FLAGS=(--cameras front)
+  PLANNER="--candidates 4 --elites 2 --horizon 4 --replan_every 4 --max_steps 12"
+  GEN_FLAGS=(--cameras front --max_steps 12)
+else
+  GEN_FLAGS=()
+fi
+BIN=${BUILD_DIR:-build}
+SIM=$BIN/sim/reds-sim
+SERVER=$BIN/server/reds-server
+CLIENT=$BIN/client/reds-client
+CONTROL=$BIN/client/reds-control
+for b in "$SIM" "$SERVER" "$CLIENT" "$CONTROL"; do
+  [ -x "$b" ] || { echo "control_loop: $b missing: build first (scripts/build.sh)" >&2; exit 1; }
+done
+# Seeds (disjoint from the experiment runner's replicate-0 roles, which end
+# below 70001): validation 70001.., test 80001.., the loop's rollouts
+# 75001.. (round k: 75001 + 1000 (k - 1)).
+case "$SPLIT" in validation) FIRST=70001 ;; test) FIRST=80001 ;; esac
+SEEDS="$FIRST-$((FIRST + EPISODES - 1))"
+mkdir -p "$OUT/local" "$OUT/models" "$OUT/data"
+LOG=$OUT/log.txt
+PORT=${PORT:-$((20000 + RANDOM % 20000))}
+say() { echo "== $(date +%H:%M:%S) $*" | tee -a "$LOG"; }
+
+$SERVER --repository "$OUT/models" --data_root "$OUT/data" --address "127.0.0.1:$PORT" \
+  --metrics_address "" --version_policy all --train_threads 2 >> "$OUT/server.log" 2>&1 &
+SERVER_PID=$!
+trap 'kill $SERVER_PID 2>/dev/null || true; wait $SERVER_PID 2>/dev/null || true' EXIT
+cli() { $CLIENT --server "127.0.0.1:$PORT" --deadline_ms 120000 "$@"; }
+for _ in $(seq 1 100); do cli jobs > /dev/null 2>&1 && break; sleep 0.2; done
+cli jobs > /dev/null || { echo "control_loop: the server did not come up ($OUT/server.log)" >&2; exit 1; }
+
+have_dataset() { cli datasets 2>/dev/null | awk '{print $1}' | grep -qx "$1"; }
+upload() {  # upload LOCAL_DIR DATASET
+  have_dataset "$2" || cli upload --data "$1" --dataset "$2" >> "$LOG"
+}
+version_count() {  # READY versions of MODEL
+  ls -d "$OUT/models/$1"/[0-9]* 2>/dev/null | wc -l
+}
+train() {  # train MODEL WANT_VERSION DATASETS [extra flags]: trains unless that version exists
+  local model=$1 want=$2 datasets=$3; shift 3
+  if [ "$(version_count "$model")" -ge "$want" ]; then return 0; fi
+  say "Train RPC: $model version $want on $datasets ($STEPS steps)"
+  cli train --model "$model" --datasets "$datasets" --steps "$STEPS" "${TRAIN_FLAGS[@]}" "$@" | tail -n 3 | tee -a "$LOG"
+  for _ in $(seq 1 100); do [ "$(version_count "$model")" -ge "$want" ] && return 0; sleep 0.2; done
+  echo "control_loop: $model version $want did not appear" >&2; exit 1
+}
+plan() {  # plan REWARD SEEDS SPLIT [extra reds-control flags]
+  local reward=$1 seeds=$2 split=$3; shift 3
+  # shellcheck disable=SC2086  # PLANNER is a list of flags
+  $CONTROL plan --server "127.0.0.1:$PORT" --task "$TASK" --reward "$reward" --seeds "$seeds" \
+    --split "$split" --out "$OUT/campaign" $PLANNER "$@" 2>&1 | grep -v "^I20" | tee -a "$LOG"
+}
+
+if [ "$PHASE" = models ] || [ "$PHASE" = all ] || [ "$PHASE" = loop ]; then
+  if [ ! -f "$OUT/local/experts/manifest.json" ]; then
+    say "data: $N_EXPERT expert + $N_SUBOPT suboptimal $TASK episodes"
+    $SIM generate --task "$TASK" --policy expert --seed 1 --episodes "$N_EXPERT" \
+      --out "$OUT/local/experts" "${GEN_FLAGS[@]}" >> "$LOG" 2>&1
+    $SIM generate --task "$TASK" --policy suboptimal --seed 10001 --episodes "$N_SUBOPT" \
+      --out "$OUT/local/failures" "${GEN_FLAGS[@]}" >> "$LOG" 2>&1
+  fi
+  upload "$OUT/local/experts" experts
+  upload "$OUT/local/failures" failures
+  train "$TASK" 1 experts                       # M0: experts alone
+  train "$TASK-labelled" 1 experts,failures     # today's default
+fi
+
+if [ "$PHASE" = loop ] || [ "$PHASE" = all ]; then
+  for k in 1 2; do
+    prev=$k  # M(k-1) is version k
+    first=$((75001 + 1000 * (k - 1)))
+    rollouts=$OUT/local/rollouts_r$k
+    if [ "$(version_count "$TASK")" -ge $((k + 1)) ]; then continue; fi
+    say "round $k: the planner acts with M$((k - 1)) (version $prev) on seeds $first.."
+    plan "served:$TASK@$prev" "$first-$((first + LOOP_EPISODES - 1))" "loop$k" --rollouts "$rollouts"
+    upload "$rollouts" "rollouts_r$k"
+    if ! have_dataset "rollouts_r${k}_relabelled"; then
+      say "round $k: Relabel RPC with M$((k - 1))"
+      cli relabel --model "$TASK" --version "$prev" --dataset "rollouts_r$k" \
+        --output_dataset "rollouts_r${k}_relabelled" | tail -n 2 | tee -a "$LOG"
+    fi
+    train "$TASK" $((k + 1)) "experts,rollouts_r${k}_relabelled" --base_version "$prev"
+  done
+fi
+
+if [ "$PHASE" = eval ] || [ "$PHASE" = all ]; then
+  for r in ${REWARDS//,/ }; do
+    case "$r" in
+      m0) spec="served:$TASK@1" ;;
+      m1) spec="served:$TASK@2" ;;
+      m2) spec="served:$TASK@3" ;;
+      default) spec="served:$TASK-labelled@1" ;;
+      dense|sparse) spec=$r ;;
+      *) echo "control_loop: unknown reward $r" >&2; exit 2 ;;
+    esac
+    say "$SPLIT seeds $SEEDS: planner on $r ($spec)"
+    ref=(--expert_reference)
+    case "$r" in dense|sparse) ref=() ;; esac
+    plan "$spec" "$SEEDS" "$SPLIT" "${ref[@]}" --videos failed --quiet
+  done
+  $CONTROL summary --in "$OUT/campaign" > /dev/null
+  say "summary: $OUT/campaign/summary.md"
+fi

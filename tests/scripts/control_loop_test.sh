@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# scripts/control_loop.sh in its reduced mode: M0 and the default through the
+# Train RPC, two loop rounds (planner rollouts uploaded, relabelled by the
+# Relabel RPC, M1 and M2 fine-tuned), every reward on the validation seeds,
+# the summary; then a second call resumes without running anything again.
+# Usage: control_loop_test.sh BUILD_DIR
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+BUILD_DIR=${1:?usage: control_loop_test.sh BUILD_DIR}
+OUT=$(mktemp -d)
+trap 'rm -rf "$OUT"' EXIT
+fail() { echo "FAIL: $*"; exit 1; }
+BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --out "$OUT/run" > "$OUT/log" 2>&1 \
+  || { tail -n 60 "$OUT/log"; tail -n 30 "$OUT/run/server.log" 2>/dev/null; fail "control_loop.sh failed"; }
+M=$OUT/run/models
+for v in 1 2 3; do [ -d "$M/drawer_open/$v" ] || fail "version $v of drawer_open (M$((v - 1))) missing"; done
+[ -d "$M/drawer_open-labelled/1" ] || fail "the default model is missing"
+# Each round relabelled exactly the rollouts its planner wrote.
+for k in 1 2; do
+  n=$(jq '.episodes | length' "$OUT/run/local/rollouts_r$k/manifest.json")
+  [ "$n" = 2 ] || fail "round $k wrote $n rollouts, not 2"
+  grep -q "rollouts_r${k}_relabelled" "$OUT/log" || fail "round $k was not relabelled"
+done
+S=$OUT/run/campaign/summary.md
+[ -f "$S" ] || fail "no summary.md"
+for r in "served:drawer_open@1" "served:drawer_open@2" "served:drawer_open@3" \
+         "served:drawer_open-labelled@1" "| dense |" "| sparse |"; do
+  grep -q -- "$r" "$S" || fail "summary has no row for $r"
+done
+records=$(find "$OUT/run/campaign/episodes/validation" -name 'planner-*.json' | wc -l)
+[ "$records" = 12 ] || fail "$records validation planner records, not 12 (6 rewards x 2 seeds)"
+experts=$(find "$OUT/run/campaign/episodes/validation" -name 'expert-*.json' | wc -l)
+[ "$experts" = 8 ] || fail "$experts expert reference records, not 8 (4 served rewards x 2 seeds)"
+# Resuming: nothing is trained, relabelled or planned again.
+BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --out "$OUT/run" > "$OUT/log2" 2>&1 \
+  || { tail -n 30 "$OUT/log2"; fail "the second call failed"; }
+if grep -q "Train RPC\|Relabel RPC" "$OUT/log2"; then fail "the second call trained or relabelled again"; fi
+grep -q "(0 run now" "$OUT/log2" || fail "the second call planned episodes again"
+if grep "run now" "$OUT/log2" | grep -qv "(0 run now"; then fail "some episodes ran again"; fi
+echo "PASS"
