@@ -111,7 +111,9 @@ env.reset(0)
 frame = env.render()["corner"]
 env.close()
 assert frame.shape == (16, 16, 3) and frame.std() > 0, "rendered an empty frame"
-print("install-deps: Meta-World ready: .venv-metaworld (metaworld %s, mujoco %s, gymnasium %s), "
-      "headless rendering works" % (md.version("metaworld"), md.version("mujoco"),
-                                    md.version("gymnasium")))
+import cv2, grpc, google.protobuf  # the live client's (reds_metaworld live)
+print("install-deps: Meta-World ready: .venv-metaworld (metaworld %s, mujoco %s, gymnasium %s, "
+      "grpcio %s, opencv %s), headless rendering works"
+      % (md.version("metaworld"), md.version("mujoco"), md.version("gymnasium"),
+         grpc.__version__, cv2.__version__))
 PY

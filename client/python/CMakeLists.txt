@@ -129,4 +129,10 @@ if(REDS_BUILD_TESTS)
            COMMAND ${REDS_PYTHON} ${PROJECT_SOURCE_DIR}/tests/client/python/metaworld_test.py -v)
   set_tests_properties(metaworld_writer PROPERTIES TIMEOUT 900 SKIP_RETURN_CODE 77 ENVIRONMENT
     "PYTHONPATH=${REDS_PY_OUT};PYTHONDONTWRITEBYTECODE=1;OMP_NUM_THREADS=1;REDS_BIN=$<TARGET_FILE:reds>;REDS_METAWORLD_PYTHON=${PROJECT_SOURCE_DIR}/.venv-metaworld/bin/python;MUJOCO_GL=egl")
+  # The live Meta-World client (reds_metaworld live) against a real
+  # reds-server with a tiny model; skipped (77) as metaworld_writer.
+  add_test(NAME metaworld_live
+           COMMAND ${REDS_PYTHON} ${PROJECT_SOURCE_DIR}/tests/client/python/metaworld_live_test.py -v)
+  set_tests_properties(metaworld_live PROPERTIES TIMEOUT 600 SKIP_RETURN_CODE 77 ENVIRONMENT
+    "${reds_py_env};REDS_METAWORLD_PYTHON=${PROJECT_SOURCE_DIR}/.venv-metaworld/bin/python;MUJOCO_GL=egl")
 endif()

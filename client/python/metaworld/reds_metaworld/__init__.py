@@ -10,9 +10,12 @@ reds_client.dataset, the Python client's one dataset writer. The modules:
                repeat 2, <= 250 steps) and run_episode -> EpisodeRecord
   generate.py  episodes into a dataset folder, with progress and the side file
                metaworld_episodes.jsonl (seed, mode, noise level per episode)
+  live.py      live episodes streamed through the reward server frame by frame
+               (reds_client.Session): reward plot, video, per-step CSV, latency
+  plot.py      the reward plot and captioned video frames, drawn as model/plot.cc
 
 Runs in the project's Meta-World environment (scripts/install-deps.sh
 --metaworld: .venv-metaworld, pinned versions in requirements.txt).
 """
 
-__all__ = ["tasks", "policies", "runner", "generate"]
+__all__ = ["tasks", "policies", "runner", "generate", "live", "plot"]

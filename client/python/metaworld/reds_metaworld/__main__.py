@@ -7,9 +7,14 @@
       --policy suboptimal --seed 1000 --out data/mw/push_rollouts \\
       [--modes noise,stop,...] [--noise_levels 0.5,0.75,1.0] \\
       [--cameras corner,corner2] [--size 64] [--max_steps 250]
+  .venv-metaworld/bin/python -m reds_metaworld live --server 127.0.0.1:50151 \\
+      --model mw-push --task push --policy expert|suboptimal --seed 5000 --out DIR \\
+      [--modes ...] [--noise_levels ...] [--max_steps 250] [--monotonic]
+      (needs the generated stubs on PYTHONPATH: live.py)
 
 Exit codes: 0 done, 1 a failure while generating (Meta-World missing, the
-expert solving too few seeds, a write error), 2 bad usage.
+expert solving too few seeds, a write error) or, for `live`, an RPC or
+simulation error, 2 bad usage.
 """
 
 import argparse
@@ -59,6 +64,10 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--max_steps", type=int, default=runner.MAX_STEPS,
                    help=f"steps per episode at action repeat {runner.ACTION_REPEAT} "
                         f"(default and most {runner.MAX_STEPS})")
+    from reds_metaworld import live
+    live.add_arguments(sub.add_parser(
+        "live", help="stream a live episode through the reward server (reward plot, video, "
+                     "CSV)"))
     return parser
 
 
@@ -76,6 +85,9 @@ def main(argv=None) -> int:
     if args.command == "tasks":
         _print_tasks()
         return 0
+    if args.command == "live":
+        from reds_metaworld import live
+        return live.main(args)
     try:
         tk.find_task(args.task)
         if args.policy == "suboptimal":

@@ -36,7 +36,7 @@ A MetaWorldEnv is for one thread.
 import dataclasses
 import os
 import warnings
-from typing import Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -225,8 +225,18 @@ def failed_from(labels: Sequence[int], success: bool, perturbed_from: int) -> in
 def run_episode(env: MetaWorldEnv, policy: str, seed: int, *,
                 modes: Sequence[str] = pol.MODES,
                 noise_levels: Sequence[float] = pol.DEFAULT_NOISE_LEVELS,
-                max_steps: int = MAX_STEPS) -> EpisodeRecord:
-    """Runs one episode of `policy` ("expert" or "suboptimal") from `seed`."""
+                max_steps: int = MAX_STEPS,
+                on_frame: Optional[Callable[[int, Dict[str, np.ndarray], "EpisodeRecord"],
+                                            None]] = None) -> EpisodeRecord:
+    """Runs one episode of `policy` ("expert" or "suboptimal") from `seed`.
+
+    on_frame(t, frames, rec), if given, is called once per rendered frame as the
+    episode goes, before the policy acts on it: t is the frame's index,
+    frames its {camera: (H, W, 3) uint8 RGB} render, rec the record so far
+    (rec.labels[t] and rec.dense_reward[t] are the frame's; rec.frames is
+    filled at the end). The live client (live.py) streams the frame to the
+    reward server there. An exception it raises ends the episode.
+    """
     spec = env.spec
     if policy not in ("expert", "suboptimal"):
         raise ValueError(f"unknown policy '{policy}' (known: expert, suboptimal)")
@@ -265,8 +275,11 @@ def run_episode(env: MetaWorldEnv, policy: str, seed: int, *,
         rec.dense_reward.append(float(reward))
         rec.env_success.append(bool(success))
         if env._render:
-            for cam, frame in env.render().items():
+            rendered = env.render()
+            for cam, frame in rendered.items():
                 frames[cam].append(frame)
+            if on_frame is not None:
+                on_frame(len(rec.labels) - 1, rendered, rec)
         return pol.StepState(step=len(rec.labels) - 1, completed=done, success=bool(success),
                              goal_error=float(spec.goal_error(env.env, obs, q)),
                              mocap=env.env.data.mocap_pos[0].copy(),
