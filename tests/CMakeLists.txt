@@ -64,6 +64,14 @@ if(REDS_BUILD_SERVER AND REDS_BUILD_SIM)
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/demo_test.sh ${CMAKE_BINARY_DIR})
   set_tests_properties(main_job_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
 endif()
+if(REDS_BUILD_SERVER)
+  # The main job on Meta-World in its reduced mode (scripts/metaworld_demo.sh
+  # --reduced, the Python live client); skipped (77) without .venv-metaworld.
+  add_test(NAME metaworld_main_job_reduced
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/metaworld_demo_test.sh ${CMAKE_BINARY_DIR})
+  set_tests_properties(metaworld_main_job_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2"
+                       TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT} SKIP_RETURN_CODE 77)
+endif()
 if(REDS_SANITIZE MATCHES "thread")
   # The Abseil annotations of TSan builds (tests/sanitizers/): synchronised
   # accesses are quiet, a real race is still reported.
