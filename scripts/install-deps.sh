@@ -11,6 +11,8 @@
 #   scripts/install-deps.sh --metaworld        # only the Meta-World extra: Debian's python3,
 #                                              # venv and Mesa, then .venv-metaworld from PyPI
 #                                              # (client/python/metaworld/requirements.txt)
+#   scripts/install-deps.sh --minilm           # only Debian's PyTorch 1.13 and venv, to export
+#                                              # the MiniLM text tower (scripts/export_minilm.sh)
 set -euo pipefail
 proj=$(cd "$(dirname "$0")/.." && pwd)
 
@@ -53,6 +55,10 @@ FUZZ=(clang-14 libclang-rt-14-dev clang)
 # fallback), certificates for pip. Not needed to build, test or serve.
 METAWORLD=(python3 python3-venv ca-certificates libegl1 libegl-mesa0 libgl1-mesa-dri libgl1
            libopengl0 libosmesa6)
+# Exporting the pre-trained MiniLM text tower (scripts/export_minilm.sh): a
+# torch whose TorchScript files LibTorch 1.13 reads, venv and certificates
+# for pip. Not needed to build, test or serve.
+MINILM=(python3-torch python3-numpy python3-venv ca-certificates)
 METAWORLD_VENV=$proj/.venv-metaworld
 METAWORLD_REQUIREMENTS=$proj/client/python/metaworld/requirements.txt
 
@@ -63,7 +69,8 @@ case "${1:-}" in
   --benchmark-peer) PACKAGES=("${BENCHMARK_PEER[@]}") ;;
   --fuzz) PACKAGES=("${FUZZ[@]}") ;;
   --metaworld) PACKAGES=("${METAWORLD[@]}"); extra=metaworld ;;
-  *) echo "usage: install-deps.sh [--container-tools | --benchmark-peer | --fuzz | --metaworld]" >&2
+  --minilm) PACKAGES=("${MINILM[@]}") ;;
+  *) echo "usage: install-deps.sh [--container-tools | --benchmark-peer | --fuzz | --metaworld | --minilm]" >&2
      exit 2 ;;
 esac
 

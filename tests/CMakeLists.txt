@@ -72,6 +72,13 @@ if(REDS_BUILD_SERVER)
   set_tests_properties(metaworld_main_job_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2"
                        TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT} SKIP_RETURN_CODE 77)
 endif()
+# The MiniLM text-tower exporter (scripts/export_minilm.py) on a tiny random
+# BERT of the same layout, loaded by `reds train`; skipped (77) without
+# Debian's python3-torch (scripts/install-deps.sh --minilm).
+add_test(NAME export_minilm
+         COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/tests/scripts/export_minilm_test.py -v)
+set_tests_properties(export_minilm PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77 ENVIRONMENT
+  "REDS_BIN=$<TARGET_FILE:reds>;OMP_NUM_THREADS=1;PYTHONDONTWRITEBYTECODE=1")
 if(REDS_SANITIZE MATCHES "thread")
   # The Abseil annotations of TSan builds (tests/sanitizers/): synchronised
   # accesses are quiet, a real race is still reported.
