@@ -28,6 +28,9 @@
 # --split validation|test [validation], --rewards LIST (eval: any of m0, m1,
 # m2, default, dense, sparse) [all], --planner "FLAGS" (reds-control plan
 # flags) [the docs/CONTROL.md setting], --phase models|loop|eval|all [all].
+# Environment: TRAIN_THREADS (the server's LibTorch threads per job) [2]: 1
+# beside other CPU work (OpenMP threads that spin on a shared core make a
+# two-thread training many times slower), BUILD_DIR, PORT.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TASK=drawer_open
@@ -90,7 +93,7 @@ PORT=${PORT:-$((20000 + RANDOM % 20000))}
 say() { echo "== $(date +%H:%M:%S) $*" | tee -a "$LOG"; }
 
 $SERVER --repository "$OUT/models" --data_root "$OUT/data" --address "127.0.0.1:$PORT" \
-  --metrics_address "" --version_policy all --train_threads 2 >> "$OUT/server.log" 2>&1 &
+  --metrics_address "" --version_policy all --train_threads "${TRAIN_THREADS:-2}" >> "$OUT/server.log" 2>&1 &
 SERVER_PID=$!
 trap 'kill $SERVER_PID 2>/dev/null || true; wait $SERVER_PID 2>/dev/null || true' EXIT
 cli() { $CLIENT --server "127.0.0.1:$PORT" --deadline_ms 120000 "$@"; }
@@ -107,8 +110,17 @@ version_count() {  # READY versions of MODEL
 train() {  # train MODEL WANT_VERSION DATASETS [extra flags]: trains unless that version exists
   local model=$1 want=$2 datasets=$3; shift 3
   if [ "$(version_count "$model")" -ge "$want" ]; then return 0; fi
-  say "Train RPC: $model version $want on $datasets ($STEPS steps)"
-  cli train --model "$model" --datasets "$datasets" --steps "$STEPS" "${TRAIN_FLAGS[@]}" "$@" | tail -n 3 | tee -a "$LOG"
+  # A job the server resumed after a restart (the script was stopped while it
+  # ran) is watched, not submitted a second time.
+  local pending
+  pending=$(cli jobs | awk -v m="$model" '$3 == "QUEUED" || $3 == "RUNNING" { if ($5 == m) { print $1; exit } }')
+  if [ -n "$pending" ]; then
+    say "Train RPC: $model version $want: watching $pending (resumed by the server)"
+    cli watch --job "$pending" | tail -n 2 | tee -a "$LOG"
+  else
+    say "Train RPC: $model version $want on $datasets ($STEPS steps)"
+    cli train --model "$model" --datasets "$datasets" --steps "$STEPS" "${TRAIN_FLAGS[@]}" "$@" | tail -n 3 | tee -a "$LOG"
+  fi
   for _ in $(seq 1 100); do [ "$(version_count "$model")" -ge "$want" ] && return 0; sleep 0.2; done
   echo "control_loop: $model version $want did not appear" >&2; exit 1
 }

@@ -156,6 +156,10 @@ std::vector<CellSummary> Summarise(const std::vector<EpisodeRecord>& records) {
       inferred += r->inferred_frames;
       if (!r->success) {
         ++c.failed;
+        if (c.worst_seed < 0 || r->episode_return > c.worst_ratio) {
+          c.worst_seed = static_cast<int64_t>(r->seed);
+          c.worst_ratio = r->episode_return;  // divided by the median below
+        }
         if (std::isfinite(c.median_expert_return) && r->episode_return > c.median_expert_return) {
           ++c.exploited;
         }
@@ -167,6 +171,10 @@ std::vector<CellSummary> Summarise(const std::vector<EpisodeRecord>& records) {
     c.mean_dense_return /= n;
     c.plan_ms_per_step /= n;
     c.windows_per_s /= n;
+    c.worst_ratio = c.worst_seed >= 0 && std::isfinite(c.median_expert_return) &&
+                            c.median_expert_return != 0
+                        ? c.worst_ratio / c.median_expert_return
+                        : std::nan("");
     c.later_share = inferred > 0 ? static_cast<double>(later) / inferred : std::nan("");
     std::tie(c.success_lo, c.success_hi) = WilsonInterval(c.successes, c.episodes);
     out.push_back(c);
@@ -184,8 +192,8 @@ std::string SummaryMarkdown(const std::vector<CellSummary>& cells) {
   std::ostringstream md;
   md << "| task | split | agent | reward | episodes | success | 95 % interval | subtasks reached | "
         "return | median expert return | exploited / failed | later-subtask frames | "
-        "plan ms / step | windows / s |\n"
-     << "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+        "worst failed episode (seed: return / median expert) | plan ms / step | windows / s |\n"
+     << "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
   for (const CellSummary& c : cells) {
     if (c.agent == "expert") continue;
     md << "| " << c.task << " | " << c.split << " | " << c.agent << " | " << c.source << " | "
@@ -193,7 +201,9 @@ std::string SummaryMarkdown(const std::vector<CellSummary>& cells) {
        << pct(c.success_lo) << "-" << pct(c.success_hi) << " | " << num(c.mean_subtasks, 2)
        << " | " << num(c.mean_return, 2) << " | " << num(c.median_expert_return, 2)
        << " | " << c.exploited << "/" << c.failed << " | " << pct(c.later_share) << " | "
-       << num(c.plan_ms_per_step, 0) << " | "
+       << (c.worst_seed < 0 ? std::string("-")
+                            : absl::StrCat(c.worst_seed, ": ", num(c.worst_ratio, 2)))
+       << " | " << num(c.plan_ms_per_step, 0) << " | "
        // Only a served reward scores windows; the others read the state.
        << (c.source.rfind("served:", 0) == 0 ? num(c.windows_per_s, 0) : std::string("-"))
        << " |\n";

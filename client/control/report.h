@@ -60,6 +60,10 @@ struct CellSummary {
   double median_expert_return = 0;
   int failed = 0, exploited = 0;  // failed episodes, and those with return > median expert
   double later_share = 0;         // frames with a later inferred subtask / frames inferred
+  // The worst case: the failed episode with the highest return (its seed;
+  // -1 without failed episodes) and that return over the median expert's.
+  int64_t worst_seed = -1;
+  double worst_ratio = 0;
 };
 std::vector<CellSummary> Summarise(const std::vector<EpisodeRecord>& records);
 // The cells as a markdown table, and the pooled success of each

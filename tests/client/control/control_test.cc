@@ -289,9 +289,11 @@ TEST(ReportTest, RecordsRoundTripAndSummariesCountExploitation) {
   EXPECT_EQ(planner->failed, 2);
   EXPECT_EQ(planner->exploited, 1);
   EXPECT_NEAR(planner->later_share, 30.0 / (3 * 151), 1e-12);
+  EXPECT_EQ(planner->worst_seed, 2);  // the failed episode with the highest return
+  EXPECT_NEAR(planner->worst_ratio, 120.0 / 90.0, 1e-12);
   const std::string md = SummaryMarkdown(cells);
   EXPECT_NE(md.find("| push | test | planner | served:push | 3 | 1/3 (33 %)"), std::string::npos) << md;
-  EXPECT_NE(md.find("1/2"), std::string::npos) << md;  // exploited / failed
+  EXPECT_NE(md.find("| 1/2 | 7 % | 2: 1.33 |"), std::string::npos) << md;  // exploited, worst
   // A malformed record is DATA_LOSS, naming the file.
   ASSERT_TRUE(WriteFileAtomic(dir + "/bad.json", "{\"task\": 1}").ok());
   auto bad = ReadRecord(dir + "/bad.json");
