@@ -204,8 +204,9 @@ class SimPolicy {
   virtual ~SimPolicy() = default;
   // The next action given the latest observation of the environment.
   virtual std::array<double, 4> Act(const SimObservation& observation) = 0;
-  // How a suboptimal policy fails ("noise", "stop", "back", "wrong_target",
-  // "random"); "expert" for experts.
+  // How a perturbed policy fails: suboptimal ("noise", "stop",
+  // "stop_retreat", "back", "wrong_target", "random") or unseen-failure
+  // ("slip", "drop", "overshoot", "late_stall"); "expert" for experts.
   virtual std::string mode() const = 0;
   // Step at which the perturbation began, -1 while none has.
   virtual int perturbed_from() const = 0;

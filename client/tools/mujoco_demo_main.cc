@@ -48,7 +48,8 @@ ABSL_FLAG(std::string, model, "", "Model name on the server (required).");
 ABSL_FLAG(int64_t, version, 0, "Model version (> 0); 0 = --label or the default.");
 ABSL_FLAG(std::string, label, "", "Model version label, e.g. stable.");
 ABSL_FLAG(std::string, task, "drawer_open", "Suite task to simulate (reds-sim tasks).");
-ABSL_FLAG(std::string, policy, "expert", "expert, suboptimal or random.");
+ABSL_FLAG(std::string, policy, "expert", "expert, suboptimal, unseen (failures no training "
+          "data shows: docs/SIM.md) or random.");
 ABSL_FLAG(uint64_t, seed, 1, "Episode seed (scene and perturbations).");
 ABSL_FLAG(std::string, cameras, "", "Cameras to render and send; empty = the model's.");
 ABSL_FLAG(std::string, variants, "", "Visual variants: lighting, table, camera, distractors "
@@ -125,8 +126,9 @@ int Run() {
   if (pipeline < 1 || pipeline > 64) return Usage("--pipeline must be in [1, 64]");
   if (absl::GetFlag(FLAGS_step_deadline_ms) <= 0) return Usage("--step_deadline_ms must be > 0");
   const std::string policy_name = absl::GetFlag(FLAGS_policy);
-  if (policy_name != "expert" && policy_name != "suboptimal" && policy_name != "random") {
-    return Usage("--policy must be expert, suboptimal or random");
+  if (policy_name != "expert" && policy_name != "suboptimal" && policy_name != "unseen" &&
+      policy_name != "random") {
+    return Usage("--policy must be expert, suboptimal, unseen or random");
   }
 
   // Connect and open the session first: it says which cameras and frame
