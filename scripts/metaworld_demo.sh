@@ -188,10 +188,13 @@ $REDS eval --model "$MODEL_DIR" --data "$OUT/test" --monotonic | tee "$OUT/eval_
 phase_done "4 evaluation"
 
 # The held-out episodes' seeds (experts skip seeds they never solve): the
-# first expert, and the first rollout that failed, replay live.
+# first expert, and the first rollout that failed after some progress (its
+# failure phase starts after step 0; else the first that failed), replay live.
 side=$OUT/test/metaworld_episodes.jsonl
 EXPERT_SEED=$(jq -r 'select(.policy == "expert") | .seed' "$side" | head -n 1)
-FAILED_SEED=$(jq -r 'select(.policy == "suboptimal" and .failed_from >= 0) | .seed' "$side" | head -n 1)
+FAILED_SEED=$(jq -r 'select(.policy == "suboptimal" and .failed_from > 0) | .seed' "$side" | head -n 1)
+[ -n "$FAILED_SEED" ] ||
+  FAILED_SEED=$(jq -r 'select(.policy == "suboptimal" and .failed_from >= 0) | .seed' "$side" | head -n 1)
 [ -n "$FAILED_SEED" ] || FAILED_SEED=$TEST_SUBOPT_SEED
 live() {  # live NAME ARGS...: one live episode into live/NAME, its summary in live_NAME.txt
   local name=$1; shift
