@@ -30,8 +30,10 @@ for kind in expert suboptimal; do
   [ "$(wc -l < "$csv")" = 52 ] || fail "$kind: expected 51 CSV rows + header"
   [ "$(stat -c %s "$OUT/demo/live/$kind/reward.png")" -gt 10000 ] || fail "$kind: reward plot missing or blank"
   [ -s "$OUT/demo/live/$kind/episode.mp4" ] || fail "$kind: no video"
-  # The live episode is the held-out one: the same labels, frame by frame.
-  id=$(jq -r "select(.policy == \"$kind\") | .id" "$side" | head -n 1)
+  # The live episode is the held-out one of its seed: the same labels, frame by frame.
+  seed=$(grep -o 'policy, seed [0-9]*' "$OUT/demo/live_$kind.txt" | head -n 1 | grep -o '[0-9]*$')
+  id=$(jq -r "select(.policy == \"$kind\" and .seed == $seed) | .id" "$side" | head -n 1)
+  [ -n "$id" ] || fail "$kind: no held-out episode of seed $seed"
   [ "$(cut -d, -f6 "$csv" | tail -n +2 | paste -sd,)" = "$(jq -r '.labels | map(tostring) | join(",")' "$OUT/demo/test/$id/episode.json")" ] ||
     fail "$kind: the live labels are not those of the held-out episode $id"
 done
