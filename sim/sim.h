@@ -156,7 +156,7 @@ class SimEnvironment {
   // Snapshot. A snapshot is tied to the environment's model: Restore into an
   // environment of another task or scene is INVALID_ARGUMENT; Snapshot before
   // Reset is FAILED_PRECONDITION. Restoring does not render; the next Step
-  // does. Snapshots are cheap to keep (one mjData copy, ~100 KB).
+  // does. A snapshot holds one mjData copy.
   absl::StatusOr<SimSnapshot> Snapshot() const;
   absl::Status Restore(const SimSnapshot& snapshot);
   // The observation of the current state (renders the cameras), as Reset or

@@ -40,6 +40,16 @@ class RenderingScope {
   bool before_;
 };
 
+// The indices of `candidates` with the k highest returns, best first.
+std::vector<size_t> Best(std::vector<size_t> candidates, const std::vector<double>& returns,
+                         size_t k) {
+  k = std::min(k, candidates.size());
+  std::partial_sort(candidates.begin(), candidates.begin() + k, candidates.end(),
+                    [&](size_t a, size_t b) { return returns[a] > returns[b]; });
+  candidates.resize(k);
+  return candidates;
+}
+
 PlannedStep Record(const SimObservation& obs, const StepReward& reward) {
   PlannedStep s;
   s.reward = reward.reward;
@@ -220,11 +230,7 @@ absl::StatusOr<std::vector<Action>> Planner::Plan(SimEnvironment& env, RewardSou
         const double lambda = options_.temperature * std::max(best - worst, 1e-9);
         for (size_t k : scored) weight[k] = std::exp((returns[k] - best) / lambda);
       } else {
-        std::vector<size_t> order = scored;
-        const size_t keep = std::min<size_t>(options_.elites, order.size());
-        std::partial_sort(order.begin(), order.begin() + keep, order.end(),
-                          [&](size_t a, size_t b) { return returns[a] > returns[b]; });
-        for (size_t i = 0; i < keep; ++i) weight[order[i]] = 1.0;
+        for (size_t k : Best(scored, returns, options_.elites)) weight[k] = 1.0;
       }
       const double total = std::accumulate(weight.begin(), weight.end(), 0.0);
       std::vector<Action> mean(horizon, Action{0, 0, 0, 0});
@@ -253,11 +259,7 @@ absl::StatusOr<std::vector<Action>> Planner::Plan(SimEnvironment& env, RewardSou
       }
       mean_ = std::move(mean);
       if (options_.keep_elites > 0 && iteration + 1 == options_.iterations) {
-        std::vector<size_t> order = scored;
-        const size_t keep = std::min<size_t>(options_.keep_elites, order.size());
-        std::partial_sort(order.begin(), order.begin() + keep, order.end(),
-                          [&](size_t a, size_t b) { return returns[a] > returns[b]; });
-        for (size_t i = 0; i < keep; ++i) kept_.push_back(sequences[order[i]]);
+        for (size_t k : Best(scored, returns, options_.keep_elites)) kept_.push_back(sequences[k]);
       }
     }
   }
@@ -272,13 +274,22 @@ absl::StatusOr<std::vector<Action>> Planner::Plan(SimEnvironment& env, RewardSou
   return actions;
 }
 
-absl::StatusOr<EpisodeResult> RunPlannedEpisode(SimEnvironment& env, RewardSource& source,
-                                                Planner& planner, uint64_t seed,
-                                                const EpisodeOptions& options) {
+namespace {
+
+// One episode: Reset(seed), then `act` chooses the next actions (one or
+// more) from the latest observation until the episode is done; each step's
+// observation goes to the reward source. `act` may add to *plan_s, *score_s
+// and *windows (planners).
+using ActFn = std::function<absl::StatusOr<std::vector<Action>>(const SimObservation&, double* plan_s,
+                                                                double* score_s, int64_t* windows)>;
+absl::StatusOr<EpisodeResult> RunEpisode(SimEnvironment& env, RewardSource& source, uint64_t seed,
+                                         const EpisodeOptions& options,
+                                         const std::function<void(const SimObservation&)>& on_reset,
+                                         const ActFn& act) {
   const auto start = Clock::now();
   RenderingScope rendering(env, source.needs_frames() || options.keep_frames);
   ASSIGN_OR_RETURN(SimObservation obs, env.Reset(seed));
-  planner.Reset(seed);
+  on_reset(obs);
   RETURN_IF_ERROR(source.BeginEpisode(obs));
   EpisodeResult result;
   result.task = env.task().name;
@@ -290,12 +301,7 @@ absl::StatusOr<EpisodeResult> RunPlannedEpisode(SimEnvironment& env, RewardSourc
   double plan_s = 0, score_s = 0;
   const int total = env.options().max_steps;
   while (!obs.done) {
-    PlanStats stats;
-    const auto t0 = Clock::now();
-    ASSIGN_OR_RETURN(std::vector<Action> actions, planner.Plan(env, source, &stats));
-    plan_s += Seconds(t0);
-    score_s += stats.score_s;
-    result.windows += stats.windows;
+    ASSIGN_OR_RETURN(std::vector<Action> actions, act(obs, &plan_s, &score_s, &result.windows));
     for (const Action& a : actions) {
       result.steps.back().action = a;
       ASSIGN_OR_RETURN(obs, env.Step(a));
@@ -309,36 +315,43 @@ absl::StatusOr<EpisodeResult> RunPlannedEpisode(SimEnvironment& env, RewardSourc
   Finish(obs, &result);
   const int control_steps = static_cast<int>(result.steps.size()) - 1;
   result.plan_s_per_step = control_steps > 0 ? plan_s / control_steps : 0;
-  result.windows_per_s = score_s > 0 ? result.windows / score_s : 0;
+  // Only a source that reads frames scores windows; the others read the state.
+  result.windows_per_s = source.needs_frames() && score_s > 0 ? result.windows / score_s : 0;
   result.wall_s = Seconds(start);
   return result;
 }
 
+}  // namespace
+
+absl::StatusOr<EpisodeResult> RunPlannedEpisode(SimEnvironment& env, RewardSource& source,
+                                                Planner& planner, uint64_t seed,
+                                                const EpisodeOptions& options) {
+  return RunEpisode(
+      env, source, seed, options, [&](const SimObservation&) { planner.Reset(seed); },
+      [&](const SimObservation&, double* plan_s, double* score_s,
+          int64_t* windows) -> absl::StatusOr<std::vector<Action>> {
+        PlanStats stats;
+        const auto t0 = Clock::now();
+        absl::StatusOr<std::vector<Action>> actions = planner.Plan(env, source, &stats);
+        *plan_s += Seconds(t0);
+        *score_s += stats.score_s;
+        *windows += stats.windows;
+        return actions;
+      });
+}
+
 absl::StatusOr<EpisodeResult> RunExpertEpisode(SimEnvironment& env, RewardSource& source,
                                                uint64_t seed, bool keep_frames) {
-  const auto start = Clock::now();
-  RenderingScope rendering(env, source.needs_frames() || keep_frames);
-  ASSIGN_OR_RETURN(SimObservation obs, env.Reset(seed));
-  std::unique_ptr<SimPolicy> expert = MakeSimPolicy(env, SimPolicyKind::kExpert, seed);
-  RETURN_IF_ERROR(source.BeginEpisode(obs));
-  EpisodeResult result;
-  result.task = env.task().name;
-  result.seed = seed;
-  result.source = source.name();
-  result.cameras = env.options().cameras;
-  result.steps.push_back(Record(obs, StepReward{}));
-  if (keep_frames) Keep(obs, &result);
-  while (!obs.done) {
-    const Action a = expert->Act(obs);
-    result.steps.back().action = a;
-    ASSIGN_OR_RETURN(obs, env.Step(a));
-    ASSIGN_OR_RETURN(StepReward reward, source.Step(obs));
-    result.steps.push_back(Record(obs, reward));
-    if (keep_frames) Keep(obs, &result);
-  }
-  Finish(obs, &result);
-  result.wall_s = Seconds(start);
-  return result;
+  std::unique_ptr<SimPolicy> expert;
+  EpisodeOptions options;
+  options.keep_frames = keep_frames;
+  return RunEpisode(
+      env, source, seed, options,
+      [&](const SimObservation&) { expert = MakeSimPolicy(env, SimPolicyKind::kExpert, seed); },
+      [&](const SimObservation& obs, double*, double*,
+          int64_t*) -> absl::StatusOr<std::vector<Action>> {
+        return std::vector<Action>{expert->Act(obs)};
+      });
 }
 
 }  // namespace reds::control

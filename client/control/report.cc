@@ -204,8 +204,7 @@ std::string SummaryMarkdown(const std::vector<CellSummary>& cells) {
        << (c.worst_seed < 0 ? std::string("-")
                             : absl::StrCat(c.worst_seed, ": ", num(c.worst_ratio, 2)))
        << " | " << num(c.plan_ms_per_step, 0) << " | "
-       // Only a served reward scores windows; the others read the state.
-       << (c.source.rfind("served:", 0) == 0 ? num(c.windows_per_s, 0) : std::string("-"))
+       << (c.windows_per_s > 0 ? num(c.windows_per_s, 0) : std::string("-"))
        << " |\n";
   }
   // Pooled over tasks, per split, agent and source.

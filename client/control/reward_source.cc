@@ -19,7 +19,6 @@ class StateReward : public RewardSource {
  public:
   explicit StateReward(bool dense) : dense_(dense) {}
   std::string name() const override { return dense_ ? "dense" : "sparse"; }
-  bool needs_frames() const override { return false; }
   std::vector<std::string> cameras() const override { return {}; }
   int frame_size() const override { return 0; }
   absl::Status BeginEpisode(const SimObservation&) override { return absl::OkStatus(); }
@@ -77,7 +76,6 @@ class ServedReward : public RewardSource {
     if (!options_.label.empty()) return absl::StrCat(spec, ":", options_.label);
     return spec;
   }
-  bool needs_frames() const override { return true; }
   std::vector<std::string> cameras() const override { return session_->info().cameras; }
   int frame_size() const override { return session_->info().frame_size; }
 
@@ -108,13 +106,11 @@ class ServedReward : public RewardSource {
       auto& episode = episodes.emplace_back();
       for (const auto& frames : history_) episode.push_back(Views(frames));
       for (const SimObservation& obs : candidates[k]) {
-        ASSIGN_OR_RETURN(std::vector<cv::Mat> frames, ModelFrames(obs));
-        kept_.push_back(std::move(frames));  // the views below point into it
-        episode.push_back(Views(kept_.back()));
+        RETURN_IF_ERROR(CheckFrames(obs));
+        episode.push_back(Views(obs.frames));  // views into the caller's frames
       }
     }
     auto scored = client_->ScoreEpisodes(pinned_, episodes);
-    kept_.clear();
     if (!scored.ok()) return scored.status();
     if (scored->size() != candidates.size()) {
       return absl::InternalError(absl::StrCat("the server scored ", scored->size(), " of ",
@@ -133,15 +129,15 @@ class ServedReward : public RewardSource {
     return out;
   }
 
-  // The model's cameras, in its order: the observation's frames.
-  absl::StatusOr<std::vector<cv::Mat>> ModelFrames(const SimObservation& obs) const {
+  // The observation's frames are the model's cameras, in its order.
+  absl::Status CheckFrames(const SimObservation& obs) const {
     const size_t n = session_->info().cameras.size();
     if (obs.frames.size() != n) {
       return absl::FailedPreconditionError(absl::StrCat(
           "the observation has ", obs.frames.size(), " frames; the model reads ", n, " (",
           absl::StrJoin(session_->info().cameras, ","), "): render exactly cameras()"));
     }
-    return obs.frames;
+    return absl::OkStatus();
   }
 
  private:
@@ -154,15 +150,14 @@ class ServedReward : public RewardSource {
   }
 
   absl::StatusOr<client::StepReply> SendStep(const SimObservation& obs) {
-    ASSIGN_OR_RETURN(std::vector<cv::Mat> frames, ModelFrames(obs));
-    std::vector<client::ImageView> views = Views(frames);
-    ASSIGN_OR_RETURN(client::StepReply reply, session_->Step(views));
+    RETURN_IF_ERROR(CheckFrames(obs));
+    ASSIGN_OR_RETURN(client::StepReply reply, session_->Step(Views(obs.frames)));
     // The last window - 1 frames: the context a candidate continues from.
+    // cv::Mat shares its pixels: every rendered frame is a fresh image, so
+    // keeping the headers copies nothing.
     const size_t keep = static_cast<size_t>(std::max(0, session_->info().window - 1));
     if (keep > 0) {
-      std::vector<cv::Mat> copies;
-      for (const cv::Mat& f : frames) copies.push_back(f.clone());
-      history_.push_back(std::move(copies));
+      history_.push_back(obs.frames);
       while (history_.size() > keep) history_.pop_front();
     }
     return reply;
@@ -174,7 +169,6 @@ class ServedReward : public RewardSource {
   client::SessionConfig pinned_;
   bool begun_ = false;
   std::deque<std::vector<cv::Mat>> history_;
-  std::deque<std::vector<cv::Mat>> kept_;
 };
 
 }  // namespace

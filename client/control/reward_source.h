@@ -40,14 +40,14 @@ class RewardSource {
   virtual ~RewardSource() = default;
   // "dense", "sparse" or "served:<model>[@version|:label]".
   virtual std::string name() const = 0;
-  // Whether Step / ScoreCandidates read SimObservation::frames (a source that
-  // does not lets the agent run the simulator without rendering).
-  virtual bool needs_frames() const = 0;
   // The cameras the source reads, in the order SimObservation::frames must
   // hold them (create the environment with exactly these), and their size
   // (0: any). Empty for sources that read no frames.
   virtual std::vector<std::string> cameras() const = 0;
   virtual int frame_size() const = 0;
+  // Whether Step / ScoreCandidates read SimObservation::frames (a source that
+  // does not lets the agent run the simulator without rendering).
+  bool needs_frames() const { return !cameras().empty(); }
   // Starts an episode at `first` (the observation Reset returned): its frames
   // fill the model's window. The first observation has no reward.
   virtual absl::Status BeginEpisode(const SimObservation& first) = 0;

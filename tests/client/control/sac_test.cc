@@ -364,7 +364,6 @@ class CountingSource : public RewardSource {
   };
   CountingSource(Counts* counts, double constant) : counts_(counts), constant_(constant) {}
   std::string name() const override { return "counting"; }
-  bool needs_frames() const override { return false; }
   std::vector<std::string> cameras() const override { return {}; }
   int frame_size() const override { return 0; }
   absl::Status BeginEpisode(const SimObservation& first) override {
