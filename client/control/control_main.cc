@@ -67,6 +67,9 @@ ABSL_FLAG(int, keep_elites, 0, "Planner: the last plan's best sequences that com
 ABSL_FLAG(std::string, execute, "mean", "Planner: execute the updated mean (mean) or the "
           "best simulated sequence (best).");
 ABSL_FLAG(double, smoothing, 0.5, "Planner: noise correlation between steps, [0, 1).");
+ABSL_FLAG(int, score_chunks, 4, "Planner, served rewards: candidates are scored in this many "
+          "batches, each while the next is rendered (1: render all, then score). A speed "
+          "setting: not part of a record's settings.");
 ABSL_FLAG(int, max_steps, 150, "Environment steps per episode.");
 ABSL_FLAG(std::string, agent, "planner", "plan: planner, or expert (the scripted expert "
           "scored by the same reward: the reference of the exploitation figures).");
@@ -153,6 +156,7 @@ PlannerOptions PlannerFromFlags() {
   p.smoothing = absl::GetFlag(FLAGS_smoothing);
   p.keep_elites = absl::GetFlag(FLAGS_keep_elites);
   p.execute = absl::GetFlag(FLAGS_execute);
+  p.score_chunks = absl::GetFlag(FLAGS_score_chunks);
   return p;
 }
 

@@ -4,6 +4,8 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <functional>
+#include <future>
 #include <limits>
 #include <numeric>
 #include <utility>
@@ -114,6 +116,9 @@ absl::Status PlannerOptions::Validate() const {
     return absl::InvalidArgumentError(absl::StrCat("execute must be mean or best, got '", execute, "'"));
   }
   if (!(discount > 0 && discount <= 1)) return absl::InvalidArgumentError("discount must be in (0, 1]");
+  if (score_chunks < 1 || score_chunks > 1024) {
+    return absl::InvalidArgumentError(absl::StrCat("score_chunks must be in [1, 1024], got ", score_chunks));
+  }
   return absl::OkStatus();
 }
 
@@ -171,37 +176,75 @@ absl::StatusOr<std::vector<Action>> Planner::Plan(SimEnvironment& env, RewardSou
       while (static_cast<int>(sequences.size()) < options_.candidates) {
         sequences.push_back(Sample(mean_, std_));
       }
-      // Simulate every candidate from the snapshot.
-      auto t0 = Clock::now();
-      std::vector<std::vector<SimObservation>> futures(sequences.size());
-      std::vector<size_t> scored;  // candidates with at least one step
-      for (size_t k = 0; k < sequences.size(); ++k) {
-        RETURN_IF_ERROR(env.Restore(snapshot));
-        for (const Action& a : sequences[k]) {
-          absl::StatusOr<SimObservation> obs = env.Step(a);
-          if (!obs.ok()) break;  // an unstable future ends there
-          futures[k].push_back(*std::move(obs));
+      // Simulate the candidates from the snapshot in `score_chunks` batches;
+      // while the reward source scores one batch (on another thread: the
+      // service does the work), the next one is simulated and rendered.
+      const size_t n = sequences.size();
+      const size_t chunks =
+          source.needs_frames() ? std::clamp<size_t>(options_.score_chunks, 1, n) : 1;
+      std::vector<std::vector<size_t>> chunk_ids(chunks);  // candidates with >= 1 step
+      std::vector<std::vector<std::vector<SimObservation>>> chunk_futures(chunks);
+      std::vector<absl::StatusOr<std::vector<std::vector<StepReward>>>> chunk_rewards(
+          chunks, absl::InternalError("not scored"));
+      std::vector<double> chunk_score_s(chunks, 0.0);
+      auto score = [&](size_t c) {
+        const auto t = Clock::now();
+        chunk_rewards[c] = source.ScoreCandidates(chunk_futures[c]);
+        chunk_score_s[c] = Seconds(t);
+      };
+      {
+        std::future<void> in_flight;  // declared after what it reads: joined first
+        for (size_t c = 0; c < chunks; ++c) {
+          const auto t0 = Clock::now();
+          for (size_t k = c * n / chunks; k < (c + 1) * n / chunks; ++k) {
+            RETURN_IF_ERROR(env.Restore(snapshot));
+            std::vector<SimObservation> future;
+            for (const Action& a : sequences[k]) {
+              absl::StatusOr<SimObservation> obs = env.Step(a);
+              if (!obs.ok()) break;  // an unstable future ends there
+              future.push_back(*std::move(obs));
+            }
+            if (future.empty()) continue;
+            chunk_ids[c].push_back(k);
+            chunk_futures[c].push_back(std::move(future));
+          }
+          local.simulate_s += Seconds(t0);
+          if (in_flight.valid()) in_flight.wait();
+          if (chunk_futures[c].empty()) continue;
+          if (chunks == 1) {
+            score(c);
+          } else {
+            in_flight = std::async(std::launch::async, score, c);
+          }
         }
-        if (!futures[k].empty()) scored.push_back(k);
       }
-      local.simulate_s += Seconds(t0);
+      std::vector<size_t> scored;
+      std::vector<std::vector<StepReward>> scored_rewards;
+      absl::Status failure;
+      for (size_t c = 0; c < chunks; ++c) {
+        local.score_s += chunk_score_s[c];
+        if (chunk_ids[c].empty()) continue;
+        if (!chunk_rewards[c].ok()) {
+          failure = chunk_rewards[c].status();
+          break;
+        }
+        for (size_t i = 0; i < chunk_ids[c].size(); ++i) {
+          scored.push_back(chunk_ids[c][i]);
+          scored_rewards.push_back(std::move((*chunk_rewards[c])[i]));
+        }
+      }
+      if (!failure.ok()) {
+        RETURN_IF_ERROR(env.Restore(snapshot));
+        return failure;
+      }
       if (scored.empty()) {
         RETURN_IF_ERROR(env.Restore(snapshot));
         return absl::InternalError("every candidate future failed to simulate");
       }
-      std::vector<std::vector<SimObservation>> batch;
-      for (size_t k : scored) batch.push_back(std::move(futures[k]));
-      t0 = Clock::now();
-      absl::StatusOr<std::vector<std::vector<StepReward>>> rewards = source.ScoreCandidates(batch);
-      local.score_s += Seconds(t0);
-      if (!rewards.ok()) {
-        RETURN_IF_ERROR(env.Restore(snapshot));
-        return rewards.status();
-      }
       std::vector<double> returns(sequences.size(), -std::numeric_limits<double>::infinity());
       for (size_t i = 0; i < scored.size(); ++i) {
         double j = 0, w = 1;
-        for (const StepReward& r : (*rewards)[i]) {
+        for (const StepReward& r : scored_rewards[i]) {
           j += w * r.reward;
           w *= options_.discount;
           ++local.windows;

@@ -52,6 +52,11 @@ struct PlannerOptions {
   std::string execute = "mean";
   double smoothing = 0.5;       // noise correlation between consecutive steps, in [0, 1)
   double discount = 1.0;        // candidate return = sum_t discount^t r_t
+  // Sources that read frames: the candidates of an iteration are simulated
+  // and scored in this many batches, each batch scored while the next is
+  // simulated and rendered (1: simulate all, then score). The returns do not
+  // depend on it beyond the service's batch-size rounding.
+  int score_chunks = 4;
   // Errors name the offending option (INVALID_ARGUMENT).
   absl::Status Validate() const;
 };

@@ -110,12 +110,27 @@ class ServedReward : public RewardSource {
         episode.push_back(Views(obs.frames));  // views into the caller's frames
       }
     }
-    auto scored = client_->ScoreEpisodes(pinned_, episodes);
-    if (!scored.ok()) return scored.status();
-    if (scored->size() != candidates.size()) {
-      return absl::InternalError(absl::StrCat("the server scored ", scored->size(), " of ",
-                                              candidates.size(), " candidates"));
+    // Requests stay well below gRPC's default 16 MiB message limit (raw
+    // frames: 32 candidates of 20 two-camera 64 px steps are 18 MiB).
+    std::vector<std::vector<client::StepReply>> all;
+    size_t begin = 0;
+    while (begin < episodes.size()) {
+      size_t end = begin, bytes = 0;
+      while (end < episodes.size() && (end == begin || bytes + Bytes(episodes[end]) <= kMaxRequestBytes)) {
+        bytes += Bytes(episodes[end++]);
+      }
+      std::vector<std::vector<std::vector<client::ImageView>>> part(
+          std::make_move_iterator(episodes.begin() + begin), std::make_move_iterator(episodes.begin() + end));
+      auto scored = client_->ScoreEpisodes(pinned_, part);
+      if (!scored.ok()) return scored.status();
+      if (scored->size() != part.size()) {
+        return absl::InternalError(absl::StrCat("the server scored ", scored->size(), " of ",
+                                                part.size(), " candidates"));
+      }
+      for (auto& e : *scored) all.push_back(std::move(e));
+      begin = end;
     }
+    const auto* scored = &all;
     std::vector<std::vector<StepReward>> out(candidates.size());
     for (size_t k = 0; k < candidates.size(); ++k) {
       const std::vector<client::StepReply>& steps = (*scored)[k];
@@ -141,6 +156,15 @@ class ServedReward : public RewardSource {
   }
 
  private:
+  static constexpr size_t kMaxRequestBytes = 8u << 20;
+  static size_t Bytes(const std::vector<std::vector<client::ImageView>>& episode) {
+    size_t n = 0;
+    for (const auto& step : episode) {
+      for (const client::ImageView& v : step) n += static_cast<size_t>(v.height) * v.width * 3;
+    }
+    return n;
+  }
+
   static std::vector<client::ImageView> Views(const std::vector<cv::Mat>& frames) {
     std::vector<client::ImageView> views;
     for (const cv::Mat& f : frames) {

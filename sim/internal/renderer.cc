@@ -4,6 +4,7 @@
 #include <EGL/eglext.h>
 
 #include <algorithm>
+#include <cstdlib>
 #include <cstring>
 #include <mutex>
 
@@ -29,6 +30,14 @@ struct EglState {
 const EglState& GetEgl() {
   static EglState* state = [] {
     auto* s = new EglState();
+    // Mesa's software rasteriser (llvmpipe) splits every frame over a thread
+    // per core by default. The suite's frames are small (64-224 px) and the
+    // renderer shares the machine with the reward model, so the threads cost
+    // more than they give: rendering on the calling thread alone is faster
+    // (docs/BENCHMARKS.md, "Rendering") and leaves the other cores to the
+    // model, with bit-identical images. A value the user set is kept. Read
+    // once, when the driver loads below.
+    setenv("LP_NUM_THREADS", "0", /*overwrite=*/0);
     auto get_platform_display = reinterpret_cast<PFNEGLGETPLATFORMDISPLAYEXTPROC>(
         eglGetProcAddress("eglGetPlatformDisplayEXT"));
     if (get_platform_display == nullptr) {

@@ -75,6 +75,106 @@ TEST(PlannerTest, OptionsAreValidated) {
   p = PlannerOptions();
   p.smoothing = 1.0;
   EXPECT_EQ(p.Validate().code(), absl::StatusCode::kInvalidArgument);
+  p = PlannerOptions();
+  p.score_chunks = 0;
+  EXPECT_EQ(p.Validate().code(), absl::StatusCode::kInvalidArgument);
+}
+
+// A source that reads one camera, rewards the dense reward, and fails its
+// `fail_on`-th ScoreCandidates call (0: never).
+class FramedDenseSource : public RewardSource {
+ public:
+  explicit FramedDenseSource(int fail_on) : fail_on_(fail_on) {}
+  std::string name() const override { return "framed-dense"; }
+  std::vector<std::string> cameras() const override { return {"front"}; }
+  int frame_size() const override { return 64; }
+  absl::Status BeginEpisode(const SimObservation&) override { return absl::OkStatus(); }
+  absl::StatusOr<StepReward> Step(const SimObservation& obs) override {
+    return StepReward{obs.dense_reward, -1, false};
+  }
+  absl::StatusOr<std::vector<std::vector<StepReward>>> ScoreCandidates(
+      const std::vector<std::vector<SimObservation>>& candidates) override {
+    if (++calls_ == fail_on_) return absl::UnavailableError("the service went away");
+    std::vector<std::vector<StepReward>> out(candidates.size());
+    for (size_t k = 0; k < candidates.size(); ++k) {
+      for (const SimObservation& obs : candidates[k]) {
+        if (obs.frames.size() != 1) return absl::InternalError("no frame");
+        out[k].push_back({obs.dense_reward, -1, false});
+      }
+    }
+    return out;
+  }
+  int calls() const { return calls_; }
+
+ private:
+  int fail_on_;
+  int calls_ = 0;
+};
+
+absl::StatusOr<std::unique_ptr<SimEnvironment>> FrontCameraEnv(const std::string& task) {
+  SimOptions sim;
+  sim.cameras = {"front"};
+  sim.image_size = 64;
+  return SimEnvironment::Create(task, sim);
+}
+
+// Scoring the candidates in batches, each while the next is rendered, plans
+// exactly what scoring them all at once plans.
+TEST(PlannerTest, BatchedScoringPlansWhatScoringAllAtOncePlans) {
+  auto env = FrontCameraEnv("push");
+  if (!env.ok() && env.status().code() == absl::StatusCode::kUnavailable) {
+    GTEST_SKIP() << "no headless OpenGL: " << env.status();
+  }
+  ASSERT_TRUE(env.ok()) << env.status();
+  ASSERT_TRUE((*env)->Reset(11).ok());
+  PlannerOptions options;
+  options.method = "cem";
+  options.candidates = 7;
+  options.elites = 2;
+  options.horizon = 3;
+  options.replan_every = 3;
+  options.iterations = 2;
+  std::vector<std::vector<Action>> plans;
+  std::vector<int> calls;
+  for (int chunks : {1, 3}) {
+    options.score_chunks = chunks;
+    Planner planner(options);
+    planner.Reset(11);
+    FramedDenseSource source(/*fail_on=*/0);
+    PlanStats stats;
+    auto actions = planner.Plan(**env, source, &stats);
+    ASSERT_TRUE(actions.ok()) << actions.status();
+    EXPECT_EQ(stats.windows, 2 * 7 * 3);
+    plans.push_back(*actions);
+    calls.push_back(source.calls());
+  }
+  EXPECT_EQ(calls, (std::vector<int>{2, 6}));  // per iteration: 1 batch, then 3
+  EXPECT_EQ(plans[0], plans[1]);
+}
+
+// A batch that fails fails the plan with its status, and the environment is
+// left where it was.
+TEST(PlannerTest, AFailedBatchFailsThePlanAndRestoresTheEnvironment) {
+  auto env = FrontCameraEnv("push");
+  if (!env.ok() && env.status().code() == absl::StatusCode::kUnavailable) {
+    GTEST_SKIP() << "no headless OpenGL: " << env.status();
+  }
+  ASSERT_TRUE(env.ok()) << env.status();
+  ASSERT_TRUE((*env)->Reset(12).ok());
+  auto before = (*env)->Observe();
+  PlannerOptions options;
+  options.candidates = 6;
+  options.horizon = 2;
+  options.replan_every = 2;
+  options.score_chunks = 3;
+  Planner planner(options);
+  planner.Reset(12);
+  FramedDenseSource source(/*fail_on=*/2);
+  EXPECT_EQ(planner.Plan(**env, source, nullptr).status().code(), absl::StatusCode::kUnavailable);
+  EXPECT_EQ(source.calls(), 3);  // the batch after the failed one was still scored
+  auto after = (*env)->Observe();
+  EXPECT_EQ(before->state, after->state);
+  EXPECT_EQ((*env)->step_count(), 0);
 }
 
 // The planner on the suite's dense reward solves drawer_open (no rendering:
