@@ -3,3 +3,12 @@
 # learner loop.
 reds_add_test(control_test SOURCES control_test.cc LIBS reds_control reds_server)
 reds_add_test(sac_test SOURCES sac_test.cc LIBS reds_control)
+
+# Candidate scoring through the service against in-process (not a test):
+# docs/CONTROL.md, "Speed".
+if(REDS_BUILD_BENCHMARKS)
+  add_executable(candidate_benchmark ${PROJECT_SOURCE_DIR}/tests/benchmarks/candidate_benchmark.cc)
+  target_include_directories(candidate_benchmark PRIVATE ${PROJECT_SOURCE_DIR})
+  target_link_libraries(candidate_benchmark PRIVATE reds_control reds_server absl::flags
+    absl::flags_parse)
+endif()
