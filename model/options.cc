@@ -32,6 +32,17 @@ nlohmann::json ToJson(const ArchitectureOptions& options) { return options; }
 nlohmann::json ToJson(const TrainOptions& options) { return options; }
 nlohmann::json ToJson(const InferenceOptions& options) { return options; }
 
+nlohmann::json ManifestTrainingJson(const TrainOptions& options) {
+  nlohmann::json json = ToJson(options);
+  json.erase("checkpoint_dir");
+  json.erase("frozen_feature_cache_dir");
+  if (!options.parent_model.empty()) {
+    json.erase("init_model");
+    json["parent"] = {{"model", options.parent_model}, {"version", options.parent_version}};
+  }
+  return json;
+}
+
 namespace {
 
 absl::Status Invalid(const std::string& what) {
@@ -194,6 +205,9 @@ absl::Status Validate(const TrainOptions& o) {
   if (o.checkpoint_every < 0) return Invalid("checkpoint_every must be >= 0");
   if ((o.checkpoint_every > 0 || o.resume) && o.checkpoint_dir.empty()) {
     return Invalid("checkpoint_every and resume need a checkpoint_dir");
+  }
+  if (!o.parent_model.empty() && (o.init_model.empty() || o.parent_version < 1)) {
+    return Invalid("parent_model names the init_model's version: it needs init_model and parent_version >= 1");
   }
   return absl::OkStatus();
 }

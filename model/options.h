@@ -145,6 +145,12 @@ struct TrainOptions {
   int threads = 0;                       // 0 = all cores
   int log_every = 50;
   std::string init_model;                // fine-tune from this model folder
+  // How the manifest names the model fine-tuned from: with parent_model set,
+  // training.parent = {"model": parent_model, "version": parent_version}
+  // instead of init_model's path (the server names a version of its own
+  // repository so); empty: training.init_model, the path as given.
+  std::string parent_model;
+  int64_t parent_version = 0;
 
   // Checkpoints (docs/TRAINING.md "Checkpoints"): every checkpoint_every
   // steps (0 = never) the run's whole state is written atomically to
@@ -227,6 +233,11 @@ bool JsonFitsInt(const nlohmann::json& value);
 
 nlohmann::json ToJson(const ArchitectureOptions& options);
 nlohmann::json ToJson(const TrainOptions& options);
+// The `training` section of a model's manifest: ToJson(options) without the
+// run's working folders (checkpoint_dir, frozen_feature_cache_dir: a
+// manifest names no folder of the machine that trained it) and with the
+// parent by name when parent_model is set (then without init_model).
+nlohmann::json ManifestTrainingJson(const TrainOptions& options);
 nlohmann::json ToJson(const InferenceOptions& options);
 // INVALID_ARGUMENT for wrong types or values out of range.
 absl::StatusOr<ArchitectureOptions> ArchitectureOptionsFromJson(const nlohmann::json& json);

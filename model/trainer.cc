@@ -333,7 +333,7 @@ class Trainer {
     manifest.architecture = arch_;
     manifest.inference = inference_;
     manifest.data_digest = data_.digest();
-    nlohmann::json train_json = ToJson(train_);
+    nlohmann::json train_json = ManifestTrainingJson(train_);
     train_json["steps_run"] = result.steps_run;
     train_json["stopped_early"] = result.stopped_early;
     train_json["best_step"] = result.best_step;

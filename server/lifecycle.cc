@@ -263,6 +263,9 @@ absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Data
   if (r.base_version > 0) {
     train->init_model =
         (fs::path(options_.repository) / r.model / std::to_string(r.base_version)).string();
+    // The manifest names the parent, not its folder.
+    train->parent_model = r.model;
+    train->parent_version = r.base_version;
   }
   RETURN_IF_ERROR(Validate(*arch));
   RETURN_IF_ERROR(Validate(*train));

@@ -39,13 +39,15 @@ v1::JobState ToProto(JobState state) {
   return v1::JOB_STATE_UNKNOWN;
 }
 
-void FillJob(const JobRecord& r, bool with_episodes, v1::Job* out) {
+// `r` as a client sees it: its error, request and result without the
+// server's paths.
+void FillJob(const JobRecord& r, bool with_episodes, const ServerPaths& paths, v1::Job* out) {
   out->set_id(r.id);
   out->set_kind(r.spec.kind);
   out->set_state(ToProto(r.state));
   out->set_model(r.spec.model);
   for (const std::string& d : r.spec.datasets) out->add_datasets(d);
-  out->set_error(ScrubPaths(r.error));
+  out->set_error(ScrubPaths(paths.Relative(r.error)));
   out->set_created_unix_ms(r.created_ms);
   out->set_started_unix_ms(r.started_ms);
   out->set_finished_unix_ms(r.finished_ms);
@@ -68,17 +70,17 @@ void FillJob(const JobRecord& r, bool with_episodes, v1::Job* out) {
   out->set_published_version(r.outcome.published_version);
   out->set_model_version(r.spec.model_version);
   out->set_output_dataset(r.spec.output_dataset);
-  out->set_request_json(r.spec.request.dump());
+  out->set_request_json(paths.ClientJson(r.spec.request.dump()));
   out->set_restarts(r.restarts);
   out->set_interrupted(r.interrupted);
   if (r.spec.kind == "train" && !r.outcome.result.is_null()) {
-    out->set_result_json(r.outcome.result.dump());
+    out->set_result_json(paths.ClientJson(r.outcome.result.dump()));
   }
   if (r.spec.kind == "relabel" && r.outcome.result.is_object()) {
     nlohmann::json summary = r.outcome.result;
     const nlohmann::json episodes = summary.value("episodes", nlohmann::json::array());
     summary.erase("episodes");
-    out->set_result_json(summary.dump());
+    out->set_result_json(paths.ClientJson(summary.dump()));
     if (with_episodes) {
       for (const nlohmann::json& e : episodes) {
         v1::RelabelledEpisode* re = out->add_episodes();
@@ -400,7 +402,7 @@ class WatchReactor : public grpc::ServerWriteReactor<v1::Job> {
  private:
   void OnRecord(const JobRecord& record) {
     v1::Job job;
-    FillJob(record, /*with_episodes=*/IsFinal(record.state), &job);
+    FillJob(record, /*with_episodes=*/IsFinal(record.state), core_->paths, &job);
     absl::MutexLock lock(&mu_);
     pending_ = std::move(job);
     if (started_ && !writing_) WriteNextLocked();
@@ -552,7 +554,7 @@ grpc::ServerUnaryReactor* JobServiceImpl::Train(grpc::CallbackServerContext* con
   return RunUnary(core, context, "Train", Scope::kAdmin, [core, request, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     ASSIGN_OR_RETURN(JobRecord record, core->lifecycle->SubmitTrain(FromProto(*request)));
-    FillJob(record, false, response);
+    FillJob(record, false, core->paths, response);
     return absl::OkStatus();
   });
 }
@@ -589,7 +591,7 @@ grpc::ServerUnaryReactor* JobServiceImpl::Relabel(grpc::CallbackServerContext* c
       }
     }
     ASSIGN_OR_RETURN(JobRecord record, core->lifecycle->SubmitRelabel(r));
-    FillJob(record, false, response);
+    FillJob(record, false, core->paths, response);
     return absl::OkStatus();
   });
 }
@@ -600,7 +602,7 @@ grpc::ServerUnaryReactor* JobServiceImpl::GetJob(grpc::CallbackServerContext* co
   return RunUnary(core, context, "GetJob", Scope::kAdmin, [core, request, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     ASSIGN_OR_RETURN(JobRecord record, core->jobs->Get(request->id()));
-    FillJob(record, true, response);
+    FillJob(record, true, core->paths, response);
     return absl::OkStatus();
   });
 }
@@ -611,7 +613,7 @@ grpc::ServerUnaryReactor* JobServiceImpl::ListJobs(grpc::CallbackServerContext* 
   ServiceCore* core = core_;
   return RunUnary(core, context, "ListJobs", Scope::kAdmin, [core, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
-    for (const JobRecord& record : core->jobs->List()) FillJob(record, false, response->add_jobs());
+    for (const JobRecord& record : core->jobs->List()) FillJob(record, false, core->paths, response->add_jobs());
     return absl::OkStatus();
   });
 }
@@ -628,7 +630,7 @@ grpc::ServerUnaryReactor* JobServiceImpl::CancelJob(grpc::CallbackServerContext*
   return RunUnary(core, context, "CancelJob", Scope::kAdmin, [core, request, response]() -> absl::Status {
     RETURN_IF_ERROR(LifecycleEnabled(*core));
     ASSIGN_OR_RETURN(JobRecord record, core->jobs->Cancel(request->id()));
-    FillJob(record, false, response);
+    FillJob(record, false, core->paths, response);
     return absl::OkStatus();
   });
 }
@@ -643,7 +645,7 @@ grpc::ServerUnaryReactor* ModelAdminServiceImpl::SetLabel(grpc::CallbackServerCo
   return RunUnary(core, context, "SetLabel", Scope::kAdmin, [core, request, response, who]() -> absl::Status {
     ASSIGN_OR_RETURN(ModelInfo info, core->registry->SetLabel(request->model(), request->label(),
                                                               request->version(), who));
-    FillModelStatus(info, response);
+    FillModelStatus(info, core->paths, response);
     return absl::OkStatus();
   });
 }
@@ -656,7 +658,7 @@ grpc::ServerUnaryReactor* ModelAdminServiceImpl::DeleteLabel(grpc::CallbackServe
   return RunUnary(core, context, "DeleteLabel", Scope::kAdmin, [core, request, response, who]() -> absl::Status {
     ASSIGN_OR_RETURN(ModelInfo info,
                      core->registry->DeleteLabel(request->model(), request->label(), who));
-    FillModelStatus(info, response);
+    FillModelStatus(info, core->paths, response);
     return absl::OkStatus();
   });
 }
@@ -669,7 +671,7 @@ grpc::ServerUnaryReactor* RolloutCall(ServiceCore* core, grpc::CallbackServerCon
   const std::string who = Who(*core, context);
   return RunUnary(core, context, method, Scope::kAdmin, [core, response, who, change]() -> absl::Status {
     ASSIGN_OR_RETURN(ModelInfo info, change(*core->registry, who));
-    FillModelStatus(info, response);
+    FillModelStatus(info, core->paths, response);
     return absl::OkStatus();
   });
 }

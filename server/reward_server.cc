@@ -1,5 +1,7 @@
 #include "server/reward_server.h"
 
+#include <filesystem>
+#include <system_error>
 #include <thread>
 
 #include "absl/strings/numbers.h"
@@ -35,6 +37,19 @@ absl::Status SplitHostPort(const std::string& address, std::string* host, int* p
     *host = host->substr(1, host->size() - 2);
   }
   return absl::OkStatus();
+}
+
+// A folder flag as an absolute, normalised path ("" stays ""): every path
+// the server builds from it, and so every message naming one, is then
+// absolute, which is what the status conversion scrubs (status_util.h).
+std::string AbsoluteFolder(const std::string& dir) {
+  if (dir.empty()) return dir;
+  std::error_code ec;
+  const std::filesystem::path absolute = std::filesystem::absolute(dir, ec);
+  if (ec) return dir;
+  std::string out = absolute.lexically_normal().string();
+  while (out.size() > 1 && out.back() == '/') out.pop_back();
+  return out;
 }
 
 const char* const kServices[] = {"",
@@ -103,6 +118,10 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
       options.model_loading.weight_precision != "bf16") {
     return absl::InvalidArgumentError("weight_precision must be fp32 or bf16 (or empty)");
   }
+  options.registry.root = AbsoluteFolder(options.registry.root);
+  options.data_root = AbsoluteFolder(options.data_root);
+  options.encoder_dir = AbsoluteFolder(options.encoder_dir);
+  options.feature_cache_dir = AbsoluteFolder(options.feature_cache_dir);
   if (loader == nullptr) loader = std::make_unique<RewardModelLoader>(options.model_loading);
   const bool loopback = grpc_host == "127.0.0.1" || grpc_host == "localhost" || grpc_host == "::1" ||
                         absl::StartsWith(grpc_host, "127.");
@@ -151,6 +170,8 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
       [raw](std::unique_ptr<BatchItem> item, int64_t now_ns) {
         raw->core.ExpireStep(std::move(item), now_ns);
       });
+  impl->core.paths = ServerPaths({options.registry.root, options.data_root, options.encoder_dir,
+                                  options.feature_cache_dir});
   impl->core.options.max_frame_bytes = options.max_frame_bytes;
   impl->core.options.limits = options.limits;
   impl->core.options.default_episode_batch = options.default_episode_batch;

@@ -535,7 +535,7 @@ absl::StatusOr<Caller> Authorize(const ServiceCore& core, const grpc::CallbackSe
   return core.auth->Authorize(value, scope);
 }
 
-void FillModelStatus(const ModelInfo& info, v1::ModelStatus* out) {
+void FillModelStatus(const ModelInfo& info, const ServerPaths& paths, v1::ModelStatus* out) {
   out->set_name(info.name);
   out->set_default_version(info.default_version);
   for (const auto& [label, version] : info.labels) (*out->mutable_labels())[label] = version;
@@ -562,7 +562,7 @@ void FillModelStatus(const ModelInfo& info, v1::ModelStatus* out) {
     }
     vs->set_error(ScrubPaths(v.error));
     vs->set_load_attempts(v.load_attempts);
-    vs->set_manifest_json(v.description);
+    if (!v.description.empty()) vs->set_manifest_json(paths.ClientJson(v.description));
   }
 }
 
@@ -698,7 +698,7 @@ grpc::ServerUnaryReactor* ModelServiceImpl::ListModels(grpc::CallbackServerConte
     return reactor;
   }
   for (const ModelInfo& info : core_->registry->ListModels()) {
-    FillModelStatus(info, response->add_models());
+    FillModelStatus(info, core_->paths, response->add_models());
   }
   reactor->Finish(grpc::Status::OK);
   return reactor;
@@ -720,7 +720,7 @@ grpc::ServerUnaryReactor* ModelServiceImpl::GetModel(grpc::CallbackServerContext
     reactor->Finish(ToGrpcStatus(info.status()));
     return reactor;
   }
-  FillModelStatus(*info, response);
+  FillModelStatus(*info, core_->paths, response);
   reactor->Finish(grpc::Status::OK);
   return reactor;
 }

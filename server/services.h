@@ -82,6 +82,8 @@ struct ServiceCore {
   DatasetStore* datasets = nullptr;
   JobManager* jobs = nullptr;
   Lifecycle* lifecycle = nullptr;
+  // The server's folders, which no answer names (status_util.h).
+  ServerPaths paths;
   std::atomic<uint64_t> next_session_id{1};
 
   // The batcher's expiry callback: a step whose budget ran out in the queue
@@ -138,7 +140,9 @@ grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, grpc::CallbackServerContex
   return reactor;
 }
 
-void FillModelStatus(const ModelInfo& info, v1::ModelStatus* out);
+// `info` as a client sees it: load errors and manifests without the
+// server's paths (`paths`).
+void FillModelStatus(const ModelInfo& info, const ServerPaths& paths, v1::ModelStatus* out);
 
 class RewardServiceImpl final : public v1::RewardService::CallbackService {
  public:

@@ -2,7 +2,9 @@
 // grpc::Status (ToGrpcStatus), the scrubbing of the server's file paths from
 // messages sent to clients, and the bound on a message's size. A client's
 // own string quoted in a message (model/names.h QuotingError) is left as it
-// was sent. Thread-safe (pure functions).
+// was sent. ServerPaths holds the same rule for the other answers that could
+// name a server folder: manifests and job documents. Thread-safe (pure
+// functions; a ServerPaths is immutable).
 #ifndef REDS_SERVER_STATUS_UTIL_H_
 #define REDS_SERVER_STATUS_UTIL_H_
 
@@ -37,6 +39,37 @@ grpc::Status ToGrpcStatus(const absl::Status& status);
 
 // The absl code of a gRPC status code (for the client library and tests).
 absl::StatusCode FromGrpcCode(grpc::StatusCode code);
+
+// The server's own folders (its repository, data root, encoder and
+// feature-cache folders) and what an answer may say of a path in them.
+class ServerPaths {
+ public:
+  ServerPaths() = default;
+  // Each root is known as given and by its absolute, normalised form (and
+  // its canonical one, symbolic links resolved, where it exists).
+  explicit ServerPaths(const std::vector<std::string>& roots);
+
+  // `text` with every absolute path under a root made relative to it
+  // ("<repository>/push/1" -> "push/1", a root alone -> ".").
+  std::string Relative(const std::string& text) const;
+
+  // A JSON document of the server (a version's manifest, a job's request or
+  // result) as a client sees it: the run's working folders
+  // (`checkpoint_dir`, `frozen_feature_cache_dir`, at any depth) left out;
+  // in every other string, paths under a root made relative to it and any
+  // other absolute path cut to its last component (ScrubPaths); a value of
+  // a key that holds a path (`init_model`, `*_path`) that is neither is cut
+  // to its last component as well. Text that is not JSON:
+  // ScrubPaths(Relative(text)).
+  std::string ClientJson(const std::string& json) const;
+
+ private:
+  // A whole path value as a client sees it (the path keys' rule).
+  std::string ClientPath(const std::string& path) const;
+
+  std::vector<std::string> absolute_;  // absolute forms, longest first
+  std::vector<std::string> given_;     // as given (may be relative), longest first
+};
 
 }  // namespace reds
 

@@ -356,10 +356,34 @@ TEST_F(TrainerTest, FineTunesFromAnExistingModelKeepingItsArchitecture) {
   ASSERT_TRUE(manifest.ok());
   EXPECT_EQ(manifest->architecture.embed_dim, 32);
   EXPECT_EQ(manifest->architecture.layers, 1);
+  // The manifest names the base as given (no parent was named).
+  EXPECT_EQ(manifest->training.value("init_model", ""), base);
+  EXPECT_FALSE(manifest->training.contains("parent"));
   // Training went on from the base weights: the scores moved.
   const auto before = ScoreFirstEpisode(base, *data);
   const auto after = ScoreFirstEpisode(tuned, *data);
   EXPECT_NE(before[0].reward, after[0].reward);
+  // Named by model and version (as the server does), the parent replaces
+  // the folder; the run's working folders are never recorded.
+  t.parent_model = "push";
+  t.parent_version = 3;
+  t.checkpoint_dir = OutDir("checkpoints");
+  t.checkpoint_every = 2;
+  const std::string named = OutDir("named");
+  ASSERT_TRUE(Train(*data, other, t, InferenceOptions(), named, nullptr).ok());
+  auto named_manifest = ReadModelManifest(named);
+  ASSERT_TRUE(named_manifest.ok()) << named_manifest.status();
+  EXPECT_EQ(named_manifest->training.value("parent", nlohmann::json()),
+            nlohmann::json({{"model", "push"}, {"version", 3}}));
+  for (const char* key : {"init_model", "checkpoint_dir", "frozen_feature_cache_dir"}) {
+    EXPECT_FALSE(named_manifest->training.contains(key)) << key;
+  }
+  t.parent_version = 0;
+  EXPECT_EQ(Train(*data, other, t, InferenceOptions(), OutDir("tuned3"), nullptr).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  t.parent_model.clear();
+  t.checkpoint_dir.clear();
+  t.checkpoint_every = 0;
   // A missing base model is reported with its own code.
   t.init_model = base + "_missing";
   EXPECT_EQ(Train(*data, other, t, InferenceOptions(), OutDir("tuned2"), nullptr).status().code(),

@@ -40,6 +40,7 @@
 #include "server/job_manager.h"
 #include "server/metrics.h"
 #include "server/reward_server.h"
+#include "tests/scratch_dir.h"
 #include "tests/server/server_test_util.h"
 
 namespace reds {
@@ -84,11 +85,8 @@ SyntheticEpisode Episode(bool suboptimal, uint64_t seed) {
 class LifecycleTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    base_ = (fs::path(::testing::TempDir()) /
-             ("reds_lifecycle_" + std::to_string(::getpid()) + "_" +
-              ::testing::UnitTest::GetInstance()->current_test_info()->name()))
-                .string();
-    fs::remove_all(base_);
+    base_ = testing_dirs::ScratchDir(
+        std::string("lifecycle_") + ::testing::UnitTest::GetInstance()->current_test_info()->name());
     fs::create_directories(base_ + "/models");
     StartServer();
   }
@@ -178,6 +176,28 @@ class LifecycleTest : public ::testing::Test {
     EXPECT_EQ(scored->model_version(), version);
     ASSERT_EQ(scored->episodes_size(), 1);
     EXPECT_EQ(scored->episodes(0).steps_size(), episode.info.num_steps);
+  }
+
+  // The server's encoder folder (used from the next start, with a feature
+  // cache on disk): a frozen TorchScript image encoder (a linear map of the
+  // 16 x 16 frame, frames.pt), a text tower (an embedding table, text.pt)
+  // and a CLIP merges file (vocab.txt).
+  void WriteEncoderFolder() {
+    encoder_dir_ = base_ + "/encoders";
+    feature_cache_dir_ = base_ + "/feature_cache";
+    fs::create_directories(encoder_dir_);
+    std::ofstream(encoder_dir_ + "/vocab.txt") << "#version: 0.2\nr o\nro b\nrob o\nrobo t</w>\na r\nar m</w>\n";
+    auto tokenizer = ClipTokenizer::Load(encoder_dir_ + "/vocab.txt");
+    ASSERT_TRUE(tokenizer.ok()) << tokenizer.status();
+    torch::manual_seed(7);
+    torch::jit::Module frames("FrameEncoder");
+    frames.register_parameter("w", torch::randn({3 * kSize * kSize, 12}) * 0.05, false);
+    frames.define("def forward(self, x):\n    return torch.matmul(x.flatten(1), self.w)\n");
+    frames.save(encoder_dir_ + "/frames.pt");
+    torch::jit::Module text("Text");
+    text.register_parameter("table", torch::randn({tokenizer->vocab_size(), 24}), false);
+    text.define("def forward(self, ids):\n    return torch.embedding(self.table, ids).mean(1)\n");
+    text.save(encoder_dir_ + "/text.pt");
   }
 
   std::vector<std::string> DataFolders() const {
@@ -487,21 +507,7 @@ TEST_F(LifecycleTest, TrainsOnPretrainedTowersOfTheEncoderFolderAndServesThem) {
   // A server without an encoder folder takes no encoder file.
   EXPECT_EQ(lifecycle_->Train(request).status().code(), absl::StatusCode::kFailedPrecondition);
 
-  encoder_dir_ = base_ + "/encoders";
-  feature_cache_dir_ = base_ + "/feature_cache";
-  fs::create_directories(encoder_dir_);
-  std::ofstream(encoder_dir_ + "/vocab.txt") << "#version: 0.2\nr o\nro b\nrob o\nrobo t</w>\na r\nar m</w>\n";
-  auto tokenizer = ClipTokenizer::Load(encoder_dir_ + "/vocab.txt");
-  ASSERT_TRUE(tokenizer.ok()) << tokenizer.status();
-  torch::manual_seed(7);
-  torch::jit::Module frames("FrameEncoder");
-  frames.register_parameter("w", torch::randn({3 * kSize * kSize, 12}) * 0.05, false);
-  frames.define("def forward(self, x):\n    return torch.matmul(x.flatten(1), self.w)\n");
-  frames.save(encoder_dir_ + "/frames.pt");
-  torch::jit::Module text("Text");
-  text.register_parameter("table", torch::randn({tokenizer->vocab_size(), 24}), false);
-  text.define("def forward(self, ids):\n    return torch.embedding(self.table, ids).mean(1)\n");
-  text.save(encoder_dir_ + "/text.pt");
+  ASSERT_NO_FATAL_FAILURE(WriteEncoderFolder());
   Restart();
 
   // Names outside the folder, files not in it, incomplete pairs: refused.
@@ -802,6 +808,252 @@ TEST_F(LifecycleTest, ATrainingJobStoppedByAShutdownContinuesFromItsCheckpointAf
   Restart();
   EXPECT_EQ(lifecycle_->GetJob(cancelled->id())->state(), v1::JOB_STATE_CANCELLED);
   EXPECT_EQ(lifecycle_->GetJob(cancelled->id())->restarts(), 0);
+}
+
+// Everything the server answered in one test: each message and status as
+// text, for a search.
+class Answers {
+ public:
+  void Add(const std::string& what, const google::protobuf::Message& message) {
+    answers_.emplace_back(what, message.Utf8DebugString());
+    // The JSON documents also as they parse (escaped characters resolved).
+    std::vector<std::string> documents;
+    if (const auto* status = dynamic_cast<const v1::ModelStatus*>(&message)) {
+      for (const v1::VersionStatus& v : status->versions()) documents.push_back(v.manifest_json());
+    }
+    if (const auto* list = dynamic_cast<const v1::ListModelsResponse*>(&message)) {
+      for (const v1::ModelStatus& m : list->models()) {
+        for (const v1::VersionStatus& v : m.versions()) documents.push_back(v.manifest_json());
+      }
+    }
+    if (const auto* job = dynamic_cast<const v1::Job*>(&message)) {
+      documents = {job->request_json(), job->result_json()};
+    }
+    for (const std::string& d : documents) {
+      if (d.empty()) continue;
+      nlohmann::json parsed = nlohmann::json::parse(d, nullptr, false);
+      EXPECT_FALSE(parsed.is_discarded()) << what << ": " << d;
+      answers_.emplace_back(what + " (JSON)", parsed.dump());
+    }
+  }
+  void Add(const std::string& what, const absl::Status& status) {
+    answers_.emplace_back(what, status.ToString());
+  }
+  template <typename T>
+  void Add(const std::string& what, const absl::StatusOr<T>& answer) {
+    if (answer.ok()) {
+      Add(what, *answer);
+    } else {
+      Add(what, answer.status());
+    }
+  }
+  size_t size() const { return answers_.size(); }
+
+  // Fails for each answer that holds one of `needles`.
+  void ExpectNone(const std::vector<std::string>& needles) const {
+    for (const auto& [what, text] : answers_) {
+      for (const std::string& needle : needles) {
+        EXPECT_EQ(text.find(needle), std::string::npos)
+            << what << " names the server's " << needle << ":\n" << text.substr(0, 4000);
+      }
+    }
+  }
+
+ private:
+  std::vector<std::pair<std::string, std::string>> answers_;
+};
+
+// Issue 42: the manifest of a Train-made version named the data root and the
+// job's folder (training.checkpoint_dir), a fine-tuned one its parent's
+// folder (training.init_model), a feature-cache one the cache folder. New
+// versions record none of them; manifests already on disk are scrubbed when
+// served; and no answer of any service names a server folder.
+TEST_F(LifecycleTest, NoAnswerOfAnyServiceNamesAServerFolder) {
+  ASSERT_NO_FATAL_FAILURE(WriteEncoderFolder());
+  Restart();
+  Answers answers;
+  const std::string repository = base_ + "/models", data = base_ + "/data";
+  auto summary = Upload("demos", 4, 2);
+  answers.Add("UploadEpisodes", summary);
+  ASSERT_TRUE(summary.ok()) << summary.status();
+  answers.Add("UploadEpisodes rollouts", Upload("rollouts", 0, 2, /*seed=*/100));
+  // Train, watching every message; `base` > 0 fine-tunes.
+  auto train = [&](v1::TrainRequest request) {
+    auto job = lifecycle_->Train(request);
+    answers.Add("Train " + request.model(), job);
+    ASSERT_TRUE(job.ok()) << job.status();
+    auto done = lifecycle_->WatchJob(job->id(), [&](const v1::Job& j) { answers.Add("WatchJob", j); });
+    answers.Add("WatchJob (last)", done);
+    ASSERT_TRUE(done.ok()) << done.status();
+    ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
+  };
+  ASSERT_NO_FATAL_FAILURE(train(TrainRequest("synth", {"demos"}, 2)));
+  v1::TrainRequest fine = TrainRequest("synth", {"demos"}, 2);
+  fine.set_base_version(1);
+  ASSERT_NO_FATAL_FAILURE(train(fine));
+  v1::TrainRequest frozen = TrainRequest("frozen", {"demos"}, 2);  // features cached on disk
+  frozen.mutable_options()->set_encoder_file("frames.pt");
+  frozen.mutable_options()->set_encoder_input_size(kSize);
+  frozen.mutable_options()->set_encoder_normalisation("none");
+  ASSERT_NO_FATAL_FAILURE(train(frozen));
+  v1::TrainRequest text = TrainRequest("text", {"demos"}, 2);  // a TorchScript text tower
+  text.mutable_options()->set_text_encoder_file("text.pt");
+  text.mutable_options()->set_tokenizer_file("vocab.txt");
+  ASSERT_NO_FATAL_FAILURE(train(text));
+  int64_t feature_files = 0;
+  for (const auto& e : fs::recursive_directory_iterator(feature_cache_dir_)) {
+    feature_files += e.path().extension() == ".f32";
+  }
+  EXPECT_GT(feature_files, 0);
+
+  // New manifests on disk: no folder of the server, the parent by name.
+  for (const char* version : {"synth/1", "synth/2", "frozen/1", "text/1"}) {
+    std::ifstream in(repository + "/" + version + "/manifest.json");
+    const std::string text_on_disk((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    EXPECT_EQ(text_on_disk.find(base_), std::string::npos) << version;
+    const nlohmann::json manifest = nlohmann::json::parse(text_on_disk);
+    EXPECT_FALSE(manifest["training"].contains("checkpoint_dir")) << version;
+    EXPECT_FALSE(manifest["training"].contains("frozen_feature_cache_dir")) << version;
+  }
+  auto fine_tuned = ReadModelManifest(repository + "/synth/2");
+  ASSERT_TRUE(fine_tuned.ok()) << fine_tuned.status();
+  EXPECT_EQ(fine_tuned->training.value("parent", nlohmann::json()),
+            nlohmann::json({{"model", "synth"}, {"version", 1}}));
+  EXPECT_FALSE(fine_tuned->training.contains("init_model"));
+
+  // A manifest written before this rule, with the server's paths in it, and
+  // a version that does not load.
+  fs::create_directories(repository + "/legacy");
+  fs::copy(repository + "/synth/1", repository + "/legacy/1", fs::copy_options::recursive);
+  {
+    std::ifstream in(repository + "/legacy/1/manifest.json");
+    nlohmann::json old = nlohmann::json::parse(in);
+    in.close();
+    old["training"]["checkpoint_dir"] = data + "/.jobs/checkpoints/job-000001";
+    old["training"]["frozen_feature_cache_dir"] = feature_cache_dir_;
+    old["training"]["init_model"] = repository + "/synth/1";
+    old["training"]["data"] = data + "/demos";
+    std::ofstream(repository + "/legacy/1/manifest.json") << old.dump(2);
+  }
+  fs::create_directories(repository + "/broken/1");
+  std::ofstream(repository + "/broken/1/manifest.json") << "{";
+  server_->registry().PollNow().IgnoreError();  // (the broken version fails)
+
+  // Relabelling, a cancelled job, the admin calls.
+  v1::RelabelRequest relabel;
+  relabel.mutable_model()->set_name("synth");
+  relabel.mutable_model()->set_version(1);
+  relabel.set_dataset("rollouts");
+  relabel.set_output_dataset("rollouts_m0");
+  auto relabel_job = lifecycle_->Relabel(relabel);
+  answers.Add("Relabel", relabel_job);
+  ASSERT_TRUE(relabel_job.ok()) << relabel_job.status();
+  answers.Add("WatchJob relabel", lifecycle_->WatchJob(relabel_job->id(), [&](const v1::Job& j) {
+    answers.Add("WatchJob relabel", j);
+  }));
+  auto long_job = lifecycle_->Train(TrainRequest("synth", {"demos"}, 100000));
+  ASSERT_TRUE(long_job.ok()) << long_job.status();
+  answers.Add("GetJob running", PollJob(*lifecycle_, long_job->id(), [](const v1::Job& j) {
+                return j.state() == v1::JOB_STATE_RUNNING;
+              }));
+  answers.Add("DeleteDataset in use", lifecycle_->DeleteDataset("demos"));
+  answers.Add("CancelJob", lifecycle_->CancelJob(long_job->id()));
+  answers.Add("WatchJob cancelled", lifecycle_->WatchJob(long_job->id()));
+  answers.Add("CancelJob ended", lifecycle_->CancelJob(long_job->id()));
+  answers.Add("SetLabel", lifecycle_->SetLabel("synth", "stable", 1));
+  answers.Add("StartCanary", lifecycle_->StartCanary("synth", 2, 0.5));
+  answers.Add("Promote", lifecycle_->Promote("synth"));
+  answers.Add("Rollback", lifecycle_->Rollback("synth"));
+  answers.Add("SetLabel", lifecycle_->SetLabel("legacy", "old", 1));
+  answers.Add("DeleteLabel", lifecycle_->DeleteLabel("legacy", "old"));
+  answers.Add("SetLabel unready", lifecycle_->SetLabel("broken", "x", 1));
+
+  // Scoring every version.
+  SyntheticEpisode episode = Episode(false, 50);
+  for (const auto& [model, version] : std::vector<std::pair<std::string, int64_t>>{
+           {"synth", 1}, {"synth", 2}, {"frozen", 1}, {"text", 1}, {"legacy", 1}}) {
+    v1::ScoreEpisodeRequest score;
+    score.mutable_model()->set_name(model);
+    score.mutable_model()->set_version(version);
+    score.mutable_task()->set_task(episode.info.task);
+    v1::Episode* e = score.add_episodes();
+    for (const v1::StepFrames& step : Steps(episode)) *e->add_steps() = step;
+    auto scored = client_->ScoreEpisode(score);
+    answers.Add("ScoreEpisode " + model, scored);
+    EXPECT_TRUE(scored.ok()) << model << " " << scored.status();
+    v1::InferSubtaskRequest infer;
+    *infer.mutable_model() = score.model();
+    *infer.mutable_task() = score.task();
+    *infer.add_frames() = Steps(episode)[0];
+    answers.Add("InferSubtask " + model, client_->InferSubtask(infer));
+    v1::SessionStart start = testing_util::Start(model, version);
+    *start.mutable_task() = score.task();
+    auto stream = client_->OpenScoreStream(start);
+    ASSERT_TRUE(stream.ok()) << stream.status();
+    answers.Add("SessionStarted " + model, (*stream)->started());
+    answers.Add("Score step", (*stream)->Step(Steps(episode)[0]));
+    answers.Add("Score reset", (*stream)->Reset());
+    answers.Add("Score close", (*stream)->Close());
+  }
+  answers.Add("Score broken", client_->OpenScoreStream(testing_util::Start("broken", 1)).status());
+  answers.Add("Score unknown", client_->OpenScoreStream(testing_util::Start("nope")).status());
+
+  // Every read of every service.
+  auto models = client_->ListModels();
+  answers.Add("ListModels", models);
+  ASSERT_TRUE(models.ok()) << models.status();
+  int served_manifests = 0;
+  for (const v1::ModelStatus& m : models->models()) {
+    answers.Add("GetModel " + m.name(), client_->GetModel(m.name()));
+    for (const v1::VersionStatus& v : m.versions()) {
+      if (v.state() != v1::VERSION_STATE_READY) continue;
+      ++served_manifests;
+      const nlohmann::json manifest = nlohmann::json::parse(v.manifest_json());
+      EXPECT_FALSE(manifest["training"].contains("checkpoint_dir")) << m.name();
+      EXPECT_FALSE(manifest["training"].contains("frozen_feature_cache_dir")) << m.name();
+      if (m.name() == "legacy") {
+        EXPECT_EQ(manifest["training"]["init_model"], "synth/1");
+        EXPECT_EQ(manifest["training"]["data"], "demos");
+      }
+    }
+  }
+  EXPECT_EQ(served_manifests, 5);
+  answers.Add("GetModel unknown", client_->GetModel("nope"));
+  auto datasets = lifecycle_->ListDatasets();
+  answers.Add("ListDatasets", datasets);
+  ASSERT_TRUE(datasets.ok());
+  for (const v1::DatasetSummary& d : datasets->datasets()) {
+    answers.Add("GetDataset " + d.name(), lifecycle_->GetDataset(d.name()));
+  }
+  answers.Add("GetDataset unknown", lifecycle_->GetDataset("nope"));
+  auto jobs = lifecycle_->ListJobs();
+  answers.Add("ListJobs", jobs);
+  ASSERT_TRUE(jobs.ok());
+  EXPECT_EQ(jobs->jobs_size(), 6);
+  for (const v1::Job& j : jobs->jobs()) {
+    answers.Add("GetJob " + j.id(), lifecycle_->GetJob(j.id()));
+    answers.Add("WatchJob " + j.id(), lifecycle_->WatchJob(j.id()));
+  }
+  // Refusals that name files or folders of the server.
+  v1::TrainRequest missing = frozen;
+  missing.mutable_options()->set_encoder_file("clip.pt");
+  answers.Add("Train missing encoder", lifecycle_->Train(missing));
+  v1::TrainRequest escaping = frozen;
+  escaping.mutable_options()->set_encoder_file("../models/frames.pt");
+  answers.Add("Train escaping encoder", lifecycle_->Train(escaping));
+  answers.Add("GetJob unknown", lifecycle_->GetJob("job-999999"));
+  answers.Add("DeleteDataset", lifecycle_->DeleteDataset("rollouts_m0"));
+  answers.Add("DeleteDataset unknown", lifecycle_->DeleteDataset("rollouts_m0"));
+
+  // The folders, as given and as the file system names them.
+  std::vector<std::string> needles = {base_, repository, data, data + "/.jobs", encoder_dir_,
+                                      feature_cache_dir_, fs::path(base_).filename().string()};
+  std::error_code ec;
+  const std::string canonical = fs::canonical(base_, ec).string();
+  if (!ec && canonical != base_) needles.push_back(canonical);
+  for (const v1::Job& j : jobs->jobs()) needles.push_back(data + "/.jobs/checkpoints/" + j.id());
+  EXPECT_GT(answers.size(), 100u);
+  answers.ExpectNone(needles);
 }
 
 // A fresh folder for one JobManager test's records.

@@ -13,6 +13,7 @@
 #include "absl/synchronization/notification.h"
 #include "gtest/gtest.h"
 #include "model/names.h"
+#include "nlohmann/json.hpp"
 #include "server/batcher.h"
 #include "server/limits.h"
 #include "server/metrics.h"
@@ -524,6 +525,51 @@ TEST(StatusUtilTest, ClientMessagesAreShortWhateverTheRequestHeld) {
   EXPECT_LE(cut.error_message().size(), kMaxClientMessageBytes);
   EXPECT_NE(cut.error_message().find("message cut, 100000 bytes"), std::string::npos);
   EXPECT_EQ(ClientMessage(absl::NotFoundError("short")), "short");
+}
+
+// Issue 42: manifests of Train-made versions named the server's data root,
+// job folders and repository (training.checkpoint_dir, init_model).
+TEST(ServerPathsTest, PathsUnderARootBecomeRelativeAndOthersTheirLastComponent) {
+  const ServerPaths paths({"/srv/reds/models/", "/srv/reds/data"});
+  EXPECT_EQ(paths.Relative("in /srv/reds/models/push/1: bad"), "in push/1: bad");
+  EXPECT_EQ(paths.Relative("'/srv/reds/data/.jobs/checkpoints/job-000001'"),
+            "'.jobs/checkpoints/job-000001'");
+  EXPECT_EQ(paths.Relative("root /srv/reds/data."), "root ..");
+  EXPECT_EQ(paths.Relative("/srv/reds/data"), ".");
+  // Not under a root: another folder with the same start, or a path
+  // that only ends like one.
+  EXPECT_EQ(paths.Relative("/srv/reds/models2/x /x/srv/reds/data/y"),
+            "/srv/reds/models2/x /x/srv/reds/data/y");
+  EXPECT_EQ(ServerPaths().Relative("/srv/reds/data/x"), "/srv/reds/data/x");
+}
+
+TEST(ServerPathsTest, AClientSeesAManifestWithoutTheServersFolders) {
+  const ServerPaths paths({"/srv/reds/models", "/srv/reds/data", "relative/models"});
+  const nlohmann::json manifest = {
+      {"architecture", {{"encoder_path", "/opt/towers/clip.pt"}, {"text_vocab_path", "text_vocab.bpe"}}},
+      {"training",
+       {{"checkpoint_dir", "/srv/reds/data/.jobs/checkpoints/job-000001"},
+        {"frozen_feature_cache_dir", "/srv/reds/cache"},
+        {"init_model", "/srv/reds/models/push/1"},
+        {"note", "copied from /srv/reds/data/demos and /home/alice/run"},
+        {"steps", 12}}},
+      {"tasks", {{{"name", "push"}, {"instructions", {"push the block to 1/2 of the way"}}}}}};
+  const nlohmann::json seen = nlohmann::json::parse(paths.ClientJson(manifest.dump()));
+  EXPECT_FALSE(seen["training"].contains("checkpoint_dir"));
+  EXPECT_FALSE(seen["training"].contains("frozen_feature_cache_dir"));
+  EXPECT_EQ(seen["training"]["init_model"], "push/1");
+  EXPECT_EQ(seen["training"]["note"], "copied from demos and run");
+  EXPECT_EQ(seen["training"]["steps"], 12);
+  EXPECT_EQ(seen["architecture"]["encoder_path"], "clip.pt");
+  EXPECT_EQ(seen["architecture"]["text_vocab_path"], "text_vocab.bpe");
+  EXPECT_EQ(seen["tasks"][0]["instructions"][0], "push the block to 1/2 of the way");
+  // A path key's relative path under a root as given, or elsewhere.
+  EXPECT_EQ(nlohmann::json::parse(paths.ClientJson(R"({"init_model": "./relative/models/m/2"})")),
+            nlohmann::json({{"init_model", "m/2"}}));
+  EXPECT_EQ(nlohmann::json::parse(paths.ClientJson(R"({"init_model": "runs/m0/"})")),
+            nlohmann::json({{"init_model", "m0"}}));
+  // Text that is not JSON gets the status messages' rule.
+  EXPECT_EQ(paths.ClientJson("not json: /srv/reds/models/m/1 /etc/x"), "not json: m/1 x");
 }
 
 TEST(LimitsTest, CountsAreResourceExhaustedAndBadValuesInvalid) {
