@@ -15,10 +15,15 @@
 #      M2) or on test seeds (reported once) with every reward: M0, M1, M2, the
 #      default, the dense and the sparse reward, with the scripted expert as
 #      the reference of the exploitation figures; summary.md.
+#   5. (--phase learn, not part of all) SAC on the state with each of
+#      --learn_rewards, --learn_seeds training seeds, --learn_steps
+#      environment steps each; resumable from the learner's checkpoints;
+#      the learner table and curves join summary.md.
 #
 #   scripts/control_loop.sh --task drawer_open --phase models       # 1-2
 #   scripts/control_loop.sh --task drawer_open --phase loop         # 3
 #   scripts/control_loop.sh --task drawer_open --phase eval --split validation
+#   scripts/control_loop.sh --task drawer_open --phase learn        # 5
 #   scripts/control_loop.sh --reduced                                # CI: tiny models, 2 episodes
 #
 # Every phase resumes: data sets, uploads, models and episode records already
@@ -27,7 +32,10 @@
 # steps) [1500], --episodes N (per cell) [10], --loop_episodes N [10],
 # --split validation|test [validation], --rewards LIST (eval: any of m0, m1,
 # m2, default, dense, sparse) [all], --planner "FLAGS" (reds-control plan
-# flags) [the docs/CONTROL.md setting], --phase models|loop|eval|all [all].
+# flags) [the docs/CONTROL.md setting], --phase models|loop|eval|all|learn
+# [all], --learn_rewards LIST (any of m0, m1, m2, default, dense, sparse)
+# [dense,sparse,default,m0,m2], --learn_seeds LIST [0,1,2], --learn_steps N
+# [100000].
 # Environment: TRAIN_THREADS (the server's LibTorch threads per job) [2]: 1
 # beside other CPU work (OpenMP threads that spin on a shared core make a
 # two-thread training many times slower), BUILD_DIR, PORT.
@@ -41,6 +49,10 @@ LOOP_EPISODES=10
 SPLIT=validation
 REWARDS=m0,m1,m2,default,dense,sparse
 PHASE=all
+LEARN_REWARDS=dense,sparse,default,m0,m2
+LEARN_SEEDS=0,1,2
+LEARN_STEPS=100000
+LEARN_FLAGS=()
 N_EXPERT=30
 N_SUBOPT=10
 REDUCED=0
@@ -57,12 +69,15 @@ while [ $# -gt 0 ]; do
     --planner) PLANNER=$2; shift 2 ;;
     --phase) PHASE=$2; shift 2 ;;
     --reduced) REDUCED=1; shift ;;
-    -h|--help) sed -n '2,31p' "$0"; exit 0 ;;
+    --learn_rewards) LEARN_REWARDS=$2; shift 2 ;;
+    --learn_seeds) LEARN_SEEDS=$2; shift 2 ;;
+    --learn_steps) LEARN_STEPS=$2; shift 2 ;;
+    -h|--help) sed -n '2,39p' "$0"; exit 0 ;;
     *) echo "control_loop: unknown flag $1" >&2; exit 2 ;;
   esac
 done
 case "$SPLIT" in validation|test) ;; *) echo "control_loop: --split is validation or test" >&2; exit 2 ;; esac
-case "$PHASE" in models|loop|eval|all) ;; *) echo "control_loop: --phase is models, loop, eval or all" >&2; exit 2 ;; esac
+case "$PHASE" in models|loop|eval|all|learn) ;; *) echo "control_loop: --phase is models, loop, eval, all or learn" >&2; exit 2 ;; esac
 TRAIN_FLAGS=()
 if [ "$REDUCED" = 1 ]; then
   # Checks the pipeline, not the reward: tiny data, a few training steps, a
@@ -71,6 +86,8 @@ if [ "$REDUCED" = 1 ]; then
   TRAIN_FLAGS=(--cameras front)
   PLANNER="--candidates 4 --elites 2 --horizon 4 --replan_every 4 --max_steps 12"
   GEN_FLAGS=(--cameras front --max_steps 12)
+  LEARN_REWARDS=dense,m0; LEARN_SEEDS=0; LEARN_STEPS=40
+  LEARN_FLAGS=(--random_steps 12 --eval_every 20 --eval_episodes 1 --max_steps 12 --hidden 16 --batch 8)
 else
   GEN_FLAGS=()
 fi
@@ -163,20 +180,38 @@ if [ "$PHASE" = loop ] || [ "$PHASE" = all ]; then
   done
 fi
 
+spec_of() {  # the reds-control --reward of a reward's short name
+  case "$1" in
+    m0) echo "served:$TASK@1" ;;
+    m1) echo "served:$TASK@2" ;;
+    m2) echo "served:$TASK@3" ;;
+    default) echo "served:$TASK-labelled@1" ;;
+    dense|sparse) echo "$1" ;;
+    *) echo "control_loop: unknown reward $1" >&2; return 2 ;;
+  esac
+}
+
 if [ "$PHASE" = eval ] || [ "$PHASE" = all ]; then
   for r in ${REWARDS//,/ }; do
-    case "$r" in
-      m0) spec="served:$TASK@1" ;;
-      m1) spec="served:$TASK@2" ;;
-      m2) spec="served:$TASK@3" ;;
-      default) spec="served:$TASK-labelled@1" ;;
-      dense|sparse) spec=$r ;;
-      *) echo "control_loop: unknown reward $r" >&2; exit 2 ;;
-    esac
+    spec=$(spec_of "$r")
     say "$SPLIT seeds $SEEDS: planner on $r ($spec)"
     ref=(--expert_reference)
     case "$r" in dense|sparse) ref=() ;; esac
     plan "$spec" "$SEEDS" "$SPLIT" "${ref[@]}" --videos failed --quiet
+  done
+  $CONTROL summary --in "$OUT/campaign" > /dev/null
+  say "summary: $OUT/campaign/summary.md"
+fi
+
+if [ "$PHASE" = learn ]; then
+  for r in ${LEARN_REWARDS//,/ }; do
+    spec=$(spec_of "$r")
+    for seed in ${LEARN_SEEDS//,/ }; do
+      say "learner: SAC on $r ($spec), training seed $seed, $LEARN_STEPS steps"
+      $CONTROL learn --server "127.0.0.1:$PORT" --task "$TASK" --reward "$spec" \
+        --total_steps "$LEARN_STEPS" --train_seed "$seed" --out "$OUT/campaign" --quiet \
+        "${LEARN_FLAGS[@]}" 2>&1 | grep -v "^I20" | tee -a "$LOG"
+    done
   done
   $CONTROL summary --in "$OUT/campaign" > /dev/null
   say "summary: $OUT/campaign/summary.md"

@@ -20,6 +20,7 @@
 #include <filesystem>
 #include <iostream>
 #include <memory>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -194,14 +195,33 @@ absl::StatusOr<std::unique_ptr<RewardSource>> MakeSource(const RewardSpec& spec,
 }
 
 int Summary(const std::string& dir) {
-  absl::StatusOr<std::vector<EpisodeRecord>> records = ReadRecords(dir + "/episodes");
+  absl::StatusOr<std::vector<EpisodeRecord>> records =
+      std::filesystem::is_directory(dir + "/episodes") ? ReadRecords(dir + "/episodes")
+                                          : std::vector<EpisodeRecord>();
   if (!records.ok()) return Fail("reading the records", records.status());
-  const std::string md = absl::StrCat(
+  absl::StatusOr<std::vector<LearnerRun>> runs = ReadLearnerRuns(dir);
+  if (!runs.ok()) return Fail("reading the learning curves", runs.status());
+  std::string md = absl::StrCat(
       "# Control campaign: ", dir, "\n\n", records->size(), " episode records (",
       "success = SimObservation::success at the last step; 95 % Wilson intervals; exploited = "
       "failed episodes whose return under the reward beats the median scripted-expert "
       "episode's under the same reward).\n\n",
-      SummaryMarkdown(Summarise(*records)));
+      records->empty() ? "" : SummaryMarkdown(Summarise(*records)));
+  if (!runs->empty()) {
+    absl::StrAppend(&md, "## Learner runs\n\n", runs->size(), " runs (learn/<task>/<reward>/seed-<n>; "
+                    "each task's curves together in learn/<task>/learning_curves.png).\n\n",
+                    LearnerSummaryMarkdown(*runs));
+    std::set<std::string> tasks;
+    for (const LearnerRun& r : *runs) tasks.insert(r.task);
+    for (const std::string& task : tasks) {
+      const std::string png = absl::StrCat(dir, "/learn/", task, "/learning_curves.png");
+      if (absl::Status s = WriteLearnerComparisonPlot(
+              MeanCurves(*runs, task), absl::StrCat("SAC on ", task, ": every reward"), png);
+          !s.ok()) {
+        return Fail("drawing the learning curves", s);
+      }
+    }
+  }
   if (absl::Status s = WriteFileAtomic(dir + "/summary.md", md); !s.ok()) {
     return Fail("writing summary.md", s);
   }

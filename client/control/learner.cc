@@ -8,12 +8,18 @@
 #include <deque>
 #include <filesystem>
 #include <limits>
+#include <map>
 #include <random>
+#include <set>
 #include <sstream>
+#include <tuple>
 #include <utility>
 
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
 #include "glog/logging.h"
 #include "model/file_util.h"
 #include "model/status_macros.h"
@@ -242,7 +248,9 @@ const cv::Scalar kText(40, 40, 40);
 const cv::Scalar kAxis(90, 90, 90);
 const cv::Scalar kGrid(225, 225, 225);
 // BGR: dark blue, red, green, grey.
-const cv::Scalar kSeriesColors[] = {{120, 40, 10}, {30, 30, 190}, {30, 130, 30}, {130, 130, 130}};
+const cv::Scalar kSeriesColors[] = {{120, 40, 10},  {30, 30, 190}, {30, 130, 30},
+                                    {130, 130, 130}, {170, 60, 170}, {20, 140, 200}};
+constexpr size_t kNumSeriesColors = sizeof(kSeriesColors) / sizeof(kSeriesColors[0]);
 
 double NiceStep(double raw) {
   if (!(raw > 0.0) || !std::isfinite(raw)) return 1.0;
@@ -341,7 +349,7 @@ void DrawPanel(cv::Mat& img, cv::Rect area, const std::string& title, const std:
   }
   // Curves, then the legend (top left inside the plot).
   for (size_t k = 0; k < series.size(); ++k) {
-    const cv::Scalar color = kSeriesColors[k % 4];
+    const cv::Scalar color = kSeriesColors[k % kNumSeriesColors];
     const std::vector<double>& v = series[k].values;
     bool have_last = false;
     cv::Point last;
@@ -440,6 +448,130 @@ absl::Status WriteLearningCurvePlot(const std::vector<LearningCurvePoint>& curve
     if (!cv::imencode(".png", img, png)) return absl::InternalError("cannot encode the PNG");
   } catch (const cv::Exception& e) {
     return absl::InternalError(absl::StrCat("cannot draw the learning curve: ", e.what()));
+  }
+  return WriteFileAtomic(png_path, std::string(png.begin(), png.end()));
+}
+
+absl::StatusOr<std::vector<LearningCurvePoint>> ParseLearningCurveCsv(const std::string& text) {
+  std::vector<std::string> lines = absl::StrSplit(text, '\n', absl::SkipEmpty());
+  if (lines.empty() || !absl::StartsWith(lines[0], "env_steps,")) {
+    return absl::DataLossError("not a learning curve: the header is missing");
+  }
+  std::vector<LearningCurvePoint> curve;
+  for (size_t i = 1; i < lines.size(); ++i) {
+    std::vector<std::string> f = absl::StrSplit(lines[i], ',');
+    if (f.size() != 10) {
+      return absl::DataLossError(absl::StrCat("line ", i + 1, " has ", f.size(), " fields, not 10"));
+    }
+    auto real = [&](const std::string& v, double* out) {
+      if (v.empty()) {
+        *out = std::numeric_limits<double>::quiet_NaN();
+        return true;
+      }
+      return absl::SimpleAtod(v, out);
+    };
+    LearningCurvePoint p;
+    if (!absl::SimpleAtoi(f[0], &p.env_steps) || !absl::SimpleAtoi(f[1], &p.updates) ||
+        !absl::SimpleAtoi(f[2], &p.episodes) || !real(f[3], &p.success_rate) ||
+        !real(f[4], &p.mean_return) || !real(f[5], &p.mean_dense_return) ||
+        !real(f[6], &p.mean_subtasks) || !real(f[7], &p.mean_final_dense) ||
+        !real(f[8], &p.train_return) || !real(f[9], &p.wall_seconds)) {
+      return absl::DataLossError(absl::StrCat("line ", i + 1, " has a field that is not a number"));
+    }
+    curve.push_back(p);
+  }
+  return curve;
+}
+
+absl::StatusOr<std::vector<LearnerRun>> ReadLearnerRuns(const std::string& campaign_dir) {
+  std::vector<LearnerRun> runs;
+  const fs::path learn = fs::path(campaign_dir) / "learn";
+  std::error_code ec;
+  if (!fs::is_directory(learn, ec)) return runs;
+  // learn/<task>/<reward>/seed-<n>/learning_curve.csv
+  for (const auto& entry : fs::recursive_directory_iterator(learn, ec)) {
+    if (entry.path().filename() != kCsvName) continue;
+    const fs::path seed_dir = entry.path().parent_path();
+    const fs::path reward_dir = seed_dir.parent_path();
+    const fs::path task_dir = reward_dir.parent_path();
+    if (task_dir.parent_path() != learn) continue;
+    LearnerRun run;
+    run.task = task_dir.filename().string();
+    run.reward = reward_dir.filename().string();
+    const std::string seed = seed_dir.filename().string();
+    if (!absl::StartsWith(seed, "seed-") || !absl::SimpleAtoi(seed.substr(5), &run.seed)) continue;
+    ASSIGN_OR_RETURN(std::string text, ReadFile(entry.path().string()));
+    absl::StatusOr<std::vector<LearningCurvePoint>> curve = ParseLearningCurveCsv(text);
+    if (!curve.ok()) {
+      return absl::DataLossError(absl::StrCat(entry.path().string(), ": ", curve.status().message()));
+    }
+    run.curve = *std::move(curve);
+    if (!run.curve.empty()) runs.push_back(std::move(run));
+  }
+  if (ec) return absl::InternalError(absl::StrCat("cannot list ", learn.string(), ": ", ec.message()));
+  std::sort(runs.begin(), runs.end(), [](const LearnerRun& a, const LearnerRun& b) {
+    return std::tie(a.task, a.reward, a.seed) < std::tie(b.task, b.reward, b.seed);
+  });
+  return runs;
+}
+
+std::vector<MeanCurve> MeanCurves(const std::vector<LearnerRun>& runs, const std::string& task) {
+  std::map<std::string, std::map<int64_t, std::pair<double, int>>> sums;  // reward -> step -> (sum, n)
+  std::map<std::string, std::set<uint64_t>> seeds;
+  for (const LearnerRun& run : runs) {
+    if (run.task != task) continue;
+    seeds[run.reward].insert(run.seed);
+    for (const LearningCurvePoint& p : run.curve) {
+      auto& [sum, n] = sums[run.reward][p.env_steps];
+      sum += p.success_rate;
+      ++n;
+    }
+  }
+  std::vector<MeanCurve> out;
+  for (const auto& [reward, by_step] : sums) {
+    MeanCurve c;
+    c.reward = reward;
+    c.seeds = static_cast<int>(seeds[reward].size());
+    for (const auto& [step, sn] : by_step) {
+      // Only the steps every seed of the reward has reached.
+      if (sn.second != c.seeds) continue;
+      c.env_steps.push_back(step);
+      c.success_rate.push_back(sn.first / sn.second);
+    }
+    out.push_back(std::move(c));
+  }
+  return out;
+}
+
+absl::Status WriteLearnerComparisonPlot(const std::vector<MeanCurve>& curves,
+                                        const std::string& title, const std::string& png_path) {
+  if (curves.empty()) return absl::InvalidArgumentError("no learning curves to compare");
+  // One x axis: the union of the evaluation steps; a curve is NaN where it
+  // has no point.
+  std::set<int64_t> steps;
+  for (const MeanCurve& c : curves) steps.insert(c.env_steps.begin(), c.env_steps.end());
+  std::vector<double> x(steps.begin(), steps.end());
+  std::vector<Series> series;
+  for (const MeanCurve& c : curves) {
+    Series s{absl::StrCat(c.reward, " (", c.seeds, c.seeds == 1 ? " seed)" : " seeds)"), {}};
+    for (int64_t step : steps) {
+      auto it = std::find(c.env_steps.begin(), c.env_steps.end(), step);
+      s.values.push_back(it == c.env_steps.end()
+                             ? std::numeric_limits<double>::quiet_NaN()
+                             : c.success_rate[static_cast<size_t>(it - c.env_steps.begin())]);
+    }
+    series.push_back(std::move(s));
+  }
+  std::vector<uchar> png;
+  try {
+    const int width = 900, height = 420;
+    cv::Mat img(height, width, CV_8UC3, kWhite);
+    PutText(img, title, {14, 24}, 0.6);
+    DrawPanel(img, cv::Rect(0, 34, width, height - 40), "evaluation success rate, mean over seeds",
+              "success", x, series, 0.0, 1.0, /*fixed_range=*/true);
+    if (!cv::imencode(".png", img, png)) return absl::InternalError("cannot encode the PNG");
+  } catch (const cv::Exception& e) {
+    return absl::InternalError(absl::StrCat("cannot draw the learning curves: ", e.what()));
   }
   return WriteFileAtomic(png_path, std::string(png.begin(), png.end()));
 }

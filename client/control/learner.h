@@ -143,6 +143,34 @@ std::string LearningCurveCsv(const std::vector<LearningCurvePoint>& curve);
 absl::Status WriteLearningCurvePlot(const std::vector<LearningCurvePoint>& curve,
                                     const std::string& title, const std::string& png_path);
 
+// Reads what LearningCurveCsv wrote (empty fields are NaN); DATA_LOSS for
+// anything else.
+absl::StatusOr<std::vector<LearningCurvePoint>> ParseLearningCurveCsv(const std::string& text);
+
+// The learner runs of a campaign folder, as `reds-control learn --out DIR`
+// lays them out: DIR/learn/<task>/<reward>/seed-<n>/learning_curve.csv
+// (reward: the source's name as a folder name, e.g. "dense",
+// "served-push-1"). Sorted by task, reward, seed; none without DIR/learn.
+struct LearnerRun {
+  std::string task, reward;
+  uint64_t seed = 0;
+  std::vector<LearningCurvePoint> curve;
+};
+absl::StatusOr<std::vector<LearnerRun>> ReadLearnerRuns(const std::string& campaign_dir);
+
+// The success rate of one task and reward, averaged over its seeds at the
+// evaluation steps every one of them has reached.
+struct MeanCurve {
+  std::string reward;
+  int seeds = 0;
+  std::vector<int64_t> env_steps;
+  std::vector<double> success_rate;
+};
+std::vector<MeanCurve> MeanCurves(const std::vector<LearnerRun>& runs, const std::string& task);
+// The curves of one task in one plot (PNG). INVALID_ARGUMENT without curves.
+absl::Status WriteLearnerComparisonPlot(const std::vector<MeanCurve>& curves,
+                                        const std::string& title, const std::string& png_path);
+
 }  // namespace reds::control
 
 #endif  // REDS_CLIENT_CONTROL_LEARNER_H_

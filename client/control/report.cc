@@ -5,6 +5,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <sstream>
 #include <tuple>
@@ -229,6 +230,65 @@ std::string SummaryMarkdown(const std::vector<CellSummary>& cells) {
        << ") | " << pct(lo) << "-" << pct(hi) << " | " << e.first << "/" << e.second << " |\n";
   }
   return md.str();
+}
+
+}  // namespace reds::control
+
+namespace reds::control {
+
+std::string LearnerSummaryMarkdown(const std::vector<LearnerRun>& runs) {
+  std::vector<std::string> tasks;
+  for (const LearnerRun& r : runs) {
+    if (std::find(tasks.begin(), tasks.end(), r.task) == tasks.end()) tasks.push_back(r.task);
+  }
+  std::string md;
+  for (const std::string& task : tasks) {
+    const std::vector<MeanCurve> curves = MeanCurves(runs, task);
+    // Columns: a quarter, half, three quarters and all of the steps every
+    // reward's curve has reached, each snapped to the last evaluation at or
+    // before it.
+    int64_t common = -1;
+    for (const MeanCurve& c : curves) {
+      if (c.env_steps.empty()) continue;
+      common = common < 0 ? c.env_steps.back() : std::min(common, c.env_steps.back());
+    }
+    if (common <= 0) continue;
+    auto at = [](const MeanCurve& c, int64_t step) {
+      double v = std::numeric_limits<double>::quiet_NaN();
+      for (size_t i = 0; i < c.env_steps.size() && c.env_steps[i] <= step; ++i) v = c.success_rate[i];
+      return v;
+    };
+    const std::vector<int64_t> columns = {common / 4, common / 2, 3 * common / 4, common};
+    const MeanCurve* dense = nullptr;
+    for (const MeanCurve& c : curves) {
+      if (c.reward == "dense") dense = &c;
+    }
+    absl::StrAppend(&md, "### Learner (SAC): ", task, "\n\nEvaluation success rate, mean over "
+                    "training seeds, at environment steps:\n\n| reward | seeds |");
+    for (int64_t s : columns) absl::StrAppend(&md, " ", s, " |");
+    absl::StrAppend(&md, " vs dense at ", common, " |\n|---|---|");
+    for (size_t i = 0; i < columns.size(); ++i) absl::StrAppend(&md, "---|");
+    absl::StrAppend(&md, "---|\n");
+    for (const MeanCurve& c : curves) {
+      absl::StrAppend(&md, "| ", c.reward, " | ", c.seeds, " |");
+      for (int64_t s : columns) {
+        const double v = at(c, s);
+        absl::StrAppend(&md, " ", std::isfinite(v) ? absl::StrFormat("%.0f %%", 100 * v) : "-", " |");
+      }
+      std::string versus = "-";
+      if (dense != nullptr && &c != dense) {
+        const double d = at(*dense, common);
+        if (std::isfinite(d) && d >= 0.5) {
+          versus = absl::StrFormat("%.2f", at(c, common) / d);
+        } else if (std::isfinite(d)) {
+          versus = absl::StrFormat("dense %.0f %% (< 50 %%)", 100 * d);
+        }
+      }
+      absl::StrAppend(&md, " ", versus, " |\n");
+    }
+    absl::StrAppend(&md, "\n");
+  }
+  return md;
 }
 
 }  // namespace reds::control

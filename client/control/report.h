@@ -13,6 +13,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "client/control/learner.h"
 #include "client/control/planner.h"
 
 namespace reds::control {
@@ -69,6 +70,12 @@ std::vector<CellSummary> Summarise(const std::vector<EpisodeRecord>& records);
 // The cells as a markdown table, and the pooled success of each
 // (source, agent) over tasks.
 std::string SummaryMarkdown(const std::vector<CellSummary>& cells);
+
+// The learner runs as one table per task: the mean success rate over
+// training seeds at a quarter, half, three quarters and all of the steps
+// every reward reached, and each reward's final success over the dense
+// reward's (where the dense learner reaches >= 50 %, the condition).
+std::string LearnerSummaryMarkdown(const std::vector<LearnerRun>& runs);
 
 }  // namespace reds::control
 

@@ -2,7 +2,8 @@
 # scripts/control_loop.sh in its reduced mode: M0 and the default through the
 # Train RPC, two loop rounds (planner rollouts uploaded, relabelled by the
 # Relabel RPC, M1 and M2 fine-tuned), every reward on the validation seeds,
-# the summary; then a second call resumes without running anything again.
+# the summary; then a second call resumes without running anything again;
+# then the learner phase (SAC on the dense reward and on M0), twice.
 # Usage: control_loop_test.sh BUILD_DIR
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -37,4 +38,21 @@ BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --out "$OUT/run" > "
 if grep -q "Train RPC\|Relabel RPC" "$OUT/log2"; then fail "the second call trained or relabelled again"; fi
 grep -q "(0 run now" "$OUT/log2" || fail "the second call planned episodes again"
 if grep "run now" "$OUT/log2" | grep -qv "(0 run now"; then fail "some episodes ran again"; fi
+# The learner phase: SAC on the dense reward and on M0 (served), the learner
+# table and the curves in the summary; a second call resumes from the
+# checkpoints without training again.
+BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase learn --out "$OUT/run" > "$OUT/log3" 2>&1 \
+  || { tail -n 30 "$OUT/log3"; fail "the learn phase failed"; }
+for r in dense served-drawer_open-1; do
+  c=$OUT/run/campaign/learn/drawer_open/$r/seed-0/learning_curve.csv
+  [ -f "$c" ] || fail "no learning curve for $r"
+  last=$(tail -n 1 "$c" | cut -d, -f1)
+  [ "$last" = 40 ] || fail "the $r curve ends at step $last, not 40"
+done
+grep -q "### Learner (SAC): drawer_open" "$S" || fail "summary has no learner table"
+grep -q "| served-drawer_open-1 | 1 |" "$S" || fail "the learner table has no M0 row"
+[ -s "$OUT/run/campaign/learn/drawer_open/learning_curves.png" ] || fail "no learning_curves.png"
+BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase learn --out "$OUT/run" > "$OUT/log4" 2>&1 \
+  || { tail -n 30 "$OUT/log4"; fail "the second learn call failed"; }
+[ "$(grep -c "resumed from 40" "$OUT/log4")" = 2 ] || { cat "$OUT/log4"; fail "the second learn call did not resume both runs at their end"; }
 echo "PASS"

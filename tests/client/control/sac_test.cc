@@ -5,6 +5,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <memory>
 #include <random>
 #include <sstream>
@@ -13,6 +14,7 @@
 
 #include "absl/status/status.h"
 #include "client/control/learner.h"
+#include "client/control/report.h"
 #include "client/control/reward_source.h"
 #include "client/control/sac.h"
 #include "gmock/gmock.h"
@@ -526,6 +528,100 @@ TEST(LearnerTest, ResumesFromItsCheckpointExactly) {
   ASSERT_TRUE(over.ok()) << over.status();
   EXPECT_EQ(over->resumed_from, 0);
   EXPECT_EQ(over->curve.size(), 2u);
+}
+
+// ---------------------------------------------------------------------------
+// The campaign's learner tables
+
+std::vector<LearningCurvePoint> Curve(std::vector<std::pair<int64_t, double>> points) {
+  std::vector<LearningCurvePoint> curve;
+  for (auto [step, success] : points) {
+    LearningCurvePoint p;
+    p.env_steps = step;
+    p.success_rate = success;
+    p.train_return = std::numeric_limits<double>::quiet_NaN();
+    curve.push_back(p);
+  }
+  return curve;
+}
+
+void WriteRun(const std::string& dir, const std::string& task, const std::string& reward,
+              int seed, const std::vector<LearningCurvePoint>& curve) {
+  const fs::path run = fs::path(dir) / "learn" / task / reward / ("seed-" + std::to_string(seed));
+  fs::create_directories(run);
+  std::ofstream(run / "learning_curve.csv") << LearningCurveCsv(curve);
+}
+
+TEST(LearnerSummaryTest, CsvRoundTripsAndDamageIsDataLoss) {
+  std::vector<LearningCurvePoint> curve = Curve({{0, 0.0}, {500, 0.25}});
+  curve[1].mean_return = 12.5;
+  curve[1].train_return = 3.0;
+  auto parsed = ParseLearningCurveCsv(LearningCurveCsv(curve));
+  ASSERT_TRUE(parsed.ok()) << parsed.status();
+  ASSERT_EQ(parsed->size(), 2u);
+  EXPECT_EQ((*parsed)[1].env_steps, 500);
+  EXPECT_DOUBLE_EQ((*parsed)[1].success_rate, 0.25);
+  EXPECT_DOUBLE_EQ((*parsed)[1].mean_return, 12.5);
+  EXPECT_TRUE(std::isnan((*parsed)[0].train_return));  // written empty
+  EXPECT_EQ(ParseLearningCurveCsv("steps,success\n1,2\n").status().code(), absl::StatusCode::kDataLoss);
+  EXPECT_EQ(ParseLearningCurveCsv(LearningCurveCsv(curve) + "7,x\n").status().code(),
+            absl::StatusCode::kDataLoss);
+}
+
+TEST(LearnerSummaryTest, MeansOverSeedsOnlyWhereEverySeedHasAPoint) {
+  const std::string dir = ScratchDir("learner_summary");
+  WriteRun(dir, "push", "dense", 0, Curve({{0, 0}, {100, 0.5}, {200, 1.0}, {300, 1.0}, {400, 1.0}}));
+  WriteRun(dir, "push", "dense", 1, Curve({{0, 0}, {100, 0.0}, {200, 0.5}, {300, 0.5}, {400, 0.6}}));
+  // Seed 1 of the served reward stopped early: its mean ends at 200.
+  WriteRun(dir, "push", "served-push-1", 0, Curve({{0, 0}, {100, 0.2}, {200, 0.4}, {300, 0.8}}));
+  WriteRun(dir, "push", "served-push-1", 1, Curve({{0, 0}, {100, 0.0}, {200, 0.2}}));
+  WriteRun(dir, "push", "sparse", 0, Curve({{0, 0}, {100, 0}, {200, 0}, {300, 0}, {400, 0}}));
+  fs::create_directories(fs::path(dir) / "learn" / "push" / "dense" / "not-a-seed");
+  auto runs = ReadLearnerRuns(dir);
+  ASSERT_TRUE(runs.ok()) << runs.status();
+  ASSERT_EQ(runs->size(), 5u);
+  EXPECT_EQ((*runs)[0].reward, "dense");
+  EXPECT_EQ((*runs)[1].seed, 1u);
+
+  const std::vector<MeanCurve> curves = MeanCurves(*runs, "push");
+  ASSERT_EQ(curves.size(), 3u);
+  EXPECT_EQ(curves[0].reward, "dense");
+  EXPECT_EQ(curves[0].seeds, 2);
+  EXPECT_EQ(curves[0].env_steps, (std::vector<int64_t>{0, 100, 200, 300, 400}));
+  EXPECT_DOUBLE_EQ(curves[0].success_rate[4], 0.8);
+  EXPECT_EQ(curves[1].env_steps, (std::vector<int64_t>{0, 100, 200}));
+  EXPECT_DOUBLE_EQ(curves[1].success_rate[2], 0.3);
+
+  // Columns at quarters of 200 (the steps every reward's mean reached):
+  // 50, 100, 150, 200, each the last evaluation at or before it.
+  const std::string md = LearnerSummaryMarkdown(*runs);
+  EXPECT_THAT(md, HasSubstr("### Learner (SAC): push"));
+  EXPECT_THAT(md, HasSubstr("| reward | seeds | 50 | 100 | 150 | 200 | vs dense at 200 |"));
+  EXPECT_THAT(md, HasSubstr("| dense | 2 | 0 % | 25 % | 25 % | 75 % | - |"));
+  EXPECT_THAT(md, HasSubstr("| served-push-1 | 2 | 0 % | 10 % | 10 % | 30 % | 0.40 |"));
+  EXPECT_THAT(md, HasSubstr("| sparse | 1 | 0 % | 0 % | 0 % | 0 % | 0.00 |"));
+
+  const std::string png = dir + "/push.png";
+  ASSERT_TRUE(WriteLearnerComparisonPlot(curves, "push", png).ok());
+  EXPECT_EQ(cv::imread(png).cols, 900);
+  EXPECT_EQ(WriteLearnerComparisonPlot({}, "none", png).code(), absl::StatusCode::kInvalidArgument);
+  // A damaged curve is named.
+  std::ofstream(fs::path(dir) / "learn/push/sparse/seed-0/learning_curve.csv") << "env_steps,x\n1\n";
+  auto damaged = ReadLearnerRuns(dir);
+  EXPECT_EQ(damaged.status().code(), absl::StatusCode::kDataLoss);
+  EXPECT_THAT(std::string(damaged.status().message()), HasSubstr("sparse/seed-0"));
+  fs::remove_all(dir);
+}
+
+TEST(LearnerSummaryTest, DenseBelowHalfIsSaidNotDividedBy) {
+  const std::string dir = ScratchDir("learner_summary_low");
+  WriteRun(dir, "door_open", "dense", 0, Curve({{0, 0}, {100, 0.4}}));
+  WriteRun(dir, "door_open", "served-door_open-2", 0, Curve({{0, 0}, {100, 0.3}}));
+  auto runs = ReadLearnerRuns(dir);
+  ASSERT_TRUE(runs.ok());
+  EXPECT_THAT(LearnerSummaryMarkdown(*runs), HasSubstr("| served-door_open-2 | 1 | 0 % | 0 % | 0 % | 30 % | dense 40 % (< 50 %) |"));
+  EXPECT_TRUE(ReadLearnerRuns(dir + "/nothing-here")->empty());
+  fs::remove_all(dir);
 }
 
 TEST(LearnerTest, RejectsBadOptions) {
