@@ -17,6 +17,7 @@
 #include "glog/logging.h"
 #include "model/file_util.h"
 #include "model/names.h"
+#include "model/status_macros.h"
 
 namespace reds {
 namespace fs = std::filesystem;
@@ -273,32 +274,45 @@ void JobManager::Stop() {
   }
 }
 
-std::string JobManager::NewJobId() {
-  absl::MutexLock lock(&mu_);
-  return absl::StrFormat("%s%06d", kJobPrefix, next_number_++);
-}
-
-absl::StatusOr<JobRecord> JobManager::Submit(JobSpec spec, JobWork work, std::string id) {
-  absl::MutexLock lock(&mu_);
+absl::Status JobManager::AcceptingLocked() const {
   if (stop_) return absl::UnavailableError("server is shutting down");
   if (static_cast<int>(queue_.size()) >= options_.max_queued) {
     return absl::ResourceExhaustedError(absl::StrCat(
         queue_.size(), " jobs are already waiting (--max_queued_jobs): try again later"));
   }
-  auto job = std::make_unique<Job>();
-  job->record.id = id.empty() ? absl::StrFormat("%s%06d", kJobPrefix, next_number_++) : id;
-  if (jobs_.count(job->record.id) > 0) {
-    return absl::AlreadyExistsError(absl::StrCat("job ", job->record.id, " already exists"));
+  return absl::OkStatus();
+}
+
+absl::StatusOr<JobRecord> JobManager::SubmitPrepared(JobSpec spec, const Prepare& prepare) {
+  absl::MutexLock submitting(&submit_mu_);
+  std::string id;
+  {
+    absl::MutexLock lock(&mu_);
+    RETURN_IF_ERROR(AcceptingLocked());
+    id = absl::StrFormat("%s%06d", kJobPrefix, next_number_);
   }
+  // Only submissions take numbers, one at a time: `id` stays the next one.
+  ASSIGN_OR_RETURN(JobWork work, prepare(id));
+  absl::MutexLock lock(&mu_);  // released before `work` goes on a refusal
+  RETURN_IF_ERROR(AcceptingLocked());
+  if (jobs_.count(id) > 0) return absl::InternalError(absl::StrCat("job ", id, " already exists"));
+  ++next_number_;
+  auto job = std::make_unique<Job>();
+  job->record.id = id;
   job->record.spec = std::move(spec);
   job->record.state = JobState::kQueued;
   job->record.created_ms = NowMs();
   job->work = std::move(work);
   Job* raw = job.get();
-  jobs_[raw->record.id] = std::move(job);
+  jobs_[id] = std::move(job);
   queue_.push_back(raw);
   ChangedLocked(raw, true);
   return raw->record;
+}
+
+absl::StatusOr<JobRecord> JobManager::Submit(JobSpec spec, JobWork work) {
+  return SubmitPrepared(std::move(spec),
+                        [&work](const std::string&) -> absl::StatusOr<JobWork> { return std::move(work); });
 }
 
 void JobManager::Loop() {

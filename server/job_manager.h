@@ -120,13 +120,20 @@ class JobManager {
   static absl::StatusOr<std::unique_ptr<JobManager>> Create(JobManagerOptions options);
   ~JobManager();  // Stop()
 
-  // Queues a job and returns its record (QUEUED). RESOURCE_EXHAUSTED when
-  // max_queued jobs wait; UNAVAILABLE after Stop. The work is destroyed as
-  // soon as the job ends, releasing what it captured (e.g. dataset pins).
-  // `id` from NewJobId() (to name the job in pins before it exists) or
-  // empty for a fresh one.
-  absl::StatusOr<JobRecord> Submit(JobSpec spec, JobWork work, std::string id = "");
-  std::string NewJobId();
+  // Makes a job's work once the id it will have is known (to name the job
+  // in what the work holds, e.g. dataset pins, or its checkpoint folder), or
+  // refuses the request.
+  using Prepare = std::function<absl::StatusOr<JobWork>(const std::string& id)>;
+  // Queues a job with the work `prepare` makes for the next id and returns
+  // its record (QUEUED). RESOURCE_EXHAUSTED when max_queued jobs wait;
+  // UNAVAILABLE after Stop; `prepare`'s error as it is. Only a queued job
+  // takes an id: after a refusal the next job gets the same one.
+  // Submissions run one at a time (`prepare` runs under a lock of its own,
+  // not the one that reads, cancels and watchers take). The work is
+  // destroyed as soon as the job ends, releasing what it captured.
+  absl::StatusOr<JobRecord> SubmitPrepared(JobSpec spec, const Prepare& prepare);
+  // The same with work that needs no id.
+  absl::StatusOr<JobRecord> Submit(JobSpec spec, JobWork work);
 
   absl::StatusOr<JobRecord> Get(const std::string& id) const;  // NOT_FOUND
   std::vector<JobRecord> List() const;                          // newest first
@@ -172,9 +179,13 @@ class JobManager {
   void Run(Job* job);
   void ChangedLocked(Job* job, bool persist) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void PersistLocked(const JobRecord& record) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // OK when a job can be queued now (not stopped, queue not full).
+  absl::Status AcceptingLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   static int64_t NowMs();
 
   const JobManagerOptions options_;
+  // Held by a submission for its whole run, before mu_.
+  absl::Mutex submit_mu_ ABSL_ACQUIRED_BEFORE(mu_);
   mutable absl::Mutex mu_;
   std::map<std::string, std::unique_ptr<Job>> jobs_ ABSL_GUARDED_BY(mu_);
   std::deque<Job*> queue_ ABSL_GUARDED_BY(mu_);

@@ -236,6 +236,11 @@ absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Data
   arch->cameras = r.cameras.empty() ? first.cameras : r.cameras;
   if (r.window) arch->window = *r.window;
   if (r.steps) train->steps = *r.steps;
+  if (train->steps < 1) {
+    // The library's 0 steps would publish the untrained network.
+    return absl::InvalidArgumentError(absl::StrCat(
+        "steps must be >= 1, not ", train->steps, ": a Train job publishes a trained version"));
+  }
   if (r.batch_size) train->batch_size = *r.batch_size;
   if (r.eval_every) train->eval_every = *r.eval_every;
   if (r.patience) train->patience = *r.patience;
@@ -284,15 +289,15 @@ absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Data
 }
 
 absl::StatusOr<JobRecord> Lifecycle::SubmitTrain(const TrainJobRequest& request) {
-  const std::string id = jobs_->NewJobId();
-  ASSIGN_OR_RETURN(JobWork work, TrainWork(request, id));
   JobSpec spec;
   spec.kind = "train";
   spec.model = request.model;
   spec.datasets = request.datasets;
   spec.model_version = request.base_version;
   spec.request = TrainRequestToJson(request);
-  return jobs_->Submit(std::move(spec), std::move(work), id);
+  return jobs_->SubmitPrepared(std::move(spec), [this, &request](const std::string& id) {
+    return TrainWork(request, id);
+  });
 }
 
 std::string Lifecycle::CheckpointDirOf(const std::string& job_id) const {
@@ -406,31 +411,16 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitRelabel(const RelabelJobRequest& requ
   const auto* servable = dynamic_cast<const RewardServable*>(handle.servable.get());
   if (servable == nullptr) return absl::InternalError("servable is not a reward model");
   std::shared_ptr<const RewardModel> model = servable->model();
-  const std::string id = jobs_->NewJobId();
   if (!request.dataset.empty() && scratch != nullptr) {
     return absl::InvalidArgumentError("give a dataset or inline episodes, not both");
   }
   if (request.dataset.empty() && scratch == nullptr) {
     return absl::InvalidArgumentError("a Relabel request names no dataset and has no episodes");
   }
-  std::shared_ptr<DatasetStore::Pins> pins;
-  std::shared_ptr<Dataset> data;
+  std::shared_ptr<Dataset> inline_data;
   if (scratch != nullptr) {
     ASSIGN_OR_RETURN(std::unique_ptr<Dataset> opened, Dataset::Open(*scratch));
-    data = std::move(opened);
-  } else {
-    ASSIGN_OR_RETURN(pins, datasets_->Pin({request.dataset}, id));
-    ASSIGN_OR_RETURN(data, OpenDatasets(*datasets_, {request.dataset}));
-  }
-  RelabelOptions relabel;
-  relabel.keep = request.keep;
-  relabel.failure_rule = request.failure_rule;
-  RETURN_IF_ERROR(CheckRelabelOptions(*model, *data, relabel));
-  std::shared_ptr<DatasetStore::Upload> upload;
-  if (!request.output_dataset.empty()) {
-    ASSIGN_OR_RETURN(std::unique_ptr<DatasetStore::Upload> reserved,
-                     datasets_->BeginUpload(request.output_dataset));
-    upload = std::move(reserved);
+    inline_data = std::move(opened);
   }
   JobSpec spec;
   spec.kind = "relabel";
@@ -442,44 +432,62 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitRelabel(const RelabelJobRequest& requ
                   {"label", request.label},   {"dataset", request.dataset},
                   {"output_dataset", request.output_dataset},
                   {"keep", request.keep},     {"failure_rule", request.failure_rule},
-                  {"inline_episodes", scratch != nullptr ? data->num_episodes() : 0}};
+                  {"inline_episodes", inline_data != nullptr ? inline_data->num_episodes() : 0}};
   const int threads = options_.train_threads;
-  JobWork work = [pins, data, model, upload, threads, scratch, relabel](
-                     JobContext& context) -> absl::StatusOr<JobOutcome> {
-    SetComputeThreadsForThisThread(threads);  // the job's budget, not the scoring threads'
-    RelabelOptions options = relabel;
-    options.writer = upload ? &upload->writer() : nullptr;
-    options.cancel = [&context] { return context.cancelled(); };
-    options.progress = [&context](int done, int total) {
-      JobProgress p;
-      p.episodes_done = done;
-      p.episodes_total = total;
-      context.Report(p);
-    };
-    ASSIGN_OR_RETURN(std::vector<RelabelledEpisodeReport> reports,
-                     RelabelEpisodes(*model, *data, options));
-    JobOutcome outcome;
-    if (upload) {
-      RETURN_IF_ERROR(upload->Commit());
-      outcome.output_dataset = upload->name();
+  auto prepare = [&](const std::string& id) -> absl::StatusOr<JobWork> {
+    std::shared_ptr<DatasetStore::Pins> pins;
+    std::shared_ptr<Dataset> data = inline_data;
+    if (data == nullptr) {
+      ASSIGN_OR_RETURN(pins, datasets_->Pin({request.dataset}, id));
+      ASSIGN_OR_RETURN(data, OpenDatasets(*datasets_, {request.dataset}));
     }
-    nlohmann::json episodes = nlohmann::json::array();
-    int relabelled = 0, failed = 0;
-    for (const RelabelledEpisodeReport& r : reports) {
-      episodes.push_back({{"id", r.id},
-                          {"source", EpisodeSourceName(r.source)},
-                          {"relabelled", r.relabelled},
-                          {"labels", r.labels},
-                          {"failed_from", r.failed_from}});
-      relabelled += r.relabelled;
-      failed += r.relabelled && r.failed_from >= 0;
+    RelabelOptions relabel;
+    relabel.keep = request.keep;
+    relabel.failure_rule = request.failure_rule;
+    RETURN_IF_ERROR(CheckRelabelOptions(*model, *data, relabel));
+    std::shared_ptr<DatasetStore::Upload> upload;
+    if (!request.output_dataset.empty()) {
+      ASSIGN_OR_RETURN(std::unique_ptr<DatasetStore::Upload> reserved,
+                       datasets_->BeginUpload(request.output_dataset));
+      upload = std::move(reserved);
     }
-    outcome.result = {{"episodes", episodes},
-                      {"relabelled", relabelled},
-                      {"failed", failed}};
-    return outcome;
+    return JobWork([pins, data, model, upload, threads, scratch, relabel](
+                       JobContext& context) -> absl::StatusOr<JobOutcome> {
+      SetComputeThreadsForThisThread(threads);  // the job's budget, not the scoring threads'
+      RelabelOptions options = relabel;
+      options.writer = upload ? &upload->writer() : nullptr;
+      options.cancel = [&context] { return context.cancelled(); };
+      options.progress = [&context](int done, int total) {
+        JobProgress p;
+        p.episodes_done = done;
+        p.episodes_total = total;
+        context.Report(p);
+      };
+      ASSIGN_OR_RETURN(std::vector<RelabelledEpisodeReport> reports,
+                       RelabelEpisodes(*model, *data, options));
+      JobOutcome outcome;
+      if (upload) {
+        RETURN_IF_ERROR(upload->Commit());
+        outcome.output_dataset = upload->name();
+      }
+      nlohmann::json episodes = nlohmann::json::array();
+      int relabelled = 0, failed = 0;
+      for (const RelabelledEpisodeReport& r : reports) {
+        episodes.push_back({{"id", r.id},
+                            {"source", EpisodeSourceName(r.source)},
+                            {"relabelled", r.relabelled},
+                            {"labels", r.labels},
+                            {"failed_from", r.failed_from}});
+        relabelled += r.relabelled;
+        failed += r.relabelled && r.failed_from >= 0;
+      }
+      outcome.result = {{"episodes", episodes},
+                        {"relabelled", relabelled},
+                        {"failed", failed}};
+      return outcome;
+    });
   };
-  return jobs_->Submit(std::move(spec), std::move(work), id);
+  return jobs_->SubmitPrepared(std::move(spec), prepare);
 }
 
 }  // namespace reds

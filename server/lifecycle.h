@@ -96,9 +96,12 @@ class Lifecycle {
   // before requests are accepted.
   void ResumeInterruptedJobs();
 
-  // Checks the request (names, datasets exist, options valid, base version
-  // exists), pins the datasets and queues the job. INVALID_ARGUMENT,
-  // NOT_FOUND, RESOURCE_EXHAUSTED (queue full) or UNAVAILABLE (stopping).
+  // Checks the request (names, datasets exist, options valid, steps >= 1,
+  // base version exists), pins the datasets and queues the job.
+  // INVALID_ARGUMENT, NOT_FOUND, RESOURCE_EXHAUSTED (queue full) or
+  // UNAVAILABLE (stopping); a refused request takes no job id. The version
+  // it publishes names its base by model and version (training.parent),
+  // never by folder.
   absl::StatusOr<JobRecord> SubmitTrain(const TrainJobRequest& request);
   // Resolves the version now (so the job labels with the version the caller
   // saw; errors as VersionRegistry::Resolve), pins the dataset, reserves the

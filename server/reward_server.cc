@@ -301,11 +301,13 @@ void RewardServer::Shutdown(absl::Duration grace) {
     LOG(INFO) << "grace period over: ending " << impl_->sessions->size() << " sessions";
     impl_->sessions->EndAll(absl::UnavailableError("server shutting down: grace period over"));
   }
+  // Running jobs are cancelled (they end FAILED "server shut down",
+  // interrupted; nothing partial is published) before the registry they
+  // publish into stops, and before gRPC ends the calls still open: a
+  // WatchJob writes that final state and finishes OK.
+  if (impl_->jobs != nullptr) impl_->jobs->Stop();
   impl_->server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
   impl_->server->Wait();
-  // Running jobs are cancelled (they end FAILED "server shut down"; nothing
-  // partial is published) before the registry they publish into stops.
-  if (impl_->jobs != nullptr) impl_->jobs->Stop();
   impl_->batcher->Stop();
   impl_->pool->Stop();
   impl_->registry->Stop();

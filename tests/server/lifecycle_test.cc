@@ -810,6 +810,114 @@ TEST_F(LifecycleTest, ATrainingJobStoppedByAShutdownContinuesFromItsCheckpointAf
   EXPECT_EQ(lifecycle_->GetJob(cancelled->id())->restarts(), 0);
 }
 
+// Issue 42: a Train request for 0 steps was accepted and published the
+// untrained network as a new version.
+TEST_F(LifecycleTest, ATrainRequestForNoStepsIsRefusedAndPublishesNothing) {
+  ASSERT_TRUE(Upload("demos", 3, 1).ok());
+  for (int steps : {0, -1}) {
+    v1::TrainRequest request = TrainRequest("synth", {"demos"}, 4);
+    request.mutable_options()->set_steps(steps);
+    absl::StatusOr<v1::Job> refused = lifecycle_->Train(request);
+    EXPECT_EQ(refused.status().code(), absl::StatusCode::kInvalidArgument) << steps;
+    EXPECT_THAT(refused.status().message(), HasSubstr("steps")) << refused.status();
+  }
+  auto jobs = lifecycle_->ListJobs();
+  ASSERT_TRUE(jobs.ok()) << jobs.status();
+  EXPECT_EQ(jobs->jobs_size(), 0);
+  EXPECT_FALSE(fs::exists(base_ + "/models/synth"));
+  ASSERT_TRUE(server_->registry().PollNow().ok());
+  EXPECT_EQ(client_->GetModel("synth").status().code(), absl::StatusCode::kNotFound);
+}
+
+// Issue 42: refused Train requests used up job ids (the first job accepted
+// after 17 refusals was job-000018).
+TEST_F(LifecycleTest, RefusedRequestsTakeNoJobId) {
+  ASSERT_TRUE(Upload("demos", 3, 1).ok());
+  ASSERT_TRUE(Upload("rollouts", 0, 1, /*seed=*/100).ok());
+  auto refuse_trains = [&] {
+    v1::TrainRequest bad_preset = TrainRequest("synth", {"demos"}, 2);
+    bad_preset.mutable_options()->set_preset("fastest");
+    EXPECT_EQ(lifecycle_->Train(bad_preset).status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_EQ(lifecycle_->Train(TrainRequest("synth", {"nope"}, 2)).status().code(),
+              absl::StatusCode::kNotFound);
+    EXPECT_EQ(lifecycle_->Train(TrainRequest("synth", {"demos"}, 0)).status().code(),
+              absl::StatusCode::kInvalidArgument);
+    v1::TrainRequest no_base = TrainRequest("synth", {"demos"}, 2);
+    no_base.set_base_version(7);
+    EXPECT_EQ(lifecycle_->Train(no_base).status().code(), absl::StatusCode::kNotFound);
+  };
+  refuse_trains();
+  auto first = lifecycle_->Train(TrainRequest("synth", {"demos"}, 2));
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_EQ(first->id(), "job-000001");
+  auto first_done = lifecycle_->WatchJob(first->id());
+  ASSERT_TRUE(first_done.ok()) << first_done.status();
+  ASSERT_EQ(first_done->state(), v1::JOB_STATE_SUCCEEDED) << first_done->error();
+
+  // Relabel requests refused before and after the dataset is pinned.
+  refuse_trains();
+  v1::RelabelRequest relabel;
+  relabel.mutable_model()->set_name("synth");
+  relabel.set_dataset("rollouts");
+  v1::RelabelRequest bad_rule = relabel;
+  bad_rule.set_failure_rule("3/1");
+  EXPECT_EQ(lifecycle_->Relabel(bad_rule).status().code(), absl::StatusCode::kInvalidArgument);
+  v1::RelabelRequest no_dataset = relabel;
+  no_dataset.set_dataset("nope");
+  EXPECT_EQ(lifecycle_->Relabel(no_dataset).status().code(), absl::StatusCode::kNotFound);
+  v1::RelabelRequest taken_output = relabel;
+  taken_output.set_output_dataset("demos");
+  EXPECT_EQ(lifecycle_->Relabel(taken_output).status().code(), absl::StatusCode::kAlreadyExists);
+  v1::RelabelRequest no_model = relabel;
+  no_model.mutable_model()->set_name("nope");
+  EXPECT_EQ(lifecycle_->Relabel(no_model).status().code(), absl::StatusCode::kNotFound);
+  auto second = lifecycle_->Relabel(relabel);
+  ASSERT_TRUE(second.ok()) << second.status();
+  EXPECT_EQ(second->id(), "job-000002");
+  ASSERT_TRUE(lifecycle_->WatchJob(second->id()).ok());
+  // A refused request pinned nothing for long: the datasets can go.
+  auto listed = lifecycle_->ListJobs();
+  ASSERT_TRUE(listed.ok());
+  EXPECT_EQ(listed->jobs_size(), 2);
+  EXPECT_TRUE(lifecycle_->DeleteDataset("rollouts").ok());
+}
+
+// Issue 42: a WatchJob open at shutdown ended UNAVAILABLE with RUNNING as its
+// last message instead of saying that the job was interrupted.
+TEST_F(LifecycleTest, AWatchOpenAtShutdownEndsWithTheJobInterrupted) {
+  ASSERT_TRUE(Upload("demos", 3, 1).ok());
+  auto job = lifecycle_->Train(TrainRequest("synth", {"demos"}, 100000));
+  ASSERT_TRUE(job.ok()) << job.status();
+  ASSERT_TRUE(PollJob(*lifecycle_, job->id(), [](const v1::Job& j) {
+                return j.state() == v1::JOB_STATE_RUNNING;
+              }).ok());
+  // A watcher that does not follow the job across restarts sees how the
+  // stream ends.
+  ClientOptions options;
+  options.job_reconnect = absl::ZeroDuration();
+  options.stream_deadline = absl::Seconds(120);
+  auto watching = LifecycleClient::Create(client_->channel(), options);
+  absl::Notification first_message;
+  absl::StatusOr<v1::Job> last;
+  std::vector<v1::Job> messages;
+  std::thread watcher([&] {
+    last = watching->WatchJob(job->id(), [&](const v1::Job& j) {
+      messages.push_back(j);
+      if (!first_message.HasBeenNotified()) first_message.Notify();
+    });
+  });
+  ASSERT_TRUE(first_message.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  server_->Shutdown(absl::Seconds(1));
+  watcher.join();
+  ASSERT_TRUE(last.ok()) << last.status();
+  EXPECT_EQ(last->state(), v1::JOB_STATE_FAILED);
+  EXPECT_TRUE(last->interrupted());
+  EXPECT_THAT(last->error(), HasSubstr("server shut down"));
+  ASSERT_FALSE(messages.empty());
+  EXPECT_EQ(messages.back().state(), v1::JOB_STATE_FAILED);
+  EXPECT_TRUE(messages.back().interrupted());
+}
+
 // Everything the server answered in one test: each message and status as
 // text, for a search.
 class Answers {
@@ -1102,6 +1210,45 @@ JobWork Succeeds(int64_t version) {
 JobRecord AwaitEnd(JobManager& manager, const std::string& id) {
   for (int i = 0; i < 2000 && !IsFinal(manager.Get(id)->state); ++i) absl::SleepFor(absl::Milliseconds(5));
   return *manager.Get(id);
+}
+
+TEST(JobManagerTest, ARefusedSubmissionTakesNoIdAndPrepareSeesTheIdTheJobGets) {
+  const std::string dir = testing_dirs::ScratchDir("jobs_ids");
+  JobManagerOptions options;
+  options.dir = dir;
+  options.max_queued = 1;
+  auto manager = JobManager::Create(options);
+  ASSERT_TRUE(manager.ok()) << manager.status();
+  std::vector<std::string> prepared;
+  auto refuse = [&prepared](const std::string& id) -> absl::StatusOr<JobWork> {
+    prepared.push_back(id);
+    return absl::InvalidArgumentError("bad request");
+  };
+  auto accept = [&prepared](const std::string& id) -> absl::StatusOr<JobWork> {
+    prepared.push_back(id);
+    return Succeeds(1);
+  };
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_EQ((*manager)->SubmitPrepared(JobSpec{"train", "m", {}, 0, "", {}}, refuse).status().code(),
+              absl::StatusCode::kInvalidArgument);
+  }
+  auto first = (*manager)->SubmitPrepared(JobSpec{"train", "m", {}, 0, "", {}}, accept);
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_EQ(first->id, "job-000001");
+  EXPECT_EQ(prepared, std::vector<std::string>(4, "job-000001"));
+  AwaitEnd(**manager, first->id);
+  EXPECT_EQ((*manager)->SubmitPrepared(JobSpec{"train", "m", {}, 0, "", {}}, refuse).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  auto second = (*manager)->Submit(JobSpec{"train", "m", {}, 0, "", {}}, Succeeds(2));
+  ASSERT_TRUE(second.ok()) << second.status();
+  EXPECT_EQ(second->id, "job-000002");
+  EXPECT_EQ((*manager)->List().size(), 2u);
+  // After a stop nothing is prepared.
+  (*manager)->Stop();
+  prepared.clear();
+  EXPECT_EQ((*manager)->SubmitPrepared(JobSpec{"train", "m", {}, 0, "", {}}, accept).status().code(),
+            absl::StatusCode::kUnavailable);
+  EXPECT_TRUE(prepared.empty());
 }
 
 TEST(JobManagerTest, InterruptedJobsAreOfferedOnceAndRunAgainOrStayFailedWithTheReason) {
