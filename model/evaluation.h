@@ -132,7 +132,8 @@ struct RelabelOptions {
   // percentile Q of each subtask (TaskInfo::score_percentiles) with patience
   // P steps. The online rule is chosen to raise no alarm on experts; rollouts
   // to relabel are mostly failing, and offline a missed failure costs as much
-  // as a false one (docs/RESULTS.md, "A failure rule for relabelling").
+  // as a false one (section "A failure rule for relabelling" of
+  // docs/notebook/results-2026-12-16-relabel-loop-and-failure-training.md).
   // ParseRelabelRule checks the text.
   std::string failure_rule = "cursor";
   // Called after every episode with (done, total); optional.
