@@ -32,7 +32,7 @@
 # steps) [1500], --episodes N (per cell) [10], --loop_episodes N [10],
 # --split validation|test [validation], --rewards LIST (eval: any of m0, m1,
 # m2, default, dense, sparse) [all], --planner "FLAGS" (reds-control plan
-# flags) [the docs/CONTROL.md setting], --phase models|loop|eval|all|learn
+# flags) [the docs/CONTROL.md setting of the task], --phase models|loop|eval|all|learn
 # [all], --learn_rewards LIST (any of m0, m1, m2, default, dense, sparse)
 # [dense,sparse,default,m0,m2], --learn_seeds LIST [0,1,2], --learn_steps N
 # [100000].
@@ -56,7 +56,7 @@ LEARN_FLAGS=()
 N_EXPERT=30
 N_SUBOPT=10
 REDUCED=0
-PLANNER="--method cem --iterations 2 --horizon 20 --keep_elites 6 --init_std 0.5 --smoothing 0.8 --execute best"
+PLANNER=""  # below: the setting docs/CONTROL.md chose for the task
 while [ $# -gt 0 ]; do
   case "$1" in
     --task) TASK=$2; shift 2 ;;
@@ -78,6 +78,16 @@ while [ $# -gt 0 ]; do
 done
 case "$SPLIT" in validation|test) ;; *) echo "control_loop: --split is validation or test" >&2; exit 2 ;; esac
 case "$PHASE" in models|loop|eval|all|learn) ;; *) echo "control_loop: --phase is models, loop, eval, all or learn" >&2; exit 2 ;; esac
+# The planner setting chosen per task on the dense reward's validation seeds
+# (docs/CONTROL.md): the cheapest that reaches 80 % there - MPPI's defaults
+# (32 x 12 candidate steps per replan) - and for peg_insert, where MPPI
+# solves none, CEM (2 x 32 x 20).
+if [ -z "$PLANNER" ]; then
+  case "$TASK" in
+    peg_insert) PLANNER="--method cem --iterations 2 --horizon 20 --keep_elites 6 --init_std 0.5 --smoothing 0.8 --execute best" ;;
+    *) PLANNER="--method mppi" ;;
+  esac
+fi
 TRAIN_FLAGS=()
 if [ "$REDUCED" = 1 ]; then
   # Checks the pipeline, not the reward: tiny data, a few training steps, a
