@@ -81,10 +81,10 @@ case "$PHASE" in models|loop|eval|all|learn) ;; *) echo "control_loop: --phase i
 # The planner setting chosen per task on the dense reward's validation seeds
 # (docs/CONTROL.md): the cheapest that reaches 80 % there - MPPI's defaults
 # (32 x 12 candidate steps per replan) - and for peg_insert, where MPPI
-# solves none, CEM (2 x 32 x 20).
+# solves none, CEM (2 x 64 x 20).
 if [ -z "$PLANNER" ]; then
   case "$TASK" in
-    peg_insert) PLANNER="--method cem --iterations 2 --horizon 20 --keep_elites 6 --init_std 0.5 --smoothing 0.8 --execute best" ;;
+    peg_insert) PLANNER="--method cem --iterations 2 --candidates 64 --elites 12 --horizon 20 --keep_elites 6 --init_std 0.5 --smoothing 0.8 --execute best" ;;
     *) PLANNER="--method mppi" ;;
   esac
 fi
