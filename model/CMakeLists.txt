@@ -4,6 +4,7 @@ add_library(reds_core
   dataset.cc
   options.cc
   artefact.cc
+  manifest.cc
   calibration.cc
   clip_tokenizer.cc
   confidence.cc

@@ -1,8 +1,8 @@
-// Model artefacts on disk: a folder holding manifest.json (format version,
-// architecture, tasks with thresholds, normalisation, data digest, metrics,
-// and the SHA-256 of every other file) and weights.pt. Written atomically
-// (staged beside the target, then renamed); verified on load. The format is
-// specified in docs/MODEL_FORMAT.md. Thread-safe (no shared state).
+// Model artefacts on disk: a folder holding manifest.json (the manifest of
+// manifest.h plus the size and SHA-256 of every other file) and weights.pt.
+// Written atomically (staged beside the target, then renamed); verified on
+// load. The format is specified in docs/MODEL_FORMAT.md. Thread-safe (no
+// shared state).
 #ifndef REDS_MODEL_ARTEFACT_H_
 #define REDS_MODEL_ARTEFACT_H_
 
@@ -12,19 +12,14 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
-#include "model/reward_model.h"
+#include "model/manifest.h"
 
 namespace reds {
-
-inline constexpr int kModelFormatVersion = 1;
 
 // Reads and validates manifest.json and checks every file's checksum.
 // NOT_FOUND, DATA_LOSS (checksum / truncated / unparsable), FAILED_PRECONDITION
 // (format version) or INVALID_ARGUMENT (bad field).
 absl::StatusOr<ModelManifest> ReadModelManifest(const std::string& dir);
-
-nlohmann::json ManifestToJson(const ModelManifest& manifest);
-absl::StatusOr<ModelManifest> ManifestFromJson(const nlohmann::json& json);
 
 // Writes a freshly initialised (untrained) model with the given manifest
 // (architecture and tasks; thresholds may be empty) to `dir`. Deterministic
