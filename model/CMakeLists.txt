@@ -1,4 +1,4 @@
-# reds_core: datasets, metrics, relabelling, plots, files — no LibTorch, fast
+# reds_core: datasets, reward metrics, the cursor, calibration rules, plots, files — no LibTorch, fast
 # to compile; everything else in the project may link it.
 add_library(reds_core
   dataset.cc
@@ -9,7 +9,7 @@ add_library(reds_core
   clip_tokenizer.cc
   confidence.cc
   file_util.cc
-  metrics.cc
+  reward_metrics.cc
   names.cc
   plot.cc
   relabel.cc

@@ -5,7 +5,7 @@
 #include <cmath>
 #include <limits>
 
-#include "model/metrics.h"
+#include "model/reward_metrics.h"
 
 namespace reds {
 namespace {

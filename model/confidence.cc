@@ -12,7 +12,7 @@
 #include "absl/container/inlined_vector.h"
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
-#include "model/metrics.h"
+#include "model/reward_metrics.h"
 
 namespace reds {
 namespace {

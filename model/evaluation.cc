@@ -8,7 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
-#include "model/metrics.h"
+#include "model/reward_metrics.h"
 #include "model/names.h"
 #include "model/relabel.h"
 #include "model/status_macros.h"

@@ -6,7 +6,7 @@
 #include <random>
 #include <unordered_map>
 
-#include "model/metrics.h"
+#include "model/reward_metrics.h"
 
 namespace reds {
 

@@ -27,7 +27,7 @@
 #include "model/internal/sampling.h"
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
-#include "model/metrics.h"
+#include "model/reward_metrics.h"
 #include "model/status_macros.h"
 #include "opencv2/imgproc.hpp"
 

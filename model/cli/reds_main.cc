@@ -37,7 +37,7 @@
 #include "model/dataset.h"
 #include "model/evaluation.h"
 #include "model/file_util.h"
-#include "model/metrics.h"
+#include "model/reward_metrics.h"
 #include "model/plot.h"
 #include "model/reward_model.h"
 #include "model/runtime.h"

@@ -1,5 +1,5 @@
 reds_add_test(dataset_test SOURCES dataset_test.cc LIBS reds_core)
-reds_add_test(metrics_test SOURCES metrics_test.cc LIBS reds_core)
+reds_add_test(reward_metrics_test SOURCES reward_metrics_test.cc LIBS reds_core)
 reds_add_test(relabel_test SOURCES relabel_test.cc LIBS reds_core)
 reds_add_test(calibration_test SOURCES calibration_test.cc LIBS reds_core)
 reds_add_test(confidence_test SOURCES confidence_test.cc LIBS reds_core)

@@ -12,7 +12,7 @@
 #include <vector>
 
 #include "gtest/gtest.h"
-#include "model/metrics.h"
+#include "model/reward_metrics.h"
 
 namespace reds {
 namespace {

@@ -17,7 +17,7 @@
 #include "gtest/gtest.h"
 #include "model/artefact.h"
 #include "model/internal/model_io.h"
-#include "model/metrics.h"
+#include "model/reward_metrics.h"
 #include "model/relabel.h"
 #include "model/trainer.h"
 #include "tests/model/testing_util.h"

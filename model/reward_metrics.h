@@ -1,8 +1,9 @@
-// Reward-model evaluation metrics: the EPIC (Pearson) distance between two
-// reward sequences and subtask-identification precision. Pure functions,
-// thread-safe.
-#ifndef REDS_MODEL_METRICS_H_
-#define REDS_MODEL_METRICS_H_
+// Reward-quality metrics (how good a learned reward is; the server's
+// Prometheus counters are server/metrics.h): the EPIC (Pearson) distance
+// between two reward sequences, subtask-identification precision,
+// percentiles and ROC-AUC. Pure functions, thread-safe.
+#ifndef REDS_MODEL_REWARD_METRICS_H_
+#define REDS_MODEL_REWARD_METRICS_H_
 
 #include <vector>
 
@@ -42,4 +43,4 @@ double RocAuc(const std::vector<double>& positives, const std::vector<double>& n
 
 }  // namespace reds
 
-#endif  // REDS_MODEL_METRICS_H_
+#endif  // REDS_MODEL_REWARD_METRICS_H_

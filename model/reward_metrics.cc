@@ -1,5 +1,5 @@
-// Reward-model evaluation metrics (see metrics.h).
-#include "model/metrics.h"
+// Reward-quality metrics (see reward_metrics.h).
+#include "model/reward_metrics.h"
 
 #include <algorithm>
 #include <cmath>

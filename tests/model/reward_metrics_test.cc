@@ -1,5 +1,5 @@
-// Tests for model/metrics.h.
-#include "model/metrics.h"
+// Tests for model/reward_metrics.h.
+#include "model/reward_metrics.h"
 
 #include <cmath>
 #include <vector>
