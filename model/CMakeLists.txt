@@ -12,7 +12,7 @@ add_library(reds_core
   reward_metrics.cc
   names.cc
   plot.cc
-  relabel.cc
+  cursor.cc
   runtime.cc
   sampling.cc
   synthetic.cc
@@ -41,6 +41,7 @@ add_library(reds_model
   fast_kernels.cc
   fast_kernels_avx2.cc
   evaluation.cc
+  relabel.cc
   feature_cache.cc
 )
 # The packed inference kernels, one file per instruction set; called only

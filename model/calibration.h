@@ -23,7 +23,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "model/relabel.h"
+#include "model/cursor.h"
 
 namespace reds {
 

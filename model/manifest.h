@@ -13,8 +13,8 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "model/cursor.h"
 #include "model/options.h"
-#include "model/relabel.h"
 #include "nlohmann/json.hpp"
 
 namespace reds {

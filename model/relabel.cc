@@ -1,144 +1,162 @@
-// Subtask cursor and automatic relabelling (see relabel.h).
+// Relabelling rollouts with a model (see relabel.h).
 #include "model/relabel.h"
 
-#include <algorithm>
 #include <utility>
-#include <vector>
 
-#include <glog/logging.h>
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "model/internal/dataset_scoring.h"
+#include "model/manifest.h"
+#include "model/names.h"
+#include "model/status_macros.h"
 
 namespace reds {
+namespace {
 
-SubtaskCursor::SubtaskCursor(int num_subtasks, CursorOptions options)
-    : num_subtasks_(num_subtasks), options_(std::move(options)) {
-  CHECK_GE(num_subtasks_, 1) << "a cursor needs at least one subtask";
-  CHECK(options_.advance_thresholds.empty() ||
-        static_cast<int>(options_.advance_thresholds.size()) == num_subtasks_)
-      << "advance_thresholds must be empty or have one entry per subtask";
-  CHECK(options_.failure_thresholds.empty() ||
-        static_cast<int>(options_.failure_thresholds.size()) == num_subtasks_)
-      << "failure_thresholds must be empty or have one entry per subtask";
+// The model's view of frames already loaded for every camera of an episode:
+// frames[c][t] -> steps[t][model camera].
+std::vector<StepFrames> ModelSteps(const std::vector<std::vector<cv::Mat>>& frames,
+                                   const std::vector<int>& cameras, int num_steps) {
+  std::vector<StepFrames> steps(static_cast<size_t>(num_steps));
+  for (int t = 0; t < num_steps; ++t) {
+    for (int c : cameras) steps[static_cast<size_t>(t)].push_back(frames[static_cast<size_t>(c)][static_cast<size_t>(t)]);
+  }
+  return steps;
 }
 
-const char* FailureSignalName(FailureSignal signal) {
-  switch (signal) {
-    case FailureSignal::kReward:
-      return "reward";
-    case FailureSignal::kHead:
-      return "head";
-    case FailureSignal::kSimilarity:
-      break;
+// The cursor that relabels a rollout of `subtasks` under `rule`.
+absl::StatusOr<CursorOptions> RelabelCursor(const RewardModel& model, const Subtasks& subtasks,
+                                            const RelabelRule& rule) {
+  CursorOptions cursor = model.CursorOptionsFor(subtasks);
+  if (rule.cursor) return cursor;
+  // The rule's percentile applies to the task's failure signal.
+  const FailureSignal signal = cursor.failure_signal;
+  std::vector<double> thresholds = subtasks.SignalThresholdsAt(signal, rule.failure_percentile);
+  if (thresholds.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "the model stores no ", FailureSignalName(signal), " percentile ", rule.failure_percentile,
+        " for this task: choose one its calibration stored (manifest tasks[].",
+        PercentileTableKey(signal), ", "
+        "the calibration grid of docs/TRAINING.md; `reds calibrate` stores them for an older model)"));
   }
-  return "similarity";
+  cursor.failure_thresholds = std::move(thresholds);
+  cursor.failure_patience = rule.failure_patience;
+  return cursor;
 }
 
-bool ParseFailureSignal(const std::string& name, FailureSignal* signal) {
-  if (name == "similarity") {
-    *signal = FailureSignal::kSimilarity;
-  } else if (name == "reward") {
-    *signal = FailureSignal::kReward;
-  } else if (name == "head") {
-    *signal = FailureSignal::kHead;
-  } else {
-    return false;
+}  // namespace
+
+absl::StatusOr<RelabelRule> ParseRelabelRule(const std::string& text) {
+  RelabelRule rule;
+  if (text == "cursor") return rule;
+  const std::vector<std::string> parts = absl::StrSplit(text, '/');
+  double q = 0.0;
+  int p = 0;
+  if (parts.size() != 2 || !absl::SimpleAtod(parts[0], &q) || !absl::SimpleAtoi(parts[1], &p) ||
+      !(q > 0.0 && q < 100.0) || p < 1 || p > 1000) {
+    return QuotingError(absl::StatusCode::kInvalidArgument,
+                        "failure rule must be 'cursor' or 'Q/P' (score percentile 0 < Q < 100, "
+                        "patience 1 <= P <= 1000), not '",
+                        text, "'");
   }
-  return true;
+  rule.cursor = false;
+  rule.failure_percentile = q;
+  rule.failure_patience = p;
+  return rule;
 }
 
-const char* FailureOnsetName(FailureOnset onset) {
-  return onset == FailureOnset::kPeak ? "peak" : "run_start";
+absl::Status CheckRelabelOptions(const RewardModel& model, const Dataset& data,
+                                 const RelabelOptions& options) {
+  if (options.keep != "all" && options.keep != "failures") {
+    return QuotingError(absl::StatusCode::kInvalidArgument, "keep must be all or failures, not '",
+                        options.keep, "'");
+  }
+  ASSIGN_OR_RETURN(const RelabelRule rule, ParseRelabelRule(options.failure_rule));
+  if (rule.cursor) return absl::OkStatus();
+  for (int i = 0; i < data.num_episodes(); ++i) {
+    const EpisodeInfo& info = data.episode(i).info();
+    if (info.source == EpisodeSource::kExpert) continue;
+    ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, info));
+    RETURN_IF_ERROR(RelabelCursor(model, *subtasks, rule).status());
+  }
+  return absl::OkStatus();
 }
 
-bool ParseFailureOnset(const std::string& name, FailureOnset* onset) {
-  if (name == "run_start") {
-    *onset = FailureOnset::kRunStart;
-  } else if (name == "peak") {
-    *onset = FailureOnset::kPeak;
-  } else {
-    return false;
-  }
-  return true;
+absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
+                            const std::string& out_dir, const std::string& keep,
+                            const std::string& failure_rule) {
+  RelabelOptions options;
+  options.keep = keep;
+  options.failure_rule = failure_rule;
+  RETURN_IF_ERROR(CheckRelabelOptions(model, data, options));
+  ASSIGN_OR_RETURN(std::unique_ptr<DatasetWriter> writer, DatasetWriter::Create(out_dir));
+  options.writer = writer.get();
+  return RelabelEpisodes(model, data, options).status();
 }
 
-int SubtaskCursor::Update(const std::vector<double>& scores,
-                          const std::vector<double>& signal_values) {
-  CHECK_EQ(static_cast<int>(scores.size()), num_subtasks_)
-      << "one score per subtask expected";
-  if (options_.needs_signal_values()) {
-    CHECK_EQ(static_cast<int>(signal_values.size()), num_subtasks_)
-        << "the " << FailureSignalName(options_.failure_signal)
-        << " failure signal needs one value per subtask";
-  }
-  // A failed cursor is frozen for the rest of the episode.
-  const int step = steps_++;
-  if (failed_) return cursor_;
-
-  // Advance at most one subtask per step: only the next one is considered,
-  // however high a later subtask scores.
-  const int nxt = std::min(cursor_ + 1, num_subtasks_ - 1);
-  if (nxt != cursor_ && scores[nxt] > scores[cursor_] &&
-      (options_.advance_thresholds.empty() ||
-       scores[nxt] > options_.advance_thresholds[nxt])) {
-    cursor_ = nxt;
-    // A run of low scores belongs to the subtask it was seen in: the new
-    // subtask starts with a clean slate, so a failure can never be dated
-    // before the advance that preceded it.
-    below_since_ = -1;
-    peak_step_ = -1;
-  }
-
-  // Failure is judged on the subtask the cursor holds after this step's
-  // advance: a step that moves on to the next subtask is progress, not failure.
-  const int next = std::min(cursor_ + 1, num_subtasks_ - 1);
-  const bool next_winning = next != cursor_ && scores[next] > scores[cursor_];
-  const std::vector<double>& signal = options_.needs_signal_values() ? signal_values : scores;
-  const double value = signal[cursor_];
-  if (peak_step_ < 0 || value >= peak_value_) {
-    peak_value_ = value;
-    peak_step_ = step;
-  }
-  if (!options_.failure_thresholds.empty() &&
-      value < options_.failure_thresholds[cursor_] && !next_winning) {
-    if (below_since_ < 0) below_since_ = step;
-    if (step - below_since_ + 1 >= std::max(1, options_.failure_patience)) {
-      failed_ = true;
-      failed_from_ = below_since_;
-      // The peak lies in the current subtask (it restarts at each advance),
-      // so the failure is never dated before the advance that preceded it.
-      if (options_.failure_onset == FailureOnset::kPeak) {
-        failed_from_ = std::min(below_since_, peak_step_ + 1);
+absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
+    const RewardModel& model, const Dataset& data, const RelabelOptions& options) {
+  RETURN_IF_ERROR(CheckRelabelOptions(model, data, options));
+  ASSIGN_OR_RETURN(const RelabelRule rule, ParseRelabelRule(options.failure_rule));
+  std::vector<RelabelledEpisodeReport> reports;
+  for (int i = 0; i < data.num_episodes(); ++i) {
+    if (options.cancel && options.cancel()) return absl::CancelledError("relabelling cancelled");
+    const Episode& episode = data.episode(i);
+    EpisodeInfo info = episode.info();
+    RelabelledEpisodeReport report;
+    report.id = info.id;
+    report.source = info.source;
+    // Frames are needed to score a rollout or to copy the episode (every
+    // camera, not only the model's); an expert without a writer needs none.
+    const bool rollout = info.source != EpisodeSource::kExpert;
+    std::vector<std::vector<cv::Mat>> frames(info.cameras.size());
+    if (rollout || options.writer != nullptr) {
+      for (size_t c = 0; c < info.cameras.size(); ++c) {
+        for (int t = 0; t < info.num_steps; ++t) {
+          ASSIGN_OR_RETURN(cv::Mat m, episode.LoadFrame(static_cast<int>(c), t));
+          frames[c].push_back(std::move(m));
+        }
       }
     }
-  } else {
-    below_since_ = -1;
+    if (rollout) {
+      ASSIGN_OR_RETURN(std::vector<int> cameras, CameraIndices(model, info));
+      ASSIGN_OR_RETURN(std::shared_ptr<const Subtasks> subtasks, SubtasksFor(model, info));
+      ASSIGN_OR_RETURN(const CursorOptions cursor, RelabelCursor(model, *subtasks, rule));
+      SessionOptions scoring;
+      scoring.subtask_rewards = cursor.needs_signal_values();
+      ASSIGN_OR_RETURN(std::vector<StepScore> steps,
+                       model.ScoreEpisode(ModelSteps(frames, cameras, info.num_steps), *subtasks, 64,
+                                          nullptr, scoring));
+      std::vector<std::vector<double>> scores, values;
+      for (const StepScore& s : steps) {
+        scores.push_back(s.score);
+        values.push_back(FailureSignalValues(s, cursor.failure_signal));
+      }
+      RelabelResult relabelled = RelabelScores(scores, cursor, values);
+      info.labels = relabelled.labels;
+      info.failed_from = relabelled.failed_from;
+      info.source = EpisodeSource::kRelabelled;
+      report.relabelled = true;
+      if (options.keep == "failures") {
+        if (info.failed_from < 0) {
+          report.written = false;
+        } else {
+          for (int t = 0; t < info.failed_from; ++t) info.labels[static_cast<size_t>(t)] = kUnlabelled;
+        }
+      }
+    }
+    report.labels = info.labels;
+    report.failed_from = info.failed_from;
+    if (options.writer != nullptr && report.written) {
+      info.id.clear();
+      auto added = options.writer->Add(info, frames);
+      if (!added.ok()) return added.status();
+    }
+    reports.push_back(std::move(report));
+    if (options.progress) options.progress(i + 1, data.num_episodes());
   }
-  return cursor_;
-}
-
-void SubtaskCursor::Reset() {
-  cursor_ = 0;
-  failed_ = false;
-  steps_ = 0;
-  below_since_ = -1;
-  failed_from_ = -1;
-  peak_step_ = -1;
-}
-
-RelabelResult RelabelScores(const std::vector<std::vector<double>>& scores,
-                            const CursorOptions& options,
-                            const std::vector<std::vector<double>>& signal_values) {
-  RelabelResult result;
-  if (scores.empty()) return result;
-  static const std::vector<double> kNoValues;
-  SubtaskCursor cursor(static_cast<int>(scores.front().size()), options);
-  result.labels.reserve(scores.size());
-  for (size_t t = 0; t < scores.size(); ++t) {
-    // Store the cursor itself (cumulative subtask index), not whether it moved.
-    const std::vector<double>& values = t < signal_values.size() ? signal_values[t] : kNoValues;
-    result.labels.push_back(cursor.Update(scores[t], values));
-    if (cursor.failed() && result.failed_from < 0) result.failed_from = cursor.failed_from();
-  }
-  return result;
+  return reports;
 }
 
 }  // namespace reds

@@ -1,116 +1,90 @@
-// Subtask cursors and automatic relabelling of rollouts (REDS_SPEC.md,
-// "Iterative fine-tuning with automatic relabelling"). Works on per-step
-// subtask scores only, so it is independent of the network. Thread safety: a
-// SubtaskCursor is a value type, not synchronised; the free functions are pure.
+// Automatic relabelling of rollouts with a trained model (REDS_SPEC.md,
+// "Iterative fine-tuning with automatic relabelling"): each rollout is scored
+// and a fresh subtask cursor (cursor.h) gives every step its label, the
+// cumulative subtask index, and dates the rollout's failure; experts are
+// copied unchanged. The result is a dataset of source kRelabelled to train
+// on with `reds train --init_model`. One episode's scores alone: RelabelScores
+// (cursor.h). Thread-safe (the model is immutable; no shared state).
 #ifndef REDS_MODEL_RELABEL_H_
 #define REDS_MODEL_RELABEL_H_
 
+#include <functional>
 #include <string>
 #include <vector>
 
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "model/cursor.h"
+#include "model/dataset.h"
+#include "model/reward_model.h"
+
 namespace reds {
 
-// What a cursor watches to detect a failure.
-enum class FailureSignal {
-  // The current subtask's score s_k (the paper's rule): failure is the window
-  // drifting away from the subtask's embedding.
-  kSimilarity,
-  // The current subtask's raw reward f(v, z_k): failure is the reward model
-  // itself saying the window is worth less than any expert frame of the
-  // subtask. Independent of how the contrastive loss shapes similarities.
-  kReward,
-  // The failure head's logit g(v, z_k) for the current subtask, negated (so
-  // that low means failed, as for the others): a classifier trained on the
-  // labelled failure phases (ArchitectureOptions::failure_head).
-  kHead,
+// Relabels every episode of `data` with the cursor algorithm and writes a new
+// dataset at `out_dir` (source kRelabelled, labels = cumulative subtask index,
+// failure phase from the failure thresholds). Expert episodes are copied
+// unchanged. `keep`, `failure_rule`: RelabelOptions; INVALID_ARGUMENT for
+// values it does not know.
+absl::Status RelabelDataset(const RewardModel& model, const Dataset& data,
+                            const std::string& out_dir, const std::string& keep = "all",
+                            const std::string& failure_rule = "cursor");
+
+// What relabelling did to one episode.
+struct RelabelledEpisodeReport {
+  std::string id;                 // the episode in the input dataset
+  EpisodeSource source = EpisodeSource::kExpert;  // its source there
+  bool relabelled = false;        // false for experts (carried over unchanged)
+  std::vector<int> labels;        // the labels written (experts: their own)
+  int failed_from = -1;
+  bool written = true;            // false: left out (keep = "failures", no failure)
 };
 
-// "similarity" / "reward" / "head"; ParseFailureSignal is false for another
-// name.
-const char* FailureSignalName(FailureSignal signal);
-bool ParseFailureSignal(const std::string& name, FailureSignal* signal);
-
-// Where a detected failure is dated (the first step of the failure phase a
-// relabelled rollout gets). Which rule fires, and when, does not depend on it.
-enum class FailureOnset {
-  // The first step of the run of low values that failed the cursor (the
-  // paper's rule: the step the signal dropped below its threshold).
-  kRunStart,
-  // The step after the signal's highest value since the cursor entered the
-  // subtask (the last step of a plateau at that value; never later than the
-  // run start): a failure is where progress stopped, and the signal usually
-  // slides for a while before it crosses the threshold.
-  kPeak,
+struct RelabelOptions {
+  DatasetWriter* writer = nullptr;  // where the episodes go; null: labels only
+  // What of a relabelled rollout is kept: "all" (REDS: every step with the
+  // cursor's subtask) or "failures" (only the detected failure phase keeps
+  // its labels, the steps before it are written unlabelled, and a rollout
+  // with no detected failure is left out): for fine-tuning when the model's
+  // subtask labelling of rollouts is less accurate than its failure
+  // detection (docs/RESULTS.md). Experts are always copied whole.
+  std::string keep = "all";
+  // The failure rule that dates a rollout's failure: "cursor" (the model's
+  // calibrated online rule, the thresholds and patience a --monotonic session
+  // uses) or "Q/P": the failure threshold at the model's stored score
+  // percentile Q of each subtask (TaskInfo::score_percentiles) with patience
+  // P steps. The online rule is chosen to raise no alarm on experts; rollouts
+  // to relabel are mostly failing, and offline a missed failure costs as much
+  // as a false one (section "A failure rule for relabelling" of
+  // docs/notebook/results-2026-12-16-relabel-loop-and-failure-training.md).
+  // ParseRelabelRule checks the text.
+  std::string failure_rule = "cursor";
+  // Called after every episode with (done, total); optional.
+  std::function<void(int, int)> progress;
+  // Polled between episodes: CANCELLED when it returns true; optional.
+  std::function<bool()> cancel;
 };
 
-// "run_start" / "peak"; ParseFailureOnset is false for another name.
-const char* FailureOnsetName(FailureOnset onset);
-bool ParseFailureOnset(const std::string& name, FailureOnset* onset);
-
-struct CursorOptions {
-  // T_k: per-subtask advance threshold (size m), or empty for none. The cursor
-  // moves to k only when s_k > T_k.
-  std::vector<double> advance_thresholds;
-  // F_k: per-subtask failure threshold (size m) on `failure_signal`, or empty
-  // to never fail. When the signal of the current subtask stays below F_k for
-  // `failure_patience` consecutive steps, while the next subtask is not
-  // winning (that is a transition, not a failure), the cursor is failed and
-  // stays so.
-  std::vector<double> failure_thresholds;
+// A relabel failure rule as RelabelOptions::failure_rule spells it.
+struct RelabelRule {
+  bool cursor = true;              // the model's own rule; the fields below unused
+  double failure_percentile = 0.0;
   int failure_patience = 1;
-  FailureSignal failure_signal = FailureSignal::kSimilarity;
-  FailureOnset failure_onset = FailureOnset::kRunStart;
-  // True when Update needs the per-subtask values of a signal other than the
-  // scores (rewards, negated failure logits).
-  bool needs_signal_values() const {
-    return failure_signal != FailureSignal::kSimilarity && !failure_thresholds.empty();
-  }
 };
+// INVALID_ARGUMENT unless `text` is "cursor" or "Q/P" with 0 < Q < 100 and
+// 1 <= P <= 1000.
+absl::StatusOr<RelabelRule> ParseRelabelRule(const std::string& text);
 
-// The monotonic cursor: starts at subtask 0; at each step, with
-// nxt = min(cursor + 1, m - 1), it advances when s_nxt > s_cursor and s_nxt
-// clears its threshold. Scores are the per-subtask scores of one step (size m).
-class SubtaskCursor {
- public:
-  SubtaskCursor(int num_subtasks, CursorOptions options);
-  // Feeds one step's scores (size m) and, for a failure signal other than the
-  // similarity, its per-subtask values (size m: the raw rewards f(v, z_i) or
-  // the negated failure logits; may be empty otherwise); returns the cursor
-  // after the step.
-  int Update(const std::vector<double>& scores, const std::vector<double>& signal_values = {});
-  int subtask() const { return cursor_; }
-  const CursorOptions& options() const { return options_; }
-  bool failed() const { return failed_; }
-  // Index (0-based count of Update calls) of the first failed step, dated by
-  // options().failure_onset; -1 while not failed.
-  int failed_from() const { return failed_ ? failed_from_ : -1; }
-  void Reset();
+// INVALID_ARGUMENT unless `options.keep` and `options.failure_rule` are valid
+// and every rollout of `data` can be relabelled under the rule (its task is
+// known to the model, which stores the rule's percentile for it). Cheap: reads
+// no frame. RelabelEpisodes checks it first; a server checks it on request.
+absl::Status CheckRelabelOptions(const RewardModel& model, const Dataset& data,
+                                 const RelabelOptions& options);
 
- private:
-  int num_subtasks_;
-  CursorOptions options_;
-  int cursor_ = 0;
-  bool failed_ = false;
-  int steps_ = 0;         // Update calls so far
-  int below_since_ = -1;  // first step of the current run of low scores
-  int failed_from_ = -1;
-  // The failure signal's highest value for the current subtask since the
-  // cursor entered it, and its step (for FailureOnset::kPeak).
-  double peak_value_ = 0.0;
-  int peak_step_ = -1;
-};
-
-struct RelabelResult {
-  std::vector<int> labels;  // (T) cumulative subtask index per step
-  int failed_from = -1;     // first failed step, -1 if none
-};
-
-// Runs a fresh cursor over scores[t] (T x m) (and signal_values[t], T x m,
-// for a failure signal other than the similarity) and stores the cursor of
-// every step: the cumulative subtask index, never 0/1 "advanced" flags.
-RelabelResult RelabelScores(const std::vector<std::vector<double>>& scores,
-                            const CursorOptions& options,
-                            const std::vector<std::vector<double>>& signal_values = {});
+// RelabelDataset with a report per episode, progress, cancellation and an
+// optional writer (the server writes into an upload's staging folder).
+absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
+    const RewardModel& model, const Dataset& data, const RelabelOptions& options);
 
 }  // namespace reds
 

@@ -18,12 +18,12 @@
 #include "glog/logging.h"
 #include "model/artefact.h"
 #include "model/confidence.h"
+#include "model/cursor.h"
 #include "model/file_util.h"
 #include "model/internal/fast_forward.h"
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
 #include "model/names.h"
-#include "model/relabel.h"
 #include "model/status_macros.h"
 
 namespace reds {

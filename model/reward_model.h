@@ -21,9 +21,9 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "model/cursor.h"
 #include "model/manifest.h"
 #include "model/options.h"
-#include "model/relabel.h"
 #include "opencv2/core.hpp"
 
 namespace reds {

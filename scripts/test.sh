@@ -23,7 +23,7 @@ SHORT=0
 CTEST_ARGS=()
 # The unit-test executables of --short: none links LibTorch, so a cold build
 # takes minutes, not the full sanitizer build's 35-55.
-SHORT_TESTS=(dataset_test reward_metrics_test relabel_test calibration_test confidence_test sampling_test
+SHORT_TESTS=(dataset_test reward_metrics_test cursor_test calibration_test confidence_test sampling_test
              file_util_test plot_test synthetic_test clip_tokenizer_test server_core_test
              version_registry_test frames_test)
 while [[ $# -gt 0 ]]; do

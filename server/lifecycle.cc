@@ -10,6 +10,7 @@
 #include "absl/strings/str_cat.h"
 #include "glog/logging.h"
 #include "model/evaluation.h"
+#include "model/relabel.h"
 #include "model/names.h"
 #include "model/status_macros.h"
 #include "model/reward_model.h"

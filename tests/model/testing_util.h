@@ -1,5 +1,5 @@
 // Shared helpers for the LibTorch model tests (losses, networks, reward model,
-// trainer, evaluation): a tiny architecture that trains in seconds, fresh
+// trainer, evaluation, relabelling): a tiny architecture that trains in seconds, fresh
 // temporary folders, and small "colour" datasets whose subtasks are trivially
 // learnable (each subtask paints the frame in its own dominant colour, plus
 // per-pixel noise). Header-only; does not include torch. Not thread-safe
@@ -222,6 +222,53 @@ inline std::string TrainColourModel(const std::string& root, const ColourDataOpt
   auto result = Train(*data, TinyArchitecture(), train, InferenceOptions(), out, nullptr);
   CHECK(result.ok()) << result.status();
   return out;
+}
+
+// Two cameras; 3 experts (20 steps), 2 labelled rollouts (15 steps; the first
+// has its first 5 steps unlabelled, the second fails from step 10) and one
+// rollout without any label. Returns the dataset folder.
+inline std::string WriteMixedColourData() {
+  const std::string dir = (std::filesystem::path(FreshTempDir("eval_data")) / "data").string();
+  auto writer = DatasetWriter::Create(dir);
+  CHECK(writer.ok());
+  ColourDataOptions o;
+  o.cameras = {"front", "wrist"};
+  o.steps = 20;
+  for (int i = 0; i < 3; ++i) {
+    auto e = MakeColourEpisode(o, i);
+    CHECK((*writer)->Add(e.info, e.frames).ok());
+  }
+  o.steps = 15;
+  o.source = EpisodeSource::kRollout;
+  o.seed = 5;
+  for (int i = 0; i < 3; ++i) {
+    if (i == 1) o.failed_from = 10;
+    auto e = MakeColourEpisode(o, i);
+    if (i == 0) std::fill(e.info.labels.begin(), e.info.labels.begin() + 5, kUnlabelled);
+    if (i == 2) std::fill(e.info.labels.begin(), e.info.labels.end(), kUnlabelled);
+    auto added = (*writer)->Add(e.info, e.frames);
+    CHECK(added.ok()) << added.status();
+    o.failed_from = -1;
+  }
+  return dir;
+}
+
+// A briefly trained single-camera ("front") model of the colour task (80
+// steps; trained once per test binary), so that a cursor really moves
+// through the subtasks. Returns the model folder.
+inline std::string BrieflyTrainedColourModel() {
+  static std::string* dir = nullptr;
+  if (dir != nullptr) return *dir;
+  ColourDataOptions o;
+  o.episodes = 8;
+  o.steps = 18;
+  o.seed = 3;
+  TrainOptions t = ColourTrainOptions(80);
+  t.warmup_steps = 10;
+  t.shift_pad = 1;
+  t.color_jitter = 0.05;
+  dir = new std::string(TrainColourModel(FreshTempDir("eval_model"), o, t));
+  return *dir;
 }
 
 }  // namespace testutil

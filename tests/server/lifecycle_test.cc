@@ -34,6 +34,7 @@
 #include "model/clip_tokenizer.h"
 #include "model/dataset.h"
 #include "model/evaluation.h"
+#include "model/relabel.h"
 #include "model/reward_model.h"
 #include "model/synthetic.h"
 #include "nlohmann/json.hpp"
