@@ -1,23 +1,25 @@
-// Tests for model/evaluation.h: Evaluate's expert / non-expert split and
-// frame counts (checked against the metrics computed by hand from the
-// per-episode scores) and FormatEvalTable.
+// Tests for model/evaluation.h. Evaluate's aggregation is checked on a
+// scripted model whose per-step scores, subtasks, rewards and confidences are
+// chosen by hand, against EPIC distances, precisions, detection counts and
+// ROC-AUCs worked out by hand below (not recomputed with the production
+// metric functions); a real untrained model checks the frame and episode
+// counts of the expert / non-expert split; FormatEvalTable and
+// EvalRowsToJson.
 #include "model/evaluation.h"
 
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
-#include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "glog/logging.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "model/artefact.h"
-#include "model/reward_metrics.h"
-#include "model/cursor.h"
-#include "model/trainer.h"
 #include "tests/model/testing_util.h"
 
 namespace reds {
@@ -26,8 +28,8 @@ namespace {
 namespace fs = std::filesystem;
 using testutil::ColourDataOptions;
 using testutil::FreshTempDir;
-using testutil::OpenOrDie;
 using testutil::LoadOrDie;
+using testutil::OpenOrDie;
 using testutil::TinyArchitecture;
 using testutil::TinyManifest;
 using ::testing::HasSubstr;
@@ -41,68 +43,254 @@ std::string InitialModel() {
   return dir;
 }
 
-struct Expected {
-  int episodes = 0;
-  std::vector<double> predicted, truth, truth_failure;
-  std::vector<int> predicted_subtask, true_subtask;
-  int later = 0;
-  DetectionCounts frames, episodes_detected;
-};
+// ---------------------------------------------------------------------------
+// A scripted model: every episode's frames are filled with one grey level,
+// its key, and ScoreEpisode returns the StepScores scripted for that key
+// (whatever the options; it records whether a monotonic cursor was asked
+// for). One task, "pick", of two subtasks, with hand-set cursor thresholds.
 
-// The metrics of EvaluateEpisodes recomputed from ScoreDatasetEpisode.
-void Accumulate(const RewardModel& model, const Episode& episode, bool monotonic, Expected* out) {
-  const EpisodeInfo& info = episode.info();
-  auto scores = ScoreDatasetEpisode(model, episode, monotonic);
-  ASSERT_TRUE(scores.ok()) << scores.status();
-  out->episodes++;
-  for (int t = 0; t < info.num_steps; ++t) {
-    const int label = info.labels[static_cast<size_t>(t)];
-    if (label < 0) continue;
-    out->predicted.push_back((*scores)[static_cast<size_t>(t)].reward);
-    out->truth.push_back(label + 1.0);
-    out->truth_failure.push_back(info.failed_at(t) ? -1.0 : label + 1.0);
-    out->later += (*scores)[static_cast<size_t>(t)].subtask > label ? 1 : 0;
-    out->predicted_subtask.push_back((*scores)[static_cast<size_t>(t)].subtask);
-    out->true_subtask.push_back(info.failed_at(t) ? kUnlabelled : label);
-  }
-  // Failure detection: the model's cursor over the same scores.
-  std::vector<std::vector<double>> per_step;
-  for (const StepScore& s : *scores) per_step.push_back(s.score);
-  auto subtasks = *model.TaskSubtasks(info.task);
-  const RelabelResult detected = RelabelScores(per_step, model.CursorOptionsFor(*subtasks));
-  out->frames.Add(detected.failed_from, info.failed_from, info.num_steps);
-  out->episodes_detected.Add(detected.failed_from >= 0 ? 0 : -1, info.failed_from >= 0 ? 0 : -1, 1);
+constexpr char kTask[] = "pick";
+const std::vector<std::string>& PickInstructions() {
+  static const auto* instructions = new std::vector<std::string>{"reach", "lift"};
+  return *instructions;
 }
 
-void ExpectRow(const EvalRow& row, const std::string& split, const Expected& e) {
-  EXPECT_EQ(row.split, split);
-  EXPECT_EQ(row.episodes, e.episodes) << split;
-  EXPECT_EQ(row.frames, static_cast<int>(e.truth.size())) << split;
-  auto epic = EpicDistance(e.predicted, e.truth);
-  ASSERT_TRUE(epic.ok());
-  EXPECT_NEAR(row.epic, *epic, 1e-9) << split;
-  auto epic_failure = EpicDistance(e.predicted, e.truth_failure);
-  ASSERT_TRUE(epic_failure.ok());
-  EXPECT_NEAR(row.epic_failure, *epic_failure, 1e-9) << split;
-  // The colour data has no dense reward.
-  EXPECT_TRUE(std::isnan(row.epic_dense)) << split;
-  EXPECT_EQ(row.dense_frames, 0) << split;
-  EXPECT_NEAR(row.later_share, static_cast<double>(e.later) / e.truth.size(), 1e-12) << split;
-  EXPECT_EQ(row.cursor_detection.frames.true_positive, e.frames.true_positive) << split;
-  EXPECT_EQ(row.cursor_detection.frames.false_positive, e.frames.false_positive) << split;
-  EXPECT_EQ(row.cursor_detection.frames.false_negative, e.frames.false_negative) << split;
-  EXPECT_EQ(row.cursor_detection.episodes.true_positive, e.episodes_detected.true_positive) << split;
-  EXPECT_EQ(row.cursor_detection.episodes.false_positive, e.episodes_detected.false_positive) << split;
-  EXPECT_NEAR(row.precision, SubtaskPrecision(e.predicted_subtask, e.true_subtask), 1e-12) << split;
+class ScriptedSubtasks : public Subtasks {
+ public:
+  const std::vector<std::string>& instructions() const override { return PickInstructions(); }
+  // Advance on any positive score; fail below 0.5 for one step.
+  const std::vector<double>& advance_thresholds() const override { return advance_; }
+  const std::vector<double>& failure_thresholds() const override { return failure_; }
+  double max_expert_reward() const override { return 1.0; }
+  double reward_offset() const override { return 0.0; }
+  double reward_scale() const override { return 1.0; }
+  int failure_patience() const override { return 1; }
+  FailureSignal failure_signal() const override { return FailureSignal::kSimilarity; }
+  FailureOnset failure_onset() const override { return FailureOnset::kRunStart; }
+  // The paper's rule reads the 75th percentile: 0.85 for both subtasks.
+  std::vector<double> SignalThresholdsAt(FailureSignal signal, double percentile) const override {
+    if (signal == FailureSignal::kSimilarity && percentile == 75.0) return {0.85, 0.85};
+    return {};
+  }
+
+ private:
+  std::vector<double> advance_ = {0.0, 0.0};
+  std::vector<double> failure_ = {0.5, 0.5};
+};
+
+struct ScriptedStep {
+  std::vector<double> score;  // (m)
+  int subtask = 0;
+  double reward = 0.0;
+  double confidence = 0.0;
+};
+
+class ScriptedModel : public RewardModel {
+ public:
+  explicit ScriptedModel(std::map<int, std::vector<ScriptedStep>> episodes)
+      : episodes_(std::move(episodes)) {
+    manifest_.architecture = TinyArchitecture(8, {"front"});
+  }
+  const ModelManifest& manifest() const override { return manifest_; }
+  std::string serving_forward() const override { return "scripted"; }
+  absl::StatusOr<std::shared_ptr<const Subtasks>> TaskSubtasks(const std::string& task) const override {
+    if (task != kTask) return absl::NotFoundError(task);
+    return std::make_shared<ScriptedSubtasks>();
+  }
+  absl::StatusOr<std::shared_ptr<const Subtasks>> MakeSubtasks(
+      const std::vector<std::string>&) const override {
+    return absl::UnimplementedError("scripted model: training task only");
+  }
+  absl::StatusOr<std::vector<StepScore>> ScoreEpisode(const std::vector<StepFrames>& frames,
+                                                      const Subtasks&, int, ScoreTiming*,
+                                                      const SessionOptions& options) const override {
+    if (frames.empty() || frames[0].empty()) return absl::InvalidArgumentError("no frames");
+    const int key = frames[0][0].at<cv::Vec3b>(0, 0)[0];
+    auto it = episodes_.find(key);
+    if (it == episodes_.end()) return absl::NotFoundError("no script for this episode");
+    if (it->second.size() != frames.size()) return absl::InvalidArgumentError("wrong length");
+    monotonic_requests_ += options.monotonic ? 1 : 0;
+    std::vector<StepScore> out;
+    for (const ScriptedStep& s : it->second) {
+      StepScore score;
+      score.score = s.score;
+      score.subtask = s.subtask;
+      score.reward = s.reward;
+      score.confidence = s.confidence;
+      out.push_back(score);
+    }
+    return out;
+  }
+  absl::Status ScoreStreamSteps(const std::vector<StreamStep>&,
+                                std::vector<absl::StatusOr<StepScore>>*, ScoreTiming*) const override {
+    return absl::UnimplementedError("scripted model");
+  }
+  absl::Status ValidateFrames(const StepFrames&) const override { return absl::OkStatus(); }
+  int monotonic_requests() const { return monotonic_requests_; }
+
+ private:
+  ModelManifest manifest_;
+  std::map<int, std::vector<ScriptedStep>> episodes_;
+  mutable int monotonic_requests_ = 0;
+};
+
+// Episode keys (their frames' grey level).
+constexpr int kExpertKey = 10, kRolloutKey = 20, kUnlabelledKey = 30;
+
+// One episode of the "pick" task whose every frame is grey level `key`.
+void AddScriptedEpisode(DatasetWriter* writer, int key, EpisodeSource source,
+                        std::vector<int> labels, int failed_from, std::vector<float> dense = {}) {
+  EpisodeInfo info;
+  info.task = kTask;
+  info.instructions = PickInstructions();
+  info.cameras = {"front"};
+  info.num_steps = static_cast<int>(labels.size());
+  info.height = info.width = 8;
+  info.labels = std::move(labels);
+  info.failed_from = failed_from;
+  info.success = failed_from < 0;
+  info.source = source;
+  info.dense_reward = std::move(dense);
+  std::vector<std::vector<cv::Mat>> frames(1);
+  for (int t = 0; t < info.num_steps; ++t) frames[0].push_back(cv::Mat(8, 8, CV_8UC3, cv::Scalar::all(key)));
+  auto added = writer->Add(info, frames);
+  CHECK(added.ok()) << added.status();
+}
+
+// The data and the script:
+//   expert A (key 10): labels 0 0 1 1, no failure, no dense reward;
+//     scripted subtask 0 1 1 1, reward 1 2 3 4, confidence .9 .8 .7 .6,
+//     scores (.9 .1) (.8 .2) (.2 .9) (.1 .9).
+//   rollout B (key 20): labels 0 1 1 1, failure from step 2, dense reward
+//     0 .5 1 1; scripted subtask 0 0 1 0, reward 0 2 1 1, confidence .5 .4
+//     .1 .75, scores (.9 .1) (.8 .3) (.6 .1) (.2 .1).
+//   rollout C (key 30): no label at all (skipped; it has no script).
+std::map<int, std::vector<ScriptedStep>> Script() {
+  return {{kExpertKey,
+           {{{0.9, 0.1}, 0, 1.0, 0.9}, {{0.8, 0.2}, 1, 2.0, 0.8}, {{0.2, 0.9}, 1, 3.0, 0.7},
+            {{0.1, 0.9}, 1, 4.0, 0.6}}},
+          {kRolloutKey,
+           {{{0.9, 0.1}, 0, 0.0, 0.5}, {{0.8, 0.3}, 0, 2.0, 0.4}, {{0.6, 0.1}, 1, 1.0, 0.1},
+            {{0.2, 0.1}, 0, 1.0, 0.75}}}};
+}
+
+// EPIC distance for a hand-computed Pearson correlation.
+double Epic(double rho) { return std::sqrt((1.0 - rho) / 2.0); }
+
+void ExpectCounts(const DetectionCounts& c, int tp, int fp, int fn, int tn, const std::string& what) {
+  EXPECT_EQ(c.true_positive, tp) << what;
+  EXPECT_EQ(c.false_positive, fp) << what;
+  EXPECT_EQ(c.false_negative, fn) << what;
+  EXPECT_EQ(c.true_negative, tn) << what;
 }
 
 class EvaluationTest : public ::testing::TestWithParam<bool> {};
 
-TEST_P(EvaluationTest, SplitsExpertAndNonExpertAndCountsLabelledFrames) {
+TEST_P(EvaluationTest, MatchesHandComputedMetricsPerSplit) {
   const bool monotonic = GetParam();
+  const std::string dir = (fs::path(FreshTempDir("eval_scripted")) / "data").string();
+  {
+    auto writer = DatasetWriter::Create(dir);
+    ASSERT_TRUE(writer.ok()) << writer.status();
+    AddScriptedEpisode(writer->get(), kExpertKey, EpisodeSource::kExpert, {0, 0, 1, 1}, -1);
+    AddScriptedEpisode(writer->get(), kRolloutKey, EpisodeSource::kRollout, {0, 1, 1, 1}, 2,
+                       {0.0f, 0.5f, 1.0f, 1.0f});
+    AddScriptedEpisode(writer->get(), kUnlabelledKey, EpisodeSource::kRollout,
+                       {kUnlabelled, kUnlabelled, kUnlabelled}, -1);
+  }
+  auto data = OpenOrDie(dir);
+  ScriptedModel model(Script());
+  auto rows = Evaluate(model, *data, monotonic);
+  ASSERT_TRUE(rows.ok()) << rows.status();
+  ASSERT_EQ(rows->size(), 3u);
+  const EvalRow& expert = (*rows)[0];
+  const EvalRow& other = (*rows)[1];
+  const EvalRow& all = (*rows)[2];
+  EXPECT_EQ(expert.split, "expert");
+  EXPECT_EQ(other.split, "non-expert");
+  EXPECT_EQ(all.split, "all");
+  // The unlabelled rollout is never scored; the others once each, with the
+  // rule asked for.
+  EXPECT_EQ(model.monotonic_requests(), monotonic ? 2 : 0);
+  EXPECT_EQ(expert.episodes, 1);
+  EXPECT_EQ(other.episodes, 1);
+  EXPECT_EQ(all.episodes, 2);
+  EXPECT_EQ(expert.frames, 4);
+  EXPECT_EQ(other.frames, 4);
+  EXPECT_EQ(all.frames, 8);
+
+  // EPIC = sqrt((1 - rho) / 2), rho = cov / (sd sd), by hand (sums of
+  // deviation products / squares):
+  //   A: reward 1 2 3 4 vs label + 1 = 1 1 2 2: 2 / sqrt(5 * 1).
+  //   B: reward 0 2 1 1 vs 1 2 2 2: 1 / sqrt(2 * 3/4) = sqrt(2/3); vs the
+  //      failure convention 1 2 -1 -1: 1 / sqrt(2 * 27/4) = sqrt(2/27); vs the
+  //      dense reward 0 .5 1 1: (1/2) / sqrt(2 * 11/16) = sqrt(2/11).
+  //   A + B: 1 2 3 4 0 2 1 1 vs 1 1 2 2 1 2 2 2: (9/4) / sqrt(23/2 * 15/8) =
+  //      sqrt(27/115); vs 1 1 2 2 1 2 -1 -1: (27/4) / sqrt(23/2 * 87/8) =
+  //      sqrt(243/667).
+  EXPECT_NEAR(expert.epic, Epic(2.0 / std::sqrt(5.0)), 1e-9);
+  EXPECT_NEAR(expert.epic_failure, Epic(2.0 / std::sqrt(5.0)), 1e-9);  // no failure phase
+  EXPECT_NEAR(other.epic, Epic(std::sqrt(2.0 / 3.0)), 1e-9);
+  EXPECT_NEAR(other.epic_failure, Epic(std::sqrt(2.0 / 27.0)), 1e-9);
+  EXPECT_NEAR(all.epic, Epic(std::sqrt(27.0 / 115.0)), 1e-9);
+  EXPECT_NEAR(all.epic_failure, Epic(std::sqrt(243.0 / 667.0)), 1e-9);
+  // Only B has a dense reward.
+  EXPECT_TRUE(std::isnan(expert.epic_dense));
+  EXPECT_EQ(expert.dense_frames, 0);
+  EXPECT_NEAR(other.epic_dense, Epic(std::sqrt(2.0 / 11.0)), 1e-9);
+  EXPECT_EQ(other.dense_frames, 4);
+  EXPECT_NEAR(all.epic_dense, Epic(std::sqrt(2.0 / 11.0)), 1e-9);
+  EXPECT_EQ(all.dense_frames, 4);
+
+  // Precision over labelled frames outside failure phases: A 3 of 4 (step 1
+  // says 1 for label 0); B 1 of its 2 frames before the failure. Later
+  // subtask: A's step 1 only.
+  EXPECT_DOUBLE_EQ(expert.precision, 3.0 / 4.0);
+  EXPECT_DOUBLE_EQ(other.precision, 1.0 / 2.0);
+  EXPECT_DOUBLE_EQ(all.precision, 4.0 / 6.0);
+  EXPECT_DOUBLE_EQ(expert.later_share, 1.0 / 4.0);
+  EXPECT_DOUBLE_EQ(other.later_share, 0.0);
+  EXPECT_DOUBLE_EQ(all.later_share, 1.0 / 8.0);
+
+  // The calibrated cursor (fail below 0.5): A advances at step 2 and never
+  // fails; B stays in subtask 0 and fails at step 3 (0.2), one step after its
+  // labelled failure: per frame 1 caught, 1 missed.
+  ExpectCounts(expert.cursor_detection.frames, 0, 0, 0, 4, "expert cursor frames");
+  ExpectCounts(expert.cursor_detection.episodes, 0, 0, 0, 1, "expert cursor episodes");
+  ExpectCounts(other.cursor_detection.frames, 1, 0, 1, 2, "rollout cursor frames");
+  ExpectCounts(other.cursor_detection.episodes, 1, 0, 0, 0, "rollout cursor episodes");
+  ExpectCounts(all.cursor_detection.frames, 1, 0, 1, 6, "all cursor frames");
+  ExpectCounts(all.cursor_detection.episodes, 1, 0, 0, 1, "all cursor episodes");
+  // The paper's rule (0.85, patience 1) fails both at step 1 (0.8): a false
+  // alarm on A (3 frames), one frame early on B.
+  ExpectCounts(expert.paper_detection.frames, 0, 3, 0, 1, "expert paper frames");
+  ExpectCounts(expert.paper_detection.episodes, 0, 1, 0, 0, "expert paper episodes");
+  ExpectCounts(other.paper_detection.frames, 2, 1, 0, 1, "rollout paper frames");
+  ExpectCounts(other.paper_detection.episodes, 1, 0, 0, 0, "rollout paper episodes");
+  ExpectCounts(all.paper_detection.frames, 2, 4, 0, 2, "all paper frames");
+  ExpectCounts(all.paper_detection.episodes, 1, 1, 0, 0, "all paper episodes");
+
+  // Confidence: A's mean .75; B's .45 before its failure and .425 in it
+  // (.1, .75). AUC of the experts' .9 .8 .7 .6 against .1 and .75: 6 of the
+  // 8 pairs ordered right.
+  EXPECT_NEAR(expert.mean_confidence, 0.75, 1e-12);
+  EXPECT_TRUE(std::isnan(expert.failure_confidence));
+  EXPECT_TRUE(std::isnan(expert.confidence_auc));
+  EXPECT_NEAR(other.mean_confidence, 0.45, 1e-12);
+  EXPECT_NEAR(other.failure_confidence, 0.425, 1e-12);
+  EXPECT_DOUBLE_EQ(other.confidence_auc, 0.75);
+  EXPECT_NEAR(all.mean_confidence, 0.65, 1e-12);
+  EXPECT_NEAR(all.failure_confidence, 0.425, 1e-12);
+  EXPECT_DOUBLE_EQ(all.confidence_auc, 0.75);
+}
+
+INSTANTIATE_TEST_SUITE_P(ArgmaxAndCursor, EvaluationTest, ::testing::Bool());
+
+// The split and the frame counts on a real (untrained) network.
+TEST(EvaluationSplitTest, SplitsExpertAndNonExpertAndCountsLabelledFrames) {
   auto data = OpenOrDie(WriteMixedData());
   auto model = LoadOrDie(InitialModel());
-  auto rows = Evaluate(*model, *data, monotonic);
+  auto rows = Evaluate(*model, *data);
   ASSERT_TRUE(rows.ok()) << rows.status();
   ASSERT_EQ(rows->size(), 3u);
   // 3 x 20 expert frames; rollouts: 15 - 5 unlabelled + 15 (failure phase
@@ -110,27 +298,13 @@ TEST_P(EvaluationTest, SplitsExpertAndNonExpertAndCountsLabelledFrames) {
   EXPECT_EQ((*rows)[0].frames, 60);
   EXPECT_EQ((*rows)[1].frames, 25);
   EXPECT_EQ((*rows)[2].frames, 85);
-  Expected expert, other, all;
-  for (int i = 0; i < data->num_episodes(); ++i) {
-    const Episode& episode = data->episode(i);
-    const auto& labels = episode.info().labels;
-    if (std::none_of(labels.begin(), labels.end(), [](int l) { return l >= 0; })) continue;
-    Accumulate(*model, episode, monotonic,
-               episode.info().source == EpisodeSource::kExpert ? &expert : &other);
-    Accumulate(*model, episode, monotonic, &all);
-  }
-  ExpectRow((*rows)[0], "expert", expert);
-  ExpectRow((*rows)[1], "non-expert", other);
-  ExpectRow((*rows)[2], "all", all);
   EXPECT_EQ((*rows)[0].episodes, 3);
   EXPECT_EQ((*rows)[1].episodes, 2);
-  // Failed frames are not counted for precision: 10 + 10 rollout frames.
-  int counted = 0;
-  for (int s : other.true_subtask) counted += s >= 0;
-  EXPECT_EQ(counted, 20);
+  EXPECT_EQ((*rows)[2].episodes, 5);
+  // The colour data has no dense reward.
+  EXPECT_TRUE(std::isnan((*rows)[2].epic_dense));
+  EXPECT_EQ((*rows)[2].dense_frames, 0);
 }
-
-INSTANTIATE_TEST_SUITE_P(ArgmaxAndCursor, EvaluationTest, ::testing::Bool());
 
 TEST(EvaluationErrorsTest, MissingCameraIsInvalidArgument) {
   auto data = OpenOrDie(WriteMixedData());
