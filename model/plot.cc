@@ -180,24 +180,44 @@ std::string LegendName(const RewardPlotData& data, int k) {
   return absl::StrCat("subtask ", k);
 }
 
-cv::Mat Draw(const RewardPlotData& data, int width, int height) {
-  cv::Mat img(height, width, CV_8UC3, kWhite);
-  const int n = static_cast<int>(data.reward.size());
-  const bool has_true = n > 0 && static_cast<int>(data.true_subtask.size()) >= n;
-  const bool has_inferred = n > 0 && static_cast<int>(data.inferred_subtask.size()) >= n;
-  const bool has_failure = n > 0 && data.failed_from >= 0 && data.failed_from < n;
-  const bool has_confidence =
-      n > 0 && static_cast<int>(data.confidence.size()) >= n &&
-      std::any_of(data.confidence.begin(), data.confidence.end(), [](double c) { return std::isfinite(c); });
+// What the data holds to draw (a series shorter than the reward is left out).
+struct PlotContents {
+  int n = 0;  // steps
+  bool has_true = false, has_inferred = false, has_failure = false, has_confidence = false;
+  std::vector<const std::vector<double>*> curves;  // `reward` first
+  std::vector<std::string> curve_names;
+};
 
-  // --- Y range and ticks (needed first: the tick labels set the left margin).
-  std::vector<const std::vector<double>*> curves = {&data.reward};
-  std::vector<std::string> curve_names = {data.curve_name};
-  for (const RewardPlotData::Curve& c : data.more_curves) {
-    if (static_cast<int>(c.values.size()) < n) continue;  // unchecked data: left out
-    curves.push_back(&c.values);
-    curve_names.push_back(c.name);
+PlotContents Contents(const RewardPlotData& data) {
+  PlotContents c;
+  c.n = static_cast<int>(data.reward.size());
+  const int n = c.n;
+  c.has_true = n > 0 && static_cast<int>(data.true_subtask.size()) >= n;
+  c.has_inferred = n > 0 && static_cast<int>(data.inferred_subtask.size()) >= n;
+  c.has_failure = n > 0 && data.failed_from >= 0 && data.failed_from < n;
+  c.has_confidence =
+      n > 0 && static_cast<int>(data.confidence.size()) >= n &&
+      std::any_of(data.confidence.begin(), data.confidence.end(), [](double v) { return std::isfinite(v); });
+  c.curves = {&data.reward};
+  c.curve_names = {data.curve_name};
+  for (const RewardPlotData::Curve& curve : data.more_curves) {
+    if (static_cast<int>(curve.values.size()) < n) continue;  // unchecked data: left out
+    c.curves.push_back(&curve.values);
+    c.curve_names.push_back(curve.name);
   }
+  return c;
+}
+
+// The value axis: [lo, hi] with nice ticks, and the widest tick label.
+struct YAxis {
+  double lo = 0.0, hi = 1.0, step = 1.0;
+  std::vector<double> ticks;
+  int label_width = 0;
+};
+
+// The range of every finite value of the curves, padded by 4 % (a constant
+// curve gets a range of its own), rounded out to a nice tick step.
+YAxis ValueAxis(const std::vector<const std::vector<double>*>& curves) {
   double lo = INFINITY, hi = -INFINITY;
   for (const std::vector<double>* curve : curves) {
     for (double r : *curve) {
@@ -216,253 +236,295 @@ cv::Mat Draw(const RewardPlotData& data, int width, int height) {
     hi += pad;
   }
   const double pad = (hi - lo) * 0.04;
-  const double y_step = NiceStep((hi - lo + 2 * pad) / 5.0);
-  const double y_lo = std::floor((lo - pad) / y_step) * y_step;
-  const double y_hi = std::ceil((hi + pad) / y_step) * y_step;
-  std::vector<double> y_ticks;
-  for (double v = y_lo; v <= y_hi + y_step * 1e-6; v += y_step) y_ticks.push_back(v);
-  int tick_label_width = 0;
-  for (double v : y_ticks) {
-    tick_label_width = std::max(tick_label_width, TextSize(FormatTick(v, y_step), kTickScale).width);
+  YAxis axis;
+  axis.step = NiceStep((hi - lo + 2 * pad) / 5.0);
+  axis.lo = std::floor((lo - pad) / axis.step) * axis.step;
+  axis.hi = std::ceil((hi + pad) / axis.step) * axis.step;
+  for (double v = axis.lo; v <= axis.hi + axis.step * 1e-6; v += axis.step) axis.ticks.push_back(v);
+  for (double v : axis.ticks) {
+    axis.label_width = std::max(axis.label_width, TextSize(FormatTick(v, axis.step), kTickScale).width);
   }
+  return axis;
+}
 
-  // --- Title.
-  int y_cursor = 10;
-  if (!data.title.empty()) {
-    const std::string title = FitText(data.title, kTitleScale, width - 20);
-    int baseline = 0;
-    const cv::Size ts = TextSize(title, kTitleScale, &baseline);
-    PutText(img, title, cv::Point((width - ts.width) / 2, y_cursor + ts.height), kTitleScale);
-    y_cursor += ts.height + baseline + 6;
-  }
+// The title, centred; returns the y below it.
+int DrawTitle(cv::Mat& img, const std::string& text, int y_cursor) {
+  if (text.empty()) return y_cursor;
+  const std::string title = FitText(text, kTitleScale, img.cols - 20);
+  int baseline = 0;
+  const cv::Size ts = TextSize(title, kTitleScale, &baseline);
+  PutText(img, title, cv::Point((img.cols - ts.width) / 2, y_cursor + ts.height), kTitleScale);
+  return y_cursor + ts.height + baseline + 6;
+}
 
-  // Left margin: rotated "reward" label, then the y tick labels (and room for
-  // the strip's "inferred" label).
-  int plot_left = 24 + tick_label_width + 10;
-  if (has_inferred) plot_left = std::max(plot_left, TextSize("inferred", kTickScale).width + 14);
-  if (has_confidence) plot_left = std::max(plot_left, TextSize("confidence", kTickScale).width + 14);
-  const int plot_right = width - 16;
-
-  // --- Legend: swatch + name per subtask, plus the failure swatch.
+// The legend from `left` to `right`, wrapping to more rows: a swatch and
+// name per subtask (with the inferred strip's shade under it), the failure
+// swatch, and a line per curve when there is more than one. Returns the y
+// below it.
+int DrawLegend(cv::Mat& img, const RewardPlotData& data, const PlotContents& c, int left, int right,
+               int y_cursor) {
+  const int swatch_w = 16, swatch_h = 11, row_h = 18, gap = 16;
+  int x = left;
+  int row_top = y_cursor;
+  bool any = false;
+  auto place = [&](const std::string& name, auto&& draw_swatch) {
+    const int item_w = swatch_w + 5 + TextSize(name, kLabelScale).width;
+    if (any && x + item_w > right) {
+      x = left;
+      row_top += row_h;
+    }
+    const cv::Rect swatch(x, row_top + (row_h - swatch_h) / 2, swatch_w, swatch_h);
+    draw_swatch(swatch);
+    cv::rectangle(img, swatch, kAxis, 1);
+    const cv::Size ts = TextSize(name, kLabelScale);
+    PutText(img, name, cv::Point(x + swatch_w + 5, row_top + (row_h + ts.height) / 2 - 1), kLabelScale);
+    x += item_w + gap;
+    any = true;
+  };
   const int num_legend = NumLegendSubtasks(data);
-  {
-    const int swatch_w = 16, swatch_h = 11, row_h = 18, gap = 16;
-    int x = plot_left;
-    int row_top = y_cursor;
-    bool any = false;
-    auto place = [&](const std::string& name, auto&& draw_swatch) {
-      const int item_w = swatch_w + 5 + TextSize(name, kLabelScale).width;
-      if (any && x + item_w > plot_right) {
-        x = plot_left;
-        row_top += row_h;
+  for (int k = 0; k < num_legend; ++k) {
+    place(LegendName(data, k), [&](cv::Rect r) {
+      cv::rectangle(img, r, SubtaskBandColor(k), cv::FILLED);
+      if (c.has_inferred) {  // the strip's shade as a bar under the swatch
+        cv::rectangle(img, cv::Rect(r.x, r.y + r.height - 3, r.width, 3), StrongColor(k), cv::FILLED);
       }
-      const cv::Rect swatch(x, row_top + (row_h - swatch_h) / 2, swatch_w, swatch_h);
-      draw_swatch(swatch);
-      cv::rectangle(img, swatch, kAxis, 1);
-      const cv::Size ts = TextSize(name, kLabelScale);
-      PutText(img, name, cv::Point(x + swatch_w + 5, row_top + (row_h + ts.height) / 2 - 1),
-              kLabelScale);
-      x += item_w + gap;
-      any = true;
-    };
-    for (int k = 0; k < num_legend; ++k) {
-      place(LegendName(data, k), [&](cv::Rect r) {
-        cv::rectangle(img, r, SubtaskBandColor(k), cv::FILLED);
-        if (has_inferred) {  // the strip's shade as a bar under the swatch
-          cv::rectangle(img, cv::Rect(r.x, r.y + r.height - 3, r.width, 3), StrongColor(k),
-                        cv::FILLED);
-        }
-      });
-    }
-    if (has_failure) {
-      place("failed", [&](cv::Rect r) {
-        BlendRect(img, r, kFailGrey, 1.0);
-        Hatch(img, r, 5);
-      });
-    }
-    if (curves.size() > 1) {
-      for (size_t i = 0; i < curves.size(); ++i) {
-        place(Truncate(curve_names[i], kMaxLegendChars), [&](cv::Rect r) {
-          cv::line(img, cv::Point(r.x + 1, r.y + r.height / 2),
-                   cv::Point(r.x + r.width - 2, r.y + r.height / 2), CurveColor(static_cast<int>(i)),
-                   2, cv::LINE_AA);
-        });
-      }
-    }
-    if (any) y_cursor = row_top + row_h + 6;
+    });
   }
+  if (c.has_failure) {
+    place("failed", [&](cv::Rect r) {
+      BlendRect(img, r, kFailGrey, 1.0);
+      Hatch(img, r, 5);
+    });
+  }
+  if (c.curves.size() > 1) {
+    for (size_t i = 0; i < c.curves.size(); ++i) {
+      place(Truncate(c.curve_names[i], kMaxLegendChars), [&](cv::Rect r) {
+        cv::line(img, cv::Point(r.x + 1, r.y + r.height / 2),
+                 cv::Point(r.x + r.width - 2, r.y + r.height / 2), CurveColor(static_cast<int>(i)), 2,
+                 cv::LINE_AA);
+      });
+    }
+  }
+  return any ? row_top + row_h + 6 : y_cursor;
+}
 
-  // --- Vertical layout below the plot.
-  const int strip_h = has_inferred ? 10 : 0;
-  const int strip_gap = has_inferred ? 6 : 0;
-  const int confidence_h = has_confidence ? 10 : 0;
-  const int confidence_gap = has_confidence ? 4 : 0;
-  const int x_ticks_h = 16;
-  const int x_label_h = 18;
-  const int plot_top = std::max(y_cursor, 8);
-  const int plot_bottom =
-      std::max(plot_top + 10, height - 6 - x_label_h - x_ticks_h - strip_gap - strip_h -
-                                  confidence_gap - confidence_h);
-  const cv::Rect plot(plot_left, plot_top, std::max(1, plot_right - plot_left),
-                      std::max(1, plot_bottom - plot_top));
+// The plot area and its coordinates: step t's x pixel (centre; half steps
+// give band edges) and value v's y pixel.
+struct PlotFrame {
+  cv::Rect plot;
+  int n = 0;
+  double y_lo = 0.0, y_hi = 1.0;
+  // Heights of what sits under the plot (0 when absent).
+  int strip_h = 0, strip_gap = 0, confidence_h = 0, confidence_gap = 0;
 
-  // Step t's x pixel (centre); half steps give band edges.
-  auto x_of = [&](double t) {
+  double x_of(double t) const {
     if (n <= 1) return plot.x + plot.width / 2.0;
     return plot.x + t / (n - 1) * plot.width;
-  };
-  auto x_edge = [&](double t) {
+  }
+  int x_edge(double t) const {
     return std::clamp(static_cast<int>(std::lround(x_of(t))), plot.x, plot.x + plot.width);
-  };
-  auto y_of = [&](double v) { return plot.y + (y_hi - v) / (y_hi - y_lo) * plot.height; };
-
-  // --- Ground-truth bands.
-  if (has_true) {
-    for (const Run& run : Runs(data.true_subtask, n)) {
-      if (run.label < 0) continue;
-      const int x0 = n <= 1 ? plot.x : x_edge(run.begin - 0.5);
-      const int x1 = n <= 1 ? plot.x + plot.width : x_edge(run.end - 0.5);
-      if (x1 <= x0) continue;
-      cv::rectangle(img, cv::Rect(x0, plot.y, x1 - x0, plot.height), SubtaskBandColor(run.label),
-                    cv::FILLED);
-    }
   }
+  // The pixel columns [x0, x1) of steps [begin, end).
+  int run_x0(int begin) const { return n <= 1 ? plot.x : x_edge(begin - 0.5); }
+  int run_x1(int end) const { return n <= 1 ? plot.x + plot.width : x_edge(end - 0.5); }
+  double y_of(double v) const { return plot.y + (y_hi - v) / (y_hi - y_lo) * plot.height; }
+  int bottom() const { return plot.y + plot.height; }
+  int strips_bottom() const { return bottom() + strip_gap + strip_h + confidence_gap + confidence_h; }
+};
 
-  // --- Failure region: greyed and hatched.
-  if (has_failure) {
-    const int x0 = n <= 1 ? plot.x : x_edge(data.failed_from - 0.5);
-    const cv::Rect region(x0, plot.y, plot.x + plot.width - x0, plot.height);
-    BlendRect(img, region, kFailGrey, 0.55);
-    Hatch(img, region, 12);
+constexpr int kXTicksHeight = 16;
+constexpr int kXLabelHeight = 18;
+
+// Where the plot goes between `left`, `right`, `top` and the strips, ticks
+// and label under it.
+PlotFrame Frame(const PlotContents& c, const YAxis& axis, int left, int right, int top, int height) {
+  PlotFrame f;
+  f.n = c.n;
+  f.y_lo = axis.lo;
+  f.y_hi = axis.hi;
+  f.strip_h = c.has_inferred ? 10 : 0;
+  f.strip_gap = c.has_inferred ? 6 : 0;
+  f.confidence_h = c.has_confidence ? 10 : 0;
+  f.confidence_gap = c.has_confidence ? 4 : 0;
+  const int plot_top = std::max(top, 8);
+  const int plot_bottom =
+      std::max(plot_top + 10, height - 6 - kXLabelHeight - kXTicksHeight - f.strip_gap - f.strip_h -
+                                  f.confidence_gap - f.confidence_h);
+  f.plot = cv::Rect(left, plot_top, std::max(1, right - left), std::max(1, plot_bottom - plot_top));
+  return f;
+}
+
+// Ground-truth bands, one per run of a label.
+void DrawBands(cv::Mat& img, const PlotFrame& f, const std::vector<int>& labels) {
+  for (const Run& run : Runs(labels, f.n)) {
+    if (run.label < 0) continue;
+    const int x0 = f.run_x0(run.begin);
+    const int x1 = f.run_x1(run.end);
+    if (x1 <= x0) continue;
+    cv::rectangle(img, cv::Rect(x0, f.plot.y, x1 - x0, f.plot.height), SubtaskBandColor(run.label),
+                  cv::FILLED);
   }
+}
 
-  // --- Horizontal grid (darkens what is under it) and y ticks.
-  for (double v : y_ticks) {
-    const int y = static_cast<int>(std::lround(y_of(v)));
+// The failure region from `failed_from` on: greyed and hatched.
+void DrawFailure(cv::Mat& img, const PlotFrame& f, int failed_from) {
+  const int x0 = f.run_x0(failed_from);
+  const cv::Rect region(x0, f.plot.y, f.plot.x + f.plot.width - x0, f.plot.height);
+  BlendRect(img, region, kFailGrey, 0.55);
+  Hatch(img, region, 12);
+}
+
+// The horizontal grid (darkens what is under it) and the y ticks.
+void DrawValueTicks(cv::Mat& img, const PlotFrame& f, const YAxis& axis) {
+  const cv::Rect& plot = f.plot;
+  for (double v : axis.ticks) {
+    const int y = static_cast<int>(std::lround(f.y_of(v)));
     if (y > plot.y && y < plot.y + plot.height) {
       cv::Mat row = img(cv::Rect(plot.x, y, plot.width, 1));
       row.convertTo(row, -1, 0.86, 0.0);
     }
     cv::line(img, cv::Point(plot.x - 4, y), cv::Point(plot.x, y), kAxis, 1);
-    const std::string label = FormatTick(v, y_step);
+    const std::string label = FormatTick(v, axis.step);
     const cv::Size ts = TextSize(label, kTickScale);
     PutText(img, label, cv::Point(plot.x - 7 - ts.width, y + ts.height / 2), kTickScale);
   }
+}
 
-  // --- X ticks (integer steps).
-  const int tick_bottom_y =
-      plot.y + plot.height + strip_gap + strip_h + confidence_gap + confidence_h;
-  if (n > 0) {
-    const int max_ticks = std::max(2, plot.width / 70);
-    const int x_step = std::max(1, static_cast<int>(NiceStep(std::max(1.0, (n - 1.0) / max_ticks))));
-    for (int t = 0; t <= std::max(0, n - 1); t += x_step) {
-      const int x = static_cast<int>(std::lround(x_of(t)));
-      cv::line(img, cv::Point(x, tick_bottom_y), cv::Point(x, tick_bottom_y + 4), kAxis, 1);
-      const std::string label = absl::StrCat(t);
-      const cv::Size ts = TextSize(label, kTickScale);
-      PutText(img, label, cv::Point(x - ts.width / 2, tick_bottom_y + 6 + ts.height), kTickScale);
-    }
+// X ticks at integer steps, under the strips.
+void DrawStepTicks(cv::Mat& img, const PlotFrame& f) {
+  if (f.n <= 0) return;
+  const int tick_y = f.strips_bottom();
+  const int max_ticks = std::max(2, f.plot.width / 70);
+  const int x_step = std::max(1, static_cast<int>(NiceStep(std::max(1.0, (f.n - 1.0) / max_ticks))));
+  for (int t = 0; t <= std::max(0, f.n - 1); t += x_step) {
+    const int x = static_cast<int>(std::lround(f.x_of(t)));
+    cv::line(img, cv::Point(x, tick_y), cv::Point(x, tick_y + 4), kAxis, 1);
+    const std::string label = absl::StrCat(t);
+    const cv::Size ts = TextSize(label, kTickScale);
+    PutText(img, label, cv::Point(x - ts.width / 2, tick_y + 6 + ts.height), kTickScale);
   }
+}
 
-  // --- Axis labels.
-  {
-    const cv::Size ts = TextSize("step", kLabelScale);
-    PutText(img, "step",
-            cv::Point(plot.x + (plot.width - ts.width) / 2, tick_bottom_y + x_ticks_h + 4 +
-                                                                ts.height),
-            kLabelScale);
-    // The value label, rotated: drawn on a small white canvas then turned.
-    const std::string label = FitText(data.value_label, kLabelScale, std::max(40, plot.height));
-    int baseline = 0;
-    const cv::Size rs = TextSize(label, kLabelScale, &baseline);
-    cv::Mat canvas(rs.height + baseline + 2, rs.width + 2, CV_8UC3, kWhite);
-    PutText(canvas, label, cv::Point(1, rs.height + 1), kLabelScale);
-    cv::Mat turned;
-    cv::rotate(canvas, turned, cv::ROTATE_90_COUNTERCLOCKWISE);
-    const int tx = 4;
-    const int ty = plot.y + (plot.height - turned.rows) / 2;
-    const cv::Rect target(tx, ty, turned.cols, turned.rows);
-    if ((target & cv::Rect(0, 0, width, height)) == target) {
-      turned.copyTo(img(target));
-    }
+// "step" under the ticks and the value label, rotated, left of the plot
+// (drawn on a small white canvas then turned).
+void DrawAxisLabels(cv::Mat& img, const PlotFrame& f, const std::string& value_label) {
+  const cv::Rect& plot = f.plot;
+  const cv::Size ts = TextSize("step", kLabelScale);
+  PutText(img, "step",
+          cv::Point(plot.x + (plot.width - ts.width) / 2, f.strips_bottom() + kXTicksHeight + 4 + ts.height),
+          kLabelScale);
+  const std::string label = FitText(value_label, kLabelScale, std::max(40, plot.height));
+  int baseline = 0;
+  const cv::Size rs = TextSize(label, kLabelScale, &baseline);
+  cv::Mat canvas(rs.height + baseline + 2, rs.width + 2, CV_8UC3, kWhite);
+  PutText(canvas, label, cv::Point(1, rs.height + 1), kLabelScale);
+  cv::Mat turned;
+  cv::rotate(canvas, turned, cv::ROTATE_90_COUNTERCLOCKWISE);
+  const int tx = 4;
+  const int ty = plot.y + (plot.height - turned.rows) / 2;
+  const cv::Rect target(tx, ty, turned.cols, turned.rows);
+  if ((target & cv::Rect(0, 0, img.cols, img.rows)) == target) turned.copyTo(img(target));
+}
+
+// One curve, broken at non-finite values (a lone finite step is a dot).
+void DrawCurve(cv::Mat& img, const PlotFrame& f, const std::vector<double>& values,
+               const cv::Scalar& color) {
+  if (f.n == 1 && std::isfinite(values[0])) {
+    cv::circle(img, cv::Point(static_cast<int>(f.x_of(0)), static_cast<int>(f.y_of(values[0]))), 3, color,
+               cv::FILLED, cv::LINE_AA);
+    return;
   }
-
-  // --- The curves, each broken at non-finite values; the first on top.
-  auto draw_curve = [&](const std::vector<double>& values, const cv::Scalar& color) {
-    if (n == 1 && std::isfinite(values[0])) {
-      cv::circle(img, cv::Point(static_cast<int>(x_of(0)), static_cast<int>(y_of(values[0]))), 3,
-                 color, cv::FILLED, cv::LINE_AA);
-      return;
+  std::vector<cv::Point> segment;
+  auto flush = [&] {
+    if (segment.size() >= 2) {
+      cv::polylines(img, segment, false, color, 2, cv::LINE_AA);
+    } else if (segment.size() == 1) {
+      cv::circle(img, segment[0], 2, color, cv::FILLED, cv::LINE_AA);
     }
-    std::vector<cv::Point> segment;
-    auto flush = [&] {
-      if (segment.size() >= 2) {
-        cv::polylines(img, segment, false, color, 2, cv::LINE_AA);
-      } else if (segment.size() == 1) {
-        cv::circle(img, segment[0], 2, color, cv::FILLED, cv::LINE_AA);
-      }
-      segment.clear();
-    };
-    for (int t = 0; t < n; ++t) {
-      if (!std::isfinite(values[t])) {
-        flush();
-        continue;
-      }
-      segment.emplace_back(static_cast<int>(std::lround(x_of(t))),
-                           static_cast<int>(std::lround(y_of(values[t]))));
-    }
-    flush();
+    segment.clear();
   };
-  for (size_t i = curves.size(); i-- > 0;) {
-    if (n > 0) draw_curve(*curves[i], CurveColor(static_cast<int>(i)));
+  for (int t = 0; t < f.n; ++t) {
+    if (!std::isfinite(values[t])) {
+      flush();
+      continue;
+    }
+    segment.emplace_back(static_cast<int>(std::lround(f.x_of(t))),
+                         static_cast<int>(std::lround(f.y_of(values[t]))));
   }
+  flush();
+}
 
-  // --- Plot frame (on top of bands and curve ends).
-  cv::rectangle(img, plot, kAxis, 1);
-
-  // --- Inferred-subtask strip.
-  if (has_inferred) {
-    const int sy = plot.y + plot.height + strip_gap;
-    for (const Run& run : Runs(data.inferred_subtask, n)) {
-      const int x0 = n <= 1 ? plot.x : x_edge(run.begin - 0.5);
-      const int x1 = n <= 1 ? plot.x + plot.width : x_edge(run.end - 0.5);
-      if (x1 <= x0) continue;
-      cv::rectangle(img, cv::Rect(x0, sy, x1 - x0, strip_h),
-                    run.label < 0 ? kNoLabel : StrongColor(run.label), cv::FILLED);
-    }
-    cv::rectangle(img, cv::Rect(plot.x, sy, plot.width, strip_h), kAxis, 1);
-    const cv::Size ts = TextSize("inferred", kTickScale);
-    if (plot.x - 7 - ts.width >= 0) {
-      PutText(img, "inferred", cv::Point(plot.x - 7 - ts.width, sy + (strip_h + ts.height) / 2),
-              kTickScale);
-    }
+// A strip's label left of the plot, when it fits.
+void DrawStripLabel(cv::Mat& img, const PlotFrame& f, const char* label, int strip_y, int strip_h) {
+  const cv::Size ts = TextSize(label, kTickScale);
+  if (f.plot.x - 7 - ts.width >= 0) {
+    PutText(img, label, cv::Point(f.plot.x - 7 - ts.width, strip_y + (strip_h + ts.height) / 2), kTickScale);
   }
+}
 
-  // --- Confidence strip: white where the model is confident, red where not.
-  if (has_confidence) {
-    const int sy = plot.y + plot.height + strip_gap + strip_h + confidence_gap;
-    for (int t = 0; t < n; ++t) {
-      const double c = data.confidence[static_cast<size_t>(t)];
-      if (!std::isfinite(c)) continue;
-      const int x0 = n <= 1 ? plot.x : x_edge(t - 0.5);
-      const int x1 = n <= 1 ? plot.x + plot.width : x_edge(t + 0.5);
-      if (x1 <= x0) continue;
-      const double w = std::clamp(c, 0.0, 1.0);
-      cv::rectangle(img, cv::Rect(x0, sy, x1 - x0, confidence_h), kUnsure * (1.0 - w) + kWhite * w,
-                    cv::FILLED);
-    }
-    cv::rectangle(img, cv::Rect(plot.x, sy, plot.width, confidence_h), kAxis, 1);
-    const cv::Size ts = TextSize("confidence", kTickScale);
-    if (plot.x - 7 - ts.width >= 0) {
-      PutText(img, "confidence",
-              cv::Point(plot.x - 7 - ts.width, sy + (confidence_h + ts.height) / 2), kTickScale);
-    }
+// The inferred-subtask strip under the plot: each run in its subtask's
+// strong shade.
+void DrawInferredStrip(cv::Mat& img, const PlotFrame& f, const std::vector<int>& inferred) {
+  const int sy = f.bottom() + f.strip_gap;
+  for (const Run& run : Runs(inferred, f.n)) {
+    const int x0 = f.run_x0(run.begin);
+    const int x1 = f.run_x1(run.end);
+    if (x1 <= x0) continue;
+    cv::rectangle(img, cv::Rect(x0, sy, x1 - x0, f.strip_h),
+                  run.label < 0 ? kNoLabel : StrongColor(run.label), cv::FILLED);
   }
+  cv::rectangle(img, cv::Rect(f.plot.x, sy, f.plot.width, f.strip_h), kAxis, 1);
+  DrawStripLabel(img, f, "inferred", sy, f.strip_h);
+}
 
-  if (n == 0) {
+// The confidence strip: white where the model is confident, red where not.
+void DrawConfidenceStrip(cv::Mat& img, const PlotFrame& f, const std::vector<double>& confidence) {
+  const int sy = f.bottom() + f.strip_gap + f.strip_h + f.confidence_gap;
+  for (int t = 0; t < f.n; ++t) {
+    const double c = confidence[static_cast<size_t>(t)];
+    if (!std::isfinite(c)) continue;
+    const int x0 = f.n <= 1 ? f.plot.x : f.x_edge(t - 0.5);
+    const int x1 = f.n <= 1 ? f.plot.x + f.plot.width : f.x_edge(t + 0.5);
+    if (x1 <= x0) continue;
+    const double w = std::clamp(c, 0.0, 1.0);
+    cv::rectangle(img, cv::Rect(x0, sy, x1 - x0, f.confidence_h), kUnsure * (1.0 - w) + kWhite * w,
+                  cv::FILLED);
+  }
+  cv::rectangle(img, cv::Rect(f.plot.x, sy, f.plot.width, f.confidence_h), kAxis, 1);
+  DrawStripLabel(img, f, "confidence", sy, f.confidence_h);
+}
+
+// The whole plot, in the layout of the file comment; later layers draw over
+// earlier ones.
+cv::Mat Draw(const RewardPlotData& data, int width, int height) {
+  cv::Mat img(height, width, CV_8UC3, kWhite);
+  const PlotContents c = Contents(data);
+  // The y tick labels set the left margin: rotated value label, then the
+  // tick labels (and room for the strips' labels).
+  const YAxis axis = ValueAxis(c.curves);
+  int plot_left = 24 + axis.label_width + 10;
+  if (c.has_inferred) plot_left = std::max(plot_left, TextSize("inferred", kTickScale).width + 14);
+  if (c.has_confidence) plot_left = std::max(plot_left, TextSize("confidence", kTickScale).width + 14);
+  const int plot_right = width - 16;
+  int y_cursor = DrawTitle(img, data.title, 10);
+  y_cursor = DrawLegend(img, data, c, plot_left, plot_right, y_cursor);
+  const PlotFrame f = Frame(c, axis, plot_left, plot_right, y_cursor, height);
+
+  if (c.has_true) DrawBands(img, f, data.true_subtask);
+  if (c.has_failure) DrawFailure(img, f, data.failed_from);
+  DrawValueTicks(img, f, axis);
+  DrawStepTicks(img, f);
+  DrawAxisLabels(img, f, data.value_label);
+  for (size_t i = c.curves.size(); i-- > 0;) {  // the first curve on top
+    if (c.n > 0) DrawCurve(img, f, *c.curves[i], CurveColor(static_cast<int>(i)));
+  }
+  cv::rectangle(img, f.plot, kAxis, 1);  // on top of bands and curve ends
+  if (c.has_inferred) DrawInferredStrip(img, f, data.inferred_subtask);
+  if (c.has_confidence) DrawConfidenceStrip(img, f, data.confidence);
+  if (c.n == 0) {
     const cv::Size ts = TextSize("no data", kLabelScale);
     PutText(img, "no data",
-            cv::Point(plot.x + (plot.width - ts.width) / 2, plot.y + (plot.height + ts.height) / 2),
+            cv::Point(f.plot.x + (f.plot.width - ts.width) / 2, f.plot.y + (f.plot.height + ts.height) / 2),
             kLabelScale);
   }
   return img;
