@@ -35,6 +35,9 @@ add_library(reds_model
   networks.cc
   losses.cc
   trainer.cc
+  training_data.cc
+  window_batch.cc
+  model_calibration.cc
   checkpoint.cc
   reward_model.cc
   fast_forward.cc

@@ -1,8 +1,14 @@
-// Calibration of a trained model's subtask cursor and reward normalisation
-// from scored episodes: the per-subtask advance and failure thresholds, the
-// failure patience, and the affine map that normalises rewards. Pure
-// functions of per-step scores, independent of the network (no LibTorch);
-// thread-safe.
+// Calibration of a trained model's subtask cursor and reward normalisation:
+// the per-subtask advance and failure thresholds, the failure patience, the
+// affine map that normalises rewards, the percentile tables and the
+// confidence references a manifest stores. Two layers:
+//   - the rules, pure functions of per-step scores (ScoredEpisode),
+//     independent of the network (reds_core: calibration.cc);
+//   - CalibrateModel, which scores a model's training data and stores what
+//     the rules chose in its manifest (the trainer calls it after training),
+//     and Recalibrate (`reds calibrate`), which does it again for a saved
+//     model (reds_model: model_calibration.cc).
+// No LibTorch in this header; thread-safe (no shared state).
 //
 // The rule (docs/TRAINING.md, "After training"): thresholds are percentiles
 // of s_k over the expert frames labelled k of the *fit* episodes (the
@@ -21,9 +27,17 @@
 #define REDS_MODEL_CALIBRATION_H_
 
 #include <cstdint>
+#include <string>
 #include <vector>
 
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "model/cursor.h"
+#include "model/dataset.h"
+#include "model/manifest.h"
+#include "model/options.h"
+#include "model/reward_model.h"
+#include "nlohmann/json.hpp"
 
 namespace reds {
 
@@ -113,6 +127,43 @@ struct RewardNormalization {
   double scale = 1.0;
 };
 RewardNormalization FitRewardNormalization(const std::vector<ScoredEpisode>& experts);
+
+// --- Calibrating a trained model (reds_model) ---
+
+// The episodes a model is calibrated on: `fit`, its training split (the
+// thresholds, percentile tables, normalisation and confidence references
+// come from its experts; its labelled rollouts break ties of the failure
+// rule), and `select`, its validation split (the rule is chosen there; the
+// confidence's held-out windows).
+struct CalibrationSplit {
+  std::vector<const Episode*> fit;
+  std::vector<const Episode*> select;
+};
+
+// INVALID_ARGUMENT when `inference` asks for the failure head's signal and
+// the network has no failure head.
+absl::Status CheckFailureSignal(const InferenceOptions& inference, const ArchitectureOptions& arch);
+
+// Calibrates every task of *manifest with manifest->inference's rule on
+// `model` (the trained network; only its per-window scores are read, not its
+// thresholds): each task's thresholds, chosen percentiles, patience, failure
+// signal and onset, percentile tables, normalisation and largest expert
+// reward; the model-wide normalisation; the confidence references (`seed`
+// samples them; none when no expert window is labelled); and what was used,
+// chosen and measured per task in manifest->training["calibration"]. Errors
+// of scoring the episodes (ScoreDatasetEpisode).
+absl::Status CalibrateModel(const RewardModel& model, const CalibrationSplit& split, uint64_t seed,
+                            ModelManifest* manifest);
+
+// Calibrates a trained model anew (CalibrateModel) with `inference`'s rule, on
+// the same training/validation split of its training data `data`, and writes
+// the result as a new artefact at `out_dir` (weights unchanged). Returns what
+// the calibration chose and measured. FAILED_PRECONDITION when `data` is not
+// the model's training data (its digest differs); errors of loading as
+// RewardModel::Load. Uses every core.
+absl::StatusOr<nlohmann::json> Recalibrate(const Dataset& data, const std::string& model_dir,
+                                           const InferenceOptions& inference,
+                                           const std::string& out_dir);
 
 }  // namespace reds
 

@@ -1,5 +1,7 @@
+// Training checkpoints (see internal/checkpoint.h).
 #include "model/internal/checkpoint.h"
 
+#include <chrono>
 #include <filesystem>
 #include <mutex>
 #include <sstream>
@@ -8,6 +10,7 @@
 #include <ATen/CPUGeneratorImpl.h>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "glog/logging.h"
 #include "model/file_util.h"
 #include "model/status_macros.h"
@@ -191,6 +194,110 @@ absl::Status LoadCheckpoint(const std::string& dir, const nlohmann::json& finger
     return absl::DataLossError(
         absl::StrCat("cannot read the checkpoint in ", dir, ": ", e.what_without_backtrace()));
   }
+  return absl::OkStatus();
+}
+
+std::vector<torch::Tensor> SnapshotWeights(RedsNet& net) {
+  torch::NoGradGuard no_grad;
+  std::vector<torch::Tensor> out;
+  for (auto& p : net->parameters()) out.push_back(p.detach().clone());
+  for (auto& b : net->buffers()) out.push_back(b.detach().clone());
+  return out;
+}
+
+void RestoreWeights(RedsNet& net, const std::vector<torch::Tensor>& snapshot) {
+  torch::NoGradGuard no_grad;
+  size_t i = 0;
+  for (auto& p : net->parameters()) p.copy_(snapshot[i++]);
+  for (auto& b : net->buffers()) b.copy_(snapshot[i++]);
+}
+
+namespace {
+
+double SecondsSince(std::chrono::steady_clock::time_point start) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
+
+// Puts a loaded checkpoint's weights, sampler and generator in place (the
+// optimizer was loaded by LoadCheckpoint).
+absl::Status RestoreCheckpoint(const TrainingCheckpoint& c, const TrainOptions& train, RedsNet& net,
+                               std::mt19937_64* rng) {
+  const size_t expected = net->parameters().size() + net->buffers().size();
+  if (c.weights.size() != expected) {
+    return absl::DataLossError(absl::StrCat("the checkpoint in ", train.checkpoint_dir, " holds ",
+                                            c.weights.size(), " tensors, the network has ", expected));
+  }
+  if (c.step < 0 || c.step > train.steps) {
+    return absl::DataLossError(absl::StrCat("the checkpoint in ", train.checkpoint_dir,
+                                            " is at step ", c.step, " of ", train.steps));
+  }
+  std::vector<torch::Tensor> current = net->parameters();
+  for (const torch::Tensor& b : net->buffers()) current.push_back(b);
+  for (size_t i = 0; i < current.size(); ++i) {
+    if (c.weights[i].sizes() != current[i].sizes() || c.weights[i].scalar_type() != current[i].scalar_type()) {
+      return absl::DataLossError(absl::StrCat("the checkpoint in ", train.checkpoint_dir,
+                                              " does not fit the network (tensor ", i, ")"));
+    }
+  }
+  RestoreWeights(net, c.weights);
+  std::istringstream sampler(c.sampler_state);
+  sampler >> *rng;
+  if (sampler.fail()) {
+    return absl::DataLossError(absl::StrCat("the checkpoint in ", train.checkpoint_dir,
+                                            " has an unreadable sampler state"));
+  }
+  RestoreGeneratorState(c.generator_state);
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::Status ResumeFromCheckpoint(const TrainOptions& train, const nlohmann::json& fingerprint,
+                                  RedsNet& net, std::mt19937_64* rng,
+                                  torch::optim::Optimizer* optimizer, TrainingRunState* run) {
+  if (train.checkpoint_dir.empty()) return absl::OkStatus();
+  RecoverReplacedCheckpoint(train.checkpoint_dir);
+  if (!HasCheckpoint(train.checkpoint_dir)) return absl::OkStatus();
+  if (!train.resume) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        train.checkpoint_dir, " holds a checkpoint: resume to continue from it, or remove it"));
+  }
+  TrainingCheckpoint& c = run->resumed;
+  RETURN_IF_ERROR(LoadCheckpoint(train.checkpoint_dir, fingerprint, &c, optimizer));
+  RETURN_IF_ERROR(RestoreCheckpoint(c, train, net, rng));
+  run->best = c.best;
+  if (!run->best.empty()) run->best_selection = c.best_selection;
+  run->result.best_step = c.best_step;
+  run->result.steps_run = c.step;
+  run->evals_without_gain = c.evals_without_gain;
+  c.resumed_at.push_back(c.step);
+  LOG(INFO) << "resuming from the checkpoint in " << train.checkpoint_dir << " at step " << c.step
+            << " of " << train.steps;
+  return absl::OkStatus();
+}
+
+absl::Status WriteRunCheckpoint(const TrainOptions& train, const nlohmann::json& fingerprint,
+                                int steps_done, double seconds, const TrainingRunState& run,
+                                RedsNet& net, const std::mt19937_64& rng,
+                                const torch::optim::Optimizer& optimizer) {
+  const auto write_start = std::chrono::steady_clock::now();
+  TrainingCheckpoint c;
+  c.fingerprint = fingerprint;
+  c.step = steps_done;
+  c.weights = SnapshotWeights(net);
+  c.best = run.best;
+  c.best_selection = run.best_selection;
+  c.best_step = run.result.best_step;
+  c.evals_without_gain = run.evals_without_gain;
+  c.seconds = run.resumed.seconds + seconds;
+  c.resumed_at = run.resumed.resumed_at;
+  std::ostringstream sampler;
+  sampler << rng;
+  c.sampler_state = sampler.str();
+  c.generator_state = CaptureGeneratorState();
+  RETURN_IF_ERROR(SaveCheckpoint(c, optimizer, train.checkpoint_dir));
+  LOG(INFO) << "checkpoint at step " << steps_done << " in " << train.checkpoint_dir << " ("
+            << absl::StrFormat("%.0f", 1000 * SecondsSince(write_start)) << " ms)";
   return absl::OkStatus();
 }
 

@@ -11,6 +11,7 @@
 #include "absl/strings/str_cat.h"
 #include "glog/logging.h"
 #include "model/file_util.h"
+#include "model/status_macros.h"
 #include "nlohmann/json.hpp"
 
 namespace reds {
@@ -242,6 +243,39 @@ torch::Tensor FrameFeatureCache::Features(
 FeatureCacheStats FrameFeatureCache::stats() const {
   absl::MutexLock lock(&mu_);
   return stats_;
+}
+
+absl::StatusOr<std::shared_ptr<FrameFeatureCache>> MakeTrainingFeatureCache(
+    const ArchitectureOptions& arch, const TrainOptions& train, int64_t width) {
+  if (train.frozen_feature_cache_mb <= 0 && train.frozen_feature_cache_dir.empty()) {
+    return std::shared_ptr<FrameFeatureCache>();
+  }
+  FeatureCacheOptions options;
+  options.memory_budget_bytes = int64_t{train.frozen_feature_cache_mb} << 20;
+  options.width = width;
+  options.dir = train.frozen_feature_cache_dir;
+  if (!options.dir.empty()) {
+    ASSIGN_OR_RETURN(options.name_space,
+                     FeatureCacheNamespace(arch.encoder_path, arch.encoder_input_size,
+                                           arch.encoder_normalisation, arch.encoder_pooling,
+                                           options.width));
+  }
+  ASSIGN_OR_RETURN(std::shared_ptr<FrameFeatureCache> cache, FrameFeatureCache::Create(options));
+  LOG(INFO) << "frozen encoder: each distinct frame is encoded once (features kept in memory up to "
+            << train.frozen_feature_cache_mb << " MiB"
+            << (options.dir.empty() ? "" : absl::StrCat(" and in ", cache->folder()))
+            << "; no shift or colour jitter before the encoder)";
+  return cache;
+}
+
+void LogFeatureCacheStats(const FrameFeatureCache& cache) {
+  const FeatureCacheStats s = cache.stats();
+  LOG(INFO) << "frozen-encoder feature cache: " << s.encoded << " frames encoded, "
+            << s.memory_hits << " memory hits, " << s.disk_hits << " disk hits, "
+            << s.disk_writes << " written to disk; " << s.memory_frames << " frames ("
+            << (s.memory_bytes >> 20) << " MiB) in memory"
+            << (s.memory_full ? " (budget reached: later frames were read from disk or encoded at every use)" : "")
+            << (s.disk_failed ? "; disk writes failed and stopped" : "");
 }
 
 }  // namespace reds

@@ -1,5 +1,6 @@
 // Training REDS models: from segmented demonstrations (and optionally
-// relabelled rollouts) to a model artefact folder. Runs on the calling
+// relabelled rollouts) to a model artefact folder, calibrated
+// (calibration.h; Recalibrate redoes it for a saved model). Runs on the calling
 // thread (LibTorch uses TrainOptions::threads intra-op threads); reports
 // progress through a callback. Not reentrant per output folder.
 #ifndef REDS_MODEL_TRAINER_H_
@@ -62,17 +63,6 @@ absl::StatusOr<TrainResult> Train(const Dataset& data, const ArchitectureOptions
                                   const std::string& out_dir,
                                   const ProgressCallback& progress = LogProgress(),
                                   const std::function<bool()>& cancel = nullptr);
-
-// Calibrates a trained model anew (cursor thresholds, percentiles, patience,
-// normalisation; see calibration.h) with `inference`'s rule, on the same
-// training/validation split of its training data `data`, and writes the
-// result as a new artefact at `out_dir` (weights unchanged). Returns what the
-// calibration chose and measured. FAILED_PRECONDITION when `data` is not the
-// model's training data (its digest differs); errors of loading as
-// RewardModel::Load. Uses every core.
-absl::StatusOr<nlohmann::json> Recalibrate(const Dataset& data, const std::string& model_dir,
-                                           const InferenceOptions& inference,
-                                           const std::string& out_dir);
 
 }  // namespace reds
 

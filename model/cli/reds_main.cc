@@ -34,6 +34,7 @@
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
 #include "glog/logging.h"
+#include "model/calibration.h"
 #include "model/dataset.h"
 #include "model/evaluation.h"
 #include "model/file_util.h"

@@ -1,8 +1,10 @@
 // Internal: a training run's whole state between two steps, so that a run
 // stopped by a kill, a reboot or a server restart continues where it was
 // and ends with the weights an uninterrupted run would have produced
-// (docs/TRAINING.md "Checkpoints"). Includes torch; only model/*.cc and
-// tests include it.
+// (docs/TRAINING.md "Checkpoints"): the files (SaveCheckpoint,
+// LoadCheckpoint) and the trainer's side of them (WriteRunCheckpoint,
+// ResumeFromCheckpoint). Includes torch; only model/*.cc and tests include
+// it.
 //
 // A checkpoint is a folder of two files, written into a staging folder and
 // renamed into place (file_util.h), so a kill while writing leaves the
@@ -12,6 +14,8 @@
 #ifndef REDS_MODEL_INTERNAL_CHECKPOINT_H_
 #define REDS_MODEL_INTERNAL_CHECKPOINT_H_
 
+#include <limits>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -19,6 +23,9 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "model/internal/networks.h"
+#include "model/options.h"
+#include "model/trainer.h"
 #include "nlohmann/json.hpp"
 
 namespace reds {
@@ -74,6 +81,40 @@ bool RecoverReplacedCheckpoint(const std::string& dir);
 // read back.
 absl::Status LoadCheckpoint(const std::string& dir, const nlohmann::json& fingerprint,
                             TrainingCheckpoint* checkpoint, torch::optim::Optimizer* optimizer);
+
+// All parameters and buffers of `net` (parameters, then buffers), copied:
+// the best weights so far, a checkpoint's weights. RestoreWeights copies a
+// snapshot back into a network of the same shape.
+std::vector<torch::Tensor> SnapshotWeights(RedsNet& net);
+void RestoreWeights(RedsNet& net, const std::vector<torch::Tensor>& snapshot);
+
+// What a run carries from step to step besides the weights and the
+// optimizer, and what a checkpoint keeps of it.
+struct TrainingRunState {
+  TrainResult result;
+  std::vector<torch::Tensor> best;  // the best weights so far (validation)
+  double best_selection = std::numeric_limits<double>::infinity();
+  int evals_without_gain = 0;
+  TrainingCheckpoint resumed;  // step 0 and no seconds unless resumed
+};
+
+// With a checkpoint in train.checkpoint_dir (none without a folder): refused
+// with FAILED_PRECONDITION without train.resume (it would be overwritten),
+// else the run continues from it: its weights into `net`, its sampler state
+// into `rng`, the optimizer's state into `optimizer`, the selection state into
+// *run. Errors of LoadCheckpoint; DATA_LOSS when it does not fit the network
+// or the run's steps.
+absl::Status ResumeFromCheckpoint(const TrainOptions& train, const nlohmann::json& fingerprint,
+                                  RedsNet& net, std::mt19937_64* rng,
+                                  torch::optim::Optimizer* optimizer, TrainingRunState* run);
+
+// Writes the run's whole state after `steps_done` steps to
+// train.checkpoint_dir (atomically); `seconds` is this process's share of
+// the run's time. Errors of SaveCheckpoint.
+absl::Status WriteRunCheckpoint(const TrainOptions& train, const nlohmann::json& fingerprint,
+                                int steps_done, double seconds, const TrainingRunState& run,
+                                RedsNet& net, const std::mt19937_64& rng,
+                                const torch::optim::Optimizer& optimizer);
 
 }  // namespace reds
 

@@ -26,6 +26,7 @@
 
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
+#include "model/options.h"
 
 namespace reds {
 
@@ -90,6 +91,18 @@ class FrameFeatureCache {
   std::unordered_map<Key, torch::Tensor, KeyHash> rows_ ABSL_GUARDED_BY(mu_);
   FeatureCacheStats stats_ ABSL_GUARDED_BY(mu_);
 };
+
+// The cache of a training run (or a recalibration) whose network has a frozen
+// encoder of `width` features: every distinct frame is encoded once for the
+// whole run (training steps, validation, calibration), in memory within
+// train.frozen_feature_cache_mb and, with train.frozen_feature_cache_dir, on
+// disk for later runs too (namespaced by `arch`'s encoder). Null when both
+// are off. Logs what it set up. Errors: as Create and FeatureCacheNamespace.
+absl::StatusOr<std::shared_ptr<FrameFeatureCache>> MakeTrainingFeatureCache(
+    const ArchitectureOptions& arch, const TrainOptions& train, int64_t width);
+
+// Logs what a run's cache did (frames encoded, hits, disk writes, memory).
+void LogFeatureCacheStats(const FrameFeatureCache& cache);
 
 }  // namespace reds
 
