@@ -4,6 +4,7 @@
 // variant runs; the manifest; progress reporting and cancellation.
 #include "model/trainer.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
@@ -16,9 +17,11 @@
 #include "glog/logging.h"
 #include "gtest/gtest.h"
 #include "model/artefact.h"
+#include "model/calibration.h"
 #include "model/confidence.h"
 #include "model/evaluation.h"
 #include "model/file_util.h"
+#include "model/internal/sampling.h"
 #include "model/reward_model.h"
 #include "tests/model/testing_util.h"
 
@@ -158,9 +161,29 @@ TEST_F(TrainerTest, CalibratesOnTheTrainingSplitOnly) {
   EXPECT_EQ(task.advance_percentile, cal.at("advance_percentile").get<double>());
   EXPECT_GE(task.failure_patience, 1);
   EXPECT_FALSE(task.score_percentiles.empty());
-  // Experts start near 0 and reach 1 after normalisation.
+  // Experts of the training split start near 0 and reach 1 after the
+  // normalisation (calibration.h): rescored by the saved model, the 9
+  // training experts' normalised reward averages 0 at their first step and
+  // peaks at 1. The 3 validation experts take no part in it.
   EXPECT_GT(task.reward_scale, 0.0);
-  EXPECT_NEAR((task.max_expert_reward - task.reward_offset) / task.reward_scale, 1.0, 1e-9);
+  const std::vector<int> validation =
+      ValidationSplit(std::vector<EpisodeSource>(12, EpisodeSource::kExpert), t.val_fraction, t.seed);
+  ASSERT_EQ(validation.size(), 3u);
+  auto model = RewardModel::Load(out);
+  ASSERT_TRUE(model.ok()) << model.status();
+  double first_sum = 0.0, peak = -1e9;
+  int fit = 0;
+  for (int i = 0; i < data->num_episodes(); ++i) {
+    if (std::binary_search(validation.begin(), validation.end(), i)) continue;
+    auto scores = ScoreDatasetEpisode(**model, data->episode(i));
+    ASSERT_TRUE(scores.ok()) << scores.status();
+    first_sum += scores->front().normalized_reward;
+    for (const StepScore& s : *scores) peak = std::max(peak, s.normalized_reward);
+    ++fit;
+  }
+  EXPECT_EQ(fit, 9);
+  EXPECT_NEAR(first_sum / fit, 0.0, 1e-4);
+  EXPECT_NEAR(peak, 1.0, 1e-4);
 }
 
 TEST_F(TrainerTest, StoresConfidenceReferencesThatTellExpertFramesFromFailureFrames) {
@@ -797,6 +820,30 @@ INSTANTIATE_TEST_SUITE_P(
                 }}),
     [](const ::testing::TestParamInfo<Variant>& info) { return info.param.name; });
 
+// The scores of `episode` under `instructions` (the task's, or any other
+// text) with every subtask's reward.
+std::vector<StepScore> ScoreWith(const RewardModel& model, const Episode& episode,
+                                 const std::vector<std::string>& instructions) {
+  auto subtasks = model.MakeSubtasks(instructions);
+  CHECK(subtasks.ok()) << subtasks.status();
+  std::vector<StepFrames> frames(static_cast<size_t>(episode.info().num_steps));
+  for (int t = 0; t < episode.info().num_steps; ++t) {
+    auto frame = episode.LoadFrame(0, t);
+    CHECK(frame.ok()) << frame.status();
+    frames[static_cast<size_t>(t)].push_back(*frame);
+  }
+  SessionOptions options;
+  options.subtask_rewards = true;
+  auto scores = model.ScoreEpisode(frames, **subtasks, 64, nullptr, options);
+  CHECK(scores.ok()) << scores.status();
+  return *scores;
+}
+
+// Both ablations train and are stored as such. Without the subtask
+// embedding (video_only) z is the zero vector: every similarity is exactly
+// (cos(v, 0) + 1) / 2 = 1/2, every subtask gets the same reward, and other
+// instructions change nothing. Without the transformer the embedding is
+// still there, so both do depend on the subtask and its text.
 TEST(TrainerAblationTest, ArchitectureAblationsTrain) {
   const std::string dir = (fs::path(FreshTempDir("ablation")) / "data").string();
   ColourDataOptions o;
@@ -804,6 +851,7 @@ TEST(TrainerAblationTest, ArchitectureAblationsTrain) {
   o.steps = 12;
   ASSERT_TRUE(testutil::WriteColourDataset(dir, o).ok());
   auto data = OpenOrDie(dir);
+  const std::vector<std::string> other = {"open the door.", "close the drawer.", "wave."};
   for (int variant = 0; variant < 2; ++variant) {
     ArchitectureOptions arch = TinyArchitecture();
     if (variant == 0) arch.use_transformer = false;
@@ -811,7 +859,34 @@ TEST(TrainerAblationTest, ArchitectureAblationsTrain) {
     const std::string out = OutDir(absl::StrCat("ablation", variant));
     auto result = Train(*data, arch, QuickOptions(3), InferenceOptions(), out, nullptr);
     ASSERT_TRUE(result.ok()) << variant << ": " << result.status();
-    EXPECT_TRUE(RewardModel::Load(out).ok()) << variant;
+    auto model = RewardModel::Load(out);
+    ASSERT_TRUE(model.ok()) << variant << ": " << model.status();
+    EXPECT_EQ((*model)->architecture().use_transformer, variant != 0);
+    EXPECT_EQ((*model)->architecture().use_subtask_embedding, variant != 1);
+    const std::vector<StepScore> task = ScoreWith(**model, data->episode(0), testutil::ColourInstructions());
+    const std::vector<StepScore> text = ScoreWith(**model, data->episode(0), other);
+    ASSERT_EQ(task.size(), text.size());
+    bool similarity_varies = false, reward_varies = false, text_matters = false;
+    for (size_t t = 0; t < task.size(); ++t) {
+      ASSERT_EQ(task[t].similarity.size(), 3u);
+      ASSERT_EQ(task[t].subtask_rewards.size(), 3u);
+      for (size_t k = 0; k < 3; ++k) {
+        if (variant == 1) {
+          EXPECT_EQ(task[t].similarity[k], 0.5) << "step " << t << " subtask " << k;
+          EXPECT_NEAR(task[t].subtask_rewards[k], task[t].subtask_rewards[0], 1e-5) << t << " " << k;
+          EXPECT_NEAR(text[t].subtask_rewards[k], task[t].subtask_rewards[k], 1e-5) << t << " " << k;
+        }
+        similarity_varies |= task[t].similarity[k] != 0.5;
+        reward_varies |= std::abs(task[t].subtask_rewards[k] - task[t].subtask_rewards[0]) > 1e-4;
+        text_matters |= std::abs(text[t].subtask_rewards[k] - task[t].subtask_rewards[k]) > 1e-4;
+      }
+      if (variant == 1) {
+        EXPECT_EQ(task[t].subtask, 0) << t;  // equal similarities: eta favours 0
+      }
+    }
+    EXPECT_EQ(similarity_varies, variant == 0);
+    EXPECT_EQ(reward_varies, variant == 0);
+    EXPECT_EQ(text_matters, variant == 0);
   }
 }
 
