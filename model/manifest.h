@@ -84,7 +84,9 @@ struct ModelManifest {
   double max_expert_reward = 1.0;            // over all tasks
   std::string data_digest;                   // Dataset::digest() of the training data
   nlohmann::json training = nlohmann::json::object();  // train options, steps run
-  nlohmann::json metrics = nlohmann::json::object();   // final validation metrics
+  // The final validation reward metrics (EPIC, precision per split:
+  // evaluation.h), the manifest's "metrics" entry.
+  nlohmann::json metrics = nlohmann::json::object();
   // The confidence signal's references and calibration (model/confidence.h;
   // the manifest's "confidence" entry and kConfidenceFile), or null: a model
   // trained before it existed, whose scores then carry no confidence.

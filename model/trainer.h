@@ -46,7 +46,7 @@ struct TrainResult {
   int steps_run = 0;
   bool stopped_early = false;
   int best_step = 0;
-  nlohmann::json metrics;     // final validation metrics
+  nlohmann::json metrics;     // final validation reward metrics (ModelManifest::metrics)
 };
 
 using ProgressCallback = std::function<void(const TrainProgress&)>;
