@@ -1,5 +1,6 @@
-# reds_core: datasets, reward metrics, the cursor, calibration rules, plots, files — no LibTorch, fast
-# to compile; everything else in the project may link it.
+# reds_core: datasets, manifests, reward metrics, the cursor, calibration rules,
+# plots, files — no LibTorch, fast to compile; everything else in the project
+# may link it.
 add_library(reds_core
   dataset.cc
   options.cc
