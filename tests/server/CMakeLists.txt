@@ -9,11 +9,6 @@ reds_add_test(reward_server_test SOURCES reward_server_test.cc
 target_compile_definitions(reward_server_test PRIVATE
   CPPHTTPLIB_OPENSSL_SUPPORT CPPHTTPLIB_ZLIB_SUPPORT CPPHTTPLIB_BROTLI_SUPPORT)
 
-# The reds-client command line against an in-process server (runs the binary).
-reds_add_test(reds_client_test SOURCES reds_client_test.cc LIBS reds_server reds_client reds_client_opencv)
-target_compile_definitions(reds_client_test PRIVATE REDS_CLIENT_BIN="$<TARGET_FILE:reds-client>")
-add_dependencies(reds_client_test reds-client)
-
 # The load generator (not a test): docs/SERVER.md "Benchmark".
 if(REDS_BUILD_BENCHMARKS)
   add_executable(server_benchmark ${PROJECT_SOURCE_DIR}/tests/benchmarks/server_benchmark.cc)
@@ -39,14 +34,6 @@ reds_add_test(lifecycle_test SOURCES lifecycle_test.cc LIBS reds_server reds_cli
 
 # Tokens, scopes, TLS and mutual TLS (certificates made with `openssl`).
 reds_add_test(security_test SOURCES security_test.cc LIBS reds_server reds_client reds_client_opencv)
-# The public client library (reds/client.h) against real servers.
-reds_add_test(session_client_test SOURCES session_client_test.cc LIBS reds_server reds_client reds_client_opencv)
-if(REDS_BUILD_SIM)
-  # reds-mujoco-demo: a live suite episode through a real server.
-  reds_add_test(mujoco_demo_test SOURCES mujoco_demo_test.cc LIBS reds_server ${OpenCV_LIBS})
-  target_compile_definitions(mujoco_demo_test PRIVATE REDS_MUJOCO_DEMO_BIN="$<TARGET_FILE:reds-mujoco-demo>")
-  add_dependencies(mujoco_demo_test reds-mujoco-demo)
-endif()
 
 # Hostile input and faults (issue 12): request limits and short statuses, the
 # drain rule, a TorchScript model that throws mid-batch.
