@@ -4,12 +4,16 @@
 #include <set>
 
 #include "absl/strings/str_cat.h"
+#include "server/thread_pool.h"
 
 namespace reds {
 
 StepBatcher::StepBatcher(BatcherOptions options, Runner runner, Expired expired)
     : options_(options), runner_(std::move(runner)), expired_(std::move(expired)) {
-  worker_ = std::thread([this] { Loop(); });
+  worker_ = std::thread([this] {
+    SetCurrentThreadName("reds-batcher");
+    Loop();
+  });
 }
 
 StepBatcher::~StepBatcher() { Stop(); }

@@ -40,7 +40,8 @@
 
 namespace reds {
 
-// One queued unit of work; the server derives its step item from it.
+// One queued unit of work: the keys the batcher reads. A caller's items
+// derive from it and carry their payload (TypedBatcher hands them back).
 class BatchItem {
  public:
   virtual ~BatchItem() = default;
@@ -108,6 +109,53 @@ class StepBatcher {
   int64_t batch_ns_ ABSL_GUARDED_BY(mu_) = 0;          // 0 until the first batch
   int64_t running_since_ns_ ABSL_GUARDED_BY(mu_) = 0;  // start of the running batch; 0 = idle
   std::thread worker_;
+};
+
+// A StepBatcher whose items all have type `Item` (derived from BatchItem):
+// the runner and the expiry callback get them back as `Item`, so no caller
+// casts a queue item. Same contract and thread safety as StepBatcher.
+template <typename Item>
+class TypedBatcher {
+ public:
+  using Runner = std::function<void(std::vector<std::unique_ptr<Item>>& batch)>;
+  using Expired = std::function<void(std::unique_ptr<Item> item, int64_t now_ns)>;
+
+  TypedBatcher(BatcherOptions options, Runner runner, Expired expired = nullptr)
+      : batcher_(
+            options,
+            [runner = std::move(runner)](std::vector<std::unique_ptr<BatchItem>>& batch) {
+              std::vector<std::unique_ptr<Item>> items;
+              items.reserve(batch.size());
+              for (auto& item : batch) items.push_back(Typed(std::move(item)));
+              runner(items);
+            },
+            expired == nullptr ? StepBatcher::Expired()
+                               : [expired = std::move(expired)](std::unique_ptr<BatchItem> item,
+                                                                int64_t now_ns) {
+                                   expired(Typed(std::move(item)), now_ns);
+                                 }) {}
+
+  // StepBatcher::Submit; on error the item is handed back in `item`.
+  absl::Status Submit(std::unique_ptr<Item>& item, const char** refused = nullptr) {
+    std::unique_ptr<BatchItem> base = std::move(item);
+    absl::Status submitted = batcher_.Submit(base, refused);
+    if (!submitted.ok()) item = Typed(std::move(base));
+    return submitted;
+  }
+  void AddSession(const void* group) { batcher_.AddSession(group); }
+  void RemoveSession(const void* group) { batcher_.RemoveSession(group); }
+  void Stop() { batcher_.Stop(); }
+  int queued() const { return batcher_.queued(); }
+  absl::Status Admit(int64_t deadline_ns) const { return batcher_.Admit(deadline_ns); }
+  int64_t batch_ns() const { return batcher_.batch_ns(); }
+
+ private:
+  // Every item the batcher holds came through Submit as an Item.
+  static std::unique_ptr<Item> Typed(std::unique_ptr<BatchItem> item) {
+    return std::unique_ptr<Item>(static_cast<Item*>(item.release()));
+  }
+
+  StepBatcher batcher_;
 };
 
 }  // namespace reds

@@ -219,7 +219,9 @@ absl::Status ConvertStep(const v1::StepFrames& frames, const CameraLayout& layou
           absl::StrCat(what, ": two frames for camera '", layout.names[slot], "'"));
     }
     absl::StatusOr<cv::Mat> mat =
-        DecodeFrame(frame, layout.names[slot], layout.frame_size, layout.max_frame_bytes);
+        layout.decoder != nullptr
+            ? layout.decoder(frame, layout.names[slot], layout.frame_size, layout.max_frame_bytes)
+            : DecodeFrame(frame, layout.names[slot], layout.frame_size, layout.max_frame_bytes);
     if (!mat.ok()) return PrefixStatus(absl::StrCat(what, ": "), mat.status());
     (*out)[static_cast<size_t>(layout.model_index[slot])] = std::move(*mat);
     filled[slot] = true;

@@ -11,6 +11,7 @@
 #define REDS_SERVER_FRAMES_H_
 
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -22,12 +23,18 @@
 
 namespace reds {
 
+// What decodes one frame, with DecodeFrame's contract (below). The server
+// uses DecodeFrame; tests inject their own (ServerOptions::frame_decoder).
+using FrameDecoder = std::function<absl::StatusOr<cv::Mat>(
+    const v1::Frame& frame, const std::string& camera, int frame_size, int64_t max_frame_bytes)>;
+
 // How a request's cameras map onto the model's.
 struct CameraLayout {
   std::vector<std::string> names;  // the request's camera order (positional frames)
   std::vector<int> model_index;    // names[i] is model camera model_index[i]
   int frame_size = 0;
   int64_t max_frame_bytes = 0;     // per frame (raw or encoded); 0 = no limit
+  FrameDecoder decoder;            // empty: DecodeFrame
 };
 
 // `requested` must be exactly the model's cameras in any order (empty: the
@@ -41,8 +48,9 @@ absl::StatusOr<CameraLayout> MakeCameraLayout(
 absl::StatusOr<cv::Mat> DecodeFrame(const v1::Frame& frame, const std::string& camera,
                                     int frame_size, int64_t max_frame_bytes);
 
-// One step's frames into `out` (model camera order). Messages name the camera
-// (and, through `what`, e.g. "step 3", the step).
+// One step's frames into `out` (model camera order), each decoded with the
+// layout's decoder. Messages name the camera (and, through `what`, e.g.
+// "step 3", the step).
 absl::Status ConvertStep(const v1::StepFrames& frames, const CameraLayout& layout,
                          const std::string& what, StepFrames* out);
 

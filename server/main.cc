@@ -44,7 +44,9 @@ ABSL_FLAG(absl::Duration, step_timeout, absl::Seconds(5),
           "for less with ScoreOptions.step_timeout_ms). A step that cannot start in time is "
           "answered RESOURCE_EXHAUSTED on arrival, or DEADLINE_EXCEEDED if its time ran out in "
           "the queue, without a model call.");
-ABSL_FLAG(int, unary_threads, 2, "Worker threads for ScoreEpisode and InferSubtask.");
+ABSL_FLAG(int, unary_threads, 2,
+          "Worker threads for ScoreEpisode, InferSubtask and the lifecycle calls (and as many "
+          "again for Score stream starts).");
 ABSL_FLAG(int, max_unary_queue, 64, "Unary calls waiting for a worker at most; more get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(int64_t, max_message_bytes, 16 << 20,
           "Largest request message (bytes); larger ones get RESOURCE_EXHAUSTED.");

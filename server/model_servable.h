@@ -27,8 +27,11 @@ class RewardServable : public Servable {
 
   // The subtasks a request names: `instructions` if not empty, else `task`,
   // else the model's first training task. NOT_FOUND for an unknown task;
-  // INVALID_ARGUMENT for bad instructions or a model without tasks.
-  absl::StatusOr<std::shared_ptr<const Subtasks>> GetSubtasks(
+  // INVALID_ARGUMENT for bad instructions or a model without tasks. Runs
+  // the text encoder on new instructions (a LibTorch forward), so the
+  // server calls it on worker threads only; virtual so that a test can see
+  // where.
+  virtual absl::StatusOr<std::shared_ptr<const Subtasks>> GetSubtasks(
       const std::string& task, const std::vector<std::string>& instructions) const;
 
  private:

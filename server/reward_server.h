@@ -9,6 +9,12 @@
 // Shutdown() drains: new sessions and calls get UNAVAILABLE, open sessions
 // may finish within the grace period, then the rest are ended.
 //
+// Layers: the gRPC-free core in server/ (registry, sessions, batcher and
+// stream scoring, episode scoring, uploads, jobs, datasets, tokens) and
+// everything that knows gRPC in server/rpc/ (the services, the status
+// conversion, the gRPC server); this file wires them (docs/SERVER.md,
+// "Design").
+//
 // Thread safety: thread-safe. Options are read once, at Start.
 #ifndef REDS_SERVER_REWARD_SERVER_H_
 #define REDS_SERVER_REWARD_SERVER_H_
@@ -20,6 +26,7 @@
 #include "absl/time/time.h"
 #include "model/reward_model.h"
 #include "server/batcher.h"
+#include "server/frames.h"
 #include "server/limits.h"
 #include "server/session_manager.h"
 #include "server/version_registry.h"
@@ -35,7 +42,9 @@ struct ServerOptions {
   LoadOptions model_loading;                    // serving forward and weight precision
   BatcherOptions batcher;
   SessionManagerOptions sessions;
-  int unary_threads = 2;          // ScoreEpisode / InferSubtask workers
+  // Worker threads of the unary calls (ScoreEpisode, InferSubtask, the
+  // lifecycle) and, as many again, of Score stream starts.
+  int unary_threads = 2;
   int max_unary_queue = 64;       // waiting unary calls before RESOURCE_EXHAUSTED
   int64_t max_message_bytes = 16 << 20;  // gRPC receive limit (RESOURCE_EXHAUSTED)
   int64_t max_frame_bytes = 4 << 20;     // one frame, raw or encoded
@@ -62,6 +71,10 @@ struct ServerOptions {
   // Frozen encoders' frame features on disk for training jobs; empty: memory.
   std::string feature_cache_dir;
   int score_threads = 0;          // LibTorch threads of each scoring thread; 0 = every core
+  // Decodes every frame of every request (Score, ScoreEpisode, InferSubtask,
+  // uploads); empty: DecodeFrame (frames.h). Tests inject one to see where
+  // decoding runs.
+  FrameDecoder frame_decoder;
   // Stream steps: longest budget from arrival to the start of the model batch
   // (ScoreOptions.step_timeout_ms may ask for less); later ones are answered
   // RESOURCE_EXHAUSTED (on arrival) or DEADLINE_EXCEEDED (while queued).

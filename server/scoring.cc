@@ -95,6 +95,7 @@ absl::Status ScoreProtocol::Start(const VersionRegistry& registry, const v1::Ses
     return absl::InvalidArgumentError("options.step_timeout_ms must be >= 0 (0: the server's default)");
   }
   layout_ = std::move(request.layout);
+  layout_.decoder = decoder_;
   subtasks_ = request.subtasks;
   model_ = request.resolved.model;
   model_name_ = request.resolved.handle.model;

@@ -3,8 +3,8 @@
 // ScoreEpisode and InferSubtask), the Score stream's protocol as a plain
 // state machine (ScoreProtocol: start, step order, reset, in-stream frame
 // errors vs errors that end the stream), and the conversion of a StepScore
-// into the API's StepResult. The gRPC reactor (services.cc) only moves
-// messages and drives the batcher.
+// into the API's StepResult. score_stream.h runs the protocol with the
+// batcher; the gRPC reactor (rpc/reward_service.cc) only moves messages.
 //
 // Thread safety: ResolveRequest and FillStepResult are thread-safe; a
 // ScoreProtocol is used by one thread at a time.
@@ -14,6 +14,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <utility>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -56,6 +57,9 @@ void FillStepResult(const StepScore& score, const Subtasks& subtasks, v1::Reward
 // One Score stream's session state and rules.
 class ScoreProtocol {
  public:
+  // `decoder` decodes the frames of the session's steps (empty: DecodeFrame).
+  explicit ScoreProtocol(FrameDecoder decoder = nullptr) : decoder_(std::move(decoder)) {}
+
   // Opens the session (resolves the model through `registry`) and fills
   // `started`. Errors end the stream: FAILED_PRECONDITION if already open,
   // INVALID_ARGUMENT for an unknown reward kind or a routing key over
@@ -69,7 +73,8 @@ class ScoreProtocol {
   // (FAILED_PRECONDITION before the start, INVALID_ARGUMENT out of order).
   absl::Status CheckStep(const v1::StepRequest& step) const;
   // The step's frames in the model's camera order; errors are answered in
-  // the stream (the step is not consumed).
+  // the stream (the step is not consumed). Runs on the batcher's thread
+  // (score_stream.h), ordered with the other calls by the hand-over.
   absl::Status ConvertFrames(const v1::StepRequest& step, StepFrames* out) const;
   // The reply to the scored step (and the step counts as consumed).
   void Scored(const StepScore& score, v1::StepResult* out);
@@ -84,6 +89,7 @@ class ScoreProtocol {
   int64_t expected_step() const { return expected_step_; }
 
  private:
+  const FrameDecoder decoder_;
   CameraLayout layout_;
   std::shared_ptr<const RewardModel> model_;  // pins the version
   std::shared_ptr<const Subtasks> subtasks_;

@@ -7,6 +7,7 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "glog/logging.h"
 #include "model/names.h"
 #include "nlohmann/json.hpp"
 
@@ -114,14 +115,16 @@ std::string ClientMessage(const absl::Status& status) {
   return message;
 }
 
-grpc::Status ToGrpcStatus(const absl::Status& status) {
-  if (status.ok()) return grpc::Status::OK;
-  return grpc::Status(static_cast<grpc::StatusCode>(static_cast<int>(status.code())),
-                      ClientMessage(status));
-}
-
-absl::StatusCode FromGrpcCode(grpc::StatusCode code) {
-  return static_cast<absl::StatusCode>(static_cast<int>(code));
+absl::Status GuardedCall(const std::function<absl::Status()>& work) {
+  try {
+    return work();
+  } catch (const std::exception& e) {
+    LOG(ERROR) << "unexpected exception at the service boundary: " << e.what();
+    return absl::InternalError(absl::StrCat("internal error: ", e.what()));
+  } catch (...) {
+    LOG(ERROR) << "unexpected exception at the service boundary";
+    return absl::InternalError("internal error");
+  }
 }
 
 ServerPaths::ServerPaths(const std::vector<std::string>& roots) {

@@ -1,6 +1,8 @@
-// Status helpers of the server: the one place where absl::Status becomes
-// grpc::Status (ToGrpcStatus), the scrubbing of the server's file paths from
-// messages sent to clients, and the bound on a message's size. A client's
+// Status helpers of the server, without gRPC: what a client is told of a
+// status (ClientMessage: the server's file paths scrubbed, the size
+// bounded; rpc/grpc_status.h ToGrpcStatus, the one place where absl::Status
+// becomes grpc::Status, sends exactly that), and GuardedCall, which turns
+// anything thrown below the services into a status. A client's
 // own string quoted in a message (model/names.h QuotingError) is left as it
 // was sent. ServerPaths holds the same rule for the other answers that could
 // name a server folder: manifests and job documents. Thread-safe (pure
@@ -9,12 +11,12 @@
 #define REDS_SERVER_STATUS_UTIL_H_
 
 #include <cstddef>
+#include <functional>
 #include <string>
 #include <utility>
 #include <vector>
 
 #include "absl/status/status.h"
-#include "grpcpp/support/status.h"
 
 namespace reds {
 
@@ -34,11 +36,10 @@ std::string ScrubPaths(const std::string& message,
 // scrubbed (its quoted client values kept), cut to kMaxClientMessageBytes.
 std::string ClientMessage(const absl::Status& status);
 
-// The same code (absl and gRPC share the numbering) and ClientMessage.
-grpc::Status ToGrpcStatus(const absl::Status& status);
-
-// The absl code of a gRPC status code (for the client library and tests).
-absl::StatusCode FromGrpcCode(grpc::StatusCode code);
+// `work()`, with any exception it throws (LibTorch, OpenCV, the filesystem,
+// std::bad_alloc) turned into INTERNAL and logged: nothing thrown below the
+// services reaches a gRPC, batcher or worker thread.
+absl::Status GuardedCall(const std::function<absl::Status()>& work);
 
 // The server's own folders (its repository, data root, encoder and
 // feature-cache folders) and what an answer may say of a path in them.

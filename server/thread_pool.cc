@@ -1,11 +1,30 @@
 #include "server/thread_pool.h"
 
+#include <pthread.h>
+
+#include <algorithm>
+
 #include "absl/strings/str_cat.h"
 
 namespace reds {
 
-ThreadPool::ThreadPool(int threads, int max_queued) : max_queued_(max_queued) {
-  for (int i = 0; i < std::max(1, threads); ++i) threads_.emplace_back([this] { Loop(); });
+void SetCurrentThreadName(const std::string& name) {
+  pthread_setname_np(pthread_self(), name.substr(0, 15).c_str());
+}
+
+std::string CurrentThreadName() {
+  char name[16] = {0};
+  if (pthread_getname_np(pthread_self(), name, sizeof(name)) != 0) return std::string();
+  return std::string(name);
+}
+
+ThreadPool::ThreadPool(int threads, int max_queued, std::string name) : max_queued_(max_queued) {
+  for (int i = 0; i < std::max(1, threads); ++i) {
+    threads_.emplace_back([this, name] {
+      SetCurrentThreadName(name);
+      Loop();
+    });
+  }
 }
 
 ThreadPool::~ThreadPool() { Stop(); }

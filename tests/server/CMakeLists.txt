@@ -1,6 +1,6 @@
 # Server tests: the framework-free core (fake loader), frame conversion, and
 # the whole server over 127.0.0.1 with tiny models.
-reds_add_test(server_core_test SOURCES server_core_test.cc LIBS reds_server_core)
+reds_add_test(server_core_test SOURCES server_core_test.cc LIBS reds_server_core reds_server_grpc_status)
 reds_add_test(version_registry_test SOURCES version_registry_test.cc LIBS reds_server_core)
 reds_add_test(scoring_test SOURCES scoring_test.cc LIBS reds_server reds_client reds_client_opencv)
 reds_add_test(frames_test SOURCES frames_test.cc LIBS reds_server_frames reds_client reds_client_opencv)
@@ -8,6 +8,14 @@ reds_add_test(reward_server_test SOURCES reward_server_test.cc
               LIBS reds_server reds_client reds_client_opencv cpp-httplib)
 target_compile_definitions(reward_server_test PRIVATE
   CPPHTTPLIB_OPENSSL_SUPPORT CPPHTTPLIB_ZLIB_SUPPORT CPPHTTPLIB_BROTLI_SUPPORT)
+# Where decoding and the text encoder run: never on a gRPC callback thread.
+reds_add_test(worker_threads_test SOURCES worker_threads_test.cc
+              LIBS reds_server reds_client reds_client_opencv)
+# The layering of server/ (docs/SERVER.md, "Design"): no file outside
+# server/rpc/ includes gRPC, and only RewardServer includes server/rpc/.
+add_test(NAME server_layering
+         COMMAND ${CMAKE_COMMAND} -DSERVER_DIR=${PROJECT_SOURCE_DIR}/server
+                 -P ${CMAKE_CURRENT_SOURCE_DIR}/layering_check.cmake)
 
 # The load generator (not a test): docs/SERVER.md "Benchmark".
 if(REDS_BUILD_BENCHMARKS)

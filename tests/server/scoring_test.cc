@@ -9,6 +9,7 @@
 #include "model/names.h"
 #include "server/limits.h"
 #include "server/model_servable.h"
+#include "server/rpc/grpc_status.h"
 #include "server/status_util.h"
 #include "tests/server/server_test_util.h"
 

@@ -18,6 +18,7 @@
 #include "server/limits.h"
 #include "server/metrics.h"
 #include "server/session_manager.h"
+#include "server/rpc/grpc_status.h"
 #include "server/status_util.h"
 
 namespace reds {

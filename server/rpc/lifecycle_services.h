@@ -1,17 +1,17 @@
-// The gRPC adapters of the model lifecycle (internal to the server; use
-// reward_server.h): reds.v1.DatasetService (the UploadEpisodes client
-// stream, list, get, delete), reds.v1.JobService (Train, Relabel, jobs and
-// the WatchJob server stream) and reds.v1.ModelAdminService (labels). Each
-// handler checks the request's shape, calls the gRPC-free core
-// (DatasetStore, Lifecycle, JobManager, VersionRegistry) on the worker pool,
-// and converts the status once (ToGrpcStatus).
+// The model lifecycle over gRPC: reds.v1.DatasetService (the UploadEpisodes
+// client stream, list, get, delete) and reds.v1.JobService (Train, Relabel,
+// jobs and the WatchJob server stream). Each handler checks the request's
+// shape, makes one call into the gRPC-free core (episode_upload.h,
+// dataset_store.h, lifecycle.h, job_manager.h) on the worker pool and
+// converts the status once; upload messages are handled on the pool one at
+// a time.
 //
 // Thread safety: thread-safe.
-#ifndef REDS_SERVER_LIFECYCLE_SERVICES_H_
-#define REDS_SERVER_LIFECYCLE_SERVICES_H_
+#ifndef REDS_SERVER_RPC_LIFECYCLE_SERVICES_H_
+#define REDS_SERVER_RPC_LIFECYCLE_SERVICES_H_
 
 #include "reds/v1/reward.grpc.pb.h"
-#include "server/services.h"
+#include "server/rpc/call.h"
 
 namespace reds {
 
@@ -57,29 +57,6 @@ class JobServiceImpl final : public v1::JobService::CallbackService {
   ServiceCore* const core_;
 };
 
-class ModelAdminServiceImpl final : public v1::ModelAdminService::CallbackService {
- public:
-  explicit ModelAdminServiceImpl(ServiceCore* core) : core_(core) {}
-  grpc::ServerUnaryReactor* SetLabel(grpc::CallbackServerContext* context,
-                                     const v1::SetLabelRequest* request,
-                                     v1::ModelStatus* response) override;
-  grpc::ServerUnaryReactor* DeleteLabel(grpc::CallbackServerContext* context,
-                                        const v1::DeleteLabelRequest* request,
-                                        v1::ModelStatus* response) override;
-  grpc::ServerUnaryReactor* StartCanary(grpc::CallbackServerContext* context,
-                                        const v1::StartCanaryRequest* request,
-                                        v1::ModelStatus* response) override;
-  grpc::ServerUnaryReactor* Promote(grpc::CallbackServerContext* context,
-                                    const v1::PromoteRequest* request,
-                                    v1::ModelStatus* response) override;
-  grpc::ServerUnaryReactor* Rollback(grpc::CallbackServerContext* context,
-                                     const v1::RollbackRequest* request,
-                                     v1::ModelStatus* response) override;
-
- private:
-  ServiceCore* const core_;
-};
-
 }  // namespace reds
 
-#endif  // REDS_SERVER_LIFECYCLE_SERVICES_H_
+#endif  // REDS_SERVER_RPC_LIFECYCLE_SERVICES_H_

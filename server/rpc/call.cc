@@ -1,0 +1,48 @@
+#include "server/rpc/call.h"
+
+#include <chrono>
+
+namespace reds {
+
+absl::StatusOr<Caller> Authorize(const ServiceCore& core, const grpc::CallbackServerContext* context,
+                                 Scope scope) {
+  if (core.auth == nullptr) return Caller{context->peer(), Scope::kAdmin};
+  const auto& metadata = context->client_metadata();
+  auto it = metadata.find("authorization");
+  const absl::string_view value =
+      it == metadata.end() ? absl::string_view() : absl::string_view(it->second.data(), it->second.size());
+  return core.auth->Authorize(value, scope);
+}
+
+absl::Status AllowCall(const ServiceCore& core, const grpc::CallbackServerContext* context,
+                       Scope scope) {
+  if (absl::StatusOr<Caller> caller = Authorize(core, context, scope); !caller.ok()) {
+    return caller.status();
+  }
+  if (core.sessions->draining()) return absl::UnavailableError("server is shutting down");
+  return absl::OkStatus();
+}
+
+std::string Who(const ServiceCore& core, const grpc::CallbackServerContext* context) {
+  absl::StatusOr<Caller> caller = Authorize(core, context, Scope::kAdmin);
+  return caller.ok() ? caller->name : context->peer();
+}
+
+absl::Status LifecycleEnabled(const ServiceCore& core) {
+  if (core.lifecycle == nullptr) {
+    return absl::FailedPreconditionError("this server runs without --data_root: no datasets or jobs");
+  }
+  return absl::OkStatus();
+}
+
+StillWanted StillWantedBy(const grpc::CallbackServerContext* context) {
+  return [context]() -> absl::Status {
+    if (context->IsCancelled()) return absl::CancelledError("the call was cancelled");
+    if (context->deadline() < std::chrono::system_clock::now()) {
+      return absl::DeadlineExceededError("deadline exceeded before the work started");
+    }
+    return absl::OkStatus();
+  };
+}
+
+}  // namespace reds
