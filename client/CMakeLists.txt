@@ -1,11 +1,13 @@
 # reds_client: the C++ client library. Its public header, reds/client.h
-# (client/include/), needs only Abseil; the proto-level API
-# (client/reward_client.h, client/lifecycle_client.h) is for the project's own
-# tools and tests. Installed as a CMake package (find_package(reds_client),
-# target reds::client) and a pkg-config file (reds_client.pc).
+# (client/include/), needs only Abseil; the proto-level lifecycle client
+# (client/lifecycle_client.h on client/channel.h) is installed beside it for
+# programs that speak gRPC themselves; client/reward_client.h (RewardClient,
+# ScoreStream) is for the project's own tools and tests and not installed.
+# Installed as a CMake package (find_package(reds_client), target
+# reds::client) and a pkg-config file (reds_client.pc).
 find_package(gRPC CONFIG REQUIRED)
 include(GNUInstallDirs)  # before the first use of CMAKE_INSTALL_INCLUDEDIR below
-add_library(reds_client reward_client.cc lifecycle_client.cc session.cc)
+add_library(reds_client channel.cc session.cc lifecycle_client.cc reward_client.cc)
 add_library(reds::client ALIAS reds_client)
 set_target_properties(reds_client PROPERTIES POSITION_INDEPENDENT_CODE ON EXPORT_NAME client)
 target_include_directories(reds_client PUBLIC
@@ -58,9 +60,10 @@ install(TARGETS reds_client reds_proto EXPORT reds_client_targets
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
         LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
 install(FILES include/reds/client.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/reds)
-# The proto-level API (every RPC, the lifecycle included) for programs that
-# speak gRPC themselves: #include "client/lifecycle_client.h".
-install(FILES reward_client.h lifecycle_client.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/reds_client/client)
+# The proto-level lifecycle client (uploads, jobs, labels) for programs that
+# speak gRPC themselves: #include "client/lifecycle_client.h". Scoring goes
+# through reds/client.h: one installed stream stack.
+install(FILES channel.h lifecycle_client.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/reds_client/client)
 install(DIRECTORY ${PROJECT_BINARY_DIR}/proto/gen/reds DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/reds_client
         FILES_MATCHING PATTERN "*.h")
 install(EXPORT reds_client_targets NAMESPACE reds:: FILE reds_clientTargets.cmake

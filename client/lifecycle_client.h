@@ -1,8 +1,8 @@
 // The model lifecycle from a client: uploading datasets, Train and Relabel
-// jobs (watching their progress), and labels for rollouts. Shares the
-// channel of a RewardClient (reward_client.h) or makes its own.
+// jobs (watching their progress), and labels for rollouts. Shares a channel
+// (MakeChannel, channel.h) or makes its own.
 //
-//   auto lifecycle = LifecycleClient::Create(client->channel());
+//   auto lifecycle = LifecycleClient::Create(MakeChannel("127.0.0.1:50051", options), options);
 //   auto upload = lifecycle->BeginUpload("demos");     // then AddEpisode..., Commit()
 //   auto job = lifecycle->Train(request);              // returns at once
 //   lifecycle->WatchJob(job->id(), [](const v1::Job& j) { ... });  // until it ends
@@ -21,7 +21,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
-#include "client/reward_client.h"
+#include "client/channel.h"
 #include "grpcpp/grpcpp.h"
 #include "reds/v1/reward.grpc.pb.h"
 

@@ -1,6 +1,9 @@
-// A thin C++ client of the REDS reward server: a channel with deadlines on
-// every call, the unary RPCs, and ScoreStream, a blocking wrapper of one
-// Score stream (one episode session: start, step, reset, close).
+// Internal to the project: the proto-level reward client its tools, tests
+// and benchmarks use (not installed; programs use the public library,
+// reds/client.h): the unary RPCs with v1 messages, and ScoreStream, a
+// blocking wrapper of one Score stream (start, step, reset, close) that can
+// also send malformed requests, for tests of the protocol. The channel,
+// options and status conversion are channel.h.
 //
 // Thread safety: RewardClient is thread-safe (one channel shared by all
 // calls). A ScoreStream is used by one thread at a time.
@@ -13,56 +16,11 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
+#include "client/channel.h"
 #include "grpcpp/grpcpp.h"
 #include "reds/v1/reward.grpc.pb.h"
 
 namespace reds {
-
-struct ClientOptions {
-  absl::Duration deadline = absl::Seconds(30);         // each unary call
-  absl::Duration stream_deadline = absl::Hours(24);    // a whole Score stream
-  int max_message_bytes = 16 << 20;                    // send and receive
-  // TLS: on when use_tls or root certificates are given (PEM text; empty
-  // roots = the system's). A client certificate and key for mutual TLS.
-  bool use_tls = false;
-  std::string tls_root_certs;
-  std::string tls_client_cert, tls_client_key;
-  std::string tls_server_name;  // expected name in the server's certificate (override)
-  // Sent as "authorization: Bearer <token>" on every call; empty = none.
-  std::string access_token;
-  // gRPC load-balancing policy over the addresses the target resolves to:
-  // "" (pick_first) or "round_robin" (e.g. "ipv4:HOST:P1,HOST:P2" or a
-  // dns:/// name with several addresses: sessions spread over replicas).
-  std::string load_balancing;
-  // LifecycleClient::WatchJob across a server restart: how long to wait for
-  // the server to come back when the stream breaks (UNAVAILABLE, CANCELLED)
-  // or the job ends interrupted by a shutdown (Job.interrupted), before
-  // returning that; zero = return at once.
-  absl::Duration job_reconnect = absl::Minutes(10);
-};
-
-// The channel the options describe (insecure, TLS or mutual TLS).
-std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, const ClientOptions& options);
-// The access token of a command-line tool: the contents of `token_file`, or
-// $REDS_TOKEN when no file is given, trailing whitespace removed; "" for
-// none. NOT_FOUND / PERMISSION_DENIED when the file cannot be read.
-absl::StatusOr<std::string> LoadAccessToken(const std::string& token_file);
-
-// Deadline and access token of one call.
-void PrepareContext(grpc::ClientContext* context, const ClientOptions& options,
-                    absl::Duration deadline);
-
-// The absl status of a finished gRPC call.
-absl::Status FromGrpcStatus(const grpc::Status& status);
-
-// The status of an in-stream error: its code and message, and its
-// retry_after_ms (when set) as the payload of proto/retry_after.h.
-absl::Status FromStreamError(const v1::StreamError& error);
-
-// grpc.health.v1 Check: OK when `service` ("" = the server) is SERVING,
-// UNAVAILABLE("NOT_SERVING") when it is not, the call's status otherwise.
-absl::Status CheckHealth(const std::shared_ptr<grpc::Channel>& channel, const ClientOptions& options,
-                         const std::string& service = "");
 
 class ScoreStream {
  public:

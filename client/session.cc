@@ -11,7 +11,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
-#include "client/reward_client.h"
+#include "client/channel.h"
 #include "grpcpp/generic/generic_stub.h"
 #include "proto/retry_after.h"
 #include "reds/client.h"
@@ -20,17 +20,12 @@
 namespace reds::client {
 namespace {
 
+// The proto-level options of the same connection: the connection fields as
+// given, the call deadline for every unary call.
 ClientOptions ToClientOptions(const Options& options) {
   ClientOptions out;
+  static_cast<ConnectionOptions&>(out) = options;
   out.deadline = options.call_deadline;
-  out.max_message_bytes = options.max_message_bytes;
-  out.use_tls = options.use_tls;
-  out.tls_root_certs = options.tls_root_certs;
-  out.tls_client_cert = options.tls_client_cert;
-  out.tls_client_key = options.tls_client_key;
-  out.tls_server_name = options.tls_server_name;
-  out.access_token = options.access_token;
-  out.load_balancing = options.load_balancing;
   return out;
 }
 

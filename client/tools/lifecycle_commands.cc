@@ -15,6 +15,7 @@
 #include "absl/strings/str_split.h"
 #include "client/frames_opencv.h"
 #include "client/lifecycle_client.h"
+#include "client/reward_client.h"
 #include "model/dataset.h"
 
 ABSL_FLAG(std::string, dataset, "", "Dataset name on the server (upload, relabel, delete-dataset).");

@@ -8,7 +8,7 @@
 #include <string>
 
 #include "absl/status/status.h"
-#include "client/reward_client.h"
+#include "client/channel.h"
 
 namespace reds {
 

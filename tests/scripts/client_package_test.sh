@@ -16,6 +16,11 @@ cmake --install "$BUILD_DIR" --prefix "$OUT/prefix" > "$OUT/install.log" 2>&1 \
 [ -f "$OUT/prefix/include/reds/client.h" ] || fail "reds/client.h not installed"
 [ -f "$OUT/prefix/lib/cmake/reds_client/reds_clientConfig.cmake" ] || fail "no CMake package"
 [ -x "$OUT/prefix/bin/reds-client" ] || fail "reds-client not installed"
+# One installed stream stack: reds/client.h; the proto-level lifecycle client
+# and its channel helpers beside it, not the project's own RewardClient.
+[ -f "$OUT/prefix/include/reds_client/client/lifecycle_client.h" ] || fail "lifecycle_client.h not installed"
+[ -f "$OUT/prefix/include/reds_client/client/channel.h" ] || fail "channel.h not installed"
+[ ! -e "$OUT/prefix/include/reds_client/client/reward_client.h" ] || fail "reward_client.h is installed"
 
 # A sanitizer build's library needs its runtime in the programs linking it.
 SAN_FLAGS=""

@@ -68,10 +68,9 @@ struct ImageView {
   std::string camera;
 };
 
-struct Options {
-  absl::Duration call_deadline = absl::Seconds(30);  // each unary call
-  absl::Duration step_deadline = absl::Seconds(5);   // Step() / Receive() at most
-  absl::Duration open_deadline = absl::Seconds(10);  // opening (or reopening) a session
+// How to reach the server: load balancing, TLS, the access token, the
+// message size. Options (below) holds these and the deadlines.
+struct ConnectionOptions {
   // Load balancing over the addresses a target resolves to:
   // "" (gRPC's default, pick_first) or "round_robin". A target may be
   // "host:port", "ipv4:127.0.0.1:5001,127.0.0.1:5002" or "dns:///name:port".
@@ -80,9 +79,15 @@ struct Options {
   // roots = the system's). A client certificate and key for mutual TLS.
   bool use_tls = false;
   std::string tls_root_certs, tls_client_cert, tls_client_key;
-  std::string tls_server_name;
-  std::string access_token;  // sent as "authorization: Bearer <token>"
-  int max_message_bytes = 16 << 20;
+  std::string tls_server_name;  // expected name in the server's certificate (override)
+  std::string access_token;     // sent as "authorization: Bearer <token>"
+  int max_message_bytes = 16 << 20;  // send and receive
+};
+
+struct Options : ConnectionOptions {
+  absl::Duration call_deadline = absl::Seconds(30);  // each unary call
+  absl::Duration step_deadline = absl::Seconds(5);   // Step() / Receive() at most
+  absl::Duration open_deadline = absl::Seconds(10);  // opening (or reopening) a session
 };
 
 struct SessionConfig {
