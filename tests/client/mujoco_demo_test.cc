@@ -17,6 +17,7 @@
 #include "opencv2/videoio.hpp"
 #include "server/reward_server.h"
 #include "tests/server/server_test_util.h"
+#include "tests/server/test_server.h"
 
 namespace reds {
 namespace {
@@ -51,43 +52,27 @@ std::vector<std::vector<std::string>> ReadRows(const std::string& path) {
   return rows;
 }
 
-class MujocoDemoTest : public ::testing::Test {
+class MujocoDemoTest : public testing_util::ServerTest {
  protected:
+  MujocoDemoTest() : ServerTest("reds_mujoco_demo") {}
   void SetUp() override {
-    root_ = (fs::path(::testing::TempDir()) /
-             ("reds_mujoco_demo_" + std::to_string(::getpid()) + "_" +
-              ::testing::UnitTest::GetInstance()->current_test_info()->name()))
-                .string();
-    fs::remove_all(root_);
+    ServerTest::SetUp();
     // An untrained model taking the suite's 64 x 64 front + wrist frames.
-    testing_util::WriteVersion(root_ + "/models", "drawer", 1, /*seed=*/5,
+    testing_util::WriteVersion(models_, "drawer", 1, /*seed=*/5,
                                testing_util::TinyManifest(64, {"front", "wrist"}));
-    ServerOptions options;
-    options.address = "127.0.0.1:0";
-    options.metrics_address = "";
-    options.registry.root = root_ + "/models";
-    options.registry.poll_interval = absl::ZeroDuration();
+    ServerOptions options = testing_util::TestServerOptions(models_);
     options.grace_period = absl::ZeroDuration();
-    auto server = RewardServer::Start(options);
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = std::move(*server);
-  }
-  void TearDown() override {
-    server_.reset();
-    fs::remove_all(root_);
+    StartServer(options);
   }
   std::string Args(const std::string& out, const std::string& extra) const {
-    return absl::StrCat("--server 127.0.0.1:", server_->port(),
+    return absl::StrCat("--server ", Address(),
                         " --model drawer --task drawer_open --policy suboptimal --seed 3"
                         " --max_steps 20 --quiet --out ", out, " ", extra);
   }
-
-  std::string root_;
-  std::unique_ptr<RewardServer> server_;
 };
 
 TEST_F(MujocoDemoTest, StreamsALiveEpisodeAndWritesCsvPlotAndVideo) {
-  const std::string out = root_ + "/live";
+  const std::string out = dir_ + "/live";
   const DemoRun run = RunDemo(Args(out, ""));
   ASSERT_EQ(run.exit_code, 0) << run.output;
   EXPECT_NE(run.output.find("control loop: send -> reply p50"), std::string::npos) << run.output;
@@ -124,13 +109,13 @@ TEST_F(MujocoDemoTest, StreamsALiveEpisodeAndWritesCsvPlotAndVideo) {
 }
 
 TEST_F(MujocoDemoTest, PipelinedRunScoresLikeTheUnpipelinedOne) {
-  const DemoRun one = RunDemo(Args(root_ + "/p1", "--pipeline 1"));
+  const DemoRun one = RunDemo(Args(dir_ + "/p1", "--pipeline 1"));
   ASSERT_EQ(one.exit_code, 0) << one.output;
-  const DemoRun four = RunDemo(Args(root_ + "/p4", "--pipeline 4"));
+  const DemoRun four = RunDemo(Args(dir_ + "/p4", "--pipeline 4"));
   ASSERT_EQ(four.exit_code, 0) << four.output;
   EXPECT_NE(four.output.find("(pipeline 4)"), std::string::npos) << four.output;
-  const auto a = ReadRows(root_ + "/p1/steps.csv");
-  const auto b = ReadRows(root_ + "/p4/steps.csv");
+  const auto a = ReadRows(dir_ + "/p1/steps.csv");
+  const auto b = ReadRows(dir_ + "/p4/steps.csv");
   ASSERT_EQ(a.size(), b.size());
   for (size_t t = 0; t < a.size(); ++t) {
     EXPECT_NEAR(std::stod(a[t][3]), std::stod(b[t][3]), 1e-6) << "raw reward, step " << t;
@@ -141,8 +126,8 @@ TEST_F(MujocoDemoTest, PipelinedRunScoresLikeTheUnpipelinedOne) {
 
 TEST_F(MujocoDemoTest, BadUsageAndUnknownModel) {
   EXPECT_EQ(RunDemo("--task drawer_open").exit_code, 2);  // no --model
-  EXPECT_EQ(RunDemo(Args(root_ + "/x", "--pipeline 0")).exit_code, 2);
-  EXPECT_EQ(RunDemo(Args(root_ + "/x", "--policy sideways")).exit_code, 2);
+  EXPECT_EQ(RunDemo(Args(dir_ + "/x", "--pipeline 0")).exit_code, 2);
+  EXPECT_EQ(RunDemo(Args(dir_ + "/x", "--policy sideways")).exit_code, 2);
   const DemoRun unknown = RunDemo(absl::StrCat("--server 127.0.0.1:", server_->port(),
                                            " --model nope --task drawer_open --quiet"));
   EXPECT_EQ(unknown.exit_code, 1);

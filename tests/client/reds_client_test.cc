@@ -23,6 +23,7 @@
 #include "model/reward_model.h"
 #include "server/reward_server.h"
 #include "tests/server/server_test_util.h"
+#include "tests/server/test_server.h"
 
 #ifndef REDS_CLIENT_BIN
 #error "REDS_CLIENT_BIN (the path of the reds-client binary) must be defined"
@@ -90,16 +91,11 @@ CsvTable ReadCsv(const std::string& path) {
   return table;
 }
 
-class RedsClientTest : public ::testing::Test {
+class RedsClientTest : public testing_util::ServerTest {
  protected:
+  RedsClientTest() : ServerTest("reds_client") {}
   void SetUp() override {
-    root_ = (fs::path(::testing::TempDir()) /
-             ("reds_client_" + std::to_string(::getpid()) + "_" +
-              ::testing::UnitTest::GetInstance()->current_test_info()->name()))
-                .string();
-    fs::remove_all(root_);
-    fs::create_directories(root_);
-    models_ = root_ + "/models";
+    ServerTest::SetUp();
     WriteVersion(models_, "tiny", 1, /*seed=*/1);
 
     // One episode of the model's task, cameras in the reverse of the model's
@@ -120,7 +116,7 @@ class RedsClientTest : public ::testing::Test {
       frames[0].push_back(step[0]);
       frames[1].push_back(step[1]);
     }
-    dataset_ = root_ + "/data";
+    dataset_ = dir_ + "/data";
     auto writer = DatasetWriter::Create(dataset_);
     ASSERT_TRUE(writer.ok()) << writer.status();
     auto id = (*writer)->Add(info, frames);
@@ -128,23 +124,12 @@ class RedsClientTest : public ::testing::Test {
     episode_ = dataset_ + "/" + *id;
     labels_ = info.labels;
 
-    ServerOptions options;
-    options.address = "127.0.0.1:0";
-    options.metrics_address = "";
-    options.registry.root = models_;
-    options.registry.poll_interval = absl::ZeroDuration();
+    ServerOptions options = testing_util::TestServerOptions(models_);
     options.sessions.idle_timeout = absl::Seconds(30);
-    options.grace_period = absl::Seconds(1);
-    options.data_root = root_ + "/server_data";
-    auto server = RewardServer::Start(options);
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = std::move(*server);
-    address_ = "127.0.0.1:" + std::to_string(server_->port());
-  }
-
-  void TearDown() override {
-    server_.reset();
-    fs::remove_all(root_);
+    options.data_root = dir_ + "/server_data";
+    StartServer(options);
+    if (server_ == nullptr) return;
+    address_ = Address();
   }
 
   std::string Common() const { return absl::StrCat("--server ", address_, " --deadline_ms 20000"); }
@@ -210,9 +195,8 @@ class RedsClientTest : public ::testing::Test {
     }
   }
 
-  std::string root_, models_, dataset_, episode_, address_;
+  std::string dataset_, episode_, address_;
   std::vector<int> labels_;
-  std::unique_ptr<RewardServer> server_;
 };
 
 TEST_F(RedsClientTest, ScorePrintsOneLinePerStepAndSummary) {
@@ -226,7 +210,7 @@ TEST_F(RedsClientTest, ScorePrintsOneLinePerStepAndSummary) {
 }
 
 TEST_F(RedsClientTest, ScoreCsvEqualsLibraryScoreEpisode) {
-  const std::string csv = root_ + "/out.csv";
+  const std::string csv = dir_ + "/out.csv";
   const RunResult r = RunClient(
       absl::StrCat("score ", Common(), " --model tiny --episode ", episode_, " --csv ", csv));
   ASSERT_EQ(r.exit_code, 0) << r.output;
@@ -236,7 +220,7 @@ TEST_F(RedsClientTest, ScoreCsvEqualsLibraryScoreEpisode) {
 }
 
 TEST_F(RedsClientTest, ScorePngMonotonicRawCsvEqualsLibrary) {
-  const std::string csv = root_ + "/out.csv";
+  const std::string csv = dir_ + "/out.csv";
   const RunResult r = RunClient(absl::StrCat("score ", Common(), " --model tiny --version 1",
                                              " --episode ", episode_,
                                              " --png --monotonic --raw --csv ", csv));
@@ -245,7 +229,7 @@ TEST_F(RedsClientTest, ScorePngMonotonicRawCsvEqualsLibrary) {
 }
 
 TEST_F(RedsClientTest, EpisodeCsvEqualsLibraryScoreEpisode) {
-  const std::string csv = root_ + "/out.csv";
+  const std::string csv = dir_ + "/out.csv";
   const RunResult r = RunClient(
       absl::StrCat("episode ", Common(), " --model tiny --episode ", episode_, " --csv ", csv));
   ASSERT_EQ(r.exit_code, 0) << r.output;
@@ -304,7 +288,7 @@ TEST_F(RedsClientTest, TheLifecycleFromTheCommandLine) {
   synthetic.frame_size = kSize;
   synthetic.max_steps = 36;
   synthetic.episodes = 4;
-  const std::string local = root_ + "/local_demos";
+  const std::string local = dir_ + "/local_demos";
   ASSERT_TRUE(WriteSyntheticDataset(local, synthetic).ok());
   synthetic.suboptimal = true;
   synthetic.episodes = 2;

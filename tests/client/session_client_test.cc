@@ -1,7 +1,6 @@
 // The public client library (client/include/reds/client.h) against a real
 // server: sessions, pipelining, deadlines, reconnects, unary calls, errors,
 // and round robin over two replicas sharing one repository.
-#include <unistd.h>
 
 #include <atomic>
 #include <chrono>
@@ -22,6 +21,7 @@
 #include "model/reward_model.h"
 #include "server/reward_server.h"
 #include "tests/server/server_test_util.h"
+#include "tests/server/test_server.h"
 
 namespace reds {
 namespace {
@@ -41,32 +41,25 @@ std::vector<ImageView> Views(const StepFrames& frames) {
   return out;
 }
 
-class SessionClientTest : public ::testing::Test {
+class SessionClientTest : public testing_util::ServerTest {
  protected:
+  SessionClientTest() : ServerTest("reds_session") {}
   void SetUp() override {
-    root_ = (fs::path(::testing::TempDir()) /
-             ("reds_session_" + std::to_string(::getpid()) + "_" +
-              ::testing::UnitTest::GetInstance()->current_test_info()->name()))
-                .string();
-    fs::remove_all(root_);
-    models_ = root_ + "/models";
+    ServerTest::SetUp();
     WriteVersion(models_, "tiny", 1, /*seed=*/1);
     episode_ = RandomEpisode(12, 2, kSize, /*seed=*/3);
     StartServer(&server_, 0);
   }
   void TearDown() override {
-    server_.reset();
+    StopServer();
     second_.reset();
-    fs::remove_all(root_);
+    ServerTest::TearDown();
   }
 
   void StartServer(std::unique_ptr<RewardServer>* server, int port,
                    absl::Duration queue_delay = absl::Microseconds(500), int max_batch_size = 0) {
-    ServerOptions options;
+    ServerOptions options = testing_util::TestServerOptions(models_);
     options.address = absl::StrCat("127.0.0.1:", port);
-    options.metrics_address = "";
-    options.registry.root = models_;
-    options.registry.poll_interval = absl::ZeroDuration();
     options.sessions.idle_timeout = absl::Seconds(30);
     options.grace_period = absl::ZeroDuration();
     options.batcher.max_queue_delay = queue_delay;
@@ -75,9 +68,7 @@ class SessionClientTest : public ::testing::Test {
     ASSERT_TRUE(started.ok()) << started.status();
     *server = std::move(*started);
   }
-  std::string Address(const RewardServer& server) const {
-    return absl::StrCat("127.0.0.1:", server.port());
-  }
+  std::string Address(const RewardServer& server) const { return testing_util::AddressOf(server); }
   std::unique_ptr<client::Client> Connect(const std::string& target, client::Options options = {}) {
     auto c = client::Client::Connect(target, options);
     EXPECT_TRUE(c.ok()) << c.status();
@@ -118,9 +109,8 @@ class SessionClientTest : public ::testing::Test {
     return session.ok() ? std::move(*session) : nullptr;
   }
 
-  std::string root_, models_;
   std::vector<StepFrames> episode_;
-  std::unique_ptr<RewardServer> server_, second_;
+  std::unique_ptr<RewardServer> second_;  // a second replica
   std::unique_ptr<client::Client> hurried_client_;
 };
 
@@ -495,22 +485,16 @@ TEST_F(SessionClientTest, UnaryCallsAgreeWithTheStream) {
 TEST_F(SessionClientTest, AccessTokensAreSentOnEveryCall) {
   // A server with a token file (NAME SCOPE SHA256): sessions and unary calls
   // need the token; health stays open.
-  const std::string tokens = root_ + "/tokens.txt";
+  const std::string tokens = dir_ + "/tokens.txt";
   {
     std::ofstream out(tokens);
     out << "robot score " << Sha256Hex("s3cret-robot-token") << "\n";
   }
-  server_.reset();
-  ServerOptions options;
-  options.address = "127.0.0.1:0";
-  options.metrics_address = "";
-  options.registry.root = models_;
-  options.registry.poll_interval = absl::ZeroDuration();
+  StopServer();
+  ServerOptions options = testing_util::TestServerOptions(models_);
   options.grace_period = absl::ZeroDuration();
   options.tokens_file = tokens;
-  auto started = RewardServer::Start(options);
-  ASSERT_TRUE(started.ok()) << started.status();
-  server_ = std::move(*started);
+  ServerTest::StartServer(options);
 
   auto anonymous = Connect(Address(*server_));
   EXPECT_EQ(anonymous->OpenSession(Config()).status().code(), absl::StatusCode::kUnauthenticated);

@@ -43,6 +43,7 @@
 #include "server/reward_server.h"
 #include "tests/scratch_dir.h"
 #include "tests/server/server_test_util.h"
+#include "tests/server/test_server.h"
 
 namespace reds {
 namespace {
@@ -83,48 +84,45 @@ SyntheticEpisode Episode(bool suboptimal, uint64_t seed) {
   return MakeSyntheticEpisode(options, seed);
 }
 
-class LifecycleTest : public ::testing::Test {
+class LifecycleTest : public testing_util::ServerTest {
  protected:
+  LifecycleTest() : ServerTest("lifecycle") {}
   void SetUp() override {
-    base_ = testing_dirs::ScratchDir(
-        std::string("lifecycle_") + ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::create_directories(base_ + "/models");
+    ServerTest::SetUp();
     StartServer();
   }
   void TearDown() override {
     lifecycle_.reset();
     client_.reset();
-    server_.reset();
-    fs::remove_all(base_);
+    ServerTest::TearDown();
   }
 
-  void StartServer() {
-    ServerOptions options;
+  ServerOptions Options() override {
+    ServerOptions options = testing_util::TestServerOptions(models_);
     options.address = address_;
-    options.metrics_address = "";
-    options.registry.root = base_ + "/models";
-    options.registry.poll_interval = absl::ZeroDuration();
     options.registry.policy.kind = VersionPolicy::Kind::kAll;
-    options.data_root = base_ + "/data";
-    options.grace_period = absl::Seconds(1);
+    options.data_root = dir_ + "/data";
     options.encoder_dir = encoder_dir_;
     options.feature_cache_dir = feature_cache_dir_;
     options.job_nice = job_nice_;
     options.train_checkpoint_every = checkpoint_every_;
-    auto server = RewardServer::Start(options);
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = std::move(*server);
+    return options;
+  }
+  // The server with the fixture's settings, and clients of it.
+  void StartServer() {
+    ServerTest::StartServer(Options());
+    if (server_ == nullptr) return;
     ClientOptions client_options;
     client_options.deadline = absl::Seconds(30);
     client_options.stream_deadline = absl::Seconds(300);
-    client_ = RewardClient::Connect(absl::StrCat("127.0.0.1:", server_->port()), client_options);
+    client_ = RewardClient::Connect(Address(), client_options);
     lifecycle_ = LifecycleClient::Create(client_->channel(), client_options);
   }
 
   void Restart() {
     lifecycle_.reset();
     client_.reset();
-    server_.reset();
+    StopServer();
     StartServer();
   }
 
@@ -184,8 +182,8 @@ class LifecycleTest : public ::testing::Test {
   // 16 x 16 frame, frames.pt), a text tower (an embedding table, text.pt)
   // and a CLIP merges file (vocab.txt).
   void WriteEncoderFolder() {
-    encoder_dir_ = base_ + "/encoders";
-    feature_cache_dir_ = base_ + "/feature_cache";
+    encoder_dir_ = dir_ + "/encoders";
+    feature_cache_dir_ = dir_ + "/feature_cache";
     fs::create_directories(encoder_dir_);
     std::ofstream(encoder_dir_ + "/vocab.txt") << "#version: 0.2\nr o\nro b\nrob o\nrobo t</w>\na r\nar m</w>\n";
     auto tokenizer = ClipTokenizer::Load(encoder_dir_ + "/vocab.txt");
@@ -203,19 +201,17 @@ class LifecycleTest : public ::testing::Test {
 
   std::vector<std::string> DataFolders() const {
     std::vector<std::string> out;
-    for (const auto& e : fs::directory_iterator(base_ + "/data")) {
+    for (const auto& e : fs::directory_iterator(dir_ + "/data")) {
       out.push_back(e.path().filename().string());
     }
     std::sort(out.begin(), out.end());
     return out;
   }
 
-  std::string base_;
   std::string encoder_dir_, feature_cache_dir_;  // ServerOptions of the next start
   int job_nice_ = 0;
   int checkpoint_every_ = 200;
   std::string address_ = "127.0.0.1:0";  // the next start's (a fixed port survives a restart)
-  std::unique_ptr<RewardServer> server_;
   std::unique_ptr<RewardClient> client_;
   std::unique_ptr<LifecycleClient> lifecycle_;
 };
@@ -233,7 +229,7 @@ TEST_F(LifecycleTest, UploadStoresTheDatasetWholeAndSummarisesIt) {
   ASSERT_TRUE(listed.ok()) << listed.status();
   ASSERT_EQ(listed->datasets_size(), 1);
   EXPECT_EQ(listed->datasets(0).steps(), summary->steps());
-  auto opened = Dataset::Open(base_ + "/data/demos");
+  auto opened = Dataset::Open(dir_ + "/data/demos");
   ASSERT_TRUE(opened.ok()) << opened.status();
   EXPECT_EQ((*opened)->num_episodes(), 4);
   // Immutable: the same name again is refused.
@@ -341,9 +337,9 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
   ASSERT_TRUE(ruled_done.ok()) << ruled_done.status();
   ASSERT_EQ(ruled_done->state(), v1::JOB_STATE_SUCCEEDED) << ruled_done->error();
   {
-    auto local_model = RewardModel::Load(base_ + "/models/synth/1");
+    auto local_model = RewardModel::Load(models_ + "/synth/1");
     ASSERT_TRUE(local_model.ok()) << local_model.status();
-    auto local_data = Dataset::Open(base_ + "/data/rollouts");
+    auto local_data = Dataset::Open(dir_ + "/data/rollouts");
     ASSERT_TRUE(local_data.ok()) << local_data.status();
     RelabelOptions options;
     options.keep = "failures";
@@ -396,7 +392,7 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
   EXPECT_EQ(std::vector<int>(inline_done->episodes(0).labels().begin(), inline_done->episodes(0).labels().end()),
             std::vector<int>(relabelled->episodes(0).labels().begin(), relabelled->episodes(0).labels().end()));
   EXPECT_EQ(inline_done->episodes(0).failed_from(), relabelled->episodes(0).failed_from());
-  for (const auto& e : fs::directory_iterator(base_ + "/data")) {
+  for (const auto& e : fs::directory_iterator(dir_ + "/data")) {
     EXPECT_EQ(e.path().filename().string().rfind(".scratch-", 0), std::string::npos) << e.path();
   }
   inline_request.set_dataset("rollouts");
@@ -429,10 +425,10 @@ TEST_F(LifecycleTest, TheIterativeLoopOverRpc) {
   ASSERT_TRUE(lifecycle_->SetLabel("synth", "stable", 2).ok());
   ASSERT_TRUE(lifecycle_->DeleteLabel("synth", "canary").ok());
   EXPECT_EQ(lifecycle_->DeleteLabel("synth", "canary").status().code(), absl::StatusCode::kNotFound);
-  std::ifstream labels_file(base_ + "/models/synth/labels.json");
+  std::ifstream labels_file(models_ + "/synth/labels.json");
   nlohmann::json labels = nlohmann::json::parse(labels_file);
   EXPECT_EQ(labels, nlohmann::json({{"stable", 2}}));
-  std::ifstream audit(base_ + "/models/synth/audit.log");
+  std::ifstream audit(models_ + "/synth/audit.log");
   std::string line;
   int entries = 0;
   while (std::getline(audit, line)) ++entries;
@@ -468,7 +464,7 @@ TEST_F(LifecycleTest, TrainsAFailureHeadWhoseSignalAndOnsetTheVersionKeeps) {
   auto done = lifecycle_->WatchJob(job->id());
   ASSERT_TRUE(done.ok()) << done.status();
   ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
-  auto manifest = ReadModelManifest(base_ + "/models/synth/1");
+  auto manifest = ReadModelManifest(models_ + "/synth/1");
   ASSERT_TRUE(manifest.ok()) << manifest.status();
   EXPECT_TRUE(manifest->architecture.failure_head);
   EXPECT_EQ(manifest->inference.failure_signal, "head");
@@ -534,7 +530,7 @@ TEST_F(LifecycleTest, TrainsOnPretrainedTowersOfTheEncoderFolderAndServesThem) {
   EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
 
   ASSERT_NO_FATAL_FAILURE(TrainToSuccess(request));
-  auto manifest = ReadModelManifest(base_ + "/models/towers/1");
+  auto manifest = ReadModelManifest(models_ + "/towers/1");
   ASSERT_TRUE(manifest.ok()) << manifest.status();
   EXPECT_EQ(manifest->architecture.encoder, "torchscript");
   EXPECT_EQ(manifest->architecture.text_encoder, "torchscript");
@@ -544,7 +540,7 @@ TEST_F(LifecycleTest, TrainsOnPretrainedTowersOfTheEncoderFolderAndServesThem) {
                                   manifest->architecture.text_encoder_path,
                                   manifest->architecture.text_vocab_path}) {
     EXPECT_FALSE(fs::path(file).is_absolute()) << file;
-    EXPECT_TRUE(fs::exists(fs::path(base_ + "/models/towers/1") / file)) << file;
+    EXPECT_TRUE(fs::exists(fs::path(models_ + "/towers/1") / file)) << file;
   }
   // The job kept the frames' features on disk.
   int64_t feature_files = 0;
@@ -569,7 +565,7 @@ TEST_F(LifecycleTest, ABaselineMethodTrainsAndServes) {
   EXPECT_EQ(lifecycle_->Train(request).status().code(), absl::StatusCode::kInvalidArgument);
   request.mutable_options()->set_method("discriminator");
   ASSERT_NO_FATAL_FAILURE(TrainToSuccess(request));
-  auto manifest = ReadModelManifest(base_ + "/models/oril/1");
+  auto manifest = ReadModelManifest(models_ + "/oril/1");
   ASSERT_TRUE(manifest.ok()) << manifest.status();
   EXPECT_EQ(manifest->training.value("method", ""), "discriminator");
   EXPECT_EQ(manifest->training.value("reward_loss", ""), "discriminator");
@@ -653,7 +649,7 @@ TEST_F(LifecycleTest, ACancelledJobAndAJobWithBadOptionsPublishNothing) {
   // Nothing in the model folder: no version, no staging folder.
   std::error_code ec;
   std::vector<std::string> left;
-  for (fs::directory_iterator it(base_ + "/models/synth", ec), end; !ec && it != end; it.increment(ec)) {
+  for (fs::directory_iterator it(models_ + "/synth", ec), end; !ec && it != end; it.increment(ec)) {
     left.push_back(it->path().filename().string());
   }
   EXPECT_TRUE(left.empty()) << ::testing::PrintToString(left);
@@ -662,8 +658,8 @@ TEST_F(LifecycleTest, ACancelledJobAndAJobWithBadOptionsPublishNothing) {
 }
 
 TEST_F(LifecycleTest, ACanaryAtTenPercentOverAThousandSessionsThenPromoteAndRollBack) {
-  testing_util::WriteVersion(base_ + "/models", "tiny", 1, /*seed=*/1);
-  testing_util::WriteVersion(base_ + "/models", "tiny", 2, /*seed=*/2);
+  testing_util::WriteVersion(models_, "tiny", 1, /*seed=*/1);
+  testing_util::WriteVersion(models_, "tiny", 2, /*seed=*/2);
   ASSERT_TRUE(server_->registry().PollNow().ok());
   ASSERT_TRUE(lifecycle_->SetLabel("tiny", "stable", 1).ok());
   auto split = lifecycle_->StartCanary("tiny", 2, 0.1);
@@ -758,7 +754,7 @@ TEST_F(LifecycleTest, ATrainingJobStoppedByAShutdownContinuesFromItsCheckpointAf
     });
   });
   JoinOnExit join_watcher{watcher};
-  const fs::path checkpoint = fs::path(base_) / "data/.jobs/checkpoints" / job->id();
+  const fs::path checkpoint = fs::path(dir_) / "data/.jobs/checkpoints" / job->id();
   auto running = PollJob(*lifecycle_, job->id(), [&](const v1::Job& j) {
     return j.progress().step() >= 12 && fs::exists(checkpoint / "checkpoint.json");
   });
@@ -782,7 +778,7 @@ TEST_F(LifecycleTest, ATrainingJobStoppedByAShutdownContinuesFromItsCheckpointAf
   EXPECT_EQ(done->restarts(), 1);
   EXPECT_FALSE(done->interrupted());
   EXPECT_EQ(done->published_version(), 1);
-  auto manifest = ReadModelManifest(base_ + "/models/synth/1");
+  auto manifest = ReadModelManifest(models_ + "/synth/1");
   ASSERT_TRUE(manifest.ok()) << manifest.status();
   EXPECT_EQ(manifest->training.at("steps_run"), 60);
   ASSERT_TRUE(manifest->training.contains("resumed_at"));
@@ -795,7 +791,7 @@ TEST_F(LifecycleTest, ATrainingJobStoppedByAShutdownContinuesFromItsCheckpointAf
   // A cancelled job will never go on: its checkpoint goes with it.
   auto cancelled = lifecycle_->Train(TrainRequest("synth", {"demos"}, 100000));
   ASSERT_TRUE(cancelled.ok()) << cancelled.status();
-  const fs::path cancelled_checkpoint = fs::path(base_) / "data/.jobs/checkpoints" / cancelled->id();
+  const fs::path cancelled_checkpoint = fs::path(dir_) / "data/.jobs/checkpoints" / cancelled->id();
   ASSERT_TRUE(PollJob(*lifecycle_, cancelled->id(), [&](const v1::Job&) {
                 return fs::exists(cancelled_checkpoint / "checkpoint.json");
               }).ok());
@@ -825,7 +821,7 @@ TEST_F(LifecycleTest, ATrainRequestForNoStepsIsRefusedAndPublishesNothing) {
   auto jobs = lifecycle_->ListJobs();
   ASSERT_TRUE(jobs.ok()) << jobs.status();
   EXPECT_EQ(jobs->jobs_size(), 0);
-  EXPECT_FALSE(fs::exists(base_ + "/models/synth"));
+  EXPECT_FALSE(fs::exists(models_ + "/synth"));
   ASSERT_TRUE(server_->registry().PollNow().ok());
   EXPECT_EQ(client_->GetModel("synth").status().code(), absl::StatusCode::kNotFound);
 }
@@ -981,7 +977,7 @@ TEST_F(LifecycleTest, NoAnswerOfAnyServiceNamesAServerFolder) {
   ASSERT_NO_FATAL_FAILURE(WriteEncoderFolder());
   Restart();
   Answers answers;
-  const std::string repository = base_ + "/models", data = base_ + "/data";
+  const std::string repository = models_, data = dir_ + "/data";
   auto summary = Upload("demos", 4, 2);
   answers.Add("UploadEpisodes", summary);
   ASSERT_TRUE(summary.ok()) << summary.status();
@@ -1019,7 +1015,7 @@ TEST_F(LifecycleTest, NoAnswerOfAnyServiceNamesAServerFolder) {
   for (const char* version : {"synth/1", "synth/2", "frozen/1", "text/1"}) {
     std::ifstream in(repository + "/" + version + "/manifest.json");
     const std::string text_on_disk((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-    EXPECT_EQ(text_on_disk.find(base_), std::string::npos) << version;
+    EXPECT_EQ(text_on_disk.find(dir_), std::string::npos) << version;
     const nlohmann::json manifest = nlohmann::json::parse(text_on_disk);
     EXPECT_FALSE(manifest["training"].contains("checkpoint_dir")) << version;
     EXPECT_FALSE(manifest["training"].contains("frozen_feature_cache_dir")) << version;
@@ -1155,23 +1151,18 @@ TEST_F(LifecycleTest, NoAnswerOfAnyServiceNamesAServerFolder) {
   answers.Add("DeleteDataset unknown", lifecycle_->DeleteDataset("rollouts_m0"));
 
   // The folders, as given and as the file system names them.
-  std::vector<std::string> needles = {base_, repository, data, data + "/.jobs", encoder_dir_,
-                                      feature_cache_dir_, fs::path(base_).filename().string()};
+  std::vector<std::string> needles = {dir_, repository, data, data + "/.jobs", encoder_dir_,
+                                      feature_cache_dir_, fs::path(dir_).filename().string()};
   std::error_code ec;
-  const std::string canonical = fs::canonical(base_, ec).string();
-  if (!ec && canonical != base_) needles.push_back(canonical);
+  const std::string canonical = fs::canonical(dir_, ec).string();
+  if (!ec && canonical != dir_) needles.push_back(canonical);
   for (const v1::Job& j : jobs->jobs()) needles.push_back(data + "/.jobs/checkpoints/" + j.id());
   EXPECT_GT(answers.size(), 100u);
   answers.ExpectNone(needles);
 }
 
 // A fresh folder for one JobManager test's records.
-std::string FreshJobDir(const std::string& name) {
-  const std::string dir =
-      (fs::path(::testing::TempDir()) / (name + "_" + std::to_string(::getpid()))).string();
-  fs::remove_all(dir);
-  return dir;
-}
+std::string FreshJobDir(const std::string& name) { return testing_dirs::ScratchDir(name); }
 
 TEST(JobManagerTest, AJobThatWasRunningWhenTheServerDiedIsFailedAfterARestart) {
   const std::string dir = FreshJobDir("reds_jobs");

@@ -2,8 +2,6 @@
 // with tiny untrained models, talked to through the client library.
 #include "server/reward_server.h"
 
-#include <unistd.h>
-
 #include <atomic>
 #include <cmath>
 #include <filesystem>
@@ -24,6 +22,7 @@
 #include "httplib.h"
 #include "server/metrics.h"
 #include "tests/server/server_test_util.h"
+#include "tests/server/test_server.h"
 
 namespace reds {
 namespace {
@@ -36,29 +35,21 @@ using testing_util::WriteVersion;
 constexpr int kSize = 16;
 const std::vector<std::string> kCameras = {"front", "wrist"};
 
-class RewardServerTest : public ::testing::Test {
+class RewardServerTest : public testing_util::ServerTest {
  protected:
+  RewardServerTest() : ServerTest("reds_server") {}
   void SetUp() override {
-    root_ = (fs::path(::testing::TempDir()) /
-             ("reds_server_" + std::to_string(::getpid()) + "_" +
-              ::testing::UnitTest::GetInstance()->current_test_info()->name()))
-                .string();
-    fs::remove_all(root_);
-    fs::create_directories(root_);
-    WriteVersion(root_, "tiny", 1, /*seed=*/1);
+    ServerTest::SetUp();
+    WriteVersion(models_, "tiny", 1, /*seed=*/1);
   }
   void TearDown() override {
     clients_.clear();
-    server_.reset();
-    fs::remove_all(root_);
+    ServerTest::TearDown();
   }
 
-  ServerOptions Options() {
-    ServerOptions options;
-    options.address = "127.0.0.1:0";
+  ServerOptions Options() override {
+    ServerOptions options = testing_util::TestServerOptions(models_);
     options.metrics_address = "127.0.0.1:0";
-    options.registry.root = root_;
-    options.registry.poll_interval = absl::ZeroDuration();  // tests call PollNow
     options.sessions.max_sessions = 64;
     options.sessions.idle_timeout = absl::Seconds(30);
     options.max_frame_bytes = 4096;
@@ -66,13 +57,6 @@ class RewardServerTest : public ::testing::Test {
     options.grace_period = absl::Seconds(5);
     return options;
   }
-
-  void StartServer(ServerOptions options) {
-    auto server = RewardServer::Start(options);
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = std::move(*server);
-  }
-  void StartServer() { StartServer(Options()); }
 
   RewardClient& Client() {
     if (clients_.empty()) clients_.push_back(NewClient());
@@ -82,13 +66,13 @@ class RewardServerTest : public ::testing::Test {
     ClientOptions options;
     options.deadline = deadline;
     options.stream_deadline = absl::Seconds(60);
-    return RewardClient::Connect("127.0.0.1:" + std::to_string(server_->port()), options);
+    return RewardClient::Connect(Address(), options);
   }
 
   // The library's scores for an episode, from the version folder itself.
   std::vector<StepScore> LibraryScores(int64_t version, const std::vector<StepFrames>& frames,
                                        bool monotonic = false) {
-    auto model = RewardModel::Load((fs::path(root_) / "tiny" / std::to_string(version)).string());
+    auto model = RewardModel::Load((fs::path(models_) / "tiny" / std::to_string(version)).string());
     EXPECT_TRUE(model.ok()) << model.status();
     auto subtasks = (*model)->TaskSubtasks("stack");
     EXPECT_TRUE(subtasks.ok());
@@ -118,8 +102,6 @@ class RewardServerTest : public ::testing::Test {
     return out;
   }
 
-  std::string root_;
-  std::unique_ptr<RewardServer> server_;
   std::vector<std::unique_ptr<RewardClient>> clients_;
 };
 
@@ -294,7 +276,7 @@ TEST_F(RewardServerTest, EveryScoreCarriesTheConfidenceOfAModelThatHasIt) {
   auto confidence = FitConfidence({task}, ConfidenceOptions());
   ASSERT_TRUE(confidence.ok()) << confidence.status();
   manifest.confidence = std::make_shared<const ConfidenceModel>(*std::move(confidence));
-  WriteVersion(root_, "tiny", 2, /*seed=*/1, manifest);
+  WriteVersion(models_, "tiny", 2, /*seed=*/1, manifest);
   StartServer();
   const auto frames = RandomEpisode(6, 2, kSize, 15);
   const std::vector<StepScore> library = LibraryScores(2, frames);
@@ -335,7 +317,7 @@ TEST_F(RewardServerTest, EveryScoreCarriesTheConfidenceOfAModelThatHasIt) {
 // --------------------------------- errors ---------------------------------
 
 TEST_F(RewardServerTest, SessionStartErrorsFinishWithExactCodes) {
-  std::ofstream(fs::path(root_) / "tiny" / "labels.json") << R"({"stable": 1, "canary": 9})";
+  std::ofstream(fs::path(models_) / "tiny" / "labels.json") << R"({"stable": 1, "canary": 9})";
   StartServer();
   auto open = [&](v1::SessionStart start) { return Client().OpenScoreStream(start).status(); };
   EXPECT_EQ(open(Start("nope")).code(), absl::StatusCode::kNotFound);
@@ -498,18 +480,18 @@ TEST_F(RewardServerTest, UnaryErrorsHaveExactCodesAndNoPaths) {
   EXPECT_EQ(Client().InferSubtask(infer).status().code(), absl::StatusCode::kInvalidArgument);
 
   // A broken version's reason reaches ModelService without server paths.
-  fs::create_directories(fs::path(root_) / "tiny" / "2");
-  std::ofstream(fs::path(root_) / "tiny" / "2" / "manifest.json") << "{ not json";
+  fs::create_directories(fs::path(models_) / "tiny" / "2");
+  std::ofstream(fs::path(models_) / "tiny" / "2" / "manifest.json") << "{ not json";
   ASSERT_TRUE(server_->registry().PollNow().ok());
   auto model = Client().GetModel("tiny");
   ASSERT_TRUE(model.ok());
   ASSERT_EQ(model->versions_size(), 2);
   EXPECT_EQ(model->versions(1).state(), v1::VERSION_STATE_FAILED);
   EXPECT_FALSE(model->versions(1).error().empty());
-  EXPECT_EQ(model->versions(1).error().find(root_), std::string::npos) << model->versions(1).error();
+  EXPECT_EQ(model->versions(1).error().find(models_), std::string::npos) << model->versions(1).error();
   auto failed = Client().OpenScoreStream(Start("tiny", 2));
   EXPECT_EQ(failed.status().code(), absl::StatusCode::kFailedPrecondition);
-  EXPECT_EQ(failed.status().message().find(root_), std::string::npos) << failed.status();
+  EXPECT_EQ(failed.status().message().find(models_), std::string::npos) << failed.status();
 }
 
 // ------------------------ versions, limits, lifecycle ----------------------
@@ -525,10 +507,10 @@ TEST_F(RewardServerTest, NewVersionRollsInWithoutDisturbingRunningSessions) {
     ASSERT_TRUE(r.ok());
     got.push_back(*r);
   }
-  WriteVersion(root_, "tiny", 2, /*seed=*/2);
+  WriteVersion(models_, "tiny", 2, /*seed=*/2);
   // A broken version 3 appears as well: it fails, 2 keeps serving.
-  fs::create_directories(fs::path(root_) / "tiny" / "3");
-  std::ofstream(fs::path(root_) / "tiny" / "3" / "manifest.json") << "{}";
+  fs::create_directories(fs::path(models_) / "tiny" / "3");
+  std::ofstream(fs::path(models_) / "tiny" / "3" / "manifest.json") << "{}";
   ASSERT_TRUE(server_->registry().PollNow().ok());
 
   auto new_stream = Client().OpenScoreStream(Start("tiny"));

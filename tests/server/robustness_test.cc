@@ -8,7 +8,6 @@
 // as if the step had never been sent.
 #include <torch/script.h>
 #include <torch/torch.h>
-#include <unistd.h>
 
 #include <algorithm>
 #include <atomic>
@@ -25,6 +24,7 @@
 #include "server/reward_server.h"
 #include "server/status_util.h"
 #include "tests/server/server_test_util.h"
+#include "tests/server/test_server.h"
 
 namespace reds {
 namespace {
@@ -76,49 +76,38 @@ StepFrames Poisoned(const StepFrames& clean) {
   return out;
 }
 
-class RobustnessTest : public ::testing::Test {
+class RobustnessTest : public testing_util::ServerTest {
  protected:
+  RobustnessTest() : ServerTest("reds_robust") {}
   void SetUp() override {
-    root_ = (fs::path(::testing::TempDir()) /
-             ("reds_robust_" + std::to_string(::getpid()) + "_" +
-              ::testing::UnitTest::GetInstance()->current_test_info()->name()))
-                .string();
-    fs::remove_all(root_);
-    fs::create_directories(root_);
-    testing_util::WriteVersion(root_, "tiny", 1, /*seed=*/1);
+    ServerTest::SetUp();
+    testing_util::WriteVersion(models_, "tiny", 1, /*seed=*/1);
   }
   void TearDown() override {
     client_.reset();
-    server_.reset();
-    fs::remove_all(root_);
+    ServerTest::TearDown();
   }
 
-  ServerOptions Options() {
-    ServerOptions options;
-    options.address = "127.0.0.1:0";
-    options.metrics_address = "";
-    options.registry.root = root_;
-    options.registry.poll_interval = absl::ZeroDuration();
+  ServerOptions Options() override {
+    ServerOptions options = testing_util::TestServerOptions(models_);
     options.sessions.idle_timeout = absl::Seconds(60);
     options.max_frame_bytes = 4096;
     options.max_message_bytes = 4 << 20;  // room for a 1 MB instruction
     options.grace_period = absl::Seconds(5);
     return options;
   }
-  void StartServer(ServerOptions options) {
-    auto server = RewardServer::Start(options);
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = std::move(*server);
+  // The server and a client of it.
+  void StartServer(const ServerOptions& options) {
+    ServerTest::StartServer(options);
+    if (server_ == nullptr) return;
     ClientOptions client;
     client.deadline = absl::Seconds(30);
     client.stream_deadline = absl::Seconds(120);
-    client_ = RewardClient::Connect("127.0.0.1:" + std::to_string(server_->port()), client);
+    client_ = RewardClient::Connect(Address(), client);
   }
   void StartServer() { StartServer(Options()); }
   RewardClient& Client() { return *client_; }
 
-  std::string root_;
-  std::unique_ptr<RewardServer> server_;
   std::unique_ptr<RewardClient> client_;
 };
 
@@ -270,12 +259,12 @@ TEST_F(RobustnessTest, APathLikeModelNameIsAnsweredWithItsOwnName) {
   EXPECT_EQ(unknown.code(), absl::StatusCode::kNotFound);
   EXPECT_NE(unknown.message().find("'/home/robot/task'"), std::string::npos) << unknown;
   // The server's own paths are still scrubbed.
-  fs::create_directories(fs::path(root_) / "tiny" / "2");
-  std::ofstream(fs::path(root_) / "tiny" / "2" / "manifest.json") << "{ not json";
+  fs::create_directories(fs::path(models_) / "tiny" / "2");
+  std::ofstream(fs::path(models_) / "tiny" / "2" / "manifest.json") << "{ not json";
   ASSERT_TRUE(server_->registry().PollNow().ok());
   absl::Status failed = Client().OpenScoreStream(Start("tiny", 2)).status();
   EXPECT_EQ(failed.code(), absl::StatusCode::kFailedPrecondition);
-  EXPECT_EQ(failed.message().find(root_), std::string::npos) << failed;
+  EXPECT_EQ(failed.message().find(models_), std::string::npos) << failed;
 }
 
 // ------------------------------- drain ------------------------------------
@@ -363,7 +352,7 @@ void ExpectNear(const std::vector<v1::StepResult>& got, const std::vector<StepSc
 }
 
 TEST_F(RobustnessTest, AModelThatThrowsMidBatchFailsThatBatchOnly) {
-  WritePoisonModel(root_);
+  WritePoisonModel(models_);
   ServerOptions options = Options();
   // A batch waits (up to 2 s) for a step of every open session of the
   // version, so the two poison sessions' steps always share one batch.
@@ -410,10 +399,10 @@ TEST_F(RobustnessTest, AModelThatThrowsMidBatchFailsThatBatchOnly) {
     got_c.push_back(*rc);
   }
   // Each session scored as if the failed steps had never been sent.
-  const std::string poison_dir = (fs::path(root_) / "poison" / "1").string();
+  const std::string poison_dir = (fs::path(models_) / "poison" / "1").string();
   ExpectNear(got_a, LibraryScores(poison_dir, a), "session a");
   ExpectNear(got_b, LibraryScores(poison_dir, b), "session b");
-  ExpectNear(got_c, LibraryScores((fs::path(root_) / "tiny" / "1").string(), c), "session c");
+  ExpectNear(got_c, LibraryScores((fs::path(models_) / "tiny" / "1").string(), c), "session c");
   EXPECT_TRUE(stream_a.Close().ok());
   EXPECT_TRUE(stream_b.Close().ok());
   EXPECT_TRUE((*session_c)->Close().ok());
@@ -443,7 +432,7 @@ TEST_F(RobustnessTest, AModelThatThrowsMidBatchFailsThatBatchOnly) {
 // whole repository folder vanishes (an unmounted volume): the poll reports
 // UNAVAILABLE (and the server logs it), nothing loaded is dropped, and sessions and ListModels go on.
 TEST_F(RobustnessTest, AVersionOrTheRepositoryRemovedWhileServingKeepsSessionsGoing) {
-  testing_util::WriteVersion(root_, "tiny", 2, /*seed=*/2);
+  testing_util::WriteVersion(models_, "tiny", 2, /*seed=*/2);
   ServerOptions options = Options();
   options.registry.policy.kind = VersionPolicy::Kind::kAll;
   StartServer(options);
@@ -454,7 +443,7 @@ TEST_F(RobustnessTest, AVersionOrTheRepositoryRemovedWhileServingKeepsSessionsGo
   ASSERT_TRUE(first.ok()) << first.status();
   EXPECT_EQ(first->model_version(), 2);
 
-  fs::remove_all(fs::path(root_) / "tiny" / "2");
+  fs::remove_all(fs::path(models_) / "tiny" / "2");
   ASSERT_TRUE(server_->registry().PollNow().ok());
   for (int t = 1; t < 3; ++t) {
     auto r = (*on_two)->Step(ToProto(frames[static_cast<size_t>(t)], kCameras, true));
@@ -474,7 +463,7 @@ TEST_F(RobustnessTest, AVersionOrTheRepositoryRemovedWhileServingKeepsSessionsGo
   ASSERT_TRUE(fresh_step.ok()) << fresh_step.status();
   EXPECT_EQ(fresh_step->model_version(), 1);
 
-  fs::remove_all(root_);
+  fs::remove_all(models_);
   EXPECT_EQ(server_->registry().PollNow().code(), absl::StatusCode::kUnavailable);
   for (int t = 3; t < 6; ++t) {
     auto r = (*on_two)->Step(ToProto(frames[static_cast<size_t>(t)], kCameras, true));
@@ -488,7 +477,6 @@ TEST_F(RobustnessTest, AVersionOrTheRepositoryRemovedWhileServingKeepsSessionsGo
   EXPECT_TRUE(another.ok()) << another.status();
   EXPECT_TRUE((*on_two)->Close().ok());
   EXPECT_TRUE((*fresh)->Close().ok());
-  fs::create_directories(root_);  // for TearDown
 }
 
 // ------------------------------- overload ---------------------------------

@@ -11,6 +11,7 @@
 #include "server/model_servable.h"
 #include "server/rpc/grpc_status.h"
 #include "server/status_util.h"
+#include "tests/scratch_dir.h"
 #include "tests/server/server_test_util.h"
 
 namespace reds {
@@ -20,8 +21,7 @@ namespace fs = std::filesystem;
 class ScoreProtocolTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    root_ = (fs::path(::testing::TempDir()) / ("scoring_" + std::to_string(::getpid()))).string();
-    fs::remove_all(root_);
+    root_ = testing_dirs::ScratchDir("scoring");
     testing_util::WriteVersion(root_, "tiny", 1, 1);
     RegistryOptions options;
     options.root = root_;
@@ -31,10 +31,7 @@ class ScoreProtocolTest : public ::testing::Test {
     registry_ = std::move(*registry);
     ASSERT_TRUE(registry_->Start().ok());
   }
-  void TearDown() override {
-    registry_.reset();
-    fs::remove_all(root_);
-  }
+  void TearDown() override { registry_.reset(); }
   v1::StepRequest Step(int64_t index, int cameras = 2) {
     v1::StepRequest step;
     step.set_step_index(index);

@@ -21,6 +21,7 @@
 #include "server/auth.h"
 #include "server/reward_server.h"
 #include "tests/server/server_test_util.h"
+#include "tests/server/test_server.h"
 
 namespace reds {
 namespace {
@@ -51,42 +52,23 @@ int HealthStatus(grpc::Channel* channel) {
   return bytes.size() >= 2 && bytes[0] == 0x08 ? bytes[1] : 0;
 }
 
-class SecurityTest : public ::testing::Test {
+class SecurityTest : public testing_util::ServerTest {
  protected:
+  SecurityTest() : ServerTest("reds_security") {}
   void SetUp() override {
-    dir_ = (fs::path(::testing::TempDir()) /
-            ("reds_security_" + std::to_string(::getpid()) + "_" +
-             ::testing::UnitTest::GetInstance()->current_test_info()->name()))
-               .string();
-    fs::remove_all(dir_);
-    fs::create_directories(dir_ + "/models");
-    testing_util::WriteVersion(dir_ + "/models", "tiny", 1, 1);
+    ServerTest::SetUp();
+    testing_util::WriteVersion(models_, "tiny", 1, 1);
     tokens_ = dir_ + "/tokens.txt";
     std::ofstream(tokens_) << "# name scope sha256\n"
                            << "scorer score " << TokenDigest(kScoreToken) << "\n"
                            << "ops admin " << TokenDigest(kAdminToken) << "\n";
   }
-  void TearDown() override {
-    server_.reset();
-    fs::remove_all(dir_);
-  }
 
-  ServerOptions Options() {
-    ServerOptions options;
-    options.address = "127.0.0.1:0";
-    options.metrics_address = "";
-    options.registry.root = dir_ + "/models";
-    options.registry.poll_interval = absl::ZeroDuration();
+  ServerOptions Options() override {
+    ServerOptions options = testing_util::TestServerOptions(models_);
     options.data_root = dir_ + "/data";
-    options.grace_period = absl::Seconds(1);
     return options;
   }
-  void StartServer(const ServerOptions& options) {
-    auto server = RewardServer::Start(options);
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = std::move(*server);
-  }
-  std::string Address() const { return absl::StrCat("127.0.0.1:", server_->port()); }
 
   // Makes a CA, a server certificate for 127.0.0.1 and a client certificate.
   void MakeCertificates() {
@@ -105,9 +87,7 @@ class SecurityTest : public ::testing::Test {
     ASSERT_EQ(std::system(script.c_str()), 0) << ReadAll(d + "/openssl.log");
   }
 
-  std::string dir_;
   std::string tokens_;
-  std::unique_ptr<RewardServer> server_;
 };
 
 // Every RPC, called with `options`; returns its status code.
@@ -188,8 +168,8 @@ TEST_F(SecurityTest, EveryRpcChecksTheTokenAndItsScope) {
     EXPECT_NE(c, absl::StatusCode::kPermissionDenied) << rpc;
   }
   // The label change above was made by "ops" (the audit log names the token's caller).
-  EXPECT_THAT(ReadAll(dir_ + "/models/tiny/audit.log"), ::testing::HasSubstr("\"who\":\"ops\""));
-  EXPECT_THAT(ReadAll(dir_ + "/models/tiny/audit.log"), ::testing::Not(::testing::HasSubstr(kAdminToken)));
+  EXPECT_THAT(ReadAll(models_ + "/tiny/audit.log"), ::testing::HasSubstr("\"who\":\"ops\""));
+  EXPECT_THAT(ReadAll(models_ + "/tiny/audit.log"), ::testing::Not(::testing::HasSubstr(kAdminToken)));
   // Health stays open.
   auto plain = RewardClient::Connect(Address());
   EXPECT_EQ(HealthStatus(plain->channel().get()), 1);

@@ -11,6 +11,7 @@
 #include "absl/synchronization/mutex.h"
 #include "gtest/gtest.h"
 #include "nlohmann/json.hpp"
+#include "tests/scratch_dir.h"
 
 namespace reds {
 namespace {
@@ -44,13 +45,9 @@ class FakeLoader : public ServableLoader {
 class VersionRegistryTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    root_ = fs::path(::testing::TempDir()) /
-            ("registry_" + std::to_string(::getpid()) + "_" +
-             ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(root_);
-    fs::create_directories(root_);
+    root_ = testing_dirs::ScratchDir(std::string("registry_") +
+                                     ::testing::UnitTest::GetInstance()->current_test_info()->name());
   }
-  void TearDown() override { fs::remove_all(root_); }
 
   void AddVersion(const std::string& model, int64_t version, bool broken = false) {
     fs::path dir = root_ / model / std::to_string(version);

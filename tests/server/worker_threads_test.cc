@@ -22,8 +22,8 @@
 #include "server/model_servable.h"
 #include "server/reward_server.h"
 #include "server/thread_pool.h"
-#include "tests/scratch_dir.h"
 #include "tests/server/server_test_util.h"
+#include "tests/server/test_server.h"
 
 namespace reds {
 namespace {
@@ -90,34 +90,32 @@ class RecordingLoader : public ServableLoader {
   ThreadLog* const log_;
 };
 
-class WorkerThreadsTest : public ::testing::Test {
+class WorkerThreadsTest : public testing_util::ServerTest {
  protected:
+  WorkerThreadsTest() : ServerTest("worker_threads") {}
   void SetUp() override {
-    const std::string root = testing_dirs::ScratchDir("worker_threads");
-    WriteVersion(root + "/models", "tiny", 1, /*seed=*/1);
-    ServerOptions options;
-    options.address = "127.0.0.1:0";
-    options.metrics_address = "";
-    options.registry.root = root + "/models";
-    options.registry.poll_interval = absl::ZeroDuration();
-    options.data_root = root + "/data";
+    ServerTest::SetUp();
+    WriteVersion(models_, "tiny", 1, /*seed=*/1);
+    ServerOptions options = testing_util::TestServerOptions(models_);
+    options.data_root = dir_ + "/data";
     options.max_frame_bytes = 1 << 20;
-    options.grace_period = absl::Seconds(1);
     ThreadLog* log = &log_;
     options.frame_decoder = [log](const v1::Frame& frame, const std::string& camera,
                                   int frame_size, int64_t max_frame_bytes) {
       log->Record("decode");
       return DecodeFrame(frame, camera, frame_size, max_frame_bytes);
     };
-    auto server = RewardServer::Start(options, std::make_unique<RecordingLoader>(&log_));
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = std::move(*server);
-    address_ = "127.0.0.1:" + std::to_string(server_->port());
+    StartServer(options, std::make_unique<RecordingLoader>(&log_));
+    if (server_ == nullptr) return;
     ClientOptions client_options;
     client_options.deadline = absl::Seconds(20);
     client_options.stream_deadline = absl::Seconds(60);
-    client_ = RewardClient::Connect(address_, client_options);
+    client_ = RewardClient::Connect(Address(), client_options);
     log_.Clear();  // loading ran on the registry's thread
+  }
+  void TearDown() override {
+    client_.reset();
+    ServerTest::TearDown();
   }
 
   // Every thread that did `what` is one of the server's workers, and it ran
@@ -142,8 +140,6 @@ class WorkerThreadsTest : public ::testing::Test {
   }
 
   ThreadLog log_;
-  std::unique_ptr<RewardServer> server_;
-  std::string address_;
   std::unique_ptr<RewardClient> client_;
 };
 

@@ -18,6 +18,7 @@
 #include "sim/sim.h"
 #include "tests/scratch_dir.h"
 #include "tests/server/server_test_util.h"
+#include "tests/server/test_server.h"
 
 namespace reds::control {
 namespace {
@@ -236,31 +237,24 @@ TEST(PlannerTest, PlanRestoresTheEnvironment) {
 
 // The served source against a real server: a candidate's rewards are the
 // rewards the Score stream gives when the episode then takes that path.
-class ServedRewardTest : public ::testing::Test {
+class ServedRewardTest : public testing_util::ServerTest {
  protected:
+  ServedRewardTest() : ServerTest("control_served") {}
   void SetUp() override {
-    root_ = testing_dirs::ScratchDir("control_served");
-    testing_util::WriteVersion(root_ + "/models", "tiny", 1, /*seed=*/1);
-    ServerOptions options;
-    options.address = "127.0.0.1:0";
-    options.metrics_address = "";
-    options.registry.root = root_ + "/models";
-    options.registry.poll_interval = absl::ZeroDuration();
+    ServerTest::SetUp();
+    testing_util::WriteVersion(models_, "tiny", 1, /*seed=*/1);
+    ServerOptions options = testing_util::TestServerOptions(models_);
     options.grace_period = absl::ZeroDuration();
-    auto started = RewardServer::Start(options);
-    ASSERT_TRUE(started.ok()) << started.status();
-    server_ = *std::move(started);
-    auto c = client::Client::Connect(absl::StrCat("127.0.0.1:", server_->port()), {});
+    StartServer(options);
+    if (server_ == nullptr) return;
+    auto c = client::Client::Connect(Address(), {});
     ASSERT_TRUE(c.ok()) << c.status();
     client_ = *std::move(c);
   }
   void TearDown() override {
     client_.reset();
-    server_.reset();
-    fs::remove_all(root_);
+    ServerTest::TearDown();
   }
-  std::string root_;
-  std::unique_ptr<RewardServer> server_;
   std::unique_ptr<client::Client> client_;
 };
 
