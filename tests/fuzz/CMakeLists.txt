@@ -17,5 +17,5 @@ reds_add_fuzzer(fuzz_episode LIBS reds_core)
 reds_add_fuzzer(fuzz_labels LIBS reds_server_core)
 reds_add_fuzzer(fuzz_tokenizer LIBS reds_core)
 # Needs the LibTorch model library compiled with clang as well.
-reds_add_fuzzer(fuzz_score_protocol LIBS reds_server)
+reds_add_fuzzer(fuzz_score_protocol LIBS reds_server reds_client)
 add_custom_target(fuzzers DEPENDS ${REDS_FUZZERS})
