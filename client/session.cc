@@ -433,6 +433,79 @@ class SessionImpl : public Session {
 
   int in_flight() const override { return static_cast<int>(pending_.size()); }
 
+  absl::StatusOr<std::vector<std::vector<StepReply>>> ScoreCandidates(
+      const std::vector<std::vector<std::vector<ImageView>>>& candidates) override {
+    if (!pending_.empty()) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          pending_.size(), " step(s) in flight: receive them before scoring candidates"));
+    }
+    if (stream_ == nullptr) return absl::FailedPreconditionError("the session is closed");
+    if (stream_->done()) return stream_->final_status();
+    if (candidates.empty()) return absl::InvalidArgumentError("no candidates");
+    const absl::Time deadline = absl::Now() + public_options_.call_deadline;
+    // As ScoreEpisodes: a sixteenth of the message limit for the framing.
+    const size_t limit = static_cast<size_t>(public_options_.max_message_bytes) -
+                         static_cast<size_t>(public_options_.max_message_bytes) / 16;
+    std::vector<std::vector<StepReply>> out;
+    out.reserve(candidates.size());
+    auto request = std::make_shared<v1::ScoreRequest>();
+    size_t bytes = 0;
+    auto send = [&]() -> absl::Status {
+      const int sent = request->candidates().candidates_size();
+      stream_->Write(std::move(request));
+      last_sent_ = absl::Now();
+      request = std::make_shared<v1::ScoreRequest>();
+      bytes = 0;
+      while (true) {
+        bool timed_out = false;
+        std::optional<v1::ScoreResponse> response = stream_->Next(deadline, &timed_out);
+        if (!response.has_value()) {
+          if (timed_out) {
+            // The answer would arrive among later replies: start over.
+            stream_->Cancel();
+            stream_.reset();
+            return absl::DeadlineExceededError(absl::StrCat(
+                "no answer to the candidates within ",
+                absl::FormatDuration(public_options_.call_deadline)));
+          }
+          return stream_->final_status();
+        }
+        if (response->has_error()) return FromStreamError(response->error());
+        if (!response->has_candidates()) continue;  // a late ResetDone
+        const v1::CandidatesResult& result = response->candidates();
+        if (result.candidates_size() != sent) {
+          return absl::InternalError(absl::StrCat("the server scored ", result.candidates_size(),
+                                                  " of ", sent, " candidates"));
+        }
+        for (const v1::EpisodeScores& scores : result.candidates()) {
+          std::vector<StepReply>& steps = out.emplace_back();
+          for (const v1::StepResult& r : scores.steps()) steps.push_back(ToReply(r));
+        }
+        return absl::OkStatus();
+      }
+    };
+    for (size_t k = 0; k < candidates.size(); ++k) {
+      v1::Episode candidate;
+      for (size_t j = 0; j < candidates[k].size(); ++j) {
+        absl::Status built = ToStepFrames(candidates[k][j], candidate.add_steps());
+        if (!built.ok()) {
+          return absl::InvalidArgumentError(
+              absl::StrCat("candidate ", k, " step ", j, ": ", built.message()));
+        }
+      }
+      const size_t size = candidate.ByteSizeLong() + 11;  // with its tag and length
+      if (request->has_candidates() && bytes + size > limit) {
+        absl::Status sent = send();
+        if (!sent.ok()) return sent;
+      }
+      *request->mutable_candidates()->add_candidates() = std::move(candidate);
+      bytes += size;
+    }
+    absl::Status sent = send();
+    if (!sent.ok()) return sent;
+    return out;
+  }
+
   absl::Status Reset() override {
     const absl::Time deadline = absl::Now() + public_options_.step_deadline;
     pending_.clear();
@@ -564,30 +637,65 @@ class ClientImpl : public Client {
   absl::StatusOr<std::vector<std::vector<StepReply>>> ScoreEpisodes(
       const SessionConfig& config,
       const std::vector<std::vector<std::vector<ImageView>>>& episodes) override {
-    v1::ScoreEpisodeRequest request;
-    FillModelSpec(config, request.mutable_model());
-    for (const std::string& c : config.cameras) request.add_cameras(c);
-    FillTask(config, request.mutable_task());
-    FillOptions(config, request.mutable_options());
+    v1::ScoreEpisodeRequest header;
+    FillModelSpec(config, header.mutable_model());
+    for (const std::string& c : config.cameras) header.add_cameras(c);
+    FillTask(config, header.mutable_task());
+    FillOptions(config, header.mutable_options());
+    // Episodes go in as many requests as the message limit needs (raw frames:
+    // 32 episodes of 20 two-camera 64 px steps are 18 MiB, over gRPC's default
+    // 16 MiB). A request keeps a sixteenth of the limit for gRPC's framing and
+    // the header; an episode larger than that on its own is sent alone and the
+    // transport refuses it (RESOURCE_EXHAUSTED), as it would refuse one call.
+    const size_t limit = static_cast<size_t>(options_.max_message_bytes) -
+                         static_cast<size_t>(options_.max_message_bytes) / 16;
+    std::vector<std::vector<StepReply>> out;
+    out.reserve(episodes.size());
+    v1::ScoreEpisodeRequest request = header;
+    size_t bytes = header.ByteSizeLong();
+    auto send = [&]() -> absl::Status {
+      const int sent = request.episodes_size();
+      grpc::ClientContext context;
+      PrepareContext(&context, options_, options_.deadline);
+      v1::ScoreEpisodeResponse response;
+      absl::Status status = FromGrpcStatus(stub_->ScoreEpisode(&context, request, &response));
+      if (!status.ok()) return status;
+      if (response.episodes_size() != sent) {
+        return absl::InternalError(absl::StrCat("the server scored ", response.episodes_size(),
+                                                " of ", sent, " episodes"));
+      }
+      for (const v1::EpisodeScores& scores : response.episodes()) {
+        std::vector<StepReply>& steps = out.emplace_back();
+        for (const v1::StepResult& r : scores.steps()) steps.push_back(ToReply(r));
+      }
+      // Later parts are scored by the version that scored the first, even if
+      // a label moves or a newer version turns ready in between.
+      header.mutable_model()->set_version(response.model_version());
+      request = header;
+      bytes = header.ByteSizeLong();
+      return absl::OkStatus();
+    };
     for (size_t e = 0; e < episodes.size(); ++e) {
-      v1::Episode* episode = request.add_episodes();
+      v1::Episode episode;
       for (size_t t = 0; t < episodes[e].size(); ++t) {
-        absl::Status built = ToStepFrames(episodes[e][t], episode->add_steps());
+        absl::Status built = ToStepFrames(episodes[e][t], episode.add_steps());
         if (!built.ok()) {
           return absl::InvalidArgumentError(
               absl::StrCat("episode ", e, " step ", t, ": ", built.message()));
         }
       }
+      // The field's tag and length prefix: at most 1 + 10 bytes.
+      const size_t size = episode.ByteSizeLong() + 11;
+      if (request.episodes_size() > 0 && bytes + size > limit) {
+        absl::Status sent = send();
+        if (!sent.ok()) return sent;
+      }
+      *request.add_episodes() = std::move(episode);
+      bytes += size;
     }
-    grpc::ClientContext context;
-    PrepareContext(&context, options_, options_.deadline);
-    v1::ScoreEpisodeResponse response;
-    absl::Status status = FromGrpcStatus(stub_->ScoreEpisode(&context, request, &response));
-    if (!status.ok()) return status;
-    std::vector<std::vector<StepReply>> out;
-    for (const v1::EpisodeScores& scores : response.episodes()) {
-      std::vector<StepReply>& steps = out.emplace_back();
-      for (const v1::StepResult& r : scores.steps()) steps.push_back(ToReply(r));
+    if (request.episodes_size() > 0 || episodes.empty()) {
+      absl::Status sent = send();
+      if (!sent.ok()) return sent;
     }
     return out;
   }

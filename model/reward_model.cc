@@ -613,6 +613,58 @@ void StreamSession::Reset() {
   steps_ = 0;
 }
 
+std::unique_ptr<StreamSession> StreamSession::Fork() const {
+  std::unique_ptr<StreamSession> fork(new StreamSession(model_, subtasks_, options_));
+  *fork->state_ = *state_;  // tensors are immutable once stored: shared
+  fork->steps_ = steps_;
+  return fork;
+}
+
+absl::StatusOr<std::vector<std::vector<StepScore>>> ScoreContinuations(
+    const StreamSession& session, const std::vector<std::vector<StepFrames>>& candidates,
+    ScoreTiming* timing) {
+  if (candidates.empty()) return absl::InvalidArgumentError("no candidates");
+  const RewardModel& model = session.model();
+  size_t depth = 0;
+  for (size_t k = 0; k < candidates.size(); ++k) {
+    if (candidates[k].empty()) {
+      return absl::InvalidArgumentError(absl::StrCat("candidate ", k, " has no step"));
+    }
+    for (size_t j = 0; j < candidates[k].size(); ++j) {
+      absl::Status valid = model.ValidateFrames(candidates[k][j]);
+      if (!valid.ok()) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("candidate ", k, " step ", j, ": ", valid.message()));
+      }
+    }
+    depth = std::max(depth, candidates[k].size());
+  }
+  std::vector<std::unique_ptr<StreamSession>> forks;
+  forks.reserve(candidates.size());
+  for (size_t k = 0; k < candidates.size(); ++k) forks.push_back(session.Fork());
+  std::vector<std::vector<StepScore>> out(candidates.size());
+  for (size_t j = 0; j < depth; ++j) {
+    std::vector<RewardModel::StreamStep> steps;
+    std::vector<size_t> which;
+    for (size_t k = 0; k < candidates.size(); ++k) {
+      if (j >= candidates[k].size()) continue;
+      steps.push_back({forks[k].get(), &candidates[k][j]});
+      which.push_back(k);
+    }
+    std::vector<absl::StatusOr<StepScore>> results;
+    RETURN_IF_ERROR(model.ScoreStreamSteps(steps, &results, timing));
+    for (size_t i = 0; i < which.size(); ++i) {
+      if (!results[i].ok()) {
+        return absl::Status(results[i].status().code(),
+                            absl::StrCat("candidate ", which[i], " step ", j, ": ",
+                                         results[i].status().message()));
+      }
+      out[which[i]].push_back(std::move(*results[i]));
+    }
+  }
+  return out;
+}
+
 absl::StatusOr<StepScore> StreamSession::Step(const StepFrames& frames) {
   std::vector<RewardModel::StreamStep> steps = {{this, &frames}};
   std::vector<absl::StatusOr<StepScore>> results;

@@ -207,6 +207,10 @@ class StreamSession {
   absl::StatusOr<StepScore> Step(const StepFrames& frames);
   // Forgets the episode (frame cache and cursor): the next step is step 0.
   void Reset();
+  // A session that starts where this one is (its window of frame tokens, its
+  // cursor, its step count) and then steps on its own: neither changes the
+  // other. The tokens are shared, not copied.
+  std::unique_ptr<StreamSession> Fork() const;
   int steps() const { return steps_; }
   const RewardModel& model() const { return *model_; }
   const Subtasks& subtasks() const { return *subtasks_; }
@@ -226,6 +230,19 @@ class StreamSession {
   std::unique_ptr<State> state_;
   int steps_ = 0;
 };
+
+// Scores continuations of `session`'s episode without changing it:
+// candidates[k][j] holds the frames of step session.steps() + j of
+// continuation k. Each continuation steps a Fork of the session, so its
+// scores are exactly those the session would return had it been sent those
+// steps (window, padding and, when monotonic, the cursor and its failure
+// state carry on from the session). The continuations' steps at one depth
+// share one ScoreStreamSteps call. INVALID_ARGUMENT, before anything is
+// scored, for no candidates, an empty candidate or bad frames (naming the
+// candidate and the step); INTERNAL for a failed forward pass.
+absl::StatusOr<std::vector<std::vector<StepScore>>> ScoreContinuations(
+    const StreamSession& session, const std::vector<std::vector<StepFrames>>& candidates,
+    ScoreTiming* timing = nullptr);
 
 // Testing only (fault injection): `hook`, when set, is called on the scoring
 // thread at each stage of ScoreStreamSteps — "encoded" (after the frame

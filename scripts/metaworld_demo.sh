@@ -101,7 +101,9 @@ PY=.venv-metaworld/bin/python
 }
 # reds_metaworld and reds_client from the source tree, the generated reds.v1
 # stubs from the build.
-export PYTHONPATH=$PWD/client/python:$PWD/client/python/metaworld:$PWD/$BIN/client/python
+# BUILD_DIR may be absolute (CTest passes CMAKE_BINARY_DIR) or relative.
+case $BIN in /*) BIN_ABS=$BIN ;; *) BIN_ABS=$PWD/$BIN ;; esac
+export PYTHONPATH=$PWD/client/python:$PWD/client/python/metaworld:$BIN_ABS/client/python
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 mw() { "$PY" -m reds_metaworld "$@"; }
 

@@ -26,7 +26,9 @@ struct RequestLimits {
   int max_instructions = 16;          // TaskSpec.instructions per request (--max_instructions)
   int max_instruction_bytes = 512;    // bytes of one instruction (--max_instruction_bytes)
   int max_episodes = 64;              // ScoreEpisode episodes per call (--max_episodes)
-  int64_t max_unary_steps = 16384;    // ScoreEpisode steps per call, all episodes (--max_unary_steps)
+  int64_t max_unary_steps = 16384;    // ScoreEpisode steps per call, all episodes; also the
+                                      // candidate steps of a CandidatesRequest (--max_unary_steps)
+  int max_candidates = 256;           // CandidatesRequest candidates per request (--max_candidates)
 };
 
 // Fixed limits.

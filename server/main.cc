@@ -66,6 +66,9 @@ ABSL_FLAG(int, max_episodes, 64,
 ABSL_FLAG(int64_t, max_unary_steps, 16384,
           "Steps per ScoreEpisode call (all episodes together) at most; more get "
           "RESOURCE_EXHAUSTED. InferSubtask takes 1 to window steps.");
+ABSL_FLAG(int, max_candidates, 256,
+          "Most candidates one CandidatesRequest of a Score stream may carry (forks of the "
+          "session; their steps count against --max_unary_steps).");
 ABSL_FLAG(absl::Duration, grace_period, absl::Seconds(10),
           "On SIGTERM/SIGINT: how long open sessions may continue before they are ended.");
 ABSL_FLAG(bool, reflection, true, "Serve gRPC server reflection (v1alpha).");
@@ -165,6 +168,7 @@ int main(int argc, char** argv) {
   options.limits.max_instruction_bytes = absl::GetFlag(FLAGS_max_instruction_bytes);
   options.limits.max_episodes = absl::GetFlag(FLAGS_max_episodes);
   options.limits.max_unary_steps = absl::GetFlag(FLAGS_max_unary_steps);
+  options.limits.max_candidates = absl::GetFlag(FLAGS_max_candidates);
   options.grace_period = absl::GetFlag(FLAGS_grace_period);
   options.reflection = absl::GetFlag(FLAGS_reflection);
   options.data_root = absl::GetFlag(FLAGS_data_root);

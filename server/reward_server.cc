@@ -61,7 +61,7 @@ struct RewardServer::Impl {
   std::unique_ptr<VersionRegistry> registry;
   std::unique_ptr<SessionManager> sessions;
   std::unique_ptr<ThreadPool> pool;        // unary calls, upload messages
-  std::unique_ptr<ThreadPool> start_pool;  // Score stream starts
+  std::unique_ptr<ThreadPool> start_pool;  // Score stream starts and candidates
   std::unique_ptr<StreamScorer> scorer;    // Score stream steps (the batcher)
   std::atomic<uint64_t> next_session_id{1};
   std::unique_ptr<DatasetStore> datasets;
@@ -93,9 +93,11 @@ absl::Status CheckOptions(const ServerOptions& options, std::string* grpc_host) 
     return absl::InvalidArgumentError("max_sessions must be >= 1");
   }
   if (options.limits.max_instructions < 1 || options.limits.max_instruction_bytes < 1 ||
-      options.limits.max_episodes < 1 || options.limits.max_unary_steps < 1) {
+      options.limits.max_episodes < 1 || options.limits.max_unary_steps < 1 ||
+      options.limits.max_candidates < 1) {
     return absl::InvalidArgumentError(
-        "max_instructions, max_instruction_bytes, max_episodes and max_unary_steps must be >= 1");
+        "max_instructions, max_instruction_bytes, max_episodes, max_unary_steps and "
+        "max_candidates must be >= 1");
   }
   int grpc_port = 0;
   RETURN_IF_ERROR(SplitHostPort(options.address, grpc_host, &grpc_port));
@@ -133,8 +135,9 @@ absl::Status StartServing(RewardServer::Impl* impl, std::unique_ptr<ServableLoad
   RETURN_IF_ERROR(impl->registry->Start());
   impl->sessions = std::make_unique<SessionManager>(options.sessions);
   impl->pool = std::make_unique<ThreadPool>(options.unary_threads, options.max_unary_queue);
-  // A stream has one message in flight, so at most max_sessions starts wait:
-  // none is ever refused for a full queue.
+  // Starts and CandidatesRequests of Score streams. A stream has one message
+  // in flight, so at most max_sessions of them wait: none is ever refused for
+  // a full queue.
   impl->start_pool = std::make_unique<ThreadPool>(options.unary_threads,
                                                   options.sessions.max_sessions, "reds-start");
   impl->scorer = std::make_unique<StreamScorer>(options.batcher, options.score_threads,

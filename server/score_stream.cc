@@ -50,8 +50,12 @@ void ScoreStreamCore::Handle(const v1::ScoreRequest& request, int64_t received_n
       answer(absl::OkStatus());
       return;
     }
+    case v1::ScoreRequest::kCandidates:
+      Candidates(request.candidates(), response, std::move(answer));
+      return;
     default:
-      answer(absl::InvalidArgumentError("empty ScoreRequest: set one of start, step or reset"));
+      answer(absl::InvalidArgumentError(
+          "empty ScoreRequest: set one of start, step, reset or candidates"));
   }
 }
 
@@ -124,6 +128,31 @@ void ScoreStreamCore::Step(const v1::StepRequest& step, int64_t received_ns,
     SetError(submitted, index, response);
     answer(absl::OkStatus());
   }
+}
+
+void ScoreStreamCore::Candidates(const v1::CandidatesRequest& request,
+                                 v1::ScoreResponse* response, Answer answer) {
+  if (!protocol_.open()) {
+    answer(absl::FailedPreconditionError(
+        "candidates before the session was opened: the first message must be a SessionStart"));
+    return;
+  }
+  absl::Status scheduled = context_->start_pool->Schedule([this, &request, response, answer]() {
+    UseScoreThreads(context_->score_threads);
+    v1::CandidatesResult result;
+    int64_t steps = 0;
+    absl::Status scored = GuardedCall(
+        [&] { return protocol_.ScoreCandidates(request, context_->limits, &result, &steps); });
+    if (!scored.ok()) {
+      SetError(scored, protocol_.expected_step(), response);
+    } else {
+      response->Clear();
+      *response->mutable_candidates() = std::move(result);
+      context_->metrics->candidate_steps->Increment(static_cast<double>(steps));
+    }
+    answer(absl::OkStatus());
+  });
+  if (!scheduled.ok()) answer(scheduled);
 }
 
 void ScoreStreamCore::SetError(const absl::Status& status, int64_t step_index,

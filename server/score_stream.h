@@ -2,7 +2,8 @@
 // reset) becomes exactly one answer, either a response to write back or the
 // status that ends the stream. ScoreStreamCore runs the protocol (scoring.h)
 // where the work belongs: a start (resolving the model, and encoding
-// custom instructions with the text encoder) on the start pool, a step's
+// custom instructions with the text encoder) and a CandidatesRequest's
+// forks on the start pool, a step's
 // frame decoding and model call on the batcher's thread (stream_scorer.h),
 // only cheap checks on the caller's thread. The gRPC reactor
 // (rpc/reward_service.cc) reads, hands each message here and writes.
@@ -35,7 +36,7 @@ namespace reds {
 struct StreamContext {
   const VersionRegistry* registry = nullptr;
   StreamScorer* scorer = nullptr;
-  ThreadPool* start_pool = nullptr;  // runs starts
+  ThreadPool* start_pool = nullptr;  // runs starts and candidates
   ServerMetrics* metrics = nullptr;
   std::atomic<uint64_t>* next_session_id = nullptr;
   int64_t max_frame_bytes = 4 << 20;
@@ -63,8 +64,9 @@ class ScoreStreamCore {
   // `answer` is called exactly once, on this thread or on a worker thread;
   // `request` and `response` must stay as they are until then. Errors that
   // end the stream: ScoreProtocol's (a start's, a step out of order, a
-  // reset before the start), an empty request (INVALID_ARGUMENT), a start
-  // the start pool cannot take (its status). In-stream errors: a step
+  // reset or candidates before the start), an empty request
+  // (INVALID_ARGUMENT), a start or candidates the start pool cannot take (its
+  // status). In-stream errors: ScoreProtocol::ScoreCandidates's, a step
   // refused for load (RESOURCE_EXHAUSTED with retry_after_ms) or expired in
   // the queue (DEADLINE_EXCEEDED), bad frames, a failed model call.
   void Handle(const v1::ScoreRequest& request, int64_t received_ns, int64_t stream_deadline_ns,
@@ -74,6 +76,9 @@ class ScoreStreamCore {
   absl::Status Start(const v1::SessionStart& start, v1::SessionStarted* started);
   void Step(const v1::StepRequest& step, int64_t received_ns, int64_t stream_deadline_ns,
             v1::ScoreResponse* response, Answer answer);
+  // Scores candidates as forks of the session on the start pool (the model
+  // call must not run on a gRPC thread).
+  void Candidates(const v1::CandidatesRequest& request, v1::ScoreResponse* response, Answer answer);
   // `response` = the StreamError of `status` for the step being handled.
   void SetError(const absl::Status& status, int64_t step_index, v1::ScoreResponse* response);
 

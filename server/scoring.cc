@@ -5,6 +5,7 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
 #include "model/names.h"
 #include "model/status_macros.h"
 
@@ -136,6 +137,46 @@ absl::Status ScoreProtocol::ConvertFrames(const v1::StepRequest& step, StepFrame
 void ScoreProtocol::Scored(const StepScore& score, v1::StepResult* out) {
   FillStepResult(score, *subtasks_, reward_kind_, expected_step_, version_, out);
   ++expected_step_;
+}
+
+absl::Status ScoreProtocol::ScoreCandidates(const v1::CandidatesRequest& request,
+                                            const RequestLimits& limits, v1::CandidatesResult* out,
+                                            int64_t* steps_scored) const {
+  if (request.candidates().empty()) return absl::InvalidArgumentError("no candidates");
+  RETURN_IF_ERROR(CheckCount("candidates", request.candidates_size(), limits.max_candidates,
+                             "--max_candidates"));
+  int64_t total_steps = 0;
+  for (const v1::Episode& candidate : request.candidates()) total_steps += candidate.steps_size();
+  RETURN_IF_ERROR(CheckCount("candidate steps", total_steps, limits.max_unary_steps,
+                             "--max_unary_steps"));
+  std::vector<std::vector<StepFrames>> candidates(static_cast<size_t>(request.candidates_size()));
+  for (int k = 0; k < request.candidates_size(); ++k) {
+    const v1::Episode& candidate = request.candidates(k);
+    if (candidate.steps().empty()) {
+      return absl::InvalidArgumentError(absl::StrCat("candidate ", k, " has no step"));
+    }
+    for (int j = 0; j < candidate.steps_size(); ++j) {
+      RETURN_IF_ERROR(ConvertStep(candidate.steps(j), layout_,
+                                  absl::StrCat("candidate ", k, " step ", j),
+                                  &candidates[static_cast<size_t>(k)].emplace_back()));
+    }
+  }
+  const auto start = absl::Now();
+  ASSIGN_OR_RETURN(std::vector<std::vector<StepScore>> scored,
+                   ScoreContinuations(*session_, candidates));
+  out->Clear();
+  out->set_after_step(expected_step_);
+  out->set_model_version(version_);
+  out->set_compute_us(absl::ToInt64Microseconds(absl::Now() - start));
+  for (const std::vector<StepScore>& steps : scored) {
+    v1::EpisodeScores* scores = out->add_candidates();
+    for (size_t j = 0; j < steps.size(); ++j) {
+      FillStepResult(steps[j], *subtasks_, reward_kind_, expected_step_ + static_cast<int64_t>(j),
+                     version_, scores->add_steps());
+    }
+  }
+  *steps_scored = total_steps;
+  return absl::OkStatus();
 }
 
 absl::Status ScoreProtocol::Reset() {

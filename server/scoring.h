@@ -80,6 +80,14 @@ class ScoreProtocol {
   void Scored(const StepScore& score, v1::StepResult* out);
   // A new episode: FAILED_PRECONDITION before the start.
   absl::Status Reset();
+  // Scores the request's candidates as forks of the session (the session is
+  // unchanged). Call only once open(). Answered in the stream: RESOURCE_EXHAUSTED
+  // for more than limits.max_candidates candidates or limits.max_unary_steps
+  // steps in all, INVALID_ARGUMENT for none, an empty candidate or bad frames
+  // (naming the candidate and step), INTERNAL for a failed forward pass.
+  // Runs the model: call it off the gRPC threads.
+  absl::Status ScoreCandidates(const v1::CandidatesRequest& request, const RequestLimits& limits,
+                               v1::CandidatesResult* out, int64_t* steps_scored) const;
 
   bool open() const { return session_ != nullptr; }
   StreamSession* session() const { return session_.get(); }

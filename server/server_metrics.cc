@@ -27,6 +27,10 @@ ServerMetrics::ServerMetrics(MetricsRegistry* r) : registry(r) {
                                {1, 2, 4, 8, 16, 32, 64, 128, 256})
                    ->Get({});
   steps = r->AddCounter("reds_stream_steps_total", "Score stream steps scored.")->Get({});
+  candidate_steps = r->AddCounter("reds_candidate_steps_total",
+                                  "Candidate steps scored as forks of Score sessions "
+                                  "(CandidatesRequest).")
+                        ->Get({});
   steps_refused = r->AddCounter(
       "reds_stream_steps_refused_total",
       "Score stream steps answered without a model call, by reason: overload (refused on arrival: "

@@ -23,6 +23,7 @@ struct ServerMetrics {
   Histogram* queue_delay;                           // seconds in the batcher queue
   Histogram* batch_size;                            // steps per model batch
   Counter* steps;                                   // Score steps answered
+  Counter* candidate_steps;                         // CandidatesRequest steps scored
   MetricsRegistry::Family<Counter>* steps_refused;  // {reason}: overload, deadline, queue_full
   Counter* frames_encoded;                          // frames the encoder ran on
   Gauge* active_sessions;

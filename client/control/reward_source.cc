@@ -2,7 +2,6 @@
 #include "client/control/reward_source.h"
 
 #include <algorithm>
-#include <deque>
 #include <utility>
 
 #include "absl/strings/numbers.h"
@@ -52,23 +51,13 @@ StepReward FromReply(const client::StepReply& reply) {
 }
 
 // A model behind reds-server: one Score stream per episode for the steps
-// taken, ScoreEpisode calls for the candidates (each candidate is sent as
-// the episode's last window - 1 frames followed by its own frames, so its
-// first step is scored on the same window the stream would have used).
+// taken; the candidates are scored in the same stream as forks of the
+// episode (Session::ScoreCandidates), so the server continues each from the
+// episode's window and cursor and nothing of the episode is resent.
 class ServedReward : public RewardSource {
  public:
-  ServedReward(client::Client* client, ServedRewardOptions options,
-               std::unique_ptr<client::Session> session)
-      : client_(client), options_(std::move(options)), session_(std::move(session)) {
-    // Candidates are scored by the version the stream serves, even if a
-    // label moves meanwhile.
-    pinned_.model = options_.model;
-    pinned_.version = session_->info().version;
-    pinned_.cameras = session_->info().cameras;
-    pinned_.instructions = options_.instructions;
-    pinned_.monotonic = options_.monotonic;
-    pinned_.raw_reward = options_.raw_reward;
-  }
+  ServedReward(ServedRewardOptions options, std::unique_ptr<client::Session> session)
+      : options_(std::move(options)), session_(std::move(session)) {}
 
   std::string name() const override {
     std::string spec = absl::StrCat("served:", options_.model);
@@ -82,7 +71,6 @@ class ServedReward : public RewardSource {
   absl::Status BeginEpisode(const SimObservation& first) override {
     if (begun_) RETURN_IF_ERROR(session_->Reset());
     begun_ = true;
-    history_.clear();
     ASSIGN_OR_RETURN(client::StepReply reply, SendStep(first));
     (void)reply;  // the first frame has no reward of its own
     return absl::OkStatus();
@@ -97,49 +85,30 @@ class ServedReward : public RewardSource {
   absl::StatusOr<std::vector<std::vector<StepReward>>> ScoreCandidates(
       const std::vector<std::vector<SimObservation>>& candidates) override {
     if (!begun_) return absl::FailedPreconditionError("ScoreCandidates before BeginEpisode");
-    std::vector<std::vector<std::vector<client::ImageView>>> episodes;
-    episodes.reserve(candidates.size());
+    std::vector<std::vector<std::vector<client::ImageView>>> futures;
+    futures.reserve(candidates.size());
     for (size_t k = 0; k < candidates.size(); ++k) {
       if (candidates[k].empty()) {
         return absl::InvalidArgumentError(absl::StrCat("candidate ", k, " has no step"));
       }
-      auto& episode = episodes.emplace_back();
-      for (const auto& frames : history_) episode.push_back(Views(frames));
+      auto& future = futures.emplace_back();
       for (const SimObservation& obs : candidates[k]) {
         RETURN_IF_ERROR(CheckFrames(obs));
-        episode.push_back(Views(obs.frames));  // views into the caller's frames
+        future.push_back(Views(obs.frames));  // views into the caller's frames
       }
     }
-    // Requests stay well below gRPC's default 16 MiB message limit (raw
-    // frames: 32 candidates of 20 two-camera 64 px steps are 18 MiB).
-    std::vector<std::vector<client::StepReply>> all;
-    size_t begin = 0;
-    while (begin < episodes.size()) {
-      size_t end = begin, bytes = 0;
-      while (end < episodes.size() && (end == begin || bytes + Bytes(episodes[end]) <= kMaxRequestBytes)) {
-        bytes += Bytes(episodes[end++]);
-      }
-      std::vector<std::vector<std::vector<client::ImageView>>> part(
-          std::make_move_iterator(episodes.begin() + begin), std::make_move_iterator(episodes.begin() + end));
-      auto scored = client_->ScoreEpisodes(pinned_, part);
-      if (!scored.ok()) return scored.status();
-      if (scored->size() != part.size()) {
-        return absl::InternalError(absl::StrCat("the server scored ", scored->size(), " of ",
-                                                part.size(), " candidates"));
-      }
-      for (auto& e : *scored) all.push_back(std::move(e));
-      begin = end;
+    ASSIGN_OR_RETURN(auto scored, session_->ScoreCandidates(futures));
+    if (scored.size() != candidates.size()) {
+      return absl::InternalError(absl::StrCat("the server scored ", scored.size(), " of ",
+                                              candidates.size(), " candidates"));
     }
-    const auto* scored = &all;
     std::vector<std::vector<StepReward>> out(candidates.size());
     for (size_t k = 0; k < candidates.size(); ++k) {
-      const std::vector<client::StepReply>& steps = (*scored)[k];
-      const size_t n = candidates[k].size();
-      if (steps.size() != history_.size() + n) {
-        return absl::InternalError(absl::StrCat("candidate ", k, ": ", steps.size(),
-                                                " scores for ", history_.size() + n, " steps"));
+      if (scored[k].size() != candidates[k].size()) {
+        return absl::InternalError(absl::StrCat("candidate ", k, ": ", scored[k].size(),
+                                                " scores for ", candidates[k].size(), " steps"));
       }
-      for (size_t t = history_.size(); t < steps.size(); ++t) out[k].push_back(FromReply(steps[t]));
+      for (const client::StepReply& step : scored[k]) out[k].push_back(FromReply(step));
     }
     return out;
   }
@@ -156,15 +125,6 @@ class ServedReward : public RewardSource {
   }
 
  private:
-  static constexpr size_t kMaxRequestBytes = 8u << 20;
-  static size_t Bytes(const std::vector<std::vector<client::ImageView>>& episode) {
-    size_t n = 0;
-    for (const auto& step : episode) {
-      for (const client::ImageView& v : step) n += static_cast<size_t>(v.height) * v.width * 3;
-    }
-    return n;
-  }
-
   static std::vector<client::ImageView> Views(const std::vector<cv::Mat>& frames) {
     std::vector<client::ImageView> views;
     for (const cv::Mat& f : frames) {
@@ -175,24 +135,12 @@ class ServedReward : public RewardSource {
 
   absl::StatusOr<client::StepReply> SendStep(const SimObservation& obs) {
     RETURN_IF_ERROR(CheckFrames(obs));
-    ASSIGN_OR_RETURN(client::StepReply reply, session_->Step(Views(obs.frames)));
-    // The last window - 1 frames: the context a candidate continues from.
-    // cv::Mat shares its pixels: every rendered frame is a fresh image, so
-    // keeping the headers copies nothing.
-    const size_t keep = static_cast<size_t>(std::max(0, session_->info().window - 1));
-    if (keep > 0) {
-      history_.push_back(obs.frames);
-      while (history_.size() > keep) history_.pop_front();
-    }
-    return reply;
+    return session_->Step(Views(obs.frames));
   }
 
-  client::Client* client_;
   ServedRewardOptions options_;
   std::unique_ptr<client::Session> session_;
-  client::SessionConfig pinned_;
   bool begun_ = false;
-  std::deque<std::vector<cv::Mat>> history_;
 };
 
 }  // namespace
@@ -212,7 +160,7 @@ absl::StatusOr<std::unique_ptr<RewardSource>> MakeServedReward(
   config.monotonic = options.monotonic;
   config.raw_reward = options.raw_reward;
   ASSIGN_OR_RETURN(std::unique_ptr<client::Session> session, client->OpenSession(config));
-  return std::unique_ptr<RewardSource>(new ServedReward(client, options, std::move(session)));
+  return std::unique_ptr<RewardSource>(new ServedReward(options, std::move(session)));
 }
 
 absl::StatusOr<RewardSpec> ParseRewardSpec(const std::string& text) {

@@ -1,15 +1,19 @@
 // Candidate scoring, through the service against in-process (not a test).
-// The planner of client/control scores K candidate futures per iteration:
-// each is the episode's last window - 1 frames followed by its own H steps,
-// every step with every camera. This benchmark writes an untrained model with
-// the default architecture (64 x 64, front + wrist unless flags say other),
-// starts a RewardServer in-process on 127.0.0.1 and, in one run, measures the
-// windows scored per second
-//   - in-process: RewardModel::ScoreEpisode on each candidate, as the server
-//     does for each episode of a ScoreEpisode request;
-//   - through the service: the served reward source's ScoreCandidates (the
-//     planner's exact path: raw frames, requests split below gRPC's message
-//     limit, one ScoreEpisode call per split);
+// The planner of client/control scores K candidate futures of H steps per
+// iteration, every step with every camera. This benchmark writes an untrained
+// model with the default architecture (64 x 64, front + wrist unless flags say
+// other), starts a RewardServer in-process on 127.0.0.1 and, in one run,
+// measures the candidate windows scored per second four ways:
+//   - in-process forks: ScoreContinuations on a StreamSession that was sent
+//     the episode so far (what the server runs for a CandidatesRequest);
+//   - through the service, forks: the served reward source's ScoreCandidates
+//     (the planner's exact path: Session::ScoreCandidates on the episode's
+//     Score stream, raw frames, split below the message limit);
+//   - in-process episodes: RewardModel::ScoreEpisode on each candidate
+//     preceded by the episode's last window - 1 frames;
+//   - through the service, episodes: the same through Client::ScoreEpisodes
+//     (how candidates were scored before forks existed: the history resent
+//     and re-encoded with every candidate);
 // for each (candidates, horizon), twice in alternation so that drift of a
 // shared machine shows. Prints a Markdown table (docs/CONTROL.md, "Speed").
 #include <unistd.h>
@@ -135,11 +139,23 @@ int Main() {
     if (!(*source)->Step(history[t]).ok()) return 1;
   }
 
-  printf("## Candidate scoring: through the service vs in-process\n\n"
+  // In-process: a session sent the same episode.
+  auto local_session = StreamSession::Create(*model, *subtasks);
+  for (const SimObservation& obs : history) Must(local_session->Step(obs.frames).status());
+  auto views = [](const std::vector<cv::Mat>& frames) {
+    std::vector<client::ImageView> out;
+    for (const cv::Mat& f : frames) out.emplace_back(f.data, f.rows, f.cols, f.step[0]);
+    return out;
+  };
+  client::SessionConfig config;
+  config.model = "bench";
+
+  printf("## Candidate scoring: through the service vs in-process, forks vs resent episodes\n\n"
          "model: default architecture (embed %d, layers %d), %dx%d raw RGB frames, cameras %s, "
-         "window %d; every candidate carries the last %d frames of the episode.\n\n"
-         "| candidates x horizon | windows per call | pass | in-process windows/s | service "
-         "windows/s | service / in-process |\n|---|---|---|---|---|---|\n",
+         "window %d; episodes resend the last %d frames of the episode with every candidate.\n\n"
+         "| candidates x horizon | windows per call | pass | in-process forks/s | service forks/s "
+         "| service / in-process (forks) | in-process episodes/s | service episodes/s | service "
+         "forks / service episodes |\n|---|---|---|---|---|---|---|---|---|\n",
          manifest.architecture.embed_dim, manifest.architecture.layers, size, size,
          absl::GetFlag(FLAGS_cameras).c_str(), window, window - 1);
   for (absl::string_view shape : absl::StrSplit(absl::GetFlag(FLAGS_shapes), ',')) {
@@ -151,28 +167,40 @@ int Main() {
       return 2;
     }
     std::vector<std::vector<SimObservation>> candidates(static_cast<size_t>(k));
+    std::vector<std::vector<StepFrames>> futures(static_cast<size_t>(k));
     std::vector<std::vector<StepFrames>> episodes(static_cast<size_t>(k));
+    std::vector<std::vector<std::vector<client::ImageView>>> episode_views(static_cast<size_t>(k));
     for (int i = 0; i < k; ++i) {
       for (size_t t = history.size() - (window - 1); t < history.size(); ++t) {
         episodes[i].push_back(history[t].frames);
       }
       for (int t = 0; t < h; ++t) {
         candidates[i].push_back(observation());
+        futures[i].push_back(candidates[i].back().frames);
         episodes[i].push_back(candidates[i].back().frames);
       }
+      for (const StepFrames& step : episodes[i]) episode_views[i].push_back(views(step));
     }
     const int64_t windows = static_cast<int64_t>(k) * h;
+    const double seconds = absl::GetFlag(FLAGS_seconds);
     for (int pass = 1; pass <= 2; ++pass) {
-      // In-process scores the history windows too (as the server does);
-      // both count the candidates' own windows only.
-      const double local = WindowsPerSecond(absl::GetFlag(FLAGS_seconds), windows, [&] {
-        for (const auto& e : episodes) Must((*model)->ScoreEpisode(e, **subtasks, 64).status());
+      // Every column counts the candidates' own windows only.
+      const double local_forks = WindowsPerSecond(seconds, windows, [&] {
+        Must(ScoreContinuations(*local_session, futures).status());
       });
-      const double service = WindowsPerSecond(absl::GetFlag(FLAGS_seconds), windows, [&] {
+      const double service_forks = WindowsPerSecond(seconds, windows, [&] {
         Must((*source)->ScoreCandidates(candidates).status());
       });
-      printf("| %d x %d | %lld | %d | %.0f | %.0f | %.2f |\n", k, h, static_cast<long long>(windows),
-             pass, local, service, service / local);
+      const double local_episodes = WindowsPerSecond(seconds, windows, [&] {
+        for (const auto& e : episodes) Must((*model)->ScoreEpisode(e, **subtasks, 64).status());
+      });
+      const double service_episodes = WindowsPerSecond(seconds, windows, [&] {
+        Must((*client)->ScoreEpisodes(config, episode_views).status());
+      });
+      printf("| %d x %d | %lld | %d | %.0f | %.0f | %.2f | %.0f | %.0f | %.2f |\n", k, h,
+             static_cast<long long>(windows), pass, local_forks, service_forks,
+             service_forks / local_forks, local_episodes, service_episodes,
+             service_forks / service_episodes);
       fflush(stdout);
     }
   }

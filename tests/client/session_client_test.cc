@@ -482,6 +482,182 @@ TEST_F(SessionClientTest, UnaryCallsAgreeWithTheStream) {
   EXPECT_EQ(c->ScoreEpisodes(unknown, {steps}).status().code(), absl::StatusCode::kNotFound);
 }
 
+// The reference for a candidate: a new session sent `history`, then the
+// candidate's steps.
+std::vector<StepReply> Continued(client::Client& c, const client::SessionConfig& config,
+                                 const std::vector<StepFrames>& history,
+                                 const std::vector<std::vector<ImageView>>& candidate) {
+  auto session = c.OpenSession(config);
+  EXPECT_TRUE(session.ok()) << session.status();
+  if (!session.ok()) return {};
+  for (const StepFrames& step : history) EXPECT_TRUE((*session)->Step(Views(step)).ok());
+  std::vector<StepReply> out;
+  for (const auto& step : candidate) {
+    auto r = (*session)->Step(step);
+    EXPECT_TRUE(r.ok()) << r.status();
+    if (r.ok()) out.push_back(*r);
+  }
+  return out;
+}
+
+TEST_F(SessionClientTest, CandidatesAreScoredAsForksOfTheSession) {
+  auto c = Connect(Address(*server_));
+  for (bool monotonic : {false, true}) {
+    SCOPED_TRACE(monotonic ? "monotonic" : "argmax");
+    client::SessionConfig config = Config();
+    config.monotonic = monotonic;
+    auto session = c->OpenSession(config);
+    ASSERT_TRUE(session.ok()) << session.status();
+    const std::vector<StepFrames> history(episode_.begin(), episode_.begin() + 6);
+    for (const StepFrames& step : history) ASSERT_TRUE((*session)->Step(Views(step)).ok());
+    std::vector<std::vector<StepFrames>> frames = {RandomEpisode(3, 2, kSize, 31),
+                                                   RandomEpisode(1, 2, kSize, 32),
+                                                   RandomEpisode(5, 2, kSize, 33)};
+    std::vector<std::vector<std::vector<ImageView>>> candidates;
+    for (const auto& candidate : frames) {
+      auto& views = candidates.emplace_back();
+      for (const StepFrames& step : candidate) views.push_back(Views(step));
+    }
+    auto scored = (*session)->ScoreCandidates(candidates);
+    ASSERT_TRUE(scored.ok()) << scored.status();
+    ASSERT_EQ(scored->size(), 3u);
+    for (size_t k = 0; k < candidates.size(); ++k) {
+      const std::vector<StepReply> expected = Continued(*c, config, history, candidates[k]);
+      ASSERT_EQ((*scored)[k].size(), expected.size()) << "candidate " << k;
+      for (size_t j = 0; j < expected.size(); ++j) {
+        EXPECT_EQ((*scored)[k][j].step, static_cast<int64_t>(6 + j));
+        EXPECT_NEAR((*scored)[k][j].raw_reward, expected[j].raw_reward, 1e-5)
+            << "candidate " << k << " step " << j;
+        EXPECT_EQ((*scored)[k][j].subtask, expected[j].subtask);
+        EXPECT_EQ((*scored)[k][j].model_version, 1);
+      }
+    }
+    // Refused candidates are answered in the stream and change nothing.
+    EXPECT_EQ((*session)->ScoreCandidates({candidates[0], {}}).status().code(),
+              absl::StatusCode::kInvalidArgument);
+    cv::Mat small(8, 8, CV_8UC3, cv::Scalar(1, 2, 3));
+    std::vector<std::vector<ImageView>> bad = candidates[2];
+    bad[3][1] = ImageView(small.data, 8, 8, small.step[0]);
+    auto refused = (*session)->ScoreCandidates({candidates[0], bad});
+    EXPECT_EQ(refused.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_THAT(std::string(refused.status().message()), testing::HasSubstr("candidate 1 step 3"));
+    // The episode goes on at step 6, as if no candidate had been scored.
+    auto next = (*session)->Step(Views(episode_[6]));
+    ASSERT_TRUE(next.ok()) << next.status();
+    EXPECT_EQ(next->step, 6);
+    const auto reference = Continued(*c, config, history, {Views(episode_[6])});
+    ASSERT_EQ(reference.size(), 1u);
+    EXPECT_NEAR(next->raw_reward, reference[0].raw_reward, 1e-5);
+    EXPECT_TRUE((*session)->Close().ok());
+  }
+}
+
+TEST_F(SessionClientTest, CandidatesHaveBoundsAndSplitAtTheMessageLimit) {
+  StopServer();
+  ServerOptions options = testing_util::TestServerOptions(models_);
+  options.grace_period = absl::ZeroDuration();
+  options.max_message_bytes = 64 << 10;
+  options.limits.max_candidates = 12;
+  options.limits.max_unary_steps = 40;
+  ServerTest::StartServer(options);
+  client::Options small;
+  small.max_message_bytes = 64 << 10;
+  auto c = Connect(Address(*server_), small);
+  client::SessionConfig config = Config(/*in_flight=*/2);
+  auto session = c->OpenSession(config);
+  ASSERT_TRUE(session.ok()) << session.status();
+  const std::vector<StepFrames> history(episode_.begin(), episode_.begin() + 2);
+  for (const StepFrames& step : history) ASSERT_TRUE((*session)->Step(Views(step)).ok());
+  // Twelve candidates of four two-camera raw steps: 74 KiB, over the 64 KiB
+  // limit, so two requests (each within the candidate and step bounds).
+  std::vector<std::vector<StepFrames>> frames;
+  std::vector<std::vector<std::vector<ImageView>>> candidates;
+  for (int k = 0; k < 12; ++k) frames.push_back(RandomEpisode(4, 2, kSize, 40 + k));
+  for (const auto& candidate : frames) {
+    auto& views = candidates.emplace_back();
+    for (const StepFrames& step : candidate) views.push_back(Views(step));
+  }
+  auto scored = (*session)->ScoreCandidates(candidates);
+  ASSERT_TRUE(scored.ok()) << scored.status();
+  ASSERT_EQ(scored->size(), 12u);
+  for (size_t k = 0; k < candidates.size(); k += 3) {
+    const std::vector<StepReply> expected = Continued(*c, config, history, candidates[k]);
+    ASSERT_EQ((*scored)[k].size(), expected.size());
+    for (size_t j = 0; j < expected.size(); ++j) {
+      EXPECT_NEAR((*scored)[k][j].raw_reward, expected[j].raw_reward, 1e-5)
+          << "candidate " << k << " step " << j;
+    }
+  }
+  // Over --max_candidates (13 single steps, one request) and over
+  // --max_unary_steps (11 x 4 = 44 steps in one request, with a client that
+  // does not split).
+  std::vector<std::vector<std::vector<ImageView>>> many(13, {candidates[0][0]});
+  auto too_many = (*session)->ScoreCandidates(many);
+  EXPECT_EQ(too_many.status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_THAT(std::string(too_many.status().message()), testing::HasSubstr("--max_candidates"));
+  StopServer();
+  options.max_message_bytes = 16 << 20;
+  ServerTest::StartServer(options);
+  c = Connect(Address(*server_));
+  session = c->OpenSession(config);
+  ASSERT_TRUE(session.ok()) << session.status();
+  std::vector<std::vector<std::vector<ImageView>>> long_ones(11, candidates[0]);
+  auto too_long = (*session)->ScoreCandidates(long_ones);
+  EXPECT_EQ(too_long.status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_THAT(std::string(too_long.status().message()), testing::HasSubstr("--max_unary_steps"));
+  // A step in flight must be received first.
+  ASSERT_TRUE((*session)->Send(Views(episode_[0])).ok());
+  EXPECT_EQ((*session)->ScoreCandidates({candidates[0]}).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  ASSERT_TRUE((*session)->Receive().ok());
+  EXPECT_TRUE((*session)->ScoreCandidates({candidates[0]}).ok());
+  ASSERT_TRUE((*session)->Close().ok());
+  EXPECT_EQ((*session)->ScoreCandidates({candidates[0]}).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+}
+
+TEST_F(SessionClientTest, ScoreEpisodesSplitsRequestsAtTheMessageLimit) {
+  // Both ends accept 64 KiB messages; ten episodes of 12 two-camera raw steps
+  // are about 185 KiB, so one request would be refused.
+  StopServer();
+  ServerOptions options = testing_util::TestServerOptions(models_);
+  options.grace_period = absl::ZeroDuration();
+  options.max_message_bytes = 64 << 10;
+  ServerTest::StartServer(options);
+  client::Options small;
+  small.max_message_bytes = 64 << 10;
+  auto c = Connect(Address(*server_), small);
+
+  std::vector<std::vector<std::vector<ImageView>>> episodes;
+  std::vector<std::vector<StepFrames>> frames;
+  for (int e = 0; e < 10; ++e) frames.push_back(RandomEpisode(12, 2, kSize, /*seed=*/10 + e));
+  for (const auto& episode : frames) {
+    auto& views = episodes.emplace_back();
+    for (const StepFrames& step : episode) views.push_back(Views(step));
+  }
+  auto all = c->ScoreEpisodes(Config(), episodes);
+  ASSERT_TRUE(all.ok()) << all.status();
+  ASSERT_EQ(all->size(), episodes.size());
+  // The same scores as one request per episode, in order, by one version.
+  for (size_t e = 0; e < episodes.size(); ++e) {
+    auto alone = c->ScoreEpisodes(Config(), {episodes[e]});
+    ASSERT_TRUE(alone.ok()) << alone.status();
+    ASSERT_EQ((*all)[e].size(), (*alone)[0].size()) << "episode " << e;
+    for (size_t t = 0; t < (*all)[e].size(); ++t) {
+      EXPECT_NEAR((*all)[e][t].raw_reward, (*alone)[0][t].raw_reward, 1e-5)
+          << "episode " << e << " step " << t;
+      EXPECT_EQ((*all)[e][t].model_version, 1);
+    }
+  }
+  // One episode larger than the limit on its own is refused as a whole.
+  std::vector<std::vector<ImageView>> long_episode;
+  for (const auto& episode : episodes) {
+    long_episode.insert(long_episode.end(), episode.begin(), episode.end());
+  }
+  EXPECT_EQ(c->ScoreEpisodes(Config(), {long_episode}).status().code(),
+            absl::StatusCode::kResourceExhausted);
+}
+
 TEST_F(SessionClientTest, AccessTokensAreSentOnEveryCall) {
   // A server with a token file (NAME SCOPE SHA256): sessions and unary calls
   // need the token; health stays open.

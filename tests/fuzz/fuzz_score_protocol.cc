@@ -1,10 +1,11 @@
 // Fuzz target: the Score stream protocol on the in-process server core
 // (server/scoring.h, the state machine the gRPC reactor drives) with a real
 // tiny model. The input is a sequence of length-prefixed serialized
-// reds.v1.ScoreRequest messages (start, step, reset in any order and with any
-// content: names, cameras, instructions, options, frames); each is handled as
-// services.cc does, a step that passes the checks is scored through
-// RewardModel::ScoreStreamSteps. Every message must end in a reply or a
+// reds.v1.ScoreRequest messages (start, step, reset, candidates in any order
+// and with any content: names, cameras, instructions, options, frames); each
+// is handled as score_stream.cc does, a step that passes the checks is scored
+// through RewardModel::ScoreStreamSteps, candidates through
+// ScoreProtocol::ScoreCandidates. Every message must end in a reply or a
 // status: no crash, leak, or undefined behaviour, whatever the order.
 #include <unistd.h>
 
@@ -91,6 +92,17 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       case reds::v1::ScoreRequest::kReset:
         if (!protocol.Reset().ok()) return 0;
         break;
+      case reds::v1::ScoreRequest::kCandidates: {
+        if (!protocol.open()) return 0;  // the stream ends (FAILED_PRECONDITION)
+        // Small bounds keep an input fast; refusals are in-stream errors.
+        reds::RequestLimits small = limits;
+        small.max_candidates = 4;
+        small.max_unary_steps = 16;
+        reds::v1::CandidatesResult result;
+        int64_t steps = 0;
+        (void)protocol.ScoreCandidates(request.candidates(), small, &result, &steps);
+        break;
+      }
       default:
         return 0;
     }

@@ -373,6 +373,69 @@ TEST_F(RewardModelTest, MonotonicSessionNeverGoesBackAndMatchesScoreEpisode) {
   EXPECT_GT(reached, 0) << "the trained model never advanced the cursor";
 }
 
+TEST_F(RewardModelTest, ContinuationsScoreAsTheSessionWouldAndLeaveItUnchanged) {
+  auto model = LoadOrDie(TrainedModel());
+  auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
+  for (bool monotonic : {false, true}) {
+    SCOPED_TRACE(monotonic ? "monotonic" : "argmax");
+    SessionOptions options;
+    options.monotonic = monotonic;
+    const auto history = EpisodeFrames(2, 9);
+    auto session = StreamSession::Create(model, subtasks, options);
+    StreamOrDie(session.get(), {history.begin(), history.end()});
+    // Continuations of different lengths, from other episodes' frames.
+    const std::vector<std::vector<StepFrames>> candidates = {
+        EpisodeFrames(3, 4), EpisodeFrames(4, 2), EpisodeFrames(5, 6)};
+    auto scored = ScoreContinuations(*session, candidates);
+    ASSERT_TRUE(scored.ok()) << scored.status();
+    ASSERT_EQ(scored->size(), candidates.size());
+    for (size_t k = 0; k < candidates.size(); ++k) {
+      // Independent reference: a new session sent the history, then the
+      // candidate's steps one by one.
+      auto reference = StreamSession::Create(model, subtasks, options);
+      StreamOrDie(reference.get(), history);
+      const auto expected = StreamOrDie(reference.get(), candidates[k]);
+      ASSERT_EQ((*scored)[k].size(), expected.size());
+      for (size_t j = 0; j < expected.size(); ++j) {
+        ExpectClose((*scored)[k][j], expected[j], absl::StrCat("candidate ", k, " step ", j));
+      }
+    }
+    // The session did not move: its next step is the next step of the episode.
+    EXPECT_EQ(session->steps(), 9);
+    auto untouched = StreamSession::Create(model, subtasks, options);
+    StreamOrDie(untouched.get(), history);
+    const auto next = EpisodeFrames(2, 10);
+    ExpectIdentical(StreamOrDie(session.get(), {next.back()}),
+                    StreamOrDie(untouched.get(), {next.back()}));
+    // A fork of a session with no step yet scores as a new episode.
+    auto empty = StreamSession::Create(model, subtasks, options);
+    auto from_start = ScoreContinuations(*empty, {candidates[2]});
+    ASSERT_TRUE(from_start.ok()) << from_start.status();
+    const auto scratch = ScoreOrDie(*model, candidates[2], *subtasks, options);
+    for (size_t j = 0; j < scratch.size(); ++j) {
+      ExpectClose((*from_start)[0][j], scratch[j], absl::StrCat("from the start, step ", j));
+    }
+    EXPECT_EQ(empty->steps(), 0);
+  }
+}
+
+TEST_F(RewardModelTest, ContinuationsCheckEveryCandidateBeforeScoring) {
+  auto model = LoadOrDie(*dir_);
+  auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
+  auto session = StreamSession::Create(model, subtasks);
+  StreamOrDie(session.get(), EpisodeFrames(1, 3));
+  EXPECT_EQ(ScoreContinuations(*session, {}).status().code(), absl::StatusCode::kInvalidArgument);
+  auto empty = ScoreContinuations(*session, {EpisodeFrames(2, 2), {}});
+  EXPECT_EQ(empty.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(empty.status().message(), testing::HasSubstr("candidate 1 has no step"));
+  std::vector<std::vector<StepFrames>> bad = {EpisodeFrames(2, 2), EpisodeFrames(3, 3)};
+  bad[1][2] = {cv::Mat(16, 16, CV_8UC1)};
+  auto refused = ScoreContinuations(*session, bad);
+  EXPECT_EQ(refused.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(refused.status().message(), testing::HasSubstr("candidate 1 step 2"));
+  EXPECT_EQ(session->steps(), 3);
+}
+
 TEST_F(RewardModelTest, SubtaskRewardsAreTheRewardOfEverySubtask) {
   auto model = LoadOrDie(TrainedModel());
   auto subtasks = *model->TaskSubtasks(testutil::kColourTask);

@@ -369,6 +369,16 @@ TEST_F(RewardServerTest, ProtocolErrorsFinishTheStreamWithExactCodes) {
     EXPECT_EQ(stream->Exchange(reset).status().code(), absl::StatusCode::kFailedPrecondition);
   }
   {
+    // Candidates before the session opened.
+    auto stream = Client().OpenRawScoreStream();
+    v1::ScoreRequest candidates;
+    *candidates.mutable_candidates()->add_candidates()->add_steps() =
+        ToProto(frames[0], kCameras, true);
+    auto reply = stream->Exchange(candidates);
+    EXPECT_EQ(reply.status().code(), absl::StatusCode::kFailedPrecondition);
+    EXPECT_TRUE(stream->finished());
+  }
+  {
     auto stream = Client().OpenRawScoreStream();
     EXPECT_EQ(stream->Exchange(v1::ScoreRequest()).status().code(),
               absl::StatusCode::kInvalidArgument);

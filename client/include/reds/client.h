@@ -164,6 +164,23 @@ class Session {
   // so does a step refused for load (RESOURCE_EXHAUSTED: see RetryAfter).
   virtual absl::StatusOr<StepReply> Receive() = 0;
   virtual int in_flight() const = 0;
+  // Scores continuations of the episode without changing it (a planner's
+  // candidate futures): candidates[k][j] = the frames of step next + j of
+  // continuation k, where next is the step the session would send next. The
+  // server scores each as a fork of the session (its window of recent
+  // frames, their embeddings, the monotonic cursor), so step j of candidate k
+  // gets exactly the reply a Step() would have got after the candidate's
+  // earlier steps; StepReply::step is next + j. Candidates travel in as many
+  // requests as max_message_bytes needs (each a fork of the same state).
+  // Errors: FAILED_PRECONDITION with steps in flight (Receive them first) or
+  // on a closed session; INVALID_ARGUMENT for bad frames or an empty
+  // candidate, RESOURCE_EXHAUSTED past the server's --max_candidates or
+  // --max_unary_steps (the session stays open and unchanged for all three);
+  // DEADLINE_EXCEEDED after call_deadline; a stream that broke is not
+  // reopened here (the episode on the server is lost: the next Step()
+  // reopens it with episode_restarted) and its status is returned.
+  virtual absl::StatusOr<std::vector<std::vector<StepReply>>> ScoreCandidates(
+      const std::vector<std::vector<std::vector<ImageView>>>& candidates) = 0;
   // A new episode on the same session: drops outstanding replies first.
   virtual absl::Status Reset() = 0;
   // Ends the stream; the server's final status.
@@ -195,7 +212,11 @@ class Client {
   static absl::StatusOr<std::unique_ptr<Client>> Connect(const std::string& target,
                                                          const Options& options);
   virtual absl::StatusOr<std::unique_ptr<Session>> OpenSession(const SessionConfig& config) = 0;
-  // Whole episodes in one call: episodes[e][t] = the frames of step t.
+  // Whole episodes in one call: episodes[e][t] = the frames of step t. The
+  // episodes travel in as many ScoreEpisode requests as Options's
+  // max_message_bytes needs, in order; every request after the first names the
+  // version that scored the first, so one call is scored by one version. An
+  // episode that alone exceeds the limit is refused (RESOURCE_EXHAUSTED).
   virtual absl::StatusOr<std::vector<std::vector<StepReply>>> ScoreEpisodes(
       const SessionConfig& config,
       const std::vector<std::vector<std::vector<ImageView>>>& episodes) = 0;

@@ -258,57 +258,63 @@ class ServedRewardTest : public testing_util::ServerTest {
   std::unique_ptr<client::Client> client_;
 };
 
+// Candidates are forks of the episode's session (Session::ScoreCandidates):
+// the same rewards and subtasks, the monotonic cursor included.
 TEST_F(ServedRewardTest, CandidateScoresMatchTheStreamOnTheSamePath) {
-  ServedRewardOptions options;
-  options.model = "tiny";
-  auto source = MakeServedReward(client_.get(), options);
-  ASSERT_TRUE(source.ok()) << source.status();
-  EXPECT_TRUE((*source)->needs_frames());
-  EXPECT_EQ((*source)->cameras(), (std::vector<std::string>{"front", "wrist"}));
-  SimOptions sim;
-  sim.cameras = (*source)->cameras();
-  sim.image_size = (*source)->frame_size();
-  auto env = SimEnvironment::Create("drawer_open", sim);
-  if (!env.ok() && env.status().code() == absl::StatusCode::kUnavailable) {
-    GTEST_SKIP() << "no headless OpenGL: " << env.status();
-  }
-  ASSERT_TRUE(env.ok()) << env.status();
-  auto first = (*env)->Reset(5);
-  ASSERT_TRUE(first.ok());
-  ASSERT_TRUE((*source)->BeginEpisode(*first).ok());
-  for (int t = 0; t < 6; ++t) {  // more than the window (4): candidates need history
-    auto obs = (*env)->Step({0.3, 0.5, -0.2, t % 2 ? 1.0 : -1.0});
-    ASSERT_TRUE(obs.ok());
-    ASSERT_TRUE((*source)->Step(*obs).ok());
-  }
-  auto snapshot = (*env)->Snapshot();
-  ASSERT_TRUE(snapshot.ok());
-  const std::vector<std::vector<Action>> sequences = {
-      {{1, 0, 0, 0}, {1, 0, 0, 0}, {1, 0, 0, 0}},
-      {{0, 1, -1, 1}, {0, 1, -1, 1}, {0, 1, -1, 1}, {-1, 0, 0, -1}, {0, 0, 1, 0}},
-      {{-1, -1, 0, 0}}};
-  std::vector<std::vector<SimObservation>> futures;
-  for (const auto& seq : sequences) {
+  for (bool monotonic : {false, true}) {
+    SCOPED_TRACE(monotonic ? "monotonic" : "argmax");
+    ServedRewardOptions options;
+    options.model = "tiny";
+    options.monotonic = monotonic;
+    auto source = MakeServedReward(client_.get(), options);
+    ASSERT_TRUE(source.ok()) << source.status();
+    EXPECT_TRUE((*source)->needs_frames());
+    EXPECT_EQ((*source)->cameras(), (std::vector<std::string>{"front", "wrist"}));
+    SimOptions sim;
+    sim.cameras = (*source)->cameras();
+    sim.image_size = (*source)->frame_size();
+    auto env = SimEnvironment::Create("drawer_open", sim);
+    if (!env.ok() && env.status().code() == absl::StatusCode::kUnavailable) {
+      GTEST_SKIP() << "no headless OpenGL: " << env.status();
+    }
+    ASSERT_TRUE(env.ok()) << env.status();
+    auto first = (*env)->Reset(5);
+    ASSERT_TRUE(first.ok());
+    ASSERT_TRUE((*source)->BeginEpisode(*first).ok());
+    for (int t = 0; t < 6; ++t) {  // more than the window (4): candidates need history
+      auto obs = (*env)->Step({0.3, 0.5, -0.2, t % 2 ? 1.0 : -1.0});
+      ASSERT_TRUE(obs.ok());
+      ASSERT_TRUE((*source)->Step(*obs).ok());
+    }
+    auto snapshot = (*env)->Snapshot();
+    ASSERT_TRUE(snapshot.ok());
+    const std::vector<std::vector<Action>> sequences = {
+        {{1, 0, 0, 0}, {1, 0, 0, 0}, {1, 0, 0, 0}},
+        {{0, 1, -1, 1}, {0, 1, -1, 1}, {0, 1, -1, 1}, {-1, 0, 0, -1}, {0, 0, 1, 0}},
+        {{-1, -1, 0, 0}}};
+    std::vector<std::vector<SimObservation>> futures;
+    for (const auto& seq : sequences) {
+      ASSERT_TRUE((*env)->Restore(*snapshot).ok());
+      auto& f = futures.emplace_back();
+      for (const Action& a : seq) f.push_back(*(*env)->Step(a));
+    }
+    auto scored = (*source)->ScoreCandidates(futures);
+    ASSERT_TRUE(scored.ok()) << scored.status();
+    ASSERT_EQ(scored->size(), 3u);
+    for (size_t k = 0; k < 3; ++k) ASSERT_EQ((*scored)[k].size(), sequences[k].size());
+    // The episode now takes candidate 1's path for real.
     ASSERT_TRUE((*env)->Restore(*snapshot).ok());
-    auto& f = futures.emplace_back();
-    for (const Action& a : seq) f.push_back(*(*env)->Step(a));
+    for (size_t t = 0; t < sequences[1].size(); ++t) {
+      auto obs = (*env)->Step(sequences[1][t]);
+      ASSERT_TRUE(obs.ok());
+      auto r = (*source)->Step(*obs);
+      ASSERT_TRUE(r.ok()) << r.status();
+      EXPECT_NEAR(r->reward, (*scored)[1][t].reward, 1e-4) << "step " << t;
+      EXPECT_EQ(r->subtask, (*scored)[1][t].subtask) << "step " << t;
+    }
+    // Different futures get different rewards (the frames are read).
+    EXPECT_NE((*scored)[0][0].reward, (*scored)[2][0].reward);
   }
-  auto scored = (*source)->ScoreCandidates(futures);
-  ASSERT_TRUE(scored.ok()) << scored.status();
-  ASSERT_EQ(scored->size(), 3u);
-  for (size_t k = 0; k < 3; ++k) ASSERT_EQ((*scored)[k].size(), sequences[k].size());
-  // The episode now takes candidate 1's path for real.
-  ASSERT_TRUE((*env)->Restore(*snapshot).ok());
-  for (size_t t = 0; t < sequences[1].size(); ++t) {
-    auto obs = (*env)->Step(sequences[1][t]);
-    ASSERT_TRUE(obs.ok());
-    auto r = (*source)->Step(*obs);
-    ASSERT_TRUE(r.ok()) << r.status();
-    EXPECT_NEAR(r->reward, (*scored)[1][t].reward, 1e-4) << "step " << t;
-    EXPECT_EQ(r->subtask, (*scored)[1][t].subtask) << "step " << t;
-  }
-  // Different futures get different rewards (the frames are read).
-  EXPECT_NE((*scored)[0][0].reward, (*scored)[2][0].reward);
 }
 
 TEST_F(ServedRewardTest, UnknownModelIsNotFoundAndWrongFramesAreRefused) {
