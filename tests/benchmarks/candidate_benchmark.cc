@@ -108,6 +108,8 @@ int Main() {
   options.metrics_address = "";
   options.registry.root = root;
   options.registry.poll_interval = absl::ZeroDuration();
+  // The served source's stream waits while the other columns run.
+  options.sessions.idle_timeout = absl::Hours(1);
   if (absl::GetFlag(FLAGS_score_threads) > 0) options.score_threads = absl::GetFlag(FLAGS_score_threads);
   auto server = RewardServer::Start(options);
   if (!server.ok()) {
