@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <condition_variable>
 #include <deque>
+#include <functional>
 #include <mutex>
 #include <optional>
 #include <random>
@@ -105,6 +106,56 @@ StepReply ToReply(const v1::StepResult& result) {
   reply.model_version = result.model_version();
   reply.server_us = result.timing().total_us();
   return reply;
+}
+
+// The scores of one part's episodes, appended in order. INTERNAL when the
+// server answered for another number of episodes than it was sent.
+absl::Status AppendScores(const google::protobuf::RepeatedPtrField<v1::EpisodeScores>& scored,
+                          int sent, const char* what, std::vector<std::vector<StepReply>>* out) {
+  if (scored.size() != sent) {
+    return absl::InternalError(
+        absl::StrCat("the server scored ", scored.size(), " of ", sent, " ", what));
+  }
+  for (const v1::EpisodeScores& scores : scored) {
+    std::vector<StepReply>& steps = out->emplace_back();
+    for (const v1::StepResult& r : scores.steps()) steps.push_back(ToReply(r));
+  }
+  return absl::OkStatus();
+}
+
+// Converts `episodes` (episodes[e][t] = the frames of step t) to messages and
+// hands them to `send` in order, in parts whose encoded size stays within
+// max_message_bytes less a sixteenth (gRPC's framing and the request's other
+// fields). A part holds at least one episode: one larger than the limit on its
+// own goes alone and the transport refuses it (RESOURCE_EXHAUSTED).
+// `what` names an episode in errors ("episode", "candidate").
+absl::Status SendInParts(const std::vector<std::vector<std::vector<ImageView>>>& episodes,
+                         int max_message_bytes, const char* what,
+                         const std::function<absl::Status(std::vector<v1::Episode>*)>& send) {
+  const size_t limit =
+      static_cast<size_t>(max_message_bytes) - static_cast<size_t>(max_message_bytes) / 16;
+  std::vector<v1::Episode> part;
+  size_t bytes = 0;
+  for (size_t e = 0; e < episodes.size(); ++e) {
+    v1::Episode episode;
+    for (size_t t = 0; t < episodes[e].size(); ++t) {
+      absl::Status built = ToStepFrames(episodes[e][t], episode.add_steps());
+      if (!built.ok()) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(what, " ", e, " step ", t, ": ", built.message()));
+      }
+    }
+    const size_t size = episode.ByteSizeLong() + 11;  // with its field tag and length
+    if (!part.empty() && bytes + size > limit) {
+      absl::Status sent = send(&part);
+      if (!sent.ok()) return sent;
+      part.clear();
+      bytes = 0;
+    }
+    part.push_back(std::move(episode));
+    bytes += size;
+  }
+  return part.empty() ? absl::OkStatus() : send(&part);
 }
 
 // One Score stream. Writes are queued (one in flight at a time, as gRPC
@@ -443,66 +494,37 @@ class SessionImpl : public Session {
     if (stream_->done()) return stream_->final_status();
     if (candidates.empty()) return absl::InvalidArgumentError("no candidates");
     const absl::Time deadline = absl::Now() + public_options_.call_deadline;
-    // As ScoreEpisodes: a sixteenth of the message limit for the framing.
-    const size_t limit = static_cast<size_t>(public_options_.max_message_bytes) -
-                         static_cast<size_t>(public_options_.max_message_bytes) / 16;
     std::vector<std::vector<StepReply>> out;
     out.reserve(candidates.size());
-    auto request = std::make_shared<v1::ScoreRequest>();
-    size_t bytes = 0;
-    auto send = [&]() -> absl::Status {
-      const int sent = request->candidates().candidates_size();
-      stream_->Write(std::move(request));
-      last_sent_ = absl::Now();
-      request = std::make_shared<v1::ScoreRequest>();
-      bytes = 0;
-      while (true) {
-        bool timed_out = false;
-        std::optional<v1::ScoreResponse> response = stream_->Next(deadline, &timed_out);
-        if (!response.has_value()) {
-          if (timed_out) {
-            // The answer would arrive among later replies: start over.
-            stream_->Cancel();
-            stream_.reset();
-            return absl::DeadlineExceededError(absl::StrCat(
-                "no answer to the candidates within ",
-                absl::FormatDuration(public_options_.call_deadline)));
+    // Every part is a fork of the same state.
+    absl::Status scored = SendInParts(
+        candidates, public_options_.max_message_bytes, "candidate",
+        [&](std::vector<v1::Episode>* part) -> absl::Status {
+          auto request = std::make_shared<v1::ScoreRequest>();
+          for (v1::Episode& c : *part) *request->mutable_candidates()->add_candidates() = std::move(c);
+          const int sent = static_cast<int>(part->size());
+          stream_->Write(std::move(request));
+          last_sent_ = absl::Now();
+          while (true) {
+            bool timed_out = false;
+            std::optional<v1::ScoreResponse> response = stream_->Next(deadline, &timed_out);
+            if (!response.has_value()) {
+              if (timed_out) {
+                // The answer would arrive among later replies: start over.
+                stream_->Cancel();
+                stream_.reset();
+                return absl::DeadlineExceededError(absl::StrCat(
+                    "no answer to the candidates within ",
+                    absl::FormatDuration(public_options_.call_deadline)));
+              }
+              return stream_->final_status();
+            }
+            if (response->has_error()) return FromStreamError(response->error());
+            if (!response->has_candidates()) continue;  // a late ResetDone
+            return AppendScores(response->candidates().candidates(), sent, "candidates", &out);
           }
-          return stream_->final_status();
-        }
-        if (response->has_error()) return FromStreamError(response->error());
-        if (!response->has_candidates()) continue;  // a late ResetDone
-        const v1::CandidatesResult& result = response->candidates();
-        if (result.candidates_size() != sent) {
-          return absl::InternalError(absl::StrCat("the server scored ", result.candidates_size(),
-                                                  " of ", sent, " candidates"));
-        }
-        for (const v1::EpisodeScores& scores : result.candidates()) {
-          std::vector<StepReply>& steps = out.emplace_back();
-          for (const v1::StepResult& r : scores.steps()) steps.push_back(ToReply(r));
-        }
-        return absl::OkStatus();
-      }
-    };
-    for (size_t k = 0; k < candidates.size(); ++k) {
-      v1::Episode candidate;
-      for (size_t j = 0; j < candidates[k].size(); ++j) {
-        absl::Status built = ToStepFrames(candidates[k][j], candidate.add_steps());
-        if (!built.ok()) {
-          return absl::InvalidArgumentError(
-              absl::StrCat("candidate ", k, " step ", j, ": ", built.message()));
-        }
-      }
-      const size_t size = candidate.ByteSizeLong() + 11;  // with its tag and length
-      if (request->has_candidates() && bytes + size > limit) {
-        absl::Status sent = send();
-        if (!sent.ok()) return sent;
-      }
-      *request->mutable_candidates()->add_candidates() = std::move(candidate);
-      bytes += size;
-    }
-    absl::Status sent = send();
-    if (!sent.ok()) return sent;
+        });
+    if (!scored.ok()) return scored;
     return out;
   }
 
@@ -637,66 +659,31 @@ class ClientImpl : public Client {
   absl::StatusOr<std::vector<std::vector<StepReply>>> ScoreEpisodes(
       const SessionConfig& config,
       const std::vector<std::vector<std::vector<ImageView>>>& episodes) override {
+    if (episodes.empty()) return absl::InvalidArgumentError("no episodes");
     v1::ScoreEpisodeRequest header;
     FillModelSpec(config, header.mutable_model());
     for (const std::string& c : config.cameras) header.add_cameras(c);
     FillTask(config, header.mutable_task());
     FillOptions(config, header.mutable_options());
-    // Episodes go in as many requests as the message limit needs (raw frames:
-    // 32 episodes of 20 two-camera 64 px steps are 18 MiB, over gRPC's default
-    // 16 MiB). A request keeps a sixteenth of the limit for gRPC's framing and
-    // the header; an episode larger than that on its own is sent alone and the
-    // transport refuses it (RESOURCE_EXHAUSTED), as it would refuse one call.
-    const size_t limit = static_cast<size_t>(options_.max_message_bytes) -
-                         static_cast<size_t>(options_.max_message_bytes) / 16;
     std::vector<std::vector<StepReply>> out;
     out.reserve(episodes.size());
-    v1::ScoreEpisodeRequest request = header;
-    size_t bytes = header.ByteSizeLong();
-    auto send = [&]() -> absl::Status {
-      const int sent = request.episodes_size();
-      grpc::ClientContext context;
-      PrepareContext(&context, options_, options_.deadline);
-      v1::ScoreEpisodeResponse response;
-      absl::Status status = FromGrpcStatus(stub_->ScoreEpisode(&context, request, &response));
-      if (!status.ok()) return status;
-      if (response.episodes_size() != sent) {
-        return absl::InternalError(absl::StrCat("the server scored ", response.episodes_size(),
-                                                " of ", sent, " episodes"));
-      }
-      for (const v1::EpisodeScores& scores : response.episodes()) {
-        std::vector<StepReply>& steps = out.emplace_back();
-        for (const v1::StepResult& r : scores.steps()) steps.push_back(ToReply(r));
-      }
-      // Later parts are scored by the version that scored the first, even if
-      // a label moves or a newer version turns ready in between.
-      header.mutable_model()->set_version(response.model_version());
-      request = header;
-      bytes = header.ByteSizeLong();
-      return absl::OkStatus();
-    };
-    for (size_t e = 0; e < episodes.size(); ++e) {
-      v1::Episode episode;
-      for (size_t t = 0; t < episodes[e].size(); ++t) {
-        absl::Status built = ToStepFrames(episodes[e][t], episode.add_steps());
-        if (!built.ok()) {
-          return absl::InvalidArgumentError(
-              absl::StrCat("episode ", e, " step ", t, ": ", built.message()));
-        }
-      }
-      // The field's tag and length prefix: at most 1 + 10 bytes.
-      const size_t size = episode.ByteSizeLong() + 11;
-      if (request.episodes_size() > 0 && bytes + size > limit) {
-        absl::Status sent = send();
-        if (!sent.ok()) return sent;
-      }
-      *request.add_episodes() = std::move(episode);
-      bytes += size;
-    }
-    if (request.episodes_size() > 0 || episodes.empty()) {
-      absl::Status sent = send();
-      if (!sent.ok()) return sent;
-    }
+    absl::Status scored = SendInParts(
+        episodes, options_.max_message_bytes, "episode",
+        [&](std::vector<v1::Episode>* part) -> absl::Status {
+          v1::ScoreEpisodeRequest request = header;
+          for (v1::Episode& e : *part) *request.add_episodes() = std::move(e);
+          grpc::ClientContext context;
+          PrepareContext(&context, options_, options_.deadline);
+          v1::ScoreEpisodeResponse response;
+          absl::Status status = FromGrpcStatus(stub_->ScoreEpisode(&context, request, &response));
+          if (!status.ok()) return status;
+          // Later parts are scored by the version that scored the first,
+          // even if a label moves or a newer version turns ready in between.
+          header.mutable_model()->set_version(response.model_version());
+          return AppendScores(response.episodes(), static_cast<int>(part->size()), "episodes",
+                              &out);
+        });
+    if (!scored.ok()) return scored;
     return out;
   }
 

@@ -41,6 +41,17 @@ std::vector<ImageView> Views(const StepFrames& frames) {
   return out;
 }
 
+// Views of every step of several episodes (result[e][t] = step t of episode e).
+std::vector<std::vector<std::vector<ImageView>>> EpisodeViews(
+    const std::vector<std::vector<StepFrames>>& episodes) {
+  std::vector<std::vector<std::vector<ImageView>>> out;
+  for (const auto& episode : episodes) {
+    auto& views = out.emplace_back();
+    for (const StepFrames& step : episode) views.push_back(Views(step));
+  }
+  return out;
+}
+
 class SessionClientTest : public testing_util::ServerTest {
  protected:
   SessionClientTest() : ServerTest("reds_session") {}
@@ -513,11 +524,7 @@ TEST_F(SessionClientTest, CandidatesAreScoredAsForksOfTheSession) {
     std::vector<std::vector<StepFrames>> frames = {RandomEpisode(3, 2, kSize, 31),
                                                    RandomEpisode(1, 2, kSize, 32),
                                                    RandomEpisode(5, 2, kSize, 33)};
-    std::vector<std::vector<std::vector<ImageView>>> candidates;
-    for (const auto& candidate : frames) {
-      auto& views = candidates.emplace_back();
-      for (const StepFrames& step : candidate) views.push_back(Views(step));
-    }
+    const auto candidates = EpisodeViews(frames);
     auto scored = (*session)->ScoreCandidates(candidates);
     ASSERT_TRUE(scored.ok()) << scored.status();
     ASSERT_EQ(scored->size(), 3u);
@@ -571,12 +578,8 @@ TEST_F(SessionClientTest, CandidatesHaveBoundsAndSplitAtTheMessageLimit) {
   // Twelve candidates of four two-camera raw steps: 74 KiB, over the 64 KiB
   // limit, so two requests (each within the candidate and step bounds).
   std::vector<std::vector<StepFrames>> frames;
-  std::vector<std::vector<std::vector<ImageView>>> candidates;
   for (int k = 0; k < 12; ++k) frames.push_back(RandomEpisode(4, 2, kSize, 40 + k));
-  for (const auto& candidate : frames) {
-    auto& views = candidates.emplace_back();
-    for (const StepFrames& step : candidate) views.push_back(Views(step));
-  }
+  const auto candidates = EpisodeViews(frames);
   auto scored = (*session)->ScoreCandidates(candidates);
   ASSERT_TRUE(scored.ok()) << scored.status();
   ASSERT_EQ(scored->size(), 12u);
@@ -631,10 +634,7 @@ TEST_F(SessionClientTest, ScoreEpisodesSplitsRequestsAtTheMessageLimit) {
   std::vector<std::vector<std::vector<ImageView>>> episodes;
   std::vector<std::vector<StepFrames>> frames;
   for (int e = 0; e < 10; ++e) frames.push_back(RandomEpisode(12, 2, kSize, /*seed=*/10 + e));
-  for (const auto& episode : frames) {
-    auto& views = episodes.emplace_back();
-    for (const StepFrames& step : episode) views.push_back(Views(step));
-  }
+  episodes = EpisodeViews(frames);
   auto all = c->ScoreEpisodes(Config(), episodes);
   ASSERT_TRUE(all.ok()) << all.status();
   ASSERT_EQ(all->size(), episodes.size());
