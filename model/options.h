@@ -3,14 +3,22 @@
 // Defaults follow the paper; "reference" notes give the values of the public
 // reference scripts, reachable through `reds train` flags. Plain data,
 // thread-compatible. JSON conversion lives in options.cc.
+//
+// The options a training run may be given explicitly (`reds train` flags,
+// the Train RPC's TrainingOptions fields) are one list, TrainOptionList()
+// in options.cc; ApplyTrainOverrides is the one "preset, then the options
+// given" rule of both (docs/TRAINING.md, "Training options").
 #ifndef REDS_MODEL_OPTIONS_H_
 #define REDS_MODEL_OPTIONS_H_
 
 #include <cstdint>
+#include <functional>
+#include <map>
 #include <string>
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "nlohmann/json.hpp"
 
 namespace reds {
@@ -245,6 +253,66 @@ absl::StatusOr<InferenceOptions> InferenceOptionsFromJson(const nlohmann::json& 
 absl::Status Validate(const ArchitectureOptions& options);
 absl::Status Validate(const TrainOptions& options);
 absl::Status Validate(const InferenceOptions& options);
+
+// ---------------------------------------------------------------------------
+// Training options by name.
+
+// The three option structs of one training run.
+struct TrainSetup {
+  ArchitectureOptions architecture;
+  TrainOptions train;
+  InferenceOptions inference;
+};
+
+// Options given explicitly, by TrainOption::name, each value as text: "12",
+// "3e-4", "true", "a,b" (a list, comma-separated).
+using TrainOverrides = std::map<std::string, std::string>;
+
+enum class OptionKind { kInt, kUint64, kDouble, kBool, kString, kIntList, kStringList };
+
+// One option a training run may be given explicitly.
+struct TrainOption {
+  std::string name;        // the field's name: the override's and the Train RPC field's
+  std::string flag;        // the `reds train` flag (`name` unless an older flag name)
+  OptionKind kind = OptionKind::kString;
+  std::string help;
+  // Names a file or folder of the machine that trains: `reds train` only; a
+  // Train request cannot set it.
+  bool local_path = false;
+  // Parses `text` into `setup`: INVALID_ARGUMENT naming the option for a
+  // value of the wrong type.
+  std::function<absl::Status(absl::string_view text, TrainSetup* setup)> set;
+  // The value in `setup` as text (the defaults `reds train --help` shows).
+  std::function<std::string(const TrainSetup& setup)> get;
+};
+
+// Every option, in the order ApplyTrainOverrides applies them: the
+// calibration rule first (it sets several inference options, which the
+// options given then override), the method last (it fixes the options it
+// implies, whatever else was given).
+const std::vector<TrainOption>& TrainOptionList();
+// The option named `name` (TrainOption::name), or nullptr.
+const TrainOption* FindTrainOption(absl::string_view name);
+
+// The preset (ApplyPreset), then each option of `overrides`, in list order.
+// INVALID_ARGUMENT for an unknown preset, an unknown option or a value its
+// option cannot take. Not validated: the caller adds what comes from the
+// data (frame size, the cameras unless given) and calls Validate.
+absl::StatusOr<TrainSetup> ApplyTrainOverrides(const std::string& preset,
+                                               const TrainOverrides& overrides);
+
+// `reds train`'s option flags taken out of `args` (--flag=value, --flag
+// value, -flag ...; a boolean also as --flag and --noflag; none after "--"),
+// the other arguments left in order. INVALID_ARGUMENT for a flag without
+// its value. The last of repeated flags wins.
+absl::StatusOr<TrainOverrides> TakeTrainFlags(std::vector<std::string>* args);
+
+// As JSON, each value of its option's type (a job's recorded request);
+// text that does not parse stays a string.
+nlohmann::json TrainOverridesToJson(const TrainOverrides& overrides);
+// The inverse: any JSON scalar, or an array (joined with commas).
+// INVALID_ARGUMENT for something else (null, an object).
+absl::StatusOr<TrainOverrides> TrainOverridesFromJson(const nlohmann::json& json);
 
 }  // namespace reds
 

@@ -9,7 +9,7 @@
 #                    suppressions of tests/sanitizers/. Any report fails the
 #                    test it happens in. docs/RELIABILITY.md records runs.
 #   --short          with --sanitize: build and run only the unit tests of the
-#                    LibTorch-free libraries (datasets, metrics, relabelling,
+#                    LibTorch-free libraries (datasets, options, metrics, relabelling,
 #                    calibration, files, plots, tokenizer, server core, version
 #                    registry, batcher, sessions, jobs, frames; SHORT_TESTS
 #                    below): the form CI runs
@@ -23,7 +23,7 @@ SHORT=0
 CTEST_ARGS=()
 # The unit-test executables of --short: none links LibTorch, so a cold build
 # takes minutes, not the full sanitizer build's 35-55.
-SHORT_TESTS=(dataset_test reward_metrics_test cursor_test calibration_test confidence_test sampling_test
+SHORT_TESTS=(dataset_test options_test reward_metrics_test cursor_test calibration_test confidence_test sampling_test
              file_util_test plot_test synthetic_test clip_tokenizer_test server_core_test
              version_registry_test frames_test)
 while [[ $# -gt 0 ]]; do

@@ -3,8 +3,8 @@
 #include <algorithm>
 #include <filesystem>
 #include <memory>
+#include <optional>
 #include <system_error>
-#include <type_traits>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -60,37 +60,14 @@ JobProgress FromTrainProgress(const TrainProgress& p) {
 nlohmann::json TrainRequestToJson(const TrainJobRequest& r) {
   nlohmann::json j = {{"model", r.model}, {"datasets", r.datasets}, {"preset", r.preset},
                       {"base_version", r.base_version}};
-  auto put = [&j](const char* name, const auto& value) {
-    if (value.has_value()) j["options"][name] = *value;
+  if (!r.overrides.empty()) j["options"] = TrainOverridesToJson(r.overrides);
+  // The encoder files beside the options, as the request gave them.
+  auto put = [&j](const char* field, const std::optional<std::string>& file) {
+    if (file) j["options"][field] = *file;
   };
-  put("steps", r.steps);
-  put("batch_size", r.batch_size);
-  put("eval_every", r.eval_every);
-  put("patience", r.patience);
-  put("canonical_pool", r.canonical_pool);
-  put("shift_pad", r.shift_pad);
-  put("window", r.window);
-  put("lr", r.lr);
-  put("failure_ranking", r.failure_ranking);
-  put("val_fraction", r.val_fraction);
-  put("color_jitter", r.color_jitter);
-  put("seed", r.seed);
-  put("failure_reward", r.failure_reward);
-  put("calibration", r.calibration);
-  put("schedule", r.schedule);
-  put("failure_contrastive", r.failure_contrastive);
-  put("failure_head", r.failure_head);
-  put("failure_signal", r.failure_signal);
-  put("failure_onset", r.failure_onset);
-  put("method", r.method);
-  put("encoder", r.encoder);
   put("encoder_file", r.encoder_file);
-  put("encoder_input_size", r.encoder_input_size);
-  put("encoder_normalisation", r.encoder_normalisation);
-  put("encoder_pooling", r.encoder_pooling);
   put("text_encoder_file", r.text_encoder_file);
   put("tokenizer_file", r.tokenizer_file);
-  if (!r.cameras.empty()) j["options"]["cameras"] = r.cameras;
   return j;
 }
 
@@ -102,38 +79,21 @@ absl::StatusOr<TrainJobRequest> TrainRequestFromJson(const nlohmann::json& j) {
     r.datasets = j.at("datasets").get<std::vector<std::string>>();
     r.preset = j.value("preset", "quick");
     r.base_version = j.value("base_version", int64_t{0});
-    const nlohmann::json options = j.value("options", nlohmann::json::object());
-    auto get = [&options](const char* name, auto* value) {
-      if (options.contains(name)) *value = options.at(name).get<typename std::decay_t<decltype(*value)>::value_type>();
+    nlohmann::json options = j.value("options", nlohmann::json::object());
+    auto take = [&options](const char* field, std::optional<std::string>* file) {
+      if (!options.contains(field)) return;
+      *file = options.at(field).get<std::string>();
+      options.erase(field);
     };
-    get("steps", &r.steps);
-    get("batch_size", &r.batch_size);
-    get("eval_every", &r.eval_every);
-    get("patience", &r.patience);
-    get("canonical_pool", &r.canonical_pool);
-    get("shift_pad", &r.shift_pad);
-    get("window", &r.window);
-    get("lr", &r.lr);
-    get("failure_ranking", &r.failure_ranking);
-    get("val_fraction", &r.val_fraction);
-    get("color_jitter", &r.color_jitter);
-    get("seed", &r.seed);
-    get("failure_reward", &r.failure_reward);
-    get("calibration", &r.calibration);
-    get("schedule", &r.schedule);
-    get("failure_contrastive", &r.failure_contrastive);
-    get("failure_head", &r.failure_head);
-    get("failure_signal", &r.failure_signal);
-    get("failure_onset", &r.failure_onset);
-    get("method", &r.method);
-    get("encoder", &r.encoder);
-    get("encoder_file", &r.encoder_file);
-    get("encoder_input_size", &r.encoder_input_size);
-    get("encoder_normalisation", &r.encoder_normalisation);
-    get("encoder_pooling", &r.encoder_pooling);
-    get("text_encoder_file", &r.text_encoder_file);
-    get("tokenizer_file", &r.tokenizer_file);
-    r.cameras = options.value("cameras", std::vector<std::string>{});
+    take("encoder_file", &r.encoder_file);
+    take("text_encoder_file", &r.text_encoder_file);
+    take("tokenizer_file", &r.tokenizer_file);
+    absl::StatusOr<TrainOverrides> overrides = TrainOverridesFromJson(options);
+    if (!overrides.ok()) {
+      return absl::InvalidArgumentError(absl::StrCat("the job's recorded request does not read back: ",
+                                                     overrides.status().message()));
+    }
+    r.overrides = *std::move(overrides);
     return r;
   } catch (const nlohmann::json::exception& e) {
     return absl::InvalidArgumentError(absl::StrCat("the job's recorded request does not read back: ", e.what()));
@@ -202,14 +162,10 @@ absl::StatusOr<std::string> Lifecycle::EncoderFile(absl::string_view field,
 }
 
 absl::Status Lifecycle::ResolveEncoders(const TrainJobRequest& r, ArchitectureOptions* arch) const {
-  if (r.encoder) arch->encoder = *r.encoder;
   if (r.encoder_file) {
     ASSIGN_OR_RETURN(arch->encoder_path, EncoderFile("encoder_file", *r.encoder_file));
-    if (!r.encoder) arch->encoder = "torchscript";
+    if (r.overrides.count("encoder") == 0) arch->encoder = "torchscript";
   }
-  if (r.encoder_input_size) arch->encoder_input_size = *r.encoder_input_size;
-  if (r.encoder_normalisation) arch->encoder_normalisation = *r.encoder_normalisation;
-  if (r.encoder_pooling) arch->encoder_pooling = *r.encoder_pooling;
   if (arch->encoder == "torchscript" && arch->encoder_path.empty()) {
     return absl::InvalidArgumentError("encoder torchscript needs encoder_file");
   }
@@ -227,66 +183,53 @@ absl::Status Lifecycle::ResolveEncoders(const TrainJobRequest& r, ArchitectureOp
   return absl::OkStatus();
 }
 
-absl::Status Lifecycle::ResolveTrainOptions(const TrainJobRequest& r, const Dataset& data,
-                                            ArchitectureOptions* arch, TrainOptions* train,
-                                            InferenceOptions* inference) const {
-  RETURN_IF_ERROR(ApplyPreset(r.preset.empty() ? "quick" : r.preset, arch, train));
+absl::StatusOr<TrainSetup> Lifecycle::ResolveTrainOptions(const TrainJobRequest& r,
+                                                          const Dataset& data) const {
+  for (const auto& [name, value] : r.overrides) {
+    const TrainOption* option = FindTrainOption(name);
+    if (option != nullptr && option->local_path) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "option ", name, " names a path of the server: a Train request cannot set it"));
+    }
+  }
+  ASSIGN_OR_RETURN(TrainSetup setup, ApplyTrainOverrides(r.preset.empty() ? "quick" : r.preset, r.overrides));
+  ArchitectureOptions& arch = setup.architecture;
+  TrainOptions& train = setup.train;
   if (data.num_episodes() == 0) return absl::InvalidArgumentError("the datasets hold no episodes");
   const EpisodeInfo& first = data.episode(0).info();
-  arch->frame_size = first.height;
-  arch->cameras = r.cameras.empty() ? first.cameras : r.cameras;
-  if (r.window) arch->window = *r.window;
-  if (r.steps) train->steps = *r.steps;
-  if (train->steps < 1) {
+  arch.frame_size = first.height;
+  if (r.overrides.count("cameras") == 0) arch.cameras = first.cameras;
+  if (train.steps < 1) {
     // The library's 0 steps would publish the untrained network.
     return absl::InvalidArgumentError(absl::StrCat(
-        "steps must be >= 1, not ", train->steps, ": a Train job publishes a trained version"));
+        "steps must be >= 1, not ", train.steps, ": a Train job publishes a trained version"));
   }
-  if (r.batch_size) train->batch_size = *r.batch_size;
-  if (r.eval_every) train->eval_every = *r.eval_every;
-  if (r.patience) train->patience = *r.patience;
-  if (r.canonical_pool) train->canonical_pool = *r.canonical_pool;
-  if (r.shift_pad) train->shift_pad = *r.shift_pad;
-  if (r.lr) train->lr = *r.lr;
-  if (r.failure_ranking) train->failure_ranking = *r.failure_ranking;
-  if (r.val_fraction) train->val_fraction = *r.val_fraction;
-  if (r.color_jitter) train->color_jitter = *r.color_jitter;
-  if (r.seed) train->seed = *r.seed;
-  if (r.failure_reward) train->failure_reward = *r.failure_reward;
-  if (r.schedule) train->schedule = *r.schedule;
-  if (r.failure_contrastive) train->failure_contrastive = *r.failure_contrastive;
-  if (r.failure_head) arch->failure_head = *r.failure_head;
-  RETURN_IF_ERROR(ResolveEncoders(r, arch));
-  if (r.method) RETURN_IF_ERROR(ApplyMethod(*r.method, arch, train));
-  train->frozen_feature_cache_dir = options_.feature_cache_dir;
-  RETURN_IF_ERROR(ApplyCalibrationRule(r.calibration.value_or("validation"), inference));
-  // After the rule: "paper" fixes the similarity signal unless one is asked for.
-  if (r.failure_signal) inference->failure_signal = *r.failure_signal;
-  if (r.failure_onset) inference->failure_onset = *r.failure_onset;
-  train->threads = options_.train_threads;
+  RETURN_IF_ERROR(ResolveEncoders(r, &arch));
+  train.frozen_feature_cache_dir = options_.feature_cache_dir;
+  train.threads = options_.train_threads;
   // Progress often enough for a watcher's progress bar.
-  train->log_every = std::max(1, std::min(train->log_every, std::max(1, train->steps / 100)));
+  train.log_every = std::max(1, std::min(train.log_every, std::max(1, train.steps / 100)));
   if (r.base_version > 0) {
-    train->init_model =
+    train.init_model =
         (fs::path(options_.repository) / r.model / std::to_string(r.base_version)).string();
     // The manifest names the parent, not its folder.
-    train->parent_model = r.model;
-    train->parent_version = r.base_version;
+    train.parent_model = r.model;
+    train.parent_version = r.base_version;
   }
-  RETURN_IF_ERROR(Validate(*arch));
-  RETURN_IF_ERROR(Validate(*train));
-  RETURN_IF_ERROR(Validate(*inference));
-  if (inference->failure_signal == "head" && !arch->failure_head && r.base_version == 0) {
+  RETURN_IF_ERROR(Validate(arch));
+  RETURN_IF_ERROR(Validate(train));
+  RETURN_IF_ERROR(Validate(setup.inference));
+  if (setup.inference.failure_signal == "head" && !arch.failure_head && r.base_version == 0) {
     return absl::InvalidArgumentError(
         "failure_signal head needs a network with a failure head (failure_head: true)");
   }
-  for (const std::string& camera : arch->cameras) {
+  for (const std::string& camera : arch.cameras) {
     if (std::find(first.cameras.begin(), first.cameras.end(), camera) == first.cameras.end()) {
       return absl::InvalidArgumentError(absl::StrCat(
           "camera '", QuoteForMessage(camera), "' is not in the data (episode ", first.id, ")"));
     }
   }
-  return absl::OkStatus();
+  return setup;
 }
 
 absl::StatusOr<JobRecord> Lifecycle::SubmitTrain(const TrainJobRequest& request) {
@@ -347,10 +290,10 @@ absl::StatusOr<JobWork> Lifecycle::TrainWork(const TrainJobRequest& request, con
   }
   ASSIGN_OR_RETURN(std::shared_ptr<DatasetStore::Pins> pins, datasets_->Pin(request.datasets, id));
   ASSIGN_OR_RETURN(std::shared_ptr<Dataset> data, OpenDatasets(*datasets_, request.datasets));
-  ArchitectureOptions arch;
-  TrainOptions train;
-  InferenceOptions inference;
-  RETURN_IF_ERROR(ResolveTrainOptions(request, *data, &arch, &train, &inference));
+  ASSIGN_OR_RETURN(TrainSetup setup, ResolveTrainOptions(request, *data));
+  const ArchitectureOptions arch = setup.architecture;
+  TrainOptions train = setup.train;
+  const InferenceOptions inference = setup.inference;
   // A checkpoint of its own: a job the server's shutdown (or death) stops
   // continues from it after the restart (ResumeInterruptedJobs).
   train.checkpoint_dir = CheckpointDirOf(id);

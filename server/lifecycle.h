@@ -32,17 +32,11 @@ struct TrainJobRequest {
   std::string model;
   std::vector<std::string> datasets;
   std::string preset = "quick";
-  std::optional<int> steps, batch_size, eval_every, patience, canonical_pool, shift_pad, window;
-  std::optional<double> lr, failure_ranking, val_fraction, color_jitter;
-  std::optional<uint64_t> seed;
-  std::vector<std::string> cameras;  // empty: the data's
-  std::optional<std::string> failure_reward, calibration, schedule, failure_contrastive,
-      failure_signal, failure_onset, method;
-  std::optional<bool> failure_head;
+  // The training options given (model/options.h TrainOptionList, by name;
+  // none that names a local path). Cameras not given: the data's.
+  TrainOverrides overrides;
   // Frozen encoders: file names inside LifecycleOptions::encoder_dir.
-  std::optional<std::string> encoder, encoder_file, encoder_normalisation, encoder_pooling,
-      text_encoder_file, tokenizer_file;
-  std::optional<int> encoder_input_size;
+  std::optional<std::string> encoder_file, text_encoder_file, tokenizer_file;
   int64_t base_version = 0;          // fine-tune from this version; 0 = from scratch
 };
 
@@ -108,10 +102,14 @@ class Lifecycle {
   // output name (ALREADY_EXISTS) and queues the job.
   absl::StatusOr<JobRecord> SubmitRelabel(const RelabelJobRequest& request);
 
-  // The options a Train request resolves to (for checks and tests).
-  absl::Status ResolveTrainOptions(const TrainJobRequest& request, const Dataset& data,
-                                   ArchitectureOptions* arch, TrainOptions* train,
-                                   InferenceOptions* inference) const;
+  // The options a Train request resolves to (for checks and tests): the
+  // preset and the options given (ApplyTrainOverrides), the data's frame
+  // size and cameras, the encoder files and what the server decides
+  // (threads, feature cache, logging, the base version). INVALID_ARGUMENT
+  // for invalid options, an option naming a local path, or fewer than one
+  // step; as EncoderFile for the encoder files.
+  absl::StatusOr<TrainSetup> ResolveTrainOptions(const TrainJobRequest& request,
+                                                 const Dataset& data) const;
 
  private:
   // A file of the encoder folder named by request field `field`: its path;

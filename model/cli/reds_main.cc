@@ -1,6 +1,7 @@
 // `reds`: train, score, evaluate and relabel REDS reward models from the
 // command line. Flags fill the model library's option structs; the library
-// itself reads no flags.
+// itself reads no flags. `reds train`'s options are the library's list of
+// training options (model/options.h TrainOptionList): this file names none.
 //
 //   reds train   --data DIR --out MODEL_DIR [options]
 //   reds score   --model MODEL_DIR --episode DATASET/EPISODE_ID --csv OUT.csv --plot OUT.png
@@ -16,9 +17,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
-#include <map>
 #include <optional>
-#include <set>
 #include <string>
 #include <vector>
 
@@ -57,71 +56,20 @@ ABSL_FLAG(bool, monotonic, false, "Use the monotonic subtask cursor instead of p
 ABSL_FLAG(uint64_t, seed, 0, "Random seed (training, data generation).");
 ABSL_FLAG(int, threads, 0, "Intra-op threads for LibTorch (0 = all cores).");
 
-// train: presets and architecture.
+// train: the preset and what the training options leave out. Every other
+// `reds train` flag is a training option (model/options.h TrainOptionList,
+// taken out of the arguments by TakeTrainFlags).
 ABSL_FLAG(std::string, preset, "paper",
           "Defaults to start from: paper (3 layers, 8 heads, lr 1e-4, 500 warm-up steps, losses "
           "summed), reference (1 layer, 4 heads, lr 5e-5, betas 0.9/0.98, 10% warm-up, losses "
           "alternated), or quick (reference network, 3000 steps, lr 3e-4, shared canonical pool of 64: a "
           "~7 minutes on 2 cores for one 64x64 camera, alternating schedule). Flags given explicitly override the preset.");
-ABSL_FLAG(std::string, cameras, "", "Comma-separated cameras to use (default: the data's).");
-ABSL_FLAG(int, window, 4, "Frames per state K.");
-ABSL_FLAG(std::string, encoder, "conv", "Frame encoder: conv (trained end to end) or torchscript.");
-ABSL_FLAG(std::string, encoder_path, "", "TorchScript frame encoder file (encoder=torchscript).");
-ABSL_FLAG(int, encoder_input_size, 224, "Input size of the TorchScript encoder.");
-ABSL_FLAG(std::string, encoder_pooling, "tokens", "Token encoder output: tokens, cls or mean.");
-ABSL_FLAG(std::string, failure_contrastive, "separate",
-          "Failed windows in the contrastive loss: separate (classes of their own, away from every "
-          "subtask's text) or off (reward loss only).");
-ABSL_FLAG(int, frozen_feature_cache_mb, 4096,
-          "A frozen TorchScript encoder's features are computed once per frame and kept in this "
-          "much memory (MiB; 0 = off, encode every step with augmentation).");
-ABSL_FLAG(std::string, frozen_feature_cache_dir, "",
-          "Also keep a frozen encoder's frame features in this folder (shared by runs, keyed by "
-          "the encoder file's digest and the pixels): later runs encode no frame twice.");
 ABSL_FLAG(std::string, text_encoder, "hash",
           "Instruction encoder: hash (offline hashed n-grams) or torchscript:PATH (a frozen text "
           "tower, e.g. CLIP's, ids (m, 77) -> (m, W) or (m, 77, W); needs --tokenizer).");
 ABSL_FLAG(std::string, tokenizer, "",
           "CLIP byte-pair merges file (bpe_simple_vocab_16e6.txt.gz, gzip or plain) for "
           "--text_encoder torchscript:PATH.");
-ABSL_FLAG(std::string, conv_channels, "16,32,64,64", "Channels of the stride-2 conv layers.");
-ABSL_FLAG(int, embed_dim, 512, "Width of the temporal model and subtask embeddings.");
-ABSL_FLAG(int, layers, 3, "Transformer layers.");
-ABSL_FLAG(int, heads, 8, "Attention heads.");
-ABSL_FLAG(double, dropout, 0.1, "Dropout.");
-ABSL_FLAG(bool, use_transformer, true, "Ablation: false replaces the transformer by an MLP.");
-ABSL_FLAG(bool, use_subtask_embedding, true, "Ablation: false drops the subtask embedding.");
-// train: optimisation and losses.
-ABSL_FLAG(int, steps, 5000, "Training steps.");
-ABSL_FLAG(int, batch, 32, "Batch size.");
-ABSL_FLAG(double, lr, 1e-4, "Peak learning rate.");
-ABSL_FLAG(double, beta2, 0.999, "AdamW beta2.");
-ABSL_FLAG(double, weight_decay, 0.02, "AdamW weight decay.");
-ABSL_FLAG(int, warmup, 500, "Linear warm-up steps.");
-ABSL_FLAG(double, warmup_fraction, 0.0, "Warm-up as a fraction of steps (overrides --warmup).");
-ABSL_FLAG(std::string, reward_loss, "epic",
-          "epic, regression (ablation), discriminator or ranking (baselines; see --method).");
-ABSL_FLAG(std::string, method, "reds",
-          "reds, or a baseline / ablation on the same data and encoder: regression, "
-          "no_progressive, no_transformer, video_only, discriminator (ORIL-style), ranking "
-          "(Rank2Reward-style). Fixes the options it implies (docs/TRAINING.md, \"Methods\").");
-ABSL_FLAG(int, epic_samples, 8, "Canonical samples per batch element.");
-ABSL_FLAG(int, canonical_pool, 0, "0: fresh canonical windows per element; N: a shared pool of N.");
-ABSL_FLAG(bool, progressive, true, "Progressive (L_reg) hinge on expert episodes.");
-ABSL_FLAG(double, epsilon, 0.05, "Progressive margin.");
-ABSL_FLAG(bool, contrastive, true, "Supervised contrastive term.");
-ABSL_FLAG(double, temperature, 0.1, "Contrastive temperature.");
-ABSL_FLAG(std::string, schedule, "sum", "sum (paper) or alternate (reference).");
-ABSL_FLAG(bool, failures, true, "Train on failure phases when the data has them.");
-ABSL_FLAG(std::string, failure_reward, "minus_one",
-          "Target reward in a failure phase: minus_one (-1, the reference) or honest (label + 1).");
-ABSL_FLAG(double, failure_ranking, 0.0,
-          "Weight of the failure ranking term (a failed window, with every subtask, below a window "
-          "before its failure); 0 = off.");
-ABSL_FLAG(std::string, calibration, "validation",
-          "Cursor calibration: validation (choose percentiles and patience per task on the "
-          "validation split), fixed (use the percentile and patience flags), or paper (fixed "
-          "75/75/1).");
 ABSL_FLAG(std::string, keep, "all",
           "relabel: all (every rollout step gets the cursor's subtask) or failures (only "
           "detected failure phases keep labels; rollouts without one are left out).");
@@ -136,23 +84,11 @@ ABSL_FLAG(std::string, json, "", "eval: also write the table as JSON to this fil
 ABSL_FLAG(std::string, ood_data, "",
           "eval: also report how well the confidence signal tells the expert frames of --data "
           "from every frame of this dataset (e.g. visual variants, an unseen task): ROC-AUC.");
-ABSL_FLAG(int, shift_pad, 3, "Random-shift augmentation in pixels (0 = off).");
-ABSL_FLAG(double, color_jitter, 0.1, "Colour jitter strength (0 = off).");
-ABSL_FLAG(bool, tube, false, "Same augmentation for all frames of a window.");
-ABSL_FLAG(double, val_fraction, 0.1, "Fraction of episodes held out for validation.");
-ABSL_FLAG(int, eval_every, 250, "Validate every N steps.");
-ABSL_FLAG(int, patience, 0, "Early stopping after N validations without gain (0 = off).");
-ABSL_FLAG(int, log_every, 50, "Progress line every N steps.");
-ABSL_FLAG(std::string, init_model, "", "Fine-tune from this model folder.");
-ABSL_FLAG(int, checkpoint_every, 0,
-          "Write the run's whole state every N steps (0 = never) to --checkpoint_dir, atomically; "
-          "removed once the model is written.");
-ABSL_FLAG(std::string, checkpoint_dir, "",
-          "Checkpoint folder (default: the --out folder's name + \".checkpoint\").");
-ABSL_FLAG(bool, resume, false,
-          "Continue from the checkpoint in --checkpoint_dir if it holds one of this run (same data, "
-          "architecture and options; another run's is an error); start afresh if it holds none.");
-ABSL_FLAG(double, eta, 0.01, "Inference margin favouring earlier subtasks.");
+// calibrate (train takes them as training options).
+ABSL_FLAG(std::string, calibration, "validation",
+          "Cursor calibration: validation (choose percentiles and patience per task on the "
+          "validation split), fixed (use the percentile and patience flags), or paper (fixed "
+          "75/75/1).");
 ABSL_FLAG(double, advance_percentile, 75.0,
           "Cursor advance threshold T_k: this percentile of s_k over expert frames labelled k.");
 ABSL_FLAG(double, failure_percentile, 5.0,
@@ -161,17 +97,13 @@ ABSL_FLAG(int, failure_patience, 4, "Consecutive steps below F_k before a cursor
 ABSL_FLAG(std::string, failure_signal, "similarity",
           "What the cursor watches for failure: similarity (the current subtask's score s_k, the "
           "paper's rule), reward (the raw reward f(v, z_k) of the current subtask, thresholds at "
-          "percentiles of expert rewards), head (the failure head's logit; needs --failure_head), "
-          "or auto (the validation calibration chooses per task).");
+          "percentiles of expert rewards), head (the failure head's logit; needs a failure "
+          "head), or auto (the validation calibration chooses per task).");
 ABSL_FLAG(std::string, failure_onset, "auto",
           "How a detected failure is dated (the first failed step of a relabelled rollout): "
           "run_start (the first step of the run of low values, the paper's rule), peak (the step "
           "after the signal's highest value since the cursor entered the subtask: where progress "
           "stopped), or auto (the validation calibration chooses per task; ties keep run_start).");
-ABSL_FLAG(bool, failure_head, false,
-          "A failure head beside the reward head (one logit: is the window in a failure phase of "
-          "its subtask?), trained on the labelled failure phases; read by --failure_signal head.");
-ABSL_FLAG(double, failure_head_weight, 1.0, "Weight of the failure head's logistic loss.");
 // score / epic.
 ABSL_FLAG(std::string, episode, "", "Episode folder inside a dataset (DATASET/EPISODE_ID).");
 ABSL_FLAG(std::string, csv, "", "CSV output: step, reward, normalised, subtask, true subtask, similarities, every subtask's reward (and failure logit, with a failure head).");
@@ -201,16 +133,9 @@ struct Command {
 
 const std::vector<Command>& Commands() {
   static const auto* commands = new std::vector<Command>{
+      // And every training option (TrainOptionList).
       {"train", "Train a model on a segmented dataset and write the artefact.",
-       {"data", "out", "preset", "steps", "batch", "lr", "beta2", "weight_decay", "warmup",
-        "warmup_fraction", "cameras", "window", "encoder", "encoder_path", "encoder_input_size",
-        "encoder_pooling", "text_encoder", "tokenizer", "conv_channels", "embed_dim", "layers", "heads", "dropout",
-        "use_transformer", "use_subtask_embedding", "method", "reward_loss", "epic_samples",
-        "canonical_pool", "progressive", "epsilon", "contrastive", "temperature", "schedule",
-        "failures", "failure_reward", "failure_ranking", "failure_contrastive", "failure_head", "failure_head_weight", "frozen_feature_cache_mb", "frozen_feature_cache_dir", "shift_pad", "color_jitter", "tube", "val_fraction", "eval_every", "patience",
-        "log_every", "init_model", "checkpoint_every", "checkpoint_dir", "resume", "eta",
-        "advance_percentile", "failure_percentile", "failure_patience", "failure_signal",
-        "failure_onset", "calibration", "seed", "threads"}},
+       {"data", "out", "preset", "text_encoder", "tokenizer"}},
       {"calibrate", "Calibrate a trained model's cursor anew on its training data; writes a new model.",
        {"model", "data", "out", "calibration", "advance_percentile", "failure_percentile",
         "failure_patience", "failure_signal", "failure_onset"}},
@@ -245,24 +170,15 @@ std::string CommandHelp(const Command& command) {
     absl::StrAppendFormat(&out, "  --%s (default: \"%s\")\n      %s\n", name, flag->DefaultValue(),
                           flag->Help());
   }
+  if (std::string(command.name) == "train") {
+    const TrainSetup defaults;
+    for (const TrainOption& option : TrainOptionList()) {
+      absl::StrAppendFormat(&out, "  --%s (default: \"%s\")\n      %s\n", option.flag,
+                            option.get(defaults), option.help);
+    }
+  }
   return out;
 }
-
-// Names of the flags given on the command line (so presets yield to them).
-std::set<std::string>& GivenFlags() {
-  static auto* given = new std::set<std::string>();
-  return *given;
-}
-
-void RecordGivenFlag(std::string arg) {
-  if (arg.rfind("--", 0) != 0) return;
-  arg = arg.substr(2);
-  arg = arg.substr(0, arg.find('='));
-  GivenFlags().insert(arg);
-  if (arg.rfind("no", 0) == 0) GivenFlags().insert(arg.substr(2));
-}
-
-bool Given(const char* name) { return GivenFlags().count(name) > 0; }
 
 absl::Status Require(const std::vector<std::pair<const char*, std::string>>& values) {
   for (const auto& [name, value] : values) {
@@ -271,17 +187,7 @@ absl::Status Require(const std::vector<std::pair<const char*, std::string>>& val
   return absl::OkStatus();
 }
 
-absl::StatusOr<std::vector<int>> ParseInts(const std::string& text) {
-  std::vector<int> out;
-  for (absl::string_view part : absl::StrSplit(text, ',', absl::SkipEmpty())) {
-    int v;
-    if (!absl::SimpleAtoi(part, &v)) return absl::InvalidArgumentError(absl::StrCat("not an integer: ", part));
-    out.push_back(v);
-  }
-  return out;
-}
-
-// --calibration and the percentile / patience flags into `inference`.
+// calibrate: --calibration and the percentile / patience flags into `inference`.
 absl::Status ApplyCalibrationFlag(InferenceOptions* inference) {
   inference->advance_percentile = absl::GetFlag(FLAGS_advance_percentile);
   inference->failure_percentile = absl::GetFlag(FLAGS_failure_percentile);
@@ -303,15 +209,19 @@ absl::Status RunCalibrate() {
   return absl::OkStatus();
 }
 
-absl::Status RunTrain() {
+// `overrides`: the training options given (TakeTrainFlags).
+absl::Status RunTrain(const TrainOverrides& overrides) {
   RETURN_IF_ERROR(Require({{"data", absl::GetFlag(FLAGS_data)}, {"out", absl::GetFlag(FLAGS_out)}}));
   const std::string preset = absl::GetFlag(FLAGS_preset);
-  ArchitectureOptions arch;
-  TrainOptions train;
-  InferenceOptions inference;
-  if (absl::Status s = ApplyPreset(preset, &arch, &train); !s.ok()) {
+  // A bad preset is named as the flag it came from.
+  TrainSetup probe;
+  if (absl::Status s = ApplyPreset(preset, &probe.architecture, &probe.train); !s.ok()) {
     return absl::InvalidArgumentError(absl::StrCat("--preset: ", s.message()));
   }
+  ASSIGN_OR_RETURN(TrainSetup setup, ApplyTrainOverrides(preset, overrides));
+  ArchitectureOptions& arch = setup.architecture;
+  TrainOptions& train = setup.train;
+  const InferenceOptions& inference = setup.inference;
   std::vector<std::unique_ptr<Dataset>> parts;
   for (absl::string_view dir : absl::StrSplit(absl::GetFlag(FLAGS_data), ',', absl::SkipEmpty())) {
     ASSIGN_OR_RETURN(std::unique_ptr<Dataset> part, Dataset::Open(std::string(dir)));
@@ -322,18 +232,7 @@ absl::Status RunTrain() {
   // The data decides cameras and frame size unless told otherwise.
   const EpisodeInfo& first = data->episode(0).info();
   arch.frame_size = first.height;
-  arch.cameras = first.cameras;
-  if (Given("cameras")) {
-    arch.cameras = absl::StrSplit(absl::GetFlag(FLAGS_cameras), ',', absl::SkipEmpty());
-  }
-  arch.window = absl::GetFlag(FLAGS_window);
-  arch.encoder = absl::GetFlag(FLAGS_encoder);
-  arch.encoder_path = absl::GetFlag(FLAGS_encoder_path);
-  arch.encoder_input_size = absl::GetFlag(FLAGS_encoder_input_size);
-  arch.encoder_pooling = absl::GetFlag(FLAGS_encoder_pooling);
-  ASSIGN_OR_RETURN(arch.conv_channels, ParseInts(absl::GetFlag(FLAGS_conv_channels)));
-  arch.embed_dim = absl::GetFlag(FLAGS_embed_dim);
-  arch.text_dim = arch.embed_dim;
+  if (overrides.count("cameras") == 0) arch.cameras = first.cameras;
   const std::string text_encoder = absl::GetFlag(FLAGS_text_encoder);
   if (absl::StartsWith(text_encoder, "torchscript:")) {
     arch.text_encoder = "torchscript";
@@ -348,60 +247,11 @@ absl::Status RunTrain() {
   } else if (!absl::GetFlag(FLAGS_tokenizer).empty()) {
     return absl::InvalidArgumentError("--tokenizer is for --text_encoder torchscript:PATH");
   }
-  if (Given("layers")) arch.layers = absl::GetFlag(FLAGS_layers);
-  if (Given("heads")) arch.heads = absl::GetFlag(FLAGS_heads);
-  arch.dropout = absl::GetFlag(FLAGS_dropout);
-  arch.use_transformer = absl::GetFlag(FLAGS_use_transformer);
-  arch.use_subtask_embedding = absl::GetFlag(FLAGS_use_subtask_embedding);
-  arch.failure_head = absl::GetFlag(FLAGS_failure_head);
-
-  if (Given("steps")) train.steps = absl::GetFlag(FLAGS_steps);
-  train.batch_size = absl::GetFlag(FLAGS_batch);
-  if (Given("lr")) train.lr = absl::GetFlag(FLAGS_lr);
-  if (Given("beta2")) train.beta2 = absl::GetFlag(FLAGS_beta2);
-  train.weight_decay = absl::GetFlag(FLAGS_weight_decay);
-  if (Given("warmup")) {
-    train.warmup_steps = absl::GetFlag(FLAGS_warmup);
-    train.warmup_fraction = 0;
-  }
-  if (Given("warmup_fraction")) train.warmup_fraction = absl::GetFlag(FLAGS_warmup_fraction);
-  train.reward_loss = absl::GetFlag(FLAGS_reward_loss);
-  train.epic_samples = absl::GetFlag(FLAGS_epic_samples);
-  if (Given("canonical_pool")) train.canonical_pool = absl::GetFlag(FLAGS_canonical_pool);
-  train.use_progressive = absl::GetFlag(FLAGS_progressive);
-  train.progressive_epsilon = absl::GetFlag(FLAGS_epsilon);
-  train.use_contrastive = absl::GetFlag(FLAGS_contrastive);
-  train.temperature = absl::GetFlag(FLAGS_temperature);
-  if (Given("schedule")) train.schedule = absl::GetFlag(FLAGS_schedule);
-  train.use_failures = absl::GetFlag(FLAGS_failures);
-  train.failure_reward = absl::GetFlag(FLAGS_failure_reward);
-  train.failure_ranking = absl::GetFlag(FLAGS_failure_ranking);
-  train.frozen_feature_cache_mb = absl::GetFlag(FLAGS_frozen_feature_cache_mb);
-  train.frozen_feature_cache_dir = absl::GetFlag(FLAGS_frozen_feature_cache_dir);
-  train.failure_contrastive = absl::GetFlag(FLAGS_failure_contrastive);
-  train.failure_head_weight = absl::GetFlag(FLAGS_failure_head_weight);
-  train.shift_pad = absl::GetFlag(FLAGS_shift_pad);
-  train.color_jitter = absl::GetFlag(FLAGS_color_jitter);
-  train.tube_augmentation = absl::GetFlag(FLAGS_tube);
-  train.val_fraction = absl::GetFlag(FLAGS_val_fraction);
-  if (Given("eval_every")) train.eval_every = absl::GetFlag(FLAGS_eval_every);
-  train.patience = absl::GetFlag(FLAGS_patience);
-  train.log_every = absl::GetFlag(FLAGS_log_every);
-  train.init_model = absl::GetFlag(FLAGS_init_model);
-  train.checkpoint_every = absl::GetFlag(FLAGS_checkpoint_every);
-  train.resume = absl::GetFlag(FLAGS_resume);
-  train.checkpoint_dir = absl::GetFlag(FLAGS_checkpoint_dir);
   if (train.checkpoint_dir.empty() && (train.checkpoint_every > 0 || train.resume)) {
     std::string out = absl::GetFlag(FLAGS_out);
     while (out.size() > 1 && out.back() == '/') out.pop_back();
     train.checkpoint_dir = out + ".checkpoint";
   }
-  train.seed = absl::GetFlag(FLAGS_seed);
-  train.threads = absl::GetFlag(FLAGS_threads);
-  inference.eta = absl::GetFlag(FLAGS_eta);
-  RETURN_IF_ERROR(ApplyCalibrationFlag(&inference));
-  // Last: a method fixes the fields it names, whatever the flags said.
-  RETURN_IF_ERROR(ApplyMethod(absl::GetFlag(FLAGS_method), &arch, &train));
 
   LOG(INFO) << "training " << train.steps << " steps on " << data->num_episodes() << " episodes ("
             << preset << " preset)";
@@ -658,16 +508,27 @@ int Main(int argc, char** argv) {
     std::cerr << "unknown command '" << name << "'\n\n" << Usage();
     return 2;
   }
-  std::vector<char*> args = {argv[0]};
+  std::vector<std::string> given;
   for (int i = 2; i < argc; ++i) {
     const std::string a = argv[i];
     if (a == "--help" || a == "-h" || a == "--helpfull") {
       std::cout << CommandHelp(*command);
       return 0;
     }
-    RecordGivenFlag(a);
-    args.push_back(argv[i]);
+    given.push_back(a);
   }
+  // train: the training options out of the arguments, the rest to Abseil.
+  TrainOverrides overrides;
+  if (name == "train") {
+    absl::StatusOr<TrainOverrides> taken = TakeTrainFlags(&given);
+    if (!taken.ok()) {
+      std::cerr << "reds train: " << taken.status().message() << "\n";
+      return 2;
+    }
+    overrides = *std::move(taken);
+  }
+  std::vector<char*> args = {argv[0]};
+  for (std::string& a : given) args.push_back(a.data());
   absl::SetProgramUsageMessage(Usage());
   std::vector<char*> rest = absl::ParseCommandLine(static_cast<int>(args.size()), args.data());
   if (rest.size() > 1) {
@@ -678,7 +539,7 @@ int Main(int argc, char** argv) {
   google::InitGoogleLogging(argv[0]);
   TuneAllocatorForTensors();
   absl::Status status;
-  if (name == "train") status = RunTrain();
+  if (name == "train") status = RunTrain(overrides);
   else if (name == "score") status = RunScore();
   else if (name == "calibrate") status = RunCalibrate();
   else if (name == "relabel") status = RunRelabel();

@@ -1,8 +1,15 @@
 #include "server/rpc/conversions.h"
 
+#include <algorithm>
+#include <iterator>
 #include <string>
 #include <vector>
 
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "google/protobuf/descriptor.h"
+#include "google/protobuf/message.h"
 #include "nlohmann/json.hpp"
 
 namespace reds {
@@ -36,6 +43,42 @@ v1::VersionState ToProto(VersionState state) {
       return v1::VERSION_STATE_UNLOADED;
   }
   return v1::VERSION_STATE_UNKNOWN;
+}
+
+// The value of `field` in `message` (element `index` of a repeated field,
+// -1 for a singular one) as a training option's text (model/options.h
+// TrainOverrides); doubles with every digit, so that they parse back equal.
+std::string FieldText(const google::protobuf::Message& message,
+                      const google::protobuf::FieldDescriptor& field, int index) {
+  using google::protobuf::FieldDescriptor;
+  const google::protobuf::Reflection& r = *message.GetReflection();
+  const bool repeated = index >= 0;
+  switch (field.cpp_type()) {
+    case FieldDescriptor::CPPTYPE_INT32:
+      return absl::StrCat(repeated ? r.GetRepeatedInt32(message, &field, index) : r.GetInt32(message, &field));
+    case FieldDescriptor::CPPTYPE_INT64:
+      return absl::StrCat(repeated ? r.GetRepeatedInt64(message, &field, index) : r.GetInt64(message, &field));
+    case FieldDescriptor::CPPTYPE_UINT32:
+      return absl::StrCat(repeated ? r.GetRepeatedUInt32(message, &field, index) : r.GetUInt32(message, &field));
+    case FieldDescriptor::CPPTYPE_UINT64:
+      return absl::StrCat(repeated ? r.GetRepeatedUInt64(message, &field, index) : r.GetUInt64(message, &field));
+    case FieldDescriptor::CPPTYPE_DOUBLE:
+      return absl::StrFormat("%.17g", repeated ? r.GetRepeatedDouble(message, &field, index)
+                                               : r.GetDouble(message, &field));
+    case FieldDescriptor::CPPTYPE_FLOAT:
+      return absl::StrFormat("%.9g", repeated ? r.GetRepeatedFloat(message, &field, index)
+                                              : r.GetFloat(message, &field));
+    case FieldDescriptor::CPPTYPE_BOOL:
+      return (repeated ? r.GetRepeatedBool(message, &field, index) : r.GetBool(message, &field)) ? "true"
+                                                                                                  : "false";
+    case FieldDescriptor::CPPTYPE_STRING:
+      return repeated ? r.GetRepeatedString(message, &field, index) : r.GetString(message, &field);
+    case FieldDescriptor::CPPTYPE_ENUM:
+      return (repeated ? r.GetRepeatedEnum(message, &field, index) : r.GetEnum(message, &field))->name();
+    case FieldDescriptor::CPPTYPE_MESSAGE:
+      break;
+  }
+  return "";
 }
 
 }  // namespace
@@ -127,37 +170,31 @@ TrainJobRequest TrainRequestFromProto(const v1::TrainRequest& r) {
   TrainJobRequest out;
   out.model = r.model();
   out.datasets.assign(r.datasets().begin(), r.datasets().end());
+  out.base_version = r.base_version();
   const v1::TrainingOptions& o = r.options();
   if (!o.preset().empty()) out.preset = o.preset();
-  if (o.has_steps()) out.steps = o.steps();
-  if (o.has_batch_size()) out.batch_size = o.batch_size();
-  if (o.has_lr()) out.lr = o.lr();
-  if (o.has_seed()) out.seed = o.seed();
-  out.cameras.assign(o.cameras().begin(), o.cameras().end());
-  if (o.has_failure_reward()) out.failure_reward = o.failure_reward();
-  if (o.has_failure_ranking()) out.failure_ranking = o.failure_ranking();
-  if (o.has_val_fraction()) out.val_fraction = o.val_fraction();
-  if (o.has_eval_every()) out.eval_every = o.eval_every();
-  if (o.has_patience()) out.patience = o.patience();
-  if (o.has_calibration()) out.calibration = o.calibration();
-  if (o.has_schedule()) out.schedule = o.schedule();
-  if (o.has_canonical_pool()) out.canonical_pool = o.canonical_pool();
-  if (o.has_shift_pad()) out.shift_pad = o.shift_pad();
-  if (o.has_color_jitter()) out.color_jitter = o.color_jitter();
-  if (o.has_window()) out.window = o.window();
-  if (o.has_failure_contrastive()) out.failure_contrastive = o.failure_contrastive();
-  if (o.has_failure_head()) out.failure_head = o.failure_head();
-  if (o.has_failure_signal()) out.failure_signal = o.failure_signal();
-  if (o.has_failure_onset()) out.failure_onset = o.failure_onset();
-  if (o.has_method()) out.method = o.method();
-  if (o.has_encoder()) out.encoder = o.encoder();
   if (o.has_encoder_file()) out.encoder_file = o.encoder_file();
-  if (o.has_encoder_input_size()) out.encoder_input_size = o.encoder_input_size();
-  if (o.has_encoder_normalisation()) out.encoder_normalisation = o.encoder_normalisation();
-  if (o.has_encoder_pooling()) out.encoder_pooling = o.encoder_pooling();
   if (o.has_text_encoder_file()) out.text_encoder_file = o.text_encoder_file();
   if (o.has_tokenizer_file()) out.tokenizer_file = o.tokenizer_file();
-  out.base_version = r.base_version();
+  // Every other field set is the training option of its name: a new option
+  // needs its field in reward.proto, no line here.
+  std::vector<const google::protobuf::FieldDescriptor*> fields;
+  o.GetReflection()->ListFields(o, &fields);
+  for (const google::protobuf::FieldDescriptor* field : fields) {
+    if (std::find(std::begin(kTrainRequestFields), std::end(kTrainRequestFields), field->name()) !=
+        std::end(kTrainRequestFields)) {
+      continue;
+    }
+    std::vector<std::string> values;
+    if (field->is_repeated()) {
+      for (int i = 0; i < o.GetReflection()->FieldSize(o, field); ++i) {
+        values.push_back(FieldText(o, *field, i));
+      }
+    } else {
+      values.push_back(FieldText(o, *field, -1));
+    }
+    out.overrides[field->name()] = absl::StrJoin(values, ",");
+  }
   return out;
 }
 

@@ -26,7 +26,15 @@ void FillJob(const JobRecord& record, bool with_episodes, const ServerPaths& pat
 
 void FillSummary(const DatasetSummaryInfo& summary, v1::DatasetSummary* out);
 
-// The request's preset and every option it sets (unset options stay unset).
+// The fields of TrainingOptions that are parts of the request rather than
+// training options: the preset and the encoder files.
+inline constexpr const char* kTrainRequestFields[] = {"preset", "encoder_file", "text_encoder_file",
+                                                      "tokenizer_file"};
+
+// The request's preset and encoder files, and every other TrainingOptions
+// field it sets as the training option of the same name (model/options.h
+// TrainOptionList; a repeated field's values joined with commas). Unset
+// fields stay unset; the values are checked when the job is submitted.
 TrainJobRequest TrainRequestFromProto(const v1::TrainRequest& request);
 
 // INVALID_ARGUMENT for a version <= 0 or an empty label. The inline

@@ -1,4 +1,5 @@
 reds_add_test(dataset_test SOURCES dataset_test.cc LIBS reds_core)
+reds_add_test(options_test SOURCES options_test.cc LIBS reds_core)
 reds_add_test(reward_metrics_test SOURCES reward_metrics_test.cc LIBS reds_core)
 reds_add_test(cursor_test SOURCES cursor_test.cc LIBS reds_core)
 reds_add_test(calibration_test SOURCES calibration_test.cc LIBS reds_core)

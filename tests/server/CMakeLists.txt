@@ -37,6 +37,9 @@ if(REDS_BUILD_BENCHMARKS)
     absl::flags absl::flags_parse)
 endif()
 
+# The Train RPC's options against the one list of training options.
+reds_add_test(train_options_test SOURCES train_options_test.cc LIBS reds_server_rpc)
+
 # The model lifecycle over RPC (upload, Train / Relabel jobs, labels, restart).
 reds_add_test(lifecycle_test SOURCES lifecycle_test.cc LIBS reds_server reds_client reds_client_opencv ${TORCH_LIBRARIES})
 
