@@ -178,6 +178,7 @@ absl::Status Validate(const TrainOptions& o) {
   if (!(o.lr > 0)) return Invalid("lr must be > 0");
   if (o.beta1 < 0 || o.beta1 >= 1 || o.beta2 < 0 || o.beta2 >= 1) return Invalid("betas in [0, 1)");
   if (o.weight_decay < 0) return Invalid("weight_decay must be >= 0");
+  if (!(o.grad_clip >= 0)) return Invalid("grad_clip must be >= 0 (0 = no clipping)");
   if (o.warmup_steps < 0 || o.warmup_fraction < 0 || o.warmup_fraction > 1) {
     return Invalid("warm-up must be >= 0 (fraction <= 1)");
   }
@@ -479,6 +480,7 @@ std::vector<TrainOption> MakeTrainOptionList() {
       Flag("warmup", Then(Field("warmup_steps", &T::warmup_steps, "Linear warm-up steps."),
                           [](TrainSetup* s) { s->train.warmup_fraction = 0; })),
       Field("warmup_fraction", &T::warmup_fraction, "Warm-up as a fraction of steps (overrides warmup)."),
+      Field("grad_clip", &T::grad_clip, "Clip the global gradient norm to this (0 = no clipping)."),
       // Losses.
       Field("reward_loss", &T::reward_loss,
             "epic, regression (ablation), discriminator or ranking (baselines; see method)."),

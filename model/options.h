@@ -85,7 +85,7 @@ struct TrainOptions {
   double weight_decay = 0.02;
   int warmup_steps = 500;                // reference: 10% of steps (warmup_fraction)
   double warmup_fraction = 0.0;          // > 0 overrides warmup_steps
-  double grad_clip = 1.0;
+  double grad_clip = 1.0;                // max global gradient norm; 0 = no clipping
 
   // Losses.
   // The method (ApplyMethod): "reds", or a baseline / ablation it names.

@@ -296,7 +296,7 @@ class Trainer {
     optimizer->zero_grad();
     if (loss.requires_grad()) {
       loss.backward();
-      torch::nn::utils::clip_grad_norm_(params, train_.grad_clip);
+      if (train_.grad_clip > 0) torch::nn::utils::clip_grad_norm_(params, train_.grad_clip);
       optimizer->step();
     }
     p.loss = loss.item<double>();

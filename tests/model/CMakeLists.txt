@@ -16,7 +16,7 @@ reds_add_test(reward_model_test SOURCES reward_model_test.cc LIBS reds_model ${T
 reds_add_test(trainer_test SOURCES trainer_test.cc LIBS reds_model ${TORCH_LIBRARIES})
 reds_add_test(evaluation_test SOURCES evaluation_test.cc LIBS reds_model ${TORCH_LIBRARIES})
 reds_add_test(relabel_test SOURCES relabel_test.cc LIBS reds_model ${TORCH_LIBRARIES})
-reds_add_test(cli_test SOURCES cli_test.cc LIBS absl::strings)
+reds_add_test(cli_test SOURCES cli_test.cc LIBS absl::strings nlohmann_json::nlohmann_json)
 target_compile_definitions(cli_test PRIVATE REDS_BIN="$<TARGET_FILE:reds>")
 add_dependencies(cli_test reds)
 reds_add_test(clip_tokenizer_test SOURCES clip_tokenizer_test.cc LIBS reds_core)

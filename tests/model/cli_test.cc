@@ -15,6 +15,7 @@
 #include "absl/strings/str_split.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "nlohmann/json.hpp"
 #include "tests/scratch_dir.h"
 
 namespace reds {
@@ -149,6 +150,35 @@ TEST(RedsCliTest, SynthTrainEvalScoreRelabel) {
                                         "/ep_000000 --plot ", dir, "/x.png"));
   EXPECT_EQ(mismatched.code, 2) << mismatched.output;
   EXPECT_THAT(mismatched.output, HasSubstr("--names has 2 entries for 1 models"));
+}
+
+// A training option given as a flag (here --grad_clip) reaches the model's
+// manifest; a bad value exits 2 with a message naming the option.
+TEST(RedsCliTest, ATrainingOptionFlagReachesTheManifest) {
+  const std::string dir = TempDir();
+  const std::string data = dir + "/clip_data", model = dir + "/clipped";
+  ASSERT_EQ(Reds(absl::StrCat("synth --out ", data, " --episodes 3 --size 32 --seed 2")).code, 0);
+  const std::string train = absl::StrCat(
+      "train --data ", data, " --out ", model,
+      " --preset quick --steps 2 --batch 4 --epic_samples 2 --canonical_pool 4 --embed_dim 32"
+      " --heads 2 --conv_channels 8,16 --eval_every 2 --threads 1");
+  CliRun negative = Reds(train + " --grad_clip -1");
+  EXPECT_EQ(negative.code, 2) << negative.output;
+  EXPECT_THAT(negative.output, HasSubstr("grad_clip must be >= 0"));
+  CliRun word = Reds(train + " --grad_clip=high");
+  EXPECT_EQ(word.code, 2) << word.output;
+  EXPECT_THAT(word.output, HasSubstr("grad_clip must be a number, not 'high'"));
+  EXPECT_FALSE(fs::exists(model));
+
+  CliRun run = Reds(train + " --grad_clip 0.5");
+  ASSERT_EQ(run.code, 0) << run.output;
+  std::ifstream manifest(model + "/manifest.json");
+  const nlohmann::json json = nlohmann::json::parse(manifest, nullptr, false);
+  ASSERT_FALSE(json.is_discarded());
+  EXPECT_EQ(json["training"]["grad_clip"], 0.5);
+  EXPECT_EQ(json["training"]["steps"], 2);
+  CliRun help = Reds("train --help");
+  EXPECT_THAT(help.output, HasSubstr("--grad_clip (default: \"1\")"));
 }
 
 TEST(RedsCliTest, UsageErrorsExitTwoWithAMessage) {

@@ -107,6 +107,18 @@ TEST(TrainOptionsTest, WarmupStepsReplaceAPresetsFractionAndEmbedDimSetsTheTextW
   EXPECT_EQ(width->architecture.text_dim, 32);
 }
 
+TEST(TrainOptionsTest, GradClipIsAnOptionAndZeroTurnsClippingOff) {
+  absl::StatusOr<TrainSetup> setup = ApplyTrainOverrides("quick", {{"grad_clip", "0.5"}});
+  ASSERT_TRUE(setup.ok()) << setup.status();
+  EXPECT_EQ(setup->train.grad_clip, 0.5);
+  setup->train.grad_clip = 0;
+  EXPECT_TRUE(Validate(setup->train).ok());
+  setup->train.grad_clip = -1;
+  absl::Status negative = Validate(setup->train);
+  EXPECT_EQ(negative.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(negative.message(), HasSubstr("grad_clip must be >= 0"));
+}
+
 // Every option is named after its field, flags are unique, and each
 // option's default text sets the default back.
 TEST(TrainOptionsTest, EveryOptionIsAFieldOfItsStructAndItsDefaultReadsBack) {

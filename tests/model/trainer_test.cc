@@ -363,6 +363,22 @@ TEST_F(TrainerTest, SameSeedIsBitIdenticalAndAnotherSeedDiffers) {
   EXPECT_NE(runs[0][0].reward, runs[2][0].reward);
 }
 
+// grad_clip 0 turns clipping off: the run is bit for bit the one whose clip
+// never binds (a clip to norm 0 would zero every gradient).
+TEST_F(TrainerTest, GradClipZeroIsNoClipping) {
+  auto data = OpenOrDie(*train_dir_);
+  std::vector<std::vector<StepScore>> runs;
+  for (double clip : {0.0, 1e30}) {
+    TrainOptions t = QuickOptions(3);
+    t.grad_clip = clip;
+    const std::string out = OutDir(absl::StrCat("clip", runs.size()));
+    ASSERT_TRUE(Train(*data, TinyArchitecture(), t, InferenceOptions(), out, nullptr).ok());
+    runs.push_back(ScoreFirstEpisode(out, *data));
+  }
+  ASSERT_EQ(runs[0].size(), runs[1].size());
+  for (size_t i = 0; i < runs[0].size(); ++i) EXPECT_EQ(runs[0][i].reward, runs[1][i].reward) << i;
+}
+
 TEST_F(TrainerTest, FineTunesFromAnExistingModelKeepingItsArchitecture) {
   auto data = OpenOrDie(*train_dir_);
   const std::string base = OutDir("base");
@@ -436,6 +452,9 @@ TEST_F(TrainerTest, BadOptionsAreInvalidArgumentAndWriteNothing) {
   t = QuickOptions(2);
   t.failure_contrastive = "own";
   expect_invalid(TinyArchitecture(), t, "failure_contrastive own");
+  t = QuickOptions(2);
+  t.grad_clip = -1;
+  expect_invalid(TinyArchitecture(), t, "grad_clip -1");
   ArchitectureOptions arch = TinyArchitecture();
   arch.text_dim = 0;
   expect_invalid(arch, QuickOptions(2), "text_dim 0");

@@ -573,6 +573,36 @@ TEST_F(LifecycleTest, ABaselineMethodTrainsAndServes) {
   ExpectScoresAnEpisode("oril", 1, /*suboptimal=*/true);
 }
 
+// A training option given over RPC (here grad_clip) reaches the job, its
+// manifest and its recorded request; a bad value is refused on request,
+// naming the option.
+TEST_F(LifecycleTest, ATrainingOptionGivenOverRpcReachesTheJob) {
+  ASSERT_TRUE(Upload("demos", 4, 2).ok());
+  v1::TrainRequest bad = TrainRequest("clipped", {"demos"}, 4);
+  bad.mutable_options()->set_grad_clip(-1);
+  absl::Status refused = lifecycle_->Train(bad).status();
+  EXPECT_EQ(refused.code(), absl::StatusCode::kInvalidArgument) << refused;
+  EXPECT_THAT(refused.message(), HasSubstr("grad_clip must be >= 0"));
+
+  v1::TrainRequest request = TrainRequest("clipped", {"demos"}, 4);
+  request.mutable_options()->set_grad_clip(0.5);
+  auto job = lifecycle_->Train(request);
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(nlohmann::json::parse(job->request_json())["options"]["grad_clip"], 0.5);
+  auto done = lifecycle_->WatchJob(job->id());
+  ASSERT_TRUE(done.ok()) << done.status();
+  ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
+  auto manifest = ReadModelManifest(models_ + "/clipped/1");
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  EXPECT_EQ(manifest->training.value("grad_clip", -1.0), 0.5);
+  // 0: no clipping (a clip to norm 0 would zero every gradient).
+  request.mutable_options()->set_grad_clip(0);
+  ASSERT_NO_FATAL_FAILURE(TrainToSuccess(request));
+  manifest = ReadModelManifest(models_ + "/clipped/2");
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  EXPECT_EQ(manifest->training.value("grad_clip", -1.0), 0.0);
+}
+
 // The niceness of every thread of this process (/proc/self/task/*/stat,
 // the 19th field).
 std::vector<int> ThreadNices() {
