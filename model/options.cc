@@ -11,7 +11,6 @@
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
-#include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "model/names.h"
@@ -331,7 +330,7 @@ bool ParseValue(absl::string_view text, std::vector<int>* out) {
 
 std::string FormatValue(int v) { return absl::StrCat(v); }
 std::string FormatValue(uint64_t v) { return absl::StrCat(v); }
-std::string FormatValue(double v) { return absl::StrFormat("%g", v); }
+std::string FormatValue(double v) { return nlohmann::json(v).dump(); }  // shortest exact text
 std::string FormatValue(bool v) { return v ? "true" : "false"; }
 std::string FormatValue(const std::string& v) { return v; }
 std::string FormatValue(const std::vector<std::string>& v) { return absl::StrJoin(v, ","); }
@@ -380,7 +379,7 @@ TrainOption Field(const char* name, V S::*member, const char* help) {
   o.kind = KindOf<V>();
   o.help = help;
   o.set = [member, name](absl::string_view text, TrainSetup* setup) -> absl::Status {
-    V value;
+    V value{};
     if (!ParseValue(text, &value)) {
       return Invalid(absl::StrCat(name, " must be ", KindName(KindOf<V>()), ", not '",
                                   QuoteForMessage(text), "'"));

@@ -178,7 +178,7 @@ TEST(RedsCliTest, ATrainingOptionFlagReachesTheManifest) {
   EXPECT_EQ(json["training"]["grad_clip"], 0.5);
   EXPECT_EQ(json["training"]["steps"], 2);
   CliRun help = Reds("train --help");
-  EXPECT_THAT(help.output, HasSubstr("--grad_clip (default: \"1\")"));
+  EXPECT_THAT(help.output, HasSubstr("--grad_clip (default: \"1.0\")"));
 }
 
 TEST(RedsCliTest, UsageErrorsExitTwoWithAMessage) {
