@@ -6,6 +6,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "absl/strings/strip.h"
 #include "model/internal/dataset_scoring.h"
 #include "model/manifest.h"
 #include "model/names.h"
@@ -49,21 +50,36 @@ absl::StatusOr<CursorOptions> RelabelCursor(const RewardModel& model, const Subt
 
 absl::StatusOr<RelabelRule> ParseRelabelRule(const std::string& text) {
   RelabelRule rule;
-  if (text == "cursor") return rule;
-  const std::vector<std::string> parts = absl::StrSplit(text, '/');
+  constexpr absl::string_view kOutcome = "+outcome";
+  absl::string_view base = text;
+  if (absl::ConsumeSuffix(&base, kOutcome)) rule.outcome = true;
+  if (base == "cursor") return rule;
+  const std::vector<std::string> parts = absl::StrSplit(base, '/');
   double q = 0.0;
   int p = 0;
   if (parts.size() != 2 || !absl::SimpleAtod(parts[0], &q) || !absl::SimpleAtoi(parts[1], &p) ||
       !(q > 0.0 && q < 100.0) || p < 1 || p > 1000) {
     return QuotingError(absl::StatusCode::kInvalidArgument,
                         "failure rule must be 'cursor' or 'Q/P' (score percentile 0 < Q < 100, "
-                        "patience 1 <= P <= 1000), not '",
+                        "patience 1 <= P <= 1000), optionally followed by '+outcome', not '",
                         text, "'");
   }
   rule.cursor = false;
   rule.failure_percentile = q;
   rule.failure_patience = p;
   return rule;
+}
+
+void ApplyRolloutOutcome(bool success, RelabelResult& relabelled) {
+  if (success) {
+    relabelled.failed_from = -1;
+    return;
+  }
+  if (relabelled.failed_from >= 0 || relabelled.labels.empty()) return;
+  const int last = relabelled.labels.back();
+  int entry = static_cast<int>(relabelled.labels.size()) - 1;
+  while (entry > 0 && relabelled.labels[static_cast<size_t>(entry - 1)] == last) --entry;
+  relabelled.failed_from = entry;
 }
 
 absl::Status CheckRelabelOptions(const RewardModel& model, const Dataset& data,
@@ -134,6 +150,7 @@ absl::StatusOr<std::vector<RelabelledEpisodeReport>> RelabelEpisodes(
         values.push_back(FailureSignalValues(s, cursor.failure_signal));
       }
       RelabelResult relabelled = RelabelScores(scores, cursor, values);
+      if (rule.outcome) ApplyRolloutOutcome(info.success, relabelled);
       info.labels = relabelled.labels;
       info.failed_from = relabelled.failed_from;
       info.source = EpisodeSource::kRelabelled;

@@ -56,7 +56,16 @@ struct RelabelOptions {
   // to relabel are mostly failing, and offline a missed failure costs as much
   // as a false one (section "A failure rule for relabelling" of
   // docs/notebook/results-2026-12-16-relabel-loop-and-failure-training.md).
-  // ParseRelabelRule checks the text.
+  // Either may end in "+outcome" (e.g. "cursor+outcome"): the rollout's
+  // recorded outcome (EpisodeInfo::success, what a success detector or the
+  // sparse signal tells a lab) overrides the rule where they disagree. A
+  // rollout that succeeded has no failure phase; one that did not, and in
+  // which the rule found no failure, failed in the subtask it ended in, from
+  // the step the cursor entered it (the earliest date the outcome allows).
+  // Beyond the paper, whose relabel uses the model alone: a model can only
+  // flag as failed what it already sees as wrong, and an optimiser's exploits
+  // are what it sees as right (docs/CONTROL.md). ParseRelabelRule checks the
+  // text.
   std::string failure_rule = "cursor";
   // Called after every episode with (done, total); optional.
   std::function<void(int, int)> progress;
@@ -66,13 +75,19 @@ struct RelabelOptions {
 
 // A relabel failure rule as RelabelOptions::failure_rule spells it.
 struct RelabelRule {
-  bool cursor = true;              // the model's own rule; the fields below unused
+  bool cursor = true;              // the model's own rule; the two below unused
   double failure_percentile = 0.0;
   int failure_patience = 1;
+  bool outcome = false;            // "+outcome": the recorded outcome overrides
 };
 // INVALID_ARGUMENT unless `text` is "cursor" or "Q/P" with 0 < Q < 100 and
-// 1 <= P <= 1000.
+// 1 <= P <= 1000, either optionally followed by "+outcome".
 absl::StatusOr<RelabelRule> ParseRelabelRule(const std::string& text);
+
+// The "+outcome" override of one relabelled rollout (RelabelOptions::
+// failure_rule): `success` clears the failure phase; otherwise a rollout
+// without one fails from the first step of its last label.
+void ApplyRolloutOutcome(bool success, RelabelResult& relabelled);
 
 // INVALID_ARGUMENT unless `options.keep` and `options.failure_rule` are valid
 // and every rollout of `data` can be relabelled under the rule (its task is

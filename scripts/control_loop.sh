@@ -15,6 +15,10 @@
 #      M2) or on test seeds (reported once) with every reward: M0, M1, M2, the
 #      default, the dense and the sparse reward, with the scripted expert as
 #      the reference of the exploitation figures; summary.md.
+#   4b. (--phase outcome, not part of all) round 2 again with a relabel that
+#      knows each rollout's recorded outcome: round 2's rollouts relabelled by
+#      M1 under --outcome_rule (Relabel RPC failure_rule, docs/TRAINING.md)
+#      and M1 fine-tuned on the experts + those: version 4 (M2o, reward m2o).
 #   5. (--phase learn, not part of all) SAC on the state with each of
 #      --learn_rewards, --learn_seeds training seeds, --learn_steps
 #      environment steps each; resumable from the learner's checkpoints;
@@ -23,6 +27,7 @@
 #   scripts/control_loop.sh --task drawer_open --phase models       # 1-2
 #   scripts/control_loop.sh --task drawer_open --phase loop         # 3
 #   scripts/control_loop.sh --task drawer_open --phase eval --split validation
+#   scripts/control_loop.sh --task drawer_open --phase outcome      # 4b
 #   scripts/control_loop.sh --task drawer_open --phase learn        # 5
 #   scripts/control_loop.sh --reduced                                # CI: tiny models, 2 episodes
 #
@@ -31,9 +36,12 @@
 # Flags: --task T [drawer_open], --out DIR [control-out], --steps N (training
 # steps) [1500], --episodes N (per cell) [10], --loop_episodes N [10],
 # --split validation|test [validation], --rewards LIST (eval: any of m0, m1,
-# m2, default, dense, sparse) [all], --planner "FLAGS" (reds-control plan
-# flags) [the docs/CONTROL.md setting of the task], --phase models|loop|eval|all|learn
-# [all], --learn_rewards LIST (any of m0, m1, m2, default, dense, sparse)
+# m2, m2o, default, oril, rank2reward, dense, sparse; the two baselines are
+# trained when first asked for) [m0,m1,m2,default,dense,sparse], --planner
+# "FLAGS" (reds-control plan flags) [the docs/CONTROL.md setting of the task],
+# --phase models|loop|outcome|eval|all|learn [all], --outcome_rule R (the
+# Relabel RPC failure_rule of --phase outcome) [cursor+outcome],
+# --learn_rewards LIST (any of the --rewards names)
 # [dense,sparse,default,m0,m2], --learn_seeds LIST [0,1,2], --learn_steps N
 # [100000].
 # Environment: TRAIN_THREADS (the server's LibTorch threads per job) [2]: 1
@@ -56,6 +64,7 @@ LEARN_FLAGS=()
 N_EXPERT=30
 N_SUBOPT=10
 REDUCED=0
+OUTCOME_RULE=cursor+outcome
 PLANNER=""  # below: the setting docs/CONTROL.md chose for the task
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -72,12 +81,13 @@ while [ $# -gt 0 ]; do
     --learn_rewards) LEARN_REWARDS=$2; shift 2 ;;
     --learn_seeds) LEARN_SEEDS=$2; shift 2 ;;
     --learn_steps) LEARN_STEPS=$2; shift 2 ;;
-    -h|--help) sed -n '2,39p' "$0"; exit 0 ;;
+    --outcome_rule) OUTCOME_RULE=$2; shift 2 ;;
+    -h|--help) sed -n '2,49p' "$0"; exit 0 ;;
     *) echo "control_loop: unknown flag $1" >&2; exit 2 ;;
   esac
 done
 case "$SPLIT" in validation|test) ;; *) echo "control_loop: --split is validation or test" >&2; exit 2 ;; esac
-case "$PHASE" in models|loop|eval|all|learn) ;; *) echo "control_loop: --phase is models, loop, eval, all or learn" >&2; exit 2 ;; esac
+case "$PHASE" in models|loop|outcome|eval|all|learn) ;; *) echo "control_loop: --phase is models, loop, outcome, eval, all or learn" >&2; exit 2 ;; esac
 # The planner setting chosen per task on the dense reward's validation seeds
 # (docs/CONTROL.md): the cheapest that reaches 80 % there - MPPI's defaults
 # (32 x 12 candidate steps per replan) - and for peg_insert, where MPPI
@@ -190,20 +200,49 @@ if [ "$PHASE" = loop ] || [ "$PHASE" = all ]; then
   done
 fi
 
+if [ "$PHASE" = outcome ]; then
+  # M2o: what a relabel that knows the rollouts' outcomes makes of round 2.
+  [ "$(version_count "$TASK")" -ge 3 ] && have_dataset rollouts_r2 \
+    || { echo "control_loop: --phase outcome needs the loop's two rounds (--phase loop)" >&2; exit 1; }
+  if [ "$(version_count "$TASK")" -lt 4 ]; then
+    out_ds="rollouts_r2_relabelled_${OUTCOME_RULE//[^A-Za-z0-9]/_}"
+    if ! have_dataset "$out_ds"; then
+      say "round 2 again: Relabel RPC with M1, failure rule $OUTCOME_RULE"
+      cli relabel --model "$TASK" --version 2 --dataset rollouts_r2 --failure_rule "$OUTCOME_RULE" \
+        --output_dataset "$out_ds" | tee -a "$LOG" | tail -n 2
+    fi
+    train "$TASK" 4 "experts,$out_ds" --base_version 2
+  fi
+fi
+
 spec_of() {  # the reds-control --reward of a reward's short name
   case "$1" in
     m0) echo "served:$TASK@1" ;;
     m1) echo "served:$TASK@2" ;;
     m2) echo "served:$TASK@3" ;;
+    m2o) echo "served:$TASK@4" ;;
+    oril) echo "served:$TASK-oril@1" ;;
+    rank2reward) echo "served:$TASK-rank2reward@1" ;;
     default) echo "served:$TASK-labelled@1" ;;
     dense|sparse) echo "$1" ;;
     *) echo "control_loop: unknown reward $1" >&2; return 2 ;;
   esac
 }
 
+baseline() {  # trains a baseline reward the first time it is asked for
+  case "$1" in
+    # ORIL-style discriminator: experts against the labelled failure phases
+    # (the default model's data); Rank2Reward-style ranking: experts alone
+    # (the M0 protocol). docs/TRAINING.md "Methods".
+    oril) train "$TASK-oril" 1 experts,failures --method discriminator ;;
+    rank2reward) train "$TASK-rank2reward" 1 experts --method ranking ;;
+  esac
+}
+
 if [ "$PHASE" = eval ] || [ "$PHASE" = all ]; then
   for r in ${REWARDS//,/ }; do
     spec=$(spec_of "$r")
+    baseline "$r"
     say "$SPLIT seeds $SEEDS: planner on $r ($spec)"
     ref=(--expert_reference)
     case "$r" in dense|sparse) ref=() ;; esac
@@ -216,6 +255,7 @@ fi
 if [ "$PHASE" = learn ]; then
   for r in ${LEARN_REWARDS//,/ }; do
     spec=$(spec_of "$r")
+    baseline "$r"
     for seed in ${LEARN_SEEDS//,/ }; do
       say "learner: SAC on $r ($spec), training seed $seed, $LEARN_STEPS steps"
       $CONTROL learn --server "127.0.0.1:$PORT" --task "$TASK" --reward "$spec" \

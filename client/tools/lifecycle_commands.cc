@@ -49,7 +49,8 @@ ABSL_FLAG(std::string, output_dataset, "", "relabel: write the relabelled episod
 ABSL_FLAG(std::string, keep, "", "relabel: all or failures (only detected failure phases); empty = all.");
 ABSL_FLAG(std::string, failure_rule, "",
           "relabel: cursor (the version's calibrated rule) or Q/P (stored score percentile Q, "
-          "patience P); empty = cursor.");
+          "patience P), either optionally followed by +outcome (each rollout's recorded success overrides "
+          "the rule, e.g. cursor+outcome); empty = cursor.");
 ABSL_FLAG(std::string, job, "", "watch, cancel: the job id (job-NNNNNN).");
 ABSL_FLAG(double, share, 0.1, "canary: the share of new sessions sent to the canary version.");
 ABSL_FLAG(bool, no_wait, false, "train, relabel: print the job id and return without watching.");
@@ -316,7 +317,7 @@ const char kLifecycleUsage[] =
     "                    [--seed S] [--cameras C1,C2] [--calibration R] [--base_version V] [--no_wait]\n"
     "      Starts a training job that publishes the model's next version; shows its progress.\n"
     "  reds-client relabel --model NAME [--version N | --label L] --dataset NAME\n"
-    "                      [--output_dataset NEW] [--keep all|failures] [--failure_rule Q/P]\n"
+    "                      [--output_dataset NEW] [--keep all|failures] [--failure_rule R]\n"
     "                      [--no_wait]\n"
     "      Relabels a dataset's rollouts with the version's cursor (a job); optionally writes NEW.\n"
     "  reds-client jobs | reds-client watch --job ID | reds-client cancel --job ID\n"

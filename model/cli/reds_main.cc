@@ -76,7 +76,8 @@ ABSL_FLAG(std::string, keep, "all",
 ABSL_FLAG(std::string, failure_rule, "cursor",
           "relabel: the rule that dates a rollout's failure: cursor (the model's calibrated "
           "online rule) or Q/P (failure threshold at the stored percentile Q of the task's "
-          "failure signal, patience P steps; e.g. 10/1, docs/TRAINING.md).");
+          "failure signal, patience P steps; e.g. 10/1), either optionally followed by +outcome "
+          "(each rollout's recorded success overrides the rule; docs/TRAINING.md).");
 ABSL_FLAG(std::string, weight_precision, "",
           "score / eval / relabel: serve the model with fp32 or bf16 weights (empty = the "
           "model's manifest).");

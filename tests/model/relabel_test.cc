@@ -2,7 +2,8 @@
 // every rollout (exactly RelabelScores over the model's scores; the cursor
 // itself is checked on hand-built scores in cursor_test.cc), copies experts
 // and every camera's pixels unchanged, keeps only failure phases on request,
-// and applies a stored-percentile failure rule; bad options write nothing.
+// applies a stored-percentile failure rule and the rollouts' recorded
+// outcome ("+outcome"); bad options write nothing.
 #include "model/relabel.h"
 
 #include <algorithm>
@@ -221,6 +222,88 @@ TEST(RelabelDatasetTest, FailureRuleUsesTheStoredPercentileAndPatience) {
     EXPECT_EQ(RelabelDataset(*model, *data, out, "all", rule).code(), absl::StatusCode::kInvalidArgument)
         << rule;
     EXPECT_FALSE(fs::exists(out)) << rule;
+  }
+}
+
+// "+outcome": the rollout's recorded success overrides the rule. The mixed
+// data's rollouts 0 and 2 succeeded and rollout 1 did not.
+TEST(RelabelOutcomeTest, OverridesTheRuleOnEveryPath) {
+  RelabelResult r{{0, 0, 1, 1, 1, 2, 2}, -1};
+  ApplyRolloutOutcome(false, r);
+  EXPECT_EQ(r.failed_from, 5);  // failed in its last subtask, from its entry
+  r = {{1, 1, 1}, -1};
+  ApplyRolloutOutcome(false, r);
+  EXPECT_EQ(r.failed_from, 0);
+  r = {{0, 1, 1}, 1};
+  ApplyRolloutOutcome(false, r);
+  EXPECT_EQ(r.failed_from, 1);  // a failure the rule dated stays
+  r = {{0, 1, 1}, 1};
+  ApplyRolloutOutcome(true, r);
+  EXPECT_EQ(r.failed_from, -1);  // a success has no failure phase
+  EXPECT_EQ(r.labels, (std::vector<int>{0, 1, 1}));  // labels untouched
+}
+
+TEST(RelabelOutcomeTest, RuleSpellings) {
+  for (const char* good : {"cursor+outcome", "25/5+outcome"}) {
+    auto rule = ParseRelabelRule(good);
+    ASSERT_TRUE(rule.ok()) << good << " " << rule.status();
+    EXPECT_TRUE(rule->outcome) << good;
+  }
+  auto plain = ParseRelabelRule("25/5");
+  ASSERT_TRUE(plain.ok());
+  EXPECT_FALSE(plain->outcome);
+  EXPECT_EQ(plain->failure_percentile, 25.0);
+  EXPECT_EQ(plain->failure_patience, 5);
+  for (const char* bad : {"+outcome", "outcome", "cursor+", "cursor+outcome+outcome", "cursor outcome",
+                          "25/5+", "cursor+Outcome"}) {
+    EXPECT_EQ(ParseRelabelRule(bad).status().code(), absl::StatusCode::kInvalidArgument) << bad;
+  }
+}
+
+TEST(RelabelOutcomeTest, RecordedOutcomeOverridesTheModelsRule) {
+  auto data = OpenOrDie(WriteMixedData());
+  std::vector<int> rollouts;
+  int successes = 0;
+  for (int i = 0; i < data->num_episodes(); ++i) {
+    const EpisodeInfo& info = data->episode(i).info();
+    if (info.source == EpisodeSource::kExpert) continue;
+    rollouts.push_back(i);
+    successes += info.success ? 1 : 0;
+  }
+  ASSERT_GT(successes, 0);
+  ASSERT_LT(successes, static_cast<int>(rollouts.size()));
+  // No failure thresholds: the model's rule finds no failure, the outcome
+  // dates the unsuccessful rollout's; every threshold above every score: the
+  // rule fails every rollout, the outcome clears the successful ones.
+  for (const std::optional<double> threshold : {std::optional<double>(), std::optional<double>(10.0)}) {
+    auto model = LoadOrDie(TrainedModelWithFailureThresholds(threshold));
+    auto subtasks = *model->TaskSubtasks(testutil::kColourTask);
+    const std::string out = (fs::path(FreshTempDir("outcome")) / "relabelled").string();
+    ASSERT_TRUE(RelabelDataset(*model, *data, out, "all", "cursor+outcome").ok());
+    auto got = OpenOrDie(out);
+    ASSERT_EQ(got->num_episodes(), data->num_episodes());
+    for (int i : rollouts) {
+      const EpisodeInfo& a = data->episode(i).info();
+      const EpisodeInfo& b = got->episode(i).info();
+      auto scores = ScoreDatasetEpisode(*model, data->episode(i));
+      ASSERT_TRUE(scores.ok());
+      std::vector<std::vector<double>> per_step;
+      for (const StepScore& s : *scores) per_step.push_back(s.score);
+      const RelabelResult by_rule = RelabelScores(per_step, model->CursorOptionsFor(*subtasks));
+      EXPECT_EQ(by_rule.failed_from >= 0, threshold.has_value()) << i;
+      EXPECT_EQ(b.labels, by_rule.labels) << i;
+      EXPECT_EQ(b.success, a.success) << i;
+      if (a.success) {
+        EXPECT_EQ(b.failed_from, -1) << i;
+      } else if (by_rule.failed_from >= 0) {
+        EXPECT_EQ(b.failed_from, by_rule.failed_from) << i;
+      } else {
+        const int last = by_rule.labels.back();
+        const int entry = static_cast<int>(
+            std::find(by_rule.labels.begin(), by_rule.labels.end(), last) - by_rule.labels.begin());
+        EXPECT_EQ(b.failed_from, entry) << i;
+      }
+    }
   }
 }
 

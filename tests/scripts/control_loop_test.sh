@@ -3,7 +3,9 @@
 # Train RPC, two loop rounds (planner rollouts uploaded, relabelled by the
 # Relabel RPC, M1 and M2 fine-tuned), every reward on the validation seeds,
 # the summary; then a second call resumes without running anything again;
-# then the learner phase (SAC on the dense reward and on M0), twice.
+# then the outcome phase (M2o) twice, M2o and the ORIL- and Rank2Reward-style
+# baselines on the validation seeds; then the
+# learner phase (SAC on the dense reward and on M0), twice.
 # Usage: control_loop_test.sh BUILD_DIR
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -38,6 +40,35 @@ BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --out "$OUT/run" > "
 if grep -q "Train RPC\|Relabel RPC" "$OUT/log2"; then fail "the second call trained or relabelled again"; fi
 grep -q "(0 run now" "$OUT/log2" || fail "the second call planned episodes again"
 if grep "run now" "$OUT/log2" | grep -qv "(0 run now"; then fail "some episodes ran again"; fi
+# The outcome phase: round 2's rollouts relabelled by M1 with their recorded
+# outcome (none of these short episodes succeeds, so every relabelled rollout
+# has a failure phase), M2o = version 4 fine-tuned from M1, then planned with;
+# a second call trains and relabels nothing.
+BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase outcome --out "$OUT/run" > "$OUT/log5" 2>&1 \
+  || { tail -n 30 "$OUT/log5"; fail "the outcome phase failed"; }
+[ -d "$M/drawer_open/4" ] || fail "version 4 of drawer_open (M2o) missing"
+grep -q "failure rule cursor+outcome" "$OUT/log5" || fail "the outcome phase did not relabel with cursor+outcome"
+R=$OUT/run/data/rollouts_r2_relabelled_cursor_outcome
+[ -f "$R/manifest.json" ] || fail "no outcome-relabelled dataset"
+rolled=0
+for e in "$R"/ep_*/episode.json; do
+  [ "$(jq -r .source "$e")" = relabelled ] || continue
+  rolled=$((rolled + 1))
+  [ "$(jq -r .success "$e")" = false ] || fail "$e: a reduced rollout succeeded"
+  [ "$(jq -r .failed_from "$e")" -ge 0 ] || fail "$e: an unsuccessful rollout relabelled without a failure phase"
+done
+[ "$rolled" = 2 ] || fail "$rolled outcome-relabelled rollouts, not 2"
+BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase outcome --out "$OUT/run" > "$OUT/log6" 2>&1 \
+  || { tail -n 30 "$OUT/log6"; fail "the second outcome call failed"; }
+if grep -q "Train RPC\|Relabel RPC" "$OUT/log6"; then fail "the second outcome call trained or relabelled again"; fi
+# M2o and the two baselines (trained on first use) on the validation seeds.
+BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase eval --rewards m2o,oril,rank2reward \
+  --out "$OUT/run" > "$OUT/log7" 2>&1 || { tail -n 30 "$OUT/log7"; fail "planning with m2o and the baselines failed"; }
+for r in "served:drawer_open@4" "served:drawer_open-oril@1" "served:drawer_open-rank2reward@1"; do
+  grep -q -- "$r" "$S" || fail "summary has no row for $r"
+done
+[ "$(jq -r .training.method "$M/drawer_open-oril/1/manifest.json")" = discriminator ] || fail "oril is not a discriminator"
+[ "$(jq -r .training.method "$M/drawer_open-rank2reward/1/manifest.json")" = ranking ] || fail "rank2reward is not a ranking model"
 # The learner phase: SAC on the dense reward and on M0 (served), the learner
 # table and the curves in the summary; a second call resumes from the
 # checkpoints without training again.
