@@ -320,17 +320,11 @@ class SessionImpl : public Session {
     stream_ = std::make_unique<StreamReactor>(stub_.get(), options_, wait_for_ready,
                                               deadline - absl::Now());
     stream_->Write(start_);
-    bool timed_out = false;
-    std::optional<v1::ScoreResponse> response = stream_->Next(deadline, &timed_out);
-    if (!response.has_value()) {
-      if (timed_out) {
-        stream_->Cancel();
-        stream_.reset();
-        return absl::DeadlineExceededError("the server did not answer the session start in time");
-      }
-      absl::Status status = stream_->final_status();
+    absl::StatusOr<v1::ScoreResponse> response =
+        NextReply(deadline, "the server did not answer the session start in time");
+    if (!response.ok()) {
       stream_.reset();
-      return status;
+      return response.status();
     }
     if (!response->has_started()) {
       stream_.reset();
@@ -506,19 +500,10 @@ class SessionImpl : public Session {
           stream_->Write(std::move(request));
           last_sent_ = absl::Now();
           while (true) {
-            bool timed_out = false;
-            std::optional<v1::ScoreResponse> response = stream_->Next(deadline, &timed_out);
-            if (!response.has_value()) {
-              if (timed_out) {
-                // The answer would arrive among later replies: start over.
-                stream_->Cancel();
-                stream_.reset();
-                return absl::DeadlineExceededError(absl::StrCat(
-                    "no answer to the candidates within ",
-                    absl::FormatDuration(public_options_.call_deadline)));
-              }
-              return stream_->final_status();
-            }
+            absl::StatusOr<v1::ScoreResponse> response =
+                NextReply(deadline, absl::StrCat("no answer to the candidates within ",
+                                                 absl::FormatDuration(public_options_.call_deadline)));
+            if (!response.ok()) return response.status();
             if (response->has_error()) return FromStreamError(response->error());
             if (!response->has_candidates()) continue;  // a late ResetDone
             return AppendScores(response->candidates().candidates(), sent, "candidates", &out);
@@ -569,6 +554,24 @@ class SessionImpl : public Session {
   int64_t reconnects() const override { return reconnects_; }
 
  private:
+  // The stream's next reply before `deadline`. A timeout cancels and drops
+  // the stream (the answer would arrive among later replies) and is
+  // DEADLINE_EXCEEDED with `timeout_message`; an ended stream gives its
+  // final status (UNAVAILABLE if the server ended it with OK).
+  absl::StatusOr<v1::ScoreResponse> NextReply(absl::Time deadline, absl::string_view timeout_message) {
+    bool timed_out = false;
+    std::optional<v1::ScoreResponse> response = stream_->Next(deadline, &timed_out);
+    if (response.has_value()) return *std::move(response);
+    if (timed_out) {
+      stream_->Cancel();
+      stream_.reset();
+      return absl::DeadlineExceededError(timeout_message);
+    }
+    absl::Status ended = stream_->final_status();
+    if (ended.ok()) return absl::UnavailableError("the server ended the stream without a reply");
+    return ended;
+  }
+
   struct Pending {
     int64_t index = 0;
     // The step as sent (shared with the stream's write queue; rewritten

@@ -209,7 +209,7 @@ if [ "$PHASE" = outcome ]; then
     if ! have_dataset "$out_ds"; then
       say "round 2 again: Relabel RPC with M1, failure rule $OUTCOME_RULE"
       cli relabel --model "$TASK" --version 2 --dataset rollouts_r2 --failure_rule "$OUTCOME_RULE" \
-        --output_dataset "$out_ds" | tee -a "$LOG" | tail -n 2
+        --output_dataset "$out_ds" | tail -n 2 | tee -a "$LOG"
     fi
     train "$TASK" 4 "experts,$out_ds" --base_version 2
   fi
