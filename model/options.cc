@@ -66,11 +66,12 @@ absl::Status ApplyMethod(const std::string& method, ArchitectureOptions* arch, T
   if (method == "regression") train->reward_loss = "regression";
   if (method == "no_progressive") train->use_progressive = false;
   if (method == "no_transformer") arch->use_transformer = false;
-  if (method == "video_only" || method == "discriminator" || method == "ranking") {
+  const bool task_level_baseline = method == "discriminator" || method == "ranking" || method == "rank2reward";
+  if (method == "video_only" || task_level_baseline) {
     arch->use_subtask_embedding = false;
     train->use_contrastive = false;
   }
-  if (method == "discriminator" || method == "ranking") {
+  if (task_level_baseline) {
     train->reward_loss = method;
     train->use_progressive = false;
     train->failure_ranking = 0;
@@ -182,8 +183,8 @@ absl::Status Validate(const TrainOptions& o) {
     return Invalid("warm-up must be >= 0 (fraction <= 1)");
   }
   if (o.reward_loss != "epic" && o.reward_loss != "regression" && o.reward_loss != "discriminator" &&
-      o.reward_loss != "ranking") {
-    return Invalid("reward_loss must be epic, regression, discriminator or ranking");
+      o.reward_loss != "ranking" && o.reward_loss != "rank2reward") {
+    return Invalid("reward_loss must be epic, regression, discriminator, ranking or rank2reward");
   }
   if (std::find(std::begin(kMethods), std::end(kMethods), o.method) == std::end(kMethods)) {
     return Invalid(absl::StrCat("method must be one of ", absl::StrJoin(kMethods, ", ")));
@@ -482,7 +483,7 @@ std::vector<TrainOption> MakeTrainOptionList() {
       Field("grad_clip", &T::grad_clip, "Clip the global gradient norm to this (0 = no clipping)."),
       // Losses.
       Field("reward_loss", &T::reward_loss,
-            "epic, regression (ablation), discriminator or ranking (baselines; see method)."),
+            "epic, regression (ablation), discriminator, ranking or rank2reward (baselines; see method)."),
       Field("epic_samples", &T::epic_samples, "Canonical samples per batch element."),
       Field("canonical_pool", &T::canonical_pool, "0: fresh canonical windows per element; N: a shared pool of N."),
       Flag("progressive", Field("use_progressive", &T::use_progressive, "Progressive (L_reg) hinge on expert episodes.")),

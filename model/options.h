@@ -92,7 +92,9 @@ struct TrainOptions {
   std::string method = "reds";
   // "epic" | "regression" (ablation) | "discriminator" (expert vs failure
   // windows, logistic; ORIL-style) | "ranking" (later expert windows above
-  // earlier ones, logistic on the difference; Rank2Reward-style).
+  // earlier ones, logistic on the difference) | "rank2reward" (the ranking
+  // term plus a logistic discriminator of expert windows against every
+  // rollout window, on the same output; Rank2Reward-style).
   std::string reward_loss = "epic";
   int epic_samples = 8;                  // canonical samples per element
   // 0: fresh canonical windows for every element (reference estimator).
@@ -218,15 +220,17 @@ absl::Status ApplyPreset(const std::string& preset, ArchitectureOptions* arch, T
 // instead of EPIC), "no_progressive", "no_transformer" (frames of the window
 // concatenated through an MLP), "video_only" (no subtask embedding, no
 // contrastive term), "discriminator" (ORIL-style: a classifier of expert
-// windows against failure-phase windows, its logit the reward) and "ranking"
-// (Rank2Reward-style: a logistic ranking of later expert windows above earlier
-// ones). The last two are task-level rewards (no subtask embedding, no
-// progressive or contrastive term). Sets train->method and the fields the
+// windows against failure-phase windows, its logit the reward), "ranking" (a
+// logistic ranking of later expert windows above earlier ones) and
+// "rank2reward" (Rank2Reward-style: that ranking plus a discriminator of
+// expert windows against every rollout window, both on the one reward). The
+// last three are task-level rewards (no subtask embedding, no progressive or
+// contrastive term). Sets train->method and the fields the
 // method fixes; INVALID_ARGUMENT for another name.
 absl::Status ApplyMethod(const std::string& method, ArchitectureOptions* arch, TrainOptions* train);
 inline constexpr const char* kMethods[] = {"reds",         "regression",  "no_progressive",
                                            "no_transformer", "video_only", "discriminator",
-                                           "ranking"};
+                                           "ranking",      "rank2reward"};
 
 // The calibration rule of a trained model: "validation" (chosen on the
 // validation split), "fixed" (the percentiles and patience as given) or

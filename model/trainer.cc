@@ -323,7 +323,9 @@ class Trainer {
       batch->Add(w.anchors.back());
     }
     if (terms.reward && train_.use_progressive) w.progressive = DrawProgressivePartners(w.anchors, batch);
-    if (terms.reward && train_.reward_loss == "ranking") w.order = DrawOrderPartners(w.anchors, batch);
+    if (terms.reward && (train_.reward_loss == "ranking" || train_.reward_loss == "rank2reward")) {
+      w.order = DrawOrderPartners(w.anchors, batch);
+    }
     if (terms.reward && train_.failure_ranking > 0) {
       w.failure_ranking = DrawFailureRankingPartners(w.anchors, batch);
     }
@@ -462,41 +464,66 @@ class Trainer {
       p->epic = mse.item<double>();
       *loss = *loss + mse;
     } else if (train_.reward_loss == "discriminator") {
-      torch::Tensor bce = DiscriminatorLoss(w.anchors, reward.index_select(0, anchor_idx));
+      torch::Tensor bce = DiscriminatorLoss(w.anchors, reward.index_select(0, anchor_idx), Negatives::kFailed);
       p->epic = bce.item<double>();
       *loss = *loss + bce;
-    } else if (!w.order.empty()) {  // ranking
-      std::vector<int64_t> early, late;
-      for (const auto& [e, l] : w.order) {
-        early.push_back(e);
-        late.push_back(l);
+    } else if (train_.reward_loss == "ranking" || train_.reward_loss == "rank2reward") {
+      torch::Tensor term = torch::zeros({});
+      if (!w.order.empty()) term = RankingLoss(w.order, reward);
+      // Rank2Reward's second part: the agent's data below the experts'.
+      if (train_.reward_loss == "rank2reward") {
+        term = term + DiscriminatorLoss(w.anchors, reward.index_select(0, anchor_idx), Negatives::kRollouts);
       }
-      // -log sigmoid(r_later - r_earlier): the later window ranks above.
-      torch::Tensor rank = torch::softplus(reward.index_select(0, torch::tensor(early)) -
-                                           reward.index_select(0, torch::tensor(late)))
-                               .mean();
-      p->epic = rank.item<double>();
-      *loss = *loss + rank;
+      p->epic = term.item<double>();
+      *loss = *loss + term;
     }
   }
 
-  // The discriminator baseline: expert windows (class 1) against
-  // failure-phase windows (class 0), each class weighted to half the loss;
-  // rollout windows before their failure are unlabelled for a discriminator
-  // and left out. `logits`: (B) the anchors' rewards.
-  torch::Tensor DiscriminatorLoss(const std::vector<TrainingWindow>& anchors, const torch::Tensor& logits) {
+  // -log sigmoid(r_later - r_earlier) over the (earlier, later) pairs: the
+  // later window of an expert episode ranks above.
+  static torch::Tensor RankingLoss(const std::vector<std::pair<int, int>>& order, const torch::Tensor& reward) {
+    std::vector<int64_t> early, late;
+    for (const auto& [e, l] : order) {
+      early.push_back(e);
+      late.push_back(l);
+    }
+    return torch::softplus(reward.index_select(0, torch::tensor(early)) -
+                           reward.index_select(0, torch::tensor(late)))
+        .mean();
+  }
+
+  // Which windows a discriminator takes as its class 0: the failure phases
+  // only (ORIL-style; a rollout before its labelled failure is unlabelled and
+  // left out), or every window of a rollout (Rank2Reward-style: the agent's
+  // data against the experts', whatever its labels).
+  enum class Negatives { kFailed, kRollouts };
+
+  // A discriminator of expert windows (class 1) against `negatives_are`
+  // (class 0), each class weighted to half the loss; a batch without one of
+  // the classes gives that class no term. Against every rollout window a
+  // batch needs both classes, so that data without rollouts leaves the
+  // ranking alone (ORIL-style batches keep their expert half).
+  // `logits`: (B) the anchors' rewards.
+  torch::Tensor DiscriminatorLoss(const std::vector<TrainingWindow>& anchors, const torch::Tensor& logits,
+                                  Negatives negatives_are) {
     std::vector<float> target, weight;
+    std::vector<bool> negative;
     int64_t positives = 0, negatives = 0;
     for (const TrainingWindow& a : anchors) {
       const bool expert = InfoOf(a).source == EpisodeSource::kExpert && !Failed(a);
+      const bool is_negative = negatives_are == Negatives::kFailed ? Failed(a) : !expert;
       target.push_back(expert ? 1.0f : 0.0f);
+      negative.push_back(is_negative);
       positives += expert;
-      negatives += Failed(a);
+      negatives += is_negative;
+    }
+    if (negatives_are == Negatives::kRollouts && (positives == 0 || negatives == 0)) {
+      return torch::zeros({});
     }
     for (size_t i = 0; i < anchors.size(); ++i) {
       const bool expert = target[i] > 0;
       weight.push_back(expert ? 0.5f / static_cast<float>(positives)
-                              : Failed(anchors[i]) ? 0.5f / static_cast<float>(negatives) : 0.0f);
+                              : negative[i] ? 0.5f / static_cast<float>(negatives) : 0.0f);
     }
     return torch::binary_cross_entropy_with_logits(logits, torch::tensor(target), torch::tensor(weight),
                                                    /*pos_weight=*/{}, at::Reduction::Sum);

@@ -36,8 +36,8 @@
 # Flags: --task T [drawer_open], --out DIR [control-out], --steps N (training
 # steps) [1500], --episodes N (per cell) [10], --loop_episodes N [10],
 # --split validation|test [validation], --rewards LIST (eval: any of m0, m1,
-# m2, m2o, default, oril, rank2reward, dense, sparse; the two baselines are
-# trained when first asked for) [m0,m1,m2,default,dense,sparse], --planner
+# m2, m2o, default, oril, rank2reward, ranking, dense, sparse; the baselines
+# are trained when first asked for) [m0,m1,m2,default,dense,sparse], --planner
 # "FLAGS" (reds-control plan flags) [the docs/CONTROL.md setting of the task],
 # --phase models|loop|outcome|eval|all|learn [all], --outcome_rule R (the
 # Relabel RPC failure_rule of --phase outcome) [cursor+outcome],
@@ -222,6 +222,7 @@ spec_of() {  # the reds-control --reward of a reward's short name
     m2) echo "served:$TASK@3" ;;
     m2o) echo "served:$TASK@4" ;;
     oril) echo "served:$TASK-oril@1" ;;
+    ranking) echo "served:$TASK-ranking@1" ;;
     rank2reward) echo "served:$TASK-rank2reward@1" ;;
     default) echo "served:$TASK-labelled@1" ;;
     dense|sparse) echo "$1" ;;
@@ -232,10 +233,13 @@ spec_of() {  # the reds-control --reward of a reward's short name
 baseline() {  # trains a baseline reward the first time it is asked for
   case "$1" in
     # ORIL-style discriminator: experts against the labelled failure phases
-    # (the default model's data); Rank2Reward-style ranking: experts alone
-    # (the M0 protocol). docs/TRAINING.md "Methods".
+    # (the default model's data); Rank2Reward-style: the ranking of expert
+    # frames and a discriminator of experts against every rollout frame (the
+    # same data, its failure labels unused); Rank2Reward's ranking term
+    # alone: experts alone (the M0 protocol). docs/TRAINING.md "Methods".
     oril) train "$TASK-oril" 1 experts,failures --method discriminator ;;
-    rank2reward) train "$TASK-rank2reward" 1 experts --method ranking ;;
+    rank2reward) train "$TASK-rank2reward" 1 experts,failures --method rank2reward ;;
+    ranking) train "$TASK-ranking" 1 experts --method ranking ;;
   esac
 }
 

@@ -558,14 +558,15 @@ TEST(TrainerMethodsTest, EveryMethodTrainsSavesLoadsAndScores) {
     ASSERT_TRUE(manifest.ok()) << manifest.status();
     EXPECT_EQ(manifest->training.value("method", ""), method);
     const std::string m = method;
-    const bool task_level = m == "discriminator" || m == "ranking" || m == "video_only";
+    const bool baseline = m == "discriminator" || m == "ranking" || m == "rank2reward";
+    const bool task_level = baseline || m == "video_only";
     EXPECT_EQ(manifest->architecture.use_subtask_embedding, !task_level);
     EXPECT_EQ(manifest->architecture.use_transformer, m != "no_transformer");
     EXPECT_EQ(manifest->training.value("use_contrastive", true), !task_level);
     EXPECT_EQ(manifest->training.value("use_progressive", true),
               m == "reds" || m == "regression" || m == "no_transformer" || m == "video_only");
     EXPECT_EQ(manifest->training.value("reward_loss", ""),
-              m == "regression" || m == "discriminator" || m == "ranking" ? m : std::string("epic"));
+              m == "regression" || baseline ? m : std::string("epic"));
     std::vector<StepScore> scores = ScoreFirstEpisode(out, *data);
     ASSERT_EQ(scores.size(), 20u);
     for (const StepScore& step : scores) EXPECT_TRUE(std::isfinite(step.reward));
@@ -635,6 +636,39 @@ TEST(TrainerMethodsTest, TheRankingModelRewardsLaterExpertFramesMore) {
   const double first = MeanReward(*model, *held_out, expert_subtask(0));
   const double last = MeanReward(*model, *held_out, expert_subtask(2));
   EXPECT_GT(last, first + 0.1) << last << " vs " << first;
+}
+
+// The Rank2Reward-style model keeps the ranking's order of an expert episode
+// and, through its discriminator against every rollout window, scores the
+// rollouts' failure phases below the experts; the ranking alone, trained on
+// the same data with the same seed, does not separate them as far.
+TEST(TrainerMethodsTest, TheRank2RewardModelRanksExpertsAndKeepsRolloutsBelow) {
+  auto data = OpenOrDie(WriteFailureData("rank2reward", 9));
+  auto held_out = OpenOrDie(WriteFailureData("rank2reward_eval", 90));
+  auto train = [&](const std::string& method) {
+    ArchitectureOptions arch = TinyArchitecture();
+    TrainOptions t = QuickOptions(60);
+    CHECK(ApplyMethod(method, &arch, &t).ok());
+    const std::string out = OutDir(absl::StrCat(method, "_separation_model"));
+    CHECK(Train(*data, arch, t, InferenceOptions(), out, nullptr).ok());
+    return testutil::LoadOrDie(out);
+  };
+  auto expert_subtask = [](int k) {
+    return [k](const EpisodeInfo& info, int s) {
+      return info.source == EpisodeSource::kExpert && info.labels[static_cast<size_t>(s)] == k;
+    };
+  };
+  auto failed = [](const EpisodeInfo& info, int s) { return info.failed_at(s); };
+  auto rank2reward = train("rank2reward");
+  const double first = MeanReward(*rank2reward, *held_out, expert_subtask(0));
+  const double last = MeanReward(*rank2reward, *held_out, expert_subtask(2));
+  EXPECT_GT(last, first + 0.1) << last << " vs " << first;
+  const double rank2reward_gap = last - MeanReward(*rank2reward, *held_out, failed);
+  EXPECT_GT(rank2reward_gap, 0.1);
+  auto ranking = train("ranking");
+  const double ranking_gap =
+      MeanReward(*ranking, *held_out, expert_subtask(2)) - MeanReward(*ranking, *held_out, failed);
+  EXPECT_GT(rank2reward_gap, ranking_gap) << rank2reward_gap << " vs " << ranking_gap;
 }
 
 TEST(TrainerFailureOnsetTest, TheOnsetIsCalibratedStoredAndServed) {

@@ -62,13 +62,15 @@ BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase outcome --ou
   || { tail -n 30 "$OUT/log6"; fail "the second outcome call failed"; }
 if grep -q "Train RPC\|Relabel RPC" "$OUT/log6"; then fail "the second outcome call trained or relabelled again"; fi
 # M2o and the two baselines (trained on first use) on the validation seeds.
-BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase eval --rewards m2o,oril,rank2reward \
+BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase eval --rewards m2o,oril,rank2reward,ranking \
   --out "$OUT/run" > "$OUT/log7" 2>&1 || { tail -n 30 "$OUT/log7"; fail "planning with m2o and the baselines failed"; }
-for r in "served:drawer_open@4" "served:drawer_open-oril@1" "served:drawer_open-rank2reward@1"; do
+for r in "served:drawer_open@4" "served:drawer_open-oril@1" "served:drawer_open-rank2reward@1" \
+         "served:drawer_open-ranking@1"; do
   grep -q -- "$r" "$S" || fail "summary has no row for $r"
 done
 [ "$(jq -r .training.method "$M/drawer_open-oril/1/manifest.json")" = discriminator ] || fail "oril is not a discriminator"
-[ "$(jq -r .training.method "$M/drawer_open-rank2reward/1/manifest.json")" = ranking ] || fail "rank2reward is not a ranking model"
+[ "$(jq -r .training.method "$M/drawer_open-rank2reward/1/manifest.json")" = rank2reward ] || fail "rank2reward is not a rank2reward model"
+[ "$(jq -r .training.method "$M/drawer_open-ranking/1/manifest.json")" = ranking ] || fail "ranking is not a ranking model"
 # The learner phase: SAC on the dense reward and on M0 (served), the learner
 # table and the curves in the summary; a second call resumes from the
 # checkpoints without training again.
