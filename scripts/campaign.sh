@@ -31,8 +31,9 @@
 #                    runs side by side on one DIR (e.g. a second with --only for a
 #                    short unit) never take the same unit (DIR/claims)
 #   --list           print the units and which are done, then stop
-#   --tables         write docs/results/comparison/results.md and
-#                    docs/results/nine/results.md from the rows there, then stop
+#   --tables         write docs/results/comparison/results.md,
+#                    docs/results/nine/results.md and
+#                    docs/results/metaworld/results.md from the rows there, then stop
 # Environment: BUILD_DIR [build]; UNIT_MINUTES, minutes per 1500-step training
 # for every unit instead of the per-method estimates [unset]; CAMPAIGN_RESULTS, where the
 # rows go [docs/results]; CAMPAIGN_FLAGS, extra scripts/experiment.sh flags of
@@ -106,9 +107,32 @@ for r in 1 2; do
     done
   done
 done
+# The paper's benchmark (docs/METAWORLD.md, "The paper's tables"): Meta-World
+# tasks, three replicates, the corner camera; per task and replicate REDS with
+# labelled failures (ours), REDS under the paper's protocol (M0 on the experts
+# alone, then one relabel round on unlabelled rollouts: M1), and the ORIL- and
+# Rank2Reward-style baselines on ours' data. Minutes: a unit's share of the
+# Meta-World data (66 episodes of 250 steps per task and replicate, about 20 s
+# each on one core, made by the first unit that needs them and cached) and
+# its trainings beside another unit.
+MW_TASKS=(push door-open peg-insert-side sweep-into)
+MW_COMMON=(--suite metaworld --split test --steps 1500 --train_flags "--threads 1")
+for r in 0 1 2; do
+  for task in "${MW_TASKS[@]}"; do
+    unit "mw_${task}_r${r}_m0" "$RESULTS/metaworld/${task}_r${r}_m0.jsonl" 1 40 \
+      --tasks "$task" --first_replicate "$r" "${MW_COMMON[@]}"
+    unit "mw_${task}_r${r}_paper" "$RESULTS/metaworld/${task}_r${r}_paper.jsonl" 2 45 \
+      --tasks "$task" --first_replicate "$r" "${MW_COMMON[@]}" --suboptimal 0 --loop 10 \
+      --row_prefix "paper's protocol: "
+    for method in discriminator rank2reward; do
+      unit "mw_${task}_r${r}_$method" "$RESULTS/metaworld/${task}_r${r}_$method.jsonl" 1 30 \
+        --tasks "$task" --first_replicate "$r" "${MW_COMMON[@]}" --skip_m0 --methods "$method"
+    done
+  done
+done
 
 if [ "$MODE" = tables ]; then
-  for set in comparison nine; do
+  for set in comparison nine metaworld; do
     compgen -G "$RESULTS/$set/*.jsonl" > /dev/null || continue
     tmp=$(mktemp -d)
     cat "$RESULTS/$set"/*.jsonl > "$tmp/rows.jsonl"
@@ -121,6 +145,7 @@ if [ "$MODE" = tables ]; then
       done
       cat "$RESULTS/nine"/*.confidence 2>/dev/null > "$tmp/confidence.jsonl" || true
     fi
+    cat "$RESULTS/$set"/*.relabel 2>/dev/null > "$tmp/relabel.jsonl" || true
     # Say where the rows came from (not the temporary folder they were merged in).
     { echo "# Campaign tables: $set"; echo
       echo "Made by \`scripts/campaign.sh --tables\` from the rows in $RESULTS/$set/ (one file a unit of"
@@ -219,6 +244,9 @@ lane() {  # lane ID: takes missing units one at a time until none is left
       cp "$dir/rows.jsonl" "${FILES[$i]}.tmp" && mv "${FILES[$i]}.tmp" "${FILES[$i]}"
       if [ -s "$dir/confidence.jsonl" ]; then
         cp "$dir/confidence.jsonl" "${FILES[$i]%.jsonl}.confidence"
+      fi
+      if [ -s "$dir/relabel.jsonl" ]; then
+        cp "$dir/relabel.jsonl" "${FILES[$i]%.jsonl}.relabel"
       fi
       log "lane $id: ${NAMES[$i]} finished in $(( $(date +%s) - t0 )) s -> ${FILES[$i]}"
     else

@@ -10,7 +10,21 @@
 #   scripts/experiment.sh --tasks push,peg_insert --split test         # then report once
 #
 # Flags (defaults in brackets):
-#   --tasks LIST        comma-separated suite tasks [drawer_open,push,peg_insert,door_open]
+#   --tasks LIST        comma-separated tasks of --suite [drawer_open,push,peg_insert,door_open;
+#                       with --suite metaworld: push,door-open,peg-insert-side,sweep-into]
+#   --suite S           where the episodes come from: "mujoco" (the project's suite, reds-sim,
+#                       cameras front,wrist) or "metaworld" (Meta-World's scripted experts and
+#                       perturbed rollouts, python -m reds_metaworld in .venv-metaworld,
+#                       scripts/install-deps.sh --metaworld; corner camera, 64 x 64, action
+#                       repeat 2, MW_MAX_STEPS steps [250]; training and loop rollouts perturbed
+#                       with MW_TRAIN_MODES [noise,stop,back] at MW_TRAIN_NOISE [0.5,0.75],
+#                       evaluation rollouts with MW_EVAL_MODES
+#                       [stop_retreat,wrong_target,random,noise] at MW_EVAL_NOISE [1.0], so that
+#                       every evaluated failure is of a kind or level no training rollout has;
+#                       docs/METAWORLD.md) [mujoco]
+#   --row_prefix TEXT   put TEXT before the name of every row this call records (model
+#                       and relabelling rows), so that a campaign can merge calls whose rows
+#                       would share a name, e.g. "paper's protocol: " [none]
 #   --replicates N      replicates per task, each with its own seeds [1]
 #   --first_replicate R the first replicate's number (seed block R; rows say R) [0]: a
 #                       campaign can run replicates in separate calls and merge their
@@ -54,7 +68,7 @@
 #                       that a campaign can run each training as a call of its own and
 #                       merge the rows (scripts/campaign.sh); not with --loop, --onsets,
 #                       --variants (they start from M0)
-#   --reduced           a tiny run for CI: 4 + 2 training and 2 + 2 evaluation episodes,
+#   --reduced           a tiny run for CI: 4 + 2 training (4 + 0 with --suboptimal 0) and 2 + 2 evaluation episodes,
 #                       30 steps (STEPS_REDUCED), a loop of 2 rollouts, a small network
 #                       (NET_REDUCED="--embed_dim 64 --conv_channels 8,16,16,16", a third
 #                       of the quick preset's step time): it checks the runner, not the model
@@ -83,7 +97,9 @@
 # plots), DIR/log.txt. Needs the build (scripts/build.sh) and jq.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-TASKS=drawer_open,push,peg_insert,door_open
+TASKS=""
+SUITE=mujoco
+ROW_PREFIX=""
 REPLICATES=1
 FIRST_REPLICATE=0
 SPLIT=test
@@ -92,7 +108,7 @@ N_SUBOPT=10
 N_EVAL=8
 STEPS=3000
 CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-250}  # steps between a training's checkpoints
-CAMERAS=front,wrist
+CAMERAS=""
 TRAIN_FLAGS=""
 M1_FLAGS=""
 LOOP=0
@@ -126,6 +142,8 @@ done
 while [ $# -gt 0 ]; do
   case "$1" in
     --tasks) TASKS=$2; shift 2 ;;
+    --suite) SUITE=$2; shift 2 ;;
+    --row_prefix) ROW_PREFIX=$2; shift 2 ;;
     --replicates) REPLICATES=$2; shift 2 ;;
     --first_replicate) FIRST_REPLICATE=$2; shift 2 ;;
     --split) SPLIT=$2; shift 2 ;;
@@ -158,8 +176,16 @@ while [ $# -gt 0 ]; do
 done
 [ -z "$TABLES_HEADER" ] || [ "$TABLES_ONLY" = 1 ] || { echo "experiment: --tables_header goes with --tables_only" >&2; exit 2; }
 case "$SPLIT" in validation|test) ;; *) echo "experiment: --split must be validation or test" >&2; exit 2 ;; esac
+case "$SUITE" in
+  mujoco) TASKS=${TASKS:-drawer_open,push,peg_insert,door_open}; CAMERAS=${CAMERAS:-front,wrist} ;;
+  metaworld)
+    TASKS=${TASKS:-push,door-open,peg-insert-side,sweep-into}; CAMERAS=${CAMERAS:-corner}
+    [ "$VARIANTS" = 0 ] || { echo "experiment: --variants is the project's suite's (not --suite metaworld)" >&2; exit 2; }
+    ;;
+  *) echo "experiment: --suite must be mujoco or metaworld" >&2; exit 2 ;;
+esac
 if [ "$REDUCED" = 1 ]; then
-  N_EXPERT=4; N_SUBOPT=2; N_EVAL=2; STEPS=${STEPS_REDUCED:-30}; JOINT_STEPS=""
+  N_EXPERT=4; [ "$N_SUBOPT" = 0 ] || N_SUBOPT=2; N_EVAL=2; STEPS=${STEPS_REDUCED:-30}; JOINT_STEPS=""
   CHECKPOINT_EVERY=${CHECKPOINT_EVERY_REDUCED:-10}  # so that CI's run writes and removes some
   NET_FLAGS=${NET_REDUCED:---embed_dim 64 --conv_channels 8,16,16,16}
   [ "$LOOP" = 0 ] || LOOP=2
@@ -194,6 +220,17 @@ REDS=$BIN/model/reds
 SIM=$BIN/sim/reds-sim
 command -v jq >/dev/null || { echo "experiment: jq is missing (scripts/install-deps.sh)" >&2; exit 1; }
 [ -x "$REDS" ] && [ -x "$SIM" ] || { echo "experiment: build first (scripts/build.sh)" >&2; exit 1; }
+MW_PYTHON=${MW_PYTHON:-.venv-metaworld/bin/python}
+if [ "$SUITE" = metaworld ] && [ "$TABLES_ONLY" = 0 ] && [ ! -x "$MW_PYTHON" ]; then
+  echo "experiment: --suite metaworld needs $MW_PYTHON (scripts/install-deps.sh --metaworld)" >&2; exit 1
+fi
+MW_MAX_STEPS=${MW_MAX_STEPS:-250}
+MW_TRAIN_MODES=${MW_TRAIN_MODES:-noise,stop,back}
+MW_TRAIN_NOISE=${MW_TRAIN_NOISE:-0.5,0.75}
+MW_EVAL_MODES=${MW_EVAL_MODES:-stop_retreat,wrong_target,random,noise}
+MW_EVAL_NOISE=${MW_EVAL_NOISE:-1.0}
+EVAL_SUBOPT=suboptimal  # the policy of the evaluation rollouts (gen)
+[ "$SUITE" = mujoco ] || EVAL_SUBOPT=suboptimal_eval
 mkdir -p "$OUT"
 LOG=$OUT/log.txt
 START=$(date +%s)
@@ -258,9 +295,24 @@ check_disjoint() {  # every (start, count) pair of a replicate is disjoint from 
   done
 }
 
-gen() {  # gen TASK POLICY SEED COUNT DIR [extra flags]
+# gen TASK POLICY SEED COUNT DIR [extra flags]; with --suite metaworld POLICY
+# "suboptimal" is a training (or loop) rollout and "suboptimal_eval" an
+# evaluation one (the suite's suboptimal episodes are drawn alike for both).
+gen() {
   [ "$4" -gt 0 ] || return 0
-  $SIM generate --task "$1" --policy "$2" --seed "$3" --episodes "$4" --out "$5" \
+  if [ "$SUITE" = metaworld ]; then
+    local perturb=()
+    case "$2" in
+      suboptimal) perturb=(--modes "$MW_TRAIN_MODES" --noise_levels "$MW_TRAIN_NOISE") ;;
+      suboptimal_eval) perturb=(--modes "$MW_EVAL_MODES" --noise_levels "$MW_EVAL_NOISE") ;;
+    esac
+    local policy=${2%_eval}
+    PYTHONPATH=${PYTHONPATH:-} "$MW_PYTHON" -m reds_metaworld generate --task "$1" --policy "$policy" \
+      --seed "$3" --episodes "$4" --out "$5" --cameras "$CAMERAS" --max_steps "$MW_MAX_STEPS" \
+      "${perturb[@]}" "${@:6}" >>"$LOG" 2>&1
+    return
+  fi
+  $SIM generate --task "$1" --policy "${2%_eval}" --seed "$3" --episodes "$4" --out "$5" \
     --cameras front,wrist "${@:6}" >>"$LOG" 2>&1
 }
 
@@ -323,7 +375,7 @@ train_and_evaluate() {
 # relabelled (keep all), unless NEXT_MODEL (trained on it) is kept by --resume.
 relabel_into() {
   eval_json "$2" "$3" "$6" --monotonic
-  jq -c --arg task "$task" --arg r "$r" --arg who "$1" \
+  jq -c --arg task "$task" --arg r "$r" --arg who "$ROW_PREFIX$1" \
     '{task: $task, replicate: ($r | tonumber), relabeller: $who, relabel: .}' "$6" >> "$OUT/relabel.jsonl"
   resumed "$7" && return 0
   rm -rf "$5"
@@ -339,8 +391,17 @@ gen_set() {
   local key="" cached=""
   if [ -n "$DATA_CACHE" ]; then
     # The key: the simulator binary too, so that a rebuilt suite makes its sets anew.
-    [ -n "$SIM_SUM" ] || SIM_SUM=$(sha256sum < "$SIM" | cut -c1-16)
-    key=$(printf '%s\n' "$SIM_SUM" "$set_task" "$@" | sha256sum | cut -c1-16)
+    if [ -z "$SIM_SUM" ]; then
+      if [ "$SUITE" = metaworld ]; then  # the writer's code, its pinned packages and the episode settings
+        SIM_SUM=$(cat client/python/metaworld/reds_metaworld/*.py client/python/metaworld/requirements.txt \
+                    client/python/reds_client/dataset.py <(echo "$CAMERAS $MW_MAX_STEPS $MW_TRAIN_MODES $MW_TRAIN_NOISE $MW_EVAL_MODES $MW_EVAL_NOISE") \
+                  | sha256sum | cut -c1-16)
+      else
+        SIM_SUM=$(sha256sum < "$SIM" | cut -c1-16)
+      fi
+    fi
+    # (the suite's keys as before Meta-World came: its cached sets stay valid)
+    key=$(printf '%s\n' $([ "$SUITE" = mujoco ] || echo "$SUITE") "$SIM_SUM" "$set_task" "$@" | sha256sum | cut -c1-16)
     cached=$DATA_CACHE/$set_task-$key
     if [ -f "$cached.done" ]; then
       cp -r "$cached" "$set_dir"
@@ -379,7 +440,7 @@ ood_record() {
     "$json" >> "$OUT/confidence.jsonl"
 }
 record() {  # record TASK REPLICATE VARIANT EVAL.json MONO.json [SECONDS]
-  jq -c --arg task "$1" --arg r "$2" --arg variant "$3" --argjson seconds "${6:-0}" \
+  jq -c --arg task "$1" --arg r "$2" --arg variant "$ROW_PREFIX$3" --argjson seconds "${6:-0}" \
     --slurpfile mono "$5" '{task: $task, replicate: ($r | tonumber), variant: $variant,
       seconds: $seconds, argmax: ., monotonic: $mono[0]}' "$4" >> "$ROWS"
 }
@@ -395,7 +456,7 @@ for task in "${TASK_LIST[@]}"; do
     stage "$task r$r: data ($N_EXPERT + $N_SUBOPT training, $N_EVAL + $N_EVAL $SPLIT)"
     gen_set "$dir/train" "$task" "expert $(role_seed "$r" train_expert) $N_EXPERT" \
       "suboptimal $(role_seed "$r" train_subopt) $N_SUBOPT"
-    gen_set "$dir/eval" "$task" "expert $e_seed $N_EVAL" "suboptimal $s_seed $N_EVAL"
+    gen_set "$dir/eval" "$task" "expert $e_seed $N_EVAL" "$EVAL_SUBOPT $s_seed $N_EVAL"
     if [ "$SKIP_M0" = 0 ]; then
       stage "$task r$r: training M0 ($STEPS steps, cameras $CAMERAS)"
       train_and_evaluate "$task" "$r" "M0" "$dir/train" "$dir/m0" "$dir/eval"
@@ -440,7 +501,8 @@ for task in "${TASK_LIST[@]}"; do
       gen_set "$dir/rollouts" "$task" "suboptimal $(role_seed "$r" loop_rollouts) $LOOP"
       # Relabelling quality on the rollouts (their true labels are known to the suite).
       eval_json "$dir/m0" "$dir/rollouts" "$dir/relabel_m0.json" --monotonic
-      jq -c --arg task "$task" --arg r "$r" '{task: $task, replicate: ($r | tonumber), relabeller: "M0", relabel: .}' \
+      jq -c --arg task "$task" --arg r "$r" --arg who "${ROW_PREFIX}M0" \
+        '{task: $task, replicate: ($r | tonumber), relabeller: $who, relabel: .}' \
         "$dir/relabel_m0.json" >> "$OUT/relabel.jsonl"
       IFS=, read -r -a KEEPS <<<"$RELABEL_KEEP"
       for keep in "${KEEPS[@]}"; do
@@ -580,7 +642,7 @@ fmt='def f: if . == null then "-" else (. * 1000 | round / 1000 | tostring) end;
   else
   echo "# Experiment ($SPLIT seeds)"
   echo
-  echo "Command: \`scripts/experiment.sh --tasks $TASKS --replicates $REPLICATES$( [ "$FIRST_REPLICATE" != 0 ] && echo " --first_replicate $FIRST_REPLICATE") --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}${M1_FLAGS:+ --m1_flags \"$M1_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP --relabel_keep $RELABEL_KEEP$( [ "$ROUNDS" -gt 1 ] && echo " --rounds $ROUNDS")")${ONSETS:+ --onsets $ONSETS}$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$SKIP_M0" = 1 ] && echo " --skip_m0")$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
+  echo "Command: \`scripts/experiment.sh$( [ "$SUITE" = mujoco ] || echo " --suite $SUITE") --tasks $TASKS --replicates $REPLICATES$( [ "$FIRST_REPLICATE" != 0 ] && echo " --first_replicate $FIRST_REPLICATE") --split $SPLIT --expert $N_EXPERT --suboptimal $N_SUBOPT --eval $N_EVAL --steps $STEPS --cameras $CAMERAS${TRAIN_FLAGS:+ --train_flags \"$TRAIN_FLAGS\"}${M1_FLAGS:+ --m1_flags \"$M1_FLAGS\"}$( [ "$LOOP" -gt 0 ] && echo " --loop $LOOP --relabel_keep $RELABEL_KEEP$( [ "$ROUNDS" -gt 1 ] && echo " --rounds $ROUNDS")")${ONSETS:+ --onsets $ONSETS}$( [ "$VARIANTS" = 1 ] && echo " --variants")${METHODS:+ --methods $METHODS}$( [ "$SKIP_M0" = 1 ] && echo " --skip_m0")$( [ "$JOINT" = 1 ] && echo " --joint")${HELD_OUT:+ --held_out $HELD_OUT}$( { [ "$JOINT" = 1 ] || [ -n "$HELD_OUT" ]; } && echo " --joint_steps $JOINT_STEPS")\`"
   echo "($(( $(date +%s) - START )) s on $(nproc) cores, $(date -u +%Y-%m-%d))"
   fi
   echo

@@ -70,6 +70,15 @@ if(REDS_BUILD_SERVER)
   set_tests_properties(metaworld_main_job_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2"
                        TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT} SKIP_RETURN_CODE 77)
 endif()
+# The experiment runner on Meta-World (scripts/experiment.sh --suite
+# metaworld --reduced: the paper's protocol and the baselines); skipped (77)
+# without .venv-metaworld. (experiment.sh needs reds-sim built either way.)
+if(REDS_BUILD_SIM)
+  add_test(NAME metaworld_experiment_reduced
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/metaworld_experiment_test.sh ${CMAKE_BINARY_DIR})
+  set_tests_properties(metaworld_experiment_reduced PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2"
+                       TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT} SKIP_RETURN_CODE 77)
+endif()
 # The MiniLM text-tower exporter (scripts/export_minilm.py) on a tiny random
 # BERT of the same layout, loaded by `reds train`; skipped (77) without
 # Debian's python3-torch (scripts/install-deps.sh --minilm).
