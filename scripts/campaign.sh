@@ -237,7 +237,7 @@ lane() {  # lane ID: takes missing units one at a time until none is left
     local dir=$OUT/${NAMES[$i]}
     mkdir -p "$dir"
     # shellcheck disable=SC2086  # FLAGS[i] is printf %q-quoted
-    if eval "BUILD_DIR=$(printf '%q' "$BUILD") bash $(printf '%q' "$SNAP/experiment.sh") ${FLAGS[$i]} \
+    if eval "BUILD_DIR=$(printf '%q' "$BUILD") REDS_SOURCE_DIR=$(printf '%q' "$PWD") bash $(printf '%q' "$SNAP/experiment.sh") ${FLAGS[$i]} \
         ${CAMPAIGN_FLAGS:-} --out $(printf '%q' "$(realpath "$dir")") --data_cache $(printf '%q' "$DATA") --resume" \
         > "$dir.console" 2>&1; then
       mkdir -p "$(dirname "${FILES[$i]}")"

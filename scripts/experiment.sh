@@ -220,7 +220,10 @@ REDS=$BIN/model/reds
 SIM=$BIN/sim/reds-sim
 command -v jq >/dev/null || { echo "experiment: jq is missing (scripts/install-deps.sh)" >&2; exit 1; }
 [ -x "$REDS" ] && [ -x "$SIM" ] || { echo "experiment: build first (scripts/build.sh)" >&2; exit 1; }
-MW_PYTHON=${MW_PYTHON:-.venv-metaworld/bin/python}
+# The project's source tree (scripts/campaign.sh runs a copy of this script
+# from elsewhere and says where the tree is).
+SRC=${REDS_SOURCE_DIR:-.}
+MW_PYTHON=${MW_PYTHON:-$SRC/.venv-metaworld/bin/python}
 if [ "$SUITE" = metaworld ] && [ "$TABLES_ONLY" = 0 ] && [ ! -x "$MW_PYTHON" ]; then
   echo "experiment: --suite metaworld needs $MW_PYTHON (scripts/install-deps.sh --metaworld)" >&2; exit 1
 fi
@@ -393,8 +396,8 @@ gen_set() {
     # The key: the simulator binary too, so that a rebuilt suite makes its sets anew.
     if [ -z "$SIM_SUM" ]; then
       if [ "$SUITE" = metaworld ]; then  # the writer's code, its pinned packages and the episode settings
-        SIM_SUM=$(cat client/python/metaworld/reds_metaworld/*.py client/python/metaworld/requirements.txt \
-                    client/python/reds_client/dataset.py <(echo "$CAMERAS $MW_MAX_STEPS $MW_TRAIN_MODES $MW_TRAIN_NOISE $MW_EVAL_MODES $MW_EVAL_NOISE") \
+        SIM_SUM=$(cat "$SRC"/client/python/metaworld/reds_metaworld/*.py "$SRC"/client/python/metaworld/requirements.txt \
+                    "$SRC"/client/python/reds_client/dataset.py <(echo "$CAMERAS $MW_MAX_STEPS $MW_TRAIN_MODES $MW_TRAIN_NOISE $MW_EVAL_MODES $MW_EVAL_NOISE") \
                   | sha256sum | cut -c1-16)
       else
         SIM_SUM=$(sha256sum < "$SIM" | cut -c1-16)
