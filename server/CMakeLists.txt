@@ -17,12 +17,14 @@ add_library(reds_server_core
   session_manager.cc
   status_util.cc
   thread_pool.cc
+  tls_files.cc
   version_registry.cc
 )
 target_include_directories(reds_server_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(reds_server_core PUBLIC
   reds_core absl::random_random absl::status absl::statusor absl::strings absl::str_format
-  absl::synchronization absl::time glog::glog nlohmann_json::nlohmann_json Threads::Threads)
+  absl::synchronization absl::time glog::glog nlohmann_json::nlohmann_json Threads::Threads
+  OpenSSL::Crypto)
 
 # The frame conversion alone (no model library needed), for unit tests.
 add_library(reds_server_frames frames.cc)

@@ -85,6 +85,9 @@ ABSL_FLAG(std::string, tls_cert, "", "PEM certificate chain of the server: serve
 ABSL_FLAG(std::string, tls_key, "", "PEM private key of --tls_cert.");
 ABSL_FLAG(std::string, tls_client_ca, "",
           "PEM CA bundle: clients must present a certificate it signed (mutual TLS).");
+ABSL_FLAG(int, tls_reload_seconds, 10,
+          "Re-read the TLS files this often: a changed set that checks (the key is the certificate's) "
+          "goes to new connections without a restart; one that does not is logged and ignored.");
 ABSL_FLAG(std::string, tokens, "",
           "Access token file: lines NAME SCOPE SHA256_HEX (scope score or admin; re-read on change). "
           "Calls need \"authorization: Bearer <token>\"; health checks stay open.");
@@ -177,6 +180,7 @@ int main(int argc, char** argv) {
   options.tls_cert_file = absl::GetFlag(FLAGS_tls_cert);
   options.tls_key_file = absl::GetFlag(FLAGS_tls_key);
   options.tls_client_ca_file = absl::GetFlag(FLAGS_tls_client_ca);
+  options.tls_reload_interval = absl::Seconds(absl::GetFlag(FLAGS_tls_reload_seconds));
   options.tokens_file = absl::GetFlag(FLAGS_tokens);
   options.insecure = absl::GetFlag(FLAGS_insecure);
   options.max_jobs = absl::GetFlag(FLAGS_max_jobs);

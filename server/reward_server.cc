@@ -117,6 +117,9 @@ absl::Status CheckOptions(const ServerOptions& options, std::string* grpc_host) 
   if (options.tls_cert_file.empty() != options.tls_key_file.empty()) {
     return absl::InvalidArgumentError("TLS needs both --tls_cert and --tls_key");
   }
+  if (options.tls_reload_interval < absl::Seconds(1)) {
+    return absl::InvalidArgumentError("--tls_reload_seconds must be >= 1");
+  }
   if (!options.tls_client_ca_file.empty() && options.tls_cert_file.empty()) {
     return absl::InvalidArgumentError("--tls_client_ca needs --tls_cert and --tls_key");
   }
@@ -269,6 +272,7 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
   grpc_options.tls_cert_file = options.tls_cert_file;
   grpc_options.tls_key_file = options.tls_key_file;
   grpc_options.tls_client_ca_file = options.tls_client_ca_file;
+  grpc_options.tls_reload_interval = options.tls_reload_interval;
   ASSIGN_OR_RETURN(std::unique_ptr<GrpcServer> grpc, GrpcServer::Create(grpc_options));
 
   auto impl = std::make_unique<Impl>();

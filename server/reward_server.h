@@ -81,8 +81,11 @@ struct ServerOptions {
   absl::Duration step_timeout = absl::Seconds(5);
   // Transport and access (docs/SERVER.md, "Security"). TLS when cert and key
   // are given (PEM files); with a client CA, clients must present a
-  // certificate it signed (mTLS).
+  // certificate it signed (mTLS). The files are re-read every
+  // tls_reload_interval: a changed set that checks goes to new connections,
+  // open ones keep theirs; one that does not check is logged and ignored.
   std::string tls_cert_file, tls_key_file, tls_client_ca_file;
+  absl::Duration tls_reload_interval = absl::Seconds(10);
   std::string tokens_file;        // access tokens (server/auth.h); empty: none
   // Without tokens the server only listens on loopback addresses unless this
   // is set (e.g. inside a container behind a trusted network).

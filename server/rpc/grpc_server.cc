@@ -1,11 +1,14 @@
 #include "server/rpc/grpc_server.h"
 
+#include <algorithm>
 #include <chrono>
 
 #include "absl/strings/str_cat.h"
 #include "grpcpp/ext/proto_server_reflection_plugin.h"
 #include "grpcpp/health_check_service_interface.h"
-#include "model/file_util.h"
+#include "grpcpp/security/server_credentials.h"
+#include "grpcpp/security/tls_certificate_provider.h"
+#include "grpcpp/security/tls_credentials_options.h"
 #include "model/status_macros.h"
 
 namespace reds {
@@ -22,21 +25,28 @@ const char* const kServices[] = {"",
 
 absl::StatusOr<std::unique_ptr<GrpcServer>> GrpcServer::Create(const GrpcServerOptions& options) {
   std::shared_ptr<grpc::ServerCredentials> credentials = grpc::InsecureServerCredentials();
+  std::unique_ptr<TlsFileWatcher> watcher;
   if (!options.tls_cert_file.empty()) {
-    grpc::SslServerCredentialsOptions ssl(
-        options.tls_client_ca_file.empty()
-            ? GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE
-            : GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY);
-    grpc::SslServerCredentialsOptions::PemKeyCertPair pair;
-    ASSIGN_OR_RETURN(pair.cert_chain, ReadFile(options.tls_cert_file));
-    ASSIGN_OR_RETURN(pair.private_key, ReadFile(options.tls_key_file));
-    ssl.pem_key_cert_pairs.push_back(std::move(pair));
-    if (!options.tls_client_ca_file.empty()) {
-      ASSIGN_OR_RETURN(ssl.pem_root_certs, ReadFile(options.tls_client_ca_file));
+    // gRPC's file watcher reads the watcher's checked copy, never the
+    // operator's files: a broken new file cannot reach the handshake.
+    ASSIGN_OR_RETURN(watcher, TlsFileWatcher::Start({options.tls_cert_file, options.tls_key_file,
+                                                     options.tls_client_ca_file},
+                                                    options.tls_reload_interval));
+    const auto refresh_s = static_cast<unsigned int>(
+        std::max<int64_t>(1, absl::ToInt64Seconds(options.tls_reload_interval)));
+    auto provider = std::make_shared<grpc::experimental::FileWatcherCertificateProvider>(
+        watcher->private_key_file(), watcher->cert_chain_file(), watcher->client_ca_file(), refresh_s);
+    grpc::experimental::TlsServerCredentialsOptions tls(provider);
+    tls.watch_identity_key_cert_pairs();
+    if (options.tls_client_ca_file.empty()) {
+      tls.set_cert_request_type(GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE);
+    } else {
+      tls.watch_root_certs();
+      tls.set_cert_request_type(GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY);
     }
-    credentials = grpc::SslServerCredentials(ssl);
+    credentials = grpc::experimental::TlsServerCredentials(tls);
   }
-  return std::unique_ptr<GrpcServer>(new GrpcServer(options, std::move(credentials)));
+  return std::unique_ptr<GrpcServer>(new GrpcServer(options, std::move(watcher), std::move(credentials)));
 }
 
 absl::Status GrpcServer::Start(ServiceCore* core) {

@@ -18,6 +18,7 @@
 #include "server/rpc/lifecycle_services.h"
 #include "server/rpc/model_service.h"
 #include "server/rpc/reward_service.h"
+#include "server/tls_files.h"
 
 namespace reds {
 
@@ -26,14 +27,18 @@ struct GrpcServerOptions {
   int64_t max_message_bytes = 16 << 20;  // receive and send limit
   bool reflection = true;
   // TLS when both are given (PEM files); with a client CA, clients must
-  // present a certificate it signed (mTLS).
+  // present a certificate it signed (mTLS). The files are checked at
+  // Create and then every `tls_reload_interval`: a changed set that checks
+  // is served to new connections (server/tls_files.h), one that does not is
+  // logged and the previous one stays.
   std::string tls_cert_file, tls_key_file, tls_client_ca_file;
+  absl::Duration tls_reload_interval = absl::Seconds(10);
 };
 
 class GrpcServer {
  public:
-  // Reads the TLS files (ReadFile's errors: NOT_FOUND, ...); listens nowhere
-  // yet.
+  // Reads and checks the TLS files (ReadTlsMaterial's errors: NOT_FOUND,
+  // INVALID_ARGUMENT, ...); listens nowhere yet.
   static absl::StatusOr<std::unique_ptr<GrpcServer>> Create(const GrpcServerOptions& options);
 
   // Registers the services on `core` (which must outlive the server) and
@@ -41,6 +46,8 @@ class GrpcServer {
   // bound.
   absl::Status Start(ServiceCore* core);
   int port() const { return port_; }
+  // The TLS files' watcher (nullptr without TLS).
+  TlsFileWatcher* tls_watcher() const { return tls_watcher_.get(); }
 
   // The health of the server ("") and of every reds.v1 service.
   void SetServing(bool serving);
@@ -49,10 +56,13 @@ class GrpcServer {
   void Shutdown(absl::Duration grace);
 
  private:
-  GrpcServer(GrpcServerOptions options, std::shared_ptr<grpc::ServerCredentials> credentials)
-      : options_(std::move(options)), credentials_(std::move(credentials)) {}
+  GrpcServer(GrpcServerOptions options, std::unique_ptr<TlsFileWatcher> tls_watcher,
+             std::shared_ptr<grpc::ServerCredentials> credentials)
+      : options_(std::move(options)), tls_watcher_(std::move(tls_watcher)), credentials_(std::move(credentials)) {}
 
   const GrpcServerOptions options_;
+  // Before the credentials and the server, which read its files: it goes last.
+  const std::unique_ptr<TlsFileWatcher> tls_watcher_;
   const std::shared_ptr<grpc::ServerCredentials> credentials_;
   std::unique_ptr<RewardServiceImpl> reward_service_;
   std::unique_ptr<ModelServiceImpl> model_service_;

@@ -2,7 +2,7 @@
 // (no token, bad token, wrong scope, right scope), the token file re-read on
 // change, health checks open, the refusal to listen on a non-loopback
 // address without tokens, and TLS / mutual TLS with certificates the test
-// makes with the `openssl` command.
+// makes with the `openssl` command, rotated on disk without a restart.
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -20,6 +20,7 @@
 #include "gtest/gtest.h"
 #include "server/auth.h"
 #include "server/reward_server.h"
+#include "server/tls_files.h"
 #include "tests/server/server_test_util.h"
 #include "tests/server/test_server.h"
 
@@ -85,6 +86,27 @@ class SecurityTest : public testing_util::ServerTest {
         "openssl x509 -req -in client.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out client.pem -days 2",
         " ) > openssl.log 2>&1");
     ASSERT_EQ(std::system(script.c_str()), 0) << ReadAll(d + "/openssl.log");
+  }
+
+  // A second CA (ca2.pem) and a server certificate it signed (server2.pem,
+  // server2.key): what a rotation moves to.
+  void MakeSecondCertificates() {
+    const std::string key = "-newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes";
+    const std::string script = absl::StrCat(
+        "cd ", dir_, " && ( set -e; ",
+        "openssl req -x509 ", key, " -keyout ca2.key -out ca2.pem -days 2 -subj /CN=reds-test-ca-2 && ",
+        "openssl req ", key, " -keyout server2.key -out server2.csr -subj /CN=localhost && ",
+        "printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\\n' > san2.ext && ",
+        "openssl x509 -req -in server2.csr -CA ca2.pem -CAkey ca2.key -CAcreateserial -out server2.pem "
+        "-days 2 -extfile san2.ext ) > openssl2.log 2>&1");
+    ASSERT_EQ(std::system(script.c_str()), 0) << ReadAll(dir_ + "/openssl2.log");
+  }
+
+  // Writes `contents` to `path` as an operator's tool would: a temporary
+  // file renamed into place.
+  static void Replace(const std::string& path, const std::string& contents) {
+    std::ofstream(path + ".new", std::ios::binary) << contents;
+    fs::rename(path + ".new", path);
   }
 
   std::string tokens_;
@@ -235,6 +257,119 @@ TEST_F(SecurityTest, TlsAndMutualTls) {
   mtls.tls_client_key = ReadAll(dir_ + "/client.key");
   EXPECT_TRUE(RewardClient::Connect(Address(), mtls)->ListModels().ok());
   EXPECT_TRUE(RewardClient::Connect(Address(), mtls)->OpenScoreStream(testing_util::Start("tiny")).ok());
+}
+
+// The watcher alone: a changed set that checks replaces the private copy
+// (its times move on), a broken key, a key that is not the certificate's and
+// a CA file without a certificate are refused with the copy unchanged.
+TEST_F(SecurityTest, TlsFilesAreCheckedBeforeTheyReplaceTheCopy) {
+  MakeCertificates();
+  MakeSecondCertificates();
+  const TlsFiles files{dir_ + "/live.pem", dir_ + "/live.key", dir_ + "/live_ca.pem"};
+  Replace(files.cert_chain_file, ReadAll(dir_ + "/server.pem"));
+  Replace(files.private_key_file, ReadAll(dir_ + "/server.key"));
+  Replace(files.client_ca_file, ReadAll(dir_ + "/ca.pem"));
+  // Start refuses what does not check.
+  EXPECT_EQ(TlsFileWatcher::Start({files.cert_chain_file, dir_ + "/server2.key", ""}, absl::Hours(1)).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(TlsFileWatcher::Start({dir_ + "/missing.pem", files.private_key_file, ""}, absl::Hours(1)).status().code(),
+            absl::StatusCode::kNotFound);
+  auto watcher = TlsFileWatcher::Start(files, absl::Hours(1), dir_);
+  ASSERT_TRUE(watcher.ok()) << watcher.status();
+  TlsFileWatcher& w = **watcher;
+  EXPECT_EQ(ReadAll(w.cert_chain_file()), ReadAll(dir_ + "/server.pem"));
+  EXPECT_EQ(ReadAll(w.private_key_file()), ReadAll(dir_ + "/server.key"));
+  EXPECT_EQ(ReadAll(w.client_ca_file()), ReadAll(dir_ + "/ca.pem"));
+  EXPECT_EQ(fs::status(fs::path(w.cert_chain_file()).parent_path()).permissions() & fs::perms::all,
+            fs::perms::owner_all);
+  const auto first_time = fs::last_write_time(w.private_key_file());
+  EXPECT_TRUE(w.CheckNow().ok());  // unchanged: nothing to do
+  EXPECT_EQ(w.reloads(), 0);
+
+  auto refused = [&](const std::string& why) {
+    SCOPED_TRACE(why);
+    EXPECT_EQ(w.CheckNow().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_EQ(w.reloads(), 0);
+    EXPECT_EQ(ReadAll(w.private_key_file()), ReadAll(dir_ + "/server.key"));
+    EXPECT_EQ(ReadAll(w.cert_chain_file()), ReadAll(dir_ + "/server.pem"));
+  };
+  Replace(files.private_key_file, "-----BEGIN PRIVATE KEY-----\nnot base64\n-----END PRIVATE KEY-----\n");
+  refused("a broken key");
+  Replace(files.private_key_file, ReadAll(dir_ + "/server2.key"));
+  refused("the next key before its certificate");
+  Replace(files.private_key_file, ReadAll(dir_ + "/server.key"));
+  Replace(files.client_ca_file, "no certificate here\n");
+  refused("a CA file without a certificate");
+  Replace(files.client_ca_file, ReadAll(dir_ + "/ca.pem"));
+
+  // The next set, whole: the copy is replaced, its times after the first's.
+  Replace(files.private_key_file, ReadAll(dir_ + "/server2.key"));
+  Replace(files.cert_chain_file, ReadAll(dir_ + "/server2.pem"));
+  Replace(files.client_ca_file, ReadAll(dir_ + "/ca2.pem"));
+  EXPECT_TRUE(w.CheckNow().ok());
+  EXPECT_EQ(w.reloads(), 1);
+  EXPECT_EQ(ReadAll(w.private_key_file()), ReadAll(dir_ + "/server2.key"));
+  EXPECT_EQ(ReadAll(w.cert_chain_file()), ReadAll(dir_ + "/server2.pem"));
+  EXPECT_EQ(ReadAll(w.client_ca_file()), ReadAll(dir_ + "/ca2.pem"));
+  EXPECT_GT(fs::last_write_time(w.private_key_file()), first_time);
+  EXPECT_EQ(fs::last_write_time(w.private_key_file()), fs::last_write_time(w.cert_chain_file()));
+  const std::string copy_dir = fs::path(w.cert_chain_file()).parent_path();
+  watcher->reset();
+  EXPECT_FALSE(fs::exists(copy_dir)) << "the private copy outlived its watcher";
+}
+
+// A served certificate rotated on disk: new connections get the new one
+// within the reload interval, without a restart, while a stream opened
+// before keeps scoring on its connection; a broken file written afterwards
+// is ignored and the new certificate stays in force.
+TEST_F(SecurityTest, TlsCertificateRotatesWithoutARestart) {
+  MakeCertificates();
+  MakeSecondCertificates();
+  const std::string cert = dir_ + "/live.pem", key = dir_ + "/live.key";
+  Replace(cert, ReadAll(dir_ + "/server.pem"));
+  Replace(key, ReadAll(dir_ + "/server.key"));
+  ServerOptions options = Options();
+  options.tls_cert_file = cert;
+  options.tls_key_file = key;
+  options.tls_reload_interval = absl::Seconds(1);
+  StartServer(options);
+  auto trusting = [](const std::string& ca_file) {
+    ClientOptions o;
+    o.deadline = absl::Seconds(3);
+    o.tls_root_certs = ReadAll(ca_file);
+    return o;
+  };
+  // A fresh channel (its own credentials, so its own connection) per call.
+  auto lists = [&](const std::string& ca_file) {
+    return RewardClient::Connect(Address(), trusting(ca_file))->ListModels().status().code();
+  };
+  ASSERT_EQ(lists(dir_ + "/ca.pem"), absl::StatusCode::kOk);
+  EXPECT_EQ(lists(dir_ + "/ca2.pem"), absl::StatusCode::kUnavailable);
+  auto old_client = RewardClient::Connect(Address(), trusting(dir_ + "/ca.pem"));
+  auto stream = old_client->OpenScoreStream(testing_util::Start("tiny"));
+  ASSERT_TRUE(stream.ok()) << stream.status();
+  const auto frames = testing_util::RandomEpisode(4, 2, 16, 7);
+  ASSERT_TRUE((*stream)->Step(testing_util::ToProto(frames[0], {"front", "wrist"}, false)).ok());
+
+  // Key first, then the certificate: for a moment the files do not match.
+  Replace(key, ReadAll(dir_ + "/server2.key"));
+  absl::SleepFor(absl::Milliseconds(1500));
+  Replace(cert, ReadAll(dir_ + "/server2.pem"));
+  bool rotated = false;
+  for (int i = 0; i < 40 && !rotated; ++i) {
+    rotated = lists(dir_ + "/ca2.pem") == absl::StatusCode::kOk;
+    if (!rotated) absl::SleepFor(absl::Milliseconds(250));
+  }
+  ASSERT_TRUE(rotated) << "new connections never got the new certificate";
+  EXPECT_EQ(lists(dir_ + "/ca.pem"), absl::StatusCode::kUnavailable) << "a new connection got the old certificate";
+  for (size_t i = 1; i < frames.size(); ++i) {
+    auto result = (*stream)->Step(testing_util::ToProto(frames[i], {"front", "wrist"}, false));
+    EXPECT_TRUE(result.ok()) << "the stream opened before the rotation, step " << i << ": " << result.status();
+  }
+
+  Replace(key, "garbage\n");
+  absl::SleepFor(absl::Seconds(3));
+  EXPECT_EQ(lists(dir_ + "/ca2.pem"), absl::StatusCode::kOk) << "a broken key file reached the handshake";
 }
 
 }  // namespace
