@@ -8,7 +8,8 @@
 #   --regression   only replay the repository corpus (every seed and every
 #                  past crash kept there) once: the short form run by CI
 #   TARGET         fuzz_frames fuzz_manifest fuzz_episode fuzz_labels
-#                  fuzz_tokenizer fuzz_score_protocol (default: all)
+#                  fuzz_tokenizer fuzz_tokens fuzz_score_protocol fuzz_upload
+#                  (default: all)
 # A crash, leak, sanitizer report or timeout stops the target, leaves the
 # input in out/fuzz/TARGET-crash-* and fails the script. Keep a fixed crash
 # as a regression case: copy its input into tests/fuzz/corpus/TARGET/.
@@ -23,11 +24,11 @@ while [[ $# -gt 0 ]]; do
   case $1 in
     --seconds) SECONDS_PER_TARGET=${2:?}; shift 2 ;;
     --regression) REGRESSION=1; shift ;;
-    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
     *) TARGETS+=("$1"); shift ;;
   esac
 done
-[[ ${#TARGETS[@]} -gt 0 ]] || TARGETS=(fuzz_frames fuzz_manifest fuzz_episode fuzz_labels fuzz_tokenizer fuzz_score_protocol)
+[[ ${#TARGETS[@]} -gt 0 ]] || TARGETS=(fuzz_frames fuzz_manifest fuzz_episode fuzz_labels fuzz_tokenizer fuzz_tokens fuzz_score_protocol fuzz_upload)
 command -v clang++ > /dev/null || { echo "fuzz.sh: no clang++ (bash scripts/install-deps.sh --fuzz)"; exit 2; }
 
 BUILD_DIR=${BUILD_DIR:-build-fuzz}

@@ -16,6 +16,8 @@ reds_add_fuzzer(fuzz_manifest LIBS reds_core)
 reds_add_fuzzer(fuzz_episode LIBS reds_core)
 reds_add_fuzzer(fuzz_labels LIBS reds_server_core)
 reds_add_fuzzer(fuzz_tokenizer LIBS reds_core)
-# Needs the LibTorch model library compiled with clang as well.
+reds_add_fuzzer(fuzz_tokens LIBS reds_server_core)
+# These two need the LibTorch model library compiled with clang as well.
 reds_add_fuzzer(fuzz_score_protocol LIBS reds_server reds_client)
+reds_add_fuzzer(fuzz_upload LIBS reds_server_engine)
 add_custom_target(fuzzers DEPENDS ${REDS_FUZZERS})
