@@ -130,6 +130,17 @@ for r in 0 1 2; do
     done
   done
 done
+# The paper's unseen-task experiment on Meta-World (replicate 0): one model on
+# Door Open, Drawer Open and Drawer Close, scored on Door Close and on Window
+# Close from their instructions alone (one call per unseen task, each the
+# same three-task training), beside single-task models trained on each.
+MW_SEEN=door-open,drawer-open,drawer-close
+for unseen in door-close window-close; do
+  unit "mw_unseen_${unseen}_r0" "$RESULTS/metaworld/unseen_${unseen}_r0.jsonl" 3 120 \
+    --tasks "$MW_SEEN,$unseen" "${MW_COMMON[@]}" --skip_m0 --held_out "$unseen" --joint_steps 4500
+  unit "mw_${unseen}_r0_m0" "$RESULTS/metaworld/${unseen}_r0_m0.jsonl" 1 40 \
+    --tasks "$unseen" "${MW_COMMON[@]}"
+done
 
 if [ "$MODE" = tables ]; then
   for set in comparison nine metaworld; do
