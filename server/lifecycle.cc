@@ -1,11 +1,16 @@
 #include "server/lifecycle.h"
 
+#include <fcntl.h>
+#include <stdio.h>
+#include <sys/stat.h>
+
 #include <algorithm>
 #include <filesystem>
 #include <memory>
 #include <optional>
 #include <system_error>
 
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "glog/logging.h"
@@ -125,24 +130,71 @@ void Lifecycle::CleanUpStaging() const {
   }
 }
 
-int64_t Lifecycle::ReserveVersion(const std::string& model) {
+namespace {
+
+constexpr absl::string_view kReservedPrefix = ".reserved-";
+
+// The version of a reservation marker's name (".reserved-<N>"); false for
+// any other name.
+bool ParseReservedFolder(const std::string& name, int64_t* version) {
+  if (!absl::StartsWith(name, kReservedPrefix)) return false;
+  return ParseVersionFolder(name.substr(kReservedPrefix.size()), version);
+}
+
+}  // namespace
+
+absl::StatusOr<int64_t> Lifecycle::ReserveVersion(const std::string& model) {
   absl::MutexLock lock(&mu_);
-  int64_t next = 1;
+  const fs::path dir = fs::path(options_.repository) / model;
   std::error_code ec;
-  for (fs::directory_iterator it(fs::path(options_.repository) / model, ec), end;
-       !ec && it != end; it.increment(ec)) {
+  fs::create_directories(dir, ec);
+  if (ec) return absl::InternalError(absl::StrCat("cannot create the model folder of ", model));
+  int64_t next = 1;
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
     int64_t version = 0;
-    if (ParseVersionFolder(it->path().filename().string(), &version)) next = std::max(next, version + 1);
+    const std::string name = it->path().filename().string();
+    if (ParseVersionFolder(name, &version) || ParseReservedFolder(name, &version)) {
+      next = std::max(next, version + 1);
+    }
   }
   std::set<int64_t>& reserved = reserved_[model];
   if (!reserved.empty()) next = std::max(next, *reserved.rbegin() + 1);
-  reserved.insert(next);
-  return next;
+  // mkdir is the reservation: of two servers that chose the same number,
+  // one gets EEXIST and takes the next.
+  for (int attempt = 0; attempt < 1000; ++attempt, ++next) {
+    if (fs::exists(dir / std::to_string(next), ec)) continue;
+    const fs::path marker = dir / absl::StrCat(kReservedPrefix, next);
+    if (::mkdir(marker.c_str(), 0755) == 0) {
+      reserved.insert(next);
+      return next;
+    }
+    if (errno != EEXIST) return absl::InternalError(absl::StrCat("cannot reserve version ", next, " of ", model));
+  }
+  return absl::InternalError(absl::StrCat("no free version number for ", model));
+}
+
+std::string Lifecycle::ReservedDirOf(const std::string& model, int64_t version) const {
+  return (fs::path(options_.repository) / model / absl::StrCat(kReservedPrefix, version) / "version").string();
+}
+
+absl::Status Lifecycle::PublishReserved(const std::string& model, int64_t version) {
+  const std::string from = ReservedDirOf(model, version);
+  const std::string to = (fs::path(options_.repository) / model / std::to_string(version)).string();
+  if (::renameat2(AT_FDCWD, from.c_str(), AT_FDCWD, to.c_str(), RENAME_NOREPLACE) != 0) {
+    if (errno == EEXIST) {
+      return absl::AlreadyExistsError(absl::StrCat("version ", version, " of ", model,
+                                                   " appeared while it was reserved; nothing replaced"));
+    }
+    return absl::InternalError(absl::StrCat("cannot publish version ", version, " of ", model));
+  }
+  return absl::OkStatus();
 }
 
 void Lifecycle::ReleaseVersion(const std::string& model, int64_t version) {
   absl::MutexLock lock(&mu_);
   reserved_[model].erase(version);
+  std::error_code ec;
+  fs::remove_all(fs::path(options_.repository) / model / absl::StrCat(kReservedPrefix, version), ec);
 }
 
 absl::StatusOr<std::string> Lifecycle::EncoderFile(absl::string_view field,
@@ -304,9 +356,9 @@ absl::StatusOr<JobWork> Lifecycle::TrainWork(const TrainJobRequest& request, con
   const std::string model = request.model;
   return JobWork([this, pins, data, arch, train, inference, model](
                      JobContext& context) -> absl::StatusOr<JobOutcome> {
-    const int64_t version = ReserveVersion(model);
-    const std::string out_dir =
-        (fs::path(options_.repository) / model / std::to_string(version)).string();
+    ASSIGN_OR_RETURN(const int64_t version, ReserveVersion(model));
+    // Trained inside its reservation, published whole by one rename.
+    const std::string out_dir = ReservedDirOf(model, version);
     LOG(INFO) << "job " << context.job_id() << ": training model " << model << " version "
               << version << " (" << train.steps << " steps, " << data->num_episodes()
               << " episodes)";
@@ -314,7 +366,9 @@ absl::StatusOr<JobWork> Lifecycle::TrainWork(const TrainJobRequest& request, con
         Train(*data, arch, train, inference, out_dir,
               [&context](const TrainProgress& p) { context.Report(FromTrainProgress(p)); },
               [&context] { return context.cancelled(); });
+    absl::Status published = result.ok() ? PublishReserved(model, version) : absl::OkStatus();
     ReleaseVersion(model, version);
+    if (result.ok() && !published.ok()) return published;
     if (!result.ok()) {
       // Kept only for a job that a shutdown stopped (it goes on after the
       // restart); a failed or cancelled one never will.

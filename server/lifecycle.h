@@ -123,9 +123,19 @@ class Lifecycle {
   absl::StatusOr<JobWork> TrainWork(const TrainJobRequest& request, const std::string& id);
   // Job `id`'s checkpoint folder; empty when checkpoints are off.
   std::string CheckpointDirOf(const std::string& job_id) const;
-  // The next free version number of `model` (disk and reservations), kept
-  // reserved until ReleaseVersion.
-  int64_t ReserveVersion(const std::string& model);
+  // The next free version number of `model`, reserved on disk so that
+  // every server on the repository agrees: a marker folder
+  // <repository>/<model>/.reserved-<N>, made with mkdir (which one process
+  // wins), is taken only when no version folder or marker at or above N
+  // exists. The job trains into the marker (ReservedDirOf) and publishes by
+  // a rename that never replaces a version (PublishReserved); ReleaseVersion
+  // removes the marker and what is left in it. A server killed meanwhile
+  // leaves its marker, and that number is skipped (docs/DEPLOY.md).
+  absl::StatusOr<int64_t> ReserveVersion(const std::string& model);
+  std::string ReservedDirOf(const std::string& model, int64_t version) const;
+  // Moves the trained version out of its marker to <model>/<N>, whole.
+  // ALREADY_EXISTS (nothing replaced) if a version N appeared meanwhile.
+  absl::Status PublishReserved(const std::string& model, int64_t version);
   void ReleaseVersion(const std::string& model, int64_t version);
 
   const LifecycleOptions options_;

@@ -839,6 +839,60 @@ TEST_F(LifecycleTest, ATrainingJobStoppedByAShutdownContinuesFromItsCheckpointAf
 
 // Issue 42: a Train request for 0 steps was accepted and published the
 // untrained network as a new version.
+// Issue 42: two servers publishing to one repository reserved version
+// numbers in memory only, so both trained into version 1 of a model and the
+// second replaced the first. The reservation is on disk now: two servers,
+// each with its own data root, train the same model at the same time into
+// versions 1 and 2, and neither replaces the other's.
+TEST_F(LifecycleTest, TwoServersPublishingToOneModelNeverTakeTheSameVersion) {
+  ServerOptions second_options = Options();
+  second_options.data_root = dir_ + "/data2";
+  auto second = RewardServer::Start(second_options);
+  ASSERT_TRUE(second.ok()) << second.status();
+  ClientOptions client_options;
+  client_options.deadline = absl::Seconds(30);
+  client_options.stream_deadline = absl::Seconds(300);
+  auto second_client = RewardClient::Connect(testing_util::AddressOf(**second), client_options);
+  auto second_lifecycle = LifecycleClient::Create(second_client->channel(), client_options);
+  ASSERT_TRUE(Upload("demos", 3, 1).ok());
+  std::swap(lifecycle_, second_lifecycle);
+  ASSERT_TRUE(Upload("demos", 3, 1, /*seed=*/7).ok());  // other episodes: another model
+  std::swap(lifecycle_, second_lifecycle);
+  auto first_job = lifecycle_->Train(TrainRequest("shared", {"demos"}, 6));
+  auto second_job = second_lifecycle->Train(TrainRequest("shared", {"demos"}, 6));
+  ASSERT_TRUE(first_job.ok()) << first_job.status();
+  ASSERT_TRUE(second_job.ok()) << second_job.status();
+  auto first_done = lifecycle_->WatchJob(first_job->id());
+  auto second_done = second_lifecycle->WatchJob(second_job->id());
+  ASSERT_TRUE(first_done.ok() && second_done.ok());
+  ASSERT_EQ(first_done->state(), v1::JOB_STATE_SUCCEEDED) << first_done->error();
+  ASSERT_EQ(second_done->state(), v1::JOB_STATE_SUCCEEDED) << second_done->error();
+  std::set<int64_t> versions = {first_done->published_version(), second_done->published_version()};
+  EXPECT_EQ(versions, (std::set<int64_t>{1, 2}));
+  // Each version is the one its server trained (the data digests differ)
+  // and whole; no reservation is left.
+  auto digest_of = [&](int64_t version) {
+    auto manifest = ReadModelManifest(absl::StrCat(models_, "/shared/", version));
+    return manifest.ok() ? manifest->data_digest : std::string("unreadable");
+  };
+  const std::string d1 = digest_of(first_done->published_version());
+  const std::string d2 = digest_of(second_done->published_version());
+  EXPECT_NE(d1, d2);
+  EXPECT_NE(d1, "unreadable");
+  EXPECT_NE(d2, "unreadable");
+  for (const auto& entry : fs::directory_iterator(models_ + "/shared")) {
+    EXPECT_NE(entry.path().filename().string().rfind(".reserved-", 0), 0u) << entry.path();
+  }
+  // A third reservation skips a number another server holds on disk.
+  fs::create_directory(models_ + "/shared/.reserved-3");
+  TrainToSuccess(TrainRequest("shared", {"demos"}, 2));
+  EXPECT_TRUE(fs::exists(models_ + "/shared/4/manifest.json"));
+  EXPECT_FALSE(fs::exists(models_ + "/shared/3"));
+  second_lifecycle.reset();
+  second_client.reset();
+  second->reset();
+}
+
 TEST_F(LifecycleTest, ATrainRequestForNoStepsIsRefusedAndPublishesNothing) {
   ASSERT_TRUE(Upload("demos", 3, 1).ok());
   for (int steps : {0, -1}) {
