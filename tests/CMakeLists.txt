@@ -55,6 +55,12 @@ if(REDS_BUILD_SERVER)
   add_test(NAME client_package
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/client_package_test.sh ${CMAKE_BINARY_DIR})
   set_tests_properties(client_package PROPERTIES ENVIRONMENT "OMP_NUM_THREADS=2" TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
+  # Three server processes on one repository under streaming load: versions
+  # published, labelled and rolled out by one, served by two scoring
+  # replicas; the publisher killed mid-save (tests/scripts/replicas_test.sh).
+  add_test(NAME replicas_on_one_repository
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/replicas_test.sh ${CMAKE_BINARY_DIR})
+  set_tests_properties(replicas_on_one_repository PROPERTIES TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
 endif()
 if(REDS_BUILD_SERVER AND REDS_BUILD_SIM)
   # The README's main job in its reduced mode (scripts/demo.sh --reduced).
