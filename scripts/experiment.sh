@@ -310,7 +310,7 @@ gen() {
       suboptimal_eval) perturb=(--modes "$MW_EVAL_MODES" --noise_levels "$MW_EVAL_NOISE") ;;
     esac
     local policy=${2%_eval}
-    PYTHONPATH=${PYTHONPATH:-} "$MW_PYTHON" -m reds_metaworld generate --task "$1" --policy "$policy" \
+    "$MW_PYTHON" -m reds_metaworld generate --task "$1" --policy "$policy" \
       --seed "$3" --episodes "$4" --out "$5" --cameras "$CAMERAS" --max_steps "$MW_MAX_STEPS" \
       "${perturb[@]}" "${@:6}" >>"$LOG" 2>&1
     return

@@ -2,9 +2,8 @@
 // byte picks a scope to ask for and the length of a bearer header taken from
 // the input's end; the rest is written as the token file. A file must either
 // be refused at load (INVALID_ARGUMENT) or authorize every request with one
-// of OK, UNAUTHENTICATED or PERMISSION_DENIED; a token file re-read after a
-// change to a broken one keeps the tokens it had. No crash, leak or undefined
-// behaviour.
+// of OK, UNAUTHENTICATED or PERMISSION_DENIED. No crash, leak or undefined
+// behaviour. (Re-reading a changed file is tested in security_test.)
 #include <unistd.h>
 
 #include <cstddef>

@@ -71,35 +71,22 @@ class SecurityTest : public testing_util::ServerTest {
     return options;
   }
 
-  // Makes a CA, a server certificate for 127.0.0.1 and a client certificate.
-  void MakeCertificates() {
-    const std::string d = dir_;
+  // Makes a CA, a server certificate for 127.0.0.1 and a client certificate:
+  // ca<S>.pem, server<S>.pem / .key, client<S>.pem / .key for suffix S ("2":
+  // a second CA and what it signed, what a rotation moves to).
+  void MakeCertificates(const std::string& s = "") {
     const std::string key = "-newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes";
-    const std::string script = absl::StrCat(
-        "cd ", d, " && ( set -e; ",
-        "openssl req -x509 ", key, " -keyout ca.key -out ca.pem -days 2 -subj /CN=reds-test-ca && ",
-        "openssl req ", key, " -keyout server.key -out server.csr -subj /CN=localhost && ",
-        "printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\\n' > san.ext && ",
-        "openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem "
-        "-days 2 -extfile san.ext && ",
-        "openssl req ", key, " -keyout client.key -out client.csr -subj /CN=robot && ",
-        "openssl x509 -req -in client.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out client.pem -days 2",
-        " ) > openssl.log 2>&1");
-    ASSERT_EQ(std::system(script.c_str()), 0) << ReadAll(d + "/openssl.log");
-  }
-
-  // A second CA (ca2.pem) and a server certificate it signed (server2.pem,
-  // server2.key): what a rotation moves to.
-  void MakeSecondCertificates() {
-    const std::string key = "-newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes";
+    const std::string ca = absl::StrCat("-CA ca", s, ".pem -CAkey ca", s, ".key -CAcreateserial");
     const std::string script = absl::StrCat(
         "cd ", dir_, " && ( set -e; ",
-        "openssl req -x509 ", key, " -keyout ca2.key -out ca2.pem -days 2 -subj /CN=reds-test-ca-2 && ",
-        "openssl req ", key, " -keyout server2.key -out server2.csr -subj /CN=localhost && ",
-        "printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\\n' > san2.ext && ",
-        "openssl x509 -req -in server2.csr -CA ca2.pem -CAkey ca2.key -CAcreateserial -out server2.pem "
-        "-days 2 -extfile san2.ext ) > openssl2.log 2>&1");
-    ASSERT_EQ(std::system(script.c_str()), 0) << ReadAll(dir_ + "/openssl2.log");
+        "openssl req -x509 ", key, " -keyout ca", s, ".key -out ca", s, ".pem -days 2 -subj /CN=reds-test-ca", s, " && ",
+        "openssl req ", key, " -keyout server", s, ".key -out server", s, ".csr -subj /CN=localhost && ",
+        "printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\\n' > san", s, ".ext && ",
+        "openssl x509 -req -in server", s, ".csr ", ca, " -out server", s, ".pem -days 2 -extfile san", s, ".ext && ",
+        "openssl req ", key, " -keyout client", s, ".key -out client", s, ".csr -subj /CN=robot && ",
+        "openssl x509 -req -in client", s, ".csr ", ca, " -out client", s, ".pem -days 2",
+        " ) > openssl", s, ".log 2>&1");
+    ASSERT_EQ(std::system(script.c_str()), 0) << ReadAll(absl::StrCat(dir_, "/openssl", s, ".log"));
   }
 
   // Writes `contents` to `path` as an operator's tool would: a temporary
@@ -264,7 +251,7 @@ TEST_F(SecurityTest, TlsAndMutualTls) {
 // a CA file without a certificate are refused with the copy unchanged.
 TEST_F(SecurityTest, TlsFilesAreCheckedBeforeTheyReplaceTheCopy) {
   MakeCertificates();
-  MakeSecondCertificates();
+  MakeCertificates("2");
   const TlsFiles files{dir_ + "/live.pem", dir_ + "/live.key", dir_ + "/live_ca.pem"};
   Replace(files.cert_chain_file, ReadAll(dir_ + "/server.pem"));
   Replace(files.private_key_file, ReadAll(dir_ + "/server.key"));
@@ -324,7 +311,7 @@ TEST_F(SecurityTest, TlsFilesAreCheckedBeforeTheyReplaceTheCopy) {
 // is ignored and the new certificate stays in force.
 TEST_F(SecurityTest, TlsCertificateRotatesWithoutARestart) {
   MakeCertificates();
-  MakeSecondCertificates();
+  MakeCertificates("2");
   const std::string cert = dir_ + "/live.pem", key = dir_ + "/live.key";
   Replace(cert, ReadAll(dir_ + "/server.pem"));
   Replace(key, ReadAll(dir_ + "/server.key"));
