@@ -35,7 +35,7 @@ target_link_libraries(reds_server_frames PUBLIC reds_core reds_proto absl::statu
 
 # reds_server_engine: the core on the model library, without gRPC (it reads
 # and writes the API's messages only): scoring and Score streams, episode
-# scoring, uploads, datasets and the lifecycle.
+# scoring, uploads, datasets, the lifecycle and the tenants' spaces.
 add_library(reds_server_engine
   dataset_store.cc
   episode_scoring.cc
@@ -45,6 +45,7 @@ add_library(reds_server_engine
   score_stream.cc
   scoring.cc
   stream_scorer.cc
+  tenants.cc
 )
 target_include_directories(reds_server_engine PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(reds_server_engine PUBLIC

@@ -3,6 +3,8 @@
 #include <openssl/crypto.h>
 #include <sys/stat.h>
 
+#include <algorithm>
+
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
@@ -16,6 +18,11 @@
 namespace reds {
 
 const char* ScopeName(Scope scope) { return scope == Scope::kAdmin ? "admin" : "score"; }
+
+std::string TenantFolder(const std::string& root, const std::string& tenant) {
+  if (root.empty() || tenant == kDefaultTenant) return root;
+  return absl::StrCat(root, "/.tenants/", tenant);
+}
 
 std::string TokenDigest(absl::string_view token) { return Sha256Hex(std::string(token)); }
 
@@ -44,9 +51,9 @@ absl::StatusOr<std::vector<TokenAuthorizer::Entry>> TokenAuthorizer::Parse(const
     if (hash != absl::string_view::npos) line = line.substr(0, hash);
     std::vector<absl::string_view> fields = absl::StrSplit(line, absl::ByAnyChar(" \t\r"), absl::SkipEmpty());
     if (fields.empty()) continue;
-    if (fields.size() != 3) {
+    if (fields.size() != 3 && fields.size() != 4) {
       return absl::InvalidArgumentError(
-          absl::StrCat("token file line ", number, ": expected NAME SCOPE SHA256_HEX"));
+          absl::StrCat("token file line ", number, ": expected NAME SCOPE SHA256_HEX [TENANT]"));
     }
     Entry e;
     e.name = std::string(fields[0]);
@@ -69,9 +76,34 @@ absl::StatusOr<std::vector<TokenAuthorizer::Entry>> TokenAuthorizer::Parse(const
           "token file line ", number, ": the third field must be the token's SHA-256 (64 hex "
           "digits; reds-server --hash_token prints it), never the token itself"));
     }
+    e.tenant = fields.size() == 4 ? std::string(fields[3]) : std::string(kDefaultTenant);
+    if (!IsSafeName(e.tenant)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "token file line ", number, ": bad tenant name (letters, digits, '_', '-', '.'; not "
+          "starting with '.')"));
+    }
     out.push_back(std::move(e));
   }
   return out;
+}
+
+absl::StatusOr<std::vector<Caller>> TokenAuthorizer::ParseCallers(const std::string& text) {
+  ASSIGN_OR_RETURN(std::vector<Entry> entries, Parse(text));
+  std::vector<Caller> callers;
+  for (const Entry& e : entries) callers.push_back(Caller{e.name, e.scope, e.tenant});
+  return callers;
+}
+
+std::vector<std::string> TokenAuthorizer::Tenants() {
+  absl::MutexLock lock(&mu_);
+  MaybeReload();
+  std::vector<std::string> tenants;
+  for (const Entry& e : entries_) {
+    if (std::find(tenants.begin(), tenants.end(), e.tenant) == tenants.end()) {
+      tenants.push_back(e.tenant);
+    }
+  }
+  return tenants;
 }
 
 void TokenAuthorizer::MaybeReload() {
@@ -115,7 +147,7 @@ absl::StatusOr<Caller> TokenAuthorizer::Authorize(absl::string_view authorizatio
     return absl::PermissionDeniedError(
         absl::StrCat("caller '", found->name, "' has scope score; this call needs admin"));
   }
-  return Caller{found->name, found->scope};
+  return Caller{found->name, found->scope, found->tenant};
 }
 
 }  // namespace reds

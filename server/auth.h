@@ -6,8 +6,11 @@
 // when it changes (checked at most once per second); tokens are compared by
 // their digests in constant time and never logged.
 //
-// Token file: one caller per line, "NAME SCOPE SHA256_HEX"; '#' starts a
-// comment. `reds-server --hash_token` prints the digest of a token.
+// Token file: one caller per line, "NAME SCOPE SHA256_HEX [TENANT]"; '#'
+// starts a comment. `reds-server --hash_token` prints the digest of a token.
+// TENANT (a safe name, model/names.h) is whose models, datasets and jobs the
+// caller works on (server/tenants.h); without it the caller belongs to the
+// default tenant, which is a server without tenants.
 //
 // Thread safety: thread-safe.
 #ifndef REDS_SERVER_AUTH_H_
@@ -25,11 +28,20 @@
 namespace reds {
 
 enum class Scope { kScore, kAdmin };
+// The tenant of callers the token file gives none, and of every call on a
+// server without tokens.
+inline constexpr char kDefaultTenant[] = "default";
+// Where `tenant`'s objects live under one of the server's roots (repository,
+// data root, feature cache): the root itself for the default tenant,
+// <root>/.tenants/<tenant> for the others (server/tenants.h). `tenant` is a
+// safe name (the token file's parse checks it).
+std::string TenantFolder(const std::string& root, const std::string& tenant);
 const char* ScopeName(Scope scope);  // "score", "admin"
 
 struct Caller {
   std::string name;
   Scope scope = Scope::kScore;
+  std::string tenant = kDefaultTenant;
 };
 
 // Lower-case hex SHA-256 of a token (what the token file stores).
@@ -46,10 +58,19 @@ class TokenAuthorizer {
   // caller's scope does not cover `needed`.
   absl::StatusOr<Caller> Authorize(absl::string_view authorization, Scope needed);
 
+  // The tenants the file names now (kDefaultTenant for callers without one).
+  std::vector<std::string> Tenants();
+
+  // The parse of a token file's text (what FromFile and the reloads use;
+  // exposed for the fuzz target): the callers, or INVALID_ARGUMENT naming
+  // the line.
+  static absl::StatusOr<std::vector<Caller>> ParseCallers(const std::string& text);
+
  private:
   struct Entry {
     std::string name;
     Scope scope;
+    std::string tenant;
     std::string digest;  // 64 hex characters
   };
   explicit TokenAuthorizer(std::string path) : path_(std::move(path)) {}

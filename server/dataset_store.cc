@@ -38,7 +38,8 @@ int64_t FolderBytes(const fs::path& dir) {
 
 }  // namespace
 
-absl::StatusOr<std::unique_ptr<DatasetStore>> DatasetStore::Open(const std::string& root) {
+absl::StatusOr<std::unique_ptr<DatasetStore>> DatasetStore::Open(const std::string& root,
+                                                                int64_t max_bytes) {
   if (root.empty()) return absl::InvalidArgumentError("empty data root");
   std::error_code ec;
   fs::create_directories(root, ec);
@@ -53,10 +54,35 @@ absl::StatusOr<std::unique_ptr<DatasetStore>> DatasetStore::Open(const std::stri
     }
   }
   if (ec) return absl::InternalError(absl::StrCat("cannot read the data root: ", ec.message()));
-  return std::unique_ptr<DatasetStore>(new DatasetStore(root));
+  return std::unique_ptr<DatasetStore>(new DatasetStore(root, max_bytes));
 }
 
 DatasetStore::~DatasetStore() = default;
+
+int64_t DatasetStore::StoredBytes() const {
+  absl::MutexLock lock(&mu_);
+  int64_t total = 0;
+  std::error_code ec;
+  for (fs::directory_iterator it(root_, ec), end; !ec && it != end; it.increment(ec)) {
+    const std::string name = it->path().filename().string();
+    if (IsSafeName(name)) {  // a committed dataset: its summary is cached
+      absl::StatusOr<DatasetSummaryInfo> summary = SummaryLocked(name);
+      if (summary.ok()) total += summary->bytes;
+    } else if (name.rfind(kUploadPrefix, 0) == 0 || name.rfind(".scratch-", 0) == 0) {
+      total += FolderBytes(it->path());
+    }
+  }
+  return total;
+}
+
+absl::Status DatasetStore::CheckQuota() const {
+  if (max_bytes_ <= 0) return absl::OkStatus();
+  const int64_t stored = StoredBytes();
+  if (stored <= max_bytes_) return absl::OkStatus();
+  return absl::ResourceExhaustedError(absl::StrCat(
+      "tenant quota: the datasets hold ", stored, " bytes, over the ", max_bytes_,
+      " this tenant may store (--tenant_max_dataset_bytes); delete datasets to make room"));
+}
 
 absl::StatusOr<std::string> DatasetStore::MakeScratchDir() {
   const fs::path dir = fs::path(root_) / absl::StrCat(".scratch-", RandomTag());

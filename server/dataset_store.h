@@ -42,7 +42,9 @@ struct DatasetSummaryInfo {
 class DatasetStore {
  public:
   // Creates `root` if needed and removes leftover upload folders.
-  static absl::StatusOr<std::unique_ptr<DatasetStore>> Open(const std::string& root);
+  // `max_bytes` > 0: a quota on what the store holds (CheckQuota).
+  static absl::StatusOr<std::unique_ptr<DatasetStore>> Open(const std::string& root,
+                                                            int64_t max_bytes = 0);
   ~DatasetStore();
 
   const std::string& root() const { return root_; }
@@ -100,6 +102,14 @@ class DatasetStore {
   // The folder of a committed dataset (no check).
   std::string PathOf(const std::string& name) const;
 
+  // Bytes of the datasets, the uploads in progress and the scratch folders
+  // (not the hidden folders of others under the root: jobs, tenants).
+  int64_t StoredBytes() const;
+  // RESOURCE_EXHAUSTED, naming the quota, when StoredBytes() is over the
+  // quota: uploads check it before every message that adds data, so one
+  // message may take the store past it and the next is refused.
+  absl::Status CheckQuota() const;
+
   std::vector<DatasetSummaryInfo> List() const;
   absl::StatusOr<DatasetSummaryInfo> Get(const std::string& name) const;  // NOT_FOUND
   // NOT_FOUND if absent; FAILED_PRECONDITION while pinned (naming the jobs).
@@ -107,7 +117,7 @@ class DatasetStore {
   absl::Status Delete(const std::string& name);
 
  private:
-  explicit DatasetStore(std::string root) : root_(std::move(root)) {}
+  DatasetStore(std::string root, int64_t max_bytes) : root_(std::move(root)), max_bytes_(max_bytes) {}
   bool ExistsLocked(const std::string& name) const ABSL_SHARED_LOCKS_REQUIRED(mu_);
   absl::StatusOr<DatasetSummaryInfo> SummaryLocked(const std::string& name) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -115,6 +125,7 @@ class DatasetStore {
   void Unpin(const std::vector<std::string>& names, const std::string& holder);
 
   const std::string root_;
+  const int64_t max_bytes_;
   mutable absl::Mutex mu_;
   std::set<std::string> uploading_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, std::multiset<std::string>> pins_ ABSL_GUARDED_BY(mu_);

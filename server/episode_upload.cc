@@ -122,6 +122,7 @@ absl::Status UploadSession::Handle(const v1::UploadEpisodesRequest& message) {
   switch (message.kind_case()) {
     case v1::UploadEpisodesRequest::kStart: {
       if (upload_ != nullptr) return absl::InvalidArgumentError("a second UploadStart");
+      RETURN_IF_ERROR(datasets_->CheckQuota());
       ASSIGN_OR_RETURN(upload_, datasets_->BeginUpload(message.start().dataset()));
       assembler_.emplace(&upload_->writer(), rules_);
       return absl::OkStatus();
@@ -129,13 +130,18 @@ absl::Status UploadSession::Handle(const v1::UploadEpisodesRequest& message) {
     case v1::UploadEpisodesRequest::kEpisode:
       RETURN_IF_ERROR(NeedStart());
       RETURN_IF_ERROR(assembler_->NoOpenEpisode("the next EpisodeHeader"));
+      RETURN_IF_ERROR(datasets_->CheckQuota());
       return assembler_->Begin(message.episode());
     case v1::UploadEpisodesRequest::kStep:
       RETURN_IF_ERROR(NeedStart());
+      // The quota is checked every kQuotaCheckSteps steps (a look at the
+      // folders), at every header and at the commit.
+      if (++steps_ % kQuotaCheckSteps == 0) RETURN_IF_ERROR(datasets_->CheckQuota());
       return assembler_->AddStep(message.step());
     case v1::UploadEpisodesRequest::kCommit: {
       RETURN_IF_ERROR(NeedStart());
       RETURN_IF_ERROR(assembler_->NoOpenEpisode("UploadCommit"));
+      RETURN_IF_ERROR(datasets_->CheckQuota());
       const std::string name = upload_->name();
       assembler_.reset();
       absl::Status committed = upload_->Commit();
@@ -161,6 +167,8 @@ absl::StatusOr<JobRecord> SubmitRelabel(
     Lifecycle& lifecycle, DatasetStore& datasets, RelabelJobRequest request,
     const google::protobuf::RepeatedPtrField<v1::InlineEpisode>& episodes,
     const EpisodeRules& rules) {
+  // Inline episodes and an output dataset add to what the store holds.
+  if (!episodes.empty() || !request.output_dataset.empty()) RETURN_IF_ERROR(datasets.CheckQuota());
   if (!episodes.empty()) {
     if (!request.dataset.empty()) {
       return absl::InvalidArgumentError("give a dataset or inline episodes, not both");

@@ -93,6 +93,8 @@ class UploadSession {
   std::unique_ptr<DatasetStore::Upload> upload_;
   std::optional<EpisodeAssembler> assembler_;  // writes into upload_
   std::optional<DatasetSummaryInfo> summary_;
+  static constexpr int64_t kQuotaCheckSteps = 32;
+  int64_t steps_ = 0;
 };
 
 // Lifecycle::SubmitRelabel, with `episodes` (a Relabel request's inline

@@ -278,7 +278,8 @@ absl::Status JobManager::AcceptingLocked() const {
   if (stop_) return absl::UnavailableError("server is shutting down");
   if (static_cast<int>(queue_.size()) >= options_.max_queued) {
     return absl::ResourceExhaustedError(absl::StrCat(
-        queue_.size(), " jobs are already waiting (--max_queued_jobs): try again later"));
+        queue_.size(), " jobs are already waiting (", options_.max_queued_flag, " ",
+        options_.max_queued, "): try again later"));
   }
   return absl::OkStatus();
 }
@@ -327,6 +328,12 @@ void JobManager::Loop() {
           },
           this));
       if (stop_) return;
+      if (options_.slots != nullptr && !options_.slots->TryAcquire()) {
+        // Every shared slot is taken (by another tenant's jobs): look again
+        // shortly; the job stays queued.
+        mu_.AwaitWithTimeout(absl::Condition(&stop_), absl::Milliseconds(100));
+        continue;
+      }
       job = queue_.front();
       queue_.pop_front();
       job->record.state = JobState::kRunning;
@@ -334,6 +341,7 @@ void JobManager::Loop() {
       ChangedLocked(job, true);
     }
     Run(job);
+    if (options_.slots != nullptr) options_.slots->Release();
   }
 }
 

@@ -101,10 +101,36 @@ class JobContext {
 // context.cancelled()) ends the job CANCELLED, any other error FAILED.
 using JobWork = std::function<absl::StatusOr<JobOutcome>(JobContext& context)>;
 
+// Places for running jobs, shared by several managers (one per tenant,
+// server/tenants.h) so that all of them together run at most `capacity`.
+class JobSlots {
+ public:
+  explicit JobSlots(int capacity) : free_(capacity) {}
+  bool TryAcquire() {
+    absl::MutexLock lock(&mu_);
+    if (free_ <= 0) return false;
+    --free_;
+    return true;
+  }
+  void Release() {
+    absl::MutexLock lock(&mu_);
+    ++free_;
+  }
+
+ private:
+  absl::Mutex mu_;
+  int free_ ABSL_GUARDED_BY(mu_);
+};
+
 struct JobManagerOptions {
   std::string dir;                     // job records (created if needed)
   int max_jobs = 1;                    // jobs running at once
   int max_queued = 16;                 // waiting jobs before RESOURCE_EXHAUSTED
+  // The flag that sets max_queued, for the refusal's message.
+  std::string max_queued_flag = "--max_queued_jobs";
+  // Shared with other managers: a job runs only when it gets a slot (it
+  // stays QUEUED, and can be cancelled, until then). Null: max_jobs alone.
+  std::shared_ptr<JobSlots> slots;
   absl::Duration persist_interval = absl::Seconds(5);  // progress writes while running
   // How many nice steps the executor threads run below the process (Linux:
   // per-thread niceness, capped at 19), so that scoring and the RPC threads

@@ -89,8 +89,16 @@ ABSL_FLAG(int, tls_reload_seconds, 10,
           "Re-read the TLS files this often: a changed set that checks (the key is the certificate's) "
           "goes to new connections without a restart; one that does not is logged and ignored.");
 ABSL_FLAG(std::string, tokens, "",
-          "Access token file: lines NAME SCOPE SHA256_HEX (scope score or admin; re-read on change). "
-          "Calls need \"authorization: Bearer <token>\"; health checks stay open.");
+          "Access token file: lines NAME SCOPE SHA256_HEX [TENANT] (scope score or admin; re-read "
+          "on change). Calls need \"authorization: Bearer <token>\"; health checks stay open. A "
+          "caller sees its tenant's models, datasets and jobs alone (no TENANT: the default "
+          "tenant, the repository as it is).");
+ABSL_FLAG(int, tenant_max_sessions, 0,
+          "Open Score streams one tenant may have at once (0: only --max_sessions, for all).");
+ABSL_FLAG(int, tenant_max_queued_jobs, 0,
+          "Jobs one tenant may have waiting (0: only --max_queued_jobs, per tenant).");
+ABSL_FLAG(int64_t, tenant_max_dataset_bytes, 0,
+          "Bytes of datasets one tenant may store (uploads in progress included; 0: no quota).");
 ABSL_FLAG(bool, insecure, false,
           "Allow a non-loopback --address without --tokens (a trusted network only).");
 ABSL_FLAG(std::string, hash_token, "",
@@ -182,6 +190,9 @@ int main(int argc, char** argv) {
   options.tls_client_ca_file = absl::GetFlag(FLAGS_tls_client_ca);
   options.tls_reload_interval = absl::Seconds(absl::GetFlag(FLAGS_tls_reload_seconds));
   options.tokens_file = absl::GetFlag(FLAGS_tokens);
+  options.tenant_quotas.max_sessions = absl::GetFlag(FLAGS_tenant_max_sessions);
+  options.tenant_quotas.max_queued_jobs = absl::GetFlag(FLAGS_tenant_max_queued_jobs);
+  options.tenant_quotas.max_dataset_bytes = absl::GetFlag(FLAGS_tenant_max_dataset_bytes);
   options.insecure = absl::GetFlag(FLAGS_insecure);
   options.max_jobs = absl::GetFlag(FLAGS_max_jobs);
   options.max_queued_jobs = absl::GetFlag(FLAGS_max_queued_jobs);

@@ -58,15 +58,11 @@ struct RewardServer::Impl {
   MetricsRegistry metrics_registry;
   std::unique_ptr<ServerMetrics> metrics;
   std::unique_ptr<TokenAuthorizer> auth;
-  std::unique_ptr<VersionRegistry> registry;
+  std::unique_ptr<TenantSpaces> tenants;   // every tenant's registry, datasets and jobs
   std::unique_ptr<SessionManager> sessions;
   std::unique_ptr<ThreadPool> pool;        // unary calls, upload messages
   std::unique_ptr<ThreadPool> start_pool;  // Score stream starts and candidates
   std::unique_ptr<StreamScorer> scorer;    // Score stream steps (the batcher)
-  std::atomic<uint64_t> next_session_id{1};
-  std::unique_ptr<DatasetStore> datasets;
-  std::unique_ptr<JobManager> jobs;
-  std::unique_ptr<Lifecycle> lifecycle;
   ServiceCore core;                        // what the gRPC services call
   std::unique_ptr<GrpcServer> grpc;        // last of the serving parts: uses all above
   std::unique_ptr<httplib::Server> http;
@@ -126,7 +122,31 @@ absl::Status CheckOptions(const ServerOptions& options, std::string* grpc_host) 
   return absl::OkStatus();
 }
 
-// The serving core: registry, sessions, pools, the stream scorer and what
+// The spaces of the tenants (server/tenants.h): each with its registry and,
+// under options.data_root if given, its datasets, jobs and lifecycle.
+absl::Status OpenTenants(RewardServer::Impl* impl, std::unique_ptr<ServableLoader> loader) {
+  const ServerOptions& options = impl->options;
+  if (options.train_checkpoint_every < 0) {
+    return absl::InvalidArgumentError("train_checkpoint_every must be >= 0");
+  }
+  TenantSpacesOptions spaces;
+  spaces.registry = options.registry;
+  spaces.data_root = options.data_root;
+  spaces.jobs.max_queued = options.max_queued_jobs;
+  spaces.jobs.nice = options.job_nice;
+  spaces.max_jobs = options.max_jobs;
+  spaces.lifecycle.train_threads = options.train_threads;
+  spaces.lifecycle.encoder_dir = options.encoder_dir;
+  spaces.lifecycle.feature_cache_dir = options.feature_cache_dir;
+  spaces.lifecycle.checkpoint_every = options.train_checkpoint_every;
+  spaces.quotas = options.tenant_quotas;
+  std::vector<std::string> tenants;
+  if (impl->auth != nullptr) tenants = impl->auth->Tenants();
+  ASSIGN_OR_RETURN(impl->tenants, TenantSpaces::Open(spaces, std::move(loader), tenants));
+  return absl::OkStatus();
+}
+
+// The serving core: tenants, sessions, pools, the stream scorer and what
 // the services share of them.
 absl::Status StartServing(RewardServer::Impl* impl, std::unique_ptr<ServableLoader> loader) {
   const ServerOptions& options = impl->options;
@@ -134,8 +154,7 @@ absl::Status StartServing(RewardServer::Impl* impl, std::unique_ptr<ServableLoad
   if (!options.tokens_file.empty()) {
     ASSIGN_OR_RETURN(impl->auth, TokenAuthorizer::FromFile(options.tokens_file));
   }
-  ASSIGN_OR_RETURN(impl->registry, VersionRegistry::Create(options.registry, std::move(loader)));
-  RETURN_IF_ERROR(impl->registry->Start());
+  RETURN_IF_ERROR(OpenTenants(impl, std::move(loader)));
   impl->sessions = std::make_unique<SessionManager>(options.sessions);
   impl->pool = std::make_unique<ThreadPool>(options.unary_threads, options.max_unary_queue);
   // Starts and CandidatesRequests of Score streams. A stream has one message
@@ -147,7 +166,7 @@ absl::Status StartServing(RewardServer::Impl* impl, std::unique_ptr<ServableLoad
                                                 impl->metrics.get());
 
   ServiceCore& core = impl->core;
-  core.registry = impl->registry.get();
+  core.tenants = impl->tenants.get();
   core.sessions = impl->sessions.get();
   core.pool = impl->pool.get();
   core.metrics = impl->metrics.get();
@@ -155,11 +174,11 @@ absl::Status StartServing(RewardServer::Impl* impl, std::unique_ptr<ServableLoad
   core.paths = ServerPaths({options.registry.root, options.data_root, options.encoder_dir,
                             options.feature_cache_dir});
   StreamContext& stream = core.stream;
-  stream.registry = impl->registry.get();
+  stream.registry = impl->tenants->default_space().registry.get();
   stream.scorer = impl->scorer.get();
   stream.start_pool = impl->start_pool.get();
   stream.metrics = impl->metrics.get();
-  stream.next_session_id = &impl->next_session_id;
+  stream.next_session_id = &impl->tenants->default_space().next_session_id;
   stream.max_frame_bytes = options.max_frame_bytes;
   stream.limits = options.limits;
   stream.step_timeout = options.step_timeout;
@@ -175,48 +194,30 @@ absl::Status StartServing(RewardServer::Impl* impl, std::unique_ptr<ServableLoad
   core.uploads.limits = options.limits;
   core.uploads.decoder = options.frame_decoder;
 
+  // The gauges read when /metrics is: versions by state, and each tenant's
+  // open sessions, stored dataset bytes and queued jobs.
   RewardServer::Impl* raw = impl;
   impl->metrics_registry.AddCollector([raw]() {
-    for (const ModelInfo& model : raw->registry->ListModels()) {
-      int counts[4] = {0, 0, 0, 0};
-      for (const VersionInfo& v : model.versions) ++counts[static_cast<int>(v.state)];
-      for (int s = 0; s < 4; ++s) {
-        raw->metrics->versions->Get({model.name, VersionStateName(static_cast<VersionState>(s))})
-            ->Set(counts[s]);
+    for (TenantSpace* space : raw->tenants->All()) {
+      for (const ModelInfo& model : space->registry->ListModels()) {
+        int counts[4] = {0, 0, 0, 0};
+        for (const VersionInfo& v : model.versions) ++counts[static_cast<int>(v.state)];
+        for (int s = 0; s < 4; ++s) {
+          raw->metrics->versions
+              ->Get({space->name, model.name, VersionStateName(static_cast<VersionState>(s))})
+              ->Set(counts[s]);
+        }
+      }
+      raw->metrics->tenant_sessions->Get({space->name})->Set(raw->sessions->size(space->name));
+      if (space->datasets != nullptr) {
+        raw->metrics->tenant_dataset_bytes->Get({space->name})
+            ->Set(static_cast<double>(space->datasets->StoredBytes()));
+        int queued = 0;
+        for (const JobRecord& job : space->jobs->List()) queued += job.state == JobState::kQueued;
+        raw->metrics->tenant_queued_jobs->Get({space->name})->Set(queued);
       }
     }
   });
-  return absl::OkStatus();
-}
-
-// The model lifecycle (datasets, jobs) under options.data_root, if given.
-absl::Status StartLifecycle(RewardServer::Impl* impl) {
-  const ServerOptions& options = impl->options;
-  if (options.data_root.empty()) return absl::OkStatus();
-  if (options.train_checkpoint_every < 0) {
-    return absl::InvalidArgumentError("train_checkpoint_every must be >= 0");
-  }
-  ASSIGN_OR_RETURN(impl->datasets, DatasetStore::Open(options.data_root));
-  JobManagerOptions job_options;
-  job_options.dir = options.data_root + "/.jobs";
-  job_options.max_jobs = options.max_jobs;
-  job_options.max_queued = options.max_queued_jobs;
-  job_options.nice = options.job_nice;
-  ASSIGN_OR_RETURN(impl->jobs, JobManager::Create(job_options));
-  LifecycleOptions lifecycle_options;
-  lifecycle_options.repository = options.registry.root;
-  lifecycle_options.train_threads = options.train_threads;
-  lifecycle_options.encoder_dir = options.encoder_dir;
-  lifecycle_options.feature_cache_dir = options.feature_cache_dir;
-  lifecycle_options.checkpoint_dir = job_options.dir + "/checkpoints";
-  lifecycle_options.checkpoint_every = options.train_checkpoint_every;
-  impl->lifecycle = std::make_unique<Lifecycle>(lifecycle_options, impl->registry.get(),
-                                                impl->datasets.get(), impl->jobs.get());
-  impl->lifecycle->CleanUpStaging();
-  impl->lifecycle->ResumeInterruptedJobs();
-  impl->core.datasets = impl->datasets.get();
-  impl->core.jobs = impl->jobs.get();
-  impl->core.lifecycle = impl->lifecycle.get();
   return absl::OkStatus();
 }
 
@@ -278,7 +279,6 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
   auto impl = std::make_unique<Impl>();
   impl->options = options;
   RETURN_IF_ERROR(StartServing(impl.get(), std::move(loader)));
-  RETURN_IF_ERROR(StartLifecycle(impl.get()));
   impl->grpc = std::move(grpc);
   RETURN_IF_ERROR(impl->grpc->Start(&impl->core));
   if (absl::Status http = StartHttp(impl.get()); !http.ok()) {
@@ -293,7 +293,8 @@ absl::StatusOr<std::unique_ptr<RewardServer>> RewardServer::Start(
 
 int RewardServer::port() const { return impl_->grpc->port(); }
 int RewardServer::metrics_port() const { return std::max(0, impl_->metrics_port); }
-VersionRegistry& RewardServer::registry() { return *impl_->registry; }
+VersionRegistry& RewardServer::registry() { return *impl_->tenants->default_space().registry; }
+TenantSpaces& RewardServer::tenants() { return *impl_->tenants; }
 MetricsRegistry& RewardServer::metrics() { return impl_->metrics_registry; }
 SessionManager& RewardServer::sessions() { return *impl_->sessions; }
 
@@ -320,12 +321,12 @@ void RewardServer::Shutdown(absl::Duration grace) {
   // interrupted; nothing partial is published) before the registry they
   // publish into stops, and before gRPC ends the calls still open: a
   // WatchJob writes that final state and finishes OK.
-  if (impl_->jobs != nullptr) impl_->jobs->Stop();
+  impl_->tenants->StopJobs();
   impl_->grpc->Shutdown(absl::Seconds(2));
   impl_->scorer->Stop();
   impl_->start_pool->Stop();
   impl_->pool->Stop();
-  impl_->registry->Stop();
+  impl_->tenants->Stop();
   if (impl_->http != nullptr) {
     impl_->http->stop();
     if (impl_->http_thread.joinable()) impl_->http_thread.join();

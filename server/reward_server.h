@@ -29,6 +29,7 @@
 #include "server/frames.h"
 #include "server/limits.h"
 #include "server/session_manager.h"
+#include "server/tenants.h"
 #include "server/version_registry.h"
 
 namespace reds {
@@ -87,6 +88,9 @@ struct ServerOptions {
   std::string tls_cert_file, tls_key_file, tls_client_ca_file;
   absl::Duration tls_reload_interval = absl::Seconds(10);
   std::string tokens_file;        // access tokens (server/auth.h); empty: none
+  // What each tenant of the token file may hold at most, besides the limits
+  // above, which hold for all together (server/tenants.h; 0 = no quota).
+  TenantQuotas tenant_quotas;
   // Without tokens the server only listens on loopback addresses unless this
   // is set (e.g. inside a container behind a trusted network).
   bool insecure = false;
@@ -104,7 +108,8 @@ class RewardServer {
 
   int port() const;          // the bound gRPC port
   int metrics_port() const;  // the bound HTTP port, 0 if none
-  VersionRegistry& registry();
+  VersionRegistry& registry();  // the default tenant's
+  TenantSpaces& tenants();
   MetricsRegistry& metrics();
   SessionManager& sessions();
 

@@ -70,7 +70,7 @@ absl::Status ScoreStreamCore::Start(const v1::SessionStart& start, v1::SessionSt
                                : context_->step_timeout;
   context_->scorer->AddSession(group_);
   context_->metrics->sessions_by_version
-      ->Get({protocol_.model_name(), std::to_string(protocol_.version())})
+      ->Get({context_->tenant, protocol_.model_name(), std::to_string(protocol_.version())})
       ->Increment();
   return absl::OkStatus();
 }

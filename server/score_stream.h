@@ -34,6 +34,8 @@ namespace reds {
 
 // What every stream of a server shares.
 struct StreamContext {
+  // The caller's tenant and its registry (server/tenants.h), set per stream.
+  std::string tenant = "default";
   const VersionRegistry* registry = nullptr;
   StreamScorer* scorer = nullptr;
   ThreadPool* start_pool = nullptr;  // runs starts and candidates

@@ -44,12 +44,24 @@ ServerMetrics::ServerMetrics(MetricsRegistry* r) : registry(r) {
   sessions_total = r->AddCounter("reds_sessions_total", "Score streams accepted.")->Get({});
   sessions_by_version = r->AddCounter(
       "reds_sessions_by_version_total",
-      "Score sessions opened, by the model version they were pinned to (canary splits).",
-      {"model", "version"});
+      "Score sessions opened, by the tenant and the model version they were pinned to (canary "
+      "splits).",
+      {"tenant", "model", "version"});
   sessions_expired = r->AddCounter("reds_sessions_expired_total",
                                    "Score sessions ended by the idle timeout.")
                          ->Get({});
-  versions = r->AddGauge("reds_model_versions", "Model versions by state.", {"model", "state"});
+  versions = r->AddGauge("reds_model_versions", "Model versions by tenant, model and state.",
+                         {"tenant", "model", "state"});
+  tenant_requests = r->AddCounter("reds_tenant_requests_total",
+                                  "Calls allowed past the token check, by tenant and method.",
+                                  {"tenant", "method"});
+  tenant_sessions = r->AddGauge("reds_tenant_open_sessions", "Open Score streams by tenant.",
+                                {"tenant"});
+  tenant_dataset_bytes = r->AddGauge("reds_tenant_dataset_bytes",
+                                     "Bytes of stored datasets (and uploads in progress) by tenant.",
+                                     {"tenant"});
+  tenant_queued_jobs = r->AddGauge("reds_tenant_queued_jobs", "Jobs waiting to run, by tenant.",
+                                   {"tenant"});
   active_sessions->Set(0);
 }
 

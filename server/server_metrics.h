@@ -28,9 +28,14 @@ struct ServerMetrics {
   Counter* frames_encoded;                          // frames the encoder ran on
   Gauge* active_sessions;
   Counter* sessions_total;
-  MetricsRegistry::Family<Counter>* sessions_by_version;  // {model, version}
+  MetricsRegistry::Family<Counter>* sessions_by_version;  // {tenant, model, version}
   Counter* sessions_expired;
-  MetricsRegistry::Family<Gauge>* versions;         // {model, state}
+  MetricsRegistry::Family<Gauge>* versions;         // {tenant, model, state}
+  // Per tenant (server/tenants.h); the gauges are set when /metrics is read.
+  MetricsRegistry::Family<Counter>* tenant_requests;    // {tenant, method}
+  MetricsRegistry::Family<Gauge>* tenant_sessions;      // {tenant}
+  MetricsRegistry::Family<Gauge>* tenant_dataset_bytes; // {tenant}
+  MetricsRegistry::Family<Gauge>* tenant_queued_jobs;   // {tenant}
 
   // One error answered by `method` (a status or an in-stream error),
   // labelled with the code's name (absl::StatusCodeToString: the gRPC name).

@@ -22,20 +22,38 @@ SessionManager::~SessionManager() {
   if (thread_.joinable()) thread_.join();
 }
 
-absl::Status SessionManager::Add(ManagedSession* session) {
+absl::Status SessionManager::Add(ManagedSession* session, const std::string& group,
+                                 int group_limit, const char* limit_name) {
   absl::MutexLock lock(&mu_);
   if (draining_) return absl::UnavailableError("server is shutting down; no new sessions");
   if (static_cast<int>(sessions_.size()) >= options_.max_sessions) {
     return absl::ResourceExhaustedError(
         absl::StrCat("too many sessions (limit ", options_.max_sessions, ")"));
   }
-  sessions_.insert(session);
+  int& in_group = group_sizes_[group];
+  if (group_limit > 0 && in_group >= group_limit) {
+    return absl::ResourceExhaustedError(absl::StrCat(
+        "tenant quota: ", in_group, " sessions are open, the most this tenant may have (",
+        limit_name, " ", group_limit, ")"));
+  }
+  ++in_group;
+  sessions_.emplace(session, group);
   return absl::OkStatus();
 }
 
 void SessionManager::Remove(ManagedSession* session) {
   absl::MutexLock lock(&mu_);
-  sessions_.erase(session);
+  auto it = sessions_.find(session);
+  if (it == sessions_.end()) return;
+  auto group = group_sizes_.find(it->second);
+  if (group != group_sizes_.end() && --group->second <= 0) group_sizes_.erase(group);
+  sessions_.erase(it);
+}
+
+int SessionManager::size(const std::string& group) const {
+  absl::MutexLock lock(&mu_);
+  auto it = group_sizes_.find(group);
+  return it == group_sizes_.end() ? 0 : it->second;
 }
 
 void SessionManager::StartDraining() {
@@ -58,7 +76,7 @@ void SessionManager::EndAll(const absl::Status& why) {
   std::vector<ManagedSession*> all;
   {
     absl::MutexLock lock(&mu_);
-    for (ManagedSession* s : sessions_) {
+    for (const auto& [s, group] : sessions_) {
       s->Ref();
       all.push_back(s);
     }
@@ -84,7 +102,7 @@ void SessionManager::ExpiryLoop() {
     if (stop_) break;
     const int64_t now = absl::GetCurrentTimeNanos();
     std::vector<ManagedSession*> idle;
-    for (ManagedSession* s : sessions_) {
+    for (const auto& [s, group] : sessions_) {
       if (!s->busy() && now - s->last_active_ns() > timeout_ns) {
         s->Ref();
         idle.push_back(s);

@@ -12,7 +12,8 @@
 
 #include <atomic>
 #include <cstdint>
-#include <set>
+#include <map>
+#include <string>
 #include <thread>
 
 #include "absl/status/status.h"
@@ -44,8 +45,11 @@ class SessionManager {
   explicit SessionManager(SessionManagerOptions options);
   ~SessionManager();  // stops the expiry thread
 
-  // RESOURCE_EXHAUSTED when max_sessions are open; UNAVAILABLE while draining.
-  absl::Status Add(ManagedSession* session);
+  // RESOURCE_EXHAUSTED when max_sessions are open, or when `group` (a
+  // tenant) has `group_limit` open already (> 0; the message names
+  // `limit_name`, the flag that sets it); UNAVAILABLE while draining.
+  absl::Status Add(ManagedSession* session, const std::string& group = "",
+                   int group_limit = 0, const char* limit_name = "");
   void Remove(ManagedSession* session);
 
   // Refuse new sessions from now on.
@@ -57,6 +61,7 @@ class SessionManager {
   void EndAll(const absl::Status& why);
 
   int size() const;
+  int size(const std::string& group) const;  // open sessions of `group`
   int64_t expired_total() const { return expired_total_.load(); }
   const SessionManagerOptions& options() const { return options_; }
 
@@ -65,7 +70,8 @@ class SessionManager {
 
   const SessionManagerOptions options_;
   mutable absl::Mutex mu_;
-  std::set<ManagedSession*> sessions_ ABSL_GUARDED_BY(mu_);
+  std::map<ManagedSession*, std::string> sessions_ ABSL_GUARDED_BY(mu_);  // -> group
+  std::map<std::string, int> group_sizes_ ABSL_GUARDED_BY(mu_);
   bool draining_ ABSL_GUARDED_BY(mu_) = false;
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
   std::atomic<int64_t> expired_total_{0};

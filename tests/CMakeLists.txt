@@ -61,6 +61,11 @@ if(REDS_BUILD_SERVER)
   add_test(NAME replicas_on_one_repository
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/replicas_test.sh ${CMAKE_BINARY_DIR})
   set_tests_properties(replicas_on_one_repository PROPERTIES TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
+  # Two labs on one server with the command-line client: the second finds
+  # no trace of the first (tests/scripts/tenants_trial.sh).
+  add_test(NAME tenants_trial
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/tenants_trial.sh ${CMAKE_BINARY_DIR})
+  set_tests_properties(tenants_trial PROPERTIES TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
 endif()
 if(REDS_BUILD_SERVER AND REDS_BUILD_SIM)
   # The README's main job in its reduced mode (scripts/demo.sh --reduced).

@@ -2,11 +2,13 @@
 
 #include <chrono>
 
+#include "model/status_macros.h"
+
 namespace reds {
 
 absl::StatusOr<Caller> Authorize(const ServiceCore& core, const grpc::CallbackServerContext* context,
                                  Scope scope) {
-  if (core.auth == nullptr) return Caller{context->peer(), Scope::kAdmin};
+  if (core.auth == nullptr) return Caller{context->peer(), Scope::kAdmin, kDefaultTenant};
   const auto& metadata = context->client_metadata();
   auto it = metadata.find("authorization");
   const absl::string_view value =
@@ -14,13 +16,14 @@ absl::StatusOr<Caller> Authorize(const ServiceCore& core, const grpc::CallbackSe
   return core.auth->Authorize(value, scope);
 }
 
-absl::Status AllowCall(const ServiceCore& core, const grpc::CallbackServerContext* context,
-                       Scope scope) {
-  if (absl::StatusOr<Caller> caller = Authorize(core, context, scope); !caller.ok()) {
-    return caller.status();
-  }
+absl::StatusOr<CallScope> AllowCall(const ServiceCore& core,
+                                    const grpc::CallbackServerContext* context, Scope scope,
+                                    const char* method) {
+  ASSIGN_OR_RETURN(Caller caller, Authorize(core, context, scope));
   if (core.sessions->draining()) return absl::UnavailableError("server is shutting down");
-  return absl::OkStatus();
+  core.metrics->tenant_requests->Get({caller.tenant, method})->Increment();
+  ASSIGN_OR_RETURN(TenantSpace * space, core.tenants->Get(caller.tenant));
+  return CallScope{std::move(caller), space};
 }
 
 std::string Who(const ServiceCore& core, const grpc::CallbackServerContext* context) {
@@ -28,8 +31,8 @@ std::string Who(const ServiceCore& core, const grpc::CallbackServerContext* cont
   return caller.ok() ? caller->name : context->peer();
 }
 
-absl::Status LifecycleEnabled(const ServiceCore& core) {
-  if (core.lifecycle == nullptr) {
+absl::Status LifecycleEnabled(const TenantSpace& space) {
+  if (space.lifecycle == nullptr) {
     return absl::FailedPreconditionError("this server runs without --data_root: no datasets or jobs");
   }
   return absl::OkStatus();

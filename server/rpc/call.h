@@ -24,30 +24,25 @@
 #include "server/server_metrics.h"
 #include "server/session_manager.h"
 #include "server/status_util.h"
+#include "server/tenants.h"
 #include "server/thread_pool.h"
 #include "server/version_registry.h"
 
 namespace reds {
 
-class DatasetStore;
-class JobManager;
-class Lifecycle;
-
 struct ServiceCore {
-  VersionRegistry* registry = nullptr;
+  // Every tenant's models, datasets and jobs; a call reaches its caller's
+  // tenant's space alone (AllowCall).
+  TenantSpaces* tenants = nullptr;
   SessionManager* sessions = nullptr;
   ThreadPool* pool = nullptr;  // unary work and upload messages
   ServerMetrics* metrics = nullptr;
-  // Access tokens; null = every call is allowed (loopback or --insecure).
+  // Access tokens; null = every call is allowed (loopback or --insecure),
+  // as the default tenant.
   TokenAuthorizer* auth = nullptr;
-  // The lifecycle (datasets, jobs); null when the server runs without a
-  // --data_root (its services then answer FAILED_PRECONDITION).
-  DatasetStore* datasets = nullptr;
-  JobManager* jobs = nullptr;
-  Lifecycle* lifecycle = nullptr;
   // The server's folders, which no answer names (status_util.h).
   ServerPaths paths;
-  StreamContext stream;           // what every Score stream shares
+  StreamContext stream;           // what every Score stream shares (registry: per tenant)
   EpisodeScoringOptions scoring;  // ScoreEpisode, InferSubtask
   EpisodeRules uploads;           // UploadEpisodes, a Relabel's inline episodes
 };
@@ -58,26 +53,35 @@ struct ServiceCore {
 absl::StatusOr<Caller> Authorize(const ServiceCore& core, const grpc::CallbackServerContext* context,
                                  Scope scope);
 
-// Authorize for `scope`, then UNAVAILABLE during a drain: the check every
-// call but a running Score stream passes (docs/SERVER.md, "Graceful
-// shutdown").
-absl::Status AllowCall(const ServiceCore& core, const grpc::CallbackServerContext* context,
-                       Scope scope);
+// What a call may work on: its caller and the caller's tenant's space.
+struct CallScope {
+  Caller caller;
+  TenantSpace* space = nullptr;
+};
+
+// Authorize for `scope`, then UNAVAILABLE during a drain, then the space of
+// the caller's tenant: the check every call but a running Score stream
+// passes (docs/SERVER.md, "Graceful shutdown"). Counts the call in the
+// tenant's metrics as `method`.
+absl::StatusOr<CallScope> AllowCall(const ServiceCore& core,
+                                    const grpc::CallbackServerContext* context, Scope scope,
+                                    const char* method);
 
 // Who makes a change, for the audit log: the token's caller name (or the
 // peer address on a server without tokens).
 std::string Who(const ServiceCore& core, const grpc::CallbackServerContext* context);
 
 // FAILED_PRECONDITION on a server without --data_root.
-absl::Status LifecycleEnabled(const ServiceCore& core);
+absl::Status LifecycleEnabled(const TenantSpace& space);
 
 // Whether the caller of `context` still waits (episode_scoring.h).
 StillWanted StillWantedBy(const grpc::CallbackServerContext* context);
 
-// Runs `work` (returning absl::Status) on the worker pool and finishes the
-// unary reactor with its status, counted in the method's metrics. The call
-// is authorised for `scope` first. During a drain every unary call gets
-// UNAVAILABLE. Anything `work` throws becomes INTERNAL (GuardedCall).
+// Runs `work` (taking the caller's TenantSpace& and returning absl::Status)
+// on the worker pool and finishes the unary reactor with its status,
+// counted in the method's metrics. The call is allowed for `scope` first
+// (AllowCall). During a drain every unary call gets UNAVAILABLE. Anything
+// `work` throws becomes INTERNAL (GuardedCall).
 template <typename Work>
 grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, grpc::CallbackServerContext* context,
                                    const char* method, Scope scope, Work work) {
@@ -90,16 +94,14 @@ grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, grpc::CallbackServerContex
         static_cast<double>(absl::GetCurrentTimeNanos() - start) * 1e-9);
     reactor->Finish(ToGrpcStatus(status));
   };
-  if (absl::StatusOr<Caller> caller = Authorize(*core, context, scope); !caller.ok()) {
-    finish(caller.status());
+  absl::StatusOr<CallScope> call = AllowCall(*core, context, scope, method);
+  if (!call.ok()) {
+    finish(call.status());
     return reactor;
   }
-  if (core->sessions->draining()) {
-    finish(absl::UnavailableError("server is shutting down"));
-    return reactor;
-  }
-  absl::Status scheduled =
-      core->pool->Schedule([work, finish]() { finish(GuardedCall(work)); });
+  TenantSpace* space = call->space;
+  absl::Status scheduled = core->pool->Schedule(
+      [work, finish, space]() { finish(GuardedCall([&work, space]() { return work(*space); })); });
   if (!scheduled.ok()) finish(scheduled);
   return reactor;
 }

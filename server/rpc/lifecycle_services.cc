@@ -27,14 +27,12 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadEpisodesRequest> 
                 v1::DatasetSummary* response)
       : core_(core), response_(response), start_ns_(absl::GetCurrentTimeNanos()) {
     core_->metrics->requests->Get({"UploadEpisodes"})->Increment();
-    absl::Status enabled = Authorize(*core_, context, Scope::kAdmin).status();
-    if (enabled.ok()) enabled = LifecycleEnabled(*core_);
+    absl::StatusOr<CallScope> call = AllowCall(*core_, context, Scope::kAdmin, "UploadEpisodes");
+    absl::Status enabled = call.ok() ? LifecycleEnabled(*call->space) : call.status();
     if (!enabled.ok()) {
       End(enabled);
-    } else if (core_->sessions->draining()) {
-      End(absl::UnavailableError("server is shutting down"));
     } else {
-      upload_ = std::make_unique<UploadSession>(core_->datasets, core_->uploads);
+      upload_ = std::make_unique<UploadSession>(call->space->datasets.get(), core_->uploads);
       HandOff(this);
       StartRead(&request_);
     }
@@ -97,14 +95,15 @@ class WatchReactor : public grpc::ServerWriteReactor<v1::Job> {
   WatchReactor(ServiceCore* core, grpc::CallbackServerContext* context, const std::string& id)
       : core_(core) {
     core_->metrics->requests->Get({"WatchJob"})->Increment();
-    absl::Status enabled = AllowCall(*core_, context, Scope::kAdmin);
-    if (enabled.ok()) enabled = LifecycleEnabled(*core_);
+    absl::StatusOr<CallScope> call = AllowCall(*core_, context, Scope::kAdmin, "WatchJob");
+    absl::Status enabled = call.ok() ? LifecycleEnabled(*call->space) : call.status();
     if (!enabled.ok()) {
       FinishWith(enabled);
       return;
     }
+    jobs_ = call->space->jobs.get();
     absl::StatusOr<int64_t> token =
-        core_->jobs->Subscribe(id, [this](const JobRecord& record) { OnRecord(record); });
+        jobs_->Subscribe(id, [this](const JobRecord& record) { OnRecord(record); });
     if (!token.ok()) {
       FinishWith(token.status());
       return;
@@ -126,7 +125,7 @@ class WatchReactor : public grpc::ServerWriteReactor<v1::Job> {
   }
 
   void OnDone() override {
-    if (token_ > 0) core_->jobs->Unsubscribe(token_);
+    if (token_ > 0) jobs_->Unsubscribe(token_);
     delete this;
   }
 
@@ -163,6 +162,7 @@ class WatchReactor : public grpc::ServerWriteReactor<v1::Job> {
   }
 
   ServiceCore* const core_;
+  JobManager* jobs_ = nullptr;  // the caller's tenant's
   absl::Mutex mu_;
   int64_t token_ = 0;  // written before any write starts, read in OnDone
   bool started_ ABSL_GUARDED_BY(mu_) = false;
@@ -173,15 +173,16 @@ class WatchReactor : public grpc::ServerWriteReactor<v1::Job> {
   v1::Job current_;
 };
 
-// A job call of the lifecycle: `call` returns the job record the answer shows.
+// A job call of the lifecycle: `call` (given the caller's tenant's space)
+// returns the job record the answer shows.
 template <typename Call>
 grpc::ServerUnaryReactor* JobCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                   const char* method, v1::Job* response, bool with_episodes,
                                   Call call) {
   return RunUnary(core, context, method, Scope::kAdmin,
-                  [core, response, with_episodes, call]() -> absl::Status {
-                    RETURN_IF_ERROR(LifecycleEnabled(*core));
-                    ASSIGN_OR_RETURN(JobRecord record, call());
+                  [core, response, with_episodes, call](TenantSpace& space) -> absl::Status {
+                    RETURN_IF_ERROR(LifecycleEnabled(space));
+                    ASSIGN_OR_RETURN(JobRecord record, call(space));
                     FillJob(record, with_episodes, core->paths, response);
                     return absl::OkStatus();
                   });
@@ -200,9 +201,10 @@ grpc::ServerUnaryReactor* DatasetServiceImpl::ListDatasets(grpc::CallbackServerC
                                                            const v1::ListDatasetsRequest*,
                                                            v1::ListDatasetsResponse* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "ListDatasets", Scope::kAdmin, [core, response]() -> absl::Status {
-    RETURN_IF_ERROR(LifecycleEnabled(*core));
-    for (const DatasetSummaryInfo& s : core->datasets->List()) FillSummary(s, response->add_datasets());
+  return RunUnary(core, context, "ListDatasets", Scope::kAdmin,
+                  [response](TenantSpace& space) -> absl::Status {
+    RETURN_IF_ERROR(LifecycleEnabled(space));
+    for (const DatasetSummaryInfo& s : space.datasets->List()) FillSummary(s, response->add_datasets());
     return absl::OkStatus();
   });
 }
@@ -211,9 +213,10 @@ grpc::ServerUnaryReactor* DatasetServiceImpl::GetDataset(grpc::CallbackServerCon
                                                          const v1::GetDatasetRequest* request,
                                                          v1::DatasetSummary* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "GetDataset", Scope::kAdmin, [core, request, response]() -> absl::Status {
-    RETURN_IF_ERROR(LifecycleEnabled(*core));
-    ASSIGN_OR_RETURN(DatasetSummaryInfo summary, core->datasets->Get(request->name()));
+  return RunUnary(core, context, "GetDataset", Scope::kAdmin,
+                  [request, response](TenantSpace& space) -> absl::Status {
+    RETURN_IF_ERROR(LifecycleEnabled(space));
+    ASSIGN_OR_RETURN(DatasetSummaryInfo summary, space.datasets->Get(request->name()));
     FillSummary(summary, response);
     return absl::OkStatus();
   });
@@ -223,9 +226,10 @@ grpc::ServerUnaryReactor* DatasetServiceImpl::DeleteDataset(grpc::CallbackServer
                                                             const v1::DeleteDatasetRequest* request,
                                                             v1::DeleteDatasetResponse*) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "DeleteDataset", Scope::kAdmin, [core, request]() -> absl::Status {
-    RETURN_IF_ERROR(LifecycleEnabled(*core));
-    return core->datasets->Delete(request->name());
+  return RunUnary(core, context, "DeleteDataset", Scope::kAdmin,
+                  [request](TenantSpace& space) -> absl::Status {
+    RETURN_IF_ERROR(LifecycleEnabled(space));
+    return space.datasets->Delete(request->name());
   });
 }
 
@@ -234,8 +238,8 @@ grpc::ServerUnaryReactor* DatasetServiceImpl::DeleteDataset(grpc::CallbackServer
 grpc::ServerUnaryReactor* JobServiceImpl::Train(grpc::CallbackServerContext* context,
                                                 const v1::TrainRequest* request, v1::Job* response) {
   ServiceCore* core = core_;
-  return JobCall(core, context, "Train", response, false, [core, request]() {
-    return core->lifecycle->SubmitTrain(TrainRequestFromProto(*request));
+  return JobCall(core, context, "Train", response, false, [request](TenantSpace& space) {
+    return space.lifecycle->SubmitTrain(TrainRequestFromProto(*request));
   });
 }
 
@@ -244,9 +248,9 @@ grpc::ServerUnaryReactor* JobServiceImpl::Relabel(grpc::CallbackServerContext* c
                                                   v1::Job* response) {
   ServiceCore* core = core_;
   return JobCall(core, context, "Relabel", response, false,
-                 [core, request]() -> absl::StatusOr<JobRecord> {
+                 [core, request](TenantSpace& space) -> absl::StatusOr<JobRecord> {
                    ASSIGN_OR_RETURN(RelabelJobRequest r, RelabelRequestFromProto(*request));
-                   return SubmitRelabel(*core->lifecycle, *core->datasets, std::move(r),
+                   return SubmitRelabel(*space.lifecycle, *space.datasets, std::move(r),
                                         request->episodes(), core->uploads);
                  });
 }
@@ -255,16 +259,19 @@ grpc::ServerUnaryReactor* JobServiceImpl::GetJob(grpc::CallbackServerContext* co
                                                  const v1::GetJobRequest* request, v1::Job* response) {
   ServiceCore* core = core_;
   return JobCall(core, context, "GetJob", response, true,
-                 [core, request]() { return core->jobs->Get(request->id()); });
+                 [request](TenantSpace& space) { return space.jobs->Get(request->id()); });
 }
 
 grpc::ServerUnaryReactor* JobServiceImpl::ListJobs(grpc::CallbackServerContext* context,
                                                    const v1::ListJobsRequest*,
                                                    v1::ListJobsResponse* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "ListJobs", Scope::kAdmin, [core, response]() -> absl::Status {
-    RETURN_IF_ERROR(LifecycleEnabled(*core));
-    for (const JobRecord& record : core->jobs->List()) FillJob(record, false, core->paths, response->add_jobs());
+  return RunUnary(core, context, "ListJobs", Scope::kAdmin,
+                  [core, response](TenantSpace& space) -> absl::Status {
+    RETURN_IF_ERROR(LifecycleEnabled(space));
+    for (const JobRecord& record : space.jobs->List()) {
+      FillJob(record, false, core->paths, response->add_jobs());
+    }
     return absl::OkStatus();
   });
 }
@@ -279,7 +286,7 @@ grpc::ServerUnaryReactor* JobServiceImpl::CancelJob(grpc::CallbackServerContext*
                                                     v1::Job* response) {
   ServiceCore* core = core_;
   return JobCall(core, context, "CancelJob", response, false,
-                 [core, request]() { return core->jobs->Cancel(request->id()); });
+                 [request](TenantSpace& space) { return space.jobs->Cancel(request->id()); });
 }
 
 }  // namespace reds

@@ -8,14 +8,15 @@
 namespace reds {
 namespace {
 
-// A read of the registry, answered at once: `read` fills the response.
+// A read of the caller's tenant's registry, answered at once: `read` fills
+// the response.
 template <typename Read>
 grpc::ServerUnaryReactor* ReadCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                    const char* method, Read read) {
   core->metrics->requests->Get({method})->Increment();
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  absl::Status status = AllowCall(*core, context, Scope::kScore);
-  if (status.ok()) status = read();
+  absl::StatusOr<CallScope> call = AllowCall(*core, context, Scope::kScore, method);
+  absl::Status status = call.ok() ? read(*call->space->registry) : call.status();
   if (!status.ok()) core->metrics->RecordError(method, status.code());
   reactor->Finish(ToGrpcStatus(status));
   return reactor;
@@ -27,8 +28,9 @@ grpc::ServerUnaryReactor* ChangeCall(ServiceCore* core, grpc::CallbackServerCont
                                      const char* method, v1::ModelStatus* response,
                                      Change change) {
   const std::string who = Who(*core, context);
-  return RunUnary(core, context, method, Scope::kAdmin, [core, response, who, change]() -> absl::Status {
-    ASSIGN_OR_RETURN(ModelInfo info, change(*core->registry, who));
+  return RunUnary(core, context, method, Scope::kAdmin,
+                  [core, response, who, change](TenantSpace& space) -> absl::Status {
+    ASSIGN_OR_RETURN(ModelInfo info, change(*space.registry, who));
     FillModelStatus(info, core->paths, response);
     return absl::OkStatus();
   });
@@ -40,8 +42,8 @@ grpc::ServerUnaryReactor* ModelServiceImpl::ListModels(grpc::CallbackServerConte
                                                        const v1::ListModelsRequest*,
                                                        v1::ListModelsResponse* response) {
   ServiceCore* core = core_;
-  return ReadCall(core, context, "ListModels", [core, response]() {
-    for (const ModelInfo& info : core->registry->ListModels()) {
+  return ReadCall(core, context, "ListModels", [core, response](const VersionRegistry& registry) {
+    for (const ModelInfo& info : registry.ListModels()) {
       FillModelStatus(info, core->paths, response->add_models());
     }
     return absl::OkStatus();
@@ -52,8 +54,9 @@ grpc::ServerUnaryReactor* ModelServiceImpl::GetModel(grpc::CallbackServerContext
                                                      const v1::GetModelRequest* request,
                                                      v1::ModelStatus* response) {
   ServiceCore* core = core_;
-  return ReadCall(core, context, "GetModel", [core, request, response]() -> absl::Status {
-    ASSIGN_OR_RETURN(ModelInfo info, core->registry->GetModel(request->name()));
+  return ReadCall(core, context, "GetModel",
+                  [core, request, response](const VersionRegistry& registry) -> absl::Status {
+    ASSIGN_OR_RETURN(ModelInfo info, registry.GetModel(request->name()));
     FillModelStatus(info, core->paths, response);
     return absl::OkStatus();
   });

@@ -30,11 +30,24 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
                            public ManagedSession {
  public:
   ScoreReactor(ServiceCore* core, grpc::CallbackServerContext* context)
-      : core_(core), context_(context), stream_(&core->stream) {
+      : core_(core), context_(context), stream_context_(core->stream), stream_(&stream_context_) {
     core_->metrics->requests->Get({"Score"})->Increment();
     last_active_ns_.store(NowNs());
-    absl::Status added = Authorize(*core_, context, Scope::kScore).status();
-    if (added.ok()) added = core_->sessions->Add(this);
+    // Allowed even during a drain here: SessionManager::Add refuses then,
+    // with the session's own message.
+    absl::StatusOr<Caller> caller = Authorize(*core_, context, Scope::kScore);
+    absl::StatusOr<TenantSpace*> space =
+        caller.ok() ? core_->tenants->Get(caller->tenant) : caller.status();
+    absl::Status added = space.status();
+    if (added.ok()) {
+      // The stream finds models in its tenant's registry alone.
+      stream_context_.registry = (*space)->registry.get();
+      stream_context_.tenant = caller->tenant;
+      stream_context_.next_session_id = &(*space)->next_session_id;
+      added = core_->sessions->Add(this, caller->tenant, core_->tenants->quotas().max_sessions,
+                                   "--tenant_max_sessions");
+    }
+    if (caller.ok()) core_->metrics->tenant_requests->Get({caller->tenant, "Score"})->Increment();
     if (!added.ok()) {
       core_->metrics->RecordError("Score", added.code());
       state_ = State::kFinished;
@@ -186,7 +199,8 @@ class ScoreReactor final : public grpc::ServerBidiReactor<v1::ScoreRequest, v1::
   // Touched only by whoever holds the message (the handling state).
   v1::ScoreRequest request_;
   v1::ScoreResponse response_;
-  ScoreStreamCore stream_;  // the session and its work (score_stream.h)
+  StreamContext stream_context_;  // the server's, with the tenant's registry
+  ScoreStreamCore stream_;        // the session and its work (score_stream.h)
 };
 
 }  // namespace
@@ -200,8 +214,9 @@ grpc::ServerUnaryReactor* RewardServiceImpl::ScoreEpisode(grpc::CallbackServerCo
                                                           const v1::ScoreEpisodeRequest* request,
                                                           v1::ScoreEpisodeResponse* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "ScoreEpisode", Scope::kScore, [core, context, request, response]() {
-    return ScoreEpisodes(*core->registry, core->scoring, *request, StillWantedBy(context), response);
+  return RunUnary(core, context, "ScoreEpisode", Scope::kScore,
+                  [core, context, request, response](TenantSpace& space) {
+    return ScoreEpisodes(*space.registry, core->scoring, *request, StillWantedBy(context), response);
   });
 }
 
@@ -209,8 +224,9 @@ grpc::ServerUnaryReactor* RewardServiceImpl::InferSubtask(grpc::CallbackServerCo
                                                           const v1::InferSubtaskRequest* request,
                                                           v1::InferSubtaskResponse* response) {
   ServiceCore* core = core_;
-  return RunUnary(core, context, "InferSubtask", Scope::kScore, [core, context, request, response]() {
-    return reds::InferSubtask(*core->registry, core->scoring, *request, StillWantedBy(context),
+  return RunUnary(core, context, "InferSubtask", Scope::kScore,
+                  [core, context, request, response](TenantSpace& space) {
+    return reds::InferSubtask(*space.registry, core->scoring, *request, StillWantedBy(context),
                               response);
   });
 }

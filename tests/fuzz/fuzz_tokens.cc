@@ -2,8 +2,10 @@
 // byte picks a scope to ask for and the length of a bearer header taken from
 // the input's end; the rest is written as the token file. A file must either
 // be refused at load (INVALID_ARGUMENT) or authorize every request with one
-// of OK, UNAUTHENTICATED or PERMISSION_DENIED. No crash, leak or undefined
-// behaviour. (Re-reading a changed file is tested in security_test.)
+// of OK, UNAUTHENTICATED or PERMISSION_DENIED; an allowed caller's tenant
+// is a safe name whose folder (TenantFolder) stays inside the root. No
+// crash, leak or undefined behaviour. (Re-reading a changed file is tested
+// in security_test, tenants in tenants_test.)
 #include <unistd.h>
 
 #include <cstddef>
@@ -13,6 +15,7 @@
 #include <string>
 
 #include "glog/logging.h"
+#include "model/names.h"
 #include "server/auth.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
@@ -38,6 +41,13 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   };
   const absl::StatusOr<reds::Caller> first = (*authorizer)->Authorize(header, needed);
   CHECK(allowed(first)) << first.status();
+  if (first.ok()) {
+    CHECK(reds::IsSafeName(first->tenant)) << first->tenant;
+    const std::string root = "/srv/reds/models";
+    const std::string folder =
+        std::filesystem::path(reds::TenantFolder(root, first->tenant)).lexically_normal().string();
+    CHECK(folder == root || folder.rfind(root + "/.tenants/", 0) == 0) << folder;
+  }
   CHECK(allowed((*authorizer)->Authorize("Bearer " + header, needed)));
   return 0;
 }

@@ -45,6 +45,9 @@ reds_add_test(lifecycle_test SOURCES lifecycle_test.cc LIBS reds_server reds_cli
 
 # Tokens, scopes, TLS and mutual TLS (certificates made with `openssl`).
 reds_add_test(security_test SOURCES security_test.cc LIBS reds_server reds_client reds_client_opencv)
+# Tenants: isolation, names per tenant, ownership on disk, quotas, metrics.
+reds_add_test(tenants_test SOURCES tenants_test.cc
+              LIBS reds_server reds_client reds_client_opencv cpp-httplib)
 
 # Hostile input and faults (issue 12): request limits and short statuses, the
 # drain rule, a TorchScript model that throws mid-batch.

@@ -43,6 +43,7 @@
 #include "server/reward_server.h"
 #include "tests/scratch_dir.h"
 #include "tests/server/server_test_util.h"
+#include "tests/server/synthetic_upload.h"
 #include "tests/server/test_server.h"
 
 namespace reds {
@@ -52,37 +53,9 @@ using ::testing::HasSubstr;
 
 constexpr int kSize = 16;
 
-v1::EpisodeHeader Header(const EpisodeInfo& info) {
-  v1::EpisodeHeader h;
-  h.set_task(info.task);
-  for (const auto& x : info.instructions) h.add_instructions(x);
-  for (const auto& c : info.cameras) h.add_cameras(c);
-  h.set_num_steps(info.num_steps);
-  for (int l : info.labels) h.add_labels(l);
-  if (info.failed_from >= 0) h.set_failed_from(info.failed_from);
-  h.set_success(info.success);
-  h.set_source(EpisodeSourceName(info.source));
-  for (float d : info.dense_reward) h.add_dense_reward(d);
-  return h;
-}
-
-std::vector<v1::StepFrames> Steps(const SyntheticEpisode& episode) {
-  std::vector<v1::StepFrames> steps(static_cast<size_t>(episode.info.num_steps));
-  for (int t = 0; t < episode.info.num_steps; ++t) {
-    for (size_t c = 0; c < episode.frames.size(); ++c) {
-      *steps[t].add_frames() = RawFrame(episode.frames[c][t], episode.info.cameras[c]);
-    }
-  }
-  return steps;
-}
-
-SyntheticEpisode Episode(bool suboptimal, uint64_t seed) {
-  SyntheticOptions options;
-  options.frame_size = kSize;
-  options.max_steps = 36;
-  options.suboptimal = suboptimal;
-  return MakeSyntheticEpisode(options, seed);
-}
+using testing_util::Episode;
+using testing_util::Header;
+using testing_util::Steps;
 
 class LifecycleTest : public testing_util::ServerTest {
  protected:
@@ -713,9 +686,9 @@ TEST_F(LifecycleTest, ACanaryAtTenPercentOverAThousandSessionsThenPromoteAndRoll
   EXPECT_NEAR(count[2] / 1000.0, 0.1, 0.03) << count[2] << " canary sessions";
   // /metrics counts the sessions per version.
   const std::string metrics = server_->metrics().Render();
-  EXPECT_THAT(metrics, HasSubstr(absl::StrCat("reds_sessions_by_version_total{model=\"tiny\",version=\"2\"} ",
+  EXPECT_THAT(metrics, HasSubstr(absl::StrCat("reds_sessions_by_version_total{tenant=\"default\",model=\"tiny\",version=\"2\"} ",
                                               count[2])));
-  EXPECT_THAT(metrics, HasSubstr(absl::StrCat("reds_sessions_by_version_total{model=\"tiny\",version=\"1\"} ",
+  EXPECT_THAT(metrics, HasSubstr(absl::StrCat("reds_sessions_by_version_total{tenant=\"default\",model=\"tiny\",version=\"1\"} ",
                                               count[1])));
   // One routing key (e.g. a robot) always gets the same version.
   std::map<int64_t, int> sticky = versions_of(20, "robot-7");

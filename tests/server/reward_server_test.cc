@@ -791,7 +791,7 @@ TEST_F(RewardServerTest, PrometheusEndpointServesTheTextFormat) {
             std::string::npos)
       << body;
   EXPECT_NE(body.find("reds_active_sessions 1"), std::string::npos) << body;
-  EXPECT_NE(body.find("reds_model_versions{model=\"tiny\",state=\"ready\"} 1"), std::string::npos)
+  EXPECT_NE(body.find("reds_model_versions{tenant=\"default\",model=\"tiny\",state=\"ready\"} 1"), std::string::npos)
       << body;
   EXPECT_NE(body.find("reds_batch_size_count 3"), std::string::npos) << body;
   EXPECT_NE(body.find("reds_step_latency_seconds_bucket{le=\"+Inf\"} 3"), std::string::npos)
