@@ -91,11 +91,14 @@ absl::StatusOr<std::unique_ptr<TenantSpace>> TenantSpaces::Make(const std::strin
   RegistryOptions registry = options_.registry;
   registry.root = FolderOf(registry.root, tenant);
   if (tenant != kDefaultTenant) {
+    // A scoring replica on a read-only repository cannot make the folder:
+    // the tenant then has no model there until a publishing server makes it.
     std::error_code ec;
     fs::create_directories(registry.root, ec);
     if (ec) {
-      return absl::InternalError(absl::StrCat("cannot create the folder of tenant '", tenant,
-                                              "' in the repository: ", ec.message()));
+      LOG(WARNING) << "tenant " << tenant << ": cannot create its repository folder ("
+                   << ec.message() << "); it has no model here until the folder appears";
+      registry.root_may_be_missing = true;
     }
   }
   ASSIGN_OR_RETURN(space->registry,

@@ -253,7 +253,7 @@ absl::StatusOr<std::unique_ptr<VersionRegistry>> VersionRegistry::Create(
   }
   if (options.max_load_attempts < 1) options.max_load_attempts = 1;
   std::error_code ec;
-  if (!fs::is_directory(options.root, ec)) {
+  if (!options.root_may_be_missing && !fs::is_directory(options.root, ec)) {
     return absl::NotFoundError(
         absl::StrCat("repository folder ", options.root, " does not exist"));
   }
@@ -301,7 +301,11 @@ absl::Status VersionRegistry::PollNow() {
     absl::MutexLock lock(&mu_);
     labels_generation = labels_generation_;
   }
-  absl::StatusOr<std::map<std::string, DiskModel>> disk = ScanRoot(options_.root);
+  std::error_code missing_ec;
+  absl::StatusOr<std::map<std::string, DiskModel>> disk =
+      options_.root_may_be_missing && !fs::exists(options_.root, missing_ec)
+          ? std::map<std::string, DiskModel>()
+          : ScanRoot(options_.root);
   if (!disk.ok()) return disk.status();
 
   struct LoadJob {

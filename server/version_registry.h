@@ -122,6 +122,9 @@ struct RegistryOptions {
   int max_load_attempts = 3;
   // Keep UNLOADED versions listed (ModelService shows what was unloaded).
   bool list_unloaded = true;
+  // The root may not exist yet (a tenant's folder that a scoring replica
+  // cannot make on a read-only repository): no model until it appears.
+  bool root_may_be_missing = false;
 };
 
 class VersionRegistry {

@@ -318,6 +318,23 @@ TEST_F(TenantsTest, ADatasetQuotaRefusesWhatWouldPassItAndKeepsNothingOfIt) {
   EXPECT_THAT(left, ::testing::ElementsAre(".jobs"));
 }
 
+TEST_F(TenantsTest, AReplicaThatCannotMakeATenantsFolderServesItNoModelAndStarts) {
+  // A scoring replica (no data root) on a repository where the tenant
+  // folders cannot be made (here: ".tenants" is a file; in production a
+  // read-only mount).
+  fs::remove_all(models_ + "/.tenants");
+  std::ofstream(models_ + "/.tenants") << "not a folder";
+  ServerOptions options = Options();
+  options.data_root = "";
+  StartServer(options);
+  Clients ops = For(kOpsToken), bob = For(kBobToken);
+  auto bobs = bob.reward->ListModels();
+  ASSERT_TRUE(bobs.ok()) << bobs.status();
+  EXPECT_EQ(bobs->models_size(), 0);
+  EXPECT_EQ(bob.reward->GetModel("tiny").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_TRUE(ops.reward->GetModel("tiny").ok());
+}
+
 TEST(TenantTokens, TheTokenFileGivesTenantsAndRefusesBadOnes) {
   const std::string digest = TokenDigest("t");
   auto callers = TokenAuthorizer::ParseCallers(
