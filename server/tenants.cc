@@ -75,11 +75,24 @@ absl::StatusOr<std::unique_ptr<TenantSpaces>> TenantSpaces::Open(
 
 absl::StatusOr<TenantSpace*> TenantSpaces::Get(const std::string& tenant) {
   RETURN_IF_ERROR(ValidateName("tenant", tenant));
-  absl::MutexLock lock(&mu_);
-  auto it = spaces_.find(tenant);
-  if (it != spaces_.end()) return it->second.get();
+  {
+    absl::MutexLock lock(&mu_);
+    auto it = spaces_.find(tenant);
+    if (it != spaces_.end()) return it->second.get();
+  }
+  // A new tenant: its space is made outside mu_ (loading its models takes
+  // a while, and every call looks its space up), one opening at a time so
+  // that no folder is cleaned up or resumed twice.
+  absl::MutexLock opening(&open_mu_);
+  {
+    absl::MutexLock lock(&mu_);
+    if (stopped_) return absl::UnavailableError("server is shutting down");
+    auto it = spaces_.find(tenant);
+    if (it != spaces_.end()) return it->second.get();
+  }
   ASSIGN_OR_RETURN(std::unique_ptr<TenantSpace> space, Make(tenant));
   TenantSpace* raw = space.get();
+  absl::MutexLock lock(&mu_);
   spaces_[tenant] = std::move(space);
   if (tenant != kDefaultTenant) LOG(INFO) << "tenant " << tenant << ": space opened";
   return raw;
@@ -144,6 +157,11 @@ void TenantSpaces::StopJobs() {
 }
 
 void TenantSpaces::Stop() {
+  {
+    absl::MutexLock opening(&open_mu_);  // no space is being made
+    absl::MutexLock lock(&mu_);
+    stopped_ = true;
+  }
   StopJobs();
   for (TenantSpace* space : All()) space->registry->Stop();
 }

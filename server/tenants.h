@@ -82,7 +82,8 @@ class TenantSpaces {
   ~TenantSpaces();  // Stop()
 
   // The tenant's space, made (folders, registry, lifecycle) if it is new.
-  // INVALID_ARGUMENT for a name that is not safe (model/names.h).
+  // INVALID_ARGUMENT for a name that is not safe (model/names.h);
+  // UNAVAILABLE for a new tenant after Stop.
   absl::StatusOr<TenantSpace*> Get(const std::string& tenant);
   TenantSpace& default_space() { return *default_; }
   std::vector<TenantSpace*> All() const;  // by name
@@ -93,7 +94,9 @@ class TenantSpaces {
   static std::string FolderOf(const std::string& root, const std::string& tenant);
 
   void StopJobs();  // every space's JobManager::Stop
-  void Stop();      // StopJobs, then every registry's Stop. Idempotent.
+  // No new space from now on; StopJobs, then every registry's Stop.
+  // Idempotent.
+  void Stop();
 
  private:
   class SharedLoader;
@@ -103,8 +106,10 @@ class TenantSpaces {
   const TenantSpacesOptions options_;
   const std::unique_ptr<ServableLoader> loader_;
   const std::shared_ptr<JobSlots> slots_;
+  absl::Mutex open_mu_ ABSL_ACQUIRED_BEFORE(mu_);  // held while a space is made
   mutable absl::Mutex mu_;
   std::map<std::string, std::unique_ptr<TenantSpace>> spaces_ ABSL_GUARDED_BY(mu_);
+  bool stopped_ ABSL_GUARDED_BY(mu_) = false;
   TenantSpace* default_ = nullptr;  // set once in Open
 };
 
