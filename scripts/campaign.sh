@@ -165,6 +165,28 @@ if [ "$MODE" = tables ]; then
         [ "$set" = comparison ] && echo "; replicate 0: one file a task, a whole call each")); training"
       echo "seconds per row below."; } > "$tmp/header.md"
     bash scripts/experiment.sh --tables_only --tables_header "$tmp/header.md" --out "$tmp" > /dev/null
+    if [ "$set" = metaworld ]; then
+      # The paper's EPIC tables beside ours (docs/METAWORLD.md): REDS
+      # (0.491 ...), ORIL and Rank2Reward against Meta-World's dense reward
+      # on its agent's rollouts, and REDS against the segmentations.
+      PAPER='{"door-open":[0.491,0.707,0.565,0.487],"push":[0.538,0.707,0.684,0.513],
+              "peg-insert-side":[0.467,0.699,0.581,0.438],"sweep-into":[0.467,0.700,0.641,0.429]}'
+      { echo
+        echo "## Beside the paper: EPIC on held-out rollouts (ours: mean over the replicates done; the paper's from its tables)"
+        echo
+        echo "Not like for like: the paper's rollouts come from the agent it trained, ours from perturbed scripted policies (docs/METAWORLD.md)."
+        echo
+        echo "| task | replicates | REDS (labelled failures) | REDS, the paper's protocol (M1) | ORIL-style | Rank2Reward-style | paper: REDS | paper: ORIL | paper: Rank2Reward | REDS against the segmentations | paper: REDS against the segmentations |"
+        echo "|---|---|---|---|---|---|---|---|---|---|---|"
+        jq -rs --argjson paper "$PAPER" '
+          . as $rows | ["door-open", "push", "peg-insert-side", "sweep-into"][] as $t |
+          def mean(v; k): [$rows[] | select(.task == $t and .variant == v) | .argmax["non-expert"][k]]
+            | if length == 0 then "-" else (add / length * 1000 | round / 1000 | tostring) end;
+          def count(v): [$rows[] | select(.task == $t and .variant == v)] | length;
+          $paper[$t] as $p |
+          "| \($t) | \(count("M0")) | \(mean("M0"; "epic_dense")) | \(mean("paper'"'"'s protocol: M1"; "epic_dense")) | \(mean("method discriminator"; "epic_dense")) | \(mean("method rank2reward"; "epic_dense")) | \($p[0]) | \($p[1]) | \($p[2]) | \(mean("M0"; "epic_labels")) | \($p[3]) |"
+        ' "$tmp/rows.jsonl"; } >> "$tmp/results.md"
+    fi
     cp "$tmp/results.md" "$RESULTS/$set/results.md.tmp"
     mv "$RESULTS/$set/results.md.tmp" "$RESULTS/$set/results.md"
     rm -rf "$tmp"
