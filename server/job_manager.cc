@@ -191,6 +191,28 @@ class JobManager::Context : public JobContext {
   const std::string id_;
 };
 
+bool JobSlots::TryAcquire(const void* waiter) {
+  absl::MutexLock lock(&mu_);
+  auto in_line = std::find(line_.begin(), line_.end(), waiter);
+  if (free_ > 0 && (line_.empty() || in_line == line_.begin())) {
+    if (in_line != line_.end()) line_.erase(in_line);
+    --free_;
+    return true;
+  }
+  if (in_line == line_.end()) line_.push_back(waiter);
+  return false;
+}
+
+void JobSlots::Release() {
+  absl::MutexLock lock(&mu_);
+  ++free_;
+}
+
+void JobSlots::Withdraw(const void* waiter) {
+  absl::MutexLock lock(&mu_);
+  line_.erase(std::remove(line_.begin(), line_.end(), waiter), line_.end());
+}
+
 int64_t JobManager::NowMs() { return absl::ToUnixMillis(absl::Now()); }
 
 absl::StatusOr<std::unique_ptr<JobManager>> JobManager::Create(JobManagerOptions options) {
@@ -322,15 +344,20 @@ void JobManager::Loop() {
     Job* job = nullptr;
     {
       absl::MutexLock lock(&mu_);
+      // Out of line for a shared place while nothing waits here.
+      if (options_.slots != nullptr && queue_.empty()) options_.slots->Withdraw(this);
       mu_.Await(absl::Condition(
           +[](JobManager* m) ABSL_EXCLUSIVE_LOCKS_REQUIRED(m->mu_) {
             return m->stop_ || !m->queue_.empty();
           },
           this));
-      if (stop_) return;
-      if (options_.slots != nullptr && !options_.slots->TryAcquire()) {
-        // Every shared slot is taken (by another tenant's jobs): look again
-        // shortly; the job stays queued.
+      if (stop_) {
+        if (options_.slots != nullptr) options_.slots->Withdraw(this);
+        return;
+      }
+      if (options_.slots != nullptr && !options_.slots->TryAcquire(this)) {
+        // Every shared place is taken, or another manager is ahead in line:
+        // look again shortly; the job stays queued (and can be cancelled).
         mu_.AwaitWithTimeout(absl::Condition(&stop_), absl::Milliseconds(100));
         continue;
       }

@@ -102,24 +102,23 @@ class JobContext {
 using JobWork = std::function<absl::StatusOr<JobOutcome>(JobContext& context)>;
 
 // Places for running jobs, shared by several managers (one per tenant,
-// server/tenants.h) so that all of them together run at most `capacity`.
+// server/tenants.h) so that all of them together run at most `capacity`,
+// given in turn: a manager that asks while others wait joins the back of
+// the line, so one manager's long queue cannot keep the places from the
+// others.
 class JobSlots {
  public:
   explicit JobSlots(int capacity) : free_(capacity) {}
-  bool TryAcquire() {
-    absl::MutexLock lock(&mu_);
-    if (free_ <= 0) return false;
-    --free_;
-    return true;
-  }
-  void Release() {
-    absl::MutexLock lock(&mu_);
-    ++free_;
-  }
+  // A place for `waiter` now (true), or false with `waiter` in line.
+  bool TryAcquire(const void* waiter);
+  void Release();
+  // `waiter` no longer waits (its queue is empty, or it stops).
+  void Withdraw(const void* waiter);
 
  private:
   absl::Mutex mu_;
   int free_ ABSL_GUARDED_BY(mu_);
+  std::deque<const void*> line_ ABSL_GUARDED_BY(mu_);
 };
 
 struct JobManagerOptions {

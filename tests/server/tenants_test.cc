@@ -280,26 +280,36 @@ TEST_F(TenantsTest, SessionAndJobQuotasHoldPerTenantAndJobsShareTheServersPlaces
   ASSERT_TRUE(Upload(*bob.lifecycle, "demos", 4).ok());
   auto running = alice.lifecycle->Train(Train("long", "demos", 100000));
   ASSERT_TRUE(running.ok()) << running.status();
-  (void)alice.lifecycle->Train(Train("long", "demos", 100000));  // queued or refused
+  auto state = [](LifecycleClient& client, const std::string& id) {
+    auto job = client.GetJob(id);
+    return job.ok() ? job->state() : v1::JOB_STATE_UNKNOWN;
+  };
+  for (int i = 0; i < 200 && state(*alice.lifecycle, running->id()) != v1::JOB_STATE_RUNNING; ++i) {
+    absl::SleepFor(absl::Milliseconds(20));
+  }
+  ASSERT_EQ(state(*alice.lifecycle, running->id()), v1::JOB_STATE_RUNNING);
+  auto waiting = alice.lifecycle->Train(Train("long", "demos", 100000));
+  ASSERT_TRUE(waiting.ok()) << waiting.status();
   auto refused = alice.lifecycle->Train(Train("long", "demos", 100000));
   EXPECT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted);
   EXPECT_THAT(refused.status().message(), HasSubstr("--tenant_max_queued_jobs"));
 
-  // lab_b's queue is its own, but the one running place is lab_a's job's.
+  // lab_b's queue is its own, but the one running place is lab_a's job's;
+  // when it frees, lab_b's job runs before lab_a's next, queued earlier.
   auto bobs = bob.lifecycle->Train(Train("short", "demos", 2));
   ASSERT_TRUE(bobs.ok()) << bobs.status();
-  for (int i = 0; i < 100 && alice.lifecycle->GetJob(running->id())->state() != v1::JOB_STATE_RUNNING; ++i) {
-    absl::SleepFor(absl::Milliseconds(20));
-  }
-  ASSERT_EQ(alice.lifecycle->GetJob(running->id())->state(), v1::JOB_STATE_RUNNING);
   absl::SleepFor(absl::Milliseconds(300));
-  EXPECT_EQ(bob.lifecycle->GetJob(bobs->id())->state(), v1::JOB_STATE_QUEUED);
-  auto alices_jobs = alice.lifecycle->ListJobs();
-  ASSERT_TRUE(alices_jobs.ok()) << alices_jobs.status();
-  for (const v1::Job& job : alices_jobs->jobs()) (void)alice.lifecycle->CancelJob(job.id());
+  EXPECT_EQ(state(*bob.lifecycle, bobs->id()), v1::JOB_STATE_QUEUED);
+  ASSERT_TRUE(alice.lifecycle->CancelJob(running->id()).ok());
   auto bobs_done = bob.lifecycle->WatchJob(bobs->id());
   ASSERT_TRUE(bobs_done.ok()) << bobs_done.status();
   EXPECT_EQ(bobs_done->state(), v1::JOB_STATE_SUCCEEDED) << bobs_done->error();
+  auto next = alice.lifecycle->GetJob(waiting->id());
+  ASSERT_TRUE(next.ok()) << next.status();
+  EXPECT_TRUE(next->started_unix_ms() == 0 || next->started_unix_ms() >= bobs_done->finished_unix_ms())
+      << "lab_a's queued job started at " << next->started_unix_ms() << ", lab_b's finished at "
+      << bobs_done->finished_unix_ms();
+  ASSERT_TRUE(alice.lifecycle->CancelJob(waiting->id()).ok());
 }
 
 TEST_F(TenantsTest, ADatasetQuotaRefusesWhatWouldPassItAndKeepsNothingOfIt) {
