@@ -1,5 +1,6 @@
 # Access tokens of the reward server: one caller per line, NAME SCOPE SHA256_HEX
-# (scope score: RewardService + ModelService; admin: everything). The file holds
+# [TENANT] (scope score: RewardService + ModelService; admin: everything, within
+# the caller's tenant; no TENANT: the default tenant; docs/SERVER.md "Tenants"). The file holds
 # digests only: `reds-server --hash_token TOKEN` (or
 # `podman run --rm reds-server --hash_token TOKEN`) prints one. Clients send the
 # token itself ("authorization: Bearer TOKEN"; reds-client --token_file F or
