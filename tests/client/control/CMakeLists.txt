@@ -11,4 +11,10 @@ if(REDS_BUILD_BENCHMARKS)
   target_include_directories(candidate_benchmark PRIVATE ${PROJECT_SOURCE_DIR})
   target_link_libraries(candidate_benchmark PRIVATE reds_control reds_server absl::flags
     absl::flags_parse)
+  # The agent's loop: env step + renders + Score through gRPC, beside its
+  # parts (docs/BENCHMARKS.md, "The agent's loop").
+  add_executable(agent_loop_benchmark ${PROJECT_SOURCE_DIR}/tests/benchmarks/agent_loop_benchmark.cc)
+  target_include_directories(agent_loop_benchmark PRIVATE ${PROJECT_SOURCE_DIR})
+  target_link_libraries(agent_loop_benchmark PRIVATE reds_control reds_server absl::flags
+    absl::flags_parse)
 endif()
