@@ -2,6 +2,7 @@
 #include "model/runtime.h"
 
 #include <malloc.h>
+#include <unistd.h>
 
 #include <cstdlib>
 
@@ -22,6 +23,14 @@ bool TuneAllocatorForTensors() {
     ok &= mallopt(M_TOP_PAD, 256 << 20) == 1;
   }
   return ok;
+}
+
+void SleepIdleOpenMpWorkers(char** argv) {
+  if (std::getenv("OMP_WAIT_POLICY") != nullptr) return;
+  if (::setenv("OMP_WAIT_POLICY", "PASSIVE", 1) != 0) return;
+  ::execv("/proc/self/exe", argv);
+  // Re-execution failed: go on with the runtime as it was loaded (the
+  // variable stays set for the processes this one starts).
 }
 
 }  // namespace reds

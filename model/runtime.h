@@ -20,6 +20,17 @@ namespace reds {
 // Returns false if glibc refused a setting.
 bool TuneAllocatorForTensors();
 
+// Makes OpenMP's idle workers (LibTorch's and OpenBLAS's) sleep instead of
+// spinning after each parallel region: on a machine whose cores are shared -
+// a server's gRPC threads, a training job, renders, other processes -
+// spinning workers take the cores the others need (docs/BENCHMARKS.md,
+// "Spinning OpenMP workers"). The runtime reads OMP_WAIT_POLICY when it is
+// loaded, before main, so when it is unset this sets it to PASSIVE and
+// re-executes the program (/proc/self/exe with the same arguments); it
+// returns only when OMP_WAIT_POLICY was set already (any value: the caller's
+// choice wins) or the re-execution failed. Call first thing in main.
+void SleepIdleOpenMpWorkers(char** argv);
+
 }  // namespace reds
 
 #endif  // REDS_MODEL_RUNTIME_H_

@@ -133,6 +133,7 @@ void OnSignal(int) { g_stop = 1; }
 }  // namespace
 
 int main(int argc, char** argv) {
+  reds::SleepIdleOpenMpWorkers(argv);  // may re-execute the server
   absl::SetProgramUsageMessage(
       "Serves REDS reward models from a versioned repository over gRPC "
       "(reds.v1.RewardService, reds.v1.ModelService, grpc.health.v1, reflection) with "
