@@ -66,6 +66,9 @@ if(REDS_BUILD_SERVER)
   add_test(NAME tenants_trial
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/tenants_trial.sh ${CMAKE_BINARY_DIR})
   set_tests_properties(tenants_trial PROPERTIES TIMEOUT ${REDS_SCRIPT_TEST_TIMEOUT})
+  # reds-server runs OpenMP with passive waiting unless told otherwise.
+  add_test(NAME server_openmp_env
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/scripts/server_openmp_env_test.sh ${CMAKE_BINARY_DIR})
 endif()
 if(REDS_BUILD_SERVER AND REDS_BUILD_SIM)
   # The README's main job in its reduced mode (scripts/demo.sh --reduced).
