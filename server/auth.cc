@@ -21,7 +21,7 @@ const char* ScopeName(Scope scope) { return scope == Scope::kAdmin ? "admin" : "
 
 std::string TenantFolder(const std::string& root, const std::string& tenant) {
   if (root.empty() || tenant == kDefaultTenant) return root;
-  return absl::StrCat(root, "/.tenants/", tenant);
+  return absl::StrCat(root, "/", kTenantsFolder, "/", tenant);
 }
 
 std::string TokenDigest(absl::string_view token) { return Sha256Hex(std::string(token)); }

@@ -31,6 +31,8 @@ enum class Scope { kScore, kAdmin };
 // The tenant of callers the token file gives none, and of every call on a
 // server without tokens.
 inline constexpr char kDefaultTenant[] = "default";
+// The folder under each root that holds the other tenants' folders.
+inline constexpr char kTenantsFolder[] = ".tenants";
 // Where `tenant`'s objects live under one of the server's roots (repository,
 // data root, feature cache): the root itself for the default tenant,
 // <root>/.tenants/<tenant> for the others (server/tenants.h). `tenant` is a

@@ -30,13 +30,14 @@ absl::Status SessionManager::Add(ManagedSession* session, const std::string& gro
     return absl::ResourceExhaustedError(
         absl::StrCat("too many sessions (limit ", options_.max_sessions, ")"));
   }
-  int& in_group = group_sizes_[group];
-  if (group_limit > 0 && in_group >= group_limit) {
+  auto in_group = group_sizes_.find(group);
+  const int open = in_group == group_sizes_.end() ? 0 : in_group->second;
+  if (group_limit > 0 && open >= group_limit) {
     return absl::ResourceExhaustedError(absl::StrCat(
-        "tenant quota: ", in_group, " sessions are open, the most this tenant may have (",
+        "tenant quota: ", open, " sessions are open, the most this tenant may have (",
         limit_name, " ", group_limit, ")"));
   }
-  ++in_group;
+  ++group_sizes_[group];
   sessions_.emplace(session, group);
   return absl::OkStatus();
 }

@@ -14,8 +14,6 @@ namespace reds {
 namespace {
 namespace fs = std::filesystem;
 
-constexpr char kTenantsFolder[] = ".tenants";
-
 // The tenants with a folder under `root`/.tenants.
 void AddTenantsOnDisk(const std::string& root, std::vector<std::string>* tenants) {
   if (root.empty()) return;
@@ -41,10 +39,6 @@ class TenantSpaces::SharedLoader : public ServableLoader {
  private:
   ServableLoader* const target_;
 };
-
-std::string TenantSpaces::FolderOf(const std::string& root, const std::string& tenant) {
-  return TenantFolder(root, tenant);
-}
 
 TenantSpaces::TenantSpaces(TenantSpacesOptions options, std::unique_ptr<ServableLoader> loader)
     : options_(std::move(options)),
@@ -102,7 +96,7 @@ absl::StatusOr<std::unique_ptr<TenantSpace>> TenantSpaces::Make(const std::strin
   auto space = std::make_unique<TenantSpace>();
   space->name = tenant;
   RegistryOptions registry = options_.registry;
-  registry.root = FolderOf(registry.root, tenant);
+  registry.root = TenantFolder(registry.root, tenant);
   if (tenant != kDefaultTenant) {
     // A scoring replica on a read-only repository cannot make the folder:
     // the tenant then has no model there until a publishing server makes it.
@@ -119,7 +113,7 @@ absl::StatusOr<std::unique_ptr<TenantSpace>> TenantSpaces::Make(const std::strin
   RETURN_IF_ERROR(space->registry->Start());
   if (options_.data_root.empty()) return space;
 
-  const std::string data_root = FolderOf(options_.data_root, tenant);
+  const std::string data_root = TenantFolder(options_.data_root, tenant);
   ASSIGN_OR_RETURN(space->datasets, DatasetStore::Open(data_root, options_.quotas.max_dataset_bytes));
   JobManagerOptions jobs = options_.jobs;
   jobs.dir = data_root + "/.jobs";
@@ -135,7 +129,7 @@ absl::StatusOr<std::unique_ptr<TenantSpace>> TenantSpaces::Make(const std::strin
   LifecycleOptions lifecycle = options_.lifecycle;
   lifecycle.repository = registry.root;
   lifecycle.checkpoint_dir = jobs.dir + "/checkpoints";
-  lifecycle.feature_cache_dir = FolderOf(lifecycle.feature_cache_dir, tenant);
+  lifecycle.feature_cache_dir = TenantFolder(lifecycle.feature_cache_dir, tenant);
   space->lifecycle = std::make_unique<Lifecycle>(lifecycle, space->registry.get(),
                                                  space->datasets.get(), space->jobs.get());
   space->lifecycle->CleanUpStaging();

@@ -89,10 +89,6 @@ class TenantSpaces {
   std::vector<TenantSpace*> All() const;  // by name
   const TenantQuotas& quotas() const { return options_.quotas; }
 
-  // The folder of `tenant` under a root (repository, data root, feature
-  // cache): the root itself for the default tenant.
-  static std::string FolderOf(const std::string& root, const std::string& tenant);
-
   void StopJobs();  // every space's JobManager::Stop
   // No new space from now on; StopJobs, then every registry's Stop.
   // Idempotent.
