@@ -54,6 +54,10 @@ nlohmann::json CheckpointFingerprint(const std::string& data_digest,
                                      const nlohmann::json& training) {
   nlohmann::json train = training;
   for (const char* key : kNotFingerprinted) train.erase(key);
+  // Options added after checkpoints were first written are fingerprinted only
+  // when they differ from the behaviour before them, so an older run's
+  // checkpoint still resumes.
+  if (train.value("anchor_sampling", "frames") == "frames") train.erase("anchor_sampling");
   return {{"data_digest", data_digest}, {"architecture", architecture}, {"training", train}};
 }
 

@@ -26,7 +26,7 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     TrainOptions, steps, batch_size, lr, beta1, beta2, weight_decay, warmup_steps,
-    warmup_fraction, grad_clip, method, reward_loss, epic_samples, canonical_pool, use_progressive,
+    warmup_fraction, grad_clip, method, reward_loss, epic_samples, canonical_pool, anchor_sampling, use_progressive,
     progressive_epsilon, progressive_max_offset, progressive_sum, use_contrastive, temperature,
     schedule, use_failures, failure_reward, failure_ranking, failure_contrastive, failure_head_weight, shift_pad, color_jitter, tube_augmentation, frozen_feature_cache_mb, frozen_feature_cache_dir, val_fraction, eval_every,
     patience, seed, threads, log_every, init_model, checkpoint_every, checkpoint_dir, resume)
@@ -191,6 +191,9 @@ absl::Status Validate(const TrainOptions& o) {
   }
   if (o.epic_samples < 1) return Invalid("epic_samples must be >= 1");
   if (o.canonical_pool < 0) return Invalid("canonical_pool must be >= 0");
+  if (o.anchor_sampling != "frames" && o.anchor_sampling != "subtask") {
+    return Invalid("anchor_sampling must be frames or subtask, not " + o.anchor_sampling);
+  }
   if (o.progressive_max_offset < 1) return Invalid("progressive_max_offset must be >= 1");
   if (!(o.temperature > 0)) return Invalid("temperature must be > 0");
   if (o.failure_reward != "minus_one" && o.failure_reward != "honest") {
@@ -486,6 +489,9 @@ std::vector<TrainOption> MakeTrainOptionList() {
             "epic, regression (ablation), discriminator, ranking or rank2reward (baselines; see method)."),
       Field("epic_samples", &T::epic_samples, "Canonical samples per batch element."),
       Field("canonical_pool", &T::canonical_pool, "0: fresh canonical windows per element; N: a shared pool of N."),
+      Field("anchor_sampling", &T::anchor_sampling,
+            "Anchor windows drawn by frames (each labelled step alike) or by subtask (each "
+            "subtask and failure state of a task alike, then a step of it)."),
       Flag("progressive", Field("use_progressive", &T::use_progressive, "Progressive (L_reg) hinge on expert episodes.")),
       Flag("epsilon", Field("progressive_epsilon", &T::progressive_epsilon, "Progressive margin.")),
       Flag("contrastive", Field("use_contrastive", &T::use_contrastive, "Supervised contrastive term.")),

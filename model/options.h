@@ -101,6 +101,13 @@ struct TrainOptions {
   // N > 0: each element draws its samples from one shared pool of N windows
   // per step (far cheaper, documented in docs/TRAINING.md).
   int canonical_pool = 0;
+  // How a step's anchor windows are drawn: "frames" (every labelled step
+  // alike: a subtask is drawn as often as it lasts) or "subtask" (a group of
+  // the task's subtask and failure state first, uniformly, then a step of
+  // it: short subtasks are drawn as often as long ones). The canonical
+  // samples are drawn by frame in both, so the EPIC loss's expectation is
+  // over the data's own distribution.
+  std::string anchor_sampling = "frames";
   bool use_progressive = true;
   double progressive_epsilon = 0.05;     // the paper's ablation text: 0.5
   int progressive_max_offset = 19;       // j ~ U{1..19}

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <map>
 #include <random>
 #include <unordered_map>
 
@@ -52,6 +53,24 @@ std::vector<int> ValidationSplit(const std::vector<EpisodeSource>& sources, doub
   }
   std::sort(out.begin(), out.end());
   return out;
+}
+
+AnchorSampler::AnchorSampler(const std::vector<int64_t>& group_of, bool by_group)
+    : by_group_(by_group), num_windows_(group_of.size()) {
+  if (!by_group_) return;
+  std::map<int64_t, size_t> index;  // ordered: the groups' order is the keys'
+  for (int64_t g : group_of) index.emplace(g, 0);
+  size_t next = 0;
+  for (auto& [key, slot] : index) slot = next++;
+  groups_.resize(index.size());
+  for (size_t w = 0; w < group_of.size(); ++w) groups_[index[group_of[w]]].push_back(w);
+}
+
+size_t AnchorSampler::Draw(std::mt19937_64& rng) const {
+  if (!by_group_) return std::uniform_int_distribution<size_t>(0, num_windows_ - 1)(rng);
+  const std::vector<size_t>& group =
+      groups_[std::uniform_int_distribution<size_t>(0, groups_.size() - 1)(rng)];
+  return group[std::uniform_int_distribution<size_t>(0, group.size() - 1)(rng)];
 }
 
 float TrainingTargetReward(const EpisodeInfo& info, int step, bool failure_minus_one) {

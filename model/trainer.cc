@@ -14,6 +14,7 @@
 #include <cmath>
 #include <ctime>
 #include <filesystem>
+#include <memory>
 #include <random>
 #include <system_error>
 #include <utility>
@@ -154,6 +155,7 @@ class Trainer {
       arch_.text_dim = net_->options().text_dim;  // a text tower's width
     }
     ASSIGN_OR_RETURN(data_, IndexTrainingData(dataset_, arch_, train_));
+    anchors_ = MakeAnchorSampler();
     net_->train();
     return AttachFeatureCache();
   }
@@ -319,7 +321,7 @@ class Trainer {
   StepWindows DrawWindows(const StepTerms& terms, WindowBatch* batch) {
     StepWindows w;
     for (int i = 0; i < train_.batch_size; ++i) {
-      w.anchors.push_back(DrawWindow());
+      w.anchors.push_back(DrawAnchor());
       batch->Add(w.anchors.back());
     }
     if (terms.reward && train_.use_progressive) w.progressive = DrawProgressivePartners(w.anchors, batch);
@@ -333,6 +335,10 @@ class Trainer {
     return w;
   }
 
+  // An anchor window (TrainOptions::anchor_sampling).
+  TrainingWindow DrawAnchor() { return data_.windows[anchors_->Draw(rng_)]; }
+
+  // A window by frame: the canonical samples' distribution.
   TrainingWindow DrawWindow() {
     std::uniform_int_distribution<size_t> pick(0, data_.windows.size() - 1);
     return data_.windows[pick(rng_)];
@@ -608,6 +614,22 @@ class Trainer {
     return data_.tasks[static_cast<size_t>(e.task)].classes[static_cast<size_t>(label)];
   }
   bool Failed(const TrainingWindow& s) const { return InfoOf(s).failed_at(s.step); }
+  // Groups of anchor_sampling "subtask": a task's subtask, in a failure
+  // phase or not.
+  std::unique_ptr<AnchorSampler> MakeAnchorSampler() const {
+    std::vector<int64_t> group_of;
+    group_of.reserve(data_.windows.size());
+    for (const TrainingWindow& w : data_.windows) {
+      const int task = data_.train[static_cast<size_t>(w.episode)].task;
+      const int label = InfoOf(w).labels[static_cast<size_t>(w.step)];
+      group_of.push_back((static_cast<int64_t>(task) * 1024 + label) * 2 + (Failed(w) ? 1 : 0));
+    }
+    auto sampler = std::make_unique<AnchorSampler>(group_of, train_.anchor_sampling == "subtask");
+    if (train_.anchor_sampling == "subtask") {
+      LOG(INFO) << "anchors drawn by subtask: " << sampler->num_groups() << " groups";
+    }
+    return sampler;
+  }
   float TrueReward(const TrainingWindow& s) const {
     return TrainingTargetReward(InfoOf(s), s.step, train_.failure_reward == "minus_one");
   }
@@ -676,6 +698,7 @@ class Trainer {
   TrainOptions train_;
   InferenceOptions inference_;
   std::mt19937_64 rng_;
+  std::unique_ptr<AnchorSampler> anchors_;  // made by Prepare
   std::shared_ptr<FrameFeatureCache> feature_cache_;  // frozen encoders only
   RedsNet net_{nullptr};
   TrainingData data_;

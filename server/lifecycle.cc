@@ -15,6 +15,7 @@
 #include "absl/strings/str_cat.h"
 #include "glog/logging.h"
 #include "model/evaluation.h"
+#include "model/file_util.h"
 #include "model/relabel.h"
 #include "model/names.h"
 #include "model/status_macros.h"
@@ -133,6 +134,7 @@ void Lifecycle::CleanUpStaging() const {
 namespace {
 
 constexpr absl::string_view kReservedPrefix = ".reserved-";
+constexpr char kReservedOwnerFile[] = "owner";  // in a marker: the job that holds it
 
 // The version of a reservation marker's name (".reserved-<N>"); false for
 // any other name.
@@ -143,21 +145,33 @@ bool ParseReservedFolder(const std::string& name, int64_t* version) {
 
 }  // namespace
 
-absl::StatusOr<int64_t> Lifecycle::ReserveVersion(const std::string& model) {
+absl::StatusOr<int64_t> Lifecycle::ReserveVersion(const std::string& model,
+                                                  const std::string& owner) {
   absl::MutexLock lock(&mu_);
   const fs::path dir = fs::path(options_.repository) / model;
   std::error_code ec;
   fs::create_directories(dir, ec);
   if (ec) return absl::InternalError(absl::StrCat("cannot create the model folder of ", model));
+  std::set<int64_t>& reserved = reserved_[model];
   int64_t next = 1;
   for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
     int64_t version = 0;
     const std::string name = it->path().filename().string();
-    if (ParseVersionFolder(name, &version) || ParseReservedFolder(name, &version)) {
-      next = std::max(next, version + 1);
-    }
+    if (ParseVersionFolder(name, &version)) next = std::max(next, version + 1);
+    if (!ParseReservedFolder(name, &version)) continue;
+    next = std::max(next, version + 1);
+    // The marker this job left when its server was killed mid-training: the
+    // job takes its number again (what the killed run left in it goes).
+    if (owner.empty() || reserved.count(version) > 0) continue;
+    absl::StatusOr<std::string> marked = ReadFile((it->path() / kReservedOwnerFile).string());
+    if (!marked.ok() || *marked != owner) continue;
+    std::error_code rm_ec;
+    fs::remove_all(it->path() / "version", rm_ec);
+    reserved.insert(version);
+    LOG(INFO) << "version " << version << " of " << model << " is reserved for " << owner
+              << " since before a restart: taken again";
+    return version;
   }
-  std::set<int64_t>& reserved = reserved_[model];
   if (!reserved.empty()) next = std::max(next, *reserved.rbegin() + 1);
   // mkdir is the reservation: of two servers that chose the same number,
   // one gets EEXIST and takes the next.
@@ -166,6 +180,12 @@ absl::StatusOr<int64_t> Lifecycle::ReserveVersion(const std::string& model) {
     const fs::path marker = dir / absl::StrCat(kReservedPrefix, next);
     if (::mkdir(marker.c_str(), 0755) == 0) {
       reserved.insert(next);
+      // Whose it is, so that the job takes it again after a kill. Without
+      // the file the number is only skipped, as before.
+      if (!owner.empty()) {
+        absl::Status written = WriteFileAtomic((marker / kReservedOwnerFile).string(), owner);
+        if (!written.ok()) LOG(WARNING) << "reservation " << marker << ": " << written;
+      }
       return next;
     }
     if (errno != EEXIST) return absl::InternalError(absl::StrCat("cannot reserve version ", next, " of ", model));
@@ -296,6 +316,13 @@ absl::StatusOr<JobRecord> Lifecycle::SubmitTrain(const TrainJobRequest& request)
   });
 }
 
+std::string Lifecycle::JobOwnerOf(const std::string& job_id) const {
+  if (options_.checkpoint_dir.empty()) return "";
+  std::error_code ec;
+  const fs::path dir = fs::absolute(fs::path(options_.checkpoint_dir) / job_id, ec);
+  return ec ? "" : dir.lexically_normal().string();
+}
+
 std::string Lifecycle::CheckpointDirOf(const std::string& job_id) const {
   if (options_.checkpoint_dir.empty() || options_.checkpoint_every <= 0) return "";
   return (fs::path(options_.checkpoint_dir) / job_id).string();
@@ -356,7 +383,7 @@ absl::StatusOr<JobWork> Lifecycle::TrainWork(const TrainJobRequest& request, con
   const std::string model = request.model;
   return JobWork([this, pins, data, arch, train, inference, model](
                      JobContext& context) -> absl::StatusOr<JobOutcome> {
-    ASSIGN_OR_RETURN(const int64_t version, ReserveVersion(model));
+    ASSIGN_OR_RETURN(const int64_t version, ReserveVersion(model, JobOwnerOf(context.job_id())));
     // Trained inside its reservation, published whole by one rename.
     const std::string out_dir = ReservedDirOf(model, version);
     LOG(INFO) << "job " << context.job_id() << ": training model " << model << " version "

@@ -129,9 +129,15 @@ class Lifecycle {
   // wins), is taken only when no version folder or marker at or above N
   // exists. The job trains into the marker (ReservedDirOf) and publishes by
   // a rename that never replaces a version (PublishReserved); ReleaseVersion
-  // removes the marker and what is left in it. A server killed meanwhile
-  // leaves its marker, and that number is skipped (docs/DEPLOY.md).
-  absl::StatusOr<int64_t> ReserveVersion(const std::string& model);
+  // removes the marker and what is left in it. The marker names its
+  // `owner` (JobOwnerOf the job): a server killed meanwhile leaves it, and
+  // the job, queued again after the restart, takes the same number again;
+  // for every other job that number is skipped (docs/DEPLOY.md).
+  absl::StatusOr<int64_t> ReserveVersion(const std::string& model, const std::string& owner);
+  // Who holds a reservation for job `id`: unique to this server's data root
+  // (its checkpoint folder of the job, whether checkpoints are on or not);
+  // empty without a data root.
+  std::string JobOwnerOf(const std::string& job_id) const;
   std::string ReservedDirOf(const std::string& model, int64_t version) const;
   // Moves the trained version out of its marker to <model>/<N>, whole.
   // ALREADY_EXISTS (nothing replaced) if a version N appeared meanwhile.

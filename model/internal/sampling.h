@@ -5,7 +5,9 @@
 #ifndef REDS_MODEL_INTERNAL_SAMPLING_H_
 #define REDS_MODEL_INTERNAL_SAMPLING_H_
 
+#include <cstddef>
 #include <cstdint>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -36,6 +38,24 @@ int ProgressivePartnerStep(const EpisodeInfo& info, int step, int offset);
 // whole group, so every group keeps a training episode).
 std::vector<int> ValidationSplit(const std::vector<EpisodeSource>& sources, double fraction,
                                  uint64_t seed);
+
+// Draws anchor windows (TrainOptions::anchor_sampling): by frame, every
+// window alike; or by group, a group first (uniformly over the groups that
+// have windows) and then one of its windows, so that a group's share of the
+// draws does not depend on how many windows it has.
+class AnchorSampler {
+ public:
+  // group_of[w] is window w's group (any integers). by_group false: by frame.
+  AnchorSampler(const std::vector<int64_t>& group_of, bool by_group);
+  // The index of a window; `group_of` must not have been empty.
+  size_t Draw(std::mt19937_64& rng) const;
+  size_t num_groups() const { return groups_.size(); }
+
+ private:
+  bool by_group_;
+  size_t num_windows_;
+  std::vector<std::vector<size_t>> groups_;  // window indices, by group
+};
 
 // Ground-truth reward of a training window ending at `step`: label + 1, and
 // in a failure phase -1 ("minus_one", the reference's convention) or still

@@ -119,6 +119,17 @@ TEST(TrainOptionsTest, GradClipIsAnOptionAndZeroTurnsClippingOff) {
   EXPECT_THAT(negative.message(), HasSubstr("grad_clip must be >= 0"));
 }
 
+TEST(TrainOptionsTest, AnchorSamplingIsFramesOrSubtask) {
+  absl::StatusOr<TrainSetup> setup = ApplyTrainOverrides("quick", {{"anchor_sampling", "subtask"}});
+  ASSERT_TRUE(setup.ok()) << setup.status();
+  EXPECT_EQ(setup->train.anchor_sampling, "subtask");
+  EXPECT_EQ(TrainSetup().train.anchor_sampling, "frames");
+  setup->train.anchor_sampling = "episodes";
+  absl::Status bad = Validate(setup->train);
+  EXPECT_EQ(bad.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(bad.message(), HasSubstr("anchor_sampling must be frames or subtask"));
+}
+
 // Every option is named after its field, flags are unique, and each
 // option's default text sets the default back.
 TEST(TrainOptionsTest, EveryOptionIsAFieldOfItsStructAndItsDefaultReadsBack) {

@@ -1,9 +1,12 @@
 // Tests for model/internal/sampling.h: contrastive classes follow the
 // distinct instruction, progressive partners skip failure phases, the
-// validation split is stratified, and the failure-phase target reward.
+// validation split is stratified, the failure-phase target reward, and
+// anchors drawn by frame or by subtask group.
 #include "model/internal/sampling.h"
 
 #include <algorithm>
+#include <cstdint>
+#include <random>
 #include <vector>
 
 #include "gtest/gtest.h"
@@ -86,6 +89,49 @@ TEST(TrainingTargetRewardTest, FailurePhaseByConvention) {
   EXPECT_EQ(TrainingTargetReward(info, 4, true), -1.0f);
   EXPECT_EQ(TrainingTargetReward(info, 3, false), 2.0f);
   EXPECT_EQ(TrainingTargetReward(info, 4, false), 1.0f);
+}
+
+// 90 windows of a long subtask and 10 of a short one, as in an expert
+// episode that holds its last subtask for most of its steps.
+std::vector<int64_t> LongAndShortGroups() {
+  std::vector<int64_t> group_of(90, 7);
+  group_of.insert(group_of.begin() + 40, 10, -3);  // the short group in the middle
+  return group_of;
+}
+
+double ShareOfShortGroup(const AnchorSampler& sampler, const std::vector<int64_t>& group_of) {
+  std::mt19937_64 rng(11);
+  int in_short = 0;
+  const int draws = 20000;
+  for (int i = 0; i < draws; ++i) in_short += group_of[sampler.Draw(rng)] == -3 ? 1 : 0;
+  return static_cast<double>(in_short) / draws;
+}
+
+TEST(AnchorSamplerTest, ByFrameDrawsAGroupAsOftenAsItHasWindows) {
+  const std::vector<int64_t> group_of = LongAndShortGroups();
+  const AnchorSampler sampler(group_of, /*by_group=*/false);
+  EXPECT_NEAR(ShareOfShortGroup(sampler, group_of), 0.10, 0.01);
+}
+
+TEST(AnchorSamplerTest, ByGroupDrawsEveryGroupAlikeAndEveryWindowOfIt) {
+  const std::vector<int64_t> group_of = LongAndShortGroups();
+  const AnchorSampler sampler(group_of, /*by_group=*/true);
+  EXPECT_EQ(sampler.num_groups(), 2u);
+  EXPECT_NEAR(ShareOfShortGroup(sampler, group_of), 0.50, 0.02);
+  // Every window is drawn, those of the long group too.
+  std::mt19937_64 rng(3);
+  std::vector<int> seen(group_of.size(), 0);
+  for (int i = 0; i < 20000; ++i) ++seen[sampler.Draw(rng)];
+  EXPECT_EQ(std::count(seen.begin(), seen.end(), 0), 0);
+}
+
+TEST(AnchorSamplerTest, OneGroupByGroupIsByFrame) {
+  const std::vector<int64_t> group_of(5, 1);
+  const AnchorSampler sampler(group_of, /*by_group=*/true);
+  std::mt19937_64 rng(5);
+  std::vector<int> seen(5, 0);
+  for (int i = 0; i < 5000; ++i) ++seen[sampler.Draw(rng)];
+  for (int n : seen) EXPECT_NEAR(n, 1000, 150);
 }
 
 }  // namespace

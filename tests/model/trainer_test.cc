@@ -21,6 +21,7 @@
 #include "model/confidence.h"
 #include "model/evaluation.h"
 #include "model/file_util.h"
+#include "model/internal/checkpoint.h"
 #include "model/internal/sampling.h"
 #include "model/reward_model.h"
 #include "tests/model/testing_util.h"
@@ -858,6 +859,7 @@ INSTANTIATE_TEST_SUITE_P(
                   t->color_jitter = 0.2;
                 }},
         Variant{"no_failures", [](TrainOptions* t) { t->use_failures = false; }},
+        Variant{"anchors_by_subtask", [](TrainOptions* t) { t->anchor_sampling = "subtask"; }},
         Variant{"honest_failures", [](TrainOptions* t) { t->failure_reward = "honest"; }},
         Variant{"failure_ranking", [](TrainOptions* t) {
                   t->failure_ranking = 1.0;
@@ -1137,6 +1139,21 @@ TEST_F(TrainerTest, AResumedRunWithoutItsOwnOptionsIsRefusedAndTheCheckpointKept
   TrainOptions no_dir = CheckpointedOptions("");
   EXPECT_EQ(Train(*data, TinyArchitecture(), no_dir, InferenceOptions(), out, nullptr).status().code(),
             absl::StatusCode::kInvalidArgument);
+}
+
+// anchor_sampling came after the first checkpoints: "frames", the behaviour
+// before it, fingerprints as a run without the option, so those resume;
+// "subtask" is another run.
+TEST(CheckpointFingerprintTest, AnOptionAtItsOldBehaviourKeepsOlderCheckpointsResumable) {
+  nlohmann::json before = ToJson(TrainOptions());
+  before.erase("anchor_sampling");
+  const nlohmann::json arch = ToJson(TinyArchitecture());
+  EXPECT_EQ(CheckpointFingerprint("d", arch, ToJson(TrainOptions())),
+            CheckpointFingerprint("d", arch, before));
+  TrainOptions by_subtask;
+  by_subtask.anchor_sampling = "subtask";
+  EXPECT_NE(CheckpointFingerprint("d", arch, ToJson(by_subtask)),
+            CheckpointFingerprint("d", arch, before));
 }
 
 TEST_F(TrainerTest, ResumeWithoutACheckpointStartsAfresh) {

@@ -34,6 +34,7 @@
 #include "model/clip_tokenizer.h"
 #include "model/dataset.h"
 #include "model/evaluation.h"
+#include "model/file_util.h"
 #include "model/relabel.h"
 #include "model/reward_model.h"
 #include "model/synthetic.h"
@@ -808,6 +809,51 @@ TEST_F(LifecycleTest, ATrainingJobStoppedByAShutdownContinuesFromItsCheckpointAf
   Restart();
   EXPECT_EQ(lifecycle_->GetJob(cancelled->id())->state(), v1::JOB_STATE_CANCELLED);
   EXPECT_EQ(lifecycle_->GetJob(cancelled->id())->restarts(), 0);
+}
+
+// A server killed while a job trained leaves the job's version reservation
+// on disk (a shutdown releases it). The job, queued again by the next start,
+// used to reserve the next number and publish version 2, leaving version 1
+// a gap and its marker for ever; it now takes its own marker's number again,
+// while a marker of any other holder is still skipped.
+TEST_F(LifecycleTest, AJobQueuedAgainAfterAKillPublishesTheVersionItHadReserved) {
+  checkpoint_every_ = 5;
+  Restart();
+  ASSERT_TRUE(Upload("demos", 3, 1).ok());
+  auto job = lifecycle_->Train(TrainRequest("synth", {"demos"}, 40));
+  ASSERT_TRUE(job.ok()) << job.status();
+  const fs::path checkpoint = fs::path(dir_) / "data/.jobs/checkpoints" / job->id();
+  auto running = PollJob(*lifecycle_, job->id(), [&](const v1::Job& j) {
+    return j.progress().step() >= 6 && fs::exists(checkpoint / "checkpoint.json");
+  });
+  ASSERT_TRUE(running.ok()) << running.status();
+  const fs::path marker = fs::path(models_) / "synth/.reserved-1";
+  ASSERT_TRUE(fs::exists(marker / "owner"));
+  const std::string owner = ReadFile((marker / "owner").string()).value_or("");
+  EXPECT_EQ(owner, fs::absolute(checkpoint).lexically_normal().string());
+  lifecycle_.reset();
+  client_.reset();
+  StopServer();
+  // What a kill leaves: the marker, its owner and a half-written version in
+  // it; and another holder's marker above it.
+  fs::create_directories(marker / "version");
+  ASSERT_TRUE(WriteFile((marker / "owner").string(), owner).ok());
+  ASSERT_TRUE(WriteFile((marker / "version/partial").string(), "x").ok());
+  fs::create_directories(fs::path(models_) / "synth/.reserved-2");
+  ASSERT_TRUE(WriteFile((fs::path(models_) / "synth/.reserved-2/owner").string(), "another").ok());
+  StartServer();
+  auto done = lifecycle_->WatchJob(job->id());
+  ASSERT_TRUE(done.ok()) << done.status();
+  ASSERT_EQ(done->state(), v1::JOB_STATE_SUCCEEDED) << done->error();
+  EXPECT_EQ(done->restarts(), 1);
+  EXPECT_EQ(done->published_version(), 1);
+  EXPECT_TRUE(fs::exists(fs::path(models_) / "synth/1/manifest.json"));
+  EXPECT_FALSE(fs::exists(fs::path(models_) / "synth/1/partial"));
+  EXPECT_FALSE(fs::exists(marker));
+  // The other holder's number is skipped by a new job.
+  TrainToSuccess(TrainRequest("synth", {"demos"}, 2));
+  EXPECT_TRUE(fs::exists(fs::path(models_) / "synth/3/manifest.json"));
+  EXPECT_TRUE(fs::exists(fs::path(models_) / "synth/.reserved-2"));
 }
 
 // Issue 42: a Train request for 0 steps was accepted and published the
