@@ -117,6 +117,7 @@ done
 # its trainings beside another unit.
 MW_TASKS=(push door-open peg-insert-side sweep-into)
 MW_COMMON=(--suite metaworld --split test --steps 1500 --train_flags "--threads 1")
+MW_ANCHORS=(--suite metaworld --split test --steps 1500 --train_flags "--threads 1 --anchor_sampling subtask")
 for r in 0 1 2; do
   for task in "${MW_TASKS[@]}"; do
     unit "mw_${task}_r${r}_m0" "$RESULTS/metaworld/${task}_r${r}_m0.jsonl" 1 40 \
@@ -128,6 +129,13 @@ for r in 0 1 2; do
       unit "mw_${task}_r${r}_$method" "$RESULTS/metaworld/${task}_r${r}_$method.jsonl" 1 30 \
         --tasks "$task" --first_replicate "$r" "${MW_COMMON[@]}" --skip_m0 --methods "$method"
     done
+    # The two REDS rows again with anchor windows drawn by subtask (chosen on
+    # validation seeds: docs/METAWORLD.md, "Anchor windows by subtask").
+    unit "mw_${task}_r${r}_m0a" "$RESULTS/metaworld/${task}_r${r}_m0a.jsonl" 1 40 \
+      --tasks "$task" --first_replicate "$r" "${MW_ANCHORS[@]}" --row_prefix "anchors by subtask: "
+    unit "mw_${task}_r${r}_papera" "$RESULTS/metaworld/${task}_r${r}_papera.jsonl" 2 45 \
+      --tasks "$task" --first_replicate "$r" "${MW_ANCHORS[@]}" --suboptimal 0 --loop 10 \
+      --row_prefix "paper's protocol, anchors by subtask: "
   done
 done
 # The paper's unseen-task experiment on Meta-World (replicate 0): one model on
@@ -176,15 +184,15 @@ if [ "$MODE" = tables ]; then
         echo
         echo "Not like for like: the paper's rollouts come from the agent it trained, ours from perturbed scripted policies (docs/METAWORLD.md)."
         echo
-        echo "| task | replicates | REDS (labelled failures) | REDS, the paper's protocol (M1) | ORIL-style | Rank2Reward-style | paper: REDS | paper: ORIL | paper: Rank2Reward | REDS against the segmentations | paper: REDS against the segmentations |"
-        echo "|---|---|---|---|---|---|---|---|---|---|---|"
+        echo "| task | replicates | REDS (labelled failures) | REDS, the paper's protocol (M1) | REDS, anchors by subtask (labelled failures) | REDS, anchors by subtask, the paper's protocol (M1) | ORIL-style | Rank2Reward-style | paper: REDS | paper: ORIL | paper: Rank2Reward | REDS against the segmentations | paper: REDS against the segmentations |"
+        echo "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
         jq -rs --argjson paper "$PAPER" '
           . as $rows | ["door-open", "push", "peg-insert-side", "sweep-into"][] as $t |
           def mean(v; k): [$rows[] | select(.task == $t and .variant == v) | .argmax["non-expert"][k]]
             | if length == 0 then "-" else (add / length * 1000 | round / 1000 | tostring) end;
           def count(v): [$rows[] | select(.task == $t and .variant == v)] | length;
           $paper[$t] as $p |
-          "| \($t) | \(count("M0")) | \(mean("M0"; "epic_dense")) | \(mean("paper'"'"'s protocol: M1"; "epic_dense")) | \(mean("method discriminator"; "epic_dense")) | \(mean("method rank2reward"; "epic_dense")) | \($p[0]) | \($p[1]) | \($p[2]) | \(mean("M0"; "epic_labels")) | \($p[3]) |"
+          "| \($t) | \(count("M0")) | \(mean("M0"; "epic_dense")) | \(mean("paper'"'"'s protocol: M1"; "epic_dense")) | \(mean("anchors by subtask: M0"; "epic_dense")) | \(mean("paper'"'"'s protocol, anchors by subtask: M1"; "epic_dense")) | \(mean("method discriminator"; "epic_dense")) | \(mean("method rank2reward"; "epic_dense")) | \($p[0]) | \($p[1]) | \($p[2]) | \(mean("M0"; "epic_labels")) | \($p[3]) |"
         ' "$tmp/rows.jsonl"; } >> "$tmp/results.md"
     fi
     cp "$tmp/results.md" "$RESULTS/$set/results.md.tmp"
