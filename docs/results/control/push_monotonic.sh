@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The planner on push's validation seeds with the monotonic subtask cursor:
+# M0, the default and M2 (the models of control-out/push), a server of its own.
+set -x
+cd /work/main
+B=control-out/bin-52359be
+OUT=control-out/push-monotonic
+mkdir -p $OUT/data
+PORT=$((20000 + RANDOM % 20000))
+$B/server/reds-server --repository control-out/push/models --data_root $OUT/data --address 127.0.0.1:$PORT \
+  --metrics_address "" --version_policy all --train_threads 1 >> $OUT/server.log 2>&1 &
+SERVER_PID=$!
+trap 'kill $SERVER_PID 2>/dev/null || true; wait $SERVER_PID 2>/dev/null || true' EXIT
+sleep 5
+for spec in served:push@1 served:push-labelled@1 served:push@3; do
+  echo "== $(date +%H:%M:%S) validation 70001-70010: planner on $spec, monotonic"
+  $B/client/reds-control plan --server 127.0.0.1:$PORT --task push --reward $spec --seeds 70001-70010 \
+    --split validation --out $OUT/campaign --method mppi --monotonic --expert_reference --videos failed --quiet 2>&1 | grep -v '^I20'
+done
+$B/client/reds-control summary --in $OUT/campaign > /dev/null
+echo "== $(date +%H:%M:%S) done: $OUT/campaign/summary.md"
