@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # The planner on push's validation seeds with the monotonic subtask cursor:
 # M0, the default and M2 (the models of control-out/push), a server of its own.
+# The record of the run in docs/CONTROL.md: B held copies of build/'s
+# reds-server and reds-control at 52359be (B=build runs the same).
 set -x
 cd /work/main
 B=control-out/bin-52359be
