@@ -29,6 +29,16 @@ constexpr const char* kNotFingerprinted[] = {
     "threads", "log_every", "frozen_feature_cache_mb", "frozen_feature_cache_dir",
     "checkpoint_every", "checkpoint_dir", "resume"};
 
+// Training options added after checkpoints were first written, each with the
+// value that computes what runs did before it: at that value an option is
+// left out of the fingerprint, so a checkpoint written before it still
+// resumes. A new option whose default keeps the old behaviour goes here.
+struct AddedOption {
+  const char* name;
+  const char* old_behaviour;
+};
+constexpr AddedOption kAddedLater[] = {{"anchor_sampling", "frames"}};
+
 std::string TensorKey(const char* group, size_t i) { return absl::StrCat(group, "/", i); }
 
 // The first JSON pointer at which `a` and `b` differ, with both values.
@@ -54,10 +64,9 @@ nlohmann::json CheckpointFingerprint(const std::string& data_digest,
                                      const nlohmann::json& training) {
   nlohmann::json train = training;
   for (const char* key : kNotFingerprinted) train.erase(key);
-  // Options added after checkpoints were first written are fingerprinted only
-  // when they differ from the behaviour before them, so an older run's
-  // checkpoint still resumes.
-  if (train.value("anchor_sampling", "frames") == "frames") train.erase("anchor_sampling");
+  for (const AddedOption& added : kAddedLater) {
+    if (train.value(added.name, added.old_behaviour) == added.old_behaviour) train.erase(added.name);
+  }
   return {{"data_digest", data_digest}, {"architecture", architecture}, {"training", train}};
 }
 

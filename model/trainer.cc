@@ -622,7 +622,8 @@ class Trainer {
     for (const TrainingWindow& w : data_.windows) {
       const int task = data_.train[static_cast<size_t>(w.episode)].task;
       const int label = InfoOf(w).labels[static_cast<size_t>(w.step)];
-      group_of.push_back((static_cast<int64_t>(task) * 1024 + label) * 2 + (Failed(w) ? 1 : 0));
+      group_of.push_back((static_cast<int64_t>(task) << 32) | (static_cast<int64_t>(label) << 1) |
+                         (Failed(w) ? 1 : 0));
     }
     auto sampler = std::make_unique<AnchorSampler>(group_of, train_.anchor_sampling == "subtask");
     if (train_.anchor_sampling == "subtask") {

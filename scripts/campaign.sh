@@ -116,8 +116,9 @@ done
 # each on one core, made by the first unit that needs them and cached) and
 # its trainings beside another unit.
 MW_TASKS=(push door-open peg-insert-side sweep-into)
-MW_COMMON=(--suite metaworld --split test --steps 1500 --train_flags "--threads 1")
-MW_ANCHORS=(--suite metaworld --split test --steps 1500 --train_flags "--threads 1 --anchor_sampling subtask")
+MW_SETUP=(--suite metaworld --split test --steps 1500)
+MW_COMMON=("${MW_SETUP[@]}" --train_flags "--threads 1")
+MW_ANCHORS=("${MW_SETUP[@]}" --train_flags "--threads 1 --anchor_sampling subtask")
 for r in 0 1 2; do
   for task in "${MW_TASKS[@]}"; do
     unit "mw_${task}_r${r}_m0" "$RESULTS/metaworld/${task}_r${r}_m0.jsonl" 1 40 \

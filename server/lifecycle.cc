@@ -324,8 +324,7 @@ std::string Lifecycle::JobOwnerOf(const std::string& job_id) const {
 }
 
 std::string Lifecycle::CheckpointDirOf(const std::string& job_id) const {
-  if (options_.checkpoint_dir.empty() || options_.checkpoint_every <= 0) return "";
-  return (fs::path(options_.checkpoint_dir) / job_id).string();
+  return options_.checkpoint_every > 0 ? JobOwnerOf(job_id) : "";
 }
 
 void Lifecycle::ResumeInterruptedJobs() {

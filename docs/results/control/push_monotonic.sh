@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The planner on push's validation seeds with the monotonic subtask cursor:
 # M0, the default and M2 (the models of control-out/push), a server of its own.
-# The record of the run in docs/CONTROL.md: B held copies of build/'s
-# reds-server and reds-control at 52359be (B=build runs the same).
+# The record of the run in docs/CONTROL.md (it ran with copies of the
+# binaries of 52359be): needs scripts/control_loop.sh --task push's models in
+# control-out/push. BUILD_DIR [build].
 set -x
-cd /work/main
-B=control-out/bin-52359be
+cd "$(dirname "$0")/../../.."
+B=${BUILD_DIR:-build}
 OUT=control-out/push-monotonic
 mkdir -p $OUT/data
 PORT=$((20000 + RANDOM % 20000))
