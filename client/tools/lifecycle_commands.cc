@@ -36,6 +36,9 @@ ABSL_FLAG(std::string, failure_contrastive, "",
 ABSL_FLAG(std::string, method, "",
           "train: reds or a baseline (regression, no_progressive, no_transformer, video_only, "
           "discriminator, ranking); empty = reds.");
+ABSL_FLAG(std::string, anchor_sampling, "",
+          "train: frames or subtask (how anchor windows are drawn, docs/TRAINING.md "
+          "\"Samples\"); empty = frames.");
 ABSL_FLAG(std::string, encoder_file, "",
           "train: a TorchScript image tower in the server's --encoder_dir (docs/ENCODERS.md).");
 ABSL_FLAG(std::string, encoder_pooling, "", "train: tokens, cls or mean; empty = tokens.");
@@ -231,6 +234,9 @@ int RunTrain(LifecycleClient& client, const CliContext& cli) {
     o->set_failure_contrastive(absl::GetFlag(FLAGS_failure_contrastive));
   }
   if (!absl::GetFlag(FLAGS_method).empty()) o->set_method(absl::GetFlag(FLAGS_method));
+  if (!absl::GetFlag(FLAGS_anchor_sampling).empty()) {
+    o->set_anchor_sampling(absl::GetFlag(FLAGS_anchor_sampling));
+  }
   if (!absl::GetFlag(FLAGS_encoder_file).empty()) o->set_encoder_file(absl::GetFlag(FLAGS_encoder_file));
   if (!absl::GetFlag(FLAGS_encoder_pooling).empty()) {
     o->set_encoder_pooling(absl::GetFlag(FLAGS_encoder_pooling));

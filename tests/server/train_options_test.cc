@@ -89,7 +89,7 @@ TEST(TrainOptionsRpcTest, TheCliAndTheRpcResolveTheSameOptionsIdentically) {
       "--schedule sum --canonical_pool 16 --shift_pad 2 --color_jitter 0.2 --window 3 "
       "--failure_contrastive off --failure_head --failure_signal head --encoder conv "
       "--encoder_input_size 96 --encoder_normalisation none --encoder_pooling cls "
-      "--method no_transformer --failure_onset peak --grad_clip 0.5";
+      "--method no_transformer --failure_onset peak --grad_clip 0.5 --anchor_sampling subtask";
   std::vector<std::string> args = absl::StrSplit(flags, ' ');
   absl::StatusOr<TrainOverrides> cli_overrides = TakeTrainFlags(&args);
   ASSERT_TRUE(cli_overrides.ok()) << cli_overrides.status();
@@ -127,6 +127,7 @@ TEST(TrainOptionsRpcTest, TheCliAndTheRpcResolveTheSameOptionsIdentically) {
   o->set_method("no_transformer");
   o->set_failure_onset("peak");
   o->set_grad_clip(0.5);
+  o->set_anchor_sampling("subtask");
   const TrainJobRequest r = TrainRequestFromProto(request);
   absl::StatusOr<TrainSetup> rpc = ApplyTrainOverrides(r.preset, r.overrides);
   ASSERT_TRUE(rpc.ok()) << rpc.status();
@@ -137,6 +138,7 @@ TEST(TrainOptionsRpcTest, TheCliAndTheRpcResolveTheSameOptionsIdentically) {
   EXPECT_EQ(rpc->train.lr, 3e-4);
   EXPECT_EQ(rpc->train.color_jitter, 0.2);
   EXPECT_EQ(rpc->train.grad_clip, 0.5);
+  EXPECT_EQ(rpc->train.anchor_sampling, "subtask");
   EXPECT_EQ(rpc->architecture.window, 3);
   EXPECT_FALSE(rpc->architecture.use_transformer);  // the method
   EXPECT_EQ(rpc->inference.failure_patience, 1);     // the paper rule
