@@ -49,6 +49,10 @@ ABSL_FLAG(std::string, task, "drawer_open", "Suite task (reds-sim tasks).");
 ABSL_FLAG(std::string, reward, "dense",
           "dense, sparse, served:MODEL, served:MODEL@VERSION or served:MODEL:LABEL.");
 ABSL_FLAG(bool, monotonic, false, "Served rewards: the monotonic subtask cursor.");
+ABSL_FLAG(double, confidence_penalty, 0,
+          "Served rewards: pay reward - P * (1 - confidence), so that states the model does not "
+          "know pay up to P less (docs/CONTROL.md, \"The confidence penalty\"); 0 = off. The "
+          "model must have the confidence signal.");
 ABSL_FLAG(std::string, seeds, "1000-1009", "Episode seeds: A-B (inclusive) or a comma list.");
 ABSL_FLAG(std::string, split, "validation", "Name of the seed split in the records: "
           "validation (to choose settings) or test (reported once).");
@@ -190,6 +194,7 @@ absl::StatusOr<std::unique_ptr<RewardSource>> MakeSource(const RewardSpec& spec,
   }
   ServedRewardOptions served = spec.served;
   served.monotonic = absl::GetFlag(FLAGS_monotonic);
+  served.confidence_penalty = absl::GetFlag(FLAGS_confidence_penalty);
   served.instructions = task.instructions;
   return MakeServedReward(client->get(), served);
 }

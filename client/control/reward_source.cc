@@ -2,6 +2,7 @@
 #include "client/control/reward_source.h"
 
 #include <algorithm>
+#include <cmath>
 #include <utility>
 
 #include "absl/strings/numbers.h"
@@ -42,11 +43,20 @@ class StateReward : public RewardSource {
   bool dense_;
 };
 
-StepReward FromReply(const client::StepReply& reply) {
+absl::StatusOr<StepReward> FromReply(const client::StepReply& reply, double confidence_penalty) {
   StepReward r;
   r.reward = reply.reward;
   r.subtask = reply.subtask;
   r.failed = reply.failed;
+  r.confidence = reply.confidence;
+  if (confidence_penalty > 0) {
+    if (std::isnan(reply.confidence)) {
+      return absl::FailedPreconditionError(
+          "confidence_penalty needs a model with the confidence signal; this one scores without "
+          "it (docs/TRAINING.md, \"Confidence\": `reds calibrate` adds it)");
+    }
+    r.reward -= confidence_penalty * (1.0 - reply.confidence);
+  }
   return r;
 }
 
@@ -61,8 +71,14 @@ class ServedReward : public RewardSource {
 
   std::string name() const override {
     std::string spec = absl::StrCat("served:", options_.model);
-    if (options_.version > 0) return absl::StrCat(spec, "@", options_.version);
-    if (!options_.label.empty()) return absl::StrCat(spec, ":", options_.label);
+    if (options_.version > 0) {
+      absl::StrAppend(&spec, "@", options_.version);
+    } else if (!options_.label.empty()) {
+      absl::StrAppend(&spec, ":", options_.label);
+    }
+    if (options_.confidence_penalty > 0) {
+      absl::StrAppend(&spec, " confidence_penalty=", options_.confidence_penalty);
+    }
     return spec;
   }
   std::vector<std::string> cameras() const override { return session_->info().cameras; }
@@ -79,7 +95,7 @@ class ServedReward : public RewardSource {
   absl::StatusOr<StepReward> Step(const SimObservation& observation) override {
     if (!begun_) return absl::FailedPreconditionError("Step before BeginEpisode");
     ASSIGN_OR_RETURN(client::StepReply reply, SendStep(observation));
-    return FromReply(reply);
+    return FromReply(reply, options_.confidence_penalty);
   }
 
   absl::StatusOr<std::vector<std::vector<StepReward>>> ScoreCandidates(
@@ -108,7 +124,10 @@ class ServedReward : public RewardSource {
         return absl::InternalError(absl::StrCat("candidate ", k, ": ", scored[k].size(),
                                                 " scores for ", candidates[k].size(), " steps"));
       }
-      for (const client::StepReply& step : scored[k]) out[k].push_back(FromReply(step));
+      for (const client::StepReply& step : scored[k]) {
+        ASSIGN_OR_RETURN(StepReward r, FromReply(step, options_.confidence_penalty));
+        out[k].push_back(r);
+      }
     }
     return out;
   }
@@ -151,6 +170,10 @@ std::unique_ptr<RewardSource> MakeSparseReward() { return std::make_unique<State
 absl::StatusOr<std::unique_ptr<RewardSource>> MakeServedReward(
     client::Client* client, const ServedRewardOptions& options) {
   if (client == nullptr) return absl::InvalidArgumentError("no client");
+  if (!(options.confidence_penalty >= 0) || !std::isfinite(options.confidence_penalty)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "confidence_penalty must be a finite number >= 0, not ", options.confidence_penalty));
+  }
   client::SessionConfig config;
   config.model = options.model;
   config.version = options.version;

@@ -13,6 +13,7 @@
 #ifndef REDS_CLIENT_CONTROL_REWARD_SOURCE_H_
 #define REDS_CLIENT_CONTROL_REWARD_SOURCE_H_
 
+#include <limits>
 #include <memory>
 #include <string>
 #include <vector>
@@ -33,6 +34,10 @@ struct StepReward {
   double reward = 0.0;
   int subtask = -1;
   bool failed = false;  // served monotonic sessions: the model flagged a failure
+  // Served models with the confidence signal (docs/TRAINING.md,
+  // "Confidence"): the share of held-out expert windows at least as novel as
+  // this one; NaN otherwise.
+  double confidence = std::numeric_limits<double>::quiet_NaN();
 };
 
 class RewardSource {
@@ -77,6 +82,12 @@ struct ServedRewardOptions {
   std::vector<std::string> instructions;
   bool monotonic = false;            // the monotonic subtask cursor
   bool raw_reward = false;           // the raw reward instead of the normalised one
+  // > 0: the reward paid is reward - confidence_penalty * (1 - confidence),
+  // so a state the model does not know (confidence near 0) pays up to that
+  // much less than one it does (docs/CONTROL.md, "The confidence penalty").
+  // The model must have the confidence signal (FAILED_PRECONDITION at the
+  // first scored step otherwise). The source's name() carries the setting.
+  double confidence_penalty = 0.0;
 };
 // Opens a session (NOT_FOUND for an unknown model or version, as the server
 // says); cameras() and frame_size() are the session's.

@@ -11,7 +11,7 @@
 
 // Eigen (model/confidence.h) before the gRPC and HTTP headers, one of which
 // defines a macro that breaks Eigen's product kernels.
-#include "model/confidence.h"
+#include "tests/server/tiny_confidence.h"
 #include "absl/synchronization/notification.h"
 #include "client/frames_opencv.h"
 #include "client/reward_client.h"
@@ -261,22 +261,9 @@ TEST_F(RewardServerTest, EveryScoreCarriesTheConfidenceOfAModelThatHasIt) {
   // Version 2: the same network with confidence references (random ones:
   // what is tested is that the server passes the library's values on). A
   // model without references leaves the fields out (RedsClientTest's CSV).
-  ModelManifest manifest = testing_util::TinyManifest();
-  std::mt19937_64 rng(5);
-  std::normal_distribution<float> normal;
-  ConfidenceFitTask task;
-  task.task = "stack";
-  task.num_subtasks = 3;
-  for (int i = 0; i < 60; ++i) {
-    std::vector<float> v(32);
-    for (float& x : v) x = normal(rng);
-    (i % 3 == 0 ? task.held_out : task.fit).push_back(v);
-    (i % 3 == 0 ? task.held_out_subtasks : task.fit_labels).push_back(i % 3);
-  }
-  auto confidence = FitConfidence({task}, ConfidenceOptions());
-  ASSERT_TRUE(confidence.ok()) << confidence.status();
-  manifest.confidence = std::make_shared<const ConfidenceModel>(*std::move(confidence));
-  WriteVersion(models_, "tiny", 2, /*seed=*/1, manifest);
+  auto manifest = testing_util::WithRandomConfidence(testing_util::TinyManifest(), 5);
+  ASSERT_TRUE(manifest.ok()) << manifest.status();
+  WriteVersion(models_, "tiny", 2, /*seed=*/1, *manifest);
   StartServer();
   const auto frames = RandomEpisode(6, 2, kSize, 15);
   const std::vector<StepScore> library = LibraryScores(2, frames);

@@ -6,6 +6,10 @@
 #include <string>
 #include <vector>
 
+// Eigen (the confidence signal) before the gRPC headers.
+#include "tests/server/tiny_confidence.h"
+
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include "absl/strings/str_cat.h"
@@ -315,6 +319,91 @@ TEST_F(ServedRewardTest, CandidateScoresMatchTheStreamOnTheSamePath) {
     // Different futures get different rewards (the frames are read).
     EXPECT_NE((*scored)[0][0].reward, (*scored)[2][0].reward);
   }
+}
+
+// --confidence_penalty P pays reward - P * (1 - confidence) on the steps
+// taken and on the candidates alike, names itself, and is refused for a
+// model without the confidence signal (version 1 here) and for P < 0.
+TEST_F(ServedRewardTest, TheConfidencePenaltyLowersRewardsByTheModelsDoubt) {
+  auto with_confidence = testing_util::WithRandomConfidence(testing_util::TinyManifest(), 5);
+  ASSERT_TRUE(with_confidence.ok()) << with_confidence.status();
+  testing_util::WriteVersion(models_, "tiny", 2, /*seed=*/1, *with_confidence);
+  client_.reset();
+  StopServer();
+  ServerOptions options = testing_util::TestServerOptions(models_);
+  options.grace_period = absl::ZeroDuration();
+  options.registry.policy.kind = VersionPolicy::Kind::kAll;  // version 1 too
+  StartServer(options);
+  auto c = client::Client::Connect(Address(), {});
+  ASSERT_TRUE(c.ok()) << c.status();
+  client_ = *std::move(c);
+  SimOptions sim;
+  sim.cameras = {"front", "wrist"};
+  sim.image_size = 16;
+  auto env = SimEnvironment::Create("drawer_open", sim);
+  if (!env.ok() && env.status().code() == absl::StatusCode::kUnavailable) {
+    GTEST_SKIP() << "no headless OpenGL: " << env.status();
+  }
+  ASSERT_TRUE(env.ok()) << env.status();
+  ServedRewardOptions plain_options;
+  plain_options.model = "tiny";
+  plain_options.version = 2;
+  ServedRewardOptions penalised_options = plain_options;
+  penalised_options.confidence_penalty = 2.0;
+  auto plain = MakeServedReward(client_.get(), plain_options);
+  ASSERT_TRUE(plain.ok()) << plain.status();
+  auto penalised = MakeServedReward(client_.get(), penalised_options);
+  ASSERT_TRUE(penalised.ok()) << penalised.status();
+  EXPECT_EQ((*plain)->name(), "served:tiny@2");
+  EXPECT_EQ((*penalised)->name(), "served:tiny@2 confidence_penalty=2");
+
+  auto first = (*env)->Reset(5);
+  ASSERT_TRUE(first.ok());
+  ASSERT_TRUE((*plain)->BeginEpisode(*first).ok());
+  ASSERT_TRUE((*penalised)->BeginEpisode(*first).ok());
+  int doubted = 0;
+  for (int t = 0; t < 6; ++t) {
+    auto obs = (*env)->Step({0.3, 0.5, -0.2, t % 2 ? 1.0 : -1.0});
+    ASSERT_TRUE(obs.ok());
+    auto p = (*plain)->Step(*obs);
+    auto q = (*penalised)->Step(*obs);
+    ASSERT_TRUE(p.ok() && q.ok()) << p.status() << q.status();
+    ASSERT_FALSE(std::isnan(p->confidence)) << t;
+    EXPECT_GE(p->confidence, 0.0);
+    EXPECT_LE(p->confidence, 1.0);
+    EXPECT_NEAR(q->reward, p->reward - 2.0 * (1.0 - p->confidence), 1e-5) << "step " << t;
+    EXPECT_EQ(q->subtask, p->subtask);
+    doubted += p->confidence < 1.0;
+  }
+  EXPECT_GT(doubted, 0) << "every step fully confident: the test would not see the penalty";
+  auto snapshot = (*env)->Snapshot();
+  ASSERT_TRUE(snapshot.ok());
+  std::vector<std::vector<SimObservation>> futures(2);
+  for (int k = 0; k < 2; ++k) {
+    ASSERT_TRUE((*env)->Restore(*snapshot).ok());
+    for (int t = 0; t < 3; ++t) futures[k].push_back(*(*env)->Step({k ? 1.0 : -1.0, 0, 0, 0}));
+  }
+  auto p = (*plain)->ScoreCandidates(futures);
+  auto q = (*penalised)->ScoreCandidates(futures);
+  ASSERT_TRUE(p.ok() && q.ok()) << p.status() << q.status();
+  for (size_t k = 0; k < 2; ++k) {
+    for (size_t t = 0; t < 3; ++t) {
+      const StepReward& a = (*p)[k][t];
+      EXPECT_NEAR((*q)[k][t].reward, a.reward - 2.0 * (1.0 - a.confidence), 1e-5);
+    }
+  }
+
+  // Version 1 has no confidence signal: the first scored step says so.
+  penalised_options.version = 1;
+  auto blind = MakeServedReward(client_.get(), penalised_options);
+  ASSERT_TRUE(blind.ok()) << blind.status();
+  ASSERT_TRUE((*blind)->BeginEpisode(*first).ok());
+  auto step = (*blind)->Step(futures[0][0]);
+  EXPECT_EQ(step.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(std::string(step.status().message()), testing::HasSubstr("confidence signal"));
+  penalised_options.confidence_penalty = -1;
+  EXPECT_EQ(MakeServedReward(client_.get(), penalised_options).status().code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 TEST_F(ServedRewardTest, UnknownModelIsNotFoundAndWrongFramesAreRefused) {
