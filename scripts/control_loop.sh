@@ -43,7 +43,9 @@
 # Relabel RPC failure_rule of --phase outcome) [cursor+outcome],
 # --learn_rewards LIST (any of the --rewards names)
 # [dense,sparse,default,m0,m2], --learn_seeds LIST [0,1,2], --learn_steps N
-# [100000].
+# [100000], --confidence_penalty P (eval and learn: every served reward pays
+# reward - P * (1 - confidence), docs/CONTROL.md "The confidence penalty";
+# its records and learner runs sit apart from the unpenalised ones) [none].
 # Environment: TRAIN_THREADS (the server's LibTorch threads per job) [2]: 1
 # beside other CPU work (OpenMP threads that spin on a shared core make a
 # two-thread training many times slower), BUILD_DIR, PORT.
@@ -65,6 +67,7 @@ N_EXPERT=30
 N_SUBOPT=10
 REDUCED=0
 OUTCOME_RULE=cursor+outcome
+PENALTY=""  # --confidence_penalty: none unless asked for
 PLANNER=""  # below: the setting docs/CONTROL.md chose for the task
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -82,7 +85,8 @@ while [ $# -gt 0 ]; do
     --learn_seeds) LEARN_SEEDS=$2; shift 2 ;;
     --learn_steps) LEARN_STEPS=$2; shift 2 ;;
     --outcome_rule) OUTCOME_RULE=$2; shift 2 ;;
-    -h|--help) sed -n '2,49p' "$0"; exit 0 ;;
+    --confidence_penalty) PENALTY=$2; shift 2 ;;
+    -h|--help) sed -n '2,51p' "$0"; exit 0 ;;
     *) echo "control_loop: unknown flag $1" >&2; exit 2 ;;
   esac
 done
@@ -215,6 +219,10 @@ if [ "$PHASE" = outcome ]; then
   fi
 fi
 
+penalty_of() {  # the reds-control flags of --confidence_penalty for a reward spec
+  case "$1" in served:*) [ -z "$PENALTY" ] || echo "--confidence_penalty $PENALTY" ;; esac
+}
+
 spec_of() {  # the reds-control --reward of a reward's short name
   case "$1" in
     m0) echo "served:$TASK@1" ;;
@@ -247,10 +255,11 @@ if [ "$PHASE" = eval ] || [ "$PHASE" = all ]; then
   for r in ${REWARDS//,/ }; do
     spec=$(spec_of "$r")
     baseline "$r"
-    say "$SPLIT seeds $SEEDS: planner on $r ($spec)"
+    say "$SPLIT seeds $SEEDS: planner on $r ($spec) $(penalty_of "$spec")"
     ref=(--expert_reference)
     case "$r" in dense|sparse) ref=() ;; esac
-    plan "$spec" "$SEEDS" "$SPLIT" "${ref[@]}" --videos failed --quiet
+    # shellcheck disable=SC2046  # penalty_of is zero or two words
+    plan "$spec" "$SEEDS" "$SPLIT" "${ref[@]}" $(penalty_of "$spec") --videos failed --quiet
   done
   $CONTROL summary --in "$OUT/campaign" > /dev/null
   say "summary: $OUT/campaign/summary.md"
@@ -261,8 +270,9 @@ if [ "$PHASE" = learn ]; then
     spec=$(spec_of "$r")
     baseline "$r"
     for seed in ${LEARN_SEEDS//,/ }; do
-      say "learner: SAC on $r ($spec), training seed $seed, $LEARN_STEPS steps"
-      $CONTROL learn --server "127.0.0.1:$PORT" --task "$TASK" --reward "$spec" \
+      say "learner: SAC on $r ($spec) $(penalty_of "$spec"), training seed $seed, $LEARN_STEPS steps"
+      # shellcheck disable=SC2046  # penalty_of is zero or two words
+      $CONTROL learn --server "127.0.0.1:$PORT" --task "$TASK" --reward "$spec" $(penalty_of "$spec") \
         --total_steps "$LEARN_STEPS" --train_seed "$seed" --out "$OUT/campaign" --quiet \
         "${LEARN_FLAGS[@]}" 2>&1 | grep -v "^I20" | tee -a "$LOG"
     done
