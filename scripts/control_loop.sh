@@ -45,7 +45,9 @@
 # [dense,sparse,default,m0,m2], --learn_seeds LIST [0,1,2], --learn_steps N
 # [100000], --confidence_penalty P (eval and learn: every served reward pays
 # reward - P * (1 - confidence), docs/CONTROL.md "The confidence penalty";
-# its records and learner runs sit apart from the unpenalised ones) [none].
+# its records and learner runs sit apart from the unpenalised ones) [none],
+# --models LIST (the models of --phase models: m0 and/or default; a reward
+# asked for later trains its model then) [m0,default].
 # Environment: TRAIN_THREADS (the server's LibTorch threads per job) [2]: 1
 # beside other CPU work (OpenMP threads that spin on a shared core make a
 # two-thread training many times slower), BUILD_DIR, PORT.
@@ -68,6 +70,7 @@ N_SUBOPT=10
 REDUCED=0
 OUTCOME_RULE=cursor+outcome
 PENALTY=""  # --confidence_penalty: none unless asked for
+MODELS=m0,default
 PLANNER=""  # below: the setting docs/CONTROL.md chose for the task
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -86,7 +89,8 @@ while [ $# -gt 0 ]; do
     --learn_steps) LEARN_STEPS=$2; shift 2 ;;
     --outcome_rule) OUTCOME_RULE=$2; shift 2 ;;
     --confidence_penalty) PENALTY=$2; shift 2 ;;
-    -h|--help) sed -n '2,51p' "$0"; exit 0 ;;
+    --models) MODELS=$2; shift 2 ;;
+    -h|--help) sed -n '2,53p' "$0"; exit 0 ;;
     *) echo "control_loop: unknown flag $1" >&2; exit 2 ;;
   esac
 done
@@ -172,6 +176,21 @@ plan() {  # plan REWARD SEEDS SPLIT [extra reds-control flags]
     --split "$split" --out "$OUT/campaign" $PLANNER "$@" 2>&1 | grep -v "^I20" | tee -a "$LOG"
 }
 
+baseline() {  # trains the model of a reward (M0, the default, a baseline) the first time it is asked for
+  case "$1" in
+    m0) train "$TASK" 1 experts ;;                         # M0: experts alone
+    default) train "$TASK-labelled" 1 experts,failures ;;  # experts + labelled failures
+    # ORIL-style discriminator: experts against the labelled failure phases
+    # (the default model's data); Rank2Reward-style: the ranking of expert
+    # frames and a discriminator of experts against every rollout frame (the
+    # same data, its failure labels unused); Rank2Reward's ranking term
+    # alone: experts alone (the M0 protocol). docs/TRAINING.md "Methods".
+    oril) train "$TASK-oril" 1 experts,failures --method discriminator ;;
+    rank2reward) train "$TASK-rank2reward" 1 experts,failures --method rank2reward ;;
+    ranking) train "$TASK-ranking" 1 experts --method ranking ;;
+  esac
+}
+
 if [ "$PHASE" = models ] || [ "$PHASE" = all ] || [ "$PHASE" = loop ]; then
   if [ ! -f "$OUT/local/experts/manifest.json" ]; then
     say "data: $N_EXPERT expert + $N_SUBOPT suboptimal $TASK episodes"
@@ -182,8 +201,10 @@ if [ "$PHASE" = models ] || [ "$PHASE" = all ] || [ "$PHASE" = loop ]; then
   fi
   upload "$OUT/local/experts" experts
   upload "$OUT/local/failures" failures
-  train "$TASK" 1 experts                       # M0: experts alone
-  train "$TASK-labelled" 1 experts,failures     # today's default
+  for m in ${MODELS//,/ }; do
+    case "$m" in m0|default) baseline "$m" ;;  # M0 and/or today's default
+      *) echo "control_loop: --models takes m0 and/or default, not $m" >&2; exit 2 ;; esac
+  done
 fi
 
 if [ "$PHASE" = loop ] || [ "$PHASE" = all ]; then
@@ -238,18 +259,6 @@ spec_of() {  # the reds-control --reward of a reward's short name
   esac
 }
 
-baseline() {  # trains a baseline reward the first time it is asked for
-  case "$1" in
-    # ORIL-style discriminator: experts against the labelled failure phases
-    # (the default model's data); Rank2Reward-style: the ranking of expert
-    # frames and a discriminator of experts against every rollout frame (the
-    # same data, its failure labels unused); Rank2Reward's ranking term
-    # alone: experts alone (the M0 protocol). docs/TRAINING.md "Methods".
-    oril) train "$TASK-oril" 1 experts,failures --method discriminator ;;
-    rank2reward) train "$TASK-rank2reward" 1 experts,failures --method rank2reward ;;
-    ranking) train "$TASK-ranking" 1 experts --method ranking ;;
-  esac
-}
 
 if [ "$PHASE" = eval ] || [ "$PHASE" = all ]; then
   for r in ${REWARDS//,/ }; do
