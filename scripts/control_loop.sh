@@ -94,6 +94,9 @@ while [ $# -gt 0 ]; do
     *) echo "control_loop: unknown flag $1" >&2; exit 2 ;;
   esac
 done
+for m in ${MODELS//,/ }; do
+  case "$m" in m0|default) ;; *) echo "control_loop: --models takes m0 and/or default, not $m" >&2; exit 2 ;; esac
+done
 case "$SPLIT" in validation|test) ;; *) echo "control_loop: --split is validation or test" >&2; exit 2 ;; esac
 case "$PHASE" in models|loop|outcome|eval|all|learn) ;; *) echo "control_loop: --phase is models, loop, outcome, eval, all or learn" >&2; exit 2 ;; esac
 # The planner setting chosen per task on the dense reward's validation seeds
@@ -201,10 +204,7 @@ if [ "$PHASE" = models ] || [ "$PHASE" = all ] || [ "$PHASE" = loop ]; then
   fi
   upload "$OUT/local/experts" experts
   upload "$OUT/local/failures" failures
-  for m in ${MODELS//,/ }; do
-    case "$m" in m0|default) baseline "$m" ;;  # M0 and/or today's default
-      *) echo "control_loop: --models takes m0 and/or default, not $m" >&2; exit 2 ;; esac
-  done
+  for m in ${MODELS//,/ }; do baseline "$m"; done  # M0 and/or today's default
 fi
 
 if [ "$PHASE" = loop ] || [ "$PHASE" = all ]; then

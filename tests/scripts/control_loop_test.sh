@@ -5,7 +5,9 @@
 # the summary; then a second call resumes without running anything again;
 # then the outcome phase (M2o) twice, M2o and the ORIL- and Rank2Reward-style
 # baselines on the validation seeds; then the
-# learner phase (SAC on the dense reward and on M0), twice.
+# learner phase (SAC on the dense reward and on M0), twice, and on M0 with
+# the confidence penalty (refused: the reduced M0 has no confidence signal);
+# before all that, --models.
 # Usage: control_loop_test.sh BUILD_DIR
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -13,6 +15,17 @@ BUILD_DIR=${1:?usage: control_loop_test.sh BUILD_DIR}
 OUT=$(mktemp -d)
 trap 'rm -rf "$OUT"' EXIT
 fail() { echo "FAIL: $*"; exit 1; }
+# --models: an unknown model is refused before anything starts; --models m0
+# trains M0 alone.
+if BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --models m0,bogus --out "$OUT/bad" > "$OUT/logb" 2>&1; then
+  fail "--models m0,bogus was accepted"
+fi
+grep -q -- "--models takes m0 and/or default, not bogus" "$OUT/logb" || { cat "$OUT/logb"; fail "--models bogus: no clear error"; }
+[ ! -e "$OUT/bad" ] || fail "--models bogus made $OUT/bad"
+BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase models --models m0 --out "$OUT/m0" > "$OUT/logm" 2>&1 \
+  || { tail -n 30 "$OUT/logm"; fail "--phase models --models m0 failed"; }
+[ -d "$OUT/m0/models/drawer_open/1" ] || fail "--models m0 did not train M0"
+[ ! -e "$OUT/m0/models/drawer_open-labelled" ] || fail "--models m0 trained the default too"
 BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --out "$OUT/run" > "$OUT/log" 2>&1 \
   || { tail -n 60 "$OUT/log"; tail -n 30 "$OUT/run/server.log" 2>/dev/null; fail "control_loop.sh failed"; }
 M=$OUT/run/models
@@ -88,4 +101,14 @@ grep -q "| served-drawer_open-1 | 1 |" "$S" || fail "the learner table has no M0
 BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase learn --out "$OUT/run" > "$OUT/log4" 2>&1 \
   || { tail -n 30 "$OUT/log4"; fail "the second learn call failed"; }
 [ "$(grep -c "resumed from 40" "$OUT/log4")" = 2 ] || { cat "$OUT/log4"; fail "the second learn call did not resume both runs at their end"; }
+# --confidence_penalty reaches the learner: the reduced M0 has no confidence
+# references (its 12-step experts never finish, so the suite labels every
+# step failed and no window is left to fit them on), and the penalised run is
+# refused with the reason; control_test covers the penalty itself.
+if BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase learn --learn_rewards m0 --confidence_penalty 1 \
+  --out "$OUT/run" > "$OUT/log8" 2>&1; then
+  fail "the penalised learner ran on a model without the confidence signal"
+fi
+grep -q "FAILED_PRECONDITION: confidence_penalty needs a model with the confidence signal" "$OUT/log8" \
+  || { tail -n 20 "$OUT/log8"; fail "the penalised learner was not refused with the reason"; }
 echo "PASS"
