@@ -1087,18 +1087,21 @@ TEST_F(TrainerTest, ACheckpointLeftAsideByAKilledReplaceIsPutBackAndResumed) {
 TEST_F(TrainerTest, TheBestWeightsSoFarSurviveAResume) {
   // A learning rate so small that no later validation beats the first one
   // (step 4, before the checkpoint of step 5) by the selection's margin: the
-  // best weights stay step 4's only if the checkpoint carried them.
+  // best weights stay step 4's only if the checkpoint carried them. (At 1e-9
+  // the validation EPIC of step 8 moved by 1.1e-6 on one CPU, past the 1e-6
+  // margin; at 1e-15 it does not move in the printed digits.)
+  constexpr double kNegligibleLr = 1e-15;
   auto data = OpenOrDie(*train_dir_);
   TrainOptions whole = CheckpointedOptions("");
   whole.checkpoint_every = 0;
-  whole.lr = 1e-9;
+  whole.lr = kNegligibleLr;
   const std::string whole_out = OutDir("ckpt_best_whole");
   ASSERT_TRUE(Train(*data, TinyArchitecture(), whole, InferenceOptions(), whole_out, nullptr).ok());
   ASSERT_EQ(ReadModelManifest(whole_out)->training.at("best_step"), 4);
 
   const std::string ckpt = (fs::path(FreshTempDir("ckpt_best")) / "m.checkpoint").string();
   TrainOptions t = CheckpointedOptions(ckpt);
-  t.lr = 1e-9;
+  t.lr = kNegligibleLr;
   ASSERT_EQ(TrainAndStopAfter(*data, TinyArchitecture(), t, OutDir("ckpt_best_a"), 7).code(),
             absl::StatusCode::kCancelled);
   t.resume = true;
