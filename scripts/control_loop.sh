@@ -259,7 +259,6 @@ spec_of() {  # the reds-control --reward of a reward's short name
   esac
 }
 
-
 if [ "$PHASE" = eval ] || [ "$PHASE" = all ]; then
   for r in ${REWARDS//,/ }; do
     spec=$(spec_of "$r")
