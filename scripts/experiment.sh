@@ -22,6 +22,9 @@
 #                       [stop_retreat,wrong_target,random,noise] at MW_EVAL_NOISE [1.0], so that
 #                       every evaluated failure is of a kind or level no training rollout has;
 #                       docs/METAWORLD.md) [mujoco]
+#   --render_detail D   the suite's frames: "reference" (every measured model's) or "fast"
+#                       (coarser tessellation, about half the render time; docs/SIM.md,
+#                       "Render detail"); --suite mujoco only [reference]
 #   --row_prefix TEXT   put TEXT before the name of every row this call records (model
 #                       and relabelling rows), so that a campaign can merge calls whose rows
 #                       would share a name, e.g. "paper's protocol: " [none]
@@ -99,6 +102,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 TASKS=""
 SUITE=mujoco
+RENDER_DETAIL=reference
 ROW_PREFIX=""
 REPLICATES=1
 FIRST_REPLICATE=0
@@ -151,6 +155,7 @@ while [ $# -gt 0 ]; do
     --suboptimal) N_SUBOPT=$2; shift 2 ;;
     --eval) N_EVAL=$2; shift 2 ;;
     --steps) STEPS=$2; shift 2 ;;
+    --render_detail) RENDER_DETAIL=$2; shift 2 ;;
     --cameras) CAMERAS=$2; shift 2 ;;
     --train_flags) TRAIN_FLAGS=$2; shift 2 ;;
     --m1_flags) M1_FLAGS=$2; shift 2 ;;
@@ -176,6 +181,8 @@ while [ $# -gt 0 ]; do
 done
 [ -z "$TABLES_HEADER" ] || [ "$TABLES_ONLY" = 1 ] || { echo "experiment: --tables_header goes with --tables_only" >&2; exit 2; }
 case "$SPLIT" in validation|test) ;; *) echo "experiment: --split must be validation or test" >&2; exit 2 ;; esac
+case "$RENDER_DETAIL" in reference|fast) ;; *) echo "experiment: --render_detail must be reference or fast" >&2; exit 2 ;; esac
+[ "$RENDER_DETAIL" = reference ] || [ "$SUITE" = mujoco ] || { echo "experiment: --render_detail is the project's suite's (not --suite $SUITE)" >&2; exit 2; }
 case "$SUITE" in
   mujoco) TASKS=${TASKS:-drawer_open,push,peg_insert,door_open}; CAMERAS=${CAMERAS:-front,wrist} ;;
   metaworld)
@@ -316,7 +323,7 @@ gen() {
     return
   fi
   $SIM generate --task "$1" --policy "${2%_eval}" --seed "$3" --episodes "$4" --out "$5" \
-    --cameras front,wrist "${@:6}" >>"$LOG" 2>&1
+    --cameras front,wrist --render_detail "$RENDER_DETAIL" "${@:6}" >>"$LOG" 2>&1
 }
 
 # eval_json MODEL DATA OUT.json [--monotonic] (with --resume a kept OUT.json stays)
@@ -404,7 +411,9 @@ gen_set() {
       fi
     fi
     # (the suite's keys as before Meta-World came: its cached sets stay valid)
-    key=$(printf '%s\n' $([ "$SUITE" = mujoco ] || echo "$SUITE") "$SIM_SUM" "$set_task" "$@" | sha256sum | cut -c1-16)
+    # (and the reference render detail's keys as before the detail came)
+    key=$(printf '%s\n' $([ "$SUITE" = mujoco ] || echo "$SUITE") $([ "$RENDER_DETAIL" = reference ] || echo "render_detail=$RENDER_DETAIL") \
+            "$SIM_SUM" "$set_task" "$@" | sha256sum | cut -c1-16)
     cached=$DATA_CACHE/$set_task-$key
     if [ -f "$cached.done" ]; then
       cp -r "$cached" "$set_dir"

@@ -94,6 +94,17 @@ absl::Status ValidateSimOptions(const SimOptions& options) {
   return absl::OkStatus();
 }
 
+absl::StatusOr<SimRenderDetail> ParseSimRenderDetail(const std::string& name) {
+  if (name == "reference") return SimRenderDetail::kReference;
+  if (name == "fast") return SimRenderDetail::kFast;
+  return absl::InvalidArgumentError(
+      absl::StrCat("unknown render detail '", name, "' (known: reference, fast)"));
+}
+
+const char* SimRenderDetailName(SimRenderDetail detail) {
+  return detail == SimRenderDetail::kFast ? "fast" : "reference";
+}
+
 const std::vector<SimTaskInfo>& ListSimTasks() { return AllTaskInfos(); }
 
 absl::StatusOr<SimTaskInfo> FindSimTask(const std::string& name) {
@@ -152,7 +163,8 @@ absl::StatusOr<std::unique_ptr<SimEnvironment>> SimEnvironment::Create(
   }
   if (!options.cameras.empty()) {
     ASSIGN_OR_RETURN(impl->renderer, Renderer::Create(impl->model.get(), options.image_size,
-                                                      options.shadows));
+                                                      options.shadows,
+                                                      options.render_detail == SimRenderDetail::kFast));
   }
   return std::unique_ptr<SimEnvironment>(new SimEnvironment(std::move(impl)));
 }

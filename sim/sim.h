@@ -75,6 +75,20 @@ struct SimVariants {
   bool any() const { return lighting || table_colour || camera_pose || distractors; }
 };
 
+// How finely the renderer tessellates the scene (docs/SIM.md, "Render detail").
+//  kReference: the frames every measured model of the project was trained on.
+//  kFast: boxes drawn with one quad per face (a box with two half-sizes of at
+//    least 0.2 m, the table, is drawn as 4 x 4 tiles so that its
+//    per-vertex lighting stays that of the reference grid) and spheres,
+//    cylinders and capsules with 14 slices and 8 stacks instead of 28 and 16:
+//    about half the time of a two-camera step, frames within about one grey
+//    level of the reference on average (not identical: train and evaluate a
+//    model on one detail).
+enum class SimRenderDetail { kReference, kFast };
+// "reference" / "fast"; INVALID_ARGUMENT otherwise.
+absl::StatusOr<SimRenderDetail> ParseSimRenderDetail(const std::string& name);
+const char* SimRenderDetailName(SimRenderDetail detail);
+
 struct SimOptions {
   // Cameras to render, in this order: any of "front" (fixed, in front of the
   // table) and "wrist" (mounted on the gripper). Empty: no rendering at all
@@ -88,6 +102,7 @@ struct SimOptions {
   // bodies, joints, sites and actuators the task uses; see `reds-sim scene`).
   std::string scene_file;
   bool shadows = true;      // 1024 px shadow map; off renders ~2x faster
+  SimRenderDetail render_detail = SimRenderDetail::kReference;
 };
 // INVALID_ARGUMENT naming the offending option.
 absl::Status ValidateSimOptions(const SimOptions& options);

@@ -92,6 +92,9 @@ ABSL_FLAG(std::string, render_cameras, "front,wrist", "Cameras rendered for --vi
           "its model's.");
 ABSL_FLAG(int, image_size, 64, "Frame size rendered for --videos and --rollouts with the dense "
           "or sparse reward.");
+ABSL_FLAG(std::string, render_detail, "reference",
+          "Tessellation of the rendered frames: reference or fast (sim/sim.h "
+          "SimRenderDetail; docs/SIM.md). Use the detail the served model was trained on.");
 ABSL_FLAG(int64_t, total_steps, 100000, "learn: environment steps of training.");
 ABSL_FLAG(int64_t, random_steps, 5000, "learn: uniform random actions first.");
 ABSL_FLAG(int64_t, eval_every, 5000, "learn: environment steps between evaluations.");
@@ -266,8 +269,11 @@ int Plan() {
   absl::StatusOr<std::unique_ptr<RewardSource>> made = MakeSource(*spec, *task, &client);
   if (!made.ok()) return Fail("opening the reward", made.status());
   std::unique_ptr<RewardSource> source = *std::move(made);
+  absl::StatusOr<SimRenderDetail> detail = ParseSimRenderDetail(absl::GetFlag(FLAGS_render_detail));
+  if (!detail.ok()) return Usage(std::string(detail.status().message()));
   SimOptions sim;
   sim.max_steps = max_steps;
+  sim.render_detail = *detail;
   sim.cameras = source->cameras();
   if (source->frame_size() > 0) sim.image_size = source->frame_size();
   if (sim.cameras.empty() && (videos != "none" || rollouts != nullptr)) {
@@ -358,9 +364,12 @@ int Learn() {
   if (!task.ok()) return Usage(std::string(task.status().message()));
   absl::StatusOr<RewardSpec> spec = ParseRewardSpec(absl::GetFlag(FLAGS_reward));
   if (!spec.ok()) return Usage(std::string(spec.status().message()));
+  absl::StatusOr<SimRenderDetail> detail = ParseSimRenderDetail(absl::GetFlag(FLAGS_render_detail));
+  if (!detail.ok()) return Usage(std::string(detail.status().message()));
   LearnerOptions options;
   options.task = task->name;
   options.sim.max_steps = absl::GetFlag(FLAGS_max_steps);
+  options.sim.render_detail = *detail;
   options.total_steps = absl::GetFlag(FLAGS_total_steps);
   options.random_steps = absl::GetFlag(FLAGS_random_steps);
   options.eval_every = absl::GetFlag(FLAGS_eval_every);

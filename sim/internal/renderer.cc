@@ -69,10 +69,21 @@ const EglState& GetEgl() {
   return *state;
 }
 
+// glBindTexture / glTexParameteri, looked up once: the library links EGL only.
+using BindTextureFn = void (*)(unsigned target, unsigned texture);
+using TexParameteriFn = void (*)(unsigned target, unsigned name, int value);
+constexpr unsigned kGlTextureCubeMap = 0x8513;
+constexpr unsigned kGlTextureMinFilter = 0x2801;
+constexpr int kGlLinear = 0x2601;
+
+// kFast: a box is tiled when two of its half-sizes are at least this (metres).
+constexpr float kTileHalfSize = 0.2f;
+constexpr int kTiles = 4;  // per tiled side: the reference quads per box face
+
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<Renderer>> Renderer::Create(const mjModel* model, int size,
-                                                           bool shadows) {
+                                                           bool shadows, bool fast) {
   InstallMujocoHandlers();
   const EglState& egl = GetEgl();
   if (!egl.status.ok()) return egl.status;
@@ -107,6 +118,17 @@ absl::StatusOr<std::unique_ptr<Renderer>> Renderer::Create(const mjModel* model,
   // copy of the struct (same arrays, read only) with another shadowsize.
   mjModel sized = *model;
   sized.vis.quality.shadowsize = std::clamp(4 * size, 256, 1024);
+  // The offscreen buffer only needs the frame: a larger one costs clears and
+  // resolves of pixels never read (the frames are bit-identical).
+  sized.vis.global.offwidth = size;
+  sized.vis.global.offheight = size;
+  if (fast) {
+    // One quad per box face (TileLargeBoxes keeps the table's lighting grid)
+    // and half the slices and stacks of the reference's round geoms.
+    sized.vis.quality.numquads = 1;
+    sized.vis.quality.numslices = 14;
+    sized.vis.quality.numstacks = 8;
+  }
   mjr_makeContext(&sized, &renderer->context_, mjFONTSCALE_50);
   renderer->context_made_ = true;
   std::string message = TakeMujocoMessage();
@@ -115,6 +137,20 @@ absl::StatusOr<std::unique_ptr<Renderer>> Renderer::Create(const mjModel* model,
   if (renderer->context_.currentBuffer != mjFB_OFFSCREEN) {
     return absl::InternalError("MuJoCo: the offscreen framebuffer is not available");
   }
+  // The skybox is magnified (a 32 px texture over the frame), where a
+  // mipmapped minification filter only costs llvmpipe a level-of-detail
+  // computation per pixel: plain linear filtering gives bit-identical frames.
+  auto bind_texture = reinterpret_cast<BindTextureFn>(eglGetProcAddress("glBindTexture"));
+  auto tex_parameteri = reinterpret_cast<TexParameteriFn>(eglGetProcAddress("glTexParameteri"));
+  if (bind_texture != nullptr && tex_parameteri != nullptr) {
+    for (int t = 0; t < renderer->context_.ntexture; ++t) {
+      if (renderer->context_.textureType[t] != mjTEXTURE_SKYBOX) continue;
+      bind_texture(kGlTextureCubeMap, renderer->context_.texture[t]);
+      tex_parameteri(kGlTextureCubeMap, kGlTextureMinFilter, kGlLinear);
+      bind_texture(kGlTextureCubeMap, 0);
+    }
+  }
+  renderer->fast_ = fast;
   renderer->scene_.flags[mjRND_SHADOW] = shadows ? 1 : 0;
   renderer->scene_.flags[mjRND_SKYBOX] = 1;
   renderer->buffer_.resize(static_cast<size_t>(size) * size * 3);
@@ -173,6 +209,7 @@ absl::StatusOr<cv::Mat> Renderer::Render(const mjModel* model, mjData* data,
       if (!light.headlight) light.dir[k] += tweaks.light_dir_offset[k];
     }
   }
+  if (fast_) TileLargeBoxes();
   mjrRect viewport = {0, 0, size_, size_};
   mjr_render(viewport, &scene_, &context_);
   mjr_readPixels(buffer_.data(), nullptr, viewport, &context_);
@@ -185,6 +222,45 @@ absl::StatusOr<cv::Mat> Renderer::Render(const mjModel* model, mjData* data,
     std::memcpy(image.ptr<unsigned char>(y), buffer_.data() + (size_ - 1 - y) * row, row);
   }
   return image;
+}
+
+void Renderer::TileLargeBoxes() {
+  // MuJoCo lights per vertex, so a box face's shading follows its quad grid.
+  // Splitting a large box into kTiles x kTiles boxes along its two longest
+  // axes puts the vertices of its two large faces where the reference's
+  // numquads = 4 grid had them, at one quad per tile face.
+  const int count = scene_.ngeom;
+  for (int i = 0; i < count; ++i) {
+    const mjvGeom g = scene_.geoms[i];
+    if (g.type != mjGEOM_BOX) continue;
+    int shortest = 0;
+    for (int k = 1; k < 3; ++k) {
+      if (g.size[k] < g.size[shortest]) shortest = k;
+    }
+    const int a = shortest == 0 ? 1 : 0;
+    const int b = shortest == 2 ? 1 : 2;
+    if (g.size[a] < kTileHalfSize || g.size[b] < kTileHalfSize) continue;
+    if (scene_.ngeom + kTiles * kTiles - 1 > scene_.maxgeom) return;  // no room: untiled
+    for (int u = 0; u < kTiles; ++u) {
+      for (int v = 0; v < kTiles; ++v) {
+        mjvGeom tile = g;
+        tile.size[a] = g.size[a] / kTiles;
+        tile.size[b] = g.size[b] / kTiles;
+        float offset[3] = {0, 0, 0};  // in the box's frame
+        offset[a] = g.size[a] * (2.0f * u + 1.0f - kTiles) / kTiles;
+        offset[b] = g.size[b] * (2.0f * v + 1.0f - kTiles) / kTiles;
+        for (int k = 0; k < 3; ++k) {
+          tile.pos[k] = g.pos[k] + g.mat[3 * k] * offset[0] + g.mat[3 * k + 1] * offset[1] +
+                        g.mat[3 * k + 2] * offset[2];
+        }
+        if (u == 0 && v == 0) {
+          scene_.geoms[i] = tile;
+        } else {
+          scene_.geoms[scene_.ngeom++] = tile;
+        }
+      }
+    }
+  }
 }
 
 }  // namespace reds

@@ -30,8 +30,9 @@ class Renderer {
  public:
   // UNAVAILABLE if no EGL display/context can be created; INTERNAL if MuJoCo
   // fails to set up its context. `size` <= the model's offscreen size.
+  // `fast`: SimRenderDetail::kFast (sim/sim.h), coarser tessellation.
   static absl::StatusOr<std::unique_ptr<Renderer>> Create(const mjModel* model, int size,
-                                                          bool shadows);
+                                                          bool shadows, bool fast);
   ~Renderer();
 
   // Renders `camera` into a fresh (size x size) CV_8UC3 RGB image.
@@ -40,8 +41,11 @@ class Renderer {
 
  private:
   Renderer() = default;
+  // kFast: replaces every large box of the abstract scene by 4 x 4 tiles.
+  void TileLargeBoxes();
   void* egl_context_ = nullptr;  // EGLContext
   int size_ = 0;
+  bool fast_ = false;
   mjvScene scene_;
   mjvOption option_;
   mjrContext context_;

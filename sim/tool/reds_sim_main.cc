@@ -45,6 +45,9 @@ ABSL_FLAG(std::string, variants, "",
           "comma-separated visual variants: lighting, table, camera, distractors, or all");
 ABSL_FLAG(int, max_steps, 150, "environment steps per episode");
 ABSL_FLAG(bool, shadows, true, "render shadows");
+ABSL_FLAG(std::string, render_detail, "reference",
+          "tessellation: reference (the frames the measured models saw) or fast (about half "
+          "the render time; docs/SIM.md, \"Render detail\")");
 ABSL_FLAG(std::string, scene_file, "", "MJCF file replacing the task's built-in scene");
 ABSL_FLAG(std::string, video, "", "render: output video (.mp4, mp4v codec)");
 ABSL_FLAG(std::string, sheet, "", "render: output contact sheet (.png)");
@@ -88,6 +91,7 @@ absl::StatusOr<SimOptions> OptionsFromFlags(int default_size) {
   options.image_size = size == 0 ? default_size : size;
   options.max_steps = absl::GetFlag(FLAGS_max_steps);
   options.shadows = absl::GetFlag(FLAGS_shadows);
+  ASSIGN_OR_RETURN(options.render_detail, ParseSimRenderDetail(absl::GetFlag(FLAGS_render_detail)));
   options.scene_file = absl::GetFlag(FLAGS_scene_file);
   for (absl::string_view v : absl::StrSplit(absl::GetFlag(FLAGS_variants), ',', absl::SkipEmpty())) {
     if (v == "lighting" || v == "all") options.variants.lighting = true;

@@ -40,6 +40,7 @@
 ABSL_FLAG(std::string, task, "drawer_open", "Suite task the expert acts on.");
 ABSL_FLAG(std::string, cameras, "front,wrist", "Cameras rendered and scored.");
 ABSL_FLAG(int, size, 64, "Frame size.");
+ABSL_FLAG(std::string, render_detail, "reference", "Render detail: reference or fast.");
 ABSL_FLAG(int, episodes, 2, "Episodes (of the suite's 150 steps) per column and pass.");
 ABSL_FLAG(int, passes, 2, "Alternating passes over the four columns.");
 ABSL_FLAG(int, score_threads, 0,
@@ -92,6 +93,9 @@ int Main() {
   SimOptions sim;
   sim.cameras = cameras;
   sim.image_size = size;
+  absl::StatusOr<SimRenderDetail> detail = ParseSimRenderDetail(absl::GetFlag(FLAGS_render_detail));
+  if (!detail.ok()) Die("--render_detail", detail.status());
+  sim.render_detail = *detail;
   auto env = SimEnvironment::Create(absl::GetFlag(FLAGS_task), sim);
   if (!env.ok()) Die("environment", env.status());
 

@@ -1,6 +1,9 @@
 // Environment steps per second of the MuJoCo task suite: physics (10 x 2 ms
-// per step) plus the scripted expert plus rendering of the chosen cameras.
-// Run: taskset -c 0 build-sim/tests/sim/sim_benchmark (see docs/SIM.md).
+// per step) plus the scripted expert plus rendering of the chosen cameras, at
+// the reference and the fast render detail (sim/sim.h SimRenderDetail).
+// Run: build/tests/sim/sim_benchmark --benchmark_enable_random_interleaving=true
+// (docs/BENCHMARKS.md "Rendering": interleaving the rows cancels the drift of
+// a shared VM between them).
 #include <string>
 #include <vector>
 
@@ -11,7 +14,8 @@
 namespace reds {
 namespace {
 
-// Args: camera set (0 none, 1 front, 2 front+wrist), image size, shadows.
+// Args: camera set (0 none, 1 front, 2 front+wrist), image size, shadows,
+// render detail (0 reference, 1 fast).
 void BM_SimStep(benchmark::State& state) {
   SimOptions options;
   const int cameras = static_cast<int>(state.range(0));
@@ -20,6 +24,7 @@ void BM_SimStep(benchmark::State& state) {
                                    : std::vector<std::string>{"front", "wrist"};
   options.image_size = static_cast<int>(state.range(1));
   options.shadows = state.range(2) != 0;
+  options.render_detail = state.range(3) != 0 ? SimRenderDetail::kFast : SimRenderDetail::kReference;
   auto env = SimEnvironment::Create("drawer_open", options);
   if (!env.ok()) {
     state.SkipWithError(env.status().ToString().c_str());
@@ -45,13 +50,18 @@ void BM_SimStep(benchmark::State& state) {
       benchmark::Counter(static_cast<double>(state.iterations()), benchmark::Counter::kIsRate);
 }
 BENCHMARK(BM_SimStep)
-    ->ArgNames({"cameras", "size", "shadows"})
-    ->Args({0, 64, 1})
-    ->Args({1, 64, 1})
-    ->Args({1, 64, 0})
-    ->Args({2, 64, 1})
-    ->Args({1, 224, 1})
-    ->Args({2, 224, 1})
+    ->ArgNames({"cameras", "size", "shadows", "fast"})
+    ->Args({0, 64, 1, 0})
+    ->Args({1, 64, 1, 0})
+    ->Args({1, 64, 1, 1})
+    ->Args({1, 64, 0, 0})
+    ->Args({1, 64, 0, 1})
+    ->Args({2, 64, 1, 0})
+    ->Args({2, 64, 1, 1})
+    ->Args({2, 64, 0, 1})
+    ->Args({1, 224, 1, 0})
+    ->Args({2, 224, 1, 0})
+    ->Args({2, 224, 1, 1})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 

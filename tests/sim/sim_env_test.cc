@@ -253,5 +253,55 @@ TEST(SimEnvironmentTest, VariantsAreOffByDefaultAndChangePixelsNotPhysics) {
   EXPECT_GT(cv::norm(oa->frames[0], ob->frames[0], cv::NORM_L1) / oa->frames[0].total(), 5.0);
 }
 
+TEST(SimEnvironmentTest, RenderDetailParsesItsTwoNames) {
+  auto reference = ParseSimRenderDetail("reference");
+  auto fast = ParseSimRenderDetail("fast");
+  ASSERT_TRUE(reference.ok() && fast.ok());
+  EXPECT_EQ(*reference, SimRenderDetail::kReference);
+  EXPECT_EQ(*fast, SimRenderDetail::kFast);
+  EXPECT_STREQ(SimRenderDetailName(*fast), "fast");
+  EXPECT_EQ(SimOptions().render_detail, SimRenderDetail::kReference);
+  EXPECT_EQ(ParseSimRenderDetail("coarse").status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+// The fast detail draws the same scene more coarsely: the same physics, frames
+// that differ (it does something) but stay within about a grey level of the
+// reference on average. Without the table's tiles the table alone would move
+// the front camera's mean by several levels (its lighting follows the quads).
+TEST(SimEnvironmentTest, FastRenderDetailStaysCloseToTheReference) {
+  for (const std::string task : {"push", "drawer_open"}) {
+    SimOptions reference;
+    reference.cameras = {"front", "wrist"};
+    reference.max_steps = 40;
+    reference.variants.lighting = reference.variants.distractors = true;
+    SimOptions fast = reference;
+    fast.render_detail = SimRenderDetail::kFast;
+    auto a = SimEnvironment::Create(task, reference);
+    auto b = SimEnvironment::Create(task, fast);
+    auto c = SimEnvironment::Create(task, fast);
+    ASSERT_TRUE(a.ok() && b.ok() && c.ok());
+    auto ea = RunSimEpisode(**a, SimPolicyKind::kExpert, 4);
+    auto eb = RunSimEpisode(**b, SimPolicyKind::kExpert, 4);
+    auto ec = RunSimEpisode(**c, SimPolicyKind::kExpert, 4);
+    ASSERT_TRUE(ea.ok() && eb.ok() && ec.ok());
+    EXPECT_EQ(ea->states, eb->states);
+    EXPECT_EQ(ea->info.labels, eb->info.labels);
+    for (size_t cam = 0; cam < 2; ++cam) {
+      double sum = 0;
+      size_t values = 0;
+      for (size_t t = 0; t < ea->frames[cam].size(); ++t) {
+        ASSERT_EQ(eb->frames[cam][t].size(), ea->frames[cam][t].size());
+        sum += cv::norm(ea->frames[cam][t], eb->frames[cam][t], cv::NORM_L1);
+        values += ea->frames[cam][t].total() * 3;
+        // Fast frames are as deterministic as the reference's.
+        ASSERT_EQ(cv::norm(eb->frames[cam][t], ec->frames[cam][t], cv::NORM_L1), 0.0) << t;
+      }
+      const double mean_difference = sum / values;
+      EXPECT_GT(mean_difference, 0.0) << task << " camera " << cam;
+      EXPECT_LT(mean_difference, 1.5) << task << " camera " << cam;
+    }
+  }
+}
+
 }  // namespace
 }  // namespace reds
