@@ -47,7 +47,10 @@
 # reward - P * (1 - confidence), docs/CONTROL.md "The confidence penalty";
 # its records and learner runs sit apart from the unpenalised ones) [none],
 # --models LIST (the models of --phase models: m0 and/or default; a reward
-# asked for later trains its model then) [m0,default].
+# asked for later trains its model then) [m0,default], --render_detail
+# reference|fast (the frames of every data set, planner and learner:
+# docs/SIM.md "Render detail"; recorded in DIR/render_detail at the first
+# call, and a later call on DIR with another one is refused) [reference].
 # Environment: TRAIN_THREADS (the server's LibTorch threads per job) [2]: 1
 # beside other CPU work (OpenMP threads that spin on a shared core make a
 # two-thread training many times slower), BUILD_DIR, PORT.
@@ -71,6 +74,7 @@ REDUCED=0
 OUTCOME_RULE=cursor+outcome
 PENALTY=""  # --confidence_penalty: none unless asked for
 MODELS=m0,default
+DETAIL=reference  # --render_detail
 PLANNER=""  # below: the setting docs/CONTROL.md chose for the task
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -90,6 +94,7 @@ while [ $# -gt 0 ]; do
     --outcome_rule) OUTCOME_RULE=$2; shift 2 ;;
     --confidence_penalty) PENALTY=$2; shift 2 ;;
     --models) MODELS=$2; shift 2 ;;
+    --render_detail) DETAIL=$2; shift 2 ;;
     -h|--help) sed -n '2,53p' "$0"; exit 0 ;;
     *) echo "control_loop: unknown flag $1" >&2; exit 2 ;;
   esac
@@ -98,6 +103,7 @@ for m in ${MODELS//,/ }; do
   case "$m" in m0|default) ;; *) echo "control_loop: --models takes m0 and/or default, not $m" >&2; exit 2 ;; esac
 done
 case "$SPLIT" in validation|test) ;; *) echo "control_loop: --split is validation or test" >&2; exit 2 ;; esac
+case "$DETAIL" in reference|fast) ;; *) echo "control_loop: --render_detail is reference or fast" >&2; exit 2 ;; esac
 case "$PHASE" in models|loop|outcome|eval|all|learn) ;; *) echo "control_loop: --phase is models, loop, outcome, eval, all or learn" >&2; exit 2 ;; esac
 # The planner setting chosen per task on the dense reward's validation seeds
 # (docs/CONTROL.md): the cheapest that reaches 80 % there - MPPI's defaults
@@ -136,6 +142,16 @@ done
 case "$SPLIT" in validation) FIRST=70001 ;; test) FIRST=80001 ;; esac
 SEEDS="$FIRST-$((FIRST + EPISODES - 1))"
 mkdir -p "$OUT/local" "$OUT/models" "$OUT/data"
+# One render detail per campaign folder: its models saw those frames.
+if [ -f "$OUT/render_detail" ]; then
+  kept_detail=$(cat "$OUT/render_detail")
+  if [ "$kept_detail" != "$DETAIL" ]; then
+    echo "control_loop: $OUT renders at detail $kept_detail, not $DETAIL (use another --out)" >&2; exit 2
+  fi
+else
+  echo "$DETAIL" > "$OUT/render_detail"
+fi
+GEN_FLAGS+=(--render_detail "$DETAIL")
 LOG=$OUT/log.txt
 PORT=${PORT:-$((20000 + RANDOM % 20000))}
 say() { echo "== $(date +%H:%M:%S) $*" | tee -a "$LOG"; }
@@ -176,7 +192,7 @@ plan() {  # plan REWARD SEEDS SPLIT [extra reds-control flags]
   local reward=$1 seeds=$2 split=$3; shift 3
   # shellcheck disable=SC2086  # PLANNER is a list of flags
   $CONTROL plan --server "127.0.0.1:$PORT" --task "$TASK" --reward "$reward" --seeds "$seeds" \
-    --split "$split" --out "$OUT/campaign" $PLANNER "$@" 2>&1 | grep -v "^I20" | tee -a "$LOG"
+    --split "$split" --out "$OUT/campaign" --render_detail "$DETAIL" $PLANNER "$@" 2>&1 | grep -v "^I20" | tee -a "$LOG"
 }
 
 baseline() {  # trains the model of a reward (M0, the default, a baseline) the first time it is asked for
@@ -281,7 +297,7 @@ if [ "$PHASE" = learn ]; then
       say "learner: SAC on $r ($spec) $(penalty_of "$spec"), training seed $seed, $LEARN_STEPS steps"
       # shellcheck disable=SC2046  # penalty_of is zero or two words
       $CONTROL learn --server "127.0.0.1:$PORT" --task "$TASK" --reward "$spec" $(penalty_of "$spec") \
-        --total_steps "$LEARN_STEPS" --train_seed "$seed" --out "$OUT/campaign" --quiet \
+        --total_steps "$LEARN_STEPS" --train_seed "$seed" --out "$OUT/campaign" --quiet --render_detail "$DETAIL" \
         "${LEARN_FLAGS[@]}" 2>&1 | grep -v "^I20" | tee -a "$LOG"
     done
   done

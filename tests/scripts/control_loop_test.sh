@@ -7,7 +7,7 @@
 # baselines on the validation seeds; then the
 # learner phase (SAC on the dense reward and on M0), twice, and on M0 with
 # the confidence penalty (refused: the reduced M0 has no confidence signal);
-# before all that, --models.
+# before all that, --models and --render_detail.
 # Usage: control_loop_test.sh BUILD_DIR
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -26,6 +26,18 @@ BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase models --mod
   || { tail -n 30 "$OUT/logm"; fail "--phase models --models m0 failed"; }
 [ -d "$OUT/m0/models/drawer_open/1" ] || fail "--models m0 did not train M0"
 [ ! -e "$OUT/m0/models/drawer_open-labelled" ] || fail "--models m0 trained the default too"
+# --render_detail: the folder keeps the detail of its first call; another one
+# is refused (its models saw those frames), as is an unknown one.
+[ "$(cat "$OUT/m0/render_detail")" = reference ] || fail "the campaign did not record its render detail"
+if BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --phase models --models m0 --render_detail fast \
+     --out "$OUT/m0" > "$OUT/logd" 2>&1; then
+  fail "--render_detail fast was accepted on a reference campaign"
+fi
+grep -q "renders at detail reference, not fast" "$OUT/logd" || { cat "$OUT/logd"; fail "--render_detail: no clear error"; }
+if BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --render_detail coarse --out "$OUT/badd" > "$OUT/logd" 2>&1; then
+  fail "--render_detail coarse was accepted"
+fi
+grep -q -- "--render_detail is reference or fast" "$OUT/logd" || { cat "$OUT/logd"; fail "--render_detail coarse: no clear error"; }
 BUILD_DIR=$BUILD_DIR bash scripts/control_loop.sh --reduced --out "$OUT/run" > "$OUT/log" 2>&1 \
   || { tail -n 60 "$OUT/log"; tail -n 30 "$OUT/run/server.log" 2>/dev/null; fail "control_loop.sh failed"; }
 M=$OUT/run/models
