@@ -69,7 +69,8 @@ const EglState& GetEgl() {
   return *state;
 }
 
-// glBindTexture / glTexParameteri, looked up once: the library links EGL only.
+// glBindTexture / glTexParameteri, looked up through EGL: the library links EGL
+// only (no libGL).
 using BindTextureFn = void (*)(unsigned target, unsigned texture);
 using TexParameteriFn = void (*)(unsigned target, unsigned name, int value);
 constexpr unsigned kGlTextureCubeMap = 0x8513;
