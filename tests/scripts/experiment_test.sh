@@ -26,6 +26,16 @@ if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tasks push --onsets later -
   fail "an unknown --onsets value was accepted"
 fi
 grep -q "onsets" "$OUT/onset.log" || fail "no --onsets message: $(cat "$OUT/onset.log")"
+# --render_detail takes the suite's two details, and only for the suite.
+if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --tasks push --render_detail coarse --out "$OUT/detail" >"$OUT/detail.log" 2>&1; then
+  fail "an unknown --render_detail was accepted"
+fi
+grep -q -- "--render_detail must be reference or fast" "$OUT/detail.log" || fail "no --render_detail message: $(cat "$OUT/detail.log")"
+if BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh --suite metaworld --render_detail fast --out "$OUT/detail" >"$OUT/detail.log" 2>&1; then
+  fail "--render_detail fast was accepted with --suite metaworld"
+fi
+grep -q -- "--render_detail is the project's suite's" "$OUT/detail.log" || fail "no --render_detail / metaworld message: $(cat "$OUT/detail.log")"
+[ ! -d "$OUT/detail" ] || fail "a refused --render_detail made its output folder"
 
 RUN_FLAGS=(--reduced --tasks push --loop 2 --relabel_keep all,failures,none --rounds 2 --methods discriminator
            --variants --onsets run_start --m1_flags "--failure_contrastive off" --out "$OUT/run")
