@@ -81,8 +81,8 @@ struct SimVariants {
 //    least 0.2 m, the table, is drawn as 4 x 4 tiles so that its
 //    per-vertex lighting stays that of the reference grid) and spheres,
 //    cylinders and capsules with 14 slices and 8 stacks instead of 28 and 16:
-//    about half the time of a two-camera step, frames within about one grey
-//    level of the reference on average (not identical: train and evaluate a
+//    a two-camera 64 px step 1.75x faster (docs/BENCHMARKS.md), frames within
+//    half a grey level of the reference on average (not identical: train and evaluate a
 //    model on one detail).
 enum class SimRenderDetail { kReference, kFast };
 // "reference" / "fast"; INVALID_ARGUMENT otherwise.

@@ -168,6 +168,16 @@ PlannerOptions PlannerFromFlags() {
   return p;
 }
 
+// The name a reward's records, cells and runs go under: the source's name,
+// and the render detail where it is not the reference, so that fast frames
+// make cells of their own (the reference keeps the names, and so the folders
+// and summaries, of the records made before the detail existed).
+std::string RewardLabel(const std::string& source_name, SimRenderDetail detail) {
+  return detail == SimRenderDetail::kReference
+             ? source_name
+             : absl::StrCat(source_name, " render_", SimRenderDetailName(detail));
+}
+
 std::string PlannerSettings(const PlannerOptions& p, int max_steps, bool monotonic) {
   return absl::StrFormat(
       "method=%s candidates=%d horizon=%d replan_every=%d iterations=%d init_std=%g "
@@ -286,8 +296,9 @@ int Plan() {
 
   const std::string out = absl::GetFlag(FLAGS_out);
   const std::string split = absl::GetFlag(FLAGS_split);
-  const std::string cell = absl::StrCat(out, "/episodes/", split, "/", task->name, "/", Slug(source->name()));
-  const std::string media = absl::StrCat(out, "/media/", split, "/", task->name, "/", Slug(source->name()));
+  const std::string label = RewardLabel(source->name(), sim.render_detail);
+  const std::string cell = absl::StrCat(out, "/episodes/", split, "/", task->name, "/", Slug(label));
+  const std::string media = absl::StrCat(out, "/media/", split, "/", task->name, "/", Slug(label));
   const std::string settings = PlannerSettings(planner_options, max_steps, monotonic);
   Planner planner(planner_options);
   std::vector<std::string> agents = {agent};
@@ -295,7 +306,7 @@ int Plan() {
 
   std::cout << absl::StrFormat("reds-control: %s on %s, reward %s, %d seeds (%s), cameras %s; "
                                "records in %s\n",
-                               absl::StrJoin(agents, " + "), task->name, source->name(),
+                               absl::StrJoin(agents, " + "), task->name, label,
                                seeds->size(), split,
                                sim.cameras.empty() ? "none" : absl::StrJoin(sim.cameras, ","), cell);
   const auto start = std::chrono::steady_clock::now();
@@ -327,14 +338,15 @@ int Plan() {
         std::error_code ec;
         std::filesystem::create_directories(media, ec);
         const std::string title = absl::StrFormat("%s seed %d: %s on reward %s (%s)", task->name, seed, who,
-                                                  source->name(), episode->success ? "solved" : "failed");
+                                                  label, episode->success ? "solved" : "failed");
         if (absl::Status s = WriteEpisodeMedia(*episode, *task, title,
                                                absl::StrCat(media, "/", who, "-", seed));
             !s.ok()) {
           return Fail("writing the episode's media", s);
         }
       }
-      const EpisodeRecord record = ToRecord(*episode, who, split, task->num_subtasks(), who_settings);
+      EpisodeRecord record = ToRecord(*episode, who, split, task->num_subtasks(), who_settings);
+      record.source = label;
       if (absl::Status s = WriteRecord(record, path); !s.ok()) return Fail("writing a record", s);
       ++done;
       ++ran;
@@ -388,8 +400,8 @@ int Learn() {
   if (!probe.ok()) return Fail("opening the reward", probe.status());
   const std::string name = (*probe)->name();
   probe->reset();
-  options.out_dir = absl::StrCat(absl::GetFlag(FLAGS_out), "/learn/", task->name, "/", Slug(name),
-                                 "/seed-", seed);
+  options.out_dir = absl::StrCat(absl::GetFlag(FLAGS_out), "/learn/", task->name, "/",
+                                 Slug(RewardLabel(name, options.sim.render_detail)), "/seed-", seed);
   if (absl::Status s = options.Validate(); !s.ok()) return Usage(std::string(s.message()));
   std::cout << absl::StrFormat("reds-control learn: SAC on %s, reward %s, %d steps, seed %d -> %s\n",
                                task->name, name, options.total_steps, seed, options.out_dir);

@@ -74,7 +74,7 @@ LearningCurvePoint PointFromJson(const nlohmann::json& j) {
 // (total_steps may grow; the reporting and checkpoint cadences may change).
 nlohmann::json Fingerprint(const LearnerOptions& o, const std::string& source) {
   const SacOptions& s = o.sac;
-  return {{"task", o.task},
+  nlohmann::json fingerprint = {{"task", o.task},
           {"source", source},
           {"max_steps", o.sim.max_steps},
           {"action_repeat", o.sim.action_repeat},
@@ -100,6 +100,12 @@ nlohmann::json Fingerprint(const LearnerOptions& o, const std::string& source) {
             {"target_entropy", Num(s.target_entropy)},
             {"replay_capacity", s.replay_capacity},
             {"normalize_observations", s.normalize_observations}}}};
+  // Another render detail is another run (its frames differ); the reference
+  // adds nothing, so the checkpoints of runs from before the detail resume.
+  if (o.sim.render_detail != SimRenderDetail::kReference) {
+    fingerprint["render_detail"] = SimRenderDetailName(o.sim.render_detail);
+  }
+  return fingerprint;
 }
 
 // The learner's own progress, saved with the agent.

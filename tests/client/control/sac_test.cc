@@ -518,6 +518,11 @@ TEST(LearnerTest, ResumesFromItsCheckpointExactly) {
   }
   EXPECT_EQ(Lines(second->csv_path).size(), 6u);
 
+  // The same folder at another render detail is another run.
+  LearnerOptions fast = cut;
+  fast.sim.render_detail = SimRenderDetail::kFast;
+  EXPECT_EQ(RunLearner(fast, Dense(), nullptr).status().code(),
+            absl::StatusCode::kFailedPrecondition);
   // The same folder with another seed is another run.
   cut.sac.seed = 8;
   EXPECT_EQ(RunLearner(cut, Dense(), nullptr).status().code(),
