@@ -37,7 +37,7 @@ struct AddedOption {
   const char* name;
   const char* old_behaviour;
 };
-constexpr AddedOption kAddedLater[] = {{"anchor_sampling", "frames"}};
+constexpr AddedOption kAddedLater[] = {{"anchor_sampling", "frames"}, {"train_precision", "fp32"}};
 
 std::string TensorKey(const char* group, size_t i) { return absl::StrCat(group, "/", i); }
 

@@ -1,5 +1,6 @@
 #include "model/internal/networks.h"
 
+#include <ATen/autocast_mode.h>
 #include <torch/script.h>
 
 #include <atomic>
@@ -376,6 +377,13 @@ torch::Tensor RedsNetImpl::ComputeEncoderFeatures(const torch::Tensor& frames) {
   torch::Tensor tokens;  // (N, T, W)
   if (encoder_->frozen()) {
     torch::NoGradGuard no_grad;
+    // A frozen tower runs in fp32 even inside a bf16 training step
+    // (TrainOptions::train_precision): its features are cached and shared.
+    struct NoAutocast {
+      bool was = at::autocast::is_cpu_enabled();
+      NoAutocast() { at::autocast::set_cpu_enabled(false); }
+      ~NoAutocast() { at::autocast::set_cpu_enabled(was); }
+    } no_autocast;
     tokens = encoder_->forward(frames).detach();
   } else {
     tokens = encoder_->forward(frames);

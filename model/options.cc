@@ -26,7 +26,7 @@ NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
 
 NLOHMANN_DEFINE_TYPE_NON_INTRUSIVE_WITH_DEFAULT(
     TrainOptions, steps, batch_size, lr, beta1, beta2, weight_decay, warmup_steps,
-    warmup_fraction, grad_clip, method, reward_loss, epic_samples, canonical_pool, anchor_sampling, use_progressive,
+    warmup_fraction, grad_clip, method, reward_loss, epic_samples, canonical_pool, anchor_sampling, train_precision, use_progressive,
     progressive_epsilon, progressive_max_offset, progressive_sum, use_contrastive, temperature,
     schedule, use_failures, failure_reward, failure_ranking, failure_contrastive, failure_head_weight, shift_pad, color_jitter, tube_augmentation, frozen_feature_cache_mb, frozen_feature_cache_dir, val_fraction, eval_every,
     patience, seed, threads, log_every, init_model, checkpoint_every, checkpoint_dir, resume)
@@ -193,6 +193,9 @@ absl::Status Validate(const TrainOptions& o) {
   if (o.canonical_pool < 0) return Invalid("canonical_pool must be >= 0");
   if (o.anchor_sampling != "frames" && o.anchor_sampling != "subtask") {
     return Invalid("anchor_sampling must be frames or subtask, not " + o.anchor_sampling);
+  }
+  if (o.train_precision != "fp32" && o.train_precision != "bf16") {
+    return Invalid("train_precision must be fp32 or bf16, not " + o.train_precision);
   }
   if (o.progressive_max_offset < 1) return Invalid("progressive_max_offset must be >= 1");
   if (!(o.temperature > 0)) return Invalid("temperature must be > 0");
@@ -492,6 +495,9 @@ std::vector<TrainOption> MakeTrainOptionList() {
       Field("anchor_sampling", &T::anchor_sampling,
             "Anchor windows drawn by frames (each labelled step alike) or by subtask (each "
             "subtask and failure state of a task alike, then a step of it)."),
+      Field("train_precision", &T::train_precision,
+            "fp32, or bf16: the network's convolutions and matrix products in bfloat16 during "
+            "training (weights, optimizer, heads and losses fp32; pays on CPUs with AVX-512 BF16)."),
       Flag("progressive", Field("use_progressive", &T::use_progressive, "Progressive (L_reg) hinge on expert episodes.")),
       Flag("epsilon", Field("progressive_epsilon", &T::progressive_epsilon, "Progressive margin.")),
       Flag("contrastive", Field("use_contrastive", &T::use_contrastive, "Supervised contrastive term.")),

@@ -108,6 +108,16 @@ struct TrainOptions {
   // samples are drawn by frame in both, so the EPIC loss's expectation is
   // over the data's own distribution.
   std::string anchor_sampling = "frames";
+  // The arithmetic of a training step's network forward and backward: "fp32"
+  // (every operation in fp32) or "bf16" (LibTorch's CPU autocast runs the
+  // trainable encoder's convolutions and the linear layers and matrix
+  // products of the projection, the transformer and the subtask embedding
+  // in bfloat16, with fp32 accumulation; weights, gradients, AdamW's state,
+  // the reward and failure heads and every loss stay fp32, as does a frozen
+  // encoder). About 1.5x the steps per second on a CPU with AVX-512 BF16
+  // (docs/BENCHMARKS.md, "Training throughput"); slower than fp32 on one
+  // without. The trained model is fp32 and scores as any other.
+  std::string train_precision = "fp32";
   bool use_progressive = true;
   double progressive_epsilon = 0.05;     // the paper's ablation text: 0.5
   int progressive_max_offset = 19;       // j ~ U{1..19}

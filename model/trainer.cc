@@ -19,6 +19,7 @@
 #include <system_error>
 #include <utility>
 
+#include "ATen/autocast_mode.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "glog/logging.h"
@@ -67,6 +68,35 @@ void SetLearningRate(torch::optim::AdamW* optimizer, double lr) {
     static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
   }
 }
+
+// While alive, LibTorch's CPU autocast runs this thread's convolutions and
+// matrix products in bfloat16 (TrainOptions::train_precision); nothing when
+// `on` is false. Autocast is thread-local and its weight casts are cached
+// until the outermost guard ends.
+class Bf16Autocast {
+ public:
+  explicit Bf16Autocast(bool on) : on_(on) {
+    if (!on_) return;
+    was_enabled_ = at::autocast::is_cpu_enabled();
+    was_dtype_ = at::autocast::get_autocast_cpu_dtype();
+    at::autocast::set_cpu_enabled(true);
+    at::autocast::set_autocast_cpu_dtype(at::kBFloat16);
+    at::autocast::increment_nesting();
+  }
+  ~Bf16Autocast() {
+    if (!on_) return;
+    if (at::autocast::decrement_nesting() == 0) at::autocast::clear_cache();
+    at::autocast::set_cpu_enabled(was_enabled_);
+    at::autocast::set_autocast_cpu_dtype(was_dtype_);
+  }
+  Bf16Autocast(const Bf16Autocast&) = delete;
+  Bf16Autocast& operator=(const Bf16Autocast&) = delete;
+
+ private:
+  bool on_;
+  bool was_enabled_ = false;
+  at::ScalarType was_dtype_ = at::kBFloat16;
+};
 
 // Which terms of the objective a step runs: every one, or with the
 // "alternate" schedule either the reward terms or the contrastive one.
@@ -137,6 +167,10 @@ class Trainer {
     RETURN_IF_ERROR(Validate(train_));
     RETURN_IF_ERROR(Validate(inference_));
     RETURN_IF_ERROR(CheckFailureSignal(inference_, arch_));
+    if (train_.train_precision == "bf16" && !__builtin_cpu_supports("avx512bf16")) {
+      LOG(WARNING) << "train_precision bf16 on a CPU without AVX-512 BF16: LibTorch emulates "
+                      "bfloat16 here, and training is slower than in fp32";
+    }
     torch::manual_seed(train_.seed);
     SetComputeThreadsForThisThread(train_.threads);
     if (!train_.init_model.empty()) {
@@ -412,10 +446,15 @@ class Trainer {
 
   absl::StatusOr<StepForward> Forward(const torch::Tensor& text, WindowBatch* batch, double* data_ms) {
     StepForward f;
-    torch::Tensor pad;
-    ASSIGN_OR_RETURN(torch::Tensor tokens, batch->Encode(net_, &pad, data_ms));
-    f.temporal = net_->Temporal(tokens, pad);                  // (W, L, D)
-    f.z_all = net_->SubtaskEmbeddings(text);                  // (M, D)
+    {
+      // The heads and the losses below take fp32 inputs whatever the
+      // precision of the network's trunk.
+      Bf16Autocast autocast(train_.train_precision == "bf16");
+      torch::Tensor pad;
+      ASSIGN_OR_RETURN(torch::Tensor tokens, batch->Encode(net_, &pad, data_ms));
+      f.temporal = net_->Temporal(tokens, pad).to(torch::kFloat);   // (W, L, D)
+      f.z_all = net_->SubtaskEmbeddings(text).to(torch::kFloat);    // (M, D)
+    }
     std::vector<int64_t> gid;
     std::vector<float> truth;
     for (const TrainingWindow& w : batch->samples()) {

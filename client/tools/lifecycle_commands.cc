@@ -39,6 +39,9 @@ ABSL_FLAG(std::string, method, "",
 ABSL_FLAG(std::string, anchor_sampling, "",
           "train: frames or subtask (how anchor windows are drawn, docs/TRAINING.md "
           "\"Samples\"); empty = frames.");
+ABSL_FLAG(std::string, train_precision, "",
+          "train: fp32 or bf16 (the training step's convolutions and matrix products in "
+          "bfloat16; pays on CPUs with AVX-512 BF16, docs/TRAINING.md); empty = fp32.");
 ABSL_FLAG(std::string, encoder_file, "",
           "train: a TorchScript image tower in the server's --encoder_dir (docs/ENCODERS.md).");
 ABSL_FLAG(std::string, encoder_pooling, "", "train: tokens, cls or mean; empty = tokens.");
@@ -236,6 +239,9 @@ int RunTrain(LifecycleClient& client, const CliContext& cli) {
   if (!absl::GetFlag(FLAGS_method).empty()) o->set_method(absl::GetFlag(FLAGS_method));
   if (!absl::GetFlag(FLAGS_anchor_sampling).empty()) {
     o->set_anchor_sampling(absl::GetFlag(FLAGS_anchor_sampling));
+  }
+  if (!absl::GetFlag(FLAGS_train_precision).empty()) {
+    o->set_train_precision(absl::GetFlag(FLAGS_train_precision));
   }
   if (!absl::GetFlag(FLAGS_encoder_file).empty()) o->set_encoder_file(absl::GetFlag(FLAGS_encoder_file));
   if (!absl::GetFlag(FLAGS_encoder_pooling).empty()) {

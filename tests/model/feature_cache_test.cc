@@ -6,6 +6,7 @@
 #include <torch/script.h>
 #include <torch/torch.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <set>
@@ -126,6 +127,16 @@ TEST_F(FrozenFeatureCacheTest, TrainingEncodesEachFrameOnce) {
   const std::vector<float> a = Rewards("cached"), b = Rewards("uncached");
   ASSERT_EQ(a.size(), b.size());
   for (size_t i = 0; i < a.size(); ++i) EXPECT_NEAR(a[i], b[i], 1e-3) << i;
+}
+
+// A bf16 training step (TrainOptions::train_precision) runs the frozen tower
+// in fp32 outside autocast: its features are cached as before, one encoding
+// per distinct frame, and the model trains.
+TEST_F(FrozenFeatureCacheTest, ABf16TrainingStillEncodesEachFrameOnce) {
+  TrainOptions t = train_;
+  t.train_precision = "bf16";
+  EXPECT_EQ(EncodedIn(t, "bf16"), distinct_ + kProbes);
+  for (float r : Rewards("bf16")) EXPECT_TRUE(std::isfinite(r));
 }
 
 // With a folder, a second run (here: the same data, a fresh trainer) encodes

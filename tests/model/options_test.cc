@@ -130,6 +130,17 @@ TEST(TrainOptionsTest, AnchorSamplingIsFramesOrSubtask) {
   EXPECT_THAT(bad.message(), HasSubstr("anchor_sampling must be frames or subtask"));
 }
 
+TEST(TrainOptionsTest, TrainPrecisionIsFp32OrBf16) {
+  absl::StatusOr<TrainSetup> setup = ApplyTrainOverrides("quick", {{"train_precision", "bf16"}});
+  ASSERT_TRUE(setup.ok()) << setup.status();
+  EXPECT_EQ(setup->train.train_precision, "bf16");
+  EXPECT_EQ(TrainSetup().train.train_precision, "fp32");
+  setup->train.train_precision = "fp16";
+  absl::Status bad = Validate(setup->train);
+  EXPECT_EQ(bad.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(bad.message(), HasSubstr("train_precision must be fp32 or bf16, not fp16"));
+}
+
 // Every option is named after its field, flags are unique, and each
 // option's default text sets the default back.
 TEST(TrainOptionsTest, EveryOptionIsAFieldOfItsStructAndItsDefaultReadsBack) {

@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "ATen/autocast_mode.h"
 #include "absl/strings/str_cat.h"
 #include "glog/logging.h"
 #include "gtest/gtest.h"
@@ -22,6 +23,7 @@
 #include "model/evaluation.h"
 #include "model/file_util.h"
 #include "model/internal/checkpoint.h"
+#include "model/internal/model_io.h"
 #include "model/internal/sampling.h"
 #include "model/reward_model.h"
 #include "tests/model/testing_util.h"
@@ -860,6 +862,7 @@ INSTANTIATE_TEST_SUITE_P(
                 }},
         Variant{"no_failures", [](TrainOptions* t) { t->use_failures = false; }},
         Variant{"anchors_by_subtask", [](TrainOptions* t) { t->anchor_sampling = "subtask"; }},
+        Variant{"bf16", [](TrainOptions* t) { t->train_precision = "bf16"; }},
         Variant{"honest_failures", [](TrainOptions* t) { t->failure_reward = "honest"; }},
         Variant{"failure_ranking", [](TrainOptions* t) {
                   t->failure_ranking = 1.0;
@@ -1157,6 +1160,52 @@ TEST(CheckpointFingerprintTest, AnOptionAtItsOldBehaviourKeepsOlderCheckpointsRe
   by_subtask.anchor_sampling = "subtask";
   EXPECT_NE(CheckpointFingerprint("d", arch, ToJson(by_subtask)),
             CheckpointFingerprint("d", arch, before));
+  // train_precision came later still: fp32 is the old arithmetic.
+  nlohmann::json before_precision = ToJson(TrainOptions());
+  before_precision.erase("train_precision");
+  EXPECT_EQ(CheckpointFingerprint("d", arch, ToJson(TrainOptions())),
+            CheckpointFingerprint("d", arch, before_precision));
+  TrainOptions bf16;
+  bf16.train_precision = "bf16";
+  EXPECT_NE(CheckpointFingerprint("d", arch, ToJson(bf16)),
+            CheckpointFingerprint("d", arch, before_precision));
+}
+
+// bf16 rounds the network's trunk and nothing else: from the same seed (the
+// same weights and windows) the first step's loss is the fp32 step's up to
+// bfloat16's rounding but not equal to it, the saved weights are fp32, the
+// model loads and scores, and the thread's autocast is off afterwards.
+TEST_F(TrainerTest, Bf16TrainingRoundsTheTrunkAndSavesAnFp32Model) {
+  auto data = OpenOrDie(*train_dir_);
+  const std::string fp32_out = OutDir("precision_fp32"), bf16_out = OutDir("precision_bf16");
+  auto first_loss = [&](const std::string& precision) {
+    TrainOptions t = QuickOptions(3);
+    t.log_every = 1;
+    t.threads = 1;
+    t.train_precision = precision;
+    std::vector<TrainProgress> progress;
+    auto result = Train(*data, TinyArchitecture(), t, InferenceOptions(), precision == "bf16" ? bf16_out : fp32_out,
+                        [&](const TrainProgress& p) { progress.push_back(p); });
+    EXPECT_TRUE(result.ok()) << result.status();
+    return progress.empty() ? std::nan("") : progress.front().loss;
+  };
+  const double fp32 = first_loss("fp32");
+  const double bf16 = first_loss("bf16");
+  EXPECT_FALSE(at::autocast::is_cpu_enabled());
+  ASSERT_TRUE(std::isfinite(fp32) && std::isfinite(bf16)) << fp32 << " " << bf16;
+  EXPECT_NE(bf16, fp32);
+  EXPECT_NEAR(bf16, fp32, 0.05 * std::abs(fp32) + 1e-3);
+
+  ModelManifest manifest;
+  auto net = LoadNet(bf16_out, &manifest);
+  ASSERT_TRUE(net.ok()) << net.status();
+  EXPECT_EQ(manifest.training.value("train_precision", ""), "bf16");
+  for (const torch::Tensor& p : (*net)->parameters()) EXPECT_EQ(p.scalar_type(), torch::kFloat);
+  auto model = RewardModel::Load(bf16_out);
+  ASSERT_TRUE(model.ok()) << model.status();
+  auto scores = ScoreDatasetEpisode(**model, data->episode(0));
+  ASSERT_TRUE(scores.ok()) << scores.status();
+  for (const StepScore& s : *scores) EXPECT_TRUE(std::isfinite(s.reward));
 }
 
 TEST_F(TrainerTest, ResumeWithoutACheckpointStartsAfresh) {

@@ -89,7 +89,8 @@ TEST(TrainOptionsRpcTest, TheCliAndTheRpcResolveTheSameOptionsIdentically) {
       "--schedule sum --canonical_pool 16 --shift_pad 2 --color_jitter 0.2 --window 3 "
       "--failure_contrastive off --failure_head --failure_signal head --encoder conv "
       "--encoder_input_size 96 --encoder_normalisation none --encoder_pooling cls "
-      "--method no_transformer --failure_onset peak --grad_clip 0.5 --anchor_sampling subtask";
+      "--method no_transformer --failure_onset peak --grad_clip 0.5 --anchor_sampling subtask "
+      "--train_precision bf16";
   std::vector<std::string> args = absl::StrSplit(flags, ' ');
   absl::StatusOr<TrainOverrides> cli_overrides = TakeTrainFlags(&args);
   ASSERT_TRUE(cli_overrides.ok()) << cli_overrides.status();
@@ -128,6 +129,7 @@ TEST(TrainOptionsRpcTest, TheCliAndTheRpcResolveTheSameOptionsIdentically) {
   o->set_failure_onset("peak");
   o->set_grad_clip(0.5);
   o->set_anchor_sampling("subtask");
+  o->set_train_precision("bf16");
   const TrainJobRequest r = TrainRequestFromProto(request);
   absl::StatusOr<TrainSetup> rpc = ApplyTrainOverrides(r.preset, r.overrides);
   ASSERT_TRUE(rpc.ok()) << rpc.status();
@@ -139,6 +141,7 @@ TEST(TrainOptionsRpcTest, TheCliAndTheRpcResolveTheSameOptionsIdentically) {
   EXPECT_EQ(rpc->train.color_jitter, 0.2);
   EXPECT_EQ(rpc->train.grad_clip, 0.5);
   EXPECT_EQ(rpc->train.anchor_sampling, "subtask");
+  EXPECT_EQ(rpc->train.train_precision, "bf16");
   EXPECT_EQ(rpc->architecture.window, 3);
   EXPECT_FALSE(rpc->architecture.use_transformer);  // the method
   EXPECT_EQ(rpc->inference.failure_patience, 1);     // the paper rule
