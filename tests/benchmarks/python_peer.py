@@ -17,7 +17,10 @@ Measures, on the threads given (default 2):
     estimators (per-element canonical samples: 320 windows over 393 distinct
     frames; a pool of 64: 128 windows over 285 frames): forward, a loss of
     the same cost (squared error on the rewards plus a similarity term),
-    backward and AdamW.
+    backward and AdamW;
+  - with --main_job_training STEPS, only the main job's training step (the
+    quick preset's network, two cameras, the alternating schedule) in fp32
+    and in bf16 autocast: train_benchmark's peer.
 Prints a Markdown table; tests/benchmarks/run_benchmarks.sh runs it beside
 model_benchmark so docs/BENCHMARKS.md shows both from one run.
 
@@ -172,13 +175,66 @@ def training_steps_per_second(net, windows, frames, steps):
     return 1.0 / statistics.median(times[2:])
 
 
+def main_job_training_steps_per_second(steps, bf16):
+    """The main job's training step (scripts/demo.sh: the quick preset's
+    network, 1 layer and 4 heads, front + wrist cameras, batch 32, canonical
+    pool 64, the alternating schedule): reward steps of 124 windows over 920
+    distinct frames alternating with contrastive steps of 32 windows over 250
+    (the shapes the C++ trainer logs on push). bf16: the trunk (encoder,
+    projection, transformer) under torch.autocast("cpu", bfloat16), the head
+    and the loss in fp32, as the C++ trainer's train_precision bf16 does."""
+    net = Reds(cameras=2, layers=1, heads=4)
+    opt = torch.optim.AdamW(net.parameters(), lr=3e-4, weight_decay=0.02)
+    text = torch.randn(3, net.dim)
+    shapes = [(124, 920), (32, 250)]
+    inputs = []
+    for windows, frames in shapes:
+        inputs.append((torch.rand(frames, 3, 64, 64), torch.randint(0, frames, (windows, net.window, 2)),
+                       torch.zeros(windows, net.window, dtype=torch.bool), torch.rand(windows)))
+    net.train()
+    times = []
+    for i in range(steps):
+        pixels, index, pad, target = inputs[i % 2]
+        windows = index.shape[0]
+        start = time.perf_counter()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            tokens = net.encode(pixels)
+            temporal = net.temporal(tokens[index.flatten()].view(windows, net.window, 2, -1), pad)
+            z = text + net.adapter(text)
+        temporal, z = temporal.float(), z.float()
+        if i % 2 == 0:  # the reward terms
+            loss = F.mse_loss(net.reward(temporal, z[torch.arange(windows) % 3]), target)
+        else:  # the contrastive term
+            v = F.normalize(temporal[:, -1], dim=1)
+            loss = F.cross_entropy(v @ F.normalize(z, dim=1).t() / 0.1, torch.arange(windows) % 3)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        times.append(time.perf_counter() - start)
+    timed = times[4:] if len(times) > 8 else times
+    return len(timed) / sum(timed)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seconds", type=float, default=3.0)
     parser.add_argument("--stream_steps", type=int, default=400)
     parser.add_argument("--train_steps", type=int, default=8)
+    parser.add_argument("--main_job_training", type=int, default=0, metavar="STEPS",
+                        help="only the main job's training step, fp32 then bf16, STEPS steps each "
+                             "(tests/benchmarks/train_benchmark.cc's peer)")
     args = parser.parse_args()
+    if args.main_job_training > 0:
+        torch.set_num_threads(args.threads)
+        torch.manual_seed(1)
+        print(f"# python peer: PyTorch {torch.__version__}, {args.threads} thread(s), the main job's "
+              f"training step\n\n| peer precision | steps/s |\n|---|---|")
+        for bf16 in (False, True):
+            rate = main_job_training_steps_per_second(args.main_job_training, bf16)
+            print(f"| {'bf16' if bf16 else 'fp32'} | {rate:.2f} |")
+        return
     torch.set_num_threads(args.threads)
     torch.manual_seed(1)
     net = Reds().eval()
