@@ -166,6 +166,25 @@ absl::StatusOr<std::shared_ptr<const TextEncoder>> LoadTorchScriptTextEncoder(
 }
 
 // ---------------------------------------------------------------------------
+// Autocast.
+
+CpuAutocast::CpuAutocast(bool enabled, at::ScalarType dtype)
+    : enabled_(enabled),
+      was_enabled_(at::autocast::is_cpu_enabled()),
+      was_dtype_(at::autocast::get_autocast_cpu_dtype()) {
+  at::autocast::set_cpu_enabled(enabled);
+  if (!enabled) return;
+  at::autocast::set_autocast_cpu_dtype(dtype);
+  at::autocast::increment_nesting();
+}
+
+CpuAutocast::~CpuAutocast() {
+  if (enabled_ && at::autocast::decrement_nesting() == 0) at::autocast::clear_cache();
+  at::autocast::set_cpu_enabled(was_enabled_);
+  at::autocast::set_autocast_cpu_dtype(was_dtype_);
+}
+
+// ---------------------------------------------------------------------------
 // Encoders.
 
 ConvEncoderImpl::ConvEncoderImpl(int frame_size, const std::vector<int>& channels) {
@@ -379,11 +398,7 @@ torch::Tensor RedsNetImpl::ComputeEncoderFeatures(const torch::Tensor& frames) {
     torch::NoGradGuard no_grad;
     // A frozen tower runs in fp32 even inside a bf16 training step
     // (TrainOptions::train_precision): its features are cached and shared.
-    struct NoAutocast {
-      bool was = at::autocast::is_cpu_enabled();
-      NoAutocast() { at::autocast::set_cpu_enabled(false); }
-      ~NoAutocast() { at::autocast::set_cpu_enabled(was); }
-    } no_autocast;
+    CpuAutocast fp32(/*enabled=*/false);
     tokens = encoder_->forward(frames).detach();
   } else {
     tokens = encoder_->forward(frames);

@@ -114,9 +114,10 @@ struct TrainOptions {
   // products of the projection, the transformer and the subtask embedding
   // in bfloat16, with fp32 accumulation; weights, gradients, AdamW's state,
   // the reward and failure heads and every loss stay fp32, as does a frozen
-  // encoder). About 1.5x the steps per second on a CPU with AVX-512 BF16
-  // (docs/BENCHMARKS.md, "Training throughput"); slower than fp32 on one
-  // without. The trained model is fp32 and scores as any other.
+  // encoder). On a CPU with AVX-512 BF16 1.6-1.9x the steps per second at
+  // one thread, 1.35-2.0x at two (docs/BENCHMARKS.md, "Training
+  // throughput"); slower than fp32 on one without. The trained model is fp32
+  // and scores as any other.
   std::string train_precision = "fp32";
   bool use_progressive = true;
   double progressive_epsilon = 0.05;     // the paper's ablation text: 0.5

@@ -15,11 +15,11 @@
 #include <ctime>
 #include <filesystem>
 #include <memory>
+#include <optional>
 #include <random>
 #include <system_error>
 #include <utility>
 
-#include "ATen/autocast_mode.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "glog/logging.h"
@@ -68,35 +68,6 @@ void SetLearningRate(torch::optim::AdamW* optimizer, double lr) {
     static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
   }
 }
-
-// While alive, LibTorch's CPU autocast runs this thread's convolutions and
-// matrix products in bfloat16 (TrainOptions::train_precision); nothing when
-// `on` is false. Autocast is thread-local and its weight casts are cached
-// until the outermost guard ends.
-class Bf16Autocast {
- public:
-  explicit Bf16Autocast(bool on) : on_(on) {
-    if (!on_) return;
-    was_enabled_ = at::autocast::is_cpu_enabled();
-    was_dtype_ = at::autocast::get_autocast_cpu_dtype();
-    at::autocast::set_cpu_enabled(true);
-    at::autocast::set_autocast_cpu_dtype(at::kBFloat16);
-    at::autocast::increment_nesting();
-  }
-  ~Bf16Autocast() {
-    if (!on_) return;
-    if (at::autocast::decrement_nesting() == 0) at::autocast::clear_cache();
-    at::autocast::set_cpu_enabled(was_enabled_);
-    at::autocast::set_autocast_cpu_dtype(was_dtype_);
-  }
-  Bf16Autocast(const Bf16Autocast&) = delete;
-  Bf16Autocast& operator=(const Bf16Autocast&) = delete;
-
- private:
-  bool on_;
-  bool was_enabled_ = false;
-  at::ScalarType was_dtype_ = at::kBFloat16;
-};
 
 // Which terms of the objective a step runs: every one, or with the
 // "alternate" schedule either the reward terms or the contrastive one.
@@ -449,7 +420,8 @@ class Trainer {
     {
       // The heads and the losses below take fp32 inputs whatever the
       // precision of the network's trunk.
-      Bf16Autocast autocast(train_.train_precision == "bf16");
+      std::optional<CpuAutocast> bf16;
+      if (train_.train_precision == "bf16") bf16.emplace(/*enabled=*/true, at::kBFloat16);
       torch::Tensor pad;
       ASSIGN_OR_RETURN(torch::Tensor tokens, batch->Encode(net_, &pad, data_ms));
       f.temporal = net_->Temporal(tokens, pad).to(torch::kFloat);   // (W, L, D)

@@ -48,6 +48,24 @@ std::shared_ptr<const TextEncoder> MakeHashTextEncoder(int dim);
 absl::StatusOr<std::shared_ptr<const TextEncoder>> LoadTorchScriptTextEncoder(
     const std::string& path, const std::string& vocab_path);
 
+// Sets this thread's LibTorch CPU autocast for its lifetime and restores what
+// was there after. `enabled`: convolutions and matrix products run in `dtype`
+// (TrainOptions::train_precision), their weight casts cached until the
+// outermost enabling scope ends; not `enabled`: an enclosing autocast is off
+// inside (a frozen tower stays fp32 in a bf16 training step).
+class CpuAutocast {
+ public:
+  explicit CpuAutocast(bool enabled, at::ScalarType dtype = at::kBFloat16);
+  ~CpuAutocast();
+  CpuAutocast(const CpuAutocast&) = delete;
+  CpuAutocast& operator=(const CpuAutocast&) = delete;
+
+ private:
+  bool enabled_;
+  bool was_enabled_;
+  at::ScalarType was_dtype_;
+};
+
 // Frame encoder interface: (N, 3, S, S) floats in [0, 1] -> (N, tokens, width).
 class FrameEncoderImpl : public torch::nn::Module {
  public:

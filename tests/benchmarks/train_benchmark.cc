@@ -1,6 +1,6 @@
 // Training throughput at the main job's settings (scripts/demo.sh: the quick
-// preset, batch 32, canonical pool 64, front + wrist at 64x64, alternating
-// schedule), for each training precision (TrainOptions::train_precision),
+// preset, batch 32, canonical pool 64, alternating schedule; the data's
+// cameras and frame size, front + wrist at 64x64 in the main job), for each training precision (TrainOptions::train_precision),
 // side by side: the precisions alternate within each pass, so a shared
 // machine's drift shows between passes, not between precisions. Each row is
 // one short training from the same seed (the same windows in the same order
@@ -15,8 +15,6 @@
 // A benchmark, not a test: nothing here asserts a time.
 #include <unistd.h>
 
-#include <torch/torch.h>
-
 #include <chrono>
 #include <cstdio>
 #include <cstring>
@@ -25,6 +23,7 @@
 #include <vector>
 
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "glog/logging.h"
 #include "model/dataset.h"
@@ -45,8 +44,9 @@ struct Row {
 Row TrainOnce(const Dataset& data, const std::string& precision, int steps, int threads,
               const std::string& out) {
   TrainSetup setup = *ApplyTrainOverrides("quick", {{"train_precision", precision}});
-  setup.architecture.cameras = {"front", "wrist"};
-  setup.architecture.frame_size = 64;
+  // As `reds train` does: the data's frame size and cameras.
+  setup.architecture.frame_size = data.episode(0).info().height;
+  setup.architecture.cameras = data.episode(0).info().cameras;
   setup.train.steps = steps;
   setup.train.val_fraction = 0;
   setup.train.eval_every = steps;
@@ -111,9 +111,11 @@ int Main(int argc, char** argv) {
   }
   auto data = Dataset::Open(data_dir);
   CHECK(data.ok()) << data.status();
-  std::printf("# train_benchmark: quick preset, batch 32, canonical pool 64, front + wrist 64x64, "
+  const EpisodeInfo& info = (*data)->episode(0).info();
+  std::printf("# train_benchmark: quick preset, batch 32, canonical pool 64, cameras %s at %dx%d, "
               "%d steps per row (the second half timed), %d thread(s), CPU %s AVX-512 BF16\n\n",
-              steps, threads, __builtin_cpu_supports("avx512bf16") ? "with" : "without");
+              absl::StrJoin(info.cameras, ",").c_str(), info.height, info.width, steps, threads,
+              __builtin_cpu_supports("avx512bf16") ? "with" : "without");
   std::printf("| pass | precision | steps/s | / fp32 of the pass | data ms | forward ms | backward + update ms | frames/step |\n"
               "|---|---|---|---|---|---|---|---|\n");
   const std::vector<std::string> list = absl::StrSplit(precisions, ',');

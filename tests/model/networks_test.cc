@@ -4,6 +4,7 @@
 // trainable parameter through the real forward pass and all three losses.
 #include "model/internal/networks.h"
 
+#include <ATen/autocast_mode.h>
 #include <torch/script.h>
 #include <torch/torch.h>
 
@@ -363,6 +364,29 @@ TEST(TorchScriptEncoderTest, PooledOutputIsOneToken) {
   EXPECT_EQ(net->named_parameters()["project.weight"].size(1), 12);
   torch::NoGradGuard no_grad;
   EXPECT_EQ(net->EncodeFrames(torch::rand({2, 3, 16, 16})).sizes(), (std::vector<int64_t>{2, 32}));
+}
+
+// Inside a bf16 autocast (a bf16 training step) the frozen tower still runs
+// in fp32: its features are an fp32 pass's, bit for bit, while the trainable
+// projection after it runs in bfloat16; the scope restores autocast after.
+TEST(TorchScriptEncoderTest, AFrozenTowerStaysFp32InsideABf16Autocast) {
+  const std::string dir = FreshTempDir("ts_autocast");
+  const std::string path = WriteLinearEncoder(dir, 16, /*tokens=*/0, 12);
+  RedsNet net = BuildOrDie(TorchScriptArchitecture(path, "tokens"));
+  torch::NoGradGuard no_grad;
+  torch::Tensor frames = torch::rand({2, 3, 16, 16});
+  const torch::Tensor fp32 = net->EncoderFeatures(frames);
+  torch::Tensor features, projected;
+  {
+    CpuAutocast bf16(/*enabled=*/true);
+    features = net->EncoderFeatures(frames);
+    projected = net->EncodeFrames(frames);
+    EXPECT_TRUE(at::autocast::is_cpu_enabled());
+  }
+  EXPECT_FALSE(at::autocast::is_cpu_enabled());
+  EXPECT_EQ(features.scalar_type(), torch::kFloat);
+  EXPECT_TRUE(torch::equal(features, fp32));
+  EXPECT_EQ(projected.scalar_type(), torch::kBFloat16);
 }
 
 TEST(TorchScriptEncoderTest, FramesAreResizedToTheInputSize) {

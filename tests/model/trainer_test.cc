@@ -1147,28 +1147,24 @@ TEST_F(TrainerTest, AResumedRunWithoutItsOwnOptionsIsRefusedAndTheCheckpointKept
             absl::StatusCode::kInvalidArgument);
 }
 
-// anchor_sampling came after the first checkpoints: "frames", the behaviour
-// before it, fingerprints as a run without the option, so those resume;
-// "subtask" is another run.
+// anchor_sampling and train_precision came after the first checkpoints: at
+// the behaviour before them ("frames", "fp32") a run fingerprints as one
+// without the option, so those resume; another value is another run.
 TEST(CheckpointFingerprintTest, AnOptionAtItsOldBehaviourKeepsOlderCheckpointsResumable) {
-  nlohmann::json before = ToJson(TrainOptions());
-  before.erase("anchor_sampling");
   const nlohmann::json arch = ToJson(TinyArchitecture());
-  EXPECT_EQ(CheckpointFingerprint("d", arch, ToJson(TrainOptions())),
-            CheckpointFingerprint("d", arch, before));
-  TrainOptions by_subtask;
-  by_subtask.anchor_sampling = "subtask";
-  EXPECT_NE(CheckpointFingerprint("d", arch, ToJson(by_subtask)),
-            CheckpointFingerprint("d", arch, before));
-  // train_precision came later still: fp32 is the old arithmetic.
-  nlohmann::json before_precision = ToJson(TrainOptions());
-  before_precision.erase("train_precision");
-  EXPECT_EQ(CheckpointFingerprint("d", arch, ToJson(TrainOptions())),
-            CheckpointFingerprint("d", arch, before_precision));
-  TrainOptions bf16;
-  bf16.train_precision = "bf16";
-  EXPECT_NE(CheckpointFingerprint("d", arch, ToJson(bf16)),
-            CheckpointFingerprint("d", arch, before_precision));
+  // Each option added later, and a value other than its old behaviour.
+  const std::vector<std::pair<std::string, std::string>> added = {{"anchor_sampling", "subtask"},
+                                                                  {"train_precision", "bf16"}};
+  for (const auto& [name, other] : added) {
+    nlohmann::json before = ToJson(TrainOptions());
+    before.erase(name);
+    EXPECT_EQ(CheckpointFingerprint("d", arch, ToJson(TrainOptions())),
+              CheckpointFingerprint("d", arch, before))
+        << name;
+    nlohmann::json changed = ToJson(TrainOptions());
+    changed[name] = other;
+    EXPECT_NE(CheckpointFingerprint("d", arch, changed), CheckpointFingerprint("d", arch, before)) << name;
+  }
 }
 
 // bf16 rounds the network's trunk and nothing else: from the same seed (the
