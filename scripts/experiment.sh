@@ -346,6 +346,20 @@ evaluate() {
   record "$1" "$2" "$3" "$(dirname "$4")/$6.json" "$(dirname "$4")/$6_mono.json" "${7:-0}"
 }
 
+# recover_checkpoint DIR: a stop while the trainer replaced its checkpoint can
+# leave the last complete one moved aside as DIR.old-* with no DIR; put the
+# newest of them back (what `reds train --resume` would do) so that it is
+# continued rather than removed below.
+recover_checkpoint() {
+  [ -e "$1" ] && return 0
+  local newest
+  newest=$(ls -dt "$1".old-*/ 2>/dev/null | while read -r d; do
+             [ -f "$d/checkpoint.json" ] && { echo "${d%/}"; break; }; done || true)
+  [ -n "$newest" ] || return 0
+  mv "$newest" "$1"
+  echo "   (put back $newest as $1: the stop came while it was being replaced)" >>"$LOG"
+}
+
 # train_once DATA MODEL [train flags]: trains MODEL on DATA (removing the
 # evaluations MODEL.json and MODEL_mono.json of an earlier one) unless --resume
 # keeps it; sets SECS to its training seconds.
@@ -361,6 +375,7 @@ train_once() {
   # --resume continues a training that was stopped part way from its last
   # one, to the weights the uninterrupted run would have had.
   local t0 before=0
+  [ "$RESUME" = 1 ] && recover_checkpoint "$2.checkpoint"
   if [ "$RESUME" = 1 ] && [ -f "$2.checkpoint/checkpoint.json" ]; then
     before=$(jq '.seconds | floor' "$2.checkpoint/checkpoint.json")
     echo "   (continuing $2 from its checkpoint at step $(jq .step "$2.checkpoint/checkpoint.json"))" >>"$LOG"

@@ -123,14 +123,31 @@ run_pid=$!
 for _ in $(seq 2400); do [ -f "$checkpoint" ] && break; sleep 0.05; done
 kill -KILL -- -"$run_pid" 2>/dev/null || true
 wait "$run_pid" 2>/dev/null || true
-[ -f "$checkpoint" ] || fail "no checkpoint of the stopped training"
+# A killed process still finishes the system call it was in (the trainer may
+# be moving its last checkpoint aside to replace it): wait until no live
+# process of the group is left before looking.
+group_alive() {  # group_alive PGID: a process of group PGID that is not a zombie
+  local f line state pgrp
+  for f in /proc/[0-9]*/stat; do
+    line=$(cat "$f" 2>/dev/null) || continue
+    read -r state _ pgrp _ <<<"${line##*) }"
+    [ "$pgrp" = "$1" ] && [ "$state" != Z ] && return 0
+  done
+  return 1
+}
+for _ in $(seq 200); do group_alive "$run_pid" || break; sleep 0.05; done
+group_alive "$run_pid" && fail "the stopped run's processes outlived SIGKILL"
+# The checkpoint to continue from is in place, or, when the stop came while it
+# was being replaced, moved aside (the resumed run puts it back).
+[ -f "$checkpoint" ] || checkpoint=$(ls -dt "$(dirname "$checkpoint")".old-*/checkpoint.json 2>/dev/null | head -n 1 || true)
+[ -n "$checkpoint" ] && [ -f "$checkpoint" ] || fail "no checkpoint of the stopped training"
 [ ! -f "$OUT/run/push/r0/m_discriminator.done" ] || fail "the training finished before the stop"
 step=$(jq .step "$checkpoint")
 log_lines=$(wc -l < "$OUT/run/log.txt")
 BUILD_DIR=$BUILD_DIR bash scripts/experiment.sh "${RUN_FLAGS[@]}" --resume >"$OUT/resume4.log" 2>&1 \
   || { since_resume | tail -n 40; fail "the run resumed after a stop mid-training failed"; }
 since_resume | grep -q "continuing .*m_discriminator from its checkpoint at step $step" \
-  || fail "the stopped training did not continue from its checkpoint (step $step)"
+  || { since_resume | tail -n 40; fail "the stopped training did not continue from its checkpoint (step $step)"; }
 jq -e ".training.resumed_at == [$step]" "$OUT/run/push/r0/m_discriminator/manifest.json" >/dev/null \
   || fail "the resumed model's manifest does not say where it resumed"
 leftover=$(find "$OUT/run" -name '*.checkpoint*')
