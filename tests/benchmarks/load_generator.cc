@@ -29,6 +29,7 @@
 //
 //   load_generator [--server_binary PATH] [--streams 1,8,32,128] [--seconds 3]
 //                  [--weight_precision fp32|bf16] [--server_cpus L] [--client_cpus L]
+//                  [--score_threads N]
 #include <sched.h>
 #include <signal.h>
 #include <sys/resource.h>
@@ -81,6 +82,8 @@ ABSL_FLAG(int, rollout_soak_steps, 2000, "Soak with rollouts: steps per stream."
 ABSL_FLAG(int, rollout_episode_steps, 250, "Soak with rollouts: steps per session before it reopens.");
 ABSL_FLAG(double, rollout_every_s, 30, "Soak with rollouts: seconds between new versions.");
 ABSL_FLAG(int, max_batch_size, 32, "Server --max_batch_size (and the in-process batch limit).");
+ABSL_FLAG(int, score_threads, 0,
+          "Server --score_threads, and the LibTorch threads of the in-process column (0 = every core).");
 
 namespace reds {
 namespace {
@@ -565,6 +568,8 @@ int Main(const char* argv0) {
   const int max_batch = absl::GetFlag(FLAGS_max_batch_size);
   // In-process rates first, on the CPUs the server will get.
   if (!Pin(0, absl::GetFlag(FLAGS_server_cpus))) fprintf(stderr, "cannot pin to --server_cpus\n");
+  const int score_threads = absl::GetFlag(FLAGS_score_threads);
+  SetComputeThreadsForThisThread(score_threads);
   std::vector<double> local;
   for (int n : counts) {
     if (absl::GetFlag(FLAGS_only_overload) || absl::GetFlag(FLAGS_rollout_soak_streams) > 0) break;
@@ -580,9 +585,10 @@ int Main(const char* argv0) {
     const std::string repo = "--repository=" + root, addr = "--address=" + address;
     const std::string batch = absl::StrCat("--max_batch_size=", max_batch);
     const std::string precision = "--weight_precision=" + absl::GetFlag(FLAGS_weight_precision);
+    const std::string threads = absl::StrCat("--score_threads=", score_threads);
     execl(binary.c_str(), binary.c_str(), repo.c_str(), addr.c_str(), "--metrics_address=",
           "--max_sessions=4096", "--idle_timeout=10m", "--max_queue=8192", batch.c_str(),
-          precision.c_str(), static_cast<char*>(nullptr));
+          precision.c_str(), threads.c_str(), static_cast<char*>(nullptr));
     _exit(127);
   }
   if (!Pin(0, absl::GetFlag(FLAGS_client_cpus))) fprintf(stderr, "cannot pin to --client_cpus\n");
@@ -671,8 +677,8 @@ int Main(const char* argv0) {
     return soak_rc;
   }
   printf("model: default architecture, 64x64 raw frames, 1 camera; max_batch_size %d; weights %s; "
-         "server CPUs %s, client CPUs %s\n\n", max_batch,
-         load.weight_precision.empty() ? "manifest (fp32)" : load.weight_precision.c_str(),
+         "score_threads %d; server CPUs %s, client CPUs %s\n\n", max_batch,
+         load.weight_precision.empty() ? "manifest (fp32)" : load.weight_precision.c_str(), score_threads,
          absl::GetFlag(FLAGS_server_cpus).empty() ? "all" : absl::GetFlag(FLAGS_server_cpus).c_str(),
          absl::GetFlag(FLAGS_client_cpus).empty() ? "all" : absl::GetFlag(FLAGS_client_cpus).c_str());
   printf("| streams | in-process steps/s | network steps/s | ratio | round p50 | round p99 | server time/step p50 | client CPU | server CPU | errors |\n"
