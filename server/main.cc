@@ -111,8 +111,9 @@ ABSL_FLAG(std::string, weight_precision, "",
 ABSL_FLAG(bool, packed_forward, true,
           "Serve small batches with the packed forward (needs AVX-512F or AVX2 + FMA; without "
           "them LibTorch's forward serves). false: LibTorch's forward for every batch.");
-ABSL_FLAG(int, score_threads, 0,
-          "LibTorch threads of each scoring thread (batcher, unary workers); 0 = every core.");
+ABSL_FLAG(int, score_threads, reds::DefaultScoreThreads(),
+          "LibTorch threads of each scoring thread (batcher, unary workers); 0 = every core. "
+          "Default: half the machine's cores, at least 1 (the rest for gRPC, jobs and clients).");
 ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(int, train_threads, 1,
           "LibTorch threads of one training job (scoring keeps the others: keep the sum of "

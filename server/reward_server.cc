@@ -1,5 +1,6 @@
 #include "server/reward_server.h"
 
+#include <algorithm>
 #include <filesystem>
 #include <system_error>
 #include <thread>
@@ -252,6 +253,11 @@ absl::Status StartHttp(RewardServer::Impl* impl) {
 }
 
 }  // namespace
+
+int DefaultScoreThreads(int cores) {
+  if (cores <= 0) cores = static_cast<int>(std::thread::hardware_concurrency());
+  return std::max(1, cores / 2);
+}
 
 RewardServer::RewardServer(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 

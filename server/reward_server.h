@@ -96,6 +96,14 @@ struct ServerOptions {
   bool insecure = false;
 };
 
+// reds-server's default --score_threads on a machine of `cores` cores: half
+// of them (at least one), so that gRPC's threads, training jobs and the
+// caller's own work (a planner's renders) keep the rest. Measured on 2 cores
+// (docs/BENCHMARKS.md, "Spinning OpenMP workers"): one thread is faster than
+// two at one and at eight streams, quiet and loaded, and the only setting
+// within 1.2 cores at one stream. `cores` <= 0: the machine's.
+int DefaultScoreThreads(int cores = 0);
+
 class RewardServer {
  public:
   // Loads the repository (every version the policy selects; failures are

@@ -62,6 +62,7 @@
 #include "model/reward_model.h"
 #include "opencv2/core.hpp"
 #include "reds/client.h"
+#include "server/reward_server.h"
 
 ABSL_FLAG(std::string, server_binary, "", "reds-server to start (default: next to this binary's build tree).");
 ABSL_FLAG(std::string, streams, "1,8,32,128", "Concurrent stream counts to measure.");
@@ -82,8 +83,9 @@ ABSL_FLAG(int, rollout_soak_steps, 2000, "Soak with rollouts: steps per stream."
 ABSL_FLAG(int, rollout_episode_steps, 250, "Soak with rollouts: steps per session before it reopens.");
 ABSL_FLAG(double, rollout_every_s, 30, "Soak with rollouts: seconds between new versions.");
 ABSL_FLAG(int, max_batch_size, 32, "Server --max_batch_size (and the in-process batch limit).");
-ABSL_FLAG(int, score_threads, 0,
-          "Server --score_threads, and the LibTorch threads of the in-process column (0 = every core).");
+ABSL_FLAG(int, score_threads, reds::DefaultScoreThreads(),
+          "Server --score_threads, and the LibTorch threads of the in-process column (0 = every "
+          "core; default: the server's, half the cores).");
 
 namespace reds {
 namespace {

@@ -27,7 +27,7 @@ if(REDS_BUILD_BENCHMARKS)
   # thread for any number of streams, CPU and memory of both (docs/BENCHMARKS.md).
   add_executable(load_generator ${PROJECT_SOURCE_DIR}/tests/benchmarks/load_generator.cc)
   target_include_directories(load_generator PRIVATE ${PROJECT_SOURCE_DIR})
-  target_link_libraries(load_generator PRIVATE reds_model reds_client absl::flags absl::flags_parse)
+  target_link_libraries(load_generator PRIVATE reds_server reds_model reds_client absl::flags absl::flags_parse)
   add_dependencies(load_generator reds-server)
   # Score latency beside a running Train job (docs/BENCHMARKS.md).
   add_executable(train_interference_benchmark

@@ -6,10 +6,12 @@
 // a servable whose subtask encoding records its thread show where each
 // ran; a pipelined stream shows that the hand-offs keep the steps in order.
 // No timing is asserted.
+#include <algorithm>
 #include <map>
 #include <memory>
 #include <set>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/synchronization/mutex.h"
@@ -142,6 +144,18 @@ class WorkerThreadsTest : public testing_util::ServerTest {
   ThreadLog log_;
   std::unique_ptr<RewardClient> client_;
 };
+
+// reds-server's default --score_threads: half the cores, at least one, and
+// the machine's own cores when none are given.
+TEST(DefaultScoreThreadsTest, HalfTheCoresAndAtLeastOne) {
+  EXPECT_EQ(DefaultScoreThreads(1), 1);
+  EXPECT_EQ(DefaultScoreThreads(2), 1);
+  EXPECT_EQ(DefaultScoreThreads(3), 1);
+  EXPECT_EQ(DefaultScoreThreads(4), 2);
+  EXPECT_EQ(DefaultScoreThreads(16), 8);
+  const int cores = static_cast<int>(std::thread::hardware_concurrency());
+  EXPECT_EQ(DefaultScoreThreads(), std::max(1, cores / 2));
+}
 
 TEST_F(WorkerThreadsTest, ScoreStreamDecodesAndEncodesInstructionsOnWorkers) {
   auto stream = client_->OpenScoreStream(CustomStart());
