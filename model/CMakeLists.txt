@@ -42,6 +42,7 @@ add_library(reds_model
   checkpoint.cc
   reward_model.cc
   fast_forward.cc
+  forward_team.cc
   fast_kernels.cc
   fast_kernels_avx2.cc
   evaluation.cc

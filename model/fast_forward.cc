@@ -11,11 +11,13 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <functional>
 #include <limits>
 
 #include "absl/strings/str_cat.h"
 #include "glog/logging.h"
 #include "model/internal/fast_kernels.h"
+#include "model/internal/forward_team.h"
 
 namespace reds {
 
@@ -151,17 +153,27 @@ void Apply(const FastForward::Linear& lin, const float* x, int64_t x_stride, int
   // thread; split the panels (weights read once) unless there are too few of
   // them for the threads, as in the convolutions (many rows, 1-2 panels).
   const int64_t work = static_cast<int64_t>(lin.in) * kPanel * lin.panels * rows;
-  const int threads = at::get_num_threads();
+  ForwardTeam* team = ForwardTeam::Current();
+  const int threads = team != nullptr ? team->threads() : at::get_num_threads();
+  // The calling thread's team where a forward holds one (one wake-up per
+  // forward), LibTorch's threads otherwise.
+  auto parallel_for = [team](int64_t n, int64_t grain, const std::function<void(int64_t, int64_t)>& fn) {
+    if (team != nullptr) {
+      team->ParallelFor(n, grain, fn);
+    } else {
+      at::parallel_for(0, n, grain, fn);
+    }
+  };
   if (threads == 1 || work < (int64_t{1} << 17)) {
     run(0, lin.panels, 0, rows);
   } else if (lin.panels >= 2 * threads) {
     const int64_t per_panel = work / lin.panels;
-    at::parallel_for(0, lin.panels, std::max<int64_t>(1, (int64_t{1} << 16) / per_panel),
-                     [&](int64_t b, int64_t e) { run(b, e, 0, rows); });
+    parallel_for(lin.panels, std::max<int64_t>(1, (int64_t{1} << 16) / per_panel),
+                 [&](int64_t b, int64_t e) { run(b, e, 0, rows); });
   } else {
     const int block = Kernels(lin.isa).row_block;
     const int64_t blocks = (rows + block - 1) / block;
-    at::parallel_for(0, blocks, 1, [&](int64_t b, int64_t e) {
+    parallel_for(blocks, 1, [&](int64_t b, int64_t e) {
       run(0, lin.panels, b * block, std::min<int64_t>(rows, e * block));
     });
   }

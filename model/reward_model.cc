@@ -21,6 +21,7 @@
 #include "model/cursor.h"
 #include "model/file_util.h"
 #include "model/internal/fast_forward.h"
+#include "model/internal/forward_team.h"
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
 #include "model/names.h"
@@ -204,6 +205,7 @@ class RewardModelImpl : public RewardModel {
     const int64_t k = window();
     try {
       torch::InferenceMode guard;
+      ForwardTeam::Scope team(fast_ != nullptr ? at::get_num_threads() : 1);
       // 1. Encode every frame once: (T, C, D).
       auto start = std::chrono::steady_clock::now();
       std::vector<torch::Tensor> chunks;
@@ -312,6 +314,7 @@ class RewardModelImpl : public RewardModel {
     std::vector<Pending> pending(valid.size());
     try {
       torch::InferenceMode guard;
+      ForwardTeam::Scope team(fast_ != nullptr ? at::get_num_threads() : 1);
       auto start = std::chrono::steady_clock::now();
       torch::Tensor tokens = Encode(FramesToTensor(frames));  // (n*C, D)
       const int64_t d = tokens.size(1);
@@ -798,6 +801,8 @@ void SetStreamFaultHookForTesting(std::function<void(const char* stage)> hook) {
   g_fault_hook = hook ? new std::function<void(const char*)>(std::move(hook)) : nullptr;
   g_fault_set.store(g_fault_hook != nullptr, std::memory_order_release);
 }
+
+void SetPackedForwardTeams(bool enabled) { SetForwardTeamsEnabled(enabled); }
 
 void SetComputeThreadsForThisThread(int threads) {
   torch::set_num_threads(threads > 0 ? threads

@@ -256,6 +256,13 @@ void SetStreamFaultHookForTesting(std::function<void(const char* stage)> hook);
 // training job's own setting (TrainOptions::threads) does not leak into them.
 void SetComputeThreadsForThisThread(int threads);
 
+// Packed forwards on more than one LibTorch thread split their layers over a
+// team of helper threads that is woken once per forward and spins only while
+// it runs (model/internal/forward_team.h), instead of LibTorch's OpenMP
+// workers, which a sleeping wait policy wakes once per layer. Off unless set
+// (reds-server sets it, --forward_team); results are the same either way.
+void SetPackedForwardTeams(bool enabled);
+
 }  // namespace reds
 
 #endif  // REDS_MODEL_REWARD_MODEL_H_

@@ -114,6 +114,10 @@ ABSL_FLAG(bool, packed_forward, true,
 ABSL_FLAG(int, score_threads, reds::DefaultScoreThreads(),
           "LibTorch threads of each scoring thread (batcher, unary workers); 0 = every core. "
           "Default: half the machine's cores, at least 1 (the rest for gRPC, jobs and clients).");
+ABSL_FLAG(bool, forward_team, true,
+          "Packed forwards on several --score_threads split their layers over helper threads "
+          "woken once per forward (spinning only while it runs) instead of OpenMP's workers, "
+          "woken once per layer (docs/BENCHMARKS.md, \"Spinning OpenMP workers\").");
 ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(int, train_threads, 1,
           "LibTorch threads of one training job (scoring keeps the others: keep the sum of "
@@ -202,6 +206,7 @@ int main(int argc, char** argv) {
   options.train_checkpoint_every = absl::GetFlag(FLAGS_train_checkpoint_every);
   options.job_nice = absl::GetFlag(FLAGS_job_nice);
   options.score_threads = absl::GetFlag(FLAGS_score_threads);
+  reds::SetPackedForwardTeams(absl::GetFlag(FLAGS_forward_team));
   options.step_timeout = absl::GetFlag(FLAGS_step_timeout);
   options.model_loading.packed_forward = absl::GetFlag(FLAGS_packed_forward);
   options.model_loading.weight_precision = absl::GetFlag(FLAGS_weight_precision);

@@ -83,6 +83,7 @@ ABSL_FLAG(int, rollout_soak_steps, 2000, "Soak with rollouts: steps per stream."
 ABSL_FLAG(int, rollout_episode_steps, 250, "Soak with rollouts: steps per session before it reopens.");
 ABSL_FLAG(double, rollout_every_s, 30, "Soak with rollouts: seconds between new versions.");
 ABSL_FLAG(int, max_batch_size, 32, "Server --max_batch_size (and the in-process batch limit).");
+ABSL_FLAG(bool, forward_team, true, "Server --forward_team, and the same for the in-process column.");
 ABSL_FLAG(int, score_threads, reds::DefaultScoreThreads(),
           "Server --score_threads, and the LibTorch threads of the in-process column (0 = every "
           "core; default: the server's, half the cores).");
@@ -572,6 +573,7 @@ int Main(const char* argv0) {
   if (!Pin(0, absl::GetFlag(FLAGS_server_cpus))) fprintf(stderr, "cannot pin to --server_cpus\n");
   const int score_threads = absl::GetFlag(FLAGS_score_threads);
   SetComputeThreadsForThisThread(score_threads);
+  SetPackedForwardTeams(absl::GetFlag(FLAGS_forward_team));
   std::vector<double> local;
   for (int n : counts) {
     if (absl::GetFlag(FLAGS_only_overload) || absl::GetFlag(FLAGS_rollout_soak_streams) > 0) break;
@@ -588,9 +590,10 @@ int Main(const char* argv0) {
     const std::string batch = absl::StrCat("--max_batch_size=", max_batch);
     const std::string precision = "--weight_precision=" + absl::GetFlag(FLAGS_weight_precision);
     const std::string threads = absl::StrCat("--score_threads=", score_threads);
+    const std::string team = absl::StrCat("--forward_team=", absl::GetFlag(FLAGS_forward_team) ? "true" : "false");
     execl(binary.c_str(), binary.c_str(), repo.c_str(), addr.c_str(), "--metrics_address=",
           "--max_sessions=4096", "--idle_timeout=10m", "--max_queue=8192", batch.c_str(),
-          precision.c_str(), threads.c_str(), static_cast<char*>(nullptr));
+          precision.c_str(), threads.c_str(), team.c_str(), static_cast<char*>(nullptr));
     _exit(127);
   }
   if (!Pin(0, absl::GetFlag(FLAGS_client_cpus))) fprintf(stderr, "cannot pin to --client_cpus\n");

@@ -19,6 +19,7 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "model/internal/fast_kernels.h"
+#include "model/internal/forward_team.h"
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
 #include "model/reward_model.h"
@@ -130,6 +131,38 @@ TEST_P(PackedForwardTest, TemporalRewardAndProjectionEqualLibTorch) {
     ASSERT_TRUE((*fast)->has_encoder());
     EXPECT_LT(MaxDiff((*fast)->EncodeFrames(frames), net->EncodeFrames(frames)), 1e-5);
   });
+}
+
+// A forward team (ForwardTeam::Scope, which reds-server's --forward_team
+// turns on) splits the same layers over its threads as LibTorch's threads
+// do: the same bits, and the team did split them.
+TEST(PackedForwardTeamTest, ATeamGivesTheBitsOfLibTorchThreads) {
+  if (!FastForwardSupported()) GTEST_SKIP() << "neither AVX-512F nor AVX2 + FMA on this CPU";
+  ArchitectureOptions arch = TinyArchitecture(64, {"front", "wrist"});
+  arch.conv_channels = {32, 64};
+  arch.embed_dim = arch.text_dim = 256;  // large enough layers to be split
+  arch.heads = 4;
+  arch.layers = 2;
+  RedsNet net = RandomNet(arch, 11);
+  auto fast = FastForward::Create(*net, WeightPrecision::kFloat32);
+  ASSERT_TRUE(fast.ok()) << fast.status();
+  torch::InferenceMode guard;
+  const int threads = at::get_num_threads();
+  at::set_num_threads(2);
+  Windows w = RandomWindows(8, arch.window, 2, arch.embed_dim, 5);
+  torch::Tensor frames = torch::rand({4, 3, 64, 64});
+  torch::Tensor temporal = (*fast)->Temporal(w.tokens, w.pad);
+  torch::Tensor encoded = (*fast)->EncodeFrames(frames);
+  SetForwardTeamsEnabled(true);
+  {
+    ForwardTeam::Scope scope(2);
+    ASSERT_NE(ForwardTeam::Current(), nullptr);
+    EXPECT_TRUE(torch::equal((*fast)->Temporal(w.tokens, w.pad), temporal));
+    EXPECT_TRUE(torch::equal((*fast)->EncodeFrames(frames), encoded));
+    EXPECT_GT(ForwardTeam::Current()->split_loops(), 0) << "nothing was split over the team";
+  }
+  SetForwardTeamsEnabled(false);
+  at::set_num_threads(threads);
 }
 
 // The packed conv encoder: odd frame sizes (padding at the far edge), the

@@ -1,0 +1,150 @@
+#include "model/internal/forward_team.h"
+
+#include <algorithm>
+#include <memory>
+
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#endif
+
+namespace reds {
+namespace {
+
+std::atomic<bool> g_teams_enabled{false};
+thread_local ForwardTeam* t_current = nullptr;
+thread_local std::unique_ptr<ForwardTeam> t_team;
+
+constexpr int kChunksPerThread = 4;  // claims per thread and loop: room to steal
+constexpr uint64_t kCountBits = 16, kCountMask = (uint64_t{1} << kCountBits) - 1;
+
+uint64_t Pack(uint32_t epoch, uint64_t chunks, uint64_t next) {
+  return (uint64_t{epoch} << 32) | (chunks << kCountBits) | next;
+}
+uint32_t EpochOf(uint64_t word) { return static_cast<uint32_t>(word >> 32); }
+uint64_t ChunksOf(uint64_t word) { return (word >> kCountBits) & kCountMask; }
+uint64_t NextOf(uint64_t word) { return word & kCountMask; }
+
+void Relax() {
+#if defined(__x86_64__) || defined(__i386__)
+  _mm_pause();
+#else
+  std::this_thread::yield();
+#endif
+}
+
+}  // namespace
+
+void SetForwardTeamsEnabled(bool enabled) { g_teams_enabled.store(enabled, std::memory_order_relaxed); }
+bool ForwardTeamsEnabled() { return g_teams_enabled.load(std::memory_order_relaxed); }
+
+ForwardTeam::ForwardTeam(int helpers) {
+  for (int i = 0; i < std::max(1, helpers); ++i) helpers_.emplace_back([this] { HelperLoop(); });
+}
+
+ForwardTeam::~ForwardTeam() {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    stop_ = true;
+  }
+  active_.store(false, std::memory_order_release);
+  wake_.notify_all();
+  for (std::thread& t : helpers_) t.join();
+}
+
+ForwardTeam* ForwardTeam::Current() { return t_current; }
+
+void ForwardTeam::Activate() {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    active_.store(true, std::memory_order_release);
+  }
+  wake_.notify_all();
+}
+
+void ForwardTeam::Deactivate() { active_.store(false, std::memory_order_release); }
+
+void ForwardTeam::HelperLoop() {
+  uint32_t seen = 0;
+  for (;;) {
+    {
+      std::unique_lock<std::mutex> lock(mutex_);
+      wake_.wait(lock, [this] { return stop_ || active_.load(std::memory_order_acquire); });
+      if (stop_) return;
+    }
+    while (active_.load(std::memory_order_acquire)) {
+      const uint32_t epoch = EpochOf(claim_.load(std::memory_order_acquire));
+      if (epoch != seen) {
+        seen = epoch;
+        RunChunks(epoch);
+      } else {
+        Relax();
+      }
+    }
+  }
+}
+
+void ForwardTeam::RunChunks(uint32_t epoch) {
+  uint64_t word = claim_.load(std::memory_order_acquire);
+  for (;;) {
+    if (EpochOf(word) != epoch || NextOf(word) >= ChunksOf(word)) return;
+    if (!claim_.compare_exchange_weak(word, word + 1, std::memory_order_acq_rel,
+                                      std::memory_order_acquire)) {
+      continue;  // word was reloaded
+    }
+    // A valid claim: the job's fields stay as they are until it is done.
+    const int64_t begin = static_cast<int64_t>(NextOf(word)) * chunk_;
+    const int64_t end = std::min(n_, begin + chunk_);
+    (*fn_)(begin, end);
+    done_.fetch_add(1, std::memory_order_acq_rel);
+    word = claim_.load(std::memory_order_acquire);
+  }
+}
+
+void ForwardTeam::ParallelFor(int64_t n, int64_t grain,
+                              const std::function<void(int64_t, int64_t)>& fn) {
+  if (n <= 0) return;
+  const int64_t max_chunks = std::min<int64_t>(kChunksPerThread * threads(), kCountMask);
+  const int64_t chunks = std::clamp<int64_t>((n + std::max<int64_t>(grain, 1) - 1) / std::max<int64_t>(grain, 1),
+                                             1, max_chunks);
+  if (chunks == 1) {
+    fn(0, n);
+    return;
+  }
+  ++split_loops_;
+  fn_ = &fn;
+  n_ = n;
+  chunk_ = (n + chunks - 1) / chunks;
+  const int64_t used = (n + chunk_ - 1) / chunk_;  // chunks that hold work
+  done_.store(0, std::memory_order_relaxed);
+  ++epoch_;
+  if (epoch_ == 0) ++epoch_;  // 0 is the helpers' "seen nothing"
+  claim_.store(Pack(epoch_, static_cast<uint64_t>(used), 0), std::memory_order_release);
+  RunChunks(epoch_);
+  int spins = 0;
+  while (done_.load(std::memory_order_acquire) < used) {
+    if (++spins < 4096) {
+      Relax();
+    } else {
+      std::this_thread::yield();  // a helper was descheduled mid-chunk
+    }
+  }
+}
+
+ForwardTeam::Scope::Scope(int threads) {
+  previous_ = t_current;
+  if (threads <= 1 || !ForwardTeamsEnabled() || previous_ != nullptr) return;
+  if (t_team == nullptr || t_team->threads() != threads) {
+    t_team = std::make_unique<ForwardTeam>(threads - 1);
+  }
+  team_ = t_team.get();
+  team_->Activate();
+  t_current = team_;
+}
+
+ForwardTeam::Scope::~Scope() {
+  if (team_ == nullptr) return;
+  team_->Deactivate();
+  t_current = previous_;
+}
+
+}  // namespace reds

@@ -1,0 +1,97 @@
+// A team of helper threads for the packed forward's parallel loops.
+//
+// The packed forward splits each large linear layer across the calling
+// thread's LibTorch threads with at::parallel_for. With sleeping OpenMP
+// workers (reds-server's OMP_WAIT_POLICY=PASSIVE) every such loop wakes the
+// workers again, a few tens of microseconds each on a VM, dozens of times per
+// stream step (docs/BENCHMARKS.md, "Spinning OpenMP workers"); with spinning
+// workers they burn their cores between steps too. A ForwardTeam's helpers
+// are woken once per forward (ForwardTeam::Scope), spin while it runs and
+// sleep between forwards: one parallel region per forward.
+//
+// Work is claimed chunk by chunk from a shared counter, so a helper that the
+// machine has not scheduled leaves its chunks to the caller instead of
+// holding it up. Each output is computed by one chunk with the same kernel
+// as the serial loop, so results do not depend on the split.
+#ifndef REDS_MODEL_INTERNAL_FORWARD_TEAM_H_
+#define REDS_MODEL_INTERNAL_FORWARD_TEAM_H_
+
+#include <atomic>
+#include <condition_variable>
+#include <cstdint>
+#include <functional>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+namespace reds {
+
+class ForwardTeam {
+ public:
+  // `helpers` threads besides the caller (at least 1).
+  explicit ForwardTeam(int helpers);
+  ~ForwardTeam();
+  ForwardTeam(const ForwardTeam&) = delete;
+  ForwardTeam& operator=(const ForwardTeam&) = delete;
+
+  int threads() const { return static_cast<int>(helpers_.size()) + 1; }
+  // Loops that ParallelFor split over the team so far (for tests).
+  int64_t split_loops() const { return split_loops_; }
+
+  // Runs fn(begin, end) over [0, n) in chunks of at least `grain`, the
+  // calling thread taking part; returns when every chunk is done. Only from
+  // the thread that holds the team's Scope; fn must not throw.
+  void ParallelFor(int64_t n, int64_t grain, const std::function<void(int64_t, int64_t)>& fn);
+
+  // While alive, the calling thread's packed forwards use its team of
+  // `threads` threads (created on first use, one per calling thread, kept
+  // for the thread's life), and the helpers spin. threads <= 1 or teams
+  // off (SetForwardTeamsEnabled): no team.
+  class Scope {
+   public:
+    explicit Scope(int threads);
+    ~Scope();
+    Scope(const Scope&) = delete;
+    Scope& operator=(const Scope&) = delete;
+
+   private:
+    ForwardTeam* team_ = nullptr;
+    ForwardTeam* previous_ = nullptr;
+  };
+
+  // The calling thread's active team, or null.
+  static ForwardTeam* Current();
+
+ private:
+  void Activate();
+  void Deactivate();
+  void HelperLoop();
+  // Claims and runs chunks of job `epoch` until none is left.
+  void RunChunks(uint32_t epoch);
+
+  std::vector<std::thread> helpers_;
+  std::mutex mutex_;
+  std::condition_variable wake_;
+  bool stop_ = false;                 // guarded by mutex_
+  std::atomic<bool> active_{false};   // a Scope is alive: helpers spin
+  // The job: its epoch (high 32 bits), its chunk count (16 bits) and the
+  // next unclaimed chunk (low 16 bits), so that a claim is valid or not from
+  // this word alone.
+  std::atomic<uint64_t> claim_{0};
+  std::atomic<int64_t> done_{0};      // chunks finished of the current job
+  // The current job's fields, written before claim_ publishes its epoch and
+  // stable while any of its chunks is claimed and unfinished.
+  const std::function<void(int64_t, int64_t)>* fn_ = nullptr;
+  int64_t n_ = 0, chunk_ = 0;
+  uint32_t epoch_ = 0;  // the caller's last job
+  int64_t split_loops_ = 0;
+};
+
+// Process-wide switch for ForwardTeam::Scope (off in the library; on in
+// reds-server unless --forward_team=false).
+void SetForwardTeamsEnabled(bool enabled);
+bool ForwardTeamsEnabled();
+
+}  // namespace reds
+
+#endif  // REDS_MODEL_INTERNAL_FORWARD_TEAM_H_
