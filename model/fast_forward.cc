@@ -391,6 +391,7 @@ int64_t FastForward::weight_bytes() const {
 }
 
 torch::Tensor FastForward::EncodeFrames(const torch::Tensor& frames) const {
+  ForwardTeam::Scope team(at::get_num_threads());
   // (N, 3, S, S) -> NHWC floats (no copy for the channels-last tensors of
   // FramesToTensor).
   torch::Tensor nhwc = frames.to(torch::kFloat32).permute({0, 2, 3, 1}).contiguous();
@@ -425,6 +426,7 @@ torch::Tensor FastForward::EncodeFrames(const torch::Tensor& frames) const {
 }
 
 torch::Tensor FastForward::Project(const torch::Tensor& features) const {
+  ForwardTeam::Scope team(at::get_num_threads());
   torch::Tensor x = Floats(features);
   const int rows = static_cast<int>(x.size(0));
   torch::Tensor y = torch::empty({rows, dim_});
@@ -433,6 +435,7 @@ torch::Tensor FastForward::Project(const torch::Tensor& features) const {
 }
 
 torch::Tensor FastForward::Temporal(const torch::Tensor& tokens_in, const torch::Tensor& pad_in) const {
+  ForwardTeam::Scope team(at::get_num_threads());
   torch::Tensor tokens = Floats(tokens_in);                  // (B, K, C, D)
   torch::Tensor pad = pad_in.to(torch::kBool).contiguous();  // (B, K)
   const int b = static_cast<int>(tokens.size(0)), k = static_cast<int>(tokens.size(1));
@@ -529,6 +532,7 @@ torch::Tensor FastForward::FailureLogit(const torch::Tensor& temporal, const tor
 
 torch::Tensor FastForward::Head(const Linear& first, const Linear& second,
                                 const torch::Tensor& temporal_in, const torch::Tensor& z_in) const {
+  ForwardTeam::Scope team(at::get_num_threads());
   torch::Tensor temporal = Floats(temporal_in);  // (B, L, D)
   torch::Tensor z = Floats(z_in);                // (B, D)
   const int b = static_cast<int>(temporal.size(0));

@@ -54,6 +54,8 @@ ForwardTeam::~ForwardTeam() {
 ForwardTeam* ForwardTeam::Current() { return t_current; }
 
 void ForwardTeam::Activate() {
+  if (awake_) return;
+  awake_ = true;
   {
     std::lock_guard<std::mutex> lock(mutex_);
     active_.store(true, std::memory_order_release);
@@ -61,7 +63,11 @@ void ForwardTeam::Activate() {
   wake_.notify_all();
 }
 
-void ForwardTeam::Deactivate() { active_.store(false, std::memory_order_release); }
+void ForwardTeam::Deactivate() {
+  if (!awake_) return;
+  awake_ = false;
+  active_.store(false, std::memory_order_release);
+}
 
 void ForwardTeam::HelperLoop() {
   uint32_t seen = 0;
@@ -111,6 +117,7 @@ void ForwardTeam::ParallelFor(int64_t n, int64_t grain,
     return;
   }
   ++split_loops_;
+  Activate();  // the helpers wake at the scope's first split loop
   fn_ = &fn;
   n_ = n;
   chunk_ = (n + chunks - 1) / chunks;
@@ -137,7 +144,6 @@ ForwardTeam::Scope::Scope(int threads) {
     t_team = std::make_unique<ForwardTeam>(threads - 1);
   }
   team_ = t_team.get();
-  team_->Activate();
   t_current = team_;
 }
 

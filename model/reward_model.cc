@@ -21,7 +21,7 @@
 #include "model/cursor.h"
 #include "model/file_util.h"
 #include "model/internal/fast_forward.h"
-#include "model/internal/forward_team.h"
+#include "model/internal/forward_team.h"  // SetPackedForwardTeams
 #include "model/internal/model_io.h"
 #include "model/internal/networks.h"
 #include "model/names.h"
@@ -205,7 +205,6 @@ class RewardModelImpl : public RewardModel {
     const int64_t k = window();
     try {
       torch::InferenceMode guard;
-      ForwardTeam::Scope team(fast_ != nullptr ? at::get_num_threads() : 1);
       // 1. Encode every frame once: (T, C, D).
       auto start = std::chrono::steady_clock::now();
       std::vector<torch::Tensor> chunks;
@@ -314,7 +313,6 @@ class RewardModelImpl : public RewardModel {
     std::vector<Pending> pending(valid.size());
     try {
       torch::InferenceMode guard;
-      ForwardTeam::Scope team(fast_ != nullptr ? at::get_num_threads() : 1);
       auto start = std::chrono::steady_clock::now();
       torch::Tensor tokens = Encode(FramesToTensor(frames));  // (n*C, D)
       const int64_t d = tokens.size(1);

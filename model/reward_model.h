@@ -260,7 +260,7 @@ void SetComputeThreadsForThisThread(int threads);
 // team of helper threads that is woken once per forward and spins only while
 // it runs (model/internal/forward_team.h), instead of LibTorch's OpenMP
 // workers, which a sleeping wait policy wakes once per layer. Off unless set
-// (reds-server sets it, --forward_team); results are the same either way.
+// (reds-server --forward_team); results are the same either way.
 void SetPackedForwardTeams(bool enabled);
 
 }  // namespace reds

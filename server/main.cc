@@ -114,10 +114,11 @@ ABSL_FLAG(bool, packed_forward, true,
 ABSL_FLAG(int, score_threads, reds::DefaultScoreThreads(),
           "LibTorch threads of each scoring thread (batcher, unary workers); 0 = every core. "
           "Default: half the machine's cores, at least 1 (the rest for gRPC, jobs and clients).");
-ABSL_FLAG(bool, forward_team, true,
+ABSL_FLAG(bool, forward_team, false,
           "Packed forwards on several --score_threads split their layers over helper threads "
-          "woken once per forward (spinning only while it runs) instead of OpenMP's workers, "
-          "woken once per layer (docs/BENCHMARKS.md, \"Spinning OpenMP workers\").");
+          "woken once per packed call (spinning only while it runs) instead of OpenMP's workers, "
+          "woken once per layer (docs/BENCHMARKS.md, \"Spinning OpenMP workers\"; off until "
+          "measured on a quiet machine in its present form).");
 ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(int, train_threads, 1,
           "LibTorch threads of one training job (scoring keeps the others: keep the sum of "

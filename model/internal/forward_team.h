@@ -6,8 +6,10 @@
 // workers again, a few tens of microseconds each on a VM, dozens of times per
 // stream step (docs/BENCHMARKS.md, "Spinning OpenMP workers"); with spinning
 // workers they burn their cores between steps too. A ForwardTeam's helpers
-// are woken once per forward (ForwardTeam::Scope), spin while it runs and
-// sleep between forwards: one parallel region per forward.
+// are woken at the first split loop of a packed call (each FastForward call
+// holds a ForwardTeam::Scope: the encoder, the temporal model, a head), spin
+// while it runs and sleep when it returns, so they never spin beside
+// LibTorch's own forwards: one parallel region per packed call.
 //
 // Work is claimed chunk by chunk from a shared counter, so a helper that the
 // machine has not scheduled leaves its chunks to the caller instead of
@@ -45,8 +47,9 @@ class ForwardTeam {
 
   // While alive, the calling thread's packed forwards use its team of
   // `threads` threads (created on first use, one per calling thread, kept
-  // for the thread's life), and the helpers spin. threads <= 1 or teams
-  // off (SetForwardTeamsEnabled): no team.
+  // for the thread's life); the helpers spin from the first split loop to
+  // the scope's end. threads <= 1, teams off (SetForwardTeamsEnabled) or an
+  // outer scope alive: no new team (an outer one stays current).
   class Scope {
    public:
     explicit Scope(int threads);
@@ -84,11 +87,12 @@ class ForwardTeam {
   const std::function<void(int64_t, int64_t)>* fn_ = nullptr;
   int64_t n_ = 0, chunk_ = 0;
   uint32_t epoch_ = 0;  // the caller's last job
+  bool awake_ = false;  // the caller woke the helpers in this scope
   int64_t split_loops_ = 0;
 };
 
-// Process-wide switch for ForwardTeam::Scope (off in the library; on in
-// reds-server unless --forward_team=false).
+// Process-wide switch for ForwardTeam::Scope (off unless set: reds-server's
+// --forward_team).
 void SetForwardTeamsEnabled(bool enabled);
 bool ForwardTeamsEnabled();
 

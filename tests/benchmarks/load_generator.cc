@@ -83,7 +83,7 @@ ABSL_FLAG(int, rollout_soak_steps, 2000, "Soak with rollouts: steps per stream."
 ABSL_FLAG(int, rollout_episode_steps, 250, "Soak with rollouts: steps per session before it reopens.");
 ABSL_FLAG(double, rollout_every_s, 30, "Soak with rollouts: seconds between new versions.");
 ABSL_FLAG(int, max_batch_size, 32, "Server --max_batch_size (and the in-process batch limit).");
-ABSL_FLAG(bool, forward_team, true, "Server --forward_team, and the same for the in-process column.");
+ABSL_FLAG(bool, forward_team, false, "Server --forward_team, and the same for the in-process column.");
 ABSL_FLAG(int, score_threads, reds::DefaultScoreThreads(),
           "Server --score_threads, and the LibTorch threads of the in-process column (0 = every "
           "core; default: the server's, half the cores).");
