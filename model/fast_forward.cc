@@ -11,7 +11,6 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
-#include <functional>
 #include <limits>
 
 #include "absl/strings/str_cat.h"
@@ -155,9 +154,9 @@ void Apply(const FastForward::Linear& lin, const float* x, int64_t x_stride, int
   const int64_t work = static_cast<int64_t>(lin.in) * kPanel * lin.panels * rows;
   ForwardTeam* team = ForwardTeam::Current();
   const int threads = team != nullptr ? team->threads() : at::get_num_threads();
-  // The calling thread's team where a forward holds one (one wake-up per
-  // forward), LibTorch's threads otherwise.
-  auto parallel_for = [team](int64_t n, int64_t grain, const std::function<void(int64_t, int64_t)>& fn) {
+  // The calling thread's team where this packed call holds one (one wake-up
+  // per call), LibTorch's threads otherwise; `fn` is passed on without a copy.
+  auto parallel_for = [team](int64_t n, int64_t grain, const auto& fn) {
     if (team != nullptr) {
       team->ParallelFor(n, grain, fn);
     } else {

@@ -106,8 +106,7 @@ void ForwardTeam::RunChunks(uint32_t epoch) {
   }
 }
 
-void ForwardTeam::ParallelFor(int64_t n, int64_t grain,
-                              const std::function<void(int64_t, int64_t)>& fn) {
+void ForwardTeam::ParallelFor(int64_t n, int64_t grain, absl::FunctionRef<void(int64_t, int64_t)> fn) {
   if (n <= 0) return;
   const int64_t max_chunks = std::min<int64_t>(kChunksPerThread * threads(), kCountMask);
   const int64_t chunks = std::clamp<int64_t>((n + std::max<int64_t>(grain, 1) - 1) / std::max<int64_t>(grain, 1),

@@ -257,8 +257,8 @@ void SetStreamFaultHookForTesting(std::function<void(const char* stage)> hook);
 void SetComputeThreadsForThisThread(int threads);
 
 // Packed forwards on more than one LibTorch thread split their layers over a
-// team of helper threads that is woken once per forward and spins only while
-// it runs (model/internal/forward_team.h), instead of LibTorch's OpenMP
+// team of helper threads that is woken once per packed call and spins only
+// while it runs (model/internal/forward_team.h), instead of LibTorch's OpenMP
 // workers, which a sleeping wait policy wakes once per layer. Off unless set
 // (reds-server --forward_team); results are the same either way.
 void SetPackedForwardTeams(bool enabled);

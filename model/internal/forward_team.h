@@ -21,10 +21,11 @@
 #include <atomic>
 #include <condition_variable>
 #include <cstdint>
-#include <functional>
 #include <mutex>
 #include <thread>
 #include <vector>
+
+#include "absl/functional/function_ref.h"
 
 namespace reds {
 
@@ -43,7 +44,7 @@ class ForwardTeam {
   // Runs fn(begin, end) over [0, n) in chunks of at least `grain`, the
   // calling thread taking part; returns when every chunk is done. Only from
   // the thread that holds the team's Scope; fn must not throw.
-  void ParallelFor(int64_t n, int64_t grain, const std::function<void(int64_t, int64_t)>& fn);
+  void ParallelFor(int64_t n, int64_t grain, absl::FunctionRef<void(int64_t, int64_t)> fn);
 
   // While alive, the calling thread's packed forwards use its team of
   // `threads` threads (created on first use, one per calling thread, kept
@@ -84,7 +85,7 @@ class ForwardTeam {
   std::atomic<int64_t> done_{0};      // chunks finished of the current job
   // The current job's fields, written before claim_ publishes its epoch and
   // stable while any of its chunks is claimed and unfinished.
-  const std::function<void(int64_t, int64_t)>* fn_ = nullptr;
+  const absl::FunctionRef<void(int64_t, int64_t)>* fn_ = nullptr;
   int64_t n_ = 0, chunk_ = 0;
   uint32_t epoch_ = 0;  // the caller's last job
   bool awake_ = false;  // the caller woke the helpers in this scope

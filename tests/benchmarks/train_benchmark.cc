@@ -1,7 +1,7 @@
 // Training throughput at the main job's settings (scripts/demo.sh: the quick
 // preset, batch 32, canonical pool 64, alternating schedule; the data's
-// cameras and frame size, front + wrist at 64x64 in the main job), for each training precision (TrainOptions::train_precision),
-// side by side: the precisions alternate within each pass, so a shared
+// cameras and frame size, front + wrist at 64x64 in the main job), for each
+// training precision (TrainOptions::train_precision), side by side: the precisions alternate within each pass, so a shared
 // machine's drift shows between passes, not between precisions. Each row is
 // one short training from the same seed (the same windows in the same order
 // for every precision) and reports the steps per second of its second half
