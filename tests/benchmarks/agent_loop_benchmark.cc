@@ -46,6 +46,9 @@ ABSL_FLAG(int, passes, 2, "Alternating passes over the four columns.");
 ABSL_FLAG(int, score_threads, 0,
           "The server's --score_threads and the in-process loop's LibTorch threads (0: their "
           "defaults, every core).");
+ABSL_FLAG(std::string, weight_precision, "fp32",
+          "The packed serving forward's weights, fp32 or bf16 (the model's manifest: the served "
+          "and the in-process loop load it alike).");
 
 namespace reds {
 namespace {
@@ -102,6 +105,7 @@ int Main() {
   ModelManifest manifest;
   manifest.architecture.frame_size = size;
   manifest.architecture.cameras = cameras;  // everything else: the defaults
+  manifest.inference.weight_precision = absl::GetFlag(FLAGS_weight_precision);
   TaskInfo task;
   task.name = absl::GetFlag(FLAGS_task);
   task.instructions = (*env)->task().instructions;
@@ -132,13 +136,14 @@ int Main() {
 
   printf("## The agent's loop: environment step, renders and the served reward\n\n"
          "task %s, expert policy, cameras %s at %d x %d, %d episodes of %d steps per column and "
-         "pass; model: default architecture (embed %d, layers %d), untrained; the server "
+         "pass; model: default architecture (embed %d, layers %d, %s weights), untrained; the server "
          "in-process on 127.0.0.1 (raw frames through gRPC).\n\n"
          "| pass | physics ms | render alone ms | in-process loop ms | through gRPC ms | gRPC loop - "
          "render alone ms | gRPC loop - in-process loop ms | loop steps/s through gRPC |\n"
          "|---|---|---|---|---|---|---|---|\n",
          task.name.c_str(), absl::GetFlag(FLAGS_cameras).c_str(), size, size, episodes,
-         sim.max_steps, manifest.architecture.embed_dim, manifest.architecture.layers);
+         sim.max_steps, manifest.architecture.embed_dim, manifest.architecture.layers,
+         manifest.inference.weight_precision.c_str());
   // The in-process loop scores on this thread with as many LibTorch threads
   // as each of the server's scoring threads has.
   if (absl::GetFlag(FLAGS_score_threads) > 0) at::set_num_threads(absl::GetFlag(FLAGS_score_threads));
