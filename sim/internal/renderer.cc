@@ -81,10 +81,73 @@ constexpr int kGlLinear = 0x2601;
 constexpr float kTileHalfSize = 0.2f;
 constexpr int kTiles = 4;  // per tiled side: the reference quads per box face
 
+// The axes a box of half-sizes `size` is tiled along (its two longest), or
+// false when it is too small to tile.
+bool TiledAxes(const float size[3], int* a, int* b) {
+  int shortest = 0;
+  for (int k = 1; k < 3; ++k) {
+    if (size[k] < size[shortest]) shortest = k;
+  }
+  *a = shortest == 0 ? 1 : 0;
+  *b = shortest == 2 ? 1 : 2;
+  return size[*a] >= kTileHalfSize && size[*b] >= kTileHalfSize;
+}
+
 }  // namespace
 
+int Renderer::AppendTileMesh(const float size[3], int a, int b, TileMeshes* meshes) {
+  // The faces the tiles show from outside: each face of the box split into
+  // kTiles along every tiled axis in its plane, one normal per face (the
+  // vertices of a face are its own), counter-clockwise seen from outside.
+  const int id = static_cast<int>(meshes->vertadr.size());
+  const int first_vertex = static_cast<int>(meshes->vert.size() / 3);
+  meshes->vertadr.push_back(first_vertex);
+  meshes->faceadr.push_back(static_cast<int>(meshes->face.size() / 3));
+  meshes->texcoordadr.push_back(-1);
+  meshes->graphadr.push_back(-1);
+  int vertices = 0;
+  int triangles = 0;
+  for (int k = 0; k < 3; ++k) {
+    for (int sign : {1, -1}) {
+      // (U, V, normal) right-handed: U x V = sign * e_k.
+      const int u = sign > 0 ? (k + 1) % 3 : (k + 2) % 3;
+      const int v = sign > 0 ? (k + 2) % 3 : (k + 1) % 3;
+      const int nu = (u == a || u == b) ? kTiles : 1;
+      const int nv = (v == a || v == b) ? kTiles : 1;
+      const int base = vertices;
+      for (int i = 0; i <= nu; ++i) {
+        for (int j = 0; j <= nv; ++j) {
+          float p[3];
+          p[k] = sign * size[k];
+          // Where a tile's edge lies: the tile centre's offset minus its half-size.
+          p[u] = size[u] * (2.0f * i - nu) / nu;
+          p[v] = size[v] * (2.0f * j - nv) / nv;
+          float n[3] = {0, 0, 0};
+          n[k] = static_cast<float>(sign);
+          meshes->vert.insert(meshes->vert.end(), p, p + 3);
+          meshes->normal.insert(meshes->normal.end(), n, n + 3);
+          ++vertices;
+        }
+      }
+      auto at = [&](int i, int j) { return base + i * (nv + 1) + j; };
+      for (int i = 0; i < nu; ++i) {
+        for (int j = 0; j < nv; ++j) {
+          const int quad[2][3] = {{at(i, j), at(i + 1, j), at(i, j + 1)},
+                                  {at(i + 1, j), at(i + 1, j + 1), at(i, j + 1)}};
+          for (const auto& t : quad) meshes->face.insert(meshes->face.end(), t, t + 3);
+          triangles += 2;
+        }
+      }
+    }
+  }
+  meshes->vertnum.push_back(vertices);
+  meshes->facenum.push_back(triangles);
+  return id;
+}
+
 absl::StatusOr<std::unique_ptr<Renderer>> Renderer::Create(const mjModel* model, int size,
-                                                           bool shadows, bool fast) {
+                                                           bool shadows, bool fast,
+                                                           bool tile_meshes) {
   InstallMujocoHandlers();
   const EglState& egl = GetEgl();
   if (!egl.status.ok()) return egl.status;
@@ -129,6 +192,45 @@ absl::StatusOr<std::unique_ptr<Renderer>> Renderer::Create(const mjModel* model,
     sized.vis.quality.numquads = 1;
     sized.vis.quality.numslices = 14;
     sized.vis.quality.numstacks = 8;
+  }
+  if (fast && tile_meshes) {
+    // The model's own meshes first (their ids stay), then one tile mesh per
+    // large box geom; `sized` points at the copies, the model is untouched.
+    TileMeshes& meshes = renderer->tile_meshes_;
+    const int nmesh = model->nmesh;
+    meshes.vertadr.assign(model->mesh_vertadr, model->mesh_vertadr + nmesh);
+    meshes.vertnum.assign(model->mesh_vertnum, model->mesh_vertnum + nmesh);
+    meshes.texcoordadr.assign(model->mesh_texcoordadr, model->mesh_texcoordadr + nmesh);
+    meshes.faceadr.assign(model->mesh_faceadr, model->mesh_faceadr + nmesh);
+    meshes.facenum.assign(model->mesh_facenum, model->mesh_facenum + nmesh);
+    meshes.graphadr.assign(model->mesh_graphadr, model->mesh_graphadr + nmesh);
+    meshes.vert.assign(model->mesh_vert, model->mesh_vert + 3 * model->nmeshvert);
+    meshes.normal.assign(model->mesh_normal, model->mesh_normal + 3 * model->nmeshvert);
+    meshes.face.assign(model->mesh_face, model->mesh_face + 3 * model->nmeshface);
+    meshes.geom_mesh.assign(model->ngeom, -1);
+    for (int g = 0; g < model->ngeom; ++g) {
+      if (model->geom_type[g] != mjGEOM_BOX) continue;
+      const float half[3] = {static_cast<float>(model->geom_size[3 * g]),
+                             static_cast<float>(model->geom_size[3 * g + 1]),
+                             static_cast<float>(model->geom_size[3 * g + 2])};
+      int a = 0, b = 0;
+      if (TiledAxes(half, &a, &b)) meshes.geom_mesh[g] = AppendTileMesh(half, a, b, &meshes);
+    }
+    if (static_cast<int>(meshes.vertadr.size()) > nmesh) {
+      sized.nmesh = static_cast<int>(meshes.vertadr.size());
+      sized.nmeshvert = static_cast<int>(meshes.vert.size() / 3);
+      sized.nmeshface = static_cast<int>(meshes.face.size() / 3);
+      sized.mesh_vertadr = meshes.vertadr.data();
+      sized.mesh_vertnum = meshes.vertnum.data();
+      sized.mesh_texcoordadr = meshes.texcoordadr.data();
+      sized.mesh_faceadr = meshes.faceadr.data();
+      sized.mesh_facenum = meshes.facenum.data();
+      sized.mesh_graphadr = meshes.graphadr.data();
+      sized.mesh_vert = meshes.vert.data();
+      sized.mesh_normal = meshes.normal.data();
+      sized.mesh_face = meshes.face.data();
+      renderer->use_tile_meshes_ = true;
+    }
   }
   mjr_makeContext(&sized, &renderer->context_, mjFONTSCALE_50);
   renderer->context_made_ = true;
@@ -230,17 +332,21 @@ void Renderer::TileLargeBoxes() {
   // Splitting a large box into kTiles x kTiles boxes along its two longest
   // axes puts the vertices of its two large faces where the reference's
   // numquads = 4 grid had them, at one quad per tile face.
+  // A box of the model with a tile mesh is drawn as that mesh (one draw
+  // call; MuJoCo's mesh display lists are 2 per mesh, the mesh's own first).
   const int count = scene_.ngeom;
   for (int i = 0; i < count; ++i) {
     const mjvGeom g = scene_.geoms[i];
     if (g.type != mjGEOM_BOX) continue;
-    int shortest = 0;
-    for (int k = 1; k < 3; ++k) {
-      if (g.size[k] < g.size[shortest]) shortest = k;
+    int a = 0, b = 0;
+    if (!TiledAxes(g.size, &a, &b)) continue;
+    if (use_tile_meshes_ && g.objtype == mjOBJ_GEOM && g.objid >= 0 &&
+        g.objid < static_cast<int>(tile_meshes_.geom_mesh.size()) &&
+        tile_meshes_.geom_mesh[g.objid] >= 0) {
+      scene_.geoms[i].type = mjGEOM_MESH;
+      scene_.geoms[i].dataid = 2 * tile_meshes_.geom_mesh[g.objid];
+      continue;
     }
-    const int a = shortest == 0 ? 1 : 0;
-    const int b = shortest == 2 ? 1 : 2;
-    if (g.size[a] < kTileHalfSize || g.size[b] < kTileHalfSize) continue;
     if (scene_.ngeom + kTiles * kTiles - 1 > scene_.maxgeom) return;  // no room: untiled
     for (int u = 0; u < kTiles; ++u) {
       for (int v = 0; v < kTiles; ++v) {

@@ -31,8 +31,12 @@ class Renderer {
   // UNAVAILABLE if no EGL display/context can be created; INTERNAL if MuJoCo
   // fails to set up its context. `size` <= the model's offscreen size.
   // `fast`: SimRenderDetail::kFast (sim/sim.h), coarser tessellation.
+  // `tile_meshes` (kFast only): each large box of the model is drawn as one
+  // mesh carrying its tiles' faces, one draw call instead of 16; false draws
+  // the 16 tile boxes (the form the mesh must reproduce; tests compare them).
   static absl::StatusOr<std::unique_ptr<Renderer>> Create(const mjModel* model, int size,
-                                                          bool shadows, bool fast);
+                                                          bool shadows, bool fast,
+                                                          bool tile_meshes = true);
   ~Renderer();
 
   // Renders `camera` into a fresh (size x size) CV_8UC3 RGB image.
@@ -41,8 +45,23 @@ class Renderer {
 
  private:
   Renderer() = default;
-  // kFast: replaces every large box of the abstract scene by 4 x 4 tiles.
+  // kFast: replaces every large box of the abstract scene by its tile mesh
+  // (tile_meshes_) or by 4 x 4 tile boxes.
   void TileLargeBoxes();
+
+  // The tile meshes appended to the model's meshes for mjr_makeContext only
+  // (the model itself stays untouched): their arrays, laid out as mjModel's.
+  struct TileMeshes {
+    std::vector<int> geom_mesh;  // per model geom: its tile mesh's id, or -1
+    std::vector<int> vertadr, vertnum, texcoordadr, faceadr, facenum, graphadr;
+    std::vector<float> vert, normal;
+    std::vector<int> face;
+  };
+  // Appends the tile mesh of a box of half-sizes `size` (tiled along axes a
+  // and b) to `meshes`; returns its mesh id.
+  static int AppendTileMesh(const float size[3], int a, int b, TileMeshes* meshes);
+  TileMeshes tile_meshes_;
+  bool use_tile_meshes_ = false;
   void* egl_context_ = nullptr;  // EGLContext
   int size_ = 0;
   bool fast_ = false;

@@ -3,12 +3,18 @@
 // the reference and the fast render detail (sim/sim.h SimRenderDetail).
 // Run: build/tests/sim/sim_benchmark --benchmark_enable_random_interleaving=true
 // (docs/BENCHMARKS.md "Rendering": interleaving the rows cancels the drift of
-// a shared VM between them).
+// a shared VM between them). BM_FastFrame: one frame, the fast detail's
+// table as its tile mesh or as tile boxes.
+#include <memory>
 #include <string>
 #include <vector>
 
 #include <benchmark/benchmark.h>
+#include <mujoco/mujoco.h>
 
+#include "sim/internal/mujoco_util.h"
+#include "sim/internal/renderer.h"
+#include "sim/internal/scene.h"
 #include "sim/sim.h"
 
 namespace reds {
@@ -62,6 +68,48 @@ BENCHMARK(BM_SimStep)
     ->Args({1, 224, 1, 0})
     ->Args({2, 224, 1, 0})
     ->Args({2, 224, 1, 1})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+
+// One front-camera frame of the drawer scene at the fast detail, the table
+// drawn as its tile mesh (one draw call) or as 16 tile boxes. Args: size,
+// shadows, tile mesh.
+void BM_FastFrame(benchmark::State& state) {
+  auto model = LoadModelFromXmlString(BuildSceneXml("drawer"));
+  if (!model.ok()) {
+    state.SkipWithError(model.status().ToString().c_str());
+    return;
+  }
+  std::unique_ptr<mjData, void (*)(mjData*)> data(mj_makeData(model->get()), mj_deleteData);
+  mj_forward(model->get(), data.get());
+  auto renderer = Renderer::Create(model->get(), static_cast<int>(state.range(0)),
+                                   state.range(1) != 0, /*fast=*/true, state.range(2) != 0);
+  if (!renderer.ok()) {
+    state.SkipWithError(renderer.status().ToString().c_str());
+    return;
+  }
+  mjvCamera camera;  // the suite's front view (sim/environment.cc)
+  mjv_defaultCamera(&camera);
+  camera.type = mjCAMERA_FREE;
+  camera.lookat[0] = 0.02;
+  camera.lookat[1] = 0.06;
+  camera.lookat[2] = 0.04;
+  camera.distance = 0.72;
+  camera.azimuth = 90.0;
+  camera.elevation = -38.0;
+  for (auto _ : state) {
+    auto frame = (*renderer)->Render(model->get(), data.get(), camera, {});
+    if (!frame.ok()) {
+      state.SkipWithError(frame.status().ToString().c_str());
+      return;
+    }
+    benchmark::DoNotOptimize(frame->data);
+  }
+  state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_FastFrame)
+    ->ArgNames({"size", "shadows", "mesh"})
+    ->ArgsProduct({{64}, {1, 0}, {1, 0}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 

@@ -1,5 +1,6 @@
 # Tests of the MuJoCo task suite (sim/), and its benchmark executable.
 reds_add_test(sim_env_test SOURCES sim_env_test.cc LIBS reds_sim)
+reds_add_test(sim_renderer_test SOURCES sim_renderer_test.cc LIBS reds_sim)
 reds_add_test(sim_snapshot_test SOURCES sim_snapshot_test.cc LIBS reds_sim)
 reds_add_test(sim_policy_test SOURCES sim_policy_test.cc LIBS reds_sim)
 reds_add_test(sim_dense_reward_test SOURCES sim_dense_reward_test.cc LIBS reds_sim)
