@@ -201,7 +201,8 @@ std::string SummaryMarkdown(const std::vector<CellSummary>& cells) {
        << c.episodes << " | " << c.successes << "/" << c.episodes << " (" << pct(double(c.successes) / std::max(1, c.episodes)) << ") | "
        << pct(c.success_lo) << "-" << pct(c.success_hi) << " | " << num(c.mean_subtasks, 2)
        << " | " << num(c.mean_return, 2) << " | " << num(c.median_expert_return, 2)
-       << " | " << c.exploited << "/" << c.failed << " | " << pct(c.later_share) << " | "
+       << " | " << (c.exploit_known() ? absl::StrCat(c.exploited) : std::string("-")) << "/"
+       << c.failed << " | " << pct(c.later_share) << " | "
        << (c.worst_seed < 0 ? std::string("-")
                             : absl::StrCat(c.worst_seed, ": ", num(c.worst_ratio, 2)))
        << " | " << num(c.plan_ms_per_step, 0) << " | "
@@ -211,23 +212,35 @@ std::string SummaryMarkdown(const std::vector<CellSummary>& cells) {
   // Pooled over tasks, per split, agent and source.
   std::map<std::tuple<std::string, std::string, std::string>, std::pair<int, int>> pooled;
   std::map<std::tuple<std::string, std::string, std::string>, std::pair<int, int>> exploited;
+  // Failed episodes of cells without expert episodes: not in the pooled count.
+  std::map<std::tuple<std::string, std::string, std::string>, int> unknown;
   for (const CellSummary& c : cells) {
     if (c.agent == "expert") continue;
     auto& p = pooled[{c.split, c.agent, c.source}];
     p.first += c.successes;
     p.second += c.episodes;
     auto& e = exploited[{c.split, c.agent, c.source}];
-    e.first += c.exploited;
-    e.second += c.failed;
+    if (c.exploit_known()) {
+      e.first += c.exploited;
+      e.second += c.failed;
+    } else {
+      unknown[{c.split, c.agent, c.source}] += c.failed;
+    }
   }
   md << "\n| split | agent | reward | tasks pooled: success | 95 % interval | exploited / failed |\n"
      << "|---|---|---|---|---|---|\n";
   for (const auto& [key, p] : pooled) {
     const auto [lo, hi] = WilsonInterval(p.first, p.second);
     const auto& e = exploited[key];
+    const int u = unknown[key];
+    std::string exploit = e.second > 0 || u == 0 ? absl::StrCat(e.first, "/", e.second)
+                                                 : absl::StrCat("-/", u);
+    if (e.second > 0 && u > 0) {
+      absl::StrAppend(&exploit, " (and ", u, " failed without expert episodes)");
+    }
     md << "| " << std::get<0>(key) << " | " << std::get<1>(key) << " | " << std::get<2>(key)
        << " | " << p.first << "/" << p.second << " (" << pct(double(p.first) / std::max(1, p.second))
-       << ") | " << pct(lo) << "-" << pct(hi) << " | " << e.first << "/" << e.second << " |\n";
+       << ") | " << pct(lo) << "-" << pct(hi) << " | " << exploit << " |\n";
   }
   return md.str();
 }

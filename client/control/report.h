@@ -7,6 +7,7 @@
 #ifndef REDS_CLIENT_CONTROL_REPORT_H_
 #define REDS_CLIENT_CONTROL_REPORT_H_
 
+#include <cmath>
 #include <string>
 #include <utility>
 #include <vector>
@@ -59,7 +60,10 @@ struct CellSummary {
   // Exploitation: against the median return of the expert episodes of the
   // same task and source (NaN fields without any).
   double median_expert_return = 0;
-  int failed = 0, exploited = 0;  // failed episodes, and those with return > median expert
+  // Failed episodes, and those with return > median expert (not counted,
+  // and shown as "-", without expert episodes to compare with).
+  int failed = 0, exploited = 0;
+  bool exploit_known() const { return std::isfinite(median_expert_return); }
   double later_share = 0;         // frames with a later inferred subtask / frames inferred
   // The worst case: the failed episode with the highest return (its seed;
   // -1 without failed episodes) and that return over the median expert's.

@@ -483,6 +483,28 @@ TEST(ReportTest, RecordsRoundTripAndSummariesCountExploitation) {
   const std::string md = SummaryMarkdown(cells);
   EXPECT_NE(md.find("| push | test | planner | served:push | 3 | 1/3 (33 %)"), std::string::npos) << md;
   EXPECT_NE(md.find("| 1/2 | 7 % | 2: 1.33 |"), std::string::npos) << md;  // exploited, worst
+  EXPECT_NE(md.find("| test | planner | served:push | 1/3 (33 %) | 6 %-79 % | 1/2 |"), std::string::npos)
+      << md;
+  // Without expert episodes under a source, exploitation is unknown, not 0.
+  std::vector<EpisodeRecord> no_experts;
+  for (const EpisodeRecord& r : *read) {
+    if (r.agent == "expert") continue;
+    no_experts.push_back(r);
+    no_experts.back().source = "served:push@2";
+  }
+  const std::vector<CellSummary> unknown = Summarise(no_experts);
+  ASSERT_EQ(unknown.size(), 1u);
+  EXPECT_FALSE(unknown[0].exploit_known());
+  EXPECT_EQ(unknown[0].exploited, 0);
+  const std::string unknown_md = SummaryMarkdown(unknown);
+  EXPECT_NE(unknown_md.find("| - | -/2 | 7 % |"), std::string::npos) << unknown_md;
+  EXPECT_NE(unknown_md.find("| 6 %-79 % | -/2 |"), std::string::npos) << unknown_md;
+  std::vector<CellSummary> mixed = cells;
+  mixed.insert(mixed.end(), unknown.begin(), unknown.end());
+  for (CellSummary& c : mixed) c.source = "served:push";
+  EXPECT_NE(SummaryMarkdown(mixed).find("| 2/6 (33 %) | 10 %-70 % | 1/2 (and 2 failed without expert episodes) |"),
+            std::string::npos)
+      << SummaryMarkdown(mixed);
   // A malformed record is DATA_LOSS, naming the file.
   ASSERT_TRUE(WriteFileAtomic(dir + "/bad.json", "{\"task\": 1}").ok());
   auto bad = ReadRecord(dir + "/bad.json");
