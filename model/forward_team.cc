@@ -1,6 +1,7 @@
 #include "model/internal/forward_team.h"
 
 #include <algorithm>
+#include <chrono>
 #include <memory>
 
 #if defined(__x86_64__) || defined(__i386__)
@@ -16,6 +17,12 @@ thread_local std::unique_ptr<ForwardTeam> t_team;
 
 constexpr int kChunksPerThread = 4;  // claims per thread and loop: room to steal
 constexpr uint64_t kCountBits = 16, kCountMask = (uint64_t{1} << kCountBits) - 1;
+
+int64_t NowNs() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
 
 uint64_t Pack(uint32_t epoch, uint64_t chunks, uint64_t next) {
   return (uint64_t{epoch} << 32) | (chunks << kCountBits) | next;
@@ -37,7 +44,7 @@ void Relax() {
 void SetForwardTeamsEnabled(bool enabled) { g_teams_enabled.store(enabled, std::memory_order_relaxed); }
 bool ForwardTeamsEnabled() { return g_teams_enabled.load(std::memory_order_relaxed); }
 
-ForwardTeam::ForwardTeam(int helpers) {
+ForwardTeam::ForwardTeam(int helpers, int64_t min_backoff_ns) : min_backoff_ns_(min_backoff_ns) {
   for (int i = 0; i < std::max(1, helpers); ++i) helpers_.emplace_back([this] { HelperLoop(); });
 }
 
@@ -89,10 +96,11 @@ void ForwardTeam::HelperLoop() {
   }
 }
 
-void ForwardTeam::RunChunks(uint32_t epoch) {
+int64_t ForwardTeam::RunChunks(uint32_t epoch) {
   uint64_t word = claim_.load(std::memory_order_acquire);
+  int64_t ran = 0;
   for (;;) {
-    if (EpochOf(word) != epoch || NextOf(word) >= ChunksOf(word)) return;
+    if (EpochOf(word) != epoch || NextOf(word) >= ChunksOf(word)) return ran;
     if (!claim_.compare_exchange_weak(word, word + 1, std::memory_order_acq_rel,
                                       std::memory_order_acquire)) {
       continue;  // word was reloaded
@@ -101,6 +109,7 @@ void ForwardTeam::RunChunks(uint32_t epoch) {
     const int64_t begin = static_cast<int64_t>(NextOf(word)) * chunk_;
     const int64_t end = std::min(n_, begin + chunk_);
     (*fn_)(begin, end);
+    ++ran;
     done_.fetch_add(1, std::memory_order_acq_rel);
     word = claim_.load(std::memory_order_acquire);
   }
@@ -115,6 +124,14 @@ void ForwardTeam::ParallelFor(int64_t n, int64_t grain, absl::FunctionRef<void(i
     fn(0, n);
     return;
   }
+  if (serial_until_ != 0) {
+    if (NowNs() < serial_until_) {
+      ++backed_off_loops_;
+      fn(0, n);
+      return;
+    }
+    serial_until_ = 0;  // try the team again
+  }
   ++split_loops_;
   Activate();  // the helpers wake at the scope's first split loop
   fn_ = &fn;
@@ -125,15 +142,48 @@ void ForwardTeam::ParallelFor(int64_t n, int64_t grain, absl::FunctionRef<void(i
   ++epoch_;
   if (epoch_ == 0) ++epoch_;  // 0 is the helpers' "seen nothing"
   claim_.store(Pack(epoch_, static_cast<uint64_t>(used), 0), std::memory_order_release);
-  RunChunks(epoch_);
+  const int64_t mine = RunChunks(epoch_);
   int spins = 0;
+  int64_t wait_start = 0;
+  bool stalled = false;
   while (done_.load(std::memory_order_acquire) < used) {
-    if (++spins < 4096) {
+    if (++spins < 256) {
+      Relax();
+      continue;
+    }
+    // Waiting longer than a chunk takes: time it.
+    const int64_t now = NowNs();
+    if (wait_start == 0) wait_start = now;
+    if (!stalled && now - wait_start > kStallMicros * 1000) stalled = true;
+    if (spins < 4096) {
       Relax();
     } else {
       std::this_thread::yield();  // a helper was descheduled mid-chunk
     }
   }
+  window_chunks_ += used;
+  window_helper_chunks_ += used - mine;
+  if (stalled) {
+    ++stalls_;
+    BackOff();
+  } else if (++window_loops_ == kShareWindow) {
+    if (window_helper_chunks_ < kMinHelperShare * window_chunks_) {
+      BackOff();
+    } else {
+      backoff_ns_ /= 2;  // a good window: the next back-off starts shorter
+      window_loops_ = 0;
+      window_chunks_ = window_helper_chunks_ = 0;
+    }
+  }
+}
+
+void ForwardTeam::BackOff() {
+  ++backoffs_;
+  backoff_ns_ = std::clamp(2 * backoff_ns_, min_backoff_ns_, std::max(min_backoff_ns_, kMaxBackoffNs));
+  serial_until_ = NowNs() + backoff_ns_;
+  window_loops_ = 0;
+  window_chunks_ = window_helper_chunks_ = 0;
+  Deactivate();
 }
 
 ForwardTeam::Scope::Scope(int threads) {

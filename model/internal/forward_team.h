@@ -15,6 +15,17 @@
 // machine has not scheduled leaves its chunks to the caller instead of
 // holding it up. Each output is computed by one chunk with the same kernel
 // as the serial loop, so results do not depend on the split.
+//
+// On a machine with no idle core the helpers help little and cost much: a
+// helper descheduled while it holds a chunk stalls the caller for a
+// scheduler time slice, and a spinning helper takes CPU time from the caller
+// and everything else. So a team backs off, sending its helpers to sleep and
+// running its loops on the caller alone for a while (5 ms, doubling at each
+// back-off that follows a try of the team, up to 0.5 s; halved back by every
+// window of loops without cause), when the caller has waited more than kStallMicros for
+// its helpers, or when over the last kShareWindow split loops the helpers ran
+// less than kMinHelperShare of the chunks (an even split gives them
+// (threads - 1) / threads). Quiet, neither happens and the team stays on.
 #ifndef REDS_MODEL_INTERNAL_FORWARD_TEAM_H_
 #define REDS_MODEL_INTERNAL_FORWARD_TEAM_H_
 
@@ -31,8 +42,9 @@ namespace reds {
 
 class ForwardTeam {
  public:
-  // `helpers` threads besides the caller (at least 1).
-  explicit ForwardTeam(int helpers);
+  // `helpers` threads besides the caller (at least 1); `min_backoff_ns`: the
+  // first back-off's length (tests shorten or lengthen it).
+  explicit ForwardTeam(int helpers, int64_t min_backoff_ns = kMinBackoffNs);
   ~ForwardTeam();
   ForwardTeam(const ForwardTeam&) = delete;
   ForwardTeam& operator=(const ForwardTeam&) = delete;
@@ -40,6 +52,19 @@ class ForwardTeam {
   int threads() const { return static_cast<int>(helpers_.size()) + 1; }
   // Loops that ParallelFor split over the team so far (for tests).
   int64_t split_loops() const { return split_loops_; }
+  // Loops where the caller waited on a helper past kStallMicros, and loops
+  // run on the caller alone while the team backed off (for tests and logs).
+  int64_t stalls() const { return stalls_; }
+  int64_t backed_off_loops() const { return backed_off_loops_; }
+  int64_t backoffs() const { return backoffs_; }
+
+  // A wait past this many microseconds for the helpers counts as a stall;
+  // back-offs last from kMinBackoffNs to kMaxBackoffNs.
+  static constexpr int64_t kStallMicros = 200;
+  static constexpr int64_t kMinBackoffNs = 5'000'000;    // 5 ms
+  static constexpr int64_t kMaxBackoffNs = 500'000'000;  // 0.5 s
+  static constexpr int kShareWindow = 32;
+  static constexpr double kMinHelperShare = 0.2;
 
   // Runs fn(begin, end) over [0, n) in chunks of at least `grain`, the
   // calling thread taking part; returns when every chunk is done. Only from
@@ -70,8 +95,11 @@ class ForwardTeam {
   void Activate();
   void Deactivate();
   void HelperLoop();
-  // Claims and runs chunks of job `epoch` until none is left.
-  void RunChunks(uint32_t epoch);
+  // Claims and runs chunks of job `epoch` until none is left; returns how
+  // many this thread ran.
+  int64_t RunChunks(uint32_t epoch);
+  // Starts a back-off (the helpers sleep, loops run on the caller alone).
+  void BackOff();
 
   std::vector<std::thread> helpers_;
   std::mutex mutex_;
@@ -90,6 +118,17 @@ class ForwardTeam {
   uint32_t epoch_ = 0;  // the caller's last job
   bool awake_ = false;  // the caller woke the helpers in this scope
   int64_t split_loops_ = 0;
+  // Back-off (caller's thread only): loops run serially until serial_until_
+  // (steady clock, nanoseconds); backoff_ns_ is the next back-off's length.
+  const int64_t min_backoff_ns_;
+  int64_t serial_until_ = 0;
+  int64_t backoff_ns_ = 0;
+  int64_t stalls_ = 0;
+  int64_t backed_off_loops_ = 0;
+  int64_t backoffs_ = 0;
+  // Over the current window of split loops: loops, chunks, helpers' chunks.
+  int window_loops_ = 0;
+  int64_t window_chunks_ = 0, window_helper_chunks_ = 0;
 };
 
 // Process-wide switch for ForwardTeam::Scope (off unless set: reds-server's
