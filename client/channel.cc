@@ -44,9 +44,15 @@ std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, const Cli
   }
   if (!options.load_balancing.empty()) args.SetLoadBalancingPolicyName(options.load_balancing);
   // Come back quickly after a restart (gRPC's default backoff starts at 1 s
-  // and grows to 120 s).
+  // and grows to 120 s): a refused connection is tried again after 100 ms,
+  // then up to 2 s apart. GRPC_ARG_MIN_RECONNECT_BACKOFF_MS is not part of
+  // that wait: gRPC's core takes it as the deadline of one connection
+  // attempt, handshake included (its MIN_CONNECT_TIMEOUT), so it keeps
+  // gRPC's 20 s. At 100 ms, a server whose handshake took longer (TLS, a far
+  // link, a loaded machine) could not be reached at all
+  // (session_client_test ASlowHandshakeStillConnects).
   args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
-  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 20000);
   args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 2000);
   return grpc::CreateCustomChannel(address, credentials, args);
 }

@@ -2,6 +2,12 @@
 // server: sessions, pipelining, deadlines, reconnects, unary calls, errors,
 // and round robin over two replicas sharing one repository.
 
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
 #include <atomic>
 #include <chrono>
 #include <filesystem>
@@ -9,6 +15,7 @@
 #include <map>
 #include <memory>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
@@ -51,6 +58,79 @@ std::vector<std::vector<std::vector<ImageView>>> EpisodeViews(
   }
   return out;
 }
+
+// A TCP relay on 127.0.0.1 to `target_port` that holds the server's first
+// bytes (its HTTP/2 SETTINGS) back by `delay`: the handshake of a far or busy
+// server. One connection at a time; stops with the object.
+class SlowHandshakeRelay {
+ public:
+  SlowHandshakeRelay(int target_port, std::chrono::milliseconds delay)
+      : target_port_(target_port), delay_(delay) {
+    listener_ = socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in addr{};
+    addr.sin_family = AF_INET;
+    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    addr.sin_port = 0;
+    socklen_t len = sizeof(addr);
+    if (bind(listener_, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) != 0 ||
+        listen(listener_, 4) != 0 ||
+        getsockname(listener_, reinterpret_cast<sockaddr*>(&addr), &len) != 0) {
+      ADD_FAILURE() << "relay: cannot listen";
+      return;
+    }
+    port_ = ntohs(addr.sin_port);
+    thread_ = std::thread([this] { Run(); });
+  }
+  ~SlowHandshakeRelay() {
+    stop_ = true;
+    if (thread_.joinable()) thread_.join();
+    close(listener_);
+  }
+  int port() const { return port_; }
+
+ private:
+  void Run() {
+    while (!stop_) {
+      pollfd p{listener_, POLLIN, 0};
+      if (poll(&p, 1, 50) <= 0) continue;
+      const int client = accept(listener_, nullptr, nullptr);
+      if (client < 0) continue;
+      const int server = socket(AF_INET, SOCK_STREAM, 0);
+      sockaddr_in addr{};
+      addr.sin_family = AF_INET;
+      addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+      addr.sin_port = htons(static_cast<uint16_t>(target_port_));
+      if (connect(server, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)) == 0) Relay(client, server);
+      close(server);
+      close(client);
+    }
+  }
+  void Relay(int client, int server) {
+    bool held = false;
+    char buffer[65536];
+    while (!stop_) {
+      pollfd p[2] = {{client, POLLIN, 0}, {server, POLLIN, 0}};
+      if (poll(p, 2, 50) <= 0) continue;
+      for (int i = 0; i < 2; ++i) {
+        if ((p[i].revents & (POLLIN | POLLHUP | POLLERR)) == 0) continue;
+        const ssize_t n = read(p[i].fd, buffer, sizeof(buffer));
+        if (n <= 0) return;
+        if (i == 1 && !held) {
+          std::this_thread::sleep_for(delay_);
+          held = true;
+        }
+        if (write(p[1 - i].fd, buffer, static_cast<size_t>(n)) != n) return;
+      }
+    }
+  }
+
+  const int target_port_;
+  const std::chrono::milliseconds delay_;
+  int listener_ = -1;
+  int port_ = 0;
+  std::atomic<bool> stop_{false};
+  std::thread thread_;
+};
 
 class SessionClientTest : public testing_util::ServerTest {
  protected:
@@ -400,6 +480,21 @@ TEST_F(SessionClientTest, ReopensAfterAServerRestartAndSaysTheEpisodeRestarted) 
   ASSERT_TRUE(next.ok()) << next.status();
   EXPECT_FALSE(next->episode_restarted);
   EXPECT_EQ(next->step, 1);
+}
+
+// A server whose handshake takes longer than a reconnect backoff (a WAN
+// link, TLS, a loaded machine) is still reached: the client's connection
+// attempts are not cut at its 100 ms backoff.
+TEST_F(SessionClientTest, ASlowHandshakeStillConnects) {
+  SlowHandshakeRelay relay(server_->port(), std::chrono::milliseconds(600));
+  auto c = Connect(absl::StrCat("127.0.0.1:", relay.port()));
+  ASSERT_NE(c, nullptr);
+  auto session = c->OpenSession(Config());
+  ASSERT_TRUE(session.ok()) << session.status();
+  auto r = (*session)->Step(Views(episode_[0]));
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->step, 0);
+  EXPECT_TRUE((*session)->Close().ok());
 }
 
 TEST_F(SessionClientTest, WithoutReconnectABrokenStreamIsAnError) {

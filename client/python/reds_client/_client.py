@@ -151,9 +151,12 @@ class Client:
             ("grpc.max_send_message_length", max_message_bytes),
             ("grpc.max_receive_message_length", max_message_bytes),
             # Come back quickly after a server restart (gRPC's default back-off
-            # starts at 1 s and grows to 120 s), as the C++ client does.
+            # starts at 1 s and grows to 120 s), as the C++ client does. The
+            # "min" is gRPC's deadline of one connection attempt, handshake
+            # included: it keeps gRPC's 20 s, or a server whose handshake takes
+            # longer than it (TLS, a far link, a loaded machine) is never reached.
             ("grpc.initial_reconnect_backoff_ms", 100),
-            ("grpc.min_reconnect_backoff_ms", 100),
+            ("grpc.min_reconnect_backoff_ms", 20000),
             ("grpc.max_reconnect_backoff_ms", 2000),
         ]
         if load_balancing is not None:

@@ -108,6 +108,67 @@ class ModelsTest(ClientTestCase):
         self.assertEqual(self.client.get_model(fx.MODEL).name, fx.MODEL)
 
 
+class _SlowHandshakeRelay:
+    """A TCP relay on 127.0.0.1 that holds the server's first bytes (its HTTP/2
+    SETTINGS) back by `delay` seconds: the handshake of a far or busy server."""
+
+    def __init__(self, target: str, delay: float):
+        import socket
+        self._target = (target.rsplit(":", 1)[0], int(target.rsplit(":", 1)[1]))
+        self._delay = delay
+        self._stop = threading.Event()
+        self._listener = socket.socket()
+        self._listener.bind(("127.0.0.1", 0))
+        self._listener.listen(4)
+        self._listener.settimeout(0.05)
+        self.address = f"127.0.0.1:{self._listener.getsockname()[1]}"
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        import select
+        import socket
+        while not self._stop.is_set():
+            try:
+                client, _ = self._listener.accept()
+            except socket.timeout:
+                continue
+            server = socket.create_connection(self._target)
+            held = False
+            with client, server:
+                while not self._stop.is_set():
+                    ready, _, _ = select.select([client, server], [], [], 0.05)
+                    done = False
+                    for sock in ready:
+                        data = sock.recv(65536)
+                        if not data:
+                            done = True
+                            break
+                        if sock is server and not held:
+                            time.sleep(self._delay)
+                            held = True
+                        (client if sock is server else server).sendall(data)
+                    if done:
+                        break
+
+    def close(self):
+        self._stop.set()
+        self._thread.join()
+        self._listener.close()
+
+
+class SlowHandshakeTest(unittest.TestCase):
+    def test_a_server_whose_handshake_is_slow_is_reached(self):
+        # Longer than the client's 100 ms reconnect backoff: the connection
+        # attempt must not be cut there (gRPC takes min_reconnect_backoff_ms as
+        # an attempt's deadline).
+        relay = _SlowHandshakeRelay(_servers["main"].address, 0.6)
+        self.addCleanup(relay.close)
+        client = reds_client.Client(relay.address, deadline=20)
+        self.addCleanup(client.close)
+        self.assertEqual([m.name for m in client.list_models()], [fx.MODEL])
+
+
 class SessionTest(ClientTestCase):
     def test_session_started_describes_the_pinned_model(self):
         with self.client.session(fx.MODEL) as session:
