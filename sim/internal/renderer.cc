@@ -129,6 +129,9 @@ int Renderer::AppendTileMesh(const float size[3], int a, int b, TileMeshes* mesh
           ++vertices;
         }
       }
+      // Each quad split along its (i + 1, j) - (i, j + 1) diagonal, as the
+      // tile boxes' faces are drawn: the other diagonal moves the table's
+      // interpolated shading by 0.1-0.3 grey levels.
       auto at = [&](int i, int j) { return base + i * (nv + 1) + j; };
       for (int i = 0; i < nu; ++i) {
         for (int j = 0; j < nv; ++j) {
