@@ -118,8 +118,8 @@ ABSL_FLAG(bool, forward_team, false,
           "Packed forwards on several --score_threads split their layers over helper threads "
           "woken once per packed call (spinning only while it runs) instead of OpenMP's workers, "
           "woken once per layer; the team backs off to one thread on a busy machine. Faster "
-          "than OpenMP's workers quiet and loaded, at more CPU (docs/BENCHMARKS.md, \"Spinning "
-          "OpenMP workers\").");
+          "than OpenMP's workers quiet, about level loaded, at more CPU (docs/BENCHMARKS.md, "
+          "\"Spinning OpenMP workers\").");
 ABSL_FLAG(int, max_queued_jobs, 16, "Jobs waiting to run at most; more get RESOURCE_EXHAUSTED.");
 ABSL_FLAG(int, train_threads, 1,
           "LibTorch threads of one training job (scoring keeps the others: keep the sum of "
