@@ -198,4 +198,17 @@ std::string BuildSceneXml(const std::string& object) {
   return absl::StrCat(kHeader, body, kFooter);
 }
 
+mjvCamera FrontCamera() {
+  mjvCamera cam;
+  mjv_defaultCamera(&cam);
+  cam.type = mjCAMERA_FREE;
+  cam.lookat[0] = 0.02;
+  cam.lookat[1] = 0.06;
+  cam.lookat[2] = 0.04;
+  cam.distance = 0.72;
+  cam.azimuth = 90.0;
+  cam.elevation = -38.0;
+  return cam;
+}
+
 }  // namespace reds

@@ -7,10 +7,16 @@
 
 #include <string>
 
+#include <mujoco/mujoco.h>
+
 namespace reds {
 
 // Empty string for an unknown object.
 std::string BuildSceneXml(const std::string& object);
+
+// The suite's front camera (free, looking at the table), before any
+// camera-pose variant.
+mjvCamera FrontCamera();
 
 // Geometry shared between the scenes and the task code (metres).
 namespace scene {

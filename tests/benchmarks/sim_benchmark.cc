@@ -88,15 +88,7 @@ void BM_FastFrame(benchmark::State& state) {
     state.SkipWithError(renderer.status().ToString().c_str());
     return;
   }
-  mjvCamera camera;  // the suite's front view (sim/environment.cc)
-  mjv_defaultCamera(&camera);
-  camera.type = mjCAMERA_FREE;
-  camera.lookat[0] = 0.02;
-  camera.lookat[1] = 0.06;
-  camera.lookat[2] = 0.04;
-  camera.distance = 0.72;
-  camera.azimuth = 90.0;
-  camera.elevation = -38.0;
+  const mjvCamera camera = FrontCamera();
   for (auto _ : state) {
     auto frame = (*renderer)->Render(model->get(), data.get(), camera, {});
     if (!frame.ok()) {

@@ -19,13 +19,9 @@ struct DataDeleter {
   void operator()(mjData* d) const { mj_deleteData(d); }
 };
 
+// The suite's front camera moved to another view of the table.
 mjvCamera Camera(double azimuth, double elevation, double distance) {
-  mjvCamera cam;
-  mjv_defaultCamera(&cam);
-  cam.type = mjCAMERA_FREE;
-  cam.lookat[0] = 0.02;
-  cam.lookat[1] = 0.06;
-  cam.lookat[2] = 0.04;
+  mjvCamera cam = FrontCamera();
   cam.distance = distance;
   cam.azimuth = azimuth;
   cam.elevation = elevation;
