@@ -232,7 +232,6 @@ absl::StatusOr<std::unique_ptr<Renderer>> Renderer::Create(const mjModel* model,
       sized.mesh_vert = meshes.vert.data();
       sized.mesh_normal = meshes.normal.data();
       sized.mesh_face = meshes.face.data();
-      renderer->use_tile_meshes_ = true;
     }
   }
   mjr_makeContext(&sized, &renderer->context_, mjFONTSCALE_50);
@@ -330,6 +329,11 @@ absl::StatusOr<cv::Mat> Renderer::Render(const mjModel* model, mjData* data,
   return image;
 }
 
+int Renderer::tile_mesh_geoms() const {
+  return static_cast<int>(std::count_if(tile_meshes_.geom_mesh.begin(), tile_meshes_.geom_mesh.end(),
+                                        [](int mesh) { return mesh >= 0; }));
+}
+
 void Renderer::TileLargeBoxes() {
   // MuJoCo lights per vertex, so a box face's shading follows its quad grid.
   // Splitting a large box into kTiles x kTiles boxes along its two longest
@@ -343,7 +347,7 @@ void Renderer::TileLargeBoxes() {
     if (g.type != mjGEOM_BOX) continue;
     int a = 0, b = 0;
     if (!TiledAxes(g.size, &a, &b)) continue;
-    if (use_tile_meshes_ && g.objtype == mjOBJ_GEOM && g.objid >= 0 &&
+    if (g.objtype == mjOBJ_GEOM && g.objid >= 0 &&
         g.objid < static_cast<int>(tile_meshes_.geom_mesh.size()) &&
         tile_meshes_.geom_mesh[g.objid] >= 0) {
       scene_.geoms[i].type = mjGEOM_MESH;

@@ -39,6 +39,9 @@ class Renderer {
                                                           bool tile_meshes = true);
   ~Renderer();
 
+  // Model geoms drawn as a tile mesh (kFast with tile_meshes; 0 otherwise).
+  int tile_mesh_geoms() const;
+
   // Renders `camera` into a fresh (size x size) CV_8UC3 RGB image.
   absl::StatusOr<cv::Mat> Render(const mjModel* model, mjData* data, const mjvCamera& camera,
                                  const RenderTweaks& tweaks);
@@ -61,7 +64,6 @@ class Renderer {
   // and b) to `meshes`; returns its mesh id.
   static int AppendTileMesh(const float size[3], int a, int b, TileMeshes* meshes);
   TileMeshes tile_meshes_;
-  bool use_tile_meshes_ = false;
   void* egl_context_ = nullptr;  // EGLContext
   int size_ = 0;
   bool fast_ = false;

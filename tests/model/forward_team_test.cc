@@ -89,6 +89,7 @@ TEST_F(ForwardTeamTest, BacksOffWhenAHelperStallsTheCaller) {
     });
   }
   ASSERT_EQ(team.stalls(), 1) << "the helper never stalled the caller in 50 loops";
+  EXPECT_EQ(team.backoffs(), 1);
   const int64_t split = team.split_loops();
   std::atomic<int> helper_chunks{0};
   std::atomic<int> indices{0};

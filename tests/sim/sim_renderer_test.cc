@@ -44,6 +44,9 @@ TEST(SimRendererTest, TileMeshesDrawTheTilesFrames) {
         auto tiles = Renderer::Create(model->get(), size, shadows, /*fast=*/true,
                                       /*tile_meshes=*/false);
         ASSERT_TRUE(meshes.ok() && tiles.ok()) << meshes.status() << tiles.status();
+        // The table, and only it, is drawn as a mesh by the one and not the other.
+        ASSERT_EQ((*meshes)->tile_mesh_geoms(), 1) << object;
+        ASSERT_EQ((*tiles)->tile_mesh_geoms(), 0) << object;
         // The suite's front view, a view from low on the table's side (its
         // side faces) and one from below (its bottom face).
         for (const mjvCamera& camera :
