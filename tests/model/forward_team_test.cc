@@ -1,7 +1,9 @@
 // ForwardTeam (model/internal/forward_team.h): every index of a loop is run
 // exactly once, by the caller and the helpers together, over many loops of
-// one Scope (where a race between jobs would show); the Scope makes the
-// team current only when teams are on and there is more than one thread.
+// one Scope (where a race between jobs would show); a team backs off by
+// either of its rules (a stalled caller, helpers that run too few chunks);
+// the Scope makes the team current only when teams are on and there is more
+// than one thread.
 #include "model/internal/forward_team.h"
 
 #include <atomic>
@@ -9,6 +11,10 @@
 #include <cstdint>
 #include <thread>
 #include <vector>
+
+#if defined(__linux__)
+#include <sched.h>
+#endif
 
 #include "gtest/gtest.h"
 
@@ -106,6 +112,57 @@ TEST_F(ForwardTeamTest, BacksOffWhenAHelperStallsTheCaller) {
   EXPECT_EQ(indices.load(), 128);
   EXPECT_EQ(team.split_loops(), split + 1) << "the team was not tried again after its back-off";
 }
+
+#if defined(__linux__)
+// Helpers that the machine starves (here: pinned to the caller's one CPU, so
+// they run only when the scheduler preempts the caller) leave the caller to
+// run nearly every chunk without stalling it; after a window of kShareWindow
+// such loops the team backs off by the share rule alone (no stall counted).
+// A helper preempted while it holds a chunk stalls the caller instead (the
+// other rule); such attempts start again with a new team.
+TEST_F(ForwardTeamTest, BacksOffWhenItsHelpersRunTooFewChunks) {
+  cpu_set_t allowed;
+  CPU_ZERO(&allowed);
+  ASSERT_EQ(sched_getaffinity(0, sizeof(allowed), &allowed), 0);
+  int cpu = 0;
+  while (cpu < CPU_SETSIZE && !CPU_ISSET(cpu, &allowed)) ++cpu;
+  ASSERT_LT(cpu, CPU_SETSIZE);
+  cpu_set_t one;
+  CPU_ZERO(&one);
+  CPU_SET(cpu, &one);
+  ASSERT_EQ(sched_setaffinity(0, sizeof(one), &one), 0);  // the team's helpers inherit it
+  struct Restore {
+    const cpu_set_t& mask;
+    ~Restore() { sched_setaffinity(0, sizeof(mask), &mask); }
+  } restore{allowed};
+  const auto busy = [](int64_t b, int64_t e) {
+    const auto end = std::chrono::steady_clock::now() + std::chrono::microseconds(2 * (e - b));
+    while (std::chrono::steady_clock::now() < end) {
+    }
+  };
+  int share_backoffs = 0, stall_attempts = 0;
+  for (int attempt = 0; attempt < 20 && share_backoffs == 0; ++attempt) {
+    ForwardTeam team(1, /*min_backoff_ns=*/300'000'000);
+    for (int loop = 0; loop < 4 * ForwardTeam::kShareWindow && team.backoffs() == 0; ++loop) {
+      team.ParallelFor(8, 1, busy);
+    }
+    if (team.stalls() > 0) {
+      ++stall_attempts;
+      continue;
+    }
+    ASSERT_EQ(team.backoffs(), 1) << "the caller ran nearly every chunk for " << team.split_loops()
+                                  << " loops and the team did not back off";
+    ++share_backoffs;
+    EXPECT_EQ(team.split_loops() % ForwardTeam::kShareWindow, 0)
+        << "the share rule acts at the end of a window of loops";
+    const int64_t split = team.split_loops();
+    team.ParallelFor(8, 1, busy);
+    EXPECT_EQ(team.backed_off_loops(), 1);
+    EXPECT_EQ(team.split_loops(), split);
+  }
+  EXPECT_EQ(share_backoffs, 1) << "every attempt stalled (" << stall_attempts << ")";
+}
+#endif
 
 TEST_F(ForwardTeamTest, ScopeIsTheOnlyWayInAndNestsUnderTheOuterOne) {
   EXPECT_EQ(ForwardTeam::Current(), nullptr);
