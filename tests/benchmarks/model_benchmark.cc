@@ -304,7 +304,8 @@ void CameraRows(const std::string& preset, double seconds, const std::string& tm
 // similarity), each part's FLOP rate against the peak. The reference row is
 // LibTorch's transformer + head alone on one forward of 32 windows, the widest
 // forward ScoreEpisode runs in fp32 (larger batches go in slices of that
-// size): the gap between it and "rest" is the call's own work.
+// size): the gap between it and "rest" is the call's own work; wider forwards
+// beside it say whether a wider slice would pay.
 void BatchedSplitRows(const RewardModel& model, const ArchitectureOptions& a, const Flops& flops,
                       double peak, double seconds) {
   const auto subtasks = *model.TaskSubtasks("synthetic_push");
@@ -326,14 +327,21 @@ void BatchedSplitRows(const RewardModel& model, const ArchitectureOptions& a, co
   }
   RedsNet net = NetworkOf(model);
   torch::InferenceMode guard;
-  const int64_t b = 32;
-  torch::Tensor tokens = torch::randn({b, a.window, static_cast<int64_t>(a.cameras.size()), a.embed_dim});
-  torch::Tensor pad = torch::zeros({b, a.window}, torch::kBool);
-  torch::Tensor z = torch::randn({b, a.embed_dim});
-  const double alone = b * Rate(seconds, [&] { net->Reward(net->Temporal(tokens, pad), z); });
-  std::printf("\nReference: LibTorch's transformer + head alone, one forward of %ld windows: %.0f windows/s, "
-              "%.2f of the peak.\n\n",
-              static_cast<long>(b), alone, alone * flops.temporal_per_window / peak);
+  // The first row is the slice ScoreEpisode runs; the wider ones say whether
+  // a wider slice would pay on this CPU.
+  std::printf("\nReference: LibTorch's transformer + head alone, one forward of B windows "
+              "(ScoreEpisode's fp32 slice: 32)\n\n| B | windows/s | / peak | vs B = 32 |\n|---|---|---|---|\n");
+  double base = 0;
+  for (int64_t b : {32, 64, 128, 256}) {
+    torch::Tensor tokens = torch::randn({b, a.window, static_cast<int64_t>(a.cameras.size()), a.embed_dim});
+    torch::Tensor pad = torch::zeros({b, a.window}, torch::kBool);
+    torch::Tensor z = torch::randn({b, a.embed_dim});
+    const double alone = b * Rate(seconds, [&] { net->Reward(net->Temporal(tokens, pad), z); });
+    if (b == 32) base = alone;
+    std::printf("| %ld | %.0f | %.2f | %.2fx |\n", static_cast<long>(b), alone,
+                alone * flops.temporal_per_window / peak, alone / base);
+  }
+  std::printf("\n");
 }
 
 int Main(int argc, char** argv) {
