@@ -103,6 +103,11 @@ ABSL_FLAG(uint64_t, train_seed, 0, "learn: the agent's seed (networks, explorati
           "the block of training-episode seeds.");
 ABSL_FLAG(int, hidden, 128, "learn: width of the two hidden layers of actor and critics.");
 ABSL_FLAG(int, batch, 128, "learn: SAC batch size.");
+ABSL_FLAG(int, updates_per_step, 1, "learn: SAC updates per environment step after the random "
+          "steps (the update-to-data ratio).");
+ABSL_FLAG(uint64_t, eval_seed_base, 20000000, "learn: evaluation episode i resets with seed "
+          "eval_seed_base + i. The reported learner cells use the default; choose SAC's settings "
+          "on another block (docs/CONTROL.md \"Seeds\": 21000000).");
 ABSL_FLAG(int64_t, checkpoint_every, 10000, "learn: save the agent and its replay buffer this "
           "often (environment steps); a run started again continues from it.");
 ABSL_FLAG(bool, quiet, false, "No per-episode lines.");
@@ -387,6 +392,8 @@ int Learn() {
   options.eval_every = absl::GetFlag(FLAGS_eval_every);
   options.eval_episodes = absl::GetFlag(FLAGS_eval_episodes);
   options.checkpoint_every = absl::GetFlag(FLAGS_checkpoint_every);
+  options.updates_per_step = absl::GetFlag(FLAGS_updates_per_step);
+  options.eval_seed_base = absl::GetFlag(FLAGS_eval_seed_base);
   const uint64_t seed = absl::GetFlag(FLAGS_train_seed);
   options.sac.seed = seed;
   options.train_seed_base += 100000 * seed;
