@@ -153,13 +153,11 @@ done
 # The same pair with anchor windows drawn by subtask: Door Close's single-task
 # model collapses onto its last subtask with anchors by frame, so the unseen
 # task is also compared with a reference that does not (docs/METAWORLD.md).
-for unseen in door-close; do
-  unit "mw_unseen_${unseen}_r0a" "$RESULTS/metaworld/unseen_${unseen}_r0a.jsonl" 3 120 \
-    --tasks "$MW_SEEN,$unseen" "${MW_ANCHORS[@]}" --skip_m0 --held_out "$unseen" --joint_steps 4500 \
-    --row_prefix "anchors by subtask: "
-  unit "mw_${unseen}_r0_m0a" "$RESULTS/metaworld/${unseen}_r0_m0a.jsonl" 1 40 \
-    --tasks "$unseen" "${MW_ANCHORS[@]}" --row_prefix "anchors by subtask: "
-done
+unit "mw_unseen_door-close_r0a" "$RESULTS/metaworld/unseen_door-close_r0a.jsonl" 3 120 \
+  --tasks "$MW_SEEN,door-close" "${MW_ANCHORS[@]}" --skip_m0 --held_out door-close --joint_steps 4500 \
+  --row_prefix "anchors by subtask: "
+unit "mw_door-close_r0_m0a" "$RESULTS/metaworld/door-close_r0_m0a.jsonl" 1 40 \
+  --tasks door-close "${MW_ANCHORS[@]}" --row_prefix "anchors by subtask: "
 
 if [ "$MODE" = tables ]; then
   for set in comparison nine metaworld; do
