@@ -3,6 +3,7 @@
 #include "client/control/learner.h"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <deque>
@@ -14,6 +15,7 @@
 #include <sstream>
 #include <tuple>
 #include <utility>
+#include <vector>
 
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
@@ -117,6 +119,12 @@ struct LoopState {
   std::deque<double> recent_returns;  // the last kRecentEpisodes training returns
   double wall_seconds_before = 0;     // earlier sessions
   std::mt19937_64 rng;                // random-phase actions
+  // The actions taken so far in the training episode in progress when the
+  // state was saved: empty at an episode's end (every checkpoint but the one a
+  // run saves when it reaches total_steps mid-episode). A resume replays them
+  // through the environment and the reward source, so a run extended to a
+  // larger total_steps continues that episode as the uninterrupted run does.
+  std::vector<std::array<double, 4>> partial_actions;
 };
 
 std::string SerializeLoopState(const LoopState& s, const nlohmann::json& fingerprint,
@@ -133,7 +141,8 @@ std::string SerializeLoopState(const LoopState& s, const nlohmann::json& fingerp
                          {"recent_returns", std::vector<double>(s.recent_returns.begin(),
                                                                 s.recent_returns.end())},
                          {"wall_seconds", wall_seconds},
-                         {"rng", rng.str()}})
+                         {"rng", rng.str()},
+                         {"partial_actions", s.partial_actions}})
       .dump();
 }
 
@@ -164,6 +173,15 @@ absl::Status ParseLoopState(const std::string& text, const nlohmann::json& finge
     std::istringstream rng(j.at("rng").get<std::string>());
     rng >> s.rng;
     if (rng.fail()) return absl::DataLossError(absl::StrCat("bad generator state in ", dir));
+    // Absent from the states of earlier builds, which saved only at episode ends
+    // or dropped the episode in progress.
+    if (j.contains("partial_actions")) {
+      s.partial_actions = j.at("partial_actions").get<std::vector<std::array<double, 4>>>();
+    }
+    if (!s.partial_actions.empty() && s.episodes < 1) {
+      return absl::DataLossError(absl::StrCat("the learner state in ", dir,
+                                              " has an episode in progress but none started"));
+    }
     *out = std::move(s);
   } catch (const nlohmann::json::exception& e) {
     return absl::DataLossError(absl::StrCat("cannot read the learner state in ", dir, ": ", e.what()));
@@ -638,8 +656,10 @@ absl::StatusOr<LearnerResult> RunLearner(const LearnerOptions& options,
     }
   }
   auto wall = [&] { return state.wall_seconds_before + SecondsSince(start); };
-  auto save_checkpoint = [&]() -> absl::Status {
+  // `partial`: the actions of the episode in progress (none at an episode's end).
+  auto save_checkpoint = [&](const std::vector<std::array<double, 4>>& partial) -> absl::Status {
     state.last_checkpoint = state.env_steps;
+    state.partial_actions = partial;
     return agent->Save(checkpoint_dir, /*with_replay=*/true,
                        SerializeLoopState(state, fingerprint, wall()));
   };
@@ -687,12 +707,33 @@ absl::StatusOr<LearnerResult> RunLearner(const LearnerOptions& options,
   SimObservation obs;
   bool in_episode = false;
   double episode_return = 0;
+  std::vector<std::array<double, 4>> episode_actions;
+  if (!state.partial_actions.empty()) {
+    // The episode the saved run stopped in: the same reset and actions give the
+    // same states and frames (the suite is deterministic), hence the same rewards.
+    const uint64_t seed = options.train_seed_base + static_cast<uint64_t>(state.episodes - 1);
+    ASSIGN_OR_RETURN(obs, env->Reset(seed));
+    RETURN_IF_ERROR(source->BeginEpisode(obs));
+    for (const std::array<double, 4>& a : state.partial_actions) {
+      if (obs.done) {
+        return absl::DataLossError(absl::StrCat("the checkpoint in ", checkpoint_dir,
+                                                " replays past its episode's end"));
+      }
+      ASSIGN_OR_RETURN(obs, env->Step(a));
+      ASSIGN_OR_RETURN(StepReward reward, source->Step(obs));
+      episode_return += reward.reward;
+    }
+    episode_actions = std::move(state.partial_actions);
+    state.partial_actions.clear();
+    in_episode = !obs.done;
+  }
   while (state.env_steps < options.total_steps) {
     if (!in_episode) {
       ASSIGN_OR_RETURN(obs, env->Reset(options.train_seed_base + static_cast<uint64_t>(state.episodes)));
       RETURN_IF_ERROR(source->BeginEpisode(obs));
       ++state.episodes;
       episode_return = 0;
+      episode_actions.clear();
       in_episode = true;
     }
     std::vector<double> action(4);
@@ -701,7 +742,8 @@ absl::StatusOr<LearnerResult> RunLearner(const LearnerOptions& options,
     } else {
       ASSIGN_OR_RETURN(action, agent->Act(obs.state, /*deterministic=*/false));
     }
-    ASSIGN_OR_RETURN(SimObservation next, env->Step(ToAction(action)));
+    episode_actions.push_back(ToAction(action));
+    ASSIGN_OR_RETURN(SimObservation next, env->Step(episode_actions.back()));
     ASSIGN_OR_RETURN(StepReward reward, source->Step(next));
     episode_return += reward.reward;
     // An episode ends only at the time limit: never terminal for SAC.
@@ -732,11 +774,12 @@ absl::StatusOr<LearnerResult> RunLearner(const LearnerOptions& options,
     if (!in_episode && options.checkpoint_every > 0 &&
         state.env_steps - state.last_checkpoint >= options.checkpoint_every &&
         state.env_steps < options.total_steps) {
-      RETURN_IF_ERROR(save_checkpoint());
+      RETURN_IF_ERROR(save_checkpoint({}));
     }
   }
   if (options.checkpoint_every > 0 && state.last_checkpoint != state.env_steps) {
-    RETURN_IF_ERROR(save_checkpoint());
+    RETURN_IF_ERROR(save_checkpoint(in_episode ? episode_actions
+                                               : std::vector<std::array<double, 4>>{}));
   }
   result.curve = state.curve;
   result.wall_seconds = SecondsSince(start);

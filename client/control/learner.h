@@ -72,8 +72,10 @@ struct LearnerOptions {
   // 0: never. Requires out_dir.
   int64_t checkpoint_every = 0;
   // With a checkpoint in out_dir, continue from it (a run cut at an
-  // episode's end continues exactly as if it had never stopped); false:
-  // start over (the checkpoint is replaced at the next save).
+  // episode's end continues exactly as if it had never stopped, and so does
+  // one extended to a larger total_steps from a total reached mid-episode:
+  // the end-of-run checkpoint keeps that episode's actions, replayed on
+  // resume); false: start over (the checkpoint is replaced at the next save).
   bool resume = true;
   int64_t progress_every = 1'000;  // environment steps between progress reports
   // INVALID_ARGUMENT naming the offending option.

@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <map>
 #include <memory>
 #include <random>
 #include <sstream>
@@ -533,6 +534,43 @@ TEST(LearnerTest, ResumesFromItsCheckpointExactly) {
   ASSERT_TRUE(over.ok()) << over.status();
   EXPECT_EQ(over->resumed_from, 0);
   EXPECT_EQ(over->curve.size(), 2u);
+}
+
+TEST(LearnerTest, ARunExtendedFromATotalThatEndedMidEpisodeIsTheUninterruptedRun) {
+  LearnerOptions straight = ShortRun(ScratchDir("learner_straight_mid"));
+  straight.total_steps = 400;
+  auto whole = RunLearner(straight, Dense(), nullptr);
+  ASSERT_TRUE(whole.ok()) << whole.status();
+
+  LearnerOptions cut = ShortRun(ScratchDir("learner_cut_mid"));
+  cut.checkpoint_every = 100;
+  cut.total_steps = 230;  // 4 episodes of 50 steps, then 30 steps into the fifth
+  auto first = RunLearner(cut, Dense(), nullptr);
+  ASSERT_TRUE(first.ok()) << first.status();
+  ASSERT_EQ(first->curve.back().env_steps, 230);
+  ASSERT_EQ(first->curve.back().episodes, 5);
+  cut.total_steps = 400;
+  auto second = RunLearner(cut, Dense(), nullptr);
+  ASSERT_TRUE(second.ok()) << second.status();
+  EXPECT_EQ(second->resumed_from, 230);
+
+  // Every evaluation of the straight run, at the same step of the extended one
+  // (which also evaluated at 230, where the first part ended).
+  std::map<int64_t, LearningCurvePoint> extended;
+  for (const LearningCurvePoint& p : second->curve) extended[p.env_steps] = p;
+  ASSERT_EQ(extended.size(), whole->curve.size() + 1);
+  for (const LearningCurvePoint& a : whole->curve) {
+    ASSERT_TRUE(extended.count(a.env_steps)) << "step " << a.env_steps;
+    const LearningCurvePoint& b = extended.at(a.env_steps);
+    EXPECT_EQ(a.updates, b.updates) << "step " << a.env_steps;
+    EXPECT_EQ(a.episodes, b.episodes) << "step " << a.env_steps;
+    EXPECT_DOUBLE_EQ(a.mean_return, b.mean_return) << "step " << a.env_steps;
+    EXPECT_DOUBLE_EQ(a.mean_dense_return, b.mean_dense_return) << "step " << a.env_steps;
+    if (a.env_steps > 0) {
+      // The training returns include the episode the first part stopped in.
+      EXPECT_DOUBLE_EQ(a.train_return, b.train_return) << "step " << a.env_steps;
+    }
+  }
 }
 
 // ---------------------------------------------------------------------------
