@@ -656,10 +656,13 @@ absl::StatusOr<LearnerResult> RunLearner(const LearnerOptions& options,
     }
   }
   auto wall = [&] { return state.wall_seconds_before + SecondsSince(start); };
-  // `partial`: the actions of the episode in progress (none at an episode's end).
-  auto save_checkpoint = [&](const std::vector<std::array<double, 4>>& partial) -> absl::Status {
+  // The training episode in progress, if any, and its actions so far.
+  bool in_episode = false;
+  std::vector<std::array<double, 4>> episode_actions;
+  auto save_checkpoint = [&]() -> absl::Status {
     state.last_checkpoint = state.env_steps;
-    state.partial_actions = partial;
+    state.partial_actions =
+        in_episode ? episode_actions : std::vector<std::array<double, 4>>{};
     return agent->Save(checkpoint_dir, /*with_replay=*/true,
                        SerializeLoopState(state, fingerprint, wall()));
   };
@@ -705,9 +708,7 @@ absl::StatusOr<LearnerResult> RunLearner(const LearnerOptions& options,
   }
   std::uniform_real_distribution<double> uniform(-1.0, 1.0);
   SimObservation obs;
-  bool in_episode = false;
   double episode_return = 0;
-  std::vector<std::array<double, 4>> episode_actions;
   if (!state.partial_actions.empty()) {
     // The episode the saved run stopped in: the same reset and actions give the
     // same states and frames (the suite is deterministic), hence the same rewards.
@@ -715,17 +716,18 @@ absl::StatusOr<LearnerResult> RunLearner(const LearnerOptions& options,
     ASSIGN_OR_RETURN(obs, env->Reset(seed));
     RETURN_IF_ERROR(source->BeginEpisode(obs));
     for (const std::array<double, 4>& a : state.partial_actions) {
-      if (obs.done) {
-        return absl::DataLossError(absl::StrCat("the checkpoint in ", checkpoint_dir,
-                                                " replays past its episode's end"));
-      }
       ASSIGN_OR_RETURN(obs, env->Step(a));
       ASSIGN_OR_RETURN(StepReward reward, source->Step(obs));
       episode_return += reward.reward;
+      // A saved episode is one in progress: its actions never reach its end.
+      if (obs.done) {
+        return absl::DataLossError(absl::StrCat("the checkpoint in ", checkpoint_dir,
+                                                " replays an episode to its end"));
+      }
     }
     episode_actions = std::move(state.partial_actions);
     state.partial_actions.clear();
-    in_episode = !obs.done;
+    in_episode = true;
   }
   while (state.env_steps < options.total_steps) {
     if (!in_episode) {
@@ -774,12 +776,11 @@ absl::StatusOr<LearnerResult> RunLearner(const LearnerOptions& options,
     if (!in_episode && options.checkpoint_every > 0 &&
         state.env_steps - state.last_checkpoint >= options.checkpoint_every &&
         state.env_steps < options.total_steps) {
-      RETURN_IF_ERROR(save_checkpoint({}));
+      RETURN_IF_ERROR(save_checkpoint());
     }
   }
   if (options.checkpoint_every > 0 && state.last_checkpoint != state.env_steps) {
-    RETURN_IF_ERROR(save_checkpoint(in_episode ? episode_actions
-                                               : std::vector<std::array<double, 4>>{}));
+    RETURN_IF_ERROR(save_checkpoint());
   }
   result.curve = state.curve;
   result.wall_seconds = SecondsSince(start);
